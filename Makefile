@@ -1,0 +1,35 @@
+# Two entry points for a fresh machine: `make demo` runs the main job, `make test` runs the tests.
+# Both create .venv and install what they need (system programs through .ci/system-deps when run as root).
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test bench lint clean sysdeps browser
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[test,plot,bench]'
+	touch $(STAMP)
+
+sysdeps:
+	./.ci/system-deps
+
+browser:
+	./.ci/system-deps --browser
+
+demo: $(STAMP) sysdeps
+	MPLBACKEND=Agg $(BIN)/python -m i2c demo --out out/demo
+
+test: $(STAMP) browser
+	MPLBACKEND=Agg $(BIN)/python -m pytest -q -n 2
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/performance.py
+
+lint: $(STAMP)
+	$(BIN)/python -m ruff check fgraph kalman i2c tests examples benchmarks
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

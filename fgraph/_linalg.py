@@ -1,0 +1,89 @@
+"""Small batched linear-algebra helpers used by the message-update rules.
+
+All functions broadcast over leading batch dimensions: matrices are ``(..., n, n)``, vectors ``(..., n)``.
+Nothing here inverts a matrix explicitly; systems are solved (LU, or Cholesky where the matrix is positive
+definite) and failures become :class:`~fgraph.exceptions.NumericalError` with a readable context.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .exceptions import NumericalError
+
+__all__ = ["T", "sym", "mv", "solve", "solve_vec", "chol", "logdet_pd", "logdet_pos", "eye", "quad"]
+
+LOG2PI = float(np.log(2.0 * np.pi))
+
+
+def T(a: np.ndarray) -> np.ndarray:
+    """Transpose the last two axes, ``(..., m, n) -> (..., n, m)``."""
+    return np.swapaxes(a, -1, -2)
+
+
+def sym(a: np.ndarray) -> np.ndarray:
+    """Symmetric part ``(a + a') / 2`` of a batch of square matrices."""
+    return 0.5 * (a + np.swapaxes(a, -1, -2))
+
+
+def mv(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Batched matrix-vector product, ``(..., m, n) @ (..., n) -> (..., m)``."""
+    return (a @ x[..., None])[..., 0]
+
+
+def quad(x: np.ndarray, a: np.ndarray, y: np.ndarray | None = None) -> np.ndarray:
+    """Batched quadratic form ``x' a y`` (``y = x`` by default), shape ``(...)``."""
+    y = x if y is None else y
+    return np.einsum("...i,...ij,...j->...", x, a, y)
+
+
+def eye(n: int, dtype=float) -> np.ndarray:
+    """Identity matrix of size ``n``."""
+    return np.eye(n, dtype=dtype)
+
+
+def solve(a: np.ndarray, b: np.ndarray, what: str = "matrix") -> np.ndarray:
+    """Solve ``a x = b`` for a matrix right-hand side ``b`` of shape ``(..., n, k)``.
+
+    Raises
+    ------
+    NumericalError
+        If ``a`` is singular (``what`` names it in the message).
+    """
+    try:
+        return np.linalg.solve(a, b)
+    except np.linalg.LinAlgError as exc:
+        raise NumericalError(f"cannot solve with the {what}: it is singular ({exc})") from None
+
+
+def solve_vec(a: np.ndarray, b: np.ndarray, what: str = "matrix") -> np.ndarray:
+    """Solve ``a x = b`` for a vector right-hand side ``b`` of shape ``(..., n)``."""
+    return solve(a, b[..., None], what)[..., 0]
+
+
+def chol(a: np.ndarray, what: str = "matrix") -> np.ndarray:
+    """Lower Cholesky factor of a batch of positive definite matrices.
+
+    Raises
+    ------
+    NumericalError
+        If ``a`` is not positive definite.
+    """
+    try:
+        return np.linalg.cholesky(a)
+    except np.linalg.LinAlgError:
+        raise NumericalError(f"the {what} is not positive definite") from None
+
+
+def logdet_pd(a: np.ndarray, what: str = "matrix") -> np.ndarray:
+    """``log det a`` of positive definite matrices via Cholesky, shape ``(...)``."""
+    L = chol(a, what)
+    return 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), axis=-1)
+
+
+def logdet_pos(a: np.ndarray, what: str = "matrix") -> np.ndarray:
+    """``log det a`` for matrices with positive determinant that need not be symmetric (e.g. ``I + V W``)."""
+    sign, logdet = np.linalg.slogdet(a)
+    if np.any(sign <= 0):
+        raise NumericalError(f"the {what} has a non-positive determinant")
+    return logdet

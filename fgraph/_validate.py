@@ -1,0 +1,95 @@
+"""Input validation shared by messages, nodes and models: real finite arrays, symmetric PSD matrices."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .exceptions import DimensionError, ParameterError
+
+__all__ = ["real_array", "check_vector", "check_matrix", "check_psd", "SYM_RTOL"]
+
+#: Relative tolerance for symmetry and positive-semidefiniteness checks of user input.
+SYM_RTOL = 1e-8
+
+
+def real_array(x, what: str, *, allow_nan: bool = False) -> np.ndarray:
+    """Return ``x`` as a float array, refusing complex, object, boolean-like junk and non-finite values.
+
+    Parameters
+    ----------
+    x : array_like
+        The value given by the user.
+    what : str
+        How to name the value in an error message, e.g. ``"cov of node 'prior' (edge 'x0')"``.
+    allow_nan : bool
+        Let NaN through (used for missing observations); inf is always refused.
+    """
+    try:
+        arr = np.asarray(x)
+    except Exception as exc:  # ragged lists and the like
+        raise ParameterError(f"{what}: cannot be read as an array ({exc})") from None
+    if arr.dtype == object:
+        raise ParameterError(f"{what}: expected a real numeric array, got an object array")
+    if np.iscomplexobj(arr):
+        raise ParameterError(f"{what}: expected a real array, got complex values")
+    if arr.dtype.kind not in "fiub":
+        raise ParameterError(f"{what}: expected a real numeric array, got dtype {arr.dtype}")
+    arr = arr.astype(float, copy=False)
+    bad = np.isinf(arr) if allow_nan else ~np.isfinite(arr)
+    if np.any(bad):
+        kind = "inf" if allow_nan else "NaN or inf"
+        raise ParameterError(f"{what}: contains {kind} values")
+    return arr
+
+
+def check_vector(x, what: str, dim: int | None = None) -> np.ndarray:
+    """A real finite array of shape ``(..., n)`` (a scalar is read as ``n = 1``)."""
+    arr = real_array(x, what)
+    if arr.ndim == 0:
+        arr = arr[None]
+    if dim is not None and arr.shape[-1] != dim:
+        raise DimensionError(f"{what}: expected a vector of length {dim}, got shape {arr.shape}")
+    return arr
+
+
+def check_matrix(x, what: str, rows: int | None = None, cols: int | None = None) -> np.ndarray:
+    """A real finite array of shape ``(..., m, n)`` (a scalar is read as a 1 x 1 matrix)."""
+    arr = real_array(x, what)
+    if arr.ndim == 0:
+        arr = arr[None, None]
+    if arr.ndim == 1:
+        raise DimensionError(f"{what}: expected a matrix, got a vector of shape {arr.shape}")
+    if rows is not None and arr.shape[-2] != rows:
+        raise DimensionError(f"{what}: expected {rows} rows, got shape {arr.shape}")
+    if cols is not None and arr.shape[-1] != cols:
+        raise DimensionError(f"{what}: expected {cols} columns, got shape {arr.shape}")
+    return arr
+
+
+def check_psd(x, what: str, dim: int | None = None, *, definite: bool = False) -> np.ndarray:
+    """A symmetric positive semidefinite (or definite) matrix of shape ``(..., n, n)``.
+
+    Symmetry and the eigenvalue sign are checked relative to the matrix's scale, so that round-off in
+    user-computed covariances passes while genuinely asymmetric or indefinite input is refused.
+    """
+    arr = check_matrix(x, what, dim, dim)
+    n = arr.shape[-1]
+    if arr.shape[-2] != n:
+        raise DimensionError(f"{what}: expected a square matrix, got shape {arr.shape}")
+    scale = np.max(np.abs(arr)) if arr.size else 0.0
+    if np.any(np.abs(arr - np.swapaxes(arr, -1, -2)) > SYM_RTOL * max(scale, 1e-300)):
+        raise ParameterError(f"{what}: expected a symmetric matrix, got an asymmetric one")
+    arr = 0.5 * (arr + np.swapaxes(arr, -1, -2))
+    if scale == 0.0:
+        if definite:
+            raise ParameterError(f"{what}: expected a positive definite matrix, got zeros")
+        return arr
+    low = np.min(np.linalg.eigvalsh(arr))
+    if definite and low <= SYM_RTOL * scale:
+        raise ParameterError(f"{what}: expected a positive definite matrix (smallest eigenvalue {low:.3g})")
+    if low < -SYM_RTOL * scale * n:
+        raise ParameterError(
+            f"{what}: expected a positive semidefinite matrix, but it is indefinite "
+            f"(smallest eigenvalue {low:.3g})"
+        )
+    return arr

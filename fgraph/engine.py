@@ -1,0 +1,351 @@
+"""Running a schedule, and reading answers off the messages.
+
+:func:`run` executes a :class:`~fgraph.schedule.Schedule` entry by entry: it fetches the inbound messages,
+converts those the schedule says to convert, calls the rule, and checks the result (shape, finiteness).
+:func:`infer` is schedule-then-run. The result is a :class:`Posterior`, an immutable record from which
+
+* :meth:`Posterior.marginal` gives the marginal of an edge (the product of its two messages, seed eq. 5);
+* :meth:`Posterior.joint` the joint marginal of the edges around a node, or of any set of edges;
+* :meth:`Posterior.conditional` a linear-Gaussian conditional such as ``p(u | x)`` around a node, which
+  LQR and I2C read their controllers from;
+* :attr:`Posterior.log_evidence` the log evidence of the observations.
+
+Examples
+--------
+>>> import numpy as np, fgraph as fg
+>>> g = fg.Graph()
+>>> g.source("x", [0.0], [[4.0]], name="prior")
+'prior'
+>>> g.observe("x", [2.0], [[4.0]], name="y")
+'y'
+>>> post = fg.infer(g)
+>>> post.marginal("x").mean, post.marginal("x").cov
+(array([1.]), array([[2.]]))
+>>> round(float(post.log_evidence), 6)  # log N(2; 0, 8)
+-2.208659
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import numpy as np
+
+from . import _linalg as la
+from ._local import LocalSystem
+from .exceptions import DimensionError, FGraphError, GraphError, NumericalError, ScheduleError
+from .gaussian import Gaussian
+from .graph import Graph
+from .rules.equality import log_integral, marginal as _edge_marginal
+from .schedule import Schedule, schedule as _schedule
+
+__all__ = ["run", "infer", "Posterior", "LinearGaussian"]
+
+
+@dataclass(frozen=True)
+class LinearGaussian:
+    """A linear-Gaussian conditional ``p(y | x) = N(y; K x + k, cov)``.
+
+    Attributes
+    ----------
+    K : ndarray, shape (..., n_y, n_x)
+    k : ndarray, shape (..., n_y)
+    cov : ndarray, shape (..., n_y, n_y)
+    """
+
+    K: np.ndarray
+    k: np.ndarray
+    cov: np.ndarray
+
+    def __call__(self, x):
+        """Conditional mean ``K x + k``."""
+        return la.mv(self.K, np.asarray(x, float)) + self.k
+
+
+def _vague_for(graph: Graph, edge: str) -> Gaussian:
+    return Gaussian.vague(graph.edges[edge].dim)
+
+
+def run(graph: Graph, schedule: Schedule | None = None, *, boundary=None, **schedule_options) -> "Posterior":
+    """Execute a schedule on a graph and return the :class:`Posterior`.
+
+    Parameters
+    ----------
+    graph : Graph
+    schedule : Schedule, optional
+        Derived with :func:`fgraph.schedule` (with ``schedule_options``) when omitted.
+    boundary : dict of str to Gaussian, optional
+        Messages entering on the open side of half edges; their forms must match the schedule's.
+
+    Raises
+    ------
+    NumericalError
+        When a message comes out non-finite or a matrix that must be definite is not, naming the node,
+        the edge and the rule.
+    """
+    if schedule is None:
+        schedule = _schedule(graph, boundary=boundary, **schedule_options)
+    elif schedule_options:
+        raise ScheduleError(f"options {sorted(schedule_options)} only apply when the schedule is derived here")
+    g = schedule.graph
+    if graph is not g and graph is not schedule.source:
+        raise ScheduleError("the schedule was derived for another graph")
+    if g.version != schedule.version or (schedule.source is not None
+                                         and schedule.source.version != schedule.source_version):
+        raise ScheduleError(f"graph {g.name!r} changed after the schedule was derived; derive it again")
+    boundary = dict(boundary or {})
+    for edge, msg in boundary.items():
+        want = schedule.boundary.get(edge)
+        if want is None or want.form != msg.form:
+            raise ScheduleError(f"boundary message on {edge!r} in form {msg.form!r} does not match the schedule")
+    msgs: dict = {}
+    nodes, conn = g.nodes, g.conn
+    for entry, rule in zip(schedule.entries, schedule.rules):
+        n, i = entry.node, entry.interface
+        node = nodes[n]
+        args = []
+        for iface, form in entry.inputs:
+            src = g.other_end(n, iface)
+            if src is None:
+                edge = conn[n][iface]
+                m = boundary.get(edge) or _vague_for(g, edge)
+            else:
+                m = msgs[src]
+            if m.form != form:
+                try:
+                    m = m.to(form, ref=msgs.get((n, iface)) if form == "dual" else None)
+                except FGraphError as exc:
+                    raise NumericalError(
+                        f"entry {entry.index}: converting the message on edge {conn[n][iface]!r} into node "
+                        f"{n!r} to {form} form failed: {exc}"
+                    ) from None
+            args.append(m)
+        try:
+            out = rule(node, *args, out=i)
+        except NumericalError as exc:
+            raise NumericalError(f"entry {entry.index} ({entry.rule}) at node {n!r}, edge {entry.edge!r}: {exc}") from None
+        except np.linalg.LinAlgError as exc:
+            raise NumericalError(f"entry {entry.index} ({entry.rule}) at node {n!r}, edge {entry.edge!r}: {exc}") from None
+        dim = g.edges[entry.edge].dim
+        if out.dim != dim:
+            raise DimensionError(
+                f"entry {entry.index} ({entry.rule}) at node {n!r} returned a message of dimension {out.dim} "
+                f"for edge {entry.edge!r} of dimension {dim}"
+            )
+        if not out.is_finite():
+            raise NumericalError(
+                f"entry {entry.index} ({entry.rule}) at node {n!r}, edge {entry.edge!r} produced non-finite "
+                f"values; check the parameters around this node"
+            )
+        msgs[(n, i)] = out
+    return Posterior(graph=g, schedule=schedule, messages=MappingProxyType(msgs),
+                     boundary=MappingProxyType(boundary))
+
+
+def infer(graph: Graph, targets=None, **options) -> "Posterior":
+    """Schedule and run in one step: ``run(graph, schedule(graph, targets, **options))``."""
+    boundary = options.get("boundary")
+    sched = _schedule(graph, targets, **options)
+    return run(graph, sched, boundary=boundary)
+
+
+@dataclass(frozen=True)
+class Posterior:
+    """The messages of a run, and the answers read from them.
+
+    Attributes
+    ----------
+    graph : Graph
+    schedule : Schedule
+    messages : mapping of (node, interface) to Gaussian
+        Every computed message, keyed by where it leaves.
+    """
+
+    graph: Graph
+    schedule: Schedule
+    messages: object
+    boundary: object = field(default_factory=dict)
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    # ------------------------------------------------------------------ messages
+    def message(self, node: str, interface: str) -> Gaussian:
+        """The message out of ``node`` through ``interface``."""
+        try:
+            return self.messages[(node, interface)]
+        except KeyError:
+            raise ScheduleError(f"the message {node}.{interface} was not scheduled") from None
+
+    def _inbound(self, node: str, iface: str) -> Gaussian:
+        """The message arriving at ``node`` through ``iface`` (vague or boundary from an open side)."""
+        src = self.graph.other_end(node, iface)
+        if src is None:
+            edge = self.graph.conn[node][iface]
+            return self.boundary.get(edge) or _vague_for(self.graph, edge)
+        return self.message(*src)
+
+    def messages_on(self, edge: str) -> tuple[Gaussian, Gaussian]:
+        """``(forward, backward)`` messages on ``edge``; the open side of a half edge is vague."""
+        g = self.graph
+        if edge not in g.edges:
+            raise GraphError(f"no edge {edge!r} in graph {g.name!r}")
+        e = g.edges[edge]
+        ends = e.ends
+        if e.is_half:
+            (n, i), = ends
+            inside = self.message(n, i)
+            outside = self.boundary.get(edge) or _vague_for(g, edge)
+            return (inside, outside) if e.tail == 0 else (outside, inside)
+        tail, head = ends[e.tail], ends[1 - e.tail]
+        return self.message(*tail), self.message(*head)
+
+    # ------------------------------------------------------------------ answers
+    def marginal(self, edge: str) -> Gaussian:
+        """Marginal of ``edge`` in moment form (seed paper eq. 5).
+
+        Raises
+        ------
+        NumericalError
+            If the marginal is improper (no information about some direction).
+        """
+        got = self._cache.get(("marginal", edge))
+        if got is None:
+            fwd, bwd = self.messages_on(edge)
+            got = _edge_marginal(fwd, bwd, edge)
+            self._cache[("marginal", edge)] = got
+        return got
+
+    def marginals(self, edges=None) -> dict:
+        """``{edge: marginal}`` for the given edges (default: the schedule's targets)."""
+        edges = self.schedule.targets if edges is None else edges
+        return {e: self.marginal(e) for e in edges}
+
+    @property
+    def log_evidence(self):
+        """Log evidence ``log integral prod_factors`` of the whole graph, shape ``batch_shape``.
+
+        Computed on one edge per connected component as ``log integral fwd(x) bwd(x) dx``.
+        """
+        got = self._cache.get("log_evidence")
+        if got is not None:
+            return got
+        total = 0.0
+        for comp in self.graph.components():
+            val = None
+            for edge in sorted(comp, key=lambda e: (not self.graph.edges[e].is_half, e)):
+                try:
+                    fwd, bwd = self.messages_on(edge)
+                except ScheduleError:
+                    continue
+                if fwd.log_scale is None or bwd.log_scale is None:
+                    continue
+                val = log_integral(fwd, bwd, edge)
+                break
+            if val is None:
+                raise ScheduleError(
+                    f"no edge of the component containing {sorted(comp)[0]!r} has both messages with a scale; "
+                    f"schedule it with targets there and backward='canonical' for the evidence"
+                )
+            total = total + val
+        self._cache["log_evidence"] = total
+        return total
+
+    def _region(self, nodes):
+        """Local system for a set of nodes: their edges, inside constraints and inbound messages."""
+        g = self.graph
+        sysm = LocalSystem()
+        nodes = list(nodes)
+        inside = set(nodes)
+        for n in nodes:
+            for iface, edge in g.conn[n].items():
+                sysm.var(edge, g.edges[edge].dim)
+        for n in nodes:
+            sysm.add_node(g.nodes[n], dict(g.conn[n]), prefix=n + "/")
+            for iface, edge in g.conn[n].items():
+                src = g.other_end(n, iface)
+                if src is not None and src[0] in inside:
+                    continue
+                sysm.add_soft(edge, self._inbound(n, iface))
+        return sysm
+
+    def _region_for_edges(self, edges):
+        g = self.graph
+        for e in edges:
+            if e not in g.edges:
+                raise GraphError(f"no edge {e!r} in graph {g.name!r}")
+        if len(edges) == 1:
+            return None
+        G = g.to_networkx() if "nx" not in self._cache else self._cache["nx"]
+        self._cache["nx"] = G
+        import networkx as nx
+
+        region = set()
+        first = ("edge", edges[0])
+        for e in edges[1:]:
+            try:
+                path = nx.shortest_path(G, first, ("edge", e))
+            except nx.NetworkXNoPath:
+                raise GraphError(f"edges {edges[0]!r} and {e!r} are not connected") from None
+            region.update(v[1] for v in path if v[0] == "node")
+        return sorted(region)
+
+    def joint(self, node: str | None = None, *, edges=None) -> Gaussian:
+        """Joint marginal of the edges around ``node`` (in interface order), or of ``edges``.
+
+        Parameters
+        ----------
+        node : str, optional
+            The node whose interfaces' joint is wanted.
+        edges : sequence of str, optional
+            Any edges of one connected component; the joint is computed on the region of nodes between them.
+
+        Returns
+        -------
+        Gaussian
+            Moment form over the concatenated edges, shape ``(..., sum of dims)``.
+        """
+        if (node is None) == (edges is None):
+            raise GraphError("joint() takes a node or edges=, not both")
+        g = self.graph
+        if node is not None:
+            if node not in g.nodes:
+                raise GraphError(f"no node {node!r} in graph {g.name!r}")
+            region = [node]
+            edges = [g.conn[node][i] for i in g.nodes[node].interfaces]
+        else:
+            edges = list(edges)
+            region = self._region_for_edges(edges)
+            if region is None:
+                return self.marginal(edges[0])
+        sysm = self._region(region)
+        mean, _, cov = sysm.solve(edges)
+        return Gaussian("moments", mean, cov, None)
+
+    def conditional(self, node: str, target, given) -> LinearGaussian:
+        """The conditional ``p(target | given)`` of the posterior, from the messages around ``node``.
+
+        Parameters
+        ----------
+        node : str
+        target, given : str or sequence of str
+            Interfaces of ``node``.
+
+        Returns
+        -------
+        LinearGaussian
+            ``target | given ~ N(K given + k, cov)``.
+        """
+        g = self.graph
+        if node not in g.nodes:
+            raise GraphError(f"no node {node!r} in graph {g.name!r}")
+        ifaces = g.nodes[node].interfaces
+        target = [target] if isinstance(target, str) else list(target)
+        given = [given] if isinstance(given, str) else list(given)
+        for i in target + given:
+            if i not in ifaces:
+                raise GraphError(f"node {node!r} has no interface {i!r}; it has {ifaces}")
+        sysm = self._region([node])
+        tedges = [g.conn[node][i] for i in target]
+        gedges = [g.conn[node][i] for i in given]
+        mean, K, cov = sysm.solve(tedges, gedges)
+        return LinearGaussian(K, mean, cov)

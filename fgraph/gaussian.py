@@ -1,0 +1,351 @@
+"""Gaussian messages in three parametrisations, with explicit, lazy conversions.
+
+A message is a non-negative function (or measure) ``mu(x) = exp(log_scale) * g(x)`` on an edge of dimension
+``n``, possibly with leading batch dimensions. Its *form* is the parametrisation it was computed in:
+
+``"moments"``
+    ``g = N(mean, cov)``, a normalised Gaussian measure. ``cov`` may be singular; ``cov = 0`` is a point
+    mass (a clamped value).
+``"canonical"``
+    ``g(x) = exp(-x' precision x / 2 + xi' x)``. ``precision`` may be singular; ``precision = 0`` is the
+    vague (uniform) message.
+``"dual"``
+    The dual pair of Loeliger et al. (2007, Tables 5-6) for a *backward* message on an edge whose forward
+    message ``ref`` is known: ``W_tilde = (V_fwd + V_bwd)^-1`` and ``xi_tilde = W_tilde (m_fwd - m_bwd)``.
+    The vague backward message is exactly ``W_tilde = 0, xi_tilde = 0``. Dual messages carry no scale.
+
+Conversions (:meth:`Gaussian.to`) solve linear systems and never invert a singular matrix: converting a
+point mass to canonical form, or a vague message to moments, raises :class:`~fgraph.exceptions.NumericalError`.
+The scale is carried through conversions exactly, so that products of messages give the log evidence.
+
+Examples
+--------
+>>> import numpy as np
+>>> from fgraph import Gaussian
+>>> m = Gaussian.moments([1.0, 2.0], np.diag([2.0, 4.0]))
+>>> m.precision
+array([[0.5 , 0.  ],
+       [0.  , 0.25]])
+>>> Gaussian.vague(2).form, Gaussian.point([3.0]).cov
+('canonical', array([[0.]]))
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import _linalg as la
+from ._validate import check_psd, check_vector
+from .exceptions import DimensionError, NumericalError, ParameterError
+
+__all__ = ["Gaussian", "FORMS"]
+
+#: The parametrisations a message can be in.
+FORMS = ("moments", "canonical", "dual")
+
+
+class Gaussian:
+    """A (possibly degenerate, possibly batched) Gaussian message.
+
+    Build messages with :meth:`moments`, :meth:`canonical`, :meth:`dual`, :meth:`vague` or :meth:`point`;
+    the constructor itself is internal. Messages are immutable: derived parameters are computed on first
+    access and cached.
+
+    Attributes
+    ----------
+    form : {"moments", "canonical", "dual"}
+        The parametrisation the message was computed in.
+    dim : int
+        Dimension ``n`` of the edge.
+    batch_shape : tuple of int
+        Leading batch dimensions.
+    log_scale : ndarray of shape batch_shape, or None
+        Log of the scale factor; ``None`` when not tracked (dual messages).
+    """
+
+    __slots__ = ("form", "dim", "batch_shape", "log_scale", "_mean", "_cov", "_xi", "_prec", "_xt", "_Wt", "_ref")
+
+    def __init__(self, form, a, b, log_scale=None, ref=None):
+        self.form = form
+        self._mean = self._cov = self._xi = self._prec = self._xt = self._Wt = None
+        if form == "moments":
+            self._mean, self._cov = a, b
+        elif form == "canonical":
+            self._xi, self._prec = a, b
+        elif form == "dual":
+            self._xt, self._Wt = a, b
+        else:  # pragma: no cover - internal misuse
+            raise ValueError(f"unknown form {form!r}")
+        self._ref = ref
+        self.dim = a.shape[-1]
+        self.batch_shape = a.shape[:-1]
+        if log_scale is not None:
+            log_scale = np.asarray(log_scale, dtype=float)
+        self.log_scale = log_scale
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def moments(cls, mean, cov, log_scale=0.0, *, check: bool = True, what: str = "message") -> "Gaussian":
+        """A message in moment form ``N(mean, cov)``.
+
+        Parameters
+        ----------
+        mean : array_like, shape (..., n)
+        cov : array_like, shape (..., n, n)
+            Symmetric positive semidefinite; zero for a point mass.
+        log_scale : float or array_like, shape (...)
+        check : bool
+            Validate shapes, finiteness, symmetry and semidefiniteness (user input); rules pass ``False``.
+        """
+        if check:
+            mean = check_vector(mean, f"mean of {what}")
+            cov = check_psd(cov, f"cov of {what}", mean.shape[-1])
+        else:
+            mean = np.asarray(mean, dtype=float)
+            cov = np.asarray(cov, dtype=float)
+        return cls("moments", mean, cov, log_scale)
+
+    @classmethod
+    def canonical(cls, xi, precision, log_scale=0.0, *, check: bool = True, what: str = "message") -> "Gaussian":
+        """A message in canonical form ``exp(-x' precision x / 2 + xi' x)``.
+
+        Parameters
+        ----------
+        xi : array_like, shape (..., n)
+            Precision-weighted mean.
+        precision : array_like, shape (..., n, n)
+            Symmetric positive semidefinite; zero for the vague message.
+        """
+        if check:
+            xi = check_vector(xi, f"xi of {what}")
+            precision = check_psd(precision, f"precision of {what}", xi.shape[-1])
+        else:
+            xi = np.asarray(xi, dtype=float)
+            precision = np.asarray(precision, dtype=float)
+        return cls("canonical", xi, precision, log_scale)
+
+    @classmethod
+    def dual(cls, xi_tilde, W_tilde, ref: "Gaussian") -> "Gaussian":
+        """A backward message in the dual form ``(xi_tilde, W_tilde)`` relative to the forward message ``ref``."""
+        xi_tilde = np.asarray(xi_tilde, dtype=float)
+        W_tilde = np.asarray(W_tilde, dtype=float)
+        if ref.dim != xi_tilde.shape[-1]:
+            raise DimensionError(f"dual message of dimension {xi_tilde.shape[-1]} with a reference of {ref.dim}")
+        return cls("dual", xi_tilde, W_tilde, None, ref)
+
+    @classmethod
+    def vague(cls, dim: int, batch_shape: tuple = ()) -> "Gaussian":
+        """The vague (uniform, zero-precision) message of dimension ``dim``."""
+        shape = tuple(batch_shape)
+        return cls("canonical", np.zeros(shape + (dim,)), np.zeros(shape + (dim, dim)), np.zeros(shape))
+
+    @classmethod
+    def point(cls, value, *, what: str = "point mass") -> "Gaussian":
+        """A point mass (zero covariance) at ``value`` of shape ``(..., n)``."""
+        value = check_vector(value, what)
+        n = value.shape[-1]
+        return cls("moments", value, np.zeros(value.shape + (n,)), np.zeros(value.shape[:-1]))
+
+    # ------------------------------------------------------------------ parameters (lazy)
+    @property
+    def mean(self) -> np.ndarray:
+        """Mean, shape ``(..., n)``; computing it from a singular precision raises NumericalError."""
+        if self._mean is None:
+            self._fill_moments()
+        return self._mean
+
+    @property
+    def cov(self) -> np.ndarray:
+        """Covariance, shape ``(..., n, n)``."""
+        if self._cov is None:
+            self._fill_moments()
+        return self._cov
+
+    @property
+    def xi(self) -> np.ndarray:
+        """Precision-weighted mean, shape ``(..., n)``; from a singular covariance raises NumericalError."""
+        if self._xi is None:
+            self._fill_canonical()
+        return self._xi
+
+    @property
+    def precision(self) -> np.ndarray:
+        """Precision, shape ``(..., n, n)``."""
+        if self._prec is None:
+            self._fill_canonical()
+        return self._prec
+
+    @property
+    def xi_tilde(self) -> np.ndarray:
+        """Dual ``xi_tilde`` (dual messages only)."""
+        self._need_dual()
+        return self._xt
+
+    @property
+    def W_tilde(self) -> np.ndarray:
+        """Dual ``W_tilde`` (dual messages only)."""
+        self._need_dual()
+        return self._Wt
+
+    @property
+    def ref(self) -> "Gaussian | None":
+        """The forward message a dual message is expressed against."""
+        return self._ref
+
+    def _need_dual(self):
+        if self.form != "dual":
+            raise ParameterError(
+                f"the dual pair of a {self.form} message needs the forward message: use .to('dual', ref=...)"
+            )
+
+    def _fill_canonical(self):
+        if self.form == "moments":
+            la.chol(self._cov, "covariance (converting moments to canonical form)")
+            self._prec = la.sym(la.solve(self._cov, np.broadcast_to(np.eye(self.dim), self._cov.shape)))
+            self._xi = la.solve_vec(self._cov, self._mean)
+        else:  # dual -> canonical: W = (I - Wt V)^-1 Wt, xi = (I - Wt V)^-1 (Wt m - xt)
+            ref = self._ref
+            V, m = ref.cov, ref.mean
+            S = np.eye(self.dim) - self._Wt @ V
+            what = "matrix I - W_tilde V_fwd (the backward message is a point mass)"
+            self._prec = la.sym(la.solve(S, self._Wt, what))
+            self._xi = la.solve_vec(S, la.mv(self._Wt, m) - self._xt, what)
+
+    def _fill_moments(self):
+        if self.form == "dual" and self._prec is None:
+            self._fill_canonical()
+        la.chol(self._prec, "precision (converting canonical to moments form)")
+        self._cov = la.sym(la.solve(self._prec, np.broadcast_to(np.eye(self.dim), self._prec.shape)))
+        self._mean = la.solve_vec(self._prec, self._xi)
+
+    # ------------------------------------------------------------------ conversions
+    def to(self, form: str, ref: "Gaussian | None" = None) -> "Gaussian":
+        """This message in another parametrisation, with the scale converted exactly.
+
+        Parameters
+        ----------
+        form : {"moments", "canonical", "dual"}
+        ref : Gaussian, optional
+            The forward message on the same edge; needed to convert to ``"dual"``.
+
+        Raises
+        ------
+        NumericalError
+            When the conversion would invert a singular matrix (point mass to canonical, vague to moments).
+        """
+        if form == self.form and (form != "dual" or ref is None or ref is self._ref):
+            return self
+        if form == "dual":
+            if ref is None:
+                raise ParameterError("converting to the dual form needs the forward message (ref=...)")
+            return _to_dual(self, ref)
+        ls = self.log_scale
+        n = self.dim
+        if form == "canonical":
+            xi, W = self.xi, self.precision
+            if ls is not None and self.form == "moments":
+                ls = ls - 0.5 * (n * la.LOG2PI + la.logdet_pd(self._cov, "covariance") + np.sum(self._mean * xi, -1))
+            return Gaussian("canonical", xi, W, ls)
+        if form == "moments":
+            m, V = self.mean, self.cov
+            if ls is not None and self.form == "canonical":
+                ls = ls + 0.5 * (n * la.LOG2PI - la.logdet_pd(self._prec, "precision") + np.sum(self._xi * m, -1))
+            return Gaussian("moments", m, V, ls)
+        raise ParameterError(f"unknown form {form!r}; the forms are {FORMS}")
+
+    # ------------------------------------------------------------------ helpers
+    def is_vague(self) -> bool:
+        """True for the exactly vague message (canonical form, zero precision)."""
+        return self.form == "canonical" and not np.any(self._prec) and not np.any(self._xi)
+
+    def is_point_mass(self) -> bool:
+        """True for a point mass (moment form, zero covariance)."""
+        return self.form == "moments" and not np.any(self._cov)
+
+    def reflect(self) -> "Gaussian":
+        """The message of ``-x``: ``mu(-x)``. Used where a rule calls its sibling (subtraction)."""
+        if self.form == "moments":
+            return Gaussian("moments", -self._mean, self._cov, self.log_scale)
+        if self.form == "canonical":
+            return Gaussian("canonical", -self._xi, self._prec, self.log_scale)
+        return Gaussian("dual", -self._xt, self._Wt, None, self._ref.reflect())
+
+    def with_scale(self, log_scale) -> "Gaussian":
+        """The same message with another scale."""
+        a, b = self._native()
+        return Gaussian(self.form, a, b, log_scale, self._ref)
+
+    def _native(self):
+        if self.form == "moments":
+            return self._mean, self._cov
+        if self.form == "canonical":
+            return self._xi, self._prec
+        return self._xt, self._Wt
+
+    def native(self) -> tuple[np.ndarray, np.ndarray]:
+        """The two parameter arrays of the native form: (mean, cov), (xi, precision) or (xi_tilde, W_tilde)."""
+        return self._native()
+
+    def is_finite(self) -> bool:
+        """True when the native parameters and the scale are finite."""
+        a, b = self._native()
+        ok = np.all(np.isfinite(a)) and np.all(np.isfinite(b))
+        if self.log_scale is not None:
+            ok = ok and np.all(np.isfinite(self.log_scale))
+        return bool(ok)
+
+    def sample(self, rng: np.random.Generator, size: tuple = ()) -> np.ndarray:
+        """Draw samples of shape ``size + batch_shape + (n,)`` (moment form needed; PSD cov allowed)."""
+        m, V = self.mean, self.cov
+        w, U = np.linalg.eigh(V)
+        root = U * np.sqrt(np.clip(w, 0.0, None))[..., None, :]
+        z = rng.standard_normal(tuple(size) + m.shape)
+        return m + la.mv(root, z)
+
+    def __getitem__(self, index) -> "Gaussian":
+        """Select batch elements: ``msg[3]`` or ``msg[:, 0]`` index the batch dimensions only."""
+        if not isinstance(index, tuple):
+            index = (index,)
+        a, b = self._native()
+        ls = None if self.log_scale is None else self.log_scale[index]
+        ref = None if self._ref is None else self._ref[index]
+        return Gaussian(self.form, a[index], b[index], ls, ref)
+
+    def __repr__(self) -> str:
+        batch = f", batch_shape={self.batch_shape}" if self.batch_shape else ""
+        if self.form == "moments":
+            body = f"mean={_short(self._mean)}, cov={_short(self._cov)}"
+        elif self.form == "canonical":
+            body = f"xi={_short(self._xi)}, precision={_short(self._prec)}"
+        else:
+            body = f"xi_tilde={_short(self._xt)}, W_tilde={_short(self._Wt)}"
+        return f"Gaussian.{self.form}({body}{batch})"
+
+
+def _short(a: np.ndarray) -> str:
+    return np.array2string(np.asarray(a), precision=4, suppress_small=True, threshold=12).replace("\n", "")
+
+
+def _to_dual(msg: Gaussian, ref: Gaussian) -> Gaussian:
+    """Dual pair of backward message ``msg`` against forward ``ref`` (Loeliger et al. 2007, eqs. II.10-II.11).
+
+    From canonical form: ``W_t = (I + W V)^-1 W`` and ``xi_t = (I + W V)^-1 (W m - xi)``, defined for any
+    PSD ``W`` and ``V``. From moments form: ``W_t = (V + V_b)^-1``, ``xi_t = W_t (m - m_b)``.
+    """
+    if msg.form == "dual":
+        msg = msg.to("canonical")
+    if ref.dim != msg.dim:
+        raise DimensionError(f"dual conversion: message of dimension {msg.dim}, reference of {ref.dim}")
+    V, m = ref.cov, ref.mean
+    if msg.form == "canonical":
+        W, xi = msg._prec, msg._xi
+        S = np.eye(msg.dim) + W @ V
+        Wt = la.sym(la.solve(S, W, "matrix I + W V"))
+        xt = la.solve_vec(S, la.mv(W, m) - xi, "matrix I + W V")
+        return Gaussian("dual", xt, Wt, None, ref)
+    Ssum = V + msg._cov
+    Wt = la.sym(la.solve(Ssum, np.broadcast_to(np.eye(msg.dim), Ssum.shape), "sum of covariances"))
+    xt = la.mv(Wt, m - msg._mean)
+    if not (np.all(np.isfinite(Wt)) and np.all(np.isfinite(xt))):
+        raise NumericalError("dual conversion of a moment-form message: the sum of covariances is singular")
+    return Gaussian("dual", xt, Wt, None, ref)

@@ -1,0 +1,456 @@
+"""The graph builder: variables are edges, factors are nodes (Forney-style factor graphs).
+
+An edge joins at most two node interfaces; an edge with one end is a half (open) edge. When a variable is
+connected to a third interface, an equality node is inserted automatically: the edge ``x`` keeps its first
+end, and the equality node ``x.=`` joins it to the edges ``x#2``, ``x#3``, ... that lead to the other
+interfaces. All of them carry the same marginal.
+
+Each edge has a direction for drawings and for naming messages *forward* (along it) and *backward*: it
+leaves the node that holds it on an output interface (``out`` of a source, matrix or sum), or else the
+first node it was connected to. The networkx view (:meth:`Graph.to_networkx`) is a bipartite graph of
+factor and variable vertices.
+
+Examples
+--------
+>>> import numpy as np, fgraph as fg
+>>> g = fg.Graph()
+>>> g.source("x", mean=[0.0], cov=[[1.0]])
+'source1'
+>>> g.observe("x", [0.5], cov=[[1.0]], name="y1")
+'y1'
+>>> g.observe("x", [1.5], cov=[[1.0]], name="y2")
+'y2'
+>>> sorted(g.edges), g.nodes["x.="].degree
+(['x', 'x#2', 'x#3'], 3)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import networkx as nx
+
+from .exceptions import CycleError, DimensionError, GraphError
+from .nodes import (
+    Addition,
+    Composite,
+    Equality,
+    InputBlock,
+    MatMul,
+    MeasurementBlock,
+    Node,
+    Observation,
+    Source,
+    Stack,
+    Subtraction,
+)
+
+__all__ = ["Graph", "Edge"]
+
+
+@dataclass
+class Edge:
+    """A variable: an edge of the factor graph.
+
+    Attributes
+    ----------
+    name : str
+    dim : int or None
+        Dimension, fixed by the first node that implies it.
+    ends : list of (node, interface)
+        One end for a half edge, two for a full edge.
+    tail : int
+        Index into ``ends`` of the end the edge leaves (forward direction), or ``-1`` when a half edge
+        enters its only node from the open side.
+    """
+
+    name: str
+    dim: int | None = None
+    ends: list = field(default_factory=list)
+    tail: int = 0
+
+    @property
+    def is_half(self) -> bool:
+        """True for a half (open) edge."""
+        return len(self.ends) == 1
+
+    def tail_end(self):
+        """The ``(node, interface)`` the edge leaves, or None for the open side."""
+        return None if self.tail < 0 else self.ends[self.tail]
+
+    def head_end(self):
+        """The ``(node, interface)`` the edge enters, or None for the open side."""
+        if len(self.ends) == 1:
+            return self.ends[0] if self.tail < 0 else None
+        return self.ends[1 - self.tail]
+
+
+def _end_score(node: Node, iface: str) -> int:
+    """How strongly an interface points out of its node: 2 output, 1 neutral (equality), 0 input."""
+    if iface in node.outputs:
+        return 2
+    return 1 if isinstance(node, Equality) else 0
+
+
+class Graph:
+    """A Forney-style factor graph under construction.
+
+    Parameters
+    ----------
+    name : str
+        Shown in drawings and error messages.
+
+    Attributes
+    ----------
+    nodes : dict of str to Node
+    edges : dict of str to Edge
+    conn : dict of str to dict of str to str
+        ``conn[node][interface]`` is the edge on that interface.
+    """
+
+    def __init__(self, name: str = "graph"):
+        self.name = name
+        self.nodes: dict[str, Node] = {}
+        self.edges: dict[str, Edge] = {}
+        self.conn: dict[str, dict[str, str]] = {}
+        self.version = 0
+        self._counters: dict[str, int] = {}
+        self._parent: dict[str, str] = {}  # union-find over nodes, to know about cycles while building
+        self._cycle_edge: str | None = None
+
+    # ------------------------------------------------------------------ building
+    def variable(self, name: str, dim: int | None = None) -> str:
+        """Declare an edge (variable) ``name`` with an optional dimension; returns the name."""
+        if not isinstance(name, str) or not name:
+            raise GraphError(f"edge names must be non-empty strings, got {name!r}")
+        edge = self.edges.get(name)
+        if edge is None:
+            self.edges[name] = Edge(name, None if dim is None else int(dim))
+        elif dim is not None and edge.dim is not None and edge.dim != dim:
+            raise DimensionError(f"edge {name!r} has dimension {edge.dim}, cannot redeclare it with {dim}")
+        elif dim is not None:
+            edge.dim = int(dim)
+        return name
+
+    def add(self, node: Node, *edges: str, name: str | None = None, **by_interface: str) -> str:
+        """Add ``node`` with its interfaces connected to edges; returns the node's name.
+
+        Edges are given positionally in the order of ``node.interfaces``, or by interface name (a trailing
+        underscore is dropped, so ``in_="x"`` names the ``in`` interface). Unknown edge names create edges.
+
+        Raises
+        ------
+        GraphError
+            For a duplicate node name, an unknown or unconnected interface, or a node already in a graph.
+        DimensionError
+            When an edge's dimension conflicts with the node's parameters.
+        """
+        if not isinstance(node, Node):
+            raise GraphError(f"expected a Node, got {type(node).__name__}")
+        if node.name is not None:
+            raise GraphError(f"node {node.name!r} is already part of a graph; create a new node")
+        name = self._new_name(node.kind) if name is None else name
+        if not isinstance(name, str) or not name:
+            raise GraphError(f"node names must be non-empty strings, got {name!r}")
+        if name in self.nodes:
+            raise GraphError(f"duplicate node name {name!r}")
+        ifaces = node.interfaces
+        if len(edges) > len(ifaces):
+            raise GraphError(
+                f"node {name!r} ({node.kind}) has {len(ifaces)} interfaces {ifaces}, got {len(edges)} edges"
+            )
+        wiring = dict(zip(ifaces, edges))
+        for key, edge in by_interface.items():
+            iface = key[:-1] if key.endswith("_") and key[:-1] in ifaces else key
+            if iface not in ifaces:
+                raise GraphError(f"node {name!r} ({node.kind}) has no interface {iface!r}; it has {ifaces}")
+            if iface in wiring:
+                raise GraphError(f"node {name!r}: interface {iface!r} connected twice")
+            wiring[iface] = edge
+        missing = [i for i in ifaces if i not in wiring]
+        if missing:
+            raise GraphError(
+                f"node {name!r} ({node.kind}): interface(s) {missing} not connected; every interface needs "
+                f"an edge (use a new edge name for an open half edge)"
+            )
+        for iface, edge in wiring.items():
+            if not isinstance(edge, str) or not edge:
+                raise GraphError(f"node {name!r}: interface {iface!r} needs an edge name, got {edge!r}")
+        if len(set(wiring.values())) != len(wiring):
+            raise GraphError(f"node {name!r}: the same edge is connected to two of its interfaces {wiring}")
+        node.name = name
+        try:
+            dims = node.check_dims({i: self.edges[e].dim if e in self.edges else None for i, e in wiring.items()})
+        except DimensionError:
+            node.name = None
+            raise
+        fresh = []
+        for iface, edge in wiring.items():
+            self.variable(edge)
+            if dims.get(iface) is not None and self.edges[edge].dim is None:
+                self.edges[edge].dim = dims[iface]
+                fresh.append(edge)
+        self.nodes[name] = node
+        self.conn[name] = {}
+        self._parent[name] = name
+        for iface in ifaces:
+            self._attach(name, iface, wiring[iface])
+        self._propagate_dims(fresh)
+        self.version += 1
+        return name
+
+    def _propagate_dims(self, fresh: list) -> None:
+        """Spread newly known edge dimensions through nodes that imply them (equality, sums)."""
+        queue = list(fresh)
+        while queue:
+            edge = self.edges[queue.pop()]
+            for n, _ in edge.ends:
+                node = self.nodes[n]
+                wiring = self.conn[n]
+                known = {i: self.edges[e].dim for i, e in wiring.items()}
+                dims = node.check_dims(known)
+                for i, e in wiring.items():
+                    if self.edges[e].dim is None and dims.get(i) is not None:
+                        self.edges[e].dim = dims[i]
+                        queue.append(e)
+
+    def _new_name(self, kind: str) -> str:
+        k = self._counters.get(kind, 0)
+        while True:
+            k += 1
+            cand = f"{kind}{k}"
+            if cand not in self.nodes:
+                self._counters[kind] = k
+                return cand
+
+    def _find(self, a: str) -> str:
+        parent = self._parent
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    def _union(self, a: str, b: str, edge: str) -> None:
+        ra, rb = self._find(a), self._find(b)
+        if ra == rb:
+            if self._cycle_edge is None:
+                self._cycle_edge = edge
+        else:
+            self._parent[ra] = rb
+
+    def _attach(self, node: str, iface: str, edge_name: str) -> None:
+        edge = self.edges[edge_name]
+        if len(edge.ends) == 2:
+            self._insert_equality(edge)
+            eq = f"{edge_name}.="
+            k = self.nodes[eq].degree + 1
+            self.nodes[eq].degree = k
+            self.nodes[eq].interfaces = tuple(f"x{i}" for i in range(1, k + 1))
+            new = f"{edge_name}#{k}"
+            self.edges[new] = Edge(new, edge.dim)
+            self._connect(eq, f"x{k}", new)
+            self._connect(node, iface, new)
+            return
+        self._connect(node, iface, edge_name)
+
+    def _connect(self, node: str, iface: str, edge_name: str) -> None:
+        edge = self.edges[edge_name]
+        edge.ends.append((node, iface))
+        self.conn[node][iface] = edge_name
+        if len(edge.ends) == 2:
+            self._union(edge.ends[0][0], node, edge_name)
+        self._set_tail(edge)
+
+    def _set_tail(self, edge: Edge) -> None:
+        scores = [_end_score(self.nodes[n], i) for n, i in edge.ends]
+        if len(scores) == 1:
+            edge.tail = 0 if scores[0] >= 1 else -1
+        else:
+            edge.tail = 0 if scores[0] >= scores[1] else 1
+
+    def _insert_equality(self, edge: Edge) -> None:
+        """Turn the full edge ``x`` into ``x -- (x.=) -- x#2`` so that a third interface can join."""
+        eq_name = f"{edge.name}.="
+        if eq_name in self.nodes:
+            return
+        if eq_name in self.nodes or f"{edge.name}#2" in self.edges:
+            raise GraphError(f"cannot insert an equality node for {edge.name!r}: names already taken")
+        (a, ia), (b, ib) = edge.ends
+        eq = Equality(2)
+        eq.name = eq_name
+        self.nodes[eq_name] = eq
+        self.conn[eq_name] = {}
+        self._parent[eq_name] = eq_name
+        self._union(eq_name, a, edge.name)
+        second = f"{edge.name}#2"
+        self.edges[second] = Edge(second, edge.dim)
+        edge.ends = [(a, ia)]
+        self.conn[eq_name]["x1"] = edge.name
+        edge.ends.append((eq_name, "x1"))
+        self._set_tail(edge)
+        # the second interface moves to x#2
+        self.edges[second].ends = [(eq_name, "x2"), (b, ib)]
+        self.conn[eq_name]["x2"] = second
+        self.conn[b][ib] = second
+        self._set_tail(self.edges[second])
+
+    # ------------------------------------------------------------------ convenience builders
+    def source(self, out: str, mean=None, cov=None, *, precision=None, xi=None, name: str | None = None) -> str:
+        """Add a Gaussian source ``N(mean, cov)`` (or canonical ``precision``, ``xi``) on edge ``out``."""
+        return self.add(Source(mean, cov, precision=precision, xi=xi), out, name=name)
+
+    def vague(self, out: str, dim: int, *, name: str | None = None) -> str:
+        """Add a vague (zero-precision) prior of dimension ``dim`` on edge ``out``."""
+        return self.add(Source.vague(dim), out, name=name)
+
+    def observe(self, edge: str, value, cov=None, *, precision=None, name: str | None = None) -> str:
+        """Observe ``edge`` as ``value`` with noise ``cov`` (or ``precision``); without noise, clamp it."""
+        return self.add(Observation(value, cov, precision=precision), edge, name=name)
+
+    def clamp(self, edge: str, value, *, name: str | None = None) -> str:
+        """Clamp ``edge`` to ``value`` (a point-mass observation)."""
+        return self.add(Observation(value), edge, name=name)
+
+    def matmul(self, A, out: str, in_: str, *, name: str | None = None, label: str | None = None) -> str:
+        """Add ``out = A in``."""
+        label = label or (name if name is not None else "A")
+        return self.add(MatMul(A, label=label), out, in_, name=name)
+
+    def addition(self, out: str, in1: str, in2: str, *, name: str | None = None) -> str:
+        """Add ``out = in1 + in2``."""
+        return self.add(Addition(), out, in1, in2, name=name)
+
+    def subtraction(self, out: str, in1: str, in2: str, *, name: str | None = None) -> str:
+        """Add ``out = in1 - in2``."""
+        return self.add(Subtraction(), out, in1, in2, name=name)
+
+    def equality(self, *edges: str, name: str | None = None) -> str:
+        """Add an equality node joining ``edges`` (any number, at least two)."""
+        return self.add(Equality(len(edges)), *edges, name=name)
+
+    def measurement(self, C, out: str, in_: str, branch: str, *, name=None, label: str = "C") -> str:
+        """Add the measurement block: ``out = in`` and ``branch = C in``."""
+        return self.add(MeasurementBlock(C, label=label), out, in_, branch, name=name)
+
+    def input_block(self, B, out: str, in1: str, in2: str, *, name=None, label: str = "B") -> str:
+        """Add the input block: ``out = in1 + B in2``."""
+        return self.add(InputBlock(B, label=label), out, in1, in2, name=name)
+
+    def stack(self, out: str, in1: str, in2: str, *, name: str | None = None) -> str:
+        """Add the concatenation ``out = [in1; in2]`` (dimensions from the edges)."""
+        n1, n2 = self.edges.get(in1), self.edges.get(in2)
+        if n1 is None or n2 is None or n1.dim is None or n2.dim is None:
+            raise DimensionError(f"stack node: the dimensions of {in1!r} and {in2!r} must be known first")
+        return self.add(Stack(n1.dim, n2.dim), out, in1, in2, name=name)
+
+    # ------------------------------------------------------------------ queries
+    def other_end(self, node: str, iface: str):
+        """The ``(node, interface)`` at the other end of the edge on ``node.iface``, or None (open)."""
+        edge = self.edges[self.conn[node][iface]]
+        if len(edge.ends) == 1:
+            return None
+        a, b = edge.ends
+        return b if a == (node, iface) else a
+
+    def is_forward(self, node: str, iface: str) -> bool:
+        """True when the message leaving ``node`` through ``iface`` runs along its edge's direction."""
+        edge = self.edges[self.conn[node][iface]]
+        return edge.tail >= 0 and edge.ends[edge.tail] == (node, iface)
+
+    def describe_edges(self) -> dict:
+        """``{edge: dimension}`` for all edges."""
+        return {e.name: e.dim for e in self.edges.values()}
+
+    @property
+    def has_cycle(self) -> bool:
+        """True when the graph has a cycle (tracked while building)."""
+        return self._cycle_edge is not None
+
+    def find_cycle(self) -> list[str] | None:
+        """One cycle as an alternating list of node and edge names, or None for a cycle-free graph."""
+        if self._cycle_edge is None:
+            return None
+        G = self.to_networkx()
+        try:
+            cyc = nx.find_cycle(G)
+        except nx.NetworkXNoCycle:  # pragma: no cover - the union-find says there is one
+            return None
+        path = [u for u, _ in cyc]
+        return [G.nodes[v]["name"] for v in path]
+
+    def check_acyclic(self) -> None:
+        """Raise :class:`CycleError` naming one cycle when the graph has a cycle."""
+        cyc = self.find_cycle()
+        if cyc:
+            text = " - ".join(cyc + [cyc[0]])
+            raise CycleError(
+                f"graph {self.name!r} has a cycle ({text}); exact inference needs a cycle-free graph: use "
+                f"fgraph.loopy_bp for loopy belief propagation",
+                cyc,
+            )
+
+    def check_complete(self) -> None:
+        """Raise when an edge has no node or no known dimension."""
+        for e in self.edges.values():
+            if not e.ends:
+                raise GraphError(f"edge {e.name!r} is not connected to any node (dangling)")
+            if e.dim is None:
+                ends = ", ".join(f"{n}.{i}" for n, i in e.ends)
+                raise DimensionError(f"edge {e.name!r} (at {ends}) has no known dimension; declare it with "
+                                     f"graph.variable({e.name!r}, dim)")
+
+    def to_networkx(self) -> nx.Graph:
+        """Bipartite networkx view: vertices ``('node', name)`` and ``('edge', name)``.
+
+        Vertex attributes: ``kind`` (``"factor"`` or ``"variable"``), ``name``, and ``node`` or ``dim``;
+        graph edges carry ``interface``.
+        """
+        G = nx.Graph(name=self.name)
+        for name, node in self.nodes.items():
+            G.add_node(("node", name), kind="factor", name=name, node=node)
+        for e in self.edges.values():
+            G.add_node(("edge", e.name), kind="variable", name=e.name, dim=e.dim, half=e.is_half)
+            for n, i in e.ends:
+                G.add_edge(("node", n), ("edge", e.name), interface=i)
+        return G
+
+    def components(self) -> list[set[str]]:
+        """Connected components as sets of edge names."""
+        groups: dict[str, set[str]] = {}
+        for e in self.edges.values():
+            if e.ends:
+                groups.setdefault(self._find(e.ends[0][0]), set()).add(e.name)
+        return list(groups.values())
+
+    def flatten(self) -> "Graph":
+        """A copy with every composite node replaced by its inside (recursively).
+
+        Inside nodes and edges are renamed ``composite/inner``; terminal edges become the outer edges.
+        """
+        flat = Graph(name=self.name)
+        _copy_into(self, flat, prefix="", rename={})
+        return flat
+
+    def __repr__(self) -> str:
+        return f"<Graph {self.name!r}: {len(self.nodes)} nodes, {len(self.edges)} edges>"
+
+
+def _copy_into(src: Graph, dst: Graph, prefix: str, rename: dict) -> None:
+    """Copy ``src`` into ``dst``, expanding composites; edges in ``rename`` map to outer edge names."""
+    import copy
+
+    def ename(e):
+        return rename.get(e, prefix + e)
+
+    for e in src.edges.values():
+        dst.variable(ename(e.name), e.dim)
+    for name, node in src.nodes.items():  # insertion order keeps every edge at two ends or fewer
+        wiring = {i: ename(e) for i, e in src.conn[name].items()}
+        if isinstance(node, Composite):
+            _copy_into(node.inside(), dst, prefix + name + "/", {i: wiring[i] for i in node.interfaces})
+            continue
+        clone = copy.copy(node)
+        clone.name = None
+        if isinstance(node, Equality):
+            clone.interfaces = node.interfaces
+        dst.add(clone, name=prefix + name, **wiring)

@@ -1,0 +1,440 @@
+"""Factor node types of a Forney-style factor graph.
+
+Each node type declares its interfaces in one line (an ordered tuple with ``out`` first where the node has a
+direction), a short label for drawings, and its node function in the docstring. Nodes hold parameters and
+nothing else: the message-update rules live in :mod:`fgraph.rules`, one module per node type.
+
+Interfaces listed in ``outputs`` point away from the node: an edge on such an interface is drawn, and its
+*forward* message runs, from this node to the other end.
+
+Elementary nodes: :class:`Equality`, :class:`Addition`, :class:`Subtraction`, :class:`MatMul`, :class:`Source`,
+:class:`Observation`. Composite nodes (:class:`Composite`) are sub-graphs with terminals that behave as one
+node; the built-in ones (:class:`MeasurementBlock`, :class:`InputBlock`, :class:`Stack`) come with fused
+shortcut rules, and any other composite is evaluated by message passing on its inside.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._validate import check_matrix, check_psd, check_vector
+from .exceptions import DimensionError, GraphError, ParameterError
+from .gaussian import Gaussian
+
+__all__ = [
+    "Node",
+    "Equality",
+    "Addition",
+    "Subtraction",
+    "MatMul",
+    "Source",
+    "Observation",
+    "Composite",
+    "MeasurementBlock",
+    "InputBlock",
+    "Stack",
+    "matrix_status",
+    "covariance_status",
+]
+
+
+def covariance_status(mat: np.ndarray) -> str:
+    """``"zero"``, ``"singular"`` or ``"definite"`` for a (batch of) PSD matrices."""
+    if not np.any(mat):
+        return "zero"
+    if mat.shape[-1] == 0:
+        return "definite"
+    w = np.linalg.eigvalsh(mat)
+    top = np.max(np.abs(w))
+    return "definite" if np.min(w) > 1e-12 * top * mat.shape[-1] else "singular"
+
+
+def matrix_status(A: np.ndarray) -> dict:
+    """Rank facts about a (batch of) matrices ``A``: full row rank, full column rank, invertible, zero."""
+    m, n = A.shape[-2:]
+    ranks = np.linalg.matrix_rank(A) if A.size else np.zeros(A.shape[:-2], dtype=int)
+    low = int(np.min(ranks))
+    return {
+        "full_row_rank": low == m,
+        "full_col_rank": low == n,
+        "invertible": m == n and low == n,
+        "zero": not np.any(A),
+    }
+
+
+class Node:
+    """Base class of factor nodes.
+
+    Attributes
+    ----------
+    interfaces : tuple of str
+        Ordered interface names (``out`` first where the node has a direction).
+    outputs : tuple of str
+        Interfaces whose edges leave this node (forward direction).
+    kind : str
+        Registry key of the node type (rules are looked up by it).
+    label : str
+        Short text for drawings.
+    name : str or None
+        Set when the node is added to a graph.
+    """
+
+    interfaces: tuple = ()
+    outputs: tuple = ()
+    kind: str = "node"
+    label: str = "?"
+
+    def __init__(self):
+        self.name = None
+
+    def dims(self) -> dict:
+        """Edge dimensions implied by the parameters, ``{interface: n}`` (missing where free)."""
+        return {}
+
+    def check_dims(self, dims: dict) -> dict:
+        """Given the known dimensions of some interfaces, return those of all it implies (or raise)."""
+        own = self.dims()
+        for iface, n in own.items():
+            if iface in dims and dims[iface] is not None and dims[iface] != n:
+                raise DimensionError(
+                    f"node {self.name!r} ({self.kind}): interface {iface!r} has dimension {n}, "
+                    f"but its edge has dimension {dims[iface]}"
+                )
+        out = dict(dims)
+        out.update(own)
+        return out
+
+    def signature(self) -> tuple:
+        """Facts about the parameters that decide which rules apply (used to cache rule choices)."""
+        return ()
+
+    def describe(self) -> str:
+        """One line for printing."""
+        return f"{self.kind} {self.label}"
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.name!r}>"
+
+
+class Equality(Node):
+    """Equality constraint of any degree: ``f(x1, ..., xk) = delta(x1 - x2) ... delta(x1 - xk)``."""
+
+    kind, label = "equality", "="
+
+    def __init__(self, degree: int = 3):
+        super().__init__()
+        if degree < 2:
+            raise GraphError(f"an equality node needs at least 2 interfaces, got {degree}")
+        self.degree = int(degree)
+        self.interfaces = tuple(f"x{i}" for i in range(1, self.degree + 1))
+
+    def check_dims(self, dims: dict) -> dict:
+        known = {n for n in dims.values() if n is not None}
+        if len(known) > 1:
+            raise DimensionError(f"equality node {self.name!r}: its edges have different dimensions {dims}")
+        n = known.pop() if known else None
+        return {i: n for i in self.interfaces} if n is not None else dict(dims)
+
+
+class Addition(Node):
+    """Sum constraint: ``f(out, in1, in2) = delta(out - in1 - in2)``."""
+
+    interfaces, outputs, kind, label = ("out", "in1", "in2"), ("out",), "addition", "+"
+
+    def check_dims(self, dims: dict) -> dict:
+        known = {n for n in dims.values() if n is not None}
+        if len(known) > 1:
+            raise DimensionError(f"addition node {self.name!r}: its edges have different dimensions {dims}")
+        n = known.pop() if known else None
+        return {i: n for i in self.interfaces} if n is not None else dict(dims)
+
+
+class Subtraction(Addition):
+    """Difference constraint: ``f(out, in1, in2) = delta(out - in1 + in2)``."""
+
+    kind, label = "subtraction", "\u2212"
+
+
+class MatMul(Node):
+    """Matrix multiplication: ``f(out, in) = delta(out - A in)``; ``A`` square, tall, wide or singular.
+
+    Parameters
+    ----------
+    A : array_like, shape (..., m, n)
+        The matrix; leading dimensions are batch dimensions.
+    label : str, optional
+        Name shown in drawings (default ``"A"``).
+    """
+
+    interfaces, outputs, kind = ("out", "in"), ("out",), "matmul"
+
+    def __init__(self, A, label: str = "A"):
+        super().__init__()
+        self.A = check_matrix(A, f"matrix {label!r}")
+        self.label = label
+        self.ranks = matrix_status(self.A)
+
+    def dims(self) -> dict:
+        return {"out": self.A.shape[-2], "in": self.A.shape[-1]}
+
+    def signature(self) -> tuple:
+        return tuple(sorted(self.ranks.items()))
+
+
+class Source(Node):
+    """Gaussian source (prior): ``f(out) = N(out; mean, cov)``, in any parametrisation.
+
+    Give ``cov`` (moment form; zero for a point mass) or ``precision`` (canonical form; zero for a vague
+    prior), with ``mean`` or ``xi``. Leading dimensions are batch dimensions.
+
+    Parameters
+    ----------
+    mean : array_like, shape (..., n), optional
+    cov : array_like, shape (..., n, n), optional
+    precision : array_like, shape (..., n, n), optional
+    xi : array_like, shape (..., n), optional
+        Precision-weighted mean (with ``precision``).
+    """
+
+    interfaces, outputs, kind, label = ("out",), ("out",), "source", "N"
+
+    def __init__(self, mean=None, cov=None, *, precision=None, xi=None):
+        super().__init__()
+        if (cov is None) == (precision is None):
+            raise ParameterError("a Source needs exactly one of cov= or precision=")
+        if cov is not None:
+            if xi is not None:
+                raise ParameterError("a Source with cov= takes mean=, not xi=")
+            if mean is None:
+                raise ParameterError("a Source with cov= needs mean=")
+            mean = check_vector(mean, "mean of source")
+            cov = check_psd(cov, "cov of source", mean.shape[-1])
+            self.message = Gaussian.moments(mean, cov, check=False)
+            self.status = covariance_status(cov)
+        else:
+            precision = check_psd(precision, "precision of source")
+            n = precision.shape[-1]
+            if xi is None:
+                xi = np.zeros(precision.shape[:-1]) if mean is None else _mean_to_xi(mean, precision)
+            elif mean is not None:
+                raise ParameterError("a Source takes mean= or xi= with precision=, not both")
+            xi = check_vector(xi, "xi of source", n)
+            self.message = Gaussian.canonical(xi, precision, _canonical_log_scale(xi, precision), check=False)
+            self.status = covariance_status(precision)
+
+    @classmethod
+    def vague(cls, dim: int) -> "Source":
+        """A vague (zero-precision, improper uniform) prior of dimension ``dim``."""
+        return cls(precision=np.zeros((dim, dim)))
+
+    def dims(self) -> dict:
+        return {"out": self.message.dim}
+
+    def signature(self) -> tuple:
+        return (self.message.form, self.status)
+
+
+def _mean_to_xi(mean, precision):
+    mean = check_vector(mean, "mean of source", precision.shape[-1])
+    return (precision @ mean[..., None])[..., 0]
+
+
+def _canonical_log_scale(xi, W):
+    """Scale that makes ``exp(-x'Wx/2 + xi'x + c)`` a normalised density where ``W`` is definite.
+
+    For a singular ``W`` (a partially vague prior) the density is improper; the constant is taken over the
+    range of ``W`` (pseudo-determinant), which is the convention of an improper flat prior on the rest.
+    """
+    w, U = np.linalg.eigh(W)
+    top = np.max(np.abs(w), axis=-1, keepdims=True) if w.size else w
+    keep = w > 1e-12 * np.maximum(top, 1e-300)
+    logpdet = np.sum(np.where(keep, np.log(np.where(keep, w, 1.0)), 0.0), axis=-1)
+    rank = np.sum(keep, axis=-1)
+    proj = np.einsum("...ji,...j->...i", U, xi)
+    quad = np.sum(np.where(keep, proj**2 / np.where(keep, w, 1.0), 0.0), axis=-1)
+    return 0.5 * (logpdet - rank * np.log(2 * np.pi) - quad)
+
+
+class Observation(Node):
+    """Observation of an edge: ``f(in) = N(value; in, cov)``, or the clamp ``delta(in - value)``.
+
+    Parameters
+    ----------
+    value : array_like, shape (..., n)
+        The observed value.
+    cov : array_like, shape (..., n, n), optional
+        Observation noise covariance; omitted (with ``precision``) for an exact clamp.
+    precision : array_like, shape (..., n, n), optional
+        Observation noise precision (may be singular: a cost that ignores some directions).
+    """
+
+    interfaces, kind, label = ("in",), "observation", "\u25a0"
+
+    def __init__(self, value, cov=None, *, precision=None):
+        super().__init__()
+        value = check_vector(value, "observed value")
+        n = value.shape[-1]
+        if cov is not None and precision is not None:
+            raise ParameterError("an Observation takes cov= or precision=, not both")
+        if precision is not None:
+            precision = check_psd(precision, "precision of observation", n)
+            xi = (precision @ value[..., None])[..., 0]
+            self.message = Gaussian.canonical(xi, precision, _canonical_log_scale(xi, precision), check=False)
+            self.status = covariance_status(precision)
+        else:
+            cov = np.zeros(value.shape + (n,)) if cov is None else check_psd(cov, "cov of observation", n)
+            self.message = Gaussian.moments(value, cov, check=False)
+            self.status = covariance_status(cov)
+        self.clamped = self.message.form == "moments" and self.status == "zero"
+
+    def dims(self) -> dict:
+        return {"in": self.message.dim}
+
+    def signature(self) -> tuple:
+        return (self.message.form, self.status)
+
+
+class Composite(Node):
+    """A sub-graph with terminals that behaves as one node.
+
+    Subclasses declare ``interfaces`` and implement :meth:`build`, which adds the inside nodes to a graph
+    whose terminal edges are named after the interfaces. Without registered shortcut rules, the engine
+    computes a composite's messages by message passing on its inside; :func:`fgraph.schedule` with
+    ``expand=True`` flattens composites into the graph instead.
+
+    Examples
+    --------
+    >>> import numpy as np, fgraph as fg
+    >>> class Noisy(fg.Composite):
+    ...     '''out = in + w, w ~ N(0, Q).'''
+    ...     interfaces, outputs, kind, label = ("out", "in"), ("out",), "noisy", "+w"
+    ...     def __init__(self, Q):
+    ...         super().__init__()
+    ...         self.Q = np.atleast_2d(Q)
+    ...     def build(self, g):
+    ...         g.source("w", np.zeros(len(self.Q)), self.Q)
+    ...         g.addition("out", "in", "w")
+    >>> Noisy(1.0).inside().describe_edges()["w"]
+    1
+    """
+
+    kind = "composite"
+    label = "[]"
+
+    def build(self, g) -> None:  # pragma: no cover - abstract
+        """Add the inside nodes to ``g``; the terminal edges are named after :attr:`interfaces`."""
+        raise NotImplementedError
+
+    def inside(self):
+        """The inside graph (built once and cached)."""
+        cached = getattr(self, "_inside", None)
+        if cached is None:
+            from .graph import Graph
+
+            g = Graph(name=f"{self.kind} inside")
+            self.build(g)
+            for iface in self.interfaces:
+                if iface not in g.edges:
+                    raise GraphError(f"composite {self.kind!r}: build() did not create terminal edge {iface!r}")
+                if len(g.edges[iface].ends) != 1:
+                    raise GraphError(
+                        f"composite {self.kind!r}: terminal edge {iface!r} must be a half edge inside, "
+                        f"it has {len(g.edges[iface].ends)} ends"
+                    )
+            self._inside = cached = g
+        return cached
+
+    def dims(self) -> dict:
+        g = self.inside()
+        return {i: g.edges[i].dim for i in self.interfaces if g.edges[i].dim is not None}
+
+    def signature(self) -> tuple:
+        return (id(self),)  # rule choices of a generic composite depend on its own inside
+
+
+class MeasurementBlock(Composite):
+    """The Kalman measurement block, ``=`` with a matrix branch: ``delta(out - in) delta(branch - C in)``.
+
+    Parameters
+    ----------
+    C : array_like, shape (..., m, n)
+    """
+
+    interfaces, outputs, kind = ("out", "in", "branch"), ("out", "branch"), "measurement"
+
+    def __init__(self, C, label: str = "C"):
+        super().__init__()
+        self.C = check_matrix(C, f"matrix {label!r} of measurement block")
+        self.label = f"=|{label}"
+        self.matrix_label = label
+        self.ranks = matrix_status(self.C)
+
+    def build(self, g) -> None:
+        g.equality("in", "out", "c_in", name="eq")
+        g.matmul(self.C, "branch", "c_in", name=self.matrix_label, label=self.matrix_label)
+
+    def dims(self) -> dict:
+        m, n = self.C.shape[-2:]
+        return {"out": n, "in": n, "branch": m}
+
+    def signature(self) -> tuple:
+        return tuple(sorted(self.ranks.items()))
+
+
+class InputBlock(Composite):
+    """The input block, ``+`` with a matrix branch: ``delta(out - in1 - B in2)``.
+
+    Parameters
+    ----------
+    B : array_like, shape (..., n, m)
+    """
+
+    interfaces, outputs, kind = ("out", "in1", "in2"), ("out",), "input"
+
+    def __init__(self, B, label: str = "B"):
+        super().__init__()
+        self.B = check_matrix(B, f"matrix {label!r} of input block")
+        self.label = f"+|{label}"
+        self.matrix_label = label
+        self.ranks = matrix_status(self.B)
+
+    def build(self, g) -> None:
+        g.matmul(self.B, "b_in2", "in2", name=self.matrix_label, label=self.matrix_label)
+        g.addition("out", "in1", "b_in2", name="plus")
+
+    def dims(self) -> dict:
+        n, m = self.B.shape[-2:]
+        return {"out": n, "in1": n, "in2": m}
+
+    def signature(self) -> tuple:
+        return tuple(sorted(self.ranks.items()))
+
+
+class Stack(Composite):
+    """Concatenation: ``delta(out - [in1; in2])``, e.g. the state-input pair ``s = [x; u]`` of LQR and I2C.
+
+    Parameters
+    ----------
+    n1, n2 : int
+        Dimensions of ``in1`` and ``in2``.
+    """
+
+    interfaces, outputs, kind, label = ("out", "in1", "in2"), ("out",), "stack", "[;]"
+
+    def __init__(self, n1: int, n2: int):
+        super().__init__()
+        self.n1, self.n2 = int(n1), int(n2)
+        n = self.n1 + self.n2
+        self.S1 = np.eye(n)[:, : self.n1]
+        self.S2 = np.eye(n)[:, self.n1 :]
+
+    def build(self, g) -> None:
+        g.matmul(self.S1, "s1", "in1", name="S1", label="S1")
+        g.matmul(self.S2, "s2", "in2", name="S2", label="S2")
+        g.addition("out", "s1", "s2", name="plus")
+
+    def dims(self) -> dict:
+        return {"out": self.n1 + self.n2, "in1": self.n1, "in2": self.n2}
+
+    def signature(self) -> tuple:
+        return (self.n1, self.n2)

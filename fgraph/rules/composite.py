@@ -1,0 +1,331 @@
+"""Shortcut rules of the built-in composite nodes, and the generic rule for any composite.
+
+The shortcut rules fuse the inside of a composite into one update, so that no singular intermediate message
+is formed (Loeliger et al. 2007, Table 4 and Table 6). Each one is a composition of the elementary identities
+of :mod:`~fgraph.rules.equality`, :mod:`~fgraph.rules.addition` and :mod:`~fgraph.rules.matmul`.
+
+* **Measurement block** ``= with a matrix branch`` (``out = in``, ``branch = C in``): forward, the Kalman
+  update ``m_out = m - V C' xi_b``, ``V_out = V - V C' W_b C V`` where ``(xi_b, W_b)`` is the branch message
+  in dual form against ``N(C m, C V C')`` (the innovation); backward, ``W_in = W_out + C' W_b C``; in dual
+  form ``W_tilde_in = F' W_tilde_out F + C' W_b C`` and ``xi_tilde_in = F' xi_tilde_out + C' xi_b`` with
+  ``F = I - V C' W_b C`` (the modified Bryson-Frazier smoother).
+* **Input block** ``+ with a matrix branch`` (``out = in1 + B in2``).
+* **Stack** ``out = [in1; in2]``: block-diagonal forward messages, Schur complements backward.
+
+Any other composite is evaluated by message passing on its inside (:func:`composite_inside`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import _linalg as la
+from ..gaussian import Gaussian, _to_dual
+from . import Generic, register
+from .addition import sum_canonical, sum_messages, sum_mixed, sum_moments
+from .equality import log_integral, product_mixed
+
+__all__ = ["composite_inside", "innovation"]
+
+
+def _scale(*s):
+    return None if any(v is None for v in s) else sum(s)
+
+
+def _forward(M, x: Gaussian) -> Gaussian:
+    """``M x`` in moments."""
+    return Gaussian("moments", la.mv(M, x._mean), la.sym(M @ x._cov @ la.T(M)), x.log_scale)
+
+
+def _backward(M, y: Gaussian) -> Gaussian:
+    """``mu(M x)`` in canonical form."""
+    Mt = la.T(M)
+    return Gaussian("canonical", la.mv(Mt, y._xi), la.sym(Mt @ y._prec @ M), y.log_scale)
+
+
+def innovation(pred: Gaussian, obs: Gaussian):
+    """The observation message ``obs`` in dual form against the predicted ``pred`` and the log normaliser.
+
+    Returns ``(dual message, log integral pred * obs)``; the log normaliser is None without scales.
+    """
+    d = _to_dual(obs, pred)
+    ls = None
+    if pred.log_scale is not None and obs.log_scale is not None:
+        ls = log_integral(pred, obs)
+    return d, ls
+
+
+# --------------------------------------------------------------------------- measurement block
+def _st_meas_out(node, st):
+    x, b = st
+    if x == "zero":
+        return "zero"
+    return "definite" if x == "definite" and b != "zero" else "singular"
+
+
+@register("measurement", "out", {"in": "moments", "branch": "canonical"}, "moments", check=_st_meas_out)
+def measurement_out_moments_canonical(node, x, b):
+    """Kalman update with the branch message in canonical form (inversion-free)."""
+    return _measurement_update(node, x, b)
+
+
+@register("measurement", "out", {"in": "moments", "branch": "moments"}, "moments", check=_st_meas_out,
+          priority=0.1)
+def measurement_out_moments_moments(node, x, b):
+    """Kalman update with the branch message in moment form: ``G = (V_b + C V C')^-1``."""
+    return _measurement_update(node, x, b)
+
+
+def _measurement_update(node, x, b):
+    C = node.C
+    pred = _forward(C, x)
+    d, lz = innovation(pred, b)
+    K = x._cov @ la.T(C)
+    m = x._mean - la.mv(K, d._xt)
+    V = la.sym(x._cov - K @ d._Wt @ la.T(K))
+    ls = None if lz is None else lz  # pred carries x's scale already
+    return Gaussian("moments", m, V, ls)
+
+
+def _st_meas_can(node, st):
+    a, b = st
+    if a == "zero" and b == "zero":
+        return "zero"
+    if a == "definite" or (b == "definite" and node.ranks["full_col_rank"]):
+        return "definite"
+    return "singular"
+
+
+@register("measurement", "in", {"out": "canonical", "branch": "canonical"}, "canonical", check=_st_meas_can)
+def measurement_in_canonical(node, z, b):
+    """``xi = xi_out + C' xi_b``, ``W = W_out + C' W_b C``."""
+    bb = _backward(node.C, b)
+    return Gaussian("canonical", z._xi + bb._xi, la.sym(z._prec + bb._prec), _scale(z.log_scale, bb.log_scale))
+
+
+@register("measurement", "out", {"in": "canonical", "branch": "canonical"}, "canonical", check=_st_meas_can,
+          priority=0.5)
+def measurement_out_canonical(node, x, b):
+    """Forward in canonical form (e.g. from a vague prior): ``xi = xi_in + C' xi_b``, ``W = W_in + C' W_b C``."""
+    return measurement_in_canonical(node, x, b)
+
+
+def _st_dual(node, st):
+    return "dual"
+
+
+def _measurement_dual(node, z, x, b):
+    C = node.C
+    pred = _forward(C, x)
+    d = _to_dual(b, pred)
+    Ct = la.T(C)
+    F = np.eye(x.dim) - x._cov @ Ct @ d._Wt @ C
+    Ft = la.T(F)
+    Wt = la.sym(Ft @ z._Wt @ F + Ct @ d._Wt @ C)
+    xt = la.mv(Ft, z._xt) + la.mv(Ct, d._xt)
+    return Gaussian.dual(xt, Wt, x)
+
+
+@register("measurement", "in", {"out": "dual", "in": "moments", "branch": "canonical"}, "dual", check=_st_dual)
+def measurement_in_dual_canonical(node, z, x, b):
+    """Modified Bryson-Frazier step with the branch in canonical form."""
+    return _measurement_dual(node, z, x, b)
+
+
+@register("measurement", "in", {"out": "dual", "in": "moments", "branch": "moments"}, "dual", check=_st_dual)
+def measurement_in_dual_moments(node, z, x, b):
+    """Modified Bryson-Frazier step with the branch in moment form."""
+    return _measurement_dual(node, z, x, b)
+
+
+@register("measurement", "branch", {"in": "moments", "out": "canonical"}, "moments",
+          check=lambda node, st: "definite" if st[0] == "definite" and node.ranks["full_row_rank"] else
+          ("zero" if st[0] == "zero" else "singular"))
+def measurement_branch_moments(node, x, z):
+    """Toward the branch: ``C`` applied to the product of ``in`` and ``out``."""
+    return _forward(node.C, product_mixed(x, z))
+
+
+# --------------------------------------------------------------------------- input block
+def _st_sum(node, st):
+    if "definite" in st:
+        return "definite"
+    return "zero" if all(s == "zero" for s in st) else "singular"
+
+
+@register("input", "out", {"in1": "moments", "in2": "moments"}, "moments", check=_st_sum)
+def input_out_moments(node, x, u):
+    """``m = m_1 + B m_2``, ``V = V_1 + B V_2 B'``."""
+    return sum_moments(x, _forward(node.B, u))
+
+
+@register("input", "out", {"in1": "canonical", "in2": "moments"}, "canonical",
+          check=lambda node, st: st[0], priority=0.3)
+def input_out_canonical(node, x, u):
+    """``in1`` canonical (e.g. vague), ``in2`` in moments: inversion-free mixed sum."""
+    return sum_mixed(_forward(node.B, u), x)
+
+
+@register("input", "in1", {"out": "canonical", "in2": "moments"}, "canonical", check=lambda node, st: st[0])
+def input_in1_canonical(node, z, u):
+    """``W = (I + W_out B V_2 B')^-1 W_out`` (Loeliger et al. 2007, Table 4), inversion-free."""
+    return sum_mixed(_forward(node.B, u).reflect(), z)
+
+
+@register("input", "in1", {"out": "moments", "in2": "moments"}, "moments", check=_st_sum, priority=0.3)
+def input_in1_moments(node, z, u):
+    """``m = m_out - B m_2``, ``V = V_out + B V_2 B'``."""
+    return sum_moments(z, _forward(node.B, u).reflect())
+
+
+@register("input", "in1", {"out": "dual", "in1": "moments"}, "dual", check=_st_dual)
+def input_in1_dual(node, z, x):
+    """The dual pair passes through the sum unchanged."""
+    return Gaussian.dual(z._xt, z._Wt, x)
+
+
+@register("input", "in2", {"out": "canonical", "in1": "moments"}, "canonical",
+          check=lambda node, st: "zero" if st[0] == "zero" else "singular")
+def input_in2_canonical_moments(node, z, x):
+    """``B'`` applied to the sum of ``out`` and the reflected ``in1``."""
+    return _backward(node.B, sum_mixed(x.reflect(), z))
+
+
+@register("input", "in2", {"out": "canonical", "in1": "canonical"}, "canonical",
+          check=lambda node, st: ("singular" if "definite" in st else "?singular"), priority=0.3)
+def input_in2_canonical_canonical(node, z, x):
+    """``B'`` applied to the canonical sum of ``out`` and the reflected ``in1``."""
+    return _backward(node.B, sum_canonical(x.reflect(), z))
+
+
+@register("input", "in2", {"out": "dual", "in2": "moments"}, "dual", check=_st_dual)
+def input_in2_dual(node, z, u):
+    """``xi_tilde = B' xi_tilde_out``, ``W_tilde = B' W_tilde_out B``."""
+    Bt = la.T(node.B)
+    return Gaussian.dual(la.mv(Bt, z._xt), la.sym(Bt @ z._Wt @ node.B), u)
+
+
+# --------------------------------------------------------------------------- stack
+def _blockdiag(a, b):
+    shape = np.broadcast_shapes(a.shape[:-2], b.shape[:-2])
+    n1, n2 = a.shape[-1], b.shape[-1]
+    out = np.zeros(shape + (n1 + n2, n1 + n2))
+    out[..., :n1, :n1] = a
+    out[..., n1:, n1:] = b
+    return out
+
+
+def _concat(a, b):
+    shape = np.broadcast_shapes(a.shape[:-1], b.shape[:-1])
+    return np.concatenate([np.broadcast_to(a, shape + a.shape[-1:]), np.broadcast_to(b, shape + b.shape[-1:])], -1)
+
+
+def _st_stack(node, st):
+    if all(s == "zero" for s in st):
+        return "zero"
+    return "definite" if all(s == "definite" for s in st) else "singular"
+
+
+@register("stack", "out", {"in1": "moments", "in2": "moments"}, "moments", check=_st_stack)
+def stack_out_moments(node, x, u):
+    """``m = [m_1; m_2]``, ``V = blockdiag(V_1, V_2)``."""
+    return Gaussian("moments", _concat(x._mean, u._mean), _blockdiag(x._cov, u._cov),
+                    _scale(x.log_scale, u.log_scale))
+
+
+@register("stack", "out", {"in1": "canonical", "in2": "canonical"}, "canonical", check=_st_stack, priority=0.3)
+def stack_out_canonical(node, x, u):
+    """``xi = [xi_1; xi_2]``, ``W = blockdiag(W_1, W_2)``."""
+    return Gaussian("canonical", _concat(x._xi, u._xi), _blockdiag(x._prec, u._prec),
+                    _scale(x.log_scale, u.log_scale))
+
+
+def _stack_schur(node, s, other, keep: str):
+    """Backward through the stack with ``other`` canonical: Schur complement of the eliminated block."""
+    n1 = node.n1
+    a, b = (slice(0, n1), slice(n1, None)) if keep == "in1" else (slice(n1, None), slice(0, n1))
+    W, xi = s._prec, s._xi
+    Wkk, Wke = W[..., a, a], W[..., a, b]
+    Wee = W[..., b, b] + other._prec
+    xe = xi[..., b] + other._xi
+    what = f"information of the eliminated block of stack node {node.name!r}"
+    L = la.chol(Wee, what)
+    X = la.solve(Wee, la.T(Wke), what)  # Wee^-1 Wek
+    Wout = la.sym(Wkk - Wke @ X)
+    y = la.solve_vec(Wee, xe, what)
+    xout = xi[..., a] - la.mv(Wke, y)
+    ls = _scale(s.log_scale, other.log_scale)
+    if ls is not None:
+        k = Wee.shape[-1]
+        logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), -1)
+        ls = ls + 0.5 * (k * la.LOG2PI - logdet + np.sum(xe * y, -1))
+    return Gaussian("canonical", xout, Wout, ls)
+
+
+def _stack_mixed(node, s, other, keep: str):
+    """Backward through the stack with ``other`` in moments: the inversion-free mixed sum."""
+    S_other = node.S2 if keep == "in1" else node.S1
+    S_keep = node.S1 if keep == "in1" else node.S2
+    return _backward(S_keep, sum_mixed(_forward(S_other, other).reflect(), s))
+
+
+def _st_schur(node, st):
+    return "singular" if "definite" in st else "?singular"
+
+
+for _keep, _other in (("in1", "in2"), ("in2", "in1")):
+
+    def _mixed(node, s, o, _k=_keep):
+        return _stack_mixed(node, s, o, _k)
+
+    def _schur(node, s, o, _k=_keep):
+        return _stack_schur(node, s, o, _k)
+
+    def _dual(node, s, ref, _k=_keep):
+        sl = slice(0, node.n1) if _k == "in1" else slice(node.n1, None)
+        return Gaussian.dual(s._xt[..., sl], s._Wt[..., sl, sl], ref)
+
+    _mixed.__doc__ = f"Toward {_keep}: the other block in moments, marginalised by the mixed sum."
+    _schur.__doc__ = f"Toward {_keep}: the other block canonical, marginalised by a Schur complement."
+    _dual.__doc__ = f"Toward {_keep}: the matching blocks of the dual pair."
+    register("stack", _keep, {"out": "canonical", _other: "moments"}, "canonical",
+             check=lambda node, st: st[0], name=f"stack_{_keep}_canonical_moments")(_mixed)
+    register("stack", _keep, {"out": "canonical", _other: "canonical"}, "canonical", check=_st_schur,
+             priority=0.2, name=f"stack_{_keep}_canonical_canonical")(_schur)
+    register("stack", _keep, {"out": "dual", _keep: "moments"}, "dual", check=_st_dual,
+             name=f"stack_{_keep}_dual")(_dual)
+
+
+# --------------------------------------------------------------------------- any composite
+def _inside_key(node, out, infos):
+    return (out, tuple((i, a.form, a.status) for i, a in infos))
+
+
+def _check_inside(node, st_infos):
+    """Schedule the inside for this message; the result's (status, form), or None when it cannot be done."""
+    from ..exceptions import FGraphError
+    from ..schedule import inside_schedule
+
+    out, infos = st_infos
+    try:
+        sched = inside_schedule(node, out, infos)
+    except FGraphError:
+        return None
+    last = sched.entries[-1]
+    return (last.status, last.form)
+
+
+@register("composite", "*", Generic(), "*", check=_check_inside, priority=5.0, wants_out=True)
+def composite_inside(node, *msgs, out):
+    """Any composite: message passing on its inside, with the inbound messages on its terminals."""
+    from ..engine import run
+    from ..schedule import Inbound, inside_schedule
+    from ..nodes import covariance_status
+
+    others = [i for i in node.interfaces if i != out]
+    infos = [(i, Inbound(m.form, "dual" if m.form == "dual" else covariance_status(m.native()[1]), False))
+             for i, m in zip(others, msgs)]
+    sched = inside_schedule(node, out, infos)
+    post = run(node.inside(), sched, boundary=dict(zip(others, msgs)))
+    last = sched.entries[-1]
+    return post.message(last.node, last.interface)

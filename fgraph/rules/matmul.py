@@ -1,0 +1,93 @@
+"""Rules of the matrix node ``out = A in`` (seed paper Figure 1a; Loeliger et al. 2007, Tables 2-3).
+
+Forward messages stay in moment form (``m_out = A m``, ``V_out = A V A'``) and backward messages in
+canonical form (``xi_in = A' xi``, ``W_in = A' W A``): both hold for any ``A``, square, tall, wide or
+singular, and invert nothing. Forward-canonical and backward-moment rules exist for invertible ``A`` only;
+they carry the Jacobian ``|det A|^-1`` in the scale. A vague message stays vague through a matrix with full
+row rank. In dual form, ``xi_tilde_in = A' xi_tilde_out`` and ``W_tilde_in = A' W_tilde_out A``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import _linalg as la
+from ..gaussian import Gaussian
+from . import register
+
+__all__ = []
+
+
+def _logabsdet(A):
+    return np.linalg.slogdet(A)[1]
+
+
+def _st_out_moments(node, st):
+    s = st[0]
+    if s == "zero" or node.ranks["zero"]:
+        return "zero"
+    return "definite" if s == "definite" and node.ranks["full_row_rank"] else "singular"
+
+
+@register("matmul", "out", {"in": "moments"}, "moments", check=_st_out_moments)
+def matmul_out_moments(node, x):
+    """``m = A m_in``, ``V = A V_in A'``."""
+    A = node.A
+    return Gaussian("moments", la.mv(A, x._mean), la.sym(A @ x._cov @ la.T(A)), x.log_scale)
+
+
+@register("matmul", "out", {"in": "canonical"}, "canonical", priority=0.5,
+          check=lambda node, st: st[0] if node.ranks["invertible"] else None)
+def matmul_out_canonical(node, x):
+    """Invertible ``A``: ``W = A^-T W_in A^-1``, ``xi = A^-T xi_in``; scale ``/ |det A|``."""
+    At = la.T(node.A)
+    M = la.solve(At, x._prec, "matrix A'")  # A^-T W
+    W = la.sym(la.T(la.solve(At, la.T(M), "matrix A'")))
+    xi = la.solve_vec(At, x._xi, "matrix A'")
+    ls = None if x.log_scale is None else x.log_scale - _logabsdet(node.A)
+    return Gaussian("canonical", xi, W, ls)
+
+
+@register("matmul", "out", {"in": "canonical"}, "canonical", priority=0.6,
+          check=lambda node, st: "zero" if st[0] == "zero" and node.ranks["full_row_rank"]
+          and not node.ranks["invertible"] else None)
+def matmul_out_vague(node, x):
+    """A vague message through a wide matrix of full row rank stays vague (its scale is not finite)."""
+    m = node.A.shape[-2]
+    shape = np.broadcast_shapes(x.batch_shape, node.A.shape[:-2])
+    return Gaussian("canonical", np.zeros(shape + (m,)), np.zeros(shape + (m, m)), None)
+
+
+def _st_in_canonical(node, st):
+    s = st[0]
+    if s == "zero" or node.ranks["zero"]:
+        return "zero"
+    return "definite" if s == "definite" and node.ranks["full_col_rank"] else "singular"
+
+
+@register("matmul", "in", {"out": "canonical"}, "canonical", check=_st_in_canonical)
+def matmul_in_canonical(node, y):
+    """``xi = A' xi_out``, ``W = A' W_out A``."""
+    A = node.A
+    At = la.T(A)
+    return Gaussian("canonical", la.mv(At, y._xi), la.sym(At @ y._prec @ A), y.log_scale)
+
+
+@register("matmul", "in", {"out": "moments"}, "moments", priority=1.5,
+          check=lambda node, st: st[0] if node.ranks["invertible"] else None)
+def matmul_in_moments(node, y):
+    """Invertible ``A``: ``m = A^-1 m_out``, ``V = A^-1 V_out A^-T``; scale ``/ |det A|``."""
+    A = node.A
+    m = la.solve_vec(A, y._mean, "matrix A")
+    M = la.solve(A, y._cov, "matrix A")
+    V = la.sym(la.T(la.solve(A, la.T(M), "matrix A")))
+    ls = None if y.log_scale is None else y.log_scale - _logabsdet(A)
+    return Gaussian("moments", m, V, ls)
+
+
+@register("matmul", "in", {"out": "dual", "in": "moments"}, "dual",
+          check=lambda node, st: "dual")
+def matmul_in_dual(node, y, x_fwd):
+    """``xi_tilde = A' xi_tilde_out``, ``W_tilde = A' W_tilde_out A`` (against the forward message on in)."""
+    At = la.T(node.A)
+    return Gaussian.dual(la.mv(At, y._xt), la.sym(At @ y._Wt @ node.A), x_fwd)

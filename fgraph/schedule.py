@@ -1,0 +1,519 @@
+"""Message schedules: derived from the graph, inspectable as data, separate from execution.
+
+:func:`schedule` computes, for a cycle-free graph and a set of target edges (default: all), the minimal list
+of messages that gives every target both of its messages, each message after the messages it needs. For
+each entry it then chooses a rule from the registry (:mod:`fgraph.rules`) and the parametrisation of every
+inbound message, so that no singular matrix is inverted:
+
+* every message carries a structural *status* (its covariance or precision is ``definite``, ``singular``
+  or ``zero``; dual messages have status ``dual``), propagated by each rule's ``check``;
+* a message may be converted to another form only when its matrix is definite (or, to the dual form, when
+  the forward message on its edge is known);
+* among the applicable rules the engine takes the cheapest: one unit per conversion plus the rule's
+  priority (forward messages through matrices prefer moments, backward ones canonical, as in the seed
+  paper's Figure 1), plus the caller's preferences (``prefer=``, ``backward="dual"``).
+
+The result is a :class:`Schedule`: numbered :class:`ScheduleEntry` records naming the node, outgoing
+interface, edge, direction, rule, inbound forms and conversions, printable as a table. Running it is
+:func:`fgraph.run`. The schedule of a loopy graph is documented in :func:`fgraph.loopy_bp`.
+
+Examples
+--------
+>>> import numpy as np, fgraph as fg
+>>> g = fg.Graph("walk")
+>>> g.source("x0", [0.0], [[1.0]], name="prior")
+'prior'
+>>> g.add(fg.MatMul([[1.0]], label="A"), "x1", "x0", name="A")
+'A'
+>>> g.observe("x1", [1.0], [[0.5]], name="y")
+'y'
+>>> s = fg.schedule(g)
+>>> [(e.node, e.interface, e.direction, e.rule) for e in s]  # doctest: +NORMALIZE_WHITESPACE
+[('prior', 'out', 'forward', 'source_out_moments'), ('A', 'out', 'forward', 'matmul_out_moments'),
+ ('y', 'in', 'backward', 'observation_in_moments'), ('A', 'in', 'backward', 'matmul_in_canonical')]
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from . import rules as _rules
+from .exceptions import GraphError, ScheduleError
+from .graph import Graph
+from .nodes import Composite, covariance_status
+
+__all__ = ["Schedule", "ScheduleEntry", "Inbound", "schedule", "inside_schedule"]
+
+_CONVERSION_COST = 1.0
+_RISKY_COST = 5.0
+_PREFER_COST = 3.0
+_DUAL_PREFER_COST = 1.5
+
+
+@dataclass(frozen=True)
+class Inbound:
+    """What the scheduler knows about an inbound message: its form, status, and whether the forward
+    message on its edge (needed to express it in dual form) has been computed."""
+
+    form: str
+    status: str
+    dual_ok: bool = False
+
+
+@dataclass(frozen=True)
+class ScheduleEntry:
+    """One scheduled message: out of ``node`` through ``interface`` onto ``edge``.
+
+    Attributes
+    ----------
+    index : int
+        Position in the schedule (1-based, as printed).
+    node, interface, edge : str
+    kind : str
+        Node type.
+    direction : {"forward", "backward"}
+        Along the edge's direction or against it.
+    rule : str
+        Name of the chosen rule.
+    inputs : tuple of (str, str)
+        The inbound messages the rule reads, as (interface, form).
+    conversions : tuple of (str, str, str)
+        Inbound messages converted for the rule, as (interface, from form, to form).
+    form : str
+        Form of the computed message.
+    status : str
+        Structural status of the computed message.
+    """
+
+    index: int
+    node: str
+    interface: str
+    edge: str
+    kind: str
+    direction: str
+    rule: str
+    inputs: tuple
+    conversions: tuple
+    form: str
+    status: str
+
+    @property
+    def message(self) -> tuple:
+        """The message key ``(node, interface)``."""
+        return (self.node, self.interface)
+
+    def __str__(self) -> str:
+        arrow = "->" if self.direction == "forward" else "<-"
+        conv = "".join(f"; {i}: {a}->{b}" for i, a, b in self.conversions)
+        return (f"{self.index:>4}  {self.node}.{self.interface} {arrow} {self.edge}  [{self.rule}]  "
+                f"{self.form}{conv}")
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """An ordered list of messages with the rules and forms chosen for them.
+
+    Attributes
+    ----------
+    graph : Graph
+        The graph the schedule runs on (the flattened graph when composites were expanded).
+    source : Graph
+        The graph the schedule was derived from.
+    entries : tuple of ScheduleEntry
+    targets : tuple of str
+        Edges whose marginals the schedule provides.
+    backward : str
+        ``"canonical"`` or ``"dual"``: the preferred form of backward messages.
+    boundary : dict of str to Inbound
+        Forms of messages given on the open side of half edges.
+    """
+
+    graph: Graph
+    entries: tuple
+    targets: tuple
+    backward: str = "canonical"
+    boundary: dict = field(default_factory=dict)
+    version: int = 0
+    rules: tuple = field(default=(), repr=False)
+    source: object = field(default=None, repr=False, compare=False)
+    source_version: int = 0
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def __iter__(self):
+        return iter(self.entries)
+
+    def __getitem__(self, i):
+        return self.entries[i]
+
+    def messages(self) -> list:
+        """The scheduled messages as ``(node, interface)`` keys, in order."""
+        return [e.message for e in self.entries]
+
+    def index(self, node: str, interface: str) -> int:
+        """0-based position of the message out of ``node.interface``."""
+        for k, e in enumerate(self.entries):
+            if e.node == node and e.interface == interface:
+                return k
+        raise KeyError(f"message {node}.{interface} is not in the schedule")
+
+    def consumes(self, k: int) -> list:
+        """Positions of the scheduled messages that entry ``k`` (0-based) reads."""
+        e = self.entries[k]
+        g = self.graph
+        pos = {m.message: j for j, m in enumerate(self.entries)}
+        out = []
+        for iface, _ in e.inputs:
+            src = g.other_end(e.node, iface)
+            if src is not None and src in pos:
+                out.append(pos[src])
+        return out
+
+    def to_records(self) -> list[dict]:
+        """The entries as plain dictionaries (for tables, JSON, drawing)."""
+        return [
+            {
+                "index": e.index, "node": e.node, "interface": e.interface, "edge": e.edge, "kind": e.kind,
+                "direction": e.direction, "rule": e.rule, "inputs": list(e.inputs),
+                "conversions": list(e.conversions), "form": e.form, "status": e.status,
+            }
+            for e in self.entries
+        ]
+
+    def __str__(self) -> str:
+        head = (f"Schedule for graph {self.graph.name!r}: {len(self.entries)} messages, "
+                f"backward messages {self.backward}")
+        return "\n".join([head] + [str(e) for e in self.entries])
+
+    def __repr__(self) -> str:
+        return f"<Schedule of {len(self.entries)} messages on graph {self.graph.name!r}>"
+
+
+def _vague_inbound(status="zero"):
+    return Inbound("canonical", status, False)
+
+
+def _inbound_of_message(msg) -> Inbound:
+    status = "dual" if msg.form == "dual" else covariance_status(msg.native()[1])
+    return Inbound(msg.form, status, False)
+
+
+class _Planner:
+    """Derives a schedule; holds the per-derivation state."""
+
+    def __init__(self, graph: Graph, *, prefer, backward, boundary, memo=None):
+        if prefer not in (None, "moments", "canonical"):
+            raise ScheduleError(f"prefer must be None, 'moments' or 'canonical', got {prefer!r}")
+        if backward not in ("canonical", "dual"):
+            raise ScheduleError(f"backward must be 'canonical' or 'dual', got {backward!r}")
+        self.g = graph
+        self.prefer = prefer
+        self.backward = backward
+        self.boundary = boundary
+        self.done: dict = {}  # message -> entry position
+        self.entries: list = []
+        self.rules: list = []
+        self.memo = {} if memo is None else memo
+        self._dual_cache: dict = {}
+
+    # dependencies ------------------------------------------------------------
+    def deps(self, msg, extras: bool):
+        """Messages ``msg`` needs: the inbound messages on the node's other interfaces (sum-product) and,
+        for a backward message in dual mode (``extras``), the forward messages its dual rules read."""
+        n, i = msg
+        g = self.g
+        conn = g.conn[n]
+        out = []
+        for k in g.nodes[n].interfaces:
+            if k == i:
+                continue
+            src = g.other_end(n, k)
+            if src is not None:
+                out.append(src)
+        if extras and self.has_dual(g.nodes[n], i):
+            ref = g.other_end(n, i)
+            if ref is not None:
+                out.append(ref)
+            for k in g.nodes[n].interfaces:
+                if k != i and g.is_forward(n, k) and conn[k] != conn[i]:
+                    out.append((n, k))
+        return out
+
+    def closure_sizes(self, roots) -> dict:
+        """For each message, ``(messages it needs, backward messages among them from inner nodes)`` by
+        sum-product dependencies (the second count is zero for the filter's forward messages)."""
+        size: dict = {}
+        g = self.g
+        for root in roots:
+            if root in size:
+                continue
+            stack = [(root, iter(self.deps(root, False)))]
+            while stack:
+                msg, it = stack[-1]
+                for d in it:
+                    if d not in size:
+                        stack.append((d, iter(self.deps(d, False))))
+                        break
+                else:
+                    stack.pop()
+                    ds = self.deps(msg, False)
+                    inner = not g.is_forward(*msg) and len(g.nodes[msg[0]].interfaces) > 1
+                    size[msg] = (1 + sum(size[d][0] for d in ds), int(inner) + sum(size[d][1] for d in ds))
+        return size
+
+    def has_dual(self, node, iface) -> bool:
+        """Whether a dual-form rule exists for this message (then it reads forward messages too)."""
+        key = (node.kind, iface)
+        got = self._dual_cache.get(key)
+        if got is None:
+            got = any(r.out == "dual" for r in _rules.candidates(node.kind, iface))
+            self._dual_cache[key] = got
+        return got
+
+    def _extras(self, msg, parent_extras: bool) -> bool:
+        # In dual mode, backward messages reached from backward messages read the forward messages on
+        # their edges; forward messages, and everything they need, are plain sum-product (the filter).
+        return self.backward == "dual" and parent_extras and not self.g.is_forward(*msg)
+
+    def visit(self, root, forbidden=frozenset()):
+        if root in self.done:
+            return
+        ex = self._extras(root, True)
+        stack = [(root, iter(self.deps(root, ex)), ex)]
+        onpath = {root}
+        while stack:
+            msg, it, ex = stack[-1]
+            pushed = False
+            for d in it:
+                if d in self.done:
+                    continue
+                if d in onpath:
+                    raise ScheduleError(f"messages depend on each other in a cycle at {d[0]}.{d[1]}")
+                if d in forbidden:
+                    raise ScheduleError(
+                        f"the partial schedule computes {d[0]}.{d[1]} after a message that needs it "
+                        f"({msg[0]}.{msg[1]})"
+                    )
+                dex = self._extras(d, ex)
+                stack.append((d, iter(self.deps(d, dex)), dex))
+                onpath.add(d)
+                pushed = True
+                break
+            if not pushed:
+                stack.pop()
+                onpath.discard(msg)
+                self.finalize(msg)
+
+    # rule choice ---------------------------------------------------------------
+    def inbound(self, n, k) -> Inbound | None:
+        g = self.g
+        src = g.other_end(n, k)
+        dual_ok = (n, k) in self.done
+        if src is None:
+            edge = g.conn[n][k]
+            b = self.boundary.get(edge)
+            if b is None:
+                return Inbound("canonical", "zero", dual_ok)
+            return Inbound(b.form, b.status, dual_ok)
+        pos = self.done.get(src)
+        if pos is None:
+            return None
+        e = self.entries[pos]
+        return Inbound(e.form, e.status, dual_ok)
+
+    def finalize(self, msg):
+        n, i = msg
+        g = self.g
+        node = g.nodes[n]
+        avail = {}
+        for k in node.interfaces:
+            info = self.inbound(n, k)
+            if info is not None:
+                avail[k] = info
+        backward = not g.is_forward(n, i)
+        key = (type(node), node.kind, node.signature(), i, tuple(sorted(avail.items())), backward)
+        choice = self.memo.get(key)
+        if choice is None:
+            choice = self.choose(node, i, avail, backward)
+            self.memo[key] = choice
+        rule, inputs, conversions, status, form = choice
+        entry = ScheduleEntry(
+            index=len(self.entries) + 1, node=n, interface=i, edge=g.conn[n][i], kind=node.kind,
+            direction="backward" if backward else "forward", rule=rule.name, inputs=inputs,
+            conversions=conversions, form=form, status=status,
+        )
+        self.done[msg] = len(self.entries)
+        self.entries.append(entry)
+        self.rules.append(rule)
+
+    def choose(self, node, out, avail, backward):
+        cands = _rules.candidates(node.kind, out)
+        if isinstance(node, Composite):
+            cands += _rules.candidates("composite", "*")
+        best = None
+        for order, rule in enumerate(cands):
+            res = self.evaluate(rule, node, out, avail)
+            if res is None:
+                continue
+            cost, inputs, conversions, status, form = res
+            cost += rule.priority
+            if self.prefer is not None and form != self.prefer and form != "dual":
+                cost += _PREFER_COST
+            if self.backward == "dual" and backward and form != "dual":
+                cost += _DUAL_PREFER_COST
+            if self.backward != "dual" and form == "dual":
+                continue
+            if best is None or (cost, order) < best[0]:
+                best = ((cost, order), (rule, inputs, conversions, status, form))
+        if best is None:
+            raise _rules.missing_rule_error(node, out, self.g.conn[node.name][out], avail)
+        return best[1]
+
+    def evaluate(self, rule, node, out, avail):
+        spec = rule.inputs
+        pairs = list(spec) if isinstance(spec, tuple) else spec.assign(node, out, avail)
+        if pairs is None:
+            return None
+        cost = 0.0
+        conversions = []
+        statuses = []
+        for iface, form in pairs:
+            info = avail.get(iface)
+            if info is None:
+                return None
+            c = _rules.conversion(info, form)
+            if c is None:
+                return None
+            cost += c[0] * _CONVERSION_COST
+            statuses.append(c[1])
+            if c[0]:
+                conversions.append((iface, info.form, form))
+        if rule.out == "*":
+            res = rule.check(node, (out, [(i, avail[i]) for i, _ in pairs]))
+        else:
+            res = rule.check(node, statuses)
+        if res is None:
+            return None
+        if isinstance(res, tuple):
+            status, form = res
+        else:
+            status, form = res, rule.out
+        if status.startswith("?"):
+            status = status[1:]
+            cost += _RISKY_COST
+        return cost, tuple(pairs), tuple(conversions), status, form
+
+
+def schedule(graph: Graph, targets=None, *, messages=None, partial=None, prefer: str | None = None,
+             backward: str = "canonical", expand: bool = False, boundary=None) -> Schedule:
+    """Derive the message schedule of a cycle-free graph.
+
+    Parameters
+    ----------
+    graph : Graph
+    targets : iterable of str, optional
+        Edges whose marginals are wanted (default: every edge). Both messages of each are scheduled.
+    messages : iterable of (str, str), optional
+        Further single messages ``(node, interface)`` to compute.
+    partial : iterable of (str, str), optional
+        A partial schedule: these messages come first, in this order; the schedule is validated (each
+        message may only need messages computed before it) and completed.
+    prefer : {None, "moments", "canonical"}
+        Favour rules whose output is in this form wherever the inputs allow (the marginals do not change).
+    backward : {"canonical", "dual"}
+        Form of backward messages: canonical (information filter / RTS-style) or the dual pair
+        ``(xi_tilde, W_tilde)`` of Loeliger et al. (modified Bryson-Frazier; safe for unobservable systems).
+    expand : bool
+        Flatten composite nodes into their insides instead of using their (shortcut) rules.
+    boundary : dict of str to Gaussian, optional
+        Messages entering the graph on the open side of half edges (default: vague).
+
+    Returns
+    -------
+    Schedule
+
+    Raises
+    ------
+    CycleError
+        If the graph has a cycle (use :func:`fgraph.loopy_bp`).
+    GraphError
+        For unknown target edges or a dangling edge.
+    RuleNotFoundError
+        When no registered rule computes a message from the available forms.
+    """
+    if not isinstance(graph, Graph):
+        raise GraphError(f"schedule() takes a Graph first, got {type(graph).__name__}")
+    source = graph
+    if expand:
+        graph = graph.flatten()
+    graph.check_complete()
+    graph.check_acyclic()
+    binfo = {}
+    for edge, msg in (boundary or {}).items():
+        if edge not in graph.edges:
+            raise GraphError(f"boundary message for unknown edge {edge!r}")
+        if not graph.edges[edge].is_half:
+            raise GraphError(f"boundary message for edge {edge!r}, which is not a half edge")
+        binfo[edge] = msg if isinstance(msg, Inbound) else _inbound_of_message(msg)
+    planner = _Planner(graph, prefer=prefer, backward=backward, boundary=binfo)
+    if targets is None:
+        targets = list(graph.edges) if messages is None else []
+    targets = list(targets)
+    for t in targets:
+        if t not in graph.edges:
+            raise GraphError(f"target edge {t!r} is not in graph {graph.name!r}")
+    wanted = []
+    for t in targets:
+        for end in graph.edges[t].ends:
+            wanted.append(end)
+    for m in messages or ():
+        m = tuple(m)
+        _check_message(graph, m)
+        wanted.append(m)
+    if partial is not None:
+        partial = [tuple(m) for m in partial]
+        seen = set()
+        for m in partial:
+            _check_message(graph, m)
+            if m in seen:
+                raise ScheduleError(f"the partial schedule lists {m[0]}.{m[1]} twice")
+            seen.add(m)
+        for k, m in enumerate(partial):
+            planner.visit(m, forbidden=frozenset(partial[k + 1:]))
+    # forward messages first, each group by the size of what it needs: for chains this is the forward
+    # pass, then the backward pass (forward messages into side branches need the backward pass first)
+    sizes = planner.closure_sizes(wanted)
+    wanted.sort(key=lambda m: (not graph.is_forward(*m), sizes[m][1], sizes[m][0]))
+    for m in wanted:
+        planner.visit(m)
+    return Schedule(graph=graph, entries=tuple(planner.entries), targets=tuple(targets), backward=backward,
+                    boundary=binfo, version=graph.version, rules=tuple(planner.rules),
+                    source=source, source_version=source.version)
+
+
+def _check_message(graph: Graph, m) -> None:
+    if len(m) != 2 or m[0] not in graph.nodes:
+        raise ScheduleError(f"unknown message {m!r}: expected (node, interface) with a node of the graph")
+    if m[1] not in graph.nodes[m[0]].interfaces:
+        raise ScheduleError(
+            f"node {m[0]!r} has no interface {m[1]!r}; its interfaces are {graph.nodes[m[0]].interfaces}"
+        )
+
+
+def inside_schedule(node, out: str, infos) -> Schedule:
+    """The schedule on a composite's inside that computes its message through terminal ``out``.
+
+    ``infos`` lists ``(interface, Inbound)`` for the inbound messages on the other terminals. Cached on
+    the node.
+    """
+    cache = node.__dict__.setdefault("_inside_schedules", {})
+    key = (out, tuple(infos))
+    sched = cache.get(key)
+    if sched is None:
+        inner = node.inside()
+        (end,) = inner.edges[out].ends
+        boundary = {i: info for i, info in infos}
+        sched = schedule(inner, messages=[end], boundary=boundary)
+        cache[key] = sched
+    return sched

@@ -1,0 +1,1 @@
+"""kalman: filtering, smoothing and parameter learning of linear Gaussian state-space models on fgraph."""

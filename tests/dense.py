@@ -1,0 +1,172 @@
+"""Dense reference inference for any factor graph: the joint Gaussian of all edges, conditioned directly.
+
+Independent of the engine's message passing: every edge is a block of one big vector ``x``; sources,
+observations and their noise give a quadratic ``-x'Jx/2 + h'x + c``; deterministic nodes (equality, sum,
+matrix), clamps and the null directions of singular covariances give linear constraints ``H x = d``. The
+posterior is the Gaussian restricted to the constraint set, solved from the KKT system
+
+    [[J, H'], [H, 0]] [x; lam] = [h; d],
+
+whose inverse's top-left block is the posterior covariance. The log evidence uses the same system:
+``log Z = c + (N - r)/2 log 2 pi - log|det KKT|/2 - x*'Jx*/2 + h'x*`` (coarea formula for the deltas,
+``det KKT = (-1)^r det(HH') det(N'JN)``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import fgraph as fg
+
+LOG2PI = np.log(2 * np.pi)
+
+
+class DenseModel:
+    """The dense joint of a graph; composites are expanded from their inside graphs."""
+
+    def __init__(self, graph: fg.Graph, batch_index=()):
+        self.idx = batch_index
+        self.offsets: dict[str, tuple[int, int]] = {}
+        self.N = 0
+        self.soft = []  # (slice, J, h, c)
+        self.hard = []  # (rows over N, rhs) built later
+        self._terms = []
+        self._collect(graph, prefix="", rename={})
+        N = self.N
+        self.J = np.zeros((N, N))
+        self.h = np.zeros(N)
+        self.c = 0.0
+        rows, rhs = [], []
+        for kind, *data in self._terms:
+            if kind == "soft":
+                sl, J, h, c = data
+                self.J[sl, sl] += J
+                self.h[sl] += h
+                self.c += c
+            else:
+                blocks, d = data
+                r = next(iter(blocks.values())).shape[0]
+                row = np.zeros((r, N))
+                for name, M in blocks.items():
+                    o, n = self.offsets[name]
+                    row[:, o:o + n] += M
+                rows.append(row)
+                rhs.append(d)
+        self.H = np.vstack(rows) if rows else np.zeros((0, N))
+        self.d = np.concatenate(rhs) if rhs else np.zeros(0)
+
+    # ------------------------------------------------------------------ assembly
+    def _b(self, a):
+        a = np.asarray(a, float)
+        return a[self.idx] if self.idx and a.ndim > 2 else a
+
+    def _bv(self, a):
+        a = np.asarray(a, float)
+        return a[self.idx] if self.idx and a.ndim > 1 else a
+
+    def _collect(self, g, prefix, rename):
+        def en(e):
+            return rename.get(e, prefix + e)
+
+        for e in g.edges.values():
+            name = en(e.name)
+            if name not in self.offsets:
+                self.offsets[name] = (self.N, e.dim)
+                self.N += e.dim
+        for nname, node in g.nodes.items():
+            w = {i: en(e) for i, e in g.conn[nname].items()}
+            if isinstance(node, fg.Composite):
+                self._collect(node.inside(), prefix + nname + "/", {i: w[i] for i in node.interfaces})
+            elif isinstance(node, fg.Equality):
+                ifs = node.interfaces
+                n = self.offsets[w[ifs[0]]][1]
+                for j in ifs[1:]:
+                    self._terms.append(("hard", {w[ifs[0]]: np.eye(n), w[j]: -np.eye(n)}, np.zeros(n)))
+            elif isinstance(node, fg.Subtraction):
+                n = self.offsets[w["out"]][1]
+                self._add_hard({w["out"]: np.eye(n), w["in1"]: -np.eye(n), w["in2"]: np.eye(n)}, n)
+            elif isinstance(node, fg.Addition):
+                n = self.offsets[w["out"]][1]
+                self._add_hard({w["out"]: np.eye(n), w["in1"]: -np.eye(n), w["in2"]: -np.eye(n)}, n)
+            elif isinstance(node, fg.MatMul):
+                A = self._b(node.A)
+                self._add_hard({w["out"]: np.eye(A.shape[0]), w["in"]: -A}, A.shape[0])
+            elif isinstance(node, (fg.Source, fg.Observation)):
+                (iface,) = node.interfaces
+                self._add_gaussian(w[iface], node.message)
+            else:
+                raise TypeError(f"dense reference: unknown node {node!r}")
+
+    def _add_hard(self, blocks, r, d=None):
+        # merge repeated variables (e.g. in1 and in2 on the same edge cannot happen in a valid graph)
+        self._terms.append(("hard", blocks, np.zeros(r) if d is None else d))
+
+    def _add_gaussian(self, name, msg: fg.Gaussian):
+        o, n = self.offsets[name]
+        sl = slice(o, o + n)
+        if msg.form == "canonical":
+            xi, W = self._bv(msg.xi), self._b(msg.precision)
+            w, U = np.linalg.eigh(W)
+            keep = w > 1e-12 * max(np.max(np.abs(w)), 1e-300)
+            pinv = (U[:, keep] / w[keep]) @ U[:, keep].T
+            c = 0.5 * (np.sum(np.log(w[keep])) - keep.sum() * LOG2PI - xi @ pinv @ xi)
+            self._terms.append(("soft", sl, W, xi, c))
+            return
+        m, V = self._bv(msg.mean), self._b(msg.cov)
+        w, U = np.linalg.eigh(V)
+        top = np.max(np.abs(w)) if w.size else 0.0
+        keep = w > 1e-12 * top if top > 0 else np.zeros(n, bool)
+        U1, U0, w1 = U[:, keep], U[:, ~keep], w[keep]
+        if keep.any():
+            P = (U1 / w1) @ U1.T
+            c = -0.5 * (keep.sum() * LOG2PI + np.sum(np.log(w1)) + m @ P @ m)
+            self._terms.append(("soft", sl, P, P @ m, c))
+        if (~keep).any():
+            self._terms.append(("hard", {name: U0.T}, U0.T @ m))
+
+    # ------------------------------------------------------------------ solving
+    def solve(self):
+        """Posterior mean, covariance and log evidence; raises ValueError if improper or inconsistent."""
+        N, r = self.N, self.H.shape[0]
+        if r and np.linalg.matrix_rank(self.H) < r:
+            raise ValueError("redundant or contradictory constraints")
+        K = np.zeros((N + r, N + r))
+        K[:N, :N] = self.J
+        K[:N, N:] = self.H.T
+        K[N:, :N] = self.H
+        rhs = np.concatenate([self.h, self.d])
+        # properness: J positive definite on the null space of H
+        if r:
+            _, s, vt = np.linalg.svd(self.H)
+            Nb = vt[r:].T
+        else:
+            Nb = np.eye(N)
+        if Nb.shape[1]:
+            lam = np.linalg.eigvalsh(Nb.T @ self.J @ Nb)
+            if lam.min() <= 1e-9 * max(1.0, lam.max()):
+                raise ValueError("improper posterior")
+        sol = np.linalg.solve(K, rhs)
+        x = sol[:N]
+        Kinv = np.linalg.solve(K, np.eye(N + r))
+        cov = Kinv[:N, :N]
+        cov = 0.5 * (cov + cov.T)
+        sign, logdet = np.linalg.slogdet(K)
+        logZ = self.c + 0.5 * (N - r) * LOG2PI - 0.5 * logdet - 0.5 * x @ self.J @ x + self.h @ x
+        self.mean, self.cov, self.logZ = x, cov, logZ
+        return x, cov, logZ
+
+    def marginal(self, edge):
+        o, n = self.offsets[edge]
+        return self.mean[o:o + n], self.cov[o:o + n, o:o + n]
+
+    def joint(self, edges):
+        idx = np.concatenate([np.arange(self.offsets[e][0], self.offsets[e][0] + self.offsets[e][1])
+                              for e in edges])
+        return self.mean[idx], self.cov[np.ix_(idx, idx)]
+
+
+def dense_posterior(graph: fg.Graph, batch_index=()):
+    """Solve the dense model of ``graph`` (one batch element); returns the model with results attached."""
+    model = DenseModel(graph, batch_index)
+    model.solve()
+    return model
