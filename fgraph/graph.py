@@ -431,6 +431,12 @@ class Graph:
         _copy_into(self, flat, prefix="", rename={})
         return flat
 
+    def _repr_svg_(self) -> str:
+        """Notebook display: the graph drawn with Graphviz (see :mod:`fgraph.draw`)."""
+        from .draw import to_svg
+
+        return to_svg(self)
+
     def __repr__(self) -> str:
         return f"<Graph {self.name!r}: {len(self.nodes)} nodes, {len(self.edges)} edges>"
 

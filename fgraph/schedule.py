@@ -186,6 +186,12 @@ class Schedule:
                 f"backward messages {self.backward}")
         return "\n".join([head] + [str(e) for e in self.entries])
 
+    def _repr_svg_(self) -> str:
+        """Notebook display: the graph with this schedule overlaid (see :mod:`fgraph.draw`)."""
+        from .draw import to_svg
+
+        return to_svg(self.graph, self)
+
     def __repr__(self) -> str:
         return f"<Schedule of {len(self.entries)} messages on graph {self.graph.name!r}>"
 
