@@ -1,0 +1,734 @@
+"""Common machinery of the swing-up environments: settings records, the Env base, rollouts, drawing.
+
+An environment is a discrete-time system ``x[t+1] = f(x[t], clip(u[t]))`` with a cost observation
+``z = [phi(x); u]``, goal ``z_g = [phi(x_goal); 0]`` and weight ``Theta = blockdiag(Q, R)``; the cost of a step
+is ``(z - z_g)' Theta (z - z_g)``. Subclasses give the one-step map ``_step(x, u, xp)`` (``u`` already clipped,
+``xp`` the array namespace: numpy, or ``autograd.numpy`` when autograd traces it) and the feature map as a
+table ``feature_spec`` of ``("x", i)``, ``("sin", i)``, ``("cos", i)`` entries.
+
+The dynamics are complex-step safe (the input clip is written with ``where`` on the real part), so
+:func:`i2c.jacobians.jacobian` with ``method="complex"`` differentiates them exactly; :meth:`Env.jacobians` uses
+exactly that internally (complex step, vectorised over any batch), and the feature Jacobian is analytic. Where
+the input is clipped (also exactly at the bound), ``B = 0``, as autograd's ``clip`` gives.
+
+Two variants of every task exist (see each module): ``"paper"`` reproduces the authors' CoRL 2019 code with its
+slips, ``"corrected"`` is the physically right model. The stochastic simulator :meth:`Env.rollout` adds process
+noise ``w[t]`` after each step: ``"paper"`` draws ``w = sigma_eta @ n`` with ``n ~ N(0, I)`` (the authors' code
+uses ``sigV`` as a standard-deviation matrix, so the simulated covariance is ``sigma_eta @ sigma_eta'``), while
+``"corrected"`` draws ``w ~ N(0, sigma_eta)``. The planners always read ``sigma_eta`` as a covariance. The
+initial state of a rollout is exactly ``x0`` (no sampling), as in the authors' evaluation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from fgraph._validate import check_matrix, check_psd, check_vector
+from fgraph.exceptions import DimensionError, ParameterError
+
+from ..jacobians import linearize
+
+__all__ = [
+    "VARIANTS",
+    "I2CSettings",
+    "ILQRSettings",
+    "GPSSettings",
+    "Rollout",
+    "Env",
+    "complex_safe_clip",
+]
+
+#: The model variants every environment offers.
+VARIANTS = ("paper", "corrected")
+
+
+def _frozen(a) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+def _namespace(*arrays):
+    """``autograd.numpy`` when autograd traces any argument, else numpy."""
+    for a in arrays:
+        if type(a).__module__.startswith("autograd"):
+            import autograd.numpy as anp
+
+            return anp
+    return np
+
+
+def stack_last(xp, arrays):
+    """Stack arrays along a new last axis after broadcasting them to a common shape."""
+    shape = np.broadcast_shapes(*(np.shape(a) for a in arrays))
+    return xp.stack([xp.broadcast_to(a, shape) for a in arrays], axis=-1)
+
+
+def _traced(a) -> bool:
+    return type(a).__module__.startswith("autograd")
+
+
+def complex_safe_clip(u, low, high, xp=np):
+    """Clip ``u`` to ``[low, high]`` so that complex steps and autograd see it right.
+
+    ``np.clip`` compares complex numbers lexicographically; this compares real parts only. The derivative is
+    1 strictly inside the interval and 0 at or beyond a bound (as autograd's ``clip`` gives).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> complex_safe_clip(np.array([-3.0, 0.5, 2.0]), -2.0, 2.0)
+    array([-2. ,  0.5,  2. ])
+    >>> complex_safe_clip(np.array([0.5 + 1e-20j, 3.0 + 1e-20j]), -2.0, 2.0).imag
+    array([1.e-20, 0.e+00])
+    """
+    re = xp.real(u)
+    return xp.where(re >= high, high + 0.0 * re, xp.where(re <= low, low + 0.0 * re, u))
+
+
+@dataclass(frozen=True, eq=False)
+class I2CSettings:
+    """I2C settings of a task (the paper's Table 4, the reference code's values).
+
+    Attributes
+    ----------
+    alpha : float
+        Initial cost precision scale in the paper's convention (``Lambda_xi = alpha Theta``); the authors'
+        code stores ``alpha_c = 1 / alpha`` (pendulum ``alpha = 1/100``).
+    alpha_update_tol : float
+        ``tau`` (the paper's ``delta_alpha^-1``): each M-step clips ``alpha_c,new / alpha_c,old`` to
+        ``[tau, 2 - tau]``.
+    sigma_u0 : ndarray, shape (du, du)
+        Initial input prior covariance (the same for every time step; prior mean 0).
+    iterations : int
+        EM iterations of the paper's runs.
+    sigma_x0 : ndarray, shape (dx, dx)
+        Initial state covariance of the planner.
+    """
+
+    alpha: float
+    alpha_update_tol: float
+    sigma_u0: np.ndarray
+    iterations: int
+    sigma_x0: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "sigma_u0", _frozen(check_psd(self.sigma_u0, "I2CSettings.sigma_u0")))
+        object.__setattr__(self, "sigma_x0", _frozen(check_psd(self.sigma_x0, "I2CSettings.sigma_x0")))
+
+    @property
+    def alpha_code(self) -> float:
+        """``alpha_c = 1 / alpha``, the value the authors' code calls ``ALPHA``."""
+        return 1.0 / self.alpha
+
+
+@dataclass(frozen=True)
+class ILQRSettings:
+    """iLQR settings (the paper's Table 5 and the reference code's ``baseline_experiments``).
+
+    Attributes
+    ----------
+    iterations : int
+        Iterations of the paper's runs.
+    alphas : tuple of float
+        Line-search step sizes, tried in order (``10**linspace(0, -10 or -8, 50)``).
+    mult_lmbda : float
+        Levenberg-Marquardt multiplier ``m`` of the regularisation schedule (Table 5's "λ multiplier").
+    tolgrad, tolfun : float
+        Stop when the relative feedforward norm is below ``tolgrad`` (with ``lmbda < 1e-5``) or when an
+        accepted step improves the (scaled) cost by less than ``tolfun``.
+    u_limit : float
+        The forward pass clips inputs to ``[-u_limit, u_limit]`` (double cartpole ``1e9``: none; the
+        dynamics still clip at the task's limit).
+    cost_scale : float
+        The cost is multiplied by this for the optimisation (Table 5's "α", ``1/s`` of the reference code:
+        pendulum ``1e-4``, cartpoles ``1e-3``); reported costs are unscaled.
+    init_noise : float
+        The initial feedforward is ``init_noise * N(0, 1)`` (Table 5's "σ_k (init.)").
+    lmbda_init, dlmbda_init, lmbda_min, lmbda_max : float
+        Regularisation start, start of its multiplier, and range (trajopt defaults 1, 1, 1e-6, 1e3).
+    min_imp : float
+        A line-search step is accepted when actual / expected improvement exceeds this.
+    table5_lambda_range : tuple of float
+        Table 5's "λ range" column, kept for the record; its meaning is not stated in the paper and the
+        reference code's schedule uses ``lmbda_min``/``lmbda_max`` instead.
+    """
+
+    iterations: int
+    alphas: tuple
+    mult_lmbda: float
+    tolgrad: float
+    tolfun: float
+    u_limit: float
+    cost_scale: float
+    init_noise: float = 1e-2
+    lmbda_init: float = 1.0
+    dlmbda_init: float = 1.0
+    lmbda_min: float = 1e-6
+    lmbda_max: float = 1e3
+    min_imp: float = 0.0
+    table5_lambda_range: tuple = ()
+
+
+@dataclass(frozen=True)
+class GPSSettings:
+    """GPS (KL-constrained max-entropy iLQG) settings (the paper's Table 6, the reference code).
+
+    Attributes
+    ----------
+    iterations : int
+        Iterations of the paper's runs.
+    kl_bound : float
+        Base KL bound per time step ``epsilon``; the total bound is ``H * epsilon * kl_mult``.
+    u_limit : float
+        Input limit of the baseline (equal to the task's limit, which the dynamics apply).
+    init_ctl_sigma : float
+        Initial controller covariance ``init_ctl_sigma * I`` (Table 6's "Σ explore").
+    init_noise : float
+        The initial feedforward is ``init_noise * N(0, 1)`` (Table 6's "σ_k (init.)").
+    cost_scale : float
+        Cost multiplier for the optimisation (Table 6's "α"); reported costs are unscaled.
+    kl_mult_min, kl_mult_max : float
+        Range of the adaptive multiplier of the KL bound.
+    kl_accept_tol : float
+        An update is accepted when its KL is below ``(1 + kl_accept_tol) * H * epsilon``.
+    eta_bounds : tuple of float
+        Search range of the Lagrange multiplier ``eta`` of the KL constraint (``-alpha`` of trajopt).
+    """
+
+    iterations: int
+    kl_bound: float
+    u_limit: float
+    init_ctl_sigma: float
+    init_noise: float
+    cost_scale: float
+    kl_mult_min: float = 0.1
+    kl_mult_max: float = 5.0
+    kl_accept_tol: float = 0.1
+    eta_bounds: tuple = (1e-8, 1e8)
+
+
+@dataclass(frozen=True, eq=False)
+class Rollout:
+    """Trajectories of a simulated controller.
+
+    Attributes
+    ----------
+    xs : ndarray, shape (N, H+1, dx)
+        States, ``xs[:, 0] = x0``.
+    us : ndarray, shape (N, H, du)
+        Commanded inputs ``K_t x_t + k_t`` (before the dynamics clip them; the cost uses these).
+    costs : ndarray, shape (N,)
+        Trajectory costs (:meth:`Env.trajectory_cost`, terminal step with ``u = 0``).
+    """
+
+    xs: np.ndarray
+    us: np.ndarray
+    costs: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Env:
+    """A swing-up task: dynamics, cost observation, settings and a seeded simulator.
+
+    Build one with :func:`i2c.envs.make`; fields can be changed with ``make(name, variant, **changes)``
+    or :func:`dataclasses.replace` (validated again).
+
+    Attributes
+    ----------
+    name : str
+        ``"pendulum"``, ``"cartpole"``, ``"double_cartpole"`` (or a user's name).
+    variant : {"paper", "corrected"}
+        Model variant (see the module docstrings).
+    dt : float
+        Time step in seconds.
+    horizon : int
+        ``H``, the number of inputs; trajectories have ``H + 1`` states.
+    x0 : ndarray, shape (dx,)
+        Initial state.
+    sigma_x0 : ndarray, shape (dx, dx)
+        Initial state covariance of the planners.
+    sigma_eta : ndarray, shape (dx, dx)
+        Process-noise covariance of the planners (``sigV`` of the authors' code).
+    u_low, u_high : ndarray, shape (du,)
+        Input limits, applied by clipping inside the dynamics.
+    Q : ndarray, shape (d_phi, d_phi)
+        Feature cost weight (also the terminal weight).
+    R : ndarray, shape (du, du)
+        Input cost weight.
+    i2c, ilqr, gps : I2CSettings, ILQRSettings, GPSSettings
+        Algorithm settings of the paper's runs.
+    params : record
+        Physical constants of the task.
+    x_goal : ndarray, shape (dx,), optional
+        Goal state (default 0, upright); ``z_goal = [phi(x_goal); 0]``.
+    """
+
+    name: str
+    variant: str
+    dt: float
+    horizon: int
+    x0: np.ndarray
+    sigma_x0: np.ndarray
+    sigma_eta: np.ndarray
+    u_low: np.ndarray
+    u_high: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    i2c: I2CSettings | None = None
+    ilqr: ILQRSettings | None = None
+    gps: GPSSettings | None = None
+    params: Any = None
+    x_goal: np.ndarray | None = None
+
+    #: Feature map: ("x", i) -> x_i, ("sin", i) -> sin x_i, ("cos", i) -> cos x_i.
+    feature_spec: ClassVar[tuple] = ()
+    state_names: ClassVar[tuple] = ()
+    input_names: ClassVar[tuple] = ("u",)
+    feature_names: ClassVar[tuple] = ()
+
+    _noise_root: np.ndarray = field(init=False, repr=False)
+    _E_const: np.ndarray = field(init=False, repr=False)
+
+    # ------------------------------------------------------------------ construction
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        if self.variant not in VARIANTS:
+            raise ParameterError(f"env {self.name!r}: variant must be one of {VARIANTS}, got {self.variant!r}")
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ParameterError(f"env {self.name!r}: dt must be positive, got {self.dt!r}")
+        if int(self.horizon) != self.horizon or self.horizon < 1:
+            raise ParameterError(f"env {self.name!r}: horizon must be a positive integer, got {self.horizon!r}")
+        set_("horizon", int(self.horizon))
+        x0 = check_vector(self.x0, f"env {self.name!r}: x0")
+        if x0.ndim != 1:
+            raise DimensionError(f"env {self.name!r}: x0 must be a vector, got shape {x0.shape}")
+        dx = x0.shape[0]
+        set_("x0", _frozen(x0))
+        for k in ("sigma_x0", "sigma_eta"):
+            set_(k, _frozen(check_psd(getattr(self, k), f"env {self.name!r}: {k}", dx)))
+        lo = check_vector(self.u_low, f"env {self.name!r}: u_low")
+        hi = check_vector(self.u_high, f"env {self.name!r}: u_high", lo.shape[-1])
+        if np.any(lo >= hi):
+            raise ParameterError(f"env {self.name!r}: need u_low < u_high, got {lo} and {hi}")
+        set_("u_low", _frozen(lo))
+        set_("u_high", _frozen(hi))
+        du = lo.shape[0]
+        if self.feature_spec:
+            for kind, i in self.feature_spec:
+                if kind not in ("x", "sin", "cos") or not 0 <= i < dx:
+                    raise ParameterError(f"env {self.name!r}: bad feature_spec entry {(kind, i)!r}")
+        dphi = len(self.feature_spec)
+        set_("Q", _frozen(check_psd(self.Q, f"env {self.name!r}: Q", dphi)))
+        set_("R", _frozen(check_psd(self.R, f"env {self.name!r}: R", du, definite=True)))
+        xg = np.zeros(dx) if self.x_goal is None else check_vector(self.x_goal, f"env {self.name!r}: x_goal", dx)
+        set_("x_goal", _frozen(xg))
+        if self.variant == "paper":  # simulator: w = sigV @ n (sigV read as a standard-deviation matrix)
+            root = self.sigma_eta
+        else:  # w ~ N(0, sigma_eta)
+            w, V = np.linalg.eigh(self.sigma_eta)
+            root = V * np.sqrt(np.clip(w, 0.0, None))
+        set_("_noise_root", _frozen(root))
+        E = np.zeros((dphi, dx))
+        for r, (kind, i) in enumerate(self.feature_spec):
+            if kind == "x":
+                E[r, i] = 1.0
+        set_("_E_const", _frozen(E))
+
+    # ------------------------------------------------------------------ sizes and cost records
+    @property
+    def dim_x(self) -> int:
+        """State dimension ``dx``."""
+        return self.x0.shape[0]
+
+    @property
+    def dim_u(self) -> int:
+        """Input dimension ``du``."""
+        return self.u_low.shape[0]
+
+    @property
+    def dim_phi(self) -> int:
+        """Feature dimension ``d_phi``."""
+        return len(self.feature_spec)
+
+    @property
+    def dim_z(self) -> int:
+        """Cost-observation dimension ``dz = d_phi + du``."""
+        return self.dim_phi + self.dim_u
+
+    @property
+    def H(self) -> int:
+        """The horizon (alias of :attr:`horizon`)."""
+        return self.horizon
+
+    @property
+    def Theta(self) -> np.ndarray:
+        """Cost weight ``blockdiag(Q, R)``, shape (dz, dz)."""
+        dphi, du = self.dim_phi, self.dim_u
+        T = np.zeros((dphi + du, dphi + du))
+        T[:dphi, :dphi] = self.Q
+        T[dphi:, dphi:] = self.R
+        return T
+
+    @property
+    def z_goal(self) -> np.ndarray:
+        """Goal observation ``[phi(x_goal); 0]``, shape (dz,)."""
+        return np.concatenate([self.features(self.x_goal), np.zeros(self.dim_u)])
+
+    @property
+    def phi_goal(self) -> np.ndarray:
+        """Goal features ``phi(x_goal)``, shape (d_phi,)."""
+        return self.features(self.x_goal)
+
+    # ------------------------------------------------------------------ validation helpers
+    def _arg(self, a, dim, what):
+        if _traced(a):
+            return a
+        arr = np.asarray(a)
+        if arr.dtype.kind not in "fciub":
+            raise ParameterError(f"env {self.name!r}: {what} must be numeric, got dtype {arr.dtype}")
+        if arr.ndim == 0:
+            arr = arr[None]
+        if arr.shape[-1] != dim:
+            raise DimensionError(
+                f"env {self.name!r}: {what} must have shape (..., {dim}), got {arr.shape}"
+            )
+        if not np.all(np.isfinite(arr)):
+            raise ParameterError(f"env {self.name!r}: {what} contains NaN or inf")
+        return arr if arr.dtype.kind in "fc" else arr.astype(float)
+
+    def _xu(self, x, u):
+        x = self._arg(x, self.dim_x, "x")
+        u = self._arg(u, self.dim_u, "u")
+        if not (_traced(x) or _traced(u)):
+            try:
+                np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+            except ValueError:
+                raise DimensionError(
+                    f"env {self.name!r}: batch shapes of x {x.shape} and u {u.shape} do not broadcast"
+                ) from None
+        return x, u
+
+    # ------------------------------------------------------------------ dynamics
+    def _step(self, x, u, xp):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _f(self, x, u):
+        xp = _namespace(x, u)
+        return self._step(x, complex_safe_clip(u, self.u_low, self.u_high, xp), xp)
+
+    def dynamics(self, x, u):
+        """One step ``x' = f(x, clip(u))``, batched.
+
+        Parameters
+        ----------
+        x : array_like, shape (..., dx)
+            States (real, or complex for the complex step).
+        u : array_like, shape (..., du)
+            Inputs, clipped to ``[u_low, u_high]`` inside.
+
+        Returns
+        -------
+        ndarray, shape (..., dx)
+        """
+        x, u = self._xu(x, u)
+        return self._f(x, u)
+
+    def linearize(self, x, u):
+        """Affine model ``f(x, u) ~ A x + B u + a`` about ``(x, u)``, by complex step.
+
+        Parameters
+        ----------
+        x : array_like, shape (..., dx)
+        u : array_like, shape (..., du)
+
+        Returns
+        -------
+        A : ndarray, shape (..., dx, dx)
+        B : ndarray, shape (..., dx, du)
+            Zero where ``u`` is clipped.
+        a : ndarray, shape (..., dx)
+        """
+        x, u = self._xu(x, u)
+        return linearize(self._f, np.real(x), np.real(u), method="complex")
+
+    def jacobians(self, x, u):
+        """Dynamics Jacobians ``(A, B)`` at ``(x, u)``, by complex step.
+
+        Exact to machine precision; ``B = 0`` where ``u`` is clipped (as autograd gives).
+
+        Parameters
+        ----------
+        x : array_like, shape (..., dx)
+        u : array_like, shape (..., du)
+
+        Returns
+        -------
+        A : ndarray, shape (..., dx, dx)
+        B : ndarray, shape (..., dx, du)
+        """
+        A, B, _ = self.linearize(x, u)
+        return A, B
+
+    # ------------------------------------------------------------------ features, observation, cost
+    def _phi(self, x, xp):
+        cols = []
+        for kind, i in self.feature_spec:
+            xi = x[..., i]
+            cols.append(xi if kind == "x" else (xp.sin(xi) if kind == "sin" else xp.cos(xi)))
+        return stack_last(xp, cols)
+
+    def features(self, x):
+        """Features ``phi(x)``, shape (..., d_phi)."""
+        x = self._arg(x, self.dim_x, "x")
+        return self._phi(x, _namespace(x))
+
+    def feature_jacobian(self, x):
+        """Analytic Jacobian of the features, shape (..., d_phi, dx)."""
+        x = np.real(self._arg(x, self.dim_x, "x"))
+        J = np.broadcast_to(self._E_const, x.shape[:-1] + self._E_const.shape).copy()
+        for r, (kind, i) in enumerate(self.feature_spec):
+            if kind == "sin":
+                J[..., r, i] = np.cos(x[..., i])
+            elif kind == "cos":
+                J[..., r, i] = -np.sin(x[..., i])
+        return J
+
+    def observe(self, x, u):
+        """Cost observation ``z = [phi(x); u]`` (``u`` unclipped), shape (..., dz)."""
+        x, u = self._xu(x, u)
+        xp = _namespace(x, u)
+        phi = self._phi(x, xp)
+        batch = np.broadcast_shapes(np.shape(phi)[:-1], np.shape(u)[:-1])
+        return xp.concatenate(
+            [xp.broadcast_to(phi, batch + (self.dim_phi,)), xp.broadcast_to(u, batch + (self.dim_u,))], axis=-1
+        )
+
+    def observe_jacobians(self, x, u):
+        """Observation Jacobians ``E = dz/dx`` (..., dz, dx) and ``F = dz/du`` (..., dz, du)."""
+        x, u = self._xu(x, u)
+        batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        dx, du, dphi = self.dim_x, self.dim_u, self.dim_phi
+        E = np.zeros(batch + (dphi + du, dx))
+        E[..., :dphi, :] = self.feature_jacobian(x)
+        F = np.zeros(batch + (dphi + du, du))
+        F[..., dphi:, :] = np.eye(du)
+        return E, F
+
+    def cost(self, x, u):
+        """Step cost ``(z - z_g)' Theta (z - z_g)``, shape (...)."""
+        x, u = self._xu(x, u)
+        return self._cost(x, u)
+
+    def _cost(self, x, u):
+        dphi = self.phi_goal
+        ex = self._phi(x, _namespace(x)) - dphi
+        cx = np.einsum("...i,ij,...j->...", ex, self.Q, ex)
+        cu = np.einsum("...i,ij,...j->...", u, self.R, u)
+        return cx + cu
+
+    def trajectory_cost(self, xs, us):
+        """Cost of trajectories, terminal step with ``u = 0``.
+
+        Parameters
+        ----------
+        xs : array_like, shape (..., T+1, dx)
+        us : array_like, shape (..., T, du)
+
+        Returns
+        -------
+        ndarray, shape (...)
+            ``sum_{t<T} cost(x_t, u_t) + cost(x_T, 0)``.
+        """
+        xs = self._arg(xs, self.dim_x, "xs")
+        us = self._arg(us, self.dim_u, "us")
+        if xs.ndim < 2 or us.ndim < 2 or xs.shape[-2] != us.shape[-2] + 1:
+            raise DimensionError(
+                f"env {self.name!r}: trajectory_cost needs xs (..., T+1, dx) and us (..., T, du), "
+                f"got {xs.shape} and {us.shape}"
+            )
+        running = self._cost(xs[..., :-1, :], us).sum(axis=-1)
+        return running + self._cost(xs[..., -1, :], np.zeros(self.dim_u))
+
+    # ------------------------------------------------------------------ simulation
+    def rollout(self, K, k, *, trials: int = 1, seed=0, noise: bool = True, x0=None) -> Rollout:
+        """Simulate ``u_t = K_t x_t + k_t`` on the stochastic system, vectorised over trials.
+
+        Parameters
+        ----------
+        K : array_like, shape (T, du, dx)
+            Feedback gains (``T`` is usually the horizon).
+        k : array_like, shape (T, du)
+            Feedforward terms.
+        trials : int
+            Number of independent trials ``N``.
+        seed : int or numpy.random.Generator
+            Seed of the process noise (``numpy.random.default_rng``).
+        noise : bool
+            Add process noise (the variant's law, see the module docstring); without it all trials agree.
+        x0 : array_like, shape (dx,), optional
+            Initial state (default :attr:`x0`); it is not sampled.
+
+        Returns
+        -------
+        Rollout
+            ``xs (N, T+1, dx)``, ``us (N, T, du)`` (commanded, unclipped), ``costs (N,)``.
+        """
+        dx, du = self.dim_x, self.dim_u
+        K = check_matrix(K, f"env {self.name!r}: K")
+        k = check_vector(k, f"env {self.name!r}: k", du)
+        if K.ndim != 3 or K.shape[1:] != (du, dx) or k.ndim != 2 or k.shape[0] != K.shape[0]:
+            raise DimensionError(
+                f"env {self.name!r}: rollout needs K (T, {du}, {dx}) and k (T, {du}), got {K.shape} and {k.shape}"
+            )
+        if int(trials) != trials or trials < 1:
+            raise ParameterError(f"env {self.name!r}: trials must be a positive integer, got {trials!r}")
+        trials = int(trials)
+        T = K.shape[0]
+        x = np.broadcast_to(self.x0 if x0 is None else check_vector(x0, "x0", dx), (trials, dx)).copy()
+        xs = np.empty((trials, T + 1, dx))
+        us = np.empty((trials, T, du))
+        xs[:, 0] = x
+        if noise:
+            rng = np.random.default_rng(seed)
+            w = rng.standard_normal((T, trials, dx)) @ self._noise_root.T
+        for t in range(T):
+            u = x @ K[t].T + k[t]
+            us[:, t] = u
+            x = self._f(x, u)
+            if noise:
+                x = x + w[t]
+            xs[:, t + 1] = x
+        return Rollout(xs=xs, us=us, costs=self.trajectory_cost(xs, us))
+
+    def open_loop(self, us, x0=None) -> np.ndarray:
+        """Noiseless rollout of an input sequence.
+
+        Parameters
+        ----------
+        us : array_like, shape (..., T, du)
+            Inputs (clipped inside the dynamics).
+        x0 : array_like, shape (..., dx), optional
+            Initial state(s), default :attr:`x0`.
+
+        Returns
+        -------
+        xs : ndarray, shape (..., T+1, dx)
+        """
+        us = self._arg(us, self.dim_u, "us")
+        if us.ndim < 2:
+            raise DimensionError(f"env {self.name!r}: open_loop needs us (..., T, du), got {us.shape}")
+        x = self.x0 if x0 is None else self._arg(x0, self.dim_x, "x0")
+        batch = np.broadcast_shapes(us.shape[:-2], x.shape[:-1])
+        x = np.broadcast_to(x, batch + (self.dim_x,))
+        T = us.shape[-2]
+        xs = np.empty(batch + (T + 1, self.dim_x))
+        xs[..., 0, :] = x
+        for t in range(T):
+            x = self._f(x, us[..., t, :])
+            xs[..., t + 1, :] = x
+        return xs
+
+    # ------------------------------------------------------------------ drawing
+    def _geometry(self, x):
+        """``(cart_position or None, points (k, 2))`` of the links for a sketch frame; None: no sketch."""
+        return None
+
+    def render(self, xs, us=None, path="out/trajectory.png", title=None, frames: int = 6) -> Path:
+        """Save a figure of a trajectory: states and input over time, plus sketch frames.
+
+        Parameters
+        ----------
+        xs : array_like, shape (T+1, dx) or (N, T+1, dx)
+            States; several trials are drawn faintly, the first one solid.
+        us : array_like, shape (T, du) or (N, T, du), optional
+            Inputs.
+        path : str or Path
+            Output image (directories are created).
+        title : str, optional
+            Figure title (default: name and variant).
+        frames : int
+            Number of sketch frames of the system (0 for none).
+
+        Returns
+        -------
+        Path
+            The file written.
+        """
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        xs = np.asarray(xs, dtype=float)
+        xs3 = xs[None] if xs.ndim == 2 else xs
+        us3 = None
+        if us is not None:
+            us = np.asarray(us, dtype=float)
+            us3 = us[None] if us.ndim == 2 else us
+        T = xs3.shape[1] - 1
+        t = self.dt * np.arange(T + 1)
+        rows = self.dim_x + (self.dim_u if us3 is not None else 0)
+        sketch = frames > 0 and self._geometry(xs3[0, 0]) is not None
+        fig = Figure(figsize=(10 if sketch else 7, 1.6 * rows + 0.8))
+        FigureCanvasAgg(fig)
+        grid = fig.add_gridspec(rows, 2 if sketch else 1, width_ratios=[2, 1] if sketch else None)
+        names = self.state_names or tuple(f"x{i}" for i in range(self.dim_x))
+        axes = []
+        for i in range(self.dim_x):
+            ax = fig.add_subplot(grid[i, 0], sharex=axes[0] if axes else None)
+            for n in range(xs3.shape[0]):
+                ax.plot(t, xs3[n, :, i], color="C0", lw=1.2 if n == 0 else 0.5, alpha=1 if n == 0 else 0.3)
+            ax.set_ylabel(names[i])
+            axes.append(ax)
+        if us3 is not None:
+            for j in range(self.dim_u):
+                ax = fig.add_subplot(grid[self.dim_x + j, 0], sharex=axes[0])
+                for n in range(us3.shape[0]):
+                    ax.step(t[:-1], us3[n, :, j], where="post", color="C1", lw=1.2 if n == 0 else 0.5,
+                            alpha=1 if n == 0 else 0.3)
+                for lim in (self.u_low[j], self.u_high[j]):
+                    if abs(lim) < 1e6:
+                        ax.axhline(lim, color="0.6", ls="--", lw=0.8)
+                ax.set_ylabel(self.input_names[j] if j < len(self.input_names) else f"u{j}")
+                axes.append(ax)
+        axes[-1].set_xlabel("time [s]")
+        if sketch:
+            ax = fig.add_subplot(grid[:, 1])
+            idx = np.linspace(0, T, frames).round().astype(int)
+            for j, ti in enumerate(idx):
+                cart, pts = self._geometry(xs3[0, ti])
+                shade = 0.25 + 0.75 * j / max(1, frames - 1)
+                color = (0.1, 0.3 * shade, shade)
+                if cart is not None:
+                    ax.add_patch(_cart_patch(cart, color))
+                ax.plot(pts[:, 0], pts[:, 1], "-o", color=color, lw=2, ms=3, alpha=shade)
+                ax.annotate(f"{ti * self.dt:.2f}s", pts[-1], fontsize=7, color=color)
+            ax.axhline(0.0, color="0.7", lw=0.8)
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_title("frames (darker = later)", fontsize=9)
+        fig.suptitle(title or f"{self.name} ({self.variant})")
+        fig.tight_layout()
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=100)
+        return path
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(name={self.name!r}, variant={self.variant!r}, dx={self.dim_x}, "
+            f"du={self.dim_u}, dz={self.dim_z}, dt={self.dt}, horizon={self.horizon})"
+        )
+
+    def replace(self, **changes) -> "Env":
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+
+def _cart_patch(x, color):
+    from matplotlib.patches import Rectangle
+
+    return Rectangle((x - 0.1, -0.05), 0.2, 0.1, facecolor="none", edgecolor=color, lw=1.5)
