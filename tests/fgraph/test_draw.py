@@ -1,0 +1,401 @@
+"""Drawings: DOT text (pure) and real SVG from Graphviz, parsed back.
+
+The SVG checks read what ``dot`` actually produced: every factor and every variable appears, there is one
+numbered arrow per scheduled message, arrows carry the colour of their direction and start at the node that
+computes the message.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+import fgraph as fg
+from fgraph import draw
+from fgraph.__main__ import random_walk
+
+SVG = "{http://www.w3.org/2000/svg}"
+needs_dot = pytest.mark.skipif(shutil.which("dot") is None, reason="Graphviz dot is not installed")
+
+
+# --------------------------------------------------------------------------- graphs used here and in test_animate
+def kalman_chain(T: int = 3, *, blocks: bool = True, seed: int = 0) -> fg.Graph:
+    """A 2-D constant-velocity Kalman chain of ``T`` sections observed in position.
+
+    With ``blocks`` each section uses the measurement block; otherwise an explicit equality node, a
+    matrix ``C`` and the observation.
+    """
+    rng = np.random.default_rng(seed)
+    A = np.array([[1.0, 1.0], [0.0, 1.0]])
+    C = np.array([[1.0, 0.0]])
+    g = fg.Graph("kalman")
+    g.source("x0", [0.0, 1.0], np.eye(2), name="prior")
+    for t in range(T):
+        y = [float(t) + rng.normal(0.0, 0.5)]
+        if blocks:
+            g.measurement(C, out=f"xm{t}", in_=f"x{t}", branch=f"yb{t}", name=f"meas{t}")
+        else:
+            g.equality(f"x{t}", f"xm{t}", f"xc{t}", name=f"eq{t}")
+            g.matmul(C, f"yb{t}", f"xc{t}", name=f"C{t}", label="C")
+        g.observe(f"yb{t}", y, [[0.5]], name=f"y{t}")
+        if t + 1 < T:
+            g.matmul(A, f"xa{t}", f"xm{t}", name=f"A{t}", label="A")
+            g.source(f"w{t}", [0.0, 0.0], 0.1 * np.eye(2), name=f"w{t}")
+            g.addition(f"x{t + 1}", f"xa{t}", f"w{t}", name=f"plus{t}")
+    return g
+
+
+def fusion() -> fg.Graph:
+    """One 2-D state seen by three sensors: automatic equality nodes, a subtraction and a clamp."""
+    g = fg.Graph("fusion")
+    g.source("x", [0.0, 0.0], 4.0 * np.eye(2), name="prior")
+    g.observe("x", [1.0, 0.5], 0.2 * np.eye(2), name="gps")
+    g.matmul([[1.0, 0.0]], "rx", "x", name="R", label="H")
+    g.observe("rx", [0.9], [[0.1]], name="radar")
+    g.subtraction("d", "x", "bias", name="minus")
+    g.source("bias", [0.1, 0.1], 0.01 * np.eye(2), name="biasprior")
+    g.clamp("d", [0.95, 0.45], name="camera")
+    return g
+
+
+class Noisy(fg.Composite):
+    """out = in + w, w ~ N(0, Q) (a composite without shortcut rules)."""
+
+    interfaces, outputs, kind, label = ("out", "in"), ("out",), "noisy", "+w"
+
+    def __init__(self, Q):
+        super().__init__()
+        self.Q = np.atleast_2d(np.asarray(Q, dtype=float))
+
+    def build(self, g):
+        g.source("w", np.zeros(len(self.Q)), self.Q, name="noise")
+        g.addition("out", "in", "w", name="plus")
+
+
+def composites() -> fg.Graph:
+    """Stack, input block, measurement block and a user composite in one tree."""
+    g = fg.Graph("composites")
+    g.source("x", [0.0], [[1.0]], name="px")
+    g.source("u", [0.5], [[2.0]], name="pu")
+    g.add(Noisy(0.3), "xn", "x", name="noisy")
+    g.input_block([[2.0]], "x1", "xn", "u", name="inp")
+    g.measurement([[1.0]], "x2", "x1", "yb", name="meas")
+    g.observe("yb", [1.0], [[0.5]], name="y")
+    g.source("v", [0.0], [[1.0]], name="pv")
+    g.stack("s", "x2", "v", name="st")
+    g.observe("s", [1.0, 0.0], np.eye(2), name="ys")
+    return g
+
+
+def loopy() -> fg.Graph:
+    """A graph with a cycle (drawn without a schedule)."""
+    g = fg.Graph("loop")
+    g.source("a", [0.0], [[1.0]], name="pa")
+    g.equality("a", "a1", "a2", name="eqa")
+    g.matmul([[2.0]], "b1", "a1", name="M1", label="M")
+    g.matmul([[3.0]], "b2", "a2", name="M2", label="N2")
+    g.equality("b1", "b2", "b", name="eqb")
+    g.observe("b", [1.0], [[1.0]], name="yb")
+    return g
+
+
+def _walk():
+    return random_walk(5)[0]
+
+
+GRAPHS = {"walk": _walk, "kalman": kalman_chain, "kalman_plain": lambda: kalman_chain(blocks=False),
+          "fusion": fusion, "composites": composites}
+
+
+# --------------------------------------------------------------------------- SVG parsing
+def parse(svg: str):
+    root = ET.fromstring(svg)
+    groups = {}
+    for el in root.iter(f"{SVG}g"):
+        if el.get("id"):
+            groups[el.get("id")] = el
+    return root, groups
+
+
+def classes(el) -> set:
+    return set((el.get("class") or "").split())
+
+
+def stroke(el) -> str:
+    path = next(el.iter(f"{SVG}path"))  # Graphviz nests shapes with a tooltip in <g><a>
+    return path.get("stroke").lower()
+
+
+def text_of(el) -> list:
+    return [t.text for t in el.iter(f"{SVG}text")]
+
+
+def messages(groups) -> dict:
+    return {k: v for k, v in groups.items() if k.startswith("msg:")}
+
+
+# --------------------------------------------------------------------------- tests
+def test_to_dot_is_pure(monkeypatch):
+    def boom(*a, **k):  # pragma: no cover - must not be called
+        raise AssertionError("to_dot ran a program")
+
+    monkeypatch.setattr(subprocess, "run", boom)
+    monkeypatch.setattr(subprocess, "Popen", boom)
+    monkeypatch.setattr(shutil, "which", lambda *a, **k: None)
+    g = kalman_chain()
+    s = fg.schedule(g)
+    text = draw.to_dot(g, s, show_forms=True, show_rules=True)
+    assert text.startswith('digraph "kalman" {') and text.rstrip().endswith("}")
+    assert text.count('class="message ') == len(s)
+    with pytest.raises(draw.GraphvizNotFoundError, match="dot.*not found"):
+        draw.render(g, s)
+    assert isinstance(draw.GraphvizNotFoundError("x"), fg.FGraphError)
+
+
+@needs_dot
+@pytest.mark.parametrize("name", sorted(GRAPHS))
+def test_svg_shows_every_factor_variable_and_message(name):
+    g = GRAPHS[name]()
+    s = fg.schedule(g)
+    _, groups = parse(draw.to_svg(g, s))
+    factors = {k[len("factor:"):] for k in groups if k.startswith("factor:")}
+    edges = {k[len("edge:"):] for k in groups if k.startswith("edge:")}
+    assert factors == set(g.nodes)
+    assert edges == set(g.edges)
+    msgs = messages(groups)
+    assert len(msgs) == len(s)
+    assert sorted(int(k[4:]) for k in msgs) == list(range(1, len(s) + 1))
+    for e in s.entries:
+        el = msgs[f"msg:{e.index}"]
+        assert e.direction in classes(el) and "message" in classes(el)
+        want = draw.FORWARD_COLOR if e.direction == "forward" else draw.BACKWARD_COLOR
+        assert stroke(el) == want.lower()
+        assert text_of(el)[0] == str(e.index)
+        # the arrow leaves the node that computes the message (the DOT title is "tail->head")
+        title = el.find(f"{SVG}title").text
+        assert title.startswith(f"f:{e.node}->"), title
+
+
+@needs_dot
+def test_edge_labels_name_and_dimension_and_symbols():
+    g = fusion()
+    _, groups = parse(draw.to_svg(g))
+    assert text_of(groups["edge:rx"]) == ["rx (1)"]
+    assert text_of(groups["edge:x"]) == ["x (2)"]
+    assert text_of(groups["factor:R"]) == ["H"]
+    assert text_of(groups["factor:minus"]) == ["\u2212"]
+    assert text_of(groups["factor:prior"]) == ["N"]
+    assert text_of(groups["factor:x.="]) == ["="]
+    for obs in ("gps", "radar", "camera"):  # small filled boxes
+        poly = next(groups[f"factor:{obs}"].iter(f"{SVG}polygon"))
+        assert poly.get("fill") == "black"
+    assert "clamp" in classes(groups["factor:camera"]) and "observation" in classes(groups["factor:gps"])
+    assert "equality" in classes(groups["factor:x.="])
+
+
+def test_half_edges_end_at_invisible_terminals():
+    g = kalman_chain()
+    text = draw.to_dot(g)
+    assert re.search(r'"f:meas2" -> "t:xm2" \[id="edge:xm2"', text)
+    assert re.search(r'"t:xm2" \[shape="point", style="invis"', text)
+    assert sum(1 for e in g.edges.values() if e.is_half) == text.count('style="invis"')
+
+
+def test_collapsed_and_expanded_composites():
+    g = kalman_chain()
+    s = fg.schedule(g)
+    collapsed = draw.to_dot(g, s)
+    assert 'id="factor:meas0"' in collapsed and "composite:meas0" not in collapsed
+    assert "peripheries=2" in collapsed
+    expanded = draw.to_dot(g, s, collapse=False)
+    for t in range(3):
+        assert f'id="composite:meas{t}"' in expanded
+        assert f'id="factor:meas{t}/eq"' in expanded and f'id="factor:meas{t}/C"' in expanded
+        assert f'id="edge:meas{t}/c_in"' in expanded
+        assert f'id="factor:meas{t}"' not in expanded
+    # outer edges and messages attach to the inside nodes on the terminals
+    assert re.search(r'"f:meas0/eq" -> "f:A0" \[id="edge:xm0"', expanded)
+    k = s.index("meas0", "out") + 1
+    assert re.search(rf'"f:meas0/eq" -> "f:A0" \[id="msg:{k}"', expanded)
+    some = draw.to_dot(g, s, collapse={"meas1"})
+    assert 'id="factor:meas1"' in some and 'id="composite:meas0"' in some and 'id="composite:meas2"' in some
+    assert 'id="composite:meas1"' not in some
+    assert expanded.count('class="message ') == len(s)
+
+
+@needs_dot
+def test_expanded_composites_render_every_inside_factor():
+    g = composites()
+    s = fg.schedule(g)
+    _, groups = parse(draw.to_svg(g, s, collapse=False))
+    flat = g.flatten()
+    factors = {k[len("factor:"):] for k in groups if k.startswith("factor:")}
+    assert factors == set(flat.nodes)
+    clusters = {k[len("composite:"):] for k in groups if k.startswith("composite:")}
+    assert clusters == {"noisy", "inp", "meas", "st"}
+    assert len(messages(groups)) == len(s)
+
+
+@needs_dot
+def test_schedule_on_the_flattened_graph():
+    g = kalman_chain()
+    s = fg.schedule(g, expand=True)
+    assert s.graph is not g
+    _, groups = parse(draw.to_svg(g, s))
+    factors = {k[len("factor:"):] for k in groups if k.startswith("factor:")}
+    assert factors == set(s.graph.nodes)
+    assert {"composite:meas0", "composite:meas1", "composite:meas2"} <= set(groups)
+    assert len(messages(groups)) == len(s)
+
+
+def test_compact_view_of_a_long_chain():
+    g, _ = random_walk(40)
+    s = fg.schedule(g)
+    sec = draw.find_sections(g)
+    assert sorted(set(sec.values())) == list(range(40))
+    text = draw.to_dot(g, s)  # 40 sections > 30: compact by default
+    assert 'id="ellipsis"' in text and "sections 3\u201336" in text
+    shown = set(re.findall(r'id="factor:([^"]+)"', text))
+    kept = {n for n in g.nodes if sec.get(n) is None or sec[n] in (0, 1, 2, 37, 38, 39)}
+    assert shown == kept
+    # the chain enters and leaves the ellipsis
+    assert re.search(r'"f:plus2" -> "ellipsis" \[id="edge:x3"', text)
+    assert re.search(r'"ellipsis" -> "f:x37.=" \[id="edge:x37"', text)
+    full = draw.to_dot(g, s, compact=False)
+    assert "ellipsis" not in full and full.count('class="message ') == len(s)
+    two = draw.to_dot(g, s, compact=2)
+    assert "sections 2\u201337" in two
+    assert draw.to_dot(random_walk(20)[0], compact=None).count("ellipsis") == 0
+    with pytest.raises(fg.ParameterError, match="compact"):
+        draw.to_dot(g, compact=0)
+
+
+def test_sections_only_for_chains():
+    assert draw.find_sections(fusion()) == {}
+    g = fg.Graph("skip")
+    g.source("a0", [0.0], [[1.0]], name="s0")
+    g.matmul([[1.0]], "a1", "a0", name="m1")
+    g.matmul([[1.0]], "a2", "a1", name="m5")  # joins section 1 to section 5 over 2: not a chain
+    g.matmul([[1.0]], "a3", "a2", name="m2")
+    assert draw.find_sections(g) == {}
+    text = draw.to_dot(kalman_chain(), sections=False)
+    assert "section:" not in text and "group=" not in text
+    text = draw.to_dot(kalman_chain())
+    assert all(f'id="section:{t}"' in text for t in range(3))
+
+
+@needs_dot
+def test_forms_rules_and_values_in_labels():
+    g = kalman_chain()
+    s = fg.schedule(g, backward="dual")
+    post = fg.run(g, s)
+    _, groups = parse(draw.to_svg(g, s, show_forms=True, show_rules=True))
+    for e in s.entries:
+        lines = text_of(groups[f"msg:{e.index}"])
+        assert lines[0] == str(e.index)
+        assert lines[1].startswith(e.form)
+        assert lines[2] == e.rule
+    assert any(e.form == "dual" for e in s.entries)
+    _, groups = parse(draw.to_svg(g, s, values={1: "first", "x1": "edge note"}))
+    assert text_of(groups["msg:1"]) == ["1", "first"]
+    assert text_of(groups["edge:x1"]) == ["x1 (2)", "edge note"]
+    text = draw.to_dot(g, s, values=post)
+    m = post.message("prior", "out").mean
+    assert f"({m[0]:.4g}, {m[1]:.4g})" in text
+    with pytest.raises(fg.ParameterError, match="values"):
+        draw.to_dot(g, s, values=[1, 2])
+
+
+def test_highlight_states():
+    g = kalman_chain()
+    s = fg.schedule(g)
+    for k in (1, 9, len(s)):
+        text = draw.to_dot(g, s, highlight=k)
+        st = dict(re.findall(r'id="msg:(\d+)", class="message \w+ (\w+)"', text))
+        assert len(st) == len(s)
+        cons = {j + 1 for j in s.consumes(k - 1)}
+        for i, state in st.items():
+            i = int(i)
+            want = "current" if i == k else "consumed" if i in cons else "done" if i < k else "pending"
+            assert state == want, (k, i)
+        node = s.entries[k - 1].node
+        assert re.search(rf'"f:{re.escape(node)}" \[[^]]*class="[^"]*active', text)
+    assert any(s.consumes(8))  # the middle step does read earlier messages
+    text = draw.to_dot(g, s, highlight=["A1", "x1"])
+    assert re.search(r'id="factor:A1", class="factor matmul matrix highlight"', text)
+    assert re.search(r'id="edge:x1", class="variable highlight"', text)
+    with pytest.raises(fg.ParameterError, match="messages 1 to"):
+        draw.to_dot(g, s, highlight=len(s) + 1)
+    with pytest.raises(fg.ParameterError, match="needs the schedule"):
+        draw.to_dot(g, highlight=1)
+
+
+@needs_dot
+def test_highlight_keeps_the_layout():
+    g = kalman_chain()
+    s = fg.schedule(g)
+    first, last = draw.render_many([draw.to_dot(g, s, highlight=1), draw.to_dot(g, s, highlight=len(s))])
+
+    def geometry(svg):
+        _, groups = parse(svg)
+        return {k: [p.get("points") for p in v.iter(f"{SVG}polygon")] + [p.get("d") for p in v.iter(f"{SVG}path")]
+                for k, v in groups.items() if k.startswith(("factor:", "edge:", "msg:"))}
+
+    assert geometry(first) == geometry(last)
+
+
+def test_bad_input_is_a_clear_error():
+    g = kalman_chain()
+    s = fg.schedule(g)
+    other = kalman_chain(2)
+    with pytest.raises(fg.ScheduleError, match="derived for graph"):
+        draw.to_dot(other, s)
+    with pytest.raises(fg.ParameterError, match="rankdir"):
+        draw.to_dot(g, rankdir="sideways")
+    with pytest.raises(fg.ParameterError, match="collapse"):
+        draw.to_dot(g, collapse="meas0")
+    with pytest.raises(fg.ParameterError, match="format"):
+        draw.render(g, format="jpeg")
+    g.observe("xm2", [1.0, 1.0], np.eye(2), name="late")
+    with pytest.raises(fg.ScheduleError, match="changed"):
+        draw.to_dot(g, s)
+
+
+@needs_dot
+def test_render_formats_and_files(tmp_path):
+    g = fusion()
+    png = draw.render(g, format="png")
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    pdf = draw.render(g, format="pdf", path=tmp_path / "sub" / "g.pdf")
+    assert pdf[:5] == b"%PDF-" and (tmp_path / "sub" / "g.pdf").read_bytes() == pdf
+    svg = draw.render(g, fg.schedule(g), path=tmp_path / "g.svg")
+    assert isinstance(svg, str) and (tmp_path / "g.svg").read_text() == svg
+    many = draw.render_many([draw.to_dot(g), draw.to_dot(kalman_chain())], "png")
+    assert len(many) == 2 and all(p[:4] == b"\x89PNG" for p in many)
+    assert len(draw.render_many([draw.to_dot(g)] * 3, "svg")) == 3
+    with pytest.raises(draw.GraphvizError, match="exited"):
+        draw._run_dot("digraph { a -> }", "svg", "dot")
+
+
+@needs_dot
+def test_loopy_and_rankdir():
+    g = loopy()
+    assert g.has_cycle
+    _, groups = parse(draw.to_svg(g, rankdir="TB"))
+    assert {k[7:] for k in groups if k.startswith("factor:")} == set(g.nodes)
+    assert {k[5:] for k in groups if k.startswith("edge:")} == set(g.edges)
+
+
+@needs_dot
+def test_notebook_display():
+    g = kalman_chain(2)
+    s = fg.schedule(g)
+    svg = g._repr_svg_()
+    assert "factor:meas0" in svg and "msg:" not in svg
+    _, groups = parse(s._repr_svg_())
+    assert len(messages(groups)) == len(s)
