@@ -1,1 +1,41 @@
-"""kalman: filtering, smoothing and parameter learning of linear Gaussian state-space models on fgraph."""
+"""kalman: filtering, smoothing and parameter learning of state-space models on fgraph.
+
+A linear Gaussian state-space model (:class:`LGSSM`) is assembled as a chain factor graph
+(:func:`build_graph`) from :mod:`fgraph` nodes; the engine's messages are then the filter
+(:func:`kalman_filter`), the smoother (:func:`kalman_smoother`, RTS-style or modified Bryson-Frazier),
+the lag-one cross-covariances, the log-likelihood and posterior samples (:func:`sample_posterior`).
+:mod:`kalman.nonlinear` adds extended and iterated extended smoothing, :mod:`kalman.em` EM learning.
+
+Examples
+--------
+>>> import numpy as np
+>>> from kalman import LGSSM, simulate, kalman_smoother
+>>> model = LGSSM(A=[[1.0, 0.1], [0.0, 1.0]], C=[[1.0, 0.0]], Q=0.01 * np.eye(2), R=[[0.1]],
+...               m0=[0.0, 0.0], P0=np.eye(2))
+>>> sim = simulate(model, 20, seed=0)
+>>> res = kalman_smoother(model, sim.y)
+>>> res.smoothed_means.shape, res.smoothed_covs.shape, res.cross_covs.shape
+((20, 2), (20, 2, 2), (19, 2, 2))
+"""
+
+from .model import LGSSM, Simulation, simulate
+from .graph import ChainGraph, build_graph
+from .smoother import FilterResult, SmootherResult, chain_schedule, kalman_filter, kalman_smoother, sample_posterior
+from .nonlinear import (
+    NonlinearSSM,
+    NonlinearSmootherResult,
+    extended_smoother,
+    iterated_extended_smoother,
+    linearize,
+    map_objective,
+)
+from .em import EMResult, em
+
+__all__ = [
+    "LGSSM", "Simulation", "simulate",
+    "ChainGraph", "build_graph",
+    "FilterResult", "SmootherResult", "kalman_filter", "kalman_smoother", "sample_posterior", "chain_schedule",
+    "NonlinearSSM", "NonlinearSmootherResult", "extended_smoother", "iterated_extended_smoother", "linearize",
+    "map_objective",
+    "EMResult", "em",
+]

@@ -1,0 +1,223 @@
+"""The state-space model as a Forney-style factor graph: a chain of ``T`` sections.
+
+Section ``t`` of the chain, built from :mod:`fgraph` nodes::
+
+            y[t] (observation node "obs{t}" on the branch edge "y{t}")
+             |
+    x{t} --[=|C]-- xf{t} --[A]-- xa{t} --[+]-- x{t+1} --> section t+1
+          "meas{t}"          "A{t}"    | "plus{t}"
+                                      w{t}  (source "noise{t}": N(B_t u_t + b_t, Q_t))
+
+The prior ``N(m0, P0)`` is the source ``"prior"`` on ``x0``. The measurement block ``=|C`` is the composite
+``out = in``, ``branch = C in``; the observation node on its branch carries the value
+``y[t] - D_t u_t - d_t`` and the noise ``R_t``. The last section ends in the open half edge ``xf{T-1}``.
+
+Missing observations
+    Rows of ``y[t]`` that are NaN are dropped: the measurement uses the observed rows of ``C_t`` and the
+    observed block of ``R_t``; a fully missing ``y[t]`` gets no measurement block at all (then the
+    filtered edge of section ``t`` is ``x{t}`` itself). In a batch of sequences whose missing entries
+    differ at a step, the observation is written in canonical form with the precision
+    ``P_o' R_oo^-1 P_o`` (zero on the missing rows), which is the same factor.
+
+Messages
+    The forward message on ``x{t}`` is the one-step prediction ``p(x[t] | y[0:t-1])`` (the prior at
+    ``t = 0``), the forward message on ``xf{t}`` the filtered density ``p(x[t] | y[0:t])``, the marginal
+    of ``x{t}`` the smoothed density. :func:`build_graph` is the one place the chain is assembled, so that
+    a faster construction can replace it behind the same :class:`ChainGraph` record.
+
+Examples
+--------
+>>> import numpy as np
+>>> from kalman import LGSSM, build_graph
+>>> model = LGSSM(A=0.9, C=1.0, Q=1.0, R=0.5, m0=[0.0], P0=1.0)
+>>> chain = build_graph(model, [[0.3], [np.nan], [1.2]])
+>>> chain.state, chain.filtered
+(('x0', 'x1', 'x2'), ('xf0', 'x1', 'xf2'))
+>>> chain.measurement
+('meas0', None, 'meas2')
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+import fgraph as fg
+
+from .model import LGSSM, check_inputs, check_observations
+
+__all__ = ["ChainGraph", "build_graph"]
+
+
+@dataclass(frozen=True)
+class ChainGraph:
+    """A state-space model assembled as a factor graph, with the names to read it.
+
+    Attributes
+    ----------
+    graph : fgraph.Graph
+        The chain of ``T`` sections.
+    model : LGSSM
+        The model it was built from.
+    T, n, m : int
+        Horizon, state and observation dimensions.
+    batch_shape : tuple of int
+        Leading batch dimensions of the data (``()`` for one sequence).
+    state : tuple of str, length T
+        Edge ``x[t]``: forward message = one-step prediction, marginal = smoothed density.
+    filtered : tuple of str, length T
+        Edge whose forward message is the filtered density of ``x[t]`` (``state[t]`` where ``y[t]`` is
+        fully missing).
+    measurement : tuple of (str or None), length T
+        Measurement-block node of step ``t`` (None where ``y[t]`` is fully missing).
+    observation : tuple of (str or None), length T
+        Observation node on the measurement branch.
+    dynamics : tuple of str, length T-1
+        Matrix node ``xa[t] = A_t xf[t]``.
+    transition : tuple of str, length T-1
+        Addition node ``x[t+1] = xa[t] + w[t]`` (interfaces ``out``, ``in1`` = ``xa[t]``, ``in2`` = ``w[t]``).
+    noise : tuple of str, length T-1
+        Source node of ``w[t] ~ N(B_t u_t + b_t, Q_t)``.
+    observed : ndarray of bool, shape (..., T, m)
+        Which entries of ``y`` were observed.
+    """
+
+    graph: fg.Graph
+    model: LGSSM
+    T: int
+    n: int
+    m: int
+    batch_shape: tuple
+    state: tuple
+    filtered: tuple
+    measurement: tuple
+    observation: tuple
+    dynamics: tuple
+    transition: tuple
+    noise: tuple
+    observed: np.ndarray
+
+    def forward_messages(self) -> list:
+        """``(node, interface)`` keys of the forward messages on the state and filtered edges (the filter)."""
+        g = self.graph
+        keys = []
+        for t in range(self.T):
+            for e in (self.state[t], self.filtered[t]):
+                end = g.edges[e].tail_end()
+                if end not in keys:
+                    keys.append(end)
+        return keys
+
+    def section(self, t: int) -> list:
+        """Names of the nodes of section ``t`` (measurement, observation, matrix, noise, sum)."""
+        names = [self.measurement[t], self.observation[t]]
+        if t < self.T - 1:
+            names += [self.dynamics[t], self.noise[t], self.transition[t]]
+        if t == 0:
+            names = ["prior"] + names
+        return [v for v in names if v is not None]
+
+
+def _precision_embedding(R: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``P_o' R_oo^-1 P_o`` per batch element: the precision of the observed rows, zero elsewhere."""
+    m = R.shape[-1]
+    W = np.zeros(mask.shape + (m,))
+    flat_mask = mask.reshape(-1, m)
+    flat_W = W.reshape(-1, m, m)
+    patterns, inverse = np.unique(flat_mask, axis=0, return_inverse=True)
+    for k, pat in enumerate(patterns):
+        idx = np.flatnonzero(pat)
+        if idx.size == 0:
+            continue
+        Roo = R[np.ix_(idx, idx)]
+        L = np.linalg.cholesky(Roo)
+        Linv = np.linalg.solve(L, np.eye(idx.size))
+        block = Linv.T @ Linv
+        sel = np.flatnonzero(np.ravel(inverse) == k)
+        flat_W[np.ix_(sel, idx, idx)] = block
+    return W
+
+
+def build_graph(model: LGSSM, y, u=None, *, name: str = "kalman") -> ChainGraph:
+    """Assemble the model and observations as a chain factor graph.
+
+    Parameters
+    ----------
+    model : LGSSM
+    y : array_like, shape (..., T, m)
+        Observations; NaN marks missing entries. Leading dimensions are a batch of sequences.
+    u : array_like, shape (..., T, p), optional
+        Known inputs.
+    name : str
+        Name of the graph.
+
+    Returns
+    -------
+    ChainGraph
+
+    Raises
+    ------
+    DimensionError, ParameterError
+        For data that do not fit the model (see :func:`kalman.model.check_observations`).
+    NumericalError
+        When the observed block of a singular ``R_t`` cannot be inverted in a batch with differing
+        missing entries (give such data one sequence at a time).
+    """
+    y = check_observations(model, y)
+    T = y.shape[-2]
+    u = check_inputs(model, u, T)
+    batch = np.broadcast_shapes(y.shape[:-2], () if u is None else u.shape[:-2])
+    y = np.broadcast_to(y, batch + y.shape[-2:])
+    c, e = model.offsets(T, u)
+    n, m = model.n, model.m
+    observed = ~np.isnan(y)
+    g = fg.Graph(name)
+    g.source("x0", model.m0, model.P0, name="prior")
+    state, filtered, meas, obs, dyn, trans, noise = [], [], [], [], [], [], []
+    zero_mean = np.zeros(n)
+    for t in range(T):
+        x = f"x{t}"
+        state.append(x)
+        mask = observed[..., t, :]
+        C, R = model.param("C", t), model.param("R", t)
+        value = y[..., t, :] - e[..., t, :]
+        if not mask.any():
+            xf = x
+            meas.append(None)
+            obs.append(None)
+        else:
+            xf = f"xf{t}"
+            first = mask.reshape(-1, m)[0]
+            uniform = bool(np.all(mask == first))
+            if uniform and first.all():
+                g.measurement(C, out=xf, in_=x, branch=f"y{t}", name=f"meas{t}", label="C")
+                g.observe(f"y{t}", value, R, name=f"obs{t}")
+            elif uniform:
+                idx = np.flatnonzero(first)
+                g.measurement(C[idx], out=xf, in_=x, branch=f"y{t}", name=f"meas{t}", label="C")
+                g.observe(f"y{t}", value[..., idx], R[np.ix_(idx, idx)], name=f"obs{t}")
+            else:
+                try:
+                    W = _precision_embedding(R, mask)
+                except np.linalg.LinAlgError:
+                    raise fg.NumericalError(
+                        f"step {t}: the observed block of R[{t}] is singular; with a batch whose missing "
+                        f"entries differ it must be definite (give the sequences one at a time)") from None
+                g.measurement(C, out=xf, in_=x, branch=f"y{t}", name=f"meas{t}", label="C")
+                g.observe(f"y{t}", np.where(mask, value, 0.0), precision=W, name=f"obs{t}")
+            meas.append(f"meas{t}")
+            obs.append(f"obs{t}")
+        filtered.append(xf)
+        if t < T - 1:
+            xa, w = f"xa{t}", f"w{t}"
+            g.matmul(model.param("A", t), out=xa, in_=xf, name=f"A{t}", label="A")
+            mean = c[..., t, :] if (u is not None or model.b is not None) else zero_mean
+            g.source(w, mean, model.param("Q", t), name=f"noise{t}")
+            g.addition(f"x{t + 1}", xa, w, name=f"plus{t}")
+            dyn.append(f"A{t}")
+            noise.append(f"noise{t}")
+            trans.append(f"plus{t}")
+    return ChainGraph(graph=g, model=model, T=T, n=n, m=m, batch_shape=tuple(batch), state=tuple(state),
+                      filtered=tuple(filtered), measurement=tuple(meas), observation=tuple(obs),
+                      dynamics=tuple(dyn), transition=tuple(trans), noise=tuple(noise), observed=observed)

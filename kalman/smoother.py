@@ -1,0 +1,309 @@
+"""Kalman filtering, smoothing and posterior sampling as message passing on the chain graph.
+
+Nothing here is a Kalman recursion: :func:`kalman.graph.build_graph` assembles the model from
+:mod:`fgraph` nodes, :func:`fgraph.schedule` derives the messages and :func:`fgraph.run` computes them.
+
+* The **filter** is the forward messages: on ``x[t]`` the one-step prediction, on ``xf[t]`` (after the
+  measurement block) the filtered density; the log-likelihood ``log p(y)`` is the evidence of the graph
+  (:attr:`fgraph.Posterior.log_evidence`), which on the forward schedule is the scale of the last forward
+  message.
+* The **smoother** is the marginals of the state edges. ``method="rts"`` schedules the backward messages
+  in canonical form (``backward="canonical"``; an information-form backward pass, equivalent to the RTS
+  smoother); ``method="dual"`` in the dual form ``(xi_tilde, W_tilde)`` (``backward="dual"``, the modified
+  Bryson-Frazier smoother, which needs no inversion and is safe for unobservable systems).
+* The **lag-one cross-covariances** ``Cov(x[t+1], x[t] | y)`` come from the messages around section
+  ``t``: the forward messages on ``xf[t]`` (``P_f``) and ``x[t+1]`` (``P_p``) and the backward message on
+  ``x[t+1]`` in dual form (``W_tilde = (P_p + V_b)^-1``): conditioning the forward joint of
+  ``(xf[t], x[t+1])``, whose cross-covariance is ``A_t P_f``, on the backward message gives
+  ``Cov(x[t+1], x[t] | y) = (I - P_p W_tilde) A_t P_f`` (no inversion of ``P_p``).
+* **Posterior samples** are drawn forward in time from ``p(x[0] | y)`` and the conditionals
+  ``p(x[t+1] | A_t x[t], y)`` that the engine reads around each sum node
+  (:meth:`fgraph.Posterior.conditional`).
+
+Examples
+--------
+>>> import numpy as np
+>>> from kalman import LGSSM, kalman_filter, kalman_smoother
+>>> model = LGSSM(A=1.0, C=1.0, Q=1.0, R=1.0, m0=[0.0], P0=1.0)
+>>> y = [[1.0], [2.0]]
+>>> kf = kalman_filter(model, y)
+>>> kf.filtered_means[:, 0]      # 1/2, then (1/2 + 3/2 * 2) / (1 + 3/2)
+array([0.5, 1.4])
+>>> ks = kalman_smoother(model, y)
+>>> ks.smoothed_means[:, 0]        # 0.5 + (1/2) / (3/2) * (1.4 - 0.5)
+array([0.8, 1.4])
+>>> round(float(ks.log_likelihood), 6)   # log N(1; 0, 2) + log N(2; 0.5, 2.5)
+-3.342596
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+import fgraph as fg
+from fgraph import _linalg as la
+
+from .graph import ChainGraph, build_graph
+from .model import LGSSM, psd_sqrt
+
+__all__ = [
+    "FilterResult",
+    "SmootherResult",
+    "kalman_filter",
+    "kalman_smoother",
+    "sample_posterior",
+    "chain_schedule",
+    "METHODS",
+]
+
+#: Smoother variants and the backward form the engine's schedule uses for each.
+METHODS = {"rts": "canonical", "dual": "dual"}
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    """Filtered and one-step predicted densities, and the log-likelihood.
+
+    Attributes
+    ----------
+    filtered_means : ndarray, shape (..., T, n)
+        Means of ``p(x[t] | y[0:t])``.
+    filtered_covs : ndarray, shape (..., T, n, n)
+        Covariances of ``p(x[t] | y[0:t])``.
+    predicted_means : ndarray, shape (..., T, n)
+        Means of ``p(x[t] | y[0:t-1])`` (the prior mean ``m0`` at ``t = 0``).
+    predicted_covs : ndarray, shape (..., T, n, n)
+        Covariances of ``p(x[t] | y[0:t-1])`` (``P0`` at ``t = 0``).
+    log_likelihood : ndarray, shape (...)
+        ``log p(y)`` of the observed entries (a float array of shape ``()`` for one sequence).
+    """
+
+    filtered_means: np.ndarray
+    filtered_covs: np.ndarray
+    predicted_means: np.ndarray
+    predicted_covs: np.ndarray
+    log_likelihood: np.ndarray
+
+
+@dataclass(frozen=True)
+class SmootherResult:
+    """Smoothed densities, lag-one cross-covariances and the log-likelihood.
+
+    Attributes
+    ----------
+    smoothed_means : ndarray, shape (..., T, n)
+        Means of ``p(x[t] | y)``.
+    smoothed_covs : ndarray, shape (..., T, n, n)
+        Covariances of ``p(x[t] | y)``.
+    cross_covs : ndarray, shape (..., T-1, n, n)
+        ``cross_covs[t] = Cov(x[t+1], x[t] | y)`` (pykalman's ``pairwise_covariances[t+1]``).
+    log_likelihood : ndarray, shape (...)
+        ``log p(y)`` of the observed entries.
+    filter : FilterResult
+        The forward messages of the same run.
+    method : str
+        ``"rts"`` or ``"dual"``.
+    """
+
+    smoothed_means: np.ndarray
+    smoothed_covs: np.ndarray
+    cross_covs: np.ndarray
+    log_likelihood: np.ndarray
+    filter: FilterResult
+    method: str
+
+
+def chain_schedule(chain: ChainGraph, method: str | None = "rts") -> fg.Schedule:
+    """The engine's schedule on a chain: the filter (``method=None``) or a smoother.
+
+    Parameters
+    ----------
+    chain : ChainGraph
+    method : {"rts", "dual", None}
+        Smoother variant; None schedules only the forward messages (the filter).
+    """
+    if method is None:
+        return fg.schedule(chain.graph, messages=chain.forward_messages())
+    if method not in METHODS:
+        raise fg.ScheduleError(f"unknown smoother method {method!r}; the methods are {sorted(METHODS)}")
+    return fg.schedule(chain.graph, targets=list(chain.state), messages=chain.forward_messages(),
+                       backward=METHODS[method])
+
+
+def _moments(msg: fg.Gaussian, batch: tuple):
+    m, V = msg.mean, msg.cov
+    n = m.shape[-1]
+    return np.broadcast_to(m, batch + (n,)), np.broadcast_to(V, batch + (n, n))
+
+
+def _fwd(chain: ChainGraph, post: fg.Posterior, edge: str) -> fg.Gaussian:
+    """The forward message on ``edge``."""
+    return post.message(*chain.graph.edges[edge].tail_end())
+
+
+def _read_filter(chain: ChainGraph, post: fg.Posterior) -> FilterResult:
+    batch = chain.batch_shape
+    fm, fc, pm, pc = [], [], [], []
+    for t in range(chain.T):
+        pred = _fwd(chain, post, chain.state[t])
+        filt = _fwd(chain, post, chain.filtered[t])
+        a, b = _moments(pred, batch)
+        pm.append(a)
+        pc.append(b)
+        a, b = _moments(filt, batch)
+        fm.append(a)
+        fc.append(b)
+    ll = np.broadcast_to(np.asarray(post.log_evidence, float), batch)
+    return FilterResult(filtered_means=np.stack(fm, -2), filtered_covs=np.stack(fc, -3),
+                        predicted_means=np.stack(pm, -2), predicted_covs=np.stack(pc, -3),
+                        log_likelihood=np.array(ll))
+
+
+def _prepare(model, y, u, chain):
+    if chain is None:
+        if not isinstance(model, LGSSM):
+            raise fg.ParameterError(f"expected an LGSSM model first, got {type(model).__name__}")
+        chain = build_graph(model, y, u)
+    return chain
+
+
+def kalman_filter(model: LGSSM, y, u=None, *, chain: ChainGraph | None = None) -> FilterResult:
+    """Filter the observations: the forward messages of the chain graph.
+
+    Parameters
+    ----------
+    model : LGSSM
+    y : array_like, shape (..., T, m)
+        Observations; NaN marks missing entries; leading dimensions are a batch of sequences.
+    u : array_like, shape (..., T, p), optional
+        Known inputs.
+    chain : ChainGraph, optional
+        A graph already built with :func:`kalman.build_graph` for these data (``model``, ``y``, ``u``
+        are then ignored).
+
+    Returns
+    -------
+    FilterResult
+
+    Examples
+    --------
+    >>> from kalman import LGSSM, kalman_filter
+    >>> res = kalman_filter(LGSSM(A=1.0, C=1.0, Q=1.0, R=1.0, m0=[0.0], P0=1.0), [[1.0]])
+    >>> res.filtered_means, res.predicted_covs
+    (array([[0.5]]), array([[[1.]]]))
+    """
+    chain = _prepare(model, y, u, chain)
+    post = fg.run(chain.graph, chain_schedule(chain, None))
+    return _read_filter(chain, post)
+
+
+def _cross_covs(chain: ChainGraph, post: fg.Posterior) -> np.ndarray:
+    batch, n = chain.batch_shape, chain.n
+    out = np.zeros(batch + (max(chain.T - 1, 0), n, n))
+    eye = np.eye(n)
+    for t in range(chain.T - 1):
+        filt = _fwd(chain, post, chain.filtered[t])
+        fwd, bwd = post.messages_on(chain.state[t + 1])
+        Wt = bwd.to("dual", ref=fwd).W_tilde
+        A = chain.model.param("A", t)
+        out[..., t, :, :] = (eye - fwd.cov @ Wt) @ A @ filt.cov
+    return out
+
+
+def _smooth(chain: ChainGraph, method: str):
+    post = fg.run(chain.graph, chain_schedule(chain, method))
+    batch = chain.batch_shape
+    sm, sc = [], []
+    for t in range(chain.T):
+        a, b = _moments(post.marginal(chain.state[t]), batch)
+        sm.append(a)
+        sc.append(b)
+    filt = _read_filter(chain, post)
+    res = SmootherResult(smoothed_means=np.stack(sm, -2), smoothed_covs=np.stack(sc, -3),
+                         cross_covs=_cross_covs(chain, post), log_likelihood=filt.log_likelihood,
+                         filter=filt, method=method)
+    return res, post
+
+
+def kalman_smoother(model: LGSSM, y, u=None, method: str = "rts", *,
+                    chain: ChainGraph | None = None) -> SmootherResult:
+    """Smooth the observations: the marginals of the chain graph.
+
+    Parameters
+    ----------
+    model : LGSSM
+    y : array_like, shape (..., T, m)
+        Observations; NaN marks missing entries; leading dimensions are a batch of sequences (one
+        graph, batched messages).
+    u : array_like, shape (..., T, p), optional
+        Known inputs.
+    method : {"rts", "dual"}
+        ``"rts"``: backward messages in canonical form; ``"dual"``: backward messages in the dual form
+        ``(xi_tilde, W_tilde)`` (modified Bryson-Frazier). The marginals are the same.
+    chain : ChainGraph, optional
+        A graph already built with :func:`kalman.build_graph`.
+
+    Returns
+    -------
+    SmootherResult
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from kalman import LGSSM, kalman_smoother
+    >>> model = LGSSM(A=[[1.0, 1.0], [0.0, 1.0]], C=[[1.0, 0.0]], Q=0.1 * np.eye(2), R=[[1.0]],
+    ...               m0=[0.0, 0.0], P0=np.eye(2))
+    >>> y = np.array([[0.0], [1.1], [np.nan], [2.9]])
+    >>> rts, mbf = kalman_smoother(model, y), kalman_smoother(model, y, method="dual")
+    >>> bool(np.allclose(rts.smoothed_means, mbf.smoothed_means)), rts.cross_covs.shape
+    (True, (3, 2, 2))
+    """
+    chain = _prepare(model, y, u, chain)
+    return _smooth(chain, method)[0]
+
+
+def sample_posterior(model: LGSSM, y, n: int, seed=None, u=None) -> np.ndarray:
+    """Draw state trajectories from the posterior ``p(x[0:T] | y)``.
+
+    ``x[0]`` is drawn from its smoothed marginal, then ``x[t+1]`` from the conditional
+    ``p(x[t+1] | A_t x[t], y)`` the engine reads around the sum node of section ``t``.
+
+    Parameters
+    ----------
+    model : LGSSM
+    y : array_like, shape (..., T, m)
+    n : int
+        Number of trajectories.
+    seed : int or numpy.random.Generator, optional
+    u : array_like, shape (..., T, p), optional
+
+    Returns
+    -------
+    ndarray, shape (n, ..., T, n_x)
+
+    Examples
+    --------
+    >>> from kalman import LGSSM, sample_posterior
+    >>> model = LGSSM(A=0.9, C=1.0, Q=1.0, R=1.0, m0=[0.0], P0=1.0)
+    >>> sample_posterior(model, [[1.0], [0.5], [0.2]], 4, seed=0).shape
+    (4, 3, 1)
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise fg.ParameterError(f"the number of samples must be a positive integer, got {n!r}")
+    chain = _prepare(model, y, u, None)
+    _, post = _smooth(chain, "rts")
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    batch, nx = chain.batch_shape, chain.n
+    out = np.zeros((n,) + batch + (chain.T, nx))
+    first = post.marginal(chain.state[0])
+    m0, V0 = _moments(first, batch)
+    x = m0 + la.mv(psd_sqrt(V0), rng.standard_normal((n,) + batch + (nx,)))
+    out[..., 0, :] = x
+    for t in range(chain.T - 1):
+        cond = post.conditional(chain.transition[t], target="out", given="in1")
+        xa = la.mv(chain.model.param("A", t), x)
+        x = la.mv(cond.K, xa) + cond.k + la.mv(psd_sqrt(cond.cov), rng.standard_normal((n,) + batch + (nx,)))
+        out[..., t + 1, :] = x
+    return out
