@@ -66,6 +66,11 @@ def _namespace(*arrays):
 def stack_last(xp, arrays):
     """Stack arrays along a new last axis after broadcasting them to a common shape."""
     shape = np.broadcast_shapes(*(np.shape(a) for a in arrays))
+    if xp is np:  # filling a preallocated array broadcasts for free
+        out = np.empty(shape + (len(arrays),), dtype=np.result_type(*arrays))
+        for i, a in enumerate(arrays):
+            out[..., i] = a
+        return out
     return xp.stack([xp.broadcast_to(a, shape) for a in arrays], axis=-1)
 
 
@@ -87,6 +92,8 @@ def complex_safe_clip(u, low, high, xp=np):
     >>> complex_safe_clip(np.array([0.5 + 1e-20j, 3.0 + 1e-20j]), -2.0, 2.0).imag
     array([1.e-20, 0.e+00])
     """
+    if xp is np and not np.iscomplexobj(u):
+        return np.clip(u, low, high)
     re = xp.real(u)
     return xp.where(re >= high, high + 0.0 * re, xp.where(re <= low, low + 0.0 * re, u))
 
@@ -698,14 +705,16 @@ class Env:
         axes[-1].set_xlabel("time [s]")
         if sketch:
             ax = fig.add_subplot(grid[:, 1])
+            from matplotlib import colormaps
+
+            cmap = colormaps["Blues"]
             idx = np.linspace(0, T, frames).round().astype(int)
             for j, ti in enumerate(idx):
                 cart, pts = self._geometry(xs3[0, ti])
-                shade = 0.25 + 0.75 * j / max(1, frames - 1)
-                color = (0.1, 0.3 * shade, shade)
+                color = cmap(0.3 + 0.7 * j / max(1, frames - 1))
                 if cart is not None:
                     ax.add_patch(_cart_patch(cart, color))
-                ax.plot(pts[:, 0], pts[:, 1], "-o", color=color, lw=2, ms=3, alpha=shade)
+                ax.plot(pts[:, 0], pts[:, 1], "-o", color=color, lw=2, ms=3)
                 ax.annotate(f"{ti * self.dt:.2f}s", pts[-1], fontsize=7, color=color)
             ax.axhline(0.0, color="0.7", lw=0.8)
             ax.set_aspect("equal", adjustable="datalim")
