@@ -1,0 +1,546 @@
+"""Finite-horizon LQR as message passing on a factor graph.
+
+The problem (seed paper, Appendix A)::
+
+    minimise   sum_{t<T} (x_t - xg_t)' Q_t (x_t - xg_t) + (u_t - ug_t)' R_t (u_t - ug_t)
+               + (x_T - xg_T)' Qf (x_T - xg_T)
+    subject to x_{t+1} = A_t x_t + B_t u_t + a_t,   x_0 given.
+
+As a factor graph (:func:`lqr_graph`) the dynamics are a chain of deterministic nodes and every cost term is
+a Gaussian pseudo-observation: ``exp(-alpha (x - xg)' Q (x - xg) / 2)`` is the likelihood of observing the
+goal ``xg`` with noise precision ``alpha Q`` (given with ``precision=``, since ``Q`` may be singular). The
+inputs have vague (zero-precision) priors and ``x_0`` is clamped. Then
+
+* the **backward messages are the Riccati recursion** (seed Table 1, Section B.5): the backward message on
+  ``x_t`` is ``exp(-alpha (x' P_t x + 2 p_t' x) / 2)``, so its precision is ``alpha P_t`` and its
+  precision-weighted mean is ``-alpha p_t``;
+* the **controller** ``u_t = K_t x_t + k_t`` is the mean of the posterior conditional ``p(u_t | x_t)``,
+  read at the stack node ``s_t = [x_t; u_t]``;
+* the **optimal trajectory** is the posterior mean (the forward pass from the clamped ``x_0`` combined
+  with the backward messages), because the posterior is Gaussian and its mean is its mode.
+
+:func:`solve_lqr` builds the graph, runs the engine and reads these off into an :class:`LQRSolution`.
+
+One graph per step (names with the step ``t``)::
+
+    x_t --[=]-- xs_t --[stack]-- s_t --[A_t B_t]-- y_t --[+]-- x_{t+1}
+           |                 |                           |
+          xq_t              us_t                        w_t = N(a_t, 0)   (a point mass)
+           |                 |
+      obs(xg_t, alpha Q_t)  [=]-- u_t -- vague prior
+                             |
+                            uq_t -- obs(ug_t, alpha R_t)
+
+The state cost sits on the state edge and the input cost on the input edge, not on ``s_t`` through
+``[E F]``: with ``x_0`` clamped and vague input priors, the forward message of ``s_t`` would be a point
+mass in ``x`` and flat in ``u``, which has neither a moment nor a canonical form. With the input cost on
+``u_t``, the forward message into the stack is the proper ``N(ug_t, (alpha R_t)^-1)`` and every message of
+the forward pass exists. The general cost observation ``z = E x + F u + e`` (:class:`CostObservation`) is
+what I2C (:mod:`i2c.graph`), with its proper input priors, consumes.
+
+Examples
+--------
+>>> import numpy as np
+>>> from i2c.lqr import LQRProblem, solve_lqr
+>>> prob = LQRProblem(A=[[1.0]], B=[[1.0]], Q=[[1.0]], R=[[1.0]], x0=[1.0], horizon=1, Qf=[[0.0]])
+>>> sol = solve_lqr(prob)
+>>> sol.K.shape, float(sol.K[0, 0, 0]), float(sol.P[0, 0, 0])  # no future cost: do nothing
+((1, 1, 1), 0.0, 1.0)
+>>> prob = LQRProblem(A=[[1.0]], B=[[1.0]], Q=[[1.0]], R=[[1.0]], x0=[1.0], horizon=1)
+>>> sol = solve_lqr(prob)
+>>> float(sol.K[0, 0, 0]), float(sol.P[0, 0, 0]), float(sol.cost)  # K = -P_1/(R+P_1), P_0 = 1 + 1/2
+(-0.5, 1.5, 1.5)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import fgraph as fg
+from fgraph._validate import check_matrix, check_psd, check_vector
+from fgraph.exceptions import DimensionError, ParameterError
+
+__all__ = ["LQRProblem", "CostObservation", "LQRGraph", "LQRSolution", "lqr_graph", "solve_lqr"]
+
+
+# --------------------------------------------------------------------------- validation helpers
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.flags.writeable = False
+    return a
+
+
+def _per_step(value, T: int, ndim: int, what: str) -> np.ndarray:
+    """``value`` with a leading time axis of length ``T`` (a constant is repeated)."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == ndim:
+        return np.broadcast_to(arr, (T,) + arr.shape)
+    if arr.ndim == ndim + 1 and arr.shape[0] == T:
+        return arr
+    raise DimensionError(
+        f"{what}: expected a {'vector' if ndim == 1 else 'matrix'} or one per time step (leading axis {T}), "
+        f"got shape {arr.shape}"
+    )
+
+
+def _matrix(value, T, what, rows=None, cols=None) -> np.ndarray:
+    m = check_matrix(value, what)
+    if m.ndim > 3:
+        raise DimensionError(f"{what}: expected shape (r, c) or ({T}, r, c), got {m.shape}")
+    m = _per_step(m, T, 2, what)
+    if rows is not None and m.shape[1] != rows:
+        raise DimensionError(f"{what}: expected {rows} rows, got shape {m.shape[1:]}")
+    if cols is not None and m.shape[2] != cols:
+        raise DimensionError(f"{what}: expected {cols} columns, got shape {m.shape[1:]}")
+    return m
+
+
+def _psd(value, T, what, n, definite=False) -> np.ndarray:
+    m = _matrix(value, T, what, n, n)
+    return check_psd(np.array(m), what, n, definite=definite)
+
+
+def _vector(value, T, what, n) -> np.ndarray:
+    v = check_vector(value, what)
+    if v.ndim > 2:
+        raise DimensionError(f"{what}: expected shape ({n},) or ({T}, {n}), got {v.shape}")
+    v = _per_step(v, T, 1, what)
+    if v.shape[1] != n:
+        raise DimensionError(f"{what}: expected vectors of length {n}, got shape {v.shape[1:]}")
+    return v
+
+
+def _quad_sum(d: np.ndarray, W: np.ndarray) -> float:
+    """``sum_t d_t' W_t d_t``."""
+    return float(np.einsum("ti,tij,tj->", d, W, d))
+
+
+# --------------------------------------------------------------------------- the problem
+@dataclass(frozen=True, eq=False)
+class LQRProblem:
+    """A finite-horizon linear-quadratic regulator problem.
+
+    Every per-step parameter may be given once (constant) or once per step; the record stores the
+    per-step arrays (read-only).
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n) or (T, n, n)
+        Dynamics ``x[t+1] = A_t x[t] + B_t u[t] + a_t``.
+    B : array_like, shape (n, m) or (T, n, m)
+    Q : array_like, shape (n, n) or (T, n, n)
+        State cost weights (positive semidefinite).
+    R : array_like, shape (m, m) or (T, m, m)
+        Input cost weights (positive definite).
+    x0 : array_like, shape (n,)
+        Initial state.
+    horizon : int
+        Number of steps ``T`` (inputs ``u_0 .. u_{T-1}``, states ``x_0 .. x_T``).
+    a : array_like, shape (n,) or (T, n), optional
+        Affine term of the dynamics (default zero).
+    Qf : array_like, shape (n, n), optional
+        Terminal weight (default ``Q`` of the last step).
+    x_goal : array_like, shape (n,) or (T + 1, n), optional
+        State goals (default zero); the last one is the terminal goal.
+    u_goal : array_like, shape (m,) or (T, m), optional
+        Input goals (default zero).
+
+    Attributes
+    ----------
+    n, m : int
+        State and input dimensions.
+
+    Raises
+    ------
+    DimensionError
+        When shapes do not fit together.
+    ParameterError
+        For NaN/inf, an indefinite ``Q``/``Qf`` or a ``R`` that is not positive definite.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    x0: np.ndarray
+    horizon: int
+    a: np.ndarray | None = None
+    Qf: np.ndarray | None = None
+    x_goal: np.ndarray | None = None
+    u_goal: np.ndarray | None = None
+
+    def __post_init__(self):
+        T = self.horizon
+        if isinstance(T, bool) or not isinstance(T, (int, np.integer)) or T < 1:
+            raise ParameterError(f"horizon must be a positive integer, got {T!r}")
+        T = int(T)
+        A = _matrix(self.A, T, "dynamics matrix A")
+        n = A.shape[1]
+        if A.shape[2] != n:
+            raise DimensionError(f"dynamics matrix A must be square, got shape {A.shape[1:]}")
+        B = _matrix(self.B, T, "input matrix B", rows=n)
+        m = B.shape[2]
+        Q = _psd(self.Q, T, "state cost weight Q", n)
+        R = _psd(self.R, T, "input cost weight R", m, definite=True)
+        Qf = Q[-1] if self.Qf is None else check_psd(check_matrix(self.Qf, "terminal weight Qf"),
+                                                     "terminal weight Qf", n)
+        if Qf.ndim != 2:
+            raise DimensionError(f"terminal weight Qf: expected shape ({n}, {n}), got {Qf.shape}")
+        x0 = check_vector(self.x0, "initial state x0", n)
+        if x0.ndim != 1:
+            raise DimensionError(f"initial state x0: expected shape ({n},), got {x0.shape}")
+        a = np.zeros((T, n)) if self.a is None else _vector(self.a, T, "affine term a", n)
+        xg = np.zeros((T + 1, n)) if self.x_goal is None else _vector(self.x_goal, T + 1, "state goal x_goal", n)
+        ug = np.zeros((T, m)) if self.u_goal is None else _vector(self.u_goal, T, "input goal u_goal", m)
+        for name, val in (("A", A), ("B", B), ("Q", Q), ("R", R), ("x0", x0), ("a", a), ("Qf", Qf),
+                          ("x_goal", xg), ("u_goal", ug)):
+            object.__setattr__(self, name, _frozen(val))
+        object.__setattr__(self, "horizon", T)
+
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return self.A.shape[1]
+
+    @property
+    def m(self) -> int:
+        """Input dimension."""
+        return self.B.shape[2]
+
+    def step(self, t: int, x, u) -> np.ndarray:
+        """``A_t x + B_t u + a_t``, shape ``(..., n)``."""
+        x = np.asarray(x, float)
+        u = np.asarray(u, float)
+        return x @ self.A[t].T + u @ self.B[t].T + self.a[t]
+
+    def simulate(self, us, x0=None) -> np.ndarray:
+        """States ``(T + 1, n)`` under the open-loop inputs ``us`` ``(T, m)``."""
+        us = np.asarray(us, float)
+        if us.shape != (self.horizon, self.m):
+            raise DimensionError(f"inputs: expected shape ({self.horizon}, {self.m}), got {us.shape}")
+        xs = np.empty((self.horizon + 1, self.n))
+        xs[0] = self.x0 if x0 is None else check_vector(x0, "initial state", self.n)
+        for t in range(self.horizon):
+            xs[t + 1] = self.step(t, xs[t], us[t])
+        return xs
+
+    def closed_loop(self, K, k, x0=None) -> tuple[np.ndarray, np.ndarray]:
+        """States ``(T + 1, n)`` and inputs ``(T, m)`` under the controller ``u_t = K_t x_t + k_t``."""
+        K = np.asarray(K, float)
+        k = np.asarray(k, float)
+        if K.shape != (self.horizon, self.m, self.n) or k.shape != (self.horizon, self.m):
+            raise DimensionError(f"controller: expected K ({self.horizon}, {self.m}, {self.n}) and "
+                                 f"k ({self.horizon}, {self.m}), got {K.shape} and {k.shape}")
+        xs = np.empty((self.horizon + 1, self.n))
+        us = np.empty((self.horizon, self.m))
+        xs[0] = self.x0 if x0 is None else check_vector(x0, "initial state", self.n)
+        for t in range(self.horizon):
+            us[t] = K[t] @ xs[t] + k[t]
+            xs[t + 1] = self.step(t, xs[t], us[t])
+        return xs, us
+
+    def cost(self, xs, us) -> float:
+        """The cost of a trajectory, terminal step included.
+
+        Parameters
+        ----------
+        xs : array_like, shape (T + 1, n)
+        us : array_like, shape (T, m)
+        """
+        xs = np.asarray(xs, float)
+        us = np.asarray(us, float)
+        if xs.shape != (self.horizon + 1, self.n) or us.shape != (self.horizon, self.m):
+            raise DimensionError(f"trajectory: expected xs ({self.horizon + 1}, {self.n}) and us "
+                                 f"({self.horizon}, {self.m}), got {xs.shape} and {us.shape}")
+        dx = xs - self.x_goal
+        du = us - self.u_goal
+        return (_quad_sum(dx[:-1], self.Q) + _quad_sum(du, self.R)
+                + float(dx[-1] @ self.Qf @ dx[-1]))
+
+    def cost_observation(self) -> "CostObservation":
+        """The same costs as a :class:`CostObservation` ``z = [x; u]`` (seed eq. 3)."""
+        return CostObservation.from_lqr(self)
+
+
+# --------------------------------------------------------------------------- the cost observation
+@dataclass(frozen=True, eq=False)
+class CostObservation:
+    """The cost as a pseudo-observation ``z_t = E_t x_t + F_t u_t + e_t`` (seed eq. 3).
+
+    The cost of step ``t`` is ``(z_t - E_t x_t - F_t u_t - e_t)' Theta_t (...)`` where ``z_t`` is the
+    desired value; the terminal cost is ``(z_f - E_f x_T - e_f)' Theta_f (...)``. For LQR,
+    ``z = [xg; ug]``, ``E = [I; 0]``, ``F = [0; I]``, ``e = 0`` and ``Theta = blockdiag(Q, R)``.
+
+    Parameters
+    ----------
+    E : array_like, shape (d, n) or (T, d, n)
+    F : array_like, shape (d, m) or (T, d, m)
+    Theta : array_like, shape (d, d) or (T, d, d)
+        Cost weights (positive semidefinite).
+    z : array_like, shape (d,) or (T, d)
+        The desired ("observed") values.
+    horizon : int
+    e : array_like, shape (d,) or (T, d), optional
+        Offsets (default zero); a linearised nonlinear observation puts its offset here.
+    E_f : array_like, shape (d_f, n), optional
+        Terminal observation matrix (default: no terminal cost, a zero-row observation).
+    Theta_f : array_like, shape (d_f, d_f), optional
+    z_f, e_f : array_like, shape (d_f,), optional
+    """
+
+    E: np.ndarray
+    F: np.ndarray
+    Theta: np.ndarray
+    z: np.ndarray
+    horizon: int
+    e: np.ndarray | None = None
+    E_f: np.ndarray | None = None
+    Theta_f: np.ndarray | None = None
+    z_f: np.ndarray | None = None
+    e_f: np.ndarray | None = None
+
+    def __post_init__(self):
+        T = self.horizon
+        if isinstance(T, bool) or not isinstance(T, (int, np.integer)) or T < 1:
+            raise ParameterError(f"horizon must be a positive integer, got {T!r}")
+        T = int(T)
+        E = _matrix(self.E, T, "cost observation matrix E")
+        d, n = E.shape[1:]
+        F = _matrix(self.F, T, "cost observation matrix F", rows=d)
+        Theta = _psd(self.Theta, T, "cost weight Theta", d)
+        z = _vector(self.z, T, "desired observation z", d)
+        e = np.zeros((T, d)) if self.e is None else _vector(self.e, T, "cost observation offset e", d)
+        if self.E_f is None:
+            if any(v is not None for v in (self.Theta_f, self.z_f, self.e_f)):
+                raise ParameterError("terminal cost: give E_f with Theta_f, z_f and e_f")
+            E_f, Theta_f, z_f, e_f = np.zeros((0, n)), np.zeros((0, 0)), np.zeros(0), np.zeros(0)
+        else:
+            E_f = check_matrix(self.E_f, "terminal observation matrix E_f", cols=n)
+            if E_f.ndim != 2:
+                raise DimensionError(f"terminal observation matrix E_f: expected shape (d_f, {n}), got {E_f.shape}")
+            df = E_f.shape[0]
+            if self.Theta_f is None:
+                raise ParameterError("terminal cost: E_f needs the weight Theta_f")
+            Theta_f = check_psd(self.Theta_f, "terminal cost weight Theta_f", df)
+            z_f = np.zeros(df) if self.z_f is None else check_vector(self.z_f, "terminal desired value z_f", df)
+            e_f = np.zeros(df) if self.e_f is None else check_vector(self.e_f, "terminal offset e_f", df)
+            if Theta_f.ndim != 2 or z_f.ndim != 1 or e_f.ndim != 1:
+                raise DimensionError("terminal cost: Theta_f, z_f and e_f must not have a time axis")
+        for name, val in (("E", E), ("F", F), ("Theta", Theta), ("z", z), ("e", e), ("E_f", E_f),
+                          ("Theta_f", Theta_f), ("z_f", z_f), ("e_f", e_f)):
+            object.__setattr__(self, name, _frozen(val))
+        object.__setattr__(self, "horizon", T)
+
+    @classmethod
+    def from_lqr(cls, problem: LQRProblem) -> "CostObservation":
+        """The LQR costs as ``z = [x; u]`` with ``Theta = blockdiag(Q, R)`` and terminal ``(I, Qf)``."""
+        n, m, T = problem.n, problem.m, problem.horizon
+        E = np.vstack([np.eye(n), np.zeros((m, n))])
+        F = np.vstack([np.zeros((n, m)), np.eye(m)])
+        Theta = np.zeros((T, n + m, n + m))
+        Theta[:, :n, :n] = problem.Q
+        Theta[:, n:, n:] = problem.R
+        z = np.concatenate([problem.x_goal[:-1], problem.u_goal], axis=1)
+        return cls(E=E, F=F, Theta=Theta, z=z, horizon=T, E_f=np.eye(n), Theta_f=problem.Qf,
+                   z_f=problem.x_goal[-1])
+
+    @property
+    def dim(self) -> int:
+        """Dimension ``d`` of the running observation."""
+        return self.E.shape[1]
+
+    @property
+    def separable(self) -> bool:
+        """True when the cost has no state-input cross term (``E_t' Theta_t F_t = 0`` for every step)."""
+        cross = np.einsum("tdi,tde,tej->tij", self.E, self.Theta, self.F)
+        scale = max(float(np.max(np.abs(self.Theta))), 1e-300)
+        return bool(np.all(np.abs(cross) <= 1e-12 * scale))
+
+    def residuals(self, xs, us) -> tuple[np.ndarray, np.ndarray]:
+        """``z_t - E_t x_t - F_t u_t - e_t`` ``(T, d)`` and the terminal residual ``(d_f,)``."""
+        xs = np.asarray(xs, float)
+        us = np.asarray(us, float)
+        T = self.horizon
+        if xs.shape != (T + 1, self.E.shape[2]) or us.shape != (T, self.F.shape[2]):
+            raise DimensionError(f"trajectory: expected xs ({T + 1}, {self.E.shape[2]}) and us "
+                                 f"({T}, {self.F.shape[2]}), got {xs.shape} and {us.shape}")
+        r = self.z - np.einsum("tdi,ti->td", self.E, xs[:-1]) - np.einsum("tdj,tj->td", self.F, us) - self.e
+        rf = self.z_f - self.E_f @ xs[-1] - self.e_f
+        return r, rf
+
+    def cost(self, xs, us) -> float:
+        """The cost of a trajectory ``xs (T + 1, n)``, ``us (T, m)``, terminal step included."""
+        r, rf = self.residuals(xs, us)
+        return _quad_sum(r, self.Theta) + float(rf @ self.Theta_f @ rf)
+
+
+# --------------------------------------------------------------------------- the graph
+@dataclass(frozen=True, eq=False)
+class LQRGraph:
+    """The LQR factor graph and the names of its parts.
+
+    Attributes
+    ----------
+    graph : fgraph.Graph
+    problem : LQRProblem
+    alpha : float
+        Scale of the cost precisions (the backward precision on ``x_t`` is ``alpha P_t``).
+    x : tuple of str
+        State edges ``x_0 .. x_T`` (backward messages: the value functions).
+    u : tuple of str
+        Input edges ``u_0 .. u_{T-1}``.
+    s : tuple of str
+        Stacked edges ``s_t = [x_t; u_t]``.
+    stack : tuple of str
+        The stack nodes (where ``p(u_t | x_t)`` is read).
+    x_in, u_in : tuple of str
+        The edges entering the stack nodes (branches of the state and input equality nodes).
+    value : tuple of (str, str)
+        The messages ``(node, interface)`` that carry the value functions: the backward messages on
+        ``x_0 .. x_T`` (named by the node they leave, so that the direction of the clamped ``x_0`` edge
+        does not matter).
+    """
+
+    graph: fg.Graph
+    problem: LQRProblem
+    alpha: float
+    x: tuple
+    u: tuple
+    s: tuple
+    stack: tuple
+    x_in: tuple
+    u_in: tuple
+    value: tuple
+
+    @property
+    def targets(self) -> list:
+        """The edges whose messages :func:`solve_lqr` reads."""
+        return list(self.x) + list(self.u) + list(self.s) + list(self.x_in) + list(self.u_in)
+
+
+def lqr_graph(problem: LQRProblem, *, alpha: float = 1.0) -> LQRGraph:
+    """Build the factor graph of an LQR problem (see the module docstring for its layout).
+
+    Parameters
+    ----------
+    problem : LQRProblem
+    alpha : float
+        Scale of the cost precisions ``alpha Q``, ``alpha R``, ``alpha Qf`` (the controller does not depend
+        on it; the backward messages scale with it).
+
+    Returns
+    -------
+    LQRGraph
+    """
+    if not isinstance(problem, LQRProblem):
+        raise ParameterError(f"lqr_graph() takes an LQRProblem, got {type(problem).__name__}")
+    alpha = float(alpha)
+    if not np.isfinite(alpha) or alpha <= 0:
+        raise ParameterError(f"alpha must be a positive finite number, got {alpha!r}")
+    p = problem
+    n, m, T = p.n, p.m, p.horizon
+    g = fg.Graph("LQR")
+    xs, us, ss, stacks, xin, uin = [], [], [], [], [], []
+    g.clamp("x0", p.x0, name="x0clamp")
+    for t in range(T):
+        x, xq, xsn = f"x{t}", f"xq{t}", f"xs{t}"
+        u, uq, usn = f"u{t}", f"uq{t}", f"us{t}"
+        s, y, w = f"s{t}", f"y{t}", f"w{t}"
+        g.equality(x, xq, xsn, name=f"x{t}.=")
+        g.observe(xq, p.x_goal[t], precision=alpha * p.Q[t], name=f"costx{t}")
+        g.vague(u, m, name=f"uprior{t}")
+        g.equality(u, uq, usn, name=f"u{t}.=")
+        g.observe(uq, p.u_goal[t], precision=alpha * p.R[t], name=f"costu{t}")
+        g.stack(s, xsn, usn, name=f"stack{t}")
+        g.matmul(np.hstack([p.A[t], p.B[t]]), y, s, name=f"AB{t}", label="[A B]")
+        g.source(w, p.a[t], np.zeros((n, n)), name=f"affine{t}")
+        g.addition(f"x{t + 1}", y, w, name=f"plus{t}")
+        xs.append(x)
+        us.append(u)
+        ss.append(s)
+        stacks.append(f"stack{t}")
+        xin.append(xsn)
+        uin.append(usn)
+    xs.append(f"x{T}")
+    g.observe(f"x{T}", p.x_goal[T], precision=alpha * p.Qf, name=f"costx{T}")
+    value = tuple((f"x{t}.=", "x1") for t in range(T)) + ((f"costx{T}", "in"),)
+    return LQRGraph(graph=g, problem=p, alpha=alpha, x=tuple(xs), u=tuple(us), s=tuple(ss),
+                    stack=tuple(stacks), x_in=tuple(xin), u_in=tuple(uin), value=value)
+
+
+# --------------------------------------------------------------------------- the solution
+@dataclass(frozen=True, eq=False)
+class LQRSolution:
+    """The solution of an LQR problem, read from the messages of its factor graph.
+
+    Attributes
+    ----------
+    K : ndarray, shape (T, m, n)
+        Feedback gains of ``u_t = K_t x_t + k_t``.
+    k : ndarray, shape (T, m)
+        Feedforward gains.
+    P : ndarray, shape (T + 1, n, n)
+        Value matrices: the cost-to-go from ``x`` at step ``t`` is ``x' P_t x + 2 p_t' x + const``.
+    p : ndarray, shape (T + 1, n)
+    xs : ndarray, shape (T + 1, n)
+        Optimal states from ``x0``.
+    us : ndarray, shape (T, m)
+        Optimal inputs.
+    cost : float
+        Cost of the optimal trajectory, terminal step included.
+    graph : LQRGraph
+    posterior : fgraph.Posterior
+    """
+
+    K: np.ndarray
+    k: np.ndarray
+    P: np.ndarray
+    p: np.ndarray
+    xs: np.ndarray
+    us: np.ndarray
+    cost: float
+    graph: LQRGraph = field(repr=False)
+    posterior: fg.Posterior = field(repr=False)
+
+
+def solve_lqr(problem: LQRProblem, *, method: str = "conditional", alpha: float = 1.0) -> LQRSolution:
+    """Solve a finite-horizon LQR problem by message passing on its factor graph.
+
+    Parameters
+    ----------
+    problem : LQRProblem
+    method : {"conditional", "messages"}
+        How the gains are read: ``"conditional"`` asks the engine for the posterior conditional
+        ``p(u_t | x_t)`` at each stack node (:meth:`fgraph.Posterior.conditional`); ``"messages"`` forms it
+        from the canonical backward message on ``s_t`` and the forward message on the input edge (the
+        same conditional in closed form, cheaper; see :func:`i2c.policy.gains_from_messages`).
+    alpha : float
+        Scale of the cost precisions (the result does not depend on it).
+
+    Returns
+    -------
+    LQRSolution
+    """
+    from .policy import gains_from_conditional, gains_from_messages
+
+    lg = lqr_graph(problem, alpha=alpha)
+    sched = fg.schedule(lg.graph, lg.targets)
+    post = fg.run(lg.graph, sched)
+    if method == "conditional":
+        K, k, _ = gains_from_conditional(post, lg.stack)
+    elif method == "messages":
+        K, k, _ = gains_from_messages(post, lg.stack)
+    else:
+        raise ParameterError(f"method must be 'conditional' or 'messages', got {method!r}")
+    P = np.empty((problem.horizon + 1, problem.n, problem.n))
+    p = np.empty((problem.horizon + 1, problem.n))
+    for t, (node, iface) in enumerate(lg.value):
+        back = post.message(node, iface)
+        P[t] = 0.5 * (back.precision + back.precision.T) / lg.alpha
+        p[t] = -back.xi / lg.alpha
+    xs = np.stack([post.marginal(e).mean for e in lg.x])
+    us = np.stack([post.marginal(e).mean for e in lg.u])
+    return LQRSolution(K=_frozen(K), k=_frozen(k), P=_frozen(P), p=_frozen(p), xs=_frozen(xs), us=_frozen(us),
+                       cost=problem.cost(xs, us), graph=lg, posterior=post)
