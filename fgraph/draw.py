@@ -52,6 +52,7 @@ True
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -735,50 +736,34 @@ def to_svg(graph: Graph, schedule=None, **options) -> str:
     return render(graph, schedule, None, "svg", **options)
 
 
-def render_many(sources, format: str = "svg", *, program: str = "dot") -> list:
-    """Render several DOT texts with one Graphviz process.
+def render_many(sources, format: str = "svg", *, program: str = "dot", workers: int | None = None) -> list:
+    """Render several DOT texts, in parallel Graphviz processes.
+
+    Each text gets a process of its own: ``dot`` lays out the second and later graphs of one input
+    differently from the same graphs alone, and the frames of a step-through must line up.
 
     Parameters
     ----------
     sources : sequence of str
         DOT graphs (as returned by :func:`to_dot`).
     format : {"svg", "png", "pdf"}
-        PDF output is rendered one graph at a time.
+    program : str
+    workers : int, optional
+        Parallel processes (default: the number of CPUs, at most 8).
 
     Returns
     -------
     list of str (SVG) or bytes (PNG, PDF)
         One rendering per source, in order.
     """
+    from concurrent.futures import ThreadPoolExecutor
+
     sources = list(sources)
+    if format not in FORMATS:
+        raise ParameterError(f"format must be one of {FORMATS}, got {format!r}")
     if not sources:
         return []
-    if format == "pdf":
-        return [_run_dot(s, format, program) for s in sources]
-    data = _run_dot("".join(sources), format, program)
-    if format == "svg":
-        text = data.decode("utf-8")
-        parts = [p for p in re.split(r"(?=<\?xml )", text) if p.strip()]
-    else:
-        parts = _split_png(data)
-    if len(parts) != len(sources):
-        raise GraphvizError(f"{program} returned {len(parts)} drawings for {len(sources)} graphs")
-    return parts
-
-
-def _split_png(data: bytes) -> list:
-    """Split concatenated PNG files by walking their chunks."""
-    sig = b"\x89PNG\r\n\x1a\n"
-    out, pos = [], 0
-    while pos < len(data):
-        if data[pos:pos + 8] != sig:
-            raise GraphvizError("unexpected bytes between PNG images from Graphviz")
-        start, pos = pos, pos + 8
-        while True:
-            length = int.from_bytes(data[pos:pos + 4], "big")
-            ctype = data[pos + 4:pos + 8]
-            pos += 12 + length
-            if ctype == b"IEND" or pos >= len(data):
-                break
-        out.append(data[start:pos])
-    return out
+    workers = workers or min(8, os.cpu_count() or 1)
+    with ThreadPoolExecutor(max_workers=max(1, min(workers, len(sources)))) as pool:
+        out = list(pool.map(lambda src: _run_dot(src, format, program), sources))
+    return [d.decode("utf-8") for d in out] if format == "svg" else out

@@ -1,0 +1,330 @@
+"""Step-through of a schedule: message values, SVG frames, GIF, and the HTML page in headless Chromium.
+
+Message values are checked against references written here from the definitions of the forms (moments;
+canonical: mean = W^-1 xi; dual: W = (I - W~ V)^-1 W~, xi = (I - W~ V)^-1 (W~ m - xi~) against the forward
+message), marginals against the dense joint Gaussian of tests/dense.py.
+"""
+
+from __future__ import annotations
+
+import html.parser
+import io
+import json
+import re
+import shutil
+import tempfile
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import fgraph as fg
+from fgraph import animate
+from tests.dense import dense_posterior
+from tests.fgraph.test_draw import SVG, kalman_chain
+
+needs_dot = pytest.mark.skipif(shutil.which("dot") is None, reason="Graphviz dot is not installed")
+ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
+CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
+RTOL = 1e-9
+
+
+# --------------------------------------------------------------------------- an independent reading of a message
+def reference_view(msg: fg.Gaussian):
+    """``(kind, mean, cov)`` of a message from the definitions of its form (no fgraph conversions)."""
+    if msg.batch_shape:
+        msg = msg[(0,) * len(msg.batch_shape)]
+    a, b = (np.asarray(v, float) for v in msg.native())
+    n = a.shape[-1]
+    if msg.form == "moments":
+        return ("point" if not np.any(b) else "gaussian"), a, b
+    if msg.form == "dual":
+        if not np.any(a) and not np.any(b):
+            return "vague", None, None
+        ref = msg.ref
+        V, m = np.asarray(ref.cov, float), np.asarray(ref.mean, float)
+        S = np.eye(n) - b @ V
+        xi, W = np.linalg.solve(S, b @ m - a), np.linalg.solve(S, b)
+        W = 0.5 * (W + W.T)
+    else:
+        xi, W = a, b
+    if not np.any(W):
+        return ("vague" if not np.any(xi) else "partial"), None, None
+    if np.linalg.matrix_rank(W) < n:
+        return "partial", None, None
+    cov = np.linalg.solve(W, np.eye(n))
+    return "gaussian", np.linalg.solve(W, xi), cov
+
+
+# --------------------------------------------------------------------------- summarize: a table of cases
+CASES = [
+    ("moments 1-D", fg.Gaussian.moments([1.0], [[0.25]]), "gaussian", "mean 1, 2\u03c3 interval [0, 2]"),
+    ("moments 2-D diagonal", fg.Gaussian.moments([1.0, -2.0], np.diag([4.0, 1.0])), "gaussian",
+     "mean (1, -2); 2\u03c3 ellipse: semi-axes 4, 2, major axis at 0\u00b0"),
+    ("moments 2-D rotated", fg.Gaussian.moments([0.0, 0.0], [[2.0, 1.0], [1.0, 2.0]]), "gaussian",
+     "mean (0, 0); 2\u03c3 ellipse: semi-axes 3.464, 2, major axis at 45\u00b0"),
+    ("moments 3-D", fg.Gaussian.moments([1.0, 2.0, 3.0], np.diag([1.0, 4.0, 9.0])), "gaussian",
+     "mean [1, 2, 3]; std [1, 2, 3]"),
+    ("canonical definite", fg.Gaussian.canonical([2.0], [[4.0]]), "gaussian", "mean 0.5, 2\u03c3 interval [-0.5, 1.5]"),
+    ("point mass", fg.Gaussian.point([3.0]), "point", "point mass at 3"),
+    ("point mass 2-D", fg.Gaussian.point([1.0, 2.0]), "point", "point mass at (1, 2)"),
+    ("vague", fg.Gaussian.vague(2), "vague", "vague (zero precision: no information)"),
+    ("partly vague", fg.Gaussian.canonical([1.0, 0.0], np.diag([1.0, 0.0])), "partial", None),
+    ("singular covariance", fg.Gaussian.moments([1.0, 1.0], [[1.0, 1.0], [1.0, 1.0]]), "gaussian", None),
+]
+
+
+@pytest.mark.parametrize("name, msg, kind, text", CASES, ids=[c[0] for c in CASES])
+def test_summarize_table(name, msg, kind, text):
+    v = animate.summarize(msg)
+    assert v.kind == kind
+    rk, rm, rc = reference_view(msg)
+    assert v.kind == rk
+    if rm is not None:
+        np.testing.assert_allclose(v.mean, rm, rtol=RTOL, atol=1e-12)
+        np.testing.assert_allclose(v.cov, rc, rtol=RTOL, atol=1e-12)
+    else:
+        assert v.mean is None and v.cov is None
+    if text is not None:
+        assert v.text == text
+    assert v.form == msg.form and v.dim == msg.dim and v.short
+
+
+def test_summarize_dual_messages():
+    fwd = fg.Gaussian.moments([1.0, 0.0], [[2.0, 0.5], [0.5, 1.0]])
+    definite = fg.Gaussian.canonical([0.3, -0.2], [[1.0, 0.2], [0.2, 0.5]]).to("dual", ref=fwd)
+    v = animate.summarize(definite)
+    assert v.form == "dual" and v.kind == "gaussian"
+    np.testing.assert_allclose(v.mean, np.linalg.solve([[1.0, 0.2], [0.2, 0.5]], [0.3, -0.2]), rtol=1e-9)
+    rank1 = fg.Gaussian.canonical([0.5, 0.0], np.diag([2.0, 0.0])).to("dual", ref=fwd)
+    assert animate.summarize(rank1).kind == reference_view(rank1)[0] == "partial"
+    vague = fg.Gaussian.dual(np.zeros(2), np.zeros((2, 2)), fwd)
+    assert animate.summarize(vague).kind == "vague"
+    # a point-mass backward message has a dual pair but no canonical form
+    point = fg.Gaussian.point([1.0, 2.0]).to("dual", ref=fwd)
+    assert animate.summarize(point).kind == "dual"
+
+
+def test_summarize_batched_messages():
+    msg = fg.Gaussian.moments(np.array([[1.0], [5.0]]), np.array([[[1.0]], [[4.0]]]))
+    v = animate.summarize(msg)
+    assert v.mean.tolist() == [1.0] and "batch element (0,)" in v.note
+    assert animate.summarize(msg, batch_index=(1,)).mean.tolist() == [5.0]
+
+
+def test_charts_draw_the_two_sigma_region():
+    v = animate.summarize(fg.Gaussian.moments([1.0, 2.0], np.diag([4.0, 1.0])))
+    items = animate._chart_items(v, "#000000", 170.0, 84.0)
+    (poly,) = [it for it in items if it[0] == "polygon"]
+    pts = np.asarray(poly[1])
+    width, height = np.ptp(pts[:, 0]), np.ptp(pts[:, 1])
+    assert width / height == pytest.approx(2.0, rel=1e-3)  # semi-axes 2*2 and 2*1, same scale on both axes
+    svg = animate.chart_svg(animate.summarize(fg.Gaussian.moments([0.0], [[1.0]])))
+    root = ET.fromstring(svg)
+    labels = [t.text for t in root.iter(f"{SVG}text")]
+    assert labels == ["-2", "2"]
+    assert "vague" in animate.chart_svg(animate.summarize(fg.Gaussian.vague(1)))
+
+
+# --------------------------------------------------------------------------- frames
+def test_frames_follow_the_schedule_and_the_posterior():
+    g = kalman_chain(3)
+    s = fg.schedule(g, backward="dual")
+    post = fg.run(g, s)
+    dense = dense_posterior(g)
+    fr = animate.frames(g, s, post)
+    assert [f.index for f in fr] == list(range(1, len(s) + 1))
+    seen_marginals = 0
+    for f, e in zip(fr, s.entries):
+        assert f.entry is e
+        assert f.consumes == tuple(j + 1 for j in s.consumes(e.index - 1))
+        kind, mean, _ = reference_view(post.message(e.node, e.interface))
+        assert f.value.kind == kind
+        if mean is not None:
+            np.testing.assert_allclose(f.value.mean, mean, rtol=1e-8, atol=1e-10)
+        if f.marginal is not None:
+            m, V = dense.marginal(e.edge)
+            np.testing.assert_allclose(f.marginal.mean, m, rtol=1e-7, atol=1e-9)
+            np.testing.assert_allclose(f.marginal.cov, V, rtol=1e-7, atol=1e-9)
+            seen_marginals += 1
+        assert f"message {e.index}: {e.node}.{e.interface}" in f.caption()[0]
+    assert seen_marginals >= len(g.edges) - sum(e.is_half for e in g.edges.values())
+    assert {f.value.kind for f in fr} >= {"gaussian", "partial"}
+    with pytest.raises(fg.ParameterError, match="highlight"):
+        animate.frames(g, s, post, highlight=3)
+
+
+def test_a_posterior_of_another_schedule_is_refused():
+    g = kalman_chain(3)
+    partial = fg.schedule(g, targets=["x0"])
+    full = fg.schedule(g)
+    with pytest.raises(fg.ScheduleError, match="has no message"):
+        animate.frames(g, full, fg.run(g, partial))
+
+
+@needs_dot
+def test_svg_frames(tmp_path):
+    g = kalman_chain(3, blocks=False)
+    s = fg.schedule(g)
+    svgs = animate.frames_svg(g, s)
+    assert len(svgs) == len(s)
+    layout = None
+    for k, svg in enumerate(svgs, 1):
+        root = ET.fromstring(svg)
+        assert root.get("data-index") == str(k)
+        groups = {el.get("id"): el for el in root.iter(f"{SVG}g") if el.get("id")}
+        cur = [i for i, el in groups.items() if "current" in (el.get("class") or "").split()]
+        assert cur == [f"msg:{k}"]
+        cons = {i for i, el in groups.items() if "consumed" in (el.get("class") or "").split()}
+        assert cons == {f"msg:{j + 1}" for j in s.consumes(k - 1)}
+        texts = {el.get("id"): el.text for el in root.iter(f"{SVG}text") if el.get("id")}
+        assert texts["frame-message"].startswith(f"message {k}: ")
+        geo = {i: [p.get("points") for p in el.iter(f"{SVG}polygon")]
+               for i, el in groups.items() if i.startswith("factor:")}
+        layout = layout or geo
+        assert geo == layout  # frames line up
+    paths = animate.save_frames(g, s, tmp_path / "frames")
+    assert [p.name for p in paths][:2] == ["frame_001.svg", "frame_002.svg"] and len(paths) == len(s)
+
+
+@needs_dot
+def test_gif_has_one_frame_per_message(tmp_path):
+    from PIL import Image, ImageChops
+
+    g = kalman_chain(3)
+    s = fg.schedule(g)
+    path = animate.save_gif(g, s, tmp_path / "out" / "steps.gif", duration=100)
+    with Image.open(path) as im:
+        assert im.format == "GIF"
+        assert im.n_frames == len(s)
+        im.seek(0)
+        first = im.convert("RGB")
+        im.seek(1)
+        second = im.convert("RGB")
+        assert first.size == second.size
+        assert ImageChops.difference(first, second).getbbox() is not None
+
+
+class _Ids(html.parser.HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.ids, self.external = [], []
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if "id" in a:
+            self.ids.append(a["id"])
+        if tag in ("link", "img", "iframe") or (tag == "script" and "src" in a):
+            self.external.append((tag, a))
+
+
+@needs_dot
+def test_html_page_is_self_contained(tmp_path):
+    g = kalman_chain(3)
+    s = fg.schedule(g)
+    page = animate.save_html(g, s, tmp_path / "page.html").read_text()
+    p = _Ids()
+    p.feed(page)
+    assert not p.external
+    assert len(p.ids) == len(set(p.ids)), "ids must be unique in the page"
+    for i in ("current-index", "current-value", "current-message", "step", "play", "pause", "prev", "slider"):
+        assert i in p.ids
+    assert sum(1 for i in p.ids if re.fullmatch(r"frame-\d+", i)) == len(s)
+    assert not re.search(r"https?://(?!www\.w3\.org/)", page)
+    data = json.loads(re.search(r'<script id="schedule-data" type="application/json">(.*?)</script>', page,
+                                re.DOTALL).group(1))
+    assert [d["index"] for d in data] == list(range(1, len(s) + 1))
+
+
+# --------------------------------------------------------------------------- the page in a browser
+def _numbers(text: str) -> list:
+    return [float(x) for x in re.findall(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?", text)]
+
+
+@pytest.fixture
+def browser():
+    if not (Path(CHROMIUM).exists() and Path(CHROMEDRIVER).exists()):
+        pytest.skip(f"headless browser test needs {CHROMIUM} and {CHROMEDRIVER}")
+    webdriver = pytest.importorskip("selenium.webdriver")
+    from selenium.webdriver.chrome.service import Service
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = CHROMIUM
+    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                "--no-first-run", "--window-size=1400,1000"):
+        opts.add_argument(arg)
+    with tempfile.TemporaryDirectory(prefix="fgraph-chromium-") as profile:
+        opts.add_argument(f"--user-data-dir={profile}")
+        driver = webdriver.Chrome(service=Service(executable_path=CHROMEDRIVER), options=opts)
+        try:
+            yield driver
+        finally:
+            driver.quit()
+
+
+@pytest.mark.browser
+@needs_dot
+def test_step_through_page_in_chromium(browser, tmp_path):
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    g = kalman_chain(3, blocks=False)  # prior, = with C and an observation, A, + with a noise source
+    s = fg.schedule(g)
+    post = fg.run(g, s)
+    page = animate.save_html(g, s, tmp_path / "steps.html", post, interval=150)
+    browser.get(page.resolve().as_uri())
+    WebDriverWait(browser, 30).until(lambda d: d.find_element(By.TAG_NAME, "body").get_attribute("data-ready"))
+    el = browser.find_element
+    assert el(By.ID, "total").text == str(len(s))
+    mid = (len(s) + 1) // 2
+    kinds = set()
+    for k in range(1, len(s) + 1):
+        if k > 1:
+            el(By.ID, "step").click()
+        e = s.entries[k - 1]
+        assert el(By.ID, "current-index").text == str(k)
+        assert el(By.ID, "current-message").text.startswith(f"message {k}: {e.node}.{e.interface} \u2192 {e.edge}")
+        value = el(By.ID, "current-value")
+        kind, mean, cov = reference_view(post.message(e.node, e.interface))
+        assert value.get_attribute("data-kind") == kind
+        kinds.add(kind)
+        shown = json.loads(value.get_attribute("data-mean"))
+        if mean is None:
+            assert shown is None
+        else:
+            np.testing.assert_allclose(shown, mean, rtol=1e-9, atol=1e-12)
+            nums = _numbers(value.text)
+            np.testing.assert_allclose(nums[: len(mean)], mean, rtol=1e-3, atol=1e-4)  # the text rounds
+            if len(mean) == 1 and kind == "gaussian":  # then the 2-sigma interval
+                sd = np.sqrt(cov[0, 0])
+                lo, hi = _numbers(value.text.split("interval", 1)[1])
+                np.testing.assert_allclose([lo, hi], [mean[0] - 2 * sd, mean[0] + 2 * sd], rtol=1e-3, atol=1e-4)
+        # the visible frame highlights message k and the messages it reads
+        frame = el(By.CSS_SELECTOR, ".frame.active")
+        assert frame.get_attribute("id") == f"frame-{k}"
+        current = frame.find_elements(By.CSS_SELECTOR, "g.message.current")
+        assert [c.get_attribute("data-id") for c in current] == [f"msg:{k}"]
+        consumed = {c.get_attribute("data-id") for c in frame.find_elements(By.CSS_SELECTOR, "g.message.consumed")}
+        assert consumed == {f"msg:{j + 1}" for j in s.consumes(k - 1)}
+        assert len(browser.find_elements(By.CSS_SELECTOR, ".frame.active")) == 1
+        if k == mid:
+            ARTIFACTS.mkdir(parents=True, exist_ok=True)
+            assert browser.save_screenshot(str(ARTIFACTS / "step_through_mid.png"))
+    assert kinds >= {"gaussian", "partial"}
+    el(By.ID, "step").click()  # stays on the last message
+    assert el(By.ID, "current-index").text == str(len(s))
+    el(By.ID, "prev").click()
+    assert el(By.ID, "current-index").text == str(len(s) - 1)
+    browser.execute_script("var s = document.getElementById('slider'); s.value = '3';"
+                           "s.dispatchEvent(new Event('input'));")
+    assert el(By.ID, "current-index").text == "3"
+    el(By.ID, "play").click()
+    WebDriverWait(browser, 30).until(lambda d: int(d.find_element(By.ID, "current-index").text) > 4)
+    el(By.ID, "pause").click()
+    assert el(By.TAG_NAME, "body").get_attribute("data-playing") == "false"
+    from PIL import Image
+
+    with Image.open(io.BytesIO((ARTIFACTS / "step_through_mid.png").read_bytes())) as shot:
+        assert shot.size[0] > 100 and shot.size[1] > 100
