@@ -19,14 +19,17 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from i2c.baselines import gps, ilqr  # noqa: E402
-from i2c.envs import make  # noqa: E402
+from i2c.baselines import gps, ilqr
+from i2c.envs import make
 
 #: Table 2's predicted costs of the baselines.
 PAPER = {
-    ("pendulum", "ilqr"): 1.66e4, ("pendulum", "gps"): 2.00e4,
-    ("cartpole", "ilqr"): 1.14e5, ("cartpole", "gps"): 1.65e5,
-    ("double_cartpole", "ilqr"): 2.37e5, ("double_cartpole", "gps"): 3.76e5,
+    ("pendulum", "ilqr"): 1.66e4,
+    ("pendulum", "gps"): 2.00e4,
+    ("cartpole", "ilqr"): 1.14e5,
+    ("cartpole", "gps"): 1.65e5,
+    ("double_cartpole", "ilqr"): 2.37e5,
+    ("double_cartpole", "gps"): 3.76e5,
 }
 
 
@@ -47,20 +50,33 @@ def main(argv=None) -> list:
             res = solvers[alg](env, args.iterations, seed=args.seed, progress=True)
             ro = env.rollout(res.K, res.k, trials=args.trials, seed=args.seed)
             mean, std = float(ro.costs.mean()), float(ro.costs.std())
-            rows.append({
-                "task": task, "algorithm": alg, "variant": args.variant, "horizon": env.horizon,
-                "iterations": res.iterations, "seconds_per_iteration": res.seconds_per_iteration,
-                "predicted_cost": res.predicted_cost, "paper_predicted_cost": PAPER[(task, alg)],
-                "evaluated_mean": mean, "evaluated_std": std, "ratio": mean / res.predicted_cost,
-            })
-    head = f"{'task':16s} {'alg':5s} {'H':>5s} {'iters':>5s} {'s/iter':>8s} {'predicted':>11s} {'paper':>9s} " \
-           f"{'eval mean':>11s} {'eval std':>9s} {'ratio':>7s}"
+            rows.append(
+                {
+                    "task": task,
+                    "algorithm": alg,
+                    "variant": args.variant,
+                    "horizon": env.horizon,
+                    "iterations": res.iterations,
+                    "seconds_per_iteration": res.seconds_per_iteration,
+                    "predicted_cost": res.predicted_cost,
+                    "paper_predicted_cost": PAPER[(task, alg)],
+                    "evaluated_mean": mean,
+                    "evaluated_std": std,
+                    "ratio": mean / res.predicted_cost,
+                }
+            )
+    head = (
+        f"{'task':16s} {'alg':5s} {'H':>5s} {'iters':>5s} {'s/iter':>8s} {'predicted':>11s} {'paper':>9s} "
+        f"{'eval mean':>11s} {'eval std':>9s} {'ratio':>7s}"
+    )
     print(head)
     print("-" * len(head))
     for r in rows:
-        print(f"{r['task']:16s} {r['algorithm']:5s} {r['horizon']:5d} {r['iterations']:5d} "
-              f"{r['seconds_per_iteration']:8.4f} {r['predicted_cost']:11.5g} {r['paper_predicted_cost']:9.3g} "
-              f"{r['evaluated_mean']:11.5g} {r['evaluated_std']:9.3g} {r['ratio']:7.3f}")
+        print(
+            f"{r['task']:16s} {r['algorithm']:5s} {r['horizon']:5d} {r['iterations']:5d} "
+            f"{r['seconds_per_iteration']:8.4f} {r['predicted_cost']:11.5g} {r['paper_predicted_cost']:9.3g} "
+            f"{r['evaluated_mean']:11.5g} {r['evaluated_std']:9.3g} {r['ratio']:7.3f}"
+        )
     print(json.dumps(rows))
     return rows
 

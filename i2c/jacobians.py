@@ -40,14 +40,14 @@ array([[3., 0.],
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
 from fgraph._validate import real_array
 from fgraph.exceptions import DimensionError, ParameterError
 
-__all__ = ["jacobian", "linearize", "METHODS", "COMPLEX_STEP"]
+__all__ = ["COMPLEX_STEP", "METHODS", "jacobian", "linearize"]
 
 #: The methods :func:`jacobian` knows.
 METHODS = ("complex", "fd", "autograd")
@@ -65,9 +65,7 @@ def _output(f, x, args, what) -> np.ndarray:
     return out
 
 
-def jacobian(
-    f: Callable, x, *args, method: str = "complex", eps: float | None = None
-) -> np.ndarray:
+def jacobian(f: Callable, x, *args, method: str = "complex", eps: float | None = None) -> np.ndarray:
     """Jacobian of a batched vector function ``f(x, *args)``.
 
     Parameters

@@ -11,4 +11,4 @@ from .common import ControlResult, ProgressBar
 from .gps import GPSIterate, gps
 from .ilqr import ilqr
 
-__all__ = ["ilqr", "gps", "ControlResult", "GPSIterate", "ProgressBar"]
+__all__ = ["ControlResult", "GPSIterate", "ProgressBar", "gps", "ilqr"]

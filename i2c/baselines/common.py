@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Mapping
 
 import numpy as np
 
@@ -95,8 +95,15 @@ class ProgressBar:
     'demo [##############################] 2/2 cost=1'
     """
 
-    def __init__(self, total: int, desc: str = "", enabled: bool = True, stream=None, width: int = 30,
-                 interval: float = 0.1):
+    def __init__(
+        self,
+        total: int,
+        desc: str = "",
+        enabled: bool = True,
+        stream=None,
+        width: int = 30,
+        interval: float = 0.1,
+    ):
         self.total, self.desc, self.enabled = max(int(total), 0), desc, enabled
         self.stream = sys.stderr if stream is None else stream
         self.width, self.interval = width, interval
@@ -112,9 +119,11 @@ class ProgressBar:
             return
         self._last = now
         frac = self.n / self.total if self.total else 1.0
-        fill = int(round(self.width * min(frac, 1.0)))
+        fill = round(self.width * min(frac, 1.0))
         extra = " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in postfix.items())
-        self.stream.write(f"\r{self.desc} [{'#' * fill}{'.' * (self.width - fill)}] {self.n}/{self.total} {extra}")
+        self.stream.write(
+            f"\r{self.desc} [{'#' * fill}{'.' * (self.width - fill)}] {self.n}/{self.total} {extra}"
+        )
         self.stream.flush()
 
     def close(self) -> None:

@@ -41,7 +41,7 @@ from fgraph.exceptions import NumericalError, ParameterError
 
 from .common import ControlResult, ProgressBar, quadratize, scaled_cost
 
-__all__ = ["gps", "GPSIterate"]
+__all__ = ["GPSIterate", "gps"]
 
 _GRID = 17
 _ROUNDS = 4
@@ -165,7 +165,7 @@ def _kl_step(env, cost, lin, old, etas):
             rhs = np.concatenate([np.broadcast_to(eye, (G, du, du)), Qux, qu[..., None]], axis=-1)
             sol, logdet_Quu, okt = _solve_psd_batch(Quu, rhs)
             ok &= okt
-            S, Kt, kt = sol[..., :du], -sol[..., du:du + dx], -sol[..., -1]
+            S, Kt, kt = sol[..., :du], -sol[..., du : du + dx], -sol[..., -1]
             Kn[:, t], kn[:, t] = Kt, kt
             Sn[:, t] = 0.5 * (S + np.swapaxes(S, -1, -2))
             logdet_Sn[:, t] = -logdet_Quu
@@ -188,7 +188,10 @@ def _kl_step(env, cost, lin, old, etas):
             dm = np.einsum("gij,gj->gi", dK, mu) + kt - kb[t]
             PdK = Pb[t] @ dK
             kl += 0.5 * (
-                np.einsum("ij,gji->g", Pb[t], St) - du + logdet_Sb[t] - logdet_Sn[:, t]
+                np.einsum("ij,gji->g", Pb[t], St)
+                - du
+                + logdet_Sb[t]
+                - logdet_Sn[:, t]
                 + np.einsum("gi,ij,gj->g", dm, Pb[t], dm)
                 + np.einsum("gji,gjk,gki->g", dK, PdK, Sx)
             )
@@ -225,8 +228,9 @@ def _dual_search(env, cost, lin, old, target, bounds):
     return best
 
 
-def gps(env, iterations: int | None = None, *, seed=0, progress: bool = True, settings=None,
-        callback=None) -> ControlResult:
+def gps(
+    env, iterations: int | None = None, *, seed=0, progress: bool = True, settings=None, callback=None
+) -> ControlResult:
     """Optimise a time-varying linear-Gaussian controller by KL-constrained max-entropy iLQG.
 
     Parameters
@@ -268,8 +272,9 @@ def gps(env, iterations: int | None = None, *, seed=0, progress: bool = True, se
         raise ParameterError(f"gps: iterations must be a non-negative integer, got {iters!r}")
     iters = int(iters)
     if not (st.kl_bound > 0 and st.init_ctl_sigma > 0):
-        raise ParameterError(f"gps: kl_bound and init_ctl_sigma must be positive, got {st.kl_bound}, "
-                             f"{st.init_ctl_sigma}")
+        raise ParameterError(
+            f"gps: kl_bound and init_ctl_sigma must be positive, got {st.kl_bound}, {st.init_ctl_sigma}"
+        )
     H, dx, du = env.horizon, env.dim_x, env.dim_u
     s = st.cost_scale
     rng = np.random.default_rng(seed)
@@ -308,9 +313,21 @@ def gps(env, iterations: int | None = None, *, seed=0, progress: bool = True, se
             costs.append(J / s)
             bar.update(cost=J / s, kl=float(kl))
             if callback is not None:
-                callback(GPSIterate(iteration=it, eta=float(eta), kl=float(kl), kl_bound=float(target),
-                                    accepted=acc, old=old, new=(Kn, kn, Sn), A=lin_used[0], B=lin_used[1],
-                                    c=lin_used[2], cost=J / s))
+                callback(
+                    GPSIterate(
+                        iteration=it,
+                        eta=float(eta),
+                        kl=float(kl),
+                        kl_bound=float(target),
+                        accepted=acc,
+                        old=old,
+                        new=(Kn, kn, Sn),
+                        A=lin_used[0],
+                        B=lin_used[1],
+                        c=lin_used[2],
+                        cost=J / s,
+                    )
+                )
     elapsed = time.perf_counter() - t0
     return ControlResult(
         name="gps",
@@ -322,6 +339,11 @@ def gps(env, iterations: int | None = None, *, seed=0, progress: bool = True, se
         predicted_cost=float(costs[-1]),
         seconds_per_iteration=elapsed / max(iters, 1),
         iterations=iters,
-        info={"Sigma": S, "eta": np.array(etas), "kl": np.array(kls), "kl_bound": np.array(bounds),
-              "accepted": np.array(accepted)},
+        info={
+            "Sigma": S,
+            "eta": np.array(etas),
+            "kl": np.array(kls),
+            "kl_bound": np.array(bounds),
+            "accepted": np.array(accepted),
+        },
     )

@@ -98,7 +98,9 @@ def _line_search(env, xs, us, K, kff, alphas, u_limit):
     return X, U
 
 
-def ilqr(env, iterations: int | None = None, *, seed=0, progress: bool = True, settings=None) -> ControlResult:
+def ilqr(
+    env, iterations: int | None = None, *, seed=0, progress: bool = True, settings=None
+) -> ControlResult:
     """Optimise a deterministic time-varying linear controller by iLQR.
 
     Parameters
@@ -141,7 +143,9 @@ def ilqr(env, iterations: int | None = None, *, seed=0, progress: bool = True, s
     s, m = st.cost_scale, st.mult_lmbda
     alphas = np.asarray(st.alphas, dtype=float)
     if alphas.ndim != 1 or alphas.size == 0 or np.any(alphas <= 0):
-        raise ParameterError(f"ilqr: alphas must be a non-empty list of positive step sizes, got {st.alphas!r}")
+        raise ParameterError(
+            f"ilqr: alphas must be a non-empty list of positive step sizes, got {st.alphas!r}"
+        )
     rng = np.random.default_rng(seed)
     us = np.clip(st.init_noise * rng.standard_normal((H, du)), -st.u_limit, st.u_limit)
     xs = env.open_loop(us)

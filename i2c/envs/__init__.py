@@ -28,21 +28,21 @@ from .double_cartpole import DoubleCartpole, make_double_cartpole
 from .pendulum import Pendulum, make_pendulum
 
 __all__ = [
-    "make",
     "ENVIRONMENTS",
     "VARIANTS",
-    "Env",
-    "Rollout",
-    "I2CSettings",
-    "ILQRSettings",
-    "GPSSettings",
-    "Pendulum",
     "Cartpole",
     "DoubleCartpole",
-    "make_pendulum",
+    "Env",
+    "GPSSettings",
+    "I2CSettings",
+    "ILQRSettings",
+    "Pendulum",
+    "Rollout",
+    "complex_safe_clip",
+    "make",
     "make_cartpole",
     "make_double_cartpole",
-    "complex_safe_clip",
+    "make_pendulum",
 ]
 
 #: Task name -> factory ``(variant="paper", **changes) -> Env``.
@@ -77,7 +77,9 @@ def make(name: str, variant: str = "paper", **changes) -> Env:
     try:
         factory = ENVIRONMENTS[name]
     except (KeyError, TypeError):
-        raise ParameterError(f"unknown environment {name!r}; expected one of {sorted(ENVIRONMENTS)}") from None
+        raise ParameterError(
+            f"unknown environment {name!r}; expected one of {sorted(ENVIRONMENTS)}"
+        ) from None
     if variant not in VARIANTS:
         raise ParameterError(f"environment {name!r}: variant must be one of {VARIANTS}, got {variant!r}")
     try:

@@ -35,11 +35,11 @@ from ..jacobians import linearize
 
 __all__ = [
     "VARIANTS",
+    "Env",
+    "GPSSettings",
     "I2CSettings",
     "ILQRSettings",
-    "GPSSettings",
     "Rollout",
-    "Env",
     "complex_safe_clip",
 ]
 
@@ -304,13 +304,17 @@ class Env:
 
     # ------------------------------------------------------------------ construction
     def __post_init__(self):
-        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        set_ = lambda k, v: object.__setattr__(self, k, v)
         if self.variant not in VARIANTS:
-            raise ParameterError(f"env {self.name!r}: variant must be one of {VARIANTS}, got {self.variant!r}")
+            raise ParameterError(
+                f"env {self.name!r}: variant must be one of {VARIANTS}, got {self.variant!r}"
+            )
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise ParameterError(f"env {self.name!r}: dt must be positive, got {self.dt!r}")
         if int(self.horizon) != self.horizon or self.horizon < 1:
-            raise ParameterError(f"env {self.name!r}: horizon must be a positive integer, got {self.horizon!r}")
+            raise ParameterError(
+                f"env {self.name!r}: horizon must be a positive integer, got {self.horizon!r}"
+            )
         set_("horizon", int(self.horizon))
         x0 = check_vector(self.x0, f"env {self.name!r}: x0")
         if x0.ndim != 1:
@@ -333,7 +337,11 @@ class Env:
         dphi = len(self.feature_spec)
         set_("Q", _frozen(check_psd(self.Q, f"env {self.name!r}: Q", dphi)))
         set_("R", _frozen(check_psd(self.R, f"env {self.name!r}: R", du, definite=True)))
-        xg = np.zeros(dx) if self.x_goal is None else check_vector(self.x_goal, f"env {self.name!r}: x_goal", dx)
+        xg = (
+            np.zeros(dx)
+            if self.x_goal is None
+            else check_vector(self.x_goal, f"env {self.name!r}: x_goal", dx)
+        )
         set_("x_goal", _frozen(xg))
         if self.variant == "paper":  # simulator: w = sigV @ n (sigV read as a standard-deviation matrix)
             root = self.sigma_eta
@@ -402,9 +410,7 @@ class Env:
         if arr.ndim == 0:
             arr = arr[None]
         if arr.shape[-1] != dim:
-            raise DimensionError(
-                f"env {self.name!r}: {what} must have shape (..., {dim}), got {arr.shape}"
-            )
+            raise DimensionError(f"env {self.name!r}: {what} must have shape (..., {dim}), got {arr.shape}")
         if not np.all(np.isfinite(arr)):
             raise ParameterError(f"env {self.name!r}: {what} contains NaN or inf")
         return arr if arr.dtype.kind in "fc" else arr.astype(float)
@@ -513,7 +519,8 @@ class Env:
         phi = self._phi(x, xp)
         batch = np.broadcast_shapes(np.shape(phi)[:-1], np.shape(u)[:-1])
         return xp.concatenate(
-            [xp.broadcast_to(phi, batch + (self.dim_phi,)), xp.broadcast_to(u, batch + (self.dim_u,))], axis=-1
+            [xp.broadcast_to(phi, batch + (self.dim_phi,)), xp.broadcast_to(u, batch + (self.dim_u,))],
+            axis=-1,
         )
 
     def observe_jacobians(self, x, u):
@@ -644,7 +651,7 @@ class Env:
     # ------------------------------------------------------------------ drawing
     def _geometry(self, x):
         """``(cart_position or None, points (k, 2))`` of the links for a sketch frame; None: no sketch."""
-        return None
+        return
 
     def render(self, xs, us=None, path="out/trajectory.png", title=None, frames: int = 6) -> Path:
         """Save a figure of a trajectory: states and input over time, plus sketch frames.
@@ -695,8 +702,14 @@ class Env:
             for j in range(self.dim_u):
                 ax = fig.add_subplot(grid[self.dim_x + j, 0], sharex=axes[0])
                 for n in range(us3.shape[0]):
-                    ax.step(t[:-1], us3[n, :, j], where="post", color="C1", lw=1.2 if n == 0 else 0.5,
-                            alpha=1 if n == 0 else 0.3)
+                    ax.step(
+                        t[:-1],
+                        us3[n, :, j],
+                        where="post",
+                        color="C1",
+                        lw=1.2 if n == 0 else 0.5,
+                        alpha=1 if n == 0 else 0.3,
+                    )
                 for lim in (self.u_low[j], self.u_high[j]):
                     if abs(lim) < 1e6:
                         ax.axhline(lim, color="0.6", ls="--", lw=0.8)
@@ -732,7 +745,7 @@ class Env:
             f"du={self.dim_u}, dz={self.dim_z}, dt={self.dt}, horizon={self.horizon})"
         )
 
-    def replace(self, **changes) -> "Env":
+    def replace(self, **changes) -> Env:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 

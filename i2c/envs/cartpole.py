@@ -46,7 +46,7 @@ import numpy as np
 
 from .base import Env, GPSSettings, I2CSettings, ILQRSettings, stack_last
 
-__all__ = ["CartpoleParams", "Cartpole", "make_cartpole"]
+__all__ = ["Cartpole", "CartpoleParams", "make_cartpole"]
 
 
 @dataclass(frozen=True)
@@ -106,26 +106,36 @@ def make_cartpole(variant: str = "paper", **changes) -> Cartpole:
     Cartpole
     """
     sigma_x0 = 1e-6 * np.eye(4)
-    kw = dict(
-        name="cartpole",
-        variant=variant,
-        dt=1.0 / 500.0,
-        horizon=1000,
-        x0=np.array([0.0, np.pi, 0.0, 0.0]),
-        sigma_x0=sigma_x0,
-        sigma_eta=np.diag([1e-12, 1e-12, 1e-6, 1e-6]),
-        u_low=np.array([-5.0]),
-        u_high=np.array([5.0]),
-        Q=np.diag([1.0, 1.0, 100.0, 1.0, 1.0]),
-        R=np.array([[1.0]]),
-        i2c=I2CSettings(alpha=1.0 / 67.0, alpha_update_tol=0.993, sigma_u0=[[0.25]], iterations=200,
-                        sigma_x0=sigma_x0),
-        ilqr=ILQRSettings(iterations=200, alphas=tuple(10.0 ** np.linspace(0, -8, 50)), mult_lmbda=1.001,
-                          tolgrad=1e-16, tolfun=1e-16, u_limit=5.0, cost_scale=1e-3, init_noise=1e-2,
-                          table5_lambda_range=(1.0, 1e-7)),
-        gps=GPSSettings(iterations=200, kl_bound=1.0, u_limit=5.0, init_ctl_sigma=1.25, init_noise=0.1,
-                        cost_scale=1e-3),
-        params=CartpoleParams(),
-    )
+    kw = {
+        "name": "cartpole",
+        "variant": variant,
+        "dt": 1.0 / 500.0,
+        "horizon": 1000,
+        "x0": np.array([0.0, np.pi, 0.0, 0.0]),
+        "sigma_x0": sigma_x0,
+        "sigma_eta": np.diag([1e-12, 1e-12, 1e-6, 1e-6]),
+        "u_low": np.array([-5.0]),
+        "u_high": np.array([5.0]),
+        "Q": np.diag([1.0, 1.0, 100.0, 1.0, 1.0]),
+        "R": np.array([[1.0]]),
+        "i2c": I2CSettings(
+            alpha=1.0 / 67.0, alpha_update_tol=0.993, sigma_u0=[[0.25]], iterations=200, sigma_x0=sigma_x0
+        ),
+        "ilqr": ILQRSettings(
+            iterations=200,
+            alphas=tuple(10.0 ** np.linspace(0, -8, 50)),
+            mult_lmbda=1.001,
+            tolgrad=1e-16,
+            tolfun=1e-16,
+            u_limit=5.0,
+            cost_scale=1e-3,
+            init_noise=1e-2,
+            table5_lambda_range=(1.0, 1e-7),
+        ),
+        "gps": GPSSettings(
+            iterations=200, kl_bound=1.0, u_limit=5.0, init_ctl_sigma=1.25, init_noise=0.1, cost_scale=1e-3
+        ),
+        "params": CartpoleParams(),
+    }
     kw.update(changes)
     return Cartpole(**kw)

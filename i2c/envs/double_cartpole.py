@@ -54,7 +54,7 @@ import numpy as np
 
 from .base import Env, GPSSettings, I2CSettings, ILQRSettings, stack_last
 
-__all__ = ["DoubleCartpoleParams", "DoubleCartpole", "make_double_cartpole"]
+__all__ = ["DoubleCartpole", "DoubleCartpoleParams", "make_double_cartpole"]
 
 
 @dataclass(frozen=True)
@@ -155,26 +155,36 @@ def make_double_cartpole(variant: str = "paper", **changes) -> DoubleCartpole:
     DoubleCartpole
     """
     sigma_x0 = 1e-6 * np.eye(6)
-    kw = dict(
-        name="double_cartpole",
-        variant=variant,
-        dt=1.0 / 500.0,
-        horizon=1000,
-        x0=np.array([0.0, np.pi, np.pi, 0.0, 0.0, 0.0]),
-        sigma_x0=sigma_x0,
-        sigma_eta=np.diag([1e-12] * 3 + [1e-6] * 3),
-        u_low=np.array([-10.0]),
-        u_high=np.array([10.0]),
-        Q=np.diag([1.0, 1.0, 100.0, 1.0, 100.0, 1.0, 1.0, 1.0]),
-        R=np.array([[0.1]]),
-        i2c=I2CSettings(alpha=1.0 / 90.0, alpha_update_tol=0.9995, sigma_u0=[[0.04]], iterations=200,
-                        sigma_x0=sigma_x0),
-        ilqr=ILQRSettings(iterations=200, alphas=tuple(10.0 ** np.linspace(0, -8, 50)), mult_lmbda=1.001,
-                          tolgrad=1e-7, tolfun=1e-7, u_limit=1e9, cost_scale=1e-3, init_noise=1e-2,
-                          table5_lambda_range=(1.0, 1e-7)),
-        gps=GPSSettings(iterations=200, kl_bound=0.75, u_limit=10.0, init_ctl_sigma=5.0, init_noise=0.1,
-                        cost_scale=1e-3),
-        params=DoubleCartpoleParams(),
-    )
+    kw = {
+        "name": "double_cartpole",
+        "variant": variant,
+        "dt": 1.0 / 500.0,
+        "horizon": 1000,
+        "x0": np.array([0.0, np.pi, np.pi, 0.0, 0.0, 0.0]),
+        "sigma_x0": sigma_x0,
+        "sigma_eta": np.diag([1e-12] * 3 + [1e-6] * 3),
+        "u_low": np.array([-10.0]),
+        "u_high": np.array([10.0]),
+        "Q": np.diag([1.0, 1.0, 100.0, 1.0, 100.0, 1.0, 1.0, 1.0]),
+        "R": np.array([[0.1]]),
+        "i2c": I2CSettings(
+            alpha=1.0 / 90.0, alpha_update_tol=0.9995, sigma_u0=[[0.04]], iterations=200, sigma_x0=sigma_x0
+        ),
+        "ilqr": ILQRSettings(
+            iterations=200,
+            alphas=tuple(10.0 ** np.linspace(0, -8, 50)),
+            mult_lmbda=1.001,
+            tolgrad=1e-7,
+            tolfun=1e-7,
+            u_limit=1e9,
+            cost_scale=1e-3,
+            init_noise=1e-2,
+            table5_lambda_range=(1.0, 1e-7),
+        ),
+        "gps": GPSSettings(
+            iterations=200, kl_bound=0.75, u_limit=10.0, init_ctl_sigma=5.0, init_noise=0.1, cost_scale=1e-3
+        ),
+        "params": DoubleCartpoleParams(),
+    }
     kw.update(changes)
     return DoubleCartpole(**kw)

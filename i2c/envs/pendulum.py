@@ -41,7 +41,7 @@ import numpy as np
 
 from .base import Env, GPSSettings, I2CSettings, ILQRSettings, stack_last
 
-__all__ = ["PendulumParams", "Pendulum", "make_pendulum"]
+__all__ = ["Pendulum", "PendulumParams", "make_pendulum"]
 
 
 @dataclass(frozen=True)
@@ -66,7 +66,11 @@ class Pendulum(Env):
         p = self.params
         sign = 1.0 if self.variant == "paper" else -1.0
         th, thd = x[..., 0], x[..., 1]
-        thdd = -3.0 * p.g / (2.0 * p.l) * xp.sin(th + np.pi) + sign * p.d * thd + 3.0 / (p.m * p.l**2) * u[..., 0]
+        thdd = (
+            -3.0 * p.g / (2.0 * p.l) * xp.sin(th + np.pi)
+            + sign * p.d * thd
+            + 3.0 / (p.m * p.l**2) * u[..., 0]
+        )
         thd_new = thd + self.dt * thdd
         th_new = th + self.dt * thd_new
         return stack_last(xp, [th_new, thd_new])
@@ -91,26 +95,36 @@ def make_pendulum(variant: str = "paper", **changes) -> Pendulum:
     Pendulum
     """
     sigma_x0 = 1e-20 * np.eye(2)
-    kw = dict(
-        name="pendulum",
-        variant=variant,
-        dt=0.05,
-        horizon=100,
-        x0=np.array([np.pi, 0.0]),
-        sigma_x0=sigma_x0,
-        sigma_eta=np.diag([1e-12, 1e-3]),
-        u_low=np.array([-2.0]),
-        u_high=np.array([2.0]),
-        Q=np.diag([1.0, 100.0, 1.0]),
-        R=np.array([[1.0]]),
-        i2c=I2CSettings(alpha=1.0 / 100.0, alpha_update_tol=0.99, sigma_u0=[[0.2]], iterations=100,
-                        sigma_x0=sigma_x0),
-        ilqr=ILQRSettings(iterations=100, alphas=tuple(10.0 ** np.linspace(0, -10, 50)), mult_lmbda=1.002,
-                          tolgrad=1e-14, tolfun=1e-14, u_limit=2.0, cost_scale=1e-4, init_noise=1e-2,
-                          table5_lambda_range=(1.0, 1e-9)),
-        gps=GPSSettings(iterations=100, kl_bound=0.07, u_limit=2.0, init_ctl_sigma=2.0, init_noise=1e-2,
-                        cost_scale=1e-4),
-        params=PendulumParams(),
-    )
+    kw = {
+        "name": "pendulum",
+        "variant": variant,
+        "dt": 0.05,
+        "horizon": 100,
+        "x0": np.array([np.pi, 0.0]),
+        "sigma_x0": sigma_x0,
+        "sigma_eta": np.diag([1e-12, 1e-3]),
+        "u_low": np.array([-2.0]),
+        "u_high": np.array([2.0]),
+        "Q": np.diag([1.0, 100.0, 1.0]),
+        "R": np.array([[1.0]]),
+        "i2c": I2CSettings(
+            alpha=1.0 / 100.0, alpha_update_tol=0.99, sigma_u0=[[0.2]], iterations=100, sigma_x0=sigma_x0
+        ),
+        "ilqr": ILQRSettings(
+            iterations=100,
+            alphas=tuple(10.0 ** np.linspace(0, -10, 50)),
+            mult_lmbda=1.002,
+            tolgrad=1e-14,
+            tolfun=1e-14,
+            u_limit=2.0,
+            cost_scale=1e-4,
+            init_noise=1e-2,
+            table5_lambda_range=(1.0, 1e-9),
+        ),
+        "gps": GPSSettings(
+            iterations=100, kl_bound=0.07, u_limit=2.0, init_ctl_sigma=2.0, init_noise=1e-2, cost_scale=1e-4
+        ),
+        "params": PendulumParams(),
+    }
     kw.update(changes)
     return Pendulum(**kw)

@@ -25,19 +25,43 @@ class LinearEnv(Env):
     feature_spec = (("x", 0), ("x", 1))
 
     def _step(self, x, u, xp):
-        return stack_last(xp, [x[..., 0] * A_LIN[0, 0] + x[..., 1] * A_LIN[0, 1] + B_LIN[0, 0] * u[..., 0] + A_OFF[0],
-                               x[..., 0] * A_LIN[1, 0] + x[..., 1] * A_LIN[1, 1] + B_LIN[1, 0] * u[..., 0] + A_OFF[1]])
+        return stack_last(
+            xp,
+            [
+                x[..., 0] * A_LIN[0, 0] + x[..., 1] * A_LIN[0, 1] + B_LIN[0, 0] * u[..., 0] + A_OFF[0],
+                x[..., 0] * A_LIN[1, 0] + x[..., 1] * A_LIN[1, 1] + B_LIN[1, 0] * u[..., 0] + A_OFF[1],
+            ],
+        )
 
 
 def linear_env(H=25):
     return LinearEnv(
-        name="linear", variant="corrected", dt=1.0, horizon=H, x0=np.array([5.0, 5.0]),
-        sigma_x0=1e-4 * np.eye(2), sigma_eta=1e-4 * np.eye(2), u_low=np.array([-1e9]), u_high=np.array([1e9]),
-        Q=np.diag([10.0, 10.0]), R=np.array([[1.0]]), x_goal=X_GOAL,
-        ilqr=ILQRSettings(iterations=5, alphas=(1.0, 0.5, 0.1), mult_lmbda=1.6, tolgrad=1e-12, tolfun=1e-12,
-                          u_limit=1e9, cost_scale=1e-2, init_noise=1.0, lmbda_init=0.0),
-        gps=GPSSettings(iterations=40, kl_bound=50.0, u_limit=1e9, init_ctl_sigma=1.0, init_noise=1.0,
-                        cost_scale=1e-2),
+        name="linear",
+        variant="corrected",
+        dt=1.0,
+        horizon=H,
+        x0=np.array([5.0, 5.0]),
+        sigma_x0=1e-4 * np.eye(2),
+        sigma_eta=1e-4 * np.eye(2),
+        u_low=np.array([-1e9]),
+        u_high=np.array([1e9]),
+        Q=np.diag([10.0, 10.0]),
+        R=np.array([[1.0]]),
+        x_goal=X_GOAL,
+        ilqr=ILQRSettings(
+            iterations=5,
+            alphas=(1.0, 0.5, 0.1),
+            mult_lmbda=1.6,
+            tolgrad=1e-12,
+            tolfun=1e-12,
+            u_limit=1e9,
+            cost_scale=1e-2,
+            init_noise=1.0,
+            lmbda_init=0.0,
+        ),
+        gps=GPSSettings(
+            iterations=40, kl_bound=50.0, u_limit=1e9, init_ctl_sigma=1.0, init_noise=1.0, cost_scale=1e-2
+        ),
     )
 
 
@@ -64,7 +88,9 @@ def test_ilqr_reaches_the_lqr_solution_on_a_linear_quadratic_task():
     lqr = env.rollout(K, k, noise=False)
     np.testing.assert_allclose(res.xs, lqr.xs[0], rtol=1e-8, atol=1e-6)
     np.testing.assert_allclose(res.predicted_cost, lqr.costs[0], rtol=1e-10)
-    assert res.info["stop"] in ("tolfun", "tolgrad") and res.iterations <= 3  # Newton on a quadratic: one step
+    assert (
+        res.info["stop"] in ("tolfun", "tolgrad") and res.iterations <= 3
+    )  # Newton on a quadratic: one step
 
 
 def test_ilqr_with_the_slow_regularisation_schedule_still_converges_to_lqr():
@@ -133,18 +159,18 @@ def _trajectory_gaussian(A, B, c, x0, S0, Sw, K, k, S):
     """Dense joint Gaussian of (x_0, u_0, x_1, ..., u_{H-1}, x_H) as an affine map of independent normals."""
     H, du, dx = k.shape[0], k.shape[1], x0.shape[0]
     n_w = dx + H * (du + dx)
-    chol = lambda M: np.linalg.cholesky(M)  # noqa: E731
+    chol = lambda M: np.linalg.cholesky(M)
     mx, Tx = x0.copy(), np.zeros((dx, n_w))
     Tx[:, :dx] = chol(S0)
     means, maps, col = [mx], [Tx], dx
     for t in range(H):
         mu = K[t] @ mx + k[t]
         Tu = K[t] @ Tx
-        Tu[:, col:col + du] = chol(S[t])
+        Tu[:, col : col + du] = chol(S[t])
         col += du
         mx = A[t] @ mx + B[t] @ mu + c[t]
         Tx = A[t] @ Tx + B[t] @ Tu
-        Tx[:, col:col + dx] = chol(Sw)
+        Tx[:, col : col + dx] = chol(Sw)
         col += dx
         means += [mu, mx]
         maps += [Tu, Tx]

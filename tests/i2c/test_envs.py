@@ -17,8 +17,11 @@ FD_TOL = 1e-7  # central differences vs the complex step, unit-scale states
 
 def _random_points(env, n, rng, inside=True):
     x = rng.uniform(-3, 3, (n, env.dim_x))
-    u = rng.uniform(0.9 * env.u_low, 0.9 * env.u_high, (n, env.dim_u)) if inside else \
-        rng.choice([-1.0, 1.0], (n, env.dim_u)) * 2 * env.u_high
+    u = (
+        rng.uniform(0.9 * env.u_low, 0.9 * env.u_high, (n, env.dim_u))
+        if inside
+        else rng.choice([-1.0, 1.0], (n, env.dim_u)) * 2 * env.u_high
+    )
     return x, u
 
 
@@ -58,10 +61,12 @@ def test_observation_jacobians_agree_with_central_differences(name, variant):
     x, u = _random_points(env, 5, np.random.default_rng(2))
     E, F = env.observe_jacobians(x, u)
     assert E.shape == (5, env.dim_z, env.dim_x) and F.shape == (5, env.dim_z, env.dim_u)
-    np.testing.assert_allclose(E, jacobian(lambda x_, u_: env.observe(x_, u_), x, u, method="fd"),
-                               rtol=FD_TOL, atol=FD_TOL)
-    np.testing.assert_allclose(F, jacobian(lambda u_, x_: env.observe(x_, u_), u, x, method="fd"),
-                               rtol=FD_TOL, atol=FD_TOL)
+    np.testing.assert_allclose(
+        E, jacobian(lambda x_, u_: env.observe(x_, u_), x, u, method="fd"), rtol=FD_TOL, atol=FD_TOL
+    )
+    np.testing.assert_allclose(
+        F, jacobian(lambda u_, x_: env.observe(x_, u_), u, x, method="fd"), rtol=FD_TOL, atol=FD_TOL
+    )
 
 
 @pytest.mark.parametrize("name,variant", CASES)
@@ -70,24 +75,36 @@ def test_autograd_agrees_with_the_complex_step(name, variant):
     env = make(name, variant)
     x, u = _random_points(env, 3, np.random.default_rng(3))
     A, B = env.jacobians(x, u)
-    np.testing.assert_allclose(jacobian(lambda x_, u_: env.dynamics(x_, u_), x, u, method="autograd"), A,
-                               rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(jacobian(lambda u_, x_: env.dynamics(x_, u_), u, x, method="autograd"), B,
-                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        jacobian(lambda x_, u_: env.dynamics(x_, u_), x, u, method="autograd"), A, rtol=1e-12, atol=1e-12
+    )
+    np.testing.assert_allclose(
+        jacobian(lambda u_, x_: env.dynamics(x_, u_), u, x, method="autograd"), B, rtol=1e-12, atol=1e-12
+    )
 
 
 # ----------------------------------------------------------------------------------------- the paper's tables
 TABLE3 = {  # z_g, diag(Theta), u limit, diag(Sigma_eta); R of the double cartpole is the code's 0.1
     "pendulum": ([0, 1, 0, 0], [1, 100, 1, 1], 2, [1e-12, 1e-3]),
     "cartpole": ([0, 0, 1, 0, 0, 0], [1, 1, 100, 1, 1, 1], 5, [1e-12, 1e-12, 1e-6, 1e-6]),
-    "double_cartpole": ([0, 0, 1, 0, 1, 0, 0, 0, 0], [1, 1, 100, 1, 100, 1, 1, 1, 0.1], 10,
-                        [1e-12] * 3 + [1e-6] * 3),
+    "double_cartpole": (
+        [0, 0, 1, 0, 1, 0, 0, 0, 0],
+        [1, 1, 100, 1, 100, 1, 1, 1, 0.1],
+        10,
+        [1e-12] * 3 + [1e-6] * 3,
+    ),
 }
-TABLE4 = {"pendulum": (0.2, 1 / 100, 0.99, 100), "cartpole": (0.25, 1 / 67, 0.993, 200),
-          "double_cartpole": (0.04, 1 / 90, 0.9995, 200)}
+TABLE4 = {
+    "pendulum": (0.2, 1 / 100, 0.99, 100),
+    "cartpole": (0.25, 1 / 67, 0.993, 200),
+    "double_cartpole": (0.04, 1 / 90, 0.9995, 200),
+}
 START_COST = {"pendulum": 400.0, "cartpole": 400.0, "double_cartpole": 800.0}
-SETUP = {"pendulum": (0.05, 100, [np.pi, 0]), "cartpole": (0.002, 1000, [0, np.pi, 0, 0]),
-         "double_cartpole": (0.002, 1000, [0, np.pi, np.pi, 0, 0, 0])}
+SETUP = {
+    "pendulum": (0.05, 100, [np.pi, 0]),
+    "cartpole": (0.002, 1000, [0, np.pi, 0, 0]),
+    "double_cartpole": (0.002, 1000, [0, np.pi, np.pi, 0, 0, 0]),
+}
 
 
 @pytest.mark.parametrize("name,variant", CASES)
@@ -113,7 +130,11 @@ def test_baseline_settings_follow_tables_5_and_6():
     assert (p.ilqr.mult_lmbda, c.ilqr.mult_lmbda, d.ilqr.mult_lmbda) == (1.002, 1.001, 1.001)
     assert (p.ilqr.cost_scale, c.ilqr.cost_scale, d.ilqr.cost_scale) == (1e-4, 1e-3, 1e-3)
     assert p.ilqr.init_noise == c.ilqr.init_noise == d.ilqr.init_noise == 1e-2
-    assert len(p.ilqr.alphas) == 50 and np.isclose(p.ilqr.alphas[-1], 1e-10) and np.isclose(c.ilqr.alphas[-1], 1e-8)
+    assert (
+        len(p.ilqr.alphas) == 50
+        and np.isclose(p.ilqr.alphas[-1], 1e-10)
+        and np.isclose(c.ilqr.alphas[-1], 1e-8)
+    )
     assert (p.gps.kl_bound, c.gps.kl_bound, d.gps.kl_bound) == (0.07, 1.0, 0.75)
     assert (p.gps.init_ctl_sigma, c.gps.init_ctl_sigma, d.gps.init_ctl_sigma) == (2.0, 1.25, 5.0)
     assert (p.gps.init_noise, c.gps.init_noise, d.gps.init_noise) == (1e-2, 0.1, 0.1)
@@ -127,8 +148,9 @@ def test_start_cost_per_step(name, variant):
     # hanging still with u = 0: (H + 1) times the start cost (the reference curves start at 40400/400400/800800)
     H = env.horizon
     xs = env.open_loop(np.zeros((H, env.dim_u)))
-    np.testing.assert_allclose(env.trajectory_cost(xs, np.zeros((H, env.dim_u))), (H + 1) * START_COST[name],
-                               rtol=1e-9)
+    np.testing.assert_allclose(
+        env.trajectory_cost(xs, np.zeros((H, env.dim_u))), (H + 1) * START_COST[name], rtol=1e-9
+    )
 
 
 def test_cost_is_the_weighted_observation_error():
@@ -189,8 +211,12 @@ def _cartpole_energy(p):
     def energy(q, v):  # uniform pole of half-length l: inertia about its centre m l^2 / 3
         xd, th, thd = v[..., 0], q[..., 1], v[..., 1]
         vx, vy = xd + p.l * np.cos(th) * thd, -p.l * np.sin(th) * thd
-        return (0.5 * p.Mc * xd**2 + 0.5 * p.Mp * (vx**2 + vy**2) + 0.5 * p.Mp * p.l**2 / 3 * thd**2
-                + p.Mp * p.g * p.l * np.cos(th))
+        return (
+            0.5 * p.Mc * xd**2
+            + 0.5 * p.Mp * (vx**2 + vy**2)
+            + 0.5 * p.Mp * p.l**2 / 3 * thd**2
+            + p.Mp * p.g * p.l * np.cos(th)
+        )
 
     return energy
 
@@ -216,14 +242,21 @@ def test_cartpole_corrected_conserves_energy_and_paper_does_not():
 
 def _double_cartpole_energy(p, J):
     def energy(q, v):
-        x, t1, t2 = q[..., 0], q[..., 1], q[..., 2]
+        t1, t2 = q[..., 1], q[..., 2]
         xd, t1d, t2d = v[..., 0], v[..., 1], v[..., 2]
         l1, l2 = p.L1 / 2, p.L2 / 2
         v1 = (xd + l1 * np.cos(t1) * t1d, -l1 * np.sin(t1) * t1d)  # centres of mass
-        v2 = (xd + p.L1 * np.cos(t1) * t1d + l2 * np.cos(t2) * t2d,
-              -p.L1 * np.sin(t1) * t1d - l2 * np.sin(t2) * t2d)
-        kin = (0.5 * p.Mc * xd**2 + 0.5 * p.Mp1 * (v1[0] ** 2 + v1[1] ** 2)
-               + 0.5 * p.Mp2 * (v2[0] ** 2 + v2[1] ** 2) + 0.5 * J[0] * t1d**2 + 0.5 * J[1] * t2d**2)
+        v2 = (
+            xd + p.L1 * np.cos(t1) * t1d + l2 * np.cos(t2) * t2d,
+            -p.L1 * np.sin(t1) * t1d - l2 * np.sin(t2) * t2d,
+        )
+        kin = (
+            0.5 * p.Mc * xd**2
+            + 0.5 * p.Mp1 * (v1[0] ** 2 + v1[1] ** 2)
+            + 0.5 * p.Mp2 * (v2[0] ** 2 + v2[1] ** 2)
+            + 0.5 * J[0] * t1d**2
+            + 0.5 * J[1] * t2d**2
+        )
         pot = p.g * (p.Mp1 * l1 * np.cos(t1) + p.Mp2 * (p.L1 * np.cos(t1) + l2 * np.cos(t2)))
         return kin + pot
 
@@ -241,7 +274,9 @@ def test_double_cartpole_variants_are_mechanical_systems_with_different_inertias
     for variant, J, J_other in (("corrected", J_true, J_code), ("paper", J_code, J_true)):
         env = make("double_cartpole", variant)
         a = _accel(env, x, u)
-        np.testing.assert_allclose(_energy_rate(_double_cartpole_energy(p, J), x, a), power, rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(
+            _energy_rate(_double_cartpole_energy(p, J), x, a), power, rtol=1e-6, atol=1e-7
+        )
         wrong = _energy_rate(_double_cartpole_energy(p, J_other), x, a) - power
         assert np.all(np.abs(wrong) > 1e-4)
 
@@ -275,8 +310,10 @@ def test_rollouts_are_seeded_vectorised_and_follow_the_controller(name):
     np.testing.assert_allclose(env.open_loop(q.us[0]), q.xs[0], rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("name,variant", [("pendulum", "paper"), ("pendulum", "corrected"),
-                                          ("cartpole", "paper"), ("cartpole", "corrected")])
+@pytest.mark.parametrize(
+    "name,variant",
+    [("pendulum", "paper"), ("pendulum", "corrected"), ("cartpole", "paper"), ("cartpole", "corrected")],
+)
 def test_simulator_noise_follows_the_variants_law(name, variant):
     """Paper: w = sigV @ n, covariance sigV^2 (sigV read as a std matrix). Corrected: w ~ N(0, sigV)."""
     env = make(name, variant, horizon=50)

@@ -78,8 +78,9 @@ def test_complex_step_refuses_functions_that_drop_the_imaginary_part():
     with pytest.raises(ParameterError, match="complex-step safe"):
         jacobian(lambda x: np.real(x) ** 2, np.ones(2))
     # the same function is fine with finite differences
-    np.testing.assert_allclose(jacobian(lambda x: np.real(x) ** 2, np.ones(2), method="fd"), 2 * np.eye(2),
-                               rtol=RTOL_FD)
+    np.testing.assert_allclose(
+        jacobian(lambda x: np.real(x) ** 2, np.ones(2), method="fd"), 2 * np.eye(2), rtol=RTOL_FD
+    )
 
 
 def test_bad_input_raises_clear_errors():
