@@ -383,13 +383,18 @@ class Frame:
         """Colour of the message's direction."""
         return FORWARD_COLOR if self.entry.direction == "forward" else BACKWARD_COLOR
 
+    def reads(self) -> str:
+        """The messages this one reads, as text."""
+        if self.consumes:
+            return ", ".join(str(j) for j in self.consumes)
+        return "none (no inbound messages)" if not self.entry.inputs else "none (only open, vague sides)"
+
     def caption(self) -> list:
         """The panel's text lines."""
         e = self.entry
         arrow = "\u2192"
         conv = "".join(f"; converts {i} {a}{arrow}{b}" for i, a, b in e.conversions)
-        reads = ", ".join(str(j) for j in self.consumes) if self.consumes else (
-            "no earlier message" if not e.inputs else "only open (vague) sides")
+        reads = self.reads()
         lines = [
             (f"message {self.index}: {e.node}.{e.interface} {arrow} {e.edge}   "
              f"({e.direction}, {e.form}, rule {e.rule})"),
@@ -406,6 +411,7 @@ class Frame:
         return {
             "index": self.index, "node": e.node, "interface": e.interface, "edge": e.edge,
             "direction": e.direction, "form": e.form, "rule": e.rule, "consumes": list(self.consumes),
+            "reads": self.reads(),
             "value": self.value.to_json(),
             "marginal": None if self.marginal is None else self.marginal.to_json(),
             "caption": self.caption(),
@@ -738,7 +744,7 @@ _PAGE = """<!DOCTYPE html>
     var msg = el("current-message");
     msg.textContent = d.caption[0];
     msg.className = d.direction;
-    el("current-consumes").textContent = d.consumes.length ? d.consumes.join(", ") : "none";
+    el("current-consumes").textContent = d.reads;
     var cv = el("current-value");
     cv.textContent = v.text;
     cv.dataset.kind = v.kind;
