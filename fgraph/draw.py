@@ -340,7 +340,7 @@ def _step_states(schedule, k: int) -> dict:
 def _message_label(entry, show_forms: bool, show_rules: bool, extra) -> list:
     lines = [str(entry.index)]
     if show_forms:
-        conv = "".join(f", {i}: {a}\u2192{b}" for i, a, b in entry.conversions)
+        conv = "".join(f", {i}: {a}->{b}" for i, a, b in entry.conversions)
         lines.append(entry.form + conv)
     if show_rules:
         lines.append(entry.rule)
