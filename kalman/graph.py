@@ -101,11 +101,12 @@ class ChainGraph:
     def forward_messages(self) -> list:
         """``(node, interface)`` keys of the forward messages on the state and filtered edges (the filter)."""
         g = self.graph
-        keys = []
+        keys, seen = [], set()
         for t in range(self.T):
             for e in (self.state[t], self.filtered[t]):
                 end = g.edges[e].tail_end()
-                if end not in keys:
+                if end not in seen:
+                    seen.add(end)
                     keys.append(end)
         return keys
 

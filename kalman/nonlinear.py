@@ -63,6 +63,9 @@ __all__ = [
 #: Ways to compute Jacobians.
 JACOBIANS = ("auto", "fd", "complex", "autograd")
 
+#: Relative round-off of an evaluation of the MAP objective (a sum of many squares): 1000 ulp.
+_ROUNDOFF = 1000 * np.finfo(float).eps
+
 
 @dataclass(frozen=True)
 class NonlinearSSM:
@@ -471,10 +474,13 @@ def iterated_extended_smoother(model: NonlinearSSM, y, u=None, *, x_init=None, m
         step = res.smoothed_means - x
         alpha, x_new, J_new = 1.0, res.smoothed_means, None
         if line_search:
+            # objective values within round-off of the current one count as no increase, so that the
+            # full Gauss-Newton step is taken near the optimum, where J is flat to machine precision
+            slack = _ROUNDOFF * abs(J)
             for _ in range(40):
                 x_new = x + alpha * step
                 J_new = _objective_or_nan(model, x_new, y, u)
-                if np.isfinite(J_new) and J_new <= J:
+                if np.isfinite(J_new) and J_new <= J + slack:
                     break
                 alpha *= 0.5
             else:
