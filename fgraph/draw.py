@@ -70,6 +70,7 @@ __all__ = [
     "to_svg",
     "find_sections",
     "dot_available",
+    "MessageOrder",
     "GraphvizError",
     "GraphvizNotFoundError",
     "FORWARD_COLOR",
@@ -310,9 +311,74 @@ def _factor_attrs(leaf: _Leaf, show_names: bool) -> dict:
     return attrs
 
 
+@dataclass(frozen=True)
+class _OrderEntry:
+    """A message of a plain message order (no rule chosen): what the overlay needs of a schedule entry."""
+
+    index: int
+    node: str
+    interface: str
+    edge: str
+    direction: str
+    form: str = ""
+    rule: str = ""
+    conversions: tuple = ()
+    inputs: tuple = ()
+
+
+@dataclass(frozen=True)
+class MessageOrder:
+    """A sequence of messages ``(node, interface)`` drawn like a schedule (e.g. a loopy sweep).
+
+    Messages may repeat. Message ``k`` reads the latest earlier message arriving at its node on each of its
+    other interfaces.
+    """
+
+    graph: Graph
+    entries: tuple
+
+    @classmethod
+    def of(cls, graph: Graph, messages) -> MessageOrder:
+        """Check ``messages`` against ``graph`` and number them from 1."""
+        out = []
+        for k, m in enumerate(messages, 1):
+            try:
+                node, iface = m
+            except (TypeError, ValueError):
+                raise ScheduleError(f"message {k}: expected (node, interface), got {m!r}") from None
+            if node not in graph.nodes:
+                raise ScheduleError(f"message {k}: graph {graph.name!r} has no node {node!r}")
+            if iface not in graph.nodes[node].interfaces:
+                raise ScheduleError(f"message {k}: node {node!r} has no interface {iface!r}; it has "
+                                    f"{graph.nodes[node].interfaces}")
+            direction = "forward" if graph.is_forward(node, iface) else "backward"
+            out.append(_OrderEntry(k, node, iface, graph.conn[node][iface], direction))
+        return cls(graph, tuple(out))
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def consumes(self, k: int) -> list:
+        """Positions (0-based) of the latest earlier messages that entry ``k`` (0-based) reads."""
+        e = self.entries[k]
+        g = self.graph
+        wanted = {g.other_end(e.node, i) for i in g.nodes[e.node].interfaces if i != e.interface} - {None}
+        got = {}
+        for j in range(k):
+            m = self.entries[j]
+            if (m.node, m.interface) in wanted:
+                got[(m.node, m.interface)] = j
+        return sorted(got.values())
+
+
 def _check_schedule(graph: Graph, schedule):
     """The graph to draw: ``schedule.graph`` (which is the flattened graph for expanded schedules)."""
     if schedule is None:
+        return graph
+    if isinstance(schedule, MessageOrder):
+        if schedule.graph is not graph:
+            raise ScheduleError(f"the message order belongs to graph {schedule.graph.name!r}, "
+                                f"not to graph {graph.name!r}")
         return graph
     g = schedule.graph
     if graph is not g and graph is not schedule.source:
@@ -339,10 +405,10 @@ def _step_states(schedule, k: int) -> dict:
 
 def _message_label(entry, show_forms: bool, show_rules: bool, extra) -> list:
     lines = [str(entry.index)]
-    if show_forms:
+    if show_forms and entry.form:
         conv = "".join(f", {i}: {a}->{b}" for i, a, b in entry.conversions)
         lines.append(entry.form + conv)
-    if show_rules:
+    if show_rules and entry.rule:
         lines.append(entry.rule)
     if extra:
         lines.append(str(extra))
@@ -365,13 +431,14 @@ def _resolve_values(values, schedule):
             else:
                 raise ParameterError(f"values: keys are message numbers (int) or edge names (str), got {key!r}")
         return msg, edge
-    if hasattr(values, "messages") and hasattr(values, "message"):
+    msgs = getattr(values, "messages", None)
+    if msgs is not None and hasattr(msgs, "get"):
         if schedule is None:
             raise ParameterError("values=<Posterior> labels the schedule's messages: give the schedule too")
         from .animate import summarize
 
-        return {e.index: summarize(values.message(e.node, e.interface)).short
-                for e in schedule.entries if (e.node, e.interface) in values.messages}, {}
+        return {e.index: summarize(msgs[(e.node, e.interface)]).short
+                for e in schedule.entries if (e.node, e.interface) in msgs}, {}
     raise ParameterError(f"values must be a dict or a Posterior, got {type(values).__name__}")
 
 
@@ -386,9 +453,11 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
     Parameters
     ----------
     graph : Graph
-    schedule : Schedule, optional
+    schedule : Schedule, MessageOrder or sequence of (node, interface), optional
         Drawn as numbered arrows beside the edges. For a schedule derived with ``expand=True`` the
-        flattened graph it runs on is drawn, its composites' insides grouped in clusters.
+        flattened graph it runs on is drawn, its composites' insides grouped in clusters. A plain sequence
+        of messages (such as the sweep order of :func:`fgraph.loopy_bp`) is drawn the same way, without
+        forms and rules.
     show_forms : bool
         Label each message with its parametrisation (and the conversions of its inputs).
     show_rules : bool
@@ -409,9 +478,10 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
         *consumed* (:data:`CONSUMED_COLOR`), earlier ones *done* and later ones *pending* (grey, dotted).
         The layout does not depend on ``highlight``, so the frames of a step-through line up. Or names of
         factors and edges to emphasise.
-    values : dict or Posterior, optional
-        Extra label lines: ``{message number: text}`` and ``{edge name: text}``, or a
-        :class:`~fgraph.engine.Posterior` whose message values label the arrows.
+    values : dict, Posterior or LoopyResult, optional
+        Extra label lines: ``{message number: text}`` and ``{edge name: text}``, or a result with
+        ``messages`` (a :class:`~fgraph.engine.Posterior`, a :class:`~fgraph.loopy.LoopyResult`) whose
+        message values label the arrows.
     sections : None, False, or dict of str to int
         Section of each node (default :func:`find_sections`); ``False`` treats the graph as no chain.
     section_boxes : bool, optional
@@ -439,6 +509,8 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
         raise ParameterError(f"collapse must be True, False or a set of composite names, got {collapse!r}")
     if not isinstance(collapse, bool):
         collapse = frozenset(collapse)
+    if schedule is not None and not hasattr(schedule, "entries"):
+        schedule = MessageOrder.of(graph, schedule)
     g = _check_schedule(graph, schedule)
     model = _build(g, collapse)
 
@@ -568,8 +640,8 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
                                                          msg_text.get(entry.index)))),
                      "color": color, "fontcolor": color, "constraint": False, "arrowhead": "normal",
                      "arrowsize": 0.6, "penwidth": 1.2,
-                     "tooltip": f"{entry.index}: {entry.node}.{entry.interface} \u2192 {entry.edge} "
-                                f"({entry.direction}, {entry.form}, {entry.rule})"}
+                     "tooltip": f"{entry.index}: {entry.node}.{entry.interface} \u2192 {entry.edge} ("
+                                + ", ".join(x for x in (entry.direction, entry.form, entry.rule) if x) + ")"}
             if state == "current":
                 attrs.update(penwidth=3.5)
             elif state == "consumed":

@@ -399,3 +399,64 @@ def test_notebook_display():
     assert "factor:meas0" in svg and "msg:" not in svg
     _, groups = parse(s._repr_svg_())
     assert len(messages(groups)) == len(s)
+
+
+class Outer(fg.Composite):
+    """A composite with a composite inside: out = m + w, m = in, y = in (through a measurement block)."""
+
+    interfaces, outputs, kind, label = ("out", "in", "y"), ("out", "y"), "outer", "O"
+
+    def build(self, g):
+        g.measurement([[1.0]], "m", "in", "y", name="mb")
+        g.source("w", [0.0], [[1.0]], name="noise")
+        g.addition("out", "m", "w", name="plus")
+
+
+def test_nested_composites_and_awkward_names():
+    g = fg.Graph('nest "quoted" \\ name')
+    g.source("x0", [0.0], [[1.0]], name='pr"ior')
+    g.add(Outer(), "x1", "x0", "yb", name="o1")
+    g.observe("yb", [1.0], [[1.0]], name="y")
+    s = fg.schedule(g)
+    cases = {True: {"o1"}, False: {"o1/mb/eq", "o1/mb/C", "o1/noise", "o1/plus"},
+             frozenset({"o1/mb"}): {"o1/mb", "o1/noise", "o1/plus"}}
+    for collapse, inside in cases.items():
+        text = draw.to_dot(g, s, collapse=collapse)
+        factors = set(re.findall(r'id="factor:((?:[^"\\]|\\.)*)"', text))
+        assert factors == inside | {'pr\\"ior', "y"}
+        assert text.count('class="message ') == len(s)
+    if shutil.which("dot"):
+        _, groups = parse(draw.to_svg(g, s, collapse=False))
+        assert {'factor:pr"ior', "composite:o1", "composite:o1/mb"} <= set(groups)
+
+
+def test_a_plain_message_order_is_drawn_like_a_schedule():
+    g = loopy()
+    # eqa joins a (x1), a1 (x2), a2 (x3); eqb joins b1 (x1), b2 (x2), b (x3)
+    order = [("pa", "out"), ("eqa", "x2"), ("M1", "out"), ("eqb", "x3"), ("yb", "in"), ("eqb", "x1"),
+             ("M1", "in"), ("eqa", "x1"), ("eqa", "x2")]
+    text = draw.to_dot(g, order, show_forms=True, show_rules=True)
+    labels = re.findall(r'id="msg:(\d+)", class="message (\w+)", label="([^"]*)"', text)
+    assert [int(k) for k, _, _ in labels] == list(range(1, len(order) + 1))
+    assert [d for _, d, _ in labels] == ["forward" if g.is_forward(*m) else "backward" for m in order]
+    assert all(lab == k for k, _, lab in labels)  # a plain order has no forms or rules to show
+    mo = draw.MessageOrder.of(g, order)
+    assert mo.consumes(3) == [2]  # eqb.x3 reads M1.out; nothing has come from M2 yet
+    assert mo.consumes(7) == [6]  # eqa.x1 reads M1.in
+    assert mo.consumes(8) == [0]  # the repeated eqa.x2 reads pa.out again
+    text = draw.to_dot(g, order, highlight=8)
+    assert re.search(r'id="msg:7", class="message backward consumed"', text)
+    assert re.search(r'id="msg:8", class="message backward current"', text)
+    with pytest.raises(fg.ScheduleError, match="no interface"):
+        draw.to_dot(g, [("pa", "in")])
+    with pytest.raises(fg.ScheduleError, match="no node"):
+        draw.to_dot(g, [("nobody", "out")])
+
+
+def test_loopy_bp_sweep_with_its_values():
+    g = loopy()
+    res = fg.loopy_bp(g, tol=1e-12)
+    text = draw.to_dot(g, res.order, values=res)
+    assert text.count('class="message ') == len(res.order)
+    m = res.messages[res.order[0]]
+    assert f'label="1\\n{m.mean[0]:.4g} \u00b1' in text
