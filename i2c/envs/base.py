@@ -15,7 +15,7 @@ Two variants of every task exist (see each module): ``"paper"`` reproduces the a
 slips, ``"corrected"`` is the physically right model. The stochastic simulator :meth:`Env.rollout` adds process
 noise ``w[t]`` after each step: ``"paper"`` draws ``w = sigma_eta @ n`` with ``n ~ N(0, I)`` (the authors' code
 uses ``sigV`` as a standard-deviation matrix, so the simulated covariance is ``sigma_eta @ sigma_eta'``), while
-``"corrected"`` draws ``w ~ N(0, sigma_eta)``. The planners always read ``sigma_eta`` as a covariance. The
+``"corrected"`` draws ``w ~ N(0, sigma_eta)`` (the field ``simulator_noise`` overrides the law). The planners always read ``sigma_eta`` as a covariance. The
 initial state of a rollout is exactly ``x0`` (no sampling), as in the authors' evaluation.
 """
 
@@ -34,6 +34,7 @@ from fgraph.exceptions import DimensionError, ParameterError
 from ..jacobians import linearize
 
 __all__ = [
+    "NOISE_LAWS",
     "VARIANTS",
     "Env",
     "GPSSettings",
@@ -41,10 +42,14 @@ __all__ = [
     "ILQRSettings",
     "Rollout",
     "complex_safe_clip",
+    "stack_last",
 ]
 
 #: The model variants every environment offers.
 VARIANTS = ("paper", "corrected")
+
+#: Laws of the simulator's process noise (see :class:`Env`).
+NOISE_LAWS = ("std_matrix", "covariance")
 
 
 def _frozen(a) -> np.ndarray:
@@ -274,6 +279,10 @@ class Env:
         Physical constants of the task.
     x_goal : ndarray, shape (dx,), optional
         Goal state (default 0, upright); ``z_goal = [phi(x_goal); 0]``.
+    simulator_noise : {"std_matrix", "covariance"}, optional
+        Law of the simulator's process noise: ``"std_matrix"`` draws ``sigma_eta @ n`` (the authors' code),
+        ``"covariance"`` draws ``N(0, sigma_eta)``. Default: ``"std_matrix"`` for the ``"paper"`` variant,
+        ``"covariance"`` for ``"corrected"``. Override it to separate the noise law from the dynamics.
     """
 
     name: str
@@ -292,6 +301,7 @@ class Env:
     gps: GPSSettings | None = None
     params: Any = None
     x_goal: np.ndarray | None = None
+    simulator_noise: str | None = None
 
     #: Feature map: ("x", i) -> x_i, ("sin", i) -> sin x_i, ("cos", i) -> cos x_i.
     feature_spec: ClassVar[tuple] = ()
@@ -343,7 +353,13 @@ class Env:
             else check_vector(self.x_goal, f"env {self.name!r}: x_goal", dx)
         )
         set_("x_goal", _frozen(xg))
-        if self.variant == "paper":  # simulator: w = sigV @ n (sigV read as a standard-deviation matrix)
+        law = self.simulator_noise or ("std_matrix" if self.variant == "paper" else "covariance")
+        if law not in NOISE_LAWS:
+            raise ParameterError(
+                f"env {self.name!r}: simulator_noise must be one of {NOISE_LAWS}, got {law!r}"
+            )
+        set_("simulator_noise", law)
+        if law == "std_matrix":  # simulator: w = sigV @ n (sigV read as a standard-deviation matrix)
             root = self.sigma_eta
         else:  # w ~ N(0, sigma_eta)
             w, V = np.linalg.eigh(self.sigma_eta)

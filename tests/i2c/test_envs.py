@@ -311,17 +311,26 @@ def test_rollouts_are_seeded_vectorised_and_follow_the_controller(name):
 
 
 @pytest.mark.parametrize(
-    "name,variant",
-    [("pendulum", "paper"), ("pendulum", "corrected"), ("cartpole", "paper"), ("cartpole", "corrected")],
+    "name,variant,law",
+    [
+        ("pendulum", "paper", None),
+        ("pendulum", "corrected", None),
+        ("cartpole", "paper", None),
+        ("cartpole", "corrected", None),
+        ("pendulum", "paper", "covariance"),
+        ("cartpole", "corrected", "std_matrix"),
+    ],
 )
-def test_simulator_noise_follows_the_variants_law(name, variant):
+def test_simulator_noise_follows_the_variants_law(name, variant, law):
     """Paper: w = sigV @ n, covariance sigV^2 (sigV read as a std matrix). Corrected: w ~ N(0, sigV)."""
-    env = make(name, variant, horizon=50)
+    env = make(name, variant, horizon=50, simulator_noise=law)
+    assert env.simulator_noise == (law or ("std_matrix" if variant == "paper" else "covariance"))
     H = env.horizon
     ro = env.rollout(np.zeros((H, 1, env.dim_x)), np.zeros((H, 1)), trials=800, seed=11)
     w = ro.xs[:, 1:] - env.dynamics(ro.xs[:, :-1], ro.us)  # the noise added at every step
     var = w.reshape(-1, env.dim_x).var(axis=0)
-    expected = np.diag(env.sigma_eta) ** 2 if variant == "paper" else np.diag(env.sigma_eta)
+    sig = np.diag(env.sigma_eta)
+    expected = sig**2 if env.simulator_noise == "std_matrix" else sig
     np.testing.assert_allclose(var, expected, rtol=0.05)  # 40000 samples: 5 % is about 7 standard errors
     np.testing.assert_allclose(w.reshape(-1, env.dim_x).mean(0) / np.sqrt(expected), 0.0, atol=0.05)
 
@@ -354,5 +363,7 @@ def test_bad_input_raises_clear_errors():
         env.trajectory_cost(np.zeros((5, 2)), np.zeros((5, 1)))
     with pytest.raises(ParameterError, match="positive semidefinite|symmetric"):
         make("pendulum", sigma_eta=-np.eye(2))
+    with pytest.raises(ParameterError, match="simulator_noise"):
+        make("pendulum", simulator_noise="std")
     with pytest.raises(ParameterError, match="u_low < u_high"):
         make("cartpole", u_low=np.array([1.0]), u_high=np.array([-1.0]))
