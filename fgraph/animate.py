@@ -1,4 +1,6 @@
-"""Step-through of a schedule: one frame per message, as SVG frames, an animated GIF or an HTML page.
+"""Step-through of a schedule: one frame per message.
+
+Exported as SVG frames, an animated GIF or a self-contained HTML page.
 
 Frame ``k`` shows the drawing of :func:`fgraph.draw.to_dot` with ``highlight=k``: message ``k`` (thick, its
 node filled), the messages it reads (:meth:`~fgraph.schedule.Schedule.consumes`, in
@@ -172,7 +174,9 @@ def _select(msg, idx):
 
 
 def summarize(msg, batch_index=None) -> MessageValue:
-    """Describe a message (any form) for display, converting only where it is exact.
+    """Describe a message (any form) for display.
+
+    Forms are converted only where that is exact: no regularisation.
 
     Parameters
     ----------
@@ -333,7 +337,9 @@ def _items_svg(items) -> str:
 
 def chart_svg(value: MessageValue, color: str = FORWARD_COLOR, width: float = _CHART_W,
               height: float = _CHART_H) -> str:
-    """A small standalone SVG chart of a message value (interval, ellipse, or per-component intervals).
+    """A small standalone SVG chart of a message value.
+
+    An interval (1-D), an ellipse (2-D) or per-component intervals.
 
     Parameters
     ----------
@@ -551,7 +557,10 @@ def frames_svg(graph, schedule, posterior=None, **options) -> list:
 
 
 def save_frames(graph, schedule, directory, posterior=None, **options) -> list:
-    """Write the SVG frames as ``frame_001.svg``, ... into ``directory``; returns their paths."""
+    """Write the SVG frames into a folder.
+
+    The files are ``frame_001.svg``, ...; returns their paths. Arguments as for :func:`frames_svg`.
+    """
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -629,7 +638,9 @@ def _gif_frame(frame: Frame, png: bytes, size):
 
 def save_gif(graph, schedule, path, posterior=None, *, duration: int = 900, loop: int = 0,
              **options) -> Path:
-    """Write the step-through as an animated GIF, one frame per message.
+    """Write the step-through as an animated GIF.
+
+    One frame per message.
 
     The frames are PNG drawings from ``dot`` with the value panel drawn by Pillow.
 

@@ -1,4 +1,4 @@
-"""Drawings of factor graphs and schedules: a pure function to DOT, and a thin Graphviz renderer.
+"""Drawings of factor graphs and schedules (DOT and Graphviz).
 
 :func:`to_dot` turns a :class:`~fgraph.graph.Graph` (and optionally a :class:`~fgraph.schedule.Schedule`)
 into Graphviz DOT text without running any program; :func:`render` and :func:`to_svg` hand that text to the
@@ -107,7 +107,10 @@ class GraphvizError(FGraphError):
 
 
 class GraphvizNotFoundError(GraphvizError):
-    """The Graphviz ``dot`` program is not installed (``to_dot`` works without it)."""
+    """The Graphviz ``dot`` program is not installed.
+
+    :func:`to_dot` works without it.
+    """
 
 
 # --------------------------------------------------------------------------- DOT text helpers
@@ -153,7 +156,7 @@ def _top(name: str) -> str:
 
 
 def find_sections(graph: Graph) -> dict:
-    """Section of each node of a chain-like graph, by the trailing integer of its name.
+    """Section of each node of a chain, from its trailing integer.
 
     A node belongs to section ``t`` when its name (for nodes inside composites: the name of the top-level
     composite) ends in the integer ``t``, possibly followed by non-digits (``plus3``, ``x3.=``,
@@ -328,8 +331,9 @@ class _OrderEntry:
 
 @dataclass(frozen=True)
 class MessageOrder:
-    """A sequence of messages ``(node, interface)`` drawn like a schedule (e.g. a loopy sweep).
+    """A sequence of messages drawn like a schedule.
 
+    The messages are ``(node, interface)`` pairs, for example the sweep of a loopy graph.
     Messages may repeat. Message ``k`` reads the latest earlier message arriving at its node on each of its
     other interfaces.
     """
@@ -359,7 +363,10 @@ class MessageOrder:
         return len(self.entries)
 
     def consumes(self, k: int) -> list:
-        """Positions (0-based) of the latest earlier messages that entry ``k`` (0-based) reads."""
+        """Positions of the messages that entry ``k`` reads (0-based).
+
+        These are the latest earlier messages arriving at its node on its other interfaces.
+        """
         e = self.entries[k]
         g = self.graph
         wanted = {g.other_end(e.node, i) for i in g.nodes[e.node].interfaces if i != e.interface} - {None}
@@ -446,7 +453,7 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
            collapse=True, compact=None, rankdir: str = "LR", highlight=None, values=None,
            sections=None, section_boxes=None, show_names: bool = False,
            title: str | None = None) -> str:
-    """The DOT text of a factor graph, with an optional schedule overlay.
+    """The DOT text of a factor graph and a schedule overlay.
 
     A pure function: it runs no program. Render the text with :func:`render`.
 
@@ -804,7 +811,10 @@ def render(graph: Graph, schedule=None, path=None, format: str = "svg", *, progr
 
 
 def to_svg(graph: Graph, schedule=None, **options) -> str:
-    """The SVG drawing of a graph (and schedule) as text; options as for :func:`to_dot`."""
+    """The SVG drawing of a graph (and schedule) as text.
+
+    Options as for :func:`to_dot`; needs Graphviz ``dot``.
+    """
     return render(graph, schedule, None, "svg", **options)
 
 

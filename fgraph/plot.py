@@ -1,4 +1,6 @@
-"""Figures: trajectories with uncertainty bands, gains over time, costs over iterations.
+"""Figures: trajectories with bands, gains, costs.
+
+Trajectories with uncertainty bands, gains over time, costs over iterations.
 
 Needs matplotlib (the optional extra ``plot``: ``pip install 'fgraph[plot]'``), imported only when a function
 is called. Figures are built with :class:`matplotlib.figure.Figure` directly, so nothing here opens a
@@ -43,7 +45,7 @@ def _mpl():
 
 
 def save_figure(fig, path) -> Path:
-    """Save ``fig`` to ``path`` (parent folders created); returns the path."""
+    """Save ``fig`` to ``path``, creating parent folders."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(p, dpi=120, bbox_inches="tight")
@@ -76,7 +78,7 @@ def _as_2d(x, name: str, T: int):
 
 def plot_trajectory(ax, t, mean, cov=None, truth=None, observations=None, labels=None, *, title=None,
                     path=None, xlabel="t", sigma: float = 2.0, name: str = "estimate"):
-    """Plot estimated trajectories with sigma bands, the truth and the observations.
+    """Plot trajectories with sigma bands, truth and observations.
 
     Parameters
     ----------
@@ -177,7 +179,9 @@ def plot_trajectory(ax, t, mean, cov=None, truth=None, observations=None, labels
 
 def plot_gains(K, k=None, *, t=None, ax=None, labels=None, title="controller gains", path=None,
                xlabel="t"):
-    """Plot feedback gains ``K[t]`` (every entry) and, optionally, feedforward terms ``k[t]`` over time.
+    """Plot feedback gains and feedforward terms over time.
+
+    Every entry of ``K[t]``, and optionally ``k[t]`` in a second panel.
 
     Parameters
     ----------
