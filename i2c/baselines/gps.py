@@ -13,8 +13,10 @@ iteration
    solution for the cost ``cost / eta - log p_bar(u | x)`` (backward pass: ``K = -Q_uu^-1 Q_ux``,
    ``k = -Q_uu^-1 q_u``, ``Sigma = Q_uu^-1``). The dual is concave with derivative ``KL(eta) - H epsilon``,
    ``KL(eta)`` decreasing, so its maximiser is the root of ``KL(eta) = H epsilon`` in ``eta_bounds`` (or a bound
-   when none exists). It is found by a vectorised bracketing search in ``log eta`` (17 multipliers per round,
-   backward and forward passes batched over them, 4 rounds, the bracket end that satisfies the bound is kept),
+   when none exists). It is found by a vectorised bracketing search in ``log eta`` (33 multipliers per round,
+   backward and forward passes batched over them: first a window of +-2 decades around the previous
+   multiplier, then 3 rounds over the whole range if the root is not there; the bracket end that satisfies
+   the bound is kept, about 1 % from the root in ``eta``),
    a robust replacement of the reference code's L-BFGS-B on the same dual. ``KL`` is
    ``sum_t E_{x_t ~ p}[KL(p(u | x_t) || p_bar(u | x_t))]`` with the state marginals of ``p`` propagated through
    the linearised dynamics (the linear-Gaussian forward pass);
@@ -43,8 +45,9 @@ from .common import ControlResult, ProgressBar, quadratize, scaled_cost
 
 __all__ = ["GPSIterate", "gps"]
 
-_GRID = 17
-_ROUNDS = 4
+_GRID = 33  # multipliers per round of the dual search
+_ROUNDS = 3  # rounds over the full range (1 after a bracket in the warm-start window)
+_WINDOW = 2.0 * np.log(10.0)  # warm-start window: +-2 decades around the previous multiplier
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,101 +132,133 @@ def _kl_step(env, cost, lin, old, etas):
     Kb, kb, Sb = old
     H, du, dx = kb.shape[0], kb.shape[1], A.shape[-1]
     G = etas.shape[0]
+    AT, BT = A.swapaxes(-1, -2), B.swapaxes(-1, -2)
     Pb = np.linalg.solve(Sb, np.broadcast_to(np.eye(du), Sb.shape))  # previous controller's precision
-    Pb = 0.5 * (Pb + np.swapaxes(Pb, -1, -2))
+    Pb = 0.5 * (Pb + Pb.swapaxes(-1, -2))
     logdet_Sb = np.linalg.slogdet(Sb)[1]
-    # absolute-coordinate quadratic cost: 1/2 [x;u]' C [x;u] + c' [x;u]
+    # absolute-coordinate quadratic cost 1/2 [x;u]' C [x;u] + c' [x;u], divided by eta, plus
+    # -log p_bar(u|x) = 1/2 (u - Kb x - kb)' Pb (u - Kb x - kb) + const; all steps at once
+    ie = (1.0 / etas)[:, None, None, None]
     cx = gx - np.einsum("tij,tj->ti", Gxx, xs)
     cu = gu - np.einsum("tij,tj->ti", Guu, us)
     PK = Pb @ Kb  # (H, du, dx)
-    Pk = np.einsum("tij,tj->ti", Pb, kb)
-    # -log p_bar(u|x) = 1/2 (u - Kb x - kb)' Pb (u - Kb x - kb) + const
-    Cxx_kl = np.swapaxes(Kb, -1, -2) @ PK
-    cx_kl = np.einsum("tji,tj->ti", Kb, Pk)
-    inv_eta = (1.0 / etas)[:, None, None]
-    ie = 1.0 / etas[:, None]
+    Pk = (Pb @ kb[..., None])[..., 0]
+    Cxx = Gxx[:H] * ie + (Kb.swapaxes(-1, -2) @ PK)  # (G, H, dx, dx)
+    Cuu = Guu * ie + Pb
+    qx0 = cx[:H] * ie[..., 0] + (Kb.swapaxes(-1, -2) @ Pk[..., None])[..., 0]  # (G, H, dx)
+    qu0 = cu * ie[..., 0] - Pk
     Kn = np.empty((G, H, du, dx))
     kn = np.empty((G, H, du))
     Sn = np.empty((G, H, du, du))
     logdet_Sn = np.empty((G, H))
     ok = np.ones(G, dtype=bool)
-    V = Gxx[H][None] * inv_eta
-    v = cx[H][None] * ie
+    V = Gxx[H] * ie[:, 0]
+    v = cx[H] * ie[:, 0, 0]
     eye = np.eye(du)
-    with np.errstate(over="ignore", invalid="ignore"):
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         for t in range(H - 1, -1, -1):
-            At, Bt = A[t], B[t]
-            VA = V @ At
-            VB = V @ Bt
-            vv = v + np.einsum("gij,j->gi", V, c[t])
-            Qxx = Gxx[t] * inv_eta + Cxx_kl[t] + At.T @ VA
-            Qux = -PK[t] + Bt.T @ VA
-            Quu = Guu[t] * inv_eta + Pb[t] + Bt.T @ VB
-            Quu = 0.5 * (Quu + np.swapaxes(Quu, -1, -2))
-            qx = cx[t] * ie + cx_kl[t] + vv @ At
-            qu = cu[t] * ie - Pk[t] + vv @ Bt
-            rhs = np.concatenate([np.broadcast_to(eye, (G, du, du)), Qux, qu[..., None]], axis=-1)
-            sol, logdet_Quu, okt = _solve_psd_batch(Quu, rhs)
+            VA = V @ A[t]
+            VB = V @ B[t]
+            vv = v + V @ c[t]
+            Qux = BT[t] @ VA - PK[t]
+            Quu = Cuu[:, t] + BT[t] @ VB
+            qu = qu0[:, t] + vv @ B[t]
+            if du == 1:
+                q = Quu[:, 0, 0]
+                okt = np.isfinite(q) & (q > 0)
+                q = np.where(okt, q, 1.0)
+                Kt = -Qux / q[:, None, None]
+                kt = -qu / q[:, None]
+                S = (1.0 / q)[:, None, None]
+                logdet_Quu = np.log(q)
+            else:
+                Quu = 0.5 * (Quu + Quu.swapaxes(-1, -2))
+                rhs = np.concatenate([np.broadcast_to(eye, (G, du, du)), Qux, qu[..., None]], axis=-1)
+                sol, logdet_Quu, okt = _solve_psd_batch(Quu, rhs)
+                S, Kt, kt = sol[..., :du], -sol[..., du : du + dx], -sol[..., -1]
+                S = 0.5 * (S + S.swapaxes(-1, -2))
             ok &= okt
-            S, Kt, kt = sol[..., :du], -sol[..., du : du + dx], -sol[..., -1]
-            Kn[:, t], kn[:, t] = Kt, kt
-            Sn[:, t] = 0.5 * (S + np.swapaxes(S, -1, -2))
+            Kn[:, t], kn[:, t], Sn[:, t] = Kt, kt, S
             logdet_Sn[:, t] = -logdet_Quu
-            QuxT = np.swapaxes(Qux, -1, -2)
-            V = Qxx + QuxT @ Kt
-            V = 0.5 * (V + np.swapaxes(V, -1, -2))
-            v = qx + np.einsum("gij,gj->gi", QuxT, kt)
-        # forward pass of the new controllers on the linearised model, and their KL to the old one
+            QuxT = Qux.swapaxes(-1, -2)
+            V = Cxx[:, t] + AT[t] @ VA + QuxT @ Kt
+            V = 0.5 * (V + V.swapaxes(-1, -2))
+            v = qx0[:, t] + vv @ A[t] + (QuxT @ kt[..., None])[..., 0]
+        # forward pass of the new controllers on the linearised model
         mu = np.broadcast_to(env.x0, (G, dx)).copy()
         Sx = np.broadcast_to(env.sigma_x0, (G, dx, dx)).copy()
         mu_x = np.empty((G, H + 1, dx))
         mu_u = np.empty((G, H, du))
+        Sx_all = np.empty((G, H, dx, dx))
         mu_x[:, 0] = mu
-        kl = np.zeros(G)
         for t in range(H):
-            Kt, kt, St = Kn[:, t], kn[:, t], Sn[:, t]
-            mu_ut = np.einsum("gij,gj->gi", Kt, mu) + kt
+            Kt = Kn[:, t]
+            Sx_all[:, t] = Sx
+            mu_ut = (Kt @ mu[..., None])[..., 0] + kn[:, t]
             mu_u[:, t] = mu_ut
-            dK = Kt - Kb[t]
-            dm = np.einsum("gij,gj->gi", dK, mu) + kt - kb[t]
-            PdK = Pb[t] @ dK
-            kl += 0.5 * (
-                np.einsum("ij,gji->g", Pb[t], St)
-                - du
-                + logdet_Sb[t]
-                - logdet_Sn[:, t]
-                + np.einsum("gi,ij,gj->g", dm, Pb[t], dm)
-                + np.einsum("gji,gjk,gki->g", dK, PdK, Sx)
-            )
             KS = Kt @ Sx  # (G, du, dx)
-            Su = KS @ np.swapaxes(Kt, -1, -2) + St
-            cross = A[t] @ np.swapaxes(KS, -1, -2) @ B[t].T  # A Sx K' B'
-            Sx = A[t] @ Sx @ A[t].T + cross + np.swapaxes(cross, -1, -2) + B[t] @ Su @ B[t].T + env.sigma_eta
-            Sx = 0.5 * (Sx + np.swapaxes(Sx, -1, -2))
-            mu = mu @ A[t].T + mu_ut @ B[t].T + c[t]
+            Su = KS @ Kt.swapaxes(-1, -2) + Sn[:, t]
+            cross = A[t] @ KS.swapaxes(-1, -2) @ BT[t]  # A Sx K' B'
+            Sx = A[t] @ Sx @ AT[t] + cross + cross.swapaxes(-1, -2) + B[t] @ Su @ BT[t] + env.sigma_eta
+            Sx = 0.5 * (Sx + Sx.swapaxes(-1, -2))
+            mu = mu @ AT[t] + mu_ut @ BT[t] + c[t]
             mu_x[:, t + 1] = mu
+        # sum_t E_{x_t}[KL(p(u|x_t) || p_bar(u|x_t))], all steps at once
+        dK = Kn - Kb  # (G, H, du, dx)
+        dm = (dK @ mu_x[:, :H, :, None])[..., 0] + kn - kb
+        kl_t = 0.5 * (
+            np.sum(Pb * Sn.swapaxes(-1, -2), axis=(-2, -1))
+            - du
+            + logdet_Sb
+            - logdet_Sn
+            + np.sum((dm[..., None, :] @ Pb)[..., 0, :] * dm, axis=-1)
+            + np.sum(dK * (Pb @ dK @ Sx_all), axis=(-2, -1))
+        )
+        kl = kl_t.sum(axis=1)
     ok &= np.isfinite(kl) & np.all(np.isfinite(mu_x.reshape(G, -1)), axis=1)
     kl = np.where(ok, kl, np.inf)
     return Kn, kn, Sn, kl, mu_x, mu_u, ok
 
 
-def _dual_search(env, cost, lin, old, target, bounds):
-    """The multiplier with ``KL(eta) = target`` (or a bound), by vectorised bracketing in ``log eta``."""
-    lo, hi = np.log(bounds[0]), np.log(bounds[1])
-    best = None
-    for _ in range(_ROUNDS):
+def _dual_search(env, cost, lin, old, target, bounds, center=None):
+    """The multiplier with ``KL(eta) = target`` (or a bound), by vectorised bracketing in ``log eta``.
+
+    With ``center`` (the previous multiplier) a window of +-2 decades around it is tried first.
+    """
+
+    def run(lo, hi):
         grid = np.exp(np.linspace(lo, hi, _GRID))
         res = _kl_step(env, cost, lin, old, grid)
-        kl = res[3]
-        over = kl > target  # decreasing in eta: True for small eta
-        if not over[0]:  # the constraint is slack even at the smallest eta
-            return grid[0], tuple(r[0] for r in res)
+        return grid, res, res[3] > target  # KL decreases with eta: True for small eta
+
+    def pick(grid, res, i):
+        return grid[i], tuple(r[i] for r in res)
+
+    lo, hi = np.log(bounds[0]), np.log(bounds[1])
+    rounds, best = _ROUNDS, None
+    if center is not None:
+        wlo, whi = max(lo, np.log(center) - _WINDOW), min(hi, np.log(center) + _WINDOW)
+        grid, res, over = run(wlo, whi)
+        if over[0] and not over[-1]:  # bracketed: refine once
+            i = int(np.flatnonzero(~over)[0])
+            best = pick(grid, res, i)
+            lo, hi, rounds = np.log(grid[i - 1]), np.log(grid[i]), 1
+        elif not over[0]:
+            if wlo <= lo:  # slack even at the smallest multiplier
+                return pick(grid, res, 0)
+            hi = wlo
+        else:
+            if whi >= hi:  # violated even at the largest multiplier
+                return pick(grid, res, -1)
+            lo = whi
+    for _ in range(rounds):
+        grid, res, over = run(lo, hi)
+        if not over[0]:
+            return pick(grid, res, 0)
         if over[-1]:
-            if best is None:  # even the largest eta violates it
-                return grid[-1], tuple(r[-1] for r in res)
-            return best
+            return best if best is not None else pick(grid, res, -1)
         i = int(np.flatnonzero(~over)[0])  # first multiplier that satisfies the bound
-        best = (grid[i], tuple(r[i] for r in res))
+        best = pick(grid, res, i)
         lo, hi = np.log(grid[i - 1]), np.log(grid[i])
     return best
 
@@ -291,7 +326,13 @@ def gps(
             gx, Gxx, gu, Guu = quadratize(env, xs, us, s)
             target = H * eps
             eta, (Kn, kn, Sn, kl, mu_x, mu_u, ok) = _dual_search(
-                env, (gx, Gxx, gu, Guu, xs, us), (A, B, c), (K, k, S), target, st.eta_bounds
+                env,
+                (gx, Gxx, gu, Guu, xs, us),
+                (A, B, c),
+                (K, k, S),
+                target,
+                st.eta_bounds,
+                center=etas[-1] if etas else None,
             )
             acc = bool(ok and kl - target < st.kl_accept_tol * target)
             old = (K, k, S)

@@ -21,6 +21,11 @@ constraints in the backward pass:
 The initial nominal inputs are ``init_noise * N(0, 1)`` (seeded), clipped to ``+-u_limit``. The deterministic
 controller is ``K`` of the last backward pass with ``k = u_ref - K x_ref`` about the final nominal (the control
 law of the last line search, centred on its result), as the authors' evaluation extracts it.
+Known behaviour: where a nominal input sits exactly on the limit, the linearised model has ``B = 0`` (the
+convention of autograd's ``clip``, which the reference code differentiates), so the expected improvement of a
+step that moves such an input inward is wrong. On the cartpole (paper settings, seed 0) 116 of the 1000
+nominal inputs end on the limit and from iteration ~85 every one of the 50 line-search steps is rejected, so
+the cost stays at a plateau (1.668e5) while ``lmbda`` grows.
 """
 
 from __future__ import annotations
