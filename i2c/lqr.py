@@ -62,7 +62,7 @@ import fgraph as fg
 from fgraph._validate import check_matrix, check_psd, check_vector
 from fgraph.exceptions import DimensionError, ParameterError
 
-__all__ = ["LQRProblem", "CostObservation", "LQRGraph", "LQRSolution", "lqr_graph", "solve_lqr"]
+__all__ = ["CostObservation", "LQRGraph", "LQRProblem", "LQRSolution", "lqr_graph", "solve_lqr"]
 
 
 # --------------------------------------------------------------------------- validation helpers
@@ -259,7 +259,7 @@ class LQRProblem:
         return (_quad_sum(dx[:-1], self.Q) + _quad_sum(du, self.R)
                 + float(dx[-1] @ self.Qf @ dx[-1]))
 
-    def cost_observation(self) -> "CostObservation":
+    def cost_observation(self) -> CostObservation:
         """The same costs as a :class:`CostObservation` ``z = [x; u]`` (seed eq. 3)."""
         return CostObservation.from_lqr(self)
 
@@ -334,7 +334,7 @@ class CostObservation:
         object.__setattr__(self, "horizon", T)
 
     @classmethod
-    def from_lqr(cls, problem: LQRProblem) -> "CostObservation":
+    def from_lqr(cls, problem: LQRProblem) -> CostObservation:
         """The LQR costs as ``z = [x; u]`` with ``Theta = blockdiag(Q, R)`` and terminal ``(I, Qf)``."""
         n, m, T = problem.n, problem.m, problem.horizon
         E = np.vstack([np.eye(n), np.zeros((m, n))])
@@ -505,7 +505,8 @@ class LQRSolution:
     posterior: fg.Posterior = field(repr=False)
 
 
-def solve_lqr(problem: LQRProblem, *, method: str = "conditional", alpha: float = 1.0) -> LQRSolution:
+def solve_lqr(problem: LQRProblem, *, method: str = "conditional", trajectory: str = "marginal",
+              alpha: float = 1.0) -> LQRSolution:
     """Solve a finite-horizon LQR problem by message passing on its factor graph.
 
     Parameters
@@ -516,6 +517,15 @@ def solve_lqr(problem: LQRProblem, *, method: str = "conditional", alpha: float 
         ``p(u_t | x_t)`` at each stack node (:meth:`fgraph.Posterior.conditional`); ``"messages"`` forms it
         from the canonical backward message on ``s_t`` and the forward message on the input edge (the
         same conditional in closed form, cheaper; see :func:`i2c.policy.gains_from_messages`).
+    trajectory : {"marginal", "closed_loop"}
+        How the optimal trajectory is read: ``"marginal"`` takes the posterior marginal means (forward
+        message from the clamped ``x_0`` times backward message, on every edge); ``"closed_loop"``
+        propagates the posterior mean through the posterior conditionals, ``u_t = K_t x_t + k_t``,
+        ``x_{t+1} = A_t x_t + B_t u_t + a_t`` (the same numbers in exact arithmetic). The forward messages
+        are the open-loop prior predictive (inputs ``N(ug, (alpha R)^-1)``), whose covariance grows like
+        ``rho(A)^2t`` where no running state cost holds it: for an open-loop unstable system with a singular
+        ``Q`` and a long horizon the marginal means lose precision (or a message update fails), and
+        ``"closed_loop"``, which needs no forward message on the states, is the robust choice.
     alpha : float
         Scale of the cost precisions (the result does not depend on it).
 
@@ -525,22 +535,32 @@ def solve_lqr(problem: LQRProblem, *, method: str = "conditional", alpha: float 
     """
     from .policy import gains_from_conditional, gains_from_messages
 
+    if method not in ("conditional", "messages"):
+        raise ParameterError(f"method must be 'conditional' or 'messages', got {method!r}")
+    if trajectory not in ("marginal", "closed_loop"):
+        raise ParameterError(f"trajectory must be 'marginal' or 'closed_loop', got {trajectory!r}")
     lg = lqr_graph(problem, alpha=alpha)
-    sched = fg.schedule(lg.graph, lg.targets)
+    if trajectory == "marginal":
+        sched = fg.schedule(lg.graph, lg.targets)
+    else:
+        g = lg.graph
+        into_stack = [g.other_end(s, i) for s in lg.stack for i in ("in1", "in2")]
+        sched = fg.schedule(lg.graph, list(lg.s), messages=list(lg.value) + into_stack)
     post = fg.run(lg.graph, sched)
     if method == "conditional":
         K, k, _ = gains_from_conditional(post, lg.stack)
-    elif method == "messages":
-        K, k, _ = gains_from_messages(post, lg.stack)
     else:
-        raise ParameterError(f"method must be 'conditional' or 'messages', got {method!r}")
+        K, k, _ = gains_from_messages(post, lg.stack)
     P = np.empty((problem.horizon + 1, problem.n, problem.n))
     p = np.empty((problem.horizon + 1, problem.n))
     for t, (node, iface) in enumerate(lg.value):
         back = post.message(node, iface)
         P[t] = 0.5 * (back.precision + back.precision.T) / lg.alpha
         p[t] = -back.xi / lg.alpha
-    xs = np.stack([post.marginal(e).mean for e in lg.x])
-    us = np.stack([post.marginal(e).mean for e in lg.u])
+    if trajectory == "marginal":
+        xs = np.stack([post.marginal(e).mean for e in lg.x])
+        us = np.stack([post.marginal(e).mean for e in lg.u])
+    else:
+        xs, us = problem.closed_loop(K, k)
     return LQRSolution(K=_frozen(K), k=_frozen(k), P=_frozen(P), p=_frozen(p), xs=_frozen(xs), us=_frozen(us),
                        cost=problem.cost(xs, us), graph=lg, posterior=post)

@@ -30,11 +30,11 @@ __all__ = [
     "LinearGaussianPolicy",
     "TurnOffFactors",
     "controller",
-    "paper_controller",
-    "turn_off_factors",
     "gains_from_conditional",
     "gains_from_messages",
+    "paper_controller",
     "rollout",
+    "turn_off_factors",
 ]
 
 
