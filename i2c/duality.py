@@ -1,0 +1,392 @@
+"""The estimation-control duality on one engine: LQR's backward pass is a Kalman filter's forward pass.
+
+Kalman (1960) noticed that the Riccati recursion of LQR,
+
+    P_t = Q_t + A_t' [P_{t+1} - P_{t+1} B_t (R_t + B_t' P_{t+1} B_t)^-1 B_t' P_{t+1}] A_t,   P_T = Qf,
+
+is the covariance recursion of a Kalman filter run *backwards in time* on the *dual* system
+
+    xd_{k+1} = A_t' xd_k + w_k,   w_k ~ N(0, Q_t)        (transition A -> A', state cost -> process noise)
+    y_k      = B_t' xd_k + v_k,   v_k ~ N(0, R_t)        (input matrix -> measurement matrix C = B')
+    xd_0 ~ N(0, Qf),                                     with t = T - 1 - k,
+
+whose predicted covariance is ``Pi_k = P_{T-k}``. :func:`duality` builds both factor graphs with fgraph
+nodes, runs the engine on each, and compares what the two recursions produce: the precisions of the LQR
+graph's backward messages and the covariances of the dual graph's forward messages, the LQR gains and the
+dual Kalman gains (``K_t = -L_k' A_t``), the inverse maximum-entropy control covariance and the innovation
+covariance. :func:`correspondence_table` lists the corresponding quantities (like the seed paper's
+Table 1, extended by the dual filter) with their numbers; :func:`format_table` prints it;
+:func:`draw_side_by_side` draws the two graphs next to each other, time axes aligned.
+
+Examples
+--------
+>>> import numpy as np
+>>> from i2c.lqr import LQRProblem
+>>> from i2c.duality import duality
+>>> prob = LQRProblem(A=[[1.0, 0.1], [0.0, 1.0]], B=[[0.0], [0.1]], Q=np.eye(2), R=[[1.0]],
+...                   x0=[1.0, 0.0], horizon=20)
+>>> d = duality(prob)
+>>> bool(d.max_rel_diff_P < 1e-10), bool(d.max_rel_diff_K < 1e-10)
+(True, True)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import fgraph as fg
+from fgraph.exceptions import ParameterError
+
+from .lqr import LQRProblem, LQRSolution, _frozen, solve_lqr
+
+__all__ = [
+    "Correspondence",
+    "DualKalmanGraph",
+    "Duality",
+    "correspondence_table",
+    "draw_side_by_side",
+    "dual_kalman_graph",
+    "duality",
+    "format_table",
+    "plain_dot",
+]
+
+
+@dataclass(frozen=True, eq=False)
+class DualKalmanGraph:
+    """The Kalman filter graph of the dual system, time reversed.
+
+    Attributes
+    ----------
+    graph : fgraph.Graph
+    problem : LQRProblem
+    x : tuple of str
+        Dual state edges ``xd_0 .. xd_T``; ``xd_k`` corresponds to the LQR state ``x_{T-k}``.
+    filtered : tuple of str
+        Edges after each measurement update (``xf_k``).
+    """
+
+    graph: fg.Graph
+    problem: LQRProblem
+    x: tuple
+    filtered: tuple
+
+
+def dual_kalman_graph(problem: LQRProblem) -> DualKalmanGraph:
+    """Build the dual Kalman filter graph of an LQR problem (see the module docstring).
+
+    The dual measurements are zero: the covariance recursion does not depend on the data (nor on the
+    problem's affine terms and goals, which have no counterpart in Kalman's duality).
+    """
+    if not isinstance(problem, LQRProblem):
+        raise ParameterError(f"dual_kalman_graph() takes an LQRProblem, got {type(problem).__name__}")
+    p = problem
+    n, m, T = p.n, p.m, p.horizon
+    g = fg.Graph("dual Kalman filter")
+    g.source("xd0", np.zeros(n), p.Qf, name="prior0")
+    xs, filt = ["xd0"], []
+    for k in range(T):
+        t = T - 1 - k
+        xin, xf, y = f"xd{k}", f"xf{k}", f"y{k}"
+        g.measurement(p.B[t].T, out=xf, in_=xin, branch=y, name=f"meas{k}", label="C=B'")
+        g.observe(y, np.zeros(m), cov=p.R[t], name=f"obs{k}")
+        g.matmul(p.A[t].T, f"xa{k}", xf, name=f"At{k}", label="A'")
+        g.source(f"w{k}", np.zeros(n), p.Q[t], name=f"noise{k}")
+        g.addition(f"xd{k + 1}", f"xa{k}", f"w{k}", name=f"plus{k}")
+        xs.append(f"xd{k + 1}")
+        filt.append(xf)
+    return DualKalmanGraph(graph=g, problem=p, x=tuple(xs), filtered=tuple(filt))
+
+
+@dataclass(frozen=True, eq=False)
+class Correspondence:
+    """One row of the correspondence table: a quantity of LQR, where it lives in each graph, its values.
+
+    Attributes
+    ----------
+    name : str
+    lqr : str
+        The quantity in the dynamic-programming solution of LQR.
+    lqr_graph : str
+        Where it appears in the LQR factor graph.
+    dual_graph : str
+        The corresponding quantity of the dual Kalman filter graph.
+    lqr_value, dual_value : ndarray or None
+        Their values at the table's step (None where a side has no counterpart).
+    """
+
+    name: str
+    lqr: str
+    lqr_graph: str
+    dual_graph: str
+    lqr_value: np.ndarray | None = None
+    dual_value: np.ndarray | None = None
+
+    @property
+    def max_abs_diff(self) -> float | None:
+        """Largest absolute difference of the two values (None without both)."""
+        if self.lqr_value is None or self.dual_value is None:
+            return None
+        return float(np.max(np.abs(np.asarray(self.lqr_value) - np.asarray(self.dual_value))))
+
+
+@dataclass(frozen=True, eq=False)
+class Duality:
+    """LQR and its dual Kalman filter, both solved on fgraph, in LQR time ``t``.
+
+    Attributes
+    ----------
+    problem : LQRProblem
+    lqr : LQRSolution
+        Solved on the LQR graph (:func:`i2c.lqr.solve_lqr`).
+    dual : DualKalmanGraph
+    dual_posterior : fgraph.Posterior
+    P : ndarray, shape (T + 1, n, n)
+        Value matrices from the LQR graph's backward messages.
+    P_dual : ndarray, shape (T + 1, n, n)
+        The dual filter's predicted covariances, ``P_dual[t] = Pi_{T-t}``.
+    K : ndarray, shape (T, m, n)
+        LQR feedback gains (the conditional ``p(u_t | x_t)``).
+    K_dual : ndarray, shape (T, m, n)
+        ``-L_{T-1-t}' A_t`` from the dual Kalman gains ``L_k = Pi_k C_k' S_k^-1``.
+    S : ndarray, shape (T, m, m)
+        ``R_t + B_t' P_{t+1} B_t`` (the inverse of the maximum-entropy control covariance), from the LQR graph's
+        conditional ``p(u_t | x_t)``.
+    S_dual : ndarray, shape (T, m, m)
+        The dual innovation covariances ``C_k Pi_k C_k' + R_t``.
+    max_rel_diff_P, max_rel_diff_K, max_rel_diff_S : float
+        Largest differences, relative to the largest entry of each quantity.
+    """
+
+    problem: LQRProblem
+    lqr: LQRSolution = field(repr=False)
+    dual: DualKalmanGraph = field(repr=False)
+    dual_posterior: fg.Posterior = field(repr=False)
+    P: np.ndarray
+    P_dual: np.ndarray
+    K: np.ndarray
+    K_dual: np.ndarray
+    S: np.ndarray
+    S_dual: np.ndarray
+    max_rel_diff_P: float
+    max_rel_diff_K: float
+    max_rel_diff_S: float
+
+
+def _rel(a, b) -> float:
+    scale = max(float(np.max(np.abs(a))), float(np.max(np.abs(b))), np.finfo(float).tiny)
+    return float(np.max(np.abs(a - b)) / scale)
+
+
+def duality(problem: LQRProblem) -> Duality:
+    """Solve an LQR problem and its dual Kalman filter on fgraph and compare the two recursions.
+
+    Parameters
+    ----------
+    problem : LQRProblem
+
+    Returns
+    -------
+    Duality
+    """
+    sol = solve_lqr(problem)
+    dk = dual_kalman_graph(problem)
+    post = fg.infer(dk.graph, list(dk.x) + list(dk.filtered))
+    p = problem
+    T = p.horizon
+    Pi = np.stack([post.messages_on(e)[0].cov for e in dk.x])  # predicted covariances Pi_0 .. Pi_T
+    P_dual = Pi[::-1]
+    K_dual = np.empty((T, p.m, p.n))
+    S_dual = np.empty((T, p.m, p.m))
+    for k in range(T):
+        t = T - 1 - k
+        C = p.B[t].T
+        S = C @ Pi[k] @ C.T + p.R[t]
+        L = np.linalg.solve(S, C @ Pi[k]).T  # Pi C' S^-1 (S symmetric)
+        K_dual[t] = -L.T @ p.A[t]
+        S_dual[t] = S
+    cov_u = np.stack([sol.posterior.conditional(s, target="in2", given="in1").cov for s in sol.graph.stack])
+    S_lqr = np.stack([np.linalg.solve(c, np.eye(p.m)) / sol.graph.alpha for c in cov_u])
+    S_lqr = 0.5 * (S_lqr + np.swapaxes(S_lqr, -1, -2))
+    return Duality(problem=p, lqr=sol, dual=dk, dual_posterior=post, P=sol.P, P_dual=_frozen(P_dual), K=sol.K,
+                   K_dual=_frozen(K_dual), S=_frozen(S_lqr), S_dual=_frozen(S_dual),
+                   max_rel_diff_P=_rel(sol.P, P_dual), max_rel_diff_K=_rel(sol.K, K_dual),
+                   max_rel_diff_S=_rel(S_lqr, S_dual))
+
+
+def correspondence_table(d: Duality, t: int = 0) -> list:
+    """The corresponding quantities of LQR, its factor graph and the dual Kalman filter, with values at ``t``.
+
+    Parameters
+    ----------
+    d : Duality
+    t : int
+        LQR time step of the values (``0 <= t < T``); the dual step is ``k = T - 1 - t`` (``T - t`` for
+        the value matrix).
+
+    Returns
+    -------
+    list of Correspondence
+    """
+    p = d.problem
+    T = p.horizon
+    if not 0 <= t < T:
+        raise ParameterError(f"step t must be in [0, {T}), got {t!r}")
+    k = T - 1 - t
+    prior = d.dual.graph.nodes["prior0"].message.cov
+    meas = d.dual.graph.nodes[f"meas{k}"]
+    At = d.dual.graph.nodes[f"At{k}"].A
+    W = d.dual.graph.nodes[f"noise{k}"].message.cov
+    V = d.dual.graph.nodes[f"obs{k}"].message.cov
+    lg = d.lqr.graph
+    alpha = lg.alpha
+    Wq = lg.graph.nodes[f"costx{t}"].message.precision / alpha
+    Wr = lg.graph.nodes[f"costu{t}"].message.precision / alpha
+    Wf = lg.graph.nodes[f"costx{T}"].message.precision / alpha
+    AB = lg.graph.nodes[f"AB{t}"].A
+    return [
+        Correspondence("dynamics", "A_t", "matrix node [A_t B_t] (first n columns)",
+                       f"dual transition A'_t at step k = T-1-t = {k} (shown transposed)", AB[:, :p.n], At.T),
+        Correspondence("input matrix", "B_t", "matrix node [A_t B_t] (last m columns)",
+                       "dual measurement matrix C_k = B_t' (shown transposed)", AB[:, p.n:], meas.C.T),
+        Correspondence("state weight", "Q_t", "precision of the state cost observation / alpha",
+                       "process noise covariance of w_k", Wq, W),
+        Correspondence("input weight", "R_t", "precision of the input cost observation / alpha",
+                       "measurement noise covariance of v_k", Wr, V),
+        Correspondence("terminal weight", "Qf = P_T", "precision of the terminal cost observation / alpha",
+                       "prior covariance of xd_0", Wf, prior),
+        Correspondence("value matrix", "P_t", "precision of the backward message on x_t / alpha",
+                       f"covariance of the forward (predicted) message on xd_{T - t}", d.P[t], d.P_dual[t]),
+        Correspondence("control precision", "R_t + B_t' P_{t+1} B_t",
+                       "precision of p(u_t | x_t) / alpha (inverse maximum-entropy covariance)",
+                       "innovation covariance C_k Pi_k C_k' + R", d.S[t], d.S_dual[t]),
+        Correspondence("feedback gain", "K_t = -(R + B'PB)^-1 B'P A",
+                       "slope of the conditional p(u_t | x_t) at the stack node",
+                       "-L_k' A_t with the Kalman gain L_k = Pi_k C_k' S_k^-1", d.K[t], d.K_dual[t]),
+        Correspondence("linear term", "p_t", "-(precision-weighted mean of the backward message on x_t) / alpha",
+                       "none (the covariance recursion does not see goals or affine terms)", d.lqr.p[t], None),
+        Correspondence("time", "t = 0 .. T (backward pass)", "backward messages, x_T to x_0",
+                       "k = T - t (forward pass, xd_0 to xd_T)", None, None),
+    ]
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    a = np.atleast_1d(np.asarray(v, float))
+    if a.size > 6:
+        return f"{a.shape} array, max|.| {np.max(np.abs(a)):.4g}"
+    return np.array2string(a, precision=4, suppress_small=False, separator=", ").replace("\n", "")
+
+
+def format_table(rows, *, values: bool = True) -> str:
+    """A plain-text table of :class:`Correspondence` rows (with their numbers and differences)."""
+    head = ["quantity", "LQR", "LQR factor graph", "dual Kalman graph"]
+    if values:
+        head += ["LQR value", "dual value", "max |diff|"]
+    lines = []
+    for r in rows:
+        line = [r.name, r.lqr, r.lqr_graph, r.dual_graph]
+        if values:
+            diff = r.max_abs_diff
+            line += [_fmt(r.lqr_value), _fmt(r.dual_value), "-" if diff is None else f"{diff:.2e}"]
+        lines.append(line)
+    widths = [max(len(str(x[i])) for x in [head] + lines) for i in range(len(head))]
+    out = [" | ".join(h.ljust(w) for h, w in zip(head, widths)), "-+-".join("-" * w for w in widths)]
+    out += [" | ".join(str(c).ljust(w) for c, w in zip(line, widths)) for line in lines]
+    return "\n".join(out)
+
+
+def plain_dot(graph: fg.Graph, *, rankdir: str = "LR", name: str | None = None) -> str:
+    """A minimal DOT text of a graph (factors as boxes, variables as labelled edges), without fgraph.draw."""
+    def q(s):
+        return '"' + str(s).replace('"', '\\"') + '"'
+
+    lines = [f"digraph {q(name or graph.name)} {{", f"  rankdir={rankdir};", "  node [shape=box, fontsize=10];"]
+    for n, node in graph.nodes.items():
+        shape = "box" if node.interfaces and len(node.interfaces) > 1 else "square"
+        lines.append(f"  {q(n)} [label={q(node.label)}, shape={shape}];")
+    for e in graph.edges.values():
+        ends = [n for n, _ in e.ends]
+        if len(ends) == 2:
+            a, b = (ends[e.tail], ends[1 - e.tail]) if e.tail >= 0 else (ends[1], ends[0])
+            lines.append(f"  {q(a)} -> {q(b)} [label={q(f'{e.name} ({e.dim})')}, fontsize=9];")
+        else:
+            term = q(f"open:{e.name}")
+            lines.append(f"  {term} [shape=point, style=invis];")
+            lines.append(f"  {q(ends[0])} -> {term} [label={q(e.name)}, fontsize=9];")
+    lines.append("}")
+    return "\n".join(lines) + "\n"
+
+
+def draw_side_by_side(d: Duality, out_dir, *, compact: int | bool | None = 3, stem: str = "duality_graphs") -> dict:
+    """Draw the LQR graph and its dual Kalman graph next to each other (time axes aligned).
+
+    Uses :mod:`fgraph.draw` with Graphviz when both are available: the DOT texts, an SVG of each graph and
+    one PNG with the two drawings side by side (the dual graph drawn right to left, so that ``xd_k`` sits
+    under ``x_{T-k}``). Without them, writes the DOT texts of :func:`plain_dot` only.
+
+    Parameters
+    ----------
+    d : Duality
+    out_dir : str or Path
+    compact : int, bool or None
+        Passed to :func:`fgraph.draw.to_dot` (long chains show their first and last sections).
+    stem : str
+        File name stem.
+
+    Returns
+    -------
+    dict of str to Path
+        The files written, by kind (``"lqr_dot"``, ``"dual_dot"``, and ``"png"``, ``"lqr_svg"``,
+        ``"dual_svg"`` when rendered).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {}
+    try:
+        from fgraph import draw as fdraw
+    except ImportError:  # pragma: no cover - the drawing module is optional
+        fdraw = None
+    lqr_g, dual_g = d.lqr.graph.graph, d.dual.graph
+    if fdraw is not None:
+        lqr_dot = fdraw.to_dot(lqr_g, compact=compact, title="LQR: backward messages = Riccati recursion")
+        dual_dot = fdraw.to_dot(dual_g, compact=compact, rankdir="RL",
+                                title="dual Kalman filter (time reversed): forward messages")
+    else:  # pragma: no cover
+        lqr_dot, dual_dot = plain_dot(lqr_g), plain_dot(dual_g, rankdir="RL")
+    files["lqr_dot"] = out / f"{stem}_lqr.dot"
+    files["dual_dot"] = out / f"{stem}_dual.dot"
+    files["lqr_dot"].write_text(lqr_dot)
+    files["dual_dot"].write_text(dual_dot)
+    if fdraw is None or not fdraw.dot_available():
+        return files
+    svgs = fdraw.render_many([lqr_dot, dual_dot], "svg")
+    files["lqr_svg"] = out / f"{stem}_lqr.svg"
+    files["dual_svg"] = out / f"{stem}_dual.svg"
+    files["lqr_svg"].write_text(svgs[0])
+    files["dual_svg"].write_text(svgs[1])
+    pngs = fdraw.render_many([lqr_dot, dual_dot], "png")
+    try:
+        import io
+
+        from PIL import Image
+    except ImportError:  # pragma: no cover - pillow is in the plot extra
+        files["lqr_png"] = out / f"{stem}_lqr.png"
+        files["dual_png"] = out / f"{stem}_dual.png"
+        files["lqr_png"].write_bytes(pngs[0])
+        files["dual_png"].write_bytes(pngs[1])
+        return files
+    ims = [Image.open(io.BytesIO(b)).convert("RGB") for b in pngs]
+    w = max(im.width for im in ims)
+    canvas = Image.new("RGB", (w, sum(im.height for im in ims) + 20), "white")
+    y = 0
+    for im in ims:
+        canvas.paste(im, ((w - im.width) // 2, y))
+        y += im.height + 20
+    files["png"] = out / f"{stem}.png"
+    canvas.save(files["png"])
+    return files
