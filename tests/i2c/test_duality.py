@@ -1,0 +1,125 @@
+"""The estimation-control duality: LQR graph backward messages against the dual Kalman graph's forward messages.
+
+References: the dynamic-programming Riccati recursion (``tests/i2c/test_lqr.py``) and a textbook Kalman filter
+covariance recursion written here in numpy, both independent of the engine.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import fgraph as fg
+from i2c.duality import (
+    Correspondence,
+    correspondence_table,
+    draw_side_by_side,
+    dual_kalman_graph,
+    duality,
+    format_table,
+    plain_dot,
+)
+from tests.i2c.test_lqr import assert_rel, random_problem, riccati
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def kalman_predicted_covariances(A, C, W, V, P0):
+    """Textbook Kalman filter: predicted covariances Pi_0 .. Pi_T for x[k+1] = A_k x + w, y = C_k x + v."""
+    Pi = [P0]
+    for k in range(len(A)):
+        P = Pi[-1]
+        S = C[k] @ P @ C[k].T + V[k]
+        G = P @ C[k].T @ np.linalg.inv(S)
+        Pf = P - G @ C[k] @ P
+        Pi.append(A[k] @ Pf @ A[k].T + W[k])
+    return np.stack(Pi)
+
+
+@pytest.mark.parametrize("seed,n,m,T,tv", [(0, 2, 1, 30, False), (1, 4, 2, 60, True), (2, 6, 3, 25, True)])
+def test_lqr_backward_recursion_is_the_dual_filter(seed, n, m, T, tv):
+    p = random_problem(seed, n, m, T, tv)
+    d = duality(p)
+    K, _, P, *_ = riccati(p)
+    assert_rel(d.P, P, rtol=1e-9, what="LQR graph P")
+    assert_rel(d.P_dual, P, rtol=1e-9, what="dual graph covariances")
+    assert_rel(d.K, K, rtol=1e-9, what="LQR gains")
+    assert_rel(d.K_dual, K, rtol=1e-9, what="dual Kalman gains")
+    assert_rel(d.S, d.S_dual, rtol=1e-9, what="innovation covariance")
+    assert max(d.max_rel_diff_P, d.max_rel_diff_K, d.max_rel_diff_S) < 1e-10
+    # the dual graph's forward messages are a textbook Kalman filter, time reversed
+    idx = np.arange(T)[::-1]
+    Pi = kalman_predicted_covariances(np.swapaxes(p.A[idx], 1, 2), np.swapaxes(p.B[idx], 1, 2), p.Q[idx],
+                                      p.R[idx], p.Qf)
+    assert_rel(d.P_dual, Pi[::-1], rtol=1e-9)
+
+
+def test_dual_graph_is_a_kalman_filter_graph():
+    p = random_problem(3, 3, 2, 5, True)
+    dk = dual_kalman_graph(p)
+    assert len(dk.x) == p.horizon + 1 and len(dk.filtered) == p.horizon
+    kinds = {node.kind for node in dk.graph.nodes.values()}
+    assert kinds == {"source", "measurement", "observation", "matmul", "addition"}
+    # dual step k uses the LQR matrices of step t = T - 1 - k, transposed
+    k = 1
+    t = p.horizon - 1 - k
+    np.testing.assert_array_equal(dk.graph.nodes[f"At{k}"].A, p.A[t].T)
+    np.testing.assert_array_equal(dk.graph.nodes[f"meas{k}"].C, p.B[t].T)
+    with pytest.raises(fg.ParameterError, match="LQRProblem"):
+        dual_kalman_graph(None)
+
+
+def test_correspondence_table_has_the_numbers():
+    p = random_problem(4, 2, 1, 12, True)
+    d = duality(p)
+    rows = correspondence_table(d, 3)
+    assert all(isinstance(r, Correspondence) for r in rows)
+    names = [r.name for r in rows]
+    for want in ("dynamics", "input matrix", "state weight", "input weight", "terminal weight", "value matrix",
+                 "control precision", "feedback gain", "linear term"):
+        assert want in names
+    by = {r.name: r for r in rows}
+    np.testing.assert_array_equal(by["state weight"].lqr_value, p.Q[3])
+    np.testing.assert_array_equal(by["input weight"].dual_value, p.R[3])
+    np.testing.assert_allclose(by["value matrix"].lqr_value, riccati(p)[2][3], rtol=1e-9)
+    for r in rows:
+        if r.max_abs_diff is not None:
+            assert r.max_abs_diff <= 1e-9 * max(1.0, np.max(np.abs(r.lqr_value)))
+    text = format_table(rows)
+    assert len(text.splitlines()) == len(rows) + 2 and "value matrix" in text and "max |diff|" in text
+    assert "LQR value" not in format_table(rows, values=False)
+    with pytest.raises(fg.ParameterError, match="step"):
+        correspondence_table(d, 12)
+
+
+def test_side_by_side_drawing(tmp_path):
+    p = random_problem(5, 2, 1, 8, False)
+    d = duality(p)
+    files = draw_side_by_side(d, tmp_path)
+    for kind in ("lqr_dot", "dual_dot"):
+        text = files[kind].read_text()
+        assert text.lstrip().startswith("digraph") and text.rstrip().endswith("}")
+    if shutil.which("dot"):
+        assert files["png"].stat().st_size > 1000
+        from PIL import Image
+
+        with Image.open(files["png"]) as im:
+            assert im.width > 100 and im.height > 100
+        assert "<svg" in files["lqr_svg"].read_text()
+    plain = plain_dot(d.dual.graph, rankdir="RL")
+    assert plain.startswith("digraph") and "rankdir=RL" in plain and '"meas0"' in plain
+
+
+def test_duality_example_runs(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location("duality_example", ROOT / "examples" / "duality.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    res = mod.main(["--out", str(tmp_path), "--horizon", "15"])
+    out = capsys.readouterr().out
+    assert "correspondence table" in out and "value matrix" in out
+    assert res["max_rel_diff_P"] < 1e-10 and res["max_rel_diff_K"] < 1e-10
+    assert Path(res["figure"]).stat().st_size > 1000
