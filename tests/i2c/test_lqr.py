@@ -257,3 +257,25 @@ def test_bad_solver_options_are_refused():
         lqr_graph("not a problem")
     with pytest.raises(fg.DimensionError, match="controller"):
         p.closed_loop(np.zeros((3, 2, 2)), np.zeros((3, 1)))
+
+
+@pytest.mark.xfail(strict=True, raises=fg.RuleNotFoundError,
+                   reason="engine: the forward message of s = [x; u] with x a point mass and u vague has neither a "
+                          "moment nor a canonical form, so a joint cost branch [E F] s cannot be scheduled with vague "
+                          "input priors; lqr_graph puts the input cost on the input edge instead")
+def test_joint_cost_branch_with_vague_inputs():
+    p = random_problem(17, 2, 1, 3, False)
+    g = fg.Graph("joint cost LQR")
+    g.clamp("x0", p.x0)
+    for t in range(p.horizon):
+        g.vague(f"u{t}", p.m)
+        g.stack(f"s{t}", f"x{t}", f"u{t}", name=f"stack{t}")
+        g.matmul(np.eye(p.n + p.m), f"z{t}", f"s{t}")
+        g.observe(f"z{t}", np.concatenate([p.x_goal[t], p.u_goal[t]]),
+                  precision=sla.block_diag(p.Q[t], p.R[t]))
+        g.matmul(np.hstack([p.A[t], p.B[t]]), f"y{t}", f"s{t}")
+        g.source(f"w{t}", p.a[t], np.zeros((p.n, p.n)))
+        g.addition(f"x{t + 1}", f"y{t}", f"w{t}")
+    g.observe(f"x{p.horizon}", p.x_goal[-1], precision=p.Qf)
+    post = fg.infer(g)
+    np.testing.assert_allclose(post.conditional("stack0", target="in2", given="in1").K, riccati(p)[0][0])
