@@ -35,22 +35,22 @@ if ARGS.blas_threads != "keep":
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = ARGS.blas_threads
 
-import cProfile  # noqa: E402
-import io  # noqa: E402
-import json  # noqa: E402
-import pstats  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import cProfile
+import io
+import json
+import pstats
+import time
+from pathlib import Path
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import fgraph as fg  # noqa: E402
-from i2c.graph import I2CPriors, LinearGaussianDynamics  # noqa: E402
-from i2c.inference import estep, update_alpha, update_priors  # noqa: E402
-from i2c.lqr import CostObservation, LQRProblem, lqr_graph, solve_lqr  # noqa: E402
-from i2c.policy import gains_from_conditional, gains_from_messages  # noqa: E402
+import fgraph as fg
+from i2c.graph import I2CPriors, LinearGaussianDynamics
+from i2c.inference import estep, update_alpha, update_priors
+from i2c.lqr import CostObservation, LQRProblem, lqr_graph, solve_lqr
+from i2c.policy import gains_from_conditional, gains_from_messages
 
 SIZES = [(2, 1, 60), (20, 5, 60)]
 

@@ -340,7 +340,7 @@ def _relchange(new, old):
 
 def run_em(model, priors: I2CPriors, alpha: float, *, max_iter: int = 100, tol: float = 1e-6,
            delta_alpha: float | None = None, learn_alpha: bool = True, learn_priors: bool = True,
-           layout: str = "stacked", covariance: str = "conditional", method: str = "conditional",
+           layout: str = "stacked", covariance: str = "conditional", method: str = "messages",
            progress: bool = True) -> I2CResult:
     """Run I2C's EM loop (seed Algorithm 1) on linear(ised) models.
 
@@ -365,7 +365,7 @@ def run_em(model, priors: I2CPriors, alpha: float, *, max_iter: int = 100, tol: 
         Graph layout; the controller needs ``"stacked"``.
     covariance : {"conditional", "marginal"}
         ``Sigma_k`` of the controller (see :func:`i2c.policy.controller`).
-    method : {"conditional", "messages"}
+    method : {"messages", "conditional"}
         How the controller is read (see :func:`i2c.policy.controller`).
     progress : bool
         Show a progress bar on stderr.

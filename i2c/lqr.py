@@ -44,12 +44,12 @@ Examples
 >>> from i2c.lqr import LQRProblem, solve_lqr
 >>> prob = LQRProblem(A=[[1.0]], B=[[1.0]], Q=[[1.0]], R=[[1.0]], x0=[1.0], horizon=1, Qf=[[0.0]])
 >>> sol = solve_lqr(prob)
->>> sol.K.shape, float(sol.K[0, 0, 0]), float(sol.P[0, 0, 0])  # no future cost: do nothing
+>>> sol.K.shape, abs(float(sol.K[0, 0, 0])), float(sol.P[0, 0, 0])  # no future cost: do nothing
 ((1, 1, 1), 0.0, 1.0)
 >>> prob = LQRProblem(A=[[1.0]], B=[[1.0]], Q=[[1.0]], R=[[1.0]], x0=[1.0], horizon=1)
 >>> sol = solve_lqr(prob)
->>> float(sol.K[0, 0, 0]), float(sol.P[0, 0, 0]), float(sol.cost)  # K = -P_1/(R+P_1), P_0 = 1 + 1/2
-(-0.5, 1.5, 1.5)
+>>> [round(float(v), 12) for v in (sol.K[0, 0, 0], sol.P[0, 0, 0], sol.cost)]  # K = -P_1/(R+P_1), P_0 = 1 + 1/2
+[-0.5, 1.5, 1.5]
 """
 
 from __future__ import annotations
@@ -505,18 +505,19 @@ class LQRSolution:
     posterior: fg.Posterior = field(repr=False)
 
 
-def solve_lqr(problem: LQRProblem, *, method: str = "conditional", trajectory: str = "marginal",
+def solve_lqr(problem: LQRProblem, *, method: str = "messages", trajectory: str = "marginal",
               alpha: float = 1.0) -> LQRSolution:
     """Solve a finite-horizon LQR problem by message passing on its factor graph.
 
     Parameters
     ----------
     problem : LQRProblem
-    method : {"conditional", "messages"}
-        How the gains are read: ``"conditional"`` asks the engine for the posterior conditional
-        ``p(u_t | x_t)`` at each stack node (:meth:`fgraph.Posterior.conditional`); ``"messages"`` forms it
-        from the canonical backward message on ``s_t`` and the forward message on the input edge (the
-        same conditional in closed form, cheaper; see :func:`i2c.policy.gains_from_messages`).
+    method : {"messages", "conditional"}
+        How the conditional ``p(u_t | x_t)`` is read at each stack node: ``"messages"`` (default) forms it
+        from the canonical backward message on ``s_t`` and the forward message on the input edge in closed
+        form (:func:`i2c.policy.gains_from_messages`); ``"conditional"`` asks the engine
+        (:meth:`fgraph.Posterior.conditional`, dense elimination on the node's region). The numbers agree to
+        round-off; the engine's general path is 3-30 times slower (``benchmarks/lqr.py``).
     trajectory : {"marginal", "closed_loop"}
         How the optimal trajectory is read: ``"marginal"`` takes the posterior marginal means (forward
         message from the clamped ``x_0`` times backward message, on every edge); ``"closed_loop"``
@@ -547,10 +548,10 @@ def solve_lqr(problem: LQRProblem, *, method: str = "conditional", trajectory: s
         into_stack = [g.other_end(s, i) for s in lg.stack for i in ("in1", "in2")]
         sched = fg.schedule(lg.graph, list(lg.s), messages=list(lg.value) + into_stack)
     post = fg.run(lg.graph, sched)
-    if method == "conditional":
-        K, k, _ = gains_from_conditional(post, lg.stack)
-    else:
+    if method == "messages":
         K, k, _ = gains_from_messages(post, lg.stack)
+    else:
+        K, k, _ = gains_from_conditional(post, lg.stack)
     P = np.empty((problem.horizon + 1, problem.n, problem.n))
     p = np.empty((problem.horizon + 1, problem.n))
     for t, (node, iface) in enumerate(lg.value):

@@ -6,10 +6,12 @@ The controller is the posterior conditional ``p(u_t | x_t) = N(K_t x_t + k_t, Si
 forward message of ``u_t`` (prior times its own cost terms) and the backward message of ``s_t`` (cost and
 future); the forward message of ``x_t`` drops out because ``x_t`` is given. Two ways to read it:
 
-* :func:`gains_from_conditional` asks the engine (:meth:`fgraph.Posterior.conditional`, exact elimination
-  on the node's region; general, slower);
-* :func:`gains_from_messages` combines the two canonical messages in closed form:
-  ``W = W_s[u, u] + W_u``, ``K = -W^-1 W_s[u, x]``, ``k = W^-1 (xi_s[u] + xi_u)``, ``Sigma_k = W^-1``.
+* :func:`gains_from_messages` (the default everywhere) combines the two canonical messages in closed form:
+  ``W = W_s[u, u] + W_u``, ``K = -W^-1 W_s[u, x]``, ``k = W^-1 (xi_s[u] + xi_u)``, ``Sigma_k = W^-1``;
+* :func:`gains_from_conditional` asks the engine (:meth:`fgraph.Posterior.conditional`, exact dense
+  elimination on the node's region, composites expanded). It gives the same numbers, but it is the slow
+  general path: for ``n = 20, m = 5, T = 60`` it took 0.3 s against 0.02 s single-threaded, and 6 s with a
+  multi-threaded BLAS on a loaded two-core machine (an SVD per node; ``benchmarks/lqr.py``).
 
 :class:`LinearGaussianPolicy` holds the result; :func:`rollout` runs a policy on linear dynamics. The seed
 paper's own closed forms (eqs. 7-9, with the scale matrices Gamma and Psi) are in :func:`paper_controller`,
@@ -149,7 +151,7 @@ def gains_from_messages(post, stack_nodes) -> tuple[np.ndarray, np.ndarray, np.n
     return _gather(rows)
 
 
-def controller(graph, post, *, covariance: str = "conditional", method: str = "conditional") -> LinearGaussianPolicy:
+def controller(graph, post, *, covariance: str = "conditional", method: str = "messages") -> LinearGaussianPolicy:
     """The time-varying linear-Gaussian controller ``p(u_t | x_t)`` of a posterior.
 
     Parameters
@@ -164,8 +166,10 @@ def controller(graph, post, *, covariance: str = "conditional", method: str = "c
         ``(R + B' P_{t+1} B)^-1 / alpha`` in the LQR limit, seed Sec. 2.1.1), or the marginal posterior
         covariance of ``u_t`` (seed eq. 9 as written, and the authors' code), which adds the posterior
         uncertainty of ``x_t`` seen through the gain.
-    method : {"conditional", "messages"}
-        :func:`gains_from_conditional` or :func:`gains_from_messages` (the same numbers).
+    method : {"messages", "conditional"}
+        :func:`gains_from_messages` (default) or :func:`gains_from_conditional`: the same conditional, in
+        closed form from the two messages at the stack node or by the engine's general (dense, 3-30 times
+        slower) elimination.
 
     Returns
     -------

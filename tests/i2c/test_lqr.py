@@ -114,7 +114,8 @@ CASES = [
 @pytest.mark.parametrize("seed,n,m,T,tv", CASES)
 def test_graph_lqr_equals_dynamic_programming(seed, n, m, T, tv):
     p = random_problem(seed, n, m, T, tv)
-    sol = solve_lqr(p)
+    # the engine's general conditional on the shorter horizons, the closed form from the messages on all
+    sol = solve_lqr(p, method="conditional" if T <= 60 else "messages")
     K, k, P, pv, xs, us, cost = riccati(p)
     assert_rel(sol.K, K, what="K")
     assert_rel(sol.k, k, what="k")
