@@ -45,6 +45,7 @@ from .graph import Edge, Graph
 from . import rules
 from .schedule import Schedule, ScheduleEntry, schedule
 from .engine import LinearGaussian, Posterior, infer, run
+from .loopy import LoopyResult, loopy_bp
 
 __all__ = [
     "Gaussian", "FORMS",
@@ -52,7 +53,7 @@ __all__ = [
     "MeasurementBlock", "InputBlock", "Stack",
     "Graph", "Edge", "rules",
     "Schedule", "ScheduleEntry", "schedule",
-    "run", "infer", "Posterior", "LinearGaussian",
+    "run", "infer", "Posterior", "LinearGaussian", "loopy_bp", "LoopyResult",
     "FGraphError", "DimensionError", "ParameterError", "GraphError", "CycleError", "ScheduleError",
     "RuleNotFoundError", "NumericalError",
 ]

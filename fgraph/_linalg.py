@@ -14,6 +14,7 @@ from .exceptions import NumericalError
 __all__ = ["T", "sym", "mv", "solve", "solve_vec", "chol", "logdet_pd", "logdet_pos", "eye", "quad"]
 
 LOG2PI = float(np.log(2.0 * np.pi))
+_PIVOT_RTOL = 1e-12
 
 
 def T(a: np.ndarray) -> np.ndarray:
@@ -70,9 +71,15 @@ def chol(a: np.ndarray, what: str = "matrix") -> np.ndarray:
         If ``a`` is not positive definite.
     """
     try:
-        return np.linalg.cholesky(a)
+        L = np.linalg.cholesky(a)
     except np.linalg.LinAlgError:
         raise NumericalError(f"the {what} is not positive definite") from None
+    # a pivot that lost (almost) all its digits to cancellation means "singular within round-off"; the test
+    # is relative to each diagonal entry, so it is blind to scaling (a covariance of 1e-20 next to 1 is fine)
+    piv = np.diagonal(L, axis1=-2, axis2=-1) ** 2
+    if np.any(piv <= _PIVOT_RTOL * np.abs(np.diagonal(a, axis1=-2, axis2=-1))):
+        raise NumericalError(f"the {what} is singular within round-off (not positive definite)")
+    return L
 
 
 def logdet_pd(a: np.ndarray, what: str = "matrix") -> np.ndarray:

@@ -100,47 +100,49 @@ def run(graph: Graph, schedule: Schedule | None = None, *, boundary=None, **sche
         if want is None or want.form != msg.form:
             raise ScheduleError(f"boundary message on {edge!r} in form {msg.form!r} does not match the schedule")
     msgs: dict = {}
-    nodes, conn = g.nodes, g.conn
     for entry, rule in zip(schedule.entries, schedule.rules):
-        n, i = entry.node, entry.interface
-        node = nodes[n]
-        args = []
-        for iface, form in entry.inputs:
-            src = g.other_end(n, iface)
-            if src is None:
-                edge = conn[n][iface]
-                m = boundary.get(edge) or _vague_for(g, edge)
-            else:
-                m = msgs[src]
-            if m.form != form:
-                try:
-                    m = m.to(form, ref=msgs.get((n, iface)) if form == "dual" else None)
-                except FGraphError as exc:
-                    raise NumericalError(
-                        f"entry {entry.index}: converting the message on edge {conn[n][iface]!r} into node "
-                        f"{n!r} to {form} form failed: {exc}"
-                    ) from None
-            args.append(m)
-        try:
-            out = rule(node, *args, out=i)
-        except NumericalError as exc:
-            raise NumericalError(f"entry {entry.index} ({entry.rule}) at node {n!r}, edge {entry.edge!r}: {exc}") from None
-        except np.linalg.LinAlgError as exc:
-            raise NumericalError(f"entry {entry.index} ({entry.rule}) at node {n!r}, edge {entry.edge!r}: {exc}") from None
-        dim = g.edges[entry.edge].dim
-        if out.dim != dim:
-            raise DimensionError(
-                f"entry {entry.index} ({entry.rule}) at node {n!r} returned a message of dimension {out.dim} "
-                f"for edge {entry.edge!r} of dimension {dim}"
-            )
-        if not out.is_finite():
-            raise NumericalError(
-                f"entry {entry.index} ({entry.rule}) at node {n!r}, edge {entry.edge!r} produced non-finite "
-                f"values; check the parameters around this node"
-            )
-        msgs[(n, i)] = out
+        msgs[(entry.node, entry.interface)] = compute_entry(g, entry, rule, msgs, boundary)
     return Posterior(graph=g, schedule=schedule, messages=MappingProxyType(msgs),
                      boundary=MappingProxyType(boundary))
+
+
+def compute_entry(g: Graph, entry, rule, msgs: dict, boundary: dict) -> Gaussian:
+    """Compute one scheduled message from the messages computed so far (``msgs``), checking the result."""
+    n, i = entry.node, entry.interface
+    node = g.nodes[n]
+    conn = g.conn[n]
+    args = []
+    for iface, form in entry.inputs:
+        src = g.other_end(n, iface)
+        if src is None:
+            edge = conn[iface]
+            m = boundary.get(edge) or _vague_for(g, edge)
+        else:
+            m = msgs[src]
+        if m.form != form:
+            try:
+                m = m.to(form, ref=msgs.get((n, iface)) if form == "dual" else None)
+            except FGraphError as exc:
+                raise NumericalError(
+                    f"entry {entry.index}: converting the message on edge {conn[iface]!r} into node "
+                    f"{n!r} to {form} form failed: {exc}"
+                ) from None
+        args.append(m)
+    where = f"entry {entry.index} ({entry.rule}) at node {n!r}, edge {entry.edge!r}"
+    try:
+        out = rule(node, *args, out=i)
+    except NumericalError as exc:
+        raise NumericalError(f"{where}: {exc}") from None
+    except np.linalg.LinAlgError as exc:
+        raise NumericalError(f"{where}: {exc}") from None
+    dim = g.edges[entry.edge].dim
+    if out.dim != dim:
+        raise DimensionError(f"{where} returned a message of dimension {out.dim} for an edge of dimension {dim}")
+    if out.form != entry.form:
+        raise ScheduleError(f"{where} returned a {out.form} message where the schedule expects {entry.form}")
+    if not out.is_finite():
+        raise NumericalError(f"{where} produced non-finite values; check the parameters around this node")
+    return out
 
 
 def infer(graph: Graph, targets=None, **options) -> "Posterior":

@@ -207,7 +207,9 @@ class Gaussian:
             ref = self._ref
             V, m = ref.cov, ref.mean
             S = np.eye(self.dim) - self._Wt @ V
-            what = "matrix I - W_tilde V_fwd (the backward message is a point mass)"
+            what = "matrix I - W_tilde V_fwd (the backward message has infinite precision somewhere)"
+            if np.any(np.linalg.cond(S) > 1e10):
+                raise NumericalError(f"cannot convert a dual message to canonical form: the {what} is singular")
             self._prec = la.sym(la.solve(S, self._Wt, what))
             self._xi = la.solve_vec(S, la.mv(self._Wt, m) - self._xt, what)
 
@@ -307,7 +309,7 @@ class Gaussian:
         if not isinstance(index, tuple):
             index = (index,)
         a, b = self._native()
-        ls = None if self.log_scale is None else self.log_scale[index]
+        ls = None if self.log_scale is None else np.broadcast_to(self.log_scale, self.batch_shape)[index]
         ref = None if self._ref is None else self._ref[index]
         return Gaussian(self.form, a[index], b[index], ls, ref)
 
@@ -333,7 +335,7 @@ def _to_dual(msg: Gaussian, ref: Gaussian) -> Gaussian:
     PSD ``W`` and ``V``. From moments form: ``W_t = (V + V_b)^-1``, ``xi_t = W_t (m - m_b)``.
     """
     if msg.form == "dual":
-        msg = msg.to("canonical")
+        return _rebase_dual(msg, ref)
     if ref.dim != msg.dim:
         raise DimensionError(f"dual conversion: message of dimension {msg.dim}, reference of {ref.dim}")
     V, m = ref.cov, ref.mean
@@ -348,4 +350,23 @@ def _to_dual(msg: Gaussian, ref: Gaussian) -> Gaussian:
     xt = la.mv(Wt, m - msg._mean)
     if not (np.all(np.isfinite(Wt)) and np.all(np.isfinite(xt))):
         raise NumericalError("dual conversion of a moment-form message: the sum of covariances is singular")
+    return Gaussian("dual", xt, Wt, None, ref)
+
+
+def _rebase_dual(msg: Gaussian, ref: Gaussian) -> Gaussian:
+    """The dual pair of the same backward message against another forward message ``ref``.
+
+    With ``dV = V_ref' - V_ref`` and ``dm = m_ref' - m_ref``: ``W_t' = (I + W_t dV)^-1 W_t`` and
+    ``xi_t' = (I + W_t dV)^-1 (W_t dm + xi_t)``; needs only ``V_ref' + V_bwd`` to be invertible, so a backward
+    message with infinite precision in some direction is handled exactly.
+    """
+    old = msg._ref
+    if old is ref:
+        return msg
+    dV = ref.cov - old.cov
+    dm = ref.mean - old.mean
+    S = np.eye(msg.dim) + msg._Wt @ dV
+    what = "matrix I + W_tilde (V_new - V_old) (rebasing a dual message)"
+    Wt = la.sym(la.solve(S, msg._Wt, what))
+    xt = la.solve_vec(S, la.mv(msg._Wt, dm) + msg._xt, what)
     return Gaussian("dual", xt, Wt, None, ref)

@@ -38,7 +38,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from . import rules as _rules
-from .exceptions import GraphError, ScheduleError
+from .exceptions import FGraphError, GraphError, RuleNotFoundError, ScheduleError
 from .graph import Graph
 from .nodes import Composite, covariance_status
 
@@ -196,13 +196,21 @@ class Schedule:
         return f"<Schedule of {len(self.entries)} messages on graph {self.graph.name!r}>"
 
 
-def _vague_inbound(status="zero"):
-    return Inbound("canonical", status, False)
+def _numeric_status(msg) -> str:
+    return "dual" if msg.form == "dual" else covariance_status(msg.native()[1])
+
+
+_DEGENERACY = {"definite": 0, "singular": 1, "zero": 2, "dual": -1}
+
+
+def _worse(structural: str, numeric: str) -> str:
+    if "dual" in (structural, numeric):
+        return structural
+    return structural if _DEGENERACY[structural] >= _DEGENERACY[numeric] else numeric
 
 
 def _inbound_of_message(msg) -> Inbound:
-    status = "dual" if msg.form == "dual" else covariance_status(msg.native()[1])
-    return Inbound(msg.form, status, False)
+    return Inbound(msg.form, _numeric_status(msg), False)
 
 
 class _Planner:
@@ -222,6 +230,9 @@ class _Planner:
         self.rules: list = []
         self.memo = {} if memo is None else memo
         self._dual_cache: dict = {}
+        self.values: dict = {}
+        self._probed = 0
+        self.boundary_values: dict = {}
 
     # dependencies ------------------------------------------------------------
     def deps(self, msg, extras: bool):
@@ -315,7 +326,8 @@ class _Planner:
     def inbound(self, n, k) -> Inbound | None:
         g = self.g
         src = g.other_end(n, k)
-        dual_ok = (n, k) in self.done
+        ref = self.done.get((n, k))  # the forward message a dual form on this edge is expressed against
+        dual_ok = ref is not None and (self.entries[ref].form == "moments" or self.entries[ref].status == "definite")
         if src is None:
             edge = g.conn[n][k]
             b = self.boundary.get(edge)
@@ -341,8 +353,11 @@ class _Planner:
         key = (type(node), node.kind, node.signature(), i, tuple(sorted(avail.items())), backward)
         choice = self.memo.get(key)
         if choice is None:
-            choice = self.choose(node, i, avail, backward)
-            self.memo[key] = choice
+            try:
+                choice = self.choose(node, i, avail, backward)
+                self.memo[key] = choice
+            except RuleNotFoundError as exc:
+                choice = self.choose_numeric(node, i, avail, backward, exc)
         rule, inputs, conversions, status, form = choice
         entry = ScheduleEntry(
             index=len(self.entries) + 1, node=n, interface=i, edge=g.conn[n][i], kind=node.kind,
@@ -353,12 +368,63 @@ class _Planner:
         self.entries.append(entry)
         self.rules.append(rule)
 
+    def value(self, msg):
+        """The numeric value of a scheduled message (computing the schedule's prefix once, on demand)."""
+        from .engine import compute_entry
+
+        pos = self.done[msg]
+        while self._probed <= pos:
+            e, r = self.entries[self._probed], self.rules[self._probed]
+            self.values[e.message] = compute_entry(self.g, e, r, self.values, self.boundary_values)
+            self._probed += 1
+        return self.values[msg]
+
+    def inbound_value(self, n, k):
+        src = self.g.other_end(n, k)
+        if src is None:
+            edge = self.g.conn[n][k]
+            if edge in self.boundary_values:
+                return self.boundary_values[edge]
+            if edge in self.boundary:
+                raise KeyError(edge)  # only the form of this boundary message is known
+            from .gaussian import Gaussian
+
+            return Gaussian.vague(self.g.edges[edge].dim)
+        return self.value(src)
+
+    def choose_numeric(self, node, out, avail, backward, exc):
+        """When no rule applies by structure: look at the actual inbound messages (their exact statuses),
+        then try the numeric fallback rules. Raises ``exc`` when nothing works."""
+        try:
+            values = {k: self.inbound_value(node.name, k) for k in avail}
+        except (KeyError, FGraphError):
+            raise exc from None
+        # the numbers may only make a status more degenerate: a structurally singular message whose matrix
+        # looks definite is round-off around an exact zero (a tiny variance of a clamped direction)
+        num = {k: Inbound(v.form, _worse(avail[k].status, _numeric_status(v)), avail[k].dual_ok)
+               for k, v in values.items()}
+        try:
+            return self.choose(node, out, num, backward)
+        except RuleNotFoundError:
+            pass
+        others = {k: values[k] for k in node.interfaces if k != out and k in values}
+        for rule in _rules.candidates("local", "*"):
+            if len(others) != len(node.interfaces) - 1:
+                break
+            status = rule.check(node, out, others)
+            if status is not None:
+                inputs = tuple((k, values[k].form) for k in node.interfaces if k != out)
+                return rule, inputs, (), status, rule.out
+        raise exc
+
     def choose(self, node, out, avail, backward):
         cands = _rules.candidates(node.kind, out)
         if isinstance(node, Composite):
             cands += _rules.candidates("composite", "*")
         best = None
         for order, rule in enumerate(cands):
+            if rule.numeric:
+                continue
             res = self.evaluate(rule, node, out, avail)
             if res is None:
                 continue
@@ -463,6 +529,7 @@ def schedule(graph: Graph, targets=None, *, messages=None, partial=None, prefer:
             raise GraphError(f"boundary message for edge {edge!r}, which is not a half edge")
         binfo[edge] = msg if isinstance(msg, Inbound) else _inbound_of_message(msg)
     planner = _Planner(graph, prefer=prefer, backward=backward, boundary=binfo)
+    planner.boundary_values = {e: m for e, m in (boundary or {}).items() if not isinstance(m, Inbound)}
     if targets is None:
         targets = list(graph.edges) if messages is None else []
     targets = list(targets)

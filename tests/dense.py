@@ -24,14 +24,12 @@ LOG2PI = np.log(2 * np.pi)
 class DenseModel:
     """The dense joint of a graph; composites are expanded from their inside graphs."""
 
-    def __init__(self, graph: fg.Graph, batch_index=()):
+    def __init__(self, graph: fg.Graph, batch_index=(), nodes=None):
         self.idx = batch_index
         self.offsets: dict[str, tuple[int, int]] = {}
         self.N = 0
-        self.soft = []  # (slice, J, h, c)
-        self.hard = []  # (rows over N, rhs) built later
         self._terms = []
-        self._collect(graph, prefix="", rename={})
+        self._collect(graph, prefix="", rename={}, only=None if nodes is None else set(nodes))
         N = self.N
         self.J = np.zeros((N, N))
         self.h = np.zeros(N)
@@ -64,16 +62,20 @@ class DenseModel:
         a = np.asarray(a, float)
         return a[self.idx] if self.idx and a.ndim > 1 else a
 
-    def _collect(self, g, prefix, rename):
+    def _collect(self, g, prefix, rename, only=None):
         def en(e):
             return rename.get(e, prefix + e)
 
         for e in g.edges.values():
+            if only is not None and not any(n in only for n, _ in e.ends):
+                continue
             name = en(e.name)
             if name not in self.offsets:
                 self.offsets[name] = (self.N, e.dim)
                 self.N += e.dim
         for nname, node in g.nodes.items():
+            if only is not None and nname not in only:
+                continue
             w = {i: en(e) for i, e in g.conn[nname].items()}
             if isinstance(node, fg.Composite):
                 self._collect(node.inside(), prefix + nname + "/", {i: w[i] for i in node.interfaces})
@@ -154,6 +156,32 @@ class DenseModel:
         logZ = self.c + 0.5 * (N - r) * LOG2PI - 0.5 * logdet - 0.5 * x @ self.J @ x + self.h @ x
         self.mean, self.cov, self.logZ = x, cov, logZ
         return x, cov, logZ
+
+    def representable(self, edge) -> bool:
+        """Whether the integral of these factors over everything but ``edge`` is a Gaussian message:
+        a finite measure on ``edge`` (moment form) or a function of it without deltas (canonical form)."""
+        N, r = self.N, self.H.shape[0]
+        o, n = self.offsets[edge]
+        own = np.arange(o, o + n)
+        rest = np.setdiff1d(np.arange(N), own)
+
+        def pd_on_null(H, J):
+            if H.shape[0]:
+                u, s, vt = np.linalg.svd(H)
+                rank = int(np.sum(s > 1e-10 * max(1.0, s.max())))
+                Nb = vt[rank:].T
+            else:
+                Nb = np.eye(J.shape[0])
+            if not Nb.shape[1]:
+                return True
+            lam = np.linalg.eigvalsh(Nb.T @ J @ Nb)
+            return lam.min() > 1e-9 * max(1.0, lam.max())
+
+        if pd_on_null(self.H, self.J):  # a proper, finite measure on the edge
+            return True
+        Hr = self.H[:, rest]
+        full = Hr.shape[0] == 0 or np.linalg.matrix_rank(Hr) == Hr.shape[0]
+        return bool(full and pd_on_null(Hr, self.J[np.ix_(rest, rest)]))
 
     def marginal(self, edge):
         o, n = self.offsets[edge]

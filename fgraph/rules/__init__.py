@@ -48,6 +48,7 @@ __all__ = [
     "AllOthers",
     "OneOf",
     "DualOf",
+    "MixedDual",
     "Generic",
     "STATUSES",
     "conversion",
@@ -81,6 +82,9 @@ class Rule:
         Added to the cost of choosing this rule (lower is preferred).
     wants_out : bool
         Whether ``func`` takes the outgoing interface as the keyword ``out``.
+    numeric : bool
+        A fallback that the scheduler considers only when no rule applies by structure; its ``check`` is
+        called as ``check(node, out, messages)`` with the actual inbound messages and computes the result.
     """
 
     name: str
@@ -93,6 +97,7 @@ class Rule:
     priority: float = 0.0
     wants_out: bool = False
     doc: str = field(default="", repr=False, compare=False)
+    numeric: bool = False
 
     def key(self) -> str:
         """Readable registry key, e.g. ``(matmul, in, out=canonical) -> canonical``."""
@@ -169,6 +174,29 @@ class DualOf:
 
 
 @dataclass(frozen=True)
+class MixedDual:
+    """One other interface in moments, one in dual form, the rest in ``rest`` form."""
+
+    rest: str = "canonical"
+
+    def __str__(self):
+        return f"one=moments, one=dual, rest={self.rest}"
+
+    def assign(self, node, out, avail):
+        others = [i for i in node.interfaces if i != out]
+        best, best_cost = None, None
+        for j in others:
+            for k in others:
+                if k == j:
+                    continue
+                cand = [(j, "moments"), (k, "dual")] + [(i, self.rest) for i in others if i not in (j, k)]
+                cost = _assignment_cost(cand, avail)
+                if cost is not None and (best is None or cost < best_cost):
+                    best, best_cost = cand, cost
+        return best
+
+
+@dataclass(frozen=True)
 class Generic:
     """Every other interface in whatever form it arrives (no conversions); used by the composite rule."""
 
@@ -199,7 +227,7 @@ def conversion(info, form):
         if info.form == "moments" and info.status == "definite":
             return 1, "definite"
         if info.form == "dual":
-            return 1, "singular"
+            return 2, "singular"  # fails if the backward message has infinite precision somewhere
         return None
     if form == "moments":
         if info.form == "canonical" and info.status == "definite":
@@ -237,7 +265,7 @@ def _default_check(node, statuses):
 
 
 def register(kind: str, interface: str, inputs, out: str, *, check: Callable | None = None,
-             priority: float = 0.0, name: str | None = None, wants_out: bool = False):
+             priority: float = 0.0, name: str | None = None, wants_out: bool = False, numeric: bool = False):
     """Decorator that registers a message-update rule.
 
     Parameters
@@ -259,6 +287,8 @@ def register(kind: str, interface: str, inputs, out: str, *, check: Callable | N
         Defaults to the function's name.
     wants_out : bool
         Pass the outgoing interface to the function as ``out=``.
+    numeric : bool
+        Register a numeric fallback (see :class:`Rule`).
     """
     if isinstance(inputs, dict):
         inputs = tuple(inputs.items())
@@ -275,6 +305,7 @@ def register(kind: str, interface: str, inputs, out: str, *, check: Callable | N
             priority=priority,
             wants_out=wants_out,
             doc=(func.__doc__ or "").strip().split("\n")[0],
+            numeric=numeric,
         )
         bucket = _TABLE.setdefault((kind, interface), [])
         bucket[:] = [r for r in bucket if r.name != rule.name]
@@ -318,7 +349,9 @@ def missing_rule_error(node, out: str, edge: str, avail: dict, kind: str | None 
         lines.append(f"no rules are registered for ({kind}, {out}); node types with rules: "
                      f"{sorted({k for k, _ in _TABLE})}")
     ins = ", ".join(f'"{i}": "{a.form}"' for i, a in avail.items() if i != out)
-    args = ", ".join(i for i in avail if i != out)
+    import keyword
+
+    args = ", ".join(i + "_" if keyword.iskeyword(i) else i for i in avail if i != out)
     lines.append("to add one:")
     lines.append(f'    @fgraph.rules.register("{kind}", "{out}", inputs={{{ins}}}, out="moments")')
     lines.append(f"    def {kind}_{out}_custom(node, {args}):")
@@ -327,4 +360,4 @@ def missing_rule_error(node, out: str, edge: str, avail: dict, kind: str | None 
 
 
 # register the built-in rules (import for side effects)
-from . import equality, addition, matmul, source, composite  # noqa: E402,F401
+from . import equality, addition, matmul, source, composite, local  # noqa: E402,F401

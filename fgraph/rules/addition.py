@@ -93,7 +93,7 @@ def _st_mixed_first_canonical(node, st):
 
 def _st_canonical(node, st):
     if "definite" not in st:
-        return None  # W_a + W_b must be definite
+        return "?zero" if "zero" in st else "?singular"  # W_a + W_b may or may not be definite
     if "zero" in st:
         return "zero"
     return "definite" if all(s == "definite" for s in st) else "singular"

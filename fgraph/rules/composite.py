@@ -25,7 +25,7 @@ from . import Generic, register
 from .addition import sum_canonical, sum_messages, sum_mixed, sum_moments
 from .equality import log_integral, product_mixed
 
-__all__ = ["composite_inside", "innovation"]
+__all__ = ["composite_inside", "innovation", "condition"]
 
 
 def _scale(*s):
@@ -57,13 +57,19 @@ def innovation(pred: Gaussian, obs: Gaussian):
 
 # --------------------------------------------------------------------------- measurement block
 def _st_meas_out(node, st):
+    """With the branch in moments, an exact (singular) branch covariance removes variance along it."""
     x, b = st
     if x == "zero":
         return "zero"
-    return "definite" if x == "definite" and b != "zero" else "singular"
+    return "definite" if x == "definite" and b == "definite" else "singular"
 
 
-@register("measurement", "out", {"in": "moments", "branch": "canonical"}, "moments", check=_st_meas_out)
+def _st_meas_out_canonical(node, st):
+    """``(V^-1 + C' W_b C)^-1`` is definite whenever ``V`` is."""
+    return st[0]
+
+
+@register("measurement", "out", {"in": "moments", "branch": "canonical"}, "moments", check=_st_meas_out_canonical)
 def measurement_out_moments_canonical(node, x, b):
     """Kalman update with the branch message in canonical form (inversion-free)."""
     return _measurement_update(node, x, b)
@@ -77,14 +83,35 @@ def measurement_out_moments_moments(node, x, b):
 
 
 def _measurement_update(node, x, b):
-    C = node.C
+    return condition(x, node.C, b)
+
+
+def condition(x: Gaussian, C, b: Gaussian) -> Gaussian:
+    """The moment-form message ``x`` reweighted by the message ``b`` of ``C x`` (a Kalman update).
+
+    ``(xi_b, W_b)`` is ``b`` in dual form against the prediction ``N(C m, C V C')``; then
+    ``m' = m - V C' xi_b`` and ``V' = V - V C' W_b C V``. The scale gains ``log integral pred * b``.
+    """
     pred = _forward(C, x)
-    d, lz = innovation(pred, b)
+    d, lz = innovation(pred, b)  # pred carries x's scale already
     K = x._cov @ la.T(C)
     m = x._mean - la.mv(K, d._xt)
     V = la.sym(x._cov - K @ d._Wt @ la.T(K))
-    ls = None if lz is None else lz  # pred carries x's scale already
-    return Gaussian("moments", m, V, ls)
+    return Gaussian("moments", m, V, lz)
+
+
+@register("measurement", "in", {"out": "moments", "branch": "canonical"}, "moments",
+          check=_st_meas_out_canonical, priority=0.4)
+def measurement_in_moments_canonical(node, z, b):
+    """Toward ``in`` as a measure: the ``out`` message reweighted by the branch (the update, mirrored)."""
+    return condition(z, node.C, b)
+
+
+@register("measurement", "in", {"out": "moments", "branch": "moments"}, "moments", check=_st_meas_out,
+          priority=0.5)
+def measurement_in_moments_moments(node, z, b):
+    """Toward ``in`` as a measure, with the branch in moment form."""
+    return condition(z, node.C, b)
 
 
 def _st_meas_can(node, st):
@@ -146,11 +173,84 @@ def measurement_branch_moments(node, x, z):
     return _forward(node.C, product_mixed(x, z))
 
 
+def _st_branch_canonical(node, st):
+    if not node.ranks["full_row_rank"] or all(x == "zero" for x in st):
+        return None
+    return "definite" if "definite" in st else "?singular"
+
+
+@register("measurement", "branch", {"in": "canonical", "out": "canonical"}, "canonical",
+          check=_st_branch_canonical, priority=0.5)
+def measurement_branch_canonical(node, x, z):
+    """Toward the branch from canonical messages: their product pushed forward through ``C``."""
+    from .equality import product_canonical
+    from .matmul import pushforward_canonical
+
+    return pushforward_canonical(node.C, product_canonical([x, z]))
+
+
+@register("measurement", "branch", {"in": "moments", "out": "moments"}, "moments", priority=0.6,
+          check=lambda node, st: ("definite" if all(s == "definite" for s in st) and node.ranks["full_row_rank"]
+                                  else ("singular" if "definite" in st else "?singular")))
+def measurement_branch_moments_moments(node, x, z):
+    """Toward the branch: ``C`` applied to the moment-form product of ``in`` and ``out``."""
+    from .equality import product_moments
+
+    return _forward(node.C, product_moments(x, z))
+
+
 # --------------------------------------------------------------------------- input block
+def _matrix_sum_canonical(B, x: Gaussian, u: Gaussian) -> Gaussian:
+    """``integral mu_x(z - B u) mu_u(u) du`` with both canonical (Loeliger et al. 2007, Table 4).
+
+    ``H = W_u + B' W_x B``, ``W = W_x - W_x B H^-1 B' W_x``, ``xi = xi_x + W_x B H^-1 (xi_u - B' xi_x)``.
+    """
+    Bt = la.T(B)
+    Wx, xx = x._prec, x._xi
+    WB = Wx @ B
+    H = u._prec + Bt @ WB
+    what = "information of the input block's in2 (W_u + B' W B)"
+    L = la.chol(H, what)
+    r = u._xi - la.mv(Bt, xx)
+    X = la.solve(H, la.T(WB), what)
+    y = la.solve_vec(H, r, what)
+    W = la.sym(Wx - WB @ X)
+    xi = xx + la.mv(WB, y)
+    ls = None if x.log_scale is None or u.log_scale is None else x.log_scale + u.log_scale
+    if ls is not None:
+        logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), -1)
+        ls = ls + 0.5 * (H.shape[-1] * la.LOG2PI - logdet + np.sum(r * y, -1))
+    return Gaussian("canonical", xi, W, ls)
+
+
+def _st_matrix_sum(node, st):
+    x, u = st
+    feasible = u == "definite" or (x == "definite" and node.ranks["full_col_rank"])
+    # with a definite W_u the result (W_x^-1 + B W_u^-1 B')^-1 has the rank of W_x; otherwise B u removes
+    # information along the range of B
+    out = x if u == "definite" else ("zero" if x == "zero" or node.ranks["invertible"] else "singular")
+    return out if feasible else "?" + out
+
+
+@register("input", "out", {"in1": "canonical", "in2": "canonical"}, "canonical", check=_st_matrix_sum,
+          priority=0.4)
+def input_out_canonical_canonical(node, x, u):
+    """Both canonical (e.g. a vague input): ``B u`` integrated out in precision form."""
+    return _matrix_sum_canonical(node.B, x, u)
+
+
+@register("input", "in1", {"out": "canonical", "in2": "canonical"}, "canonical", check=_st_matrix_sum,
+          priority=0.4)
+def input_in1_canonical_canonical(node, z, u):
+    """``integral mu_out(x + B u) mu_2(u) du``: the same identity with ``-B``."""
+    return _matrix_sum_canonical(-node.B, z, u)
+
 def _st_sum(node, st):
-    if "definite" in st:
+    """``V_1 + B V_2 B'``: definite with a definite ``V_1``, or a definite ``V_2`` and ``B`` of full row rank."""
+    x, u = st
+    if x == "definite" or (u == "definite" and node.ranks["full_row_rank"]):
         return "definite"
-    return "zero" if all(s == "zero" for s in st) else "singular"
+    return "zero" if x == "zero" and (u == "zero" or node.ranks["zero"]) else "singular"
 
 
 @register("input", "out", {"in1": "moments", "in2": "moments"}, "moments", check=_st_sum)
@@ -262,6 +362,14 @@ def _stack_schur(node, s, other, keep: str):
     return Gaussian("canonical", xout, Wout, ls)
 
 
+def _stack_condition(node, s, other, keep: str):
+    """Backward through the stack with ``out`` in moments: the measure on ``out`` reweighted by the other
+    block's message, then its ``keep`` block."""
+    S_other = node.S2 if keep == "in1" else node.S1
+    S_keep = node.S1 if keep == "in1" else node.S2
+    return _forward(la.T(S_keep), condition(s, la.T(S_other), other))
+
+
 def _stack_mixed(node, s, other, keep: str):
     """Backward through the stack with ``other`` in moments: the inversion-free mixed sum."""
     S_other = node.S2 if keep == "in1" else node.S1
@@ -281,6 +389,9 @@ for _keep, _other in (("in1", "in2"), ("in2", "in1")):
     def _schur(node, s, o, _k=_keep):
         return _stack_schur(node, s, o, _k)
 
+    def _cond(node, s, o, _k=_keep):
+        return _stack_condition(node, s, o, _k)
+
     def _dual(node, s, ref, _k=_keep):
         sl = slice(0, node.n1) if _k == "in1" else slice(node.n1, None)
         return Gaussian.dual(s._xt[..., sl], s._Wt[..., sl, sl], ref)
@@ -294,6 +405,10 @@ for _keep, _other in (("in1", "in2"), ("in2", "in1")):
              priority=0.2, name=f"stack_{_keep}_canonical_canonical")(_schur)
     register("stack", _keep, {"out": "dual", _keep: "moments"}, "dual", check=_st_dual,
              name=f"stack_{_keep}_dual")(_dual)
+    for _f in ("moments", "canonical"):
+        register("stack", _keep, {"out": "moments", _other: _f}, "moments", priority=0.5,
+                 check=lambda node, st: st[0] if st[0] != "definite" or st[1] != "zero" else "?singular",
+                 name=f"stack_{_keep}_moments_{_f}")(_cond)
 
 
 # --------------------------------------------------------------------------- any composite
@@ -311,6 +426,8 @@ def _check_inside(node, st_infos):
         sched = inside_schedule(node, out, infos)
     except FGraphError:
         return None
+    # the run looks the schedule up by the inbound forms (it cannot know the structural statuses)
+    node.__dict__.setdefault("_inside_by_forms", {})[(out, tuple((i, a.form) for i, a in infos))] = sched
     last = sched.entries[-1]
     return (last.status, last.form)
 
@@ -323,9 +440,12 @@ def composite_inside(node, *msgs, out):
     from ..nodes import covariance_status
 
     others = [i for i in node.interfaces if i != out]
-    infos = [(i, Inbound(m.form, "dual" if m.form == "dual" else covariance_status(m.native()[1]), False))
-             for i, m in zip(others, msgs)]
-    sched = inside_schedule(node, out, infos)
+    key = (out, tuple((i, m.form) for i, m in zip(others, msgs)))
+    sched = node.__dict__.get("_inside_by_forms", {}).get(key)
+    if sched is None:  # called outside a schedule: derive the inside schedule from the messages themselves
+        infos = [(i, Inbound(m.form, "dual" if m.form == "dual" else covariance_status(m.native()[1]), False))
+                 for i, m in zip(others, msgs)]
+        sched = inside_schedule(node, out, infos)
     post = run(node.inside(), sched, boundary=dict(zip(others, msgs)))
     last = sched.entries[-1]
     return post.message(last.node, last.interface)

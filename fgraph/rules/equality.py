@@ -17,7 +17,7 @@ import numpy as np
 from .. import _linalg as la
 from ..exceptions import NumericalError
 from ..gaussian import Gaussian
-from . import AllOthers, DualOf, OneOf, register
+from . import AllOthers, DualOf, MixedDual, OneOf, register
 
 __all__ = [
     "product_canonical",
@@ -190,10 +190,23 @@ def equality_mixed(node, a, *cs, out):
     return product_mixed(a, product_canonical(cs) if len(cs) > 1 else cs[0])
 
 
+@register("equality", "*", MixedDual("canonical"), "moments",
+          check=lambda node, st: "zero" if st[0] == "zero" else "singular", priority=0.3,
+          wants_out=True)
+def equality_mixed_dual(node, a, d, *cs, out):
+    """One inbound in moments, one dual, the rest canonical: the product in moments without converting the
+    dual message (exact even where the backward message has infinite precision); carries no scale."""
+    from ..gaussian import _rebase_dual
+
+    if cs:
+        a = product_mixed(a, product_canonical(cs) if len(cs) > 1 else cs[0])
+    return dual_marginal(a, _rebase_dual(d, a))
+
+
 def _check_moments(node, st):
     nondef = sum(s != "definite" for s in st)
     if nondef > 1:
-        return None
+        return "?zero" if "zero" in st else "?singular"  # the sums of covariances may be singular
     if "zero" in st:
         return "zero"
     return "definite" if nondef == 0 else "singular"

@@ -15,7 +15,7 @@ from .. import _linalg as la
 from ..gaussian import Gaussian
 from . import register
 
-__all__ = []
+__all__ = ["pushforward_canonical"]
 
 
 def _logabsdet(A):
@@ -46,6 +46,66 @@ def matmul_out_canonical(node, x):
     xi = la.solve_vec(At, x._xi, "matrix A'")
     ls = None if x.log_scale is None else x.log_scale - _logabsdet(node.A)
     return Gaussian("canonical", xi, W, ls)
+
+
+def _range_null(A):
+    """``(A^+, N, log det(A A'))`` of a full-row-rank ``A``: pseudo-inverse, orthonormal null-space basis."""
+    m = A.shape[-2]
+    U, S, Vh = np.linalg.svd(A, full_matrices=True)
+    V1 = la.T(Vh[..., :m, :])
+    pinv = (V1 / S[..., None, :]) @ la.T(U)
+    return pinv, la.T(Vh[..., m:, :]), 2.0 * np.sum(np.log(S), -1)
+
+
+def pushforward_canonical(A, x: Gaussian, cache=None) -> Gaussian:
+    """``integral delta(y - A x) mu(x) dx`` of a canonical ``mu`` through a full-row-rank ``A``.
+
+    With ``x = A^+ y + N s`` (``N`` an orthonormal basis of the null space, Jacobian ``det(AA')^{-1/2}``),
+    the ``s`` block is integrated out: ``W_y = P'WP - P'WN (N'WN)^-1 N'WP`` with ``P = A^+``, and likewise
+    ``xi``. Needs ``N' W N`` positive definite (the message is finite along the null space).
+    """
+    P, N, logdet_AAt = _range_null(A) if cache is None else cache
+    W, xi = x._prec, x._xi
+    Wyy = la.T(P) @ W @ P
+    xy = la.mv(la.T(P), xi)
+    ls = x.log_scale
+    if N.shape[-1] == 0:
+        return Gaussian("canonical", xy, la.sym(Wyy), None if ls is None else ls - 0.5 * logdet_AAt)
+    what = "information along the null space of the matrix (pushing a canonical message forward)"
+    Wss = la.T(N) @ W @ N
+    Wsy = la.T(N) @ W @ P
+    xs = la.mv(la.T(N), xi)
+    L = la.chol(Wss, what)
+    X = la.solve(Wss, Wsy, what)
+    y = la.solve_vec(Wss, xs, what)
+    Wout = la.sym(Wyy - la.T(Wsy) @ X)
+    xout = xy - la.mv(la.T(Wsy), y)
+    if ls is not None:
+        k = Wss.shape[-1]
+        logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), -1)
+        ls = ls + 0.5 * (k * la.LOG2PI - logdet + np.sum(xs * y, -1)) - 0.5 * logdet_AAt
+    return Gaussian("canonical", xout, Wout, ls)
+
+
+def _node_range_null(node):
+    cache = node.__dict__.get("_range_null")
+    if cache is None:
+        cache = node.__dict__["_range_null"] = _range_null(node.A)
+    return cache
+
+
+def _st_push(node, st):
+    if not node.ranks["full_row_rank"] or node.ranks["invertible"]:
+        return None
+    if st[0] == "zero":
+        return None  # the vague message stays vague (matmul_out_vague)
+    return "definite" if st[0] == "definite" else "?singular"
+
+
+@register("matmul", "out", {"in": "canonical"}, "canonical", priority=0.55, check=_st_push)
+def matmul_out_canonical_wide(node, x):
+    """Wide ``A`` of full row rank: the null space of ``A`` is integrated out (Schur complement)."""
+    return pushforward_canonical(node.A, x, _node_range_null(node))
 
 
 @register("matmul", "out", {"in": "canonical"}, "canonical", priority=0.6,
