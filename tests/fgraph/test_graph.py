@@ -1,0 +1,86 @@
+"""The graph builder: edges, dimensions, automatic equality nodes, directions, flattening, networkx view."""
+
+import networkx as nx
+import numpy as np
+
+import fgraph as fg
+from tests.dense import DenseModel
+
+
+def test_automatic_equality_nodes_and_marginals():
+    g = fg.Graph()
+    g.source("x", [0.0, 0.0], np.eye(2), name="prior")
+    for k in range(4):
+        g.observe("x", [k * 0.5, 1.0], (k + 1) * np.eye(2), name=f"s{k}")
+    eq = g.nodes["x.="]
+    assert isinstance(eq, fg.Equality) and eq.degree == 5
+    assert sorted(g.edges) == ["x", "x#2", "x#3", "x#4", "x#5"]
+    assert all(len(e.ends) == 2 for e in g.edges.values())
+    post = fg.infer(g)
+    ref = DenseModel(g)
+    ref.solve()
+    for e in g.edges:  # every copy carries the same marginal
+        np.testing.assert_allclose(post.marginal(e).mean, ref.marginal("x")[0], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(post.marginal(e).cov, ref.marginal("x")[1], rtol=1e-10, atol=1e-12)
+
+
+def test_dimension_inference_and_propagation():
+    g = fg.Graph()
+    g.addition("z", "x", "y", name="sum")  # no dimensions known yet
+    assert g.edges["z"].dim is None
+    g.matmul(np.ones((3, 2)), "x", "u", name="B")  # fixes x, and through the sum, y and z
+    assert (g.edges["x"].dim, g.edges["y"].dim, g.edges["z"].dim, g.edges["u"].dim) == (3, 3, 3, 2)
+
+
+def test_directions_follow_outputs():
+    g = fg.Graph()
+    g.source("x0", [0.0], [[1.0]], name="prior")
+    g.matmul([[1.0]], "x1", "x0", name="A")
+    g.observe("x1", [1.0], [[1.0]], name="y")
+    assert g.is_forward("prior", "out") and not g.is_forward("A", "in")
+    assert g.is_forward("A", "out") and not g.is_forward("y", "in")
+    assert g.edges["x1"].tail_end() == ("A", "out") and g.edges["x1"].head_end() == ("y", "in")
+    h = fg.Graph()
+    h.matmul([[2.0]], "out", "open_in", name="M")  # a half edge entering its node from the open side
+    assert h.edges["open_in"].tail == -1 and h.edges["open_in"].head_end() == ("M", "in")
+
+
+def test_networkx_view_is_bipartite_and_cycle_tracking():
+    g = fg.Graph()
+    g.source("a", [0.0], [[1.0]], name="pa")
+    g.matmul([[1.0]], "b", "a", name="M")
+    g.observe("b", [0.0], [[1.0]], name="o")
+    G = g.to_networkx()
+    assert nx.is_bipartite(G) and nx.is_tree(G)
+    assert {d["kind"] for _, d in G.nodes(data=True)} == {"factor", "variable"}
+    assert not g.has_cycle and g.find_cycle() is None
+    g.observe("a", [0.0], [[1.0]], name="o2")
+    g.addition("b", "a", "w", name="closing")  # b and a already connected through M: a cycle
+    assert g.has_cycle and "closing" in g.find_cycle()
+
+
+def test_flatten_expands_composites_with_prefixed_names():
+    g = fg.Graph()
+    g.source("x", [0.0, 0.0], np.eye(2), name="prior")
+    g.measurement(np.array([[1.0, 0.0]]), "xf", "x", "y", name="meas")
+    g.observe("y", [1.0], [[0.5]], name="obs")
+    flat = g.flatten()
+    assert "meas" not in flat.nodes and {"meas/eq", "meas/C"} <= set(flat.nodes)
+    assert "meas/c_in" in flat.edges and {"x", "xf", "y"} <= set(flat.edges)
+    a = fg.infer(g).marginal("xf")
+    b = fg.infer(flat).marginal("xf")
+    np.testing.assert_allclose(a.mean, b.mean, atol=1e-12)
+    np.testing.assert_allclose(a.cov, b.cov, atol=1e-12)
+
+
+def test_components_and_evidence_of_a_forest():
+    g = fg.Graph()
+    g.source("a", [0.0], [[1.0]], name="pa")
+    g.observe("a", [1.0], [[1.0]], name="oa")
+    g.source("b", [0.0], [[2.0]], name="pb")
+    g.observe("b", [-1.0], [[1.0]], name="ob")
+    assert len(g.components()) == 2
+    post = fg.infer(g)
+    ref = DenseModel(g)
+    ref.solve()
+    np.testing.assert_allclose(post.log_evidence, ref.logZ, rtol=1e-12)
