@@ -1,4 +1,6 @@
-"""kalman: filtering, smoothing and parameter learning of state-space models on fgraph.
+"""Kalman filtering, smoothing and learning on fgraph.
+
+Filtering, smoothing and parameter learning of state-space models, on the fgraph engine.
 
 A linear Gaussian state-space model (:class:`LGSSM`) is assembled as a chain factor graph
 (:func:`build_graph`) from :mod:`fgraph` nodes; the engine's messages are then the filter
@@ -18,24 +20,44 @@ Examples
 ((20, 2), (20, 2, 2), (19, 2, 2))
 """
 
-from .model import LGSSM, Simulation, simulate
+from .em import EMResult, em
 from .graph import ChainGraph, build_graph
-from .smoother import FilterResult, SmootherResult, chain_schedule, kalman_filter, kalman_smoother, sample_posterior
+from .model import LGSSM, Simulation, simulate
 from .nonlinear import (
-    NonlinearSSM,
     NonlinearSmootherResult,
+    NonlinearSSM,
     extended_smoother,
     iterated_extended_smoother,
     linearize,
     map_objective,
 )
-from .em import EMResult, em
+from .smoother import (
+    FilterResult,
+    SmootherResult,
+    chain_schedule,
+    kalman_filter,
+    kalman_smoother,
+    sample_posterior,
+)
 
 __all__ = [
-    "LGSSM", "Simulation", "simulate",
-    "ChainGraph", "build_graph",
-    "FilterResult", "SmootherResult", "kalman_filter", "kalman_smoother", "sample_posterior", "chain_schedule",
-    "NonlinearSSM", "NonlinearSmootherResult", "extended_smoother", "iterated_extended_smoother", "linearize",
+    "LGSSM",
+    "ChainGraph",
+    "EMResult",
+    "FilterResult",
+    "NonlinearSSM",
+    "NonlinearSmootherResult",
+    "Simulation",
+    "SmootherResult",
+    "build_graph",
+    "chain_schedule",
+    "em",
+    "extended_smoother",
+    "iterated_extended_smoother",
+    "kalman_filter",
+    "kalman_smoother",
+    "linearize",
     "map_objective",
-    "EMResult", "em",
+    "sample_posterior",
+    "simulate",
 ]

@@ -1,4 +1,4 @@
-"""Maximum-likelihood learning of a linear Gaussian state-space model by EM.
+"""Maximum-likelihood learning of an LGSSM by EM.
 
 The E-step is the smoother on the chain graph (:func:`kalman.kalman_smoother`): smoothed means ``mu_t``,
 covariances ``P_t`` and lag-one cross-covariances ``V_t = Cov(x[t+1], x[t] | y)``. The M-step maximises
@@ -49,16 +49,21 @@ import fgraph as fg
 from .model import LGSSM, check_inputs, check_observations
 from .smoother import kalman_filter, kalman_smoother
 
-__all__ = ["EMResult", "em", "em_step", "EM_VARS", "PYKALMAN_NAMES"]
+__all__ = ["EM_VARS", "PYKALMAN_NAMES", "EMResult", "em", "em_step"]
 
 #: Parameters EM can learn.
 EM_VARS = ("A", "C", "Q", "R", "m0", "P0", "b", "d")
 
 #: The same parameters under pykalman's names.
 PYKALMAN_NAMES = {
-    "A": "transition_matrices", "C": "observation_matrices", "Q": "transition_covariance",
-    "R": "observation_covariance", "m0": "initial_state_mean", "P0": "initial_state_covariance",
-    "b": "transition_offsets", "d": "observation_offsets",
+    "A": "transition_matrices",
+    "C": "observation_matrices",
+    "Q": "transition_covariance",
+    "R": "observation_covariance",
+    "m0": "initial_state_mean",
+    "P0": "initial_state_covariance",
+    "b": "transition_offsets",
+    "d": "observation_offsets",
 }
 
 
@@ -92,8 +97,10 @@ def _solve_right(num: np.ndarray, den: np.ndarray, what: str) -> np.ndarray:
     try:
         L = np.linalg.cholesky(den)
     except np.linalg.LinAlgError:
-        raise fg.NumericalError(f"EM: the sum of smoothed second moments for {what} is not positive "
-                                f"definite (too few informative steps?)") from None
+        raise fg.NumericalError(
+            f"EM: the sum of smoothed second moments for {what} is not positive "
+            f"definite (too few informative steps?)"
+        ) from None
     import scipy.linalg as sla
 
     return sla.cho_solve((L, True), num.T).T
@@ -130,7 +137,7 @@ def _completed(model: LGSSM, y, e, mu, P):
 
 
 def em_step(model: LGSSM, y, u=None, em_vars=("A", "C", "Q", "R", "m0", "P0"), method: str = "rts"):
-    """One EM iteration: ``(new model, log p(y) under the old model)``.
+    """One EM iteration: ``(new model, old log-likelihood)``.
 
     Parameters
     ----------
@@ -195,12 +202,19 @@ def em_step(model: LGSSM, y, u=None, em_vars=("A", "C", "Q", "R", "m0", "P0"), m
         if "Q" in em_vars:
             err = mu[:, 1:] - np.einsum("tij,ktj->kti", As, mu[:, :-1]) - ck
             VA = V @ np.swapaxes(As, -1, -2)[None]
-            Q = (err[..., :, None] * err[..., None, :] + As[None] @ P[:, :-1] @ np.swapaxes(As, -1, -2)[None]
-                 + P[:, 1:] - VA - np.swapaxes(VA, -1, -2))
+            Q = (
+                err[..., :, None] * err[..., None, :]
+                + As[None] @ P[:, :-1] @ np.swapaxes(As, -1, -2)[None]
+                + P[:, 1:]
+                - VA
+                - np.swapaxes(VA, -1, -2)
+            )
             Q = np.sum(Q, (0, 1)) / (K * (T - 1))
             new["Q"] = 0.5 * (Q + Q.T)
         if "b" in em_vars:
-            new["b"] = np.sum(mu[:, 1:] - np.einsum("tij,ktj->kti", As, mu[:, :-1]) - c_in, (0, 1)) / (K * (T - 1))
+            new["b"] = np.sum(mu[:, 1:] - np.einsum("tij,ktj->kti", As, mu[:, :-1]) - c_in, (0, 1)) / (
+                K * (T - 1)
+            )
     m0 = model.m0
     if "m0" in em_vars:
         m0 = mu[:, 0].mean(0)
@@ -222,8 +236,16 @@ def _check_vars(em_vars) -> frozenset:
     return em_vars
 
 
-def em(model: LGSSM, y, u=None, *, n_iter: int = 10, em_vars=("A", "C", "Q", "R", "m0", "P0"),
-       tol: float | None = None, method: str = "rts") -> EMResult:
+def em(
+    model: LGSSM,
+    y,
+    u=None,
+    *,
+    n_iter: int = 10,
+    em_vars=("A", "C", "Q", "R", "m0", "P0"),
+    tol: float | None = None,
+    method: str = "rts",
+) -> EMResult:
     """Learn the selected parameters by EM, starting from ``model``.
 
     Parameters
@@ -265,5 +287,6 @@ def em(model: LGSSM, y, u=None, *, n_iter: int = 10, em_vars=("A", "C", "Q", "R"
     lls.append(float(np.sum(kalman_filter(model, y, u).log_likelihood)))
     if tol is not None and not converged and len(lls) >= 2 and lls[-1] - lls[-2] < tol * (1.0 + abs(lls[-1])):
         converged = True
-    return EMResult(model=model, log_likelihoods=np.array(lls), iterates=tuple(iterates), n_iter=k,
-                    converged=converged)
+    return EMResult(
+        model=model, log_likelihoods=np.array(lls), iterates=tuple(iterates), n_iter=k, converged=converged
+    )

@@ -1,4 +1,6 @@
-"""The state-space model as a Forney-style factor graph: a chain of ``T`` sections.
+"""The state-space model as a chain factor graph.
+
+A Forney-style factor graph of ``T`` sections.
 
 Section ``t`` of the chain, built from :mod:`fgraph` nodes::
 
@@ -52,7 +54,7 @@ __all__ = ["ChainGraph", "build_graph"]
 
 @dataclass(frozen=True)
 class ChainGraph:
-    """A state-space model assembled as a factor graph, with the names to read it.
+    """A model assembled as a chain graph, with names to read it.
 
     Attributes
     ----------
@@ -99,7 +101,7 @@ class ChainGraph:
     observed: np.ndarray
 
     def forward_messages(self) -> list:
-        """``(node, interface)`` keys of the forward messages on the state and filtered edges (the filter)."""
+        """Keys of the forward messages on state and filtered edges."""
         g = self.graph
         keys, seen = [], set()
         for t in range(self.T):
@@ -111,7 +113,7 @@ class ChainGraph:
         return keys
 
     def section(self, t: int) -> list:
-        """Names of the nodes of section ``t`` (measurement, observation, matrix, noise, sum)."""
+        """Names of the nodes of section ``t``."""
         names = [self.measurement[t], self.observation[t]]
         if t < self.T - 1:
             names += [self.dynamics[t], self.noise[t], self.transition[t]]
@@ -121,7 +123,7 @@ class ChainGraph:
 
 
 def _precision_embedding(R: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """``P_o' R_oo^-1 P_o`` per batch element: the precision of the observed rows, zero elsewhere."""
+    """Precision ``P_o' R_oo^-1 P_o`` of the observed rows per element."""
     m = R.shape[-1]
     W = np.zeros(mask.shape + (m,))
     flat_mask = mask.reshape(-1, m)
@@ -204,7 +206,8 @@ def build_graph(model: LGSSM, y, u=None, *, name: str = "kalman") -> ChainGraph:
                 except np.linalg.LinAlgError:
                     raise fg.NumericalError(
                         f"step {t}: the observed block of R[{t}] is singular; with a batch whose missing "
-                        f"entries differ it must be definite (give the sequences one at a time)") from None
+                        f"entries differ it must be definite (give the sequences one at a time)"
+                    ) from None
                 g.measurement(C, out=xf, in_=x, branch=f"y{t}", name=f"meas{t}", label="C")
                 g.observe(f"y{t}", np.where(mask, value, 0.0), precision=W, name=f"obs{t}")
             meas.append(f"meas{t}")
@@ -219,6 +222,19 @@ def build_graph(model: LGSSM, y, u=None, *, name: str = "kalman") -> ChainGraph:
             dyn.append(f"A{t}")
             noise.append(f"noise{t}")
             trans.append(f"plus{t}")
-    return ChainGraph(graph=g, model=model, T=T, n=n, m=m, batch_shape=tuple(batch), state=tuple(state),
-                      filtered=tuple(filtered), measurement=tuple(meas), observation=tuple(obs),
-                      dynamics=tuple(dyn), transition=tuple(trans), noise=tuple(noise), observed=observed)
+    return ChainGraph(
+        graph=g,
+        model=model,
+        T=T,
+        n=n,
+        m=m,
+        batch_shape=tuple(batch),
+        state=tuple(state),
+        filtered=tuple(filtered),
+        measurement=tuple(meas),
+        observation=tuple(obs),
+        dynamics=tuple(dyn),
+        transition=tuple(trans),
+        noise=tuple(noise),
+        observed=observed,
+    )

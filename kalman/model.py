@@ -1,4 +1,6 @@
-"""Linear Gaussian state-space models: the parameter record, its validation, simulation.
+"""Linear Gaussian state-space models: record and simulation.
+
+The parameter record, its validation, and simulation.
 
 The model (names as in the project glossary)::
 
@@ -43,7 +45,7 @@ import numpy as np
 from fgraph._validate import SYM_RTOL, real_array
 from fgraph.exceptions import DimensionError, ParameterError
 
-__all__ = ["LGSSM", "Simulation", "simulate", "check_observations", "check_inputs", "psd_sqrt"]
+__all__ = ["LGSSM", "Simulation", "check_inputs", "check_observations", "psd_sqrt", "simulate"]
 
 #: (rank, time axis, psd) of every parameter: rank 2 = matrix, 1 = vector; time axis "trans" has T-1
 #: steps, "obs" T steps, None is never time-varying.
@@ -62,15 +64,18 @@ _SPEC = {
 
 
 def _check_psd_stack(arr: np.ndarray, name: str, per_step: bool) -> np.ndarray:
-    """Symmetry and semidefiniteness of a matrix or a stack of them, naming the first bad step."""
+    """Check symmetric PSD matrices, naming the first bad step."""
     n = arr.shape[-1]
-    scale = np.max(np.abs(arr), axis=(-2, -1), keepdims=True) if arr.size else np.zeros(arr.shape[:-2] + (1, 1))
+    scale = (
+        np.max(np.abs(arr), axis=(-2, -1), keepdims=True) if arr.size else np.zeros(arr.shape[:-2] + (1, 1))
+    )
     scale = np.maximum(scale, 1e-300)
     asym = np.abs(arr - np.swapaxes(arr, -1, -2)) > SYM_RTOL * scale
     if np.any(asym):
         where = _first_step(np.any(asym, axis=(-2, -1))) if per_step else ""
-        raise ParameterError(f"LGSSM parameter {name}{where}: expected a symmetric covariance matrix, "
-                             f"got an asymmetric one")
+        raise ParameterError(
+            f"LGSSM parameter {name}{where}: expected a symmetric covariance matrix, got an asymmetric one"
+        )
     arr = 0.5 * (arr + np.swapaxes(arr, -1, -2))
     if n == 0:
         return arr
@@ -79,8 +84,10 @@ def _check_psd_stack(arr: np.ndarray, name: str, per_step: bool) -> np.ndarray:
     if np.any(bad):
         where = _first_step(bad) if per_step else ""
         lo = float(np.min(low))
-        raise ParameterError(f"LGSSM parameter {name}{where}: expected a positive semidefinite covariance, "
-                             f"but it is indefinite (smallest eigenvalue {lo:.3g})")
+        raise ParameterError(
+            f"LGSSM parameter {name}{where}: expected a positive semidefinite covariance, "
+            f"but it is indefinite (smallest eigenvalue {lo:.3g})"
+        )
     return arr
 
 
@@ -90,20 +97,26 @@ def _first_step(mask: np.ndarray) -> str:
 
 
 def _as_param(value, name: str, rank: int, per_step_ok: bool):
-    """Read a parameter as a float array; returns ``(array, per_step)``. Lists of arrays are per step."""
+    """Read a parameter; returns ``(array, per_step)``.
+
+    Lists of arrays are per step."""
     if isinstance(value, (list, tuple)) and per_step_ok and len(value) > 0 and np.ndim(value[0]) == rank:
         steps = []
         shape0 = None
         for t, v in enumerate(value):
             a = _read(v, f"{name}[{t}] (time step {t})")
             if a.ndim != rank:
-                raise DimensionError(f"LGSSM parameter {name}[{t}] (time step {t}): expected a "
-                                     f"{'matrix' if rank == 2 else 'vector'}, got shape {a.shape}")
+                raise DimensionError(
+                    f"LGSSM parameter {name}[{t}] (time step {t}): expected a "
+                    f"{'matrix' if rank == 2 else 'vector'}, got shape {a.shape}"
+                )
             if shape0 is None:
                 shape0 = a.shape
             elif a.shape != shape0:
-                raise DimensionError(f"LGSSM parameter {name}[{t}] (time step {t}): expected shape {shape0} "
-                                     f"like {name}[0], got {a.shape}")
+                raise DimensionError(
+                    f"LGSSM parameter {name}[{t}] (time step {t}): expected shape {shape0} "
+                    f"like {name}[0], got {a.shape}"
+                )
             steps.append(a)
         return np.stack(steps), True
     a = _read(value, name)
@@ -114,25 +127,29 @@ def _as_param(value, name: str, rank: int, per_step_ok: bool):
     if a.ndim == rank + 1 and per_step_ok:
         return a, True
     kind = "matrix" if rank == 2 else "vector"
-    allowed = f"a {kind}" + (f" or a stack of them with a leading time axis" if per_step_ok else "")
+    allowed = f"a {kind}" + (" or a stack of them with a leading time axis" if per_step_ok else "")
     raise DimensionError(f"LGSSM parameter {name}: expected {allowed}, got an array of shape {a.shape}")
 
 
 def _read(value, what: str) -> np.ndarray:
     try:
         arr = np.asarray(value)
-    except Exception as exc:  # ragged nested lists
+    except (ValueError, TypeError) as exc:  # ragged nested lists
         raise ParameterError(f"LGSSM parameter {what}: cannot be read as an array ({exc})") from None
     if arr.dtype == object:
-        raise ParameterError(f"LGSSM parameter {what}: expected a real numeric array, got an object array "
-                             f"(ragged per-step values?)")
+        raise ParameterError(
+            f"LGSSM parameter {what}: expected a real numeric array, got an object array "
+            f"(ragged per-step values?)"
+        )
     if np.iscomplexobj(arr) or arr.dtype.kind not in "fiub":
         raise ParameterError(f"LGSSM parameter {what}: expected a real numeric array, got dtype {arr.dtype}")
     arr = arr.astype(float, copy=False)
     nan = np.isnan(arr)
     if np.any(nan):
-        raise ParameterError(f"LGSSM parameter {what}: contains NaN{_nan_step(nan)}; NaN marks missing "
-                             f"values only in the observations y, never in the parameters")
+        raise ParameterError(
+            f"LGSSM parameter {what}: contains NaN{_nan_step(nan)}; NaN marks missing "
+            f"values only in the observations y, never in the parameters"
+        )
     if np.any(np.isinf(arr)):
         raise ParameterError(f"LGSSM parameter {what}: contains inf values")
     return arr
@@ -147,7 +164,7 @@ def _nan_step(nan: np.ndarray) -> str:
 
 @dataclass(frozen=True)
 class LGSSM:
-    """A linear Gaussian state-space model (validated on construction).
+    """A linear Gaussian state-space model (validated).
 
     Parameters
     ----------
@@ -225,11 +242,23 @@ class LGSSM:
         for nm in ("B", "D"):
             if vals[nm] is not None:
                 if p and vals[nm].shape[-1] != p:
-                    raise DimensionError(f"LGSSM parameters B and D take inputs of different dimensions "
-                                         f"({vals['B'].shape[-1]} and {vals['D'].shape[-1]})")
+                    raise DimensionError(
+                        f"LGSSM parameters B and D take inputs of different dimensions "
+                        f"({vals['B'].shape[-1]} and {vals['D'].shape[-1]})"
+                    )
                 p = vals[nm].shape[-1]
-        want = {"A": (n, n), "B": (n, p), "b": (n,), "Q": (n, n), "C": (m, n), "D": (m, p), "d": (m,),
-                "R": (m, m), "m0": (n,), "P0": (n, n)}
+        want = {
+            "A": (n, n),
+            "B": (n, p),
+            "b": (n,),
+            "Q": (n, n),
+            "C": (m, n),
+            "D": (m, p),
+            "d": (m,),
+            "R": (m, m),
+            "m0": (n,),
+            "P0": (n, n),
+        }
         for name, shape in want.items():
             arr = vals[name]
             if arr is None:
@@ -237,8 +266,10 @@ class LGSSM:
             inner = arr.shape[1:] if name in per else arr.shape
             if inner != shape:
                 what = "per-step shape" if name in per else "shape"
-                raise DimensionError(f"LGSSM parameter {name}: expected {what} {shape} (n={n} states from m0, "
-                                     f"m={m} observations from C), got {inner}")
+                raise DimensionError(
+                    f"LGSSM parameter {name}: expected {what} {shape} (n={n} states from m0, "
+                    f"m={m} observations from C), got {inner}"
+                )
         horizon = None
         lengths = {}
         for name in per:
@@ -249,11 +280,15 @@ class LGSSM:
             Ts = {T for _, T in lengths.values()}
             if len(Ts) > 1:
                 desc = ", ".join(f"{k} has {s} steps (T={T})" for k, (s, T) in sorted(lengths.items()))
-                raise DimensionError(f"LGSSM per-step parameters disagree on the horizon: {desc}; transition "
-                                     f"parameters (A, B, b, Q) have T-1 steps, observation ones (C, D, d, R) T")
+                raise DimensionError(
+                    f"LGSSM per-step parameters disagree on the horizon: {desc}; transition "
+                    f"parameters (A, B, b, Q) have T-1 steps, observation ones (C, D, d, R) T"
+                )
             horizon = Ts.pop()
             if horizon < 1:
-                raise DimensionError("LGSSM per-step observation parameters have zero steps: the horizon is 0")
+                raise DimensionError(
+                    "LGSSM per-step observation parameters have zero steps: the horizon is 0"
+                )
         for name, arr in vals.items():
             object.__setattr__(self, name, arr)
         object.__setattr__(self, "n", int(n))
@@ -264,25 +299,27 @@ class LGSSM:
 
     # ------------------------------------------------------------------ per-step access
     def param(self, name: str, t: int) -> np.ndarray | None:
-        """Parameter ``name`` at time step ``t`` (the constant value when not per step)."""
+        """Parameter ``name`` at time step ``t``."""
         v = getattr(self, name)
         if v is None or name not in self.per_step:
             return v
         return v[t]
 
     def check_horizon(self, T: int) -> int:
-        """Check that the model can run ``T`` steps (``T >= 1``, per-step lengths match); returns ``T``."""
+        """Check that the model can run ``T >= 1`` steps; return ``T``."""
         if not isinstance(T, (int, np.integer)) or isinstance(T, bool):
             raise ParameterError(f"the horizon T must be an integer, got {T!r}")
         if T < 1:
             raise DimensionError(f"the horizon T must be at least 1, got {T}")
         if self.horizon is not None and T != self.horizon:
             desc = ", ".join(sorted(self.per_step))
-            raise DimensionError(f"the data have T={T} time steps but the per-step parameters ({desc}) are "
-                                 f"given for T={self.horizon} (transition parameters T-1={self.horizon - 1})")
+            raise DimensionError(
+                f"the data have T={T} time steps but the per-step parameters ({desc}) are "
+                f"given for T={self.horizon} (transition parameters T-1={self.horizon - 1})"
+            )
         return int(T)
 
-    def replace(self, **changes) -> "LGSSM":
+    def replace(self, **changes) -> LGSSM:
         """A copy with some parameters replaced (validated again)."""
         fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.init}
         fields.update(changes)
@@ -314,15 +351,18 @@ class LGSSM:
         if u is not None:
             if self.B is not None:
                 Bs = self.B if "B" in self.per_step else self.B[None]
-                c = c + np.einsum("...tij,...tj->...ti", np.broadcast_to(Bs, (T - 1,) + self.B.shape[-2:]),
-                                  u[..., : T - 1, :])
+                c = c + np.einsum(
+                    "...tij,...tj->...ti",
+                    np.broadcast_to(Bs, (T - 1,) + self.B.shape[-2:]),
+                    u[..., : T - 1, :],
+                )
             if self.D is not None:
                 Ds = self.D if "D" in self.per_step else self.D[None]
                 e = e + np.einsum("...tij,...tj->...ti", np.broadcast_to(Ds, (T,) + self.D.shape[-2:]), u)
         return c, e
 
     def stacked(self, name: str, T: int) -> np.ndarray:
-        """Parameter ``name`` with its time axis, ``(T-1, ...)`` or ``(T, ...)`` (constant ones repeated)."""
+        """Parameter ``name`` with its time axis (constants repeated)."""
         v = getattr(self, name)
         if v is None:
             raise ParameterError(f"the model has no parameter {name}")
@@ -333,7 +373,9 @@ class LGSSM:
 
 
 def check_observations(model: LGSSM, y) -> np.ndarray:
-    """Observations as a float array of shape ``(..., T, m)``; NaN marks missing values.
+    """Observations as an array of shape ``(..., T, m)``.
+
+    NaN marks missing values.
 
     A one-dimensional ``y`` is read as ``(T, 1)`` when ``m = 1``.
 
@@ -356,7 +398,9 @@ def check_observations(model: LGSSM, y) -> np.ndarray:
 
 
 def check_inputs(model: LGSSM, u, T: int) -> np.ndarray | None:
-    """Inputs as a float array of shape ``(..., T, p)``, or None when the model takes none.
+    """Inputs as an array of shape ``(..., T, p)``, or None.
+
+    None when the model takes no inputs.
 
     ``u`` may have ``T - 1`` rows when the model has no ``D``.
     """
@@ -377,7 +421,7 @@ def check_inputs(model: LGSSM, u, T: int) -> np.ndarray | None:
 
 
 def psd_sqrt(V: np.ndarray) -> np.ndarray:
-    """A square root ``L`` with ``L L' = V`` of PSD matrices (singular allowed), shape ``(..., n, n)``."""
+    """A square root ``L L' = V`` of PSD matrices (singular ok)."""
     w, U = np.linalg.eigh(V)
     return U * np.sqrt(np.clip(w, 0.0, None))[..., None, :]
 

@@ -1,4 +1,6 @@
-"""Extended and iterated extended Kalman smoothing of nonlinear state-space models.
+"""Extended and iterated extended Kalman smoothing.
+
+For nonlinear state-space models with additive Gaussian noise.
 
 The model::
 
@@ -37,8 +39,8 @@ Examples
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -50,14 +52,14 @@ from .model import LGSSM, check_observations
 from .smoother import SmootherResult, kalman_smoother
 
 __all__ = [
+    "JACOBIANS",
     "NonlinearSSM",
     "NonlinearSmootherResult",
-    "linearize",
-    "jacobian",
-    "map_objective",
     "extended_smoother",
     "iterated_extended_smoother",
-    "JACOBIANS",
+    "jacobian",
+    "linearize",
+    "map_objective",
 ]
 
 #: Ways to compute Jacobians.
@@ -114,8 +116,11 @@ class NonlinearSSM:
                 raise fg.ParameterError(f"NonlinearSSM: {name} must be callable or None, got {v!r}")
         m0 = np.atleast_1d(np.asarray(self.m0, float)) if np.ndim(self.m0) == 0 else self.m0
         R = self.R
-        m = np.atleast_2d(np.asarray(R, float)).shape[-1] if not isinstance(R, (list, tuple)) else \
-            np.atleast_2d(np.asarray(R[0], float)).shape[-1]
+        m = (
+            np.atleast_2d(np.asarray(R, float)).shape[-1]
+            if not isinstance(R, (list, tuple))
+            else np.atleast_2d(np.asarray(R[0], float)).shape[-1]
+        )
         n = np.shape(m0)[-1]
         # the linear record validates the noise and prior parameters (shapes, NaN, PSD, time steps)
         ref = LGSSM(A=np.eye(n), C=np.zeros((m, n)), Q=self.Q, R=self.R, m0=m0, P0=self.P0)
@@ -131,7 +136,7 @@ class NonlinearSSM:
         return self._noise.horizon
 
     def call(self, which: str, x, u=None) -> np.ndarray:
-        """Evaluate ``f`` or ``h`` at ``x`` (and ``u``), checked for shape and finiteness."""
+        """Evaluate ``f`` or ``h``, checking shape and finiteness."""
         fun = self.f if which == "f" else self.h
         out = np.asarray(fun(x) if u is None else fun(x, u))
         k = self.n if which == "f" else self.m
@@ -151,7 +156,9 @@ def _fd(fun, x: np.ndarray, k: int) -> np.ndarray:
         h = np.cbrt(np.finfo(float).eps) * max(1.0, abs(x[j]))
         e = np.zeros_like(x)
         e[j] = h
-        J[:, j] = (np.asarray(fun(x + e), float).reshape(k) - np.asarray(fun(x - e), float).reshape(k)) / (2 * h)
+        J[:, j] = (np.asarray(fun(x + e), float).reshape(k) - np.asarray(fun(x - e), float).reshape(k)) / (
+            2 * h
+        )
     return J
 
 
@@ -163,8 +170,10 @@ def _complex_step(fun, x: np.ndarray, k: int, what: str) -> np.ndarray:
         z[j] += 1j * h
         out = np.asarray(fun(z))
         if not np.iscomplexobj(out):
-            raise fg.ParameterError(f"{what} does not carry complex input through (it returned real values), "
-                                    f"so the complex-step Jacobian is not available; use jacobian='fd'")
+            raise fg.ParameterError(
+                f"{what} does not carry complex input through (it returned real values), "
+                f"so the complex-step Jacobian is not available; use jacobian='fd'"
+            )
         J[:, j] = out.reshape(k).imag / h
     return J
 
@@ -176,7 +185,9 @@ def _autograd_jac(fun, x: np.ndarray, k: int) -> np.ndarray:
 
 
 def jacobian(fun, x, k: int, method: str = "fd", what: str = "function") -> np.ndarray:
-    """Jacobian of ``fun: (n,) -> (k,)`` at ``x`` by ``method`` in ``("fd", "complex", "autograd")``.
+    """Jacobian of ``fun: (n,) -> (k,)`` at ``x`` by ``method``.
+
+    ``method`` is one of ``"fd"``, ``"complex"``, ``"autograd"``.
 
     Examples
     --------
@@ -194,8 +205,9 @@ def jacobian(fun, x, k: int, method: str = "fd", what: str = "function") -> np.n
         try:
             return _autograd_jac(fun, x, k)
         except ImportError:
-            raise fg.ParameterError("jacobian='autograd' needs the autograd package (pip install autograd)") \
-                from None
+            raise fg.ParameterError(
+                "jacobian='autograd' needs the autograd package (pip install autograd)"
+            ) from None
     raise fg.ParameterError(f"unknown Jacobian method {method!r}; the methods are {JACOBIANS}")
 
 
@@ -212,33 +224,39 @@ def _jac_fn(model: NonlinearSSM, which: str, method: str):
         return fun if u is None else (lambda x: fun(x, u))
 
     if user is not None and method == "auto":
+
         def jf(x, u):
             J = np.asarray(user(x) if u is None else user(x, u), float)
             J = J.reshape(k, model.n) if J.size == k * model.n else J
             if J.shape != (k, model.n):
-                raise fg.DimensionError(f"NonlinearSSM: {which}_jac returned shape {J.shape}, "
-                                        f"expected ({k}, {model.n})")
+                raise fg.DimensionError(
+                    f"NonlinearSSM: {which}_jac returned shape {J.shape}, expected ({k}, {model.n})"
+                )
             return J
+
         return jf
     if method == "auto":
         try:
             import autograd  # noqa: F401
+
             chosen = "autograd"
         except ImportError:
             chosen = "fd"
         if chosen == "autograd":
+
             def ja(x, u):
                 try:
                     return _autograd_jac(bound(u), np.asarray(x, float), k)
-                except Exception:  # the function is not autograd-traceable: fall back
+                except (TypeError, ValueError, AttributeError, NotImplementedError):  # not traceable
                     return _fd(bound(u), np.asarray(x, float), k)
+
             return ja
         method = "fd"
     return lambda x, u: jacobian(bound(u), x, k, method, what)
 
 
 def _nominal(model: NonlinearSSM, T: int, u) -> np.ndarray:
-    """The prior mean propagated through ``f``: ``m0, f(m0), f(f(m0)), ...``."""
+    """The prior mean propagated: ``m0, f(m0), f(f(m0)), ...``."""
     x = np.zeros((T, model.n))
     x[0] = model.m0
     for t in range(1, T):
@@ -262,13 +280,14 @@ def _check(model: NonlinearSSM, y, u, x_init=None):
     if x_init is not None:
         x_init = real_array(x_init, "initial trajectory x_init")
         if x_init.shape != (T, model.n):
-            raise fg.DimensionError(f"initial trajectory x_init: expected shape ({T}, {model.n}), "
-                                    f"got {x_init.shape}")
+            raise fg.DimensionError(
+                f"initial trajectory x_init: expected shape ({T}, {model.n}), got {x_init.shape}"
+            )
     return y, u, x_init
 
 
 def linearize(model: NonlinearSSM, x, u=None, jacobian: str = "auto") -> LGSSM:
-    """The first-order Taylor expansion of the model about the trajectory ``x``.
+    """The first-order expansion of the model about ``x``.
 
     Parameters
     ----------
@@ -316,7 +335,7 @@ def _chol_solve_quad(V, r, what):
 
 
 def map_objective(model: NonlinearSSM, x, y, u=None) -> float:
-    """The negative log posterior density of a trajectory, up to a constant.
+    """The negative log posterior of a trajectory (MAP objective).
 
     ``J(x) = |x0 - m0|^2_P0 / 2 + sum_t |x[t+1] - f(x[t])|^2_Q / 2 + sum_t |y[t] - h(x[t])|^2_R / 2``
     over the observed entries (``|r|^2_V = r' V^-1 r``).
@@ -398,9 +417,12 @@ def _objective_or_nan(model, x, y, u):
         return np.nan
 
 
-def extended_smoother(model: NonlinearSSM, y, u=None, *, x_init=None, jacobian: str = "auto",
-                      method: str = "rts") -> NonlinearSmootherResult:
-    """Extended Kalman smoother: linearise about ``x_init`` and smooth the linearised model.
+def extended_smoother(
+    model: NonlinearSSM, y, u=None, *, x_init=None, jacobian: str = "auto", method: str = "rts"
+) -> NonlinearSmootherResult:
+    """Extended Kalman smoother about a nominal trajectory.
+
+    Linearise about ``x_init`` and smooth the linearised model.
 
     Parameters
     ----------
@@ -426,15 +448,30 @@ def extended_smoother(model: NonlinearSSM, y, u=None, *, x_init=None, jacobian: 
 
 def _result(res: SmootherResult, lin, obj, k, conv, means=None):
     return NonlinearSmootherResult(
-        smoothed_means=res.smoothed_means if means is None else means, smoothed_covs=res.smoothed_covs,
-        cross_covs=res.cross_covs, log_likelihood=float(res.log_likelihood), linearized=lin,
-        objective=np.asarray(obj, float), n_iter=k, converged=conv)
+        smoothed_means=res.smoothed_means if means is None else means,
+        smoothed_covs=res.smoothed_covs,
+        cross_covs=res.cross_covs,
+        log_likelihood=float(res.log_likelihood),
+        linearized=lin,
+        objective=np.asarray(obj, float),
+        n_iter=k,
+        converged=conv,
+    )
 
 
-def iterated_extended_smoother(model: NonlinearSSM, y, u=None, *, x_init=None, max_iter: int = 50,
-                               tol: float = 1e-10, line_search: bool = True, jacobian: str = "auto",
-                               method: str = "rts") -> NonlinearSmootherResult:
-    """Iterated extended Kalman smoother (Gauss-Newton on the MAP objective).
+def iterated_extended_smoother(
+    model: NonlinearSSM,
+    y,
+    u=None,
+    *,
+    x_init=None,
+    max_iter: int = 50,
+    tol: float = 1e-10,
+    line_search: bool = True,
+    jacobian: str = "auto",
+    method: str = "rts",
+) -> NonlinearSmootherResult:
+    """Iterated extended Kalman smoother (Gauss-Newton, MAP).
 
     Each iteration linearises the model about the current trajectory, runs the linear smoother on the
     linearised chain graph and moves to its smoothed means (halving the step while the MAP objective

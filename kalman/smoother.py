@@ -1,4 +1,6 @@
-"""Kalman filtering, smoothing and posterior sampling as message passing on the chain graph.
+"""Filtering, smoothing and sampling by message passing.
+
+Kalman filtering, smoothing and posterior sampling as message passing on the chain graph.
 
 Nothing here is a Kalman recursion: :func:`kalman.graph.build_graph` assembles the model from
 :mod:`fgraph` nodes, :func:`fgraph.schedule` derives the messages and :func:`fgraph.run` computes them.
@@ -49,13 +51,13 @@ from .graph import ChainGraph, build_graph
 from .model import LGSSM, psd_sqrt
 
 __all__ = [
+    "METHODS",
     "FilterResult",
     "SmootherResult",
+    "chain_schedule",
     "kalman_filter",
     "kalman_smoother",
     "sample_posterior",
-    "chain_schedule",
-    "METHODS",
 ]
 
 #: Smoother variants and the backward form the engine's schedule uses for each.
@@ -64,7 +66,7 @@ METHODS = {"rts": "canonical", "dual": "dual"}
 
 @dataclass(frozen=True)
 class FilterResult:
-    """Filtered and one-step predicted densities, and the log-likelihood.
+    """Filtered and predicted densities, and the log-likelihood.
 
     Attributes
     ----------
@@ -89,7 +91,7 @@ class FilterResult:
 
 @dataclass(frozen=True)
 class SmootherResult:
-    """Smoothed densities, lag-one cross-covariances and the log-likelihood.
+    """Smoothed densities, cross-covariances, log-likelihood.
 
     Attributes
     ----------
@@ -116,7 +118,7 @@ class SmootherResult:
 
 
 def chain_schedule(chain: ChainGraph, method: str | None = "rts") -> fg.Schedule:
-    """The engine's schedule on a chain: the filter (``method=None``) or a smoother.
+    """The engine's schedule of the filter or a smoother.
 
     Parameters
     ----------
@@ -128,8 +130,9 @@ def chain_schedule(chain: ChainGraph, method: str | None = "rts") -> fg.Schedule
         return fg.schedule(chain.graph, messages=chain.forward_messages())
     if method not in METHODS:
         raise fg.ScheduleError(f"unknown smoother method {method!r}; the methods are {sorted(METHODS)}")
-    return fg.schedule(chain.graph, targets=list(chain.state), messages=chain.forward_messages(),
-                       backward=METHODS[method])
+    return fg.schedule(
+        chain.graph, targets=list(chain.state), messages=chain.forward_messages(), backward=METHODS[method]
+    )
 
 
 def _moments(msg: fg.Gaussian, batch: tuple):
@@ -156,9 +159,13 @@ def _read_filter(chain: ChainGraph, post: fg.Posterior) -> FilterResult:
         fm.append(a)
         fc.append(b)
     ll = np.broadcast_to(np.asarray(post.log_evidence, float), batch)
-    return FilterResult(filtered_means=np.stack(fm, -2), filtered_covs=np.stack(fc, -3),
-                        predicted_means=np.stack(pm, -2), predicted_covs=np.stack(pc, -3),
-                        log_likelihood=np.array(ll))
+    return FilterResult(
+        filtered_means=np.stack(fm, -2),
+        filtered_covs=np.stack(fc, -3),
+        predicted_means=np.stack(pm, -2),
+        predicted_covs=np.stack(pc, -3),
+        log_likelihood=np.array(ll),
+    )
 
 
 def _prepare(model, y, u, chain):
@@ -170,7 +177,7 @@ def _prepare(model, y, u, chain):
 
 
 def kalman_filter(model: LGSSM, y, u=None, *, chain: ChainGraph | None = None) -> FilterResult:
-    """Filter the observations: the forward messages of the chain graph.
+    """Filter: the forward messages of the chain graph.
 
     Parameters
     ----------
@@ -221,14 +228,20 @@ def _smooth(chain: ChainGraph, method: str):
         sm.append(a)
         sc.append(b)
     filt = _read_filter(chain, post)
-    res = SmootherResult(smoothed_means=np.stack(sm, -2), smoothed_covs=np.stack(sc, -3),
-                         cross_covs=_cross_covs(chain, post), log_likelihood=filt.log_likelihood,
-                         filter=filt, method=method)
+    res = SmootherResult(
+        smoothed_means=np.stack(sm, -2),
+        smoothed_covs=np.stack(sc, -3),
+        cross_covs=_cross_covs(chain, post),
+        log_likelihood=filt.log_likelihood,
+        filter=filt,
+        method=method,
+    )
     return res, post
 
 
-def kalman_smoother(model: LGSSM, y, u=None, method: str = "rts", *,
-                    chain: ChainGraph | None = None) -> SmootherResult:
+def kalman_smoother(
+    model: LGSSM, y, u=None, method: str = "rts", *, chain: ChainGraph | None = None
+) -> SmootherResult:
     """Smooth the observations: the marginals of the chain graph.
 
     Parameters

@@ -1,4 +1,6 @@
-"""Independent references for the kalman tests: dense joint posteriors and a plain numpy RTS loop.
+"""Independent references for the kalman tests.
+
+Dense joint posteriors and a plain numpy RTS loop.
 
 Nothing here uses fgraph or kalman's graph code: the model's parameters are read off the LGSSM record
 (a plain container) and the posterior is computed directly.
@@ -28,7 +30,7 @@ class Dense:
 
     def marginal_cov(self, t):
         n = self.n
-        return self.cov[t * n:(t + 1) * n, t * n:(t + 1) * n]
+        return self.cov[t * n : (t + 1) * n, t * n : (t + 1) * n]
 
     def covs(self):
         return np.stack([self.marginal_cov(t) for t in range(self.mean.shape[0])])
@@ -36,11 +38,14 @@ class Dense:
     def cross(self, t):
         """Cov(x[t+1], x[t])."""
         n = self.n
-        return self.cov[(t + 1) * n:(t + 2) * n, t * n:(t + 1) * n]
+        return self.cov[(t + 1) * n : (t + 2) * n, t * n : (t + 1) * n]
 
     def crosses(self):
-        return np.stack([self.cross(t) for t in range(self.mean.shape[0] - 1)]) if self.mean.shape[0] > 1 \
+        return (
+            np.stack([self.cross(t) for t in range(self.mean.shape[0] - 1)])
+            if self.mean.shape[0] > 1
             else np.zeros((0, self.n, self.n))
+        )
 
 
 def _p(model, name, t):
@@ -72,7 +77,7 @@ def _logpdf(r, S):
 
 
 def _observed_stack(model, y, e, upto, n, T):
-    """Rows H (k, T*n), values (k,), covariance blocks for the observed entries up to step ``upto``."""
+    """Rows, values and noise of the observed entries up to ``upto``."""
     rows, vals, blocks = [], [], []
     for t in range(min(T, upto + 1)):
         o = np.flatnonzero(~np.isnan(y[t]))
@@ -80,7 +85,7 @@ def _observed_stack(model, y, e, upto, n, T):
             continue
         C = _p(model, "C", t)[o]
         H = np.zeros((o.size, T * n))
-        H[:, t * n:(t + 1) * n] = C
+        H[:, t * n : (t + 1) * n] = C
         rows.append(H)
         vals.append(y[t, o] - e[t, o])
         blocks.append(_p(model, "R", t)[np.ix_(o, o)])
@@ -90,13 +95,15 @@ def _observed_stack(model, y, e, upto, n, T):
     Rb = np.zeros((k, k))
     i = 0
     for b in blocks:
-        Rb[i:i + len(b), i:i + len(b)] = b
+        Rb[i : i + len(b), i : i + len(b)] = b
         i += len(b)
     return np.vstack(rows), np.concatenate(vals), Rb
 
 
 def dense_precision(model, y, u=None, upto=None) -> Dense:
-    """Posterior of x[0:T] given the observed entries of y[0:upto+1], from the block-tridiagonal precision."""
+    """Posterior of x[0:T] from the block-tridiagonal precision.
+
+    Given the observed entries of y[0:upto+1]."""
     y = np.asarray(y, float)
     T, n = y.shape[0], model.n
     upto = T - 1 if upto is None else upto
@@ -134,7 +141,7 @@ def dense_precision(model, y, u=None, upto=None) -> Dense:
 
 
 def dense_covariance(model, y, u=None, upto=None) -> Dense:
-    """The same posterior by conditioning the joint of (x, y_obs) in covariance form (singular Q allowed)."""
+    """The same posterior in covariance form (singular Q allowed)."""
     y = np.asarray(y, float)
     T, n = y.shape[0], model.n
     upto = T - 1 if upto is None else upto
@@ -148,10 +155,10 @@ def dense_covariance(model, y, u=None, upto=None) -> Dense:
     Lam[:n, :n] = model.P0
     for t in range(T - 1):
         A = _p(model, "A", t)
-        G[(t + 1) * n:(t + 2) * n] = A @ G[t * n:(t + 1) * n]
-        G[(t + 1) * n:(t + 2) * n, (t + 1) * n:(t + 2) * n] += np.eye(n)
-        g[(t + 1) * n:(t + 2) * n] = A @ g[t * n:(t + 1) * n] + c[t]
-        Lam[(t + 1) * n:(t + 2) * n, (t + 1) * n:(t + 2) * n] = _p(model, "Q", t)
+        G[(t + 1) * n : (t + 2) * n] = A @ G[t * n : (t + 1) * n]
+        G[(t + 1) * n : (t + 2) * n, (t + 1) * n : (t + 2) * n] += np.eye(n)
+        g[(t + 1) * n : (t + 2) * n] = A @ g[t * n : (t + 1) * n] + c[t]
+        Lam[(t + 1) * n : (t + 2) * n, (t + 1) * n : (t + 2) * n] = _p(model, "Q", t)
     mu = g
     Sig = G @ Lam @ G.T
     H, v, Rb = _observed_stack(model, y, e, upto, n, T)
@@ -167,7 +174,7 @@ def dense_covariance(model, y, u=None, upto=None) -> Dense:
 
 
 def dense_filter(model, y, u=None, dense=dense_precision):
-    """Filtered and predicted means/covariances from dense posteriors on growing data."""
+    """Filtered and predicted moments from dense posteriors."""
     T = np.asarray(y).shape[0]
     fm, fc, pm, pc = [], [], [], []
     for t in range(T):
@@ -181,7 +188,9 @@ def dense_filter(model, y, u=None, dense=dense_precision):
 
 
 def numpy_rts(A, C, Q, R, m0, P0, y):
-    """Plain Kalman filter + RTS smoother loop (constant parameters; NaN rows skipped). Returns means, covs."""
+    """Plain Kalman filter + RTS smoother loop (means, covs).
+
+    Constant parameters; NaN rows are skipped."""
     T, n = y.shape[0], len(m0)
     mf = np.zeros((T, n))
     Pf = np.zeros((T, n, n))

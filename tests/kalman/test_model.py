@@ -1,4 +1,4 @@
-"""The LGSSM record: shapes per time step, validation errors, simulation, and the chain graph's layout."""
+"""The LGSSM record, its validation, simulation, graph layout."""
 
 from __future__ import annotations
 
@@ -11,8 +11,14 @@ from kalman.model import check_inputs, check_observations
 
 
 def base(**kw):
-    args = dict(A=[[1.0, 0.1], [0.0, 1.0]], C=[[1.0, 0.0]], Q=0.1 * np.eye(2), R=[[0.5]], m0=[0.0, 0.0],
-                P0=np.eye(2))
+    args = {
+        "A": [[1.0, 0.1], [0.0, 1.0]],
+        "C": [[1.0, 0.0]],
+        "Q": 0.1 * np.eye(2),
+        "R": [[0.5]],
+        "m0": [0.0, 0.0],
+        "P0": np.eye(2),
+    }
     args.update(kw)
     return LGSSM(**args)
 
@@ -139,7 +145,7 @@ def test_offsets():
 
 # ------------------------------------------------------------------------------- simulation
 def test_simulate_is_seeded_and_has_the_model_moments():
-    """Sample moments of x[2] and y[2] over 4,000 runs against the moments propagated by hand."""
+    """Simulated moments of x[2] and y[2] match the model's."""
     A = np.array([[0.9, 0.2], [0.0, 0.8]])
     m = base(A=A, Q=np.diag([0.2, 0.1]), b=[0.1, -0.2], m0=[1.0, -1.0], P0=np.diag([0.5, 0.3]), d=[0.3])
     np.testing.assert_array_equal(simulate(m, 4, seed=5).y, simulate(m, 4, seed=5).y)

@@ -48,7 +48,7 @@ def H_of(x):
 
 
 def map_gradient(model: NonlinearSSM, x, y):
-    """Gradient of the MAP objective, by hand: prior, dynamics and observation residuals.
+    """Gradient of the MAP objective, written out by hand.
 
     Returns the gradient (T, n) and its scale: the largest sum of absolute values of the terms that
     make up one entry (the size round-off is measured against).
@@ -76,7 +76,7 @@ def map_gradient(model: NonlinearSSM, x, y):
 
 
 def gauss_newton_hessian(model: NonlinearSSM, x, y):
-    """The Gauss-Newton matrix J' W J of the MAP objective (dense, (T n, T n))."""
+    """The dense Gauss-Newton matrix ``J' W J`` of the objective."""
     T, n = x.shape
     Qi = np.linalg.inv(model.Q)
     Ri = np.linalg.inv(model.R)
@@ -89,7 +89,7 @@ def gauss_newton_hessian(model: NonlinearSSM, x, y):
             H[a, a] += Ht.T @ Ri @ Ht
         if t < T - 1:
             Jt = np.hstack([-F_of(x[t]), np.eye(n)])
-            H[t * n:(t + 2) * n, t * n:(t + 2) * n] += Jt.T @ Qi @ Jt
+            H[t * n : (t + 2) * n, t * n : (t + 2) * n] += Jt.T @ Qi @ Jt
     return H
 
 
@@ -108,9 +108,10 @@ def as_nonlinear(model: LGSSM, with_jac=False):
     A, C, b, d = model.A, model.C, model.b, model.d
     kw = {}
     if with_jac:
-        kw = dict(f_jac=lambda x: A, h_jac=lambda x: C)
-    return NonlinearSSM(f=lambda x: A @ x + b, h=lambda x: C @ x + d, Q=model.Q, R=model.R, m0=model.m0,
-                        P0=model.P0, **kw)
+        kw = {"f_jac": lambda x: A, "h_jac": lambda x: C}
+    return NonlinearSSM(
+        f=lambda x: A @ x + b, h=lambda x: C @ x + d, Q=model.Q, R=model.R, m0=model.m0, P0=model.P0, **kw
+    )
 
 
 @pytest.mark.parametrize("how", ["fd", "complex", "user"])
@@ -180,11 +181,14 @@ def test_iterated_smoother_reaches_a_stationary_point(pendulum_case):
 
 
 def test_jacobian_methods_agree_on_the_pendulum(pendulum_case):
-    """User Jacobians with plain Gauss-Newton and the dual smoother reach the same trajectory as the
+    """User, complex-step and finite-difference Jacobians agree.
+
+    User Jacobians with plain Gauss-Newton and the dual smoother reach the same trajectory as the
     complex step with line search; finite differences give the same linearisation."""
     model, _, y, ref = pendulum_case
-    user = NonlinearSSM(f=model.f, h=model.h, Q=model.Q, R=model.R, m0=model.m0, P0=model.P0,
-                        f_jac=F_of, h_jac=H_of)
+    user = NonlinearSSM(
+        f=model.f, h=model.h, Q=model.Q, R=model.R, m0=model.m0, P0=model.P0, f_jac=F_of, h_jac=H_of
+    )
     res = iterated_extended_smoother(user, y, tol=1e-9, jacobian="auto", line_search=False, method="dual")
     assert res.converged
     assert_rel(res.smoothed_means, ref.smoothed_means, 1e-6)

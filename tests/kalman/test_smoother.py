@@ -1,4 +1,4 @@
-"""Filter and smoother on the chain graph against pykalman, filterpy and dense joint posteriors.
+"""Filter and smoother against pykalman, filterpy and dense joints.
 
 Random seeded models of state dimension 1-8 and observation dimension 1-5, constant and time-varying, with
 whole and partial missing rows. pykalman handles whole missing rows (masked arrays) and constant noise
@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter as FilterpyKF
 from pykalman import KalmanFilter as PykalmanKF
-from pykalman.standard import _filter as pk_filter, _smooth as pk_smooth, _smooth_pair as pk_smooth_pair
+from pykalman.standard import _filter as pk_filter
+from pykalman.standard import _smooth as pk_smooth
+from pykalman.standard import _smooth_pair as pk_smooth_pair
 
 import fgraph as fg
 from kalman import LGSSM, build_graph, chain_schedule, kalman_filter, kalman_smoother, sample_posterior
@@ -25,7 +27,7 @@ METHODS = ["rts", "dual"]
 
 
 def assert_rel(ours, ref, rtol=RTOL, what=""):
-    """Per time step (leading axis): max |ours - ref| <= rtol * max |ref|."""
+    """Per step: ``max |ours - ref| <= rtol * max |ref|``."""
     ours, ref = np.asarray(ours), np.asarray(ref)
     assert ours.shape == ref.shape, (what, ours.shape, ref.shape)
     for t in range(ref.shape[0]):
@@ -44,20 +46,22 @@ def spd(rng, k, scale=1.0):
 
 
 def random_model(rng, n, m, T, *, tv=False, tv_noise=False, offsets=True, inputs=0):
-    """A well-conditioned random LGSSM; ``tv`` makes A, C, b, d per step, ``tv_noise`` Q and R."""
+    """A well-conditioned random LGSSM.
+
+    ``tv`` makes A, C, b, d per step, ``tv_noise`` Q and R."""
 
     def A1():
         Qo, _ = np.linalg.qr(rng.standard_normal((n, n)))
         return 0.9 * Qo + 0.1 * rng.standard_normal((n, n)) / np.sqrt(n)
 
-    kw = dict(
-        A=np.stack([A1() for _ in range(T - 1)]) if tv else A1(),
-        C=rng.standard_normal((T, m, n)) if tv else rng.standard_normal((m, n)),
-        Q=np.stack([spd(rng, n, 0.3) for _ in range(T - 1)]) if tv_noise else spd(rng, n, 0.3),
-        R=np.stack([spd(rng, m, 0.5) for _ in range(T)]) if tv_noise else spd(rng, m, 0.5),
-        m0=rng.standard_normal(n),
-        P0=spd(rng, n),
-    )
+    kw = {
+        "A": np.stack([A1() for _ in range(T - 1)]) if tv else A1(),
+        "C": rng.standard_normal((T, m, n)) if tv else rng.standard_normal((m, n)),
+        "Q": np.stack([spd(rng, n, 0.3) for _ in range(T - 1)]) if tv_noise else spd(rng, n, 0.3),
+        "R": np.stack([spd(rng, m, 0.5) for _ in range(T)]) if tv_noise else spd(rng, m, 0.5),
+        "m0": rng.standard_normal(n),
+        "P0": spd(rng, n),
+    }
     if offsets:
         kw["b"] = 0.3 * rng.standard_normal((T - 1, n) if tv else n)
         kw["d"] = 0.3 * rng.standard_normal((T, m) if tv else m)
@@ -68,7 +72,7 @@ def random_model(rng, n, m, T, *, tv=False, tv_noise=False, offsets=True, inputs
 
 
 def data(rng, model, T, *, whole=0.0, partial=0.0, u=None):
-    """Observations from the model with a fraction of whole rows and of single entries set missing."""
+    """Observations with some rows and entries set missing."""
     from kalman import simulate
 
     y = simulate(model, T, u=u, seed=rng).y.copy()
@@ -93,9 +97,18 @@ PYKALMAN_CASES = [  # n, m, time-varying, fraction of missing rows
 
 
 def pykalman_of(model: LGSSM, T):
-    kw = dict(transition_matrices=model.A, observation_matrices=model.C, transition_covariance=model.Q,
-              observation_covariance=model.R, initial_state_mean=model.m0, initial_state_covariance=model.P0,
-              transition_offsets=model.b, observation_offsets=model.d, n_dim_state=model.n, n_dim_obs=model.m)
+    kw = {
+        "transition_matrices": model.A,
+        "observation_matrices": model.C,
+        "transition_covariance": model.Q,
+        "observation_covariance": model.R,
+        "initial_state_mean": model.m0,
+        "initial_state_covariance": model.P0,
+        "transition_offsets": model.b,
+        "observation_offsets": model.d,
+        "n_dim_state": model.n,
+        "n_dim_obs": model.m,
+    }
     return PykalmanKF(**kw)
 
 
@@ -111,7 +124,9 @@ def test_against_pykalman(n, m, tv, whole):
     sm, sc = pk.smooth(Z)
     ll = pk.loglikelihood(Z)
     # pykalman's pairwise covariances, from its own internals (t and t-1)
-    mp, Pp, _, mf_, Pf_ = pk_filter(model.A, model.C, model.Q, model.R, model.b, model.d, model.m0, model.P0, Z)
+    mp, Pp, _, mf_, Pf_ = pk_filter(
+        model.A, model.C, model.Q, model.R, model.b, model.d, model.m0, model.P0, Z
+    )
     _, Ps_, gains = pk_smooth(model.A, mf_, Pf_, mp, Pp)
     pair = pk_smooth_pair(Ps_, gains)[1:]
 
@@ -140,7 +155,7 @@ FILTERPY_CASES = [  # n, m, time-varying (A, C, Q, R), fraction of missing rows
 
 
 def filterpy_run(model: LGSSM, y):
-    """filterpy's filter step by step (for the log-likelihood), then its RTS smoother."""
+    """filterpy's filter step by step, then its RTS smoother."""
     T, n, m = y.shape[0], model.n, model.m
     _, e = model.offsets(T)
     kf = FilterpyKF(dim_x=n, dim_z=m)
@@ -218,7 +233,7 @@ def test_against_dense_posterior(n, m, tv, whole, partial, p):
 
 
 def test_dense_references_agree():
-    """The two dense references (precision and covariance form) agree: a check of the test's own tools."""
+    """The precision- and covariance-form dense references agree."""
     rng = np.random.default_rng(7)
     model = random_model(rng, 3, 2, 10, tv=True, tv_noise=True, inputs=1)
     u = rng.standard_normal((10, 1))
@@ -230,8 +245,10 @@ def test_dense_references_agree():
 
 
 def test_singular_noise_and_unobservable_state():
-    """Rank-one Q (a constant-velocity model) plus an unobserved, uncoupled state: both smoothers agree
-    with the covariance-form dense reference; the schedule converts no singular message."""
+    """Singular Q and an unobservable state: both smoothers agree.
+
+    Rank-one Q (a constant-velocity model) plus an unobserved, uncoupled state, against the
+    covariance-form dense reference."""
     dt = 0.5
     A = np.array([[1, dt, 0], [0, 1, 0], [0, 0, 0.7]])
     G = np.array([[0.5 * dt**2], [dt], [0.0]])
@@ -250,8 +267,14 @@ def test_singular_noise_and_unobservable_state():
 
 def test_singular_prior_point_mass():
     """A known initial state (P0 = 0, a point mass) passes exactly."""
-    model = LGSSM(A=[[1.0, 1.0], [0.0, 1.0]], C=[[1.0, 0.0]], Q=0.1 * np.eye(2), R=[[0.5]], m0=[1.0, -1.0],
-                  P0=np.zeros((2, 2)))
+    model = LGSSM(
+        A=[[1.0, 1.0], [0.0, 1.0]],
+        C=[[1.0, 0.0]],
+        Q=0.1 * np.eye(2),
+        R=[[0.5]],
+        m0=[1.0, -1.0],
+        P0=np.zeros((2, 2)),
+    )
     y = data(np.random.default_rng(4), model, 12, whole=0.2)
     ref = dense_covariance(model, y)
     for method in METHODS:
@@ -263,7 +286,7 @@ def test_singular_prior_point_mass():
 
 
 def test_cross_covariances_match_engine_joint():
-    """The message formula for Cov(x[t+1], x[t]) agrees with the engine's general joint of two edges."""
+    """The cross-covariance formula agrees with ``post.joint``."""
     rng = np.random.default_rng(11)
     model = random_model(rng, 3, 2, 8, tv=True)
     y = data(rng, model, 8, whole=0.2, partial=0.2)
@@ -277,7 +300,9 @@ def test_cross_covariances_match_engine_joint():
 
 # ------------------------------------------------------------------------------- batches
 def test_batch_of_sequences_equals_one_at_a_time():
-    """y of shape (B, T, m) with different missing entries per sequence: one graph, batched messages."""
+    """A batch of sequences equals one sequence at a time.
+
+    y of shape (B, T, m) with different missing entries per sequence: one graph, batched messages."""
     rng = np.random.default_rng(12)
     T, n, m, p = 10, 3, 3, 1
     model = random_model(rng, n, m, T, tv=True, inputs=p)
@@ -325,8 +350,9 @@ def test_horizon_one_and_all_missing():
 
 
 def test_schedules_are_the_filter_and_two_passes():
-    """The filter schedule has only forward messages; the smoothers add one backward pass, in canonical
-    or dual form (the rule names tell)."""
+    """The filter is forward messages; smoothers add a backward pass.
+
+    The backward messages are in canonical or dual form."""
     model = LGSSM(A=0.5, C=1.0, Q=1.0, R=1.0, m0=[0.0], P0=1.0)
     chain = build_graph(model, np.ones((4, 1)))
     filt = chain_schedule(chain, None)
@@ -343,7 +369,9 @@ def test_schedules_are_the_filter_and_two_passes():
 
 
 def test_posterior_samples_have_the_smoothed_moments():
-    """Sample moments (20,000 trajectories) agree with the dense posterior within 5 Monte Carlo sigmas."""
+    """Sample moments agree with the dense posterior.
+
+    20,000 trajectories, within 5 Monte Carlo standard errors."""
     rng = np.random.default_rng(14)
     T, n = 6, 2
     model = random_model(rng, n, 1, T)
@@ -378,7 +406,7 @@ def test_samples_of_a_batch():
 
 
 def test_numpy_loop_reference_matches_pykalman():
-    """The benchmark's plain numpy RTS loop is itself right (so benchmark diffs are meaningful)."""
+    """The plain numpy RTS loop of the references is right."""
     rng = np.random.default_rng(16)
     model = random_model(rng, 4, 2, 30, offsets=False)
     y = data(rng, model, 30, whole=0.1)
