@@ -73,7 +73,7 @@ def chol(a: np.ndarray, what: str = "matrix") -> np.ndarray:
     try:
         L = np.linalg.cholesky(a)
     except np.linalg.LinAlgError:
-        raise NumericalError(f"the {what} is not positive definite") from None
+        raise NumericalError(f"the {what} is not positive definite (singular or indefinite)") from None
     # a pivot that lost (almost) all its digits to cancellation means "singular within round-off"; the test
     # is relative to each diagonal entry, so it is blind to scaling (a covariance of 1e-20 next to 1 is fine)
     piv = np.diagonal(L, axis1=-2, axis2=-1) ** 2

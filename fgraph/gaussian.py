@@ -78,9 +78,12 @@ class Gaussian:
             raise ValueError(f"unknown form {form!r}")
         self._ref = ref
         self.dim = a.shape[-1]
-        self.batch_shape = a.shape[:-1]
+        self.batch_shape = a.shape[:-1] if a.shape[:-1] == b.shape[:-2] else np.broadcast_shapes(
+            a.shape[:-1], b.shape[:-2])
         if log_scale is not None:
             log_scale = np.asarray(log_scale, dtype=float)
+            if log_scale.shape != self.batch_shape:
+                log_scale = np.broadcast_to(log_scale, self.batch_shape)
         self.log_scale = log_scale
 
     # ------------------------------------------------------------------ constructors
@@ -100,6 +103,7 @@ class Gaussian:
         if check:
             mean = check_vector(mean, f"mean of {what}")
             cov = check_psd(cov, f"cov of {what}", mean.shape[-1])
+            _check_batch(mean, cov, what)
         else:
             mean = np.asarray(mean, dtype=float)
             cov = np.asarray(cov, dtype=float)
@@ -119,6 +123,7 @@ class Gaussian:
         if check:
             xi = check_vector(xi, f"xi of {what}")
             precision = check_psd(precision, f"precision of {what}", xi.shape[-1])
+            _check_batch(xi, precision, what)
         else:
             xi = np.asarray(xi, dtype=float)
             precision = np.asarray(precision, dtype=float)
@@ -324,6 +329,16 @@ class Gaussian:
         return f"Gaussian.{self.form}({body}{batch})"
 
 
+def _check_batch(vec, mat, what):
+    try:
+        np.broadcast_shapes(vec.shape[:-1], mat.shape[:-2])
+    except ValueError:
+        raise DimensionError(
+            f"{what}: the batch shapes of the vector {vec.shape[:-1]} and of the matrix {mat.shape[:-2]} "
+            f"do not broadcast"
+        ) from None
+
+
 def _short(a: np.ndarray) -> str:
     return np.array2string(np.asarray(a), precision=4, suppress_small=True, threshold=12).replace("\n", "")
 
@@ -346,10 +361,9 @@ def _to_dual(msg: Gaussian, ref: Gaussian) -> Gaussian:
         xt = la.solve_vec(S, la.mv(W, m) - xi, "matrix I + W V")
         return Gaussian("dual", xt, Wt, None, ref)
     Ssum = V + msg._cov
+    la.chol(Ssum, "sum of the forward and backward covariances (dual conversion)")
     Wt = la.sym(la.solve(Ssum, np.broadcast_to(np.eye(msg.dim), Ssum.shape), "sum of covariances"))
     xt = la.mv(Wt, m - msg._mean)
-    if not (np.all(np.isfinite(Wt)) and np.all(np.isfinite(xt))):
-        raise NumericalError("dual conversion of a moment-form message: the sum of covariances is singular")
     return Gaussian("dual", xt, Wt, None, ref)
 
 

@@ -216,6 +216,8 @@ def _matrix_sum_canonical(B, x: Gaussian, u: Gaussian) -> Gaussian:
     y = la.solve_vec(H, r, what)
     W = la.sym(Wx - WB @ X)
     xi = xx + la.mv(WB, y)
+    if B.shape[-1] == B.shape[-2] and not np.any(u._prec) and np.linalg.matrix_rank(B).min() == B.shape[-1]:
+        W, xi = np.zeros_like(W), np.zeros_like(xi)  # a vague input through an invertible B: exactly vague
     ls = None if x.log_scale is None or u.log_scale is None else x.log_scale + u.log_scale
     if ls is not None:
         logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), -1)
@@ -227,8 +229,13 @@ def _st_matrix_sum(node, st):
     x, u = st
     feasible = u == "definite" or (x == "definite" and node.ranks["full_col_rank"])
     # with a definite W_u the result (W_x^-1 + B W_u^-1 B')^-1 has the rank of W_x; otherwise B u removes
-    # information along the range of B
-    out = x if u == "definite" else ("zero" if x == "zero" or node.ranks["invertible"] else "singular")
+    # the information along the range of B (all of it for an invertible B and a vague u)
+    if u == "definite" or x == "zero":
+        out = x
+    elif u == "zero" and node.ranks["invertible"]:
+        out = "zero"
+    else:
+        out = "singular"
     return out if feasible else "?" + out
 
 

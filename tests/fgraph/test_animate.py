@@ -330,9 +330,6 @@ def test_step_through_page_in_chromium(browser, tmp_path):
         assert shot.size[0] > 100 and shot.size[1] > 100
 
 
-@pytest.mark.xfail(strict=True, reason="engine: a batched message built with the default scalar log_scale "
-                   "cannot be indexed (Gaussian.__getitem__ indexes the 0-d log_scale); summarize works "
-                   "around it by selecting the parameters itself")
 def test_engine_batched_message_indexing():
     msg = fg.Gaussian.moments(np.array([[1.0], [5.0]]), np.array([[[1.0]], [[4.0]]]))
     assert msg[1].mean.tolist() == [5.0]
