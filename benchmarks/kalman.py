@@ -35,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import fgraph as fg
 from kalman import LGSSM, build_graph, chain_schedule, kalman_smoother, simulate
+from kalman.smoother import _read_smoother
 
 CASES = [
     ("n4_T100", 4, 2, 100),
@@ -122,17 +123,15 @@ def stages(model, y):
     t1 = time.perf_counter()
     sched = chain_schedule(chain, "rts")
     t2 = time.perf_counter()
-    fg.run(chain.graph, sched)
+    post = fg.run(chain.graph, sched)
     t3 = time.perf_counter()
-    t_all0 = time.perf_counter()
-    kalman_smoother(model, y, chain=chain)  # schedule + run + read on the built graph
-    t_all = time.perf_counter() - t_all0
-    read = max(t_all - (t2 - t1) - (t3 - t2), 0.0)
+    _read_smoother(chain, post, "rts")
+    t4 = time.perf_counter()
     return {
         "build_ms": 1e3 * (t1 - t0),
         "schedule_ms": 1e3 * (t2 - t1),
         "run_ms": 1e3 * (t3 - t2),
-        "read_ms": 1e3 * read,
+        "read_ms": 1e3 * (t4 - t3),
         "messages": len(sched),
     }
 

@@ -221,6 +221,11 @@ def _cross_covs(chain: ChainGraph, post: fg.Posterior) -> np.ndarray:
 
 def _smooth(chain: ChainGraph, method: str):
     post = fg.run(chain.graph, chain_schedule(chain, method))
+    return _read_smoother(chain, post, method), post
+
+
+def _read_smoother(chain: ChainGraph, post: fg.Posterior, method: str) -> SmootherResult:
+    """Marginals, cross-covariances and the forward messages of a smoother run."""
     batch = chain.batch_shape
     sm, sc = [], []
     for t in range(chain.T):
@@ -236,7 +241,7 @@ def _smooth(chain: ChainGraph, method: str):
         filter=filt,
         method=method,
     )
-    return res, post
+    return res
 
 
 def kalman_smoother(
