@@ -67,7 +67,7 @@ PYKALMAN_NAMES = {
 }
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class EMResult:
     """The result of EM.
 

@@ -52,7 +52,7 @@ from .model import LGSSM, check_inputs, check_observations
 __all__ = ["ChainGraph", "build_graph"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ChainGraph:
     """A model assembled as a chain graph, with names to read it.
 

@@ -162,7 +162,7 @@ def _nan_step(nan: np.ndarray) -> str:
     return ""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class LGSSM:
     """A linear Gaussian state-space model (validated).
 
@@ -426,7 +426,7 @@ def psd_sqrt(V: np.ndarray) -> np.ndarray:
     return U * np.sqrt(np.clip(w, 0.0, None))[..., None, :]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Simulation:
     """A simulated trajectory of a state-space model.
 

@@ -69,7 +69,7 @@ JACOBIANS = ("auto", "fd", "complex", "autograd")
 _ROUNDOFF = 1000 * np.finfo(float).eps
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class NonlinearSSM:
     """A nonlinear state-space model with additive Gaussian noise.
 
@@ -371,7 +371,7 @@ def map_objective(model: NonlinearSSM, x, y, u=None) -> float:
     return 0.5 * J
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class NonlinearSmootherResult:
     """The result of (iterated) extended smoothing.
 

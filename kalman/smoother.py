@@ -64,7 +64,7 @@ __all__ = [
 METHODS = {"rts": "canonical", "dual": "dual"}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class FilterResult:
     """Filtered and predicted densities, and the log-likelihood.
 
@@ -89,7 +89,7 @@ class FilterResult:
     log_likelihood: np.ndarray
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SmootherResult:
     """Smoothed densities, cross-covariances, log-likelihood.
 

@@ -414,3 +414,16 @@ def test_numpy_loop_reference_matches_pykalman():
     sm, sc = pykalman_of(model, 30).smooth(np.ma.masked_invalid(y))
     assert_rel(ms, sm)
     assert_rel(Ps, sc)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="engine: in dual mode the planner adds every forward interface of a node as an extra "
+    "dependency of its dual rule, so each measurement block also computes its branch message "
+    "(and converts the dual backward message to canonical form for it), unused by the smoother",
+)
+def test_dual_schedule_computes_no_unused_branch_messages():
+    model = LGSSM(A=1.0, C=1.0, Q=1.0, R=1.0, m0=[0.0], P0=1.0)
+    chain = build_graph(model, [[1.0], [2.0], [0.5]])
+    dual = chain_schedule(chain, "dual")
+    assert not [e for e in dual.entries if e.interface == "branch"], str(dual)
