@@ -52,7 +52,6 @@ __all__ = [
     "psd",
     "representable_forms",
     "rule_named",
-    "run_rule",
     "source_kwargs",
     "spd",
     "status_of",
@@ -383,18 +382,6 @@ def predict(rule, node, out, msgs: dict):
     if isinstance(pred, tuple):
         pred = pred[0]
     return args, pred
-
-
-def run_rule(rule, node, out, msgs: dict):
-    """Apply ``rule`` for the message through ``out``; returns ``(result, predicted status)``, or
-    ``(None, None)`` when the rule's check says it does not apply (then the rule is not called)."""
-    args, pred = predict(rule, node, out, msgs)
-    if pred is None:
-        return None, None
-    res = rule(node, *args, out=out)
-    if rule.out != "*":
-        assert res.form == rule.out, f"{rule.name} declares {rule.out} but returned {res.form}"
-    return res, pred
 
 
 def representable_forms(g, edge, batch_index=()) -> set:

@@ -300,13 +300,8 @@ def test_dual_of_exactly_singular_sum_raises():
         b.to("dual", ref=f)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Gaussian.to('dual') of a moment-form message solves V_fwd + V_bwd "
-    "without a conditioning check: a sum singular up to round-off gives W_tilde ~ 1e17 "
-    "instead of NumericalError",
-)
 def test_dual_of_numerically_singular_sum_raises():
+    """Regression: a sum of covariances singular up to round-off gave W_tilde ~ 1e17 instead of an error."""
     rng = np.random.default_rng(0)
     X = rng.standard_normal((3, 2))
     f = fg.Gaussian.point([0.0, 0.0, 0.0])
@@ -398,36 +393,44 @@ def test_index_batch_elements():
     assert_close(d[2].W_tilde, d.W_tilde[2], "W_tilde of a dual element", RTOL)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Gaussian.moments/canonical keep a scalar log_scale for a batched "
-    "message, so msg[i] raises IndexError (log_scale is documented to have the batch shape)",
-)
 def test_index_message_built_with_default_scale():
+    """Regression: a batched message built with the default scalar scale could not be indexed."""
     m = fg.Gaussian.moments(np.zeros((3, 2)), np.stack([np.eye(2)] * 3))
     assert m[1].batch_shape == ()
     assert np.shape(m.log_scale) == (3,)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Gaussian.batch_shape is taken from the mean only: a batched "
-    "covariance with an unbatched mean reports batch_shape () (and msg[i] indexes the "
-    "covariance's rows)",
-)
 def test_batch_shape_from_both_parameters():
+    """Regression: the batch shape was taken from the vector parameter only."""
     m = fg.Gaussian.moments(np.zeros(2), np.stack([np.eye(2), 2 * np.eye(2), 3 * np.eye(2)]))
-    assert m.batch_shape == (3,)
+    assert m.batch_shape == (3,) and np.shape(m.log_scale) == (3,)
+    assert_close(m[2].cov, 3 * np.eye(2), "covariance of element 2", RTOL)
+    assert m[2].mean.shape == (2,) and m[2].batch_shape == ()
+    b = fg.Gaussian.canonical(np.zeros((3, 2)), np.eye(2))  # batched xi, shared precision
+    assert b.batch_shape == (3,)
+    assert_close(b[1].precision, np.eye(2), "precision of element 1", RTOL)
 
 
 @pytest.mark.xfail(
     strict=True,
-    reason="Gaussian.moments(check=True) accepts mean and cov whose batch "
-    "shapes do not broadcast (mean (2, n), cov (3, n, n)) instead of raising DimensionError",
+    reason="Gaussian.__getitem__ indexes the reference of a dual message even when only the dual pair is "
+    "batched (an unbatched forward message): IndexError",
 )
+def test_index_batched_dual_with_shared_reference():
+    f = fg.Gaussian.moments(np.zeros(2), np.eye(2))
+    d = fg.Gaussian.moments(np.zeros((3, 2)), np.eye(2)).to("dual", ref=f)
+    assert d.batch_shape == (3,)
+    one = d[1]
+    assert one.batch_shape == () and one.ref.batch_shape == ()
+    assert_close(one.W_tilde, 0.5 * np.eye(2), "W_tilde of element 1", RTOL)
+
+
 def test_incompatible_batch_shapes_are_refused():
-    with pytest.raises(fg.DimensionError):
-        fg.Gaussian.moments(np.zeros((2, 2)), np.stack([np.eye(2)] * 3))
+    """Regression: mean and cov batch shapes that do not broadcast were accepted."""
+    with pytest.raises(fg.DimensionError, match="prior p.*broadcast"):
+        fg.Gaussian.moments(np.zeros((2, 2)), np.stack([np.eye(2)] * 3), what="prior p")
+    with pytest.raises(fg.DimensionError, match="broadcast"):
+        fg.Gaussian.canonical(np.zeros((2, 2)), np.stack([np.eye(2)] * 3))
 
 
 # --------------------------------------------------------------------------- sampling

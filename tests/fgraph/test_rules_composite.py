@@ -135,8 +135,6 @@ def test_shortcut_rule_against_dense(kind, iface, name, mid):
     pairs = list(rule.inputs)
     applied = 0
     for seed, combo in enumerate(_status_combos(make(), pairs)):
-        if _known_status_bug(name, make(), combo):
-            continue  # test_matrix_sum_status_with_partly_informative_in2 (xfail) covers these
         specs = {i: Spec(f, s) for (i, f), s in zip(pairs, combo)}
         got = check_rule(rule, make, iface, specs, seed=seed, rtol=RTOL, probes=PROBES)
         if got.result is None:
@@ -149,27 +147,11 @@ def test_shortcut_rule_against_dense(kind, iface, name, mid):
         assert applied, f"{name} applied to none of the status combinations"
 
 
-def _known_status_bug(name, node, combo):
-    """Known engine bugs (each covered by a strict xfail test below). The canonical input-block rules, for
-    an invertible B (n > 1) and a non-vague first input: with in2 singular they predict "zero" although
-    the result has rank > 0; with in2 vague they predict "zero" but leave round-off in the precision."""
-    return (
-        name in ("input_out_canonical_canonical", "input_in1_canonical_canonical")
-        and node.ranks["invertible"]
-        and node.B.shape[-1] > 1
-        and combo[0] != "zero"
-        and combo[1] in ("singular", "zero")
-    )
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="composite._st_matrix_sum returns 'zero' for an invertible B when "
-    "in2's precision is singular but not zero; the result has the rank of W_in2",
-)
 @pytest.mark.parametrize("name", ["input_out_canonical_canonical", "input_in1_canonical_canonical"])
 @pytest.mark.parametrize("first", ["definite", "singular"])
 def test_matrix_sum_status_with_partly_informative_in2(name, first):
+    """Regression: for an invertible B and a singular (not vague) in2 the status was predicted 'zero',
+    although the result has the rank of W_in2."""
     iface = "out" if "_out_" in name else "in1"
     rule = rule_named("input", iface, name)
     (a, _), (b, _) = rule.inputs
@@ -183,14 +165,10 @@ def test_matrix_sum_status_with_partly_informative_in2(name, first):
     )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="_matrix_sum_canonical with a vague in2 and an invertible B forms "
-    "W_x - W_x B (B' W_x B)^-1 B' W_x, which leaves round-off (indefinite, ~1e-15) where its "
-    "check promises the exactly vague message (status 'zero')",
-)
 @pytest.mark.parametrize("name", ["input_out_canonical_canonical", "input_in1_canonical_canonical"])
 def test_matrix_sum_with_vague_in2_is_exactly_vague(name):
+    """Regression: a vague in2 through an invertible B must give the exactly vague message (status
+    'zero'), not W_x - W_x B (B' W_x B)^-1 B' W_x with round-off left in it."""
     iface = "out" if "_out_" in name else "in1"
     rule = rule_named("input", iface, name)
     (a, _), (b, _) = rule.inputs
@@ -204,13 +182,9 @@ def test_matrix_sum_with_vague_in2_is_exactly_vague(name):
     )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the wrong 'zero' status of the input block's canonical rule makes "
-    "the scheduler push the forward message through a wide matrix with matmul_out_vague, "
-    "which drops the information: a wrong marginal, silently",
-)
 def test_partly_vague_input_through_input_block_and_wide_matrix():
+    """Regression: a wrong 'zero' status of the input block made the scheduler push the forward message
+    through the wide matrix with matmul_out_vague, which dropped its information (a wrong marginal)."""
     g = fg.Graph("partly vague input")
     g.source("x", precision=np.eye(3), xi=[1.0, 0.0, 0.0], name="px")
     g.source("u", precision=np.diag([1.0, 1.0, 0.0]), xi=[0.5, 0.0, 0.0], name="pu")
@@ -478,3 +452,28 @@ def test_composite_inside_in_a_schedule():
             assert_close(post.marginal(edge).mean, m_ref, f"{edge} mean", RTOL)
             assert_close(post.marginal(edge).cov, V_ref, f"{edge} cov", RTOL)
         assert_close(post.log_evidence, dm.logZ, "log evidence", RTOL)
+
+
+@pytest.mark.parametrize(
+    "kind, iface, name",
+    [
+        ("measurement", "in", "measurement_in_dual_canonical"),
+        ("measurement", "in", "measurement_in_dual_moments"),
+        ("input", "in1", "input_in1_dual"),
+        ("input", "in2", "input_in2_dual"),
+    ],
+)
+def test_batched_dual_shortcuts(kind, iface, name):
+    """Dual shortcut rules with a batch of matrices and batched messages."""
+    rng = np.random.default_rng(52)
+    m, n = (2, 3) if kind == "measurement" else (3, 2)
+    M = np.stack([matrix(rng, m, n) for _ in range(3)])
+    rule = rule_named(kind, iface, name)
+    other = {"in": "branch", "in1": "in2", "in2": "in1"}[iface]
+    specs = {
+        iface: Spec("moments", "definite"),
+        other: Spec(dict(rule.inputs).get(other, "moments"), "definite"),
+        "out": Spec("dual", "singular", "canonical"),
+    }
+    got = check_rule(rule, NODES[kind](M), iface, specs, seed=4, batch=(3,), node_batch=(3,), rtol=RTOL)
+    assert got.result.batch_shape == (3,)

@@ -302,3 +302,19 @@ def test_dual_marginal(fwd_status, bwd_status, bwd_form):
     for p in (eq.dual_marginal(f, d), eq.product(f, d), eq.product(d, f)):
         assert_close(p.mean, m_ref, "mean", RTOL)
         assert_close(p.cov, V_ref, "cov", RTOL)
+
+
+@pytest.mark.parametrize("rule", ["equality_dual", "equality_mixed_dual"])
+def test_batched_dual_rules(rule):
+    """Dual inputs and outputs with batch shape (3,): element-wise the dense marginals."""
+    specs = {
+        "x1": Spec("moments", "singular"),
+        "x2": Spec("dual", "singular", "canonical"),
+        "x3": Spec("canonical", "definite"),
+    }
+    if rule == "equality_mixed_dual":
+        specs = {"x2": Spec("moments", "definite"), "x3": Spec("dual", "definite", "moments")}
+    got = check_rule(
+        rule_named("equality", "x1", rule), _node(3), "x1", specs, seed=8, n=3, batch=(3,), rtol=RTOL
+    )
+    assert got.result.batch_shape == (3,)

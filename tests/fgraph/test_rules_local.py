@@ -258,3 +258,16 @@ def test_node_without_relations_is_a_clear_error():
     node.name = "mystery"
     with pytest.raises(fg.NumericalError, match="'mystery'.*relations"):
         local_message(node, "out", {"in": fg.Gaussian.moments([0.0], [[1.0]])}, "moments")
+
+
+def test_local_message_with_a_batch_of_matrices():
+    """The fallback with a batch of tall matrices and one unbatched, partly exact message."""
+    rng = np.random.default_rng(12)
+    A = np.stack([matrix(rng, 3, 2) for _ in range(2)])
+    kwargs = {"out": _m([0.5, -1.0, 0.2], psd(rng, 3, 1))}
+    g = tiny_graph(lambda: fg.MatMul(A), kwargs)
+    res = local_message(g.nodes["n"], "in", inbound_messages(g, kwargs), "moments")
+    assert res.batch_shape == (2,)
+    check_against_dense(
+        lambda pp: tiny_graph(lambda: fg.MatMul(A), kwargs, "in", pp), "in", res, rtol=RTOL, probes=2
+    )

@@ -259,3 +259,23 @@ def test_pushforward_canonical_matches_dense_for_random_wide_matrices():
         check_against_dense(
             lambda pp, kw=kw, make=make: tiny_graph(make, kw, "out", pp), "out", res, rtol=RTOL
         )
+
+
+@pytest.mark.parametrize("bid, mbatch, abatch", BATCHES, ids=[b[0] for b in BATCHES])
+def test_batched_dual_rule(bid, mbatch, abatch):
+    """matmul_in_dual with batched forward and backward messages and a batch of matrices."""
+    rng = np.random.default_rng(23)
+    A = _batched_A(rng, abatch, 2, 3) if abatch else matrix(rng, 2, 3)
+    full = np.broadcast_shapes(mbatch, abatch)
+    got = check_rule(
+        rule_named("matmul", "in", "matmul_in_dual"),
+        lambda: fg.MatMul(A),
+        "in",
+        {"in": Spec("moments", "definite"), "out": Spec("dual", "singular", "canonical")},
+        seed=6,
+        batch=mbatch,
+        node_batch=abatch,
+        rtol=RTOL,
+        dense_node=lambda: fg.MatMul(np.broadcast_to(A, full + A.shape[-2:])),
+    )
+    assert got.result.batch_shape == full
