@@ -203,7 +203,7 @@ def _dual_cases():
     out = []
     for kind in ("measurement", "input"):
         for iface, name in _dual(kind):
-            for mid in ("wide2x3", "tall3x2"):
+            for mid in ("wide2x3", "tall3x2", "singular3", "zero2x3"):
                 out.append(pytest.param(kind, iface, name, mid, id=f"{name}-{mid}"))
     for iface, name in _dual("stack"):
         out.append(pytest.param("stack", iface, name, "stack2+3", id=f"{name}-stack2+3"))
@@ -433,6 +433,18 @@ def test_composite_inside_on_user_composites(uid, make, _):
             got = check_rule(rule, make, out, specs, seed=seed, rtol=RTOL, probes=PROBES)
             applied += got.result is not None
     assert applied > 5
+
+
+@pytest.mark.parametrize("uid, make, _", USER, ids=[u[0] for u in USER])
+def test_composite_inside_batched(uid, make, _):
+    """The generic rule with batched inbound messages (3,), every message of the composite."""
+    rule = rule_named("composite", "*", "composite_inside")
+    node = make()
+    for out in node.interfaces:
+        for form in ("moments", "canonical"):
+            specs = {i: Spec(form, "definite") for i in node.interfaces if i != out}
+            got = check_rule(rule, make, out, specs, seed=1, batch=(3,), rtol=RTOL, probes=1)
+            assert got.result.batch_shape == (3,)
 
 
 def test_composite_inside_in_a_schedule():
