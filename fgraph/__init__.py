@@ -29,6 +29,8 @@ from .exceptions import (
 )
 from .gaussian import FORMS, Gaussian
 from .nodes import (
+    PerStep,
+    per_step,
     Addition,
     Composite,
     Equality,
@@ -46,6 +48,7 @@ from . import rules
 from .schedule import Schedule, ScheduleEntry, schedule
 from .engine import LinearGaussian, Posterior, infer, run
 from .loopy import LoopyResult, loopy_bp
+from .chain import Chain, ChainPosterior, ChainSchedule
 
 __all__ = [
     "Gaussian", "FORMS",
@@ -54,6 +57,7 @@ __all__ = [
     "Graph", "Edge", "rules",
     "Schedule", "ScheduleEntry", "schedule",
     "run", "infer", "Posterior", "LinearGaussian", "loopy_bp", "LoopyResult",
+    "Chain", "ChainSchedule", "ChainPosterior", "PerStep", "per_step",
     "FGraphError", "DimensionError", "ParameterError", "GraphError", "CycleError", "ScheduleError",
     "RuleNotFoundError", "NumericalError",
 ]

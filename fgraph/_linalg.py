@@ -29,6 +29,10 @@ def sym(a: np.ndarray) -> np.ndarray:
 
 def mv(a: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Batched matrix-vector product, ``(..., m, n) @ (..., n) -> (..., m)``."""
+    if a.ndim == 2 and x.ndim == 1:
+        return a @ x
+    if a.size > 4096 or x.size > 4096:
+        return np.einsum("...ij,...j->...i", a, x)  # faster than matmul with a trailing unit axis
     return (a @ x[..., None])[..., 0]
 
 

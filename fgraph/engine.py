@@ -84,6 +84,10 @@ def run(graph: Graph, schedule: Schedule | None = None, *, boundary=None, **sche
         When a message comes out non-finite or a matrix that must be definite is not, naming the node,
         the edge and the rule.
     """
+    from .chain import Chain, run_chain
+
+    if isinstance(graph, Chain):
+        return run_chain(graph, schedule, **schedule_options)
     if schedule is None:
         schedule = _schedule(graph, boundary=boundary, **schedule_options)
     elif schedule_options:
@@ -106,10 +110,13 @@ def run(graph: Graph, schedule: Schedule | None = None, *, boundary=None, **sche
                      boundary=MappingProxyType(boundary))
 
 
-def compute_entry(g: Graph, entry, rule, msgs: dict, boundary: dict) -> Gaussian:
-    """Compute one scheduled message from the messages computed so far (``msgs``), checking the result."""
+def compute_entry(g: Graph, entry, rule, msgs: dict, boundary: dict, node=None) -> Gaussian:
+    """Compute one scheduled message from the messages computed so far (``msgs``), checking the result.
+
+    ``node`` replaces the graph's node (a chain passes the node's view at one section).
+    """
     n, i = entry.node, entry.interface
-    node = g.nodes[n]
+    node = g.nodes[n] if node is None else node
     conn = g.conn[n]
     args = []
     for iface, form in entry.inputs:

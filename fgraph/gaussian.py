@@ -314,9 +314,12 @@ class Gaussian:
         if not isinstance(index, tuple):
             index = (index,)
         a, b = self._native()
-        ls = None if self.log_scale is None else np.broadcast_to(self.log_scale, self.batch_shape)[index]
+        bs = self.batch_shape
+        a = np.broadcast_to(a, bs + a.shape[-1:])[index]
+        b = np.broadcast_to(b, bs + b.shape[-2:])[index]
+        ls = None if self.log_scale is None else np.broadcast_to(self.log_scale, bs)[index]
         ref = None if self._ref is None else self._ref[index]
-        return Gaussian(self.form, a[index], b[index], ls, ref)
+        return Gaussian(self.form, a, b, ls, ref)
 
     def __repr__(self) -> str:
         batch = f", batch_shape={self.batch_shape}" if self.batch_shape else ""

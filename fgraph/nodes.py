@@ -22,6 +22,8 @@ from .exceptions import DimensionError, GraphError, ParameterError
 from .gaussian import Gaussian
 
 __all__ = [
+    "PerStep",
+    "per_step",
     "Node",
     "Equality",
     "Addition",
@@ -36,6 +38,27 @@ __all__ = [
     "matrix_status",
     "covariance_status",
 ]
+
+
+class PerStep(np.ndarray):
+    """A parameter array whose leading axis runs over the sections of a chain (see :class:`fgraph.Chain`).
+
+    ``per_step(A_t)`` with ``A_t`` of shape ``(T, n, n)`` gives section ``t`` the matrix ``A_t[t]``; further
+    leading axes after the first are batch dimensions as usual.
+    """
+
+    def __new__(cls, value):
+        return np.asarray(value, dtype=float).view(cls)
+
+
+def per_step(value) -> PerStep:
+    """Mark ``value`` (leading axis = section index) as a per-section parameter of a chain."""
+    return PerStep(value)
+
+
+def _steps(**values) -> frozenset:
+    """Names of the given values that are per-section arrays."""
+    return frozenset(k for k, v in values.items() if isinstance(v, PerStep))
 
 
 def covariance_status(mat: np.ndarray) -> str:
@@ -83,9 +106,31 @@ class Node:
     outputs: tuple = ()
     kind: str = "node"
     label: str = "?"
+    per_step: frozenset = frozenset()
 
     def __init__(self):
         self.name = None
+
+    def at(self, t: int) -> "Node":
+        """This node with its per-section parameters (``per_step``) taken at section ``t``."""
+        if not self.per_step:
+            return self
+        import copy
+
+        new = copy.copy(self)
+        for attr in self.per_step:
+            setattr(new, attr, getattr(self, attr)[t])
+        new.per_step = frozenset()
+        for cached in ("_inside", "_range_null"):
+            new.__dict__.pop(cached, None)
+        return new
+
+    def steps(self) -> int | None:
+        """Number of sections the per-section parameters cover (None without any)."""
+        for attr in self.per_step:
+            v = getattr(self, attr)
+            return (v.batch_shape if isinstance(v, Gaussian) else v.shape)[0]
+        return None
 
     def dims(self) -> dict:
         """Edge dimensions implied by the parameters, ``{interface: n}`` (missing where free)."""
@@ -170,6 +215,7 @@ class MatMul(Node):
 
     def __init__(self, A, label: str = "A"):
         super().__init__()
+        self.per_step = _steps(A=A)
         self.A = check_matrix(A, f"matrix {label!r}")
         self.label = label
         self.ranks = matrix_status(self.A)
@@ -200,6 +246,8 @@ class Source(Node):
 
     def __init__(self, mean=None, cov=None, *, precision=None, xi=None):
         super().__init__()
+        if _steps(mean=mean, cov=cov, precision=precision, xi=xi):
+            self.per_step = frozenset({"message"})
         if (cov is None) == (precision is None):
             raise ParameterError("a Source needs exactly one of cov= or precision=")
         if cov is not None:
@@ -272,6 +320,8 @@ class Observation(Node):
 
     def __init__(self, value, cov=None, *, precision=None):
         super().__init__()
+        if _steps(value=value, cov=cov, precision=precision):
+            self.per_step = frozenset({"message"})
         value = check_vector(value, "observed value")
         n = value.shape[-1]
         if cov is not None and precision is not None:
@@ -364,6 +414,7 @@ class MeasurementBlock(Composite):
 
     def __init__(self, C, label: str = "C"):
         super().__init__()
+        self.per_step = _steps(C=C)
         self.C = check_matrix(C, f"matrix {label!r} of measurement block")
         self.label = f"=|{label}"
         self.matrix_label = label
@@ -393,6 +444,7 @@ class InputBlock(Composite):
 
     def __init__(self, B, label: str = "B"):
         super().__init__()
+        self.per_step = _steps(B=B)
         self.B = check_matrix(B, f"matrix {label!r} of input block")
         self.label = f"+|{label}"
         self.matrix_label = label

@@ -514,6 +514,12 @@ def schedule(graph: Graph, targets=None, *, messages=None, partial=None, prefer:
     RuleNotFoundError
         When no registered rule computes a message from the available forms.
     """
+    from .chain import Chain, schedule_chain
+
+    if isinstance(graph, Chain):
+        if targets is not None or messages or partial or expand or boundary:
+            raise ScheduleError("a chain is scheduled whole: only backward= and prefer= apply")
+        return schedule_chain(graph, backward=backward, prefer=prefer)
     if not isinstance(graph, Graph):
         raise GraphError(f"schedule() takes a Graph first, got {type(graph).__name__}")
     source = graph

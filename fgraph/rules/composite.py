@@ -48,11 +48,33 @@ def innovation(pred: Gaussian, obs: Gaussian):
 
     Returns ``(dual message, log integral pred * obs)``; the log normaliser is None without scales.
     """
-    d = _to_dual(obs, pred)
+    scaled = pred.log_scale is not None and obs.log_scale is not None
+    if obs.form == "dual":
+        return _to_dual(obs, pred), None
+    V, m = pred._cov, pred._mean
+    k = pred.dim
+    if obs.form == "moments":
+        S = V + obs._cov
+        L = la.chol(S, "innovation covariance (prediction plus observation noise)")
+        Wt = la.sym(la.solve(S, np.broadcast_to(np.eye(k), S.shape), "innovation covariance"))
+        diff = m - obs._mean
+        xt = la.mv(Wt, diff)
+        ls = None
+        if scaled:
+            logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), -1)
+            ls = pred.log_scale + obs.log_scale - 0.5 * (k * la.LOG2PI + logdet + np.sum(diff * xt, -1))
+        return Gaussian.dual(xt, Wt, pred), ls
+    W, xi = obs._prec, obs._xi
+    M = np.eye(k) + W @ V
+    what = "matrix I + W V (innovation of a canonical observation)"
+    Wt = la.sym(la.solve(M, W, what))
+    r = la.mv(W, m) - xi
+    xt = la.solve_vec(M, r, what)
     ls = None
-    if pred.log_scale is not None and obs.log_scale is not None:
-        ls = log_integral(pred, obs)
-    return d, ls
+    if scaled:
+        ls = (pred.log_scale + obs.log_scale - 0.5 * la.logdet_pos(M, what) - 0.5 * np.sum(m * la.mv(W, m), -1)
+              + np.sum(xi * m, -1) + 0.5 * np.sum(la.mv(V, xt) * r, -1))
+    return Gaussian.dual(xt, Wt, pred), ls
 
 
 # --------------------------------------------------------------------------- measurement block

@@ -1,0 +1,484 @@
+"""Chains: a section graph repeated ``T`` times, scheduled once and run without unrolling.
+
+A :class:`Chain` is the graph ``head - section[0] - section[1] - ... - section[T-1] - tail``: the section's
+carry-out edge of step ``t`` is the carry-in edge of step ``t + 1``. Parameters that change along the chain
+are given to the section's nodes as :func:`fgraph.per_step` arrays (leading axis of length ``T``); all
+others are shared. :meth:`Chain.unroll` builds the equivalent ordinary :class:`~fgraph.Graph` (edges named
+``edge[t]``, the carry edge ``x[t]`` for ``t = 0..T``), which is what every chain result is tested against.
+
+Scheduling a chain (:func:`fgraph.schedule` of a chain) derives a handful of small schedules on one section,
+so the plan's size does not depend on ``T``:
+
+* the forward schedule: the message out of a section through its carry-out edge, given the forward message
+  on its carry-in edge;
+* the full schedule: every message of a section, given the forward message on the carry-in edge and the
+  backward message on the carry-out edge (this is the backward sweep, and the section's posterior).
+
+:func:`fgraph.run` of a chain then runs them, either **sequentially** (a forward sweep then a backward sweep
+over ``t``, with every rule bound once and the per-step nodes prepared once) or **in parallel over time**
+(:mod:`fgraph.scan`: the sections become elements of an associative operator that a parallel-prefix scan
+combines, vectorised over ``t``; Särkkä and García-Fernández 2021). Both give the messages on every carry edge;
+the posterior of any section, or of all sections at once (batched over ``t``), comes from the full schedule.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .engine import Posterior, compute_entry, _vague_for
+from .exceptions import DimensionError, GraphError, ScheduleError
+from .gaussian import Gaussian
+from .graph import Graph
+from .nodes import Composite
+from .schedule import Inbound, Schedule, _numeric_status, schedule as _schedule
+
+__all__ = ["Chain", "ChainSchedule", "ChainPosterior"]
+
+
+class Chain:
+    """A section graph repeated ``length`` times along a carry edge.
+
+    Parameters
+    ----------
+    section : Graph
+        One section. Its carry-in and carry-out edges are half edges (their open sides face the previous and
+        the next section). Node parameters given as :func:`fgraph.per_step` arrays vary along the chain.
+    length : int
+        Number of sections ``T`` (at least 1).
+    carry : (str, str)
+        Names of the carry-in and carry-out edges of the section.
+    head : Graph, optional
+        Factors on the first carry edge ``x[0]`` (e.g. the prior); it contains the carry-in edge name as a
+        half edge. Without a head the chain starts from a vague message.
+    tail : Graph, optional
+        Factors on the last carry edge ``x[T]`` (e.g. a terminal cost); it contains the carry-out edge name as
+        a half edge.
+    name : str, optional
+
+    Examples
+    --------
+    >>> import numpy as np, fgraph as fg
+    >>> sec = fg.Graph("walk section")
+    >>> _ = sec.observe("x", fg.per_step([[0.1], [0.4], [0.2]]), [[1.0]], name="y")
+    >>> _ = sec.source("w", [0.0], [[0.5]], name="w")
+    >>> _ = sec.addition("x_next", "x", "w", name="plus")
+    >>> head = fg.Graph("prior")
+    >>> _ = head.source("x", [0.0], [[1.0]], name="prior")
+    >>> chain = fg.Chain(sec, 3, carry=("x", "x_next"), head=head)
+    >>> post = fg.run(chain)
+    >>> post.marginal("x").mean.shape
+    (4, 1)
+    """
+
+    def __init__(self, section: Graph, length: int, carry=("x", "x_next"), *, head: Graph | None = None,
+                 tail: Graph | None = None, name: str | None = None):
+        if not isinstance(section, Graph):
+            raise GraphError(f"a Chain needs a section Graph, got {type(section).__name__}")
+        if int(length) != length or length < 1:
+            raise GraphError(f"a chain needs at least one section, got length {length!r}")
+        self.section, self.length = section, int(length)
+        self.carry = tuple(carry)
+        self.head, self.tail = head, tail
+        self.name = name or f"chain of {self.length} x {section.name!r}"
+        self.version = 0
+        self._check()
+
+    def _check(self):
+        cin, cout = self.carry
+        sec = self.section
+        for e in (cin, cout):
+            if e not in sec.edges:
+                raise GraphError(f"chain: the section has no carry edge {e!r}")
+            if not sec.edges[e].is_half:
+                raise GraphError(f"chain: the carry edge {e!r} must be a half edge of the section")
+        if sec.edges[cin].dim != sec.edges[cout].dim:
+            raise DimensionError(f"chain: carry-in {cin!r} has dimension {sec.edges[cin].dim}, carry-out "
+                                 f"{cout!r} has {sec.edges[cout].dim}")
+        sec.check_complete()
+        sec.check_acyclic()
+        for name, node in sec.nodes.items():
+            steps = node.steps()
+            if steps is not None and steps != self.length:
+                raise DimensionError(f"chain: node {name!r} has per-step parameters for {steps} sections, "
+                                     f"the chain has {self.length}")
+        for g, e in ((self.head, cin), (self.tail, cout)):
+            if g is not None:
+                if e not in g.edges or not g.edges[e].is_half:
+                    raise GraphError(f"chain: {g.name!r} must hold the carry edge {e!r} as a half edge")
+                if g.edges[e].dim != sec.edges[e].dim:
+                    raise DimensionError(f"chain: edge {e!r} has dimension {g.edges[e].dim} in {g.name!r} "
+                                         f"but {sec.edges[e].dim} in the section")
+                g.check_complete()
+                g.check_acyclic()
+
+    @property
+    def dim(self) -> int:
+        """Dimension of the carry edge."""
+        return self.section.edges[self.carry[0]].dim
+
+    def unroll(self) -> Graph:
+        """The equivalent ordinary graph (nodes ``node[t]``, edges ``edge[t]``, carry edges ``x[0..T]``)."""
+        cin, cout = self.carry
+        g = Graph(self.name)
+
+        def copy_graph(src, rename, suffix, t=None):
+            for e in src.edges.values():
+                g.variable(rename.get(e.name, e.name + suffix), e.dim)
+            for n, node in src.nodes.items():
+                clone = node.at(t) if t is not None else _clone(node)
+                if clone is node:
+                    clone = _clone(node)
+                clone.name = None
+                wiring = {i: rename.get(e, e + suffix) for i, e in src.conn[n].items()}
+                g.add(clone, name=n + suffix, **wiring)
+
+        if self.head is not None:
+            copy_graph(self.head, {cin: f"{cin}[0]"}, "")
+        for t in range(self.length):
+            copy_graph(self.section, {cin: f"{cin}[{t}]", cout: f"{cin}[{t + 1}]"}, f"[{t}]", t)
+        if self.tail is not None:
+            copy_graph(self.tail, {cout: f"{cin}[{self.length}]"}, "")
+        return g
+
+    def __repr__(self) -> str:
+        return f"<Chain {self.name!r}: {self.length} sections of {len(self.section.nodes)} nodes>"
+
+
+def _clone(node):
+    import copy
+
+    new = copy.copy(node)
+    new.name = None
+    return new
+
+
+# --------------------------------------------------------------------------- schedules
+def _open_end(g: Graph, edge: str):
+    (end,) = g.edges[edge].ends
+    return end
+
+
+@dataclass
+class ChainSchedule:
+    """The schedules of a chain, derived on one section (independent of the chain's length).
+
+    Attributes
+    ----------
+    chain : Chain
+    backward : str
+        Form of backward messages, as in :func:`fgraph.schedule`.
+    forward : dict
+        Section forward schedules keyed by the (form, status) of the carry-in message.
+    full : dict
+        Section full schedules keyed by the carry-in and carry-out message signatures.
+    head, tail : Schedule or None
+        Schedules of the head (its message onto ``x[0]``) and tail (its message onto ``x[T]``).
+    """
+
+    chain: Chain
+    backward: str = "canonical"
+    prefer: str | None = None
+    forward: dict = field(default_factory=dict)
+    full: dict = field(default_factory=dict)
+    head_forward: Schedule | None = None
+    tail_backward: Schedule | None = None
+    head_full: dict = field(default_factory=dict)
+    tail_full: dict = field(default_factory=dict)
+
+    def _opts(self):
+        return dict(backward=self.backward, prefer=self.prefer)
+
+    def forward_schedule(self, inbound: Inbound) -> Schedule:
+        sched = self.forward.get(inbound)
+        if sched is None:
+            sec = self.chain.section
+            cin, cout = self.chain.carry
+            sched = _schedule(sec, messages=[_open_end(sec, cout)], boundary={cin: inbound}, **self._opts())
+            self.forward[inbound] = sched
+        return sched
+
+    def full_schedule(self, fwd: Inbound, bwd: Inbound) -> Schedule:
+        key = (fwd, bwd)
+        sched = self.full.get(key)
+        if sched is None:
+            sec = self.chain.section
+            cin, cout = self.chain.carry
+            sched = _schedule(sec, boundary={cin: fwd, cout: bwd}, **self._opts())
+            self.full[key] = sched
+        return sched
+
+    def __str__(self) -> str:
+        parts = [f"Chain schedule for {self.chain.name!r} ({self.chain.length} sections), backward "
+                 f"messages {self.backward}"]
+        for k, s in self.forward.items():
+            parts.append(f"-- section forward schedule (carry-in {k.form}, {k.status}):")
+            parts.append("\n".join(str(e) for e in s))
+        for (a, b), s in self.full.items():
+            parts.append(f"-- section full schedule (carry-in {a.form}, carry-out {b.form}):")
+            parts.append("\n".join(str(e) for e in s))
+        return "\n".join(parts)
+
+    def __len__(self) -> int:
+        return sum(len(s) for s in self.forward.values()) + sum(len(s) for s in self.full.values())
+
+
+def schedule_chain(chain: Chain, *, backward: str = "canonical", prefer: str | None = None) -> ChainSchedule:
+    """Derive the schedules of a chain on one section (see the module docstring)."""
+    cs = ChainSchedule(chain, backward=backward, prefer=prefer)
+    cin, cout = chain.carry
+    if chain.head is not None:
+        cs.head_forward = _schedule(chain.head, messages=[_open_end(chain.head, cin)], prefer=prefer)
+    if chain.tail is not None:
+        cs.tail_backward = _schedule(chain.tail, messages=[_open_end(chain.tail, cout)], prefer=prefer)
+    # the steady-state section schedules, planned from the structural statuses of the carry messages
+    fwd = _head_inbound(cs)
+    for _ in range(3):  # the carry message's form settles after a step or two
+        s = cs.forward_schedule(fwd)
+        last = s.entries[-1]
+        nxt = Inbound(last.form, last.status, False)
+        if nxt == fwd:
+            break
+        fwd = nxt
+    return cs
+
+
+def _head_inbound(cs: ChainSchedule) -> Inbound:
+    if cs.head_forward is None:
+        return Inbound("canonical", "zero", False)
+    last = cs.head_forward.entries[-1]
+    return Inbound(last.form, last.status, False)
+
+
+# --------------------------------------------------------------------------- running
+def _run_section(sched: Schedule, nodes: dict, boundary: dict) -> dict:
+    """Run a section schedule with the given (per-step) nodes and boundary messages."""
+    g = sched.graph
+    msgs: dict = {}
+    for entry, rule in zip(sched.entries, sched.rules):
+        msgs[entry.message] = _compute(g, nodes, entry, rule, msgs, boundary)
+    return msgs
+
+
+def _compute(g, nodes, entry, rule, msgs, boundary):
+    return compute_entry(g, entry, rule, msgs, boundary, node=nodes[entry.node])
+
+
+def _sig(msg: Gaussian) -> Inbound:
+    return Inbound(msg.form, _numeric_status(msg), False)
+
+
+class ChainPosterior:
+    """Messages of a chain run, and the answers read from them.
+
+    Attributes
+    ----------
+    chain : Chain
+    schedule : ChainSchedule
+    method : str
+        ``"sequential"`` or ``"parallel"``.
+    """
+
+    def __init__(self, chain, schedule, forward, backward, method, tail=None, marginals=None):
+        self.chain, self.schedule = chain, schedule
+        self._fwd, self._bwd = forward, backward  # lists (sequential) or stacked Gaussians (parallel)
+        self.method = method
+        self._tail = tail
+        self._sections = None
+        self._marg = marginals
+
+    def forward(self, t: int | None = None) -> Gaussian:
+        """The forward message on the carry edge ``x[t]`` (all ``t = 0..T`` stacked by default)."""
+        return _pick(self._fwd, t)
+
+    def backward(self, t: int | None = None) -> Gaussian:
+        """The backward message on the carry edge ``x[t]`` (all ``t = 0..T`` stacked by default).
+
+        After a smoother scan that produced the marginals directly, the backward messages are the dual
+        pairs ``W_tilde = V_f^-1 (V_f - V) V_f^-1``, ``xi_tilde = V_f^-1 (m_f - m)``.
+        """
+        if self._bwd is None:
+            self._bwd = _dual_from_marginals(self._fwd, self._marg)
+        return _pick(self._bwd, t)
+
+    def marginal(self, edge: str | None = None, t: int | None = None) -> Gaussian:
+        """Marginal of ``edge`` in section ``t`` (all sections, batched over ``t``, by default).
+
+        The carry edge (``chain.carry[0]``) has ``T + 1`` marginals, ``x[0..T]``; other section edges ``T``.
+        """
+        cin, cout = self.chain.carry
+        edge = cin if edge is None else edge
+        if edge == cin:
+            if self._marg is None:
+                if isinstance(self._fwd, list):
+                    self._marg = _stack_gaussians([_marginal(f, b, f"{cin}[{k}]")
+                                                   for k, (f, b) in enumerate(zip(self._fwd, self._bwd))])
+                else:
+                    self._marg = _marginal(self._fwd, self._bwd, cin)
+            return self._marg if t is None else self._marg[t]
+        if edge == cout:
+            m = self.marginal(cin)
+            return m[1:] if t is None else m[t + 1]
+        post = self.sections()
+        if edge not in post.graph.edges:
+            raise GraphError(f"no edge {edge!r} in the section of chain {self.chain.name!r}")
+        m = post.marginal(edge)
+        return m if t is None else m[t]
+
+    def sections(self) -> Posterior:
+        """The posterior of every section at once: a :class:`~fgraph.Posterior` of the section graph whose
+        nodes and messages carry a leading batch axis over the ``T`` sections."""
+        if self._sections is None:
+            self._sections = _batched_sections(self)
+        return self._sections
+
+    def section(self, t: int) -> Posterior:
+        """The posterior of section ``t`` (a :class:`~fgraph.Posterior` of the section graph)."""
+        ch = self.chain
+        if not 0 <= t < ch.length:
+            raise GraphError(f"section {t} is outside the chain of {ch.length} sections")
+        cin, cout = ch.carry
+        f, b = self.forward(t), self.backward(t + 1)
+        sched = self.schedule.full_schedule(_sig(f), _sig(b))
+        nodes = {n: node.at(t) for n, node in ch.section.nodes.items()}
+        msgs = _run_section(sched, nodes, {cin: f, cout: b})
+        g = _section_copy(ch.section, nodes)
+        return Posterior(graph=g, schedule=_rebind(sched, g), messages=msgs, boundary={cin: f, cout: b})
+
+    @property
+    def log_evidence(self):
+        """Log evidence of the whole chain, head and tail included."""
+        from .rules.equality import log_integral
+
+        T = self.chain.length
+        tail = self._tail if self._tail is not None else self.backward(T)
+        return log_integral(self.forward(T), tail, "last carry edge")
+
+
+def _dual_from_marginals(fwd: Gaussian, marg: Gaussian) -> Gaussian:
+    from . import _linalg as la
+
+    Vf = fwd.cov
+    xt = la.solve_vec(Vf, fwd.mean - marg.mean, "forward covariance")
+    X = la.solve(Vf, Vf - marg.cov, "forward covariance")  # V_f^-1 (V_f - V)
+    Wt = la.sym(la.T(la.solve(Vf, la.T(X), "forward covariance")))
+    return Gaussian.dual(xt, Wt, fwd)
+
+
+def _pick(msgs, t):
+    if isinstance(msgs, list):
+        return _stack_gaussians(msgs) if t is None else msgs[t]
+    return msgs if t is None else msgs[t]
+
+
+def _marginal(f, b, edge):
+    from .rules.equality import marginal
+
+    return marginal(f, b, edge)
+
+
+def _stack_gaussians(msgs: list) -> Gaussian:
+    """Stack messages of one form along a new leading axis."""
+    forms = {m.form for m in msgs}
+    if len(forms) != 1:
+        msgs = [m.to("moments") for m in msgs]
+    form = msgs[0].form
+    bs = np.broadcast_shapes(*[m.batch_shape for m in msgs])
+    a = np.stack([np.broadcast_to(m.native()[0], bs + (m.dim,)) for m in msgs])
+    b = np.stack([np.broadcast_to(m.native()[1], bs + (m.dim, m.dim)) for m in msgs])
+    scales = [m.log_scale for m in msgs]
+    ls = None if any(s is None for s in scales) else np.stack([np.broadcast_to(s, bs) for s in scales])
+    if form == "dual":
+        refs = _stack_gaussians([m.ref for m in msgs])
+        return Gaussian("dual", a, b, None, refs)
+    return Gaussian(form, a, b, ls)
+
+
+def _section_copy(section: Graph, nodes: dict) -> Graph:
+    """A shallow copy of the section graph whose nodes are replaced (per-step or batched views)."""
+    import copy
+
+    g = copy.copy(section)
+    g.nodes = dict(nodes)
+    return g
+
+
+def _rebind(sched: Schedule, g: Graph) -> Schedule:
+    import dataclasses
+
+    return dataclasses.replace(sched, graph=g, source=g, version=g.version, source_version=g.version)
+
+
+def _batched_sections(post: ChainPosterior) -> Posterior:
+    ch = post.chain
+    cin, cout = ch.carry
+    T = ch.length
+    fwd = _stack_gaussians(post._fwd[:-1]) if isinstance(post._fwd, list) else post._fwd[:T]
+    allb = post.backward()
+    bwd = _stack_gaussians(post._bwd[1:]) if isinstance(post._bwd, list) else allb[1:]
+    sched = post.schedule.full_schedule(_sig(fwd), _sig(bwd))
+    nodes = dict(ch.section.nodes)  # full per-step arrays: the leading batch axis runs over sections
+    g = _section_copy(ch.section, nodes)
+    msgs = _run_section(_rebind(sched, g), nodes, {cin: fwd, cout: bwd})
+    return Posterior(graph=g, schedule=_rebind(sched, g), messages=msgs, boundary={cin: fwd, cout: bwd})
+
+
+def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str = "auto",
+              backward: str = "canonical", prefer: str | None = None) -> ChainPosterior:
+    """Run a chain (see the module docstring); ``method`` is ``"sequential"``, ``"parallel"`` or ``"auto"``."""
+    if sched is None:
+        sched = schedule_chain(chain, backward=backward, prefer=prefer)
+    if method not in ("auto", "sequential", "parallel"):
+        raise ScheduleError(f"method must be 'auto', 'sequential' or 'parallel', got {method!r}")
+    if method == "auto":
+        method = "parallel" if _parallel_pays(chain, sched) else "sequential"
+    if method == "parallel":
+        from .scan import run_parallel
+
+        return run_parallel(chain, sched)
+    return _run_sequential(chain, sched)
+
+
+def _parallel_pays(chain: Chain, sched: ChainSchedule) -> bool:
+    from .scan import supports_parallel
+
+    return chain.length >= 64 and sched.backward == "canonical" and supports_parallel(chain, sched)
+
+
+def _head_message(chain: Chain, sched: ChainSchedule) -> Gaussian:
+    cin = chain.carry[0]
+    if chain.head is None:
+        return _vague_for(chain.section, cin)
+    msgs = _run_section(sched.head_forward, dict(chain.head.nodes), {})
+    return msgs[sched.head_forward.entries[-1].message]
+
+
+def _tail_message(chain: Chain, sched: ChainSchedule) -> Gaussian:
+    cout = chain.carry[1]
+    if chain.tail is None:
+        return _vague_for(chain.section, cout)
+    msgs = _run_section(sched.tail_backward, dict(chain.tail.nodes), {})
+    return msgs[sched.tail_backward.entries[-1].message]
+
+
+def _run_sequential(chain: Chain, sched: ChainSchedule) -> ChainPosterior:
+    T = chain.length
+    cin, cout = chain.carry
+    sec = chain.section
+    nodes_t = [{n: node.at(t) for n, node in sec.nodes.items()} for t in range(T)]
+    fwd = [_head_message(chain, sched)]
+    for t in range(T):
+        s = sched.forward_schedule(_sig(fwd[-1]))
+        msgs = _run_section(s, nodes_t[t], {cin: fwd[-1]})
+        fwd.append(msgs[s.entries[-1].message])
+    bwd = [None] * (T + 1)
+    tail = bwd[T] = _tail_message(chain, sched)
+    if sched.backward == "dual":
+        bwd[T] = bwd[T].to("dual", ref=fwd[T])
+    inner_end = _open_end(sec, cin)
+    for t in range(T - 1, -1, -1):
+        s = sched.full_schedule(_sig(fwd[t]), _sig(bwd[t + 1]))
+        msgs = _run_section(s, nodes_t[t], {cin: fwd[t], cout: bwd[t + 1]})
+        bwd[t] = msgs[inner_end]
+    return ChainPosterior(chain, sched, fwd, bwd, "sequential", tail=tail)
