@@ -61,9 +61,10 @@ class Chain:
     --------
     >>> import numpy as np, fgraph as fg
     >>> sec = fg.Graph("walk section")
-    >>> _ = sec.observe("x", fg.per_step([[0.1], [0.4], [0.2]]), [[1.0]], name="y")
+    >>> _ = sec.measurement([[1.0]], "xf", "x", "yb", name="meas")
+    >>> _ = sec.observe("yb", fg.per_step([[0.1], [0.4], [0.2]]), [[1.0]], name="y")
     >>> _ = sec.source("w", [0.0], [[0.5]], name="w")
-    >>> _ = sec.addition("x_next", "x", "w", name="plus")
+    >>> _ = sec.addition("x_next", "xf", "w", name="plus")
     >>> head = fg.Graph("prior")
     >>> _ = head.source("x", [0.0], [[1.0]], name="prior")
     >>> chain = fg.Chain(sec, 3, carry=("x", "x_next"), head=head)
@@ -84,6 +85,7 @@ class Chain:
         self.name = name or f"chain of {self.length} x {section.name!r}"
         self.version = 0
         self._check()
+        self._align_batches()
 
     def _check(self):
         cin, cout = self.carry
@@ -92,7 +94,12 @@ class Chain:
             if e not in sec.edges:
                 raise GraphError(f"chain: the section has no carry edge {e!r}")
             if not sec.edges[e].is_half:
-                raise GraphError(f"chain: the carry edge {e!r} must be a half edge of the section")
+                raise GraphError(
+                    f"chain: the carry edge {e!r} must be a half edge of the section (its other side is the "
+                    f"neighbouring section); it is connected to {len(sec.edges[e].ends)} interfaces here. Join "
+                    f"the factors on it with an equality node: g.equality({e!r}, '{e}_a', '{e}_b'), or use a "
+                    f"measurement block"
+                )
         if sec.edges[cin].dim != sec.edges[cout].dim:
             raise DimensionError(f"chain: carry-in {cin!r} has dimension {sec.edges[cin].dim}, carry-out "
                                  f"{cout!r} has {sec.edges[cout].dim}")
@@ -112,6 +119,25 @@ class Chain:
                                          f"but {sec.edges[e].dim} in the section")
                 g.check_complete()
                 g.check_acyclic()
+
+    def _align_batches(self):
+        """Give every per-step parameter the chain's number of batch axes (singleton axes after the step
+        axis), so that broadcasting lines the step axis up with the step axis."""
+        nodes = list(self.section.nodes.values())
+        extra = [g.nodes.values() for g in (self.head, self.tail) if g is not None]
+        depth = 0
+        for node in nodes + [n for part in extra for n in part]:
+            for attr, core in _param_cores(node):
+                shape = _shape_of(getattr(node, attr))
+                depth = max(depth, len(shape) - core - (1 if attr in node.per_step else 0))
+        self.batch_ndim = depth
+        for node in nodes:
+            for attr in node.per_step:
+                value = getattr(node, attr)
+                core = dict(_param_cores(node))[attr]
+                have = len(_shape_of(value)) - core - 1
+                if have < depth:
+                    setattr(node, attr, _insert_axes(value, depth - have))
 
     @property
     def dim(self) -> int:
@@ -144,6 +170,31 @@ class Chain:
 
     def __repr__(self) -> str:
         return f"<Chain {self.name!r}: {self.length} sections of {len(self.section.nodes)} nodes>"
+
+
+def _param_cores(node):
+    """``(attribute, number of core axes)`` of a node's array parameters (the rest are batch axes)."""
+    out = []
+    for attr, core in (("A", 2), ("C", 2), ("B", 2), ("message", 1)):
+        if hasattr(node, attr) and getattr(node, attr) is not None:
+            out.append((attr, core))
+    return out
+
+
+def _shape_of(value):
+    return value.batch_shape + (value.dim,) if isinstance(value, Gaussian) else np.shape(value)
+
+
+def _insert_axes(value, k):
+    if isinstance(value, Gaussian):
+        a, b = value.native()
+        T = value.batch_shape[0]
+        grow = (T,) + (1,) * k
+        ls = None if value.log_scale is None else np.asarray(value.log_scale).reshape(
+            grow + np.shape(value.log_scale)[1:])
+        return Gaussian(value.form, a.reshape(grow + a.shape[1:]), b.reshape(grow + b.shape[1:]), ls)
+    value = np.asarray(value)
+    return value.reshape((value.shape[0],) + (1,) * k + value.shape[1:])
 
 
 def _clone(node):

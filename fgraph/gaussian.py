@@ -318,7 +318,14 @@ class Gaussian:
         a = np.broadcast_to(a, bs + a.shape[-1:])[index]
         b = np.broadcast_to(b, bs + b.shape[-2:])[index]
         ls = None if self.log_scale is None else np.broadcast_to(self.log_scale, bs)[index]
-        ref = None if self._ref is None else self._ref[index]
+        ref = None
+        if self._ref is not None:  # the forward message may be batched more or less than the dual pair
+            r = self._ref
+            ra, rb = r.native()
+            rs = np.broadcast_shapes(r.batch_shape, bs)
+            r = Gaussian(r.form, np.broadcast_to(ra, rs + ra.shape[-1:]), np.broadcast_to(rb, rs + rb.shape[-2:]),
+                         None if r.log_scale is None else np.broadcast_to(r.log_scale, rs))
+            ref = r[index]
         return Gaussian(self.form, a, b, ls, ref)
 
     def __repr__(self) -> str:

@@ -221,9 +221,10 @@ def section_elements(chain, sched) -> Elements:
     nodes = dict(sec.nodes)  # per-step parameters carry the leading axis over sections
     vague = Gaussian.vague(n)
     mb = _run_section(bwd, nodes, {cout: vague})[bwd.entries[-1].message].to("canonical")
-    probes = np.concatenate([np.zeros((1, n)), np.eye(n)])[:, None, :]  # (n + 1, 1, n)
+    lead = (1,) * (1 + chain.batch_ndim)  # the step axis and the batch axes
+    probes = np.concatenate([np.zeros((1, n)), np.eye(n)]).reshape((n + 1,) + lead + (n,))
     # the probes differ in their means only: covariance work is done once per section, not per probe
-    probe = Gaussian("moments", probes, np.zeros((n, n)), np.zeros((n + 1, 1)))
+    probe = Gaussian("moments", probes, np.zeros((n, n)), np.zeros((n + 1,) + lead))
     mf = _run_section(fwd, nodes, {cin: probe})[fwd.entries[-1].message].to("moments")
     mean = mf.mean  # (n + 1, T or 1, ...)
     b = mean[0]

@@ -54,13 +54,20 @@ class DenseModel:
         self.d = np.concatenate(rhs) if rhs else np.zeros(0)
 
     # ------------------------------------------------------------------ assembly
-    def _b(self, a):
+    def _take(self, a, core):
+        """One batch element of ``a`` (batch axes right-aligned with the index; size-1 axes broadcast)."""
         a = np.asarray(a, float)
-        return a[self.idx] if self.idx and a.ndim > 2 else a
+        nb = a.ndim - core
+        if not self.idx or nb <= 0:
+            return a
+        idx = self.idx[len(self.idx) - nb:]
+        return a[tuple(0 if a.shape[k] == 1 else i for k, i in enumerate(idx))]
+
+    def _b(self, a):
+        return self._take(a, 2)
 
     def _bv(self, a):
-        a = np.asarray(a, float)
-        return a[self.idx] if self.idx and a.ndim > 1 else a
+        return self._take(a, 1)
 
     def _collect(self, g, prefix, rename, only=None):
         def en(e):

@@ -411,11 +411,6 @@ def test_batch_shape_from_both_parameters():
     assert_close(b[1].precision, np.eye(2), "precision of element 1", RTOL)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Gaussian.__getitem__ indexes the reference of a dual message even when only the dual pair is "
-    "batched (an unbatched forward message): IndexError",
-)
 def test_index_batched_dual_with_shared_reference():
     f = fg.Gaussian.moments(np.zeros(2), np.eye(2))
     d = fg.Gaussian.moments(np.zeros((3, 2)), np.eye(2)).to("dual", ref=f)

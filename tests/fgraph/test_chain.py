@@ -1,0 +1,175 @@
+"""Chains: the section schedule run along T steps (sequentially and by parallel scans) equals the unrolled
+graph's messages and the dense joint answer."""
+
+import numpy as np
+import pytest
+
+import fgraph as fg
+from tests.dense import DenseModel
+
+RTOL = 1e-8
+
+
+def _spd(rng, n, scale=1.0):
+    X = rng.standard_normal((n, n))
+    return scale * (X @ X.T / n + 0.3 * np.eye(n))
+
+
+def random_chain(seed, T=None, batch=()):
+    """A random linear-Gaussian chain: measurement, optional input block, transition, noise."""
+    rng = np.random.default_rng(seed)
+    T = int(rng.integers(1, 30)) if T is None else T
+    n = int(rng.integers(1, 5))
+    m = int(rng.integers(1, 4))
+    sec = fg.Graph("section")
+    C = rng.standard_normal(batch + (m, n)) if rng.random() < 0.5 else fg.per_step(rng.standard_normal((T,) + batch + (m, n)))
+    sec.measurement(C, "xf", "x", "yb", name="meas")
+    y = fg.per_step(rng.standard_normal((T,) + batch + (m,)))
+    if rng.random() < 0.3:  # observations given by precision, partly missing (zero precision at some steps)
+        W = np.stack([_spd(rng, m) * (rng.random() > 0.3) for _ in range(T)])
+        sec.observe("yb", y, precision=fg.per_step(np.broadcast_to(W.reshape((T,) + (1,) * len(batch) + (m, m)),
+                                                                     (T,) + batch + (m, m)).copy()), name="y")
+    else:
+        sec.observe("yb", y, _spd(rng, m), name="y")
+    A = fg.per_step(0.8 * np.eye(n) + 0.2 * rng.standard_normal((T, n, n))) if rng.random() < 0.6 \
+        else 0.9 * np.eye(n) + 0.1 * rng.standard_normal((n, n))
+    src = "xf"
+    if rng.random() < 0.5:
+        k = int(rng.integers(1, 3))
+        sec.input_block(rng.standard_normal((n, k)), "xu", "xf", "u", name="inp")
+        sec.source("u", rng.standard_normal(k), _spd(rng, k), name="uprior")
+        src = "xu"
+    sec.matmul(A, "xa", src, name="A")
+    Q = _spd(rng, n, 0.2)
+    if rng.random() < 0.2 and n > 1:
+        Q[0, :] = Q[:, 0] = 0.0  # a deterministic component
+    sec.source("w", np.zeros(n), Q, name="w")
+    sec.addition("x_next", "xa", "w", name="plus")
+    head = fg.Graph("head")
+    head.source("x", rng.standard_normal(batch + (n,)), _spd(rng, n), name="prior")
+    tail = None
+    if rng.random() < 0.4:
+        tail = fg.Graph("tail")
+        tail.observe("x_next", rng.standard_normal(n), _spd(rng, n), name="final")
+    return fg.Chain(sec, T, carry=("x", "x_next"), head=head, tail=tail)
+
+
+def _close(a, b, scale):
+    return np.max(np.abs(np.asarray(a) - np.asarray(b))) <= RTOL * scale
+
+
+def _check_against_unrolled(chain, post):
+    T = chain.length
+    g = chain.unroll()
+    ref = DenseModel(g)
+    ref.solve()
+    M = post.marginal("x")
+    for t in range(T + 1):
+        m, V = ref.marginal(f"x[{t}]")
+        scale = 1.0 + np.max(np.abs(V)) + np.max(np.abs(m))
+        assert _close(M.mean[t], m, scale) and _close(M.cov[t], V, scale), f"carry x[{t}] differs"
+    inner = post.marginal("xf")
+    for t in range(T):
+        m, V = ref.marginal(f"xf[{t}]")
+        scale = 1.0 + np.max(np.abs(V)) + np.max(np.abs(m))
+        assert _close(inner.mean[t], m, scale) and _close(inner.cov[t], V, scale), f"xf[{t}] differs"
+    np.testing.assert_allclose(post.log_evidence, ref.logZ, rtol=RTOL)
+
+
+@pytest.mark.parametrize("seed", range(30))
+@pytest.mark.parametrize("method", ["sequential", "parallel"])
+def test_random_chains_match_the_dense_reference(seed, method):
+    chain = random_chain(seed)
+    post = fg.run(chain, method=method)
+    _check_against_unrolled(chain, post)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_parallel_equals_sequential_to_round_off(seed):
+    chain = random_chain(seed, T=150)
+    a = fg.run(chain, method="sequential")
+    b = fg.run(chain, method="parallel")
+    assert b.method == "parallel"
+    ma, mb = a.marginal("x"), b.marginal("x")
+    scale = 1.0 + np.max(np.abs(ma.cov)) + np.max(np.abs(ma.mean))
+    assert _close(ma.mean, mb.mean, scale) and _close(ma.cov, mb.cov, scale)
+    np.testing.assert_allclose(a.log_evidence, b.log_evidence, rtol=1e-9)
+
+
+def test_dual_backward_messages_on_a_chain():
+    chain = random_chain(3, T=12)
+    post = fg.run(chain, backward="dual")
+    assert post.method == "sequential" and post.backward(0).form == "dual"
+    _check_against_unrolled(chain, post)
+
+
+def test_batched_chain_equals_each_problem():
+    chain = random_chain(5, T=20, batch=(3,))
+    post = fg.run(chain, method="parallel")
+    M = post.marginal("x")
+    assert M.mean.shape[:2] == (21, 3)
+    for b in range(3):
+        sec = fg.Graph("one")
+        for name, node in chain.section.nodes.items():
+            pass
+        # the unrolled graph of the batched chain is a batched graph: compare with the dense model per element
+        g = chain.unroll()
+        ref = DenseModel(g, batch_index=(b,))
+        ref.solve()
+        for t in range(21):
+            m, V = ref.marginal(f"x[{t}]")
+            np.testing.assert_allclose(M.mean[t, b], m, rtol=1e-8, atol=1e-10)
+            np.testing.assert_allclose(M.cov[t, b], V, rtol=1e-8, atol=1e-10)
+
+
+def test_section_posterior_gives_joints_and_conditionals():
+    chain = random_chain(8, T=6)
+    post = fg.run(chain, method="parallel")
+    g = chain.unroll()
+    ref = DenseModel(g)
+    ref.solve()
+    t = 3
+    sp = post.section(t)
+    J = sp.joint(edges=["x", "x_next"])
+    m, V = ref.joint([f"x[{t}]", f"x[{t + 1}]"])
+    np.testing.assert_allclose(J.mean, m, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(J.cov, V, rtol=1e-8, atol=1e-10)
+    allsec = post.sections()
+    np.testing.assert_allclose(allsec.marginal("xa").mean[t], ref.marginal(f"xa[{t}]")[0], rtol=1e-8, atol=1e-10)
+
+
+def test_point_mass_start_falls_back_to_the_information_scan():
+    rng = np.random.default_rng(0)
+    sec = fg.Graph("s")
+    sec.measurement(np.eye(2), "xf", "x", "yb", name="meas")
+    sec.observe("yb", fg.per_step(rng.standard_normal((80, 2))), np.eye(2), name="y")
+    sec.matmul(np.array([[1.0, 0.1], [0.0, 1.0]]), "xa", "xf", name="A")
+    sec.source("w", np.zeros(2), np.diag([0.0, 0.1]), name="w")  # deterministic position, noisy velocity
+    sec.addition("x_next", "xa", "w", name="plus")
+    head = fg.Graph("h")
+    head.clamp("x", [0.0, 1.0], name="x0")
+    chain = fg.Chain(sec, 80, carry=("x", "x_next"), head=head)
+    a = fg.run(chain, method="parallel")
+    b = fg.run(chain, method="sequential")
+    np.testing.assert_allclose(a.marginal("x").mean, b.marginal("x").mean, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(a.marginal("x").cov, b.marginal("x").cov, rtol=1e-8, atol=1e-12)
+
+
+def test_schedule_size_does_not_depend_on_the_length():
+    short, long = random_chain(2, T=5), random_chain(2, T=500)
+    assert len(fg.schedule(short)) == len(fg.schedule(long))
+
+
+def test_chain_errors():
+    sec = fg.Graph("s")
+    sec.matmul(fg.per_step(np.ones((4, 1, 1))), "x_next", "x", name="A")
+    with pytest.raises(fg.DimensionError, match="per-step parameters for 4 sections"):
+        fg.Chain(sec, 5)
+    with pytest.raises(fg.GraphError, match="no carry edge 'z'"):
+        fg.Chain(sec, 4, carry=("z", "x_next"))
+    bad = fg.Graph("b")
+    bad.matmul(np.ones((2, 1)), "x_next", "x", name="A")
+    with pytest.raises(fg.DimensionError, match="carry-in 'x' has dimension 1"):
+        fg.Chain(bad, 3)
+    with pytest.raises(fg.GraphError, match="at least one section"):
+        fg.Chain(sec, 0)
