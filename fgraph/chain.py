@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .engine import Posterior, compute_entry, _vague_for
-from .exceptions import DimensionError, GraphError, ScheduleError
+from .exceptions import DimensionError, GraphError, NumericalError, ScheduleError
 from .gaussian import Gaussian
 from .graph import Graph
 from .nodes import Composite
@@ -237,6 +237,7 @@ class ChainSchedule:
     tail_backward: Schedule | None = None
     head_full: dict = field(default_factory=dict)
     tail_full: dict = field(default_factory=dict)
+    extract: dict = field(default_factory=dict)
 
     def _opts(self):
         return dict(backward=self.backward, prefer=self.prefer)
@@ -275,8 +276,46 @@ class ChainSchedule:
         return sum(len(s) for s in self.forward.values()) + sum(len(s) for s in self.full.values())
 
 
+_SCHEDULE_CACHE: dict = {}
+
+
+def _structure(g: Graph | None) -> tuple | None:
+    """What a schedule depends on: node types, parameter facts, wiring, dimensions (not the values)."""
+    if g is None:
+        return None
+    nodes = tuple((n, type(node), node.kind, node.signature(), node.interfaces, tuple(sorted(g.conn[n].items())))
+                  for n, node in g.nodes.items())
+    edges = tuple((e.name, e.dim, tuple(e.ends), e.tail) for e in g.edges.values())
+    return nodes, edges
+
+
 def schedule_chain(chain: Chain, *, backward: str = "canonical", prefer: str | None = None) -> ChainSchedule:
-    """Derive the schedules of a chain on one section (see the module docstring)."""
+    """Derive the schedules of a chain on one section (see the module docstring).
+
+    Chains with the same structure (node types, parameter facts, wiring) share their schedules: derived once,
+    they are looked up afterwards (repeated smoothing, EM iterations, I2C iterations)."""
+    key = (_structure(chain.section), _structure(chain.head), _structure(chain.tail), chain.carry,
+           chain.batch_ndim, backward, prefer)
+    try:
+        hash(key)
+    except TypeError:
+        key = None
+    cached = _SCHEDULE_CACHE.get(key) if key is not None else None
+    if cached is not None:
+        import copy
+
+        cs = copy.copy(cached)
+        cs.chain = chain
+        return cs
+    cs = _derive_chain_schedules(chain, backward, prefer)
+    if key is not None:
+        if len(_SCHEDULE_CACHE) > 256:
+            _SCHEDULE_CACHE.clear()
+        _SCHEDULE_CACHE[key] = cs
+    return cs
+
+
+def _derive_chain_schedules(chain: Chain, backward: str, prefer) -> ChainSchedule:
     cs = ChainSchedule(chain, backward=backward, prefer=prefer)
     cin, cout = chain.carry
     if chain.head is not None:
@@ -397,6 +436,73 @@ class ChainPosterior:
         g = _section_copy(ch.section, nodes)
         return Posterior(graph=g, schedule=_rebind(sched, g), messages=msgs, boundary={cin: f, cout: b})
 
+    def elements(self):
+        """The sections as elements of the scan operator (see :mod:`fgraph.scan`), computed once."""
+        if getattr(self, "_elements", None) is None:
+            from .scan import section_elements
+
+            self._elements = section_elements(self.chain, self.schedule)
+        return self._elements
+
+    def _rts(self):
+        """The sections' RTS elements ``(E, g, L)`` (kept from the smoother when it computed them)."""
+        from .scan import rts_gains
+
+        if getattr(self, "_gains", None) is None:
+            self._gains = rts_gains(self.elements(), self.forward())
+        return self._gains
+
+    def filtered(self) -> Gaussian:
+        """Each carry edge after the evidence of its own section, for ``t = 0..T`` (the last one with the
+        tail's evidence): ``p(x[t] | head, sections 0..t)``, for a Kalman chain the filtered densities."""
+        from .rules.equality import marginal
+        from .scan import filtered
+
+        T = self.chain.length
+        inner = filtered(self.elements(), self.forward())
+        tail = self._tail if self._tail is not None else _vague_for(self.chain.section, self.chain.carry[1])
+        last = marginal(self.forward(T), tail, "last carry edge")
+        return _stack_gaussians([inner[t] for t in range(T)] + [last]) if T < 2 else _concat(inner, last)
+
+    def cross_cov(self) -> np.ndarray:
+        """``Cov(x[t], x[t+1])`` of the posterior for ``t = 0..T-1``, shape ``(T, ..., n, n)``.
+
+        From the RTS gains ``E_t`` of the sections: ``Cov(x[t], x[t+1]) = E_t V[t+1]``; where a predicted
+        covariance is singular, from the joint of each section's posterior.
+        """
+        marg = self.marginal()
+        gains = self._rts()
+        if gains is not None:
+            return gains[0] @ marg.cov[1:]
+        cin, cout = self.chain.carry
+        n = self.chain.dim
+        out = []
+        for t in range(self.chain.length):
+            J = self.section(t).joint(edges=[cin, cout]).cov
+            out.append(J[..., :n, n:])
+        return np.stack(out)
+
+    def sample(self, size: int, seed=None) -> np.ndarray:
+        """Draw ``size`` joint samples of the carry edges ``x[0..T]`` from the posterior.
+
+        Backward sampling: ``x[T]`` from its marginal, then ``x[t] | x[t+1] ~ N(E_t x[t+1] + g_t, L_t)`` with
+        the sections' RTS elements. Returns an array of shape ``(size, T + 1, ..., n)``.
+        """
+        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        gains = self._rts()
+        if gains is None:
+            raise NumericalError("posterior sampling along the chain needs definite predicted covariances")
+        E, g, L = gains
+        marg = self.marginal()
+        T = self.chain.length
+        x = marg[T].sample(rng, (size,))
+        out = [x]
+        for t in range(T - 1, -1, -1):
+            cond = Gaussian("moments", np.einsum("...ij,...j->...i", E[t], x) + g[t], L[t], None)
+            x = cond.sample(rng) if cond.mean.ndim > 1 else cond.sample(rng)
+            out.append(x)
+        return np.stack(out[::-1], axis=1)
+
     @property
     def log_evidence(self):
         """Log evidence of the whole chain, head and tail included."""
@@ -405,6 +511,17 @@ class ChainPosterior:
         T = self.chain.length
         tail = self._tail if self._tail is not None else self.backward(T)
         return log_integral(self.forward(T), tail, "last carry edge")
+
+
+def _concat(stack: Gaussian, last: Gaussian) -> Gaussian:
+    """Append one moment-form message to a stack along the leading axis."""
+    bs = np.broadcast_shapes(stack.batch_shape[1:], last.batch_shape)
+    n = last.dim
+    m = np.concatenate([np.broadcast_to(stack.mean, stack.batch_shape[:1] + bs + (n,)),
+                        np.broadcast_to(last.mean, bs + (n,))[None]])
+    V = np.concatenate([np.broadcast_to(stack.cov, stack.batch_shape[:1] + bs + (n, n)),
+                        np.broadcast_to(last.cov, bs + (n, n))[None]])
+    return Gaussian("moments", m, V, None)
 
 
 def _dual_from_marginals(fwd: Gaussian, marg: Gaussian) -> Gaussian:
@@ -476,8 +593,20 @@ def _batched_sections(post: ChainPosterior) -> Posterior:
 
 
 def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str = "auto",
-              backward: str = "canonical", prefer: str | None = None) -> ChainPosterior:
-    """Run a chain (see the module docstring); ``method`` is ``"sequential"``, ``"parallel"`` or ``"auto"``."""
+              backward: str = "canonical", prefer: str | None = None, smooth: bool = True) -> ChainPosterior:
+    """Run a chain (see the module docstring).
+
+    Parameters
+    ----------
+    chain : Chain
+    sched : ChainSchedule, optional
+    method : {"auto", "sequential", "parallel"}
+        ``"auto"`` runs in parallel over time when the sections fit the scan and the chain is long enough.
+    backward, prefer : str
+        As in :func:`fgraph.schedule` (used when ``sched`` is derived here).
+    smooth : bool
+        Compute the backward messages too (False: the forward messages only, i.e. filtering).
+    """
     if sched is None:
         sched = schedule_chain(chain, backward=backward, prefer=prefer)
     if method not in ("auto", "sequential", "parallel"):
@@ -487,8 +616,8 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str =
     if method == "parallel":
         from .scan import run_parallel
 
-        return run_parallel(chain, sched)
-    return _run_sequential(chain, sched)
+        return run_parallel(chain, sched, smooth=smooth)
+    return _run_sequential(chain, sched, smooth=smooth)
 
 
 def _parallel_pays(chain: Chain, sched: ChainSchedule) -> bool:
@@ -513,7 +642,7 @@ def _tail_message(chain: Chain, sched: ChainSchedule) -> Gaussian:
     return msgs[sched.tail_backward.entries[-1].message]
 
 
-def _run_sequential(chain: Chain, sched: ChainSchedule) -> ChainPosterior:
+def _run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True) -> ChainPosterior:
     T = chain.length
     cin, cout = chain.carry
     sec = chain.section
@@ -525,6 +654,8 @@ def _run_sequential(chain: Chain, sched: ChainSchedule) -> ChainPosterior:
         fwd.append(msgs[s.entries[-1].message])
     bwd = [None] * (T + 1)
     tail = bwd[T] = _tail_message(chain, sched)
+    if not smooth:
+        return ChainPosterior(chain, sched, fwd, None, "sequential", tail=tail)
     if sched.backward == "dual":
         bwd[T] = bwd[T].to("dual", ref=fwd[T])
     inner_end = _open_end(sec, cin)

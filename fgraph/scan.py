@@ -186,7 +186,7 @@ def _inner_end(g, edge):
 
 def _section_schedules(chain, sched):
     """The two extraction schedules on one section (cached on the chain schedule)."""
-    cache = sched.__dict__.setdefault("_scan", {})
+    cache = sched.extract
     if not cache:
         sec = chain.section
         cin, cout = chain.carry
@@ -229,32 +229,43 @@ def section_elements(chain, sched) -> Elements:
     mean = mf.mean  # (n + 1, T or 1, ...)
     b = mean[0]
     A = np.moveaxis(mean[1:] - b[None], 0, -1)  # column i is the response to unit vector i
-    cov = mf.cov
-    C = cov[0] if cov.ndim == mean.ndim + 1 and cov.shape[0] == n + 1 and n + 1 > 1 and cov.shape[0] != T else cov
-    C = _lead(C, T)
-    eta, J = _lead(mb.xi, T), _lead(mb.precision, T)
-    c = _lead(np.asarray(mb.log_scale if mb.log_scale is not None else 0.0), T, vector=False)
-    return Elements(_lead(A, T), _lead(b, T), C, eta, J, c, N=T)
+    cov = mf.cov  # the covariance does not depend on the probe: it has no probe axis unless broadcast
+    C = cov[0] if cov.ndim == mean.ndim + 1 else cov
+    c = np.asarray(mb.log_scale if mb.log_scale is not None else 0.0)
+    nb = chain.batch_ndim
+    # a matrix that came out with a step axis only by broadcasting against the data is kept once
+    return Elements(_same(_lead(A, 2, nb)), _lead(b, 1, nb), _same(_lead(C, 2, nb)), _lead(mb.xi, 1, nb),
+                    _same(_lead(mb.precision, 2, nb)), _lead(c, 0, nb), N=T)
 
 
-def _lead(x, T, vector=None):
-    """Give ``x`` a leading axis over the sections: kept at length 1 where ``x`` does not depend on it."""
+def _same(x):
+    """``x`` with its step axis reduced to length 1 when every step holds the same values."""
+    if x.shape[0] > 1 and np.array_equal(x, np.broadcast_to(x[:1], x.shape)):
+        return x[:1]
+    return x
+
+
+def _lead(x, core, nb):
+    """Shape ``x`` as ``(steps, *batch, *core)`` with length-1 axes where it does not depend on them.
+
+    ``x`` has ``core`` axes of its own; a section's messages carry the step axis first, then the batch axes,
+    so a value with more axes than its core has the step axis.
+    """
     x = np.asarray(x)
-    return x if x.ndim and x.shape[0] in (1, T) and _has_time_axis(x, T) else x[None]
+    if x.ndim <= core:
+        x = x[None]
+    missing = 1 + nb + core - x.ndim
+    return x.reshape(x.shape[:1] + (1,) * missing + x.shape[1:]) if missing > 0 else x
 
 
-def _has_time_axis(x, T):
-    return x.shape[0] == T or x.shape[0] == 1
-
-
-def run_parallel(chain, sched):
+def run_parallel(chain, sched, smooth: bool = True):
     """Forward and backward messages on every carry edge by prefix and suffix scans."""
     from .chain import ChainPosterior, _head_message, _tail_message
 
     if not supports_parallel(chain, sched):
         from .chain import _run_sequential
 
-        return _run_sequential(chain, sched)
+        return _run_sequential(chain, sched, smooth=smooth)
     n = chain.dim
     el = section_elements(chain, sched)
     bs = el.b.shape[1:-1]
@@ -266,7 +277,7 @@ def run_parallel(chain, sched):
     except FGraphError:
         from .chain import _run_sequential
 
-        return _run_sequential(chain, sched)
+        return _run_sequential(chain, sched, smooth=smooth)
     zero_nn = np.zeros(bs + (n, n))
     zero_n = np.zeros(bs + (n,))
     hb = np.broadcast_to(head.mean, bs + (n,))
@@ -275,21 +286,57 @@ def run_parallel(chain, sched):
     e_head = Elements(zero_nn[None], hb[None], hC[None], zero_n[None], zero_nn[None], hc[None])
     e_tail = Elements(zero_nn[None], zero_n[None], zero_nn[None], np.broadcast_to(tail.xi, bs + (n,))[None],
                       np.broadcast_to(tail.precision, bs + (n, n))[None], np.broadcast_to(tail.log_scale, bs)[None])
+    if _constant(el) and len(el) >= 256:
+        steady = steady_state(el, head, tail, smooth)
+        if steady is not None:
+            fwd, marg, gains = steady
+            post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail, marginals=marg)
+            post._elements = el
+            post._gains = gains
+            return post
     pre = prefix_scan(Elements.concat([e_head, el]), source=True)  # head e_0 .. e_{t-1}: forward on x[t]
     fwd = Gaussian("moments", pre.b, pre.C, pre.c)
-    marg = _rts_marginals(el, fwd, tail)
+    if not smooth:
+        post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail)
+        post._elements = el
+        return post
+    marg, gains = _rts_marginals(el, fwd, tail)
     if marg is not None:
-        return ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail, marginals=marg)
-    suf = suffix_scan(Elements.concat([el, e_tail]), sink=True)  # e_t .. e_{T-1} tail: backward on x[t]
-    bwd = Gaussian("canonical", suf.eta, suf.J, suf.c)
-    return ChainPosterior(chain, sched, fwd, bwd, "parallel", tail=tail)
+        post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail, marginals=marg)
+        post._gains = gains
+    else:
+        suf = suffix_scan(Elements.concat([el, e_tail]), sink=True)  # e_t .. e_{T-1} tail: backward on x[t]
+        bwd = Gaussian("canonical", suf.eta, suf.J, suf.c)
+        post = ChainPosterior(chain, sched, fwd, bwd, "parallel", tail=tail)
+    post._elements = el
+    return post
 
 
 def _rts_marginals(el: Elements, fwd: Gaussian, tail: Gaussian):
     """Smoothed marginals on the carry edges by a scan of Rauch-Tung-Striebel elements (matrix products
     only, Särkkä and García-Fernández 2021, Lemma 10), or None when a predicted covariance is singular (then
     the information-form suffix scan is used)."""
-    from .rules.equality import product, product_mixed
+    from .rules.equality import product
+
+    gains = rts_gains(el, fwd)
+    if gains is None:
+        return None, None
+    T = len(el)
+    mf = fwd.mean
+    E, g, L = gains
+    last = product(fwd[T], tail)
+    last = last if last.form == "moments" else last.to("moments")
+    n = mf.shape[-1]
+    bs = mf.shape[1:-1]
+    term = Seq(np.zeros((1,) + bs + (n, n)), last.mean[None], last.cov[None])
+    out = _suffix(Seq.concat([Seq(E, g, L), term]), _affine)
+    return Gaussian("moments", out.f[1], out.f[2], None), gains
+
+
+def rts_gains(el: Elements, fwd: Gaussian):
+    """RTS elements ``(E, g, L)`` of every section: ``x[t] | x[t+1] ~ N(E x[t+1] + g, L)`` given the data up to
+    and including section ``t``, or None when a predicted covariance is singular."""
+    from .rules.equality import product_mixed
 
     T = len(el)
     Vf, mf = fwd.cov, fwd.mean
@@ -298,21 +345,21 @@ def _rts_marginals(el: Elements, fwd: Gaussian, tail: Gaussian):
         la.chol(Vnext, "predicted covariance")
     except FGraphError:
         return None
-    # the state after its own section's evidence, and the section's transition
-    here = product_mixed(Gaussian("moments", mf[:T], Vf[:T], None),
-                         Gaussian("canonical", el.full(el.eta), el.full(el.J), None))
-    A = el.A
-    AV = A @ here.cov
+    here = filtered(el, fwd)  # the state after its own section's evidence
+    AV = el.A @ here.cov
     E = la.T(la.solve(Vnext, AV, "predicted covariance"))  # V~ A' V_pred^-1
     g = here.mean - la.mv(E, mf[1:])
     L = la.sym(here.cov - E @ AV)
-    last = product(fwd[T], tail)
-    last = last if last.form == "moments" else last.to("moments")
-    n = mf.shape[-1]
-    bs = mf.shape[1:-1]
-    term = Seq(np.zeros((1,) + bs + (n, n)), last.mean[None], last.cov[None])
-    out = _suffix(Seq.concat([Seq(E, g, L), term]), _affine)
-    return Gaussian("moments", out.f[1], out.f[2], None)
+    return E, g, L
+
+
+def filtered(el: Elements, fwd: Gaussian) -> Gaussian:
+    """The carry-in of every section after that section's own evidence: ``fwd[t] x exp(-x'J x/2 + eta'x)``."""
+    from .rules.equality import product_mixed
+
+    T = len(el)
+    return product_mixed(Gaussian("moments", fwd.mean[:T], fwd.cov[:T], None),
+                         Gaussian("canonical", el.full(el.eta), el.full(el.J), None))
 
 
 class Seq:
@@ -371,3 +418,181 @@ def _suffix(e: Seq, op) -> Seq:
         return evens.interleave(scanned)
 
     return rec(e.take(slice(None, None, -1))).take(slice(None, None, -1))
+
+
+# --------------------------------------------------------------------------- time-invariant sections
+_STEADY_RTOL = 1e-13
+_TRANSIENT_BUDGET = 1024
+
+
+def _constant(el: Elements) -> bool:
+    """The section's matrices do not change along the chain (only its data do)."""
+    return el.A.shape[0] == 1 and el.C.shape[0] == 1 and el.J.shape[0] == 1
+
+
+def _converged(new, old) -> bool:
+    scale = np.max(np.abs(old))
+    return bool(np.max(np.abs(new - old)) <= _STEADY_RTOL * max(scale, 1e-300))
+
+
+def _linear_recurrence(v: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """``y[j] = sum_{s <= j} K^(j - s) v[s]`` for a constant ``K`` (Hillis-Steele doubling, one matrix product
+    per level): the solution of ``y[j] = K y[j-1] + v[j]``."""
+    y = np.array(v, copy=True)
+    P = K
+    d = 1
+    L = y.shape[0]
+    while d < L:
+        shifted = la.mv(P, y[:-d])
+        y[d:] += shifted
+        P = P @ P
+        d *= 2
+    return y
+
+
+def _stable(K) -> bool:
+    return bool(np.all(np.max(np.abs(np.linalg.eigvals(K)), axis=-1) < 1.0 - 1e-9))
+
+
+def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = True):
+    """Forward messages (and smoothed marginals and RTS gains) of a chain whose sections' matrices do not
+    change: the covariance recursion is iterated until it reaches its fixed point, after which the means
+    follow a linear recurrence with constant matrices, solved by doubling. Returns None when the covariances
+    do not settle within the budget or the recurrence is not stable (then the general scans run)."""
+    from .rules.equality import product
+
+    T = len(el)
+    A, Ce, J = el.A[0], el.C[0], el.J[0]
+    n = A.shape[-1]
+    I = np.eye(n)
+    bs = np.broadcast_shapes(el.b.shape[1:-1], el.eta.shape[1:-1], head.batch_shape)
+    b_e = el.full(el.b)
+    eta = el.full(el.eta)
+    c_e = el.full(el.c)
+    At = la.T(A)
+    # ---- the covariance recursion C_{t+1} = A (I + C_t J)^-1 C_t A' + Ce until its fixed point
+    Cs, Ms, Ks, Ss, lds = [], [], [], [], []
+    C = np.broadcast_to(head.cov, bs + (n, n))
+    k = None
+    budget = min(_TRANSIENT_BUDGET, max(32, T // 8))  # beyond it the general scans are cheaper
+    for t in range(min(T, budget)):
+        S = I + C @ J
+        M = la.sym(la.solve(S, C, "matrix I + C J"))  # (I + C J)^-1 C
+        K = la.T(la.solve(la.T(S), np.broadcast_to(At, S.shape), "matrix I + C J"))  # A S^-1
+        Cs.append(C)
+        Ms.append(M)
+        Ks.append(K)
+        Ss.append(S)
+        lds.append(np.linalg.slogdet(S)[1])
+        C_next = la.sym(A @ M @ At + Ce)
+        if _converged(C_next, C):
+            k = t
+            break
+        C = C_next
+    if k is None:
+        return None
+    if k < T and not _stable(Ks[k]):
+        return None
+    # per-step matrices: transient then constant
+    def per_step(lst, last):
+        head_part = np.stack(lst[: min(k, T)]) if k > 0 else np.zeros((0,) + np.shape(last))
+        tailn = T - head_part.shape[0]
+        rest = np.broadcast_to(last, (tailn,) + np.shape(last)) if tailn > 0 else np.zeros((0,) + np.shape(last))
+        return np.concatenate([np.broadcast_to(head_part, (head_part.shape[0],) + np.shape(last)), rest])
+
+    last = min(k, len(Ms) - 1)
+    kk = min(k, T)  # steps 0..kk-1 have their own matrices, steps kk..T-1 share the fixed point's
+    Mc, Kc, Sc, ldc = Ms[last], Ks[last], Ss[last], lds[last]
+
+    def steps(lst, const, count):
+        """Per-step matrices for ``count`` steps: the transient ones, then the constant one broadcast."""
+        part = [np.broadcast_to(x, np.shape(const)) for x in lst[: min(kk, count)]]
+        head_part = np.stack(part) if part else np.zeros((0,) + np.shape(const))
+        rest = count - head_part.shape[0]
+        return np.concatenate([head_part, np.broadcast_to(const, (rest,) + np.shape(const))]) if rest else head_part
+
+    Cc = la.sym(A @ Mc @ At + Ce)
+    Ct = np.concatenate([steps(Cs, Cs[last], T), np.broadcast_to(Cc, (1,) + Cc.shape)])
+    # ---- means: b_{t+1} = K_t b_t + A M_t eta_t + b_e[t] (matrix-vector products; constant part in one go)
+    u = np.empty((T,) + bs + (n,))
+    if kk:
+        u[:kk] = la.mv(A, la.mv(steps(Ms, Mc, kk), eta[:kk])) + b_e[:kk]
+    if kk < T:
+        u[kk:] = la.mv(A @ Mc, eta[kk:]) + b_e[kk:]
+    b = np.zeros((T + 1,) + bs + (n,))
+    b[0] = np.broadcast_to(head.mean, bs + (n,))
+    for t in range(kk):
+        b[t + 1] = la.mv(Ks[t], b[t]) + u[t]
+    if kk < T:
+        b[kk:] = _linear_recurrence(np.concatenate([b[kk][None], u[kk:]]), Kc)
+    # ---- log scales: c_{t+1} = c_t + delta_t
+    bt = b[:T]
+    Jb = la.mv(J, bt)
+    r = eta - Jb
+    Mr = np.empty_like(r)
+    ld = np.empty((T,) + bs)
+    if kk:
+        Mr[:kk] = la.mv(steps(Ms, Mc, kk), r[:kk])
+        ld[:kk] = np.stack(lds[:kk])
+    if kk < T:
+        Mr[kk:] = la.mv(Mc, r[kk:])
+        ld[kk:] = ldc
+    delta = c_e - 0.5 * ld - 0.5 * np.sum(bt * Jb, -1) + np.sum(eta * bt, -1) + 0.5 * np.sum(r * Mr, -1)
+    c0 = np.broadcast_to(head.log_scale, bs)
+    c = np.concatenate([c0[None], c0[None] + np.cumsum(delta, axis=0)])
+    fwd = Gaussian("moments", b, Ct, c)
+    if not smooth:
+        return fwd, None, None
+    # ---- RTS: E_t = M_t A' C_{t+1}^-1, constant once the forward covariances are; smoothed by doubling
+    nE = min(kk + 1, T)  # gains of steps 0..nE-1 computed one by one, the rest equal the last of them
+    Cn = Ct[1:nE + 1]
+    try:
+        la.chol(Cn, "predicted covariance")
+    except FGraphError:
+        return None
+    Mh = steps(Ms, Mc, nE)
+    AMh = A @ Mh
+    Eh = la.T(la.solve(Cn, AMh, "predicted covariance"))
+    Lh = la.sym(Mh - Eh @ Cn @ la.T(Eh))
+    Ec, Lc = Eh[-1], Lh[-1]
+    # filtered means (I + C J)^-1 (b + C eta) = S^-1 b + M eta, and g_t = filtered - E_t b_{t+1}
+    mfilt = np.empty((T,) + bs + (n,))
+    g = np.empty_like(mfilt)
+    if kk:
+        mfilt[:kk] = la.mv(steps(Ms, Mc, kk), eta[:kk]) + la.solve_vec(steps(Ss, Sc, kk), bt[:kk], "I + C J")
+    if kk < T:
+        mfilt[kk:] = la.mv(Mc, eta[kk:]) + la.T(la.solve(Sc, la.T(bt[kk:].reshape(-1, n)), "I + C J")).reshape(
+            bt[kk:].shape) if not bs else la.mv(Mc, eta[kk:]) + la.solve_vec(Sc, bt[kk:], "I + C J")
+    g[:nE] = mfilt[:nE] - la.mv(Eh, b[1:nE + 1])
+    if nE < T:
+        g[nE:] = mfilt[nE:] - la.mv(Ec, b[nE + 1:])
+    lastm = product(fwd[T], tail)
+    lastm = lastm if lastm.form == "moments" else lastm.to("moments")
+    Vs = np.zeros((T + 1,) + bs + (n, n))
+    ms = np.zeros((T + 1,) + bs + (n,))
+    Vs[T] = np.broadcast_to(lastm.cov, bs + (n, n))
+    ms[T] = np.broadcast_to(lastm.mean, bs + (n,))
+    # covariances backward: V_s[t] = E V_s[t+1] E' + L, to its fixed point, then constant, then the transient
+    t = T - 1
+    while t >= nE:
+        Vs[t] = la.sym(Ec @ Vs[t + 1] @ la.T(Ec) + Lc)
+        if t > nE and _converged(Vs[t], Vs[t + 1]):
+            Vs[nE:t] = Vs[t]
+            t = nE - 1
+            break
+        t -= 1
+        if T - 1 - t > budget + 1:
+            return None
+    for s_ in range(min(t, nE - 1), -1, -1):
+        Vs[s_] = la.sym(Eh[s_] @ Vs[s_ + 1] @ la.T(Eh[s_]) + Lh[s_])
+    # means backward: m_s[t] = E_t m_s[t+1] + g_t, constant E on [nE, T-1]
+    if nE < T:
+        if not _stable(Ec):
+            return None
+        ms[nE:] = _linear_recurrence(np.concatenate([ms[T][None], g[nE:][::-1]]), Ec)[::-1]
+    for s_ in range(nE - 1, -1, -1):
+        ms[s_] = la.mv(Eh[s_], ms[s_ + 1]) + g[s_]
+    E = np.concatenate([Eh, np.broadcast_to(Ec, (T - nE,) + Ec.shape)]) if nE < T else Eh
+    L = np.concatenate([Lh, np.broadcast_to(Lc, (T - nE,) + Lc.shape)]) if nE < T else Lh
+    marg = Gaussian("moments", ms, Vs, None)
+    return fwd, marg, (E, g, L)

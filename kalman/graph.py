@@ -49,7 +49,7 @@ import fgraph as fg
 
 from .model import LGSSM, check_inputs, check_observations
 
-__all__ = ["ChainGraph", "build_graph"]
+__all__ = ["ChainGraph", "KalmanChain", "build_graph", "build_chain"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -238,3 +238,113 @@ def build_graph(model: LGSSM, y, u=None, *, name: str = "kalman") -> ChainGraph:
         noise=tuple(noise),
         observed=observed,
     )
+
+
+@dataclass(frozen=True, eq=False)
+class KalmanChain:
+    """The model as a :class:`fgraph.Chain`: one section repeated, not unrolled.
+
+    Section ``t`` (``t = 0..T-2``) is the measurement block of ``y[t]`` on the carry edge ``x`` (its
+    observation written in canonical form when entries are missing: zero precision on missing rows, the
+    same factor as dropping them), the transition matrix ``A_t`` and the sum with the noise
+    ``N(B_t u_t + b_t, Q_t)`` onto ``x_next``; the head is the prior on ``x[0]``, the tail the measurement
+    of ``y[T-1]``. Per-step parameters are :func:`fgraph.per_step` arrays, so building costs one section
+    whatever ``T`` is, and :func:`fgraph.run` runs it by parallel scans over time.
+
+    Attributes
+    ----------
+    chain : fgraph.Chain
+    model : LGSSM
+    T, n, m : int
+    batch_shape : tuple of int
+    observed : ndarray of bool, shape (..., T, m)
+    """
+
+    chain: fg.Chain
+    model: LGSSM
+    T: int
+    n: int
+    m: int
+    batch_shape: tuple
+    observed: np.ndarray
+
+
+def _observation(g, edge, value, mask, R, per_step_R: bool, *, name):
+    """Observe ``edge`` per step (leading axis of ``value``) with the rows where ``mask`` holds."""
+    if mask.all():
+        g.observe(edge, fg.per_step(value), fg.per_step(R) if per_step_R else R, name=name)
+        return
+    W = np.stack([_precision_embedding(np.asarray(R[k] if per_step_R else R), mask[k])
+                  for k in range(value.shape[0])])
+    g.observe(edge, fg.per_step(np.where(mask, value, 0.0)), precision=fg.per_step(W), name=name)
+
+
+def build_chain(model: LGSSM, y, u=None, *, name: str = "kalman") -> KalmanChain:
+    """Assemble the model and observations as a chain of sections (see :class:`KalmanChain`).
+
+    Parameters
+    ----------
+    model : LGSSM
+    y : array_like, shape (..., T, m)
+        Observations (NaN: missing); ``T >= 2``.
+    u : array_like, shape (..., T, p), optional
+
+    Returns
+    -------
+    KalmanChain
+    """
+    y = check_observations(model, y)
+    T = y.shape[-2]
+    if T < 2:
+        raise fg.DimensionError("a chain needs T >= 2 observations; use build_graph for a single step")
+    u = check_inputs(model, u, T)
+    batch = np.broadcast_shapes(y.shape[:-2], () if u is None else u.shape[:-2])
+    y = np.broadcast_to(y, batch + y.shape[-2:])
+    c, e = model.offsets(T, u)
+    n, m = model.n, model.m
+    observed = ~np.isnan(y)
+    nb = len(batch)
+
+    def steps_first(a):  # (..., T, k) -> (T, ..., k)
+        return np.moveaxis(np.asarray(a), nb, 0)
+
+    c = np.broadcast_to(c, batch + c.shape[-2:])
+    e = np.broadcast_to(e, batch + e.shape[-2:])
+    value = steps_first(y - e)
+    mask = steps_first(observed)
+
+    def param(name_, lo, hi):
+        v = getattr(model, name_)
+        if name_ in model.per_step:
+            return fg.per_step(np.asarray(v)[lo:hi])
+        return v
+
+    sec = fg.Graph(f"{name} section")
+    C_sec = param("C", 0, T - 1)
+    sec.measurement(C_sec, "xf", "x", "yb", name="meas", label="C")
+    R = np.asarray(model.R)
+    per_R = "R" in model.per_step
+    _observation(sec, "yb", value[: T - 1], mask[: T - 1], R[: T - 1] if per_R else R, per_R, name="obs")
+    sec.matmul(param("A", 0, T - 1), "xa", "xf", name="A", label="A")
+    if u is not None or model.b is not None:
+        sec.source("w", fg.per_step(steps_first(c)), param("Q", 0, T - 1), name="noise")
+    else:
+        sec.source("w", np.zeros(n), param("Q", 0, T - 1), name="noise")
+    sec.addition("x_next", "xa", "w", name="plus")
+    head = fg.Graph(f"{name} prior")
+    head.source("x", model.m0, model.P0, name="prior")
+    tail = fg.Graph(f"{name} last measurement")
+    C_last = model.param("C", T - 1)
+    R_last = model.param("R", T - 1)
+    last_mask = mask[T - 1]
+    if last_mask.any():
+        tail.measurement(C_last, "xf", "x_next", "yb", name="meas", label="C")
+        if last_mask.all():
+            tail.observe("yb", value[T - 1], R_last, name="obs")
+        else:
+            W = _precision_embedding(np.asarray(R_last), last_mask)
+            tail.observe("yb", np.where(last_mask, value[T - 1], 0.0), precision=W, name="obs")
+    else:
+        tail = None
+    chain = fg.Chain(sec, T - 1, carry=("x", "x_next"), head=head, tail=tail, name=name)
+    return KalmanChain(chain=chain, model=model, T=T, n=n, m=m, batch_shape=tuple(batch), observed=observed)

@@ -47,7 +47,7 @@ import numpy as np
 import fgraph as fg
 from fgraph import _linalg as la
 
-from .graph import ChainGraph, build_graph
+from .graph import ChainGraph, KalmanChain, build_chain, build_graph
 from .model import LGSSM, psd_sqrt
 
 __all__ = [
@@ -201,9 +201,52 @@ def kalman_filter(model: LGSSM, y, u=None, *, chain: ChainGraph | None = None) -
     >>> res.filtered_means, res.predicted_covs
     (array([[0.5]]), array([[[1.]]]))
     """
+    if chain is None and _use_chain(model, y):
+        kc = build_chain(model, y, u)
+        return _chain_filter(kc, fg.run(kc.chain, smooth=False))
     chain = _prepare(model, y, u, chain)
     post = fg.run(chain.graph, chain_schedule(chain, None))
     return _read_filter(chain, post)
+
+
+def _use_chain(model, y) -> bool:
+    """The chain path (one section, parallel scans) serves every model with at least two steps."""
+    return isinstance(model, LGSSM) and np.shape(y)[-2] >= 2 if np.ndim(y) >= 2 else False
+
+
+def _steps_last(a: np.ndarray, nb: int, core: int) -> np.ndarray:
+    """Chain results are stacked over steps first: move that axis behind the batch axes."""
+    return np.moveaxis(a, 0, nb) if nb else a
+
+
+def _chain_filter(kc: KalmanChain, post) -> FilterResult:
+    nb, batch = len(kc.batch_shape), kc.batch_shape
+    n = kc.n
+    pred = post.forward()
+    filt = post.filtered()
+
+    def moments(msg):
+        m = np.broadcast_to(msg.mean, (kc.T,) + batch + (n,))
+        V = np.broadcast_to(msg.cov, (kc.T,) + batch + (n, n))
+        return _steps_last(np.array(m), nb, 1), _steps_last(np.array(V), nb, 2)
+
+    pm, pc = moments(pred.to("moments") if pred.form != "moments" else pred)
+    fm, fc = moments(filt)
+    ll = np.broadcast_to(np.asarray(post.log_evidence, float), batch)
+    return FilterResult(filtered_means=fm, filtered_covs=fc, predicted_means=pm, predicted_covs=pc,
+                        log_likelihood=np.array(ll))
+
+
+def _chain_smoother(kc: KalmanChain, post, method: str) -> SmootherResult:
+    nb, batch, n = len(kc.batch_shape), kc.batch_shape, kc.n
+    marg = post.marginal("x")
+    sm = _steps_last(np.array(np.broadcast_to(marg.mean, (kc.T,) + batch + (n,))), nb, 1)
+    sc = _steps_last(np.array(np.broadcast_to(marg.cov, (kc.T,) + batch + (n, n))), nb, 2)
+    cc = np.swapaxes(post.cross_cov(), -1, -2)  # Cov(x[t+1], x[t])
+    cc = _steps_last(np.array(np.broadcast_to(cc, (kc.T - 1,) + batch + (n, n))), nb, 2)
+    filt = _chain_filter(kc, post)
+    return SmootherResult(smoothed_means=sm, smoothed_covs=sc, cross_covs=cc,
+                          log_likelihood=filt.log_likelihood, filter=filt, method=method)
 
 
 def _cross_covs(chain: ChainGraph, post: fg.Posterior) -> np.ndarray:
@@ -278,6 +321,11 @@ def kalman_smoother(
     >>> bool(np.allclose(rts.smoothed_means, mbf.smoothed_means)), rts.cross_covs.shape
     (True, (3, 2, 2))
     """
+    if method not in METHODS:
+        raise fg.ScheduleError(f"unknown smoother method {method!r}; the methods are {sorted(METHODS)}")
+    if chain is None and _use_chain(model, y):
+        kc = build_chain(model, y, u)
+        return _chain_smoother(kc, fg.run(kc.chain, backward=METHODS[method]), method)
     chain = _prepare(model, y, u, chain)
     return _smooth(chain, method)[0]
 
@@ -310,9 +358,18 @@ def sample_posterior(model: LGSSM, y, n: int, seed=None, u=None) -> np.ndarray:
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise fg.ParameterError(f"the number of samples must be a positive integer, got {n!r}")
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    if _use_chain(model, y):
+        kc = build_chain(model, y, u)
+        post = fg.run(kc.chain)
+        try:
+            draws = post.sample(n, rng)  # (n, T, ..., nx): backward sampling with the sections' RTS elements
+        except fg.NumericalError:
+            draws = None
+        if draws is not None:
+            return np.moveaxis(draws, 1, 1 + len(kc.batch_shape))
     chain = _prepare(model, y, u, None)
     _, post = _smooth(chain, "rts")
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     batch, nx = chain.batch_shape, chain.n
     out = np.zeros((n,) + batch + (chain.T, nx))
     first = post.marginal(chain.state[0])
