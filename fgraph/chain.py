@@ -389,7 +389,18 @@ class ChainPosterior:
         pairs ``W_tilde = V_f^-1 (V_f - V) V_f^-1``, ``xi_tilde = V_f^-1 (m_f - m)``.
         """
         if self._bwd is None:
-            self._bwd = _dual_from_marginals(self._fwd, self._marg)
+            if self._marg is None:
+                raise ScheduleError("this chain run computed forward messages only (smooth=False)")
+            try:
+                self._bwd = _dual_from_marginals(self._fwd, self._marg)
+            except NumericalError:  # a point-mass start: x[0]'s backward message from section 0 itself
+                later = _dual_from_marginals(self._fwd[1:], self._marg[1:])
+                cin, cout = self.chain.carry
+                f0, b1 = self.forward(0), later[0]
+                sched = self.schedule.full_schedule(_sig(f0), _sig(b1))
+                nodes = {n: node.at(0) for n, node in self.chain.section.nodes.items()}
+                b0 = _run_section(sched, nodes, {cin: f0, cout: b1})[_open_end(self.chain.section, cin)]
+                self._bwd = [b0] + [later[t] for t in range(self.chain.length)]
         return _pick(self._bwd, t)
 
     def marginal(self, edge: str | None = None, t: int | None = None) -> Gaussian:
@@ -583,8 +594,11 @@ def _batched_sections(post: ChainPosterior) -> Posterior:
     cin, cout = ch.carry
     T = ch.length
     fwd = _stack_gaussians(post._fwd[:-1]) if isinstance(post._fwd, list) else post._fwd[:T]
-    allb = post.backward()
-    bwd = _stack_gaussians(post._bwd[1:]) if isinstance(post._bwd, list) else allb[1:]
+    if post._bwd is None and post._marg is not None:  # the carry-out boundaries only: t = 1..T
+        bwd = _dual_from_marginals(post._fwd[1:], post._marg[1:])
+    else:
+        post.backward()
+        bwd = _stack_gaussians(post._bwd[1:]) if isinstance(post._bwd, list) else post._bwd[1:]
     sched = post.schedule.full_schedule(_sig(fwd), _sig(bwd))
     nodes = dict(ch.section.nodes)  # full per-step arrays: the leading batch axis runs over sections
     g = _section_copy(ch.section, nodes)
@@ -623,7 +637,7 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str =
 def _parallel_pays(chain: Chain, sched: ChainSchedule) -> bool:
     from .scan import supports_parallel
 
-    return chain.length >= 64 and sched.backward == "canonical" and supports_parallel(chain, sched)
+    return chain.length >= 4 and sched.backward == "canonical" and supports_parallel(chain, sched)
 
 
 def _head_message(chain: Chain, sched: ChainSchedule) -> Gaussian:

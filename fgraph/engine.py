@@ -353,8 +353,40 @@ class Posterior:
         for i in target + given:
             if i not in ifaces:
                 raise GraphError(f"node {node!r} has no interface {i!r}; it has {ifaces}")
+        fast = self._stack_conditional(node, target, given)
+        if fast is not None:
+            return fast
         sysm = self._region([node])
         tedges = [g.conn[node][i] for i in target]
         gedges = [g.conn[node][i] for i in given]
         mean, K, cov = sysm.solve(tedges, gedges)
         return LinearGaussian(K, mean, cov)
+
+    def _stack_conditional(self, node, target, given):
+        """``p(in2 | in1)`` (or ``p(in1 | in2)``) at a stack node from its two messages, batched.
+
+        With the message into ``out`` canonical ``(xi_s, W_s)`` and the target's inbound ``(xi_t, W_t)``,
+        ``W = W_s[t, t] + W_t``, ``K = -W^-1 W_s[t, g]``, ``k = W^-1 (xi_s[t] + xi_t)``, ``cov = W^-1`` (the
+        given edge's own message cancels). None when the messages do not allow it (the general path runs).
+        """
+        from .nodes import Stack
+
+        st = self.graph.nodes[node]
+        if not isinstance(st, Stack) or sorted(target + given) != ["in1", "in2"] or len(target) != 1:
+            return None
+        try:
+            back = self._inbound(node, "out").to("canonical")
+            own = self._inbound(node, target[0]).to("canonical")
+        except FGraphError:
+            return None
+        n1 = st.n1
+        t, gsl = (slice(n1, None), slice(0, n1)) if target[0] == "in2" else (slice(0, n1), slice(n1, None))
+        W = back.precision[..., t, t] + own.precision
+        try:
+            la.chol(W, "precision of the conditional")
+        except NumericalError:
+            return None
+        K = -la.solve(W, back.precision[..., t, gsl], "precision of the conditional")
+        k = la.solve_vec(W, back.xi[..., t] + own.xi, "precision of the conditional")
+        cov = la.sym(la.solve(W, np.broadcast_to(np.eye(W.shape[-1]), W.shape), "precision of the conditional"))
+        return LinearGaussian(K, k, cov)

@@ -64,7 +64,8 @@ class Elements:
     def concat(parts) -> "Elements":
         cols = []
         for k in range(6):
-            cols.append(np.concatenate([p.full(p.fields()[k]) for p in parts]))
+            inner = np.broadcast_shapes(*(p.fields()[k].shape[1:] for p in parts))
+            cols.append(np.concatenate([np.broadcast_to(p.fields()[k], (p.N,) + inner) for p in parts]))
         return Elements(*cols, N=sum(p.N for p in parts))
 
     def interleave(self, other: "Elements") -> "Elements":
@@ -379,8 +380,11 @@ class Seq:
 
     @staticmethod
     def concat(parts):
-        return Seq(*(np.concatenate([np.broadcast_to(p.f[k], (p.N,) + p.f[k].shape[1:]) for p in parts])
-                     for k in range(len(parts[0].f))), N=sum(p.N for p in parts))
+        cols = []
+        for k in range(len(parts[0].f)):
+            inner = np.broadcast_shapes(*(p.f[k].shape[1:] for p in parts))
+            cols.append(np.concatenate([np.broadcast_to(p.f[k], (p.N,) + inner) for p in parts]))
+        return Seq(*cols, N=sum(p.N for p in parts))
 
     def interleave(self, other):
         out = []

@@ -69,7 +69,11 @@ from .progress import Progress
 
 __all__ = [
     "EStep",
+    "I2CChain",
     "I2CResult",
+    "chain_controller",
+    "estep_chain",
+    "i2c_chain",
     "alpha_kl",
     "estep",
     "expected_cost",
@@ -214,6 +218,104 @@ def estep(dynamics: LinearGaussianDynamics, cost: CostObservation, priors: I2CPr
     )
 
 
+# --------------------------------------------------------------------------- the E-step on a chain
+@dataclass(frozen=True, eq=False)
+class I2CChain:
+    """The stacked I2C graph as an :class:`fgraph.Chain` (one section, parameters per step).
+
+    The section is the stacked layout of :mod:`i2c.graph` for one step: ``s = [x; u]`` with the input prior
+    on ``u``, the cost branch ``[E F] s`` observed with precision ``alpha Theta``, and the dynamics branch
+    ``x_next = [A B] s + w``, ``w ~ N(a, Sigma_eta)``; the head is the prior on ``x_0``, the tail the
+    terminal cost. Running it costs one section's schedule whatever the horizon, in parallel over time.
+    """
+
+    chain: fg.Chain
+    dynamics: LinearGaussianDynamics
+    cost: CostObservation
+    priors: I2CPriors
+    alpha: float
+    layout: str = "chain"
+
+    @property
+    def horizon(self) -> int:
+        """Number of steps ``T``."""
+        return self.dynamics.horizon
+
+
+def i2c_chain(dynamics: LinearGaussianDynamics, cost: CostObservation, priors: I2CPriors,
+              alpha: float) -> I2CChain:
+    """Build the I2C graph of one E-step as a chain (see :class:`I2CChain`)."""
+    from .graph import _check_inputs
+
+    alpha = _check_inputs(dynamics, cost, priors, alpha)
+    d, c, pr = dynamics, cost, priors
+    n = d.n
+    P = fg.per_step
+    sec = fg.Graph("I2C section")
+    sec.variable("x", n)
+    sec.source("u", P(pr.u_mean), P(pr.u_cov), name="uprior")
+    sec.stack("s", "x", "u", name="stack")
+    sec.equality("s", "sc", "sd", name="s.=")
+    sec.matmul(P(np.concatenate([c.E, c.F], axis=-1)), "c", "sc", name="EF", label="[E F]")
+    sec.observe("c", P(c.z - c.e), precision=P(alpha * c.Theta), name="cost")
+    sec.matmul(P(np.concatenate([d.A, d.B], axis=-1)), "y", "sd", name="AB", label="[A B]")
+    sec.source("w", P(d.a), P(d.Sigma_eta), name="noise")
+    sec.addition("x_next", "y", "w", name="plus")
+    head = fg.Graph("x0 prior")
+    head.source("x", pr.x0_mean, pr.x0_cov, name="x0prior")
+    tail = None
+    if c.E_f.shape[0]:
+        tail = fg.Graph("terminal cost")
+        tail.matmul(c.E_f, "cf", "x_next", name="Ef", label="E_f")
+        tail.observe("cf", c.z_f - c.e_f, precision=alpha * c.Theta_f, name="cost_f")
+    chain = fg.Chain(sec, d.horizon, carry=("x", "x_next"), head=head, tail=tail, name="I2C")
+    return I2CChain(chain=chain, dynamics=d, cost=c, priors=pr, alpha=alpha)
+
+
+def estep_chain(dynamics: LinearGaussianDynamics, cost: CostObservation, priors: I2CPriors, alpha: float,
+                *, method: str = "auto") -> EStep:
+    """One E-step on the chain form of the stacked graph (the same posterior as :func:`estep`)."""
+    ic = i2c_chain(dynamics, cost, priors, alpha)
+    post = fg.run(ic.chain, method=method)
+    sections = post.sections()
+    n, T = dynamics.n, dynamics.horizon
+    xm = post.marginal("x")
+    um = sections.marginal("u")
+    sm = sections.marginal("s")
+    cm = sections.marginal("c")
+    filt = sections.messages_on("sd")[0].to("moments")
+    pred = post.forward()
+    x_mean = np.array(xm.mean)
+    u_mean = np.array(um.mean)
+    c = cost
+    r = c.z - c.e - cm.mean
+    total = float(np.einsum("ti,tij,tj->", r, c.Theta, r) + np.sum(c.Theta * cm.cov))
+    if c.E_f.shape[0]:
+        mT, VT = xm.mean[T], xm.cov[T]
+        rf = c.z_f - c.e_f - c.E_f @ mT
+        total += float(rf @ c.Theta_f @ rf + np.sum(c.Theta_f * (c.E_f @ VT @ c.E_f.T)))
+    try:
+        evidence = float(post.log_evidence)
+    except fg.FGraphError:
+        evidence = None
+    return EStep(
+        graph=ic, posterior=post,
+        x_mean=_frozen(x_mean), x_cov=_frozen(_sym(np.array(xm.cov))),
+        u_mean=_frozen(u_mean), u_cov=_frozen(_sym(np.array(um.cov))),
+        xu_cov=_frozen(np.array(sm.cov[:, :n, n:])),
+        filtered_mean=_frozen(np.array(filt.mean[:, :n])),
+        filtered_cov=_frozen(_sym(np.array(filt.cov[:, :n, :n]))),
+        predicted_mean=_frozen(np.array(pred.mean[1:])),
+        predicted_cov=_frozen(_sym(np.array(pred.cov[1:]))),
+        expected_cost=total, mean_cost=cost.cost(x_mean, u_mean), dof=_dof(cost), log_evidence=evidence,
+    )
+
+
+def chain_controller(step: EStep, *, covariance: str = "conditional") -> LinearGaussianPolicy:
+    """``p(u_t | x_t)`` of a chain E-step, batched over the steps (the stack node's conditional)."""
+    return controller(step.graph, step.posterior, covariance=covariance)
+
+
 # --------------------------------------------------------------------------- M-step
 def alpha_kl(ratio, dz: int):
     """KL divergence between successive cost observation models for ``alpha_new / alpha_old = ratio``.
@@ -340,7 +442,7 @@ def _relchange(new, old):
 
 def run_em(model, priors: I2CPriors, alpha: float, *, max_iter: int = 100, tol: float = 1e-6,
            delta_alpha: float | None = None, learn_alpha: bool = True, learn_priors: bool = True,
-           layout: str = "stacked", covariance: str = "conditional", method: str = "messages",
+           layout: str = "chain", covariance: str = "conditional", method: str = "messages",
            progress: bool = True) -> I2CResult:
     """Run I2C's EM loop (seed Algorithm 1) on linear(ised) models.
 
@@ -361,8 +463,10 @@ def run_em(model, priors: I2CPriors, alpha: float, *, max_iter: int = 100, tol: 
         Bound on the ``alpha`` update ratio (eq. 10); None: unbounded.
     learn_alpha, learn_priors : bool
         Which M-step updates to make.
-    layout : {"stacked", "factorised"}
-        Graph layout; the controller needs ``"stacked"``.
+    layout : {"chain", "stacked", "factorised"}
+        Graph layout: ``"chain"`` is the stacked graph as an :class:`fgraph.Chain` (one section scheduled
+        once, run by parallel scans; the fast default for long horizons); ``"stacked"`` and ``"factorised"``
+        unroll it (see :mod:`i2c.graph`). The controller needs ``"chain"`` or ``"stacked"``.
     covariance : {"conditional", "marginal"}
         ``Sigma_k`` of the controller (see :func:`i2c.policy.controller`).
     method : {"messages", "conditional"}
@@ -393,7 +497,10 @@ def run_em(model, priors: I2CPriors, alpha: float, *, max_iter: int = 100, tol: 
     with Progress(max_iter, "I2C EM", enabled=progress and max_iter > 1) as bar:
         for it in range(max_iter):
             dynamics, cost = get_model(last)
-            step = estep(dynamics, cost, priors, alpha, layout=layout)
+            if layout == "chain":
+                step = estep_chain(dynamics, cost, priors, alpha)
+            else:
+                step = estep(dynamics, cost, priors, alpha, layout=layout)
             alphas.append(alpha)
             costs.append(step.expected_cost)
             mcosts.append(step.mean_cost)
@@ -409,7 +516,10 @@ def run_em(model, priors: I2CPriors, alpha: float, *, max_iter: int = 100, tol: 
                 alpha = update_alpha(step, alpha, delta_alpha=delta_alpha)
             if learn_priors:
                 priors = update_priors(step)
-    pol = controller(last.graph, last.posterior, covariance=covariance, method=method)
+    if layout == "chain":
+        pol = chain_controller(last, covariance=covariance)
+    else:
+        pol = controller(last.graph, last.posterior, covariance=covariance, method=method)
     return I2CResult(policy=pol, alpha=_frozen(alphas), expected_cost=_frozen(costs), mean_cost=_frozen(mcosts),
                      log_evidence=_frozen(evid), x_mean=last.x_mean, x_cov=last.x_cov, u_mean=last.u_mean,
                      u_cov=last.u_cov, priors=priors, estep=last, n_iter=len(alphas), converged=converged)

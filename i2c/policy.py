@@ -175,6 +175,8 @@ def controller(graph, post, *, covariance: str = "conditional", method: str = "m
     -------
     LinearGaussianPolicy
     """
+    if getattr(graph, "layout", None) == "chain":
+        return _chain_policy(graph, post, covariance)
     if not getattr(graph, "stack", ()):
         raise GraphError("the controller p(u_t | x_t) is read at the stack nodes s_t = [x_t; u_t]: build the graph "
                          "with layout='stacked' (the factorised layout has paper_controller())")
@@ -189,6 +191,21 @@ def controller(graph, post, *, covariance: str = "conditional", method: str = "m
     elif covariance != "conditional":
         raise ParameterError(f"covariance must be 'conditional' or 'marginal', got {covariance!r}")
     return LinearGaussianPolicy(K=K, k=k, cov=0.5 * (cov + np.swapaxes(cov, -1, -2)))
+
+
+def _chain_policy(graph, post, covariance: str) -> LinearGaussianPolicy:
+    """``p(u_t | x_t)`` of a chain E-step: the stack node's conditional, batched over the steps."""
+    sections = post.sections()
+    cond = sections.conditional("stack", target="in2", given="in1")
+    T = graph.horizon
+    n, m = graph.dynamics.n, graph.dynamics.m
+    cov = cond.cov
+    if covariance == "marginal":
+        cov = sections.marginal("u").cov
+    elif covariance != "conditional":
+        raise ParameterError(f"covariance must be 'conditional' or 'marginal', got {covariance!r}")
+    cov = np.broadcast_to(0.5 * (cov + np.swapaxes(cov, -1, -2)), (T, m, m))
+    return LinearGaussianPolicy(K=np.broadcast_to(cond.K, (T, m, n)), k=np.broadcast_to(cond.k, (T, m)), cov=cov)
 
 
 @dataclass(frozen=True, eq=False)
