@@ -427,6 +427,26 @@ class ChainPosterior:
         m = post.marginal(edge)
         return m if t is None else m[t]
 
+    def forward_message(self, edge: str) -> Gaussian:
+        """The forward message on a section edge, for every section at once (batched over ``t``); needs
+        only the forward messages on the carry edges (also after ``smooth=False``)."""
+        ch = self.chain
+        sec = ch.section
+        if edge not in sec.edges:
+            raise GraphError(f"no edge {edge!r} in the section of chain {ch.name!r}")
+        end = sec.edges[edge].tail_end()
+        if end is None:
+            raise GraphError(f"edge {edge!r} enters the section from outside: it has no forward message here")
+        cin = ch.carry[0]
+        T = ch.length
+        fwd = _stack_gaussians(self._fwd[:-1]) if isinstance(self._fwd, list) else self._fwd[:T]
+        key = ("forward", edge, _sig(fwd))
+        sched = self.schedule.extract.get(key)
+        if sched is None:
+            sched = _schedule(sec, messages=[end], boundary={cin: _sig(fwd)}, prefer=self.schedule.prefer)
+            self.schedule.extract[key] = sched
+        return _run_section(sched, dict(sec.nodes), {cin: fwd})[end]
+
     def sections(self) -> Posterior:
         """The posterior of every section at once: a :class:`~fgraph.Posterior` of the section graph whose
         nodes and messages carry a leading batch axis over the ``T`` sections."""

@@ -3,6 +3,8 @@
 ::
 
     python -m i2c.experiments lqr-equivalence [--out DIR]    # Figure 3: I2C generalises finite-horizon LQR
+    python -m i2c.experiments table2 [--tasks ...] [--algorithms i2c,ilqr,gps] [--trials 100] [--out DIR]
+                                                             # Table 2, Figures 4, 5, 7, 8: the swing-ups
 
 Each experiment prints a readable report and, as its LAST stdout line, one JSON object with its figures;
 figures are saved under ``--out``. Subcommands are registered in :data:`COMMANDS` (one function per
@@ -22,7 +24,8 @@ from .graph import I2CPriors, LinearGaussianDynamics
 from .inference import solve_i2c
 from .lqr import CostObservation, LQRProblem, solve_lqr
 
-__all__ = ["COMMANDS", "appendix_c1_problem", "build_parser", "lqr_equivalence", "main"]
+__all__ = ["COMMANDS", "TABLE2_COLUMNS", "appendix_c1_problem", "build_parser", "lqr_equivalence", "main",
+           "table2"]
 
 
 def appendix_c1_problem(horizon: int = 60) -> LQRProblem:
@@ -154,8 +157,193 @@ def _add_lqr_equivalence(sub) -> None:
     p.set_defaults(func=_run_lqr_equivalence)
 
 
+# --------------------------------------------------------------------------- Table 2
+#: Columns of ``table2.csv`` (and keys of the JSON rows).
+TABLE2_COLUMNS = ("task", "algorithm", "predicted_cost", "evaluated_mean", "evaluated_std", "ratio",
+                  "seconds_per_iteration")
+TASKS = ("pendulum", "cartpole", "double_cartpole")
+ALGORITHMS = ("i2c", "ilqr", "gps")
+PAPER_TABLE2 = {  # seed Table 2: predicted cost, evaluated mean (100 trials)
+    ("pendulum", "i2c"): (1.35e4, 1.37e4), ("pendulum", "ilqr"): (1.66e4, 1.11e5), ("pendulum", "gps"): (2.00e4, 7.01e4),
+    ("cartpole", "i2c"): (1.73e5, 1.74e5), ("cartpole", "ilqr"): (1.14e5, 1.76e7), ("cartpole", "gps"): (1.65e5, 2.94e6),
+    ("double_cartpole", "i2c"): (3.12e5, 3.21e5), ("double_cartpole", "ilqr"): (2.37e5, 1.76e7),
+    ("double_cartpole", "gps"): (3.76e5, 2.94e6),
+}
+
+
+def _optimise(env, algorithm: str, iterations, seed: int, init_noise: float, progress: bool) -> dict:
+    """Run one algorithm; returns its controller, plan, cost curve and timing."""
+    if algorithm == "i2c":
+        from .nonlinear import i2c_solve
+
+        r = i2c_solve(env, iterations=iterations, seed=seed, init_noise=init_noise, progress=progress,
+                      patience=10**9)
+        return dict(K=r.K, k=r.k, xs=np.array(r.x_mean), us=np.array(r.u_mean), costs=np.array(r.predicted_cost),
+                    predicted=r.final_cost, seconds=r.seconds_per_iteration)
+    from .baselines import gps, ilqr
+
+    r = (ilqr if algorithm == "ilqr" else gps)(env, iterations=iterations, seed=seed, progress=progress)
+    return dict(K=r.K, k=r.k, xs=np.array(r.xs), us=np.array(r.us), costs=np.array(r.costs),
+                predicted=float(r.predicted_cost), seconds=float(r.seconds_per_iteration))
+
+
+def _figure_costs(path: Path, task: str, runs: dict) -> None:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6, 4), layout="constrained")
+    ax = fig.subplots()
+    for name, run in runs.items():
+        ax.plot(np.arange(len(run["costs"])), run["costs"], label=name.upper() if name != "i2c" else "I2C")
+    ax.set_xlabel("Iterations")
+    ax.set_ylabel("Cost")
+    ax.set_title(f"{task}: predicted cost over iterations (seed Figure 4)")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.savefig(path, dpi=110)
+
+
+def _figure_trajectories(path: Path, env, runs: dict) -> None:
+    from matplotlib.figure import Figure
+
+    names = _state_names(env)
+    rows = env.dim_x + env.dim_u
+    fig = Figure(figsize=(9, 1.6 * rows + 0.6), layout="constrained")
+    axes = fig.subplots(rows, 1, sharex=True)
+    for name, run in runs.items():
+        label = "I2C" if name == "i2c" else name.upper()
+        for i in range(env.dim_x):
+            axes[i].plot(run["xs"][:, i], label=label)
+            axes[i].set_ylabel(names[i])
+        for j in range(env.dim_u):
+            axes[env.dim_x + j].plot(run["us"][:, j], label=label)
+            axes[env.dim_x + j].set_ylabel("u")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].legend(ncol=len(runs), fontsize=8)
+    axes[-1].set_xlabel("Timesteps")
+    axes[0].set_title(f"{env.name}: planned state-action trajectories after convergence (seed Figures 5, 7, 8)")
+    fig.savefig(path, dpi=110)
+
+
+def _state_names(env) -> list:
+    return {"pendulum": ["θ", "θ̇"], "cartpole": ["x", "θ", "ẋ", "θ̇"],
+            "double_cartpole": ["x", "θ₁", "θ₂", "ẋ", "θ̇₁", "θ̇₂"]}.get(env.name, [f"x{i}" for i in range(env.dim_x)])
+
+
+def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int = 100, iterations=None,
+           variant: str = "paper", seed: int = 0, init_noise: float = 1e-2, progress: bool = True) -> list:
+    """Seed Table 2: optimise each algorithm on each swing-up, evaluate its deterministic controller.
+
+    Every controller ``u_t = K_t x_t + k_t`` runs ``trials`` seeded times on the stochastic simulator
+    (:meth:`i2c.envs.Env.rollout`); the row reports the predicted cost (I2C: the posterior mean trajectory's
+    cost; iLQR, GPS: their plan's), the evaluated mean and standard deviation, their ratio, and the seconds
+    per iteration. Figures: cost curves per task (seed Figure 4) and planned trajectories (Figures 5, 7, 8).
+
+    Parameters
+    ----------
+    out : str or Path
+        Folder for ``table2.csv``, ``table2.md`` and the figures.
+    tasks, algorithms : sequence of str
+    trials : int
+    iterations : int, optional
+        Iterations of every algorithm (default: the paper's per task and algorithm).
+    variant : {"paper", "corrected"}
+    seed : int
+    init_noise : float
+        I2C's initial input prior mean ``init_noise * N(0, 1)`` (the authors' later code; 0 is the exactly
+        symmetric start, which only round-off breaks).
+    progress : bool
+
+    Returns
+    -------
+    list of dict
+        One row per (task, algorithm) with the keys of :data:`TABLE2_COLUMNS`.
+    """
+    from . import envs
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for task in tasks:
+        env = envs.make(task, variant=variant)
+        runs = {}
+        for alg in algorithms:
+            if alg not in ALGORITHMS:
+                raise ValueError(f"unknown algorithm {alg!r}; the algorithms are {ALGORITHMS}")
+            if progress:
+                print(f"[table2] {task}: optimising with {alg} ...", file=sys.stderr, flush=True)
+            run = _optimise(env, alg, iterations, seed, init_noise, progress)
+            ro = env.rollout(run["K"], run["k"], trials=trials, seed=seed, noise=True)
+            mean, std = float(np.mean(ro.costs)), float(np.std(ro.costs))
+            rows.append(dict(task=task, algorithm=alg, predicted_cost=run["predicted"], evaluated_mean=mean,
+                             evaluated_std=std, ratio=mean / run["predicted"],
+                             seconds_per_iteration=run["seconds"]))
+            runs[alg] = run
+            if progress:
+                print(f"[table2] {task}/{alg}: predicted {run['predicted']:.4g}, evaluated {mean:.4g} ± {std:.3g}",
+                      file=sys.stderr, flush=True)
+        try:
+            _figure_costs(out / f"costs_{task}.png", task, runs)
+            _figure_trajectories(out / f"trajectories_{task}.png", env, runs)
+        except ImportError:  # matplotlib is an optional extra
+            pass
+    _write_table2(out, rows, variant)
+    return rows
+
+
+def _write_table2(out: Path, rows: list, variant: str) -> None:
+    import csv
+
+    with open(out / "table2.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=TABLE2_COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r[k] for k in TABLE2_COLUMNS})
+    lines = [f"# Table 2 ({variant} variant)", "",
+             "| task | algorithm | predicted cost | evaluated cost (mean ± std) | ratio | s/iteration | paper predicted | paper evaluated |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        p = PAPER_TABLE2.get((r["task"], r["algorithm"]), (float("nan"), float("nan")))
+        lines.append(f"| {r['task']} | {r['algorithm']} | {r['predicted_cost']:.4g} | {r['evaluated_mean']:.4g} ± "
+                     f"{r['evaluated_std']:.3g} | {r['ratio']:.4g} | {r['seconds_per_iteration']:.3g} | {p[0]:.3g} | "
+                     f"{p[1]:.3g} |")
+    (out / "table2.md").write_text("\n".join(lines) + "\n")
+
+
+def _print_table2(rows: list) -> None:
+    print(f"{'task':<16} {'algorithm':<9} {'predicted':>12} {'evaluated':>12} {'± std':>10} {'ratio':>8} {'s/it':>8}")
+    for r in rows:
+        print(f"{r['task']:<16} {r['algorithm']:<9} {r['predicted_cost']:>12.5g} {r['evaluated_mean']:>12.5g} "
+              f"{r['evaluated_std']:>10.3g} {r['ratio']:>8.4f} {r['seconds_per_iteration']:>8.3f}")
+
+
+def _run_table2(args) -> int:
+    rows = table2(args.out, tasks=tuple(args.tasks.split(",")), algorithms=tuple(args.algorithms.split(",")),
+                  trials=args.trials, iterations=args.iterations, variant=args.variant, seed=args.seed,
+                  init_noise=args.init_noise)
+    _print_table2(rows)
+    print(json.dumps(rows))
+    return 0
+
+
+def _add_table2(sub) -> None:
+    p = sub.add_parser("table2", help="seed Table 2: I2C, iLQR and GPS on the swing-ups, evaluated under noise",
+                       description=table2.__doc__.split("\n")[0])
+    p.add_argument("--tasks", default=",".join(TASKS), help="comma-separated tasks (default %(default)s)")
+    p.add_argument("--algorithms", default=",".join(ALGORITHMS), help="comma-separated algorithms (default %(default)s)")
+    p.add_argument("--trials", type=int, default=100, help="evaluation rollouts per controller (default %(default)s)")
+    p.add_argument("--iterations", type=int, default=None, help="iterations of every algorithm (default: the paper's)")
+    p.add_argument("--variant", choices=("paper", "corrected"), default="paper", help="model variant (default %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of initialisations and evaluation (default %(default)s)")
+    p.add_argument("--init-noise", type=float, default=1e-2,
+                   help="I2C initial input prior mean scale (default %(default)g; 0: the symmetric start)")
+    p.add_argument("--out", default="out/table2", help="output folder (default %(default)s)")
+    p.set_defaults(func=_run_table2)
+
+
 #: One function per experiment; each adds its subparser (with ``set_defaults(func=...)``).
-COMMANDS = [_add_lqr_equivalence]
+COMMANDS = [_add_lqr_equivalence, _add_table2]
 
 
 def build_parser() -> argparse.ArgumentParser:

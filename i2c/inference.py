@@ -73,6 +73,7 @@ __all__ = [
     "I2CResult",
     "chain_controller",
     "estep_chain",
+    "forward_points",
     "i2c_chain",
     "alpha_kl",
     "estep",
@@ -114,6 +115,8 @@ class EStep:
         Number of observed cost dimensions, ``sum_t rank(Theta_t)`` (terminal included).
     log_evidence : float or None
         Log evidence of the graph (None in the factorised layout, whose function differs by a constant).
+    filtered_u_mean : ndarray, shape (T, m), or None
+        The input part of the filtered joint (chain E-step only).
     """
 
     graph: I2CGraph = field(repr=False)
@@ -131,6 +134,7 @@ class EStep:
     mean_cost: float
     dof: int
     log_evidence: float | None
+    filtered_u_mean: np.ndarray | None = None
 
 
 def _sym(a):
@@ -308,7 +312,18 @@ def estep_chain(dynamics: LinearGaussianDynamics, cost: CostObservation, priors:
         predicted_mean=_frozen(np.array(pred.mean[1:])),
         predicted_cov=_frozen(_sym(np.array(pred.cov[1:]))),
         expected_cost=total, mean_cost=cost.cost(x_mean, u_mean), dof=_dof(cost), log_evidence=evidence,
+        filtered_u_mean=_frozen(np.array(filt.mean[:, n:])),
     )
+
+
+def forward_points(dynamics: LinearGaussianDynamics, cost: CostObservation, priors: I2CPriors, alpha: float):
+    """The forward pass only: filtered state and input means (after each step's cost innovation) and the
+    predicted state means, shapes ``(T, n)``, ``(T, m)``, ``(T, n)`` (``x_1 .. x_T``)."""
+    ic = i2c_chain(dynamics, cost, priors, alpha)
+    post = fg.run(ic.chain, smooth=False)
+    filt = post.forward_message("sd").to("moments")
+    n = dynamics.n
+    return np.array(filt.mean[:, :n]), np.array(filt.mean[:, n:]), np.array(post.forward().mean[1:])
 
 
 def chain_controller(step: EStep, *, covariance: str = "conditional") -> LinearGaussianPolicy:

@@ -1,0 +1,288 @@
+"""Nonlinear I2C by approximate inference (seed paper Section 2.2, Algorithm 1).
+
+For ``x[t+1] ~ N(f(x[t], u[t]), Sigma_eta)`` with the cost observation ``z_t = g(x_t, u_t) = [phi(x_t); u_t]``,
+every EM iteration
+
+1. **linearises** ``f`` and ``g`` about the current trajectory: the posterior means of the previous E-step
+   (at the first iteration, the noiseless rollout of the prior input means from ``x_0``), giving one affine
+   model per step, ``f ~ A_t x + B_t u + a_t`` and ``g ~ E_t x + F_t u + e_t`` (and the terminal
+   ``phi(x_T) ~ E_f x_T + e_f``);
+2. runs the **E-step** of the linear-Gaussian I2C on that linearisation (the chain form of the stacked graph,
+   :func:`i2c.inference.estep_chain`: one section, parallel scans over time);
+3. takes the **M-step**: ``alpha`` by seed eq. 6 with the update-ratio bound ``delta_alpha`` of eq. 10, and
+   the input priors ``mu_u, Sigma_u`` set to the posterior's.
+
+Where the authors' code differs (``../shared/reference/i2c-reference-setup.md`` Section 2): it linearises
+``g`` at the prior means and ``f`` at the filtered means *during* its forward pass (an extended-Kalman
+forward pass) and propagates the means through the nonlinear ``f``. Linearising about the whole current
+trajectory before the pass, as the paper's Section 2.2 states, makes each E-step exact message passing on a
+linear graph (the engine's parallel scans apply) and is the Gauss-Newton view of the same fixed point. The
+predicted cost is the cost of the posterior mean trajectory under the nonlinear cost, terminal step included
+(the authors' "planned cost").
+
+Jacobians come from the environment (complex step, exact to round-off; ``jacobians="env"``), or are computed
+here by complex step, central finite differences or autograd (``"complex"``, ``"fd"``, ``"autograd"``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fgraph.exceptions import NumericalError, ParameterError
+
+from .graph import I2CPriors, LinearGaussianDynamics
+from .inference import EStep, estep_chain, forward_points, update_alpha, update_priors
+from .lqr import CostObservation, _frozen
+from .policy import LinearGaussianPolicy, controller
+from .progress import Progress
+
+__all__ = ["NonlinearI2CResult", "i2c_solve", "linearised_models"]
+
+
+@dataclass(frozen=True, eq=False)
+class NonlinearI2CResult:
+    """The result of nonlinear I2C on an environment.
+
+    Attributes
+    ----------
+    task, variant : str
+    policy : LinearGaussianPolicy
+        ``u_t ~ N(K_t x_t + k_t, Sigma_k_t)`` from the last E-step.
+    x_mean, x_cov : ndarray, shapes (H + 1, dx), (H + 1, dx, dx)
+        Posterior state means and covariances of the last E-step.
+    u_mean, u_cov : ndarray, shapes (H, du), (H, du, du)
+    alpha : ndarray, shape (n_iter,)
+        ``alpha`` of each E-step (the paper's convention: cost precision ``alpha Theta``).
+    predicted_cost : ndarray, shape (n_iter,)
+        Cost of the posterior mean trajectory under the nonlinear cost, terminal included, per iteration.
+    expected_cost : ndarray, shape (n_iter,)
+        Posterior expectation of the linearised cost, per iteration.
+    seconds_per_iteration : float
+    n_iter : int
+    converged : bool
+        Whether the convergence test ended the loop before the iteration limit.
+    """
+
+    task: str
+    variant: str
+    policy: LinearGaussianPolicy
+    x_mean: np.ndarray
+    x_cov: np.ndarray
+    u_mean: np.ndarray
+    u_cov: np.ndarray
+    alpha: np.ndarray
+    predicted_cost: np.ndarray
+    expected_cost: np.ndarray
+    seconds_per_iteration: float
+    n_iter: int
+    converged: bool
+    estep: EStep = field(repr=False, default=None)
+
+    @property
+    def K(self) -> np.ndarray:
+        """Feedback gains ``(H, du, dx)``."""
+        return self.policy.K
+
+    @property
+    def k(self) -> np.ndarray:
+        """Feedforward gains ``(H, du)``."""
+        return self.policy.k
+
+    @property
+    def Sigma_k(self) -> np.ndarray:
+        """Controller covariances ``(H, du, du)``."""
+        return self.policy.cov
+
+    @property
+    def final_cost(self) -> float:
+        """The predicted cost of the last iteration."""
+        return float(self.predicted_cost[-1])
+
+
+def _jacobian_model(env, method: str):
+    """``(linearise f, linearise phi)`` with the chosen Jacobians."""
+    if method == "env":
+        return env.linearize, env.feature_jacobian
+    if method not in ("complex", "fd", "autograd"):
+        raise ParameterError(f"jacobians must be 'env', 'complex', 'fd' or 'autograd', got {method!r}")
+    from .jacobians import jacobian, linearize
+
+    def lin(x, u):
+        return linearize(env.dynamics, x, u, method=method)
+
+    def feat(x):
+        return jacobian(env.features, x, method=method)
+
+    return lin, feat
+
+
+def linearised_models(env, x_bar, u_bar, Sigma_eta, *, jacobians: str = "env", terminal: bool = True,
+                      x_obs=None):
+    """The affine dynamics and cost observation of every step about the trajectory ``(x_bar, u_bar)``.
+
+    Parameters
+    ----------
+    env : i2c.envs.Env
+    x_bar : ndarray, shape (H + 1, dx)
+    u_bar : ndarray, shape (H, du)
+    Sigma_eta : ndarray, shape (dx, dx)
+    jacobians : {"env", "complex", "fd", "autograd"}
+    terminal : bool
+        Add the terminal cost ``(phi(x_H) - phi_g)' Q (...)`` (``Qf = Q``, as in the paper's experiments).
+    x_obs : ndarray, shape (H + 1, dx), optional
+        A separate linearisation point for the cost observation (default ``x_bar``).
+
+    Returns
+    -------
+    (LinearGaussianDynamics, CostObservation)
+    """
+    H = u_bar.shape[0]
+    lin_f, jac_phi = _jacobian_model(env, jacobians)
+    A, B, a = lin_f(x_bar[:H], u_bar)
+    dphi, du = env.dim_phi, env.dim_u
+    xo = x_bar if x_obs is None else x_obs
+    Ephi = jac_phi(xo)  # (H + 1, dphi, dx)
+    phi = env.features(xo)
+    E = np.zeros((H, dphi + du, env.dim_x))
+    E[:, :dphi] = Ephi[:H]
+    F = np.zeros((H, dphi + du, du))
+    F[:, dphi:] = np.eye(du)
+    z = env.observe(xo[:H], u_bar)
+    e = z - np.einsum("tij,tj->ti", E, xo[:H]) - np.einsum("tij,tj->ti", F, u_bar)
+    dyn = LinearGaussianDynamics(A=A, B=B, horizon=H, a=a, Sigma_eta=Sigma_eta)
+    kw = dict(E=E, F=F, e=e, z=np.broadcast_to(env.z_goal, (H, dphi + du)), Theta=env.Theta, horizon=H)
+    if terminal:
+        Ef = Ephi[H]
+        kw.update(E_f=Ef, Theta_f=env.Q, z_f=env.phi_goal, e_f=phi[H] - Ef @ xo[H])
+    return dyn, CostObservation(**kw)
+
+
+def _closed_loop(env, pol, x0):
+    """Noiseless rollout of the posterior's controller ``u_t = K_t x_t + k_t`` (the dynamically consistent
+    trajectory the controller predicts)."""
+    H = pol.K.shape[0]
+    xs = np.zeros((H + 1, env.dim_x))
+    us = np.zeros((H, env.dim_u))
+    xs[0] = x0
+    for t in range(H):
+        us[t] = pol.K[t] @ xs[t] + pol.k[t]
+        xs[t + 1] = env.dynamics(xs[t], us[t])
+    return xs, us
+
+
+def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None, delta_alpha: float | None = None,
+              sigma_u0=None, sigma_eta=None, sigma_x0=None, x0=None, jacobians: str = "env", terminal: bool = True,
+              tol: float = 1e-5, patience: int = 5, init_noise: float = 0.0, seed=0, progress: bool = True,
+              callback=None, about: str = "filtered", relinearise: int = 0) -> NonlinearI2CResult:
+    """Nonlinear I2C (seed Algorithm 1) on an environment of :mod:`i2c.envs`.
+
+    Parameters
+    ----------
+    env : i2c.envs.Env
+    iterations : int, optional
+        Iteration limit (default: the task's, ``env.i2c.iterations``).
+    alpha : float, optional
+        Initial ``alpha`` (paper convention; default ``env.i2c.alpha``).
+    delta_alpha : float, optional
+        Bound on the ``alpha`` update ratio (default ``1 / env.i2c.alpha_update_tol``, the authors' ``tau``).
+    sigma_u0, sigma_eta, sigma_x0, x0 : array_like, optional
+        Initial input prior covariance, planning process noise, initial state covariance and mean (defaults
+        from the environment).
+    jacobians : {"env", "complex", "fd", "autograd"}
+        How ``f`` and ``phi`` are differentiated.
+    terminal : bool
+        Include the terminal cost with ``Qf = Q``.
+    tol, patience : float, int
+        Stop early when the predicted cost changes by less than ``tol`` (relative) for ``patience``
+        consecutive iterations.
+    init_noise : float
+        Standard deviation of a seeded random initial input prior mean (0: the symmetric start of the paper).
+    seed : int
+    progress : bool
+        Progress bar on stderr.
+    callback : callable, optional
+        ``callback(iteration, estep, alpha, predicted_cost)`` after every E-step.
+
+    Returns
+    -------
+    NonlinearI2CResult
+    """
+    s = env.i2c
+    iterations = s.iterations if iterations is None else int(iterations)
+    if iterations < 1:
+        raise ParameterError(f"iterations must be at least 1, got {iterations}")
+    alpha = float(s.alpha if alpha is None else alpha)
+    delta_alpha = 1.0 / s.alpha_update_tol if delta_alpha is None else float(delta_alpha)
+    H, dx, du = env.horizon, env.dim_x, env.dim_u
+    Su0 = np.asarray(s.sigma_u0 if sigma_u0 is None else sigma_u0, float)
+    if Su0.ndim == 0:
+        Su0 = Su0 * np.eye(du)
+    Seta = np.asarray(env.sigma_eta if sigma_eta is None else sigma_eta, float)
+    Sx0 = np.asarray(s.sigma_x0 if sigma_x0 is None else sigma_x0, float)
+    x0 = np.asarray(env.x0 if x0 is None else x0, float)
+    rng = np.random.default_rng(seed)
+    mu = init_noise * rng.standard_normal((H, du)) if init_noise else np.zeros((H, du))
+    priors = I2CPriors(x0_mean=x0, x0_cov=Sx0, u_mean=mu, u_cov=np.broadcast_to(Su0, (H, du, du)), horizon=H)
+    x_bar = env.open_loop(mu, x0=x0)
+    u_bar = mu
+    x_obs = None
+    alphas, predicted, expected = [], [], []
+    step = None
+    converged = False
+    calm = 0
+    t0 = time.perf_counter()
+    with Progress(iterations, f"I2C {env.name}", enabled=progress) as bar:
+        for it in range(iterations):
+            dyn, cost = linearised_models(env, x_bar, u_bar, Seta, jacobians=jacobians, terminal=terminal,
+                                          x_obs=x_obs)
+            for _ in range(relinearise if about == "filtered" and it > 0 else 0):
+                # move the linearisation points to this pass's own forward means (the extended forward pass
+                # of the authors' code, reached as a fixed point), then run the full E-step
+                fx, fu, pred = forward_points(dyn, cost, priors, alpha)
+                x_bar = np.concatenate([fx, pred[-1:]])
+                u_bar = fu
+                x_obs = np.concatenate([x0[None], pred])
+                dyn, cost = linearised_models(env, x_bar, u_bar, Seta, jacobians=jacobians, terminal=terminal,
+                                              x_obs=x_obs)
+            step = estep_chain(dyn, cost, priors, alpha)
+            pc = float(env.trajectory_cost(step.x_mean, step.u_mean))
+            if not np.isfinite(pc):
+                raise NumericalError(f"I2C on {env.name}: the predicted cost became {pc} at iteration {it}")
+            alphas.append(alpha)
+            predicted.append(pc)
+            expected.append(step.expected_cost)
+            bar.update(it + 1, cost=pc, alpha=alpha)
+            if callback is not None:
+                callback(it, step, alpha, pc)
+            if it > 0 and abs(predicted[-1] - predicted[-2]) <= tol * abs(predicted[-2]):
+                calm += 1
+                if calm >= patience:
+                    converged = True
+                    break
+            else:
+                calm = 0
+            if it == iterations - 1:
+                break
+            alpha = update_alpha(step, alpha, delta_alpha=delta_alpha)
+            priors = update_priors(step)
+            if about == "rollout":
+                pol = controller(step.graph, step.posterior)
+                x_bar, u_bar = _closed_loop(env, pol, x0)
+            elif about == "filtered":
+                # the authors' points: f at the filtered means, g at the predicted means (of the last E-step)
+                x_bar = np.concatenate([step.filtered_mean, step.predicted_mean[-1:]])
+                u_bar = np.array(step.filtered_u_mean)
+                x_obs = np.concatenate([x0[None], step.predicted_mean])
+            else:
+                x_bar, u_bar = np.array(step.x_mean), np.array(step.u_mean)
+    elapsed = time.perf_counter() - t0
+    pol = controller(step.graph, step.posterior)
+    return NonlinearI2CResult(
+        task=env.name, variant=env.variant, policy=pol, x_mean=step.x_mean, x_cov=step.x_cov,
+        u_mean=step.u_mean, u_cov=step.u_cov, alpha=_frozen(alphas), predicted_cost=_frozen(predicted),
+        expected_cost=_frozen(expected), seconds_per_iteration=elapsed / len(alphas), n_iter=len(alphas),
+        converged=converged, estep=step,
+    )
