@@ -34,7 +34,7 @@ import numpy as np
 from fgraph.exceptions import NumericalError, ParameterError
 
 from .graph import I2CPriors, LinearGaussianDynamics
-from .inference import EStep, estep_chain, forward_points, update_alpha, update_priors
+from .inference import EStep, estep_chain, update_alpha, update_priors
 from .lqr import CostObservation, _frozen
 from .policy import LinearGaussianPolicy, controller
 from .progress import Progress
@@ -176,7 +176,7 @@ def _closed_loop(env, pol, x0):
 def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None, delta_alpha: float | None = None,
               sigma_u0=None, sigma_eta=None, sigma_x0=None, x0=None, jacobians: str = "env", terminal: bool = True,
               tol: float = 1e-5, patience: int = 5, init_noise: float = 0.0, seed=0, progress: bool = True,
-              callback=None, about: str = "filtered", relinearise: int = 0) -> NonlinearI2CResult:
+              callback=None, about: str = "filtered") -> NonlinearI2CResult:
     """Nonlinear I2C (seed Algorithm 1) on an environment of :mod:`i2c.envs`.
 
     Parameters
@@ -205,6 +205,11 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
         Progress bar on stderr.
     callback : callable, optional
         ``callback(iteration, estep, alpha, predicted_cost)`` after every E-step.
+    about : {"filtered", "posterior", "rollout"}
+        The linearisation points of the next E-step: the filtered (dynamics) and predicted (cost) means of
+        the last E-step, as the authors' forward pass (default; it explores best: pendulum 13.3e3 against
+        19.5e3 for "posterior"); the posterior means (iterated smoothing, Gauss-Newton: the most consistent
+        plan at its fixed point); or the noiseless rollout of the posterior's controller (iLQR-like).
 
     Returns
     -------
@@ -238,15 +243,6 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
         for it in range(iterations):
             dyn, cost = linearised_models(env, x_bar, u_bar, Seta, jacobians=jacobians, terminal=terminal,
                                           x_obs=x_obs)
-            for _ in range(relinearise if about == "filtered" and it > 0 else 0):
-                # move the linearisation points to this pass's own forward means (the extended forward pass
-                # of the authors' code, reached as a fixed point), then run the full E-step
-                fx, fu, pred = forward_points(dyn, cost, priors, alpha)
-                x_bar = np.concatenate([fx, pred[-1:]])
-                u_bar = fu
-                x_obs = np.concatenate([x0[None], pred])
-                dyn, cost = linearised_models(env, x_bar, u_bar, Seta, jacobians=jacobians, terminal=terminal,
-                                              x_obs=x_obs)
             step = estep_chain(dyn, cost, priors, alpha)
             pc = float(env.trajectory_cost(step.x_mean, step.u_mean))
             if not np.isfinite(pc):
@@ -278,6 +274,7 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
                 x_obs = np.concatenate([x0[None], step.predicted_mean])
             else:
                 x_bar, u_bar = np.array(step.x_mean), np.array(step.u_mean)
+                x_obs = None
     elapsed = time.perf_counter() - t0
     pol = controller(step.graph, step.posterior)
     return NonlinearI2CResult(
