@@ -1,18 +1,136 @@
-"""Command-line entry point: ``python -m i2c demo``."""
+"""The demo: Input Inference for Control on a swing-up, from the command line.
+
+``python -m i2c demo`` (what ``make demo`` runs) optimises the pendulum swing-up by nonlinear I2C (EM over
+the cost scale ``alpha`` and the input priors, every E-step message passing on the linearised chain), shows
+its progress, prints the predicted cost, evaluates the deterministic controller on the noisy simulator and
+compares it with iLQR on the same task. It writes into ``--out`` (default ``out/demo``):
+
+* ``trajectory.png``: the planned states and input with 2-sigma bands, and iLQR's plan;
+* ``gains.png``: the feedback and feedforward gains ``K_t, k_t`` over time;
+* ``costs.png``: the predicted cost over EM iterations (I2C and iLQR);
+* ``swingup.png``: sketches of the swing-up;
+* ``section.svg``: one time step's factor graph with its message schedule;
+* ``controller.npz``: ``K``, ``k``, ``Sigma_k`` and the planned trajectory.
+
+``--task lqr`` runs the linear LQR-equivalence problem of the paper's Appendix C.1 instead (Figure 3).
+The last line printed is one JSON object with the figures.
+"""
 
 from __future__ import annotations
 
+import argparse
+import json
 import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["demo", "main"]
+
+TASKS = ("pendulum", "cartpole", "double_cartpole", "lqr")
 
 
-def main(argv=None) -> None:
-    from fgraph.__main__ import main as engine_demo
+def demo(task: str = "pendulum", *, iterations: int | None = None, variant: str = "paper", out="out/demo",
+         trials: int = 20, baseline: bool = True, seed: int = 0) -> dict:
+    """Run the demo (see the module docstring) and return its figures as a dict."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if task == "lqr":
+        from .experiments import lqr_equivalence
 
-    argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["demo"]:
-        argv = [a for a in argv[1:] if not a.startswith("--out")]
-    engine_demo([a for a in argv if not a.startswith("out/")])
+        return lqr_equivalence(out)
+    from fgraph import draw, plot
+
+    from . import envs
+    from .baselines import ilqr
+    from .inference import i2c_chain
+    from .nonlinear import i2c_solve
+
+    env = envs.make(task, variant=variant)
+    t0 = time.perf_counter()
+    res = i2c_solve(env, iterations=iterations, init_noise=1e-2, seed=seed, progress=True, patience=10**9)
+    elapsed = time.perf_counter() - t0
+    ro = env.rollout(res.K, res.k, trials=trials, seed=seed)
+    summary = {
+        "task": task, "variant": variant, "iterations": res.n_iter, "predicted_cost": res.final_cost,
+        "evaluated_mean": float(ro.costs.mean()), "evaluated_std": float(ro.costs.std()),
+        "ratio": float(ro.costs.mean() / res.final_cost), "seconds": elapsed,
+        "seconds_per_iteration": res.seconds_per_iteration, "final_state": [float(v) for v in res.x_mean[-1]],
+    }
+    curves = {"I2C": res.predicted_cost}
+    base = None
+    if baseline:
+        base = ilqr(env, iterations=iterations, seed=seed, progress=True)
+        bro = env.rollout(base.K, base.k, trials=trials, seed=seed)
+        summary.update(ilqr_predicted_cost=float(base.predicted_cost), ilqr_evaluated_mean=float(bro.costs.mean()))
+        curves["iLQR"] = base.costs
+    # figures
+    t = np.arange(env.horizon + 1)
+    fig = plot.plot_trajectory(None, t, res.x_mean, res.x_cov, labels=_labels(env),
+                               title=f"{task}: I2C's planned states (mean and 2-sigma band)", name="I2C")
+    if base is not None:
+        for ax, i in zip(fig.axes, range(env.dim_x)):
+            ax.plot(t, base.xs[:, i], "k--", lw=1, label="iLQR")
+        fig.axes[0].legend(fontsize=8)
+    plot.save_figure(fig, out / "trajectory.png")
+    plot.plot_gains(res.K, res.k, title=f"{task}: I2C controller u = K x + k", path=out / "gains.png")
+    plot.plot_costs(curves, title=f"{task}: predicted cost over iterations", path=out / "costs.png")
+    env.render(res.x_mean, res.u_mean, path=out / "swingup.png", title=f"{task} swing-up planned by I2C")
+    np.savez(out / "controller.npz", K=res.K, k=res.k, Sigma_k=res.Sigma_k, x=res.x_mean, u=res.u_mean)
+    step = res.estep
+    ic = i2c_chain(step.graph.dynamics, step.graph.cost, step.graph.priors, step.graph.alpha)
+    sched = _section_schedule(ic)
+    draw.render(ic.chain.section, sched, path=out / "section.svg", format="svg", show_forms=True)
+    return summary
+
+
+def _section_schedule(ic):
+    """The full schedule of one section of the I2C chain (boundary messages as in a run)."""
+    import fgraph as fg
+    from fgraph.schedule import Inbound
+
+    sec = ic.chain.section
+    cin, cout = ic.chain.carry
+    return fg.schedule(sec, boundary={cin: Inbound("moments", "definite"), cout: Inbound("canonical", "definite")})
+
+
+def _labels(env) -> list:
+    return {"pendulum": ["theta", "theta dot"], "cartpole": ["x", "theta", "x dot", "theta dot"],
+            "double_cartpole": ["x", "theta1", "theta2", "x dot", "theta1 dot", "theta2 dot"]}[env.name]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m i2c", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="command")
+    p = sub.add_parser("demo", help="I2C on a swing-up (default: the pendulum), with figures",
+                       description=__doc__.split("\n\n")[1])
+    p.add_argument("--task", choices=TASKS, default="pendulum", help="task (default %(default)s)")
+    p.add_argument("--iterations", type=int, default=None, help="EM iterations (default: the paper's)")
+    p.add_argument("--variant", choices=("paper", "corrected"), default="paper", help="model variant")
+    p.add_argument("--trials", type=int, default=20, help="noisy evaluation rollouts (default %(default)s)")
+    p.add_argument("--no-baseline", action="store_true", help="skip the iLQR comparison")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="out/demo", help="output folder (default %(default)s)")
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    r = demo(args.task, iterations=args.iterations, variant=args.variant, out=args.out, trials=args.trials,
+             baseline=not args.no_baseline, seed=args.seed)
+    if args.task != "lqr":
+        print(f"\nI2C on the {r['task']} ({r['variant']} variant), {r['iterations']} EM iterations in "
+              f"{r['seconds']:.1f} s ({r['seconds_per_iteration'] * 1e3:.0f} ms each)")
+        print(f"  predicted cost        {r['predicted_cost']:12.1f}")
+        print(f"  evaluated (noisy sim) {r['evaluated_mean']:12.1f} +- {r['evaluated_std']:.2f}  "
+              f"(ratio {r['ratio']:.3f})")
+        if "ilqr_predicted_cost" in r:
+            print(f"  iLQR: predicted {r['ilqr_predicted_cost']:.1f}, evaluated {r['ilqr_evaluated_mean']:.1f}")
+        print(f"  final state {np.round(r['final_state'], 3).tolist()}; figures in {args.out}")
+    print(json.dumps(r))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
