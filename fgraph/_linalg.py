@@ -27,10 +27,39 @@ def sym(a: np.ndarray) -> np.ndarray:
     return 0.5 * (a + np.swapaxes(a, -1, -2))
 
 
+def _fold(op, a: np.ndarray, x: np.ndarray):
+    """``op(a, X)`` on vectors ``x`` that vary along batch axes where ``a`` does not, or None.
+
+    ``x (..., n)`` is broadcast against ``a (..., m, n)``; the axes along which ``a`` is constant are folded
+    into the columns of one matrix right-hand side ``X (..., n, K)``, so that ``op`` factors or multiplies
+    each distinct ``a`` once instead of once per vector (numpy's broadcasting repeats the matrix).
+    """
+    abatch, xbatch = a.shape[:-2], x.shape[:-1]
+    full = np.broadcast_shapes(abatch, xbatch)
+    ap = (1,) * (len(full) - len(abatch)) + abatch
+    extra = [i for i, (da, df) in enumerate(zip(ap, full)) if da == 1 and df > 1]
+    if not extra:
+        return None
+    keep = [i for i in range(len(full)) if i not in extra]
+    n = x.shape[-1]
+    xb = np.broadcast_to(x, full + (n,))
+    X = np.transpose(xb, keep + [len(full)] + extra).reshape(tuple(full[i] for i in keep) + (n, -1))
+    A = a.reshape(tuple(ap[i] for i in keep) + a.shape[-2:])
+    R = op(A, X)  # (keep..., m, K)
+    R = R.reshape(tuple(full[i] for i in keep) + (R.shape[-2],) + tuple(full[i] for i in extra))
+    R = np.moveaxis(R, len(keep), -1)  # (keep..., extra..., m)
+    order = keep + extra
+    return np.transpose(R, [order.index(i) for i in range(len(full))] + [len(full)])
+
+
 def mv(a: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Batched matrix-vector product, ``(..., m, n) @ (..., n) -> (..., m)``."""
     if a.ndim == 2 and x.ndim == 1:
         return a @ x
+    if x.ndim - 1 > a.ndim - 2 or x.shape[:-1] != a.shape[:-2]:
+        got = _fold(np.matmul, a, x)
+        if got is not None:
+            return got
     if a.size > 4096 or x.size > 4096:
         return np.einsum("...ij,...j->...i", a, x)  # faster than matmul with a trailing unit axis
     return (a @ x[..., None])[..., 0]
@@ -62,7 +91,14 @@ def solve(a: np.ndarray, b: np.ndarray, what: str = "matrix") -> np.ndarray:
 
 
 def solve_vec(a: np.ndarray, b: np.ndarray, what: str = "matrix") -> np.ndarray:
-    """Solve ``a x = b`` for a vector right-hand side ``b`` of shape ``(..., n)``."""
+    """Solve ``a x = b`` for a vector right-hand side ``b`` of shape ``(..., n)``.
+
+    Where ``b`` varies along batch axes that ``a`` does not have, each distinct ``a`` is factored once.
+    """
+    if b.ndim - 1 > a.ndim - 2 or b.shape[:-1] != a.shape[:-2]:
+        got = _fold(lambda A, X: solve(A, X, what), a, b)
+        if got is not None:
+            return got
     return solve(a, b[..., None], what)[..., 0]
 
 

@@ -1,0 +1,41 @@
+"""The batched linear-algebra helpers against numpy's own broadcasting."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fgraph import _linalg as la
+from fgraph.exceptions import NumericalError
+
+SHAPES = [  # (matrix batch, vector batch): the vector varies where the matrix does not, and the reverse
+    ((60,), (21, 60)),
+    ((), (3,)),
+    ((4, 1), (3, 4, 2)),
+    ((3, 1), (3, 7)),
+    ((7, 1), (1, 6)),
+    ((2,), ()),
+    ((2,), (2,)),
+    ((5, 1, 3), (2, 1, 4, 1)),
+]
+
+
+@pytest.mark.parametrize("abatch, xbatch", SHAPES)
+def test_mv_and_solve_vec_match_numpy_broadcasting(abatch, xbatch):
+    rng = np.random.default_rng(len(abatch) * 10 + len(xbatch))
+    a = rng.standard_normal(abatch + (4, 4)) + 4.0 * np.eye(4)
+    x = rng.standard_normal(xbatch + (4,))
+    want_mv = (a @ x[..., None])[..., 0]
+    want_solve = np.linalg.solve(a, np.broadcast_to(x, np.broadcast_shapes(abatch, xbatch) + (4,))[..., None])[..., 0]
+    got_mv = la.mv(a, x)
+    got_solve = la.solve_vec(a, x)
+    assert got_mv.shape == want_mv.shape and got_solve.shape == want_solve.shape
+    np.testing.assert_allclose(got_mv, want_mv, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got_solve, want_solve, rtol=1e-10, atol=1e-12)
+
+
+def test_solve_vec_names_the_singular_matrix_when_folded():
+    a = np.zeros((3, 2, 2))
+    x = np.ones((5, 3, 2))
+    with pytest.raises(NumericalError, match="gain matrix"):
+        la.solve_vec(a, x, "gain matrix")
