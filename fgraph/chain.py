@@ -368,15 +368,26 @@ class ChainPosterior:
     schedule : ChainSchedule
     method : str
         ``"sequential"`` or ``"parallel"``.
+    fallback : str or None
+        Why a parallel run fell back to the sequential sweep (element products of unstable transitions
+        that grow past what the scan resolves to the sequential schedule's accuracy), else None.
     """
 
     def __init__(self, chain, schedule, forward, backward, method, tail=None, marginals=None):
+        self.fallback = None
         self.chain, self.schedule = chain, schedule
         self._fwd, self._bwd = forward, backward  # lists (sequential) or stacked Gaussians (parallel)
         self.method = method
         self._tail = tail
         self._sections = None
         self._marg = marginals
+
+    @property
+    def tail_message(self) -> Gaussian:
+        """The message the tail sends onto the last carry edge ``x[T]`` (vague without a tail)."""
+        if self._tail is None:
+            self._tail = _tail_message(self.chain, self.schedule)
+        return self._tail
 
     def forward(self, t: int | None = None) -> Gaussian:
         """The forward message on the carry edge ``x[t]`` (all ``t = 0..T`` stacked by default)."""

@@ -80,13 +80,25 @@ class Elements:
         return Elements(*out, N=self.N + other.N)
 
 
-def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = False) -> Elements:
+_GROWTH_LIMIT = 1e4
+
+
+def _growth(A, C, J) -> float:
+    """How far a combined element amplifies round-off: ``max |A|`` and ``max |J| max |C|``."""
+    g = float(np.max(np.abs(C))) * float(np.max(np.abs(J))) if C.size and J.size else 0.0
+    return max(g, float(np.max(np.abs(A))) if A is not None and A.size else 0.0)
+
+
+def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = False,
+            growth: list | None = None) -> Elements:
     """``e1`` followed by ``e2`` (elementwise along the leading axis).
 
     One linear solve with ``S = I + C1 J2`` serves every term: ``S^-T = I - J2 S^-1 C1`` (Woodbury) and
     ``S^-T J2 = J2 S^-1`` (push-through) give the information half from the same solution. ``source``
     says ``e1`` has ``A = 0`` (a prefix that starts at the head: only ``b, C, c`` remain), ``sink`` says ``e2``
     has ``A = 0, b = 0, C = 0`` (a suffix that ends at the tail: only ``eta, J, c`` remain).
+    ``growth``, a list, receives the combined element's amplification (:func:`_growth`): products of
+    unstable transitions over long spans grow like ``|A|^span`` and lose digits to cancellation.
     """
     n = e1.C.shape[-1]
     C1, J2 = e1.C, e2.J
@@ -107,6 +119,8 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     if sink:
         eta = la.mv(la.T(e1.A), r - la.mv(J2, Pr)) + e1.eta
         J = la.sym(la.T(e1.A) @ J2 @ SiA1 + e1.J)
+        if growth is not None:
+            growth.append(_growth(None, e1.C, J))
         zero = np.zeros((1,) + J.shape[1:])
         return Elements(zero, np.zeros((1,) + eta.shape[1:]), zero, eta, J, c, N=max(len(e1), len(e2)))
     A2 = e2.A
@@ -114,18 +128,22 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     C = la.sym(A2 @ SiC1 @ la.T(A2) + e2.C)
     N = max(len(e1), len(e2))
     if source:
+        if growth is not None:
+            growth.append(_growth(None, C, e2.J))
         zero = np.zeros((1,) + C.shape[1:])
         return Elements(zero, b, C, np.zeros((1,) + b.shape[1:]), zero, c, N=N)
     A = A2 @ SiA1
     eta = la.mv(la.T(e1.A), r - la.mv(J2, Pr)) + e1.eta
     J = la.sym(la.T(e1.A) @ J2 @ SiA1 + e1.J)
+    if growth is not None:
+        growth.append(_growth(A, C, J))
     return Elements(A, b, C, eta, J, c, N=N)
 
 
-def prefix_scan(e: Elements, *, source: bool = False) -> Elements:
+def prefix_scan(e: Elements, *, source: bool = False, growth: list | None = None) -> Elements:
     """Inclusive prefix products ``e[0] * ... * e[k]`` for every ``k`` (work-efficient odd-even scan).
 
-    With ``source``, ``e[0]`` has ``A = 0`` (the head), so every prefix does.
+    With ``source``, ``e[0]`` has ``A = 0`` (the head), so every prefix does. ``growth``: see :func:`combine`.
     """
     N = len(e)
     if N == 1:
@@ -133,31 +151,33 @@ def prefix_scan(e: Elements, *, source: bool = False) -> Elements:
     even, odd = e.take(slice(0, None, 2)), e.take(slice(1, None, 2))
     m = len(odd)
     if source:  # the first pair starts at the head, the others are ordinary
-        first = combine(even.take(slice(0, 1)), odd.take(slice(0, 1)), source=True)
+        first = combine(even.take(slice(0, 1)), odd.take(slice(0, 1)), source=True, growth=growth)
         pairs = first if m == 1 else Elements.concat(
-            [first, combine(even.take(slice(1, m)), odd.take(slice(1, m)))])
+            [first, combine(even.take(slice(1, m)), odd.take(slice(1, m)), growth=growth)])
     else:
-        pairs = combine(even.take(slice(0, m)), odd)
-    scanned = prefix_scan(pairs, source=source)  # prefixes ending at the odd positions
+        pairs = combine(even.take(slice(0, m)), odd, growth=growth)
+    scanned = prefix_scan(pairs, source=source, growth=growth)  # prefixes ending at the odd positions
     if len(even) > 1:
-        rest = combine(scanned.take(slice(0, len(even) - 1)), even.take(slice(1, None)), source=source)
+        rest = combine(scanned.take(slice(0, len(even) - 1)), even.take(slice(1, None)), source=source,
+                       growth=growth)
         evens = Elements.concat([even.take(slice(0, 1)), rest])
     else:
         evens = even
     return evens.interleave(scanned)
 
 
-def suffix_scan(e: Elements, *, sink: bool = False) -> Elements:
+def suffix_scan(e: Elements, *, sink: bool = False, growth: list | None = None) -> Elements:
     """Inclusive suffix products ``e[k] * ... * e[N-1]`` for every ``k``.
 
-    With ``sink``, ``e[N-1]`` has ``A = 0, b = 0, C = 0`` (the tail), so every suffix does.
+    With ``sink``, ``e[N-1]`` has ``A = 0, b = 0, C = 0`` (the tail), so every suffix does. ``growth``: see
+    :func:`combine`.
     """
     if len(e) == 1:
         return e
-    return _suffix_rev(e.take(slice(None, None, -1)), sink).take(slice(None, None, -1))
+    return _suffix_rev(e.take(slice(None, None, -1)), sink, growth).take(slice(None, None, -1))
 
 
-def _suffix_rev(r: Elements, sink: bool) -> Elements:
+def _suffix_rev(r: Elements, sink: bool, growth: list | None = None) -> Elements:
     """Prefix products of the reversed sequence ``r`` with the operator's arguments swapped."""
     N = len(r)
     if N == 1:
@@ -165,14 +185,15 @@ def _suffix_rev(r: Elements, sink: bool) -> Elements:
     even, odd = r.take(slice(0, None, 2)), r.take(slice(1, None, 2))
     m = len(odd)
     if sink:
-        first = combine(odd.take(slice(0, 1)), even.take(slice(0, 1)), sink=True)
+        first = combine(odd.take(slice(0, 1)), even.take(slice(0, 1)), sink=True, growth=growth)
         pairs = first if m == 1 else Elements.concat(
-            [first, combine(odd.take(slice(1, m)), even.take(slice(1, m)))])
+            [first, combine(odd.take(slice(1, m)), even.take(slice(1, m)), growth=growth)])
     else:
-        pairs = combine(odd, even.take(slice(0, m)))
-    scanned = _suffix_rev(pairs, sink)
+        pairs = combine(odd, even.take(slice(0, m)), growth=growth)
+    scanned = _suffix_rev(pairs, sink, growth)
     if len(even) > 1:
-        rest = combine(even.take(slice(1, None)), scanned.take(slice(0, len(even) - 1)), sink=sink)
+        rest = combine(even.take(slice(1, None)), scanned.take(slice(0, len(even) - 1)), sink=sink,
+                       growth=growth)
         evens = Elements.concat([even.take(slice(0, 1)), rest])
     else:
         evens = even
@@ -295,7 +316,10 @@ def run_parallel(chain, sched, smooth: bool = True):
             post._elements = el
             post._gains = gains
             return post
-    pre = prefix_scan(Elements.concat([e_head, el]), source=True)  # head e_0 .. e_{t-1}: forward on x[t]
+    growth = []
+    pre = prefix_scan(Elements.concat([e_head, el]), source=True, growth=growth)  # forward on x[t]
+    if max(growth, default=0.0) > _GROWTH_LIMIT:
+        return _sequential_instead(chain, sched, smooth, max(growth))
     fwd = Gaussian("moments", pre.b, pre.C, pre.c)
     if not smooth:
         post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail)
@@ -306,10 +330,22 @@ def run_parallel(chain, sched, smooth: bool = True):
         post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail, marginals=marg)
         post._gains = gains
     else:
-        suf = suffix_scan(Elements.concat([el, e_tail]), sink=True)  # e_t .. e_{T-1} tail: backward on x[t]
+        suf = suffix_scan(Elements.concat([el, e_tail]), sink=True, growth=growth)  # backward on x[t]
+        if max(growth, default=0.0) > _GROWTH_LIMIT:
+            return _sequential_instead(chain, sched, smooth, max(growth))
         bwd = Gaussian("canonical", suf.eta, suf.J, suf.c)
         post = ChainPosterior(chain, sched, fwd, bwd, "parallel", tail=tail)
     post._elements = el
+    return post
+
+
+def _sequential_instead(chain, sched, smooth: bool, growth: float):
+    """The sequential sweep, for a chain whose element products grow past what the scan resolves."""
+    from .chain import _run_sequential
+
+    post = _run_sequential(chain, sched, smooth=smooth)
+    post.fallback = (f"element products grew to {growth:.3g} (limit {_GROWTH_LIMIT:g}): unstable transitions "
+                     "over long spans; ran sequentially to keep the sequential schedule's accuracy")
     return post
 
 

@@ -192,7 +192,7 @@ def duality(problem: LQRProblem) -> Duality:
     -------
     Duality
     """
-    sol = solve_lqr(problem)
+    sol = solve_lqr(problem, layout="graph")  # the unrolled graph: its stack nodes are named per step
     dk = dual_kalman_graph(problem)
     post = fg.infer(dk.graph, list(dk.x) + list(dk.filtered))
     p = problem

@@ -20,6 +20,9 @@ inputs have vague (zero-precision) priors and ``x_0`` is clamped. Then
   with the backward messages), because the posterior is Gaussian and its mean is its mode.
 
 :func:`solve_lqr` builds the graph, runs the engine and reads these off into an :class:`LQRSolution`.
+By default it builds the same model as a :class:`fgraph.Chain` (:func:`lqr_chain`): one section, the
+graph of one step below, repeated ``T`` times with per-step parameters, which the engine runs by scans
+vectorised over time and, for a sequence of problems, over the batch of problems too.
 
 One graph per step (names with the step ``t``)::
 
@@ -62,7 +65,8 @@ import fgraph as fg
 from fgraph._validate import check_matrix, check_psd, check_vector
 from fgraph.exceptions import DimensionError, ParameterError
 
-__all__ = ["CostObservation", "LQRGraph", "LQRProblem", "LQRSolution", "lqr_graph", "solve_lqr"]
+__all__ = ["CostObservation", "LQRChain", "LQRGraph", "LQRProblem", "LQRSolution", "lqr_chain", "lqr_graph",
+           "solve_lqr"]
 
 
 # --------------------------------------------------------------------------- validation helpers
@@ -470,10 +474,112 @@ def lqr_graph(problem: LQRProblem, *, alpha: float = 1.0) -> LQRGraph:
                     stack=tuple(stacks), x_in=tuple(xin), u_in=tuple(uin), value=value)
 
 
+@dataclass(frozen=True, eq=False)
+class LQRChain:
+    """The LQR factor graph as a chain: one step's section repeated over the horizon.
+
+    The section has the nodes of one step of :func:`lqr_graph` without the step in their names
+    (``x.=``, ``costx``, ``uprior``, ``u.=``, ``costu``, ``stack``, ``AB``, ``affine``, ``plus``) and carries
+    ``x`` to ``x_next``; the head clamps ``x_0``, the tail is the terminal cost ``costT``.
+
+    Attributes
+    ----------
+    chain : fgraph.Chain
+    problems : tuple of LQRProblem
+        One problem, or the batch of problems that share ``n``, ``m`` and ``T``.
+    alpha : float
+    batch_shape : tuple
+        ``()`` for one problem, ``(B,)`` for a batch: the messages carry it after the step axis.
+    """
+
+    chain: fg.Chain
+    problems: tuple
+    alpha: float
+    batch_shape: tuple
+
+    @property
+    def problem(self) -> LQRProblem:
+        """The problem (the first of a batch)."""
+        return self.problems[0]
+
+
+def _stack_problems(problems) -> tuple:
+    if isinstance(problems, LQRProblem):
+        return (problems,), ()
+    probs = tuple(problems)
+    if not probs or not all(isinstance(p, LQRProblem) for p in probs):
+        raise ParameterError("expected an LQRProblem or a non-empty sequence of LQRProblems")
+    first = probs[0]
+    for i, p in enumerate(probs):
+        if (p.n, p.m, p.horizon) != (first.n, first.m, first.horizon):
+            raise DimensionError(f"problem {i} of the batch has n, m, T = {p.n}, {p.m}, {p.horizon}; "
+                                 f"problem 0 has {first.n}, {first.m}, {first.horizon}")
+    return probs, (len(probs),)
+
+
+def lqr_chain(problem, *, alpha: float = 1.0) -> LQRChain:
+    """Build the LQR factor graph as a :class:`fgraph.Chain` (the layout of :func:`lqr_graph`, one section
+    per step).
+
+    Parameters
+    ----------
+    problem : LQRProblem or sequence of LQRProblem
+        A sequence (all with the same ``n``, ``m`` and ``T``) builds one chain whose parameters carry a
+        batch axis, so that all problems are solved in one vectorised pass.
+    alpha : float
+        Scale of the cost precisions.
+
+    Returns
+    -------
+    LQRChain
+    """
+    probs, batch = _stack_problems(problem)
+    alpha = float(alpha)
+    if not np.isfinite(alpha) or alpha <= 0:
+        raise ParameterError(f"alpha must be a positive finite number, got {alpha!r}")
+    p0 = probs[0]
+    n, m, T = p0.n, p0.m, p0.horizon
+
+    def steps(name):  # (T, ...) for one problem, (T, B, ...) for a batch
+        vals = [getattr(p, name) for p in probs]
+        return vals[0] if not batch else np.stack(vals, axis=1)
+
+    def once(name):  # no step axis: (...) or (B, ...)
+        vals = [getattr(p, name) for p in probs]
+        return vals[0] if not batch else np.stack(vals)
+
+    xg = steps("x_goal")
+    sec = fg.Graph("LQR section")
+    sec.equality("x", "xq", "xs", name="x.=")
+    sec.observe("xq", fg.per_step(xg[:T]), precision=fg.per_step(alpha * steps("Q")), name="costx")
+    sec.vague("u", m, name="uprior")
+    sec.equality("u", "uq", "us", name="u.=")
+    sec.observe("uq", fg.per_step(steps("u_goal")), precision=fg.per_step(alpha * steps("R")), name="costu")
+    sec.stack("s", "xs", "us", name="stack")
+    sec.matmul(fg.per_step(np.concatenate([steps("A"), steps("B")], axis=-1)), "y", "s", name="AB",
+               label="[A B]")
+    sec.source("w", fg.per_step(steps("a")), np.zeros((n, n)), name="affine")
+    sec.addition("x_next", "y", "w", name="plus")
+    head = fg.Graph("LQR start")
+    head.clamp("x", once("x0"), name="x0clamp")
+    tail = fg.Graph("LQR terminal cost")
+    tail.observe("x_next", xg[T], precision=alpha * once("Qf"), name="costT")
+    chain = fg.Chain(sec, T, carry=("x", "x_next"), head=head, tail=tail, name=f"LQR chain of {T} steps")
+    return LQRChain(chain=chain, problems=probs, alpha=alpha, batch_shape=batch)
+
+
+def _batch_first(a: np.ndarray, nb: int) -> np.ndarray:
+    """``(T, *batch, ...)`` to ``(*batch, T, ...)``."""
+    return np.moveaxis(a, 0, nb) if nb else a
+
+
 # --------------------------------------------------------------------------- the solution
 @dataclass(frozen=True, eq=False)
 class LQRSolution:
     """The solution of an LQR problem, read from the messages of its factor graph.
+
+    For a batch of ``B`` problems (:func:`solve_lqr` given a sequence) every array has a leading axis of
+    length ``B`` and ``cost`` is an array of shape ``(B,)``.
 
     Attributes
     ----------
@@ -488,10 +594,11 @@ class LQRSolution:
         Optimal states from ``x0``.
     us : ndarray, shape (T, m)
         Optimal inputs.
-    cost : float
+    cost : float or ndarray of shape (B,)
         Cost of the optimal trajectory, terminal step included.
-    graph : LQRGraph
-    posterior : fgraph.Posterior
+    graph : LQRChain or LQRGraph
+        The model the engine ran (``layout="chain"`` or ``"graph"``).
+    posterior : fgraph.ChainPosterior or fgraph.Posterior
     """
 
     K: np.ndarray
@@ -500,24 +607,25 @@ class LQRSolution:
     p: np.ndarray
     xs: np.ndarray
     us: np.ndarray
-    cost: float
-    graph: LQRGraph = field(repr=False)
-    posterior: fg.Posterior = field(repr=False)
+    cost: float | np.ndarray
+    graph: LQRChain | LQRGraph = field(repr=False)
+    posterior: object = field(repr=False)
 
 
-def solve_lqr(problem: LQRProblem, *, method: str = "messages", trajectory: str = "marginal",
-              alpha: float = 1.0) -> LQRSolution:
+def solve_lqr(problem, *, method: str = "messages", trajectory: str = "marginal", alpha: float = 1.0,
+              layout: str = "chain") -> LQRSolution:
     """Solve a finite-horizon LQR problem by message passing on its factor graph.
 
     Parameters
     ----------
-    problem : LQRProblem
+    problem : LQRProblem or sequence of LQRProblem
+        A sequence of problems with the same ``n``, ``m`` and ``T`` is solved in one vectorised pass
+        (``layout="chain"`` only); the solution's arrays then carry a leading batch axis.
     method : {"messages", "conditional"}
         How the conditional ``p(u_t | x_t)`` is read at each stack node: ``"messages"`` (default) forms it
         from the canonical backward message on ``s_t`` and the forward message on the input edge in closed
-        form (:func:`i2c.policy.gains_from_messages`); ``"conditional"`` asks the engine
-        (:meth:`fgraph.Posterior.conditional`, dense elimination on the node's region). The numbers agree to
-        round-off; the engine's general path is 3-30 times slower (``benchmarks/lqr.py``).
+        form (:func:`i2c.policy.stack_gains`); ``"conditional"`` asks the engine
+        (:meth:`fgraph.Posterior.conditional`). The numbers agree to round-off.
     trajectory : {"marginal", "closed_loop"}
         How the optimal trajectory is read: ``"marginal"`` takes the posterior marginal means (forward
         message from the clamped ``x_0`` times backward message, on every edge); ``"closed_loop"``
@@ -529,17 +637,31 @@ def solve_lqr(problem: LQRProblem, *, method: str = "messages", trajectory: str 
         ``"closed_loop"``, which needs no forward message on the states, is the robust choice.
     alpha : float
         Scale of the cost precisions (the result does not depend on it).
+    layout : {"chain", "graph"}
+        ``"chain"`` (default): the model as a :class:`fgraph.Chain` (:func:`lqr_chain`), run by the engine's
+        time-parallel scans; ``"graph"``: the unrolled graph of :func:`lqr_graph` (every node of every step
+        named, for drawing and teaching).
 
     Returns
     -------
     LQRSolution
     """
-    from .policy import gains_from_conditional, gains_from_messages
-
     if method not in ("conditional", "messages"):
         raise ParameterError(f"method must be 'conditional' or 'messages', got {method!r}")
     if trajectory not in ("marginal", "closed_loop"):
         raise ParameterError(f"trajectory must be 'marginal' or 'closed_loop', got {trajectory!r}")
+    if layout == "chain":
+        return _solve_chain(problem, method, trajectory, alpha)
+    if layout != "graph":
+        raise ParameterError(f"layout must be 'chain' or 'graph', got {layout!r}")
+    if not isinstance(problem, LQRProblem):
+        raise ParameterError("layout='graph' solves one LQRProblem; use layout='chain' for a batch")
+    return _solve_graph(problem, method, trajectory, alpha)
+
+
+def _solve_graph(problem: LQRProblem, method: str, trajectory: str, alpha: float) -> LQRSolution:
+    from .policy import gains_from_conditional, gains_from_messages
+
     lg = lqr_graph(problem, alpha=alpha)
     if trajectory == "marginal":
         sched = fg.schedule(lg.graph, lg.targets)
@@ -565,3 +687,50 @@ def solve_lqr(problem: LQRProblem, *, method: str = "messages", trajectory: str 
         xs, us = problem.closed_loop(K, k)
     return LQRSolution(K=_frozen(K), k=_frozen(k), P=_frozen(P), p=_frozen(p), xs=_frozen(xs), us=_frozen(us),
                        cost=problem.cost(xs, us), graph=lg, posterior=post)
+
+
+def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolution:
+    from .policy import stack_gains
+
+    lc = lqr_chain(problem, alpha=alpha)
+    ch = lc.chain
+    nb = len(lc.batch_shape)
+    T = ch.length
+    post = fg.run(ch)
+    sec = post.sections()
+    g = ch.section
+    if method == "messages":
+        back = sec.message(*g.other_end("stack", "out"))
+        fwd_u = sec.message(*g.other_end("stack", "in2"))
+        K, k, _ = stack_gains(back, fwd_u, lc.problem.n, node="stack")
+    else:
+        c = sec.conditional("stack", target="in2", given="in1")
+        K, k = c.K, c.k
+    K = np.broadcast_to(K, (T,) + lc.batch_shape + K.shape[-2:])
+    k = np.broadcast_to(k, (T,) + lc.batch_shape + k.shape[-1:])
+    x_iface = next(i for i, e in g.conn["x.="].items() if e == "x")
+    value = sec.message("x.=", x_iface)  # backward on x_t: the cost-to-go from step t, t < T
+    last = post.tail_message  # the terminal cost
+    W = np.concatenate([np.broadcast_to(value.precision, (T,) + lc.batch_shape + value.precision.shape[-2:]),
+                        np.broadcast_to(last.precision, lc.batch_shape + last.precision.shape[-2:])[None]])
+    xi = np.concatenate([np.broadcast_to(value.xi, (T,) + lc.batch_shape + value.xi.shape[-1:]),
+                         np.broadcast_to(last.xi, lc.batch_shape + last.xi.shape[-1:])[None]])
+    P = 0.5 * (W + np.swapaxes(W, -1, -2)) / lc.alpha
+    p = -xi / lc.alpha
+    K, k, P, p = (_batch_first(a, nb) for a in (K, k, P, p))
+    if trajectory == "marginal":
+        xs = _batch_first(post.marginal("x").mean, nb)
+        us = _batch_first(sec.marginal("u").mean, nb)
+        xs = np.broadcast_to(xs, lc.batch_shape + (T + 1, lc.problem.n))
+        us = np.broadcast_to(us, lc.batch_shape + (T, lc.problem.m))
+    elif nb:
+        xs, us = (np.stack(a) for a in zip(*(pr.closed_loop(K[i], k[i]) for i, pr in enumerate(lc.problems))))
+    else:
+        xs, us = lc.problem.closed_loop(K, k)
+    if nb:
+        cost = np.array([pr.cost(xs[i], us[i]) for i, pr in enumerate(lc.problems)])
+        cost.flags.writeable = False
+    else:
+        cost = lc.problem.cost(xs, us)
+    return LQRSolution(K=_frozen(K), k=_frozen(k), P=_frozen(P), p=_frozen(p), xs=_frozen(xs), us=_frozen(us),
+                       cost=cost, graph=lc, posterior=post)

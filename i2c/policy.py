@@ -23,8 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
-
+from fgraph import _linalg as la
 from fgraph._validate import check_vector
 from fgraph.exceptions import DimensionError, GraphError, NumericalError, ParameterError
 
@@ -35,6 +34,7 @@ __all__ = [
     "gains_from_conditional",
     "gains_from_messages",
     "paper_controller",
+    "stack_gains",
     "rollout",
     "turn_off_factors",
 ]
@@ -114,12 +114,47 @@ def gains_from_conditional(post, stack_nodes) -> tuple[np.ndarray, np.ndarray, n
     return _gather(rows)
 
 
-def gains_from_messages(post, stack_nodes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``K, k, Sigma_k`` of ``p(u_t | x_t)`` from the two canonical messages at each stack node.
+def stack_gains(back, fwd_u, n: int, *, node: str = "stack") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``K, k, Sigma_k`` of ``p(u | x)`` from the two messages at a stack node ``s = [x; u]``, batched.
 
-    With the backward message on ``s_t`` in canonical form ``(xi_s, W_s)`` and the forward message on the
+    With the backward message on ``s`` in canonical form ``(xi_s, W_s)`` and the forward message on the
     input ``(xi_u, W_u)``, ``p(u | x) ∝ exp(-[x; u]' W_s [x; u] / 2 + xi_s' [x; u]) exp(-u' W_u u / 2 + xi_u' u)``,
     so ``W = W_s[u, u] + W_u``, ``K = -W^-1 W_s[u, x]``, ``k = W^-1 (xi_s[u] + xi_u)``, ``Sigma_k = W^-1``.
+
+    Parameters
+    ----------
+    back : fgraph.Gaussian, batch (...), dimension n + m
+    fwd_u : fgraph.Gaussian, batch (...), dimension m
+    n : int
+        Dimension of ``x``.
+    node : str
+        The stack node's name (for errors).
+
+    Returns
+    -------
+    K : ndarray, shape (..., m, n)
+    k : ndarray, shape (..., m)
+    cov : ndarray, shape (..., m, m)
+
+    Raises
+    ------
+    NumericalError
+        When ``W`` is not positive definite (the input is not determined given the state).
+    """
+    xi_s, W_s = back.xi, back.precision
+    W = la.sym(W_s[..., n:, n:] + fwd_u.precision)
+    la.chol(W, f"precision of p(u | x) at stack node {node!r} (the input is not determined by the messages)")
+    m = W.shape[-1]
+    rhs = np.concatenate([-W_s[..., n:, :n], (xi_s[..., n:] + fwd_u.xi)[..., None],
+                          np.broadcast_to(np.eye(m), W.shape)], axis=-1)
+    sol = la.solve(W, np.broadcast_to(rhs, W.shape[:-2] + rhs.shape[-2:]))
+    cov = la.sym(sol[..., n + 1:])
+    return sol[..., :n], sol[..., n], cov
+
+
+def gains_from_messages(post, stack_nodes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``K, k, Sigma_k`` of ``p(u_t | x_t)`` from the two canonical messages at each stack node
+    (:func:`stack_gains`).
 
     Parameters
     ----------
@@ -137,17 +172,7 @@ def gains_from_messages(post, stack_nodes) -> tuple[np.ndarray, np.ndarray, np.n
         n = g.edges[g.conn[node]["in1"]].dim
         back = post.message(*g.other_end(node, "out"))
         fwd_u = post.message(*g.other_end(node, "in2"))
-        xi_s, W_s = back.xi, back.precision
-        W = W_s[n:, n:] + fwd_u.precision
-        try:
-            cf = sla.cho_factor(0.5 * (W + W.T), lower=True)
-        except np.linalg.LinAlgError:
-            raise NumericalError(f"stack node {node!r}: the precision of p(u | x) is not positive definite "
-                                 f"(the input is not determined by the messages)") from None
-        K = -sla.cho_solve(cf, W_s[n:, :n])
-        k = sla.cho_solve(cf, xi_s[n:] + fwd_u.xi)
-        cov = sla.cho_solve(cf, np.eye(W.shape[0]))
-        rows.append((K, k, cov))
+        rows.append(stack_gains(back, fwd_u, n, node=node))
     return _gather(rows)
 
 

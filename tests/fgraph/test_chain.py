@@ -109,9 +109,6 @@ def test_batched_chain_equals_each_problem():
     M = post.marginal("x")
     assert M.mean.shape[:2] == (21, 3)
     for b in range(3):
-        sec = fg.Graph("one")
-        for name, node in chain.section.nodes.items():
-            pass
         # the unrolled graph of the batched chain is a batched graph: compare with the dense model per element
         g = chain.unroll()
         ref = DenseModel(g, batch_index=(b,))
@@ -153,6 +150,28 @@ def test_point_mass_start_falls_back_to_the_information_scan():
     b = fg.run(chain, method="sequential")
     np.testing.assert_allclose(a.marginal("x").mean, b.marginal("x").mean, rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(a.marginal("x").cov, b.marginal("x").cov, rtol=1e-8, atol=1e-12)
+
+
+def test_unstable_transitions_run_sequentially_to_keep_the_accuracy():
+    """An unobserved unstable chain: products of its elements over long spans grow like 1.25^span, past what
+    the scan resolves; the parallel run notices and falls back to the sequential sweep."""
+    rng = np.random.default_rng(1)
+    sec = fg.Graph("unstable")
+    sec.matmul(np.array([[1.25, 0.3], [0.0, 1.1]]), "xa", "x", name="A")
+    sec.source("w", fg.per_step(rng.standard_normal((150, 2))), 0.01 * np.eye(2), name="w")
+    sec.addition("x_next", "xa", "w", name="plus")
+    head = fg.Graph("h")
+    head.source("x", [0.0, 0.0], np.eye(2), name="prior")
+    tail = fg.Graph("t")
+    tail.observe("x_next", [1.0, -1.0], 0.1 * np.eye(2), name="end")
+    chain = fg.Chain(sec, 150, carry=("x", "x_next"), head=head, tail=tail)
+    a = fg.run(chain, method="parallel")
+    b = fg.run(chain, method="sequential")
+    assert a.method == "sequential" and "grew" in a.fallback and b.fallback is None
+    ma, mb = a.marginal("x"), b.marginal("x")
+    np.testing.assert_allclose(ma.mean, mb.mean, rtol=1e-12, atol=1e-12)
+    stable = fg.run(random_chain(4, T=150), method="parallel")
+    assert stable.method == "parallel" and stable.fallback is None
 
 
 def test_schedule_size_does_not_depend_on_the_length():

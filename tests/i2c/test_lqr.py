@@ -134,6 +134,44 @@ def test_message_gains_equal_engine_conditional(seed, n, m, T, tv):
     assert_rel(b.k, a.k, what="k")
 
 
+@pytest.mark.parametrize("seed,n,m,T,tv", [CASES[2], CASES[5], CASES[7]])
+@pytest.mark.parametrize("method", ["messages", "conditional"])
+def test_chain_and_unrolled_graph_layouts_agree(seed, n, m, T, tv, method):
+    p = random_problem(seed, n, m, T, tv)
+    a = solve_lqr(p, method=method, layout="chain")
+    b = solve_lqr(p, method=method, layout="graph")
+    ref = riccati(p)
+    for name, x, y, r in zip(("K", "k", "P", "p", "xs", "us"), (a.K, a.k, a.P, a.p, a.xs, a.us),
+                             (b.K, b.k, b.P, b.p, b.xs, b.us), ref):
+        assert_rel(x, r, what=f"chain {name}")
+        assert_rel(y, r, what=f"graph {name}")
+    assert a.posterior.method == ("parallel" if T >= 4 else "sequential")
+
+
+@pytest.mark.parametrize("trajectory", ["marginal", "closed_loop"])
+def test_a_batch_of_problems_is_solved_in_one_pass(trajectory):
+    """Problems with different dynamics, costs, goals and starts, solved together, each equal to DP."""
+    probs = [random_problem(40 + i, 3, 2, 30, bool(i % 2)) for i in range(5)]
+    sol = solve_lqr(probs, trajectory=trajectory)
+    assert sol.K.shape == (5, 30, 2, 3) and sol.P.shape == (5, 31, 3, 3) and sol.cost.shape == (5,)
+    assert sol.xs.shape == (5, 31, 3) and sol.us.shape == (5, 30, 2)
+    for i, p in enumerate(probs):
+        K, k, P, pv, xs, us, cost = riccati(p)
+        for name, got, ref in (("K", sol.K[i], K), ("k", sol.k[i], k), ("P", sol.P[i], P), ("p", sol.p[i], pv),
+                               ("xs", sol.xs[i], xs), ("us", sol.us[i], us)):
+            assert_rel(got, ref, what=f"problem {i} {name}")
+        assert sol.cost[i] == pytest.approx(cost, rel=RTOL)
+
+
+def test_a_batch_must_share_its_dimensions():
+    with pytest.raises(fg.DimensionError, match="problem 1"):
+        solve_lqr([random_problem(1, 2, 1, 10, False), random_problem(2, 3, 1, 10, False)])
+    with pytest.raises(fg.ParameterError, match="batch"):
+        solve_lqr([random_problem(1, 2, 1, 10, False)], layout="graph")
+    with pytest.raises(fg.ParameterError, match="layout"):
+        solve_lqr(random_problem(1, 2, 1, 10, False), layout="unrolled")
+
+
 def test_singular_state_cost_marginal_trajectory():
     """Q of rank 1 (it may be singular: it is an observation given by its precision)."""
     p = random_problem(11, 4, 2, 80, True, q_rank=1, rho=1.0)
@@ -149,6 +187,8 @@ def test_no_running_state_cost_unstable_long_horizon_closed_loop():
     p = random_problem(12, 4, 2, 200, False, q_rank=0, rho=1.2)
     assert not np.any(p.Q)
     sol = solve_lqr(p, trajectory="closed_loop", method="messages")
+    # the time-parallel scan's element products grow like 1.2^span here: the engine runs it sequentially
+    assert sol.posterior.method == "sequential" and "grew" in sol.posterior.fallback
     K, k, P, pv, xs, us, _ = riccati(p)
     for got, ref in ((sol.K, K), (sol.k, k), (sol.P, P), (sol.p, pv), (sol.xs, xs), (sol.us, us)):
         assert_rel(got, ref)
