@@ -40,8 +40,12 @@ def _fold(op, a: np.ndarray, x: np.ndarray):
     extra = [i for i, (da, df) in enumerate(zip(ap, full)) if da == 1 and df > 1]
     if not extra:
         return None
-    keep = [i for i in range(len(full)) if i not in extra]
     n = x.shape[-1]
+    if all(d == 1 for d in ap):  # one matrix for all: a single product or factorisation, no transposes
+        xb = np.broadcast_to(x, full + (n,)).reshape(-1, n)
+        R = op(a.reshape(a.shape[-2:]), xb.T)
+        return R.T.reshape(full + (R.shape[0],))
+    keep = [i for i in range(len(full)) if i not in extra]
     xb = np.broadcast_to(x, full + (n,))
     X = np.transpose(xb, keep + [len(full)] + extra).reshape(tuple(full[i] for i in keep) + (n, -1))
     A = a.reshape(tuple(ap[i] for i in keep) + a.shape[-2:])
@@ -52,12 +56,31 @@ def _fold(op, a: np.ndarray, x: np.ndarray):
     return np.transpose(R, [order.index(i) for i in range(len(full))] + [len(full)])
 
 
+def _mv_trailing(a: np.ndarray, x: np.ndarray):
+    """``a @ x`` when ``x`` varies along trailing batch axes where ``a`` is constant (a batch of data
+    sequences through one model), as one matrix product per distinct ``a`` without copying ``x``; else None."""
+    abatch = a.shape[:-2]
+    full = np.broadcast_shapes(abatch, x.shape[:-1])
+    ap = (1,) * (len(full) - len(abatch)) + abatch
+    k = len(full)
+    while k > 0 and ap[k - 1] == 1:
+        k -= 1
+    if k == len(full):
+        return None
+    n = x.shape[-1]
+    xs = np.broadcast_to(x, full + (n,)).reshape(full[:k] + (-1, n))
+    A = a.reshape(ap[:k] + a.shape[-2:])
+    return (xs @ np.swapaxes(A, -1, -2)).reshape(full + (a.shape[-2],))
+
+
 def mv(a: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Batched matrix-vector product, ``(..., m, n) @ (..., n) -> (..., m)``."""
-    if a.ndim == 2 and x.ndim == 1:
-        return a @ x
+    if a.ndim == 2:
+        return a @ x if x.ndim == 1 else x @ a.T
     if x.ndim - 1 > a.ndim - 2 or x.shape[:-1] != a.shape[:-2]:
-        got = _fold(np.matmul, a, x)
+        got = _mv_trailing(a, x)
+        if got is None:
+            got = _fold(np.matmul, a, x)
         if got is not None:
             return got
     if a.size > 4096 or x.size > 4096:

@@ -556,14 +556,16 @@ class ChainPosterior:
 
 
 def _concat(stack: Gaussian, last: Gaussian) -> Gaussian:
-    """Append one moment-form message to a stack along the leading axis."""
-    bs = np.broadcast_shapes(stack.batch_shape[1:], last.batch_shape)
+    """Append one moment-form message to a stack along the leading axis (means and covariances keep their
+    own batch shapes: a batch of sequences through one model shares its covariances)."""
     n = last.dim
-    m = np.concatenate([np.broadcast_to(stack.mean, stack.batch_shape[:1] + bs + (n,)),
-                        np.broadcast_to(last.mean, bs + (n,))[None]])
-    V = np.concatenate([np.broadcast_to(stack.cov, stack.batch_shape[:1] + bs + (n, n)),
-                        np.broadcast_to(last.cov, bs + (n, n))[None]])
-    return Gaussian("moments", m, V, None)
+
+    def cat(a, b, core):
+        inner = np.broadcast_shapes(a.shape[1:-core], b.shape[:-core])
+        return np.concatenate([np.broadcast_to(a, a.shape[:1] + inner + a.shape[-core:]),
+                               np.broadcast_to(b, inner + b.shape[-core:])[None]])
+
+    return Gaussian("moments", cat(stack.mean, last.mean, 1), cat(stack.cov, last.cov, 2), None)
 
 
 def _dual_from_marginals(fwd: Gaussian, marg: Gaussian) -> Gaussian:

@@ -315,9 +315,9 @@ class Gaussian:
             index = (index,)
         a, b = self._native()
         bs = self.batch_shape
-        a = np.broadcast_to(a, bs + a.shape[-1:])[index]
-        b = np.broadcast_to(b, bs + b.shape[-2:])[index]
-        ls = None if self.log_scale is None else np.broadcast_to(self.log_scale, bs)[index]
+        a = _take(a, bs, 1, index)
+        b = _take(b, bs, 2, index)
+        ls = None if self.log_scale is None else _take(np.asarray(self.log_scale), bs, 0, index)
         ref = None
         if self._ref is not None:  # the forward message may be batched more or less than the dual pair
             r = self._ref
@@ -394,3 +394,31 @@ def _rebase_dual(msg: Gaussian, ref: Gaussian) -> Gaussian:
     Wt = la.sym(la.solve(S, msg._Wt, what))
     xt = la.solve_vec(S, la.mv(msg._Wt, dm) + msg._xt, what)
     return Gaussian("dual", xt, Wt, None, ref)
+
+
+def _take(x: np.ndarray, bs: tuple, core: int, index: tuple) -> np.ndarray:
+    """``broadcast_to(x, bs + core shape)[index]`` without broadcasting ``x`` first where it can be helped.
+
+    A parameter that is the same along a batch axis (length 1 there, e.g. the shared covariance of a batch
+    of data sequences) stays length 1 under integer and slice indices, so that later rules do not repeat
+    its work once per batch element.
+    """
+    cs = x.shape[x.ndim - core:] if core else ()
+    if len(index) > len(bs) or not all(isinstance(i, (int, np.integer, slice)) for i in index):
+        return np.broadcast_to(x, bs + cs)[index]
+    own = x.reshape((1,) * (len(bs) + core - x.ndim) + x.shape)
+    sel = []
+    for k, i in enumerate(index):
+        if own.shape[k] == 1 and bs[k] != 1:
+            if isinstance(i, slice):
+                n = len(range(*i.indices(bs[k])))
+                if n == 0:
+                    return np.broadcast_to(x, bs + cs)[index]
+                sel.append(slice(None))
+            else:
+                if not -bs[k] <= i < bs[k]:
+                    raise IndexError(f"index {i} is out of bounds for a batch axis of length {bs[k]}")
+                sel.append(0)
+        else:
+            sel.append(i)
+    return own[tuple(sel)]

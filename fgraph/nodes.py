@@ -153,6 +153,17 @@ class Node:
         """Facts about the parameters that decide which rules apply (used to cache rule choices)."""
         return ()
 
+    def without_offsets(self) -> "Node | None":
+        """This node with its offsets (source means, observed values) set to zero, or None if unknown.
+
+        Gaussian messages are affine in the offsets while covariances, precisions and gains do not depend on
+        them, so the engine computes a section's linear part on the node without offsets, with no data axes
+        (see :func:`fgraph.scan.section_elements`). Nodes without offsets return themselves; the default,
+        None, means "do not know" and keeps the general path. Used only in batched runs, never with
+        :meth:`at`.
+        """
+        return None
+
     def describe(self) -> str:
         """One line for printing."""
         return f"{self.kind} {self.label}"
@@ -165,6 +176,9 @@ class Equality(Node):
     """Equality constraint of any degree: ``f(x1, ..., xk) = delta(x1 - x2) ... delta(x1 - xk)``."""
 
     kind, label = "equality", "="
+
+    def without_offsets(self) -> "Node":
+        return self  # no offsets
 
     def __init__(self, degree: int = 3):
         super().__init__()
@@ -185,6 +199,9 @@ class Addition(Node):
     """Sum constraint: ``f(out, in1, in2) = delta(out - in1 - in2)``."""
 
     interfaces, outputs, kind, label = ("out", "in1", "in2"), ("out",), "addition", "+"
+
+    def without_offsets(self) -> "Node":
+        return self  # no offsets
 
     def check_dims(self, dims: dict) -> dict:
         known = {n for n in dims.values() if n is not None}
@@ -212,6 +229,9 @@ class MatMul(Node):
     """
 
     interfaces, outputs, kind = ("out", "in"), ("out",), "matmul"
+
+    def without_offsets(self) -> "Node":
+        return self  # no offsets
 
     def __init__(self, A, label: str = "A"):
         super().__init__()
@@ -281,6 +301,9 @@ class Source(Node):
     def signature(self) -> tuple:
         return (self.message.form, self.status)
 
+    def without_offsets(self) -> "Source":
+        return _zero_offset_copy(self)
+
 
 def _mean_to_xi(mean, precision):
     mean = check_vector(mean, "mean of source", precision.shape[-1])
@@ -342,6 +365,20 @@ class Observation(Node):
 
     def signature(self) -> tuple:
         return (self.message.form, self.status)
+
+    def without_offsets(self) -> "Observation":
+        return _zero_offset_copy(self)
+
+
+def _zero_offset_copy(node):
+    """A copy of a source or observation whose message has a zero mean (or ``xi``) and no log scale."""
+    import copy
+
+    msg = node.message
+    a, B = msg.native()
+    new = copy.copy(node)
+    new.message = Gaussian(msg.form, np.zeros(B.shape[:-1]), B, None)
+    return new
 
 
 class Composite(Node):
@@ -412,6 +449,9 @@ class MeasurementBlock(Composite):
 
     interfaces, outputs, kind = ("out", "in", "branch"), ("out", "branch"), "measurement"
 
+    def without_offsets(self) -> "Node":
+        return self  # no offsets
+
     def __init__(self, C, label: str = "C"):
         super().__init__()
         self.per_step = _steps(C=C)
@@ -441,6 +481,9 @@ class InputBlock(Composite):
     """
 
     interfaces, outputs, kind = ("out", "in1", "in2"), ("out",), "input"
+
+    def without_offsets(self) -> "Node":
+        return self  # no offsets
 
     def __init__(self, B, label: str = "B"):
         super().__init__()
@@ -472,6 +515,9 @@ class Stack(Composite):
     """
 
     interfaces, outputs, kind, label = ("out", "in1", "in2"), ("out",), "stack", "[;]"
+
+    def without_offsets(self) -> "Node":
+        return self  # no offsets
 
     def __init__(self, n1: int, n2: int):
         super().__init__()

@@ -244,19 +244,31 @@ def section_elements(chain, sched) -> Elements:
     vague = Gaussian.vague(n)
     mb = _run_section(bwd, nodes, {cout: vague})[bwd.entries[-1].message].to("canonical")
     lead = (1,) * (1 + chain.batch_ndim)  # the step axis and the batch axes
-    probes = np.concatenate([np.zeros((1, n)), np.eye(n)]).reshape((n + 1,) + lead + (n,))
-    # the probes differ in their means only: covariance work is done once per section, not per probe
-    probe = Gaussian("moments", probes, np.zeros((n, n)), np.zeros((n + 1,) + lead))
-    mf = _run_section(fwd, nodes, {cin: probe})[fwd.entries[-1].message].to("moments")
-    mean = mf.mean  # (n + 1, T or 1, ...)
-    b = mean[0]
-    A = np.moveaxis(mean[1:] - b[None], 0, -1)  # column i is the response to unit vector i
-    cov = mf.cov  # the covariance does not depend on the probe: it has no probe axis unless broadcast
-    C = cov[0] if cov.ndim == mean.ndim + 1 else cov
-    c = np.asarray(mb.log_scale if mb.log_scale is not None else 0.0)
     nb = chain.batch_ndim
+    bare = {k: node.without_offsets() for k, node in nodes.items()}
+    if all(v is not None for v in bare.values()):
+        # the linear part (A, C) does not depend on the offsets (data, source means): probe it on the nodes
+        # without offsets, so that it carries data axes only where matrices vary; the offsets b come from
+        # one run from x = 0 on the real nodes
+        units = Gaussian("moments", np.eye(n).reshape((n,) + lead + (n,)), np.zeros((n, n)), None)
+        lin = _run_section(fwd, bare, {cin: units})[fwd.entries[-1].message].to("moments")
+        A = _right(np.moveaxis(lin.mean, 0, -1), 2, nb)
+        C = _right(lin.cov[0] if lin.cov.ndim == lin.mean.ndim + 1 else lin.cov, 2, nb)
+        zero = Gaussian("moments", np.zeros(n), np.zeros((n, n)), None)
+        b = _run_section(fwd, nodes, {cin: zero})[fwd.entries[-1].message].to("moments").mean
+    else:
+        probes = np.concatenate([np.zeros((1, n)), np.eye(n)]).reshape((n + 1,) + lead + (n,))
+        # the probes differ in their means only: covariance work is done once per section, not per probe
+        probe = Gaussian("moments", probes, np.zeros((n, n)), np.zeros((n + 1,) + lead))
+        mf = _run_section(fwd, nodes, {cin: probe})[fwd.entries[-1].message].to("moments")
+        mean = mf.mean  # (n + 1, T or 1, ...)
+        b = mean[0]
+        A = _lead(np.moveaxis(mean[1:] - b[None], 0, -1), 2, nb)  # column i is the response to unit vector i
+        cov = mf.cov  # the covariance does not depend on the probe: it has no probe axis unless broadcast
+        C = _lead(cov[0] if cov.ndim == mean.ndim + 1 else cov, 2, nb)
+    c = np.asarray(mb.log_scale if mb.log_scale is not None else 0.0)
     # a matrix that came out with a step axis only by broadcasting against the data is kept once
-    return Elements(_same(_lead(A, 2, nb)), _lead(b, 1, nb), _same(_lead(C, 2, nb)), _lead(mb.xi, 1, nb),
+    return Elements(_same(A), _lead(b, 1, nb), _same(C), _lead(mb.xi, 1, nb),
                     _same(_lead(mb.precision, 2, nb)), _lead(c, 0, nb), N=T)
 
 
@@ -265,6 +277,13 @@ def _same(x):
     if x.shape[0] > 1 and np.array_equal(x, np.broadcast_to(x[:1], x.shape)):
         return x[:1]
     return x
+
+
+def _right(x, core, nb):
+    """Shape ``x`` as ``(steps, *batch, *core)`` by numpy's right-aligned broadcasting (missing leading
+    axes become length 1): for results of runs whose inputs carry no axes beyond those of the parameters."""
+    x = np.asarray(x)
+    return x.reshape((1,) * (1 + nb + core - x.ndim) + x.shape)
 
 
 def _lead(x, core, nb):
@@ -462,6 +481,7 @@ def _suffix(e: Seq, op) -> Seq:
 
 # --------------------------------------------------------------------------- time-invariant sections
 _STEADY_RTOL = 1e-13
+_BATCH_LOOP = 32  # vectors per step from which a recurrence loops over the steps instead of doubling
 _TRANSIENT_BUDGET = 1024
 
 
@@ -476,12 +496,20 @@ def _converged(new, old) -> bool:
 
 
 def _linear_recurrence(v: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """``y[j] = sum_{s <= j} K^(j - s) v[s]`` for a constant ``K`` (Hillis-Steele doubling, one matrix product
-    per level): the solution of ``y[j] = K y[j-1] + v[j]``."""
+    """``y[j] = sum_{s <= j} K^(j - s) v[s]`` for a constant ``K``: the solution of ``y[j] = K y[j-1] + v[j]``.
+
+    Doubling (Hillis-Steele, one matrix product per level, ``O(L log L)`` work in ``O(log L)`` numpy calls)
+    when each step holds few vectors; a loop over the steps, each one product over the whole batch
+    (``O(L)`` work), when a batch of sequences already fills every call.
+    """
     y = np.array(v, copy=True)
+    L = y.shape[0]
+    if int(np.prod(y.shape[1:-1], dtype=np.int64)) >= _BATCH_LOOP:
+        for j in range(1, L):
+            y[j] += la.mv(K, y[j - 1])
+        return y
     P = K
     d = 1
-    L = y.shape[0]
     while d < L:
         shifted = la.mv(P, y[:-d])
         y[d:] += shifted
@@ -505,14 +533,17 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     A, Ce, J = el.A[0], el.C[0], el.J[0]
     n = A.shape[-1]
     I = np.eye(n)
-    bs = np.broadcast_shapes(el.b.shape[1:-1], el.eta.shape[1:-1], head.batch_shape)
+    bs = np.broadcast_shapes(el.b.shape[1:-1], el.eta.shape[1:-1], head.batch_shape)  # of the means
+    # of the covariances: data axes (a batch of sequences through one model) leave them alone
+    bc = np.broadcast_shapes(el.A.shape[1:-2], el.C.shape[1:-2], el.J.shape[1:-2], np.shape(head.cov)[:-2])
+    bs = np.broadcast_shapes(bs, bc)
     b_e = el.full(el.b)
     eta = el.full(el.eta)
     c_e = el.full(el.c)
     At = la.T(A)
     # ---- the covariance recursion C_{t+1} = A (I + C_t J)^-1 C_t A' + Ce until its fixed point
     Cs, Ms, Ks, Ss, lds = [], [], [], [], []
-    C = np.broadcast_to(head.cov, bs + (n, n))
+    C = np.broadcast_to(head.cov, bc + (n, n))
     k = None
     budget = min(_TRANSIENT_BUDGET, max(32, T // 8))  # beyond it the general scans are cheaper
     for t in range(min(T, budget)):
@@ -570,7 +601,7 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     Jb = la.mv(J, bt)
     r = eta - Jb
     Mr = np.empty_like(r)
-    ld = np.empty((T,) + bs)
+    ld = np.empty((T,) + bc)
     if kk:
         Mr[:kk] = la.mv(steps(Ms, Mc, kk), r[:kk])
         ld[:kk] = np.stack(lds[:kk])
@@ -608,9 +639,10 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
         g[nE:] = mfilt[nE:] - la.mv(Ec, b[nE + 1:])
     lastm = product(fwd[T], tail)
     lastm = lastm if lastm.form == "moments" else lastm.to("moments")
-    Vs = np.zeros((T + 1,) + bs + (n, n))
+    bv = np.broadcast_shapes(bc, np.shape(lastm.cov)[:-2])
+    Vs = np.zeros((T + 1,) + bv + (n, n))
     ms = np.zeros((T + 1,) + bs + (n,))
-    Vs[T] = np.broadcast_to(lastm.cov, bs + (n, n))
+    Vs[T] = np.broadcast_to(lastm.cov, bv + (n, n))
     ms[T] = np.broadcast_to(lastm.mean, bs + (n,))
     # covariances backward: V_s[t] = E V_s[t+1] E' + L, to its fixed point, then constant, then the transient
     t = T - 1

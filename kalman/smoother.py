@@ -219,6 +219,13 @@ def _steps_last(a: np.ndarray, nb: int, core: int) -> np.ndarray:
     return np.moveaxis(a, 0, nb) if nb else a
 
 
+def _full(a, shape) -> np.ndarray:
+    """``a`` with the full ``shape``: itself when it has it, else a read-only broadcast view (a batch of
+    sequences through one model shares its covariances: they are not copied once per sequence)."""
+    a = np.asarray(a)
+    return a if a.shape == shape else np.broadcast_to(a, shape)
+
+
 def _chain_filter(kc: KalmanChain, post) -> FilterResult:
     nb, batch = len(kc.batch_shape), kc.batch_shape
     n = kc.n
@@ -226,9 +233,9 @@ def _chain_filter(kc: KalmanChain, post) -> FilterResult:
     filt = post.filtered()
 
     def moments(msg):
-        m = np.broadcast_to(msg.mean, (kc.T,) + batch + (n,))
-        V = np.broadcast_to(msg.cov, (kc.T,) + batch + (n, n))
-        return _steps_last(np.array(m), nb, 1), _steps_last(np.array(V), nb, 2)
+        m = _full(msg.mean, (kc.T,) + batch + (n,))
+        V = _full(msg.cov, (kc.T,) + batch + (n, n))
+        return _steps_last(m, nb, 1), _steps_last(V, nb, 2)
 
     pm, pc = moments(pred.to("moments") if pred.form != "moments" else pred)
     fm, fc = moments(filt)
@@ -240,10 +247,10 @@ def _chain_filter(kc: KalmanChain, post) -> FilterResult:
 def _chain_smoother(kc: KalmanChain, post, method: str) -> SmootherResult:
     nb, batch, n = len(kc.batch_shape), kc.batch_shape, kc.n
     marg = post.marginal("x")
-    sm = _steps_last(np.array(np.broadcast_to(marg.mean, (kc.T,) + batch + (n,))), nb, 1)
-    sc = _steps_last(np.array(np.broadcast_to(marg.cov, (kc.T,) + batch + (n, n))), nb, 2)
+    sm = _steps_last(_full(marg.mean, (kc.T,) + batch + (n,)), nb, 1)
+    sc = _steps_last(_full(marg.cov, (kc.T,) + batch + (n, n)), nb, 2)
     cc = np.swapaxes(post.cross_cov(), -1, -2)  # Cov(x[t+1], x[t])
-    cc = _steps_last(np.array(np.broadcast_to(cc, (kc.T - 1,) + batch + (n, n))), nb, 2)
+    cc = _steps_last(_full(cc, (kc.T - 1,) + batch + (n, n)), nb, 2)
     filt = _chain_filter(kc, post)
     return SmootherResult(smoothed_means=sm, smoothed_covs=sc, cross_covs=cc,
                           log_likelihood=filt.log_likelihood, filter=filt, method=method)

@@ -192,3 +192,23 @@ def test_chain_errors():
         fg.Chain(bad, 3)
     with pytest.raises(fg.GraphError, match="at least one section"):
         fg.Chain(sec, 0)
+
+
+@pytest.mark.parametrize("batch", [(), (3,)])
+def test_linear_part_without_offsets_equals_the_general_probes(batch, monkeypatch):
+    """Section elements from the offset-free linear run equal those of the general (n + 1)-probe run, which
+    a node that cannot drop its offsets (``without_offsets() -> None``) forces."""
+    from fgraph import scan
+    from fgraph.chain import schedule_chain
+    from fgraph.nodes import Source
+
+    chain = random_chain(6, T=40, batch=batch)
+    cs = schedule_chain(chain)
+    fast = scan.section_elements(chain, cs)
+    monkeypatch.setattr(Source, "without_offsets", lambda self: None)
+    slow = scan.section_elements(chain, cs)
+    for name in ("A", "b", "C", "eta", "J", "c"):
+        a, b = getattr(fast, name), getattr(slow, name)
+        shape = np.broadcast_shapes(a.shape, b.shape)
+        np.testing.assert_allclose(np.broadcast_to(a, shape), np.broadcast_to(b, shape), rtol=1e-10, atol=1e-12,
+                                   err_msg=name)

@@ -547,3 +547,29 @@ def test_validation_accepts_round_off_and_semidefinite():
 def test_check_false_skips_validation():
     m = fg.Gaussian.moments([0.0, 0.0], [[1.0, 2.0], [2.0, 1.0]], check=False)
     assert m.form == "moments"
+
+
+@pytest.mark.parametrize("index", [3, -1, (slice(1, 4),), (2, 0), (slice(None), 1), (slice(None, None, -1),),
+                                   (slice(0, 5, 2), -2)])
+def test_indexing_keeps_shared_parameters_shared(index):
+    """A covariance that is the same along a batch axis stays length 1 there under indexing; the values are
+    those of the broadcast message."""
+    rng = np.random.default_rng(0)
+    mean = rng.standard_normal((6, 3, 2))
+    M = rng.standard_normal((6, 1, 2, 2))
+    cov = M @ np.swapaxes(M, -1, -2) + np.eye(2)
+    g = fg.Gaussian.moments(mean, cov)
+    got = g[index]
+    idx = index if isinstance(index, tuple) else (index,)
+    want_mean = np.broadcast_to(mean, (6, 3, 2))[idx]
+    want_cov = np.broadcast_to(cov, (6, 3, 2, 2))[idx]
+    np.testing.assert_array_equal(got.mean, want_mean)
+    np.testing.assert_array_equal(np.broadcast_to(got.cov, want_cov.shape), want_cov)
+    assert got.batch_shape == want_mean.shape[:-1]
+    assert got.cov.size <= want_cov.size
+
+
+def test_indexing_out_of_range_is_an_index_error():
+    g = fg.Gaussian.moments(np.zeros((4, 3, 2)), np.eye(2)[None, None])
+    with pytest.raises(IndexError):
+        g[:, 5]

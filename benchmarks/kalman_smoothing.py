@@ -15,7 +15,7 @@ and as the last line one JSON object keyed by case with ``ours_ms``, ``filterpy_
 
 Usage::
 
-    python benchmarks/kalman.py [--quick] [--profile]
+    python benchmarks/kalman_smoothing.py [--quick] [--profile]
 """
 
 from __future__ import annotations
