@@ -105,13 +105,18 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     S = np.eye(n) + C1 @ J2
     what = "matrix I + C J (combining chain elements)"
     v = e1.b + la.mv(C1, e2.eta)
+    mats = [C1] if source else [e1.A, C1]
+    if v.shape[:-1] == np.broadcast_shapes(S.shape[:-2], *(M.shape[:-2] for M in mats)):
+        X = la.solve(S, np.concatenate([np.broadcast_to(M, S.shape[:-2] + M.shape[-2:]) for M in mats]
+                                       + [v[..., None]], axis=-1), what)
+        Siv = X[..., -1]
+    else:  # the vectors carry data axes that the matrices do not: factor each matrix once (la.solve_vec)
+        X = la.solve(S, np.concatenate(mats, axis=-1) if len(mats) > 1 else mats[0], what)
+        Siv = la.solve_vec(S, v, what)
     if source:
-        X = la.solve(S, np.concatenate([C1, v[..., None]], axis=-1), what)
-        SiC1, Siv = X[..., :n], X[..., n]
-        SiA1 = None
+        SiC1, SiA1 = X[..., :n], None
     else:
-        X = la.solve(S, np.concatenate([e1.A, C1, v[..., None]], axis=-1), what)
-        SiA1, SiC1, Siv = X[..., :n], X[..., n:2 * n], X[..., 2 * n]
+        SiA1, SiC1 = X[..., :n], X[..., n:2 * n]
     r = e2.eta - la.mv(J2, e1.b)
     Pr = la.mv(SiC1, r)
     c = (e1.c + e2.c - 0.5 * np.linalg.slogdet(S)[1] - 0.5 * la.quad(e1.b, J2) + np.sum(e2.eta * e1.b, -1)
@@ -319,14 +324,16 @@ def run_parallel(chain, sched, smooth: bool = True):
         from .chain import _run_sequential
 
         return _run_sequential(chain, sched, smooth=smooth)
-    zero_nn = np.zeros(bs + (n, n))
-    zero_n = np.zeros(bs + (n,))
-    hb = np.broadcast_to(head.mean, bs + (n,))
-    hC = np.broadcast_to(head.cov, bs + (n, n))
-    hc = np.broadcast_to(head.log_scale, bs)
-    e_head = Elements(zero_nn[None], hb[None], hC[None], zero_n[None], zero_nn[None], hc[None])
-    e_tail = Elements(zero_nn[None], zero_n[None], zero_nn[None], np.broadcast_to(tail.xi, bs + (n,))[None],
-                      np.broadcast_to(tail.precision, bs + (n, n))[None], np.broadcast_to(tail.log_scale, bs)[None])
+    # the head and tail as elements, each field at its own batch shape (a batch of data sequences keeps
+    # its matrices shared)
+    zero_nn = np.zeros((1, n, n))
+    zero_n = np.zeros((1, n))
+
+    def one(x):
+        return np.asarray(x)[None]
+
+    e_head = Elements(zero_nn, one(head.mean), one(head.cov), zero_n, zero_nn, one(head.log_scale))
+    e_tail = Elements(zero_nn, zero_n, zero_nn, one(tail.xi), one(tail.precision), one(tail.log_scale))
     if _constant(el) and len(el) >= 256:
         steady = steady_state(el, head, tail, smooth)
         if steady is not None:
@@ -384,7 +391,7 @@ def _rts_marginals(el: Elements, fwd: Gaussian, tail: Gaussian):
     last = last if last.form == "moments" else last.to("moments")
     n = mf.shape[-1]
     bs = mf.shape[1:-1]
-    term = Seq(np.zeros((1,) + bs + (n, n)), last.mean[None], last.cov[None])
+    term = Seq(np.zeros((1, n, n)), last.mean[None], last.cov[None])
     out = _suffix(Seq.concat([Seq(E, g, L), term]), _affine)
     return Gaussian("moments", out.f[1], out.f[2], None), gains
 

@@ -176,7 +176,7 @@ def _closed_loop(env, pol, x0):
 def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None, delta_alpha: float | None = None,
               sigma_u0=None, sigma_eta=None, sigma_x0=None, x0=None, jacobians: str = "env", terminal: bool = True,
               tol: float = 1e-5, patience: int = 5, init_noise: float = 0.0, seed=0, progress: bool = True,
-              callback=None, about: str = "filtered") -> NonlinearI2CResult:
+              callback=None, about: str = "filtered", method: str = "auto") -> NonlinearI2CResult:
     """Nonlinear I2C (seed Algorithm 1) on an environment of :mod:`i2c.envs`.
 
     Parameters
@@ -210,6 +210,9 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
         the last E-step, as the authors' forward pass (default; it explores best: pendulum 13.3e3 against
         19.5e3 for "posterior"); the posterior means (iterated smoothing, Gauss-Newton: the most consistent
         plan at its fixed point); or the noiseless rollout of the posterior's controller (iLQR-like).
+    method : {"auto", "parallel", "sequential"}
+        How the engine runs each E-step's chain (:func:`fgraph.run`): the time-parallel scans (chosen by
+        ``"auto"`` when the sections fit them) or the sequential sweep; the answers agree to round-off.
 
     Returns
     -------
@@ -243,7 +246,7 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
         for it in range(iterations):
             dyn, cost = linearised_models(env, x_bar, u_bar, Seta, jacobians=jacobians, terminal=terminal,
                                           x_obs=x_obs)
-            step = estep_chain(dyn, cost, priors, alpha)
+            step = estep_chain(dyn, cost, priors, alpha, method=method)
             pc = float(env.trajectory_cost(step.x_mean, step.u_mean))
             if not np.isfinite(pc):
                 raise NumericalError(f"I2C on {env.name}: the predicted cost became {pc} at iteration {it}")
