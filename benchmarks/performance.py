@@ -59,13 +59,13 @@ import scipy.linalg as sla  # noqa: E402
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(HERE))
+sys.path.append(str(HERE))  # after the root: benchmarks/kalman.py must not shadow the kalman package
 
 import fgraph as fg  # noqa: E402
 from kalman import kalman_smoother, simulate  # noqa: E402
 from fgraph.chain import _SCHEDULE_CACHE, schedule_chain  # noqa: E402
 from kalman.graph import build_chain  # noqa: E402
-from kalman_smoothing import numpy_rts, random_model, run_filterpy, run_pykalman  # noqa: E402
+from _peers import numpy_rts, random_model, run_filterpy, run_pykalman  # noqa: E402
 
 SECTIONS = ("kalman", "batch", "lqr", "i2c", "chain")
 
@@ -129,12 +129,13 @@ def banded_means(model, y):
 
 DYNAMAX = """
 import sys, time, json
-sys.path[:0] = [{root!r}, {here!r}]
+sys.path[:0] = [{root!r}]
+sys.path.append({here!r})
 import numpy as np
 import jax, jax.numpy as jnp
 jax.config.update("jax_enable_x64", True)
 from dynamax.linear_gaussian_ssm import inference as seq, parallel_inference as par
-from kalman_smoothing import random_model
+from _peers import random_model
 from kalman import simulate
 model = random_model(4, 2, seed={seed})
 y = jnp.array(simulate(model, {T}, seed=1).y)
@@ -189,9 +190,10 @@ def dynamax_smoother(which: str, T: int, seed: int, reps: int, timeout: float):
 
 FIRST_CALL = """
 import os, sys, time, json
-sys.path[:0] = [{root!r}, {here!r}]
+sys.path[:0] = [{root!r}]
+sys.path.append({here!r})
 import numpy as np
-from kalman_smoothing import random_model
+from _peers import random_model
 from kalman import simulate
 model = random_model(4, 2, seed=4100)
 y = simulate(model, 100, seed=1).y

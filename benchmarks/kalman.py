@@ -15,7 +15,7 @@ and as the last line one JSON object keyed by case with ``ours_ms``, ``filterpy_
 
 Usage::
 
-    python benchmarks/kalman_smoothing.py [--quick] [--profile]
+    python benchmarks/kalman.py [--quick] [--profile]
 """
 
 from __future__ import annotations
@@ -34,8 +34,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import fgraph as fg
-from kalman import LGSSM, build_graph, chain_schedule, kalman_smoother, simulate
-from kalman.smoother import _read_smoother
+from kalman import kalman_smoother, simulate
+
+sys.path.append(str(Path(__file__).resolve().parent))
+from _peers import numpy_rts, random_model, run_filterpy, run_pykalman  # noqa: E402
 
 CASES = [
     ("n4_T100", 4, 2, 100),
@@ -43,68 +45,6 @@ CASES = [
     ("n4_T10000", 4, 2, 10000),
     ("n20_T1000", 20, 10, 1000),
 ]
-
-
-def random_model(n, m, seed):
-    rng = np.random.default_rng(seed)
-    Qo, _ = np.linalg.qr(rng.standard_normal((n, n)))
-    A = 0.95 * Qo
-    M = rng.standard_normal((n, n))
-    Q = 0.1 * (M @ M.T / n + 0.5 * np.eye(n))
-    M = rng.standard_normal((m, m))
-    R = M @ M.T / m + 0.5 * np.eye(m)
-    return LGSSM(A=A, C=rng.standard_normal((m, n)), Q=Q, R=R, m0=np.zeros(n), P0=np.eye(n))
-
-
-def numpy_rts(A, C, Q, R, m0, P0, y):
-    """Textbook Kalman filter + RTS smoother (the reference loop)."""
-    T, n = y.shape[0], len(m0)
-    mf = np.zeros((T, n))
-    Pf = np.zeros((T, n, n))
-    mp = np.zeros((T, n))
-    Pp = np.zeros((T, n, n))
-    m, P = m0, P0
-    for t in range(T):
-        if t:
-            m = A @ m
-            P = A @ P @ A.T + Q
-        mp[t], Pp[t] = m, P
-        S = C @ P @ C.T + R
-        K = np.linalg.solve(S, C @ P).T
-        m = m + K @ (y[t] - C @ m)
-        P = P - K @ S @ K.T
-        mf[t], Pf[t] = m, P
-    ms, Ps = mf.copy(), Pf.copy()
-    for t in range(T - 2, -1, -1):
-        G = np.linalg.solve(Pp[t + 1], A @ Pf[t]).T
-        ms[t] = mf[t] + G @ (ms[t + 1] - mp[t + 1])
-        Ps[t] = Pf[t] + G @ (Ps[t + 1] - Pp[t + 1]) @ G.T
-    return ms, Ps
-
-
-def run_filterpy(model, y):
-    from filterpy.kalman import KalmanFilter
-
-    kf = KalmanFilter(dim_x=model.n, dim_z=model.m)
-    kf.F, kf.H, kf.Q, kf.R = model.A, model.C, model.Q, model.R
-    kf.x, kf.P = model.m0.copy(), model.P0.copy()
-    mu, cov, _, _ = kf.batch_filter(y, update_first=True)
-    xs, _, _, _ = kf.rts_smoother(mu, cov)
-    return xs
-
-
-def run_pykalman(model, y):
-    from pykalman import KalmanFilter
-
-    kf = KalmanFilter(
-        transition_matrices=model.A,
-        observation_matrices=model.C,
-        transition_covariance=model.Q,
-        observation_covariance=model.R,
-        initial_state_mean=model.m0,
-        initial_state_covariance=model.P0,
-    )
-    return kf.smooth(y)[0]
 
 
 def median_ms(fn, reps):
@@ -117,22 +57,29 @@ def median_ms(fn, reps):
 
 
 def stages(model, y):
-    """Our time split into build, schedule, run and read."""
+    """Our time split as :func:`kalman.kalman_smoother` spends it: build the chain, schedule one section
+    (cached per structure after the first call: this is the cost of a fresh structure), run, read."""
+    from fgraph.chain import _SCHEDULE_CACHE, schedule_chain
+    from kalman.graph import build_chain
+    from kalman.smoother import _chain_smoother
+
+    _SCHEDULE_CACHE.clear()
     t0 = time.perf_counter()
-    chain = build_graph(model, y)
+    kc = build_chain(model, y)
     t1 = time.perf_counter()
-    sched = chain_schedule(chain, "rts")
+    sched = schedule_chain(kc.chain)
     t2 = time.perf_counter()
-    post = fg.run(chain.graph, sched)
+    post = fg.run(kc.chain, sched)
     t3 = time.perf_counter()
-    _read_smoother(chain, post, "rts")
+    _chain_smoother(kc, post, "rts")
     t4 = time.perf_counter()
     return {
         "build_ms": 1e3 * (t1 - t0),
         "schedule_ms": 1e3 * (t2 - t1),
         "run_ms": 1e3 * (t3 - t2),
         "read_ms": 1e3 * (t4 - t3),
-        "messages": len(sched),
+        "plan_entries": len(sched),
+        "path": post.method,
     }
 
 
@@ -196,16 +143,16 @@ def main(argv=None):
             f"{res['numpy_loop_ms'] / o:>7.3f}   {res['max_abs_diff']:>9.2e}"
         )
     print()
-    print("Where our time goes (one run; build = build_graph, schedule = fgraph.schedule, run = fgraph.run,")
-    print("read = marginals, cross-covariances and filter read-out)")
-    head = f"{'case':<11} {'messages':>8} {'build':>9} {'schedule':>9} {'run':>9} {'read':>9}   {'us/message':>10}"
+    print("Where our time goes (one run, ms; build = kalman.graph.build_chain, schedule = the section's schedule")
+    print("from scratch (cached per structure afterwards), run = fgraph.run, read = marginals, cross-covariances")
+    print("and the filter read-out; plan = entries of the section's schedule, independent of T)")
+    head = f"{'case':<11} {'plan':>5} {'build':>9} {'schedule':>9} {'run':>9} {'read':>9}   {'path':>10}"
     print(head)
     print("-" * len(head))
     for key, s in split.items():
-        total = s["build_ms"] + s["schedule_ms"] + s["run_ms"] + s["read_ms"]
         print(
-            f"{key:<11} {s['messages']:>8d} {s['build_ms']:>9.1f} {s['schedule_ms']:>9.1f} {s['run_ms']:>9.1f} "
-            f"{s['read_ms']:>9.1f}   {1e3 * total / s['messages']:>10.1f}"
+            f"{key:<11} {s['plan_entries']:>5d} {s['build_ms']:>9.1f} {s['schedule_ms']:>9.1f} {s['run_ms']:>9.1f} "
+            f"{s['read_ms']:>9.1f}   {s['path']:>10}"
         )
     if args.profile:
         model = random_model(4, 2, seed=4 * 1000 + 1000)
