@@ -145,6 +145,24 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     return Elements(A, b, C, eta, J, c, N=N)
 
 
+_SHORT_SCAN = 256  # up to this length the scans double (fewer, larger numpy calls) instead of odd-even
+
+
+def _doubling(e: Elements, growth, reverse: bool) -> Elements:
+    """Inclusive prefix products by doubling (Hillis-Steele): ``y[j] <- y[j-d] * y[j]`` for d = 1, 2, 4, ...
+    One combine per level, ``O(N log N)`` work: for short chains fewer numpy calls than the work-efficient
+    scan. ``reverse``: the sequence is reversed and the operator's arguments swapped (suffix products)."""
+    y = e
+    d = 1
+    N = len(e)
+    while d < N:
+        lo, hi = y.take(slice(0, N - d)), y.take(slice(d, N))
+        new = combine(hi, lo, growth=growth) if reverse else combine(lo, hi, growth=growth)
+        y = Elements.concat([y.take(slice(0, d)), new])
+        d *= 2
+    return y
+
+
 def prefix_scan(e: Elements, *, source: bool = False, growth: list | None = None) -> Elements:
     """Inclusive prefix products ``e[0] * ... * e[k]`` for every ``k`` (work-efficient odd-even scan).
 
@@ -153,6 +171,8 @@ def prefix_scan(e: Elements, *, source: bool = False, growth: list | None = None
     N = len(e)
     if N == 1:
         return e
+    if N <= _SHORT_SCAN:
+        return _doubling(e, growth, reverse=False)
     even, odd = e.take(slice(0, None, 2)), e.take(slice(1, None, 2))
     m = len(odd)
     if source:  # the first pair starts at the head, the others are ordinary
@@ -187,6 +207,8 @@ def _suffix_rev(r: Elements, sink: bool, growth: list | None = None) -> Elements
     N = len(r)
     if N == 1:
         return r
+    if N <= _SHORT_SCAN:
+        return _doubling(r, growth, reverse=True)
     even, odd = r.take(slice(0, None, 2)), r.take(slice(1, None, 2))
     m = len(odd)
     if sink:
