@@ -376,11 +376,18 @@ class ChainPosterior:
     def __init__(self, chain, schedule, forward, backward, method, tail=None, marginals=None):
         self.fallback = None
         self.chain, self.schedule = chain, schedule
-        self._fwd, self._bwd = forward, backward  # lists (sequential) or stacked Gaussians (parallel)
+        # lists (sequential), stacked Gaussians (parallel), or a function that builds them on first use
+        self._fwd_src, self._bwd = forward, backward
         self.method = method
         self._tail = tail
         self._sections = None
         self._marg = marginals
+
+    @property
+    def _fwd(self):
+        if callable(self._fwd_src):
+            self._fwd_src = self._fwd_src()
+        return self._fwd_src
 
     @property
     def tail_message(self) -> Gaussian:
@@ -492,6 +499,8 @@ class ChainPosterior:
 
         if getattr(self, "_gains", None) is None:
             self._gains = rts_gains(self.elements(), self.forward())
+        elif callable(self._gains):
+            self._gains = self._gains()
         return self._gains
 
     def filtered(self) -> Gaussian:

@@ -524,14 +524,20 @@ def _converged(new, old) -> bool:
     return bool(np.max(np.abs(new - old)) <= _STEADY_RTOL * max(scale, 1e-300))
 
 
-def _linear_recurrence(v: np.ndarray, K: np.ndarray) -> np.ndarray:
+def _linear_recurrence(v: np.ndarray, K: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """``y[j] = sum_{s <= j} K^(j - s) v[s]`` for a constant ``K``: the solution of ``y[j] = K y[j-1] + v[j]``.
 
     Doubling (Hillis-Steele, one matrix product per level, ``O(L log L)`` work in ``O(log L)`` numpy calls)
     when each step holds few vectors; a loop over the steps, each one product over the whole batch
-    (``O(L)`` work), when a batch of sequences already fills every call.
+    (``O(L)`` work), when a batch of sequences already fills every call. ``out`` (which may be ``v``
+    itself) receives the result instead of a new array.
     """
-    y = np.array(v, copy=True)
+    if out is None:
+        y = np.array(v, copy=True)
+    else:
+        y = out
+        if out is not v:
+            y[...] = v
     L = y.shape[0]
     if int(np.prod(y.shape[1:-1], dtype=np.int64)) >= _BATCH_LOOP:
         for j in range(1, L):
@@ -555,7 +561,10 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     """Forward messages (and smoothed marginals and RTS gains) of a chain whose sections' matrices do not
     change: the covariance recursion is iterated until it reaches its fixed point, after which the means
     follow a linear recurrence with constant matrices, solved by doubling. Returns None when the covariances
-    do not settle within the budget or the recurrence is not stable (then the general scans run)."""
+    do not settle within the budget or the recurrence is not stable (then the general scans run).
+
+    The forward messages and the RTS gains come back as functions that build the per-step arrays when
+    first asked for: a smoother that reads only the marginals never holds them (memory ~ the output)."""
     from .rules.equality import product
 
     T = len(el)
@@ -612,7 +621,11 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
         return np.concatenate([head_part, np.broadcast_to(const, (rest,) + np.shape(const))]) if rest else head_part
 
     Cc = la.sym(A @ Mc @ At + Ce)
-    Ct = np.concatenate([steps(Cs, Cs[last], T), np.broadcast_to(Cc, (1,) + Cc.shape)])
+    def C_at(t):  # the forward covariance on x[t]: transient, then the fixed point, then one more step
+        return Cs[t] if t < kk else (Cs[last] if t < T else Cc)
+
+    def full_C():  # all of them, (T + 1, ..., n, n): built only when asked for (the filter's read-out)
+        return np.concatenate([steps(Cs, Cs[last], T), np.broadcast_to(Cc, (1,) + Cc.shape)])
     # ---- means: b_{t+1} = K_t b_t + A M_t eta_t + b_e[t] (matrix-vector products; constant part in one go)
     u = np.empty((T,) + bs + (n,))
     if kk:
@@ -640,12 +653,16 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     delta = c_e - 0.5 * ld - 0.5 * np.sum(bt * Jb, -1) + np.sum(eta * bt, -1) + 0.5 * np.sum(r * Mr, -1)
     c0 = np.broadcast_to(head.log_scale, bs)
     c = np.concatenate([c0[None], c0[None] + np.cumsum(delta, axis=0)])
-    fwd = Gaussian("moments", b, Ct, c)
+    del Jb, r, Mr, ld, delta  # the smoother below needs memory more than these
+
+    def forward():
+        return Gaussian("moments", b, full_C(), c)
+
     if not smooth:
-        return fwd, None, None
+        return forward, None, None
     # ---- RTS: E_t = M_t A' C_{t+1}^-1, constant once the forward covariances are; smoothed by doubling
     nE = min(kk + 1, T)  # gains of steps 0..nE-1 computed one by one, the rest equal the last of them
-    Cn = Ct[1:nE + 1]
+    Cn = np.stack([np.broadcast_to(C_at(t), np.shape(Cs[last])) for t in range(1, nE + 1)])
     try:
         la.chol(Cn, "predicted covariance")
     except FGraphError:
@@ -656,17 +673,16 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     Lh = la.sym(Mh - Eh @ Cn @ la.T(Eh))
     Ec, Lc = Eh[-1], Lh[-1]
     # filtered means (I + C J)^-1 (b + C eta) = S^-1 b + M eta, and g_t = filtered - E_t b_{t+1}
-    mfilt = np.empty((T,) + bs + (n,))
-    g = np.empty_like(mfilt)
+    mfilt = g = np.empty((T,) + bs + (n,))  # g_t is computed in place of the filtered means
     if kk:
         mfilt[:kk] = la.mv(steps(Ms, Mc, kk), eta[:kk]) + la.solve_vec(steps(Ss, Sc, kk), bt[:kk], "I + C J")
     if kk < T:
         mfilt[kk:] = la.mv(Mc, eta[kk:]) + la.T(la.solve(Sc, la.T(bt[kk:].reshape(-1, n)), "I + C J")).reshape(
             bt[kk:].shape) if not bs else la.mv(Mc, eta[kk:]) + la.solve_vec(Sc, bt[kk:], "I + C J")
-    g[:nE] = mfilt[:nE] - la.mv(Eh, b[1:nE + 1])
+    g[:nE] -= la.mv(Eh, b[1:nE + 1])
     if nE < T:
-        g[nE:] = mfilt[nE:] - la.mv(Ec, b[nE + 1:])
-    lastm = product(fwd[T], tail)
+        g[nE:] -= la.mv(Ec, b[nE + 1:])
+    lastm = product(Gaussian("moments", b[T], C_at(T), c[T]), tail)
     lastm = lastm if lastm.form == "moments" else lastm.to("moments")
     bv = np.broadcast_shapes(bc, np.shape(lastm.cov)[:-2])
     Vs = np.zeros((T + 1,) + bv + (n, n))
@@ -690,10 +706,16 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     if nE < T:
         if not _stable(Ec):
             return None
-        ms[nE:] = _linear_recurrence(np.concatenate([ms[T][None], g[nE:][::-1]]), Ec)[::-1]
+        back = ms[nE:][::-1]  # ms[T], ms[T-1], ..., ms[nE] (a view): the recurrence runs in place
+        back[1:] = g[nE:][::-1]
+        _linear_recurrence(back, Ec, out=back)
     for s_ in range(nE - 1, -1, -1):
         ms[s_] = la.mv(Eh[s_], ms[s_ + 1]) + g[s_]
-    E = np.concatenate([Eh, np.broadcast_to(Ec, (T - nE,) + Ec.shape)]) if nE < T else Eh
-    L = np.concatenate([Lh, np.broadcast_to(Lc, (T - nE,) + Lc.shape)]) if nE < T else Lh
+
+    def gains():  # per-step RTS elements, built only when asked for (cross-covariances, sampling)
+        E = np.concatenate([Eh, np.broadcast_to(Ec, (T - nE,) + Ec.shape)]) if nE < T else Eh
+        L = np.concatenate([Lh, np.broadcast_to(Lc, (T - nE,) + Lc.shape)]) if nE < T else Lh
+        return E, g, L
+
     marg = Gaussian("moments", ms, Vs, None)
-    return fwd, marg, (E, g, L)
+    return forward, marg, gains

@@ -212,3 +212,46 @@ def test_linear_part_without_offsets_equals_the_general_probes(batch, monkeypatc
         shape = np.broadcast_shapes(a.shape, b.shape)
         np.testing.assert_allclose(np.broadcast_to(a, shape), np.broadcast_to(b, shape), rtol=1e-10, atol=1e-12,
                                    err_msg=name)
+
+
+def _invariant_chain(T, batch=(), seed=0, unobserved_every=0):
+    """A time-invariant chain (only the data vary along it): the parallel run reaches the covariances'
+    fixed point and solves the means by linear recurrences."""
+    rng = np.random.default_rng(seed)
+    n, m = 3, 2
+    sec = fg.Graph("invariant")
+    sec.measurement(rng.standard_normal((m, n)), "xf", "x", "yb", name="meas")
+    sec.observe("yb", fg.per_step(rng.standard_normal((T,) + batch + (m,))), _spd(rng, m), name="y")
+    Qo, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    sec.matmul(0.9 * Qo, "xa", "xf", name="A")
+    sec.source("w", fg.per_step(0.1 * rng.standard_normal((T,) + batch + (n,))), _spd(rng, n, 0.2), name="w")
+    sec.addition("x_next", "xa", "w", name="plus")
+    head = fg.Graph("head")
+    head.source("x", rng.standard_normal(batch + (n,)), _spd(rng, n), name="prior")
+    tail = fg.Graph("tail")
+    tail.observe("x_next", rng.standard_normal(batch + (n,)), _spd(rng, n), name="final")
+    return fg.Chain(sec, T, carry=("x", "x_next"), head=head, tail=tail)
+
+
+@pytest.mark.parametrize("batch", [(), (40,)])
+def test_time_invariant_chain_reaches_the_same_answer_as_the_sequential_sweep(batch):
+    chain = _invariant_chain(600, batch)
+    a = fg.run(chain, method="parallel")
+    b = fg.run(chain, method="sequential")
+    assert a.method == "parallel"
+    assert callable(a._gains), "the steady-state path (lazy RTS gains) was not taken"
+    ma, mb = a.marginal("x"), b.marginal("x")
+    scale = 1.0 + np.max(np.abs(mb.cov)) + np.max(np.abs(mb.mean))
+    assert _close(ma.mean, mb.mean, scale) and _close(np.broadcast_to(ma.cov, mb.cov.shape), mb.cov, scale)
+    fa, fb = a.forward(), _stack(b.forward())
+    assert _close(fa.mean, fb.mean, scale) and _close(np.broadcast_to(fa.cov, fb.cov.shape), fb.cov, scale)
+    np.testing.assert_allclose(a.log_evidence, b.log_evidence, rtol=1e-9)
+    ca = a.cross_cov()
+    cb = np.stack([b.section(t).joint(edges=["x", "x_next"]).cov[..., :3, 3:] for t in (0, 299, 599)])
+    assert _close(np.broadcast_to(ca[[0, 299, 599]], cb.shape), cb, scale)
+
+
+def _stack(msgs):
+    return fg.Gaussian("moments", np.stack([m.to("moments").mean for m in msgs]),
+                       np.stack([np.broadcast_to(m.to("moments").cov, m.to("moments").mean.shape + (3,))
+                                 for m in msgs]), None)
