@@ -241,7 +241,7 @@ def section_kalman(quick: bool) -> dict:
     if dynamax_available():
         log("[kalman] dynamax: compiling and running in a fresh interpreter ...")
         dyn = {"sequential": dynamax_smoother("sequential", 10000, 10004, reps, 600),
-               "parallel": dynamax_smoother("parallel", 10000, 10004, reps, 120 if quick else 900)}
+               "parallel": dynamax_smoother("parallel", 10000, 10004, reps, 180)}
     ref = res.smoothed_means
     rows = [("ours", fmt_ms(ours), "1.00", "-", "-"),
             ("filterpy", fmt_ms(fp), f"{fp / ours:.2f}", "-", f"{np.max(np.abs(fp_m - ref)):.1e}"),
@@ -385,7 +385,7 @@ def section_i2c(quick: bool) -> dict:
         res = i2c_solve(env, iterations=its, init_noise=1e-2, seed=0, progress=False, patience=10**9,
                         method=method)
         runs[method] = (res, time.perf_counter() - t0)
-    (a, ta), (b, tb) = runs["auto"], runs["sequential"]
+    (a, _), (b, _) = runs["auto"], runs["sequential"]
     rel = float(abs(a.final_cost - b.final_cost) / abs(b.final_cost))
     table(f"I2C on the cartpole (horizon {env.horizon}, {its} EM iterations; the authors' code: 7.1 s per "
           "iteration)", ("schedule", "s/iteration", "predicted cost", "speedup over authors"),

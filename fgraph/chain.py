@@ -31,7 +31,6 @@ from .engine import Posterior, compute_entry, _vague_for
 from .exceptions import DimensionError, GraphError, NumericalError, ScheduleError
 from .gaussian import Gaussian
 from .graph import Graph
-from .nodes import Composite
 from .schedule import Inbound, Schedule, _numeric_status, schedule as _schedule
 
 __all__ = ["Chain", "ChainSchedule", "ChainPosterior"]
@@ -550,7 +549,7 @@ class ChainPosterior:
         out = [x]
         for t in range(T - 1, -1, -1):
             cond = Gaussian("moments", np.einsum("...ij,...j->...i", E[t], x) + g[t], L[t], None)
-            x = cond.sample(rng) if cond.mean.ndim > 1 else cond.sample(rng)
+            x = cond.sample(rng)
             out.append(x)
         return np.stack(out[::-1], axis=1)
 
@@ -567,7 +566,6 @@ class ChainPosterior:
 def _concat(stack: Gaussian, last: Gaussian) -> Gaussian:
     """Append one moment-form message to a stack along the leading axis (means and covariances keep their
     own batch shapes: a batch of sequences through one model shares its covariances)."""
-    n = last.dim
 
     def cat(a, b, core):
         inner = np.broadcast_shapes(a.shape[1:-core], b.shape[:-core])

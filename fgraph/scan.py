@@ -336,7 +336,6 @@ def run_parallel(chain, sched, smooth: bool = True):
         return _run_sequential(chain, sched, smooth=smooth)
     n = chain.dim
     el = section_elements(chain, sched)
-    bs = el.b.shape[1:-1]
     head = _head_message(chain, sched)
     tail = _tail_message(chain, sched)
     try:
@@ -412,7 +411,6 @@ def _rts_marginals(el: Elements, fwd: Gaussian, tail: Gaussian):
     last = product(fwd[T], tail)
     last = last if last.form == "moments" else last.to("moments")
     n = mf.shape[-1]
-    bs = mf.shape[1:-1]
     term = Seq(np.zeros((1, n, n)), last.mean[None], last.cov[None])
     out = _suffix(Seq.concat([Seq(E, g, L), term]), _affine)
     return Gaussian("moments", out.f[1], out.f[2], None), gains
@@ -421,9 +419,6 @@ def _rts_marginals(el: Elements, fwd: Gaussian, tail: Gaussian):
 def rts_gains(el: Elements, fwd: Gaussian):
     """RTS elements ``(E, g, L)`` of every section: ``x[t] | x[t+1] ~ N(E x[t+1] + g, L)`` given the data up to
     and including section ``t``, or None when a predicted covariance is singular."""
-    from .rules.equality import product_mixed
-
-    T = len(el)
     Vf, mf = fwd.cov, fwd.mean
     Vnext = Vf[1:]
     try:

@@ -64,7 +64,7 @@ from fgraph.exceptions import NumericalError, ParameterError
 
 from .graph import I2CGraph, I2CPriors, LinearGaussianDynamics, i2c_graph
 from .lqr import CostObservation, _frozen
-from .policy import LinearGaussianPolicy, controller
+from .policy import LinearGaussianPolicy, PolicyGains, controller
 from .progress import Progress
 
 __all__ = [
@@ -393,7 +393,7 @@ def update_priors(step: EStep) -> I2CPriors:
 
 # --------------------------------------------------------------------------- the loop
 @dataclass(frozen=True, eq=False)
-class I2CResult:
+class I2CResult(PolicyGains):
     """The result of I2C: the controller, the EM history and the final posterior.
 
     Attributes
@@ -434,21 +434,6 @@ class I2CResult:
     estep: EStep = field(repr=False)
     n_iter: int = 0
     converged: bool = False
-
-    @property
-    def K(self) -> np.ndarray:
-        """Feedback gains ``(T, m, n)``."""
-        return self.policy.K
-
-    @property
-    def k(self) -> np.ndarray:
-        """Feedforward gains ``(T, m)``."""
-        return self.policy.k
-
-    @property
-    def Sigma_k(self) -> np.ndarray:
-        """Controller covariances ``(T, m, m)``."""
-        return self.policy.cov
 
 
 def _relchange(new, old):

@@ -36,14 +36,14 @@ from fgraph.exceptions import NumericalError, ParameterError
 from .graph import I2CPriors, LinearGaussianDynamics
 from .inference import EStep, estep_chain, update_alpha, update_priors
 from .lqr import CostObservation, _frozen
-from .policy import LinearGaussianPolicy, controller
+from .policy import LinearGaussianPolicy, PolicyGains, controller
 from .progress import Progress
 
 __all__ = ["NonlinearI2CResult", "i2c_solve", "linearised_models"]
 
 
 @dataclass(frozen=True, eq=False)
-class NonlinearI2CResult:
+class NonlinearI2CResult(PolicyGains):
     """The result of nonlinear I2C on an environment.
 
     Attributes
@@ -80,21 +80,6 @@ class NonlinearI2CResult:
     n_iter: int
     converged: bool
     estep: EStep = field(repr=False, default=None)
-
-    @property
-    def K(self) -> np.ndarray:
-        """Feedback gains ``(H, du, dx)``."""
-        return self.policy.K
-
-    @property
-    def k(self) -> np.ndarray:
-        """Feedforward gains ``(H, du)``."""
-        return self.policy.k
-
-    @property
-    def Sigma_k(self) -> np.ndarray:
-        """Controller covariances ``(H, du, du)``."""
-        return self.policy.cov
 
     @property
     def final_cost(self) -> float:
@@ -224,7 +209,7 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
         raise ParameterError(f"iterations must be at least 1, got {iterations}")
     alpha = float(s.alpha if alpha is None else alpha)
     delta_alpha = 1.0 / s.alpha_update_tol if delta_alpha is None else float(delta_alpha)
-    H, dx, du = env.horizon, env.dim_x, env.dim_u
+    H, du = env.horizon, env.dim_u
     Su0 = np.asarray(s.sigma_u0 if sigma_u0 is None else sigma_u0, float)
     if Su0.ndim == 0:
         Su0 = Su0 * np.eye(du)

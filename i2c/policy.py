@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from fgraph import _linalg as la
 from fgraph._validate import check_vector
-from fgraph.exceptions import DimensionError, GraphError, NumericalError, ParameterError
+from fgraph.exceptions import DimensionError, GraphError, ParameterError
 
 __all__ = [
     "LinearGaussianPolicy",
@@ -83,6 +83,25 @@ class LinearGaussianPolicy:
         w, U = np.linalg.eigh(self.cov[t])
         root = U * np.sqrt(np.clip(w, 0.0, None))
         return self.mean(t, x) + root @ rng.standard_normal(self.K.shape[1])
+
+
+class PolicyGains:
+    """Mixin for result records with a ``policy`` (:class:`LinearGaussianPolicy`): its gains as attributes."""
+
+    @property
+    def K(self) -> np.ndarray:
+        """Feedback gains ``(T, m, n)``."""
+        return self.policy.K
+
+    @property
+    def k(self) -> np.ndarray:
+        """Feedforward gains ``(T, m)``."""
+        return self.policy.k
+
+    @property
+    def Sigma_k(self) -> np.ndarray:
+        """Controller covariances ``(T, m, m)``."""
+        return self.policy.cov
 
 
 def _gather(rows):

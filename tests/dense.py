@@ -167,7 +167,7 @@ class DenseModel:
     def representable(self, edge) -> bool:
         """Whether the integral of these factors over everything but ``edge`` is a Gaussian message:
         a finite measure on ``edge`` (moment form) or a function of it without deltas (canonical form)."""
-        N, r = self.N, self.H.shape[0]
+        N = self.N
         o, n = self.offsets[edge]
         own = np.arange(o, o + n)
         rest = np.setdiff1d(np.arange(N), own)

@@ -22,8 +22,8 @@ import numpy as np
 from .. import _linalg as la
 from ..gaussian import Gaussian, _to_dual
 from . import Generic, register
-from .addition import sum_canonical, sum_messages, sum_mixed, sum_moments
-from .equality import log_integral, product_mixed
+from .addition import sum_canonical, sum_mixed, sum_moments
+from .equality import product_mixed
 
 __all__ = ["composite_inside", "innovation", "condition"]
 

@@ -12,15 +12,13 @@ semidefinite by construction. This is the reference code's cost (``J x + j - x_g
 
 from __future__ import annotations
 
-import sys
-import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
 import numpy as np
 
-__all__ = ["ControlResult", "ProgressBar", "quadratize", "scaled_cost"]
+__all__ = ["ControlResult", "quadratize", "scaled_cost"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,75 +66,6 @@ class ControlResult:
             a.setflags(write=False)
             object.__setattr__(self, name, a)
         object.__setattr__(self, "info", MappingProxyType(dict(self.info)))
-
-
-class ProgressBar:
-    """A small text progress bar on stderr.
-
-    Parameters
-    ----------
-    total : int
-        Number of steps.
-    desc : str
-        Label in front of the bar.
-    enabled : bool
-        Draw nothing when False.
-    stream : file, optional
-        Where to draw (default ``sys.stderr``).
-
-    Examples
-    --------
-    >>> import io
-    >>> out = io.StringIO()
-    >>> with ProgressBar(2, "demo", stream=out, interval=0) as bar:
-    ...     bar.update(cost=1.5)
-    ...     bar.update(cost=1.0)
-    >>> out.getvalue().rstrip().splitlines()[-1].split("\\r")[-1]
-    'demo [##############################] 2/2 cost=1'
-    """
-
-    def __init__(
-        self,
-        total: int,
-        desc: str = "",
-        enabled: bool = True,
-        stream=None,
-        width: int = 30,
-        interval: float = 0.1,
-    ):
-        self.total, self.desc, self.enabled = max(int(total), 0), desc, enabled
-        self.stream = sys.stderr if stream is None else stream
-        self.width, self.interval = width, interval
-        self.n, self._last, self._t0 = 0, -np.inf, time.perf_counter()
-
-    def update(self, n: int = 1, **postfix) -> None:
-        """Advance by ``n`` steps and show ``postfix`` values (e.g. ``cost=...``)."""
-        self.n += n
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        if now - self._last < self.interval and self.n < self.total:
-            return
-        self._last = now
-        frac = self.n / self.total if self.total else 1.0
-        fill = round(self.width * min(frac, 1.0))
-        extra = " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in postfix.items())
-        self.stream.write(
-            f"\r{self.desc} [{'#' * fill}{'.' * (self.width - fill)}] {self.n}/{self.total} {extra}"
-        )
-        self.stream.flush()
-
-    def close(self) -> None:
-        """End the line."""
-        if self.enabled:
-            self.stream.write("\n")
-            self.stream.flush()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 def scaled_cost(env, xs, us, scale: float) -> np.ndarray:

@@ -41,7 +41,8 @@ import numpy as np
 
 from fgraph.exceptions import NumericalError, ParameterError
 
-from .common import ControlResult, ProgressBar, quadratize, scaled_cost
+from ..progress import Progress
+from .common import ControlResult, quadratize, scaled_cost
 
 __all__ = ["GPSIterate", "gps"]
 
@@ -321,7 +322,7 @@ def gps(
     kl_mult, eps = 1.0, st.kl_bound
     costs, etas, kls, bounds, accepted = [J / s], [], [], [], []
     t0 = time.perf_counter()
-    with ProgressBar(iters, f"GPS {env.name}", enabled=progress) as bar:
+    with Progress(iters, f"GPS {env.name}", enabled=progress) as bar:
         for it in range(1, iters + 1):
             gx, Gxx, gu, Guu = quadratize(env, xs, us, s)
             target = H * eps
@@ -352,7 +353,7 @@ def gps(
             etas.append(float(eta)), kls.append(float(kl)), bounds.append(float(target)), accepted.append(acc)
             eps = st.kl_bound * kl_mult
             costs.append(J / s)
-            bar.update(cost=J / s, kl=float(kl))
+            bar.update(it, cost=J / s, kl=float(kl))
             if callback is not None:
                 callback(
                     GPSIterate(

@@ -36,7 +36,8 @@ import numpy as np
 
 from fgraph.exceptions import ParameterError
 
-from .common import ControlResult, ProgressBar, quadratize, scaled_cost
+from ..progress import Progress
+from .common import ControlResult, quadratize, scaled_cost
 
 __all__ = ["ilqr"]
 
@@ -162,7 +163,7 @@ def ilqr(
     relinearize = True
     t0 = time.perf_counter()
     it = 0
-    with ProgressBar(iters, f"iLQR {env.name}", enabled=progress) as bar:
+    with Progress(iters, f"iLQR {env.name}", enabled=progress) as bar:
         for it in range(1, iters + 1):
             if relinearize:
                 A, B, _ = env.linearize(xs[:-1], us)
@@ -204,7 +205,7 @@ def ilqr(
                 xs, us, J = X[i], U[i], float(Jn[i])
                 relinearize = True
                 costs.append(J / s), lmbdas.append(lmbda), accepted.append(float(alphas[i]))
-                bar.update(cost=J / s, lmbda=float(lmbda))
+                bar.update(it, cost=J / s, lmbda=float(lmbda))
                 if dcost[i] < st.tolfun:
                     stop = "tolfun"
                     break
@@ -212,7 +213,7 @@ def ilqr(
                 dlmbda = max(dlmbda * m, m)
                 lmbda = max(lmbda * dlmbda, st.lmbda_min)
                 costs.append(J / s), lmbdas.append(lmbda), accepted.append(0.0)
-                bar.update(cost=J / s, lmbda=float(lmbda))
+                bar.update(it, cost=J / s, lmbda=float(lmbda))
                 if lmbda > st.lmbda_max:
                     stop = "lmbda_max"
                     break

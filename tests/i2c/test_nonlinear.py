@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 
 import i2c.envs as envs
-from i2c.graph import I2CPriors, LinearGaussianDynamics
+from i2c.graph import I2CPriors
 from i2c.inference import run_em
-from i2c.lqr import CostObservation
 from i2c.nonlinear import i2c_solve, linearised_models
 
 
