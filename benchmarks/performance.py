@@ -474,7 +474,7 @@ def main(argv=None) -> dict:
         t0 = time.perf_counter()
         result.update(runners[name](args.quick))
         log(f"[{name}] done in {time.perf_counter() - t0:.1f} s")
-    print(json.dumps({k: (round(v, 6) if isinstance(v, float) else v) for k, v in result.items()}))
+    print(json.dumps({k: (float(f"{v:.6g}") if isinstance(v, float) else v) for k, v in result.items()}))
     return result
 
 
