@@ -10,8 +10,13 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[test,plot,bench]'
+	$(BIN)/python -m pip install -q -e '.[test,plot]'
 	touch $(STAMP)
+
+# the benchmark peers (dynamax brings JAX, ~600 MB): only for `make bench`
+$(VENV)/.bench: $(STAMP)
+	$(BIN)/python -m pip install -q -e '.[test,plot,bench]'
+	touch $(VENV)/.bench
 
 sysdeps:
 	./.ci/system-deps
@@ -25,7 +30,7 @@ demo: $(STAMP) sysdeps
 test: $(STAMP) browser
 	MPLBACKEND=Agg $(BIN)/python -m pytest -q -n 2
 
-bench: $(STAMP)
+bench: $(VENV)/.bench
 	$(BIN)/python benchmarks/performance.py
 
 lint: $(STAMP)
