@@ -18,6 +18,13 @@ The last line printed is one JSON object with the figures.
 
 from __future__ import annotations
 
+import os
+
+# the engine's matrices are small: a multi-threaded BLAS only adds overhead (83 against 13 ms per EM
+# iteration on the pendulum, two cores); set before numpy is imported, unless the caller chose
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import argparse
 import json
 import sys
