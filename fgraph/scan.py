@@ -83,10 +83,10 @@ class Elements:
 _GROWTH_LIMIT = 1e4
 
 
-def _growth(A, C, J) -> float:
-    """How far a combined element amplifies round-off: ``max |A|`` and ``max |J| max |C|``."""
-    g = float(np.max(np.abs(C))) * float(np.max(np.abs(J))) if C.size and J.size else 0.0
-    return max(g, float(np.max(np.abs(A))) if A is not None and A.size else 0.0)
+def _growth(A) -> float:
+    """How far a combined element amplifies round-off: ``max |A|``, the size of the product of the
+    transitions it spans (those of an unstable system grow like ``|eig|^span``)."""
+    return float(np.max(np.abs(A))) if A.size else 0.0
 
 
 def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = False,
@@ -124,8 +124,6 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     if sink:
         eta = la.mv(la.T(e1.A), r - la.mv(J2, Pr)) + e1.eta
         J = la.sym(la.T(e1.A) @ J2 @ SiA1 + e1.J)
-        if growth is not None:
-            growth.append(_growth(None, e1.C, J))
         zero = np.zeros((1,) + J.shape[1:])
         return Elements(zero, np.zeros((1,) + eta.shape[1:]), zero, eta, J, c, N=max(len(e1), len(e2)))
     A2 = e2.A
@@ -133,15 +131,13 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     C = la.sym(A2 @ SiC1 @ la.T(A2) + e2.C)
     N = max(len(e1), len(e2))
     if source:
-        if growth is not None:
-            growth.append(_growth(None, C, e2.J))
         zero = np.zeros((1,) + C.shape[1:])
         return Elements(zero, b, C, np.zeros((1,) + b.shape[1:]), zero, c, N=N)
     A = A2 @ SiA1
     eta = la.mv(la.T(e1.A), r - la.mv(J2, Pr)) + e1.eta
     J = la.sym(la.T(e1.A) @ J2 @ SiA1 + e1.J)
     if growth is not None:
-        growth.append(_growth(A, C, J))
+        growth.append(_growth(A))
     return Elements(A, b, C, eta, J, c, N=N)
 
 
