@@ -289,7 +289,7 @@ def section_batch(quick: bool) -> dict:
     model = random_model(4, 2, seed=4001)
     Y = np.stack([simulate(model, 1000, seed=s).y for s in range(B)])
     kalman_smoother(model, Y[0])
-    kalman_smoother(model, Y[:2])
+    kalman_smoother(model, Y)  # the first batched call also warms the allocator for arrays of this size
     t_loop, _ = median_s(lambda: [kalman_smoother(model, Y[i]) for i in range(loop_n)], 1)
     per_seq = t_loop / loop_n
     t_batch, res = median_s(lambda: kalman_smoother(model, Y), 1 if quick else 3)

@@ -11,7 +11,7 @@ import numpy as np
 
 from .exceptions import NumericalError
 
-__all__ = ["T", "sym", "mv", "solve", "solve_vec", "chol", "logdet_pd", "logdet_pos", "eye", "quad"]
+__all__ = ["T", "sym", "mv", "dot", "solve", "solve_vec", "chol", "logdet_pd", "logdet_pos", "eye", "quad"]
 
 LOG2PI = float(np.log(2.0 * np.pi))
 _PIVOT_RTOL = 1e-12
@@ -86,6 +86,11 @@ def mv(a: np.ndarray, x: np.ndarray) -> np.ndarray:
     if a.size > 4096 or x.size > 4096:
         return np.einsum("...ij,...j->...i", a, x)  # faster than matmul with a trailing unit axis
     return (a @ x[..., None])[..., 0]
+
+
+def dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Batched inner product over the last axis, ``(..., n), (..., n) -> (...)`` (no temporary product)."""
+    return np.einsum("...i,...i->...", x, y)
 
 
 def quad(x: np.ndarray, a: np.ndarray, y: np.ndarray | None = None) -> np.ndarray:

@@ -251,12 +251,12 @@ class Gaussian:
         if form == "canonical":
             xi, W = self.xi, self.precision
             if ls is not None and self.form == "moments":
-                ls = ls - 0.5 * (n * la.LOG2PI + la.logdet_pd(self._cov, "covariance") + np.sum(self._mean * xi, -1))
+                ls = ls - 0.5 * (n * la.LOG2PI + la.logdet_pd(self._cov, "covariance") + la.dot(self._mean, xi))
             return Gaussian("canonical", xi, W, ls)
         if form == "moments":
             m, V = self.mean, self.cov
             if ls is not None and self.form == "canonical":
-                ls = ls + 0.5 * (n * la.LOG2PI - la.logdet_pd(self._prec, "precision") + np.sum(self._xi * m, -1))
+                ls = ls + 0.5 * (n * la.LOG2PI - la.logdet_pd(self._prec, "precision") + la.dot(self._xi, m))
             return Gaussian("moments", m, V, ls)
         raise ParameterError(f"unknown form {form!r}; the forms are {FORMS}")
 

@@ -119,8 +119,8 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
         SiA1, SiC1 = X[..., :n], X[..., n:2 * n]
     r = e2.eta - la.mv(J2, e1.b)
     Pr = la.mv(SiC1, r)
-    c = (e1.c + e2.c - 0.5 * np.linalg.slogdet(S)[1] - 0.5 * la.quad(e1.b, J2) + np.sum(e2.eta * e1.b, -1)
-         + 0.5 * np.sum(r * Pr, -1))
+    c = (e1.c + e2.c - 0.5 * np.linalg.slogdet(S)[1] - 0.5 * la.quad(e1.b, J2) + la.dot(e2.eta, e1.b)
+         + 0.5 * la.dot(r, Pr))
     if sink:
         eta = la.mv(la.T(e1.A), r - la.mv(J2, Pr)) + e1.eta
         J = la.sym(la.T(e1.A) @ J2 @ SiA1 + e1.J)
@@ -351,7 +351,7 @@ def run_parallel(chain, sched, smooth: bool = True):
 
     e_head = Elements(zero_nn, one(head.mean), one(head.cov), zero_n, zero_nn, one(head.log_scale))
     e_tail = Elements(zero_nn, zero_n, zero_nn, one(tail.xi), one(tail.precision), one(tail.log_scale))
-    if _constant(el) and len(el) >= 256:
+    if _constant(el) and (len(el) >= 256 or _data_batch(el, head) >= _BATCH_LOOP):
         steady = steady_state(el, head, tail, smooth)
         if steady is not None:
             fwd, marg, gains = steady
@@ -548,11 +548,24 @@ def _stable(K) -> bool:
     return bool(np.all(np.max(np.abs(np.linalg.eigvals(K)), axis=-1) < 1.0 - 1e-9))
 
 
+def _data_batch(el: Elements, head: Gaussian) -> int:
+    """How many vectors share each step's matrices: the size of the batch axes that only the data (the
+    vectors of the elements and of the head) carry, 1 for a single sequence."""
+    bs = np.broadcast_shapes(el.b.shape[1:-1], el.eta.shape[1:-1], np.shape(head.mean)[:-1])
+    bc = np.broadcast_shapes(el.A.shape[1:-2], el.C.shape[1:-2], el.J.shape[1:-2], np.shape(head.cov)[:-2])
+    return int(np.prod(bs, dtype=np.int64)) // max(1, int(np.prod(bc, dtype=np.int64)))
+
+
 def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = True):
     """Forward messages (and smoothed marginals and RTS gains) of a chain whose sections' matrices do not
     change: the covariance recursion is iterated until it reaches its fixed point, after which the means
     follow a linear recurrence with constant matrices, solved by doubling. Returns None when the covariances
     do not settle within the budget or the recurrence is not stable (then the general scans run).
+
+    When a batch of data sequences shares the matrices (:func:`_data_batch` at least ``_BATCH_LOOP``), the
+    covariance recursion may run the whole chain without settling: its matrices are computed once for
+    the batch and every mean recurrence loops over the steps with the batch in each product (``O(T)``
+    work, against the scans' ``O(T)`` work on the vectors with twice the products).
 
     The forward messages and the RTS gains come back as functions that build the per-step arrays when
     first asked for: a smoother that reads only the marginals never holds them (memory ~ the output)."""
@@ -574,7 +587,8 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     Cs, Ms, Ks, Ss, lds = [], [], [], [], []
     C = np.broadcast_to(head.cov, bc + (n, n))
     k = None
-    budget = min(_TRANSIENT_BUDGET, max(32, T // 8))  # beyond it the general scans are cheaper
+    whole = _data_batch(el, head) >= _BATCH_LOOP  # the matrices' recursion is cheap next to the batch's
+    budget = T if whole else min(_TRANSIENT_BUDGET, max(32, T // 8))  # beyond it the scans are cheaper
     for t in range(min(T, budget)):
         S = I + C @ J
         M = la.sym(la.solve(S, C, "matrix I + C J"))  # (I + C J)^-1 C
@@ -590,7 +604,9 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
             break
         C = C_next
     if k is None:
-        return None
+        if not whole:
+            return None
+        k = T  # every step is transient
     if k < T and not _stable(Ks[k]):
         return None
     # per-step matrices: transient then constant
@@ -641,10 +657,10 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     if kk < T:
         Mr[kk:] = la.mv(Mc, r[kk:])
         ld[kk:] = ldc
-    delta = c_e - 0.5 * ld - 0.5 * np.sum(bt * Jb, -1) + np.sum(eta * bt, -1) + 0.5 * np.sum(r * Mr, -1)
+    delta = c_e - 0.5 * ld - 0.5 * la.dot(bt, Jb) + la.dot(eta, bt) + 0.5 * la.dot(r, Mr)
     c0 = np.broadcast_to(head.log_scale, bs)
     c = np.concatenate([c0[None], c0[None] + np.cumsum(delta, axis=0)])
-    del Jb, r, Mr, ld, delta  # the smoother below needs memory more than these
+    del Jb, r, ld, delta  # the smoother below needs memory more than these
 
     def forward():
         return Gaussian("moments", b, full_C(), c)
@@ -663,13 +679,9 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     Eh = la.T(la.solve(Cn, AMh, "predicted covariance"))
     Lh = la.sym(Mh - Eh @ Cn @ la.T(Eh))
     Ec, Lc = Eh[-1], Lh[-1]
-    # filtered means (I + C J)^-1 (b + C eta) = S^-1 b + M eta, and g_t = filtered - E_t b_{t+1}
-    mfilt = g = np.empty((T,) + bs + (n,))  # g_t is computed in place of the filtered means
-    if kk:
-        mfilt[:kk] = la.mv(steps(Ms, Mc, kk), eta[:kk]) + la.solve_vec(steps(Ss, Sc, kk), bt[:kk], "I + C J")
-    if kk < T:
-        mfilt[kk:] = la.mv(Mc, eta[kk:]) + la.T(la.solve(Sc, la.T(bt[kk:].reshape(-1, n)), "I + C J")).reshape(
-            bt[kk:].shape) if not bs else la.mv(Mc, eta[kk:]) + la.solve_vec(Sc, bt[kk:], "I + C J")
+    # filtered means (I + C J)^-1 (b + C eta) = b + M (eta - J b) = b + M r, and g_t = filtered - E_t b_{t+1}
+    g = Mr  # g_t is computed in place of M r (the filtered means minus the predicted ones)
+    g += bt
     g[:nE] -= la.mv(Eh, b[1:nE + 1])
     if nE < T:
         g[nE:] -= la.mv(Ec, b[nE + 1:])

@@ -45,7 +45,7 @@ def sum_mixed(a: Gaussian, b: Gaussian) -> Gaussian:
     ls = _scale(a.log_scale, b.log_scale)
     if ls is not None:
         P = la.solve(np.eye(a.dim) + V @ W, V, what)  # (I + V W)^-1 V, symmetric
-        ls = ls - 0.5 * la.logdet_pos(S, what) + 0.5 * la.quad(xi, P) - 0.5 * la.quad(m, Wz) - np.sum(xd * m, -1)
+        ls = ls - 0.5 * la.logdet_pos(S, what) + 0.5 * la.quad(xi, P) - 0.5 * la.quad(m, Wz) - la.dot(xd, m)
     return Gaussian("canonical", xiz, Wz, ls)
 
 
@@ -61,7 +61,7 @@ def sum_canonical(a: Gaussian, b: Gaussian) -> Gaussian:
     if ls is not None:
         d = a._xi - b._xi
         logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), -1)
-        ls = ls + 0.5 * (a.dim * la.LOG2PI - logdet + np.sum(d * la.solve_vec(Ws, d, what), -1))
+        ls = ls + 0.5 * (a.dim * la.LOG2PI - logdet + la.dot(d, la.solve_vec(Ws, d, what)))
     return Gaussian("canonical", xiz, Wz, ls)
 
 

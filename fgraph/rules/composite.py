@@ -62,7 +62,7 @@ def innovation(pred: Gaussian, obs: Gaussian):
         ls = None
         if scaled:
             logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), -1)
-            ls = pred.log_scale + obs.log_scale - 0.5 * (k * la.LOG2PI + logdet + np.sum(diff * xt, -1))
+            ls = pred.log_scale + obs.log_scale - 0.5 * (k * la.LOG2PI + logdet + la.dot(diff, xt))
         return Gaussian.dual(xt, Wt, pred), ls
     W, xi = obs._prec, obs._xi
     M = np.eye(k) + W @ V
@@ -72,8 +72,8 @@ def innovation(pred: Gaussian, obs: Gaussian):
     xt = la.solve_vec(M, r, what)
     ls = None
     if scaled:
-        ls = (pred.log_scale + obs.log_scale - 0.5 * la.logdet_pos(M, what) - 0.5 * np.sum(m * la.mv(W, m), -1)
-              + np.sum(xi * m, -1) + 0.5 * np.sum(la.mv(V, xt) * r, -1))
+        ls = (pred.log_scale + obs.log_scale - 0.5 * la.logdet_pos(M, what) - 0.5 * la.dot(m, la.mv(W, m))
+              + la.dot(xi, m) + 0.5 * la.dot(la.mv(V, xt), r))
     return Gaussian.dual(xt, Wt, pred), ls
 
 
@@ -243,7 +243,7 @@ def _matrix_sum_canonical(B, x: Gaussian, u: Gaussian) -> Gaussian:
     ls = None if x.log_scale is None or u.log_scale is None else x.log_scale + u.log_scale
     if ls is not None:
         logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), -1)
-        ls = ls + 0.5 * (H.shape[-1] * la.LOG2PI - logdet + np.sum(r * y, -1))
+        ls = ls + 0.5 * (H.shape[-1] * la.LOG2PI - logdet + la.dot(r, y))
     return Gaussian("canonical", xi, W, ls)
 
 
@@ -387,7 +387,7 @@ def _stack_schur(node, s, other, keep: str):
     if ls is not None:
         k = Wee.shape[-1]
         logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), -1)
-        ls = ls + 0.5 * (k * la.LOG2PI - logdet + np.sum(xe * y, -1))
+        ls = ls + 0.5 * (k * la.LOG2PI - logdet + la.dot(xe, y))
     return Gaussian("canonical", xout, Wout, ls)
 
 

@@ -59,26 +59,28 @@ def product_moments(a: Gaussian, b: Gaussian) -> Gaussian:
     if ls is not None:
         Sd = la.solve_vec(S, d)
         logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), -1)
-        ls = ls - 0.5 * (a.dim * la.LOG2PI + logdet + np.sum(d * Sd, -1))
+        ls = ls - 0.5 * (a.dim * la.LOG2PI + logdet + la.dot(d, Sd))
     return Gaussian("moments", m, V, ls)
 
 
 def product_mixed(a: Gaussian, c: Gaussian) -> Gaussian:
     """Product of a moment-form message ``a`` and a canonical one ``c``, in moment form.
 
-    ``S = I + V W``, ``V_out = S^-1 V``, ``m_out = S^-1 (m + V xi)``. Defined for any PSD ``V`` and ``W``
-    (``S`` has positive eigenvalues), so point masses and vague messages pass exactly. The normaliser is
-    ``E_{N(m, V)}[exp(-x'Wx/2 + xi'x)] = |S|^{-1/2} exp(-m'Wm/2 + xi'm + b' V_out b / 2)``, ``b = xi - W m``.
+    ``S = I + V W``, ``V_out = S^-1 V``, ``m_out = S^-1 (m + V xi) = m + V_out b`` with ``b = xi - W m``
+    (``S^-1 = I - V_out W``: only the matrices are solved for, so a batch of data through shared matrices
+    costs one factorisation). Defined for any PSD ``V`` and ``W`` (``S`` has positive eigenvalues), so point
+    masses and vague messages pass exactly. The normaliser is
+    ``E_{N(m, V)}[exp(-x'Wx/2 + xi'x)] = |S|^{-1/2} exp(-m'Wm/2 + xi'm + b' V_out b / 2)``.
     """
     V, m, W, xi = a._cov, a._mean, c._prec, c._xi
     S = np.eye(a.dim) + V @ W
     what = "matrix I + V W (mixed product)"
     Vout = la.sym(la.solve(S, V, what))
-    mout = la.solve_vec(S, m + la.mv(V, xi), what)
+    b = xi - la.mv(W, m)
+    mout = m + la.mv(Vout, b)
     ls = _add_scales(a.log_scale, c.log_scale)
     if ls is not None:
-        b = xi - la.mv(W, m)
-        ls = ls + (-0.5 * la.logdet_pos(S, what) - 0.5 * la.quad(m, W) + np.sum(xi * m, -1)
+        ls = ls + (-0.5 * la.logdet_pos(S, what) - 0.5 * la.quad(m, W) + la.dot(xi, m)
                    + 0.5 * la.quad(b, Vout))
     return Gaussian("moments", mout, Vout, ls)
 

@@ -83,7 +83,7 @@ def pushforward_canonical(A, x: Gaussian, cache=None) -> Gaussian:
     if ls is not None:
         k = Wss.shape[-1]
         logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), -1)
-        ls = ls + 0.5 * (k * la.LOG2PI - logdet + np.sum(xs * y, -1)) - 0.5 * logdet_AAt
+        ls = ls + 0.5 * (k * la.LOG2PI - logdet + la.dot(xs, y)) - 0.5 * logdet_AAt
     return Gaussian("canonical", xout, Wout, ls)
 
 

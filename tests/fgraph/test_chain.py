@@ -233,9 +233,11 @@ def _invariant_chain(T, batch=(), seed=0, unobserved_every=0):
     return fg.Chain(sec, T, carry=("x", "x_next"), head=head, tail=tail)
 
 
-@pytest.mark.parametrize("batch", [(), (40,)])
-def test_time_invariant_chain_reaches_the_same_answer_as_the_sequential_sweep(batch):
-    chain = _invariant_chain(600, batch)
+@pytest.mark.parametrize("batch, T", [((), 600), ((40,), 600), ((40,), 20)])
+def test_time_invariant_chain_reaches_the_same_answer_as_the_sequential_sweep(batch, T):
+    """Long chains settle to the covariances' fixed point; a batch of data sequences through shared matrices
+    takes the same path even when they never settle (T = 20: every step is transient)."""
+    chain = _invariant_chain(T, batch)
     a = fg.run(chain, method="parallel")
     b = fg.run(chain, method="sequential")
     assert a.method == "parallel"
@@ -247,8 +249,9 @@ def test_time_invariant_chain_reaches_the_same_answer_as_the_sequential_sweep(ba
     assert _close(fa.mean, fb.mean, scale) and _close(np.broadcast_to(fa.cov, fb.cov.shape), fb.cov, scale)
     np.testing.assert_allclose(a.log_evidence, b.log_evidence, rtol=1e-9)
     ca = a.cross_cov()
-    cb = np.stack([b.section(t).joint(edges=["x", "x_next"]).cov[..., :3, 3:] for t in (0, 299, 599)])
-    assert _close(np.broadcast_to(ca[[0, 299, 599]], cb.shape), cb, scale)
+    steps = [0, T // 2 - 1, T - 1]
+    cb = np.stack([b.section(t).joint(edges=["x", "x_next"]).cov[..., :3, 3:] for t in steps])
+    assert _close(np.broadcast_to(ca[steps], cb.shape), cb, scale)
 
 
 def _stack(msgs):
