@@ -584,7 +584,7 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     c_e = el.full(el.c)
     At = la.T(A)
     # ---- the covariance recursion C_{t+1} = A (I + C_t J)^-1 C_t A' + Ce until its fixed point
-    Cs, Ms, Ks, Ss, lds = [], [], [], [], []
+    Cs, Ms, Ks, lds = [], [], [], []
     C = np.broadcast_to(head.cov, bc + (n, n))
     k = None
     whole = _data_batch(el, head) >= _BATCH_LOOP  # the matrices' recursion is cheap next to the batch's
@@ -596,7 +596,6 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
         Cs.append(C)
         Ms.append(M)
         Ks.append(K)
-        Ss.append(S)
         lds.append(np.linalg.slogdet(S)[1])
         C_next = la.sym(A @ M @ At + Ce)
         if _converged(C_next, C):
@@ -618,7 +617,7 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
 
     last = min(k, len(Ms) - 1)
     kk = min(k, T)  # steps 0..kk-1 have their own matrices, steps kk..T-1 share the fixed point's
-    Mc, Kc, Sc, ldc = Ms[last], Ks[last], Ss[last], lds[last]
+    Mc, Kc, ldc = Ms[last], Ks[last], lds[last]
 
     def steps(lst, const, count):
         """Per-step matrices for ``count`` steps: the transient ones, then the constant one broadcast."""
