@@ -11,7 +11,8 @@ import numpy as np
 
 from .exceptions import NumericalError
 
-__all__ = ["T", "sym", "mv", "dot", "solve", "solve_vec", "chol", "logdet_pd", "logdet_pos", "eye", "quad"]
+__all__ = ["T", "sym", "mv", "dot", "solve", "solve_vec", "solve_pair", "chol", "logdet_pd", "logdet_pos", "eye",
+           "quad"]
 
 LOG2PI = float(np.log(2.0 * np.pi))
 _PIVOT_RTOL = 1e-12
@@ -128,6 +129,17 @@ def solve_vec(a: np.ndarray, b: np.ndarray, what: str = "matrix") -> np.ndarray:
         if got is not None:
             return got
     return solve(a, b[..., None], what)[..., 0]
+
+
+def solve_pair(a: np.ndarray, B: np.ndarray, v: np.ndarray, what: str = "matrix"):
+    """``(a^-1 B, a^-1 v)`` for a matrix ``B (..., n, k)`` and a vector ``v (..., n)``: one factorisation of
+    ``a`` for both when ``v`` carries no batch axes beyond the matrices' (else as :func:`solve_vec`)."""
+    mats = np.broadcast_shapes(a.shape[:-2], B.shape[:-2])
+    if v.shape[:-1] == mats:
+        k = B.shape[-1]
+        X = solve(a, np.concatenate([np.broadcast_to(B, mats + B.shape[-2:]), v[..., None]], axis=-1), what)
+        return X[..., :k], X[..., k]
+    return solve(a, B, what), solve_vec(a, v, what)
 
 
 def chol(a: np.ndarray, what: str = "matrix") -> np.ndarray:

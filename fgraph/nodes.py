@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import _linalg as la
 from ._validate import check_matrix, check_psd, check_vector
-from .exceptions import DimensionError, GraphError, ParameterError
+from .exceptions import DimensionError, GraphError, NumericalError, ParameterError
 from .gaussian import Gaussian
 
 __all__ = [
@@ -67,6 +68,11 @@ def covariance_status(mat: np.ndarray) -> str:
         return "zero"
     if mat.shape[-1] == 0:
         return "definite"
+    try:  # a Cholesky factor with healthy pivots settles "definite" at a fraction of an eigendecomposition
+        la.chol(mat)
+        return "definite"
+    except NumericalError:
+        pass
     w = np.linalg.eigvalsh(mat)
     top = np.max(np.abs(w))
     return "definite" if np.min(w) > 1e-12 * top * mat.shape[-1] else "singular"

@@ -159,14 +159,42 @@ def _doubling(e: Elements, growth, reverse: bool) -> Elements:
     return y
 
 
+def _step_batch(fields, cores) -> int:
+    """The number of problems each step of a sequence holds: the size of the broadcast batch axes of its
+    fields (``cores``: each field's own trailing axes)."""
+    shape = np.broadcast_shapes(*(x.shape[1:x.ndim - k] for x, k in zip(fields, cores)))
+    return int(np.prod(shape, dtype=np.int64))
+
+
+def _elements_batch(e: Elements) -> int:
+    return _step_batch(e.fields(), (2, 1, 2, 1, 2, 0))
+
+
+def _sweep(e, op, reverse: bool = False):
+    """Inclusive prefix (``reverse``: suffix) products one element at a time, ``N - 1`` applications of
+    ``op``, each over the whole batch: ``O(N)`` work where the scans' ``O(log N)`` rounds of larger calls
+    no longer pay, because a batch of problems already fills every numpy call (``_BATCH_LOOP``)."""
+    N = len(e)
+    parts = [None] * N
+    acc = None
+    for j in (range(N - 1, -1, -1) if reverse else range(N)):
+        x = e.take(slice(j, j + 1))
+        acc = x if acc is None else (op(x, acc) if reverse else op(acc, x))
+        parts[j] = acc
+    return type(e).concat(parts)
+
+
 def prefix_scan(e: Elements, *, source: bool = False, growth: list | None = None) -> Elements:
-    """Inclusive prefix products ``e[0] * ... * e[k]`` for every ``k`` (work-efficient odd-even scan).
+    """Inclusive prefix products ``e[0] * ... * e[k]`` for every ``k`` (work-efficient odd-even scan, or a
+    sweep along the sequence when each step holds a batch of at least ``_BATCH_LOOP`` problems).
 
     With ``source``, ``e[0]`` has ``A = 0`` (the head), so every prefix does. ``growth``: see :func:`combine`.
     """
     N = len(e)
     if N == 1:
         return e
+    if _elements_batch(e) >= _BATCH_LOOP:
+        return _sweep(e, lambda a, b: combine(a, b, source=source, growth=growth))
     if N <= _SHORT_SCAN:
         return _doubling(e, growth, reverse=False)
     even, odd = e.take(slice(0, None, 2)), e.take(slice(1, None, 2))
@@ -195,6 +223,8 @@ def suffix_scan(e: Elements, *, sink: bool = False, growth: list | None = None) 
     """
     if len(e) == 1:
         return e
+    if _elements_batch(e) >= _BATCH_LOOP:
+        return _sweep(e, lambda a, b: combine(a, b, sink=sink, growth=growth), reverse=True)
     return _suffix_rev(e.take(slice(None, None, -1)), sink, growth).take(slice(None, None, -1))
 
 
@@ -264,10 +294,12 @@ def section_elements(chain, sched) -> Elements:
     n = chain.dim
     T = chain.length
     nodes = dict(sec.nodes)  # per-step parameters carry the leading axis over sections
-    vague = Gaussian.vague(n)
-    mb = _run_section(bwd, nodes, {cout: vague})[bwd.entries[-1].message].to("canonical")
     lead = (1,) * (1 + chain.batch_ndim)  # the step axis and the batch axes
     nb = chain.batch_ndim
+    # the boundary messages carry (length-1) step and batch axes, so that every result has them and its
+    # leading axis is the step axis even where no parameter varies along the chain
+    vague = Gaussian("canonical", np.zeros(lead + (n,)), np.zeros(lead + (n, n)), np.zeros(lead))
+    mb = _run_section(bwd, nodes, {cout: vague})[bwd.entries[-1].message].to("canonical")
     bare = {k: node.without_offsets() for k, node in nodes.items()}
     if all(v is not None for v in bare.values()):
         # the linear part (A, C) does not depend on the offsets (data, source means): probe it on the nodes
@@ -277,7 +309,7 @@ def section_elements(chain, sched) -> Elements:
         lin = _run_section(fwd, bare, {cin: units})[fwd.entries[-1].message].to("moments")
         A = _right(np.moveaxis(lin.mean, 0, -1), 2, nb)
         C = _right(lin.cov[0] if lin.cov.ndim == lin.mean.ndim + 1 else lin.cov, 2, nb)
-        zero = Gaussian("moments", np.zeros(n), np.zeros((n, n)), None)
+        zero = Gaussian("moments", np.zeros(lead + (n,)), np.zeros(lead + (n, n)), None)
         b = _run_section(fwd, nodes, {cin: zero})[fwd.entries[-1].message].to("moments").mean
     else:
         probes = np.concatenate([np.zeros((1, n)), np.eye(n)]).reshape((n + 1,) + lead + (n,))
@@ -478,9 +510,12 @@ def _affine(a: Seq, b: Seq) -> Seq:
 
 
 def _suffix(e: Seq, op) -> Seq:
-    """Inclusive suffix products ``e[k] o ... o e[N-1]`` (odd-even scan on the reversed sequence)."""
+    """Inclusive suffix products ``e[k] o ... o e[N-1]`` (odd-even scan on the reversed sequence, or a sweep
+    for batches, as in :func:`prefix_scan`)."""
     if len(e) == 1:
         return e
+    if _step_batch(e.f, (2, 1, 2)) >= _BATCH_LOOP:
+        return _sweep(e, op, reverse=True)
 
     def rec(r):
         if len(r) == 1:

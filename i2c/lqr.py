@@ -544,6 +544,11 @@ def lqr_chain(problem, *, alpha: float = 1.0) -> LQRChain:
         vals = [getattr(p, name) for p in probs]
         return vals[0] if not batch else np.stack(vals, axis=1)
 
+    def param(name, scale=1.0, upto=T):  # per step, or one value for all steps when they are all equal
+        x = steps(name)[:upto]
+        x = scale * x if scale != 1.0 else x
+        return x[0] if np.array_equal(x, np.broadcast_to(x[:1], x.shape)) else fg.per_step(x)
+
     def once(name):  # no step axis: (...) or (B, ...)
         vals = [getattr(p, name) for p in probs]
         return vals[0] if not batch else np.stack(vals)
@@ -551,14 +556,15 @@ def lqr_chain(problem, *, alpha: float = 1.0) -> LQRChain:
     xg = steps("x_goal")
     sec = fg.Graph("LQR section")
     sec.equality("x", "xq", "xs", name="x.=")
-    sec.observe("xq", fg.per_step(xg[:T]), precision=fg.per_step(alpha * steps("Q")), name="costx")
+    sec.observe("xq", param("x_goal"), precision=param("Q", alpha), name="costx")
     sec.vague("u", m, name="uprior")
     sec.equality("u", "uq", "us", name="u.=")
-    sec.observe("uq", fg.per_step(steps("u_goal")), precision=fg.per_step(alpha * steps("R")), name="costu")
+    sec.observe("uq", param("u_goal"), precision=param("R", alpha), name="costu")
     sec.stack("s", "xs", "us", name="stack")
-    sec.matmul(fg.per_step(np.concatenate([steps("A"), steps("B")], axis=-1)), "y", "s", name="AB",
-               label="[A B]")
-    sec.source("w", fg.per_step(steps("a")), np.zeros((n, n)), name="affine")
+    AB = np.concatenate([steps("A"), steps("B")], axis=-1)
+    AB = AB[0] if np.array_equal(AB, np.broadcast_to(AB[:1], AB.shape)) else fg.per_step(AB)
+    sec.matmul(AB, "y", "s", name="AB", label="[A B]")
+    sec.source("w", param("a"), np.zeros((n, n)), name="affine")
     sec.addition("x_next", "y", "w", name="plus")
     head = fg.Graph("LQR start")
     head.clamp("x", once("x0"), name="x0clamp")

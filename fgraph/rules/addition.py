@@ -39,13 +39,14 @@ def sum_mixed(a: Gaussian, b: Gaussian) -> Gaussian:
     V, m, W, xi = a._cov, a._mean, b._prec, b._xi
     S = np.eye(a.dim) + W @ V
     what = "matrix I + W V (sum of a moment-form and a canonical message)"
-    Wz = la.sym(la.solve(S, W, what))
-    xd = la.solve_vec(S, xi, what)
+    Wz, xd = la.solve_pair(S, W, xi, what)
+    Wz = la.sym(Wz)
     xiz = xd + la.mv(Wz, m)
     ls = _scale(a.log_scale, b.log_scale)
     if ls is not None:
-        P = la.solve(np.eye(a.dim) + V @ W, V, what)  # (I + V W)^-1 V, symmetric
-        ls = ls - 0.5 * la.logdet_pos(S, what) + 0.5 * la.quad(xi, P) - 0.5 * la.quad(m, Wz) - la.dot(xd, m)
+        # xi' (I + V W)^-1 V xi = (V xi)' S^-1 xi (push-through): no second solve
+        ls = (ls - 0.5 * la.logdet_pos(S, what) + 0.5 * la.dot(la.mv(V, xi), xd) - 0.5 * la.quad(m, Wz)
+              - la.dot(xd, m))
     return Gaussian("canonical", xiz, Wz, ls)
 
 

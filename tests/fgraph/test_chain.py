@@ -119,6 +119,38 @@ def test_batched_chain_equals_each_problem():
             np.testing.assert_allclose(M.cov[t, b], V, rtol=1e-8, atol=1e-10)
 
 
+def _constant_batched_chain(B, T, seed=3):
+    """A chain whose parameters all carry a batch axis of length ``B`` and none varies along the chain."""
+    rng = np.random.default_rng(seed)
+    n = 2
+    sec = fg.Graph("constant section")
+    sec.measurement(rng.standard_normal((B, 1, n)), "xf", "x", "yb", name="meas")
+    sec.observe("yb", rng.standard_normal((B, 1)), np.stack([_spd(rng, 1) for _ in range(B)]), name="y")
+    sec.matmul(0.9 * np.eye(n) + 0.1 * rng.standard_normal((B, n, n)), "xa", "xf", name="A")
+    sec.source("w", rng.standard_normal((B, n)), np.stack([_spd(rng, n, 0.2) for _ in range(B)]), name="w")
+    sec.addition("x_next", "xa", "w", name="plus")
+    head = fg.Graph("head")
+    head.source("x", rng.standard_normal((B, n)), _spd(rng, n), name="prior")
+    return fg.Chain(sec, T, carry=("x", "x_next"), head=head)
+
+
+@pytest.mark.parametrize("B, T", [(3, 3), (4, 6), (40, 6)])
+def test_batched_chain_without_per_step_parameters(B, T):
+    """No parameter has a step axis, so the batch axis leads every parameter; even when B == T it must not
+    be taken for the step axis (B = 40: the batch sweeps instead of scanning)."""
+    chain = _constant_batched_chain(B, T)
+    post = fg.run(chain, method="parallel")
+    M = post.marginal("x")
+    g = chain.unroll()
+    for b in (0, B - 1):
+        ref = DenseModel(g, batch_index=(b,))
+        ref.solve()
+        for t in range(T + 1):
+            m, V = ref.marginal(f"x[{t}]")
+            np.testing.assert_allclose(M.mean[t, b], m, rtol=1e-8, atol=1e-10)
+            np.testing.assert_allclose(np.broadcast_to(M.cov[t], (B, 2, 2))[b], V, rtol=1e-8, atol=1e-10)
+
+
 def test_section_posterior_gives_joints_and_conditionals():
     chain = random_chain(8, T=6)
     post = fg.run(chain, method="parallel")
