@@ -171,13 +171,14 @@ PAPER_TABLE2 = {  # seed Table 2: predicted cost, evaluated mean (100 trials)
 }
 
 
-def _optimise(env, algorithm: str, iterations, seed: int, init_noise: float, progress: bool) -> dict:
+def _optimise(env, algorithm: str, iterations, seed: int, init_noise: float, progress: bool,
+              about: str | None = None) -> dict:
     """Run one algorithm; returns its controller, plan, cost curve and timing."""
     if algorithm == "i2c":
         from .nonlinear import i2c_solve
 
         r = i2c_solve(env, iterations=iterations, seed=seed, init_noise=init_noise, progress=progress,
-                      patience=10**9)
+                      patience=10**9, about=about)
         return dict(K=r.K, k=r.k, xs=np.array(r.x_mean), us=np.array(r.u_mean), costs=np.array(r.predicted_cost),
                     predicted=r.final_cost, seconds=r.seconds_per_iteration)
     from .baselines import gps, ilqr
@@ -232,7 +233,8 @@ def _state_names(env) -> list:
 
 
 def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int = 100, iterations=None,
-           variant: str = "paper", seed: int = 0, init_noise: float = 1e-2, progress: bool = True) -> list:
+           variant: str = "paper", seed: int = 0, init_noise: float = 1e-2, progress: bool = True,
+           about: str | None = None) -> list:
     """Seed Table 2: optimise each algorithm on each swing-up, evaluate its deterministic controller.
 
     Every controller ``u_t = K_t x_t + k_t`` runs ``trials`` seeded times on the stochastic simulator
@@ -254,6 +256,8 @@ def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int 
         I2C's initial input prior mean ``init_noise * N(0, 1)`` (the authors' later code; 0 is the exactly
         symmetric start, which only round-off breaks).
     progress : bool
+    about : {"filtered", "posterior", "rollout"}, optional
+        Where I2C linearises (default: each task's, :attr:`i2c.envs.I2CSettings.about`).
 
     Returns
     -------
@@ -273,7 +277,7 @@ def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int 
                 raise ValueError(f"unknown algorithm {alg!r}; the algorithms are {ALGORITHMS}")
             if progress:
                 print(f"[table2] {task}: optimising with {alg} ...", file=sys.stderr, flush=True)
-            run = _optimise(env, alg, iterations, seed, init_noise, progress)
+            run = _optimise(env, alg, iterations, seed, init_noise, progress, about)
             ro = env.rollout(run["K"], run["k"], trials=trials, seed=seed, noise=True)
             mean, std = float(np.mean(ro.costs)), float(np.std(ro.costs))
             rows.append(dict(task=task, algorithm=alg, predicted_cost=run["predicted"], evaluated_mean=mean,
@@ -321,7 +325,7 @@ def _print_table2(rows: list) -> None:
 def _run_table2(args) -> int:
     rows = table2(args.out, tasks=tuple(args.tasks.split(",")), algorithms=tuple(args.algorithms.split(",")),
                   trials=args.trials, iterations=args.iterations, variant=args.variant, seed=args.seed,
-                  init_noise=args.init_noise)
+                  init_noise=args.init_noise, about=args.about)
     _print_table2(rows)
     print(json.dumps(rows))
     return 0
@@ -338,6 +342,8 @@ def _add_table2(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of initialisations and evaluation (default %(default)s)")
     p.add_argument("--init-noise", type=float, default=1e-2,
                    help="I2C initial input prior mean scale (default %(default)g; 0: the symmetric start)")
+    p.add_argument("--about", choices=("filtered", "posterior", "rollout"), default=None,
+                   help="where I2C linearises (default: each task's; the double cartpole's is posterior)")
     p.add_argument("--out", default="out/table2", help="output folder (default %(default)s)")
     p.set_defaults(func=_run_table2)
 

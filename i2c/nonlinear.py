@@ -161,7 +161,7 @@ def _closed_loop(env, pol, x0):
 def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None, delta_alpha: float | None = None,
               sigma_u0=None, sigma_eta=None, sigma_x0=None, x0=None, jacobians: str = "env", terminal: bool = True,
               tol: float = 1e-5, patience: int = 5, init_noise: float = 0.0, seed=0, progress: bool = True,
-              callback=None, about: str = "filtered", method: str = "auto") -> NonlinearI2CResult:
+              callback=None, about: str | None = None, method: str = "auto") -> NonlinearI2CResult:
     """Nonlinear I2C (seed Algorithm 1) on an environment of :mod:`i2c.envs`.
 
     Parameters
@@ -190,11 +190,12 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
         Progress bar on stderr.
     callback : callable, optional
         ``callback(iteration, estep, alpha, predicted_cost)`` after every E-step.
-    about : {"filtered", "posterior", "rollout"}
-        The linearisation points of the next E-step: the filtered (dynamics) and predicted (cost) means of
-        the last E-step, as the authors' forward pass (default; it explores best: pendulum 13.3e3 against
-        19.5e3 for "posterior"); the posterior means (iterated smoothing, Gauss-Newton: the most consistent
-        plan at its fixed point); or the noiseless rollout of the posterior's controller (iLQR-like).
+    about : {"filtered", "posterior", "rollout"}, optional
+        The linearisation points of the next E-step (default: the task's, ``env.i2c.about``): the filtered
+        (dynamics) and predicted (cost) means of the last E-step, as the authors' forward pass (it explores
+        best: pendulum 13.3e3 against 19.5e3 for "posterior", cartpole 1.07e5 against 1.65e5); the posterior
+        means (iterated smoothing, Gauss-Newton: the most consistent plan at its fixed point, the double
+        cartpole's default); or the noiseless rollout of the posterior's controller (iLQR-like).
     method : {"auto", "parallel", "sequential"}
         How the engine runs each E-step's chain (:func:`fgraph.run`): the time-parallel scans (chosen by
         ``"auto"`` when the sections fit them) or the sequential sweep; the answers agree to round-off.
@@ -204,6 +205,9 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     NonlinearI2CResult
     """
     s = env.i2c
+    about = s.about if about is None else about
+    if about not in ("filtered", "posterior", "rollout"):
+        raise ParameterError(f"about must be 'filtered', 'posterior' or 'rollout', got {about!r}")
     iterations = s.iterations if iterations is None else int(iterations)
     if iterations < 1:
         raise ParameterError(f"iterations must be at least 1, got {iterations}")

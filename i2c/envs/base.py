@@ -121,6 +121,9 @@ class I2CSettings:
         EM iterations of the paper's runs.
     sigma_x0 : ndarray, shape (dx, dx)
         Initial state covariance of the planner.
+    about : {"filtered", "posterior", "rollout"}
+        Where each E-step linearises by default (:func:`i2c.nonlinear.i2c_solve`): the task's choice, the
+        one whose controller evaluates best on the noisy simulator.
     """
 
     alpha: float
@@ -128,8 +131,12 @@ class I2CSettings:
     sigma_u0: np.ndarray
     iterations: int
     sigma_x0: np.ndarray
+    about: str = "filtered"
 
     def __post_init__(self):
+        if self.about not in ("filtered", "posterior", "rollout"):
+            raise ParameterError("I2CSettings.about must be 'filtered', 'posterior' or 'rollout', "
+                                 f"got {self.about!r}")
         object.__setattr__(self, "sigma_u0", _frozen(check_psd(self.sigma_u0, "I2CSettings.sigma_u0")))
         object.__setattr__(self, "sigma_x0", _frozen(check_psd(self.sigma_x0, "I2CSettings.sigma_x0")))
 

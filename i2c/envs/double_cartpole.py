@@ -167,8 +167,13 @@ def make_double_cartpole(variant: str = "paper", **changes) -> DoubleCartpole:
         "u_high": np.array([10.0]),
         "Q": np.diag([1.0, 1.0, 100.0, 1.0, 100.0, 1.0, 1.0, 1.0]),
         "R": np.array([[0.1]]),
+        # linearised about the posterior means (Gauss-Newton): about the filtered means, as the authors' code,
+        # the plan leans on the process noise (transition residuals up to 125 standard deviations), does not
+        # swing up and evaluates 1.5 times its prediction; about the posterior it swings up, predicts 3.08e5
+        # (Table 2: 3.12e5) and evaluates within 0.1 % of that
         "i2c": I2CSettings(
-            alpha=1.0 / 90.0, alpha_update_tol=0.9995, sigma_u0=[[0.04]], iterations=200, sigma_x0=sigma_x0
+            alpha=1.0 / 90.0, alpha_update_tol=0.9995, sigma_u0=[[0.04]], iterations=200, sigma_x0=sigma_x0,
+            about="posterior",
         ),
         "ilqr": ILQRSettings(
             iterations=200,

@@ -90,3 +90,23 @@ def test_table2_command_writes_csv_and_json(tmp_path):
                               "seconds_per_iteration"]
     assert (out / "table2.md").exists() and (out / "costs_pendulum.png").exists()
     assert (out / "trajectories_pendulum.png").exists()
+
+
+def test_linearisation_point_is_the_tasks_unless_given():
+    """Each task carries its default linearisation (the double cartpole's is the posterior); the point
+    chosen changes the E-steps, and an unknown one is refused by name."""
+    from fgraph.exceptions import ParameterError
+    from i2c.envs.base import I2CSettings
+
+    assert envs.make("pendulum").i2c.about == "filtered"
+    assert envs.make("double_cartpole").i2c.about == "posterior"
+    env = envs.make("pendulum", variant="corrected")
+    runs = {a: i2c_solve(env, iterations=12, init_noise=1e-2, seed=0, progress=False, patience=10**6, about=a)
+            for a in ("filtered", "posterior")}
+    default = i2c_solve(env, iterations=12, init_noise=1e-2, seed=0, progress=False, patience=10**6)
+    np.testing.assert_array_equal(default.predicted_cost, runs["filtered"].predicted_cost)
+    assert not np.allclose(runs["posterior"].predicted_cost[2:], runs["filtered"].predicted_cost[2:], rtol=1e-9)
+    with pytest.raises(ParameterError, match="about"):
+        i2c_solve(env, iterations=2, progress=False, about="prior")
+    with pytest.raises(ParameterError, match="I2CSettings.about"):
+        I2CSettings(alpha=1.0, alpha_update_tol=0.9, sigma_u0=[[1.0]], iterations=1, sigma_x0=np.eye(2), about="x")
