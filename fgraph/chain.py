@@ -380,6 +380,7 @@ class ChainPosterior:
         self.method = method
         self._tail = tail
         self._sections = None
+        self._filtered = None  # a function that builds the filtered carry messages, where a run has one
         self._marg = marginals
 
     @property
@@ -509,7 +510,7 @@ class ChainPosterior:
         from .scan import filtered
 
         T = self.chain.length
-        inner = filtered(self.elements(), self.forward())
+        inner = self._filtered() if callable(self._filtered) else filtered(self.elements(), self.forward())
         tail = self._tail if self._tail is not None else _vague_for(self.chain.section, self.chain.carry[1])
         last = marginal(self.forward(T), tail, "last carry edge")
         return _stack_gaussians([inner[t] for t in range(T)] + [last]) if T < 2 else _concat(inner, last)

@@ -62,11 +62,8 @@ class Elements:
 
     @staticmethod
     def concat(parts) -> "Elements":
-        cols = []
-        for k in range(6):
-            inner = np.broadcast_shapes(*(p.fields()[k].shape[1:] for p in parts))
-            cols.append(np.concatenate([np.broadcast_to(p.fields()[k], (p.N,) + inner) for p in parts]))
-        return Elements(*cols, N=sum(p.N for p in parts))
+        Ns = [p.N for p in parts]
+        return Elements(*(_cat([p.fields()[k] for p in parts], Ns) for k in range(6)), N=sum(Ns))
 
     def interleave(self, other: "Elements") -> "Elements":
         """``self[0], other[0], self[1], other[1], ...`` (``self`` may be one longer)."""
@@ -78,6 +75,16 @@ class Elements:
             res[1::2] = b
             out.append(res)
         return Elements(*out, N=self.N + other.N)
+
+
+def _cat(arrays, Ns):
+    """Concatenate along the step axis the fields of sequences of ``Ns`` steps (a field of leading length 1
+    stands for all its sequence's steps; the other axes broadcast)."""
+    inner = arrays[0].shape[1:]
+    if all(a.shape[1:] == inner and a.shape[0] == N for a, N in zip(arrays, Ns)):
+        return np.concatenate(arrays)
+    inner = np.broadcast_shapes(*(a.shape[1:] for a in arrays))
+    return np.concatenate([np.broadcast_to(a, (N,) + inner) for a, N in zip(arrays, Ns)])
 
 
 _GROWTH_LIMIT = 1e4
@@ -386,10 +393,11 @@ def run_parallel(chain, sched, smooth: bool = True):
     if _constant(el) and (len(el) >= 256 or _data_batch(el, head) >= _BATCH_LOOP):
         steady = steady_state(el, head, tail, smooth)
         if steady is not None:
-            fwd, marg, gains = steady
+            fwd, marg, gains, filt = steady
             post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail, marginals=marg)
             post._elements = el
             post._gains = gains
+            post._filtered = filt
             return post
     growth = []
     pre = prefix_scan(Elements.concat([e_head, el]), source=True, growth=growth)  # forward on x[t]
@@ -487,11 +495,8 @@ class Seq:
 
     @staticmethod
     def concat(parts):
-        cols = []
-        for k in range(len(parts[0].f)):
-            inner = np.broadcast_shapes(*(p.f[k].shape[1:] for p in parts))
-            cols.append(np.concatenate([np.broadcast_to(p.f[k], (p.N,) + inner) for p in parts]))
-        return Seq(*cols, N=sum(p.N for p in parts))
+        Ns = [p.N for p in parts]
+        return Seq(*(_cat([p.f[k] for p in parts], Ns) for k in range(len(parts[0].f))), N=sum(Ns))
 
     def interleave(self, other):
         out = []
@@ -699,8 +704,16 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     def forward():
         return Gaussian("moments", b, full_C(), c)
 
+    def filtered_inner():  # x[t] after its own section's evidence, t < T: M_t and b_t + M_t (eta_t - J b_t)
+        mean = np.empty((T,) + bs + (n,))
+        for lo, hi, M in ((0, kk, steps(Ms, Mc, kk) if kk else None), (kk, T, Mc)):
+            if hi > lo:
+                bt_ = b[lo:hi]
+                mean[lo:hi] = bt_ + la.mv(M, eta[lo:hi] - la.mv(J, bt_))
+        return Gaussian("moments", mean, steps(Ms, Mc, T), None)
+
     if not smooth:
-        return forward, None, None
+        return forward, None, None, filtered_inner
     # ---- RTS: E_t = M_t A' C_{t+1}^-1, constant once the forward covariances are; smoothed by doubling
     nE = min(kk + 1, T)  # gains of steps 0..nE-1 computed one by one, the rest equal the last of them
     Cn = np.stack([np.broadcast_to(C_at(t), np.shape(Cs[last])) for t in range(1, nE + 1)])
@@ -755,4 +768,4 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
         return E, g, L
 
     marg = Gaussian("moments", ms, Vs, None)
-    return forward, marg, gains
+    return forward, marg, gains, filtered_inner
