@@ -343,7 +343,7 @@ def _add_table2(sub) -> None:
     p.add_argument("--init-noise", type=float, default=1e-2,
                    help="I2C initial input prior mean scale (default %(default)g; 0: the symmetric start)")
     p.add_argument("--about", choices=("filtered", "posterior", "rollout"), default=None,
-                   help="where I2C linearises (default: each task's; the double cartpole's is posterior)")
+                   help="where I2C linearises (default: each task's; pendulum filtered, the cartpoles posterior)")
     p.add_argument("--out", default="out/table2", help="output folder (default %(default)s)")
     p.set_defaults(func=_run_table2)
 

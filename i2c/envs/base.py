@@ -122,8 +122,9 @@ class I2CSettings:
     sigma_x0 : ndarray, shape (dx, dx)
         Initial state covariance of the planner.
     about : {"filtered", "posterior", "rollout"}
-        Where each E-step linearises by default (:func:`i2c.nonlinear.i2c_solve`): the task's choice, the
-        one whose controller evaluates best on the noisy simulator.
+        Where each E-step linearises by default (:func:`i2c.nonlinear.i2c_solve`): the point that reproduces
+        the paper's run of the task (pendulum: the filtered means; cartpole and double cartpole: the
+        posterior means; each environment's module gives the figures of the alternative).
     """
 
     alpha: float
