@@ -465,6 +465,40 @@ class ChainPosterior:
             self.schedule.extract[key] = sched
         return _run_section(sched, dict(sec.nodes), {cin: fwd})[end]
 
+    def section_messages(self, ends) -> dict:
+        """Chosen messages of the section, for every section at once (batched over ``t``).
+
+        Parameters
+        ----------
+        ends : iterable of (node, interface)
+            The message out of ``node`` through ``interface`` is wanted.
+
+        Returns
+        -------
+        dict
+            ``{(node, interface): Gaussian}`` with a leading axis over the ``T`` sections. Only the messages
+            these need are computed (a schedule derived once per request and cached), not the whole
+            section posterior of :meth:`sections`, which is used instead when it already exists.
+        """
+        ends = [tuple(e) for e in ends]
+        sec = self.chain.section
+        for node, iface in ends:
+            if node not in sec.nodes or iface not in sec.conn[node]:
+                raise GraphError(f"no interface {iface!r} of a node {node!r} in the section of chain "
+                                 f"{self.chain.name!r}")
+        if self._sections is not None:
+            return {e: self._sections.message(*e) for e in ends}
+        cin, cout = self.chain.carry
+        fwd, bwd = _section_boundaries(self)
+        key = ("messages", tuple(ends), _sig(fwd), _sig(bwd))
+        sched = self.schedule.extract.get(key)
+        if sched is None:
+            sched = _schedule(sec, messages=ends, boundary={cin: _sig(fwd), cout: _sig(bwd)},
+                              prefer=self.schedule.prefer)
+            self.schedule.extract[key] = sched
+        msgs = _run_section(sched, dict(sec.nodes), {cin: fwd, cout: bwd})
+        return {e: msgs[e] for e in ends}
+
     def sections(self) -> Posterior:
         """The posterior of every section at once: a :class:`~fgraph.Posterior` of the section graph whose
         nodes and messages carry a leading batch axis over the ``T`` sections."""
@@ -630,16 +664,22 @@ def _rebind(sched: Schedule, g: Graph) -> Schedule:
     return dataclasses.replace(sched, graph=g, source=g, version=g.version, source_version=g.version)
 
 
-def _batched_sections(post: ChainPosterior) -> Posterior:
-    ch = post.chain
-    cin, cout = ch.carry
-    T = ch.length
+def _section_boundaries(post: ChainPosterior):
+    """The carry messages into every section at once: forward on the carry-in, backward on the carry-out."""
+    T = post.chain.length
     fwd = _stack_gaussians(post._fwd[:-1]) if isinstance(post._fwd, list) else post._fwd[:T]
     if post._bwd is None and post._marg is not None:  # the carry-out boundaries only: t = 1..T
         bwd = _dual_from_marginals(post._fwd[1:], post._marg[1:])
     else:
         post.backward()
         bwd = _stack_gaussians(post._bwd[1:]) if isinstance(post._bwd, list) else post._bwd[1:]
+    return fwd, bwd
+
+
+def _batched_sections(post: ChainPosterior) -> Posterior:
+    ch = post.chain
+    cin, cout = ch.carry
+    fwd, bwd = _section_boundaries(post)
     sched = post.schedule.full_schedule(_sig(fwd), _sig(bwd))
     nodes = dict(ch.section.nodes)  # full per-step arrays: the leading batch axis runs over sections
     g = _section_copy(ch.section, nodes)

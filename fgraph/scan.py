@@ -269,7 +269,7 @@ def _inner_end(g, edge):
 def _section_schedules(chain, sched):
     """The two extraction schedules on one section (cached on the chain schedule)."""
     cache = sched.extract
-    if not cache:
+    if "bwd" not in cache:
         sec = chain.section
         cin, cout = chain.carry
         opts = dict(prefer=sched.prefer)

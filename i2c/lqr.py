@@ -64,6 +64,7 @@ import numpy as np
 import fgraph as fg
 from fgraph._validate import check_matrix, check_psd, check_vector
 from fgraph.exceptions import DimensionError, ParameterError
+from fgraph.rules.equality import marginal as _edge_marginal
 
 __all__ = ["CostObservation", "LQRChain", "LQRGraph", "LQRProblem", "LQRSolution", "lqr_chain", "lqr_graph",
            "solve_lqr"]
@@ -703,19 +704,27 @@ def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolu
     nb = len(lc.batch_shape)
     T = ch.length
     post = fg.run(ch)
-    sec = post.sections()
     g = ch.section
-    if method == "messages":
-        back = sec.message(*g.other_end("stack", "out"))
-        fwd_u = sec.message(*g.other_end("stack", "in2"))
-        K, k, _ = stack_gains(back, fwd_u, lc.problem.n, node="stack")
+    x_iface = next(i for i, e in g.conn["x.="].items() if e == "x")
+    if method == "messages":  # only the messages the gains, values and inputs need, for all steps at once
+        u_ends = [g.edges["u"].tail_end(), g.edges["u"].head_end()] if trajectory == "marginal" else []
+        want = [g.other_end("stack", "out"), g.other_end("stack", "in2"), ("x.=", x_iface)] + u_ends
+        got = post.section_messages(want)
+        K, k, _ = stack_gains(got[want[0]], got[want[1]], lc.problem.n, node="stack")
+        value = got[want[2]]  # backward on x_t: the cost-to-go from step t, t < T
+
+        def u_marginal():
+            return _edge_marginal(got[u_ends[0]], got[u_ends[1]], "u")
     else:
+        sec = post.sections()
         c = sec.conditional("stack", target="in2", given="in1")
         K, k = c.K, c.k
+        value = sec.message("x.=", x_iface)
+
+        def u_marginal():
+            return sec.marginal("u")
     K = np.broadcast_to(K, (T,) + lc.batch_shape + K.shape[-2:])
     k = np.broadcast_to(k, (T,) + lc.batch_shape + k.shape[-1:])
-    x_iface = next(i for i, e in g.conn["x.="].items() if e == "x")
-    value = sec.message("x.=", x_iface)  # backward on x_t: the cost-to-go from step t, t < T
     last = post.tail_message  # the terminal cost
     W = np.concatenate([np.broadcast_to(value.precision, (T,) + lc.batch_shape + value.precision.shape[-2:]),
                         np.broadcast_to(last.precision, lc.batch_shape + last.precision.shape[-2:])[None]])
@@ -726,7 +735,7 @@ def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolu
     K, k, P, p = (_batch_first(a, nb) for a in (K, k, P, p))
     if trajectory == "marginal":
         xs = _batch_first(post.marginal("x").mean, nb)
-        us = _batch_first(sec.marginal("u").mean, nb)
+        us = _batch_first(u_marginal().mean, nb)
         xs = np.broadcast_to(xs, lc.batch_shape + (T + 1, lc.problem.n))
         us = np.broadcast_to(us, lc.batch_shape + (T, lc.problem.m))
     elif nb:

@@ -290,3 +290,18 @@ def _stack(msgs):
     return fg.Gaussian("moments", np.stack([m.to("moments").mean for m in msgs]),
                        np.stack([np.broadcast_to(m.to("moments").cov, m.to("moments").mean.shape + (3,))
                                  for m in msgs]), None)
+
+
+def test_section_messages_equal_the_section_posterior_and_name_bad_ends():
+    chain = random_chain(7, T=12)
+    g = chain.section
+    want = [("A", "out"), g.other_end("A", "out"), ("meas", "out"), ("meas", "in")]
+    a = fg.run(chain).section_messages(want)  # a targeted schedule, before any section posterior exists
+    full = fg.run(chain).sections()
+    for e in want:
+        ma, mb = a[e], full.message(*e)
+        mb = mb.to(ma.form) if ma.form != mb.form else mb
+        np.testing.assert_allclose(ma.native()[0], mb.native()[0], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(ma.native()[1], mb.native()[1], rtol=1e-10, atol=1e-12)
+    with pytest.raises(fg.GraphError, match="nowhere"):
+        fg.run(chain).section_messages([("nowhere", "out")])
