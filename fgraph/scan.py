@@ -649,12 +649,6 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     if k < T and not _stable(Ks[k]):
         return None
     # per-step matrices: transient then constant
-    def per_step(lst, last):
-        head_part = np.stack(lst[: min(k, T)]) if k > 0 else np.zeros((0,) + np.shape(last))
-        tailn = T - head_part.shape[0]
-        rest = np.broadcast_to(last, (tailn,) + np.shape(last)) if tailn > 0 else np.zeros((0,) + np.shape(last))
-        return np.concatenate([np.broadcast_to(head_part, (head_part.shape[0],) + np.shape(last)), rest])
-
     last = min(k, len(Ms) - 1)
     kk = min(k, T)  # steps 0..kk-1 have their own matrices, steps kk..T-1 share the fixed point's
     Mc, Kc, ldc = Ms[last], Ks[last], lds[last]
