@@ -148,7 +148,13 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     return Elements(A, b, C, eta, J, c, N=N)
 
 
-_SHORT_SCAN = 256  # up to this length the scans double (fewer, larger numpy calls) instead of odd-even
+_SHORT_SCAN = 256  # up to this length the scans double (fewer, larger numpy calls) instead of odd-even,
+_SHORT_DIM = 6  # for carry edges up to this dimension: beyond it the doubling's N log N work costs more
+
+
+def _doubles(e: Elements) -> bool:
+    """Whether a scan of ``e`` should double: short, with small blocks (calls, not flops, dominate)."""
+    return len(e) <= _SHORT_SCAN and e.C.shape[-1] <= _SHORT_DIM
 
 
 def _doubling(e: Elements, growth, reverse: bool) -> Elements:
@@ -202,7 +208,7 @@ def prefix_scan(e: Elements, *, source: bool = False, growth: list | None = None
         return e
     if _elements_batch(e) >= _BATCH_LOOP:
         return _sweep(e, lambda a, b: combine(a, b, source=source, growth=growth))
-    if N <= _SHORT_SCAN:
+    if _doubles(e):
         return _doubling(e, growth, reverse=False)
     even, odd = e.take(slice(0, None, 2)), e.take(slice(1, None, 2))
     m = len(odd)
@@ -240,7 +246,7 @@ def _suffix_rev(r: Elements, sink: bool, growth: list | None = None) -> Elements
     N = len(r)
     if N == 1:
         return r
-    if N <= _SHORT_SCAN:
+    if _doubles(r):
         return _doubling(r, growth, reverse=True)
     even, odd = r.take(slice(0, None, 2)), r.take(slice(1, None, 2))
     m = len(odd)

@@ -15,11 +15,11 @@ def _spd(rng, n, scale=1.0):
     return scale * (X @ X.T / n + 0.3 * np.eye(n))
 
 
-def random_chain(seed, T=None, batch=()):
+def random_chain(seed, T=None, batch=(), n=None):
     """A random linear-Gaussian chain: measurement, optional input block, transition, noise."""
     rng = np.random.default_rng(seed)
     T = int(rng.integers(1, 30)) if T is None else T
-    n = int(rng.integers(1, 5))
+    n = int(rng.integers(1, 5)) if n is None else n
     m = int(rng.integers(1, 4))
     sec = fg.Graph("section")
     C = rng.standard_normal(batch + (m, n)) if rng.random() < 0.5 else fg.per_step(rng.standard_normal((T,) + batch + (m, n)))
@@ -94,6 +94,17 @@ def test_parallel_equals_sequential_to_round_off(seed):
     scale = 1.0 + np.max(np.abs(ma.cov)) + np.max(np.abs(ma.mean))
     assert _close(ma.mean, mb.mean, scale) and _close(ma.cov, mb.cov, scale)
     np.testing.assert_allclose(a.log_evidence, b.log_evidence, rtol=1e-9)
+
+
+@pytest.mark.parametrize("T", [2, 3, 6, 17])
+def test_wide_carry_short_chains_scan_odd_even_and_match_the_dense_reference(T):
+    """Carry edges wider than the doubling's limit take the odd-even scans even on short chains."""
+    from fgraph import scan
+
+    chain = random_chain(40 + T, T=T, n=scan._SHORT_DIM + 2)
+    post = fg.run(chain, method="parallel")
+    assert post.method == "parallel" and post.fallback is None
+    _check_against_unrolled(chain, post)
 
 
 def test_dual_backward_messages_on_a_chain():
