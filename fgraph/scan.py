@@ -23,6 +23,8 @@ moment or canonical form) run sequentially instead.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from . import _linalg as la
@@ -109,7 +111,7 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     """
     n = e1.C.shape[-1]
     C1, J2 = e1.C, e2.J
-    S = np.eye(n) + C1 @ J2
+    S = _eye(n) + C1 @ J2
     what = "matrix I + C J (combining chain elements)"
     v = e1.b + la.mv(C1, e2.eta)
     mats = [C1] if source else [e1.A, C1]
@@ -150,6 +152,14 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
 
 _SHORT_SCAN = 256  # up to this length the scans double (fewer, larger numpy calls) instead of odd-even,
 _SHORT_DIM = 6  # for carry edges up to this dimension: beyond it the doubling's N log N work costs more
+
+
+@functools.lru_cache(maxsize=64)
+def _eye(n: int) -> np.ndarray:
+    """A read-only identity matrix (shared: the scans ask for it once per combine)."""
+    eye = np.eye(n)
+    eye.flags.writeable = False
+    return eye
 
 
 def _doubles(e: Elements) -> bool:
@@ -527,6 +537,13 @@ def _suffix(e: Seq, op) -> Seq:
         return e
     if _step_batch(e.f, (2, 1, 2)) >= _BATCH_LOOP:
         return _sweep(e, op, reverse=True)
+    N = len(e)
+    if N <= _SHORT_SCAN and e.f[0].shape[-1] <= _SHORT_DIM:  # doubling: y[k] <- y[k] o y[k + d]
+        y, d = e, 1
+        while d < N:
+            y = Seq.concat([op(y.take(slice(0, N - d)), y.take(slice(d, N))), y.take(slice(N - d, N))])
+            d *= 2
+        return y
 
     def rec(r):
         if len(r) == 1:
