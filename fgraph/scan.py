@@ -19,6 +19,18 @@ prefix scan then gives every forward message on the carry edge, the suffix scan 
 in ``O(T)`` work and ``O(log T)`` numpy calls over arrays vectorised along the chain. The answer equals the
 sequential sweep to round-off; chains whose sections do not fit the element form (a carry message with no
 moment or canonical form) run sequentially instead.
+
+How a scan runs is chosen from the shapes, to spend numpy calls where they pay:
+
+* short chains (``_SHORT_SCAN``) with narrow carries (``_SHORT_DIM``): doubling (Hillis-Steele), fewest
+  calls, ``O(T log T)`` work; otherwise the work-efficient odd-even scan;
+* every step holding a batch of at least ``_BATCH_LOOP`` problems: a sweep along the chain, one combine
+  per step over the whole batch (``O(T)`` work; the batch already fills each call);
+* sections whose matrices do not change (only their data do): the covariance recursion runs to its fixed
+  point and the means follow linear recurrences (:func:`steady_state`); a batch of data sequences through
+  the same matrices takes this path even when the covariances never settle;
+* element products that grow past ``_GROWTH_LIMIT`` (unstable transitions over long spans): the
+  sequential sweep instead, reported in ``ChainPosterior.fallback``.
 """
 
 from __future__ import annotations
