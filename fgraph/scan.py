@@ -127,6 +127,9 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     what = "matrix I + C J (combining chain elements)"
     v = e1.b + la.mv(C1, e2.eta)
     mats = [C1] if source else [e1.A, C1]
+    fields = (e1.A, C1, e2.A, e2.C, e1.J, J2)
+    if not (source or sink) and all(x.shape == S.shape for x in fields) and v.shape == S.shape[:-1]:
+        return _combine_same(e1, e2, S, v, growth, what)
     if v.shape[:-1] == np.broadcast_shapes(S.shape[:-2], *(M.shape[:-2] for M in mats)):
         X = la.solve(S, np.concatenate([np.broadcast_to(M, S.shape[:-2] + M.shape[-2:]) for M in mats]
                                        + [v[..., None]], axis=-1), what)
@@ -160,6 +163,29 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     if growth is not None:
         growth.append(_growth(A))
     return Elements(A, b, C, eta, J, c, N=N)
+
+
+def _combine_same(e1: Elements, e2: Elements, S, v, growth, what: str) -> Elements:
+    """:func:`combine` for two general elements whose fields all have the same shape (one sequence, or a
+    batch that every field carries): the same formulas, products sharing their factors fused into fewer
+    numpy calls (short scans are bound by calls, not flops)."""
+    n = S.shape[-1]
+    A1, C1, J2 = e1.A, e1.C, e2.J
+    A2 = e2.A
+    X = la.solve(S, np.concatenate([A1, C1, v[..., None]], axis=-1), what)  # S^-1 [A1 C1 v]
+    Y = A2 @ X  # [A2 S^-1 A1, A2 S^-1 C1, A2 S^-1 v]
+    r = e2.eta - (J2 @ e1.b[..., None])[..., 0]
+    SiC1 = X[..., n:2 * n]
+    Pr = (SiC1 @ r[..., None])[..., 0]
+    Z = J2 @ np.concatenate([X[..., :n], Pr[..., None]], axis=-1)  # [J2 S^-1 A1, J2 Pr]
+    W = la.T(A1) @ np.concatenate([Z[..., :n], (r - Z[..., n])[..., None]], axis=-1)
+    c = (e1.c + e2.c - 0.5 * np.linalg.slogdet(S)[1] - 0.5 * la.quad(e1.b, J2) + la.dot(e2.eta, e1.b)
+         + 0.5 * la.dot(r, Pr))
+    A = Y[..., :n]
+    if growth is not None:
+        growth.append(_growth(A))
+    return Elements(np.ascontiguousarray(A), Y[..., 2 * n] + e2.b, la.sym(Y[..., n:2 * n] @ la.T(A2) + e2.C),
+                    W[..., n] + e1.eta, la.sym(W[..., :n] + e1.J), c, N=max(len(e1), len(e2)))
 
 
 _SHORT_SCAN = 256  # up to this length the scans double (fewer, larger numpy calls) instead of odd-even,

@@ -1,0 +1,70 @@
+"""Scan elements: the fused combine of same-shaped elements equals the general one, and a chain of
+elements composes to the dense answer of its joint Gaussian."""
+
+import numpy as np
+
+from fgraph import scan
+
+
+def _elements(rng, N, n, constant_J=False):
+    def spd(k):
+        X = rng.standard_normal((k, n, n))
+        return X @ np.swapaxes(X, -1, -2) / n + 0.2 * np.eye(n)
+
+    J = spd(1) if constant_J else spd(N)
+    return scan.Elements(0.5 * rng.standard_normal((N, n, n)), rng.standard_normal((N, n)), spd(N),
+                         rng.standard_normal((N, n)), np.broadcast_to(J, (N, n, n)).copy() if not constant_J
+                         else J, rng.standard_normal(N))
+
+
+def test_fused_combine_equals_the_general_combine():
+    rng = np.random.default_rng(3)
+    e1, e2 = _elements(rng, 7, 3), _elements(rng, 7, 3)
+    fast = scan.combine(e1, e2)  # every field (7, ...): the fused path
+    # the same e2 with its precision stored once per step (7 copies) and once for all (a length-1 step
+    # axis) takes the general path when the copies are equal
+    e2c = scan.Elements(e2.A, e2.b, e2.C, e2.eta, e2.J[:1], e2.c)
+    e2s = scan.Elements(e2.A, e2.b, e2.C, e2.eta, np.broadcast_to(e2.J[:1], e2.J.shape).copy(), e2.c)
+    slow, fast_c = scan.combine(e1, e2c), scan.combine(e1, e2s)
+    for a, b in zip(slow.fields(), fast_c.fields()):
+        np.testing.assert_allclose(np.broadcast_to(a, np.broadcast_shapes(a.shape, b.shape)), b, rtol=1e-12,
+                                   atol=1e-12)
+    assert all(np.all(np.isfinite(x)) for x in fast.fields())
+
+
+def test_prefix_products_give_the_forward_messages_of_the_joint_gaussian():
+    """x0 ~ N(m0, P0); x[t+1] = A_t x[t] + b_t + N(0, C_t) with evidence exp(-x'J_t x/2 + eta_t'x) on x[t]:
+    the prefix scan's (b, C) on x[t] equal the dense conditional of x[t] given the evidence before it."""
+    rng = np.random.default_rng(5)
+    n, N = 2, 6
+    el = _elements(rng, N, n)
+    m0, P0 = rng.standard_normal(n), np.eye(n)
+    head = scan.Elements(np.zeros((1, n, n)), m0[None], P0[None], np.zeros((1, n)), np.zeros((1, n, n)),
+                         np.zeros(1))
+    pre = scan.prefix_scan(scan.Elements.concat([head, el]), source=True)
+    # dense: the joint of x0..xN in information form, conditioned on the evidence terms
+    D = n * (N + 1)
+    Lam, h = np.zeros((D, D)), np.zeros(D)
+    Lam[:n, :n] += np.linalg.inv(P0)
+    h[:n] += np.linalg.solve(P0, m0)
+    for t in range(N):
+        i, j = slice(n * t, n * t + n), slice(n * t + n, n * t + 2 * n)
+        A, b, C = el.A[t], el.b[t], el.C[t]
+        Ci = np.linalg.inv(C)
+        Lam[j, j] += Ci
+        Lam[i, i] += A.T @ Ci @ A
+        Lam[i, j] -= A.T @ Ci
+        Lam[j, i] -= Ci @ A
+        h[j] += Ci @ b
+        h[i] -= A.T @ Ci @ b
+    for k in range(1, N + 1):  # x[k] given the evidence on x[0..k-1]
+        L, hh = Lam.copy(), h.copy()
+        for t in range(k):
+            i = slice(n * t, n * t + n)
+            L[i, i] += el.J[t]
+            hh[i] += el.eta[t]
+        # the later states carry no evidence here, so integrating them out leaves x[k]'s marginal alone
+        cov = np.linalg.inv(L)[n * k:n * k + n, n * k:n * k + n]
+        mean = np.linalg.solve(L, hh)[n * k:n * k + n]
+        np.testing.assert_allclose(pre.C[k], cov, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(pre.b[k], mean, rtol=1e-9, atol=1e-12)
