@@ -127,10 +127,10 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     what = "matrix I + C J (combining chain elements)"
     v = e1.b + la.mv(C1, e2.eta)
     mats = [C1] if source else [e1.A, C1]
-    fields = (e1.A, C1, e2.A, e2.C, e1.J, J2)
-    if not (source or sink) and all(x.shape == S.shape for x in fields) and v.shape == S.shape[:-1]:
-        return _combine_same(e1, e2, S, v, growth, what)
-    if v.shape[:-1] == np.broadcast_shapes(S.shape[:-2], *(M.shape[:-2] for M in mats)):
+    joint = v.shape[:-1] == np.broadcast_shapes(S.shape[:-2], *(M.shape[:-2] for M in mats))
+    if joint and not (source or sink):
+        return _combine_fused(e1, e2, S, v, growth, what)
+    if joint:
         X = la.solve(S, np.concatenate([np.broadcast_to(M, S.shape[:-2] + M.shape[-2:]) for M in mats]
                                        + [v[..., None]], axis=-1), what)
         Siv = X[..., -1]
@@ -165,14 +165,16 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     return Elements(A, b, C, eta, J, c, N=N)
 
 
-def _combine_same(e1: Elements, e2: Elements, S, v, growth, what: str) -> Elements:
-    """:func:`combine` for two general elements whose fields all have the same shape (one sequence, or a
-    batch that every field carries): the same formulas, products sharing their factors fused into fewer
-    numpy calls (short scans are bound by calls, not flops)."""
+def _combine_fused(e1: Elements, e2: Elements, S, v, growth, what: str) -> Elements:
+    """:func:`combine` of two general elements whose vectors carry no batch axes beyond the matrices': the
+    same formulas, products sharing their factors fused into fewer numpy calls (short scans are bound by
+    calls, not flops)."""
     n = S.shape[-1]
     A1, C1, J2 = e1.A, e1.C, e2.J
     A2 = e2.A
-    X = la.solve(S, np.concatenate([A1, C1, v[..., None]], axis=-1), what)  # S^-1 [A1 C1 v]
+    full = v.shape[:-1] + (n, n)
+    X = la.solve(S, np.concatenate([np.broadcast_to(A1, full), np.broadcast_to(C1, full), v[..., None]], axis=-1),
+                 what)  # S^-1 [A1 C1 v]
     Y = A2 @ X  # [A2 S^-1 A1, A2 S^-1 C1, A2 S^-1 v]
     r = e2.eta - (J2 @ e1.b[..., None])[..., 0]
     SiC1 = X[..., n:2 * n]
@@ -200,22 +202,21 @@ def _eye(n: int) -> np.ndarray:
     return eye
 
 
-def _doubles(e: Elements) -> bool:
-    """Whether a scan of ``e`` should double: short, with small blocks (calls, not flops, dominate)."""
-    return len(e) <= _SHORT_SCAN and e.C.shape[-1] <= _SHORT_DIM
+def _doubles(N: int, n: int) -> bool:
+    """Whether a scan of ``N`` blocks of size ``n`` should double: short, with small blocks (calls, not flops,
+    dominate)."""
+    return N <= _SHORT_SCAN and n <= _SHORT_DIM
 
 
-def _doubling(e: Elements, growth, reverse: bool) -> Elements:
-    """Inclusive prefix products by doubling (Hillis-Steele): ``y[j] <- y[j-d] * y[j]`` for d = 1, 2, 4, ...
-    One combine per level, ``O(N log N)`` work: for short chains fewer numpy calls than the work-efficient
-    scan. ``reverse``: the sequence is reversed and the operator's arguments swapped (suffix products)."""
+def _doubling(e, op):
+    """Inclusive prefix products by doubling (Hillis-Steele): ``y[j] <- op(y[j-d], y[j])`` for d = 1, 2, 4, ...
+    One ``op`` per level, ``O(N log N)`` work: for short chains fewer numpy calls than the work-efficient
+    scan. Suffix products: the reversed sequence with the operator's arguments swapped."""
     y = e
     d = 1
     N = len(e)
     while d < N:
-        lo, hi = y.take(slice(0, N - d)), y.take(slice(d, N))
-        new = combine(hi, lo, growth=growth) if reverse else combine(lo, hi, growth=growth)
-        y = Elements.concat([y.take(slice(0, d)), new])
+        y = type(e).concat([y.take(slice(0, d)), op(y.take(slice(0, N - d)), y.take(slice(d, N)))])
         d *= 2
     return y
 
@@ -256,8 +257,8 @@ def prefix_scan(e: Elements, *, source: bool = False, growth: list | None = None
         return e
     if _elements_batch(e) >= _BATCH_LOOP:
         return _sweep(e, lambda a, b: combine(a, b, source=source, growth=growth))
-    if _doubles(e):
-        return _doubling(e, growth, reverse=False)
+    if _doubles(N, e.C.shape[-1]):
+        return _doubling(e, lambda a, b: combine(a, b, growth=growth))
     even, odd = e.take(slice(0, None, 2)), e.take(slice(1, None, 2))
     m = len(odd)
     if source:  # the first pair starts at the head, the others are ordinary
@@ -294,8 +295,8 @@ def _suffix_rev(r: Elements, sink: bool, growth: list | None = None) -> Elements
     N = len(r)
     if N == 1:
         return r
-    if _doubles(r):
-        return _doubling(r, growth, reverse=True)
+    if _doubles(N, r.C.shape[-1]):
+        return _doubling(r, lambda a, b: combine(b, a, growth=growth))
     even, odd = r.take(slice(0, None, 2)), r.take(slice(1, None, 2))
     m = len(odd)
     if sink:
@@ -575,13 +576,8 @@ def _suffix(e: Seq, op) -> Seq:
         return e
     if _step_batch(e.f, (2, 1, 2)) >= _BATCH_LOOP:
         return _sweep(e, op, reverse=True)
-    N = len(e)
-    if N <= _SHORT_SCAN and e.f[0].shape[-1] <= _SHORT_DIM:  # doubling: y[k] <- y[k] o y[k + d]
-        y, d = e, 1
-        while d < N:
-            y = Seq.concat([op(y.take(slice(0, N - d)), y.take(slice(d, N))), y.take(slice(N - d, N))])
-            d *= 2
-        return y
+    if _doubles(len(e), e.f[0].shape[-1]):
+        return _doubling(e.take(slice(None, None, -1)), lambda a, b: op(b, a)).take(slice(None, None, -1))
 
     def rec(r):
         if len(r) == 1:
@@ -649,11 +645,18 @@ def _stable(K) -> bool:
     return bool(np.all(np.max(np.abs(np.linalg.eigvals(K)), axis=-1) < 1.0 - 1e-9))
 
 
+def _batch_shapes(el: Elements, head: Gaussian):
+    """The batch shapes of the vectors (``b``, ``eta``, the head's mean) and of the matrices (``A``, ``C``,
+    ``J``, the head's covariance) of a chain's elements."""
+    bs = np.broadcast_shapes(el.b.shape[1:-1], el.eta.shape[1:-1], np.shape(head.mean)[:-1])
+    bc = np.broadcast_shapes(el.A.shape[1:-2], el.C.shape[1:-2], el.J.shape[1:-2], np.shape(head.cov)[:-2])
+    return bs, bc
+
+
 def _data_batch(el: Elements, head: Gaussian) -> int:
     """How many vectors share each step's matrices: the size of the batch axes that only the data (the
     vectors of the elements and of the head) carry, 1 for a single sequence."""
-    bs = np.broadcast_shapes(el.b.shape[1:-1], el.eta.shape[1:-1], np.shape(head.mean)[:-1])
-    bc = np.broadcast_shapes(el.A.shape[1:-2], el.C.shape[1:-2], el.J.shape[1:-2], np.shape(head.cov)[:-2])
+    bs, bc = _batch_shapes(el, head)
     return int(np.prod(bs, dtype=np.int64)) // max(1, int(np.prod(bc, dtype=np.int64)))
 
 
@@ -676,9 +679,10 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     A, Ce, J = el.A[0], el.C[0], el.J[0]
     n = A.shape[-1]
     I = np.eye(n)
-    bs = np.broadcast_shapes(el.b.shape[1:-1], el.eta.shape[1:-1], head.batch_shape)  # of the means
-    # of the covariances: data axes (a batch of sequences through one model) leave them alone
-    bc = np.broadcast_shapes(el.A.shape[1:-2], el.C.shape[1:-2], el.J.shape[1:-2], np.shape(head.cov)[:-2])
+    # of the means, and of the covariances: data axes (a batch of sequences through one model) leave them
+    bs, bc = _batch_shapes(el, head)
+    # a batch of data sequences: the matrices' recursion is cheap next to the batch's
+    whole = int(np.prod(bs, dtype=np.int64)) // max(1, int(np.prod(bc, dtype=np.int64))) >= _BATCH_LOOP
     bs = np.broadcast_shapes(bs, bc)
     b_e = el.full(el.b)
     eta = el.full(el.eta)
@@ -688,7 +692,6 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     Cs, Ms, Ks, lds = [], [], [], []
     C = np.broadcast_to(head.cov, bc + (n, n))
     k = None
-    whole = _data_batch(el, head) >= _BATCH_LOOP  # the matrices' recursion is cheap next to the batch's
     budget = T if whole else min(_TRANSIENT_BUDGET, max(32, T // 8))  # beyond it the scans are cheaper
     for t in range(min(T, budget)):
         S = I + C @ J
