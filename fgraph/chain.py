@@ -721,20 +721,19 @@ def _parallel_pays(chain: Chain, sched: ChainSchedule) -> bool:
     return chain.length >= 4 and sched.backward == "canonical" and supports_parallel(chain, sched)
 
 
+def _end_message(chain: Chain, part: Graph | None, plan, edge: str) -> Gaussian:
+    """The message the head (or the tail) sends onto its carry ``edge``: vague where the chain has none."""
+    if part is None:
+        return _vague_for(chain.section, edge)
+    return _run_section(plan, dict(part.nodes), {})[plan.entries[-1].message]
+
+
 def _head_message(chain: Chain, sched: ChainSchedule) -> Gaussian:
-    cin = chain.carry[0]
-    if chain.head is None:
-        return _vague_for(chain.section, cin)
-    msgs = _run_section(sched.head_forward, dict(chain.head.nodes), {})
-    return msgs[sched.head_forward.entries[-1].message]
+    return _end_message(chain, chain.head, sched.head_forward, chain.carry[0])
 
 
 def _tail_message(chain: Chain, sched: ChainSchedule) -> Gaussian:
-    cout = chain.carry[1]
-    if chain.tail is None:
-        return _vague_for(chain.section, cout)
-    msgs = _run_section(sched.tail_backward, dict(chain.tail.nodes), {})
-    return msgs[sched.tail_backward.entries[-1].message]
+    return _end_message(chain, chain.tail, sched.tail_backward, chain.carry[1])
 
 
 def _run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True) -> ChainPosterior:
