@@ -142,6 +142,22 @@ def _precision_embedding(R: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return W
 
 
+def _prepare(model: LGSSM, y, u, min_steps: int = 1):
+    """The checked data of a model: ``(y, u, T, batch, c, e, observed)`` with ``y`` and the offsets ``c, e``
+    (of the dynamics and the observations) broadcast to the batch of sequences."""
+    y = check_observations(model, y)
+    T = y.shape[-2]
+    if T < min_steps:
+        raise fg.DimensionError("a chain needs T >= 2 observations; use build_graph for a single step")
+    u = check_inputs(model, u, T)
+    batch = np.broadcast_shapes(y.shape[:-2], () if u is None else u.shape[:-2])
+    y = np.broadcast_to(y, batch + y.shape[-2:])
+    c, e = model.offsets(T, u)
+    c = np.broadcast_to(c, batch + c.shape[-2:])
+    e = np.broadcast_to(e, batch + e.shape[-2:])
+    return y, u, T, batch, c, e, ~np.isnan(y)
+
+
 def build_graph(model: LGSSM, y, u=None, *, name: str = "kalman") -> ChainGraph:
     """Assemble the model and observations as a chain factor graph.
 
@@ -167,14 +183,8 @@ def build_graph(model: LGSSM, y, u=None, *, name: str = "kalman") -> ChainGraph:
         When the observed block of a singular ``R_t`` cannot be inverted in a batch with differing
         missing entries (give such data one sequence at a time).
     """
-    y = check_observations(model, y)
-    T = y.shape[-2]
-    u = check_inputs(model, u, T)
-    batch = np.broadcast_shapes(y.shape[:-2], () if u is None else u.shape[:-2])
-    y = np.broadcast_to(y, batch + y.shape[-2:])
-    c, e = model.offsets(T, u)
+    y, u, T, batch, c, e, observed = _prepare(model, y, u)
     n, m = model.n, model.m
-    observed = ~np.isnan(y)
     g = fg.Graph(name)
     g.source("x0", model.m0, model.P0, name="prior")
     state, filtered, meas, obs, dyn, trans, noise = [], [], [], [], [], [], []
@@ -293,23 +303,13 @@ def build_chain(model: LGSSM, y, u=None, *, name: str = "kalman") -> KalmanChain
     -------
     KalmanChain
     """
-    y = check_observations(model, y)
-    T = y.shape[-2]
-    if T < 2:
-        raise fg.DimensionError("a chain needs T >= 2 observations; use build_graph for a single step")
-    u = check_inputs(model, u, T)
-    batch = np.broadcast_shapes(y.shape[:-2], () if u is None else u.shape[:-2])
-    y = np.broadcast_to(y, batch + y.shape[-2:])
-    c, e = model.offsets(T, u)
+    y, u, T, batch, c, e, observed = _prepare(model, y, u, min_steps=2)
     n, m = model.n, model.m
-    observed = ~np.isnan(y)
     nb = len(batch)
 
     def steps_first(a):  # (..., T, k) -> (T, ..., k)
         return np.moveaxis(np.asarray(a), nb, 0)
 
-    c = np.broadcast_to(c, batch + c.shape[-2:])
-    e = np.broadcast_to(e, batch + e.shape[-2:])
     value = steps_first(y - e)
     mask = steps_first(observed)
 
