@@ -463,10 +463,11 @@ def run_parallel(chain, sched, smooth: bool = True):
         post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail)
         post._elements = el
         return post
-    marg, gains = _rts_marginals(el, fwd, tail)
+    marg, gains, here = _rts_marginals(el, fwd, tail)
     if marg is not None:
         post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail, marginals=marg)
         post._gains = gains
+        post._filtered = lambda: here
     else:
         suf = suffix_scan(Elements.concat([el, e_tail]), sink=True, growth=growth)  # backward on x[t]
         if max(growth, default=0.0) > _GROWTH_LIMIT:
@@ -493,9 +494,9 @@ def _rts_marginals(el: Elements, fwd: Gaussian, tail: Gaussian):
     the information-form suffix scan is used)."""
     from .rules.equality import product
 
-    gains = rts_gains(el, fwd)
+    gains, here = _rts_with_filtered(el, fwd)
     if gains is None:
-        return None, None
+        return None, None, None
     T = len(el)
     mf = fwd.mean
     E, g, L = gains
@@ -504,24 +505,30 @@ def _rts_marginals(el: Elements, fwd: Gaussian, tail: Gaussian):
     n = mf.shape[-1]
     term = Seq(np.zeros((1, n, n)), last.mean[None], last.cov[None])
     out = _suffix(Seq.concat([Seq(E, g, L), term]), _affine)
-    return Gaussian("moments", out.f[1], out.f[2], None), gains
+    return Gaussian("moments", out.f[1], out.f[2], None), gains, here
 
 
 def rts_gains(el: Elements, fwd: Gaussian):
     """RTS elements ``(E, g, L)`` of every section: ``x[t] | x[t+1] ~ N(E x[t+1] + g, L)`` given the data up to
     and including section ``t``, or None when a predicted covariance is singular."""
+    return _rts_with_filtered(el, fwd)[0]
+
+
+def _rts_with_filtered(el: Elements, fwd: Gaussian):
+    """:func:`rts_gains` and the filtered messages they are made from (``(None, None)`` when a predicted
+    covariance is singular): a smoother's filter read-out needs not compute them again."""
     Vf, mf = fwd.cov, fwd.mean
     Vnext = Vf[1:]
     try:
         la.chol(Vnext, "predicted covariance")
     except FGraphError:
-        return None
+        return None, None
     here = filtered(el, fwd)  # the state after its own section's evidence
     AV = el.A @ here.cov
     E = la.T(la.solve(Vnext, AV, "predicted covariance"))  # V~ A' V_pred^-1
     g = here.mean - la.mv(E, mf[1:])
     L = la.sym(here.cov - E @ AV)
-    return E, g, L
+    return (E, g, L), here
 
 
 def filtered(el: Elements, fwd: Gaussian) -> Gaussian:
