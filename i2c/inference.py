@@ -169,6 +169,14 @@ def _dof(cost: CostObservation) -> int:
     return int(sum(ranks) + rf)
 
 
+def _log_evidence(post):
+    """The posterior's log evidence as a float, or None where the engine cannot form it."""
+    try:
+        return float(post.log_evidence)
+    except fg.FGraphError:
+        return None
+
+
 def estep(dynamics: LinearGaussianDynamics, cost: CostObservation, priors: I2CPriors, alpha: float, *,
           layout: str = "stacked") -> EStep:
     """One E-step: the posterior of states and inputs by message passing on the I2C graph.
@@ -204,10 +212,7 @@ def estep(dynamics: LinearGaussianDynamics, cost: CostObservation, priors: I2CPr
     u_mean = np.stack([g.mean for g in um])
     evidence = None
     if ig.layout == "stacked":
-        try:
-            evidence = float(post.log_evidence)
-        except fg.FGraphError:
-            evidence = None
+        evidence = _log_evidence(post)
     return EStep(
         graph=ig, posterior=post,
         x_mean=_frozen(x_mean), x_cov=_frozen(_sym(np.stack([g.cov for g in xm]))),
@@ -298,10 +303,7 @@ def estep_chain(dynamics: LinearGaussianDynamics, cost: CostObservation, priors:
         mT, VT = xm.mean[T], xm.cov[T]
         rf = c.z_f - c.e_f - c.E_f @ mT
         total += float(rf @ c.Theta_f @ rf + np.sum(c.Theta_f * (c.E_f @ VT @ c.E_f.T)))
-    try:
-        evidence = float(post.log_evidence)
-    except fg.FGraphError:
-        evidence = None
+    evidence = _log_evidence(post)
     return EStep(
         graph=ic, posterior=post,
         x_mean=_frozen(x_mean), x_cov=_frozen(_sym(np.array(xm.cov))),
