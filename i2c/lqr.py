@@ -545,10 +545,12 @@ def lqr_chain(problem, *, alpha: float = 1.0) -> LQRChain:
         vals = [getattr(p, name) for p in probs]
         return vals[0] if not batch else np.stack(vals, axis=1)
 
-    def param(name, scale=1.0, upto=T):  # per step, or one value for all steps when they are all equal
-        x = steps(name)[:upto]
-        x = scale * x if scale != 1.0 else x
+    def per_step(x):  # per step, or one value for all steps when they are all equal
         return x[0] if np.array_equal(x, np.broadcast_to(x[:1], x.shape)) else fg.per_step(x)
+
+    def param(name, scale=1.0):
+        x = steps(name)[:T]
+        return per_step(scale * x if scale != 1.0 else x)
 
     def once(name):  # no step axis: (...) or (B, ...)
         vals = [getattr(p, name) for p in probs]
@@ -562,8 +564,7 @@ def lqr_chain(problem, *, alpha: float = 1.0) -> LQRChain:
     sec.equality("u", "uq", "us", name="u.=")
     sec.observe("uq", param("u_goal"), precision=param("R", alpha), name="costu")
     sec.stack("s", "xs", "us", name="stack")
-    AB = np.concatenate([steps("A"), steps("B")], axis=-1)
-    AB = AB[0] if np.array_equal(AB, np.broadcast_to(AB[:1], AB.shape)) else fg.per_step(AB)
+    AB = per_step(np.concatenate([steps("A"), steps("B")], axis=-1))
     sec.matmul(AB, "y", "s", name="AB", label="[A B]")
     sec.source("w", param("a"), np.zeros((n, n)), name="affine")
     sec.addition("x_next", "y", "w", name="plus")
