@@ -128,6 +128,8 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     v = e1.b + la.mv(C1, e2.eta)
     mats = [C1] if source else [e1.A, C1]
     joint = v.shape[:-1] == np.broadcast_shapes(S.shape[:-2], *(M.shape[:-2] for M in mats))
+    if not (source or sink) and all(M.size == n * n for M in (e1.A, C1, e1.J, e2.A, e2.C, J2)):
+        return _combine_shared(e1, e2, growth, what)
     if joint and not (source or sink):
         return _combine_fused(e1, e2, S, v, growth, what)
     if joint:
@@ -190,6 +192,32 @@ def _combine_fused(e1: Elements, e2: Elements, S, v, growth, what: str) -> Eleme
                     W[..., n] + e1.eta, la.sym(W[..., :n] + e1.J), c, N=max(len(e1), len(e2)))
 
 
+def _combine_shared(e1: Elements, e2: Elements, growth, what: str) -> Elements:
+    """:func:`combine` of two sequences whose matrices are one ``(n, n)`` each (sections that do not change,
+    spans of equal length): the matrix work done once on 2-D arrays, the vectors (per step, with any data
+    axes) as rows multiplied from the right; one solve for the matrices and every vector."""
+    n = e1.C.shape[-1]
+    lead = (1,) * max(M.ndim - 2 for M in (e1.A, e1.C, e1.J, e2.A, e2.C, e2.J))
+    A1, C1, J1, A2, C2, J2 = (M.reshape(n, n) for M in (e1.A, e1.C, e1.J, e2.A, e2.C, e2.J))
+    b1, eta1, b2, eta2 = e1.b, e1.eta, e2.b, e2.eta
+    S = _eye(n) + C1 @ J2
+    v = b1 + eta2 @ C1.T  # b1 + C1 eta2
+    vs = v.shape
+    X = la.solve(S, np.concatenate([A1, C1, v.reshape(-1, n).T], axis=1), what)  # S^-1 [A1 C1 v]
+    SiA1, SiC1 = X[:, :n], X[:, n:2 * n]
+    Siv = X[:, 2 * n:].T.reshape(vs)
+    Jb = b1 @ J2.T  # J2 b1
+    r = eta2 - Jb
+    Pr = r @ SiC1.T  # S^-1 C1 r
+    c = (e1.c + e2.c - 0.5 * np.linalg.slogdet(S)[1] + la.dot(b1, eta2 - 0.5 * Jb) + 0.5 * la.dot(r, Pr))
+    A = A2 @ SiA1
+    if growth is not None:
+        growth.append(_growth(A))
+    return Elements(A.reshape(lead + (n, n)), Siv @ A2.T + b2, la.sym(A2 @ SiC1 @ A2.T + C2).reshape(lead + (n, n)),
+                    (r - Pr @ J2.T) @ A1 + eta1, la.sym(A1.T @ J2 @ SiA1 + J1).reshape(lead + (n, n)), c,
+                    N=max(len(e1), len(e2)))
+
+
 _SHORT_SCAN = 256  # up to this length the scans double (fewer, larger numpy calls) instead of odd-even,
 _SHORT_DIM = 6  # for carry edges up to this dimension: beyond it the doubling's N log N work costs more
 
@@ -219,6 +247,59 @@ def _doubling(e, op):
         y = type(e).concat([y.take(slice(0, d)), op(y.take(slice(0, N - d)), y.take(slice(d, N)))])
         d *= 2
     return y
+
+
+def _shared_doubling(end, e, op_end, op):
+    """Inclusive prefix products of ``[end] + e`` by doubling, for elements ``e`` whose matrices are the same
+    at every step (their fields of leading length 1; only the vectors vary).
+
+    At level ``d`` the products ``y[0:d]`` (from ``end``) are complete, and every later ``y[j]`` is the
+    product of the ``d`` elements ending at ``j``: all of the same span, so with the same matrices. Each level
+    extends the complete ones by ``op_end`` (``d`` rows) and doubles the common span by ``op`` on one set of
+    matrices (the vectors still per step): ``O(T)`` matrix work over all levels instead of the general
+    doubling's ``O(T log T)``, in ``O(log T)`` numpy calls."""
+    N = len(e) + 1
+    done, rest = end, e  # y[0:d], and y[d:N] (all of span d)
+    d = 1
+    while d < N:
+        k = min(d, N - d)
+        fresh = op_end(done.take(slice(0, k)), rest.take(slice(0, k)))  # y[d:d+k]
+        if N > 2 * d:
+            rest = op(rest.take(slice(0, N - 2 * d)), rest.take(slice(d, N - d)))  # y[2d:N], span 2d
+        done = type(e).concat([done, fresh])
+        d *= 2
+    return done
+
+
+_SHARED_WORK = 8000  # N n^3 from which sharing the matrices pays for its second combine per level
+
+
+def _shares(e: Elements) -> bool:
+    """Whether a scan of ``e`` should take :func:`_shared_doubling`: the sections' matrices do not change,
+    and the matrix work it saves outweighs its second (smaller) combine per level; short chains of small
+    blocks are bound by numpy calls, not flops, and double as one sequence."""
+    N, n = len(e) + 1, e.C.shape[-1]
+    return _constant(e) and (not _doubles(N, n) or N * n ** 3 >= _SHARED_WORK)
+
+
+def prefix_from(head: Elements, e: Elements, *, growth: list | None = None) -> Elements:
+    """Inclusive prefix products of ``[head] + e`` where ``head`` has ``A = 0`` (a source): the forward messages
+    on the carry edges. Sections whose matrices do not change take :func:`_shared_doubling`."""
+    if _shares(e):
+        return _shared_doubling(head, e, lambda a, b: combine(a, b, source=True),
+                                lambda a, b: combine(a, b, growth=growth))
+    return prefix_scan(Elements.concat([head, e]), source=True, growth=growth)
+
+
+def suffix_to(e: Elements, tail: Elements, *, growth: list | None = None) -> Elements:
+    """Inclusive suffix products of ``e + [tail]`` where ``tail`` has ``A = 0, b = 0, C = 0`` (a sink): the
+    backward messages on the carry edges. Sections whose matrices do not change take
+    :func:`_shared_doubling` on the reversed sequence."""
+    if _shares(e):
+        rev = _shared_doubling(tail, e.take(slice(None, None, -1)), lambda a, b: combine(b, a, sink=True),
+                               lambda a, b: combine(b, a, growth=growth))
+        return rev.take(slice(None, None, -1))
+    return suffix_scan(Elements.concat([e, tail]), sink=True, growth=growth)
 
 
 def _step_batch(fields, cores) -> int:
@@ -455,7 +536,7 @@ def run_parallel(chain, sched, smooth: bool = True):
             post._filtered = filt
             return post
     growth = []
-    pre = prefix_scan(Elements.concat([e_head, el]), source=True, growth=growth)  # forward on x[t]
+    pre = prefix_from(e_head, el, growth=growth)  # forward on x[t]
     if max(growth, default=0.0) > _GROWTH_LIMIT:
         return _sequential_instead(chain, sched, smooth, max(growth))
     fwd = Gaussian("moments", pre.b, pre.C, pre.c)
@@ -469,7 +550,7 @@ def run_parallel(chain, sched, smooth: bool = True):
         post._gains = gains
         post._filtered = lambda: here
     else:
-        suf = suffix_scan(Elements.concat([el, e_tail]), sink=True, growth=growth)  # backward on x[t]
+        suf = suffix_to(el, e_tail, growth=growth)  # backward on x[t]
         if max(growth, default=0.0) > _GROWTH_LIMIT:
             return _sequential_instead(chain, sched, smooth, max(growth))
         bwd = Gaussian("canonical", suf.eta, suf.J, suf.c)

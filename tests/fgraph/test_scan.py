@@ -2,6 +2,7 @@
 elements composes to the dense answer of its joint Gaussian."""
 
 import numpy as np
+import pytest
 
 from fgraph import scan
 
@@ -32,17 +33,57 @@ def test_fused_combine_equals_the_general_combine():
     assert all(np.all(np.isfinite(x)) for x in fast.fields())
 
 
-def test_prefix_products_give_the_forward_messages_of_the_joint_gaussian():
+def _constant_elements(rng, N, n, data=()):
+    """Elements whose matrices are one for all steps (fields of leading length 1), vectors per step with
+    optional data axes."""
+    one = _elements(rng, 1, n)
+    lead = (1,) * (1 + len(data))  # the chains' layout: (steps, *data, core), length 1 where constant
+    A, C, J = (x.reshape(lead + (n, n)) for x in (one.A, one.C, one.J))
+    return scan.Elements(A, rng.standard_normal((N,) + data + (n,)), C, rng.standard_normal((N,) + data + (n,)), J,
+                         rng.standard_normal((N,) + data))
+
+
+def _head(rng, n):
+    return scan.Elements(np.zeros((1, n, n)), rng.standard_normal((1, n)), np.eye(n)[None], np.zeros((1, n)),
+                         np.zeros((1, n, n)), np.zeros(1))
+
+
+def _assert_same_elements(x, y, rtol=1e-10):
+    for a, b in zip(x.fields(), y.fields()):
+        shape = np.broadcast_shapes(a.shape, b.shape)
+        np.testing.assert_allclose(np.broadcast_to(a, shape), np.broadcast_to(b, shape), rtol=rtol, atol=1e-10)
+
+
+def test_shared_combine_equals_the_general_combine():
+    rng = np.random.default_rng(11)
+    e1, e2 = _constant_elements(rng, 9, 3, data=(2,)), _constant_elements(rng, 9, 3, data=(2,))
+    shared = scan._combine_shared(e1, e2, None, "S")
+    assert shared.A.shape == (1, 1, 3, 3) and shared.b.shape == (9, 2, 3)  # matrices kept once
+    full = [scan.Elements(*(np.broadcast_to(x, (9,) + x.shape[1:]).copy() for x in e.fields())) for e in (e1, e2)]
+    _assert_same_elements(shared, scan.combine(*full))
+
+
+@pytest.mark.parametrize("N, n, data", [(150, 4, ()), (300, 2, ()), (33, 7, (4,)), (64, 5, ())])
+def test_shared_doubling_equals_the_general_scans(N, n, data):
+    """Sections whose matrices do not change: the scans that share the matrices give the general scans'
+    prefix (forward) and suffix (backward) products, with and without data axes on the vectors."""
+    rng = np.random.default_rng(N + n)
+    el = _constant_elements(rng, N, n, data)
+    head = _head(rng, n)
+    tail = scan.Elements(np.zeros((1, n, n)), np.zeros((1, n)), np.zeros((1, n, n)), rng.standard_normal((1, n)),
+                         np.eye(n)[None], np.zeros(1))
+    assert scan._shares(el)
+    _assert_same_elements(scan.prefix_from(head, el),
+                          scan.prefix_scan(scan.Elements.concat([head, el]), source=True))
+    _assert_same_elements(scan.suffix_to(el, tail), scan.suffix_scan(scan.Elements.concat([el, tail]), sink=True))
+
+
+def _check_prefix_against_dense(el, head, pre):
     """x0 ~ N(m0, P0); x[t+1] = A_t x[t] + b_t + N(0, C_t) with evidence exp(-x'J_t x/2 + eta_t'x) on x[t]:
-    the prefix scan's (b, C) on x[t] equal the dense conditional of x[t] given the evidence before it."""
-    rng = np.random.default_rng(5)
-    n, N = 2, 6
-    el = _elements(rng, N, n)
-    m0, P0 = rng.standard_normal(n), np.eye(n)
-    head = scan.Elements(np.zeros((1, n, n)), m0[None], P0[None], np.zeros((1, n)), np.zeros((1, n, n)),
-                         np.zeros(1))
-    pre = scan.prefix_scan(scan.Elements.concat([head, el]), source=True)
-    # dense: the joint of x0..xN in information form, conditioned on the evidence terms
+    the prefix products' (b, C) on x[t] equal the dense conditional of x[t] given the evidence before it."""
+    N, n = len(el), el.C.shape[-1]
+    el = scan.Elements(*(el.full(x) for x in el.fields()))
+    m0, P0 = head.b[0], head.C[0]
     D = n * (N + 1)
     Lam, h = np.zeros((D, D)), np.zeros(D)
     Lam[:n, :n] += np.linalg.inv(P0)
@@ -68,3 +109,18 @@ def test_prefix_products_give_the_forward_messages_of_the_joint_gaussian():
         mean = np.linalg.solve(L, hh)[n * k:n * k + n]
         np.testing.assert_allclose(pre.C[k], cov, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(pre.b[k], mean, rtol=1e-9, atol=1e-12)
+
+
+def test_prefix_products_give_the_forward_messages_of_the_joint_gaussian():
+    rng = np.random.default_rng(5)
+    el = _elements(rng, 6, 2)
+    head = _head(rng, 2)
+    _check_prefix_against_dense(el, head, scan.prefix_scan(scan.Elements.concat([head, el]), source=True))
+
+
+def test_shared_prefix_products_give_the_forward_messages_of_the_joint_gaussian():
+    rng = np.random.default_rng(6)
+    el = _constant_elements(rng, 13, 7)
+    head = _head(rng, 7)
+    assert scan._shares(el)  # blocks wider than the doubling's
+    _check_prefix_against_dense(el, head, scan.prefix_from(head, el))
