@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .exceptions import DimensionError, ParameterError
@@ -35,6 +37,8 @@ def real_array(x, what: str, *, allow_nan: bool = False) -> np.ndarray:
     if arr.dtype.kind not in "fiub":
         raise ParameterError(f"{what}: expected a real numeric array, got dtype {arr.dtype}")
     arr = arr.astype(float, copy=False)
+    if not allow_nan and math.isfinite(float(np.add.reduce(arr, axis=None))):
+        return arr  # a finite sum has no NaN or inf among its terms
     bad = np.isinf(arr) if allow_nan else ~np.isfinite(arr)
     if np.any(bad):
         kind = "inf" if allow_nan else "NaN or inf"

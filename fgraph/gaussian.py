@@ -32,11 +32,15 @@ array([[0.5 , 0.  ],
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import _linalg as la
 from ._validate import check_psd, check_vector
 from .exceptions import DimensionError, NumericalError, ParameterError
+
+_add_reduce = np.add.reduce
 
 __all__ = ["Gaussian", "FORMS"]
 
@@ -296,10 +300,12 @@ class Gaussian:
     def is_finite(self) -> bool:
         """True when the native parameters and the scale are finite."""
         a, b = self._native()
-        ok = np.all(np.isfinite(a)) and np.all(np.isfinite(b))
-        if self.log_scale is not None:
-            ok = ok and np.all(np.isfinite(self.log_scale))
-        return bool(ok)
+        parts = (a, b) if self.log_scale is None else (a, b, np.asarray(self.log_scale))
+        # a finite sum has no NaN or inf among its terms (either would propagate); only a sum that overflowed
+        # or met one needs the elementwise test
+        if math.isfinite(sum(float(_add_reduce(x, axis=None)) for x in parts)):
+            return True
+        return all(bool(np.isfinite(x).all()) for x in parts)
 
     def sample(self, rng: np.random.Generator, size: tuple = ()) -> np.ndarray:
         """Draw samples of shape ``size + batch_shape + (n,)`` (moment form needed; PSD cov allowed)."""

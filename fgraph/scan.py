@@ -175,16 +175,17 @@ def _combine_fused(e1: Elements, e2: Elements, S, v, growth, what: str) -> Eleme
     A1, C1, J2 = e1.A, e1.C, e2.J
     A2 = e2.A
     full = v.shape[:-1] + (n, n)
-    X = la.solve(S, np.concatenate([np.broadcast_to(A1, full), np.broadcast_to(C1, full), v[..., None]], axis=-1),
-                 what)  # S^-1 [A1 C1 v]
+    X = la.solve(S, np.concatenate([M if M.shape == full else np.broadcast_to(M, full) for M in (A1, C1)]
+                                   + [v[..., None]], axis=-1), what)  # S^-1 [A1 C1 v]
     Y = A2 @ X  # [A2 S^-1 A1, A2 S^-1 C1, A2 S^-1 v]
-    r = e2.eta - (J2 @ e1.b[..., None])[..., 0]
+    Jb = (J2 @ e1.b[..., None])[..., 0]
+    r = e2.eta - Jb
     SiC1 = X[..., n:2 * n]
     Pr = (SiC1 @ r[..., None])[..., 0]
     Z = J2 @ np.concatenate([X[..., :n], Pr[..., None]], axis=-1)  # [J2 S^-1 A1, J2 Pr]
     W = la.T(A1) @ np.concatenate([Z[..., :n], (r - Z[..., n])[..., None]], axis=-1)
-    c = (e1.c + e2.c - 0.5 * np.linalg.slogdet(S)[1] - 0.5 * la.quad(e1.b, J2) + la.dot(e2.eta, e1.b)
-         + 0.5 * la.dot(r, Pr))
+    # -b1'J2 b1 / 2 + eta2'b1 = b1'(eta2 - J2 b1 / 2)
+    c = e1.c + e2.c - 0.5 * np.linalg.slogdet(S)[1] + la.dot(e1.b, e2.eta - 0.5 * Jb) + 0.5 * la.dot(r, Pr)
     A = Y[..., :n]
     if growth is not None:
         growth.append(_growth(A))
@@ -243,10 +244,21 @@ def _doubling(e, op):
     y = e
     d = 1
     N = len(e)
+    cls = type(e)
     while d < N:
-        y = type(e).concat([y.take(slice(0, d)), op(y.take(slice(0, N - d)), y.take(slice(d, N)))])
+        z = op(y.take(slice(0, N - d)), y.take(slice(d, N)))
+        y = cls(*(_after(a, d, b, N) for a, b in zip(y.fields(), z.fields())), N=N)
         d *= 2
     return y
+
+
+def _after(a, d: int, b, N: int):
+    """The field ``a[:d]`` followed by ``b`` (``N`` steps in all; a field of leading length 1 stands for all its
+    steps): one concatenation when the shapes agree, as they do after the first level."""
+    head = a[:d] if a.shape[0] > 1 else a
+    if head.shape[0] == d and b.shape[0] == N - d and head.shape[1:] == b.shape[1:]:
+        return np.concatenate((head, b))
+    return _cat([head, b], [d, N - d])
 
 
 def _shared_doubling(end, e, op_end, op):
@@ -635,6 +647,9 @@ class Seq:
 
     def take(self, index):
         return Seq(*(x if x.shape[0] == 1 else x[index] for x in self.f), N=len(range(*index.indices(self.N))))
+
+    def fields(self):
+        return self.f
 
     @staticmethod
     def concat(parts):
