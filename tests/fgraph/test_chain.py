@@ -162,6 +162,44 @@ def test_batched_chain_without_per_step_parameters(B, T):
             np.testing.assert_allclose(np.broadcast_to(M.cov[t], (B, 2, 2))[b], V, rtol=1e-8, atol=1e-10)
 
 
+def _constant_wide_chain(seed, T, n, tail=True):
+    """Section matrices that do not change along the chain (the data do), with a carry wider than the short
+    doubling's: the scans share the section matrices across each doubling level."""
+    rng = np.random.default_rng(seed)
+    m = 3
+    sec = fg.Graph("constant wide section")
+    sec.measurement(rng.standard_normal((m, n)), "xf", "x", "yb", name="meas")
+    sec.observe("yb", fg.per_step(rng.standard_normal((T, m))), _spd(rng, m), name="y")
+    Qo, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    sec.matmul(0.97 * Qo, "xa", "xf", name="A")
+    sec.source("w", fg.per_step(0.1 * rng.standard_normal((T, n))), _spd(rng, n, 0.2), name="w")
+    sec.addition("x_next", "xa", "w", name="plus")
+    head = fg.Graph("head")
+    head.source("x", rng.standard_normal(n), _spd(rng, n), name="prior")
+    end = None
+    if tail:
+        end = fg.Graph("tail")
+        end.observe("x_next", rng.standard_normal(n), _spd(rng, n), name="final")
+    return fg.Chain(sec, T, carry=("x", "x_next"), head=head, tail=end)
+
+
+@pytest.mark.parametrize("T, tail", [(24, True), (13, False)])
+def test_constant_wide_chains_share_matrices_and_match_the_dense_reference(T, tail):
+    from fgraph import scan
+
+    chain = _constant_wide_chain(T, T, scan._SHORT_DIM + 2, tail)
+    post = fg.run(chain, method="parallel")
+    assert post.method == "parallel" and post.fallback is None
+    assert scan._shares(post._elements)
+    _check_against_unrolled(chain, post)
+    # the backward messages (information-form suffix scan) against the sequential sweep
+    seq = fg.run(chain, method="sequential")
+    for t in (0, T // 2, T):
+        a, b = post.backward(t), seq.backward(t)
+        scale = 1.0 + np.max(np.abs(a.precision))
+        assert _close(a.precision, b.precision, scale) and _close(a.xi, b.xi, scale + np.max(np.abs(a.xi)))
+
+
 def test_section_posterior_gives_joints_and_conditionals():
     chain = random_chain(8, T=6)
     post = fg.run(chain, method="parallel")
