@@ -12,7 +12,7 @@ import numpy as np
 from .exceptions import NumericalError
 
 __all__ = ["T", "sym", "mv", "dot", "solve", "solve_vec", "solve_pair", "chol", "logdet_pd", "logdet_pos", "eye",
-           "quad"]
+           "quad", "slogdet"]
 
 LOG2PI = float(np.log(2.0 * np.pi))
 _PIVOT_RTOL = 1e-12
@@ -105,18 +105,72 @@ def eye(n: int, dtype=float) -> np.ndarray:
     return np.eye(n, dtype=dtype)
 
 
+#: From this many systems of size 1 or 2 in one call, closed forms beat LAPACK's per-matrix overhead.
+_SMALL_BATCH = 64
+
+
+def _det2(a: np.ndarray) -> np.ndarray:
+    """Determinants of a batch of 1 x 1 or 2 x 2 matrices."""
+    if a.shape[-1] == 1:
+        return a[..., 0, 0]
+    return a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] * a[..., 1, 0]
+
+
+def _usable(det: np.ndarray) -> bool:
+    """No determinant is zero or overflowed: the closed forms are then as good as LU (Cramer's rule is
+    forward stable for 2 x 2 systems, Higham, Accuracy and Stability of Numerical Algorithms, 2002, 1.10.1);
+    otherwise LAPACK decides (scaled pivots, and its error for an exactly singular matrix)."""
+    d = np.abs(det)
+    return bool(d.size and d.min() > 0.0 and d.max() < np.inf)
+
+
+def _solve_small(a: np.ndarray, b: np.ndarray):
+    """``a^-1 b`` for many 1 x 1 or 2 x 2 systems in closed form, or None where LAPACK should decide."""
+    det = _det2(a)
+    if not _usable(det):
+        return None
+    if a.shape[-1] == 1:
+        return b / a
+    inv = (1.0 / det)[..., None]
+    b0, b1 = b[..., 0, :], b[..., 1, :]
+    out = np.empty(np.broadcast_shapes(a.shape[:-2], b.shape[:-2]) + b.shape[-2:])
+    out[..., 0, :] = (a[..., 1, 1, None] * b0 - a[..., 0, 1, None] * b1) * inv
+    out[..., 1, :] = (a[..., 0, 0, None] * b1 - a[..., 1, 0, None] * b0) * inv
+    return out
+
+
+def _many_small(a: np.ndarray, count: int) -> bool:
+    return a.shape[-1] <= 2 and a.ndim > 2 and count >= _SMALL_BATCH
+
+
 def solve(a: np.ndarray, b: np.ndarray, what: str = "matrix") -> np.ndarray:
     """Solve ``a x = b`` for a matrix right-hand side ``b`` of shape ``(..., n, k)``.
+
+    Many 1 x 1 or 2 x 2 systems at once are solved in closed form (see :func:`_usable`).
 
     Raises
     ------
     NumericalError
         If ``a`` is singular (``what`` names it in the message).
     """
+    if _many_small(a, max(a.size // max(a.shape[-1] ** 2, 1), b.size // max(b.shape[-1] * b.shape[-2], 1))):
+        out = _solve_small(a, b)
+        if out is not None:
+            return out
     try:
         return np.linalg.solve(a, b)
     except np.linalg.LinAlgError as exc:
         raise NumericalError(f"cannot solve with the {what}: it is singular ({exc})") from None
+
+
+def slogdet(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(sign, log |det a|)`` of a batch of square matrices, as :func:`numpy.linalg.slogdet` (closed form for
+    many 1 x 1 or 2 x 2 matrices)."""
+    if a.shape[-1] and _many_small(a, a.size // a.shape[-1] ** 2):
+        det = _det2(a)
+        if _usable(det):
+            return np.sign(det), np.log(np.abs(det))
+    return np.linalg.slogdet(a)
 
 
 def solve_vec(a: np.ndarray, b: np.ndarray, what: str = "matrix") -> np.ndarray:
@@ -170,7 +224,7 @@ def logdet_pd(a: np.ndarray, what: str = "matrix") -> np.ndarray:
 
 def logdet_pos(a: np.ndarray, what: str = "matrix") -> np.ndarray:
     """``log det a`` for matrices with positive determinant that need not be symmetric (e.g. ``I + V W``)."""
-    sign, logdet = np.linalg.slogdet(a)
+    sign, logdet = slogdet(a)
     if np.any(sign <= 0):
         raise NumericalError(f"the {what} has a non-positive determinant")
     return logdet

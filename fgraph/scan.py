@@ -145,7 +145,7 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
         SiA1, SiC1 = X[..., :n], X[..., n:2 * n]
     r = e2.eta - la.mv(J2, e1.b)
     Pr = la.mv(SiC1, r)
-    c = (e1.c + e2.c - 0.5 * np.linalg.slogdet(S)[1] - 0.5 * la.quad(e1.b, J2) + la.dot(e2.eta, e1.b)
+    c = (e1.c + e2.c - 0.5 * la.slogdet(S)[1] - 0.5 * la.quad(e1.b, J2) + la.dot(e2.eta, e1.b)
          + 0.5 * la.dot(r, Pr))
     if sink:
         eta = la.mv(la.T(e1.A), r - la.mv(J2, Pr)) + e1.eta
@@ -185,7 +185,7 @@ def _combine_fused(e1: Elements, e2: Elements, S, v, growth, what: str) -> Eleme
     Z = J2 @ np.concatenate([X[..., :n], Pr[..., None]], axis=-1)  # [J2 S^-1 A1, J2 Pr]
     W = la.T(A1) @ np.concatenate([Z[..., :n], (r - Z[..., n])[..., None]], axis=-1)
     # -b1'J2 b1 / 2 + eta2'b1 = b1'(eta2 - J2 b1 / 2)
-    c = e1.c + e2.c - 0.5 * np.linalg.slogdet(S)[1] + la.dot(e1.b, e2.eta - 0.5 * Jb) + 0.5 * la.dot(r, Pr)
+    c = e1.c + e2.c - 0.5 * la.slogdet(S)[1] + la.dot(e1.b, e2.eta - 0.5 * Jb) + 0.5 * la.dot(r, Pr)
     A = Y[..., :n]
     if growth is not None:
         growth.append(_growth(A))
@@ -210,7 +210,7 @@ def _combine_shared(e1: Elements, e2: Elements, growth, what: str) -> Elements:
     Jb = b1 @ J2.T  # J2 b1
     r = eta2 - Jb
     Pr = r @ SiC1.T  # S^-1 C1 r
-    c = (e1.c + e2.c - 0.5 * np.linalg.slogdet(S)[1] + la.dot(b1, eta2 - 0.5 * Jb) + 0.5 * la.dot(r, Pr))
+    c = (e1.c + e2.c - 0.5 * la.slogdet(S)[1] + la.dot(b1, eta2 - 0.5 * Jb) + 0.5 * la.dot(r, Pr))
     A = A2 @ SiA1
     if growth is not None:
         growth.append(_growth(A))
@@ -803,7 +803,7 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
         Cs.append(C)
         Ms.append(M)
         Ks.append(K)
-        lds.append(np.linalg.slogdet(S)[1])
+        lds.append(la.slogdet(S)[1])
         C_next = la.sym(A @ M @ At + Ce)
         if _converged(C_next, C):
             k = t
