@@ -125,6 +125,8 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     C1, J2 = e1.C, e2.J
     S = _eye(n) + C1 @ J2
     what = "matrix I + C J (combining chain elements)"
+    if sink:
+        return _combine_sink(e1, e2, S, what)
     v = e1.b + la.mv(C1, e2.eta)
     mats = [C1] if source else [e1.A, C1]
     joint = v.shape[:-1] == np.broadcast_shapes(S.shape[:-2], *(M.shape[:-2] for M in mats))
@@ -147,11 +149,6 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     Pr = la.mv(SiC1, r)
     c = (e1.c + e2.c - 0.5 * la.slogdet(S)[1] - 0.5 * la.quad(e1.b, J2) + la.dot(e2.eta, e1.b)
          + 0.5 * la.dot(r, Pr))
-    if sink:
-        eta = la.mv(la.T(e1.A), r - la.mv(J2, Pr)) + e1.eta
-        J = la.sym(la.T(e1.A) @ J2 @ SiA1 + e1.J)
-        zero = np.zeros((1,) + J.shape[1:])
-        return Elements(zero, np.zeros((1,) + eta.shape[1:]), zero, eta, J, c, N=max(len(e1), len(e2)))
     A2 = e2.A
     b = la.mv(A2, Siv) + e2.b
     C = la.sym(A2 @ SiC1 @ la.T(A2) + e2.C)
@@ -165,6 +162,28 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     if growth is not None:
         growth.append(_growth(A))
     return Elements(A, b, C, eta, J, c, N=N)
+
+
+def _combine_sink(e1: Elements, e2: Elements, S, what: str) -> Elements:
+    """:func:`combine` into a sink (``e2`` has ``A = 0, b = 0, C = 0``): only ``eta, J, c`` remain, and they
+    need ``S^-1 A1`` and ``S^-1 C1 r`` (a vector), not ``S^-1 C1``: one solve with ``n + 1`` columns."""
+    n = S.shape[-1]
+    A1, J2 = e1.A, e2.J
+    Jb = la.mv(J2, e1.b)
+    r = e2.eta - Jb
+    C1r = la.mv(e1.C, r)
+    mats = np.broadcast_shapes(S.shape[:-2], A1.shape[:-2])
+    A1f = A1 if A1.shape[:-2] == mats else np.broadcast_to(A1, mats + (n, n))
+    if C1r.shape[:-1] == mats:
+        X = la.solve(S, np.concatenate([A1f, C1r[..., None]], axis=-1), what)
+        SiA1, Pr = X[..., :n], X[..., n]
+    else:  # the vectors carry data axes that the matrices do not
+        SiA1, Pr = la.solve(S, A1f, what), la.solve_vec(S, C1r, what)
+    c = e1.c + e2.c - 0.5 * la.slogdet(S)[1] + la.dot(e1.b, e2.eta - 0.5 * Jb) + 0.5 * la.dot(r, Pr)
+    eta = la.mv(la.T(A1), r - la.mv(J2, Pr)) + e1.eta
+    J = la.sym(la.T(A1) @ J2 @ SiA1 + e1.J)
+    zero = np.zeros((1,) + J.shape[1:])
+    return Elements(zero, np.zeros((1,) + eta.shape[1:]), zero, eta, J, c, N=max(len(e1), len(e2)))
 
 
 def _combine_fused(e1: Elements, e2: Elements, S, v, growth, what: str) -> Elements:
