@@ -319,7 +319,64 @@ def prefix_from(head: Elements, e: Elements, *, growth: list | None = None) -> E
     if _shares(e):
         return _shared_doubling(head, e, lambda a, b: combine(a, b, source=True),
                                 lambda a, b: combine(a, b, growth=growth))
+    if _elements_batch(e) < _BATCH_LOOP and _doubles(len(e) + 1, e.C.shape[-1]):
+        return _prefix_split(head, e, growth)
     return prefix_scan(Elements.concat([head, e]), source=True, growth=growth)
+
+
+def _matrices(a: "Seq", b: "Seq", growth: list | None) -> "Seq":
+    """The matrix half ``(A, C, J)`` of :func:`combine` (the vectors and scales left out)."""
+    A1, C1, J1 = a.f
+    A2, C2, J2 = b.f
+    n = C1.shape[-1]
+    S = _eye(n) + C1 @ J2
+    full = np.broadcast_shapes(S.shape[:-2], A1.shape[:-2])
+    X = la.solve(S, np.concatenate([M if M.shape[:-2] == full else np.broadcast_to(M, full + (n, n))
+                                    for M in (A1, C1)], axis=-1), "matrix I + C J (combining chain elements)")
+    Y = A2 @ X  # [A2 S^-1 A1, A2 S^-1 C1]
+    A = Y[..., :n]
+    if growth is not None:
+        growth.append(_growth(A))
+    # J2 S^-1 = S^-T J2 (push-through): J = A1' S^-T J2 A1 + J1
+    return Seq(A, la.sym(Y[..., n:] @ la.T(A2) + C2), la.sym(la.T(A1) @ (J2 @ X[..., :n]) + J1),
+               N=max(a.N, b.N))
+
+
+def _affine_maps(a: "Seq", b: "Seq") -> "Seq":
+    """``x -> K x + u`` of ``a`` followed by that of ``b``: ``(K2 K1, K2 u1 + u2)``."""
+    K1, u1 = a.f
+    K2, u2 = b.f
+    return Seq(K2 @ K1, la.mv(K2, u1) + u2, N=max(a.N, b.N))
+
+
+def _prefix_split(head: Elements, e: Elements, growth: list | None) -> Elements:
+    """:func:`prefix_from` in two light scans: the forward covariances ``C_t`` by doubling the matrix half of
+    the elements alone, then the means as the linear recurrence they obey once the covariances are known,
+
+        b[t+1] = K_t b[t] + u_t,   K_t = A_t (I - M_t J_t),   u_t = A_t M_t eta_t + b_t,   M_t = (I + C_t J_t)^-1 C_t,
+
+    by doubling affine maps, and the log scales by one cumulative sum (each step's term of the source
+    combine). The same numbers as the element scan with about half its numpy calls: short chains are
+    bound by calls, not flops."""
+    T, n = len(e), e.C.shape[-1]
+    mats = Seq.concat([Seq(head.A, head.C, head.J), Seq(e.A, e.C, e.J, N=T)])
+    C = _doubling(mats, lambda a, b: _matrices(a, b, growth)).f[1]  # (T + 1, ..., n, n): forward covariances
+    Ct = C[:T]
+    S = _eye(n) + Ct @ e.J
+    M = la.sym(la.solve(S, Ct, "matrix I + C J (combining chain elements)"))
+    AM = e.A @ M
+    K = e.A - AM @ e.J
+    u = la.mv(AM, e.eta) + e.b
+    maps = Seq.concat([Seq(np.zeros((1, n, n)), head.b), Seq(K, u, N=T)])
+    b = _doubling(maps, _affine_maps).f[1]  # (T + 1, ..., n): forward means
+    bt = b[:T]
+    Jb = la.mv(e.J, bt)
+    r = e.eta - Jb
+    delta = e.c - 0.5 * la.slogdet(S)[1] + la.dot(bt, e.eta - 0.5 * Jb) + 0.5 * la.dot(r, la.mv(M, r))
+    c0 = np.asarray(head.c)
+    c = np.concatenate([np.broadcast_to(c0, (1,) + delta.shape[1:]), c0 + np.cumsum(delta, axis=0)])
+    zero = np.zeros((1, n, n))
+    return Elements(zero, b, C, np.zeros((1, n)), zero, c, N=T + 1)
 
 
 def suffix_to(e: Elements, tail: Elements, *, growth: list | None = None) -> Elements:

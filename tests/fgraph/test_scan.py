@@ -124,3 +124,25 @@ def test_shared_prefix_products_give_the_forward_messages_of_the_joint_gaussian(
     head = _head(rng, 7)
     assert scan._shares(el)  # blocks wider than the doubling's
     _check_prefix_against_dense(el, head, scan.prefix_from(head, el))
+
+
+@pytest.mark.parametrize("data", [(), (3,)])
+def test_split_prefix_equals_the_element_scan(data):
+    """Short narrow chains split the forward scan into a matrix scan and an affine one: the same forward
+    means, covariances and log scales as the element scan, per-step matrices or not, with data axes."""
+    rng = np.random.default_rng(21 + len(data))
+    N, n = 37, 3
+    el = _elements(rng, N, n)
+    lead = (1,) * len(data)
+    el = scan.Elements(el.A.reshape((N,) + lead + (n, n)), rng.standard_normal((N,) + data + (n,)),
+                       el.C.reshape((N,) + lead + (n, n)), rng.standard_normal((N,) + data + (n,)),
+                       el.J.reshape((N,) + lead + (n, n)), rng.standard_normal((N,) + data))
+    head = _head(rng, n)
+    assert not scan._shares(el)
+    split = scan.prefix_from(head, el)
+    ref = scan.prefix_scan(scan.Elements.concat([head, el]), source=True)
+    for a, b in ((split.b, ref.b), (split.C, ref.C), (split.c, ref.c)):
+        shape = np.broadcast_shapes(a.shape, b.shape)
+        np.testing.assert_allclose(np.broadcast_to(a, shape), np.broadcast_to(b, shape), rtol=1e-10, atol=1e-10)
+    if not data:
+        _check_prefix_against_dense(el, head, split)
