@@ -387,7 +387,39 @@ def suffix_to(e: Elements, tail: Elements, *, growth: list | None = None) -> Ele
         rev = _shared_doubling(tail, e.take(slice(None, None, -1)), lambda a, b: combine(b, a, sink=True),
                                lambda a, b: combine(b, a, growth=growth))
         return rev.take(slice(None, None, -1))
+    if _elements_batch(e) < _BATCH_LOOP and _doubles(len(e) + 1, e.C.shape[-1]):
+        return _suffix_split(e, tail, growth)
     return suffix_scan(Elements.concat([e, tail]), sink=True, growth=growth)
+
+
+def _suffix_split(e: Elements, tail: Elements, growth: list | None) -> Elements:
+    """:func:`suffix_to` in two light scans, as :func:`_prefix_split` forward: the backward precisions
+    ``J_t`` by doubling the matrix half of the reversed elements, then the information vectors by the
+    linear recurrence of the sink combine,
+
+        eta[t] = G_t eta[t+1] + h_t,   G_t = A_t' (I - J_{t+1} M_t),   h_t = eta_t - G_t J_{t+1} b_t,
+        M_t = (I + C_t J_{t+1})^-1 C_t,
+
+    doubled as affine maps from the tail, and the log scales by one cumulative sum from the tail."""
+    T, n = len(e), e.C.shape[-1]
+    rev = Seq.concat([Seq(tail.A, tail.C, tail.J), Seq(e.A, e.C, e.J, N=T).take(slice(None, None, -1))])
+    J = _doubling(rev, lambda a, b: _matrices(b, a, growth)).f[2][::-1]  # (T + 1, ..., n, n)
+    Jn = J[1:]  # J_{t+1}, the backward precision after section t
+    S = _eye(n) + e.C @ Jn
+    M = la.sym(la.solve(S, np.broadcast_to(e.C, S.shape), "matrix I + C J (combining chain elements)"))
+    G = la.T(e.A) - la.T(e.A) @ Jn @ M
+    GJ = G @ Jn
+    h = e.eta - la.mv(GJ, e.b)
+    maps = Seq.concat([Seq(np.zeros((1, n, n)), tail.eta), Seq(G, h, N=T).take(slice(None, None, -1))])
+    eta = _doubling(maps, _affine_maps).f[1][::-1]  # (T + 1, ..., n)
+    en = eta[1:]
+    Jb = la.mv(Jn, e.b)
+    r = en - Jb
+    delta = e.c - 0.5 * la.slogdet(S)[1] + la.dot(e.b, en - 0.5 * Jb) + 0.5 * la.dot(r, la.mv(M, r))
+    cT = np.asarray(tail.c)
+    c = np.concatenate([cT + np.cumsum(delta[::-1], axis=0)[::-1], np.broadcast_to(cT, (1,) + delta.shape[1:])])
+    zero = np.zeros((1, n, n))
+    return Elements(zero, np.zeros((1, n)), zero, eta, J, c, N=T + 1)
 
 
 def _step_batch(fields, cores) -> int:

@@ -127,9 +127,10 @@ def test_shared_prefix_products_give_the_forward_messages_of_the_joint_gaussian(
 
 
 @pytest.mark.parametrize("data", [(), (3,)])
-def test_split_prefix_equals_the_element_scan(data):
-    """Short narrow chains split the forward scan into a matrix scan and an affine one: the same forward
-    means, covariances and log scales as the element scan, per-step matrices or not, with data axes."""
+def test_split_scans_equal_the_element_scans(data):
+    """Short narrow chains split each scan into a matrix scan and an affine one: the same forward means,
+    covariances and log scales (and backward information vectors, precisions and scales) as the element
+    scans, with data axes or not."""
     rng = np.random.default_rng(21 + len(data))
     N, n = 37, 3
     el = _elements(rng, N, n)
@@ -146,3 +147,10 @@ def test_split_prefix_equals_the_element_scan(data):
         np.testing.assert_allclose(np.broadcast_to(a, shape), np.broadcast_to(b, shape), rtol=1e-10, atol=1e-10)
     if not data:
         _check_prefix_against_dense(el, head, split)
+    tail = scan.Elements(np.zeros((1, n, n)), np.zeros((1, n)), np.zeros((1, n, n)), rng.standard_normal((1, n)),
+                         np.eye(n)[None], np.zeros(1))
+    split = scan.suffix_to(el, tail)
+    ref = scan.suffix_scan(scan.Elements.concat([el, tail]), sink=True)
+    for a, b in ((split.eta, ref.eta), (split.J, ref.J), (split.c, ref.c)):
+        shape = np.broadcast_shapes(a.shape, b.shape)
+        np.testing.assert_allclose(np.broadcast_to(a, shape), np.broadcast_to(b, shape), rtol=1e-10, atol=1e-10)
