@@ -313,14 +313,18 @@ def _shares(e: Elements) -> bool:
     return _constant(e) and (not _doubles(N, n) or N * n ** 3 >= _SHARED_WORK)
 
 
-def prefix_from(head: Elements, e: Elements, *, growth: list | None = None) -> Elements:
+def prefix_from(head: Elements, e: Elements, *, growth: list | None = None,
+                filtered: list | None = None) -> Elements:
     """Inclusive prefix products of ``[head] + e`` where ``head`` has ``A = 0`` (a source): the forward messages
-    on the carry edges. Sections whose matrices do not change take :func:`_shared_doubling`."""
+    on the carry edges. Sections whose matrices do not change take :func:`_shared_doubling`.
+
+    ``filtered``, a list, receives the carry-in of every section after its own evidence (moment form) when
+    the scan computed it on the way (:func:`_prefix_split`)."""
     if _shares(e):
         return _shared_doubling(head, e, lambda a, b: combine(a, b, source=True),
                                 lambda a, b: combine(a, b, growth=growth))
     if _elements_batch(e) < _BATCH_LOOP and _doubles(len(e) + 1, e.C.shape[-1]):
-        return _prefix_split(head, e, growth)
+        return _prefix_split(head, e, growth, filtered)
     return prefix_scan(Elements.concat([head, e]), source=True, growth=growth)
 
 
@@ -349,7 +353,7 @@ def _affine_maps(a: "Seq", b: "Seq") -> "Seq":
     return Seq(K2 @ K1, la.mv(K2, u1) + u2, N=max(a.N, b.N))
 
 
-def _prefix_split(head: Elements, e: Elements, growth: list | None) -> Elements:
+def _prefix_split(head: Elements, e: Elements, growth: list | None, filtered: list | None = None) -> Elements:
     """:func:`prefix_from` in two light scans: the forward covariances ``C_t`` by doubling the matrix half of
     the elements alone, then the means as the linear recurrence they obey once the covariances are known,
 
@@ -372,7 +376,10 @@ def _prefix_split(head: Elements, e: Elements, growth: list | None) -> Elements:
     bt = b[:T]
     Jb = la.mv(e.J, bt)
     r = e.eta - Jb
-    delta = e.c - 0.5 * la.slogdet(S)[1] + la.dot(bt, e.eta - 0.5 * Jb) + 0.5 * la.dot(r, la.mv(M, r))
+    Mr = la.mv(M, r)
+    delta = e.c - 0.5 * la.slogdet(S)[1] + la.dot(bt, e.eta - 0.5 * Jb) + 0.5 * la.dot(r, Mr)
+    if filtered is not None:  # x[t] after section t's evidence: N(b_t + M_t r_t, M_t)
+        filtered.append(Gaussian("moments", bt + Mr, M, None))
     c0 = np.asarray(head.c)
     c = np.concatenate([np.broadcast_to(c0, (1,) + delta.shape[1:]), c0 + np.cumsum(delta, axis=0)])
     zero = np.zeros((1, n, n))
@@ -656,7 +663,8 @@ def run_parallel(chain, sched, smooth: bool = True):
             post._filtered = filt
             return post
     growth = []
-    pre = prefix_from(e_head, el, growth=growth)  # forward on x[t]
+    done = []
+    pre = prefix_from(e_head, el, growth=growth, filtered=done)  # forward on x[t]
     if max(growth, default=0.0) > _GROWTH_LIMIT:
         return _sequential_instead(chain, sched, smooth, max(growth))
     fwd = Gaussian("moments", pre.b, pre.C, pre.c)
@@ -664,7 +672,7 @@ def run_parallel(chain, sched, smooth: bool = True):
         post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail)
         post._elements = el
         return post
-    marg, gains, here = _rts_marginals(el, fwd, tail)
+    marg, gains, here = _rts_marginals(el, fwd, tail, done[0] if done else None)
     if marg is not None:
         post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail, marginals=marg)
         post._gains = gains
@@ -689,13 +697,13 @@ def _sequential_instead(chain, sched, smooth: bool, growth: float):
     return post
 
 
-def _rts_marginals(el: Elements, fwd: Gaussian, tail: Gaussian):
+def _rts_marginals(el: Elements, fwd: Gaussian, tail: Gaussian, here: Gaussian | None = None):
     """Smoothed marginals on the carry edges by a scan of Rauch-Tung-Striebel elements (matrix products
     only, Särkkä and García-Fernández 2021, Lemma 10), or None when a predicted covariance is singular (then
     the information-form suffix scan is used)."""
     from .rules.equality import product
 
-    gains, here = _rts_with_filtered(el, fwd)
+    gains, here = _rts_with_filtered(el, fwd, here)
     if gains is None:
         return None, None, None
     T = len(el)
@@ -715,16 +723,17 @@ def rts_gains(el: Elements, fwd: Gaussian):
     return _rts_with_filtered(el, fwd)[0]
 
 
-def _rts_with_filtered(el: Elements, fwd: Gaussian):
+def _rts_with_filtered(el: Elements, fwd: Gaussian, here: Gaussian | None = None):
     """:func:`rts_gains` and the filtered messages they are made from (``(None, None)`` when a predicted
-    covariance is singular): a smoother's filter read-out needs not compute them again."""
+    covariance is singular): a smoother's filter read-out needs not compute them again. ``here``: the
+    filtered messages when the forward scan already has them."""
     Vf, mf = fwd.cov, fwd.mean
     Vnext = Vf[1:]
     try:
         la.chol(Vnext, "predicted covariance")
     except FGraphError:
         return None, None
-    here = filtered(el, fwd)  # the state after its own section's evidence
+    here = filtered(el, fwd) if here is None else here  # the state after its own section's evidence
     AV = el.A @ here.cov
     E = la.T(la.solve(Vnext, AV, "predicted covariance"))  # V~ A' V_pred^-1
     g = here.mean - la.mv(E, mf[1:])

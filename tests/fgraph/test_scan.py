@@ -140,8 +140,13 @@ def test_split_scans_equal_the_element_scans(data):
                        el.J.reshape((N,) + lead + (n, n)), rng.standard_normal((N,) + data))
     head = _head(rng, n)
     assert not scan._shares(el)
-    split = scan.prefix_from(head, el)
+    done = []
+    split = scan.prefix_from(head, el, filtered=done)
     ref = scan.prefix_scan(scan.Elements.concat([head, el]), source=True)
+    # the filtered messages it gives on the way are the product of each forward message with its evidence
+    here = scan.filtered(el, scan.Gaussian("moments", ref.b, ref.C, None))
+    np.testing.assert_allclose(done[0].mean, here.mean, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(done[0].cov, here.cov, rtol=1e-10, atol=1e-10)
     for a, b in ((split.b, ref.b), (split.C, ref.C), (split.c, ref.c)):
         shape = np.broadcast_shapes(a.shape, b.shape)
         np.testing.assert_allclose(np.broadcast_to(a, shape), np.broadcast_to(b, shape), rtol=1e-10, atol=1e-10)
