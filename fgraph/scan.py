@@ -23,7 +23,13 @@ moment or canonical form) run sequentially instead.
 How a scan runs is chosen from the shapes, to spend numpy calls where they pay:
 
 * short chains (``_SHORT_SCAN``) with narrow carries (``_SHORT_DIM``): doubling (Hillis-Steele), fewest
-  calls, ``O(T log T)`` work; otherwise the work-efficient odd-even scan;
+  calls, ``O(T log T)`` work; otherwise the work-efficient odd-even scan. The forward messages from the
+  head and the backward ones into the tail need only the complete products, so a short scan splits into
+  a doubling of the matrix half of the elements and one of the affine maps the vectors then obey
+  (:func:`_prefix_split`, :func:`_suffix_split`: half the calls);
+* sections whose matrices do not change, where the matrix work outweighs the calls (``_SHARED_WORK``):
+  every product not yet complete at a doubling level spans as many sections as the others, so all share
+  one set of matrices (:func:`_shared_doubling`: ``O(T)`` matrix work in ``O(log T)`` calls);
 * every step holding a batch of at least ``_BATCH_LOOP`` problems: a sweep along the chain, one combine
   per step over the whole batch (``O(T)`` work; the batch already fills each call);
 * sections whose matrices do not change (only their data do): the covariance recursion runs to its fixed
