@@ -576,6 +576,20 @@ def lqr_chain(problem, *, alpha: float = 1.0) -> LQRChain:
     return LQRChain(chain=chain, problems=probs, alpha=alpha, batch_shape=batch)
 
 
+def _batch_cost(problems, xs: np.ndarray, us: np.ndarray) -> np.ndarray:
+    """:meth:`LQRProblem.cost` of each problem's trajectory ``xs[i], us[i]`` in one vectorised pass (read-only)."""
+    def stack(name):
+        return np.stack([getattr(p, name) for p in problems])
+
+    dx = xs - stack("x_goal")
+    du = us - stack("u_goal")
+    cost = (np.einsum("bti,btij,btj->b", dx[:, :-1], stack("Q"), dx[:, :-1])
+            + np.einsum("bti,btij,btj->b", du, stack("R"), du)
+            + np.einsum("bi,bij,bj->b", dx[:, -1], stack("Qf"), dx[:, -1]))
+    cost.flags.writeable = False
+    return cost
+
+
 def _batch_first(a: np.ndarray, nb: int) -> np.ndarray:
     """``(T, *batch, ...)`` to ``(*batch, T, ...)``."""
     return np.moveaxis(a, 0, nb) if nb else a
@@ -744,8 +758,7 @@ def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolu
     else:
         xs, us = lc.problem.closed_loop(K, k)
     if nb:
-        cost = np.array([pr.cost(xs[i], us[i]) for i, pr in enumerate(lc.problems)])
-        cost.flags.writeable = False
+        cost = _batch_cost(lc.problems, xs, us)
     else:
         cost = lc.problem.cost(xs, us)
     return LQRSolution(K=_frozen(K), k=_frozen(k), P=_frozen(P), p=_frozen(p), xs=_frozen(xs), us=_frozen(us),
