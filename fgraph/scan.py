@@ -352,6 +352,45 @@ def _matrices(a: "Seq", b: "Seq", growth: list | None) -> "Seq":
                N=max(a.N, b.N))
 
 
+def _single(*mats):
+    """The ``(n, n)`` matrices of fields stored once (no step or batch axes), or None if any has more."""
+    n = mats[0].shape[-1]
+    if all(M.size == n * n for M in mats):
+        return tuple(M.reshape(n, n) for M in mats)
+    return None
+
+
+def _complete_shared(done: np.ndarray, span, N: int, growth: list | None, forward: bool) -> np.ndarray:
+    """The matrix half of the complete products of a doubling over ``N`` steps whose sections do not change:
+    forward covariances from the head's ``done = C_0`` (``forward``), or backward precisions from the tail's
+    ``done = J_T`` (reversed order). At level ``d`` the complete products ``done`` extend by one source (or
+    sink) combine with the product of ``d`` sections, the same for all of them, and that product doubles on
+    2-D matrices (:func:`_matrices` with equal arguments): ``O(N)`` matrix rows, ``O(log N)`` calls."""
+    A, C, J = span
+    n = C.shape[-1]
+    eye = _eye(n)
+    what = "matrix I + C J (combining chain elements)"
+    d = 1
+    while d < N:
+        k = min(d, N - d)
+        ends = done[:k]
+        if forward:  # C = A S^-1 C1 A' + C,  S = I + C1 J
+            fresh = la.sym(A @ la.solve(eye + ends @ J, ends, what) @ A.T + C)
+        else:  # J = A' J2 S^-1 A + J,  S = I + C J2
+            S = eye + C @ ends
+            fresh = la.sym(A.T @ ends @ la.solve(S, np.broadcast_to(A, S.shape), what) + J)
+        if N > 2 * d:
+            Sd = eye + C @ J
+            X = la.solve(Sd, np.concatenate([A, C], axis=1), what)
+            Y = A @ X
+            if growth is not None:
+                growth.append(_growth(Y[:, :n]))
+            A, C, J = Y[:, :n], la.sym(Y[:, n:] @ A.T + C), la.sym(A.T @ (J @ X[:, :n]) + J)
+        done = np.concatenate([done, fresh])
+        d *= 2
+    return done
+
+
 def _affine_maps(a: "Seq", b: "Seq") -> "Seq":
     """``x -> K x + u`` of ``a`` followed by that of ``b``: ``(K2 K1, K2 u1 + u2)``."""
     K1, u1 = a.f
@@ -369,8 +408,13 @@ def _prefix_split(head: Elements, e: Elements, growth: list | None, filtered: li
     combine). The same numbers as the element scan with about half its numpy calls: short chains are
     bound by calls, not flops."""
     T, n = len(e), e.C.shape[-1]
-    mats = Seq.concat([Seq(head.A, head.C, head.J), Seq(e.A, e.C, e.J, N=T)])
-    C = _doubling(mats, lambda a, b: _matrices(a, b, growth)).f[1]  # (T + 1, ..., n, n): forward covariances
+    one = _single(head.C, e.A, e.C, e.J)
+    if one is not None:  # sections that do not change: the products not yet complete share their matrices
+        C = _complete_shared(one[0][None], one[1:], T + 1, growth, forward=True)
+        C = C.reshape((T + 1,) + e.C.shape[1:-2] + (n, n))  # the elements' (length-1) batch axes
+    else:
+        mats = Seq.concat([Seq(head.A, head.C, head.J), Seq(e.A, e.C, e.J, N=T)])
+        C = _doubling(mats, lambda a, b: _matrices(a, b, growth)).f[1]  # (T + 1, ..., n, n): forward covariances
     Ct = C[:T]
     S = _eye(n) + Ct @ e.J
     M = la.sym(la.solve(S, Ct, "matrix I + C J (combining chain elements)"))
@@ -415,8 +459,13 @@ def _suffix_split(e: Elements, tail: Elements, growth: list | None) -> Elements:
 
     doubled as affine maps from the tail, and the log scales by one cumulative sum from the tail."""
     T, n = len(e), e.C.shape[-1]
-    rev = Seq.concat([Seq(tail.A, tail.C, tail.J), Seq(e.A, e.C, e.J, N=T).take(slice(None, None, -1))])
-    J = _doubling(rev, lambda a, b: _matrices(b, a, growth)).f[2][::-1]  # (T + 1, ..., n, n)
+    one = _single(tail.J, e.A, e.C, e.J)
+    if one is not None:  # sections that do not change: the products not yet complete share their matrices
+        J = _complete_shared(one[0][None], one[1:], T + 1, growth, forward=False)[::-1]
+        J = J.reshape((T + 1,) + e.J.shape[1:-2] + (n, n))  # the elements' (length-1) batch axes
+    else:
+        rev = Seq.concat([Seq(tail.A, tail.C, tail.J), Seq(e.A, e.C, e.J, N=T).take(slice(None, None, -1))])
+        J = _doubling(rev, lambda a, b: _matrices(b, a, growth)).f[2][::-1]  # (T + 1, ..., n, n)
     Jn = J[1:]  # J_{t+1}, the backward precision after section t
     S = _eye(n) + e.C @ Jn
     M = la.sym(la.solve(S, np.broadcast_to(e.C, S.shape), "matrix I + C J (combining chain elements)"))

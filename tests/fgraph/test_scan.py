@@ -126,11 +126,12 @@ def test_shared_prefix_products_give_the_forward_messages_of_the_joint_gaussian(
     _check_prefix_against_dense(el, head, scan.prefix_from(head, el))
 
 
+@pytest.mark.parametrize("constant", [False, True])
 @pytest.mark.parametrize("data", [(), (3,)])
-def test_split_scans_equal_the_element_scans(data):
+def test_split_scans_equal_the_element_scans(data, constant):
     """Short narrow chains split each scan into a matrix scan and an affine one: the same forward means,
     covariances and log scales (and backward information vectors, precisions and scales) as the element
-    scans, with data axes or not."""
+    scans, with data axes or not, per-step matrices or one set for all sections."""
     rng = np.random.default_rng(21 + len(data))
     N, n = 37, 3
     el = _elements(rng, N, n)
@@ -138,6 +139,8 @@ def test_split_scans_equal_the_element_scans(data):
     el = scan.Elements(el.A.reshape((N,) + lead + (n, n)), rng.standard_normal((N,) + data + (n,)),
                        el.C.reshape((N,) + lead + (n, n)), rng.standard_normal((N,) + data + (n,)),
                        el.J.reshape((N,) + lead + (n, n)), rng.standard_normal((N,) + data))
+    if constant:  # one set of matrices for all sections: the complete products' matrices by shared doubling
+        el = _constant_elements(rng, N, n, data)
     head = _head(rng, n)
     assert not scan._shares(el)
     done = []
