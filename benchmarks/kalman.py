@@ -9,7 +9,9 @@ For n=4, m=2 at T = 100, 1,000, 10,000 and n=20, m=10 at T = 1,000, all in one r
 * ``pykalman``: ``KalmanFilter.smooth``;
 * ``numpy_loop``: a plain Kalman filter + RTS smoother loop in numpy.
 
-Prints the median times, the ratio of each to ours, where our time goes (build / schedule / run / read),
+The four take turns within each repetition (31 at T = 100, 9 at T = 1,000, 3 at T = 10,000), so that a
+noisy stretch of the shared machine falls on all of them alike. Prints the median times, the ratio of each
+to ours, where our time goes (build / schedule / run / read),
 and as the last line one JSON object keyed by case with ``ours_ms``, ``filterpy_ms``, ``pykalman_ms``,
 ``numpy_loop_ms`` and ``max_abs_diff`` (our smoothed means against pykalman's).
 
@@ -45,15 +47,6 @@ CASES = [
     ("n4_T10000", 4, 2, 10000),
     ("n20_T1000", 20, 10, 1000),
 ]
-
-
-def median_ms(fn, reps):
-    times, out = [], None
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(1e3 * (time.perf_counter() - t0))
-    return float(np.median(times)), out
 
 
 def stages(model, y):
@@ -93,7 +86,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="fewer repetitions")
     ap.add_argument("--profile", action="store_true", help="print a cProfile summary of ours on n4_T1000")
     args = ap.parse_args(argv)
-    reps = {100: 3, 1000: 2, 10000: 1} if args.quick else {100: 9, 1000: 5, 10000: 3}
+    reps = {100: 3, 1000: 2, 10000: 1} if args.quick else {100: 31, 1000: 9, 10000: 3}  # ~0.1 s per peer at T = 100
     results, split = {}, {}
     steps = len(CASES) * 4
     k = 0
@@ -101,20 +94,25 @@ def main(argv=None):
         model = random_model(n, m, seed=n * 1000 + T)
         y = simulate(model, T, seed=1).y
         r = reps[T]
-        progress(k, steps, f"{key}: ours")
-        ours_ms, ours = median_ms(lambda model=model, y=y: kalman_smoother(model, y), r)
-        k += 1
-        progress(k, steps, f"{key}: filterpy")
-        fp_ms, fp = median_ms(lambda model=model, y=y: run_filterpy(model, y), r)
-        k += 1
-        progress(k, steps, f"{key}: pykalman")
-        pk_ms, pk = median_ms(lambda model=model, y=y: run_pykalman(model, y), r)
-        k += 1
-        progress(k, steps, f"{key}: numpy loop")
-        np_ms, (nm, _) = median_ms(
-            lambda mo=model, y=y: numpy_rts(mo.A, mo.C, mo.Q, mo.R, mo.m0, mo.P0, y), r
-        )
-        k += 1
+        # the four smoothers take turns within each repetition, so that a noisy stretch of the shared
+        # machine lands on all of them alike (the ratios are what this benchmark is for)
+        runners = {
+            "ours": lambda model=model, y=y: kalman_smoother(model, y),
+            "filterpy": lambda model=model, y=y: run_filterpy(model, y),
+            "pykalman": lambda model=model, y=y: run_pykalman(model, y),
+            "numpy loop": lambda mo=model, y=y: numpy_rts(mo.A, mo.C, mo.Q, mo.R, mo.m0, mo.P0, y),
+        }
+        times = {name: [] for name in runners}
+        outs = {}
+        for i in range(r):
+            for name, fn in runners.items():
+                progress(k, steps, f"{key}: {name} ({i + 1}/{r})")
+                t0 = time.perf_counter()
+                outs[name] = fn()
+                times[name].append(1e3 * (time.perf_counter() - t0))
+        k += 4
+        ours_ms, fp_ms, pk_ms, np_ms = (float(np.median(times[name])) for name in runners)
+        ours, fp, pk, (nm, _) = (outs[name] for name in runners)
         split[key] = stages(model, y)
         results[key] = {
             "ours_ms": round(ours_ms, 3),
