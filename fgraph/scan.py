@@ -27,9 +27,9 @@ How a scan runs is chosen from the shapes, to spend numpy calls where they pay:
   head and the backward ones into the tail need only the complete products, so a short scan splits into
   a doubling of the matrix half of the elements and one of the affine maps the vectors then obey
   (:func:`_prefix_split`, :func:`_suffix_split`: half the calls);
-* sections whose matrices do not change, where the matrix work outweighs the calls (``_SHARED_WORK``):
-  every product not yet complete at a doubling level spans as many sections as the others, so all share
-  one set of matrices (:func:`_shared_doubling`: ``O(T)`` matrix work in ``O(log T)`` calls);
+* sections whose matrices do not change: every product not yet complete at a doubling level spans as
+  many sections as the others, so all share one set of matrices (:func:`_complete_shared` in the split
+  scans, :func:`_shared_doubling` for long or wide chains: ``O(T)`` matrix work in ``O(log T)`` calls);
 * every step holding a batch of at least ``_BATCH_LOOP`` problems: a sweep along the chain, one combine
   per step over the whole batch (``O(T)`` work; the batch already fills each call);
 * sections whose matrices do not change (only their data do): the covariance recursion runs to its fixed
@@ -308,29 +308,26 @@ def _shared_doubling(end, e, op_end, op):
     return done
 
 
-_SHARED_WORK = 8000  # N n^3 from which sharing the matrices pays for its second combine per level
-
-
 def _shares(e: Elements) -> bool:
-    """Whether a scan of ``e`` should take :func:`_shared_doubling`: the sections' matrices do not change,
-    and the matrix work it saves outweighs its second (smaller) combine per level; short chains of small
-    blocks are bound by numpy calls, not flops, and double as one sequence."""
-    N, n = len(e) + 1, e.C.shape[-1]
-    return _constant(e) and (not _doubles(N, n) or N * n ** 3 >= _SHARED_WORK)
+    """Whether a scan of ``e`` should take :func:`_shared_doubling`: the sections' matrices do not change and
+    the chain is too long or its carry too wide for the short doubling, whose split scans share the
+    matrices in the same way (:func:`_complete_shared`) at fewer calls."""
+    return _constant(e) and not _doubles(len(e) + 1, e.C.shape[-1])
 
 
 def prefix_from(head: Elements, e: Elements, *, growth: list | None = None,
                 filtered: list | None = None) -> Elements:
     """Inclusive prefix products of ``[head] + e`` where ``head`` has ``A = 0`` (a source): the forward messages
-    on the carry edges. Sections whose matrices do not change take :func:`_shared_doubling`.
+    on the carry edges. Short narrow chains take the split scans (:func:`_prefix_split`), long or wide
+    ones whose sections do not change :func:`_shared_doubling`, the others the element scans.
 
     ``filtered``, a list, receives the carry-in of every section after its own evidence (moment form) when
     the scan computed it on the way (:func:`_prefix_split`)."""
+    if _elements_batch(e) < _BATCH_LOOP and _doubles(len(e) + 1, e.C.shape[-1]):
+        return _prefix_split(head, e, growth, filtered)
     if _shares(e):
         return _shared_doubling(head, e, lambda a, b: combine(a, b, source=True),
                                 lambda a, b: combine(a, b, growth=growth))
-    if _elements_batch(e) < _BATCH_LOOP and _doubles(len(e) + 1, e.C.shape[-1]):
-        return _prefix_split(head, e, growth, filtered)
     return prefix_scan(Elements.concat([head, e]), source=True, growth=growth)
 
 
@@ -440,12 +437,12 @@ def suffix_to(e: Elements, tail: Elements, *, growth: list | None = None) -> Ele
     """Inclusive suffix products of ``e + [tail]`` where ``tail`` has ``A = 0, b = 0, C = 0`` (a sink): the
     backward messages on the carry edges. Sections whose matrices do not change take
     :func:`_shared_doubling` on the reversed sequence."""
+    if _elements_batch(e) < _BATCH_LOOP and _doubles(len(e) + 1, e.C.shape[-1]):
+        return _suffix_split(e, tail, growth)
     if _shares(e):
         rev = _shared_doubling(tail, e.take(slice(None, None, -1)), lambda a, b: combine(b, a, sink=True),
                                lambda a, b: combine(b, a, growth=growth))
         return rev.take(slice(None, None, -1))
-    if _elements_batch(e) < _BATCH_LOOP and _doubles(len(e) + 1, e.C.shape[-1]):
-        return _suffix_split(e, tail, growth)
     return suffix_scan(Elements.concat([e, tail]), sink=True, growth=growth)
 
 

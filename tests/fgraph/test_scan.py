@@ -63,7 +63,7 @@ def test_shared_combine_equals_the_general_combine():
     _assert_same_elements(shared, scan.combine(*full))
 
 
-@pytest.mark.parametrize("N, n, data", [(150, 4, ()), (300, 2, ()), (33, 7, (4,)), (64, 5, ())])
+@pytest.mark.parametrize("N, n, data", [(400, 3, ()), (300, 2, ()), (33, 7, (4,)), (20, 9, ())])
 def test_shared_doubling_equals_the_general_scans(N, n, data):
     """Sections whose matrices do not change: the scans that share the matrices give the general scans'
     prefix (forward) and suffix (backward) products, with and without data axes on the vectors."""
@@ -72,7 +72,7 @@ def test_shared_doubling_equals_the_general_scans(N, n, data):
     head = _head(rng, n)
     tail = scan.Elements(np.zeros((1, n, n)), np.zeros((1, n)), np.zeros((1, n, n)), rng.standard_normal((1, n)),
                          np.eye(n)[None], np.zeros(1))
-    assert scan._shares(el)
+    assert scan._shares(el) and not scan._doubles(N + 1, n)  # long or wide: not the split scans
     _assert_same_elements(scan.prefix_from(head, el),
                           scan.prefix_scan(scan.Elements.concat([head, el]), source=True))
     _assert_same_elements(scan.suffix_to(el, tail), scan.suffix_scan(scan.Elements.concat([el, tail]), sink=True))
