@@ -435,8 +435,9 @@ def _prefix_split(head: Elements, e: Elements, growth: list | None, filtered: li
 
 def suffix_to(e: Elements, tail: Elements, *, growth: list | None = None) -> Elements:
     """Inclusive suffix products of ``e + [tail]`` where ``tail`` has ``A = 0, b = 0, C = 0`` (a sink): the
-    backward messages on the carry edges. Sections whose matrices do not change take
-    :func:`_shared_doubling` on the reversed sequence."""
+    backward messages on the carry edges. Short narrow chains take the split scans (:func:`_suffix_split`),
+    long or wide ones whose sections do not change :func:`_shared_doubling` on the reversed sequence, the
+    others the element scans."""
     if _elements_batch(e) < _BATCH_LOOP and _doubles(len(e) + 1, e.C.shape[-1]):
         return _suffix_split(e, tail, growth)
     if _shares(e):
