@@ -108,6 +108,14 @@ def _cat(arrays, Ns):
 
 
 _GROWTH_LIMIT = 1e4
+_WHAT = "matrix I + C J (combining chain elements)"
+
+
+def _scale_term(logdet, b1, eta2, Jb, r, Pr):
+    """The log-scale term of combining a prefix ``(b1, C1)`` with what follows ``(eta2, J2)``:
+    ``-log|S|/2 - b1'J2 b1/2 + eta2'b1 + r'S^-1 C1 r/2`` with ``Jb = J2 b1``, ``r = eta2 - Jb``, ``Pr = S^-1 C1 r``
+    (the normaliser of the product of ``N(b1, C1)`` and ``exp(-x'J2 x/2 + eta2'x)``)."""
+    return -0.5 * logdet + la.dot(b1, eta2 - 0.5 * Jb) + 0.5 * la.dot(r, Pr)
 
 
 def _growth(A) -> float:
@@ -129,32 +137,31 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     """
     n = e1.C.shape[-1]
     C1, J2 = e1.C, e2.J
+    if not (source or sink) and all(M.size == n * n for M in (e1.A, C1, e1.J, e2.A, e2.C, J2)):
+        return _combine_shared(e1, e2, growth)
     S = _eye(n) + C1 @ J2
-    what = "matrix I + C J (combining chain elements)"
     if sink:
-        return _combine_sink(e1, e2, S, what)
+        return _combine_sink(e1, e2, S)
     v = e1.b + la.mv(C1, e2.eta)
     mats = [C1] if source else [e1.A, C1]
     joint = v.shape[:-1] == np.broadcast_shapes(S.shape[:-2], *(M.shape[:-2] for M in mats))
-    if not (source or sink) and all(M.size == n * n for M in (e1.A, C1, e1.J, e2.A, e2.C, J2)):
-        return _combine_shared(e1, e2, growth, what)
-    if joint and not (source or sink):
-        return _combine_fused(e1, e2, S, v, growth, what)
+    if joint and not source:
+        return _combine_fused(e1, e2, S, v, growth)
     if joint:
         X = la.solve(S, np.concatenate([np.broadcast_to(M, S.shape[:-2] + M.shape[-2:]) for M in mats]
-                                       + [v[..., None]], axis=-1), what)
+                                       + [v[..., None]], axis=-1), _WHAT)
         Siv = X[..., -1]
     else:  # the vectors carry data axes that the matrices do not: factor each matrix once (la.solve_vec)
-        X = la.solve(S, np.concatenate(mats, axis=-1) if len(mats) > 1 else mats[0], what)
-        Siv = la.solve_vec(S, v, what)
+        X = la.solve(S, np.concatenate(mats, axis=-1) if len(mats) > 1 else mats[0], _WHAT)
+        Siv = la.solve_vec(S, v, _WHAT)
     if source:
         SiC1, SiA1 = X[..., :n], None
     else:
         SiA1, SiC1 = X[..., :n], X[..., n:2 * n]
-    r = e2.eta - la.mv(J2, e1.b)
+    Jb = la.mv(J2, e1.b)
+    r = e2.eta - Jb
     Pr = la.mv(SiC1, r)
-    c = (e1.c + e2.c - 0.5 * la.slogdet(S)[1] - 0.5 * la.quad(e1.b, J2) + la.dot(e2.eta, e1.b)
-         + 0.5 * la.dot(r, Pr))
+    c = e1.c + e2.c + _scale_term(la.slogdet(S)[1], e1.b, e2.eta, Jb, r, Pr)
     A2 = e2.A
     b = la.mv(A2, Siv) + e2.b
     C = la.sym(A2 @ SiC1 @ la.T(A2) + e2.C)
@@ -170,7 +177,7 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     return Elements(A, b, C, eta, J, c, N=N)
 
 
-def _combine_sink(e1: Elements, e2: Elements, S, what: str) -> Elements:
+def _combine_sink(e1: Elements, e2: Elements, S) -> Elements:
     """:func:`combine` into a sink (``e2`` has ``A = 0, b = 0, C = 0``): only ``eta, J, c`` remain, and they
     need ``S^-1 A1`` and ``S^-1 C1 r`` (a vector), not ``S^-1 C1``: one solve with ``n + 1`` columns."""
     n = S.shape[-1]
@@ -181,18 +188,18 @@ def _combine_sink(e1: Elements, e2: Elements, S, what: str) -> Elements:
     mats = np.broadcast_shapes(S.shape[:-2], A1.shape[:-2])
     A1f = A1 if A1.shape[:-2] == mats else np.broadcast_to(A1, mats + (n, n))
     if C1r.shape[:-1] == mats:
-        X = la.solve(S, np.concatenate([A1f, C1r[..., None]], axis=-1), what)
+        X = la.solve(S, np.concatenate([A1f, C1r[..., None]], axis=-1), _WHAT)
         SiA1, Pr = X[..., :n], X[..., n]
     else:  # the vectors carry data axes that the matrices do not
-        SiA1, Pr = la.solve(S, A1f, what), la.solve_vec(S, C1r, what)
-    c = e1.c + e2.c - 0.5 * la.slogdet(S)[1] + la.dot(e1.b, e2.eta - 0.5 * Jb) + 0.5 * la.dot(r, Pr)
+        SiA1, Pr = la.solve(S, A1f, _WHAT), la.solve_vec(S, C1r, _WHAT)
+    c = e1.c + e2.c + _scale_term(la.slogdet(S)[1], e1.b, e2.eta, Jb, r, Pr)
     eta = la.mv(la.T(A1), r - la.mv(J2, Pr)) + e1.eta
     J = la.sym(la.T(A1) @ J2 @ SiA1 + e1.J)
     zero = np.zeros((1,) + J.shape[1:])
     return Elements(zero, np.zeros((1,) + eta.shape[1:]), zero, eta, J, c, N=max(len(e1), len(e2)))
 
 
-def _combine_fused(e1: Elements, e2: Elements, S, v, growth, what: str) -> Elements:
+def _combine_fused(e1: Elements, e2: Elements, S, v, growth) -> Elements:
     """:func:`combine` of two general elements whose vectors carry no batch axes beyond the matrices': the
     same formulas, products sharing their factors fused into fewer numpy calls (short scans are bound by
     calls, not flops)."""
@@ -201,7 +208,7 @@ def _combine_fused(e1: Elements, e2: Elements, S, v, growth, what: str) -> Eleme
     A2 = e2.A
     full = v.shape[:-1] + (n, n)
     X = la.solve(S, np.concatenate([M if M.shape == full else np.broadcast_to(M, full) for M in (A1, C1)]
-                                   + [v[..., None]], axis=-1), what)  # S^-1 [A1 C1 v]
+                                   + [v[..., None]], axis=-1), _WHAT)  # S^-1 [A1 C1 v]
     Y = A2 @ X  # [A2 S^-1 A1, A2 S^-1 C1, A2 S^-1 v]
     Jb = (J2 @ e1.b[..., None])[..., 0]
     r = e2.eta - Jb
@@ -209,8 +216,7 @@ def _combine_fused(e1: Elements, e2: Elements, S, v, growth, what: str) -> Eleme
     Pr = (SiC1 @ r[..., None])[..., 0]
     Z = J2 @ np.concatenate([X[..., :n], Pr[..., None]], axis=-1)  # [J2 S^-1 A1, J2 Pr]
     W = la.T(A1) @ np.concatenate([Z[..., :n], (r - Z[..., n])[..., None]], axis=-1)
-    # -b1'J2 b1 / 2 + eta2'b1 = b1'(eta2 - J2 b1 / 2)
-    c = e1.c + e2.c - 0.5 * la.slogdet(S)[1] + la.dot(e1.b, e2.eta - 0.5 * Jb) + 0.5 * la.dot(r, Pr)
+    c = e1.c + e2.c + _scale_term(la.slogdet(S)[1], e1.b, e2.eta, Jb, r, Pr)
     A = Y[..., :n]
     if growth is not None:
         growth.append(_growth(A))
@@ -218,7 +224,7 @@ def _combine_fused(e1: Elements, e2: Elements, S, v, growth, what: str) -> Eleme
                     W[..., n] + e1.eta, la.sym(W[..., :n] + e1.J), c, N=max(len(e1), len(e2)))
 
 
-def _combine_shared(e1: Elements, e2: Elements, growth, what: str) -> Elements:
+def _combine_shared(e1: Elements, e2: Elements, growth) -> Elements:
     """:func:`combine` of two sequences whose matrices are one ``(n, n)`` each (sections that do not change,
     spans of equal length): the matrix work done once on 2-D arrays, the vectors (per step, with any data
     axes) as rows multiplied from the right; one solve for the matrices and every vector."""
@@ -229,13 +235,13 @@ def _combine_shared(e1: Elements, e2: Elements, growth, what: str) -> Elements:
     S = _eye(n) + C1 @ J2
     v = b1 + eta2 @ C1.T  # b1 + C1 eta2
     vs = v.shape
-    X = la.solve(S, np.concatenate([A1, C1, v.reshape(-1, n).T], axis=1), what)  # S^-1 [A1 C1 v]
+    X = la.solve(S, np.concatenate([A1, C1, v.reshape(-1, n).T], axis=1), _WHAT)  # S^-1 [A1 C1 v]
     SiA1, SiC1 = X[:, :n], X[:, n:2 * n]
     Siv = X[:, 2 * n:].T.reshape(vs)
     Jb = b1 @ J2.T  # J2 b1
     r = eta2 - Jb
     Pr = r @ SiC1.T  # S^-1 C1 r
-    c = (e1.c + e2.c - 0.5 * la.slogdet(S)[1] + la.dot(b1, eta2 - 0.5 * Jb) + 0.5 * la.dot(r, Pr))
+    c = e1.c + e2.c + _scale_term(la.slogdet(S)[1], b1, eta2, Jb, r, Pr)
     A = A2 @ SiA1
     if growth is not None:
         growth.append(_growth(A))
@@ -339,7 +345,7 @@ def _matrices(a: "Seq", b: "Seq", growth: list | None) -> "Seq":
     S = _eye(n) + C1 @ J2
     full = np.broadcast_shapes(S.shape[:-2], A1.shape[:-2])
     X = la.solve(S, np.concatenate([M if M.shape[:-2] == full else np.broadcast_to(M, full + (n, n))
-                                    for M in (A1, C1)], axis=-1), "matrix I + C J (combining chain elements)")
+                                    for M in (A1, C1)], axis=-1), _WHAT)
     Y = A2 @ X  # [A2 S^-1 A1, A2 S^-1 C1]
     A = Y[..., :n]
     if growth is not None:
@@ -364,25 +370,19 @@ def _complete_shared(done: np.ndarray, span, N: int, growth: list | None, forwar
     sink) combine with the product of ``d`` sections, the same for all of them, and that product doubles on
     2-D matrices (:func:`_matrices` with equal arguments): ``O(N)`` matrix rows, ``O(log N)`` calls."""
     A, C, J = span
-    n = C.shape[-1]
-    eye = _eye(n)
-    what = "matrix I + C J (combining chain elements)"
+    eye = _eye(C.shape[-1])
     d = 1
     while d < N:
         k = min(d, N - d)
         ends = done[:k]
         if forward:  # C = A S^-1 C1 A' + C,  S = I + C1 J
-            fresh = la.sym(A @ la.solve(eye + ends @ J, ends, what) @ A.T + C)
+            fresh = la.sym(A @ la.solve(eye + ends @ J, ends, _WHAT) @ A.T + C)
         else:  # J = A' J2 S^-1 A + J,  S = I + C J2
             S = eye + C @ ends
-            fresh = la.sym(A.T @ ends @ la.solve(S, np.broadcast_to(A, S.shape), what) + J)
+            fresh = la.sym(A.T @ ends @ la.solve(S, np.broadcast_to(A, S.shape), _WHAT) + J)
         if N > 2 * d:
-            Sd = eye + C @ J
-            X = la.solve(Sd, np.concatenate([A, C], axis=1), what)
-            Y = A @ X
-            if growth is not None:
-                growth.append(_growth(Y[:, :n]))
-            A, C, J = Y[:, :n], la.sym(Y[:, n:] @ A.T + C), la.sym(A.T @ (J @ X[:, :n]) + J)
+            span = Seq(A, C, J, N=1)
+            A, C, J = _matrices(span, span, growth).f
         done = np.concatenate([done, fresh])
         d *= 2
     return done
@@ -414,7 +414,7 @@ def _prefix_split(head: Elements, e: Elements, growth: list | None, filtered: li
         C = _doubling(mats, lambda a, b: _matrices(a, b, growth)).f[1]  # (T + 1, ..., n, n): forward covariances
     Ct = C[:T]
     S = _eye(n) + Ct @ e.J
-    M = la.sym(la.solve(S, Ct, "matrix I + C J (combining chain elements)"))
+    M = la.sym(la.solve(S, Ct, _WHAT))
     AM = e.A @ M
     K = e.A - AM @ e.J
     u = la.mv(AM, e.eta) + e.b
@@ -424,7 +424,7 @@ def _prefix_split(head: Elements, e: Elements, growth: list | None, filtered: li
     Jb = la.mv(e.J, bt)
     r = e.eta - Jb
     Mr = la.mv(M, r)
-    delta = e.c - 0.5 * la.slogdet(S)[1] + la.dot(bt, e.eta - 0.5 * Jb) + 0.5 * la.dot(r, Mr)
+    delta = e.c + _scale_term(la.slogdet(S)[1], bt, e.eta, Jb, r, Mr)
     if filtered is not None:  # x[t] after section t's evidence: N(b_t + M_t r_t, M_t)
         filtered.append(Gaussian("moments", bt + Mr, M, None))
     c0 = np.asarray(head.c)
@@ -466,7 +466,7 @@ def _suffix_split(e: Elements, tail: Elements, growth: list | None) -> Elements:
         J = _doubling(rev, lambda a, b: _matrices(b, a, growth)).f[2][::-1]  # (T + 1, ..., n, n)
     Jn = J[1:]  # J_{t+1}, the backward precision after section t
     S = _eye(n) + e.C @ Jn
-    M = la.sym(la.solve(S, np.broadcast_to(e.C, S.shape), "matrix I + C J (combining chain elements)"))
+    M = la.sym(la.solve(S, np.broadcast_to(e.C, S.shape), _WHAT))
     G = la.T(e.A) - la.T(e.A) @ Jn @ M
     GJ = G @ Jn
     h = e.eta - la.mv(GJ, e.b)
@@ -475,7 +475,7 @@ def _suffix_split(e: Elements, tail: Elements, growth: list | None) -> Elements:
     en = eta[1:]
     Jb = la.mv(Jn, e.b)
     r = en - Jb
-    delta = e.c - 0.5 * la.slogdet(S)[1] + la.dot(e.b, en - 0.5 * Jb) + 0.5 * la.dot(r, la.mv(M, r))
+    delta = e.c + _scale_term(la.slogdet(S)[1], e.b, en, Jb, r, la.mv(M, r))
     cT = np.asarray(tail.c)
     c = np.concatenate([cT + np.cumsum(delta[::-1], axis=0)[::-1], np.broadcast_to(cT, (1,) + delta.shape[1:])])
     zero = np.zeros((1, n, n))
@@ -929,7 +929,11 @@ def _batch_shapes(el: Elements, head: Gaussian):
 def _data_batch(el: Elements, head: Gaussian) -> int:
     """How many vectors share each step's matrices: the size of the batch axes that only the data (the
     vectors of the elements and of the head) carry, 1 for a single sequence."""
-    bs, bc = _batch_shapes(el, head)
+    return _per_matrix(*_batch_shapes(el, head))
+
+
+def _per_matrix(bs: tuple, bc: tuple) -> int:
+    """How many vectors of batch shape ``bs`` share each matrix of batch shape ``bc``."""
     return int(np.prod(bs, dtype=np.int64)) // max(1, int(np.prod(bc, dtype=np.int64)))
 
 
@@ -955,7 +959,7 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     # of the means, and of the covariances: data axes (a batch of sequences through one model) leave them
     bs, bc = _batch_shapes(el, head)
     # a batch of data sequences: the matrices' recursion is cheap next to the batch's
-    whole = int(np.prod(bs, dtype=np.int64)) // max(1, int(np.prod(bc, dtype=np.int64))) >= _BATCH_LOOP
+    whole = _per_matrix(bs, bc) >= _BATCH_LOOP
     bs = np.broadcast_shapes(bs, bc)
     b_e = el.full(el.b)
     eta = el.full(el.eta)
@@ -1027,7 +1031,7 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     if kk < T:
         Mr[kk:] = la.mv(Mc, r[kk:])
         ld[kk:] = ldc
-    delta = c_e - 0.5 * ld - 0.5 * la.dot(bt, Jb) + la.dot(eta, bt) + 0.5 * la.dot(r, Mr)
+    delta = c_e + _scale_term(ld, bt, eta, Jb, r, Mr)
     c0 = np.broadcast_to(head.log_scale, bs)
     c = np.concatenate([c0[None], c0[None] + np.cumsum(delta, axis=0)])
     del Jb, r, ld, delta  # the smoother below needs memory more than these

@@ -57,7 +57,7 @@ def _assert_same_elements(x, y, rtol=1e-10):
 def test_shared_combine_equals_the_general_combine():
     rng = np.random.default_rng(11)
     e1, e2 = _constant_elements(rng, 9, 3, data=(2,)), _constant_elements(rng, 9, 3, data=(2,))
-    shared = scan._combine_shared(e1, e2, None, "S")
+    shared = scan._combine_shared(e1, e2, None)
     assert shared.A.shape == (1, 1, 3, 3) and shared.b.shape == (9, 2, 3)  # matrices kept once
     full = [scan.Elements(*(np.broadcast_to(x, (9,) + x.shape[1:]).copy() for x in e.fields())) for e in (e1, e2)]
     _assert_same_elements(shared, scan.combine(*full))
