@@ -117,9 +117,9 @@ def _vector(value, T, what, n) -> np.ndarray:
     return v
 
 
-def _quad_sum(d: np.ndarray, W: np.ndarray) -> float:
-    """``sum_t d_t' W_t d_t``."""
-    return float(np.einsum("ti,tij,tj->", d, W, d))
+def _quad_sum(d: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """``sum_t d_t' W_t d_t`` over the step axis (the last but one of ``d``), for any leading batch axes."""
+    return np.einsum("...ti,...tij,...tj->...", d, W, d)
 
 
 # --------------------------------------------------------------------------- the problem
@@ -261,8 +261,7 @@ class LQRProblem:
                                  f"({self.horizon}, {self.m}), got {xs.shape} and {us.shape}")
         dx = xs - self.x_goal
         du = us - self.u_goal
-        return (_quad_sum(dx[:-1], self.Q) + _quad_sum(du, self.R)
-                + float(dx[-1] @ self.Qf @ dx[-1]))
+        return float(_quad_sum(dx, np.concatenate([self.Q, self.Qf[None]])) + _quad_sum(du, self.R))
 
     def cost_observation(self) -> CostObservation:
         """The same costs as a :class:`CostObservation` ``z = [x; u]`` (seed eq. 3)."""
@@ -378,7 +377,7 @@ class CostObservation:
     def cost(self, xs, us) -> float:
         """The cost of a trajectory ``xs (T + 1, n)``, ``us (T, m)``, terminal step included."""
         r, rf = self.residuals(xs, us)
-        return _quad_sum(r, self.Theta) + float(rf @ self.Theta_f @ rf)
+        return float(_quad_sum(r, self.Theta)) + float(rf @ self.Theta_f @ rf)
 
 
 # --------------------------------------------------------------------------- the graph
@@ -583,9 +582,8 @@ def _batch_cost(problems, xs: np.ndarray, us: np.ndarray) -> np.ndarray:
 
     dx = xs - stack("x_goal")
     du = us - stack("u_goal")
-    cost = (np.einsum("bti,btij,btj->b", dx[:, :-1], stack("Q"), dx[:, :-1])
-            + np.einsum("bti,btij,btj->b", du, stack("R"), du)
-            + np.einsum("bi,bij,bj->b", dx[:, -1], stack("Qf"), dx[:, -1]))
+    cost = (_quad_sum(dx, np.concatenate([stack("Q"), stack("Qf")[:, None]], axis=1))
+            + _quad_sum(du, stack("R")))
     cost.flags.writeable = False
     return cost
 
