@@ -94,6 +94,20 @@ def table(title: str, header: tuple, rows: list) -> None:
         print("  ".join(str(c).rjust(w) for c, w in zip(r, widths)))
 
 
+def batch_speedup(title: str, unit: str, single, batched, B: int, loop_n: int, reps: int):
+    """Time ``single(i)`` for the first ``loop_n`` of ``B`` problems (scaled to ``B``) against one call of
+    ``batched()``, print the table; returns ``(seconds per single call, batched seconds, batched result,
+    speedup)``."""
+    t_loop, _ = median_s(lambda: [single(i) for i in range(loop_n)], 1)
+    per = t_loop / loop_n
+    t_batch, res = median_s(batched, reps)
+    speedup = per * B / t_batch
+    table(title, ("how", "s", f"per {unit} ms", "speedup"),
+          [(f"one call per {unit}", f"{per * B:.2f} (from {loop_n})", f"{1e3 * per:.2f}", "1.0"),
+           ("one batched call", f"{t_batch:.3f}", f"{1e3 * t_batch / B:.3f}", f"{speedup:.1f}")])
+    return per, t_batch, res, speedup
+
+
 def fmt_ms(s) -> str:
     return "skipped" if s is None else f"{1e3 * s:.2f}"
 
@@ -290,16 +304,11 @@ def section_batch(quick: bool) -> dict:
     Y = np.stack([simulate(model, 1000, seed=s).y for s in range(B)])
     kalman_smoother(model, Y[0])
     kalman_smoother(model, Y)  # the first batched call also warms the allocator for arrays of this size
-    t_loop, _ = median_s(lambda: [kalman_smoother(model, Y[i]) for i in range(loop_n)], 1)
-    per_seq = t_loop / loop_n
-    t_batch, res = median_s(lambda: kalman_smoother(model, Y), 1 if quick else 3)
+    per_seq, t_batch, res, speedup = batch_speedup(
+        f"A batch of {B} sequences (n = 4, m = 2, T = 1,000) through one model", "sequence",
+        lambda i: kalman_smoother(model, Y[i]), lambda: kalman_smoother(model, Y), B, loop_n, 1 if quick else 3)
     one = kalman_smoother(model, Y[B - 1])
     diff = float(np.max(np.abs(one.smoothed_means - res.smoothed_means[B - 1])))
-    speedup = per_seq * B / t_batch
-    table(f"A batch of {B} sequences (n = 4, m = 2, T = 1,000) through one model",
-          ("how", "s", "per sequence ms", "speedup"),
-          [("one call per sequence", f"{per_seq * B:.2f} (from {loop_n})", f"{1e3 * per_seq:.2f}", "1.0"),
-           ("one batched call", f"{t_batch:.2f}", f"{1e3 * t_batch / B:.3f}", f"{speedup:.1f}")])
     print(f"max |batched - single| on the last sequence: {diff:.1e}")
     return {"kalman_batch1000_speedup": speedup, "kalman_batch_size": B, "kalman_batch_s": t_batch,
             "kalman_single_call_ms": 1e3 * per_seq, "kalman_batch_max_abs_diff": diff}
@@ -357,16 +366,11 @@ def section_lqr(quick: bool) -> dict:
     loop_n = 20 if quick else 50
     probs = [lqr_problem(2, 1, 60, seed=100 + i) for i in range(B)]
     solve_lqr(probs[:2])
-    t_loop, _ = median_s(lambda: [solve_lqr(q) for q in probs[:loop_n]], 1)
-    per = t_loop / loop_n
-    t_batch, sol = median_s(lambda: solve_lqr(probs), 1 if quick else 3)
+    _, _, sol, speedup = batch_speedup(
+        f"A batch of {B} LQR problems (n = 2, m = 1, T = 60, each its own dynamics, costs and start)", "problem",
+        lambda i: solve_lqr(probs[i]), lambda: solve_lqr(probs), B, loop_n, 1 if quick else 3)
     one = solve_lqr(probs[-1])
     diff = float(np.max(np.abs(one.K - sol.K[-1])))
-    speedup = per * B / t_batch
-    table(f"A batch of {B} LQR problems (n = 2, m = 1, T = 60, each its own dynamics, costs and start)",
-          ("how", "s", "per problem ms", "speedup"),
-          [("one call per problem", f"{per * B:.2f} (from {loop_n})", f"{1e3 * per:.2f}", "1.0"),
-           ("one batched call", f"{t_batch:.3f}", f"{1e3 * t_batch / B:.3f}", f"{speedup:.1f}")])
     print(f"max |batched K - single K| on the last problem: {diff:.1e}")
     out.update(lqr_batch1000_speedup=speedup, lqr_batch_size=B, lqr_batch_max_abs_diff=diff)
     return out
