@@ -20,12 +20,12 @@ _PIVOT_RTOL = 1e-12
 
 def T(a: np.ndarray) -> np.ndarray:
     """Transpose the last two axes, ``(..., m, n) -> (..., n, m)``."""
-    return np.swapaxes(a, -1, -2)
+    return a.swapaxes(-1, -2)
 
 
 def sym(a: np.ndarray) -> np.ndarray:
     """Symmetric part ``(a + a') / 2`` of a batch of square matrices."""
-    return 0.5 * (a + np.swapaxes(a, -1, -2))
+    return 0.5 * (a + a.swapaxes(-1, -2))
 
 
 def _fold(op, a: np.ndarray, x: np.ndarray):
@@ -71,7 +71,7 @@ def _mv_trailing(a: np.ndarray, x: np.ndarray):
     n = x.shape[-1]
     xs = np.broadcast_to(x, full + (n,)).reshape(full[:k] + (-1, n))
     A = a.reshape(ap[:k] + a.shape[-2:])
-    return (xs @ np.swapaxes(A, -1, -2)).reshape(full + (a.shape[-2],))
+    return (xs @ A.swapaxes(-1, -2)).reshape(full + (a.shape[-2],))
 
 
 def mv(a: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -211,7 +211,7 @@ def chol(a: np.ndarray, what: str = "matrix") -> np.ndarray:
     # a pivot that lost (almost) all its digits to cancellation means "singular within round-off"; the test
     # is relative to each diagonal entry, so it is blind to scaling (a covariance of 1e-20 next to 1 is fine)
     piv = np.diagonal(L, axis1=-2, axis2=-1) ** 2
-    if np.any(piv <= _PIVOT_RTOL * np.abs(np.diagonal(a, axis1=-2, axis2=-1))):
+    if (piv <= _PIVOT_RTOL * np.abs(np.diagonal(a, axis1=-2, axis2=-1))).any():
         raise NumericalError(f"the {what} is singular within round-off (not positive definite)")
     return L
 
@@ -219,12 +219,12 @@ def chol(a: np.ndarray, what: str = "matrix") -> np.ndarray:
 def logdet_pd(a: np.ndarray, what: str = "matrix") -> np.ndarray:
     """``log det a`` of positive definite matrices via Cholesky, shape ``(...)``."""
     L = chol(a, what)
-    return 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), axis=-1)
+    return 2.0 * np.log(np.diagonal(L, axis1=-2, axis2=-1)).sum(axis=-1)
 
 
 def logdet_pos(a: np.ndarray, what: str = "matrix") -> np.ndarray:
     """``log det a`` for matrices with positive determinant that need not be symmetric (e.g. ``I + V W``)."""
     sign, logdet = slogdet(a)
-    if np.any(sign <= 0):
+    if (sign <= 0).any():
         raise NumericalError(f"the {what} has a non-positive determinant")
     return logdet

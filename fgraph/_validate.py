@@ -76,19 +76,27 @@ def check_psd(x, what: str, dim: int | None = None, *, definite: bool = False) -
     Symmetry and the eigenvalue sign are checked relative to the matrix's scale, so that round-off in
     user-computed covariances passes while genuinely asymmetric or indefinite input is refused.
     """
+    return psd_eigen_range(x, what, dim, definite=definite)[0]
+
+
+def psd_eigen_range(x, what: str, dim: int | None = None, *, definite: bool = False):
+    """:func:`check_psd`, also returning the smallest eigenvalue and the largest eigenvalue magnitude over
+    the batch (both 0 for a zero matrix), so that a caller can classify the matrix without a second
+    decomposition."""
     arr = check_matrix(x, what, dim, dim)
     n = arr.shape[-1]
     if arr.shape[-2] != n:
         raise DimensionError(f"{what}: expected a square matrix, got shape {arr.shape}")
-    scale = np.max(np.abs(arr)) if arr.size else 0.0
-    if np.any(np.abs(arr - np.swapaxes(arr, -1, -2)) > SYM_RTOL * max(scale, 1e-300)):
+    scale = float(np.abs(arr).max()) if arr.size else 0.0
+    if (np.abs(arr - arr.swapaxes(-1, -2)) > SYM_RTOL * max(scale, 1e-300)).any():
         raise ParameterError(f"{what}: expected a symmetric matrix, got an asymmetric one")
-    arr = 0.5 * (arr + np.swapaxes(arr, -1, -2))
+    arr = 0.5 * (arr + arr.swapaxes(-1, -2))
     if scale == 0.0:
         if definite:
             raise ParameterError(f"{what}: expected a positive definite matrix, got zeros")
-        return arr
-    low = np.min(np.linalg.eigvalsh(arr))
+        return arr, 0.0, 0.0
+    w = np.linalg.eigvalsh(arr)
+    low = float(w.min())
     if definite and low <= SYM_RTOL * scale:
         raise ParameterError(f"{what}: expected a positive definite matrix (smallest eigenvalue {low:.3g})")
     if low < -SYM_RTOL * scale * n:
@@ -96,4 +104,4 @@ def check_psd(x, what: str, dim: int | None = None, *, definite: bool = False) -
             f"{what}: expected a positive semidefinite matrix, but it is indefinite "
             f"(smallest eigenvalue {low:.3g})"
         )
-    return arr
+    return arr, low, float(np.abs(w).max())

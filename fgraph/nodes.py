@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _linalg as la
-from ._validate import check_matrix, check_psd, check_vector
+from ._validate import check_matrix, check_vector, psd_eigen_range
 from .exceptions import DimensionError, GraphError, NumericalError, ParameterError
 from .gaussian import Gaussian
 
@@ -64,7 +64,7 @@ def _steps(**values) -> frozenset:
 
 def covariance_status(mat: np.ndarray) -> str:
     """``"zero"``, ``"singular"`` or ``"definite"`` for a (batch of) PSD matrices."""
-    if not np.any(mat):
+    if not mat.any():
         return "zero"
     if mat.shape[-1] == 0:
         return "definite"
@@ -74,8 +74,18 @@ def covariance_status(mat: np.ndarray) -> str:
     except NumericalError:
         pass
     w = np.linalg.eigvalsh(mat)
-    top = np.max(np.abs(w))
-    return "definite" if np.min(w) > 1e-12 * top * mat.shape[-1] else "singular"
+    return "definite" if w.min() > 1e-12 * np.abs(w).max() * mat.shape[-1] else "singular"
+
+
+def _psd_status(x, what: str, dim: int | None = None) -> tuple:
+    """:func:`~fgraph._validate.check_psd` and :func:`covariance_status` of its result, from one
+    eigendecomposition where the eigenvalues settle the status (``"zero"``, or clearly ``"definite"``)."""
+    arr, low, top = psd_eigen_range(x, what, dim)
+    if top == 0.0:
+        return arr, "zero"
+    if low > 1e-12 * top * arr.shape[-1]:
+        return arr, "definite"
+    return arr, covariance_status(arr)
 
 
 def matrix_status(A: np.ndarray) -> dict:
@@ -282,11 +292,10 @@ class Source(Node):
             if mean is None:
                 raise ParameterError("a Source with cov= needs mean=")
             mean = check_vector(mean, "mean of source")
-            cov = check_psd(cov, "cov of source", mean.shape[-1])
+            cov, self.status = _psd_status(cov, "cov of source", mean.shape[-1])
             self.message = Gaussian.moments(mean, cov, check=False)
-            self.status = covariance_status(cov)
         else:
-            precision = check_psd(precision, "precision of source")
+            precision, self.status = _psd_status(precision, "precision of source")
             n = precision.shape[-1]
             if xi is None:
                 xi = np.zeros(precision.shape[:-1]) if mean is None else _mean_to_xi(mean, precision)
@@ -294,7 +303,6 @@ class Source(Node):
                 raise ParameterError("a Source takes mean= or xi= with precision=, not both")
             xi = check_vector(xi, "xi of source", n)
             self.message = Gaussian.canonical(xi, precision, _canonical_log_scale(xi, precision), check=False)
-            self.status = covariance_status(precision)
 
     @classmethod
     def vague(cls, dim: int) -> "Source":
@@ -356,14 +364,15 @@ class Observation(Node):
         if cov is not None and precision is not None:
             raise ParameterError("an Observation takes cov= or precision=, not both")
         if precision is not None:
-            precision = check_psd(precision, "precision of observation", n)
+            precision, self.status = _psd_status(precision, "precision of observation", n)
             xi = (precision @ value[..., None])[..., 0]
             self.message = Gaussian.canonical(xi, precision, _canonical_log_scale(xi, precision), check=False)
-            self.status = covariance_status(precision)
         else:
-            cov = np.zeros(value.shape + (n,)) if cov is None else check_psd(cov, "cov of observation", n)
+            if cov is None:
+                cov, self.status = np.zeros(value.shape + (n,)), "zero"
+            else:
+                cov, self.status = _psd_status(cov, "cov of observation", n)
             self.message = Gaussian.moments(value, cov, check=False)
-            self.status = covariance_status(cov)
         self.clamped = self.message.form == "moments" and self.status == "zero"
 
     def dims(self) -> dict:

@@ -42,6 +42,7 @@ How a scan runs is chosen from the shapes, to spend numpy calls where they pay:
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 
@@ -121,7 +122,7 @@ def _scale_term(logdet, b1, eta2, Jb, r, Pr):
 def _growth(A) -> float:
     """How far a combined element amplifies round-off: ``max |A|``, the size of the product of the
     transitions it spans (those of an unstable system grow like ``|eig|^span``)."""
-    return float(np.max(np.abs(A))) if A.size else 0.0
+    return float(np.abs(A).max()) if A.size else 0.0
 
 
 def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = False,
@@ -486,7 +487,7 @@ def _step_batch(fields, cores) -> int:
     """The number of problems each step of a sequence holds: the size of the broadcast batch axes of its
     fields (``cores``: each field's own trailing axes)."""
     shape = np.broadcast_shapes(*(x.shape[1:x.ndim - k] for x, k in zip(fields, cores)))
-    return int(np.prod(shape, dtype=np.int64))
+    return math.prod(shape)
 
 
 def _elements_batch(e: Elements) -> int:

@@ -203,3 +203,33 @@ def test_batched_source_elements(form):
 def test_source_validation(kwargs, exc, match):
     with pytest.raises(exc, match=match):
         fg.Source(**kwargs)
+
+
+def _psd_cases():
+    rng = np.random.default_rng(7)
+    M = rng.standard_normal((3, 3))
+    low = rng.standard_normal((3, 1))
+    return {
+        "identity": np.eye(3),
+        "random definite": M @ M.T + 0.1 * np.eye(3),
+        "rank one": low @ low.T,
+        "tiny pivot": np.diag([1.0, 1e-13]),
+        "zero": np.zeros((2, 2)),
+        "batch, one singular": np.stack([np.eye(2), np.diag([1.0, 0.0])]),
+    }
+
+
+@pytest.mark.parametrize("case", sorted(_psd_cases()))
+@pytest.mark.parametrize("param", ["cov", "precision"])
+def test_node_status_from_its_validation_equals_covariance_status(case, param):
+    """Nodes classify their covariance or precision from the eigenvalues their validation computes; that
+    shortcut gives the status of the general classification (Cholesky first, then eigenvalues)."""
+    from fgraph.nodes import Observation, Source, covariance_status
+
+    mat = _psd_cases()[case]
+    n = mat.shape[-1]
+    mean = np.zeros(mat.shape[:-1])
+    src = Source(mean, mat) if param == "cov" else Source(precision=mat)
+    obs = Observation(mean, mat) if param == "cov" else Observation(mean, precision=mat)
+    assert src.status == obs.status == covariance_status(mat)
+    assert n == src.message.dim
