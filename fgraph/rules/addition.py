@@ -37,6 +37,12 @@ def sum_moments(a: Gaussian, b: Gaussian) -> Gaussian:
 def sum_mixed(a: Gaussian, b: Gaussian) -> Gaussian:
     """``a + b`` with ``a`` in moments and ``b`` canonical, in canonical form (no inversion of V or W)."""
     V, m, W, xi = a._cov, a._mean, b._prec, b._xi
+    if not V.any():  # a point mass at m (an offset): the same formulas with S = I, exactly
+        Wz = la.sym(np.broadcast_to(W, np.broadcast_shapes(W.shape, V.shape)))
+        ls = _scale(a.log_scale, b.log_scale)
+        if ls is not None:
+            ls = ls - 0.5 * la.quad(m, Wz) - la.dot(xi, m)
+        return Gaussian("canonical", xi + la.mv(Wz, m), Wz, ls)
     S = np.eye(a.dim) + W @ V
     what = "matrix I + W V (sum of a moment-form and a canonical message)"
     Wz, xd = la.solve_pair(S, W, xi, what)
