@@ -300,11 +300,15 @@ class Gaussian:
     def is_finite(self) -> bool:
         """True when the native parameters and the scale are finite."""
         a, b = self._native()
-        parts = (a, b) if self.log_scale is None else (a, b, np.asarray(self.log_scale))
+        ls = self.log_scale
         # a finite sum has no NaN or inf among its terms (either would propagate); only a sum that overflowed
         # or met one needs the elementwise test
-        if math.isfinite(sum(float(_add_reduce(x, axis=None)) for x in parts)):
+        total = float(_add_reduce(a, axis=None)) + float(_add_reduce(b, axis=None))
+        if ls is not None:
+            total += float(_add_reduce(ls, axis=None)) if isinstance(ls, np.ndarray) else float(ls)
+        if math.isfinite(total):
             return True
+        parts = (a, b) if ls is None else (a, b, np.asarray(ls))
         return all(bool(np.isfinite(x).all()) for x in parts)
 
     def sample(self, rng: np.random.Generator, size: tuple = ()) -> np.ndarray:

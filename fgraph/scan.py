@@ -653,7 +653,7 @@ def section_elements(chain, sched) -> Elements:
 
 def _same(x):
     """``x`` with its step axis reduced to length 1 when every step holds the same values."""
-    if x.shape[0] > 1 and np.array_equal(x, np.broadcast_to(x[:1], x.shape)):
+    if x.shape[0] > 1 and (x == x[:1]).all():
         return x[:1]
     return x
 

@@ -545,7 +545,7 @@ def lqr_chain(problem, *, alpha: float = 1.0) -> LQRChain:
         return vals[0] if not batch else np.stack(vals, axis=1)
 
     def per_step(x):  # per step, or one value for all steps when they are all equal
-        return x[0] if np.array_equal(x, np.broadcast_to(x[:1], x.shape)) else fg.per_step(x)
+        return x[0] if (x == x[:1]).all() else fg.per_step(x)
 
     def param(name, scale=1.0):
         x = steps(name)[:T]
