@@ -62,11 +62,12 @@ class Elements:
     change along the chain): the scan then does that part of the work once instead of ``N`` times.
     """
 
-    __slots__ = ("A", "b", "C", "eta", "J", "c", "N")
+    __slots__ = ("A", "b", "C", "eta", "J", "c", "N", "spans")
 
     def __init__(self, A, b, C, eta, J, c, N=None):
         self.A, self.b, self.C, self.eta, self.J, self.c = A, b, C, eta, J, c
         self.N = max(x.shape[0] for x in (A, b, C, eta, J, c)) if N is None else N
+        self.spans = None  # the products of 1, 2, 4, ... sections that do not change (_span_products)
 
     def __len__(self):
         return self.N
@@ -364,16 +365,30 @@ def _single(*mats):
     return None
 
 
-def _complete_shared(done: np.ndarray, span, N: int, growth: list | None, forward: bool) -> np.ndarray:
+def _span_products(e: Elements, N: int, growth: list | None) -> list:
+    """``(A, C, J)`` of the product of ``d = 1, 2, 4, ...`` sections (``d < N``) of a sequence whose sections
+    do not change: each doubles the last on 2-D matrices (:func:`_matrices` with equal arguments). Kept on
+    ``e``, since the forward and the backward split scans of one chain need the same products."""
+    if e.spans is None:
+        e.spans = [_single(e.A, e.C, e.J)]
+    spans = e.spans
+    while 2 ** len(spans) < N:  # the product of 2d sections from that of d
+        span = Seq(*spans[-1], N=1)
+        spans.append(_matrices(span, span, growth).f)
+    return spans
+
+
+def _complete_shared(done: np.ndarray, spans: list, N: int, forward: bool) -> np.ndarray:
     """The matrix half of the complete products of a doubling over ``N`` steps whose sections do not change:
     forward covariances from the head's ``done = C_0`` (``forward``), or backward precisions from the tail's
     ``done = J_T`` (reversed order). At level ``d`` the complete products ``done`` extend by one source (or
-    sink) combine with the product of ``d`` sections, the same for all of them, and that product doubles on
-    2-D matrices (:func:`_matrices` with equal arguments): ``O(N)`` matrix rows, ``O(log N)`` calls."""
-    A, C, J = span
-    eye = _eye(C.shape[-1])
+    sink) combine with the product of ``d`` sections, the same for all of them (``spans``, from
+    :func:`_span_products`): ``O(N)`` matrix rows, ``O(log N)`` calls."""
+    eye = _eye(done.shape[-1])
     d = 1
-    while d < N:
+    for A, C, J in spans:
+        if d >= N:
+            break
         k = min(d, N - d)
         ends = done[:k]
         if forward:  # C = A S^-1 C1 A' + C,  S = I + C1 J
@@ -381,9 +396,6 @@ def _complete_shared(done: np.ndarray, span, N: int, growth: list | None, forwar
         else:  # J = A' J2 S^-1 A + J,  S = I + C J2
             S = eye + C @ ends
             fresh = la.sym(A.T @ ends @ la.solve(S, np.broadcast_to(A, S.shape), _WHAT) + J)
-        if N > 2 * d:
-            span = Seq(A, C, J, N=1)
-            A, C, J = _matrices(span, span, growth).f
         done = np.concatenate([done, fresh])
         d *= 2
     return done
@@ -408,7 +420,7 @@ def _prefix_split(head: Elements, e: Elements, growth: list | None, filtered: li
     T, n = len(e), e.C.shape[-1]
     one = _single(head.C, e.A, e.C, e.J)
     if one is not None:  # sections that do not change: the products not yet complete share their matrices
-        C = _complete_shared(one[0][None], one[1:], T + 1, growth, forward=True)
+        C = _complete_shared(one[0][None], _span_products(e, T + 1, growth), T + 1, forward=True)
         C = C.reshape((T + 1,) + e.C.shape[1:-2] + (n, n))  # the elements' (length-1) batch axes
     else:
         mats = Seq.concat([Seq(head.A, head.C, head.J), Seq(e.A, e.C, e.J, N=T)])
@@ -460,7 +472,7 @@ def _suffix_split(e: Elements, tail: Elements, growth: list | None) -> Elements:
     T, n = len(e), e.C.shape[-1]
     one = _single(tail.J, e.A, e.C, e.J)
     if one is not None:  # sections that do not change: the products not yet complete share their matrices
-        J = _complete_shared(one[0][None], one[1:], T + 1, growth, forward=False)[::-1]
+        J = _complete_shared(one[0][None], _span_products(e, T + 1, growth), T + 1, forward=False)[::-1]
         J = J.reshape((T + 1,) + e.J.shape[1:-2] + (n, n))  # the elements' (length-1) batch axes
     else:
         rev = Seq.concat([Seq(tail.A, tail.C, tail.J), Seq(e.A, e.C, e.J, N=T).take(slice(None, None, -1))])
