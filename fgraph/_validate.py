@@ -76,13 +76,22 @@ def check_psd(x, what: str, dim: int | None = None, *, definite: bool = False) -
     Symmetry and the eigenvalue sign are checked relative to the matrix's scale, so that round-off in
     user-computed covariances passes while genuinely asymmetric or indefinite input is refused.
     """
-    return psd_eigen_range(x, what, dim, definite=definite)[0]
+    return psd_eigen(x, what, dim, definite=definite)[0]
 
 
-def psd_eigen_range(x, what: str, dim: int | None = None, *, definite: bool = False):
-    """:func:`check_psd`, also returning the smallest eigenvalue and the largest eigenvalue magnitude over
-    the batch (both 0 for a zero matrix), so that a caller can classify the matrix without a second
-    decomposition."""
+def psd_eigen(x, what: str, dim: int | None = None, *, definite: bool = False, vectors: bool = False):
+    """:func:`check_psd`, also returning the eigenvalues it checked and (``vectors``) the eigenvectors, so
+    that a caller can classify the matrix or use its decomposition without a second one.
+
+    Returns
+    -------
+    arr : ndarray, shape (..., n, n)
+        The symmetrised matrix.
+    w : ndarray, shape (..., n), or None
+        Its eigenvalues (ascending), None for a zero matrix.
+    U : ndarray, shape (..., n, n), or None
+        Its eigenvectors with ``vectors``, else None.
+    """
     arr = check_matrix(x, what, dim, dim)
     n = arr.shape[-1]
     if arr.shape[-2] != n:
@@ -94,8 +103,8 @@ def psd_eigen_range(x, what: str, dim: int | None = None, *, definite: bool = Fa
     if scale == 0.0:
         if definite:
             raise ParameterError(f"{what}: expected a positive definite matrix, got zeros")
-        return arr, 0.0, 0.0
-    w = np.linalg.eigvalsh(arr)
+        return arr, None, None
+    w, U = np.linalg.eigh(arr) if vectors else (np.linalg.eigvalsh(arr), None)
     low = float(w.min())
     if definite and low <= SYM_RTOL * scale:
         raise ParameterError(f"{what}: expected a positive definite matrix (smallest eigenvalue {low:.3g})")
@@ -104,4 +113,4 @@ def psd_eigen_range(x, what: str, dim: int | None = None, *, definite: bool = Fa
             f"{what}: expected a positive semidefinite matrix, but it is indefinite "
             f"(smallest eigenvalue {low:.3g})"
         )
-    return arr, low, float(np.abs(w).max())
+    return arr, w, U

@@ -135,21 +135,24 @@ def compute_entry(g: Graph, entry, rule, msgs: dict, boundary: dict, node=None) 
                     f"{n!r} to {form} form failed: {exc}"
                 ) from None
         args.append(m)
-    where = f"entry {entry.index} ({entry.rule}) at node {n!r}, edge {entry.edge!r}"
     try:
         out = rule(node, *args, out=i)
-    except NumericalError as exc:
-        raise NumericalError(f"{where}: {exc}") from None
-    except np.linalg.LinAlgError as exc:
-        raise NumericalError(f"{where}: {exc}") from None
+    except (NumericalError, np.linalg.LinAlgError) as exc:
+        raise NumericalError(f"{_where(entry)}: {exc}") from None
     dim = g.edges[entry.edge].dim
     if out.dim != dim:
-        raise DimensionError(f"{where} returned a message of dimension {out.dim} for an edge of dimension {dim}")
+        raise DimensionError(f"{_where(entry)} returned a message of dimension {out.dim} for an edge of "
+                             f"dimension {dim}")
     if out.form != entry.form:
-        raise ScheduleError(f"{where} returned a {out.form} message where the schedule expects {entry.form}")
+        raise ScheduleError(f"{_where(entry)} returned a {out.form} message where the schedule expects "
+                            f"{entry.form}")
     if not out.is_finite():
-        raise NumericalError(f"{where} produced non-finite values; check the parameters around this node")
+        raise NumericalError(f"{_where(entry)} produced non-finite values; check the parameters around this node")
     return out
+
+
+def _where(entry) -> str:
+    return f"entry {entry.index} ({entry.rule}) at node {entry.node!r}, edge {entry.edge!r}"
 
 
 def infer(graph: Graph, targets=None, **options) -> "Posterior":

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _linalg as la
-from ._validate import check_matrix, check_vector, psd_eigen_range
+from ._validate import check_matrix, check_vector, psd_eigen
 from .exceptions import DimensionError, GraphError, NumericalError, ParameterError
 from .gaussian import Gaussian
 
@@ -77,15 +77,18 @@ def covariance_status(mat: np.ndarray) -> str:
     return "definite" if w.min() > 1e-12 * np.abs(w).max() * mat.shape[-1] else "singular"
 
 
-def _psd_status(x, what: str, dim: int | None = None) -> tuple:
-    """:func:`~fgraph._validate.check_psd` and :func:`covariance_status` of its result, from one
-    eigendecomposition where the eigenvalues settle the status (``"zero"``, or clearly ``"definite"``)."""
-    arr, low, top = psd_eigen_range(x, what, dim)
-    if top == 0.0:
-        return arr, "zero"
-    if low > 1e-12 * top * arr.shape[-1]:
-        return arr, "definite"
-    return arr, covariance_status(arr)
+def _psd_status(x, what: str, dim: int | None = None, *, vectors: bool = False) -> tuple:
+    """:func:`~fgraph._validate.check_psd` and :func:`covariance_status` of its result from one
+    eigendecomposition where the eigenvalues settle the status (``"zero"``, or clearly ``"definite"``); with
+    ``vectors`` also the decomposition ``(w, U)`` (None for a zero matrix) for :func:`_canonical_log_scale`."""
+    arr, w, U = psd_eigen(x, what, dim, vectors=vectors)
+    if w is None:
+        status = "zero"
+    elif w.min() > 1e-12 * np.abs(w).max() * arr.shape[-1]:
+        status = "definite"
+    else:
+        status = covariance_status(arr)
+    return (arr, status, None if w is None else (w, U)) if vectors else (arr, status)
 
 
 def matrix_status(A: np.ndarray) -> dict:
@@ -295,14 +298,14 @@ class Source(Node):
             cov, self.status = _psd_status(cov, "cov of source", mean.shape[-1])
             self.message = Gaussian.moments(mean, cov, check=False)
         else:
-            precision, self.status = _psd_status(precision, "precision of source")
+            precision, self.status, eig = _psd_status(precision, "precision of source", vectors=True)
             n = precision.shape[-1]
             if xi is None:
                 xi = np.zeros(precision.shape[:-1]) if mean is None else _mean_to_xi(mean, precision)
             elif mean is not None:
                 raise ParameterError("a Source takes mean= or xi= with precision=, not both")
             xi = check_vector(xi, "xi of source", n)
-            self.message = Gaussian.canonical(xi, precision, _canonical_log_scale(xi, precision), check=False)
+            self.message = Gaussian.canonical(xi, precision, _canonical_log_scale(xi, precision, eig), check=False)
 
     @classmethod
     def vague(cls, dim: int) -> "Source":
@@ -324,19 +327,23 @@ def _mean_to_xi(mean, precision):
     return (precision @ mean[..., None])[..., 0]
 
 
-def _canonical_log_scale(xi, W):
+def _canonical_log_scale(xi, W, eig):
     """Scale that makes ``exp(-x'Wx/2 + xi'x + c)`` a normalised density where ``W`` is definite.
 
     For a singular ``W`` (a partially vague prior) the density is improper; the constant is taken over the
     range of ``W`` (pseudo-determinant), which is the convention of an improper flat prior on the rest.
+    ``eig``: the eigendecomposition ``(w, U)`` of ``W`` (from its validation, :func:`_psd_status`), None for a
+    zero ``W``.
     """
-    w, U = np.linalg.eigh(W)
-    top = np.max(np.abs(w), axis=-1, keepdims=True) if w.size else w
+    if eig is None:  # nothing in range: no determinant, no quadratic term
+        return np.zeros(np.broadcast_shapes(W.shape[:-2], xi.shape[:-1]))
+    w, U = eig
+    top = np.abs(w).max(axis=-1, keepdims=True) if w.size else w
     keep = w > 1e-12 * np.maximum(top, 1e-300)
-    logpdet = np.sum(np.where(keep, np.log(np.where(keep, w, 1.0)), 0.0), axis=-1)
-    rank = np.sum(keep, axis=-1)
+    logpdet = np.where(keep, np.log(np.where(keep, w, 1.0)), 0.0).sum(axis=-1)
+    rank = keep.sum(axis=-1)
     proj = np.einsum("...ji,...j->...i", U, xi)
-    quad = np.sum(np.where(keep, proj**2 / np.where(keep, w, 1.0), 0.0), axis=-1)
+    quad = np.where(keep, proj**2 / np.where(keep, w, 1.0), 0.0).sum(axis=-1)
     return 0.5 * (logpdet - rank * np.log(2 * np.pi) - quad)
 
 
@@ -364,9 +371,9 @@ class Observation(Node):
         if cov is not None and precision is not None:
             raise ParameterError("an Observation takes cov= or precision=, not both")
         if precision is not None:
-            precision, self.status = _psd_status(precision, "precision of observation", n)
+            precision, self.status, eig = _psd_status(precision, "precision of observation", n, vectors=True)
             xi = (precision @ value[..., None])[..., 0]
-            self.message = Gaussian.canonical(xi, precision, _canonical_log_scale(xi, precision), check=False)
+            self.message = Gaussian.canonical(xi, precision, _canonical_log_scale(xi, precision, eig), check=False)
         else:
             if cov is None:
                 cov, self.status = np.zeros(value.shape + (n,)), "zero"
