@@ -73,6 +73,8 @@ def covariance_status(mat: np.ndarray) -> str:
         return "definite"
     except NumericalError:
         pass
+    if mat.ndim > 2 and not mat.any(axis=(-2, -1)).all():  # a zero matrix among nonzero ones (a clamped start)
+        return "singular"
     w = np.linalg.eigvalsh(mat)
     return "definite" if w.min() > 1e-12 * np.abs(w).max() * mat.shape[-1] else "singular"
 
