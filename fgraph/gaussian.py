@@ -67,7 +67,8 @@ class Gaussian:
         Log of the scale factor; ``None`` when not tracked (dual messages).
     """
 
-    __slots__ = ("form", "dim", "batch_shape", "log_scale", "_mean", "_cov", "_xi", "_prec", "_xt", "_Wt", "_ref")
+    __slots__ = ("form", "dim", "batch_shape", "log_scale", "_mean", "_cov", "_xi", "_prec", "_xt", "_Wt", "_ref",
+                 "_finite")
 
     def __init__(self, form, a, b, log_scale=None, ref=None):
         self.form = form
@@ -81,6 +82,7 @@ class Gaussian:
         else:  # pragma: no cover - internal misuse
             raise ValueError(f"unknown form {form!r}")
         self._ref = ref
+        self._finite = False  # True once is_finite has found it so (the parameters never change)
         self.dim = a.shape[-1]
         self.batch_shape = a.shape[:-1] if a.shape[:-1] == b.shape[:-2] else np.broadcast_shapes(
             a.shape[:-1], b.shape[:-2])
@@ -299,6 +301,8 @@ class Gaussian:
 
     def is_finite(self) -> bool:
         """True when the native parameters and the scale are finite."""
+        if self._finite:  # a node's own message is sent in every run of a schedule: checked once
+            return True
         a, b = self._native()
         ls = self.log_scale
         # a finite sum has no NaN or inf among its terms (either would propagate); only a sum that overflowed
@@ -307,6 +311,7 @@ class Gaussian:
         if ls is not None:
             total += float(_add_reduce(ls, axis=None)) if isinstance(ls, np.ndarray) else float(ls)
         if math.isfinite(total):
+            self._finite = True
             return True
         parts = (a, b) if ls is None else (a, b, np.asarray(ls))
         return all(bool(np.isfinite(x).all()) for x in parts)
