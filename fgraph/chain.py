@@ -250,6 +250,18 @@ class ChainSchedule:
             self.forward[inbound] = sched
         return sched
 
+    def backward_schedule(self, inbound: Inbound) -> Schedule:
+        """The section schedule of the message out through the carry-in from the carry-out message alone
+        (a backward-only run)."""
+        key = ("backward", inbound)
+        sched = self.extract.get(key)
+        if sched is None:
+            sec = self.chain.section
+            cin, cout = self.chain.carry
+            sched = _schedule(sec, messages=[_open_end(sec, cin)], boundary={cout: inbound}, **self._opts())
+            self.extract[key] = sched
+        return sched
+
     def full_schedule(self, fwd: Inbound, bwd: Inbound) -> Schedule:
         key = (fwd, bwd)
         sched = self.full.get(key)
@@ -385,6 +397,10 @@ class ChainPosterior:
 
     @property
     def _fwd(self):
+        if self._fwd_src is None:
+            raise ScheduleError(f"this run of chain {self.chain.name!r} computed the backward messages only "
+                                "(forward=False): forward messages, marginals and the evidence need a run with "
+                                "forward=True")
         if callable(self._fwd_src):
             self._fwd_src = self._fwd_src()
         return self._fwd_src
@@ -489,6 +505,16 @@ class ChainPosterior:
         if self._sections is not None:
             return {e: self._sections.message(*e) for e in ends}
         cin, cout = self.chain.carry
+        if self._fwd_src is None:  # a backward-only run: the messages that need no forward message
+            bwd = _stack_gaussians(self._bwd[1:]) if isinstance(self._bwd, list) else self._bwd[1:]
+            key = ("messages", tuple(ends), None, _sig(bwd))
+            sched = self.schedule.extract.get(key)
+            if sched is None:
+                sched = _schedule(sec, messages=ends, boundary={cout: _sig(bwd)}, prefer=self.schedule.prefer)
+                _check_no_forward(sched, sec, cin, self.chain.name)
+                self.schedule.extract[key] = sched
+            msgs = _run_section(sched, dict(sec.nodes), {cout: bwd})
+            return {e: msgs[e] for e in ends}
         fwd, bwd = _section_boundaries(self)
         key = ("messages", tuple(ends), _sig(fwd), _sig(bwd))
         sched = self.schedule.extract.get(key)
@@ -676,6 +702,16 @@ def _section_boundaries(post: ChainPosterior):
     return fwd, bwd
 
 
+def _check_no_forward(sched: Schedule, sec: Graph, cin: str, name: str) -> None:
+    """Refuse a section schedule that reads the carry-in message, which a backward-only run does not have."""
+    for e in sched.entries:
+        for iface, _ in e.inputs:
+            if sec.other_end(e.node, iface) is None and sec.conn[e.node][iface] == cin:
+                raise ScheduleError(
+                    f"chain {name!r}: the message out of node {e.node!r} through {e.interface!r} needs the forward "
+                    f"message on the carry edge {cin!r}, which this run did not compute (forward=False)")
+
+
 def _batched_sections(post: ChainPosterior) -> Posterior:
     ch = post.chain
     cin, cout = ch.carry
@@ -688,7 +724,8 @@ def _batched_sections(post: ChainPosterior) -> Posterior:
 
 
 def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str = "auto",
-              backward: str = "canonical", prefer: str | None = None, smooth: bool = True) -> ChainPosterior:
+              backward: str = "canonical", prefer: str | None = None, smooth: bool = True,
+              forward: bool = True) -> ChainPosterior:
     """Run a chain (see the module docstring).
 
     Parameters
@@ -701,9 +738,19 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str =
         As in :func:`fgraph.schedule` (used when ``sched`` is derived here).
     smooth : bool
         Compute the backward messages too (False: the forward messages only, i.e. filtering).
+    forward : bool
+        Compute the forward messages (False: the backward messages only, e.g. the value functions of a
+        control problem; needs ``smooth`` and canonical backward messages). Reads that need forward
+        messages (marginals, the evidence) then raise :class:`~fgraph.ScheduleError`.
     """
     if sched is None:
         sched = schedule_chain(chain, backward=backward, prefer=prefer)
+    if not forward:
+        if not smooth:
+            raise ScheduleError("forward=False and smooth=False leave nothing to compute")
+        if sched.backward != "canonical":
+            raise ScheduleError(f"a backward-only run needs canonical backward messages; the {sched.backward} "
+                                "form is defined against the forward messages")
     if method not in ("auto", "sequential", "parallel"):
         raise ScheduleError(f"method must be 'auto', 'sequential' or 'parallel', got {method!r}")
     if method == "auto":
@@ -711,8 +758,8 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str =
     if method == "parallel":
         from .scan import run_parallel
 
-        return run_parallel(chain, sched, smooth=smooth)
-    return _run_sequential(chain, sched, smooth=smooth)
+        return run_parallel(chain, sched, smooth=smooth, forward=forward)
+    return _run_sequential(chain, sched, smooth=smooth, forward=forward)
 
 
 def _parallel_pays(chain: Chain, sched: ChainSchedule) -> bool:
@@ -736,11 +783,19 @@ def _tail_message(chain: Chain, sched: ChainSchedule) -> Gaussian:
     return _end_message(chain, chain.tail, sched.tail_backward, chain.carry[1])
 
 
-def _run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True) -> ChainPosterior:
+def _run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forward: bool = True) -> ChainPosterior:
     T = chain.length
     cin, cout = chain.carry
     sec = chain.section
     nodes_t = [{n: node.at(t) for n, node in sec.nodes.items()} for t in range(T)]
+    if not forward:  # the backward sweep alone
+        bwd = [None] * (T + 1)
+        tail = bwd[T] = _tail_message(chain, sched)
+        inner_end = _open_end(sec, cin)
+        for t in range(T - 1, -1, -1):
+            s = sched.backward_schedule(_sig(bwd[t + 1]))
+            bwd[t] = _run_section(s, nodes_t[t], {cout: bwd[t + 1]})[inner_end]
+        return ChainPosterior(chain, sched, None, bwd, "sequential", tail=tail)
     fwd = [_head_message(chain, sched)]
     for t in range(T):
         s = sched.forward_schedule(_sig(fwd[-1]))

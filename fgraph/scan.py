@@ -52,7 +52,7 @@ from .gaussian import Gaussian
 from .schedule import Inbound, schedule as _schedule
 
 __all__ = ["Elements", "combine", "prefix_scan", "suffix_scan", "section_elements", "run_parallel",
-           "supports_parallel"]
+           "supports_parallel", "affine_recurrence"]
 
 
 class Elements:
@@ -408,6 +408,31 @@ def _affine_maps(a: "Seq", b: "Seq") -> "Seq":
     return Seq(K2 @ K1, la.mv(K2, u1) + u2, N=max(a.N, b.N))
 
 
+def affine_recurrence(K: np.ndarray, u: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """All states of ``x[t+1] = K[t] x[t] + u[t]`` from ``x[0] = x0`` at once (doubling of the affine maps,
+    ``O(log T)`` numpy calls instead of ``T``): e.g. a closed-loop rollout ``K = A + B K_fb``.
+
+    Parameters
+    ----------
+    K : ndarray, shape (T, ..., n, n)
+    u : ndarray, shape (T, ..., n)
+    x0 : ndarray, shape (..., n)
+
+    Returns
+    -------
+    ndarray, shape (T + 1, ..., n)
+        The leading batch axes are those of ``K``, ``u`` and ``x0`` broadcast.
+    """
+    K, u, x0 = (np.asarray(a, dtype=float) for a in (K, u, x0))
+    T, n = K.shape[0], x0.shape[-1]
+    if K.shape[-2:] != (n, n) or u.shape[0] != T or u.shape[-1] != n:
+        raise ValueError(f"affine_recurrence: K {K.shape}, u {u.shape} and x0 {x0.shape} do not fit")
+    if T == 0:
+        return x0[None]
+    maps = Seq.concat([Seq(np.zeros((1, n, n)), x0[None]), Seq(K, u, N=T)])
+    return _doubling(maps, _affine_maps).f[1]
+
+
 def _prefix_split(head: Elements, e: Elements, growth: list | None, filtered: list | None = None) -> Elements:
     """:func:`prefix_from` in two light scans: the forward covariances ``C_t`` by doubling the matrix half of
     the elements alone, then the means as the linear recurrence they obey once the covariances are known,
@@ -690,25 +715,22 @@ def _lead(x, core, nb):
     return x.reshape(x.shape[:1] + (1,) * missing + x.shape[1:]) if missing > 0 else x
 
 
-def run_parallel(chain, sched, smooth: bool = True):
-    """Forward and backward messages on every carry edge by prefix and suffix scans."""
-    from .chain import ChainPosterior, _head_message, _tail_message
+def run_parallel(chain, sched, smooth: bool = True, forward: bool = True):
+    """Forward and backward messages on every carry edge by prefix and suffix scans (``forward=False``: the
+    backward messages only, by the suffix scan alone)."""
+    from .chain import ChainPosterior, _head_message, _run_sequential, _tail_message
 
     if not supports_parallel(chain, sched):
-        from .chain import _run_sequential
-
-        return _run_sequential(chain, sched, smooth=smooth)
+        return _run_sequential(chain, sched, smooth=smooth, forward=forward)
     n = chain.dim
     el = section_elements(chain, sched)
-    head = _head_message(chain, sched)
+    head = _head_message(chain, sched) if forward else None
     tail = _tail_message(chain, sched)
     try:
-        head = head.to("moments")
+        head = head.to("moments") if forward else None
         tail = tail.to("canonical")
     except FGraphError:
-        from .chain import _run_sequential
-
-        return _run_sequential(chain, sched, smooth=smooth)
+        return _run_sequential(chain, sched, smooth=smooth, forward=forward)
     # the head and tail as elements, each field at its own batch shape (a batch of data sequences keeps
     # its matrices shared)
     zero_nn = np.zeros((1, n, n))
@@ -717,8 +739,17 @@ def run_parallel(chain, sched, smooth: bool = True):
     def one(x):
         return np.asarray(x)[None]
 
-    e_head = Elements(zero_nn, one(head.mean), one(head.cov), zero_n, zero_nn, one(head.log_scale))
     e_tail = Elements(zero_nn, zero_n, zero_nn, one(tail.xi), one(tail.precision), one(tail.log_scale))
+    growth = []
+    if not forward:  # the backward messages alone
+        suf = suffix_to(el, e_tail, growth=growth)
+        if max(growth, default=0.0) > _GROWTH_LIMIT:
+            return _sequential_instead(chain, sched, smooth, max(growth), forward=False)
+        post = ChainPosterior(chain, sched, None, Gaussian("canonical", suf.eta, suf.J, suf.c), "parallel",
+                              tail=tail)
+        post._elements = el
+        return post
+    e_head = Elements(zero_nn, one(head.mean), one(head.cov), zero_n, zero_nn, one(head.log_scale))
     if _constant(el) and (len(el) >= 256 or _data_batch(el, head) >= _BATCH_LOOP):
         steady = steady_state(el, head, tail, smooth)
         if steady is not None:
@@ -728,7 +759,6 @@ def run_parallel(chain, sched, smooth: bool = True):
             post._gains = gains
             post._filtered = filt
             return post
-    growth = []
     done = []
     pre = prefix_from(e_head, el, growth=growth, filtered=done)  # forward on x[t]
     if max(growth, default=0.0) > _GROWTH_LIMIT:
@@ -753,11 +783,11 @@ def run_parallel(chain, sched, smooth: bool = True):
     return post
 
 
-def _sequential_instead(chain, sched, smooth: bool, growth: float):
+def _sequential_instead(chain, sched, smooth: bool, growth: float, forward: bool = True):
     """The sequential sweep, for a chain whose element products grow past what the scan resolves."""
     from .chain import _run_sequential
 
-    post = _run_sequential(chain, sched, smooth=smooth)
+    post = _run_sequential(chain, sched, smooth=smooth, forward=forward)
     post.fallback = (f"element products grew to {growth:.3g} (limit {_GROWTH_LIMIT:g}): unstable transitions "
                      "over long spans; ran sequentially to keep the sequential schedule's accuracy")
     return post

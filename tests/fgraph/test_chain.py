@@ -354,3 +354,59 @@ def test_section_messages_equal_the_section_posterior_and_name_bad_ends():
         np.testing.assert_allclose(ma.native()[1], mb.native()[1], rtol=1e-10, atol=1e-12)
     with pytest.raises(fg.GraphError, match="nowhere"):
         fg.run(chain).section_messages([("nowhere", "out")])
+
+
+@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("method", ["sequential", "parallel"])
+def test_backward_only_run_gives_the_likelihood_of_the_future(seed, method):
+    """``forward=False`` computes the backward messages alone: the one on ``x[0]`` is the likelihood of all
+    the chain's evidence, i.e. (up to scale) the posterior of ``x[0]`` under a flat prior, which the dense
+    model of the chain without its head gives; the others equal a full run's."""
+    chain = random_chain(seed, T=12)
+    post = fg.run(chain, method=method, forward=False)
+    full = fg.run(chain, method=method)
+    assert post.method == full.method
+    b, ref = post.backward(), full.backward()
+    scale = 1.0 + np.max(np.abs(ref.precision)) + np.max(np.abs(ref.xi))
+    assert _close(b.precision, ref.precision, scale) and _close(b.xi, ref.xi, scale)
+    headless = fg.Chain(chain.section, chain.length, carry=chain.carry, tail=chain.tail)
+    dense = DenseModel(headless.unroll())
+    dense.solve()
+    m, V = dense.marginal("x[0]")
+    J0, eta0 = b.precision[0], b.xi[0]
+    n = m.shape[-1]
+    np.testing.assert_allclose(J0 @ V, np.eye(n), atol=1e-8 * (1 + np.abs(J0).max() * np.abs(V).max()))
+    np.testing.assert_allclose(J0 @ m, eta0, atol=1e-8 * (1 + np.abs(eta0).max()))
+
+
+def test_backward_only_run_refuses_what_needs_the_forward_messages():
+    chain = random_chain(3, T=10)
+    post = fg.run(chain, forward=False)
+    with pytest.raises(fg.ScheduleError, match="backward messages only"):
+        post.marginal("x")
+    with pytest.raises(fg.ScheduleError, match="backward messages only"):
+        post.log_evidence
+    assert set(post.section_messages([("A", "in")])) == {("A", "in")}  # needs the carry-out message only
+    with pytest.raises(fg.ScheduleError, match="needs the forward message on the carry edge 'x'"):
+        post.section_messages([("A", "out")])
+    with pytest.raises(fg.ScheduleError, match="nothing to compute"):
+        fg.run(chain, forward=False, smooth=False)
+    with pytest.raises(fg.ScheduleError, match="canonical backward messages"):
+        fg.run(chain, forward=False, backward="dual")
+
+
+@pytest.mark.parametrize("T", [1, 2, 7, 64, 300])
+def test_affine_recurrence_equals_the_loop(T):
+    from fgraph.scan import affine_recurrence
+
+    rng = np.random.default_rng(T)
+    K = 0.6 * rng.standard_normal((T, 2, 3, 3))
+    u = rng.standard_normal((T, 2, 3))
+    x0 = rng.standard_normal(3)
+    ref = [np.broadcast_to(x0, (2, 3))]
+    for t in range(T):
+        ref.append(np.einsum("bij,bj->bi", K[t], ref[-1]) + u[t])
+    ref = np.stack(ref)
+    got = affine_recurrence(K, u, x0)
+    assert got.shape == (T + 1, 2, 3)
+    np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-10 * np.abs(ref).max())
