@@ -65,6 +65,7 @@ import fgraph as fg
 from fgraph._validate import check_matrix, check_psd, check_vector
 from fgraph.exceptions import DimensionError, ParameterError
 from fgraph.rules.equality import marginal as _edge_marginal
+from fgraph.scan import affine_recurrence
 
 __all__ = ["CostObservation", "LQRChain", "LQRGraph", "LQRProblem", "LQRSolution", "lqr_chain", "lqr_graph",
            "solve_lqr"]
@@ -115,6 +116,15 @@ def _vector(value, T, what, n) -> np.ndarray:
     if v.shape[1] != n:
         raise DimensionError(f"{what}: expected vectors of length {n}, got shape {v.shape[1:]}")
     return v
+
+
+def _rollout(A, B, a, x0, K, k) -> tuple[np.ndarray, np.ndarray]:
+    """States ``(T + 1, ..., n)`` and inputs ``(T, ..., m)`` of ``x[t+1] = A x + B u + a`` under
+    ``u = K x + k`` (all arrays time-first, any batch axes after it): the closed-loop recurrence
+    ``x[t+1] = (A + B K) x + (B k + a)`` for all steps at once."""
+    xs = affine_recurrence(A + B @ K, (B @ k[..., None])[..., 0] + a, x0)
+    us = (K @ xs[:-1, ..., None])[..., 0] + k
+    return xs, us
 
 
 def _quad_sum(d: np.ndarray, W: np.ndarray) -> np.ndarray:
@@ -238,13 +248,8 @@ class LQRProblem:
         if K.shape != (self.horizon, self.m, self.n) or k.shape != (self.horizon, self.m):
             raise DimensionError(f"controller: expected K ({self.horizon}, {self.m}, {self.n}) and "
                                  f"k ({self.horizon}, {self.m}), got {K.shape} and {k.shape}")
-        xs = np.empty((self.horizon + 1, self.n))
-        us = np.empty((self.horizon, self.m))
-        xs[0] = self.x0 if x0 is None else check_vector(x0, "initial state", self.n)
-        for t in range(self.horizon):
-            us[t] = K[t] @ xs[t] + k[t]
-            xs[t + 1] = self.step(t, xs[t], us[t])
-        return xs, us
+        x0 = self.x0 if x0 is None else check_vector(x0, "initial state", self.n)
+        return _rollout(self.A, self.B, self.a, x0, K, k)
 
     def cost(self, xs, us) -> float:
         """The cost of a trajectory, terminal step included.
@@ -619,6 +624,8 @@ class LQRSolution:
     graph : LQRChain or LQRGraph
         The model the engine ran (``layout="chain"`` or ``"graph"``).
     posterior : fgraph.ChainPosterior or fgraph.Posterior
+        The run's messages: after a closed-loop solve on the chain, the backward messages only (marginals
+        need ``trajectory="marginal"``).
     """
 
     K: np.ndarray
@@ -632,7 +639,7 @@ class LQRSolution:
     posterior: object = field(repr=False)
 
 
-def solve_lqr(problem, *, method: str = "messages", trajectory: str = "marginal", alpha: float = 1.0,
+def solve_lqr(problem, *, method: str = "messages", trajectory: str = "closed_loop", alpha: float = 1.0,
               layout: str = "chain") -> LQRSolution:
     """Solve a finite-horizon LQR problem by message passing on its factor graph.
 
@@ -646,15 +653,17 @@ def solve_lqr(problem, *, method: str = "messages", trajectory: str = "marginal"
         from the canonical backward message on ``s_t`` and the forward message on the input edge in closed
         form (:func:`i2c.policy.stack_gains`); ``"conditional"`` asks the engine
         (:meth:`fgraph.Posterior.conditional`). The numbers agree to round-off.
-    trajectory : {"marginal", "closed_loop"}
-        How the optimal trajectory is read: ``"marginal"`` takes the posterior marginal means (forward
-        message from the clamped ``x_0`` times backward message, on every edge); ``"closed_loop"``
-        propagates the posterior mean through the posterior conditionals, ``u_t = K_t x_t + k_t``,
-        ``x_{t+1} = A_t x_t + B_t u_t + a_t`` (the same numbers in exact arithmetic). The forward messages
-        are the open-loop prior predictive (inputs ``N(ug, (alpha R)^-1)``), whose covariance grows like
-        ``rho(A)^2t`` where no running state cost holds it: for an open-loop unstable system with a singular
-        ``Q`` and a long horizon the marginal means lose precision (or a message update fails), and
-        ``"closed_loop"``, which needs no forward message on the states, is the robust choice.
+    trajectory : {"closed_loop", "marginal"}
+        How the optimal trajectory is read: ``"closed_loop"`` (default) rolls the posterior conditionals
+        ``u_t = K_t x_t + k_t`` out from ``x_0`` through ``x_{t+1} = A_t x_t + B_t u_t + a_t`` (all steps at
+        once, :func:`fgraph.scan.affine_recurrence`); with ``layout="chain"`` and ``method="messages"`` the
+        engine then runs the backward messages only (``fgraph.run(chain, forward=False)``: the Riccati
+        recursion), since no forward message on the states is needed. ``"marginal"`` takes the posterior
+        marginal means (forward message from the clamped ``x_0`` times backward message, on every edge):
+        the same numbers in exact arithmetic, but the forward messages are the open-loop prior predictive
+        (inputs ``N(ug, (alpha R)^-1)``), whose covariance grows like ``rho(A)^2t`` where no running state
+        cost holds it, so for an open-loop unstable system with a singular ``Q`` and a long horizon the
+        marginal means lose precision (or a message update fails).
     alpha : float
         Scale of the cost precisions (the result does not depend on it).
     layout : {"chain", "graph"}
@@ -716,7 +725,8 @@ def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolu
     ch = lc.chain
     nb = len(lc.batch_shape)
     T = ch.length
-    post = fg.run(ch)
+    # a closed-loop trajectory from the gains needs the backward messages only (the Riccati recursion)
+    post = fg.run(ch, forward=trajectory == "marginal" or method == "conditional")
     g = ch.section
     x_iface = next(i for i, e in g.conn["x.="].items() if e == "x")
     if method == "messages":  # only the messages the gains, values and inputs need, for all steps at once
@@ -751,10 +761,13 @@ def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolu
         us = _batch_first(u_marginal().mean, nb)
         xs = np.broadcast_to(xs, lc.batch_shape + (T + 1, lc.problem.n))
         us = np.broadcast_to(us, lc.batch_shape + (T, lc.problem.m))
-    elif nb:
-        xs, us = (np.stack(a) for a in zip(*(pr.closed_loop(K[i], k[i]) for i, pr in enumerate(lc.problems))))
-    else:
-        xs, us = lc.problem.closed_loop(K, k)
+    else:  # the rollout of u = K x + k, all problems of a batch at once
+        def steps(name):
+            return np.stack([getattr(pr, name) for pr in lc.problems], axis=1) if nb else getattr(lc.problem, name)
+
+        x0 = np.stack([pr.x0 for pr in lc.problems]) if nb else lc.problem.x0
+        Kt, kt = (np.moveaxis(a, nb, 0) if nb else a for a in (K, k))
+        xs, us = (_batch_first(a, nb) for a in _rollout(steps("A"), steps("B"), steps("a"), x0, Kt, kt))
     if nb:
         cost = _batch_cost(lc.problems, xs, us)
     else:

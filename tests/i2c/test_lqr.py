@@ -112,10 +112,11 @@ CASES = [
 
 
 @pytest.mark.parametrize("seed,n,m,T,tv", CASES)
-def test_graph_lqr_equals_dynamic_programming(seed, n, m, T, tv):
+@pytest.mark.parametrize("trajectory", ["closed_loop", "marginal"])
+def test_graph_lqr_equals_dynamic_programming(seed, n, m, T, tv, trajectory):
     p = random_problem(seed, n, m, T, tv)
     # the engine's general conditional on the shorter horizons, the closed form from the messages on all
-    sol = solve_lqr(p, method="conditional" if T <= 60 else "messages")
+    sol = solve_lqr(p, method="conditional" if T <= 60 else "messages", trajectory=trajectory)
     K, k, P, pv, xs, us, cost = riccati(p)
     assert_rel(sol.K, K, what="K")
     assert_rel(sol.k, k, what="k")
@@ -175,7 +176,7 @@ def test_a_batch_must_share_its_dimensions():
 def test_singular_state_cost_marginal_trajectory():
     """Q of rank 1 (it may be singular: it is an observation given by its precision)."""
     p = random_problem(11, 4, 2, 80, True, q_rank=1, rho=1.0)
-    sol = solve_lqr(p)
+    sol = solve_lqr(p, trajectory="marginal")
     K, k, P, pv, xs, us, _ = riccati(p)
     for got, ref in ((sol.K, K), (sol.k, k), (sol.P, P), (sol.p, pv), (sol.xs, xs), (sol.us, us)):
         assert_rel(got, ref)
