@@ -169,8 +169,8 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     C = la.sym(A2 @ SiC1 @ la.T(A2) + e2.C)
     N = max(len(e1), len(e2))
     if source:
-        zero = np.zeros((1,) + C.shape[1:])
-        return Elements(zero, b, C, np.zeros((1,) + b.shape[1:]), zero, c, N=N)
+        zero = np.zeros((1,) * (C.ndim - 2) + (n, n))  # the same for every step and problem: length-1 axes
+        return Elements(zero, b, C, np.zeros((1,) * (b.ndim - 1) + (n,)), zero, c, N=N)
     A = A2 @ SiA1
     eta = la.mv(la.T(e1.A), r - la.mv(J2, Pr)) + e1.eta
     J = la.sym(la.T(e1.A) @ J2 @ SiA1 + e1.J)
@@ -197,8 +197,8 @@ def _combine_sink(e1: Elements, e2: Elements, S) -> Elements:
     c = e1.c + e2.c + _scale_term(la.slogdet(S)[1], e1.b, e2.eta, Jb, r, Pr)
     eta = la.mv(la.T(A1), r - la.mv(J2, Pr)) + e1.eta
     J = la.sym(la.T(A1) @ J2 @ SiA1 + e1.J)
-    zero = np.zeros((1,) + J.shape[1:])
-    return Elements(zero, np.zeros((1,) + eta.shape[1:]), zero, eta, J, c, N=max(len(e1), len(e2)))
+    zero = np.zeros((1,) * (J.ndim - 2) + (n, n))  # the same for every step and problem: length-1 axes
+    return Elements(zero, np.zeros((1,) * (eta.ndim - 1) + (n,)), zero, eta, J, c, N=max(len(e1), len(e2)))
 
 
 def _combine_fused(e1: Elements, e2: Elements, S, v, growth) -> Elements:
@@ -429,6 +429,13 @@ def affine_recurrence(K: np.ndarray, u: np.ndarray, x0: np.ndarray) -> np.ndarra
         raise ValueError(f"affine_recurrence: K {K.shape}, u {u.shape} and x0 {x0.shape} do not fit")
     if T == 0:
         return x0[None]
+    batch = np.broadcast_shapes(K.shape[1:-2], u.shape[1:-1], x0.shape[:-1])
+    if math.prod(batch) >= _BATCH_LOOP:  # every step already fills the numpy calls: one sweep, O(T) work
+        xs = np.empty((T + 1,) + batch + (n,))
+        xs[0] = x0
+        for t in range(T):
+            xs[t + 1] = (K[t] @ xs[t][..., None])[..., 0] + u[t]
+        return xs
     maps = Seq.concat([Seq(np.zeros((1, n, n)), x0[None]), Seq(K, u, N=T)])
     return _doubling(maps, _affine_maps).f[1]
 

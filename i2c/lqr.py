@@ -495,17 +495,42 @@ class LQRChain:
     alpha : float
     batch_shape : tuple
         ``()`` for one problem, ``(B,)`` for a batch: the messages carry it after the step axis.
+    stacks : callable
+        ``stacks(name)``: the problems' attribute ``name`` stacked along the batch axis, made once (the
+        chain's parameters, the rollout and the costs share them).
     """
 
     chain: fg.Chain
     problems: tuple
     alpha: float
     batch_shape: tuple
+    stacks: "_Stacks" = field(repr=False)
 
     @property
     def problem(self) -> LQRProblem:
         """The problem (the first of a batch)."""
         return self.problems[0]
+
+
+class _Stacks:
+    """The problems' arrays stacked along a leading batch axis, each once (a batch of 1,000 problems pays
+    for every stack); for one problem its own arrays."""
+
+    def __init__(self, problems: tuple, batched: bool):
+        self.problems, self.batched, self._done = problems, batched, {}
+
+    def __call__(self, name: str) -> np.ndarray:
+        """``(B, ...)``, or the one problem's array."""
+        if not self.batched:
+            return getattr(self.problems[0], name)
+        if name not in self._done:
+            self._done[name] = np.stack([getattr(p, name) for p in self.problems])
+        return self._done[name]
+
+    def steps(self, name: str) -> np.ndarray:
+        """A per-step array with the step axis first: ``(T, ...)``, or ``(T, B, ...)`` (a view)."""
+        x = self(name)
+        return np.moveaxis(x, 0, 1) if self.batched else x
 
 
 def _stack_problems(problems) -> tuple:
@@ -544,10 +569,8 @@ def lqr_chain(problem, *, alpha: float = 1.0) -> LQRChain:
         raise ParameterError(f"alpha must be a positive finite number, got {alpha!r}")
     p0 = probs[0]
     n, m, T = p0.n, p0.m, p0.horizon
-
-    def steps(name):  # (T, ...) for one problem, (T, B, ...) for a batch
-        vals = [getattr(p, name) for p in probs]
-        return vals[0] if not batch else np.stack(vals, axis=1)
+    stacks = _Stacks(probs, bool(batch))
+    steps = stacks.steps  # (T, ...) for one problem, (T, B, ...) for a batch
 
     def per_step(x):  # per step, or one value for all steps when they are all equal
         return x[0] if (x == x[:1]).all() else fg.per_step(x)
@@ -556,9 +579,7 @@ def lqr_chain(problem, *, alpha: float = 1.0) -> LQRChain:
         x = steps(name)[:T]
         return per_step(scale * x if scale != 1.0 else x)
 
-    def once(name):  # no step axis: (...) or (B, ...)
-        vals = [getattr(p, name) for p in probs]
-        return vals[0] if not batch else np.stack(vals)
+    once = stacks  # no step axis: (...) or (B, ...)
 
     xg = steps("x_goal")
     sec = fg.Graph("LQR section")
@@ -577,13 +598,11 @@ def lqr_chain(problem, *, alpha: float = 1.0) -> LQRChain:
     tail = fg.Graph("LQR terminal cost")
     tail.observe("x_next", xg[T], precision=alpha * once("Qf"), name="costT")
     chain = fg.Chain(sec, T, carry=("x", "x_next"), head=head, tail=tail, name=f"LQR chain of {T} steps")
-    return LQRChain(chain=chain, problems=probs, alpha=alpha, batch_shape=batch)
+    return LQRChain(chain=chain, problems=probs, alpha=alpha, batch_shape=batch, stacks=stacks)
 
 
-def _batch_cost(problems, xs: np.ndarray, us: np.ndarray) -> np.ndarray:
+def _batch_cost(stack: _Stacks, xs: np.ndarray, us: np.ndarray) -> np.ndarray:
     """:meth:`LQRProblem.cost` of each problem's trajectory ``xs[i], us[i]`` in one vectorised pass (read-only)."""
-    def stack(name):
-        return np.stack([getattr(p, name) for p in problems])
 
     dx = xs - stack("x_goal")
     du = us - stack("u_goal")
@@ -762,14 +781,11 @@ def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolu
         xs = np.broadcast_to(xs, lc.batch_shape + (T + 1, lc.problem.n))
         us = np.broadcast_to(us, lc.batch_shape + (T, lc.problem.m))
     else:  # the rollout of u = K x + k, all problems of a batch at once
-        def steps(name):
-            return np.stack([getattr(pr, name) for pr in lc.problems], axis=1) if nb else getattr(lc.problem, name)
-
-        x0 = np.stack([pr.x0 for pr in lc.problems]) if nb else lc.problem.x0
         Kt, kt = (np.moveaxis(a, nb, 0) if nb else a for a in (K, k))
-        xs, us = (_batch_first(a, nb) for a in _rollout(steps("A"), steps("B"), steps("a"), x0, Kt, kt))
+        xs, us = (_batch_first(a, nb) for a in _rollout(lc.stacks.steps("A"), lc.stacks.steps("B"),
+                                                        lc.stacks.steps("a"), lc.stacks("x0"), Kt, kt))
     if nb:
-        cost = _batch_cost(lc.problems, xs, us)
+        cost = _batch_cost(lc.stacks, xs, us)
     else:
         cost = lc.problem.cost(xs, us)
     return LQRSolution(K=_frozen(K), k=_frozen(k), P=_frozen(P), p=_frozen(p), xs=_frozen(xs), us=_frozen(us),
