@@ -336,6 +336,8 @@ def prefix_from(head: Elements, e: Elements, *, growth: list | None = None,
     if _shares(e):
         return _shared_doubling(head, e, lambda a, b: combine(a, b, source=True),
                                 lambda a, b: combine(a, b, growth=growth))
+    if _elements_batch(e) >= _BATCH_LOOP:
+        return _sweep(e, lambda a, b: combine(a, b, source=True, growth=growth), start=head)
     return prefix_scan(Elements.concat([head, e]), source=True, growth=growth)
 
 
@@ -489,6 +491,8 @@ def suffix_to(e: Elements, tail: Elements, *, growth: list | None = None) -> Ele
         rev = _shared_doubling(tail, e.take(slice(None, None, -1)), lambda a, b: combine(b, a, sink=True),
                                lambda a, b: combine(b, a, growth=growth))
         return rev.take(slice(None, None, -1))
+    if _elements_batch(e) >= _BATCH_LOOP:
+        return _sweep(e, lambda a, b: combine(a, b, sink=True, growth=growth), reverse=True, start=tail)
     return suffix_scan(Elements.concat([e, tail]), sink=True, growth=growth)
 
 
@@ -538,17 +542,22 @@ def _elements_batch(e: Elements) -> int:
     return _step_batch(e.fields(), (2, 1, 2, 1, 2, 0))
 
 
-def _sweep(e, op, reverse: bool = False):
+def _sweep(e, op, reverse: bool = False, start=None):
     """Inclusive prefix (``reverse``: suffix) products one element at a time, ``N - 1`` applications of
     ``op``, each over the whole batch: ``O(N)`` work where the scans' ``O(log N)`` rounds of larger calls
-    no longer pay, because a batch of problems already fills every numpy call (``_BATCH_LOOP``)."""
+    no longer pay, because a batch of problems already fills every numpy call (``_BATCH_LOOP``).
+
+    ``start``: an end element before ``e`` (after it with ``reverse``), kept apart from ``e`` so that its
+    fields keep their own (small) shapes, e.g. the zero matrices of a chain's head or tail."""
     N = len(e)
     parts = [None] * N
-    acc = None
+    acc = start
     for j in (range(N - 1, -1, -1) if reverse else range(N)):
         x = e.take(slice(j, j + 1))
         acc = x if acc is None else (op(x, acc) if reverse else op(acc, x))
         parts[j] = acc
+    if start is not None:
+        parts = parts + [start] if reverse else [start] + parts
     return type(e).concat(parts)
 
 

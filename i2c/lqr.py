@@ -745,15 +745,19 @@ def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolu
     nb = len(lc.batch_shape)
     T = ch.length
     # a closed-loop trajectory from the gains needs the backward messages only (the Riccati recursion)
-    post = fg.run(ch, forward=trajectory == "marginal" or method == "conditional")
+    backward_only = trajectory == "closed_loop" and method == "messages"
+    post = fg.run(ch, forward=not backward_only)
     g = ch.section
     x_iface = next(i for i, e in g.conn["x.="].items() if e == "x")
     if method == "messages":  # only the messages the gains, values and inputs need, for all steps at once
         u_ends = [g.edges["u"].tail_end(), g.edges["u"].head_end()] if trajectory == "marginal" else []
-        want = [g.other_end("stack", "out"), g.other_end("stack", "in2"), ("x.=", x_iface)] + u_ends
+        # the values are the backward messages on x_t (the cost-to-go from step t), which a backward-only
+        # run has on the carry edges; after a smoother scan they are read in the section
+        value_end = [] if backward_only else [("x.=", x_iface)]
+        want = [g.other_end("stack", "out"), g.other_end("stack", "in2")] + value_end + u_ends
         got = post.section_messages(want)
         K, k, _ = stack_gains(got[want[0]], got[want[1]], lc.problem.n, node="stack")
-        value = got[want[2]]  # backward on x_t: the cost-to-go from step t, t < T
+        value = post.backward() if backward_only else got[value_end[0]]
 
         def u_marginal():
             return _edge_marginal(got[u_ends[0]], got[u_ends[1]], "u")
@@ -767,11 +771,16 @@ def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolu
             return sec.marginal("u")
     K = np.broadcast_to(K, (T,) + lc.batch_shape + K.shape[-2:])
     k = np.broadcast_to(k, (T,) + lc.batch_shape + k.shape[-1:])
-    last = post.tail_message  # the terminal cost
-    W = np.concatenate([np.broadcast_to(value.precision, (T,) + lc.batch_shape + value.precision.shape[-2:]),
-                        np.broadcast_to(last.precision, lc.batch_shape + last.precision.shape[-2:])[None]])
-    xi = np.concatenate([np.broadcast_to(value.xi, (T,) + lc.batch_shape + value.xi.shape[-1:]),
-                         np.broadcast_to(last.xi, lc.batch_shape + last.xi.shape[-1:])[None]])
+    n = lc.problem.n
+    if backward_only:  # x_0 .. x_T, the terminal cost's message included
+        W = np.broadcast_to(value.precision, (T + 1,) + lc.batch_shape + (n, n))
+        xi = np.broadcast_to(value.xi, (T + 1,) + lc.batch_shape + (n,))
+    else:
+        last = post.tail_message  # the terminal cost
+        W = np.concatenate([np.broadcast_to(value.precision, (T,) + lc.batch_shape + (n, n)),
+                            np.broadcast_to(last.precision, lc.batch_shape + (n, n))[None]])
+        xi = np.concatenate([np.broadcast_to(value.xi, (T,) + lc.batch_shape + (n,)),
+                             np.broadcast_to(last.xi, lc.batch_shape + (n,))[None]])
     P = 0.5 * (W + np.swapaxes(W, -1, -2)) / lc.alpha
     p = -xi / lc.alpha
     K, k, P, p = (_batch_first(a, nb) for a in (K, k, P, p))
