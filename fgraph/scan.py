@@ -432,7 +432,8 @@ def affine_recurrence(K: np.ndarray, u: np.ndarray, x0: np.ndarray) -> np.ndarra
     if T == 0:
         return x0[None]
     batch = np.broadcast_shapes(K.shape[1:-2], u.shape[1:-1], x0.shape[:-1])
-    if math.prod(batch) >= _BATCH_LOOP:  # every step already fills the numpy calls: one sweep, O(T) work
+    if math.prod(batch) >= _BATCH_LOOP or n > _SHORT_DIM:  # calls already full (a batch, or wide matrices,
+        # where the doubling's O(T log T) matrix products cost more than T calls): one sweep, O(T) work
         xs = np.empty((T + 1,) + batch + (n,))
         xs[0] = x0
         for t in range(T):

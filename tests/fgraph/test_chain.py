@@ -396,18 +396,18 @@ def test_backward_only_run_refuses_what_needs_the_forward_messages():
 
 
 @pytest.mark.parametrize("T", [1, 2, 7, 64, 300])
-@pytest.mark.parametrize("B", [2, 40])  # doubled, or swept (a batch that fills every call)
-def test_affine_recurrence_equals_the_loop(T, B):
+@pytest.mark.parametrize("B, n", [(2, 3), (40, 3), (2, 9)])  # doubled; swept (a batch; wide matrices)
+def test_affine_recurrence_equals_the_loop(T, B, n):
     from fgraph.scan import affine_recurrence
 
     rng = np.random.default_rng(T)
-    K = 0.6 * rng.standard_normal((T, B, 3, 3))
-    u = rng.standard_normal((T, B, 3))
-    x0 = rng.standard_normal(3)
-    ref = [np.broadcast_to(x0, (B, 3))]
+    K = 0.6 / np.sqrt(n / 3) * rng.standard_normal((T, B, n, n))
+    u = rng.standard_normal((T, B, n))
+    x0 = rng.standard_normal(n)
+    ref = [np.broadcast_to(x0, (B, n))]
     for t in range(T):
         ref.append(np.einsum("bij,bj->bi", K[t], ref[-1]) + u[t])
     ref = np.stack(ref)
     got = affine_recurrence(K, u, x0)
-    assert got.shape == (T + 1, B, 3)
+    assert got.shape == (T + 1, B, n)
     np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-10 * np.abs(ref).max())
