@@ -196,6 +196,26 @@ def solve_pair(a: np.ndarray, B: np.ndarray, v: np.ndarray, what: str = "matrix"
     return solve(a, B, what), solve_vec(a, v, what)
 
 
+def _chol_small(a: np.ndarray):
+    """Cholesky factors of many 1 x 1 or 2 x 2 matrices in closed form (LAPACK's operations, without its
+    per-matrix overhead), or None where a pivot is not healthy (then LAPACK and :func:`chol`'s own test
+    decide, and name the failure)."""
+    a11 = a[..., 0, 0]
+    if a.shape[-1] == 1:
+        ok = a11 > _PIVOT_RTOL * np.abs(a11)
+        return np.sqrt(a11)[..., None, None] if ok.all() else None
+    a21, a22 = a[..., 1, 0], a[..., 1, 1]
+    with np.errstate(all="ignore"):
+        l11 = np.sqrt(a11)
+        l21 = a21 / l11
+        p2 = a22 - l21 * l21
+    if not ((a11 > _PIVOT_RTOL * np.abs(a11)) & (p2 > _PIVOT_RTOL * np.abs(a22))).all():
+        return None
+    L = np.zeros(a.shape)
+    L[..., 0, 0], L[..., 1, 0], L[..., 1, 1] = l11, l21, np.sqrt(p2)
+    return L
+
+
 def chol(a: np.ndarray, what: str = "matrix") -> np.ndarray:
     """Lower Cholesky factor of a batch of positive definite matrices.
 
@@ -204,6 +224,10 @@ def chol(a: np.ndarray, what: str = "matrix") -> np.ndarray:
     NumericalError
         If ``a`` is not positive definite.
     """
+    if _many_small(a, a.size // max(a.shape[-1] ** 2, 1)):
+        L = _chol_small(a)
+        if L is not None:
+            return L
     try:
         L = np.linalg.cholesky(a)
     except np.linalg.LinAlgError:

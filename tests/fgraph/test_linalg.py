@@ -39,3 +39,25 @@ def test_solve_vec_names_the_singular_matrix_when_folded():
     x = np.ones((5, 3, 2))
     with pytest.raises(NumericalError, match="gain matrix"):
         la.solve_vec(a, x, "gain matrix")
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_many_small_cholesky_factors_equal_lapack_and_refuse_the_same_matrices(n):
+    """chol of many 1 x 1 or 2 x 2 matrices takes a closed form; the factors are LAPACK's to round-off and
+    a matrix LAPACK (or the pivot test) refuses is refused with the same error."""
+    rng = np.random.default_rng(n)
+    M = rng.standard_normal((70, 3, n, n))
+    W = M @ np.swapaxes(M, -1, -2) + 0.05 * np.eye(n)
+    np.testing.assert_allclose(la.chol(W), np.linalg.cholesky(W), rtol=1e-13, atol=1e-15)
+    bad = W.copy()
+    bad[5, 1] = -np.eye(n) if n == 1 else [[1.0, 2.0], [2.0, 1.0]]  # indefinite
+    with pytest.raises(NumericalError, match="not positive definite"):
+        la.chol(bad)
+    tiny = W.copy()
+    if n == 2:  # a pivot lost to round-off relative to its diagonal entry
+        tiny[9, 2] = [[1.0, 1.0], [1.0, 1.0 + 1e-14]]
+        with pytest.raises(NumericalError, match="singular within round-off"):
+            la.chol(tiny)
+    else:  # a tiny but exact 1 x 1 entry is definite (the test is relative to the entry itself)
+        tiny[9, 2] = [[1e-300]]
+        np.testing.assert_allclose(la.chol(tiny)[9, 2], [[1e-150]])
