@@ -242,24 +242,22 @@ class ChainSchedule:
         return dict(backward=self.backward, prefer=self.prefer)
 
     def forward_schedule(self, inbound: Inbound) -> Schedule:
-        sched = self.forward.get(inbound)
-        if sched is None:
-            sec = self.chain.section
-            cin, cout = self.chain.carry
-            sched = _schedule(sec, messages=[_open_end(sec, cout)], boundary={cin: inbound}, **self._opts())
-            self.forward[inbound] = sched
-        return sched
+        """The section schedule of the message out through the carry-out from the carry-in message."""
+        cin, cout = self.chain.carry
+        return self._one_way(self.forward, inbound, cout, cin, inbound)
 
     def backward_schedule(self, inbound: Inbound) -> Schedule:
         """The section schedule of the message out through the carry-in from the carry-out message alone
         (a backward-only run)."""
-        key = ("backward", inbound)
-        sched = self.extract.get(key)
+        cin, cout = self.chain.carry
+        return self._one_way(self.extract, ("backward", inbound), cin, cout, inbound)
+
+    def _one_way(self, cache: dict, key, out_edge: str, in_edge: str, inbound: Inbound) -> Schedule:
+        sched = cache.get(key)
         if sched is None:
             sec = self.chain.section
-            cin, cout = self.chain.carry
-            sched = _schedule(sec, messages=[_open_end(sec, cin)], boundary={cout: inbound}, **self._opts())
-            self.extract[key] = sched
+            sched = _schedule(sec, messages=[_open_end(sec, out_edge)], boundary={in_edge: inbound}, **self._opts())
+            cache[key] = sched
         return sched
 
     def full_schedule(self, fwd: Inbound, bwd: Inbound) -> Schedule:
