@@ -466,8 +466,7 @@ def _prefix_split(head: Elements, e: Elements, growth: list | None, filtered: li
     AM = e.A @ M
     K = e.A - AM @ e.J
     u = la.mv(AM, e.eta) + e.b
-    maps = Seq.concat([Seq(np.zeros((1, n, n)), head.b), Seq(K, u, N=T)])
-    b = _doubling(maps, _affine_maps).f[1]  # (T + 1, ..., n): forward means
+    b = affine_recurrence(K, u, head.b[0])  # (T + 1, ..., n): forward means
     bt = b[:T]
     Jb = la.mv(e.J, bt)
     r = e.eta - Jb
@@ -520,8 +519,7 @@ def _suffix_split(e: Elements, tail: Elements, growth: list | None) -> Elements:
     G = la.T(e.A) - la.T(e.A) @ Jn @ M
     GJ = G @ Jn
     h = e.eta - la.mv(GJ, e.b)
-    maps = Seq.concat([Seq(np.zeros((1, n, n)), tail.eta), Seq(G, h, N=T).take(slice(None, None, -1))])
-    eta = _doubling(maps, _affine_maps).f[1][::-1]  # (T + 1, ..., n)
+    eta = affine_recurrence(G[::-1], h[::-1], tail.eta[0])[::-1]  # (T + 1, ..., n), from the tail
     en = eta[1:]
     Jb = la.mv(Jn, e.b)
     r = en - Jb
