@@ -392,6 +392,7 @@ class ChainPosterior:
         self._sections = None
         self._filtered = None  # a function that builds the filtered carry messages, where a run has one
         self._marg = marginals
+        self._end = None  # forward x[T] times the tail's message, moment form with its scale (_end_product)
 
     @property
     def _fwd(self):
@@ -564,14 +565,27 @@ class ChainPosterior:
     def filtered(self) -> Gaussian:
         """Each carry edge after the evidence of its own section, for ``t = 0..T`` (the last one with the
         tail's evidence): ``p(x[t] | head, sections 0..t)``, for a Kalman chain the filtered densities."""
-        from .rules.equality import marginal
         from .scan import filtered
 
         T = self.chain.length
         inner = self._filtered() if callable(self._filtered) else filtered(self.elements(), self.forward())
-        tail = self._tail if self._tail is not None else _vague_for(self.chain.section, self.chain.carry[1])
-        last = marginal(self.forward(T), tail, "last carry edge")
+        try:
+            end = self._end_product()
+        except NumericalError:
+            raise NumericalError("the marginal on edge 'last carry edge' is improper: the messages carry no "
+                                 "information about some direction (precision of the product is singular)") from None
+        last = Gaussian("moments", end.mean, end.cov, None)
         return _stack_gaussians([inner[t] for t in range(T)] + [last]) if T < 2 else _concat(inner, last)
+
+    def _end_product(self) -> Gaussian:
+        """The forward message on ``x[T]`` times the tail's, in moment form with its scale: the last filtered
+        (and smoothed) marginal and, by its scale, the evidence. Computed once (a smoother scan hands it over)."""
+        if self._end is None:
+            from .rules.equality import product
+
+            p = product(self.forward(self.chain.length), self.tail_message)
+            self._end = p if p.form == "moments" else p.to("moments")
+        return self._end
 
     def cross_cov(self) -> np.ndarray:
         """``Cov(x[t], x[t+1])`` of the posterior for ``t = 0..T-1``, shape ``(T, ..., n, n)``.
@@ -618,8 +632,14 @@ class ChainPosterior:
         from .rules.equality import log_integral
 
         T = self.chain.length
-        tail = self._tail if self._tail is not None else self.backward(T)
-        return log_integral(self.forward(T), tail, "last carry edge")
+        f, tail = self.forward(T), self.tail_message
+        if f.log_scale is None or tail.log_scale is None:
+            return log_integral(f, tail, "last carry edge")  # raises: no scale to read
+        try:
+            return self._end_product().log_scale
+        except NumericalError:
+            raise NumericalError("the evidence is not finite: the product on edge 'last carry edge' is "
+                                 "improper") from None
 
 
 def _concat(stack: Gaussian, last: Gaussian) -> Gaussian:

@@ -783,11 +783,12 @@ def run_parallel(chain, sched, smooth: bool = True, forward: bool = True):
         post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail)
         post._elements = el
         return post
-    marg, gains, here = _rts_marginals(el, fwd, tail, done[0] if done else None)
+    marg, gains, here, last = _rts_marginals(el, fwd, tail, done[0] if done else None)
     if marg is not None:
         post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail, marginals=marg)
         post._gains = gains
         post._filtered = lambda: here
+        post._end = last
     else:
         suf = suffix_to(el, e_tail, growth=growth)  # backward on x[t]
         if max(growth, default=0.0) > _GROWTH_LIMIT:
@@ -811,12 +812,13 @@ def _sequential_instead(chain, sched, smooth: bool, growth: float, forward: bool
 def _rts_marginals(el: Elements, fwd: Gaussian, tail: Gaussian, here: Gaussian | None = None):
     """Smoothed marginals on the carry edges by a scan of Rauch-Tung-Striebel elements (matrix products
     only, Särkkä and García-Fernández 2021, Lemma 10), or None when a predicted covariance is singular (then
-    the information-form suffix scan is used)."""
+    the information-form suffix scan is used). Also returns the RTS elements, the filtered messages and
+    the moment-form product of the last forward message with the tail's (scale included)."""
     from .rules.equality import product
 
     gains, here = _rts_with_filtered(el, fwd, here)
     if gains is None:
-        return None, None, None
+        return None, None, None, None
     T = len(el)
     mf = fwd.mean
     E, g, L = gains
@@ -825,7 +827,7 @@ def _rts_marginals(el: Elements, fwd: Gaussian, tail: Gaussian, here: Gaussian |
     n = mf.shape[-1]
     term = Seq(np.zeros((1, n, n)), last.mean[None], last.cov[None])
     out = _suffix(Seq.concat([Seq(E, g, L), term]), _affine)
-    return Gaussian("moments", out.f[1], out.f[2], None), gains, here
+    return Gaussian("moments", out.f[1], out.f[2], None), gains, here, last
 
 
 def rts_gains(el: Elements, fwd: Gaussian):
