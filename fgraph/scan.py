@@ -706,7 +706,7 @@ def section_elements(chain, sched) -> Elements:
 def _same(x):
     """``x`` with its step axis reduced to length 1 when every step holds the same values."""
     if x.shape[0] > 1 and (x == x[:1]).all():
-        return x[:1]
+        return x[:1].copy()  # a copy: a view would keep every step's copy of the values alive
     return x
 
 
@@ -779,6 +779,7 @@ def run_parallel(chain, sched, smooth: bool = True, forward: bool = True):
     if max(growth, default=0.0) > _GROWTH_LIMIT:
         return _sequential_instead(chain, sched, smooth, max(growth))
     fwd = Gaussian("moments", pre.b, pre.C, pre.c)
+    del pre  # its other fields (zero for a prefix from the head) need not live through the smoother
     if not smooth:
         post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail)
         post._elements = el
