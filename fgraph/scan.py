@@ -87,16 +87,29 @@ class Elements:
         Ns = [p.N for p in parts]
         return Elements(*(_cat([p.fields()[k] for p in parts], Ns) for k in range(6)), N=sum(Ns))
 
-    def interleave(self, other: "Elements") -> "Elements":
-        """``self[0], other[0], self[1], other[1], ...`` (``self`` may be one longer)."""
-        out = []
-        for a, b in zip(self.fields(), other.fields()):
-            shape = np.broadcast_shapes(a.shape[1:], b.shape[1:])
-            res = np.empty((self.N + other.N,) + shape)
-            res[0::2] = a
-            res[1::2] = b
-            out.append(res)
-        return Elements(*out, N=self.N + other.N)
+    def interleave(self, other: "Elements", first: "Elements | None" = None) -> "Elements":
+        """``self[0], other[0], self[1], other[1], ...`` (``self`` may be one longer); with ``first``,
+        ``first[0], other[0], self[0], other[1], self[1], ...`` (written in place: no concatenation first)."""
+        fields = _interleave(self.fields(), other.fields(), self.N, other.N,
+                             None if first is None else first.fields())
+        return Elements(*fields, N=self.N + other.N + (first is not None))
+
+
+def _interleave(evens, odds, n_evens: int, n_odds: int, first=None) -> list:
+    """Fields of ``evens`` (``n_evens`` steps) at the even positions and ``odds`` (``n_odds``) at the odd ones,
+    a field of leading length 1 standing for all its steps; with ``first`` (one element), that one at
+    position 0 and ``evens`` from position 2 on. Written into one array per field."""
+    out = []
+    start = 0 if first is None else 2
+    for k, (a, b) in enumerate(zip(evens, odds)):
+        inner = [a.shape[1:], b.shape[1:]] + ([] if first is None else [first[k].shape[1:]])
+        res = np.empty((n_evens + n_odds + (first is not None),) + np.broadcast_shapes(*inner))
+        if first is not None:
+            res[0] = first[k][0]
+        res[start::2] = a
+        res[1::2] = b
+        out.append(res)
+    return out
 
 
 def _cat(arrays, Ns):
@@ -582,13 +595,12 @@ def prefix_scan(e: Elements, *, source: bool = False, growth: list | None = None
     else:
         pairs = combine(even.take(slice(0, m)), odd, growth=growth)
     scanned = prefix_scan(pairs, source=source, growth=growth)  # prefixes ending at the odd positions
+    del pairs  # (memory: every level's pairs would otherwise live until the top level returns)
     if len(even) > 1:
         rest = combine(scanned.take(slice(0, len(even) - 1)), even.take(slice(1, None)), source=source,
                        growth=growth)
-        evens = Elements.concat([even.take(slice(0, 1)), rest])
-    else:
-        evens = even
-    return evens.interleave(scanned)
+        return rest.interleave(scanned, first=even.take(slice(0, 1)))
+    return even.interleave(scanned)
 
 
 def suffix_scan(e: Elements, *, sink: bool = False, growth: list | None = None) -> Elements:
@@ -620,13 +632,12 @@ def _suffix_rev(r: Elements, sink: bool, growth: list | None = None) -> Elements
     else:
         pairs = combine(odd, even.take(slice(0, m)), growth=growth)
     scanned = _suffix_rev(pairs, sink, growth)
+    del pairs
     if len(even) > 1:
         rest = combine(even.take(slice(1, None)), scanned.take(slice(0, len(even) - 1)), sink=sink,
                        growth=growth)
-        evens = Elements.concat([even.take(slice(0, 1)), rest])
-    else:
-        evens = even
-    return evens.interleave(scanned)
+        return rest.interleave(scanned, first=even.take(slice(0, 1)))
+    return even.interleave(scanned)
 
 
 # --------------------------------------------------------------------------- chains
@@ -887,13 +898,10 @@ class Seq:
         Ns = [p.N for p in parts]
         return Seq(*(_cat([p.f[k] for p in parts], Ns) for k in range(len(parts[0].f))), N=sum(Ns))
 
-    def interleave(self, other):
-        out = []
-        for a, b in zip(self.f, other.f):
-            res = np.empty((self.N + other.N,) + np.broadcast_shapes(a.shape[1:], b.shape[1:]))
-            res[0::2], res[1::2] = a, b
-            out.append(res)
-        return Seq(*out, N=self.N + other.N)
+    def interleave(self, other, first=None):
+        """As :meth:`Elements.interleave`."""
+        fields = _interleave(self.f, other.f, self.N, other.N, None if first is None else first.f)
+        return Seq(*fields, N=self.N + other.N + (first is not None))
 
 
 def _affine(a: Seq, b: Seq) -> Seq:
@@ -920,12 +928,11 @@ def _suffix(e: Seq, op) -> Seq:
         m = len(odd)
         pairs = op(odd, even.take(slice(0, m)))
         scanned = rec(pairs)
+        del pairs
         if len(even) > 1:
-            evens = Seq.concat([even.take(slice(0, 1)), op(even.take(slice(1, None)),
-                                                           scanned.take(slice(0, len(even) - 1)))])
-        else:
-            evens = even
-        return evens.interleave(scanned)
+            rest = op(even.take(slice(1, None)), scanned.take(slice(0, len(even) - 1)))
+            return rest.interleave(scanned, first=even.take(slice(0, 1)))
+        return even.interleave(scanned)
 
     return rec(e.take(slice(None, None, -1))).take(slice(None, None, -1))
 
