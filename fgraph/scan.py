@@ -87,22 +87,33 @@ class Elements:
         Ns = [p.N for p in parts]
         return Elements(*(_cat([p.fields()[k] for p in parts], Ns) for k in range(6)), N=sum(Ns))
 
-    def interleave(self, other: "Elements", first: "Elements | None" = None) -> "Elements":
+    def interleave(self, other: "Elements", first: "Elements | None" = None, zero: tuple = ()) -> "Elements":
         """``self[0], other[0], self[1], other[1], ...`` (``self`` may be one longer); with ``first``,
-        ``first[0], other[0], self[0], other[1], self[1], ...`` (written in place: no concatenation first)."""
+        ``first[0], other[0], self[0], other[1], self[1], ...`` (written in place: no concatenation first).
+        ``zero``: fields known to vanish in all of them (see :func:`_interleave`)."""
         fields = _interleave(self.fields(), other.fields(), self.N, other.N,
-                             None if first is None else first.fields())
+                             None if first is None else first.fields(), zero)
         return Elements(*fields, N=self.N + other.N + (first is not None))
 
 
-def _interleave(evens, odds, n_evens: int, n_odds: int, first=None) -> list:
+_CORES = (2, 1, 2, 1, 2, 0)  # the own trailing axes of the fields A, b, C, eta, J, c
+_SOURCE_ZERO, _SINK_ZERO = (0, 3, 4), (0, 1, 2)  # fields that vanish in products from a head / to a tail
+
+
+def _interleave(evens, odds, n_evens: int, n_odds: int, first=None, zero=()) -> list:
     """Fields of ``evens`` (``n_evens`` steps) at the even positions and ``odds`` (``n_odds``) at the odd ones,
     a field of leading length 1 standing for all its steps; with ``first`` (one element), that one at
-    position 0 and ``evens`` from position 2 on. Written into one array per field."""
+    position 0 and ``evens`` from position 2 on. Written into one array per field; the fields numbered in
+    ``zero`` (zero in every part by construction) become one zero block."""
     out = []
     start = 0 if first is None else 2
     for k, (a, b) in enumerate(zip(evens, odds)):
-        inner = [a.shape[1:], b.shape[1:]] + ([] if first is None else [first[k].shape[1:]])
+        parts = [a, b] + ([] if first is None else [first[k]])
+        if k in zero:  # zero by construction (the empty halves of source and sink products): one block
+            core = _CORES[k]
+            out.append(np.zeros((1,) * (a.ndim - core) + a.shape[a.ndim - core:]))
+            continue
+        inner = [x.shape[1:] for x in parts]
         res = np.empty((n_evens + n_odds + (first is not None),) + np.broadcast_shapes(*inner))
         if first is not None:
             res[0] = first[k][0]
@@ -599,8 +610,8 @@ def prefix_scan(e: Elements, *, source: bool = False, growth: list | None = None
     if len(even) > 1:
         rest = combine(scanned.take(slice(0, len(even) - 1)), even.take(slice(1, None)), source=source,
                        growth=growth)
-        return rest.interleave(scanned, first=even.take(slice(0, 1)))
-    return even.interleave(scanned)
+        return rest.interleave(scanned, first=even.take(slice(0, 1)), zero=_SOURCE_ZERO if source else ())
+    return even.interleave(scanned, zero=_SOURCE_ZERO if source else ())
 
 
 def suffix_scan(e: Elements, *, sink: bool = False, growth: list | None = None) -> Elements:
@@ -636,8 +647,8 @@ def _suffix_rev(r: Elements, sink: bool, growth: list | None = None) -> Elements
     if len(even) > 1:
         rest = combine(even.take(slice(1, None)), scanned.take(slice(0, len(even) - 1)), sink=sink,
                        growth=growth)
-        return rest.interleave(scanned, first=even.take(slice(0, 1)))
-    return even.interleave(scanned)
+        return rest.interleave(scanned, first=even.take(slice(0, 1)), zero=_SINK_ZERO if sink else ())
+    return even.interleave(scanned, zero=_SINK_ZERO if sink else ())
 
 
 # --------------------------------------------------------------------------- chains
@@ -832,13 +843,17 @@ def _rts_marginals(el: Elements, fwd: Gaussian, tail: Gaussian, here: Gaussian |
     if gains is None:
         return None, None, None, None
     T = len(el)
-    mf = fwd.mean
-    E, g, L = gains
     last = product(fwd[T], tail)
     last = last if last.form == "moments" else last.to("moments")
-    n = mf.shape[-1]
-    term = Seq(np.zeros((1, n, n)), last.mean[None], last.cov[None])
-    out = _suffix(Seq.concat([Seq(E, g, L), term]), _affine)
+
+    def extended(x, end):  # x[0..T-1] and the last step's term, in one array
+        out = np.empty((T + 1,) + np.broadcast_shapes(x.shape[1:], np.shape(end)))
+        out[:T], out[T] = x, end
+        return out
+
+    seq = Seq(*(extended(x, end) for x, end in zip(gains, (0.0, last.mean, last.cov))), N=T + 1)
+    gains = tuple(x[:T] for x in seq.f)  # views: the RTS elements are kept once, not twice
+    out = _suffix(seq, _affine)
     return Gaussian("moments", out.f[1], out.f[2], None), gains, here, last
 
 
