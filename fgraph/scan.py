@@ -362,7 +362,9 @@ def prefix_from(head: Elements, e: Elements, *, growth: list | None = None,
                                 lambda a, b: combine(a, b, growth=growth))
     if _elements_batch(e) >= _BATCH_LOOP:
         return _sweep(e, lambda a, b: combine(a, b, source=True, growth=growth), start=head)
-    return prefix_scan(Elements.concat([head, e]), source=True, growth=growth)
+    if _doubles(len(e) + 1, e.C.shape[-1]):
+        return prefix_scan(Elements.concat([head, e]), source=True, growth=growth)
+    return _prefix_odd_even(head, e, growth)
 
 
 def _matrices(a: "Seq", b: "Seq", growth: list | None) -> "Seq":
@@ -582,6 +584,23 @@ def _sweep(e, op, reverse: bool = False, start=None):
     if start is not None:
         parts = parts + [start] if reverse else [start] + parts
     return type(e).concat(parts)
+
+
+def _prefix_odd_even(head: Elements, e: Elements, growth: list | None) -> Elements:
+    """``prefix_scan([head] + e, source=True)``'s top level on views of ``e``: the sequence with the head in
+    front is never formed (for a long chain with per-step matrices, a copy of all its elements)."""
+    odd = e.take(slice(0, None, 2))  # positions 1, 3, ... of [head] + e
+    even_rest = e.take(slice(1, None, 2))  # positions 2, 4, ...
+    m = len(odd)
+    first = combine(head, odd.take(slice(0, 1)), source=True, growth=growth)
+    pairs = first if m == 1 else Elements.concat(
+        [first, combine(even_rest.take(slice(0, m - 1)), odd.take(slice(1, m)), growth=growth)])
+    scanned = prefix_scan(pairs, source=True, growth=growth)  # prefixes ending at the odd positions
+    del pairs
+    if len(even_rest):
+        rest = combine(scanned.take(slice(0, len(even_rest))), even_rest, source=True, growth=growth)
+        return rest.interleave(scanned, first=head, zero=_SOURCE_ZERO)
+    return head.interleave(scanned, zero=_SOURCE_ZERO)
 
 
 def prefix_scan(e: Elements, *, source: bool = False, growth: list | None = None) -> Elements:

@@ -162,3 +162,17 @@ def test_split_scans_equal_the_element_scans(data, constant):
     for a, b in ((split.eta, ref.eta), (split.J, ref.J), (split.c, ref.c)):
         shape = np.broadcast_shapes(a.shape, b.shape)
         np.testing.assert_allclose(np.broadcast_to(a, shape), np.broadcast_to(b, shape), rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("N, n", [(1, 8), (2, 8), (41, 8), (300, 3), (301, 3)])
+def test_odd_even_prefix_from_the_head_equals_the_scan_of_the_joined_sequence(N, n):
+    """prefix_from's odd-even top level works on views of the sections with the head apart; the products
+    are those of prefix_scan on the sequence with the head in front (per-step matrices, odd and even N)."""
+    rng = np.random.default_rng(N * n)
+    eye = np.eye(n)
+    el = scan.Elements(0.5 * rng.standard_normal((N, n, n)), rng.standard_normal((N, n)),
+                       np.broadcast_to(0.3 * eye, (N, n, n)).copy(), rng.standard_normal((N, n)),
+                       np.broadcast_to(0.2 * eye, (N, n, n)).copy(), rng.standard_normal(N))
+    head = _head(rng, n)
+    _assert_same_elements(scan._prefix_odd_even(head, el, None),
+                          scan.prefix_scan(scan.Elements.concat([head, el]), source=True), rtol=1e-12)
