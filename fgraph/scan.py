@@ -437,8 +437,11 @@ def _affine_maps(a: "Seq", b: "Seq") -> "Seq":
 
 
 def affine_recurrence(K: np.ndarray, u: np.ndarray, x0: np.ndarray) -> np.ndarray:
-    """All states of ``x[t+1] = K[t] x[t] + u[t]`` from ``x[0] = x0`` at once (doubling of the affine maps,
-    ``O(log T)`` numpy calls instead of ``T``): e.g. a closed-loop rollout ``K = A + B K_fb``.
+    """All states of ``x[t+1] = K[t] x[t] + u[t]`` from ``x[0] = x0`` at once: e.g. a closed-loop rollout
+    ``K = A + B K_fb``. Short narrow problems double the affine maps (``O(log T)`` numpy calls instead of
+    ``T``); where every call is already full (at least ``_BATCH_LOOP`` problems per step) or the matrices are
+    wide (``n > _SHORT_DIM``, where the doubling's ``O(T log T)`` matrix products cost more than ``T``
+    calls) it sweeps along ``t``.
 
     Parameters
     ----------
@@ -458,8 +461,7 @@ def affine_recurrence(K: np.ndarray, u: np.ndarray, x0: np.ndarray) -> np.ndarra
     if T == 0:
         return x0[None]
     batch = np.broadcast_shapes(K.shape[1:-2], u.shape[1:-1], x0.shape[:-1])
-    if math.prod(batch) >= _BATCH_LOOP or n > _SHORT_DIM:  # calls already full (a batch, or wide matrices,
-        # where the doubling's O(T log T) matrix products cost more than T calls): one sweep, O(T) work
+    if math.prod(batch) >= _BATCH_LOOP or n > _SHORT_DIM:  # one sweep, O(T) work
         xs = np.empty((T + 1,) + batch + (n,))
         xs[0] = x0
         for t in range(T):
