@@ -163,8 +163,10 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     """
     n = e1.C.shape[-1]
     C1, J2 = e1.C, e2.J
-    if not (source or sink) and all(M.size == n * n for M in (e1.A, C1, e1.J, e2.A, e2.C, J2)):
-        return _combine_shared(e1, e2, growth)
+    if not (source or sink):
+        mats = _single(e1.A, C1, e1.J, e2.A, e2.C, J2)
+        if mats is not None:
+            return _combine_shared(e1, e2, mats, growth)
     S = _eye(n) + C1 @ J2
     if sink:
         return _combine_sink(e1, e2, S)
@@ -250,13 +252,14 @@ def _combine_fused(e1: Elements, e2: Elements, S, v, growth) -> Elements:
                     W[..., n] + e1.eta, la.sym(W[..., :n] + e1.J), c, N=max(len(e1), len(e2)))
 
 
-def _combine_shared(e1: Elements, e2: Elements, growth) -> Elements:
+def _combine_shared(e1: Elements, e2: Elements, mats: tuple, growth) -> Elements:
     """:func:`combine` of two sequences whose matrices are one ``(n, n)`` each (sections that do not change,
-    spans of equal length): the matrix work done once on 2-D arrays, the vectors (per step, with any data
-    axes) as rows multiplied from the right; one solve for the matrices and every vector."""
+    spans of equal length; ``mats``: ``A1, C1, J1, A2, C2, J2`` as 2-D arrays, from :func:`_single`): the
+    matrix work done once on 2-D arrays, the vectors (per step, with any data axes) as rows multiplied from
+    the right; one solve for the matrices and every vector."""
     n = e1.C.shape[-1]
     lead = (1,) * max(M.ndim - 2 for M in (e1.A, e1.C, e1.J, e2.A, e2.C, e2.J))
-    A1, C1, J1, A2, C2, J2 = (M.reshape(n, n) for M in (e1.A, e1.C, e1.J, e2.A, e2.C, e2.J))
+    A1, C1, J1, A2, C2, J2 = mats
     b1, eta1, b2, eta2 = e1.b, e1.eta, e2.b, e2.eta
     S = _eye(n) + C1 @ J2
     v = b1 + eta2 @ C1.T  # b1 + C1 eta2
@@ -362,8 +365,6 @@ def prefix_from(head: Elements, e: Elements, *, growth: list | None = None,
                                 lambda a, b: combine(a, b, growth=growth))
     if _elements_batch(e) >= _BATCH_LOOP:
         return _sweep(e, lambda a, b: combine(a, b, source=True, growth=growth), start=head)
-    if _doubles(len(e) + 1, e.C.shape[-1]):
-        return prefix_scan(Elements.concat([head, e]), source=True, growth=growth)
     return _prefix_odd_even(head, e, growth)
 
 
@@ -566,7 +567,7 @@ def _step_batch(fields, cores) -> int:
 
 
 def _elements_batch(e: Elements) -> int:
-    return _step_batch(e.fields(), (2, 1, 2, 1, 2, 0))
+    return _step_batch(e.fields(), _CORES)
 
 
 def _sweep(e, op, reverse: bool = False, start=None):
@@ -589,8 +590,10 @@ def _sweep(e, op, reverse: bool = False, start=None):
 
 
 def _prefix_odd_even(head: Elements, e: Elements, growth: list | None) -> Elements:
-    """``prefix_scan([head] + e, source=True)``'s top level on views of ``e``: the sequence with the head in
-    front is never formed (for a long chain with per-step matrices, a copy of all its elements)."""
+    """The odd-even prefix products of ``[head] + e`` where ``head`` has ``A = 0`` (``prefix_scan`` with
+    ``source``), on views of ``e``: the sequence with the head in front is never formed (for a long chain
+    with per-step matrices, a copy of all its elements). The first pair starts at the head (a source
+    combine), the others are ordinary; every product has zero ``A, eta, J``."""
     odd = e.take(slice(0, None, 2))  # positions 1, 3, ... of [head] + e
     even_rest = e.take(slice(1, None, 2))  # positions 2, 4, ...
     m = len(odd)
@@ -618,21 +621,16 @@ def prefix_scan(e: Elements, *, source: bool = False, growth: list | None = None
         return _sweep(e, lambda a, b: combine(a, b, source=source, growth=growth))
     if _doubles(N, e.C.shape[-1]):
         return _doubling(e, lambda a, b: combine(a, b, growth=growth))
-    even, odd = e.take(slice(0, None, 2)), e.take(slice(1, None, 2))
-    m = len(odd)
     if source:  # the first pair starts at the head, the others are ordinary
-        first = combine(even.take(slice(0, 1)), odd.take(slice(0, 1)), source=True, growth=growth)
-        pairs = first if m == 1 else Elements.concat(
-            [first, combine(even.take(slice(1, m)), odd.take(slice(1, m)), growth=growth)])
-    else:
-        pairs = combine(even.take(slice(0, m)), odd, growth=growth)
-    scanned = prefix_scan(pairs, source=source, growth=growth)  # prefixes ending at the odd positions
+        return _prefix_odd_even(e.take(slice(0, 1)), e.take(slice(1, None)), growth)
+    even, odd = e.take(slice(0, None, 2)), e.take(slice(1, None, 2))
+    pairs = combine(even.take(slice(0, len(odd))), odd, growth=growth)
+    scanned = prefix_scan(pairs, growth=growth)  # prefixes ending at the odd positions
     del pairs  # (memory: every level's pairs would otherwise live until the top level returns)
     if len(even) > 1:
-        rest = combine(scanned.take(slice(0, len(even) - 1)), even.take(slice(1, None)), source=source,
-                       growth=growth)
-        return rest.interleave(scanned, first=even.take(slice(0, 1)), zero=_SOURCE_ZERO if source else ())
-    return even.interleave(scanned, zero=_SOURCE_ZERO if source else ())
+        rest = combine(scanned.take(slice(0, len(even) - 1)), even.take(slice(1, None)), growth=growth)
+        return rest.interleave(scanned, first=even.take(slice(0, 1)))
+    return even.interleave(scanned)
 
 
 def suffix_scan(e: Elements, *, sink: bool = False, growth: list | None = None) -> Elements:

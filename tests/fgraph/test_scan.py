@@ -57,7 +57,7 @@ def _assert_same_elements(x, y, rtol=1e-10):
 def test_shared_combine_equals_the_general_combine():
     rng = np.random.default_rng(11)
     e1, e2 = _constant_elements(rng, 9, 3, data=(2,)), _constant_elements(rng, 9, 3, data=(2,))
-    shared = scan._combine_shared(e1, e2, None)
+    shared = scan._combine_shared(e1, e2, scan._single(e1.A, e1.C, e1.J, e2.A, e2.C, e2.J), None)
     assert shared.A.shape == (1, 1, 3, 3) and shared.b.shape == (9, 2, 3)  # matrices kept once
     full = [scan.Elements(*(np.broadcast_to(x, (9,) + x.shape[1:]).copy() for x in e.fields())) for e in (e1, e2)]
     _assert_same_elements(shared, scan.combine(*full))
@@ -166,13 +166,14 @@ def test_split_scans_equal_the_element_scans(data, constant):
 
 @pytest.mark.parametrize("N, n", [(1, 8), (2, 8), (41, 8), (300, 3), (301, 3)])
 def test_odd_even_prefix_from_the_head_equals_the_scan_of_the_joined_sequence(N, n):
-    """prefix_from's odd-even top level works on views of the sections with the head apart; the products
-    are those of prefix_scan on the sequence with the head in front (per-step matrices, odd and even N)."""
+    """prefix_from's odd-even scan works on views of the sections with the head apart; the products are those
+    of combining the sequence with the head in front one element at a time (per-step matrices, odd and
+    even N)."""
     rng = np.random.default_rng(N * n)
     eye = np.eye(n)
     el = scan.Elements(0.5 * rng.standard_normal((N, n, n)), rng.standard_normal((N, n)),
                        np.broadcast_to(0.3 * eye, (N, n, n)).copy(), rng.standard_normal((N, n)),
                        np.broadcast_to(0.2 * eye, (N, n, n)).copy(), rng.standard_normal(N))
     head = _head(rng, n)
-    _assert_same_elements(scan._prefix_odd_even(head, el, None),
-                          scan.prefix_scan(scan.Elements.concat([head, el]), source=True), rtol=1e-12)
+    sequential = scan._sweep(scan.Elements.concat([head, el]), lambda a, b: scan.combine(a, b, source=True))
+    _assert_same_elements(scan._prefix_odd_even(head, el, None), sequential, rtol=1e-12)
