@@ -509,22 +509,19 @@ class ChainPosterior:
         cin, cout = self.chain.carry
         if self._fwd_src is None:  # a backward-only run: the messages that need no forward message
             bwd = _stack_gaussians(self._bwd[1:]) if isinstance(self._bwd, list) else self._bwd[1:]
-            key = ("messages", tuple(ends), None, _sig(bwd))
-            sched = self.schedule.extract.get(key)
-            if sched is None:
-                sched = _schedule(sec, messages=ends, boundary={cout: _sig(bwd)}, prefer=self.schedule.prefer)
-                _check_no_forward(sched, sec, cin, self.chain.name)
-                self.schedule.extract[key] = sched
-            msgs = _run_section(sched, dict(sec.nodes), {cout: bwd})
-            return {e: msgs[e] for e in ends}
-        fwd, bwd = _section_boundaries(self)
-        key = ("messages", tuple(ends), _sig(fwd), _sig(bwd))
+            boundary = {cout: bwd}
+        else:
+            fwd, bwd = _section_boundaries(self)
+            boundary = {cin: fwd, cout: bwd}
+        sigs = {edge: _sig(msg) for edge, msg in boundary.items()}
+        key = ("messages", tuple(ends), sigs.get(cin), sigs[cout])
         sched = self.schedule.extract.get(key)
         if sched is None:
-            sched = _schedule(sec, messages=ends, boundary={cin: _sig(fwd), cout: _sig(bwd)},
-                              prefer=self.schedule.prefer)
+            sched = _schedule(sec, messages=ends, boundary=sigs, prefer=self.schedule.prefer)
+            if cin not in boundary:
+                _check_no_forward(sched, sec, cin, self.chain.name)
             self.schedule.extract[key] = sched
-        msgs = _run_section(sched, dict(sec.nodes), {cin: fwd, cout: bwd})
+        msgs = _run_section(sched, dict(sec.nodes), boundary)
         return {e: msgs[e] for e in ends}
 
     def sections(self) -> Posterior:
