@@ -75,8 +75,13 @@ def covariance_status(mat: np.ndarray) -> str:
         pass
     if mat.ndim > 2 and not mat.any(axis=(-2, -1)).all():  # a zero matrix among nonzero ones (a clamped start)
         return "singular"
-    w = np.linalg.eigvalsh(mat)
-    return "definite" if w.min() > 1e-12 * np.abs(w).max() * mat.shape[-1] else "singular"
+    return "definite" if _eigen_definite(np.linalg.eigvalsh(mat)) else "singular"
+
+
+def _eigen_definite(w: np.ndarray) -> bool:
+    """Whether eigenvalues ``w (..., n)`` of a (batch of) PSD matrices are all clearly positive, relative to
+    the largest: the eigenvalue test of :func:`covariance_status`."""
+    return bool(w.min() > 1e-12 * np.abs(w).max() * w.shape[-1])
 
 
 def _psd_status(x, what: str, dim: int | None = None, *, vectors: bool = False) -> tuple:
@@ -86,7 +91,7 @@ def _psd_status(x, what: str, dim: int | None = None, *, vectors: bool = False) 
     arr, w, U = psd_eigen(x, what, dim, vectors=vectors)
     if w is None:
         status = "zero"
-    elif w.min() > 1e-12 * np.abs(w).max() * arr.shape[-1]:
+    elif _eigen_definite(w):
         status = "definite"
     else:
         status = covariance_status(arr)
