@@ -8,10 +8,22 @@ import numpy as np
 
 from .exceptions import DimensionError, ParameterError
 
-__all__ = ["real_array", "check_vector", "check_matrix", "check_psd", "SYM_RTOL"]
+__all__ = ["real_array", "check_vector", "check_matrix", "check_psd", "psd_eigen", "sum_is_finite", "SYM_RTOL"]
 
 #: Relative tolerance for symmetry and positive-semidefiniteness checks of user input.
 SYM_RTOL = 1e-8
+
+
+_add_reduce = np.add.reduce
+
+
+def sum_is_finite(*arrays) -> bool:
+    """Whether the sum of all entries of ``arrays`` is finite: then none of them is NaN or inf (either would
+    propagate). False only says that the elementwise test must decide (the sum may have overflowed)."""
+    total = 0.0
+    for a in arrays:
+        total += float(_add_reduce(a, axis=None))
+    return math.isfinite(total)
 
 
 def real_array(x, what: str, *, allow_nan: bool = False) -> np.ndarray:
@@ -37,8 +49,8 @@ def real_array(x, what: str, *, allow_nan: bool = False) -> np.ndarray:
     if arr.dtype.kind not in "fiub":
         raise ParameterError(f"{what}: expected a real numeric array, got dtype {arr.dtype}")
     arr = arr.astype(float, copy=False)
-    if not allow_nan and math.isfinite(float(np.add.reduce(arr, axis=None))):
-        return arr  # a finite sum has no NaN or inf among its terms
+    if not allow_nan and sum_is_finite(arr):
+        return arr
     bad = np.isinf(arr) if allow_nan else ~np.isfinite(arr)
     if np.any(bad):
         kind = "inf" if allow_nan else "NaN or inf"

@@ -32,15 +32,11 @@ array([[0.5 , 0.  ],
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from . import _linalg as la
-from ._validate import check_psd, check_vector
+from ._validate import check_psd, check_vector, sum_is_finite
 from .exceptions import DimensionError, NumericalError, ParameterError
-
-_add_reduce = np.add.reduce
 
 __all__ = ["Gaussian", "FORMS"]
 
@@ -304,16 +300,10 @@ class Gaussian:
         if self._finite:  # a node's own message is sent in every run of a schedule: checked once
             return True
         a, b = self._native()
-        ls = self.log_scale
-        # a finite sum has no NaN or inf among its terms (either would propagate); only a sum that overflowed
-        # or met one needs the elementwise test
-        total = float(_add_reduce(a, axis=None)) + float(_add_reduce(b, axis=None))
-        if ls is not None:
-            total += float(_add_reduce(ls, axis=None)) if isinstance(ls, np.ndarray) else float(ls)
-        if math.isfinite(total):
+        parts = (a, b) if self.log_scale is None else (a, b, np.asarray(self.log_scale))
+        if sum_is_finite(*parts):
             self._finite = True
             return True
-        parts = (a, b) if ls is None else (a, b, np.asarray(ls))
         return all(bool(np.isfinite(x).all()) for x in parts)
 
     def sample(self, rng: np.random.Generator, size: tuple = ()) -> np.ndarray:
