@@ -74,18 +74,23 @@ def _mv_trailing(a: np.ndarray, x: np.ndarray):
     return (xs @ A.swapaxes(-1, -2)).reshape(full + (a.shape[-2],))
 
 
+def _within(small: tuple, big: tuple) -> bool:
+    """Whether the batch shape ``small`` broadcasts to ``big`` (no axis of its own)."""
+    return len(small) <= len(big) and all(s == 1 or s == b for s, b in zip(small[::-1], big[::-1]))
+
+
 def mv(a: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Batched matrix-vector product, ``(..., m, n) @ (..., n) -> (..., m)``."""
     if a.ndim == 2:
         return a @ x if x.ndim == 1 else x @ a.T
-    if x.ndim - 1 > a.ndim - 2 or x.shape[:-1] != a.shape[:-2]:
+    if x.ndim - 1 > a.ndim - 2 or x.shape[:-1] != a.shape[:-2] and not _within(x.shape[:-1], a.shape[:-2]):
         got = _mv_trailing(a, x)
         if got is None:
             got = _fold(np.matmul, a, x)
         if got is not None:
             return got
-    if a.size > 4096 or x.size > 4096:
-        return np.einsum("...ij,...j->...i", a, x)  # faster than matmul with a trailing unit axis
+    if a.shape[-1] <= 6 and (a.size > 4096 or x.size > 4096):
+        return np.einsum("...ij,...j->...i", a, x)  # for small blocks faster than matmul with a unit axis
     return (a @ x[..., None])[..., 0]
 
 
