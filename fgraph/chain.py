@@ -743,7 +743,7 @@ def _batched_sections(post: ChainPosterior) -> Posterior:
 
 def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str = "auto",
               backward: str = "canonical", prefer: str | None = None, smooth: bool = True,
-              forward: bool = True) -> ChainPosterior:
+              forward: bool = True, scales: bool = True) -> ChainPosterior:
     """Run a chain (see the module docstring).
 
     Parameters
@@ -760,6 +760,10 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str =
         Compute the forward messages (False: the backward messages only, e.g. the value functions of a
         control problem; needs ``smooth`` and canonical backward messages). Reads that need forward
         messages (marginals, the evidence) then raise :class:`~fgraph.ScheduleError`.
+    scales : bool
+        With ``forward=False``: False lets the run skip the backward messages' log-scales (a determinant
+        per combine of the time-parallel scan, ~15 % of an LQR's backward pass), which are then None;
+        the sequential sweep computes them anyway.
     """
     if sched is None:
         sched = schedule_chain(chain, backward=backward, prefer=prefer)
@@ -769,6 +773,9 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str =
         if sched.backward != "canonical":
             raise ScheduleError(f"a backward-only run needs canonical backward messages; the {sched.backward} "
                                 "form is defined against the forward messages")
+    elif not scales:
+        raise ScheduleError("scales=False is for backward-only runs (forward=False): a full run's scales are "
+                            "its evidence")
     if method not in ("auto", "sequential", "parallel"):
         raise ScheduleError(f"method must be 'auto', 'sequential' or 'parallel', got {method!r}")
     if method == "auto":
@@ -776,7 +783,7 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str =
     if method == "parallel":
         from .scan import run_parallel
 
-        return run_parallel(chain, sched, smooth=smooth, forward=forward)
+        return run_parallel(chain, sched, smooth=smooth, forward=forward, scales=scales)
     return _run_sequential(chain, sched, smooth=smooth, forward=forward)
 
 

@@ -83,9 +83,12 @@ class Elements:
         return np.broadcast_to(x, (self.N,) + x.shape[1:])
 
     @staticmethod
-    def concat(parts) -> "Elements":
+    def concat(parts, zero: tuple = ()) -> "Elements":
+        """The sequences ``parts`` one after the other; ``zero``: fields known to vanish in all of them (kept
+        as one zero block, see :func:`_interleave`)."""
         Ns = [p.N for p in parts]
-        return Elements(*(_cat([p.fields()[k] for p in parts], Ns) for k in range(6)), N=sum(Ns))
+        return Elements(*(_zero_block(parts[0].fields()[k], k) if k in zero else
+                          _cat([p.fields()[k] for p in parts], Ns) for k in range(6)), N=sum(Ns))
 
     def interleave(self, other: "Elements", first: "Elements | None" = None, zero: tuple = ()) -> "Elements":
         """``self[0], other[0], self[1], other[1], ...`` (``self`` may be one longer); with ``first``,
@@ -110,8 +113,7 @@ def _interleave(evens, odds, n_evens: int, n_odds: int, first=None, zero=()) -> 
     for k, (a, b) in enumerate(zip(evens, odds)):
         parts = [a, b] + ([] if first is None else [first[k]])
         if k in zero:  # zero by construction (the empty halves of source and sink products): one block
-            core = _CORES[k]
-            out.append(np.zeros((1,) * (a.ndim - core) + a.shape[a.ndim - core:]))
+            out.append(_zero_block(a, k))
             continue
         inner = [x.shape[1:] for x in parts]
         res = np.empty((n_evens + n_odds + (first is not None),) + np.broadcast_shapes(*inner))
@@ -121,6 +123,12 @@ def _interleave(evens, odds, n_evens: int, n_odds: int, first=None, zero=()) -> 
         res[1::2] = b
         out.append(res)
     return out
+
+
+def _zero_block(a: np.ndarray, k: int) -> np.ndarray:
+    """A zero field ``k`` of the shape of ``a`` with length-1 step and batch axes."""
+    core = _CORES[k]
+    return np.zeros((1,) * (a.ndim - core) + a.shape[a.ndim - core:])
 
 
 def _cat(arrays, Ns):
@@ -144,6 +152,17 @@ def _scale_term(logdet, b1, eta2, Jb, r, Pr):
     return -0.5 * logdet + la.dot(b1, eta2 - 0.5 * Jb) + 0.5 * la.dot(r, Pr)
 
 
+_NO_SCALE = np.zeros(1)  # the log-scale field of combines that skip it (scales=False)
+_NO_SCALE.flags.writeable = False
+
+
+def _scale(e1: Elements, e2: Elements, S, b1, eta2, Jb, r, Pr, scales: bool):
+    """The combined log-scale ``c1 + c2 +`` :func:`_scale_term`, or a placeholder when ``scales`` is False."""
+    if not scales:
+        return _NO_SCALE
+    return e1.c + e2.c + _scale_term(la.slogdet(S)[1], b1, eta2, Jb, r, Pr)
+
+
 def _growth(A) -> float:
     """How far a combined element amplifies round-off: ``max |A|``, the size of the product of the
     transitions it spans (those of an unstable system grow like ``|eig|^span``)."""
@@ -151,7 +170,7 @@ def _growth(A) -> float:
 
 
 def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = False,
-            growth: list | None = None) -> Elements:
+            growth: list | None = None, scales: bool = True) -> Elements:
     """``e1`` followed by ``e2`` (elementwise along the leading axis).
 
     One linear solve with ``S = I + C1 J2`` serves every term: ``S^-T = I - J2 S^-1 C1`` (Woodbury) and
@@ -160,21 +179,25 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     has ``A = 0, b = 0, C = 0`` (a suffix that ends at the tail: only ``eta, J, c`` remain).
     ``growth``, a list, receives the combined element's amplification (:func:`_growth`): products of
     unstable transitions over long spans grow like ``|A|^span`` and lose digits to cancellation.
+    ``scales=False`` skips the log-scales (a determinant per combine): the result's ``c`` is then meaningless.
     """
     n = e1.C.shape[-1]
     C1, J2 = e1.C, e2.J
     if not (source or sink):
         mats = _single(e1.A, C1, e1.J, e2.A, e2.C, J2)
         if mats is not None:
-            return _combine_shared(e1, e2, mats, growth)
-    S = _eye(n) + C1 @ J2
+            return _combine_shared(e1, e2, mats, growth, scales)
     if sink:
-        return _combine_sink(e1, e2, S)
+        one = _single(e1.A, C1, e1.J)
+        if one is not None:
+            return _combine_sink_shared(e1, e2, one, scales)
+        return _combine_sink(e1, e2, _eye(n) + C1 @ J2, scales)
+    S = _eye(n) + C1 @ J2
     v = e1.b + la.mv(C1, e2.eta)
     mats = [C1] if source else [e1.A, C1]
     joint = v.shape[:-1] == np.broadcast_shapes(S.shape[:-2], *(M.shape[:-2] for M in mats))
     if joint and not source:
-        return _combine_fused(e1, e2, S, v, growth)
+        return _combine_fused(e1, e2, S, v, growth, scales)
     if joint:
         X = la.solve(S, np.concatenate([np.broadcast_to(M, S.shape[:-2] + M.shape[-2:]) for M in mats]
                                        + [v[..., None]], axis=-1), _WHAT)
@@ -189,7 +212,7 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     Jb = la.mv(J2, e1.b)
     r = e2.eta - Jb
     Pr = la.mv(SiC1, r)
-    c = e1.c + e2.c + _scale_term(la.slogdet(S)[1], e1.b, e2.eta, Jb, r, Pr)
+    c = _scale(e1, e2, S, e1.b, e2.eta, Jb, r, Pr, scales)
     A2 = e2.A
     b = la.mv(A2, Siv) + e2.b
     C = la.sym(A2 @ SiC1 @ la.T(A2) + e2.C)
@@ -205,7 +228,7 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     return Elements(A, b, C, eta, J, c, N=N)
 
 
-def _combine_sink(e1: Elements, e2: Elements, S) -> Elements:
+def _combine_sink(e1: Elements, e2: Elements, S, scales: bool = True) -> Elements:
     """:func:`combine` into a sink (``e2`` has ``A = 0, b = 0, C = 0``): only ``eta, J, c`` remain, and they
     need ``S^-1 A1`` and ``S^-1 C1 r`` (a vector), not ``S^-1 C1``: one solve with ``n + 1`` columns."""
     n = S.shape[-1]
@@ -220,14 +243,42 @@ def _combine_sink(e1: Elements, e2: Elements, S) -> Elements:
         SiA1, Pr = X[..., :n], X[..., n]
     else:  # the vectors carry data axes that the matrices do not
         SiA1, Pr = la.solve(S, A1f, _WHAT), la.solve_vec(S, C1r, _WHAT)
-    c = e1.c + e2.c + _scale_term(la.slogdet(S)[1], e1.b, e2.eta, Jb, r, Pr)
+    c = _scale(e1, e2, S, e1.b, e2.eta, Jb, r, Pr, scales)
     eta = la.mv(la.T(A1), r - la.mv(J2, Pr)) + e1.eta
     J = la.sym(la.T(A1) @ J2 @ SiA1 + e1.J)
     zero = np.zeros((1,) * (J.ndim - 2) + (n, n))  # the same for every step and problem: length-1 axes
     return Elements(zero, np.zeros((1,) * (eta.ndim - 1) + (n,)), zero, eta, J, c, N=max(len(e1), len(e2)))
 
 
-def _combine_fused(e1: Elements, e2: Elements, S, v, growth) -> Elements:
+def _combine_sink_shared(e1: Elements, e2: Elements, mats: tuple, scales: bool = True) -> Elements:
+    """:func:`_combine_sink` for an ``e1`` whose matrices are one ``(n, n)`` each (``mats``: ``A1, C1, J1`` from
+    :func:`_single`; a span of sections that do not change, followed by the per-step messages of a suffix):
+    products with them are single 2-D matrices applied from the right, and ``J2 [S^-1 A1, S^-1 C1 r]`` is one
+    product."""
+    A1, C1, J1 = mats
+    n = C1.shape[-1]
+    J2, eta2 = e2.J, e2.eta
+    nd = max(e1.A.ndim, e1.C.ndim, e1.J.ndim)
+    if J2.ndim < nd:  # the length-1 batch axes of e1's matrices (numpy's right-aligned broadcasting)
+        J2 = J2.reshape((1,) * (nd - J2.ndim) + J2.shape)
+    S = _eye(n) + C1 @ J2
+    Jb = la.mv(J2, e1.b)
+    r = eta2 - Jb
+    C1r = r @ C1.T
+    if C1r.shape[:-1] == S.shape[:-2]:
+        X = la.solve(S, np.concatenate([np.broadcast_to(A1, S.shape), C1r[..., None]], axis=-1), _WHAT)
+        Z = J2 @ X  # [J2 S^-1 A1, J2 S^-1 C1 r]
+        JSiA1, JPr, Pr = Z[..., :n], Z[..., n], X[..., n]
+    else:  # the vectors carry data axes that the matrices do not
+        JSiA1, Pr = J2 @ la.solve(S, np.broadcast_to(A1, S.shape), _WHAT), la.solve_vec(S, C1r, _WHAT)
+        JPr = la.mv(J2, Pr)
+    c = _scale(e1, e2, S, e1.b, eta2, Jb, r, Pr, scales)
+    eta = (r - JPr) @ A1 + e1.eta
+    J = la.sym(A1.T @ JSiA1 + J1)
+    return Elements(_zero_block(J, 0), _zero_block(eta, 1), _zero_block(J, 2), eta, J, c, N=max(len(e1), len(e2)))
+
+
+def _combine_fused(e1: Elements, e2: Elements, S, v, growth, scales: bool = True) -> Elements:
     """:func:`combine` of two general elements whose vectors carry no batch axes beyond the matrices': the
     same formulas, products sharing their factors fused into fewer numpy calls (short scans are bound by
     calls, not flops)."""
@@ -244,7 +295,7 @@ def _combine_fused(e1: Elements, e2: Elements, S, v, growth) -> Elements:
     Pr = (SiC1 @ r[..., None])[..., 0]
     Z = J2 @ np.concatenate([X[..., :n], Pr[..., None]], axis=-1)  # [J2 S^-1 A1, J2 Pr]
     W = la.T(A1) @ np.concatenate([Z[..., :n], (r - Z[..., n])[..., None]], axis=-1)
-    c = e1.c + e2.c + _scale_term(la.slogdet(S)[1], e1.b, e2.eta, Jb, r, Pr)
+    c = _scale(e1, e2, S, e1.b, e2.eta, Jb, r, Pr, scales)
     A = Y[..., :n]
     if growth is not None:
         growth.append(_growth(A))
@@ -252,7 +303,7 @@ def _combine_fused(e1: Elements, e2: Elements, S, v, growth) -> Elements:
                     W[..., n] + e1.eta, la.sym(W[..., :n] + e1.J), c, N=max(len(e1), len(e2)))
 
 
-def _combine_shared(e1: Elements, e2: Elements, mats: tuple, growth) -> Elements:
+def _combine_shared(e1: Elements, e2: Elements, mats: tuple, growth, scales: bool = True) -> Elements:
     """:func:`combine` of two sequences whose matrices are one ``(n, n)`` each (sections that do not change,
     spans of equal length; ``mats``: ``A1, C1, J1, A2, C2, J2`` as 2-D arrays, from :func:`_single`): the
     matrix work done once on 2-D arrays, the vectors (per step, with any data axes) as rows multiplied from
@@ -270,7 +321,7 @@ def _combine_shared(e1: Elements, e2: Elements, mats: tuple, growth) -> Elements
     Jb = b1 @ J2.T  # J2 b1
     r = eta2 - Jb
     Pr = r @ SiC1.T  # S^-1 C1 r
-    c = e1.c + e2.c + _scale_term(la.slogdet(S)[1], b1, eta2, Jb, r, Pr)
+    c = _scale(e1, e2, S, b1, eta2, Jb, r, Pr, scales)
     A = A2 @ SiA1
     if growth is not None:
         growth.append(_growth(A))
@@ -321,7 +372,7 @@ def _after(a, d: int, b, N: int):
     return _cat([head, b], [d, N - d])
 
 
-def _shared_doubling(end, e, op_end, op):
+def _shared_doubling(end, e, op_end, op, zero: tuple = ()):
     """Inclusive prefix products of ``[end] + e`` by doubling, for elements ``e`` whose matrices are the same
     at every step (their fields of leading length 1; only the vectors vary).
 
@@ -329,7 +380,8 @@ def _shared_doubling(end, e, op_end, op):
     product of the ``d`` elements ending at ``j``: all of the same span, so with the same matrices. Each level
     extends the complete ones by ``op_end`` (``d`` rows) and doubles the common span by ``op`` on one set of
     matrices (the vectors still per step): ``O(T)`` matrix work over all levels instead of the general
-    doubling's ``O(T log T)``, in ``O(log T)`` numpy calls."""
+    doubling's ``O(T log T)``, in ``O(log T)`` numpy calls. ``zero``: the fields that vanish in every product
+    from ``end`` (:data:`_SOURCE_ZERO`, :data:`_SINK_ZERO`), kept as one block."""
     N = len(e) + 1
     done, rest = end, e  # y[0:d], and y[d:N] (all of span d)
     d = 1
@@ -338,7 +390,7 @@ def _shared_doubling(end, e, op_end, op):
         fresh = op_end(done.take(slice(0, k)), rest.take(slice(0, k)))  # y[d:d+k]
         if N > 2 * d:
             rest = op(rest.take(slice(0, N - 2 * d)), rest.take(slice(d, N - d)))  # y[2d:N], span 2d
-        done = type(e).concat([done, fresh])
+        done = type(e).concat([done, fresh], zero=zero)
         d *= 2
     return done
 
@@ -362,7 +414,7 @@ def prefix_from(head: Elements, e: Elements, *, growth: list | None = None,
         return _prefix_split(head, e, growth, filtered)
     if _shares(e):
         return _shared_doubling(head, e, lambda a, b: combine(a, b, source=True),
-                                lambda a, b: combine(a, b, growth=growth))
+                                lambda a, b: combine(a, b, growth=growth), zero=_SOURCE_ZERO)
     if _elements_batch(e) >= _BATCH_LOOP:
         return _sweep(e, lambda a, b: combine(a, b, source=True, growth=growth), start=head)
     return _prefix_odd_even(head, e, growth)
@@ -509,23 +561,25 @@ def _prefix_split(head: Elements, e: Elements, growth: list | None, filtered: li
     return Elements(zero, b, C, np.zeros((1, n)), zero, c, N=T + 1)
 
 
-def suffix_to(e: Elements, tail: Elements, *, growth: list | None = None) -> Elements:
+def suffix_to(e: Elements, tail: Elements, *, growth: list | None = None, scales: bool = True) -> Elements:
     """Inclusive suffix products of ``e + [tail]`` where ``tail`` has ``A = 0, b = 0, C = 0`` (a sink): the
     backward messages on the carry edges. Short narrow chains take the split scans (:func:`_suffix_split`),
     long or wide ones whose sections do not change :func:`_shared_doubling` on the reversed sequence, the
-    others the element scans."""
+    others the element scans. ``scales=False``: the log-scales ``c`` may be skipped (then meaningless)."""
     if _elements_batch(e) < _BATCH_LOOP and _doubles(len(e) + 1, e.C.shape[-1]):
-        return _suffix_split(e, tail, growth)
+        return _suffix_split(e, tail, growth, scales)
     if _shares(e):
-        rev = _shared_doubling(tail, e.take(slice(None, None, -1)), lambda a, b: combine(b, a, sink=True),
-                               lambda a, b: combine(b, a, growth=growth))
+        rev = _shared_doubling(tail, e.take(slice(None, None, -1)),
+                               lambda a, b: combine(b, a, sink=True, scales=scales),
+                               lambda a, b: combine(b, a, growth=growth, scales=scales), zero=_SINK_ZERO)
         return rev.take(slice(None, None, -1))
     if _elements_batch(e) >= _BATCH_LOOP:
-        return _sweep(e, lambda a, b: combine(a, b, sink=True, growth=growth), reverse=True, start=tail)
+        return _sweep(e, lambda a, b: combine(a, b, sink=True, growth=growth, scales=scales), reverse=True,
+                      start=tail)
     return suffix_scan(Elements.concat([e, tail]), sink=True, growth=growth)
 
 
-def _suffix_split(e: Elements, tail: Elements, growth: list | None) -> Elements:
+def _suffix_split(e: Elements, tail: Elements, growth: list | None, scales: bool = True) -> Elements:
     """:func:`suffix_to` in two light scans, as :func:`_prefix_split` forward: the backward precisions
     ``J_t`` by doubling the matrix half of the reversed elements, then the information vectors by the
     linear recurrence of the sink combine,
@@ -549,13 +603,15 @@ def _suffix_split(e: Elements, tail: Elements, growth: list | None) -> Elements:
     GJ = G @ Jn
     h = e.eta - la.mv(GJ, e.b)
     eta = affine_recurrence(G[::-1], h[::-1], tail.eta[0])[::-1]  # (T + 1, ..., n), from the tail
+    zero = np.zeros((1, n, n))
+    if not scales:
+        return Elements(zero, np.zeros((1, n)), zero, eta, J, _NO_SCALE, N=T + 1)
     en = eta[1:]
     Jb = la.mv(Jn, e.b)
     r = en - Jb
     delta = e.c + _scale_term(la.slogdet(S)[1], e.b, en, Jb, r, la.mv(M, r))
     cT = np.asarray(tail.c)
     c = np.concatenate([cT + np.cumsum(delta[::-1], axis=0)[::-1], np.broadcast_to(cT, (1,) + delta.shape[1:])])
-    zero = np.zeros((1, n, n))
     return Elements(zero, np.zeros((1, n)), zero, eta, J, c, N=T + 1)
 
 
@@ -718,7 +774,7 @@ def section_elements(chain, sched) -> Elements:
     vague = Gaussian("canonical", np.zeros(lead + (n,)), np.zeros(lead + (n, n)), np.zeros(lead))
     mb = _run_section(bwd, nodes, {cout: vague})[bwd.entries[-1].message].to("canonical")
     bare = {k: node.without_offsets() for k, node in nodes.items()}
-    if all(v is not None for v in bare.values()):
+    if all(v is not None for v in bare.values()) and not _constant_offsets(nodes, bare):
         # the linear part (A, C) does not depend on the offsets (data, source means): probe it on the nodes
         # without offsets, so that it carries data axes only where matrices vary; the offsets b come from
         # one run from x = 0 on the real nodes
@@ -729,9 +785,10 @@ def section_elements(chain, sched) -> Elements:
         zero = Gaussian("moments", np.zeros(lead + (n,)), np.zeros(lead + (n, n)), None)
         b = _run_section(fwd, nodes, {cin: zero})[fwd.entries[-1].message].to("moments").mean
     else:
+        # offsets that do not vary (or nodes the engine cannot strip of them): one run, the probes at 0 and the
+        # unit vectors, which differ in their means only (covariance work is done once, not per probe)
         probes = np.concatenate([np.zeros((1, n)), np.eye(n)]).reshape((n + 1,) + lead + (n,))
-        # the probes differ in their means only: covariance work is done once per section, not per probe
-        probe = Gaussian("moments", probes, np.zeros((n, n)), np.zeros((n + 1,) + lead))
+        probe = Gaussian("moments", probes, np.zeros((n, n)), None)
         mf = _run_section(fwd, nodes, {cin: probe})[fwd.entries[-1].message].to("moments")
         mean = mf.mean  # (n + 1, T or 1, ...)
         b = mean[0]
@@ -742,6 +799,18 @@ def section_elements(chain, sched) -> Elements:
     # a matrix that came out with a step axis only by broadcasting against the data is kept once
     return Elements(_same(A), _lead(b, 1, nb), _same(C), _lead(mb.xi, 1, nb),
                     _same(_lead(mb.precision, 2, nb)), _lead(c, 0, nb), N=T)
+
+
+def _constant_offsets(nodes: dict, bare: dict) -> bool:
+    """Whether no node's offsets (source means, observed values) carry step or batch axes: the offset probe
+    and the unit probes of :func:`section_elements` then share one run without giving the linear part
+    axes it does not have."""
+    for k, node in nodes.items():
+        if bare[k] is not node:
+            a = node.message.native()[0]
+            if a.size != a.shape[-1]:
+                return False
+    return True
 
 
 def _same(x):
@@ -771,9 +840,10 @@ def _lead(x, core, nb):
     return x.reshape(x.shape[:1] + (1,) * missing + x.shape[1:]) if missing > 0 else x
 
 
-def run_parallel(chain, sched, smooth: bool = True, forward: bool = True):
+def run_parallel(chain, sched, smooth: bool = True, forward: bool = True, scales: bool = True):
     """Forward and backward messages on every carry edge by prefix and suffix scans (``forward=False``: the
-    backward messages only, by the suffix scan alone)."""
+    backward messages only, by the suffix scan alone; ``scales=False``: a backward-only run skips the
+    messages' log-scales, which then are None)."""
     from .chain import ChainPosterior, _head_message, _run_sequential, _tail_message
 
     if not supports_parallel(chain, sched):
@@ -798,11 +868,11 @@ def run_parallel(chain, sched, smooth: bool = True, forward: bool = True):
     e_tail = Elements(zero_nn, zero_n, zero_nn, one(tail.xi), one(tail.precision), one(tail.log_scale))
     growth = []
     if not forward:  # the backward messages alone
-        suf = suffix_to(el, e_tail, growth=growth)
+        suf = suffix_to(el, e_tail, growth=growth, scales=scales)
         if max(growth, default=0.0) > _GROWTH_LIMIT:
             return _sequential_instead(chain, sched, smooth, max(growth), forward=False)
-        post = ChainPosterior(chain, sched, None, Gaussian("canonical", suf.eta, suf.J, suf.c), "parallel",
-                              tail=tail)
+        bwd = Gaussian("canonical", suf.eta, suf.J, suf.c if scales else None)
+        post = ChainPosterior(chain, sched, None, bwd, "parallel", tail=tail)
         post._elements = el
         return post
     e_head = Elements(zero_nn, one(head.mean), one(head.cov), zero_n, zero_nn, one(head.log_scale))

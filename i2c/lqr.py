@@ -746,7 +746,7 @@ def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolu
     T = ch.length
     # a closed-loop trajectory from the gains needs the backward messages only (the Riccati recursion)
     backward_only = trajectory == "closed_loop" and method == "messages"
-    post = fg.run(ch, forward=not backward_only)
+    post = fg.run(ch, forward=not backward_only, scales=not backward_only)  # the values need no log-scales
     g = ch.section
     x_iface = next(i for i, e in g.conn["x.="].items() if e == "x")
     if method == "messages":  # only the messages the gains, values and inputs need, for all steps at once

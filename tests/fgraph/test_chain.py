@@ -395,6 +395,22 @@ def test_backward_only_run_refuses_what_needs_the_forward_messages():
         fg.run(chain, forward=False, backward="dual")
 
 
+@pytest.mark.parametrize("seed, n, batch", [(s, n, b) for s in range(4) for n, b in ((3, ()), (9, ()), (3, (40,)))])
+def test_backward_only_run_without_scales_gives_the_same_messages(seed, n, batch):
+    """``scales=False`` (split scans for narrow chains, shared doubling for wide ones, a sweep for batches)
+    changes nothing but the log-scales, which it leaves out; a full run refuses it (its scales are its
+    evidence)."""
+    chain = random_chain(seed, T=40, n=n, batch=batch)
+    ref = fg.run(chain, forward=False).backward()
+    post = fg.run(chain, forward=False, scales=False)
+    b = post.backward()
+    scale = 1.0 + np.max(np.abs(ref.precision)) + np.max(np.abs(ref.xi))
+    assert _close(b.precision, ref.precision, scale) and _close(b.xi, ref.xi, scale)
+    assert b.log_scale is None and ref.log_scale is not None
+    with pytest.raises(fg.ScheduleError, match="scales=False is for backward-only runs"):
+        fg.run(chain, scales=False)
+
+
 @pytest.mark.parametrize("T", [1, 2, 7, 64, 300])
 @pytest.mark.parametrize("B, n", [(2, 3), (40, 3), (2, 9)])  # doubled; swept (a batch; wide matrices)
 def test_affine_recurrence_equals_the_loop(T, B, n):
