@@ -25,7 +25,9 @@ def T(a: np.ndarray) -> np.ndarray:
 
 def sym(a: np.ndarray) -> np.ndarray:
     """Symmetric part ``(a + a') / 2`` of a batch of square matrices."""
-    return 0.5 * (a + a.swapaxes(-1, -2))
+    out = a + a.swapaxes(-1, -2)
+    out *= 0.5  # in place: one temporary fewer
+    return out
 
 
 def _fold(op, a: np.ndarray, x: np.ndarray):

@@ -384,15 +384,40 @@ def _shared_doubling(end, e, op_end, op, zero: tuple = ()):
     from ``end`` (:data:`_SOURCE_ZERO`, :data:`_SINK_ZERO`), kept as one block."""
     N = len(e) + 1
     done, rest = end, e  # y[0:d], and y[d:N] (all of span d)
+    rows = [None] * 6  # the fields of y[0:N], written level by level (no concatenation)
     d = 1
     while d < N:
         k = min(d, N - d)
         fresh = op_end(done.take(slice(0, k)), rest.take(slice(0, k)))  # y[d:d+k]
         if N > 2 * d:
             rest = op(rest.take(slice(0, N - 2 * d)), rest.take(slice(d, N - d)))  # y[2d:N], span 2d
-        done = type(e).concat([done, fresh], zero=zero)
+        fields = []
+        for f, (a, b) in enumerate(zip(done.fields(), fresh.fields())):
+            if f in zero:
+                fields.append(_zero_block(a, f))
+                continue
+            rows[f] = _write_rows(rows[f], a, b, d, N)
+            fields.append(rows[f][:d + k])
+        done = type(e)(*fields, N=d + k)
         d *= 2
     return done
+
+
+def _write_rows(buf, done, fresh, d: int, N: int) -> np.ndarray:
+    """``fresh`` written into rows ``d:`` of the ``N``-row buffer ``buf`` (allocated, with ``done`` in rows
+    ``0:d``, when None or when ``fresh`` has axes ``buf`` lacks)."""
+    k = min(d, N - d)
+    if buf is not None:
+        try:
+            buf[d:d + k] = fresh
+            return buf
+        except ValueError:  # fresh broadcasts wider than what came before
+            pass
+    inner = np.broadcast_shapes(done.shape[1:], fresh.shape[1:])
+    new = np.empty((N,) + inner)
+    new[:d] = done
+    new[d:d + k] = fresh
+    return new
 
 
 def _shares(e: Elements) -> bool:
@@ -517,6 +542,13 @@ def affine_recurrence(K: np.ndarray, u: np.ndarray, x0: np.ndarray) -> np.ndarra
     if math.prod(batch) >= _BATCH_LOOP or n > _SHORT_DIM:  # one sweep, O(T) work
         xs = np.empty((T + 1,) + batch + (n,))
         xs[0] = x0
+        if not batch:  # one problem: matrix-vector products on the rows, no broadcasting
+            x = xs[0]
+            for t, (Kt, ut) in enumerate(zip(K, u)):
+                x = Kt.dot(x)
+                x += ut
+                xs[t + 1] = x
+            return xs
         for t in range(T):
             xs[t + 1] = (K[t] @ xs[t][..., None])[..., 0] + u[t]
         return xs

@@ -38,7 +38,8 @@ def sum_mixed(a: Gaussian, b: Gaussian) -> Gaussian:
     """``a + b`` with ``a`` in moments and ``b`` canonical, in canonical form (no inversion of V or W)."""
     V, m, W, xi = a._cov, a._mean, b._prec, b._xi
     if not V.any():  # a point mass at m (an offset): the same formulas with S = I, exactly
-        Wz = la.sym(np.broadcast_to(W, np.broadcast_shapes(W.shape, V.shape)))
+        shape = np.broadcast_shapes(W.shape, V.shape)
+        Wz = W if W.shape == shape else np.broadcast_to(W, shape)  # passed through (messages are symmetric)
         ls = _scale(a.log_scale, b.log_scale)
         if ls is not None:
             ls = ls - 0.5 * la.quad(m, Wz) - la.dot(xi, m)
