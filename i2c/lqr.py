@@ -266,7 +266,7 @@ class LQRProblem:
                                  f"({self.horizon}, {self.m}), got {xs.shape} and {us.shape}")
         dx = xs - self.x_goal
         du = us - self.u_goal
-        return float(_quad_sum(dx, np.concatenate([self.Q, self.Qf[None]])) + _quad_sum(du, self.R))
+        return float(_quad_sum(dx[:-1], self.Q) + dx[-1] @ self.Qf @ dx[-1] + _quad_sum(du, self.R))
 
     def cost_observation(self) -> CostObservation:
         """The same costs as a :class:`CostObservation` ``z = [x; u]`` (seed eq. 3)."""
@@ -756,7 +756,7 @@ def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolu
         value_end = [] if backward_only else [("x.=", x_iface)]
         want = [g.other_end("stack", "out"), g.other_end("stack", "in2")] + value_end + u_ends
         got = post.section_messages(want)
-        K, k, _ = stack_gains(got[want[0]], got[want[1]], lc.problem.n, node="stack")
+        K, k, _ = stack_gains(got[want[0]], got[want[1]], lc.problem.n, node="stack", cov=False)
         value = post.backward() if backward_only else got[value_end[0]]
 
         def u_marginal():
@@ -781,7 +781,7 @@ def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolu
                             np.broadcast_to(last.precision, lc.batch_shape + (n, n))[None]])
         xi = np.concatenate([np.broadcast_to(value.xi, (T,) + lc.batch_shape + (n,)),
                              np.broadcast_to(last.xi, lc.batch_shape + (n,))[None]])
-    P = 0.5 * (W + np.swapaxes(W, -1, -2)) / lc.alpha
+    P = W / lc.alpha  # symmetric already: the messages' precisions are symmetrised where they are formed
     p = -xi / lc.alpha
     K, k, P, p = (_batch_first(a, nb) for a in (K, k, P, p))
     if trajectory == "marginal":

@@ -133,7 +133,7 @@ def gains_from_conditional(post, stack_nodes) -> tuple[np.ndarray, np.ndarray, n
     return _gather(rows)
 
 
-def stack_gains(back, fwd_u, n: int, *, node: str = "stack") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def stack_gains(back, fwd_u, n: int, *, node: str = "stack", cov: bool = True) -> tuple:
     """``K, k, Sigma_k`` of ``p(u | x)`` from the two messages at a stack node ``s = [x; u]``, batched.
 
     With the backward message on ``s`` in canonical form ``(xi_s, W_s)`` and the forward message on the
@@ -148,12 +148,14 @@ def stack_gains(back, fwd_u, n: int, *, node: str = "stack") -> tuple[np.ndarray
         Dimension of ``x``.
     node : str
         The stack node's name (for errors).
+    cov : bool
+        Also return ``Sigma_k`` (False: None in its place, one solve with ``m`` columns fewer).
 
     Returns
     -------
     K : ndarray, shape (..., m, n)
     k : ndarray, shape (..., m)
-    cov : ndarray, shape (..., m, m)
+    cov : ndarray, shape (..., m, m), or None
 
     Raises
     ------
@@ -164,11 +166,10 @@ def stack_gains(back, fwd_u, n: int, *, node: str = "stack") -> tuple[np.ndarray
     W = la.sym(W_s[..., n:, n:] + fwd_u.precision)
     la.chol(W, f"precision of p(u | x) at stack node {node!r} (the input is not determined by the messages)")
     m = W.shape[-1]
-    rhs = np.concatenate([-W_s[..., n:, :n], (xi_s[..., n:] + fwd_u.xi)[..., None],
-                          np.broadcast_to(np.eye(m), W.shape)], axis=-1)
+    parts = [-W_s[..., n:, :n], (xi_s[..., n:] + fwd_u.xi)[..., None]]
+    rhs = np.concatenate(parts + [np.broadcast_to(np.eye(m), W.shape)] if cov else parts, axis=-1)
     sol = la.solve(W, np.broadcast_to(rhs, W.shape[:-2] + rhs.shape[-2:]))
-    cov = la.sym(sol[..., n + 1:])
-    return sol[..., :n], sol[..., n], cov
+    return sol[..., :n], sol[..., n], la.sym(sol[..., n + 1:]) if cov else None
 
 
 def gains_from_messages(post, stack_nodes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
