@@ -85,6 +85,19 @@ def median_s(fn, reps: int):
     return float(np.median(times)), out
 
 
+def paired_median_s(fns, reps: int):
+    """Median wall times (seconds) of the callables ``fns`` run in turn ``reps`` times, and their last results:
+    each repetition times all of them in the same few milliseconds, so that a change in the machine's load
+    affects every figure alike and the ratios hold."""
+    times, outs = [[] for _ in fns], [None] * len(fns)
+    for _ in range(reps):
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            outs[i] = fn()
+            times[i].append(time.perf_counter() - t0)
+    return [float(np.median(t)) for t in times], outs
+
+
 def table(title: str, header: tuple, rows: list) -> None:
     print(f"\n{title}")
     widths = [max(len(str(h)), *(len(str(r[i])) for r in rows)) for i, h in enumerate(header)]
@@ -96,11 +109,10 @@ def table(title: str, header: tuple, rows: list) -> None:
 
 def batch_speedup(title: str, unit: str, single, batched, B: int, loop_n: int, reps: int):
     """Time ``single(i)`` for the first ``loop_n`` of ``B`` problems (scaled to ``B``) against one call of
-    ``batched()``, print the table; returns ``(seconds per single call, batched seconds, batched result,
+    ``batched()``, in turn ``reps`` times (medians), print the table; returns ``(seconds per single call, batched seconds, batched result,
     speedup)``."""
-    t_loop, _ = median_s(lambda: [single(i) for i in range(loop_n)], 1)
+    (t_loop, t_batch), (_, res) = paired_median_s([lambda: [single(i) for i in range(loop_n)], batched], reps)
     per = t_loop / loop_n
-    t_batch, res = median_s(batched, reps)
     speedup = per * B / t_batch
     table(title, ("how", "s", f"per {unit} ms", "speedup"),
           [(f"one call per {unit}", f"{per * B:.2f} (from {loop_n})", f"{1e3 * per:.2f}", "1.0"),
@@ -352,8 +364,8 @@ def section_lqr(quick: bool) -> dict:
     for n, m in ((2, 1), (20, 5)):
         p = lqr_problem(n, m, 60, seed=n)
         solve_lqr(p)
-        t_ours, sol = median_s(lambda p=p: solve_lqr(p), reps)
-        t_np, (K, k) = median_s(lambda p=p: numpy_riccati(p), reps)
+        (t_ours, t_np), (sol, (K, k)) = paired_median_s([lambda p=p: solve_lqr(p), lambda p=p: numpy_riccati(p)],
+                                                          reps)
         err = float(np.max(np.abs(sol.K - K)) / np.max(np.abs(K)))
         rows.append((f"n={n}, m={m}, T=60", fmt_ms(t_ours), fmt_ms(t_np), f"{t_ours / t_np:.2f}", f"{err:.1e}",
                      sol.posterior.method))
@@ -368,7 +380,7 @@ def section_lqr(quick: bool) -> dict:
     solve_lqr(probs[:2])
     _, _, sol, speedup = batch_speedup(
         f"A batch of {B} LQR problems (n = 2, m = 1, T = 60, each its own dynamics, costs and start)", "problem",
-        lambda i: solve_lqr(probs[i]), lambda: solve_lqr(probs), B, loop_n, 1 if quick else 3)
+        lambda i: solve_lqr(probs[i]), lambda: solve_lqr(probs), B, loop_n, 1 if quick else 5)
     one = solve_lqr(probs[-1])
     diff = float(np.max(np.abs(one.K - sol.K[-1])))
     print(f"max |batched K - single K| on the last problem: {diff:.1e}")
