@@ -246,8 +246,8 @@ def _combine_sink(e1: Elements, e2: Elements, S, scales: bool = True) -> Element
     c = _scale(e1, e2, S, e1.b, e2.eta, Jb, r, Pr, scales)
     eta = la.mv(la.T(A1), r - la.mv(J2, Pr)) + e1.eta
     J = la.sym(la.T(A1) @ J2 @ SiA1 + e1.J)
-    zero = np.zeros((1,) * (J.ndim - 2) + (n, n))  # the same for every step and problem: length-1 axes
-    return Elements(zero, np.zeros((1,) * (eta.ndim - 1) + (n,)), zero, eta, J, c, N=max(len(e1), len(e2)))
+    # the vanishing fields are the same for every step and problem: length-1 axes
+    return Elements(_zero_block(J, 0), _zero_block(eta, 1), _zero_block(J, 2), eta, J, c, N=max(len(e1), len(e2)))
 
 
 def _combine_sink_shared(e1: Elements, e2: Elements, mats: tuple, scales: bool = True) -> Elements:
@@ -407,17 +407,20 @@ def _write_rows(buf, done, fresh, d: int, N: int) -> np.ndarray:
     """``fresh`` written into rows ``d:`` of the ``N``-row buffer ``buf`` (allocated, with ``done`` in rows
     ``0:d``, when None or when ``fresh`` has axes ``buf`` lacks)."""
     k = min(d, N - d)
-    if buf is not None:
-        try:
-            buf[d:d + k] = fresh
-            return buf
-        except ValueError:  # fresh broadcasts wider than what came before
-            pass
-    inner = np.broadcast_shapes(done.shape[1:], fresh.shape[1:])
+    if buf is not None and np.broadcast_shapes(buf.shape[1:], fresh.shape[1:]) == buf.shape[1:]:
+        buf[d:d + k] = _step_aligned(fresh, buf.ndim)
+        return buf
+    inner = np.broadcast_shapes(done.shape[1:], fresh.shape[1:])  # fresh carries axes the rows before lack
     new = np.empty((N,) + inner)
-    new[:d] = done
-    new[d:d + k] = fresh
+    new[:d] = _step_aligned(done, new.ndim)
+    new[d:d + k] = _step_aligned(fresh, new.ndim)
     return new
+
+
+def _step_aligned(x: np.ndarray, ndim: int) -> np.ndarray:
+    """``x`` with length-1 axes inserted after its step axis up to ``ndim`` axes: its other axes broadcast
+    from the right, as the fields' do, while the step axis stays first."""
+    return x.reshape(x.shape[:1] + (1,) * (ndim - x.ndim) + x.shape[1:]) if x.ndim < ndim else x
 
 
 def _shares(e: Elements) -> bool:

@@ -177,3 +177,22 @@ def test_odd_even_prefix_from_the_head_equals_the_scan_of_the_joined_sequence(N,
     head = _head(rng, n)
     sequential = scan._sweep(scan.Elements.concat([head, el]), lambda a, b: scan.combine(a, b, source=True))
     _assert_same_elements(scan._prefix_odd_even(head, el, None), sequential, rtol=1e-12)
+
+
+def test_doubling_rows_grow_a_buffer_when_a_level_broadcasts_wider():
+    """_write_rows: a level whose products carry an axis the earlier ones lack gets a wider buffer, the
+    rows before it broadcast into it."""
+    done, fresh = np.arange(6.0).reshape(2, 3), np.ones((2, 4, 3))
+    buf = scan._write_rows(None, done[:1], done[1:], 1, 4)  # rows 0 and 1
+    out = scan._write_rows(buf, buf[:2], fresh, 2, 4)  # rows 2 and 3, with a new axis
+    assert out.shape == (4, 4, 3)
+    np.testing.assert_array_equal(out[:2], np.broadcast_to(done[:, None], (2, 4, 3)))
+    np.testing.assert_array_equal(out[2:], fresh)
+    # rows with fewer axes than the buffer broadcast from the right, their step axis kept first (4 rows into
+    # a buffer whose next axis also has length 4: nothing is misread)
+    buf = np.zeros((8, 4, 3))
+    rows = np.arange(12.0).reshape(4, 3)
+    out = scan._write_rows(buf, buf[:4], rows, 4, 8)
+    assert out is buf
+    np.testing.assert_array_equal(out[4:], np.broadcast_to(rows[:, None], (4, 4, 3)))
+
