@@ -78,6 +78,10 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _same_at_every_step(x: np.ndarray) -> bool:
+    return bool((x == x[:1]).all())
+
+
 def _per_step(value, T: int, ndim: int, what: str) -> np.ndarray:
     """``value`` with a leading time axis of length ``T`` (a constant is repeated)."""
     arr = np.asarray(value, dtype=float)
@@ -213,6 +217,11 @@ class LQRProblem:
                           ("x_goal", xg), ("u_goal", ug)):
             object.__setattr__(self, name, _frozen(val))
         object.__setattr__(self, "horizon", T)
+        # the per-step parameters that do not change over the T steps, found once (the arrays are read-only):
+        # a chain built from the problem keeps them once instead of per step
+        object.__setattr__(self, "_constant", frozenset(
+            name for name in ("A", "B", "Q", "R", "a", "x_goal", "u_goal")
+            if _same_at_every_step(getattr(self, name)[:T])))
 
     @property
     def n(self) -> int:
@@ -572,12 +581,13 @@ def lqr_chain(problem, *, alpha: float = 1.0) -> LQRChain:
     stacks = _Stacks(probs, bool(batch))
     steps = stacks.steps  # (T, ...) for one problem, (T, B, ...) for a batch
 
-    def per_step(x):  # per step, or one value for all steps when they are all equal
-        return x[0] if (x == x[:1]).all() else fg.per_step(x)
+    def constant(*names):  # the same value at every step, in every problem (LQRProblem found it once)
+        return all(name in p._constant for p in probs for name in names)
 
     def param(name, scale=1.0):
         x = steps(name)[:T]
-        return per_step(scale * x if scale != 1.0 else x)
+        x = scale * x if scale != 1.0 else x
+        return x[0] if constant(name) else fg.per_step(x)
 
     once = stacks  # no step axis: (...) or (B, ...)
 
@@ -589,7 +599,10 @@ def lqr_chain(problem, *, alpha: float = 1.0) -> LQRChain:
     sec.equality("u", "uq", "us", name="u.=")
     sec.observe("uq", param("u_goal"), precision=param("R", alpha), name="costu")
     sec.stack("s", "xs", "us", name="stack")
-    AB = per_step(np.concatenate([steps("A"), steps("B")], axis=-1))
+    if constant("A", "B"):
+        AB = np.concatenate([steps("A")[0], steps("B")[0]], axis=-1)
+    else:
+        AB = fg.per_step(np.concatenate([steps("A"), steps("B")], axis=-1))
     sec.matmul(AB, "y", "s", name="AB", label="[A B]")
     sec.source("w", param("a"), np.zeros((n, n)), name="affine")
     sec.addition("x_next", "y", "w", name="plus")
