@@ -379,9 +379,8 @@ def _stack_schur(node, s, other, keep: str):
     xe = xi[..., b] + other._xi
     what = f"information of the eliminated block of stack node {node.name!r}"
     L = la.chol(Wee, what)
-    X = la.solve(Wee, la.T(Wke), what)  # Wee^-1 Wek
+    X, y = la.solve_pair(Wee, la.T(Wke), xe, what)  # Wee^-1 [Wek, xe]: one factorisation
     Wout = la.sym(Wkk - Wke @ X)
-    y = la.solve_vec(Wee, xe, what)
     xout = xi[..., a] - la.mv(Wke, y)
     ls = _scale(s.log_scale, other.log_scale)
     if ls is not None:
