@@ -396,6 +396,7 @@ class ChainPosterior:
         self._filtered = None  # a function that builds the filtered carry messages, where a run has one
         self._marg = marginals
         self._end = None  # forward x[T] times the tail's message, moment form with its scale (_end_product)
+        self._bwd_status = None  # the status of the backward carry messages x[1..T] where the run knows it
 
     @property
     def _fwd(self):
@@ -513,7 +514,8 @@ class ChainPosterior:
         else:
             fwd, bwd = _section_boundaries(self)
             boundary = {cin: fwd, cout: bwd}
-        sigs = {edge: _sig(msg) for edge, msg in boundary.items()}
+        sigs = {edge: _sig(msg) if edge == cin or self._bwd_status is None else
+                Inbound(msg.form, self._bwd_status, False) for edge, msg in boundary.items()}
         key = ("messages", tuple(ends), sigs.get(cin), sigs[cout])
         sched = self.schedule.extract.get(key)
         if sched is None:

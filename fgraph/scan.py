@@ -909,6 +909,7 @@ def run_parallel(chain, sched, smooth: bool = True, forward: bool = True, scales
         bwd = Gaussian("canonical", suf.eta, suf.J, suf.c if scales else None)
         post = ChainPosterior(chain, sched, None, bwd, "parallel", tail=tail)
         post._elements = el
+        post._bwd_status = _suffix_status(el, tail)
         return post
     e_head = Elements(zero_nn, one(head.mean), one(head.cov), zero_n, zero_nn, one(head.log_scale))
     if _constant(el) and (len(el) >= 256 or _data_batch(el, head) >= _BATCH_LOOP):
@@ -944,6 +945,20 @@ def run_parallel(chain, sched, smooth: bool = True, forward: bool = True, scales
         post = ChainPosterior(chain, sched, fwd, bwd, "parallel", tail=tail)
     post._elements = el
     return post
+
+
+def _suffix_status(el: Elements, tail: Gaussian) -> str | None:
+    """``"definite"`` when every backward carry message ``x[1..T]`` is known to have a definite precision
+    without testing them: the tail's is, and the sections' own ``J`` (one matrix for all) is, since each
+    product into the sink adds a semidefinite term to it (``J = A' J2 (I + C J2)^-1 A + J1``); else None
+    (the messages are then tested where a schedule needs their status)."""
+    from .nodes import covariance_status
+
+    if el.J.shape[0] != 1 or el.J.size != el.J.shape[-1] ** 2:
+        return None
+    if covariance_status(el.J) == "definite" and covariance_status(tail.precision) == "definite":
+        return "definite"
+    return None
 
 
 def _sequential_instead(chain, sched, smooth: bool, growth: float, forward: bool = True):

@@ -411,6 +411,29 @@ def test_backward_only_run_without_scales_gives_the_same_messages(seed, n, batch
         fg.run(chain, scales=False)
 
 
+def test_backward_only_run_knows_definite_messages_only_when_they_are():
+    """The status a parallel backward-only run gives its carry messages without testing them (sections
+    whose own precision is one definite matrix, a definite tail) is the status the test finds; without a
+    tail (a vague last message) it gives none."""
+    from fgraph.nodes import covariance_status
+
+    known = 0
+    for seed in range(40):
+        ch = random_chain(seed, T=30, n=1)
+        tail = fg.Graph("tail")
+        tail.observe("x_next", [0.5], [[2.0]], name="final")
+        for chain, definite_tail in ((fg.Chain(ch.section, 30, carry=ch.carry, head=ch.head, tail=tail), True),
+                                     (fg.Chain(ch.section, 30, carry=ch.carry, head=ch.head), False)):
+            status = fg.run(chain, forward=False, method="parallel")._bwd_status
+            if not definite_tail:
+                assert status is None
+            elif status is not None:
+                known += 1
+                b = fg.run(chain, forward=False, method="parallel").backward()
+                assert covariance_status(b.precision[1:]) == status == "definite"
+    assert known >= 5  # the sections with one measurement matrix (about half of them)
+
+
 @pytest.mark.parametrize("T", [1, 2, 7, 64, 300])
 @pytest.mark.parametrize("B, n", [(2, 3), (40, 3), (2, 9)])  # doubled; swept (a batch; wide matrices)
 def test_affine_recurrence_equals_the_loop(T, B, n):
