@@ -132,6 +132,29 @@ def test_canonical_source_is_normalised(n):
         assert_close(val, ss.multivariate_normal(mean, cov).logpdf(x), "log density", RTOL)
 
 
+@pytest.mark.parametrize("case", ["wide", "batch", "ill-conditioned"])
+def test_canonical_scale_is_the_normaliser_on_the_range(case):
+    """The scale of a canonical source, whether its validation settles it from a Cholesky factor (clearly
+    definite) or from eigenvalues (ill-conditioned): ``(log pdet W - rank log 2 pi - xi' W^+ xi) / 2`` over
+    the eigenvalues above ``1e-12`` of the largest, computed here from ``eigh``."""
+    rng = np.random.default_rng(7)
+    if case == "ill-conditioned":
+        U = np.linalg.qr(rng.standard_normal((3, 3)))[0]
+        W = (U * np.array([1.0, 0.5, 1e-14])) @ U.T
+    else:
+        M = rng.standard_normal((3, 20, 20) if case == "batch" else (20, 20))
+        W = M @ np.swapaxes(M, -1, -2) + 0.5 * np.eye(20)
+    W = 0.5 * (W + np.swapaxes(W, -1, -2))
+    xi = rng.standard_normal(W.shape[:-1])
+    msg = fg.Source(precision=W, xi=xi).message
+    w, V = np.linalg.eigh(W)
+    keep = w > 1e-12 * np.abs(w).max(axis=-1, keepdims=True)
+    proj = np.einsum("...ji,...j->...i", V, xi)
+    expected = 0.5 * (np.where(keep, np.log(np.where(keep, w, 1.0)), 0.0).sum(-1) - keep.sum(-1) * LOG2PI
+                      - np.where(keep, proj ** 2 / np.where(keep, w, 1.0), 0.0).sum(-1))
+    assert_close(msg.log_scale, expected, "log scale", 1e-9)
+
+
 def test_scalar_canonical_source_integrates_to_one():
     msg = fg.Source(precision=[[2.5]], xi=[1.5]).message
     W, xi, c = msg.precision[0, 0], msg.xi[0], float(msg.log_scale)
