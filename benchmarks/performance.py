@@ -359,7 +359,7 @@ def section_lqr(quick: bool) -> dict:
     from i2c.lqr import solve_lqr
 
     log("[lqr] n = 2 and n = 20 at T = 60: ours against a numpy Riccati loop; a batch of problems ...")
-    reps = 5 if quick else 21
+    reps = 5 if quick else 101  # a few ms each: many pairs, so that the medians are steady on a loaded machine
     rows, out = [], {}
     for n, m in ((2, 1), (20, 5)):
         p = lqr_problem(n, m, 60, seed=n)

@@ -949,13 +949,12 @@ def run_parallel(chain, sched, smooth: bool = True, forward: bool = True, scales
 
 def _suffix_status(el: Elements, tail: Gaussian) -> str | None:
     """``"definite"`` when every backward carry message ``x[1..T]`` is known to have a definite precision
-    without testing them: the tail's is, and the sections' own ``J`` (one matrix for all) is, since each
-    product into the sink adds a semidefinite term to it (``J = A' J2 (I + C J2)^-1 A + J1``); else None
-    (the messages are then tested where a schedule needs their status)."""
+    without testing them: the tail's is, and every section's own ``J`` is (tested on the elements, often one
+    matrix for all steps), since each product into the sink adds a semidefinite term to the own ``J`` of
+    its first section (``J = A' J2 (I + C J2)^-1 A + J1``); else None (the messages are then tested where a
+    schedule needs their status)."""
     from .nodes import covariance_status
 
-    if el.J.shape[0] != 1 or el.J.size != el.J.shape[-1] ** 2:
-        return None
     if covariance_status(el.J) == "definite" and covariance_status(tail.precision) == "definite":
         return "definite"
     return None
