@@ -529,12 +529,32 @@ class _Stacks:
         self.problems, self.batched, self._done = problems, batched, {}
 
     def __call__(self, name: str) -> np.ndarray:
-        """``(B, ...)``, or the one problem's array."""
+        """``(B, ...)``, or the one problem's array; a parameter that no problem changes over its steps is
+        a view of the stack of first steps (:meth:`first`), not a copy of every step."""
         if not self.batched:
             return getattr(self.problems[0], name)
         if name not in self._done:
-            self._done[name] = np.stack([getattr(p, name) for p in self.problems])
+            T = self.problems[0].horizon
+            if self.constant(name) and getattr(self.problems[0], name).shape[0] == T:  # (x_goal has T + 1)
+                first = self.first(name)
+                self._done[name] = np.broadcast_to(first[:, None], first.shape[:1] + (T,) + first.shape[1:])
+            else:
+                self._done[name] = np.stack([getattr(p, name) for p in self.problems])
         return self._done[name]
+
+    def constant(self, *names: str) -> bool:
+        """Whether every problem has the same value at every step for each of ``names``
+        (:attr:`LQRProblem._constant`)."""
+        return all(name in p._constant for p in self.problems for name in names)
+
+    def first(self, name: str) -> np.ndarray:
+        """The first step's value of a per-step parameter: ``(B, ...)``, or the one problem's."""
+        if not self.batched:
+            return getattr(self.problems[0], name)[0]
+        key = ("first", name)
+        if key not in self._done:
+            self._done[key] = np.stack([getattr(p, name)[0] for p in self.problems])
+        return self._done[key]
 
     def steps(self, name: str) -> np.ndarray:
         """A per-step array with the step axis first: ``(T, ...)``, or ``(T, B, ...)`` (a view)."""
@@ -581,13 +601,12 @@ def lqr_chain(problem, *, alpha: float = 1.0) -> LQRChain:
     stacks = _Stacks(probs, bool(batch))
     steps = stacks.steps  # (T, ...) for one problem, (T, B, ...) for a batch
 
-    def constant(*names):  # the same value at every step, in every problem (LQRProblem found it once)
-        return all(name in p._constant for p in probs for name in names)
+    constant = stacks.constant  # the same value at every step, in every problem (LQRProblem found it once)
 
     def param(name, scale=1.0):
-        x = steps(name)[:T]
+        x = stacks.first(name) if constant(name) else steps(name)[:T]
         x = scale * x if scale != 1.0 else x
-        return x[0] if constant(name) else fg.per_step(x)
+        return x if constant(name) else fg.per_step(x)
 
     once = stacks  # no step axis: (...) or (B, ...)
 
@@ -600,7 +619,7 @@ def lqr_chain(problem, *, alpha: float = 1.0) -> LQRChain:
     sec.observe("uq", param("u_goal"), precision=param("R", alpha), name="costu")
     sec.stack("s", "xs", "us", name="stack")
     if constant("A", "B"):
-        AB = np.concatenate([steps("A")[0], steps("B")[0]], axis=-1)
+        AB = np.concatenate([stacks.first("A"), stacks.first("B")], axis=-1)
     else:
         AB = fg.per_step(np.concatenate([steps("A"), steps("B")], axis=-1))
     sec.matmul(AB, "y", "s", name="AB", label="[A B]")
@@ -619,7 +638,8 @@ def _batch_cost(stack: _Stacks, xs: np.ndarray, us: np.ndarray) -> np.ndarray:
 
     dx = xs - stack("x_goal")
     du = us - stack("u_goal")
-    cost = (_quad_sum(dx, np.concatenate([stack("Q"), stack("Qf")[:, None]], axis=1))
+    last = dx[:, -1]
+    cost = (_quad_sum(dx[:, :-1], stack("Q")) + np.einsum("bi,bij,bj->b", last, stack("Qf"), last)
             + _quad_sum(du, stack("R")))
     cost.flags.writeable = False
     return cost

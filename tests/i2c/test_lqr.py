@@ -164,6 +164,24 @@ def test_a_batch_of_problems_is_solved_in_one_pass(trajectory):
         assert sol.cost[i] == pytest.approx(cost, rel=RTOL)
 
 
+def test_a_batch_of_time_invariant_problems_keeps_their_parameters_once():
+    """A batch whose problems all keep their parameters over the steps (the chain then holds the first
+    steps only), one of them with a terminal goal apart from its running goal: each equals DP."""
+    probs = [random_problem(60 + i, 3, 2, 25, False) for i in range(4)]
+    p = probs[0]
+    xg = np.vstack([np.broadcast_to(p.x_goal[0], (25, 3)), [[1.0, -2.0, 0.5]]])  # the same goal but the last
+    probs[0] = LQRProblem(A=p.A[0], B=p.B[0], Q=p.Q[0], R=p.R[0], x0=p.x0, horizon=25, a=p.a[0], Qf=p.Qf,
+                          x_goal=xg, u_goal=p.u_goal[0])
+    assert all({"A", "B", "Q", "R", "a", "x_goal", "u_goal"} <= q._constant for q in probs)
+    sol = solve_lqr(probs)
+    for i, q in enumerate(probs):
+        K, k, P, pv, xs, us, cost = riccati(q)
+        for name, got, ref in (("K", sol.K[i], K), ("k", sol.k[i], k), ("P", sol.P[i], P), ("p", sol.p[i], pv),
+                               ("xs", sol.xs[i], xs), ("us", sol.us[i], us)):
+            assert_rel(got, ref, what=f"problem {i} {name}")
+        assert sol.cost[i] == pytest.approx(cost, rel=RTOL)
+
+
 def test_a_batch_must_share_its_dimensions():
     with pytest.raises(fg.DimensionError, match="problem 1"):
         solve_lqr([random_problem(1, 2, 1, 10, False), random_problem(2, 3, 1, 10, False)])
