@@ -149,6 +149,16 @@ def test_chain_and_unrolled_graph_layouts_agree(seed, n, m, T, tv, method):
     assert a.posterior.method == ("parallel" if T >= 4 else "sequential")
 
 
+def _assert_each_equals_dp(sol, probs):
+    """Every problem of a batch solution equals the DP recursion of that problem alone."""
+    for i, p in enumerate(probs):
+        K, k, P, pv, xs, us, cost = riccati(p)
+        for name, got, ref in (("K", sol.K[i], K), ("k", sol.k[i], k), ("P", sol.P[i], P), ("p", sol.p[i], pv),
+                               ("xs", sol.xs[i], xs), ("us", sol.us[i], us)):
+            assert_rel(got, ref, what=f"problem {i} {name}")
+        assert sol.cost[i] == pytest.approx(cost, rel=RTOL)
+
+
 @pytest.mark.parametrize("trajectory", ["marginal", "closed_loop"])
 def test_a_batch_of_problems_is_solved_in_one_pass(trajectory):
     """Problems with different dynamics, costs, goals and starts, solved together, each equal to DP."""
@@ -156,12 +166,7 @@ def test_a_batch_of_problems_is_solved_in_one_pass(trajectory):
     sol = solve_lqr(probs, trajectory=trajectory)
     assert sol.K.shape == (5, 30, 2, 3) and sol.P.shape == (5, 31, 3, 3) and sol.cost.shape == (5,)
     assert sol.xs.shape == (5, 31, 3) and sol.us.shape == (5, 30, 2)
-    for i, p in enumerate(probs):
-        K, k, P, pv, xs, us, cost = riccati(p)
-        for name, got, ref in (("K", sol.K[i], K), ("k", sol.k[i], k), ("P", sol.P[i], P), ("p", sol.p[i], pv),
-                               ("xs", sol.xs[i], xs), ("us", sol.us[i], us)):
-            assert_rel(got, ref, what=f"problem {i} {name}")
-        assert sol.cost[i] == pytest.approx(cost, rel=RTOL)
+    _assert_each_equals_dp(sol, probs)
 
 
 def test_a_batch_of_time_invariant_problems_keeps_their_parameters_once():
@@ -174,12 +179,7 @@ def test_a_batch_of_time_invariant_problems_keeps_their_parameters_once():
                           x_goal=xg, u_goal=p.u_goal[0])
     assert all({"A", "B", "Q", "R", "a", "x_goal", "u_goal"} <= q._constant for q in probs)
     sol = solve_lqr(probs)
-    for i, q in enumerate(probs):
-        K, k, P, pv, xs, us, cost = riccati(q)
-        for name, got, ref in (("K", sol.K[i], K), ("k", sol.k[i], k), ("P", sol.P[i], P), ("p", sol.p[i], pv),
-                               ("xs", sol.xs[i], xs), ("us", sol.us[i], us)):
-            assert_rel(got, ref, what=f"problem {i} {name}")
-        assert sol.cost[i] == pytest.approx(cost, rel=RTOL)
+    _assert_each_equals_dp(sol, probs)
 
 
 def test_a_batch_must_share_its_dimensions():
