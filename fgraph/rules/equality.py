@@ -73,6 +73,13 @@ def product_mixed(a: Gaussian, c: Gaussian) -> Gaussian:
     ``E_{N(m, V)}[exp(-x'Wx/2 + xi'x)] = |S|^{-1/2} exp(-m'Wm/2 + xi'm + b' V_out b / 2)``.
     """
     V, m, W, xi = a._cov, a._mean, c._prec, c._xi
+    if not V.any():  # a point mass at m: the same formulas with S = I and V_out = 0, exactly
+        shape = np.broadcast_shapes(m.shape, xi.shape, W.shape[:-1])
+        ls = _add_scales(a.log_scale, c.log_scale)
+        if ls is not None:
+            ls = ls - 0.5 * la.quad(m, W) + la.dot(xi, m)
+        return Gaussian("moments", m if m.shape == shape else np.broadcast_to(m, shape),
+                        np.zeros(np.broadcast_shapes(V.shape, W.shape)), ls)
     S = np.eye(a.dim) + V @ W
     what = "matrix I + V W (mixed product)"
     Vout = la.sym(la.solve(S, V, what))
