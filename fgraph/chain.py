@@ -764,7 +764,7 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str =
         messages (marginals, the evidence) then raise :class:`~fgraph.ScheduleError`.
     scales : bool
         With ``forward=False``: False lets the run skip the backward messages' log-scales (a determinant
-        per combine of the time-parallel scan, ~15 % of an LQR's backward pass), which are then None;
+        per combine of the time-parallel scan, about a fifth of an LQR's backward pass), which are then None;
         the sequential sweep computes them anyway.
     """
     if sched is None:
