@@ -196,3 +196,23 @@ def test_doubling_rows_grow_a_buffer_when_a_level_broadcasts_wider():
     assert out is buf
     np.testing.assert_array_equal(out[4:], np.broadcast_to(rows[:, None], (4, 4, 3)))
 
+
+@pytest.mark.parametrize("N, n, data", [(40, 9, ()), (33, 7, (4,))])
+def test_shared_suffix_into_a_batch_of_tails_equals_the_general_scan(N, n, data):
+    """Sections that do not change, shared by a batch of problems that end in different tails (their own
+    terminal precisions and vectors): the shared doubling's sink combines broadcast the one set of section
+    matrices against the tails' batch and give the general scan's suffix products."""
+    rng = np.random.default_rng(N)
+    el = _constant_elements(rng, N, n, data)
+    el = scan.Elements(*(x.reshape(x.shape[:1] + (1,) + x.shape[1:]) for x in el.fields()), N=el.N)
+    B, ones = 5, (1,) * len(data)
+    M = rng.standard_normal((B, n, n))
+    J = (M @ np.swapaxes(M, -1, -2) + np.eye(n)).reshape((1, B) + ones + (n, n))
+    tail = scan.Elements(np.zeros((1, 1) + ones + (n, n)), np.zeros((1, 1) + ones + (n,)),
+                         np.zeros((1, 1) + ones + (n, n)), rng.standard_normal((1, B) + data + (n,)), J,
+                         np.zeros((1, B) + data))
+    assert scan._shares(el)
+    got = scan.suffix_to(el, tail)
+    assert got.J.shape[:2] == (N + 1, B)
+    _assert_same_elements(got, scan.suffix_scan(scan.Elements.concat([el, tail]), sink=True))
+
