@@ -842,8 +842,8 @@ def _constant_offsets(nodes: dict, bare: dict) -> bool:
     axes it does not have."""
     for k, node in nodes.items():
         if bare[k] is not node:
-            a = node.message.native()[0]
-            if a.size != a.shape[-1]:
+            msg = getattr(node, "message", None)  # sources and observations; other nodes: do not know
+            if msg is None or msg.native()[0].size != msg.dim:
                 return False
     return True
 
