@@ -552,8 +552,13 @@ def affine_recurrence(K: np.ndarray, u: np.ndarray, x0: np.ndarray) -> np.ndarra
                 x += ut
                 xs[t + 1] = x
             return xs
+        small = n <= _SHORT_DIM  # small blocks: einsum beats matmul with a unit axis (la.mv)
         for t in range(T):
-            xs[t + 1] = (K[t] @ xs[t][..., None])[..., 0] + u[t]
+            if small:
+                np.einsum("...ij,...j->...i", K[t], xs[t], out=xs[t + 1])
+                xs[t + 1] += u[t]
+            else:
+                xs[t + 1] = (K[t] @ xs[t][..., None])[..., 0] + u[t]
         return xs
     maps = Seq.concat([Seq(np.zeros((1, n, n)), x0[None]), Seq(K, u, N=T)])
     return _doubling(maps, _affine_maps).f[1]
