@@ -521,6 +521,12 @@ class LQRChain:
         return self.problems[0]
 
 
+def _stacked(arrays: list) -> np.ndarray:
+    """``np.stack`` of equal-shaped float arrays (the problems' validated parameters): ``np.array`` does it
+    in C, in about half the time for 1,000 small arrays."""
+    return np.array(arrays, dtype=float)
+
+
 class _Stacks:
     """The problems' arrays stacked along a leading batch axis, each once (a batch of 1,000 problems pays
     for every stack); for one problem its own arrays."""
@@ -539,7 +545,7 @@ class _Stacks:
                 first = self.first(name)
                 self._done[name] = np.broadcast_to(first[:, None], first.shape[:1] + (T,) + first.shape[1:])
             else:
-                self._done[name] = np.stack([getattr(p, name) for p in self.problems])
+                self._done[name] = _stacked([getattr(p, name) for p in self.problems])
         return self._done[name]
 
     def constant(self, *names: str) -> bool:
@@ -553,7 +559,7 @@ class _Stacks:
             return getattr(self.problems[0], name)[0]
         key = ("first", name)
         if key not in self._done:
-            self._done[key] = np.stack([getattr(p, name)[0] for p in self.problems])
+            self._done[key] = _stacked([getattr(p, name)[0] for p in self.problems])
         return self._done[key]
 
     def steps(self, name: str) -> np.ndarray:
