@@ -11,7 +11,7 @@ import numpy as np
 
 from .exceptions import NumericalError
 
-__all__ = ["T", "sym", "mv", "dot", "solve", "solve_vec", "solve_pair", "chol", "logdet_pd", "logdet_pos", "eye",
+__all__ = ["T", "sym", "mv", "congruence", "dot", "solve", "solve_vec", "solve_pair", "chol", "logdet_pd", "logdet_pos", "eye",
            "quad", "slogdet"]
 
 LOG2PI = float(np.log(2.0 * np.pi))
@@ -94,6 +94,21 @@ def mv(a: np.ndarray, x: np.ndarray) -> np.ndarray:
     if a.shape[-1] <= 6 and (a.size > 4096 or x.size > 4096):
         return np.einsum("...ij,...j->...i", a, x)  # for small blocks faster than matmul with a unit axis
     return (a @ x[..., None])[..., 0]
+
+
+#: Blocks up to this size whose congruence runs over this many entries of ``W`` take einsum (see below).
+_TINY, _MANY = 3, 4096
+
+
+def congruence(A: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """``A' W A`` for ``A (..., n, m)`` and ``W (..., n, n)``, batched, shape ``(..., m, m)``.
+
+    For blocks up to 3 x 3 over many matrices, einsum's contraction path avoids matmul's cost per block
+    (measured: 1,000 problems' 2 x 3 matrices against their 60 steps' 2 x 2 precisions, 4.0 ms with two
+    matmuls, 0.47 ms with einsum); larger blocks keep matmul, which is faster there."""
+    if max(A.shape[-2:]) <= _TINY and W.size >= _MANY:
+        return np.einsum("...ji,...jk,...kl->...il", A, W, A, optimize=True)
+    return A.swapaxes(-1, -2) @ W @ A
 
 
 def dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:

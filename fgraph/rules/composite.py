@@ -34,13 +34,13 @@ def _scale(*s):
 
 def _forward(M, x: Gaussian) -> Gaussian:
     """``M x`` in moments."""
-    return Gaussian("moments", la.mv(M, x._mean), la.sym(M @ x._cov @ la.T(M)), x.log_scale)
+    return Gaussian("moments", la.mv(M, x._mean), la.sym(la.congruence(la.T(M), x._cov)), x.log_scale)
 
 
 def _backward(M, y: Gaussian) -> Gaussian:
     """``mu(M x)`` in canonical form."""
     Mt = la.T(M)
-    return Gaussian("canonical", la.mv(Mt, y._xi), la.sym(Mt @ y._prec @ M), y.log_scale)
+    return Gaussian("canonical", la.mv(Mt, y._xi), la.sym(la.congruence(M, y._prec)), y.log_scale)
 
 
 def innovation(pred: Gaussian, obs: Gaussian):

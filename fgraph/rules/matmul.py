@@ -33,7 +33,7 @@ def _st_out_moments(node, st):
 def matmul_out_moments(node, x):
     """``m = A m_in``, ``V = A V_in A'``."""
     A = node.A
-    return Gaussian("moments", la.mv(A, x._mean), la.sym(A @ x._cov @ la.T(A)), x.log_scale)
+    return Gaussian("moments", la.mv(A, x._mean), la.sym(la.congruence(la.T(A), x._cov)), x.log_scale)
 
 
 @register("matmul", "out", {"in": "canonical"}, "canonical", priority=0.5,
@@ -130,7 +130,7 @@ def matmul_in_canonical(node, y):
     """``xi = A' xi_out``, ``W = A' W_out A``."""
     A = node.A
     At = la.T(A)
-    return Gaussian("canonical", la.mv(At, y._xi), la.sym(At @ y._prec @ A), y.log_scale)
+    return Gaussian("canonical", la.mv(At, y._xi), la.sym(la.congruence(A, y._prec)), y.log_scale)
 
 
 @register("matmul", "in", {"out": "moments"}, "moments", priority=1.5,
@@ -150,4 +150,4 @@ def matmul_in_moments(node, y):
 def matmul_in_dual(node, y, x_fwd):
     """``xi_tilde = A' xi_tilde_out``, ``W_tilde = A' W_tilde_out A`` (against the forward message on in)."""
     At = la.T(node.A)
-    return Gaussian.dual(la.mv(At, y._xt), la.sym(At @ y._Wt @ node.A), x_fwd)
+    return Gaussian.dual(la.mv(At, y._xt), la.sym(la.congruence(node.A, y._Wt)), x_fwd)

@@ -61,3 +61,15 @@ def test_many_small_cholesky_factors_equal_lapack_and_refuse_the_same_matrices(n
     else:  # a tiny but exact 1 x 1 entry is definite (the test is relative to the entry itself)
         tiny[9, 2] = [[1e-300]]
         np.testing.assert_allclose(la.chol(tiny)[9, 2], [[1e-150]])
+
+
+@pytest.mark.parametrize("A_shape, W_shape", [((1000, 2, 3), (60, 1000, 2, 2)), ((3, 20, 25), (60, 3, 20, 20)),
+                                              ((2, 3), (5, 2, 2)), ((7, 3, 1), (7, 3, 3))])
+def test_congruence_equals_the_matrix_products(A_shape, W_shape):
+    """``A' W A`` by einsum (tiny blocks over many matrices) or matmul, broadcast alike."""
+    rng = np.random.default_rng(sum(W_shape))
+    A, W = rng.standard_normal(A_shape), rng.standard_normal(W_shape)
+    ref = np.swapaxes(A, -1, -2) @ W @ A
+    got = la.congruence(A, W)
+    assert got.shape == ref.shape
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
