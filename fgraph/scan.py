@@ -188,9 +188,6 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
         if mats is not None:
             return _combine_shared(e1, e2, mats, growth, scales)
     if sink:
-        one = _single(e1.A, C1, e1.J)
-        if one is not None:
-            return _combine_sink_shared(e1, e2, one, scales)
         return _combine_sink(e1, e2, _eye(n) + C1 @ J2, scales)
     S = _eye(n) + C1 @ J2
     v = e1.b + la.mv(C1, e2.eta)
@@ -230,7 +227,8 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
 
 def _combine_sink(e1: Elements, e2: Elements, S, scales: bool = True) -> Elements:
     """:func:`combine` into a sink (``e2`` has ``A = 0, b = 0, C = 0``): only ``eta, J, c`` remain, and they
-    need ``S^-1 A1`` and ``S^-1 C1 r`` (a vector), not ``S^-1 C1``: one solve with ``n + 1`` columns."""
+    need ``S^-1 A1`` and ``S^-1 C1 r`` (a vector), not ``S^-1 C1``: one solve with ``n + 1`` columns, and one
+    product ``J2 [S^-1 A1, S^-1 C1 r]``."""
     n = S.shape[-1]
     A1, J2 = e1.A, e2.J
     Jb = la.mv(J2, e1.b)
@@ -240,41 +238,15 @@ def _combine_sink(e1: Elements, e2: Elements, S, scales: bool = True) -> Element
     A1f = A1 if A1.shape[:-2] == mats else np.broadcast_to(A1, mats + (n, n))
     if C1r.shape[:-1] == mats:
         X = la.solve(S, np.concatenate([A1f, C1r[..., None]], axis=-1), _WHAT)
-        SiA1, Pr = X[..., :n], X[..., n]
-    else:  # the vectors carry data axes that the matrices do not
-        SiA1, Pr = la.solve(S, A1f, _WHAT), la.solve_vec(S, C1r, _WHAT)
-    c = _scale(e1, e2, S, e1.b, e2.eta, Jb, r, Pr, scales)
-    eta = la.mv(la.T(A1), r - la.mv(J2, Pr)) + e1.eta
-    J = la.sym(la.T(A1) @ J2 @ SiA1 + e1.J)
-    # the vanishing fields are the same for every step and problem: length-1 axes
-    return Elements(_zero_block(J, 0), _zero_block(eta, 1), _zero_block(J, 2), eta, J, c, N=max(len(e1), len(e2)))
-
-
-def _combine_sink_shared(e1: Elements, e2: Elements, mats: tuple, scales: bool = True) -> Elements:
-    """:func:`_combine_sink` for an ``e1`` whose matrices are one ``(n, n)`` each (``mats``: ``A1, C1, J1`` from
-    :func:`_single`; a span of sections that do not change, followed by the per-step messages of a suffix):
-    products with them are single 2-D matrices applied from the right, and ``J2 [S^-1 A1, S^-1 C1 r]`` is one
-    product."""
-    A1, C1, J1 = mats
-    n = C1.shape[-1]
-    J2, eta2 = e2.J, e2.eta
-    nd = max(e1.A.ndim, e1.C.ndim, e1.J.ndim)
-    if J2.ndim < nd:  # the length-1 batch axes of e1's matrices (numpy's right-aligned broadcasting)
-        J2 = J2.reshape((1,) * (nd - J2.ndim) + J2.shape)
-    S = _eye(n) + C1 @ J2
-    Jb = la.mv(J2, e1.b)
-    r = eta2 - Jb
-    C1r = r @ C1.T
-    if C1r.shape[:-1] == S.shape[:-2]:
-        X = la.solve(S, np.concatenate([np.broadcast_to(A1, S.shape), C1r[..., None]], axis=-1), _WHAT)
         Z = J2 @ X  # [J2 S^-1 A1, J2 S^-1 C1 r]
         JSiA1, JPr, Pr = Z[..., :n], Z[..., n], X[..., n]
     else:  # the vectors carry data axes that the matrices do not
-        JSiA1, Pr = J2 @ la.solve(S, np.broadcast_to(A1, S.shape), _WHAT), la.solve_vec(S, C1r, _WHAT)
+        JSiA1, Pr = J2 @ la.solve(S, A1f, _WHAT), la.solve_vec(S, C1r, _WHAT)
         JPr = la.mv(J2, Pr)
-    c = _scale(e1, e2, S, e1.b, eta2, Jb, r, Pr, scales)
-    eta = (r - JPr) @ A1 + e1.eta
-    J = la.sym(A1.T @ JSiA1 + J1)
+    c = _scale(e1, e2, S, e1.b, e2.eta, Jb, r, Pr, scales)
+    eta = la.mv(la.T(A1), r - JPr) + e1.eta
+    J = la.sym(la.T(A1) @ JSiA1 + e1.J)
+    # the vanishing fields are the same for every step and problem: length-1 axes
     return Elements(_zero_block(J, 0), _zero_block(eta, 1), _zero_block(J, 2), eta, J, c, N=max(len(e1), len(e2)))
 
 
