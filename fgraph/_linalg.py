@@ -85,7 +85,7 @@ def mv(a: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Batched matrix-vector product, ``(..., m, n) @ (..., n) -> (..., m)``."""
     if a.ndim == 2:
         return a @ x if x.ndim == 1 else x @ a.T
-    if x.ndim - 1 > a.ndim - 2 or x.shape[:-1] != a.shape[:-2] and not _within(x.shape[:-1], a.shape[:-2]):
+    if x.shape[:-1] != a.shape[:-2] and not _within(x.shape[:-1], a.shape[:-2]):
         got = _mv_trailing(a, x)
         if got is None:
             got = _fold(np.matmul, a, x)

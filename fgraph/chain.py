@@ -34,7 +34,7 @@ from .engine import Posterior, compute_entry, _vague_for
 from .exceptions import DimensionError, GraphError, NumericalError, ScheduleError
 from .gaussian import Gaussian
 from .graph import Graph
-from .schedule import Inbound, Schedule, _numeric_status, schedule as _schedule
+from .schedule import Inbound, Schedule, _inbound_of_message, schedule as _schedule
 
 __all__ = ["Chain", "ChainSchedule", "ChainPosterior"]
 
@@ -367,8 +367,9 @@ def _compute(g, nodes, entry, rule, msgs, boundary):
     return compute_entry(g, entry, rule, msgs, boundary, node=nodes[entry.node])
 
 
-def _sig(msg: Gaussian) -> Inbound:
-    return Inbound(msg.form, _numeric_status(msg), False)
+def _sig(msg: Gaussian, status: str | None = None) -> Inbound:
+    """The schedule's view of a boundary message; ``status`` where the run already knows it."""
+    return Inbound(msg.form, status, False) if status else _inbound_of_message(msg)
 
 
 class ChainPosterior:
@@ -514,8 +515,7 @@ class ChainPosterior:
         else:
             fwd, bwd = _section_boundaries(self)
             boundary = {cin: fwd, cout: bwd}
-        sigs = {edge: _sig(msg) if edge == cin or self._bwd_status is None else
-                Inbound(msg.form, self._bwd_status, False) for edge, msg in boundary.items()}
+        sigs = {edge: _sig(msg, self._bwd_status if edge == cout else None) for edge, msg in boundary.items()}
         key = ("messages", tuple(ends), sigs.get(cin), sigs[cout])
         sched = self.schedule.extract.get(key)
         if sched is None:
