@@ -131,6 +131,14 @@ def _rollout(A, B, a, x0, K, k) -> tuple[np.ndarray, np.ndarray]:
     return xs, us
 
 
+def _trajectory_cost(dx, du, Q, Qf, R) -> np.ndarray:
+    """``sum_t dx_t' Q_t dx_t + dx_T' Qf dx_T + sum_t du_t' R_t du_t`` for deviations ``dx (..., T + 1, n)``
+    and ``du (..., T, m)`` from the goals, any leading batch axes (one per problem)."""
+    last = dx[..., -1, :]
+    return (_quad_sum(dx[..., :-1, :], Q) + np.einsum("...i,...ij,...j->...", last, Qf, last)
+            + _quad_sum(du, R))
+
+
 def _quad_sum(d: np.ndarray, W: np.ndarray) -> np.ndarray:
     """``sum_t d_t' W_t d_t`` over the step axis (the last but one of ``d``), for any leading batch axes."""
     return np.einsum("...ti,...tij,...tj->...", d, W, d)
@@ -273,9 +281,7 @@ class LQRProblem:
         if xs.shape != (self.horizon + 1, self.n) or us.shape != (self.horizon, self.m):
             raise DimensionError(f"trajectory: expected xs ({self.horizon + 1}, {self.n}) and us "
                                  f"({self.horizon}, {self.m}), got {xs.shape} and {us.shape}")
-        dx = xs - self.x_goal
-        du = us - self.u_goal
-        return float(_quad_sum(dx[:-1], self.Q) + dx[-1] @ self.Qf @ dx[-1] + _quad_sum(du, self.R))
+        return float(_trajectory_cost(xs - self.x_goal, us - self.u_goal, self.Q, self.Qf, self.R))
 
     def cost_observation(self) -> CostObservation:
         """The same costs as a :class:`CostObservation` ``z = [x; u]`` (seed eq. 3)."""
@@ -610,9 +616,10 @@ def lqr_chain(problem, *, alpha: float = 1.0) -> LQRChain:
     constant = stacks.constant  # the same value at every step, in every problem (LQRProblem found it once)
 
     def param(name, scale=1.0):
-        x = stacks.first(name) if constant(name) else steps(name)[:T]
+        same = constant(name)
+        x = stacks.first(name) if same else steps(name)[:T]
         x = scale * x if scale != 1.0 else x
-        return x if constant(name) else fg.per_step(x)
+        return x if same else fg.per_step(x)
 
     once = stacks  # no step axis: (...) or (B, ...)
 
@@ -641,12 +648,7 @@ def lqr_chain(problem, *, alpha: float = 1.0) -> LQRChain:
 
 def _batch_cost(stack: _Stacks, xs: np.ndarray, us: np.ndarray) -> np.ndarray:
     """:meth:`LQRProblem.cost` of each problem's trajectory ``xs[i], us[i]`` in one vectorised pass (read-only)."""
-
-    dx = xs - stack("x_goal")
-    du = us - stack("u_goal")
-    last = dx[:, -1]
-    cost = (_quad_sum(dx[:, :-1], stack("Q")) + np.einsum("bi,bij,bj->b", last, stack("Qf"), last)
-            + _quad_sum(du, stack("R")))
+    cost = _trajectory_cost(xs - stack("x_goal"), us - stack("u_goal"), stack("Q"), stack("Qf"), stack("R"))
     cost.flags.writeable = False
     return cost
 
