@@ -214,9 +214,8 @@ def combine(e1: Elements, e2: Elements, *, source: bool = False, sink: bool = Fa
     b = la.mv(A2, Siv) + e2.b
     C = la.sym(A2 @ SiC1 @ la.T(A2) + e2.C)
     N = max(len(e1), len(e2))
-    if source:
-        zero = np.zeros((1,) * (C.ndim - 2) + (n, n))  # the same for every step and problem: length-1 axes
-        return Elements(zero, b, C, np.zeros((1,) * (b.ndim - 1) + (n,)), zero, c, N=N)
+    if source:  # the vanishing fields are the same for every step and problem: length-1 axes
+        return Elements(_zero_block(C, 0), b, C, _zero_block(b, 3), _zero_block(C, 4), c, N=N)
     A = A2 @ SiA1
     eta = la.mv(la.T(e1.A), r - la.mv(J2, Pr)) + e1.eta
     J = la.sym(la.T(e1.A) @ J2 @ SiA1 + e1.J)
@@ -569,8 +568,7 @@ def _prefix_split(head: Elements, e: Elements, growth: list | None, filtered: li
         filtered.append(Gaussian("moments", bt + Mr, M, None))
     c0 = np.asarray(head.c)
     c = np.concatenate([np.broadcast_to(c0, (1,) + delta.shape[1:]), c0 + np.cumsum(delta, axis=0)])
-    zero = np.zeros((1, n, n))
-    return Elements(zero, b, C, np.zeros((1, n)), zero, c, N=T + 1)
+    return Elements(_zero_block(C, 0), b, C, _zero_block(b, 3), _zero_block(C, 4), c, N=T + 1)
 
 
 def suffix_to(e: Elements, tail: Elements, *, growth: list | None = None, scales: bool = True) -> Elements:
@@ -615,16 +613,16 @@ def _suffix_split(e: Elements, tail: Elements, growth: list | None, scales: bool
     GJ = G @ Jn
     h = e.eta - la.mv(GJ, e.b)
     eta = affine_recurrence(G[::-1], h[::-1], tail.eta[0])[::-1]  # (T + 1, ..., n), from the tail
-    zero = np.zeros((1, n, n))
-    if not scales:
-        return Elements(zero, np.zeros((1, n)), zero, eta, J, _NO_SCALE, N=T + 1)
-    en = eta[1:]
-    Jb = la.mv(Jn, e.b)
-    r = en - Jb
-    delta = e.c + _scale_term(la.slogdet(S)[1], e.b, en, Jb, r, la.mv(M, r))
-    cT = np.asarray(tail.c)
-    c = np.concatenate([cT + np.cumsum(delta[::-1], axis=0)[::-1], np.broadcast_to(cT, (1,) + delta.shape[1:])])
-    return Elements(zero, np.zeros((1, n)), zero, eta, J, c, N=T + 1)
+    if scales:
+        en = eta[1:]
+        Jb = la.mv(Jn, e.b)
+        r = en - Jb
+        delta = e.c + _scale_term(la.slogdet(S)[1], e.b, en, Jb, r, la.mv(M, r))
+        cT = np.asarray(tail.c)
+        c = np.concatenate([cT + np.cumsum(delta[::-1], axis=0)[::-1], np.broadcast_to(cT, (1,) + delta.shape[1:])])
+    else:
+        c = _NO_SCALE
+    return Elements(_zero_block(J, 0), _zero_block(eta, 1), _zero_block(J, 2), eta, J, c, N=T + 1)
 
 
 def _step_batch(fields, cores) -> int:
