@@ -397,7 +397,9 @@ class ChainPosterior:
         self._filtered = None  # a function that builds the filtered carry messages, where a run has one
         self._marg = marginals
         self._end = None  # forward x[T] times the tail's message, moment form with its scale (_end_product)
-        self._bwd_status = None  # the status of the backward carry messages x[1..T] where the run knows it
+        # the status of the backward carry messages x[1..T] where the run can vouch for it: a function the
+        # first read asks (so that a run whose messages no schedule reads does not pay for it), then its answer
+        self._bwd_status = None
 
     @property
     def _fwd(self):
@@ -515,6 +517,8 @@ class ChainPosterior:
         else:
             fwd, bwd = _section_boundaries(self)
             boundary = {cin: fwd, cout: bwd}
+        if callable(self._bwd_status):
+            self._bwd_status = self._bwd_status()
         sigs = {edge: _sig(msg, self._bwd_status if edge == cout else None) for edge, msg in boundary.items()}
         key = ("messages", tuple(ends), sigs.get(cin), sigs[cout])
         sched = self.schedule.extract.get(key)

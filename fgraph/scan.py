@@ -884,7 +884,7 @@ def run_parallel(chain, sched, smooth: bool = True, forward: bool = True, scales
         bwd = Gaussian("canonical", suf.eta, suf.J, suf.c if scales else None)
         post = ChainPosterior(chain, sched, None, bwd, "parallel", tail=tail)
         post._elements = el
-        post._bwd_status = _suffix_status(el, tail)
+        post._bwd_status = functools.partial(_suffix_status, el, tail)
         return post
     e_head = Elements(zero_nn, one(head.mean), one(head.cov), zero_n, zero_nn, one(head.log_scale))
     if _constant(el) and (len(el) >= 256 or _data_batch(el, head) >= _BATCH_LOOP):

@@ -424,7 +424,7 @@ def test_backward_only_run_knows_definite_messages_only_when_they_are():
         tail.observe("x_next", [0.5], [[2.0]], name="final")
         for chain, definite_tail in ((fg.Chain(ch.section, 30, carry=ch.carry, head=ch.head, tail=tail), True),
                                      (fg.Chain(ch.section, 30, carry=ch.carry, head=ch.head), False)):
-            status = fg.run(chain, forward=False, method="parallel")._bwd_status
+            status = fg.run(chain, forward=False, method="parallel")._bwd_status()
             if not definite_tail:
                 assert status is None
             elif status is not None:
