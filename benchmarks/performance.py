@@ -77,12 +77,8 @@ def log(msg: str) -> None:
 
 def median_s(fn, reps: int):
     """Median wall time of ``reps`` calls (seconds) and the last result."""
-    times, out = [], None
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times)), out
+    (t,), (out,) = paired_median_s([fn], reps)
+    return t, out
 
 
 def paired_median_s(fns, reps: int):
@@ -109,8 +105,8 @@ def table(title: str, header: tuple, rows: list) -> None:
 
 def batch_speedup(title: str, unit: str, single, batched, B: int, loop_n: int, reps: int):
     """Time ``single(i)`` for the first ``loop_n`` of ``B`` problems (scaled to ``B``) against one call of
-    ``batched()``, in turn ``reps`` times (medians), print the table; returns ``(seconds per single call, batched seconds, batched result,
-    speedup)``."""
+    ``batched()``, in turn ``reps`` times (medians), print the table; returns ``(seconds per single call,
+    batched seconds, batched result, speedup)``."""
     (t_loop, t_batch), (_, res) = paired_median_s([lambda: [single(i) for i in range(loop_n)], batched], reps)
     per = t_loop / loop_n
     speedup = per * B / t_batch
