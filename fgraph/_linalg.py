@@ -85,6 +85,10 @@ def mv(a: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Batched matrix-vector product, ``(..., m, n) @ (..., n) -> (..., m)``."""
     if a.ndim == 2:
         return a @ x if x.ndim == 1 else x @ a.T
+    m, n = a.shape[-2:]
+    if a.size == m * n and x.ndim > 1:  # one matrix (length-1 batch axes): one product on the rows of x
+        out = x @ a.reshape(m, n).T
+        return out.reshape((1,) * (a.ndim - x.ndim - 1) + out.shape) if a.ndim - 1 > x.ndim else out
     if x.shape[:-1] != a.shape[:-2] and not _within(x.shape[:-1], a.shape[:-2]):
         got = _mv_trailing(a, x)
         if got is None:
