@@ -8,7 +8,7 @@ import numpy as np
 
 from .exceptions import DimensionError, ParameterError
 
-__all__ = ["real_array", "check_vector", "check_matrix", "check_psd", "psd_eigen", "sum_is_finite", "SYM_RTOL"]
+__all__ = ["real_array", "check_vector", "check_matrix", "check_psd", "psd_eigen", "symmetric", "definite_factor", "sum_is_finite", "SYM_RTOL"]
 
 #: Relative tolerance for symmetry and positive-semidefiniteness checks of user input.
 SYM_RTOL = 1e-8
@@ -86,9 +86,47 @@ def check_psd(x, what: str, dim: int | None = None, *, definite: bool = False) -
     """A symmetric positive semidefinite (or definite) matrix of shape ``(..., n, n)``.
 
     Symmetry and the eigenvalue sign are checked relative to the matrix's scale, so that round-off in
-    user-computed covariances passes while genuinely asymmetric or indefinite input is refused.
+    user-computed covariances passes while genuinely asymmetric or indefinite input is refused. Without
+    ``definite``, a Cholesky factor with healthy pivots (:func:`definite_factor`) settles the common case
+    without an eigendecomposition (``definite`` keeps the eigenvalue test: its threshold is relative to the
+    matrix's scale, the pivots' to each diagonal entry).
     """
-    return psd_eigen(x, what, dim, definite=definite)[0]
+    arr, scale = symmetric(x, what, dim)
+    if not definite and scale > 0.0 and definite_factor(arr) is not None:
+        return arr
+    return _eigen_checked(arr, scale, what, definite, False)[0]
+
+
+def symmetric(x, what: str, dim: int | None = None) -> tuple:
+    """A real finite square matrix ``(..., n, n)``, checked symmetric relative to its scale and symmetrised;
+    also its scale ``max |x|`` (0 for a zero matrix)."""
+    arr = check_matrix(x, what, dim, dim)
+    n = arr.shape[-1]
+    if arr.shape[-2] != n:
+        raise DimensionError(f"{what}: expected a square matrix, got shape {arr.shape}")
+    scale = float(np.abs(arr).max()) if arr.size else 0.0
+    if (np.abs(arr - arr.swapaxes(-1, -2)) > SYM_RTOL * max(scale, 1e-300)).any():
+        raise ParameterError(f"{what}: expected a symmetric matrix, got an asymmetric one")
+    return 0.5 * (arr + arr.swapaxes(-1, -2)), scale
+
+
+def definite_factor(arr: np.ndarray, well: float = 0.0) -> np.ndarray | None:
+    """The lower Cholesky factor of symmetric ``arr (..., n, n)`` when every matrix is positive definite with
+    healthy pivots (:func:`fgraph._linalg.chol`), else None. ``well > 0`` also asks every squared pivot to
+    exceed ``well`` times its matrix's largest diagonal entry (clearly well conditioned: a matrix of rank
+    ``n - 1`` can factor with healthy pivots relative to its own diagonal)."""
+    from . import _linalg as la
+    from .exceptions import NumericalError
+
+    try:
+        L = la.chol(arr)
+    except NumericalError:
+        return None
+    if well > 0.0:
+        piv = np.diagonal(L, axis1=-2, axis2=-1) ** 2
+        if (piv <= well * np.diagonal(arr, axis1=-2, axis2=-1).max(axis=-1, keepdims=True)).any():
+            return None
+    return L
 
 
 def psd_eigen(x, what: str, dim: int | None = None, *, definite: bool = False, vectors: bool = False):
@@ -104,14 +142,13 @@ def psd_eigen(x, what: str, dim: int | None = None, *, definite: bool = False, v
     U : ndarray, shape (..., n, n), or None
         Its eigenvectors with ``vectors``, else None.
     """
-    arr = check_matrix(x, what, dim, dim)
+    arr, scale = symmetric(x, what, dim)
+    return _eigen_checked(arr, scale, what, definite, vectors)
+
+
+def _eigen_checked(arr: np.ndarray, scale: float, what: str, definite: bool, vectors: bool) -> tuple:
+    """The eigenvalue half of :func:`psd_eigen` on a symmetrised ``arr`` of the given scale."""
     n = arr.shape[-1]
-    if arr.shape[-2] != n:
-        raise DimensionError(f"{what}: expected a square matrix, got shape {arr.shape}")
-    scale = float(np.abs(arr).max()) if arr.size else 0.0
-    if (np.abs(arr - arr.swapaxes(-1, -2)) > SYM_RTOL * max(scale, 1e-300)).any():
-        raise ParameterError(f"{what}: expected a symmetric matrix, got an asymmetric one")
-    arr = 0.5 * (arr + arr.swapaxes(-1, -2))
     if scale == 0.0:
         if definite:
             raise ParameterError(f"{what}: expected a positive definite matrix, got zeros")

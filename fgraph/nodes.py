@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _linalg as la
-from ._validate import check_matrix, check_vector, psd_eigen
+from ._validate import _eigen_checked, check_matrix, check_vector, definite_factor, symmetric
 from .exceptions import DimensionError, GraphError, NumericalError, ParameterError
 from .gaussian import Gaussian
 
@@ -85,10 +85,19 @@ def _eigen_definite(w: np.ndarray) -> bool:
 
 
 def _psd_status(x, what: str, dim: int | None = None, *, vectors: bool = False) -> tuple:
-    """:func:`~fgraph._validate.check_psd` and :func:`covariance_status` of its result from one
-    eigendecomposition where the eigenvalues settle the status (``"zero"``, or clearly ``"definite"``); with
-    ``vectors`` also the decomposition ``(w, U)`` (None for a zero matrix) for :func:`_canonical_log_scale`."""
-    arr, w, U = psd_eigen(x, what, dim, vectors=vectors)
+    """:func:`~fgraph._validate.check_psd` and :func:`covariance_status` of its result at the cost of one
+    factorisation where it settles the status: a Cholesky factor with healthy pivots (``"definite"``; with
+    ``vectors``, clearly well conditioned ones), else
+    an eigendecomposition (``"zero"``, or clearly ``"definite"``). With ``vectors`` also that factorisation for
+    :func:`_canonical_log_scale`: the Cholesky factor ``L``, the eigendecomposition ``(w, U)`` or None (a zero
+    matrix)."""
+    arr, scale = symmetric(x, what, dim)
+    # the log-scale takes a full determinant from L: only where no eigenvalue is near the pseudo-determinant's
+    # cut (1e-12 of the largest), which pivots above 1e-6 of the largest diagonal entry keep well clear of
+    L = definite_factor(arr, 1e-6 if vectors else 0.0) if scale > 0.0 else None
+    if L is not None:
+        return (arr, "definite", L) if vectors else (arr, "definite")
+    arr, w, U = _eigen_checked(arr, scale, what, False, vectors)
     if w is None:
         status = "zero"
     elif _eigen_definite(w):
@@ -99,15 +108,27 @@ def _psd_status(x, what: str, dim: int | None = None, *, vectors: bool = False) 
 
 
 def matrix_status(A: np.ndarray) -> dict:
-    """Rank facts about a (batch of) matrices ``A``: full row rank, full column rank, invertible, zero."""
+    """Rank facts about a (batch of) matrices ``A``: full row rank, full column rank, invertible, zero.
+
+    A Cholesky factor of the smaller Gram matrix (``A A'`` or ``A' A``) whose squared pivots all exceed
+    ``1e-10`` of its largest diagonal entry settles full rank without a singular value decomposition (such
+    a Gram matrix is far better conditioned than :func:`numpy.linalg.matrix_rank`'s tolerance allows); the
+    SVD decides the others.
+    """
     m, n = A.shape[-2:]
-    ranks = np.linalg.matrix_rank(A) if A.size else np.zeros(A.shape[:-2], dtype=int)
-    low = int(np.min(ranks))
+    k = min(m, n)
+    zero = not np.any(A)
+    if zero or not A.size:
+        low = 0
+    elif definite_factor(A @ la.T(A) if m <= n else la.T(A) @ A, 1e-10) is not None:
+        low = k
+    else:
+        low = int(np.min(np.linalg.matrix_rank(A)))
     return {
         "full_row_rank": low == m,
         "full_col_rank": low == n,
         "invertible": m == n and low == n,
-        "zero": not np.any(A),
+        "zero": zero,
     }
 
 
@@ -308,11 +329,16 @@ class Source(Node):
             precision, self.status, eig = _psd_status(precision, "precision of source", vectors=True)
             n = precision.shape[-1]
             if xi is None:
-                xi = np.zeros(precision.shape[:-1]) if mean is None else _mean_to_xi(mean, precision)
+                if mean is not None:
+                    mean = check_vector(mean, "mean of source", n)
+                    xi = (precision @ mean[..., None])[..., 0]
+                else:
+                    xi = np.zeros(precision.shape[:-1])
             elif mean is not None:
                 raise ParameterError("a Source takes mean= or xi= with precision=, not both")
             xi = check_vector(xi, "xi of source", n)
-            self.message = Gaussian.canonical(xi, precision, _canonical_log_scale(xi, precision, eig), check=False)
+            self.message = Gaussian.canonical(xi, precision, _canonical_log_scale(xi, precision, eig, mean),
+                                              check=False)
 
     @classmethod
     def vague(cls, dim: int) -> "Source":
@@ -329,22 +355,23 @@ class Source(Node):
         return _zero_offset_copy(self)
 
 
-def _mean_to_xi(mean, precision):
-    mean = check_vector(mean, "mean of source", precision.shape[-1])
-    return (precision @ mean[..., None])[..., 0]
-
-
-def _canonical_log_scale(xi, W, eig):
+def _canonical_log_scale(xi, W, fact, value=None):
     """Scale that makes ``exp(-x'Wx/2 + xi'x + c)`` a normalised density where ``W`` is definite.
 
     For a singular ``W`` (a partially vague prior) the density is improper; the constant is taken over the
     range of ``W`` (pseudo-determinant), which is the convention of an improper flat prior on the rest.
-    ``eig``: the eigendecomposition ``(w, U)`` of ``W`` (from its validation, :func:`_psd_status`), None for a
-    zero ``W``.
+    ``fact``: the factorisation of ``W`` from its validation (:func:`_psd_status`): a Cholesky factor ``L``
+    (``W`` definite), the eigendecomposition ``(w, U)``, or None for a zero ``W``. ``value``: the mean when
+    ``xi = W value`` (then ``xi' W^-1 xi = value' xi`` needs no solve).
     """
-    if eig is None:  # nothing in range: no determinant, no quadratic term
+    if fact is None:  # nothing in range: no determinant, no quadratic term
         return np.zeros(np.broadcast_shapes(W.shape[:-2], xi.shape[:-1]))
-    w, U = eig
+    if isinstance(fact, np.ndarray):  # W definite, fact = chol(W)
+        n = W.shape[-1]
+        logdet = 2.0 * np.log(np.diagonal(fact, axis1=-2, axis2=-1)).sum(axis=-1)
+        quad = la.dot(value, xi) if value is not None else la.dot(xi, la.solve_vec(W, xi))
+        return 0.5 * (logdet - n * la.LOG2PI - quad)
+    w, U = fact
     top = np.abs(w).max(axis=-1, keepdims=True) if w.size else w
     keep = w > 1e-12 * np.maximum(top, 1e-300)
     logpdet = np.where(keep, np.log(np.where(keep, w, 1.0)), 0.0).sum(axis=-1)
@@ -380,7 +407,8 @@ class Observation(Node):
         if precision is not None:
             precision, self.status, eig = _psd_status(precision, "precision of observation", n, vectors=True)
             xi = (precision @ value[..., None])[..., 0]
-            self.message = Gaussian.canonical(xi, precision, _canonical_log_scale(xi, precision, eig), check=False)
+            self.message = Gaussian.canonical(xi, precision, _canonical_log_scale(xi, precision, eig, value),
+                                              check=False)
         else:
             if cov is None:
                 cov, self.status = np.zeros(value.shape + (n,)), "zero"

@@ -279,3 +279,33 @@ def test_batched_dual_rule(bid, mbatch, abatch):
         dense_node=lambda: fg.MatMul(np.broadcast_to(A, full + A.shape[-2:])),
     )
     assert got.result.batch_shape == full
+
+
+def _rank_cases():
+    rng = np.random.default_rng(11)
+    tall = rng.standard_normal((6, 3))
+    return {
+        "square": rng.standard_normal((4, 4)),
+        "wide": rng.standard_normal((20, 25)),
+        "tall": tall,
+        "rank one": np.outer(rng.standard_normal(3), rng.standard_normal(4)),
+        "scaled rows": np.diag([1.0, 1e-9, 1.0]) @ rng.standard_normal((3, 5)),
+        "row of 1e-17": np.vstack([rng.standard_normal((1, 3)), 1e-17 * rng.standard_normal((1, 3))]),
+        "dependent columns": np.column_stack([tall, tall[:, :1] + 1e-15 * tall[:, 1:2]]),
+        "batch, one singular": np.stack([np.eye(2), np.diag([1.0, 0.0])]),
+        "zero": np.zeros((2, 3)),
+        "empty": np.zeros((0, 3)),
+    }
+
+
+@pytest.mark.parametrize("case", sorted(_rank_cases()))
+def test_matrix_status_agrees_with_matrix_rank(case):
+    """The node's rank facts (a Cholesky of the Gram matrix where it settles full rank, else the SVD) are
+    those of ``numpy.linalg.matrix_rank``, the smallest rank over a batch."""
+    from fgraph.nodes import matrix_status
+
+    A = _rank_cases()[case]
+    m, n = A.shape[-2:]
+    low = int(np.min(np.linalg.matrix_rank(A))) if A.size else 0
+    assert matrix_status(A) == {"full_row_rank": low == m, "full_col_rank": low == n,
+                                "invertible": m == n and low == n, "zero": not A.any()}

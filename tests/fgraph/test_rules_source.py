@@ -136,7 +136,8 @@ def test_canonical_source_is_normalised(n):
 def test_canonical_scale_is_the_normaliser_on_the_range(case):
     """The scale of a canonical source, whether its validation settles it from a Cholesky factor (clearly
     definite) or from eigenvalues (ill-conditioned): ``(log pdet W - rank log 2 pi - xi' W^+ xi) / 2`` over
-    the eigenvalues above ``1e-12`` of the largest, computed here from ``eigh``."""
+    the eigenvalues above ``1e-12`` of the largest, computed here from ``eigh``; the same for a source given
+    its mean and for an observation (``xi = W value``)."""
     rng = np.random.default_rng(7)
     if case == "ill-conditioned":
         U = np.linalg.qr(rng.standard_normal((3, 3)))[0]
@@ -146,6 +147,11 @@ def test_canonical_scale_is_the_normaliser_on_the_range(case):
         W = M @ np.swapaxes(M, -1, -2) + 0.5 * np.eye(20)
     W = 0.5 * (W + np.swapaxes(W, -1, -2))
     xi = rng.standard_normal(W.shape[:-1])
+    if case != "ill-conditioned":
+        value = np.linalg.solve(W, xi[..., None])[..., 0]
+        for other in (fg.Source(value, precision=W), fg.Observation(value, precision=W)):
+            assert_close(other.message.log_scale, fg.Source(precision=W, xi=xi).message.log_scale,
+                         "log scale from the mean", 1e-9)
     msg = fg.Source(precision=W, xi=xi).message
     w, V = np.linalg.eigh(W)
     keep = w > 1e-12 * np.abs(w).max(axis=-1, keepdims=True)
