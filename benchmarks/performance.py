@@ -323,10 +323,13 @@ def section_batch(quick: bool) -> dict:
 
 
 def numpy_riccati(p):
-    """A plain numpy finite-horizon Riccati loop: gains ``K, k`` and value functions ``P, p`` (the peer)."""
+    """A plain numpy finite-horizon Riccati loop (the peer): gains ``K, k`` and value functions ``P, p``
+    (``x' P_t x + 2 p_t' x``), what :func:`i2c.lqr.solve_lqr` returns with ``trajectory=None``."""
     T = p.horizon
-    P, pv = p.Qf.copy(), -p.Qf @ p.x_goal[T]
     K, k = np.empty((T, p.m, p.n)), np.empty((T, p.m))
+    Ps, ps = np.empty((T + 1, p.n, p.n)), np.empty((T + 1, p.n))
+    P, pv = p.Qf.copy(), -p.Qf @ p.x_goal[T]
+    Ps[T], ps[T] = P, pv
     for t in range(T - 1, -1, -1):
         A, B, a, R = p.A[t], p.B[t], p.a[t], p.R[t]
         BtP = B.T @ P
@@ -336,7 +339,25 @@ def numpy_riccati(p):
         PB = P @ B
         P, pv = (p.Q[t] + A.T @ (P @ A + PB @ K[t]), A.T @ (P @ a + pv + PB @ k[t]) - p.Q[t] @ p.x_goal[t])
         P = 0.5 * (P + P.T)
-    return K, k
+        Ps[t], ps[t] = P, pv
+    return K, k, Ps, ps
+
+
+def numpy_lqr_solution(p):
+    """:func:`numpy_riccati`, then the closed-loop trajectory from ``x0`` and its cost (a plain loop): what
+    :func:`i2c.lqr.solve_lqr` returns by default."""
+    K, k, P, pv = numpy_riccati(p)
+    T = p.horizon
+    xs, us = np.empty((T + 1, p.n)), np.empty((T, p.m))
+    xs[0] = p.x0
+    cost = 0.0
+    for t in range(T):
+        us[t] = K[t] @ xs[t] + k[t]
+        xs[t + 1] = p.A[t] @ xs[t] + p.B[t] @ us[t] + p.a[t]
+        dx, du = xs[t] - p.x_goal[t], us[t] - p.u_goal[t]
+        cost += dx @ p.Q[t] @ dx + du @ p.R[t] @ du
+    dx = xs[T] - p.x_goal[T]
+    return K, k, P, pv, xs, us, cost + dx @ p.Qf @ dx
 
 
 def lqr_problem(n, m, T, seed):
@@ -357,19 +378,31 @@ def section_lqr(quick: bool) -> dict:
     log("[lqr] n = 2 and n = 20 at T = 60: ours against a numpy Riccati loop; a batch of problems ...")
     reps = 5 if quick else 101  # a few ms each: many pairs, so that the medians are steady on a loaded machine
     rows, out = [], {}
+    full = []
     for n, m in ((2, 1), (20, 5)):
         p = lqr_problem(n, m, 60, seed=n)
         solve_lqr(p)
-        (t_ours, t_np), (sol, (K, k)) = paired_median_s([lambda p=p: solve_lqr(p), lambda p=p: numpy_riccati(p)],
-                                                          reps)
-        err = float(np.max(np.abs(sol.K - K)) / np.max(np.abs(K)))
+        # like for like: the controller (gains and value functions) against the Riccati loop, and the
+        # default solve (also the closed-loop trajectory from x0 and its cost) against the loop that adds them
+        (t_ours, t_np), (sol, (K, k, P, _)) = paired_median_s(
+            [lambda p=p: solve_lqr(p, trajectory=None), lambda p=p: numpy_riccati(p)], reps)
+        err = max(float(np.max(np.abs(sol.K - K)) / np.max(np.abs(K))),
+                  float(np.max(np.abs(sol.P - P)) / np.max(np.abs(P))))
         rows.append((f"n={n}, m={m}, T=60", fmt_ms(t_ours), fmt_ms(t_np), f"{t_ours / t_np:.2f}", f"{err:.1e}",
                      sol.posterior.method))
+        (f_ours, f_np), (fsol, ref) = paired_median_s(
+            [lambda p=p: solve_lqr(p), lambda p=p: numpy_lqr_solution(p)], reps)
+        ferr = float(np.max(np.abs(fsol.xs - ref[4])) / np.max(np.abs(ref[4])))
+        full.append((f"n={n}, m={m}, T=60", fmt_ms(f_ours), fmt_ms(f_np), f"{f_ours / f_np:.2f}", f"{ferr:.1e}"))
         out[f"lqr_n{n}_ours_ms"] = 1e3 * t_ours
         out[f"lqr_n{n}_numpy_ms"] = 1e3 * t_np
         out[f"lqr_n{n}_ours_over_numpy"] = t_ours / t_np
-    table(f"LQR built as a graph (median of {reps}; ours: chain, gains, value functions and trajectory)",
-          ("problem", "ours ms", "numpy loop ms", "ours/numpy", "max rel |dK|", "schedule"), rows)
+        out[f"lqr_n{n}_with_trajectory_ours_over_numpy"] = f_ours / f_np
+    table(f"LQR built as a graph against a numpy Riccati loop (median of {reps} pairs; ours: build the chain, "
+          "run its backward messages, read the gains and value functions)",
+          ("problem", "ours ms", "numpy loop ms", "ours/numpy", "max rel |dK|, |dP|", "schedule"), rows)
+    table("... and with the closed-loop trajectory from x0 and its cost (solve_lqr's default; the numpy loop "
+          "adds a rollout loop)", ("problem", "ours ms", "numpy ms", "ours/numpy", "max rel |dxs|"), full)
     B = 200 if quick else 1000
     loop_n = 20 if quick else 50
     probs = [lqr_problem(2, 1, 60, seed=100 + i) for i in range(B)]

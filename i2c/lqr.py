@@ -675,11 +675,12 @@ class LQRSolution:
     P : ndarray, shape (T + 1, n, n)
         Value matrices: the cost-to-go from ``x`` at step ``t`` is ``x' P_t x + 2 p_t' x + const``.
     p : ndarray, shape (T + 1, n)
-    xs : ndarray, shape (T + 1, n)
-        Optimal states from ``x0``.
-    us : ndarray, shape (T, m)
+    xs : ndarray, shape (T + 1, n), or None
+        Optimal states from ``x0`` (None when :func:`solve_lqr` was asked for the controller alone,
+        ``trajectory=None``).
+    us : ndarray, shape (T, m), or None
         Optimal inputs.
-    cost : float or ndarray of shape (B,)
+    cost : float or ndarray of shape (B,), or None
         Cost of the optimal trajectory, terminal step included.
     graph : LQRChain or LQRGraph
         The model the engine ran (``layout="chain"`` or ``"graph"``).
@@ -699,7 +700,7 @@ class LQRSolution:
     posterior: object = field(repr=False)
 
 
-def solve_lqr(problem, *, method: str = "messages", trajectory: str = "closed_loop", alpha: float = 1.0,
+def solve_lqr(problem, *, method: str = "messages", trajectory: str | None = "closed_loop", alpha: float = 1.0,
               layout: str = "chain") -> LQRSolution:
     """Solve a finite-horizon LQR problem by message passing on its factor graph.
 
@@ -713,8 +714,10 @@ def solve_lqr(problem, *, method: str = "messages", trajectory: str = "closed_lo
         from the canonical backward message on ``s_t`` and the forward message on the input edge in closed
         form (:func:`i2c.policy.stack_gains`); ``"conditional"`` asks the engine
         (:meth:`fgraph.Posterior.conditional`). The numbers agree to round-off.
-    trajectory : {"closed_loop", "marginal"}
-        How the optimal trajectory is read: ``"closed_loop"`` (default) rolls the posterior conditionals
+    trajectory : {"closed_loop", "marginal"} or None
+        None: the controller alone (gains and value functions, as a Riccati loop gives them, e.g. for
+        feedback from states other than ``x0``); ``xs``, ``us`` and ``cost`` are then None, and the
+        engine runs the backward messages only. Otherwise how the optimal trajectory is read: ``"closed_loop"`` (default) rolls the posterior conditionals
         ``u_t = K_t x_t + k_t`` out from ``x_0`` through ``x_{t+1} = A_t x_t + B_t u_t + a_t`` (all steps at
         once, :func:`fgraph.scan.affine_recurrence`); with ``layout="chain"`` and ``method="messages"`` the
         engine then runs the backward messages only (``fgraph.run(chain, forward=False)``: the Riccati
@@ -737,8 +740,8 @@ def solve_lqr(problem, *, method: str = "messages", trajectory: str = "closed_lo
     """
     if method not in ("conditional", "messages"):
         raise ParameterError(f"method must be 'conditional' or 'messages', got {method!r}")
-    if trajectory not in ("marginal", "closed_loop"):
-        raise ParameterError(f"trajectory must be 'marginal' or 'closed_loop', got {trajectory!r}")
+    if trajectory not in ("marginal", "closed_loop", None):
+        raise ParameterError(f"trajectory must be 'marginal', 'closed_loop' or None, got {trajectory!r}")
     if layout == "chain":
         return _solve_chain(problem, method, trajectory, alpha)
     if layout != "graph":
@@ -769,6 +772,9 @@ def _solve_graph(problem: LQRProblem, method: str, trajectory: str, alpha: float
         back = post.message(node, iface)
         P[t] = 0.5 * (back.precision + back.precision.T) / lg.alpha
         p[t] = -back.xi / lg.alpha
+    if trajectory is None:
+        return LQRSolution(K=_frozen(K), k=_frozen(k), P=_frozen(P), p=_frozen(p), xs=None, us=None, cost=None,
+                           graph=lg, posterior=post)
     if trajectory == "marginal":
         xs = np.stack([post.marginal(e).mean for e in lg.x])
         us = np.stack([post.marginal(e).mean for e in lg.u])
@@ -785,8 +791,8 @@ def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolu
     ch = lc.chain
     nb = len(lc.batch_shape)
     T = ch.length
-    # a closed-loop trajectory from the gains needs the backward messages only (the Riccati recursion)
-    backward_only = trajectory == "closed_loop" and method == "messages"
+    # the gains, and a closed-loop trajectory from them, need the backward messages only (the Riccati recursion)
+    backward_only = trajectory != "marginal" and method == "messages"
     post = fg.run(ch, forward=not backward_only, scales=not backward_only)  # the values need no log-scales
     g = ch.section
     x_iface = next(i for i, e in g.conn["x.="].items() if e == "x")
@@ -825,6 +831,9 @@ def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolu
     P = W / lc.alpha  # symmetric already: the messages' precisions are symmetrised where they are formed
     p = -xi / lc.alpha
     K, k, P, p = (_batch_first(a, nb) for a in (K, k, P, p))
+    if trajectory is None:
+        return LQRSolution(K=_frozen(K), k=_frozen(k), P=_frozen(P), p=_frozen(p), xs=None, us=None, cost=None,
+                           graph=lc, posterior=post)
     if trajectory == "marginal":
         xs = _batch_first(post.marginal("x").mean, nb)
         us = _batch_first(u_marginal().mean, nb)

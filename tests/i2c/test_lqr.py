@@ -127,6 +127,29 @@ def test_graph_lqr_equals_dynamic_programming(seed, n, m, T, tv, trajectory):
     assert sol.cost == pytest.approx(cost, rel=RTOL)
 
 
+@pytest.mark.parametrize("layout", ["chain", "graph"])
+@pytest.mark.parametrize("method", ["messages", "conditional"])
+def test_the_controller_alone_equals_dynamic_programming(layout, method):
+    """``trajectory=None``: the gains and value functions of the DP recursion, no trajectory."""
+    for seed, n, m, T, tv in (CASES[3], CASES[7]):
+        p = random_problem(seed, n, m, T, tv)
+        sol = solve_lqr(p, trajectory=None, layout=layout, method=method)
+        K, k, P, pv, *_ = riccati(p)
+        for name, got, ref in (("K", sol.K, K), ("k", sol.k, k), ("P", sol.P, P), ("p", sol.p, pv)):
+            assert_rel(got, ref, what=name)
+        assert sol.xs is None and sol.us is None and sol.cost is None
+
+
+def test_the_controllers_of_a_batch_equal_dynamic_programming():
+    probs = [random_problem(80 + i, 3, 2, 20, bool(i % 2)) for i in range(3)]
+    sol = solve_lqr(probs, trajectory=None)
+    assert sol.K.shape == (3, 20, 2, 3) and sol.xs is None
+    for i, p in enumerate(probs):
+        K, k, P, pv, *_ = riccati(p)
+        for name, got, ref in (("K", sol.K[i], K), ("k", sol.k[i], k), ("P", sol.P[i], P), ("p", sol.p[i], pv)):
+            assert_rel(got, ref, what=f"problem {i} {name}")
+
+
 @pytest.mark.parametrize("seed,n,m,T,tv", [CASES[3], (7, 5, 2, 30, True)])
 def test_message_gains_equal_engine_conditional(seed, n, m, T, tv):
     p = random_problem(seed, n, m, T, tv)
