@@ -578,6 +578,8 @@ def suffix_to(e: Elements, tail: Elements, *, growth: list | None = None, scales
     others the element scans. ``scales=False``: the log-scales ``c`` may be skipped (then meaningless)."""
     if _elements_batch(e) < _BATCH_LOOP and _doubles(len(e) + 1, e.C.shape[-1]):
         return _suffix_split(e, tail, growth, scales)
+    if _shares(e) and _fixed(e):
+        return _fixed_suffix(e, tail, growth, scales)
     if _shares(e):
         rev = _shared_doubling(tail, e.take(slice(None, None, -1)),
                                lambda a, b: combine(b, a, sink=True, scales=scales),
@@ -587,6 +589,82 @@ def suffix_to(e: Elements, tail: Elements, *, growth: list | None = None, scales
         return _sweep(e, lambda a, b: combine(a, b, sink=True, growth=growth, scales=scales), reverse=True,
                       start=tail)
     return suffix_scan(Elements.concat([e, tail]), sink=True, growth=growth)
+
+
+def _fixed(e: Elements) -> bool:
+    """Every section the same, data included: all fields of ``e`` have one step."""
+    return all(x.shape[0] == 1 for x in e.fields())
+
+
+def _homogeneous(A, b, C, eta, J, n: int, shape: tuple) -> tuple:
+    """``(A~, C~, J~)`` of elements in homogeneous coordinates ``[x; 1]``, shape ``shape + (n + 1, n + 1)``:
+    ``A~ = [[A, b], [0, 1]]``, ``C~ = [[C, 0], [0, 0]]``, ``J~ = [[J, -eta], [-eta', 0]]``, so that
+    ``-x~' J~ x~ / 2 = -x' J x / 2 + eta' x`` and ``x~_next = A~ x~`` plus noise ``C~``. The fields given as
+    None are zero."""
+    out = []
+    for M, v, last in ((A, b, 1.0), (C, None, 0.0), (J, eta, 0.0)):
+        H = np.zeros(shape + (n + 1, n + 1))
+        if M is not None:
+            H[..., :n, :n] = M
+        if v is not None:
+            H[..., :n, n] = v if last else -v
+            if not last:
+                H[..., n, :n] = -v
+        H[..., n, n] = last
+        out.append(H)
+    return tuple(out)
+
+
+def _fixed_suffix(e: Elements, tail: Elements, growth: list | None, scales: bool = True) -> Elements:
+    """:func:`suffix_to` for sections that are all the same, data included (:func:`_fixed`): the products
+    ``E^d`` of ``d = 1, 2, 4, ...`` sections, each level extending the complete backward messages by ``E^d``,
+    all in homogeneous coordinates (:func:`_homogeneous`), where the affine element is a linear one of
+    dimension ``n + 1`` and :func:`combine`'s vector terms are columns of its matrix products: one solve
+    and a few products a combine instead of a dozen calls on vectors beside them.
+
+    The log-scale: with ``J~``'s corner ``kappa``, a message is ``exp(c' - x~' J~ x~ / 2)`` with
+    ``c = c' - kappa / 2``, and a combine adds only ``-log|I + C J| / 2`` to ``c'`` (the quadratic terms
+    collect in the corner)."""
+    n = e.C.shape[-1]
+    N = len(e) + 1
+    # the step axis (length 1) and the batch axes of every field
+    batch = np.broadcast_shapes(*(f.shape[:f.ndim - core] for part in (e, tail)
+                                  for f, core in zip(part.fields(), _CORES)))
+    A, C, Je = _homogeneous(e.A, e.b, e.C, e.eta, e.J, n, batch)
+    _, _, Jd = _homogeneous(None, None, None, tail.eta, tail.J, n, batch)
+    ce, cd = (np.broadcast_to(x.c, batch) if scales else None for x in (e, tail))
+    At = la.T(A)
+    eye = _eye(n + 1)
+    rows = np.empty((N,) + batch[1:] + (n + 1, n + 1))
+    rows[0] = Jd[0]
+    crow = np.empty((N,) + batch[1:]) if scales else None
+    if scales:
+        crow[0] = cd[0]
+    d = 1
+    while d < N:
+        k = min(d, N - d)
+        Jk = rows[:k]  # the complete messages y[0:d] (from the tail), extended by E^d
+        S = eye + C @ Jk
+        X = la.solve(S, np.broadcast_to(A, S.shape), _WHAT)  # S^-1 A~
+        rows[d:d + k] = la.sym(At @ (Jk @ X) + Je)
+        if scales:
+            crow[d:d + k] = ce + crow[:k] - 0.5 * la.slogdet(S[..., :n, :n])[1]  # |S~| = |I + C J|
+        if N > 2 * d:  # E^2d = E^d E^d
+            S = eye + C @ Je
+            X = la.solve(S, np.concatenate([A, C], axis=-1), _WHAT)  # S^-1 [A~ C~]
+            X1 = X[..., :n + 1]
+            A, C, Je = A @ X1, la.sym(A @ X[..., n + 1:] @ At + C), la.sym(At @ Je @ X1 + Je)
+            At = la.T(A)
+            if scales:
+                ce = 2.0 * ce - 0.5 * la.slogdet(S[..., :n, :n])[1]
+            if growth is not None:
+                growth.append(_growth(A[..., :n, :n]))
+        d *= 2
+    rows = rows[::-1]
+    J = np.ascontiguousarray(rows[..., :n, :n])
+    eta = -rows[..., :n, n]
+    c = crow[::-1] - 0.5 * rows[..., n, n] if scales else _NO_SCALE
+    return Elements(_zero_block(J, 0), _zero_block(eta, 1), _zero_block(J, 2), eta, J, c, N=N)
 
 
 def _suffix_split(e: Elements, tail: Elements, growth: list | None, scales: bool = True) -> Elements:

@@ -216,3 +216,35 @@ def test_shared_suffix_into_a_batch_of_tails_equals_the_general_scan(N, n, data)
     assert got.J.shape[:2] == (N + 1, B)
     _assert_same_elements(got, scan.suffix_scan(scan.Elements.concat([el, tail]), sink=True))
 
+
+
+def _fixed_elements(rng, n, batch=()):
+    """One section for every step, data included: every field of leading length 1 (``batch``: axes after it)."""
+    one = _elements(rng, 1, n)
+    return scan.Elements(*(np.broadcast_to(x.reshape(x.shape[:1] + (1,) * len(batch) + x.shape[1:]),
+                                           x.shape[:1] + batch + x.shape[1:]).copy() for x in one.fields()), N=1)
+
+
+@pytest.mark.parametrize("N, n, batch", [(1, 9, ()), (2, 8, ()), (3, 7, ()), (60, 20, ()), (300, 3, ()),
+                                         (45, 7, (3,))])
+@pytest.mark.parametrize("scales", [True, False])
+def test_suffix_of_identical_sections_in_homogeneous_coordinates_equals_the_general_scan(N, n, batch, scales):
+    """Sections that are all the same, data included: the suffix products in homogeneous coordinates (the
+    affine element as a linear one on ``[x; 1]``, the log-scale's quadratic terms in the corner of ``J~``)
+    give the general scan's messages and scales, over a batch of problems with their own sections."""
+    rng = np.random.default_rng(N * n)
+    one = _fixed_elements(rng, n, batch)
+    el = scan.Elements(*one.fields(), N=N)
+    M = rng.standard_normal(batch + (n, n))
+    tail = scan.Elements(np.zeros((1, n, n)), np.zeros((1, n)), np.zeros((1, n, n)),
+                         rng.standard_normal((1,) + batch + (n,)), (M @ np.swapaxes(M, -1, -2) + np.eye(n))[None],
+                         rng.standard_normal((1,) + batch))
+    assert scan._fixed(el) and scan._shares(el)
+    growth = []
+    got = scan._fixed_suffix(el, tail, growth, scales)
+    full = scan.Elements(*(np.broadcast_to(x, (N,) + x.shape[1:]) for x in el.fields()))
+    ref = scan.suffix_scan(scan.Elements.concat([full, tail]), sink=True)
+    assert got.J.shape == (N + 1,) + batch + (n, n) and got.eta.shape == (N + 1,) + batch + (n,)
+    for a, b in ((got.eta, ref.eta), (got.J, ref.J)) + (((got.c, ref.c),) if scales else ()):
+        np.testing.assert_allclose(a, np.broadcast_to(b, a.shape), rtol=1e-9, atol=1e-9)
+    assert len(growth) == max(0, int(np.ceil(np.log2(N + 1))) - 1)  # one product E^2d per level but the last
