@@ -260,15 +260,20 @@ def chol(a: np.ndarray, what: str = "matrix") -> np.ndarray:
         raise NumericalError(f"the {what} is not positive definite (singular or indefinite)") from None
     # a pivot that lost (almost) all its digits to cancellation means "singular within round-off"; the test
     # is relative to each diagonal entry, so it is blind to scaling (a covariance of 1e-20 next to 1 is fine)
-    piv = np.diagonal(L, axis1=-2, axis2=-1) ** 2
-    if (piv <= _PIVOT_RTOL * np.abs(np.diagonal(a, axis1=-2, axis2=-1))).any():
+    # (a's diagonal is positive where the factorisation succeeded: a_ii = L_ii^2 + sum_j L_ij^2)
+    d = L.diagonal(0, -2, -1)
+    if (d * d <= _PIVOT_RTOL * a.diagonal(0, -2, -1)).any():
         raise NumericalError(f"the {what} is singular within round-off (not positive definite)")
     return L
 
 
 def logdet_pd(a: np.ndarray, what: str = "matrix") -> np.ndarray:
     """``log det a`` of positive definite matrices via Cholesky, shape ``(...)``."""
-    L = chol(a, what)
+    return logdet_chol(chol(a, what))
+
+
+def logdet_chol(L: np.ndarray) -> np.ndarray:
+    """``log det (L L')`` from a Cholesky factor ``L (..., n, n)``, shape ``(...)``."""
     return 2.0 * np.log(np.diagonal(L, axis1=-2, axis2=-1)).sum(axis=-1)
 
 

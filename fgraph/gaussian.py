@@ -64,7 +64,7 @@ class Gaussian:
     """
 
     __slots__ = ("form", "dim", "batch_shape", "log_scale", "_mean", "_cov", "_xi", "_prec", "_xt", "_Wt", "_ref",
-                 "_finite")
+                 "_finite", "_logdet")
 
     def __init__(self, form, a, b, log_scale=None, ref=None):
         self.form = form
@@ -79,6 +79,7 @@ class Gaussian:
             raise ValueError(f"unknown form {form!r}")
         self._ref = ref
         self._finite = False  # True once is_finite has found it so (the parameters never change)
+        self._logdet = None  # log |cov| or log |precision| of the native form, once a conversion factored it
         self.dim = a.shape[-1]
         self.batch_shape = a.shape[:-1] if a.shape[:-1] == b.shape[:-2] else np.broadcast_shapes(
             a.shape[:-1], b.shape[:-2])
@@ -207,9 +208,9 @@ class Gaussian:
 
     def _fill_canonical(self):
         if self.form == "moments":
-            la.chol(self._cov, "covariance (converting moments to canonical form)")
-            self._prec = la.sym(la.solve(self._cov, np.broadcast_to(np.eye(self.dim), self._cov.shape)))
-            self._xi = la.solve_vec(self._cov, self._mean)
+            self._logdet = la.logdet_chol(la.chol(self._cov, "covariance (converting moments to canonical form)"))
+            W, self._xi = la.solve_pair(self._cov, np.broadcast_to(np.eye(self.dim), self._cov.shape), self._mean)
+            self._prec = la.sym(W)
         else:  # dual -> canonical: W = (I - Wt V)^-1 Wt, xi = (I - Wt V)^-1 (Wt m - xt)
             ref = self._ref
             V, m = ref.cov, ref.mean
@@ -223,9 +224,11 @@ class Gaussian:
     def _fill_moments(self):
         if self.form == "dual" and self._prec is None:
             self._fill_canonical()
-        la.chol(self._prec, "precision (converting canonical to moments form)")
-        self._cov = la.sym(la.solve(self._prec, np.broadcast_to(np.eye(self.dim), self._prec.shape)))
-        self._mean = la.solve_vec(self._prec, self._xi)
+        L = la.chol(self._prec, "precision (converting canonical to moments form)")
+        if self.form == "canonical":
+            self._logdet = la.logdet_chol(L)
+        V, self._mean = la.solve_pair(self._prec, np.broadcast_to(np.eye(self.dim), self._prec.shape), self._xi)
+        self._cov = la.sym(V)
 
     # ------------------------------------------------------------------ conversions
     def to(self, form: str, ref: "Gaussian | None" = None) -> "Gaussian":
@@ -253,16 +256,22 @@ class Gaussian:
         if form == "canonical":
             xi, W = self.xi, self.precision
             if ls is not None and self.form == "moments":
-                ls = ls - 0.5 * (n * la.LOG2PI + la.logdet_pd(self._cov, "covariance") + la.dot(self._mean, xi))
+                ls = ls - 0.5 * (n * la.LOG2PI + self._native_logdet("covariance") + la.dot(self._mean, xi))
             return Gaussian("canonical", xi, W, ls)
         if form == "moments":
             m, V = self.mean, self.cov
             if ls is not None and self.form == "canonical":
-                ls = ls + 0.5 * (n * la.LOG2PI - la.logdet_pd(self._prec, "precision") + la.dot(self._xi, m))
+                ls = ls + 0.5 * (n * la.LOG2PI - self._native_logdet("precision") + la.dot(self._xi, m))
             return Gaussian("moments", m, V, ls)
         raise ParameterError(f"unknown form {form!r}; the forms are {FORMS}")
 
     # ------------------------------------------------------------------ helpers
+    def _native_logdet(self, what: str) -> np.ndarray:
+        """``log det`` of the native covariance or precision (definite), from the factor a conversion kept."""
+        if self._logdet is None:
+            self._logdet = la.logdet_pd(self._native()[1], what)
+        return self._logdet
+
     def is_vague(self) -> bool:
         """True for the exactly vague message (canonical form, zero precision)."""
         return self.form == "canonical" and not np.any(self._prec) and not np.any(self._xi)

@@ -368,7 +368,7 @@ def _canonical_log_scale(xi, W, fact, value=None):
         return np.zeros(np.broadcast_shapes(W.shape[:-2], xi.shape[:-1]))
     if isinstance(fact, np.ndarray):  # W definite, fact = chol(W)
         n = W.shape[-1]
-        logdet = 2.0 * np.log(np.diagonal(fact, axis1=-2, axis2=-1)).sum(axis=-1)
+        logdet = la.logdet_chol(fact)
         quad = la.dot(value, xi) if value is not None else la.dot(xi, la.solve_vec(W, xi))
         return 0.5 * (logdet - n * la.LOG2PI - quad)
     w, U = fact

@@ -68,7 +68,7 @@ def sum_canonical(a: Gaussian, b: Gaussian) -> Gaussian:
     ls = _scale(a.log_scale, b.log_scale)
     if ls is not None:
         d = a._xi - b._xi
-        logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), -1)
+        logdet = la.logdet_chol(L)
         ls = ls + 0.5 * (a.dim * la.LOG2PI - logdet + la.dot(d, la.solve_vec(Ws, d, what)))
     return Gaussian("canonical", xiz, Wz, ls)
 

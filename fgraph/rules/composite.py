@@ -61,7 +61,7 @@ def innovation(pred: Gaussian, obs: Gaussian):
         xt = la.mv(Wt, diff)
         ls = None
         if scaled:
-            logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), -1)
+            logdet = la.logdet_chol(L)
             ls = pred.log_scale + obs.log_scale - 0.5 * (k * la.LOG2PI + logdet + la.dot(diff, xt))
         return Gaussian.dual(xt, Wt, pred), ls
     W, xi = obs._prec, obs._xi
@@ -242,7 +242,7 @@ def _matrix_sum_canonical(B, x: Gaussian, u: Gaussian) -> Gaussian:
         W, xi = np.zeros_like(W), np.zeros_like(xi)  # a vague input through an invertible B: exactly vague
     ls = None if x.log_scale is None or u.log_scale is None else x.log_scale + u.log_scale
     if ls is not None:
-        logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), -1)
+        logdet = la.logdet_chol(L)
         ls = ls + 0.5 * (H.shape[-1] * la.LOG2PI - logdet + la.dot(r, y))
     return Gaussian("canonical", xi, W, ls)
 
@@ -385,7 +385,7 @@ def _stack_schur(node, s, other, keep: str):
     ls = _scale(s.log_scale, other.log_scale)
     if ls is not None:
         k = Wee.shape[-1]
-        logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), -1)
+        logdet = la.logdet_chol(L)
         ls = ls + 0.5 * (k * la.LOG2PI - logdet + la.dot(xe, y))
     return Gaussian("canonical", xout, Wout, ls)
 

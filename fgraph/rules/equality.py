@@ -58,7 +58,7 @@ def product_moments(a: Gaussian, b: Gaussian) -> Gaussian:
     ls = _add_scales(a.log_scale, b.log_scale)
     if ls is not None:
         Sd = la.solve_vec(S, d)
-        logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), -1)
+        logdet = la.logdet_chol(L)
         ls = ls - 0.5 * (a.dim * la.LOG2PI + logdet + la.dot(d, Sd))
     return Gaussian("moments", m, V, ls)
 

@@ -82,7 +82,7 @@ def pushforward_canonical(A, x: Gaussian, cache=None) -> Gaussian:
     xout = xy - la.mv(la.T(Wsy), y)
     if ls is not None:
         k = Wss.shape[-1]
-        logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), -1)
+        logdet = la.logdet_chol(L)
         ls = ls + 0.5 * (k * la.LOG2PI - logdet + la.dot(xs, y)) - 0.5 * logdet_AAt
     return Gaussian("canonical", xout, Wout, ls)
 
