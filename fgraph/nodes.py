@@ -158,8 +158,9 @@ class Node:
     def __init__(self):
         self.name = None
 
-    def at(self, t: int) -> "Node":
-        """This node with its per-section parameters (``per_step``) taken at section ``t``."""
+    def at(self, t: "int | slice") -> "Node":
+        """This node with its per-section parameters (``per_step``) taken at section ``t``, or for a slice
+        ``t`` at those sections (still per section)."""
         if not self.per_step:
             return self
         import copy
@@ -167,7 +168,8 @@ class Node:
         new = copy.copy(self)
         for attr in self.per_step:
             setattr(new, attr, getattr(self, attr)[t])
-        new.per_step = frozenset()
+        if not isinstance(t, slice):
+            new.per_step = frozenset()
         for cached in ("_inside", "_range_null"):
             new.__dict__.pop(cached, None)
         return new

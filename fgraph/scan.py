@@ -35,6 +35,10 @@ How a scan runs is chosen from the shapes, to spend numpy calls where they pay:
 * sections whose matrices do not change (only their data do): the covariance recursion runs to its fixed
   point and the means follow linear recurrences (:func:`steady_state`); a batch of data sequences through
   the same matrices takes this path even when the covariances never settle;
+* a smoother of more than two blocks (``_BLOCK``) of sections whose matrices change: block by block
+  (:func:`_run_blocked`), the forward scan from each block's end, then the RTS scan back from each
+  block's first marginal, so that its memory is what it returns plus one block's work (the elements of a
+  block are computed twice);
 * element products that grow past ``_GROWTH_LIMIT`` (unstable transitions over long spans): the
   sequential sweep instead, reported in ``ChainPosterior.fallback``.
 """
@@ -845,16 +849,21 @@ def supports_parallel(chain, sched) -> bool:
             and sched.backward == "canonical")
 
 
-def section_elements(chain, sched) -> Elements:
-    """The elements of all sections of a chain, from two batched runs of the section's schedules."""
+def section_elements(chain, sched, steps: slice | None = None) -> Elements:
+    """The elements of all sections of a chain (``steps``: of the sections ``steps.start`` to
+    ``steps.stop - 1``), from two batched runs of the section's schedules."""
     from .chain import _run_section
 
     bwd, fwd = _section_schedules(chain, sched)
     sec = chain.section
     cin, cout = chain.carry
     n = chain.dim
-    T = chain.length
-    nodes = dict(sec.nodes)  # per-step parameters carry the leading axis over sections
+    if steps is None:
+        T = chain.length
+        nodes = dict(sec.nodes)  # per-step parameters carry the leading axis over sections
+    else:
+        T = len(range(*steps.indices(chain.length)))
+        nodes = {k: node.at(steps) for k, node in sec.nodes.items()}
     lead = (1,) * (1 + chain.batch_ndim)  # the step axis and the batch axes
     nb = chain.batch_ndim
     # the boundary messages carry (length-1) step and batch axes, so that every result has them and its
@@ -937,7 +946,6 @@ def run_parallel(chain, sched, smooth: bool = True, forward: bool = True, scales
     if not supports_parallel(chain, sched):
         return _run_sequential(chain, sched, smooth=smooth, forward=forward)
     n = chain.dim
-    el = section_elements(chain, sched)
     head = _head_message(chain, sched) if forward else None
     tail = _tail_message(chain, sched)
     try:
@@ -945,6 +953,11 @@ def run_parallel(chain, sched, smooth: bool = True, forward: bool = True, scales
         tail = tail.to("canonical")
     except FGraphError:
         return _run_sequential(chain, sched, smooth=smooth, forward=forward)
+    if forward and smooth and chain.length > 2 * _BLOCK and _matrices_change(chain):
+        post = _run_blocked(chain, sched, head, tail)  # long, with sections that change: block by block
+        if post is not None:
+            return post
+    el = section_elements(chain, sched)
     # the head and tail as elements, each field at its own batch shape (a batch of data sequences keeps
     # its matrices shared)
     zero_nn = np.zeros((1, n, n))
@@ -1037,15 +1050,91 @@ def _rts_marginals(el: Elements, fwd: Gaussian, tail: Gaussian, here: Gaussian |
     last = product(fwd[T], tail)
     last = last if last.form == "moments" else last.to("moments")
 
-    def extended(x, end):  # x[0..T-1] and the last step's term, in one array
-        out = np.empty((T + 1,) + np.broadcast_shapes(x.shape[1:], np.shape(end)))
-        out[:T], out[T] = x, end
-        return out
-
-    seq = Seq(*(extended(x, end) for x, end in zip(gains, (0.0, last.mean, last.cov))), N=T + 1)
+    seq = _rts_sequence(gains, last.mean, last.cov)
     gains = tuple(x[:T] for x in seq.f)  # views: the RTS elements are kept once, not twice
     out = _suffix(seq, _affine)
     return Gaussian("moments", out.f[1], out.f[2], None), gains, here, last
+
+
+def _rts_sequence(gains: tuple, mean, cov) -> "Seq":
+    """The RTS elements ``(E, g, L)`` of ``T`` sections followed by the marginal ``N(mean, cov)`` of the
+    carry edge after them (as the element ``(0, mean, cov)``), one array per field: its suffix products
+    under :func:`_affine` are the smoothed marginals."""
+    T = gains[0].shape[0]
+    fields = []
+    for x, end in zip(gains, (0.0, mean, cov)):
+        out = np.empty((T + 1,) + np.broadcast_shapes(x.shape[1:], np.shape(end)))
+        out[:T], out[T] = x, end
+        fields.append(out)
+    return Seq(*fields, N=T + 1)
+
+
+_BLOCK = 4096  # sections per block when a long chain whose matrices change is smoothed block by block
+
+
+def _matrices_change(chain) -> bool:
+    """Whether a section's matrices can change along the chain: a node has a per-section matrix (a
+    transition, or a covariance or precision of its message), not only per-section data."""
+    for node in chain.section.nodes.values():
+        for attr in node.per_step:
+            value = getattr(node, attr)
+            mat = value.native()[1] if isinstance(value, Gaussian) else np.asarray(value)
+            if mat.ndim > 2 and mat.shape[0] > 1:  # (a message's one covariance beside its data: 2-D)
+                return True
+    return False
+
+
+def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian):
+    """The smoother of a long chain whose sections change, in blocks of ``_BLOCK`` sections, so that its
+    peak memory is the forward messages and the marginals it returns plus one block's work, not every
+    section's elements, RTS elements and filtered messages at once: the forward scan block after block from
+    the last block's end, then the RTS scan backward block after block from the next block's first marginal
+    (each block's elements computed again). The posterior keeps the forward messages and the marginals;
+    the rest is computed on demand from them (the backward messages as dual pairs, the elements, the
+    gains). None where a predicted covariance is singular (the information-form scan of the unblocked run
+    then smooths)."""
+    from .chain import ChainPosterior
+    from .rules.equality import product
+
+    T, n = chain.length, chain.dim
+    starts = list(range(0, T, _BLOCK))
+    zero_nn, zero_n = np.zeros((1, n, n)), np.zeros((1, n))
+    carry, mean, cov, c = head, None, None, None
+    for t0 in starts:
+        t1 = min(t0 + _BLOCK, T)
+        el = section_elements(chain, sched, slice(t0, t1))
+        e_head = Elements(zero_nn, np.asarray(carry.mean)[None], np.asarray(carry.cov)[None], zero_n, zero_nn,
+                          np.asarray(carry.log_scale)[None])
+        growth = []
+        pre = prefix_from(e_head, el, growth=growth)
+        if max(growth, default=0.0) > _GROWTH_LIMIT:
+            return _sequential_instead(chain, sched, True, max(growth))
+        if mean is None:
+            mean = np.empty((T + 1,) + pre.b.shape[1:])
+            cov = np.empty((T + 1,) + pre.C.shape[1:])
+            c = np.empty((T + 1,) + np.broadcast_shapes(pre.c.shape[1:], pre.b.shape[1:-1]))
+        mean[t0:t1 + 1], cov[t0:t1 + 1], c[t0:t1 + 1] = pre.b, pre.C, _step_aligned(pre.c, c.ndim)
+        carry = Gaussian("moments", mean[t1], cov[t1], c[t1])
+        del pre
+    fwd = Gaussian("moments", mean, cov, c)
+    last = product(fwd[T], tail)
+    last = last if last.form == "moments" else last.to("moments")
+    sm, sv = np.empty_like(mean), np.empty_like(cov)
+    sm[T], sv[T] = last.mean, last.cov
+    for t0 in reversed(starts):  # the last block's elements are still those of the forward scan
+        t1 = min(t0 + _BLOCK, T)
+        if t0 != starts[-1]:
+            el = section_elements(chain, sched, slice(t0, t1))
+        gains, _ = _rts_with_filtered(el, fwd[t0:t1 + 1])
+        if gains is None:
+            return None
+        out = _suffix(_rts_sequence(gains, sm[t1], sv[t1]), _affine)
+        sm[t0:t1], sv[t0:t1] = out.f[1][:t1 - t0], out.f[2][:t1 - t0]
+        del gains, out
+    post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail,
+                          marginals=Gaussian("moments", sm, sv, None))
+    post._end = last
+    return post
 
 
 def rts_gains(el: Elements, fwd: Gaussian):

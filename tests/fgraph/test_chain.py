@@ -15,8 +15,9 @@ def _spd(rng, n, scale=1.0):
     return scale * (X @ X.T / n + 0.3 * np.eye(n))
 
 
-def random_chain(seed, T=None, batch=(), n=None):
-    """A random linear-Gaussian chain: measurement, optional input block, transition, noise."""
+def random_chain(seed, T=None, batch=(), n=None, changing=False):
+    """A random linear-Gaussian chain: measurement, optional input block, transition (``changing``: always
+    one per section), noise."""
     rng = np.random.default_rng(seed)
     T = int(rng.integers(1, 30)) if T is None else T
     n = int(rng.integers(1, 5)) if n is None else n
@@ -31,7 +32,7 @@ def random_chain(seed, T=None, batch=(), n=None):
                                                                      (T,) + batch + (m, m)).copy()), name="y")
     else:
         sec.observe("yb", y, _spd(rng, m), name="y")
-    A = fg.per_step(0.8 * np.eye(n) + 0.2 * rng.standard_normal((T, n, n))) if rng.random() < 0.6 \
+    A = fg.per_step(0.8 * np.eye(n) + 0.2 * rng.standard_normal((T, n, n))) if rng.random() < 0.6 or changing \
         else 0.9 * np.eye(n) + 0.1 * rng.standard_normal((n, n))
     src = "xf"
     if rng.random() < 0.5:
@@ -450,3 +451,97 @@ def test_affine_recurrence_equals_the_loop(T, B, n):
     got = affine_recurrence(K, u, x0)
     assert got.shape == (T + 1, B, n)
     np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-10 * np.abs(ref).max())
+
+
+def _spy_blocks(monkeypatch, block):
+    """Smooth in blocks of ``block`` sections; the list returned records each blocked run's result."""
+    from fgraph import scan
+
+    runs = []
+    real = scan._run_blocked
+
+    def spy(*args):
+        post = real(*args)
+        runs.append(post)
+        return post
+
+    monkeypatch.setattr(scan, "_BLOCK", block)
+    monkeypatch.setattr(scan, "_run_blocked", spy)
+    return runs
+
+
+@pytest.mark.parametrize("seed, batch", [(0, ()), (2, ()), (5, ()), (7, (3,))])
+def test_a_long_chain_whose_sections_change_is_smoothed_block_by_block(seed, batch, monkeypatch):
+    """Past two blocks of sections that change, the smoother runs block by block (its memory: the forward
+    messages and the marginals it returns, plus one block's work); marginals on the carry and inside the
+    sections, the evidence, the filtered densities and the cross-covariances equal the dense reference
+    and the sequential sweep."""
+    runs = _spy_blocks(monkeypatch, 16)
+    chain = random_chain(seed, T=71, batch=batch, changing=True)
+    post = fg.run(chain, method="parallel")
+    assert len(runs) == 1 and runs[0] is post and post.method == "parallel" and post.fallback is None
+    if not batch:  # the dense reference is for one problem; a batch is checked against the sequential sweep
+        _check_against_unrolled(chain, post)
+    seq = fg.run(chain, method="sequential")
+    np.testing.assert_allclose(post.log_evidence, seq.log_evidence, rtol=1e-9)
+    for a, b in ((post.marginal().mean, seq.marginal().mean), (post.marginal().cov, seq.marginal().cov),
+                 (post.marginal("xf").mean, seq.marginal("xf").mean),
+                 (post.forward().mean, seq.forward().mean), (post.forward().cov, seq.forward().cov),
+                 (post.filtered().mean, seq.filtered().mean), (post.filtered().cov, seq.filtered().cov),
+                 (post.cross_cov(), seq.cross_cov())):
+        scale = 1.0 + np.max(np.abs(b))
+        assert _close(a, b, scale)
+
+
+def test_blocks_of_a_chain_with_singular_predictions_use_the_information_scan(monkeypatch):
+    """A clamped start and a deterministic component: the predicted covariances are singular, the blocked
+    RTS smoother declines, and the run takes the information-form scan over the whole chain."""
+    runs = _spy_blocks(monkeypatch, 16)
+    rng = np.random.default_rng(0)
+    T = 80
+    sec = fg.Graph("s")
+    sec.measurement(np.eye(2), "xf", "x", "yb", name="meas")
+    sec.observe("yb", fg.per_step(rng.standard_normal((T, 2))), np.eye(2), name="y")
+    sec.matmul(fg.per_step(np.array([[1.0, 0.1], [0.0, 1.0]]) + 0.01 * rng.standard_normal((T, 2, 2))), "xa",
+               "xf", name="A")
+    sec.source("w", np.zeros(2), np.diag([0.0, 0.1]), name="w")
+    sec.addition("x_next", "xa", "w", name="plus")
+    head = fg.Graph("h")
+    head.clamp("x", [0.0, 1.0], name="x0")
+    chain = fg.Chain(sec, T, carry=("x", "x_next"), head=head)
+    a, b = fg.run(chain, method="parallel"), fg.run(chain, method="sequential")
+    assert runs == [None] and a.method == "parallel"
+    np.testing.assert_allclose(a.marginal("x").mean, b.marginal("x").mean, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(a.marginal("x").cov, b.marginal("x").cov, rtol=1e-8, atol=1e-12)
+
+
+def test_blocks_whose_products_grow_run_sequentially(monkeypatch):
+    """An unobserved unstable chain whose transitions change: the element products within a block grow
+    past what the scan resolves, and the blocked run falls back to the sequential sweep as the unblocked
+    one does."""
+    runs = _spy_blocks(monkeypatch, 64)
+    rng = np.random.default_rng(1)
+    T = 130
+    sec = fg.Graph("unstable")
+    sec.matmul(fg.per_step(np.array([[1.25, 0.3], [0.0, 1.1]]) + 0.01 * rng.standard_normal((T, 2, 2))), "xa", "x",
+               name="A")
+    sec.source("w", fg.per_step(rng.standard_normal((T, 2))), 0.01 * np.eye(2), name="w")
+    sec.addition("x_next", "xa", "w", name="plus")
+    head = fg.Graph("h")
+    head.source("x", [0.0, 0.0], np.eye(2), name="prior")
+    tail = fg.Graph("t")
+    tail.observe("x_next", [1.0, -1.0], 0.1 * np.eye(2), name="end")
+    chain = fg.Chain(sec, T, carry=("x", "x_next"), head=head, tail=tail)
+    a, b = fg.run(chain, method="parallel"), fg.run(chain, method="sequential")
+    assert len(runs) == 1 and a.method == "sequential" and "grew" in a.fallback
+    np.testing.assert_allclose(a.marginal("x").mean, b.marginal("x").mean, rtol=1e-12, atol=1e-12)
+
+
+def test_which_chains_change_their_matrices():
+    """Blocks are for sections whose matrices change; data that change along a chain of fixed matrices
+    leave the scan its one set of matrices (and the steady state)."""
+    from fgraph.scan import _matrices_change
+
+    assert _matrices_change(random_chain(3, T=20, changing=True))
+    assert not _matrices_change(_invariant_chain(20))
+    assert not _matrices_change(_invariant_chain(20, batch=(2,)))
