@@ -347,17 +347,15 @@ def numpy_lqr_solution(p):
     """:func:`numpy_riccati`, then the closed-loop trajectory from ``x0`` and its cost (a plain loop): what
     :func:`i2c.lqr.solve_lqr` returns by default."""
     K, k, P, pv = numpy_riccati(p)
-    T = p.horizon
-    xs, us = np.empty((T + 1, p.n)), np.empty((T, p.m))
-    xs[0] = p.x0
-    cost = 0.0
-    for t in range(T):
-        us[t] = K[t] @ xs[t] + k[t]
-        xs[t + 1] = p.A[t] @ xs[t] + p.B[t] @ us[t] + p.a[t]
-        dx, du = xs[t] - p.x_goal[t], us[t] - p.u_goal[t]
-        cost += dx @ p.Q[t] @ dx + du @ p.R[t] @ du
-    dx = xs[T] - p.x_goal[T]
-    return K, k, P, pv, xs, us, cost + dx @ p.Qf @ dx
+    xs, us = [np.asarray(p.x0, float)], []
+    for t in range(p.horizon):
+        us.append(K[t] @ xs[-1] + k[t])
+        xs.append(p.A[t] @ xs[-1] + p.B[t] @ us[-1] + p.a[t])
+    xs, us = np.array(xs), np.array(us)
+    dx, du = xs - p.x_goal, us - p.u_goal
+    cost = (np.einsum("ti,tij,tj->", dx[:-1], p.Q, dx[:-1]) + dx[-1] @ p.Qf @ dx[-1]
+            + np.einsum("ti,tij,tj->", du, p.R, du))
+    return K, k, P, pv, xs, us, float(cost)
 
 
 def lqr_problem(n, m, T, seed):
