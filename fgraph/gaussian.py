@@ -209,8 +209,7 @@ class Gaussian:
     def _fill_canonical(self):
         if self.form == "moments":
             self._logdet = la.logdet_chol(la.chol(self._cov, "covariance (converting moments to canonical form)"))
-            W, self._xi = la.solve_pair(self._cov, np.broadcast_to(np.eye(self.dim), self._cov.shape), self._mean)
-            self._prec = la.sym(W)
+            self._prec, self._xi = _inverse_and_vector(self._cov, self._mean)
         else:  # dual -> canonical: W = (I - Wt V)^-1 Wt, xi = (I - Wt V)^-1 (Wt m - xt)
             ref = self._ref
             V, m = ref.cov, ref.mean
@@ -227,8 +226,7 @@ class Gaussian:
         L = la.chol(self._prec, "precision (converting canonical to moments form)")
         if self.form == "canonical":
             self._logdet = la.logdet_chol(L)
-        V, self._mean = la.solve_pair(self._prec, np.broadcast_to(np.eye(self.dim), self._prec.shape), self._xi)
-        self._cov = la.sym(V)
+        self._cov, self._mean = _inverse_and_vector(self._prec, self._xi)
 
     # ------------------------------------------------------------------ conversions
     def to(self, form: str, ref: "Gaussian | None" = None) -> "Gaussian":
@@ -436,3 +434,17 @@ def _take(x: np.ndarray, bs: tuple, core: int, index: tuple) -> np.ndarray:
         else:
             sel.append(i)
     return own[tuple(sel)]
+
+
+def _inverse_and_vector(M: np.ndarray, v: np.ndarray) -> tuple:
+    """``(M^-1, M^-1 v)`` for definite ``M (..., n, n)`` (symmetrised): one solve for both, or, where ``v``
+    carries batch axes ``M`` lacks (a batch of data through one model), ``M^-1 v`` as the product with the
+    inverse just formed (the conversion's definition, ``xi = W m`` or ``m = V xi``): LAPACK's solve with a
+    small matrix and a million right-hand sides is ten times slower than that product."""
+    eye = np.broadcast_to(np.eye(M.shape[-1]), M.shape)
+    if v.shape[:-1] == np.broadcast_shapes(M.shape[:-2], v.shape[:-1]) and v.shape[:-1] != M.shape[:-2] \
+            and v.size > 64 * M.size:
+        Minv = la.sym(la.solve(M, eye))
+        return Minv, la.mv(Minv, v)
+    X, y = la.solve_pair(M, eye, v)
+    return la.sym(X), y

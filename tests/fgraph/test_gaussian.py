@@ -108,6 +108,26 @@ def test_batched_conversions(batch):
         assert_close(c.log_scale[idx], one.log_scale, f"scale {idx}", RTOL)
 
 
+@pytest.mark.parametrize("n", [2, 4])
+def test_conversions_of_a_batch_of_data_through_one_matrix(n):
+    """Many vectors against one covariance (or precision), as a batch of data sequences through one model
+    gives them: the conversions equal scipy's density parameters computed vector by vector."""
+    rng = np.random.default_rng(n)
+    V = spd(rng, n)
+    means = rng.standard_normal((50, 30, n))
+    c = fg.Gaussian.moments(means, V, np.zeros((50, 30))).to("canonical")
+    assert c.precision.shape == (n, n) and c.xi.shape == (50, 30, n)
+    W = np.linalg.solve(V, np.eye(n))
+    assert_close(c.precision, W, "precision", RTOL)
+    assert_close(c.xi, means @ W.T, "xi", RTOL)
+    ref = [ss.multivariate_normal(m, V).logpdf(np.zeros(n)) for m in means.reshape(-1, n)]
+    assert_close(c.log_scale.reshape(-1), np.array(ref), "log scale (the density at 0)", RTOL)
+    back = fg.Gaussian.canonical(c.xi, c.precision, c.log_scale).to("moments")
+    assert_close(back.mean, means, "mean", RTOL)
+    assert_close(back.cov, V, "cov", RTOL)
+    assert_close(back.log_scale, np.zeros((50, 30)), "scale", 1e-9)
+
+
 def test_same_form_is_the_same_object():
     m = _moments(np.random.default_rng(0), 2)
     assert m.to("moments") is m
