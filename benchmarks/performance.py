@@ -13,15 +13,19 @@ shared two-core machine are noise; ratios hold). Sections:
 ``batch``
     1,000 sequences (n = 4, T = 1,000) through one model in one call against calling once per sequence.
 ``lqr``
-    LQR built as a graph (:func:`i2c.lqr.solve_lqr`: a chain, gains, value functions and trajectory) for
-    (n, m, T) = (2, 1, 60) and (20, 5, 60) against a plain numpy Riccati loop (gains and value functions
-    only); a batch of 1,000 problems in one call against a loop over them.
+    LQR built as a graph for (n, m, T) = (2, 1, 60) and (20, 5, 60), like for like: the controller
+    (:func:`i2c.lqr.solve_lqr` with ``trajectory=None``: the chain, its backward messages, the gains and
+    value functions) against a plain numpy Riccati loop that keeps its gains and value functions (the
+    ``lqr_n*_ours_over_numpy`` keys), and the default solve (also the closed-loop trajectory from ``x0`` and
+    its cost) against the loop plus a rollout (``lqr_n*_with_trajectory_ours_over_numpy``); a batch of 1,000
+    problems in one call against a loop over them.
 ``i2c``
     Seconds per EM iteration of nonlinear I2C on the cartpole (horizon 1,000, the paper's settings), and the
     predicted cost after the same iterations with the sequential schedule.
 ``chain``
     Building and scheduling a 100,000-section Kalman chain, and the peak memory of smoothing it
-    (``tracemalloc``: numpy's buffers) against the size of the returned means and covariances.
+    (``tracemalloc``: numpy's buffers) against the size of the returned means and covariances; the keys
+    for a time-invariant model, ``chain100k_tv_*`` beside them for one with a transition per section.
 
 Usage::
 
