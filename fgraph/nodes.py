@@ -87,10 +87,9 @@ def _eigen_definite(w: np.ndarray) -> bool:
 def _psd_status(x, what: str, dim: int | None = None, *, vectors: bool = False) -> tuple:
     """:func:`~fgraph._validate.check_psd` and :func:`covariance_status` of its result at the cost of one
     factorisation where it settles the status: a Cholesky factor with healthy pivots (``"definite"``; with
-    ``vectors``, clearly well conditioned ones), else
-    an eigendecomposition (``"zero"``, or clearly ``"definite"``). With ``vectors`` also that factorisation for
-    :func:`_canonical_log_scale`: the Cholesky factor ``L``, the eigendecomposition ``(w, U)`` or None (a zero
-    matrix)."""
+    ``vectors``, clearly well conditioned ones), else an eigendecomposition (``"zero"``, or clearly
+    ``"definite"``). With ``vectors`` also that factorisation for :func:`_canonical_log_scale`: the Cholesky
+    factor ``L``, the eigendecomposition ``(w, U)`` or None (a zero matrix)."""
     arr, scale = symmetric(x, what, dim)
     # the log-scale takes a full determinant from L: only where no eigenvalue is near the pseudo-determinant's
     # cut (1e-12 of the largest), which pivots above 1e-6 of the largest diagonal entry keep well clear of
@@ -331,11 +330,7 @@ class Source(Node):
             precision, self.status, eig = _psd_status(precision, "precision of source", vectors=True)
             n = precision.shape[-1]
             if xi is None:
-                if mean is not None:
-                    mean = check_vector(mean, "mean of source", n)
-                    xi = (precision @ mean[..., None])[..., 0]
-                else:
-                    xi = np.zeros(precision.shape[:-1])
+                mean, xi = (None, np.zeros(precision.shape[:-1])) if mean is None else _mean_to_xi(mean, precision)
             elif mean is not None:
                 raise ParameterError("a Source takes mean= or xi= with precision=, not both")
             xi = check_vector(xi, "xi of source", n)
@@ -355,6 +350,12 @@ class Source(Node):
 
     def without_offsets(self) -> "Source":
         return _zero_offset_copy(self)
+
+
+def _mean_to_xi(mean, precision) -> tuple:
+    """The checked ``mean`` and ``xi = W mean``."""
+    mean = check_vector(mean, "mean of source", precision.shape[-1])
+    return mean, (precision @ mean[..., None])[..., 0]
 
 
 def _canonical_log_scale(xi, W, fact, value=None):

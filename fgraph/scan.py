@@ -1119,7 +1119,9 @@ def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian):
     fwd = Gaussian("moments", mean, cov, c)
     last = product(fwd[T], tail)
     last = last if last.form == "moments" else last.to("moments")
-    sm, sv = np.empty_like(mean), np.empty_like(cov)
+    # (the tail may carry batch axes the forward messages lack)
+    sm = np.empty((T + 1,) + np.broadcast_shapes(mean.shape[1:], np.shape(last.mean)))
+    sv = np.empty((T + 1,) + np.broadcast_shapes(cov.shape[1:], np.shape(last.cov)))
     sm[T], sv[T] = last.mean, last.cov
     for t0 in reversed(starts):  # the last block's elements are still those of the forward scan
         t1 = min(t0 + _BLOCK, T)

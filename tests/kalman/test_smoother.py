@@ -199,6 +199,24 @@ def test_against_filterpy(n, m, tv, whole):
         assert_ll(ks.log_likelihood, ll)
 
 
+@pytest.mark.parametrize("whole", [0.0, 0.2])
+def test_a_long_time_varying_model_smoothed_block_by_block_matches_filterpy(whole, monkeypatch):
+    """Past two blocks of sections whose matrices change the engine smooths block by block (blocks of 16
+    here): the same smoothed densities and likelihood as filterpy's RTS smoother."""
+    from fgraph import scan
+
+    monkeypatch.setattr(scan, "_BLOCK", 16)
+    rng = np.random.default_rng(7)
+    T = 75
+    model = random_model(rng, 3, 2, T, tv=True, tv_noise=True, offsets=False)
+    y = data(rng, model, T, whole=whole)
+    _, _, sm, sc, ll = filterpy_run(model, y)
+    ks = kalman_smoother(model, y)
+    assert_rel(ks.smoothed_means, sm, what="smoothed means")
+    assert_rel(ks.smoothed_covs, sc, what="smoothed covs")
+    assert_ll(ks.log_likelihood, ll)
+
+
 # ------------------------------------------------------------------------------- dense joint posterior
 DENSE_CASES = [  # n, m, time-varying, fraction of whole rows missing, fraction of entries missing, inputs
     (1, 1, False, 0.0, 0.0, 0),
