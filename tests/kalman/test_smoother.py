@@ -187,12 +187,17 @@ def test_against_filterpy(n, m, tv, whole):
     model = random_model(rng, n, m, T, tv=tv, tv_noise=tv, offsets=False)
     model = model.replace(d=0.3 * rng.standard_normal(m))  # observation offsets: subtracted for filterpy
     y = data(rng, model, T, whole=whole)
+    _check_against_filterpy(model, y, METHODS)
+
+
+def _check_against_filterpy(model, y, methods):
+    """Our filter and smoothers (``methods``) against filterpy's densities and likelihood."""
     fm, fc, sm, sc, ll = filterpy_run(model, y)
     kf = kalman_filter(model, y)
     assert_rel(kf.filtered_means, fm, what="filtered means")
     assert_rel(kf.filtered_covs, fc, what="filtered covs")
     assert_ll(kf.log_likelihood, ll)
-    for method in METHODS:
+    for method in methods:
         ks = kalman_smoother(model, y, method=method)
         assert_rel(ks.smoothed_means, sm, what=f"{method} smoothed means")
         assert_rel(ks.smoothed_covs, sc, what=f"{method} smoothed covs")
@@ -202,7 +207,7 @@ def test_against_filterpy(n, m, tv, whole):
 @pytest.mark.parametrize("whole", [0.0, 0.2])
 def test_a_long_time_varying_model_smoothed_block_by_block_matches_filterpy(whole, monkeypatch):
     """Past two blocks of sections whose matrices change the engine smooths block by block (blocks of 16
-    here): the same smoothed densities and likelihood as filterpy's RTS smoother."""
+    here): the same filtered and smoothed densities and likelihood as filterpy's."""
     from fgraph import scan
 
     monkeypatch.setattr(scan, "_BLOCK", 16)
@@ -210,11 +215,7 @@ def test_a_long_time_varying_model_smoothed_block_by_block_matches_filterpy(whol
     T = 75
     model = random_model(rng, 3, 2, T, tv=True, tv_noise=True, offsets=False)
     y = data(rng, model, T, whole=whole)
-    _, _, sm, sc, ll = filterpy_run(model, y)
-    ks = kalman_smoother(model, y)
-    assert_rel(ks.smoothed_means, sm, what="smoothed means")
-    assert_rel(ks.smoothed_covs, sc, what="smoothed covs")
-    assert_ll(ks.log_likelihood, ll)
+    _check_against_filterpy(model, y, METHODS)
 
 
 # ------------------------------------------------------------------------------- dense joint posterior
