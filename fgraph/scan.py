@@ -35,8 +35,8 @@ How a scan runs is chosen from the shapes, to spend numpy calls where they pay:
 * sections whose matrices do not change (only their data do): the covariance recursion runs to its fixed
   point and the means follow linear recurrences (:func:`steady_state`); a batch of data sequences through
   the same matrices takes this path even when the covariances never settle;
-* a smoother of more than two blocks (``_BLOCK``) of sections whose matrices change: block by block
-  (:func:`_run_blocked`), the forward scan from each block's end, then the RTS scan back from each
+* a filter or smoother of more than two blocks (``_BLOCK``) of sections whose matrices change: block by
+  block (:func:`_run_blocked`), the forward scan from each block's end, then the RTS scan back from each
   block's first marginal, so that its memory is what it returns plus one block's work (the elements of a
   block are computed twice);
 * element products that grow past ``_GROWTH_LIMIT`` (unstable transitions over long spans): the
@@ -600,23 +600,22 @@ def _fixed(e: Elements) -> bool:
     return all(x.shape[0] == 1 for x in e.fields())
 
 
-def _homogeneous(A, b, C, eta, J, n: int, shape: tuple) -> tuple:
+def _homogeneous(e: Elements, n: int, shape: tuple) -> tuple:
     """``(A~, C~, J~)`` of elements in homogeneous coordinates ``[x; 1]``, shape ``shape + (n + 1, n + 1)``:
-    ``A~ = [[A, b], [0, 1]]``, ``C~ = [[C, 0], [0, 0]]``, ``J~ = [[J, -eta], [-eta', 0]]``, so that
-    ``-x~' J~ x~ / 2 = -x' J x / 2 + eta' x`` and ``x~_next = A~ x~`` plus noise ``C~``. The fields given as
-    None are zero."""
-    out = []
-    for M, v, last in ((A, b, 1.0), (C, None, 0.0), (J, eta, 0.0)):
-        H = np.zeros(shape + (n + 1, n + 1))
-        if M is not None:
-            H[..., :n, :n] = M
-        if v is not None:
-            H[..., :n, n] = v if last else -v
-            if not last:
-                H[..., n, :n] = -v
-        H[..., n, n] = last
-        out.append(H)
-    return tuple(out)
+    ``A~ = [[A, b], [0, 1]]`` and ``C~ = [[C, 0], [0, 0]]``, so that ``x~_next = A~ x~`` plus noise ``C~``,
+    and ``J~`` of :func:`_homogeneous_info`."""
+    A = np.zeros(shape + (n + 1, n + 1))
+    A[..., :n, :n], A[..., :n, n], A[..., n, n] = e.A, e.b, 1.0
+    C = np.zeros(shape + (n + 1, n + 1))
+    C[..., :n, :n] = e.C
+    return A, C, _homogeneous_info(e.eta, e.J, n, shape)
+
+
+def _homogeneous_info(eta, J, n: int, shape: tuple) -> np.ndarray:
+    """``J~ = [[J, -eta], [-eta', 0]]``: ``-x~' J~ x~ / 2 = -x' J x / 2 + eta' x`` on ``x~ = [x; 1]``."""
+    H = np.zeros(shape + (n + 1, n + 1))
+    H[..., :n, :n], H[..., :n, n], H[..., n, :n] = J, -eta, -eta
+    return H
 
 
 def _fixed_suffix(e: Elements, tail: Elements, growth: list | None, scales: bool = True) -> Elements:
@@ -634,8 +633,8 @@ def _fixed_suffix(e: Elements, tail: Elements, growth: list | None, scales: bool
     # the step axis (length 1) and the batch axes of every field
     batch = np.broadcast_shapes(*(f.shape[:f.ndim - core] for part in (e, tail)
                                   for f, core in zip(part.fields(), _CORES)))
-    A, C, Je = _homogeneous(e.A, e.b, e.C, e.eta, e.J, n, batch)
-    _, _, Jd = _homogeneous(None, None, None, tail.eta, tail.J, n, batch)
+    A, C, Je = _homogeneous(e, n, batch)
+    Jd = _homogeneous_info(tail.eta, tail.J, n, batch)
     ce, cd = (np.broadcast_to(x.c, batch) if scales else None for x in (e, tail))
     At = la.T(A)
     eye = _eye(n + 1)
@@ -953,8 +952,8 @@ def run_parallel(chain, sched, smooth: bool = True, forward: bool = True, scales
         tail = tail.to("canonical")
     except FGraphError:
         return _run_sequential(chain, sched, smooth=smooth, forward=forward)
-    if forward and smooth and chain.length > 2 * _BLOCK and _matrices_change(chain):
-        post = _run_blocked(chain, sched, head, tail)  # long, with sections that change: block by block
+    if forward and chain.length > 2 * _BLOCK and _matrices_change(chain):
+        post = _run_blocked(chain, sched, head, tail, smooth)  # long, sections that change: block by block
         if post is not None:
             return post
     el = section_elements(chain, sched)
@@ -1084,7 +1083,7 @@ def _matrices_change(chain) -> bool:
     return False
 
 
-def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian):
+def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, smooth: bool = True):
     """The smoother of a long chain whose sections change, in blocks of ``_BLOCK`` sections, so that its
     peak memory is the forward messages and the marginals it returns plus one block's work, not every
     section's elements, RTS elements and filtered messages at once: the forward scan block after block from
@@ -1092,7 +1091,7 @@ def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian):
     (each block's elements computed again). The posterior keeps the forward messages and the marginals;
     the rest is computed on demand from them (the backward messages as dual pairs, the elements, the
     gains). None where a predicted covariance is singular (the information-form scan of the unblocked run
-    then smooths)."""
+    then smooths). ``smooth=False``: the forward scan alone (a filter keeps its forward messages only)."""
     from .chain import ChainPosterior
     from .rules.equality import product
 
@@ -1117,6 +1116,8 @@ def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian):
         carry = Gaussian("moments", mean[t1], cov[t1], c[t1])
         del pre
     fwd = Gaussian("moments", mean, cov, c)
+    if not smooth:
+        return ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail)
     last = product(fwd[T], tail)
     last = last if last.form == "moments" else last.to("moments")
     # (the tail may carry batch axes the forward messages lack)

@@ -484,6 +484,12 @@ def test_a_long_chain_whose_sections_change_is_smoothed_block_by_block(seed, bat
         _check_against_unrolled(chain, post)
     seq = fg.run(chain, method="sequential")
     np.testing.assert_allclose(post.log_evidence, seq.log_evidence, rtol=1e-9)
+    filt = fg.run(chain, method="parallel", smooth=False)  # the filter alone, block by block too
+    assert len(runs) == 2 and runs[1] is filt
+    np.testing.assert_allclose(filt.log_evidence, seq.log_evidence, rtol=1e-9)
+    for a, b in ((filt.forward().mean, seq.forward().mean), (filt.forward().cov, seq.forward().cov),
+                 (filt.filtered().mean, seq.filtered().mean)):
+        assert _close(a, b, 1.0 + np.max(np.abs(b)))
     for a, b in ((post.marginal().mean, seq.marginal().mean), (post.marginal().cov, seq.marginal().cov),
                  (post.marginal("xf").mean, seq.marginal("xf").mean),
                  (post.forward().mean, seq.forward().mean), (post.forward().cov, seq.forward().cov),
