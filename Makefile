@@ -37,7 +37,12 @@ test: $(STAMP) browser
 bench: $(VENV)/.bench
 	$(BIN)/python benchmarks/performance.py
 
-lint: $(STAMP)
+# the linter (the dev extra): only for `make lint`
+$(VENV)/.dev: $(STAMP)
+	$(BIN)/python -m pip install -q -e '.[test,plot,dev]'
+	touch $(VENV)/.dev
+
+lint: $(VENV)/.dev
 	$(BIN)/python -m ruff check fgraph kalman i2c tests examples benchmarks
 
 clean:
