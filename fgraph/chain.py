@@ -589,8 +589,7 @@ class ChainPosterior:
         if self._end is None:
             from .rules.equality import product
 
-            p = product(self.forward(self.chain.length), self.tail_message)
-            self._end = p if p.form == "moments" else p.to("moments")
+            self._end = product(self.forward(self.chain.length), self.tail_message).to("moments")
         return self._end
 
     def cross_cov(self) -> np.ndarray:

@@ -959,13 +959,7 @@ def run_parallel(chain, sched, smooth: bool = True, forward: bool = True, scales
     el = section_elements(chain, sched)
     # the head and tail as elements, each field at its own batch shape (a batch of data sequences keeps
     # its matrices shared)
-    zero_nn = np.zeros((1, n, n))
-    zero_n = np.zeros((1, n))
-
-    def one(x):
-        return np.asarray(x)[None]
-
-    e_tail = Elements(zero_nn, zero_n, zero_nn, one(tail.xi), one(tail.precision), one(tail.log_scale))
+    e_tail = _sink_element(tail, n)
     growth = []
     if not forward:  # the backward messages alone
         suf = suffix_to(el, e_tail, growth=growth, scales=scales)
@@ -976,7 +970,7 @@ def run_parallel(chain, sched, smooth: bool = True, forward: bool = True, scales
         post._elements = el
         post._bwd_status = functools.partial(_suffix_status, el, tail)
         return post
-    e_head = Elements(zero_nn, one(head.mean), one(head.cov), zero_n, zero_nn, one(head.log_scale))
+    e_head = _source_element(head, n)
     if _constant(el) and (len(el) >= 256 or _data_batch(el, head) >= _BATCH_LOOP):
         steady = steady_state(el, head, tail, smooth)
         if steady is not None:
@@ -1010,6 +1004,22 @@ def run_parallel(chain, sched, smooth: bool = True, forward: bool = True, scales
         post = ChainPosterior(chain, sched, fwd, bwd, "parallel", tail=tail)
     post._elements = el
     return post
+
+
+def _source_element(msg: Gaussian, n: int) -> Elements:
+    """The moment-form message ``msg`` entering a chain as a source element (``A = 0``, ``b, C`` its mean and
+    covariance, ``c`` its scale), each field with a length-1 step axis and the message's own batch axes."""
+    zero_nn, zero_n = np.zeros((1, n, n)), np.zeros((1, n))
+    return Elements(zero_nn, np.asarray(msg.mean)[None], np.asarray(msg.cov)[None], zero_n, zero_nn,
+                    np.asarray(msg.log_scale)[None])
+
+
+def _sink_element(msg: Gaussian, n: int) -> Elements:
+    """The canonical message ``msg`` leaving a chain as a sink element (``A = 0, b = 0, C = 0``, ``eta, J`` its
+    information vector and precision, ``c`` its scale), shaped as :func:`_source_element`'s fields."""
+    zero_nn, zero_n = np.zeros((1, n, n)), np.zeros((1, n))
+    return Elements(zero_nn, zero_n, zero_nn, np.asarray(msg.xi)[None], np.asarray(msg.precision)[None],
+                    np.asarray(msg.log_scale)[None])
 
 
 def _suffix_status(el: Elements, tail: Gaussian) -> str | None:
@@ -1046,8 +1056,7 @@ def _rts_marginals(el: Elements, fwd: Gaussian, tail: Gaussian, here: Gaussian |
     if gains is None:
         return None, None, None, None
     T = len(el)
-    last = product(fwd[T], tail)
-    last = last if last.form == "moments" else last.to("moments")
+    last = product(fwd[T], tail).to("moments")
 
     seq = _rts_sequence(gains, last.mean, last.cov)
     gains = tuple(x[:T] for x in seq.f)  # views: the RTS elements are kept once, not twice
@@ -1097,15 +1106,12 @@ def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, smooth: bool = Tr
 
     T, n = chain.length, chain.dim
     starts = list(range(0, T, _BLOCK))
-    zero_nn, zero_n = np.zeros((1, n, n)), np.zeros((1, n))
     carry, mean, cov, c = head, None, None, None
     for t0 in starts:
         t1 = min(t0 + _BLOCK, T)
         el = section_elements(chain, sched, slice(t0, t1))
-        e_head = Elements(zero_nn, np.asarray(carry.mean)[None], np.asarray(carry.cov)[None], zero_n, zero_nn,
-                          np.asarray(carry.log_scale)[None])
         growth = []
-        pre = prefix_from(e_head, el, growth=growth)
+        pre = prefix_from(_source_element(carry, n), el, growth=growth)
         if max(growth, default=0.0) > _GROWTH_LIMIT:
             return _sequential_instead(chain, sched, True, max(growth))
         if mean is None:
@@ -1118,8 +1124,7 @@ def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     fwd = Gaussian("moments", mean, cov, c)
     if not smooth:
         return ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail)
-    last = product(fwd[T], tail)
-    last = last if last.form == "moments" else last.to("moments")
+    last = product(fwd[T], tail).to("moments")
     # (the tail may carry batch axes the forward messages lack)
     sm = np.empty((T + 1,) + np.broadcast_shapes(mean.shape[1:], np.shape(last.mean)))
     sv = np.empty((T + 1,) + np.broadcast_shapes(cov.shape[1:], np.shape(last.cov)))
@@ -1433,8 +1438,7 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     g[:nE] -= la.mv(Eh, b[1:nE + 1])
     if nE < T:
         g[nE:] -= la.mv(Ec, b[nE + 1:])
-    lastm = product(Gaussian("moments", b[T], C_at(T), c[T]), tail)
-    lastm = lastm if lastm.form == "moments" else lastm.to("moments")
+    lastm = product(Gaussian("moments", b[T], C_at(T), c[T]), tail).to("moments")
     bv = np.broadcast_shapes(bc, np.shape(lastm.cov)[:-2])
     Vs = np.zeros((T + 1,) + bv + (n, n))
     ms = np.zeros((T + 1,) + bs + (n,))
