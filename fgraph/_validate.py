@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 
-from .exceptions import DimensionError, ParameterError
+from . import _linalg as la
+from .exceptions import DimensionError, NumericalError, ParameterError
 
 __all__ = ["real_array", "check_vector", "check_matrix", "check_psd", "psd_eigen", "symmetric", "definite_factor", "sum_is_finite", "SYM_RTOL"]
 
@@ -107,7 +108,7 @@ def symmetric(x, what: str, dim: int | None = None) -> tuple:
     scale = float(np.abs(arr).max()) if arr.size else 0.0
     if (np.abs(arr - arr.swapaxes(-1, -2)) > SYM_RTOL * max(scale, 1e-300)).any():
         raise ParameterError(f"{what}: expected a symmetric matrix, got an asymmetric one")
-    return 0.5 * (arr + arr.swapaxes(-1, -2)), scale
+    return la.sym(arr), scale
 
 
 def definite_factor(arr: np.ndarray, well: float = 0.0) -> np.ndarray | None:
@@ -115,9 +116,6 @@ def definite_factor(arr: np.ndarray, well: float = 0.0) -> np.ndarray | None:
     healthy pivots (:func:`fgraph._linalg.chol`), else None. ``well > 0`` also asks every squared pivot to
     exceed ``well`` times its matrix's largest diagonal entry (clearly well conditioned: a matrix of rank
     ``n - 1`` can factor with healthy pivots relative to its own diagonal)."""
-    from . import _linalg as la
-    from .exceptions import NumericalError
-
     try:
         L = la.chol(arr)
     except NumericalError:

@@ -208,7 +208,7 @@ class Gaussian:
 
     def _fill_canonical(self):
         if self.form == "moments":
-            self._logdet = la.logdet_chol(la.chol(self._cov, "covariance (converting moments to canonical form)"))
+            self._logdet = la.logdet_pd(self._cov, "covariance (converting moments to canonical form)")
             self._prec, self._xi = _inverse_and_vector(self._cov, self._mean)
         else:  # dual -> canonical: W = (I - Wt V)^-1 Wt, xi = (I - Wt V)^-1 (Wt m - xt)
             ref = self._ref
@@ -223,9 +223,9 @@ class Gaussian:
     def _fill_moments(self):
         if self.form == "dual" and self._prec is None:
             self._fill_canonical()
-        L = la.chol(self._prec, "precision (converting canonical to moments form)")
+        logdet = la.logdet_pd(self._prec, "precision (converting canonical to moments form)")
         if self.form == "canonical":
-            self._logdet = la.logdet_chol(L)
+            self._logdet = logdet
         self._cov, self._mean = _inverse_and_vector(self._prec, self._xi)
 
     # ------------------------------------------------------------------ conversions

@@ -19,7 +19,7 @@ import numpy as np
 
 from . import _linalg as la
 from ._validate import _eigen_checked, check_matrix, check_vector, definite_factor, symmetric
-from .exceptions import DimensionError, GraphError, NumericalError, ParameterError
+from .exceptions import DimensionError, GraphError, ParameterError
 from .gaussian import Gaussian
 
 __all__ = [
@@ -68,11 +68,8 @@ def covariance_status(mat: np.ndarray) -> str:
         return "zero"
     if mat.shape[-1] == 0:
         return "definite"
-    try:  # a Cholesky factor with healthy pivots settles "definite" at a fraction of an eigendecomposition
-        la.chol(mat)
+    if definite_factor(mat) is not None:  # healthy pivots settle it at a fraction of an eigendecomposition
         return "definite"
-    except NumericalError:
-        pass
     if mat.ndim > 2 and not mat.any(axis=(-2, -1)).all():  # a zero matrix among nonzero ones (a clamped start)
         return "singular"
     return "definite" if _eigen_definite(np.linalg.eigvalsh(mat)) else "singular"
