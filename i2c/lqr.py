@@ -700,6 +700,13 @@ class LQRSolution:
     posterior: object = field(repr=False)
 
 
+def _solution(K, k, P, p, graph, posterior, xs=None, us=None, cost=None) -> LQRSolution:
+    """An :class:`LQRSolution` of read-only arrays (without a trajectory: ``xs``, ``us``, ``cost`` None)."""
+    xs, us = (None if a is None else _frozen(a) for a in (xs, us))
+    return LQRSolution(K=_frozen(K), k=_frozen(k), P=_frozen(P), p=_frozen(p), xs=xs, us=us, cost=cost, graph=graph,
+                       posterior=posterior)
+
+
 def solve_lqr(problem, *, method: str = "messages", trajectory: str | None = "closed_loop", alpha: float = 1.0,
               layout: str = "chain") -> LQRSolution:
     """Solve a finite-horizon LQR problem by message passing on its factor graph.
@@ -717,8 +724,8 @@ def solve_lqr(problem, *, method: str = "messages", trajectory: str | None = "cl
     trajectory : {"closed_loop", "marginal"} or None
         None: the controller alone (gains and value functions, as a Riccati loop gives them, e.g. for
         feedback from states other than ``x0``); ``xs``, ``us`` and ``cost`` are then None, and the
-        engine runs the backward messages only. Otherwise how the optimal trajectory is read: ``"closed_loop"`` (default) rolls the posterior conditionals
-        ``u_t = K_t x_t + k_t`` out from ``x_0`` through ``x_{t+1} = A_t x_t + B_t u_t + a_t`` (all steps at
+        engine runs the backward messages only. Otherwise how the optimal trajectory is read:
+        ``"closed_loop"`` (default) rolls the posterior conditionals ``u_t = K_t x_t + k_t`` out from ``x_0`` through ``x_{t+1} = A_t x_t + B_t u_t + a_t`` (all steps at
         once, :func:`fgraph.scan.affine_recurrence`); with ``layout="chain"`` and ``method="messages"`` the
         engine then runs the backward messages only (``fgraph.run(chain, forward=False)``: the Riccati
         recursion), since no forward message on the states is needed. ``"marginal"`` takes the posterior
@@ -773,15 +780,13 @@ def _solve_graph(problem: LQRProblem, method: str, trajectory: str, alpha: float
         P[t] = 0.5 * (back.precision + back.precision.T) / lg.alpha
         p[t] = -back.xi / lg.alpha
     if trajectory is None:
-        return LQRSolution(K=_frozen(K), k=_frozen(k), P=_frozen(P), p=_frozen(p), xs=None, us=None, cost=None,
-                           graph=lg, posterior=post)
+        return _solution(K, k, P, p, lg, post)
     if trajectory == "marginal":
         xs = np.stack([post.marginal(e).mean for e in lg.x])
         us = np.stack([post.marginal(e).mean for e in lg.u])
     else:
         xs, us = problem.closed_loop(K, k)
-    return LQRSolution(K=_frozen(K), k=_frozen(k), P=_frozen(P), p=_frozen(p), xs=_frozen(xs), us=_frozen(us),
-                       cost=problem.cost(xs, us), graph=lg, posterior=post)
+    return _solution(K, k, P, p, lg, post, xs, us, problem.cost(xs, us))
 
 
 def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolution:
@@ -832,8 +837,7 @@ def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolu
     p = -xi / lc.alpha
     K, k, P, p = (_batch_first(a, nb) for a in (K, k, P, p))
     if trajectory is None:
-        return LQRSolution(K=_frozen(K), k=_frozen(k), P=_frozen(P), p=_frozen(p), xs=None, us=None, cost=None,
-                           graph=lc, posterior=post)
+        return _solution(K, k, P, p, lc, post)
     if trajectory == "marginal":
         xs = _batch_first(post.marginal("x").mean, nb)
         us = _batch_first(u_marginal().mean, nb)
@@ -847,5 +851,4 @@ def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolu
         cost = _batch_cost(lc.stacks, xs, us)
     else:
         cost = lc.problem.cost(xs, us)
-    return LQRSolution(K=_frozen(K), k=_frozen(k), P=_frozen(P), p=_frozen(p), xs=_frozen(xs), us=_frozen(us),
-                       cost=cost, graph=lc, posterior=post)
+    return _solution(K, k, P, p, lc, post, xs, us, cost)
