@@ -362,6 +362,11 @@ def numpy_lqr_solution(p):
     return K, k, P, pv, xs, us, float(cost)
 
 
+def _rel_diff(ours, ref) -> float:
+    """``max |ours - ref| / max |ref|``."""
+    return float(np.max(np.abs(ours - ref)) / np.max(np.abs(ref)))
+
+
 def lqr_problem(n, m, T, seed):
     from i2c.lqr import LQRProblem
 
@@ -388,13 +393,12 @@ def section_lqr(quick: bool) -> dict:
         # default solve (also the closed-loop trajectory from x0 and its cost) against the loop that adds them
         (t_ours, t_np), (sol, (K, k, P, _)) = paired_median_s(
             [lambda p=p: solve_lqr(p, trajectory=None), lambda p=p: numpy_riccati(p)], reps)
-        err = max(float(np.max(np.abs(sol.K - K)) / np.max(np.abs(K))),
-                  float(np.max(np.abs(sol.P - P)) / np.max(np.abs(P))))
+        err = max(_rel_diff(sol.K, K), _rel_diff(sol.P, P))
         rows.append((f"n={n}, m={m}, T=60", fmt_ms(t_ours), fmt_ms(t_np), f"{t_ours / t_np:.2f}", f"{err:.1e}",
                      sol.posterior.method))
         (f_ours, f_np), (fsol, ref) = paired_median_s(
             [lambda p=p: solve_lqr(p), lambda p=p: numpy_lqr_solution(p)], reps)
-        ferr = float(np.max(np.abs(fsol.xs - ref[4])) / np.max(np.abs(ref[4])))
+        ferr = _rel_diff(fsol.xs, ref[4])
         full.append((f"n={n}, m={m}, T=60", fmt_ms(f_ours), fmt_ms(f_np), f"{f_ours / f_np:.2f}", f"{ferr:.1e}"))
         out[f"lqr_n{n}_ours_ms"] = 1e3 * t_ours
         out[f"lqr_n{n}_numpy_ms"] = 1e3 * t_np
