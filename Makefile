@@ -5,21 +5,24 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench lint clean sysdeps browser
+.PHONY: demo test test-fast test-latest bench lint clean sysdeps browser
 
 # small matrices: one BLAS thread per process is faster than many (and the tests run two processes)
 export OPENBLAS_NUM_THREADS ?= 1
 export OMP_NUM_THREADS ?= 1
 
-$(STAMP): pyproject.toml
+# installs from constraints.txt, the versions the suite was last run against; test-latest tries the newest
+PIP := $(BIN)/python -m pip install -q -c constraints.txt
+
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[test,plot]'
+	$(PIP) -e '.[test,plot]'
 	touch $(STAMP)
 
 # the benchmark peers (dynamax brings JAX, ~600 MB): only for `make bench`
 $(VENV)/.bench: $(STAMP)
-	$(BIN)/python -m pip install -q -e '.[test,plot,bench]'
+	$(PIP) -e '.[test,plot,bench]'
 	touch $(VENV)/.bench
 
 sysdeps:
@@ -34,16 +37,27 @@ demo: $(STAMP) sysdeps
 test: $(STAMP) browser
 	MPLBACKEND=Agg $(BIN)/python -m pytest -q -n 2
 
+# the development loop: everything but the tests marked slow
+test-fast: $(STAMP) sysdeps
+	MPLBACKEND=Agg $(BIN)/python -m pytest -q -n 2 -m "not slow"
+
+# the suite against the newest release of every dependency, in a venv of its own (.venv-latest)
+test-latest: browser
+	test -x .venv-latest/bin/python || $(PYTHON) -m venv .venv-latest
+	.venv-latest/bin/python -m pip install -q --upgrade pip
+	.venv-latest/bin/python -m pip install -q --upgrade --upgrade-strategy eager -e '.[test,plot]'
+	MPLBACKEND=Agg .venv-latest/bin/python -m pytest -q -n 2
+
 bench: $(VENV)/.bench
 	$(BIN)/python benchmarks/performance.py
 
 # the linter (the dev extra): only for `make lint`
 $(VENV)/.dev: $(STAMP)
-	$(BIN)/python -m pip install -q -e '.[test,plot,dev]'
+	$(PIP) -e '.[test,plot,dev]'
 	touch $(VENV)/.dev
 
 lint: $(VENV)/.dev
 	$(BIN)/python -m ruff check fgraph kalman i2c tests examples benchmarks
 
 clean:
-	rm -rf $(VENV) out .pytest_cache
+	rm -rf $(VENV) .venv-latest out .pytest_cache

@@ -317,7 +317,9 @@ class Gaussian:
         """Draw samples of shape ``size + batch_shape + (n,)`` (moment form needed; PSD cov allowed)."""
         m, V = self.mean, self.cov
         w, U = np.linalg.eigh(V)
-        root = U * np.sqrt(np.clip(w, 0.0, None))[..., None, :]
+        # eigenvalues at round-off of the largest are the null space of a singular covariance: no spread there
+        cut = V.shape[-1] * np.finfo(float).eps * np.abs(w).max(axis=-1, keepdims=True) if w.size else w
+        root = U * np.sqrt(np.where(w > cut, w, 0.0))[..., None, :]
         z = rng.standard_normal(tuple(size) + m.shape)
         return m + la.mv(root, z)
 

@@ -97,6 +97,7 @@ def test_parallel_equals_sequential_to_round_off(seed):
     np.testing.assert_allclose(a.log_evidence, b.log_evidence, rtol=1e-9)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("T", [2, 3, 6, 17])
 def test_wide_carry_short_chains_scan_odd_even_and_match_the_dense_reference(T):
     """Carry edges wider than the doubling's limit take the odd-even scans even on short chains."""
@@ -184,6 +185,7 @@ def _constant_wide_chain(seed, T, n, tail=True):
     return fg.Chain(sec, T, carry=("x", "x_next"), head=head, tail=end)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("T, tail", [(24, True), (13, False)])
 def test_constant_wide_chains_share_matrices_and_match_the_dense_reference(T, tail):
     from fgraph import scan
@@ -470,6 +472,7 @@ def _spy_blocks(monkeypatch, block):
     return runs
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed, batch", [(0, ()), (2, ()), (5, ()), (7, (3,))])
 def test_a_long_chain_whose_sections_change_is_smoothed_block_by_block(seed, batch, monkeypatch):
     """Past two blocks of sections that change, the smoother runs block by block (its memory: the forward

@@ -463,7 +463,8 @@ def test_sample_statistics(status):
     if status != "definite":  # no spread along the null space of the covariance
         w, U = np.linalg.eigh(m.cov)
         null = U[:, w < 1e-9 * max(w.max(), 1.0)]
-        assert np.max(np.abs((x - m.mean) @ null)) < 1e-7
+        spread = np.max(np.abs(x - m.mean))  # the null-space leak is round-off relative to the samples' scale
+        assert np.max(np.abs((x - m.mean) @ null)) <= 1e-13 * spread
 
 
 def test_sample_batched_shape_and_seed():

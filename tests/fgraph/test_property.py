@@ -68,6 +68,7 @@ def _compare(g, ref, post, mode):
     return worst
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("chunk", range(CHUNKS))
 def test_random_trees_match_dense_reference(chunk):
     compared, refused, seed = 0, 0, chunk * 100000
