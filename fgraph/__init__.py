@@ -12,12 +12,15 @@ marginals, joints, conditionals and the evidence::
     post = fg.run(g, sched)        # the messages
     post.marginal("x").mean, post.log_evidence
 
-The pieces: :mod:`fgraph.gaussian` (messages in moment, canonical and dual form), :mod:`fgraph.nodes`,
-:mod:`fgraph.graph`, :mod:`fgraph.rules` (the rule registry), :mod:`fgraph.schedule`, :mod:`fgraph.engine`,
-:mod:`fgraph.loopy` (loopy belief propagation) and :mod:`fgraph.draw` (drawings of graphs and schedules).
+The layers, each importing only those before it: :mod:`fgraph.linalg` and :mod:`fgraph.validate` (the
+numerics), :mod:`fgraph.messages` (Gaussian messages in moment, canonical and dual form, and their products),
+:mod:`fgraph.model` (node types and the graph builder), :mod:`fgraph.rules` (the rule registry, one module
+per node type), :mod:`fgraph.inference` (schedules, the engine, the posterior, loopy BP),
+:mod:`fgraph.chain` (chains compiled into sequential or time-parallel runs), :mod:`fgraph.api` (schedule,
+run and infer for graphs and chains) and the views (drawings, step-through, plots).
 """
 
-from .exceptions import (
+from fgraph.exceptions import (
     CycleError,
     DimensionError,
     FGraphError,
@@ -27,34 +30,40 @@ from .exceptions import (
     RuleNotFoundError,
     ScheduleError,
 )
-from .gaussian import FORMS, Gaussian
-from .nodes import (
-    PerStep,
-    per_step,
+from fgraph import linalg, validate
+from fgraph.messages import FORMS, Gaussian
+from fgraph.model import (
     Addition,
     Composite,
+    Edge,
     Equality,
+    Graph,
     InputBlock,
     MatMul,
     MeasurementBlock,
     Node,
     Observation,
+    PerStep,
     Source,
     Stack,
     Subtraction,
+    inside,
+    per_step,
 )
-from .graph import Edge, Graph
-from . import rules
-from .schedule import Schedule, ScheduleEntry, schedule
-from .engine import LinearGaussian, Posterior, infer, run
-from .loopy import LoopyResult, loopy_bp
-from .chain import Chain, ChainPosterior, ChainSchedule
+from fgraph import rules
+from fgraph.inference import LinearGaussian, LoopyResult, Posterior, Schedule, ScheduleEntry, loopy_bp
+from fgraph.chain import Chain, ChainPosterior, ChainSchedule
+from fgraph.api import infer, run, schedule
+from fgraph import draw as _draw
+from fgraph.model import display as _display
+
+_display.register_svg(lambda graph, schedule=None: _draw.to_svg(graph, schedule))
 
 __all__ = [
     "Gaussian", "FORMS",
     "Node", "Equality", "Addition", "Subtraction", "MatMul", "Source", "Observation", "Composite",
     "MeasurementBlock", "InputBlock", "Stack",
-    "Graph", "Edge", "rules",
+    "Graph", "Edge", "inside", "rules", "linalg", "validate",
     "Schedule", "ScheduleEntry", "schedule",
     "run", "infer", "Posterior", "LinearGaussian", "loopy_bp", "LoopyResult",
     "Chain", "ChainSchedule", "ChainPosterior", "PerStep", "per_step",

@@ -45,9 +45,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .draw import BACKWARD_COLOR, CONSUMED_COLOR, FORWARD_COLOR, GraphvizError, render_many, to_dot
-from .exceptions import FGraphError, ParameterError, ScheduleError
-from .nodes import covariance_status
+from fgraph.draw import BACKWARD_COLOR, CONSUMED_COLOR, FORWARD_COLOR, GraphvizError, render_many, to_dot
+from fgraph.exceptions import FGraphError, ParameterError, ScheduleError
+from fgraph.model.nodes import covariance_status
 
 __all__ = [
     "MessageValue",
@@ -162,7 +162,7 @@ def _gaussian_value(form, mean, cov, note) -> MessageValue:
 
 def _select(msg, idx):
     """Batch element ``idx`` of a message (its parameters only; the scale is not needed for display)."""
-    from .gaussian import Gaussian
+    from fgraph.messages.gaussian import Gaussian
 
     a, b = msg.native()
     a, b = np.asarray(a)[idx], np.asarray(b)[idx]
@@ -426,7 +426,7 @@ class Frame:
 
 def _posterior_for(graph, schedule, posterior):
     if posterior is None:
-        from .engine import run
+        from fgraph.inference.engine import run
 
         posterior = run(graph, schedule)
     missing = [e for e in schedule.entries if (e.node, e.interface) not in posterior.messages]

@@ -30,11 +30,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .engine import Posterior, compute_entry, _vague_for
-from .exceptions import DimensionError, GraphError, NumericalError, ScheduleError
-from .gaussian import Gaussian
-from .graph import Graph
-from .schedule import Inbound, Schedule, _inbound_of_message, schedule as _schedule
+from fgraph.inference.compute import compute_entry, vague_for as _vague_for
+from fgraph.inference.engine import Posterior
+from fgraph.exceptions import DimensionError, GraphError, NumericalError, ScheduleError
+from fgraph.messages.gaussian import Gaussian
+from fgraph.model.graph import Graph
+from fgraph.inference.schedule import Inbound, Schedule, _inbound_of_message, schedule as _schedule
 
 __all__ = ["Chain", "ChainSchedule", "ChainPosterior"]
 
@@ -553,14 +554,14 @@ class ChainPosterior:
     def elements(self):
         """The sections as elements of the scan operator (see :mod:`fgraph.scan`), computed once."""
         if getattr(self, "_elements", None) is None:
-            from .scan import section_elements
+            from fgraph.scan import section_elements
 
             self._elements = section_elements(self.chain, self.schedule)
         return self._elements
 
     def _rts(self):
         """The sections' RTS elements ``(E, g, L)`` (kept from the smoother when it computed them)."""
-        from .scan import rts_gains
+        from fgraph.scan import rts_gains
 
         if getattr(self, "_gains", None) is None:
             self._gains = rts_gains(self.elements(), self.forward())
@@ -571,7 +572,7 @@ class ChainPosterior:
     def filtered(self) -> Gaussian:
         """Each carry edge after the evidence of its own section, for ``t = 0..T`` (the last one with the
         tail's evidence): ``p(x[t] | head, sections 0..t)``, for a Kalman chain the filtered densities."""
-        from .scan import filtered
+        from fgraph.scan import filtered
 
         T = self.chain.length
         inner = self._filtered() if callable(self._filtered) else filtered(self.elements(), self.forward())
@@ -587,7 +588,7 @@ class ChainPosterior:
         """The forward message on ``x[T]`` times the tail's, in moment form with its scale: the last filtered
         (and smoothed) marginal and, by its scale, the evidence. Computed once (a smoother scan hands it over)."""
         if self._end is None:
-            from .rules.equality import product
+            from fgraph.messages.products import product
 
             self._end = product(self.forward(self.chain.length), self.tail_message).to("moments")
         return self._end
@@ -634,7 +635,7 @@ class ChainPosterior:
     @property
     def log_evidence(self):
         """Log evidence of the whole chain, head and tail included."""
-        from .rules.equality import log_integral
+        from fgraph.messages.products import log_integral
 
         T = self.chain.length
         f, tail = self.forward(T), self.tail_message
@@ -660,7 +661,7 @@ def _concat(stack: Gaussian, last: Gaussian) -> Gaussian:
 
 
 def _dual_from_marginals(fwd: Gaussian, marg: Gaussian) -> Gaussian:
-    from . import _linalg as la
+    from fgraph import linalg as la
 
     Vf = fwd.cov
     xt = la.solve_vec(Vf, fwd.mean - marg.mean, "forward covariance")
@@ -676,7 +677,7 @@ def _pick(msgs, t):
 
 
 def _marginal(f, b, edge):
-    from .rules.equality import marginal
+    from fgraph.messages.products import marginal
 
     return marginal(f, b, edge)
 
@@ -786,14 +787,14 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str =
     if method == "auto":
         method = "parallel" if _parallel_pays(chain, sched) else "sequential"
     if method == "parallel":
-        from .scan import run_parallel
+        from fgraph.scan import run_parallel
 
         return run_parallel(chain, sched, smooth=smooth, forward=forward, scales=scales)
     return _run_sequential(chain, sched, smooth=smooth, forward=forward)
 
 
 def _parallel_pays(chain: Chain, sched: ChainSchedule) -> bool:
-    from .scan import supports_parallel
+    from fgraph.scan import supports_parallel
 
     return chain.length >= 4 and sched.backward == "canonical" and supports_parallel(chain, sched)
 

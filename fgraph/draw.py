@@ -59,9 +59,11 @@ import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .exceptions import FGraphError, ParameterError, ScheduleError
-from .graph import Graph
-from .nodes import Addition, Composite, Equality, MatMul, Observation, Source
+from fgraph.exceptions import FGraphError, ParameterError, ScheduleError
+from fgraph.model.graph import Graph
+from fgraph.model.composites import Composite
+from fgraph.model.graph import inside
+from fgraph.model.nodes import Addition, Equality, MatMul, Observation, Source
 
 __all__ = [
     "to_dot",
@@ -252,7 +254,7 @@ def _walk(g: Graph, prefix: str, cpath: tuple, collapse, model: _Model, terminal
         full = prefix + name
         if isinstance(node, Composite) and not _collapsed(collapse, full):
             model.clusters[full] = (f"{full}  ({node.kind})", node.kind, True)
-            inner = node.inside()
+            inner = inside(node)
             _walk(inner, full + "/", cpath + (full,), collapse, model, terminals=node.interfaces)
             for iface in node.interfaces:
                 (n_in, i_in), = inner.edges[iface].ends
@@ -442,7 +444,7 @@ def _resolve_values(values, schedule):
     if msgs is not None and hasattr(msgs, "get"):
         if schedule is None:
             raise ParameterError("values=<Posterior> labels the schedule's messages: give the schedule too")
-        from .animate import summarize
+        from fgraph.animate import summarize
 
         return {e.index: summarize(msgs[(e.node, e.interface)]).short
                 for e in schedule.entries if (e.node, e.interface) in msgs}, {}

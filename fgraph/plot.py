@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .exceptions import DimensionError, FGraphError
+from fgraph.exceptions import DimensionError, FGraphError
 
 __all__ = ["plot_trajectory", "plot_gains", "plot_costs", "save_figure", "PALETTE"]
 

@@ -50,10 +50,10 @@ import math
 
 import numpy as np
 
-from . import _linalg as la
-from .exceptions import FGraphError
-from .gaussian import Gaussian
-from .schedule import Inbound, schedule as _schedule
+from fgraph import linalg as la
+from fgraph.exceptions import FGraphError
+from fgraph.messages.gaussian import Gaussian
+from fgraph.inference.schedule import Inbound, schedule as _schedule
 
 __all__ = ["Elements", "combine", "prefix_scan", "suffix_scan", "section_elements", "run_parallel",
            "supports_parallel", "affine_recurrence"]
@@ -851,7 +851,7 @@ def supports_parallel(chain, sched) -> bool:
 def section_elements(chain, sched, steps: slice | None = None) -> Elements:
     """The elements of all sections of a chain (``steps``: of the sections ``steps.start`` to
     ``steps.stop - 1``), from two batched runs of the section's schedules."""
-    from .chain import _run_section
+    from fgraph.chain import _run_section
 
     bwd, fwd = _section_schedules(chain, sched)
     sec = chain.section
@@ -940,7 +940,7 @@ def run_parallel(chain, sched, smooth: bool = True, forward: bool = True, scales
     """Forward and backward messages on every carry edge by prefix and suffix scans (``forward=False``: the
     backward messages only, by the suffix scan alone; ``scales=False``: a backward-only run skips the
     messages' log-scales, which then are None)."""
-    from .chain import ChainPosterior, _head_message, _run_sequential, _tail_message
+    from fgraph.chain import ChainPosterior, _head_message, _run_sequential, _tail_message
 
     if not supports_parallel(chain, sched):
         return _run_sequential(chain, sched, smooth=smooth, forward=forward)
@@ -1028,7 +1028,7 @@ def _suffix_status(el: Elements, tail: Gaussian) -> str | None:
     matrix for all steps), since each product into the sink adds a semidefinite term to the own ``J`` of
     its first section (``J = A' J2 (I + C J2)^-1 A + J1``); else None (the messages are then tested where a
     schedule needs their status)."""
-    from .nodes import covariance_status
+    from fgraph.model.nodes import covariance_status
 
     if covariance_status(el.J) == "definite" and covariance_status(tail.precision) == "definite":
         return "definite"
@@ -1037,7 +1037,7 @@ def _suffix_status(el: Elements, tail: Gaussian) -> str | None:
 
 def _sequential_instead(chain, sched, smooth: bool, growth: float, forward: bool = True):
     """The sequential sweep, for a chain whose element products grow past what the scan resolves."""
-    from .chain import _run_sequential
+    from fgraph.chain import _run_sequential
 
     post = _run_sequential(chain, sched, smooth=smooth, forward=forward)
     post.fallback = (f"element products grew to {growth:.3g} (limit {_GROWTH_LIMIT:g}): unstable transitions "
@@ -1050,7 +1050,7 @@ def _rts_marginals(el: Elements, fwd: Gaussian, tail: Gaussian, here: Gaussian |
     only, Särkkä and García-Fernández 2021, Lemma 10), or None when a predicted covariance is singular (then
     the information-form suffix scan is used). Also returns the RTS elements, the filtered messages and
     the moment-form product of the last forward message with the tail's (scale included)."""
-    from .rules.equality import product
+    from fgraph.messages.products import product
 
     gains, here = _rts_with_filtered(el, fwd, here)
     if gains is None:
@@ -1101,8 +1101,8 @@ def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     the rest is computed on demand from them (the backward messages as dual pairs, the elements, the
     gains). None where a predicted covariance is singular (the information-form scan of the unblocked run
     then smooths). ``smooth=False``: the forward scan alone (a filter keeps its forward messages only)."""
-    from .chain import ChainPosterior
-    from .rules.equality import product
+    from fgraph.chain import ChainPosterior
+    from fgraph.messages.products import product
 
     T, n = chain.length, chain.dim
     starts = list(range(0, T, _BLOCK))
@@ -1171,7 +1171,7 @@ def _rts_with_filtered(el: Elements, fwd: Gaussian, here: Gaussian | None = None
 
 def filtered(el: Elements, fwd: Gaussian) -> Gaussian:
     """The carry-in of every section after that section's own evidence: ``fwd[t] x exp(-x'J x/2 + eta'x)``."""
-    from .rules.equality import product_mixed
+    from fgraph.messages.products import product_mixed
 
     T = len(el)
     return product_mixed(Gaussian("moments", fwd.mean[:T], fwd.cov[:T], None),
@@ -1321,7 +1321,7 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
 
     The forward messages and the RTS gains come back as functions that build the per-step arrays when
     first asked for: a smoother that reads only the marginals never holds them (memory ~ the output)."""
-    from .rules.equality import product
+    from fgraph.messages.products import product
 
     T = len(el)
     A, Ce, J = el.A[0], el.C[0], el.J[0]

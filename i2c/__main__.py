@@ -44,15 +44,15 @@ def demo(task: str = "pendulum", *, iterations: int | None = None, variant: str 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if task == "lqr":
-        from .experiments import lqr_equivalence
+        from i2c.experiments import lqr_equivalence
 
         return lqr_equivalence(out)
     from fgraph import draw, plot
 
-    from . import envs
-    from .baselines import ilqr
-    from .inference import i2c_chain
-    from .nonlinear import i2c_solve
+    from i2c import envs
+    from i2c.baselines import ilqr
+    from i2c.inference import i2c_chain
+    from i2c.nonlinear import i2c_solve
 
     env = envs.make(task, variant=variant)
     t0 = time.perf_counter()
@@ -95,7 +95,7 @@ def demo(task: str = "pendulum", *, iterations: int | None = None, variant: str 
 def _section_schedule(ic):
     """The full schedule of one section of the I2C chain (boundary messages as in a run)."""
     import fgraph as fg
-    from fgraph.schedule import Inbound
+    from fgraph.inference.schedule import Inbound
 
     sec = ic.chain.section
     cin, cout = ic.chain.carry

@@ -40,7 +40,7 @@ import numpy as np
 import fgraph as fg
 from fgraph.exceptions import ParameterError
 
-from .lqr import LQRProblem, LQRSolution, _frozen, solve_lqr
+from i2c.lqr import LQRProblem, LQRSolution, _frozen, solve_lqr
 
 __all__ = [
     "Correspondence",

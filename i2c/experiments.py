@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .graph import I2CPriors, LinearGaussianDynamics
-from .inference import solve_i2c
-from .lqr import CostObservation, LQRProblem, solve_lqr
+from i2c.graph import I2CPriors, LinearGaussianDynamics
+from i2c.inference import solve_i2c
+from i2c.lqr import CostObservation, LQRProblem, solve_lqr
 
 __all__ = ["COMMANDS", "TABLE2_COLUMNS", "appendix_c1_problem", "build_parser", "lqr_equivalence", "main",
            "table2"]
@@ -175,13 +175,13 @@ def _optimise(env, algorithm: str, iterations, seed: int, init_noise: float, pro
               about: str | None = None) -> dict:
     """Run one algorithm; returns its controller, plan, cost curve and timing."""
     if algorithm == "i2c":
-        from .nonlinear import i2c_solve
+        from i2c.nonlinear import i2c_solve
 
         r = i2c_solve(env, iterations=iterations, seed=seed, init_noise=init_noise, progress=progress,
                       patience=10**9, about=about)
         return dict(K=r.K, k=r.k, xs=np.array(r.x_mean), us=np.array(r.u_mean), costs=np.array(r.predicted_cost),
                     predicted=r.final_cost, seconds=r.seconds_per_iteration)
-    from .baselines import gps, ilqr
+    from i2c.baselines import gps, ilqr
 
     r = (ilqr if algorithm == "ilqr" else gps)(env, iterations=iterations, seed=seed, progress=progress)
     return dict(K=r.K, k=r.k, xs=np.array(r.xs), us=np.array(r.us), costs=np.array(r.costs),
@@ -264,7 +264,7 @@ def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int 
     list of dict
         One row per (task, algorithm) with the keys of :data:`TABLE2_COLUMNS`.
     """
-    from . import envs
+    from i2c import envs
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -56,10 +56,10 @@ from dataclasses import dataclass
 import numpy as np
 
 import fgraph as fg
-from fgraph._validate import check_matrix, check_psd, check_vector
+from fgraph.validate import check_matrix, check_psd, check_vector
 from fgraph.exceptions import DimensionError, ParameterError
 
-from .lqr import CostObservation, LQRProblem, _frozen, _matrix, _psd, _vector
+from i2c.lqr import CostObservation, LQRProblem, _frozen, _matrix, _psd, _vector
 
 __all__ = ["LAYOUTS", "I2CGraph", "I2CPriors", "LinearGaussianDynamics", "i2c_graph"]
 

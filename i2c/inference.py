@@ -62,10 +62,10 @@ import scipy.optimize as so
 import fgraph as fg
 from fgraph.exceptions import NumericalError, ParameterError
 
-from .graph import I2CGraph, I2CPriors, LinearGaussianDynamics, i2c_graph
-from .lqr import CostObservation, _frozen
-from .policy import LinearGaussianPolicy, PolicyGains, controller
-from .progress import Progress
+from i2c.graph import I2CGraph, I2CPriors, LinearGaussianDynamics, i2c_graph
+from i2c.lqr import CostObservation, _frozen
+from i2c.policy import LinearGaussianPolicy, PolicyGains, controller
+from i2c.progress import Progress
 
 __all__ = [
     "EStep",
@@ -254,7 +254,7 @@ class I2CChain:
 def i2c_chain(dynamics: LinearGaussianDynamics, cost: CostObservation, priors: I2CPriors,
               alpha: float) -> I2CChain:
     """Build the I2C graph of one E-step as a chain (see :class:`I2CChain`)."""
-    from .graph import _check_inputs
+    from i2c.graph import _check_inputs
 
     alpha = _check_inputs(dynamics, cost, priors, alpha)
     d, c, pr = dynamics, cost, priors

@@ -44,7 +44,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from fgraph._validate import real_array
+from fgraph.validate import real_array
 from fgraph.exceptions import DimensionError, ParameterError
 
 __all__ = ["COMPLEX_STEP", "METHODS", "jacobian", "linearize"]

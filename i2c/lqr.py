@@ -62,9 +62,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import fgraph as fg
-from fgraph._validate import check_matrix, check_psd, check_vector
+from fgraph.validate import check_matrix, check_psd, check_vector
 from fgraph.exceptions import DimensionError, ParameterError
-from fgraph.rules.equality import marginal as _edge_marginal
+from fgraph.messages.products import marginal as _edge_marginal
 from fgraph.scan import affine_recurrence
 
 __all__ = ["CostObservation", "LQRChain", "LQRGraph", "LQRProblem", "LQRSolution", "lqr_chain", "lqr_graph",
@@ -759,7 +759,7 @@ def solve_lqr(problem, *, method: str = "messages", trajectory: str | None = "cl
 
 
 def _solve_graph(problem: LQRProblem, method: str, trajectory: str, alpha: float) -> LQRSolution:
-    from .policy import gains_from_conditional, gains_from_messages
+    from i2c.policy import gains_from_conditional, gains_from_messages
 
     lg = lqr_graph(problem, alpha=alpha)
     if trajectory == "marginal":
@@ -790,7 +790,7 @@ def _solve_graph(problem: LQRProblem, method: str, trajectory: str, alpha: float
 
 
 def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolution:
-    from .policy import stack_gains
+    from i2c.policy import stack_gains
 
     lc = lqr_chain(problem, alpha=alpha)
     ch = lc.chain

@@ -33,11 +33,11 @@ import numpy as np
 
 from fgraph.exceptions import NumericalError, ParameterError
 
-from .graph import I2CPriors, LinearGaussianDynamics
-from .inference import EStep, estep_chain, update_alpha, update_priors
-from .lqr import CostObservation, _frozen
-from .policy import LinearGaussianPolicy, PolicyGains, controller
-from .progress import Progress
+from i2c.graph import I2CPriors, LinearGaussianDynamics
+from i2c.inference import EStep, estep_chain, update_alpha, update_priors
+from i2c.lqr import CostObservation, _frozen
+from i2c.policy import LinearGaussianPolicy, PolicyGains, controller
+from i2c.progress import Progress
 
 __all__ = ["NonlinearI2CResult", "i2c_solve", "linearised_models"]
 
@@ -93,7 +93,7 @@ def _jacobian_model(env, method: str):
         return env.linearize, env.feature_jacobian
     if method not in ("complex", "fd", "autograd"):
         raise ParameterError(f"jacobians must be 'env', 'complex', 'fd' or 'autograd', got {method!r}")
-    from .jacobians import jacobian, linearize
+    from i2c.jacobians import jacobian, linearize
 
     def lin(x, u):
         return linearize(env.dynamics, x, u, method=method)

@@ -23,8 +23,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from fgraph import _linalg as la
-from fgraph._validate import check_vector
+from fgraph import linalg as la
+from fgraph.validate import check_vector
 from fgraph.exceptions import DimensionError, GraphError, ParameterError
 
 __all__ = [

@@ -20,10 +20,10 @@ Examples
 ((20, 2), (20, 2, 2), (19, 2, 2))
 """
 
-from .em import EMResult, em
-from .graph import ChainGraph, build_graph
-from .model import LGSSM, Simulation, simulate
-from .nonlinear import (
+from kalman.em import EMResult, em
+from kalman.graph import ChainGraph, build_graph
+from kalman.model import LGSSM, Simulation, simulate
+from kalman.nonlinear import (
     NonlinearSmootherResult,
     NonlinearSSM,
     extended_smoother,
@@ -31,7 +31,7 @@ from .nonlinear import (
     linearize,
     map_objective,
 )
-from .smoother import (
+from kalman.smoother import (
     FilterResult,
     SmootherResult,
     chain_schedule,

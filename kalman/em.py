@@ -46,8 +46,8 @@ import numpy as np
 
 import fgraph as fg
 
-from .model import LGSSM, check_inputs, check_observations
-from .smoother import kalman_filter, kalman_smoother
+from kalman.model import LGSSM, check_inputs, check_observations
+from kalman.smoother import kalman_filter, kalman_smoother
 
 __all__ = ["EM_VARS", "PYKALMAN_NAMES", "EMResult", "em", "em_step"]
 

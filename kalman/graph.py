@@ -47,7 +47,7 @@ import numpy as np
 
 import fgraph as fg
 
-from .model import LGSSM, check_inputs, check_observations
+from kalman.model import LGSSM, check_inputs, check_observations
 
 __all__ = ["ChainGraph", "KalmanChain", "build_graph", "build_chain"]
 

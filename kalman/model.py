@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fgraph._validate import SYM_RTOL, real_array
+from fgraph.validate import SYM_RTOL, real_array
 from fgraph.exceptions import DimensionError, ParameterError
 
 __all__ = ["LGSSM", "Simulation", "check_inputs", "check_observations", "psd_sqrt", "simulate"]

@@ -45,11 +45,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import fgraph as fg
-from fgraph import _linalg as la
-from fgraph._validate import real_array
+from fgraph import linalg as la
+from fgraph.validate import real_array
 
-from .model import LGSSM, check_observations
-from .smoother import SmootherResult, kalman_smoother
+from kalman.model import LGSSM, check_observations
+from kalman.smoother import SmootherResult, kalman_smoother
 
 __all__ = [
     "JACOBIANS",

@@ -45,10 +45,10 @@ from dataclasses import dataclass
 import numpy as np
 
 import fgraph as fg
-from fgraph import _linalg as la
+from fgraph import linalg as la
 
-from .graph import ChainGraph, KalmanChain, build_chain, build_graph
-from .model import LGSSM, psd_sqrt
+from kalman.graph import ChainGraph, KalmanChain, build_chain, build_graph
+from kalman.model import LGSSM, psd_sqrt
 
 __all__ = [
     "METHODS",

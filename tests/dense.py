@@ -85,7 +85,7 @@ class DenseModel:
                 continue
             w = {i: en(e) for i, e in g.conn[nname].items()}
             if isinstance(node, fg.Composite):
-                self._collect(node.inside(), prefix + nname + "/", {i: w[i] for i in node.interfaces})
+                self._collect(fg.inside(node), prefix + nname + "/", {i: w[i] for i in node.interfaces})
             elif isinstance(node, fg.Equality):
                 ifs = node.interfaces
                 n = self.offsets[w[ifs[0]]][1]

@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import _linalg as la
-from ..gaussian import Gaussian
-from . import register
+from fgraph import linalg as la
+from fgraph.messages.gaussian import Gaussian
+from fgraph.rules.registry import register
 
 __all__ = ["sum_messages", "sum_moments", "sum_mixed", "sum_canonical"]
 

@@ -1,4 +1,4 @@
-"""Shortcut rules of the built-in composite nodes, and the generic rule for any composite.
+"""Shortcut rules of the built-in composite nodes.
 
 The shortcut rules fuse the inside of a composite into one update, so that no singular intermediate message
 is formed (Loeliger et al. 2007, Table 4 and Table 6). Each one is a composition of the elementary identities
@@ -12,20 +12,21 @@ of :mod:`~fgraph.rules.equality`, :mod:`~fgraph.rules.addition` and :mod:`~fgrap
 * **Input block** ``+ with a matrix branch`` (``out = in1 + B in2``).
 * **Stack** ``out = [in1; in2]``: block-diagonal forward messages, Schur complements backward.
 
-Any other composite is evaluated by message passing on its inside (:func:`composite_inside`).
+Any other composite is evaluated by message passing on its inside
+(:func:`fgraph.inference.composites.composite_inside`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .. import _linalg as la
-from ..gaussian import Gaussian, _to_dual
-from . import Generic, register
-from .addition import sum_canonical, sum_mixed, sum_moments
-from .equality import product_mixed
+from fgraph import linalg as la
+from fgraph.messages.gaussian import Gaussian, _to_dual
+from fgraph.rules.registry import register
+from fgraph.rules.addition import sum_canonical, sum_mixed, sum_moments
+from fgraph.messages.products import product_mixed
 
-__all__ = ["composite_inside", "innovation", "condition"]
+__all__ = ["innovation", "condition"]
 
 
 def _scale(*s):
@@ -205,8 +206,8 @@ def _st_branch_canonical(node, st):
           check=_st_branch_canonical, priority=0.5)
 def measurement_branch_canonical(node, x, z):
     """Toward the branch from canonical messages: their product pushed forward through ``C``."""
-    from .equality import product_canonical
-    from .matmul import pushforward_canonical
+    from fgraph.messages.products import product_canonical
+    from fgraph.rules.matmul import pushforward_canonical
 
     return pushforward_canonical(node.C, product_canonical([x, z]))
 
@@ -216,7 +217,7 @@ def measurement_branch_canonical(node, x, z):
                                   else ("singular" if "definite" in st else "?singular")))
 def measurement_branch_moments_moments(node, x, z):
     """Toward the branch: ``C`` applied to the moment-form product of ``in`` and ``out``."""
-    from .equality import product_moments
+    from fgraph.messages.products import product_moments
 
     return _forward(node.C, product_moments(x, z))
 
@@ -437,43 +438,3 @@ for _keep, _other in (("in1", "in2"), ("in2", "in1")):
         register("stack", _keep, {"out": "moments", _other: _f}, "moments", priority=0.5,
                  check=lambda node, st: st[0] if st[0] != "definite" or st[1] != "zero" else "?singular",
                  name=f"stack_{_keep}_moments_{_f}")(_cond)
-
-
-# --------------------------------------------------------------------------- any composite
-def _inside_key(node, out, infos):
-    return (out, tuple((i, a.form, a.status) for i, a in infos))
-
-
-def _check_inside(node, st_infos):
-    """Schedule the inside for this message; the result's (status, form), or None when it cannot be done."""
-    from ..exceptions import FGraphError
-    from ..schedule import inside_schedule
-
-    out, infos = st_infos
-    try:
-        sched = inside_schedule(node, out, infos)
-    except FGraphError:
-        return None
-    # the run looks the schedule up by the inbound forms (it cannot know the structural statuses)
-    node.__dict__.setdefault("_inside_by_forms", {})[(out, tuple((i, a.form) for i, a in infos))] = sched
-    last = sched.entries[-1]
-    return (last.status, last.form)
-
-
-@register("composite", "*", Generic(), "*", check=_check_inside, priority=5.0, wants_out=True)
-def composite_inside(node, *msgs, out):
-    """Any composite: message passing on its inside, with the inbound messages on its terminals."""
-    from ..engine import run
-    from ..schedule import Inbound, inside_schedule
-    from ..nodes import covariance_status
-
-    others = [i for i in node.interfaces if i != out]
-    key = (out, tuple((i, m.form) for i, m in zip(others, msgs)))
-    sched = node.__dict__.get("_inside_by_forms", {}).get(key)
-    if sched is None:  # called outside a schedule: derive the inside schedule from the messages themselves
-        infos = [(i, Inbound(m.form, "dual" if m.form == "dual" else covariance_status(m.native()[1]), False))
-                 for i, m in zip(others, msgs)]
-        sched = inside_schedule(node, out, infos)
-    post = run(node.inside(), sched, boundary=dict(zip(others, msgs)))
-    last = sched.entries[-1]
-    return post.message(last.node, last.interface)

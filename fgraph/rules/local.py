@@ -4,23 +4,22 @@ Closed-form rules cover the messages the scheduler can plan from structure alone
 are well defined but fall outside them: a point mass pulled back through an injective matrix, a partially
 vague message pushed through a matrix, products whose definiteness only the numbers reveal. For those the
 scheduler evaluates the inbound messages and tries these rules, which integrate the node's function against
-its inbound messages densely (:func:`fgraph._local.local_message`) and keep the result if it is a finite
+its inbound messages densely (:func:`fgraph.rules.elimination.local_message`) and keep the result if it is a finite
 measure (moment form) or a function without deltas (canonical form).
 """
 
 from __future__ import annotations
 
-from . import Generic, register
+from fgraph.exceptions import FGraphError
+from fgraph.model.nodes import covariance_status
+from fgraph.rules.elimination import local_message
+from fgraph.rules.registry import Generic, register
 
 __all__ = []
 
 
 def _try(form):
     def check(node, out, msgs):
-        from .._local import local_message
-        from ..exceptions import FGraphError
-        from ..nodes import covariance_status
-
         try:
             res = local_message(node, out, msgs, form)
         except (FGraphError, ValueError, ArithmeticError):
@@ -35,8 +34,6 @@ def _try(form):
 @register("local", "*", Generic(), "moments", check=_try("moments"), priority=8.0, wants_out=True, numeric=True)
 def local_moments(node, *msgs, out):
     """The message as a finite measure, by dense elimination around the node."""
-    from .._local import local_message
-
     others = [i for i in node.interfaces if i != out]
     return local_message(node, out, dict(zip(others, msgs)), "moments")
 
@@ -45,7 +42,5 @@ def local_moments(node, *msgs, out):
           numeric=True)
 def local_canonical(node, *msgs, out):
     """The message as a function without deltas, by dense elimination around the node."""
-    from .._local import local_message
-
     others = [i for i in node.interfaces if i != out]
     return local_message(node, out, dict(zip(others, msgs)), "canonical")

@@ -9,11 +9,13 @@ row rank. In dual form, ``xi_tilde_in = A' xi_tilde_out`` and ``W_tilde_in = A' 
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
-from .. import _linalg as la
-from ..gaussian import Gaussian
-from . import register
+from fgraph import linalg as la
+from fgraph.messages.gaussian import Gaussian
+from fgraph.rules.registry import register
 
 __all__ = ["pushforward_canonical"]
 
@@ -87,10 +89,13 @@ def pushforward_canonical(A, x: Gaussian, cache=None) -> Gaussian:
     return Gaussian("canonical", xout, Wout, ls)
 
 
+_RANGE_NULL: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()  # node -> _range_null(node.A)
+
+
 def _node_range_null(node):
-    cache = node.__dict__.get("_range_null")
+    cache = _RANGE_NULL.get(node)
     if cache is None:
-        cache = node.__dict__["_range_null"] = _range_null(node.A)
+        cache = _RANGE_NULL[node] = _range_null(node.A)
     return cache
 
 

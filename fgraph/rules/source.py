@@ -8,7 +8,7 @@ A clamp is the point mass ``cov = 0``.
 
 from __future__ import annotations
 
-from . import register
+from fgraph.rules.registry import register
 
 __all__ = []
 

@@ -7,8 +7,8 @@ at the last, scaled by Tables 5/6's "α") and return a deterministic time-varyin
 
 from __future__ import annotations
 
-from .common import ControlResult
-from .gps import GPSIterate, gps
-from .ilqr import ilqr
+from i2c.baselines.common import ControlResult
+from i2c.baselines.gps import GPSIterate, gps
+from i2c.baselines.ilqr import ilqr
 
 __all__ = ["ControlResult", "GPSIterate", "gps", "ilqr"]

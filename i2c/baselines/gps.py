@@ -41,8 +41,8 @@ import numpy as np
 
 from fgraph.exceptions import NumericalError, ParameterError
 
-from ..progress import Progress
-from .common import ControlResult, quadratize, scaled_cost
+from i2c.progress import Progress
+from i2c.baselines.common import ControlResult, quadratize, scaled_cost
 
 __all__ = ["GPSIterate", "gps"]
 

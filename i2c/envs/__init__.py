@@ -22,10 +22,10 @@ from __future__ import annotations
 
 from fgraph.exceptions import ParameterError
 
-from .base import VARIANTS, Env, GPSSettings, I2CSettings, ILQRSettings, Rollout, complex_safe_clip
-from .cartpole import Cartpole, make_cartpole
-from .double_cartpole import DoubleCartpole, make_double_cartpole
-from .pendulum import Pendulum, make_pendulum
+from i2c.envs.base import VARIANTS, Env, GPSSettings, I2CSettings, ILQRSettings, Rollout, complex_safe_clip
+from i2c.envs.cartpole import Cartpole, make_cartpole
+from i2c.envs.double_cartpole import DoubleCartpole, make_double_cartpole
+from i2c.envs.pendulum import Pendulum, make_pendulum
 
 __all__ = [
     "ENVIRONMENTS",

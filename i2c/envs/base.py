@@ -28,10 +28,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from fgraph._validate import check_matrix, check_psd, check_vector
+from fgraph.validate import check_matrix, check_psd, check_vector
 from fgraph.exceptions import DimensionError, ParameterError
 
-from ..jacobians import linearize
+from i2c.jacobians import linearize
 
 __all__ = [
     "NOISE_LAWS",

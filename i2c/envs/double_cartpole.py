@@ -52,7 +52,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import Env, GPSSettings, I2CSettings, ILQRSettings, stack_last
+from i2c.envs.base import Env, GPSSettings, I2CSettings, ILQRSettings, stack_last
 
 __all__ = ["DoubleCartpole", "DoubleCartpoleParams", "make_double_cartpole"]
 

@@ -25,7 +25,7 @@ import numpy as np
 
 import fgraph as fg
 from fgraph.rules import candidates
-from fgraph.schedule import Inbound
+from fgraph.inference.schedule import Inbound
 from tests.dense import DenseModel
 
 __all__ = [
@@ -451,7 +451,7 @@ def check_rule(
     """
     full = np.broadcast_shapes(tuple(batch), tuple(node_batch))
     rng = np.random.default_rng(seed)
-    dims = make_node().dims()
+    dims = fg.model.interface_dims(make_node())
     kwargs = {i: source_kwargs(rng, s.realised, s.status, dims.get(i, n), batch) for i, s in specs.items()}
 
     nb = len(batch)

@@ -284,7 +284,7 @@ def test_linear_part_without_offsets_equals_the_general_probes(batch, monkeypatc
     a node that cannot drop its offsets (``without_offsets() -> None``) forces."""
     from fgraph import scan
     from fgraph.chain import schedule_chain
-    from fgraph.nodes import Source
+    from fgraph.model.nodes import Source
 
     chain = random_chain(6, T=40, batch=batch)
     cs = schedule_chain(chain)
@@ -418,7 +418,7 @@ def test_backward_only_run_knows_definite_messages_only_when_they_are():
     """The status a parallel backward-only run gives its carry messages without testing them (sections
     whose own precision is one definite matrix, a definite tail) is the status the test finds; without a
     tail (a vague last message) it gives none."""
-    from fgraph.nodes import covariance_status
+    from fgraph.model.nodes import covariance_status
 
     known = 0
     for seed in range(40):

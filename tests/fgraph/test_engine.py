@@ -75,7 +75,7 @@ def test_conditional_with_a_clamped_given_variable():
 def test_evidence_is_the_same_on_every_edge():
     g = model(2)
     post = fg.infer(g)
-    from fgraph.rules.equality import log_integral
+    from fgraph.messages.products import log_integral
 
     values = [float(log_integral(*post.messages_on(e))) for e in g.edges]
     np.testing.assert_allclose(values, values[0], rtol=1e-12)

@@ -14,7 +14,7 @@ import scipy.integrate as si
 import scipy.stats as ss
 
 import fgraph as fg
-from fgraph.gaussian import FORMS
+from fgraph.messages.gaussian import FORMS
 from tests.fgraph.rulecheck import assert_close, dual_moments, psd, spd
 
 RTOL = 1e-8
@@ -353,7 +353,7 @@ def test_vague(dim, batch):
     assert v.dim == dim and v.batch_shape == batch and np.shape(v.log_scale) == batch
     assert not np.any(v.precision) and not np.any(v.xi) and not np.any(v.log_scale)
     # the vague message is the identity of the product: the product with a message is that message
-    from fgraph.rules.equality import product
+    from fgraph.messages.products import product
 
     m = _moments(np.random.default_rng(dim), dim, batch)
     p = product(m, v)

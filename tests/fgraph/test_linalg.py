@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fgraph import _linalg as la
+from fgraph import linalg as la
 from fgraph.exceptions import NumericalError
 
 SHAPES = [  # (matrix batch, vector batch): the vector varies where the matrix does not, and the reverse

@@ -19,7 +19,7 @@ import pytest
 
 import fgraph as fg
 from fgraph.rules import candidates
-from fgraph.rules.composite import composite_inside
+from fgraph.inference.composites import composite_inside
 from tests.dense import DenseModel
 from tests.fgraph.rulecheck import (
     Spec,
@@ -80,7 +80,7 @@ def _dual(kind):
 
 
 def _status_combos(node, pairs):
-    dims = node.dims()
+    dims = fg.model.interface_dims(node)
     per = [STATUSES if dims[i] > 1 else ["definite", "zero"] for i, _ in pairs]
     return list(itertools.product(*per))
 
@@ -223,7 +223,7 @@ def test_dual_shortcut_rule_against_dense(kind, iface, name, mid):
     node = make()
     others = [i for i in node.interfaces if i not in (iface, "out")]
     branch_form = dict(rule.inputs).get(others[0], "moments")
-    dims = node.dims()
+    dims = fg.model.interface_dims(node)
     for seed, (fwd, other, (bform, bstat)) in enumerate(itertools.product(STATUSES, STATUSES, DUAL_BWD)):
         if dims[iface] == 1 and fwd == "singular" or dims[others[0]] == 1 and other == "singular":
             continue
@@ -419,7 +419,7 @@ def test_composite_inside_on_user_composites(uid, make, _):
     status, against the dense model of the composite's inside."""
     rule = rule_named("composite", "*", "composite_inside")
     node = make()
-    dims = node.dims()
+    dims = fg.model.interface_dims(node)
     applied = 0
     for out in node.interfaces:
         others = [i for i in node.interfaces if i != out]

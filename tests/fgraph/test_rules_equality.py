@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 import fgraph as fg
+from fgraph.messages import products
 from fgraph.rules import equality as eq
 from tests.dense import DenseModel
 from tests.fgraph.rulecheck import (
@@ -247,18 +248,18 @@ def test_product_marginal_log_integral(fa, sa, fb, sb, n):
         proper = False
     if not proper:
         with pytest.raises(fg.NumericalError):
-            eq.marginal(a, b, edge="x")
+            products.marginal(a, b, edge="x")
         with pytest.raises(fg.NumericalError):
-            eq.log_integral(a, b, edge="x")
+            products.log_integral(a, b, edge="x")
         return
     m_ref, V_ref = dm.marginal("x")
     for x, y in ((a, b), (b, a)):
-        p = eq.marginal(x, y, edge="x")
+        p = products.marginal(x, y, edge="x")
         assert p.form == "moments"
         assert_close(p.mean, m_ref, "marginal mean", RTOL)
         assert_close(p.cov, V_ref, "marginal cov", RTOL)
-        assert_close(eq.log_integral(x, y), dm.logZ, "log integral", RTOL)
-        prod = eq.product(x, y)
+        assert_close(products.log_integral(x, y), dm.logZ, "log integral", RTOL)
+        prod = products.product(x, y)
         if prod.form == "moments":
             assert_close(prod.mean, m_ref, "product mean", RTOL)
             assert_close(prod.log_scale, dm.logZ, "product scale", RTOL)
@@ -266,16 +267,16 @@ def test_product_marginal_log_integral(fa, sa, fb, sb, n):
 
 def test_marginal_of_two_vague_messages_names_the_edge():
     with pytest.raises(fg.NumericalError, match="edge 'x7'.*improper"):
-        eq.marginal(fg.Gaussian.vague(2), fg.Gaussian.vague(2), edge="x7")
+        products.marginal(fg.Gaussian.vague(2), fg.Gaussian.vague(2), edge="x7")
     with pytest.raises(fg.NumericalError, match="edge 'x7'"):
-        eq.log_integral(fg.Gaussian.vague(2), fg.Gaussian.vague(2), edge="x7")
+        products.log_integral(fg.Gaussian.vague(2), fg.Gaussian.vague(2), edge="x7")
 
 
 def test_log_integral_of_dual_messages_refuses():
     f = fg.Gaussian.moments([0.0], [[1.0]])
     d = fg.Gaussian.moments([1.0], [[2.0]]).to("dual", ref=f)
     with pytest.raises(fg.NumericalError, match="no scale"):
-        eq.log_integral(f, d, edge="x")
+        products.log_integral(f, d, edge="x")
 
 
 @pytest.mark.parametrize(
@@ -299,7 +300,7 @@ def test_dual_marginal(fwd_status, bwd_status, bwd_form):
     dm = DenseModel(g)
     dm.solve()
     m_ref, V_ref = dm.marginal("x")
-    for p in (eq.dual_marginal(f, d), eq.product(f, d), eq.product(d, f)):
+    for p in (products.dual_marginal(f, d), products.product(f, d), products.product(d, f)):
         assert_close(p.mean, m_ref, "mean", RTOL)
         assert_close(p.cov, V_ref, "cov", RTOL)
 

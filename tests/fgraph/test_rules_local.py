@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import fgraph as fg
-from fgraph._local import local_message
+from fgraph.rules.elimination import local_message
 from tests.dense import DenseModel
 from tests.fgraph.rulecheck import (
     assert_close,

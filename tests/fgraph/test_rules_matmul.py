@@ -302,7 +302,7 @@ def _rank_cases():
 def test_matrix_status_agrees_with_matrix_rank(case):
     """The node's rank facts (a Cholesky of the Gram matrix where it settles full rank, else the SVD) are
     those of ``numpy.linalg.matrix_rank``, the smallest rank over a batch."""
-    from fgraph.nodes import matrix_status
+    from fgraph.model.nodes import matrix_status
 
     A = _rank_cases()[case]
     m, n = A.shape[-2:]

@@ -253,7 +253,7 @@ def _psd_cases():
 def test_node_status_from_its_validation_equals_covariance_status(case, param):
     """Nodes classify their covariance or precision from the eigenvalues their validation computes; that
     shortcut gives the status of the general classification (Cholesky first, then eigenvalues)."""
-    from fgraph.nodes import Observation, Source, covariance_status
+    from fgraph.model.nodes import Observation, Source, covariance_status
 
     mat = _psd_cases()[case]
     n = mat.shape[-1]

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .exceptions import NumericalError
+from fgraph.exceptions import NumericalError
 
 __all__ = ["T", "sym", "mv", "congruence", "dot", "solve", "solve_vec", "solve_pair", "chol", "logdet_pd", "logdet_pos", "eye",
            "quad", "slogdet"]

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from . import _linalg as la
-from .exceptions import DimensionError, NumericalError, ParameterError
+from fgraph import linalg as la
+from fgraph.exceptions import DimensionError, NumericalError, ParameterError
 
 __all__ = ["real_array", "check_vector", "check_matrix", "check_psd", "psd_eigen", "symmetric", "definite_factor", "sum_is_finite", "SYM_RTOL"]
 

@@ -32,13 +32,15 @@ from types import MappingProxyType
 
 import numpy as np
 
-from . import _linalg as la
-from ._local import LocalSystem
-from .exceptions import DimensionError, FGraphError, GraphError, NumericalError, ScheduleError
-from .gaussian import Gaussian
-from .graph import Graph
-from .rules.equality import log_integral, marginal as _edge_marginal
-from .schedule import Schedule, schedule as _schedule
+from fgraph import linalg as la
+from fgraph.exceptions import FGraphError, GraphError, NumericalError, ScheduleError
+from fgraph.inference.compute import compute_entry, vague_for as _vague_for
+from fgraph.inference.schedule import Schedule, schedule as _schedule
+from fgraph.messages.gaussian import Gaussian
+from fgraph.messages.products import log_integral, marginal as _edge_marginal
+from fgraph.model.composites import Stack
+from fgraph.model.graph import Graph
+from fgraph.rules.elimination import LocalSystem
 
 __all__ = ["run", "infer", "Posterior", "LinearGaussian"]
 
@@ -63,10 +65,6 @@ class LinearGaussian:
         return la.mv(self.K, np.asarray(x, float)) + self.k
 
 
-def _vague_for(graph: Graph, edge: str) -> Gaussian:
-    return Gaussian.vague(graph.edges[edge].dim)
-
-
 def run(graph: Graph, schedule: Schedule | None = None, *, boundary=None, **schedule_options) -> "Posterior":
     """Execute a schedule on a graph and return the :class:`Posterior`.
 
@@ -84,10 +82,6 @@ def run(graph: Graph, schedule: Schedule | None = None, *, boundary=None, **sche
         When a message comes out non-finite or a matrix that must be definite is not, naming the node,
         the edge and the rule.
     """
-    from .chain import Chain, run_chain
-
-    if isinstance(graph, Chain):
-        return run_chain(graph, schedule, **schedule_options)
     if schedule is None:
         schedule = _schedule(graph, boundary=boundary, **schedule_options)
     elif schedule_options:
@@ -108,51 +102,6 @@ def run(graph: Graph, schedule: Schedule | None = None, *, boundary=None, **sche
         msgs[(entry.node, entry.interface)] = compute_entry(g, entry, rule, msgs, boundary)
     return Posterior(graph=g, schedule=schedule, messages=MappingProxyType(msgs),
                      boundary=MappingProxyType(boundary))
-
-
-def compute_entry(g: Graph, entry, rule, msgs: dict, boundary: dict, node=None) -> Gaussian:
-    """Compute one scheduled message from the messages computed so far (``msgs``), checking the result.
-
-    ``node`` replaces the graph's node (a chain passes the node's view at one section).
-    """
-    n, i = entry.node, entry.interface
-    node = g.nodes[n] if node is None else node
-    conn = g.conn[n]
-    args = []
-    for iface, form in entry.inputs:
-        src = g.other_end(n, iface)
-        if src is None:
-            edge = conn[iface]
-            m = boundary.get(edge) or _vague_for(g, edge)
-        else:
-            m = msgs[src]
-        if m.form != form:
-            try:
-                m = m.to(form, ref=msgs.get((n, iface)) if form == "dual" else None)
-            except FGraphError as exc:
-                raise NumericalError(
-                    f"entry {entry.index}: converting the message on edge {conn[iface]!r} into node "
-                    f"{n!r} to {form} form failed: {exc}"
-                ) from None
-        args.append(m)
-    try:
-        out = rule(node, *args, out=i)
-    except (NumericalError, np.linalg.LinAlgError) as exc:
-        raise NumericalError(f"{_where(entry)}: {exc}") from None
-    dim = g.edges[entry.edge].dim
-    if out.dim != dim:
-        raise DimensionError(f"{_where(entry)} returned a message of dimension {out.dim} for an edge of "
-                             f"dimension {dim}")
-    if out.form != entry.form:
-        raise ScheduleError(f"{_where(entry)} returned a {out.form} message where the schedule expects "
-                            f"{entry.form}")
-    if not out.is_finite():
-        raise NumericalError(f"{_where(entry)} produced non-finite values; check the parameters around this node")
-    return out
-
-
-def _where(entry) -> str:
-    return f"entry {entry.index} ({entry.rule}) at node {entry.node!r}, edge {entry.edge!r}"
 
 
 def infer(graph: Graph, targets=None, **options) -> "Posterior":
@@ -372,8 +321,6 @@ class Posterior:
         ``W = W_s[t, t] + W_t``, ``K = -W^-1 W_s[t, g]``, ``k = W^-1 (xi_s[t] + xi_t)``, ``cov = W^-1`` (the
         given edge's own message cancels). None when the messages do not allow it (the general path runs).
         """
-        from .nodes import Stack
-
         st = self.graph.nodes[node]
         if not isinstance(st, Stack) or sorted(target + given) != ["in1", "in2"] or len(target) != 1:
             return None

@@ -37,12 +37,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from . import rules as _rules
-from .exceptions import FGraphError, GraphError, RuleNotFoundError, ScheduleError
-from .graph import Graph
-from .nodes import Composite, covariance_status
+from fgraph import rules as _rules
+from fgraph.exceptions import FGraphError, GraphError, RuleNotFoundError, ScheduleError
+from fgraph.inference.compute import compute_entry, vague_for
+from fgraph.model import display
+from fgraph.model.composites import Composite
+from fgraph.model.graph import Graph
+from fgraph.model.nodes import covariance_status
 
-__all__ = ["Schedule", "ScheduleEntry", "Inbound", "schedule", "inside_schedule"]
+__all__ = ["Schedule", "ScheduleEntry", "Inbound", "schedule"]
 
 _CONVERSION_COST = 1.0
 _RISKY_COST = 5.0
@@ -187,10 +190,8 @@ class Schedule:
         return "\n".join([head] + [str(e) for e in self.entries])
 
     def _repr_svg_(self) -> str:
-        """Notebook display: the graph with this schedule overlaid (see :mod:`fgraph.draw`)."""
-        from .draw import to_svg
-
-        return to_svg(self.graph, self)
+        """Notebook display: the graph with this schedule overlaid (see :mod:`fgraph.view`)."""
+        return display.svg(self.graph, self)
 
     def __repr__(self) -> str:
         return f"<Schedule of {len(self.entries)} messages on graph {self.graph.name!r}>"
@@ -370,8 +371,6 @@ class _Planner:
 
     def value(self, msg):
         """The numeric value of a scheduled message (computing the schedule's prefix once, on demand)."""
-        from .engine import compute_entry
-
         pos = self.done[msg]
         while self._probed <= pos:
             e, r = self.entries[self._probed], self.rules[self._probed]
@@ -387,9 +386,7 @@ class _Planner:
                 return self.boundary_values[edge]
             if edge in self.boundary:
                 raise KeyError(edge)  # only the form of this boundary message is known
-            from .gaussian import Gaussian
-
-            return Gaussian.vague(self.g.edges[edge].dim)
+            return vague_for(self.g, edge)
         return self.value(src)
 
     def choose_numeric(self, node, out, avail, backward, exc):
@@ -514,12 +511,6 @@ def schedule(graph: Graph, targets=None, *, messages=None, partial=None, prefer:
     RuleNotFoundError
         When no registered rule computes a message from the available forms.
     """
-    from .chain import Chain, schedule_chain
-
-    if isinstance(graph, Chain):
-        if targets is not None or messages or partial or expand or boundary:
-            raise ScheduleError("a chain is scheduled whole: only backward= and prefer= apply")
-        return schedule_chain(graph, backward=backward, prefer=prefer)
     if not isinstance(graph, Graph):
         raise GraphError(f"schedule() takes a Graph first, got {type(graph).__name__}")
     source = graph
@@ -578,21 +569,3 @@ def _check_message(graph: Graph, m) -> None:
         raise ScheduleError(
             f"node {m[0]!r} has no interface {m[1]!r}; its interfaces are {graph.nodes[m[0]].interfaces}"
         )
-
-
-def inside_schedule(node, out: str, infos) -> Schedule:
-    """The schedule on a composite's inside that computes its message through terminal ``out``.
-
-    ``infos`` lists ``(interface, Inbound)`` for the inbound messages on the other terminals. Cached on
-    the node.
-    """
-    cache = node.__dict__.setdefault("_inside_schedules", {})
-    key = (out, tuple(infos))
-    sched = cache.get(key)
-    if sched is None:
-        inner = node.inside()
-        (end,) = inner.edges[out].ends
-        boundary = {i: info for i, info in infos}
-        sched = schedule(inner, messages=[end], boundary=boundary)
-        cache[key] = sched
-    return sched

@@ -8,19 +8,17 @@ Interfaces listed in ``outputs`` point away from the node: an edge on such an in
 *forward* message runs, from this node to the other end.
 
 Elementary nodes: :class:`Equality`, :class:`Addition`, :class:`Subtraction`, :class:`MatMul`, :class:`Source`,
-:class:`Observation`. Composite nodes (:class:`Composite`) are sub-graphs with terminals that behave as one
-node; the built-in ones (:class:`MeasurementBlock`, :class:`InputBlock`, :class:`Stack`) come with fused
-shortcut rules, and any other composite is evaluated by message passing on its inside.
+:class:`Observation`. Composite nodes are in :mod:`fgraph.model.composites`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from . import _linalg as la
-from ._validate import _eigen_checked, check_matrix, check_vector, definite_factor, symmetric
-from .exceptions import DimensionError, GraphError, ParameterError
-from .gaussian import Gaussian
+from fgraph import linalg as la
+from fgraph.validate import _eigen_checked, check_matrix, check_vector, definite_factor, symmetric
+from fgraph.exceptions import DimensionError, GraphError, ParameterError
+from fgraph.messages.gaussian import Gaussian
 
 __all__ = [
     "PerStep",
@@ -32,10 +30,6 @@ __all__ = [
     "MatMul",
     "Source",
     "Observation",
-    "Composite",
-    "MeasurementBlock",
-    "InputBlock",
-    "Stack",
     "matrix_status",
     "covariance_status",
 ]
@@ -166,8 +160,6 @@ class Node:
             setattr(new, attr, getattr(self, attr)[t])
         if not isinstance(t, slice):
             new.per_step = frozenset()
-        for cached in ("_inside", "_range_null"):
-            new.__dict__.pop(cached, None)
         return new
 
     def steps(self) -> int | None:
@@ -436,160 +428,3 @@ def _zero_offset_copy(node):
     new = copy.copy(node)
     new.message = Gaussian(msg.form, np.zeros(B.shape[:-1]), B, None)
     return new
-
-
-class Composite(Node):
-    """A sub-graph with terminals that behaves as one node.
-
-    Subclasses declare ``interfaces`` and implement :meth:`build`, which adds the inside nodes to a graph
-    whose terminal edges are named after the interfaces. Without registered shortcut rules, the engine
-    computes a composite's messages by message passing on its inside; :func:`fgraph.schedule` with
-    ``expand=True`` flattens composites into the graph instead.
-
-    Examples
-    --------
-    >>> import numpy as np, fgraph as fg
-    >>> class Noisy(fg.Composite):
-    ...     '''out = in + w, w ~ N(0, Q).'''
-    ...     interfaces, outputs, kind, label = ("out", "in"), ("out",), "noisy", "+w"
-    ...     def __init__(self, Q):
-    ...         super().__init__()
-    ...         self.Q = np.atleast_2d(Q)
-    ...     def build(self, g):
-    ...         g.source("w", np.zeros(len(self.Q)), self.Q)
-    ...         g.addition("out", "in", "w")
-    >>> Noisy(1.0).inside().describe_edges()["w"]
-    1
-    """
-
-    kind = "composite"
-    label = "[]"
-
-    def build(self, g) -> None:  # pragma: no cover - abstract
-        """Add the inside nodes to ``g``; the terminal edges are named after :attr:`interfaces`."""
-        raise NotImplementedError
-
-    def inside(self):
-        """The inside graph (built once and cached)."""
-        cached = getattr(self, "_inside", None)
-        if cached is None:
-            from .graph import Graph
-
-            g = Graph(name=f"{self.kind} inside")
-            self.build(g)
-            for iface in self.interfaces:
-                if iface not in g.edges:
-                    raise GraphError(f"composite {self.kind!r}: build() did not create terminal edge {iface!r}")
-                if len(g.edges[iface].ends) != 1:
-                    raise GraphError(
-                        f"composite {self.kind!r}: terminal edge {iface!r} must be a half edge inside, "
-                        f"it has {len(g.edges[iface].ends)} ends"
-                    )
-            self._inside = cached = g
-        return cached
-
-    def dims(self) -> dict:
-        g = self.inside()
-        return {i: g.edges[i].dim for i in self.interfaces if g.edges[i].dim is not None}
-
-    def signature(self) -> tuple:
-        return (id(self),)  # rule choices of a generic composite depend on its own inside
-
-
-class MeasurementBlock(Composite):
-    """The Kalman measurement block, ``=`` with a matrix branch: ``delta(out - in) delta(branch - C in)``.
-
-    Parameters
-    ----------
-    C : array_like, shape (..., m, n)
-    """
-
-    interfaces, outputs, kind = ("out", "in", "branch"), ("out", "branch"), "measurement"
-
-    def without_offsets(self) -> "Node":
-        return self  # no offsets
-
-    def __init__(self, C, label: str = "C"):
-        super().__init__()
-        self.per_step = _steps(C=C)
-        self.C = check_matrix(C, f"matrix {label!r} of measurement block")
-        self.label = f"=|{label}"
-        self.matrix_label = label
-        self.ranks = matrix_status(self.C)
-
-    def build(self, g) -> None:
-        g.equality("in", "out", "c_in", name="eq")
-        g.matmul(self.C, "branch", "c_in", name=self.matrix_label, label=self.matrix_label)
-
-    def dims(self) -> dict:
-        m, n = self.C.shape[-2:]
-        return {"out": n, "in": n, "branch": m}
-
-    def signature(self) -> tuple:
-        return tuple(sorted(self.ranks.items()))
-
-
-class InputBlock(Composite):
-    """The input block, ``+`` with a matrix branch: ``delta(out - in1 - B in2)``.
-
-    Parameters
-    ----------
-    B : array_like, shape (..., n, m)
-    """
-
-    interfaces, outputs, kind = ("out", "in1", "in2"), ("out",), "input"
-
-    def without_offsets(self) -> "Node":
-        return self  # no offsets
-
-    def __init__(self, B, label: str = "B"):
-        super().__init__()
-        self.per_step = _steps(B=B)
-        self.B = check_matrix(B, f"matrix {label!r} of input block")
-        self.label = f"+|{label}"
-        self.matrix_label = label
-        self.ranks = matrix_status(self.B)
-
-    def build(self, g) -> None:
-        g.matmul(self.B, "b_in2", "in2", name=self.matrix_label, label=self.matrix_label)
-        g.addition("out", "in1", "b_in2", name="plus")
-
-    def dims(self) -> dict:
-        n, m = self.B.shape[-2:]
-        return {"out": n, "in1": n, "in2": m}
-
-    def signature(self) -> tuple:
-        return tuple(sorted(self.ranks.items()))
-
-
-class Stack(Composite):
-    """Concatenation: ``delta(out - [in1; in2])``, e.g. the state-input pair ``s = [x; u]`` of LQR and I2C.
-
-    Parameters
-    ----------
-    n1, n2 : int
-        Dimensions of ``in1`` and ``in2``.
-    """
-
-    interfaces, outputs, kind, label = ("out", "in1", "in2"), ("out",), "stack", "[;]"
-
-    def without_offsets(self) -> "Node":
-        return self  # no offsets
-
-    def __init__(self, n1: int, n2: int):
-        super().__init__()
-        self.n1, self.n2 = int(n1), int(n2)
-        n = self.n1 + self.n2
-        self.S1 = np.eye(n)[:, : self.n1]
-        self.S2 = np.eye(n)[:, self.n1 :]
-
-    def build(self, g) -> None:
-        g.matmul(self.S1, "s1", "in1", name="S1", label="S1")
-        g.matmul(self.S2, "s2", "in2", name="S2", label="S2")
-        g.addition("out", "s1", "s2", name="plus")
-
-    def dims(self) -> dict:
-        return {"out": self.n1 + self.n2, "in1": self.n1, "in2": self.n2}
-
-    def signature(self) -> tuple:
-        return (self.n1, self.n2)

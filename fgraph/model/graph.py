@@ -26,26 +26,18 @@ Examples
 
 from __future__ import annotations
 
+import copy
+import weakref
 from dataclasses import dataclass, field
 
 import networkx as nx
 
-from .exceptions import CycleError, DimensionError, GraphError
-from .nodes import (
-    Addition,
-    Composite,
-    Equality,
-    InputBlock,
-    MatMul,
-    MeasurementBlock,
-    Node,
-    Observation,
-    Source,
-    Stack,
-    Subtraction,
-)
+from fgraph.exceptions import CycleError, DimensionError, GraphError
+from fgraph.model import display
+from fgraph.model.composites import Composite, InputBlock, MeasurementBlock, Stack
+from fgraph.model.nodes import Addition, Equality, MatMul, Node, Observation, Source, Subtraction
 
-__all__ = ["Graph", "Edge"]
+__all__ = ["Graph", "Edge", "inside", "interface_dims"]
 
 
 @dataclass
@@ -180,7 +172,8 @@ class Graph:
             raise GraphError(f"node {name!r}: the same edge is connected to two of its interfaces {wiring}")
         node.name = name
         try:
-            dims = node.check_dims({i: self.edges[e].dim if e in self.edges else None for i, e in wiring.items()})
+            dims = _check_dims(node, {i: self.edges[e].dim if e in self.edges else None
+                                      for i, e in wiring.items()})
         except DimensionError:
             node.name = None
             raise
@@ -208,7 +201,7 @@ class Graph:
                 node = self.nodes[n]
                 wiring = self.conn[n]
                 known = {i: self.edges[e].dim for i, e in wiring.items()}
-                dims = node.check_dims(known)
+                dims = _check_dims(node, known)
                 for i, e in wiring.items():
                     if self.edges[e].dim is None and dims.get(i) is not None:
                         self.edges[e].dim = dims[i]
@@ -432,19 +425,66 @@ class Graph:
         return flat
 
     def _repr_svg_(self) -> str:
-        """Notebook display: the graph drawn with Graphviz (see :mod:`fgraph.draw`)."""
-        from .draw import to_svg
-
-        return to_svg(self)
+        """Notebook display: the graph drawn with Graphviz (see :mod:`fgraph.view`)."""
+        return display.svg(self)
 
     def __repr__(self) -> str:
         return f"<Graph {self.name!r}: {len(self.nodes)} nodes, {len(self.edges)} edges>"
 
 
+_INSIDES: "weakref.WeakKeyDictionary[Composite, Graph]" = weakref.WeakKeyDictionary()
+
+
+def inside(node: Composite) -> Graph:
+    """The inside graph of a composite node: its :meth:`~fgraph.model.composites.Composite.build` run on a
+    new graph whose terminal edges are the node's interfaces (built once per node, kept off the node).
+
+    Raises
+    ------
+    GraphError
+        When ``build`` leaves a terminal edge missing or not a half edge.
+    """
+    g = _INSIDES.get(node)
+    if g is None:
+        g = Graph(name=f"{node.kind} inside")
+        node.build(g)
+        for iface in node.interfaces:
+            if iface not in g.edges:
+                raise GraphError(f"composite {node.kind!r}: build() did not create terminal edge {iface!r}")
+            if len(g.edges[iface].ends) != 1:
+                raise GraphError(
+                    f"composite {node.kind!r}: terminal edge {iface!r} must be a half edge inside, "
+                    f"it has {len(g.edges[iface].ends)} ends"
+                )
+        _INSIDES[node] = g
+    return g
+
+
+def interface_dims(node: Node) -> dict:
+    """Edge dimensions ``{interface: n}`` a node implies: its parameters', or for a composite without
+    parameters of its own, those of its inside's terminal edges."""
+    own = node.dims()
+    if isinstance(node, Composite) and not own:
+        g = inside(node)
+        own = {i: g.edges[i].dim for i in node.interfaces if g.edges[i].dim is not None}
+    return own
+
+
+def _check_dims(node: Node, dims: dict) -> dict:
+    """:meth:`Node.check_dims`, with a generic composite's dimensions taken from its inside."""
+    if isinstance(node, Composite) and not node.dims():
+        for iface, n in interface_dims(node).items():
+            if dims.get(iface) is not None and dims[iface] != n:
+                raise DimensionError(
+                    f"node {node.name!r} ({node.kind}): interface {iface!r} has dimension {n}, "
+                    f"but its edge has dimension {dims[iface]}"
+                )
+        return {**dims, **interface_dims(node)}
+    return node.check_dims(dims)
+
+
 def _copy_into(src: Graph, dst: Graph, prefix: str, rename: dict) -> None:
     """Copy ``src`` into ``dst``, expanding composites; edges in ``rename`` map to outer edge names."""
-    import copy
-
     def ename(e):
         return rename.get(e, prefix + e)
 
@@ -453,7 +493,7 @@ def _copy_into(src: Graph, dst: Graph, prefix: str, rename: dict) -> None:
     for name, node in src.nodes.items():  # insertion order keeps every edge at two ends or fewer
         wiring = {i: ename(e) for i, e in src.conn[name].items()}
         if isinstance(node, Composite):
-            _copy_into(node.inside(), dst, prefix + name + "/", {i: wiring[i] for i in node.interfaces})
+            _copy_into(inside(node), dst, prefix + name + "/", {i: wiring[i] for i in node.interfaces})
             continue
         clone = copy.copy(node)
         clone.name = None

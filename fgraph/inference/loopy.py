@@ -43,13 +43,13 @@ from types import MappingProxyType
 
 import numpy as np
 
-from .engine import _vague_for
-from .exceptions import FGraphError, GraphError, NumericalError, RuleNotFoundError
-from .gaussian import Gaussian
-from .graph import Graph
-from .nodes import covariance_status
-from .rules.equality import marginal as _edge_marginal
-from .schedule import Inbound, _Planner
+from fgraph.inference.compute import vague_for as _vague_for
+from fgraph.exceptions import FGraphError, GraphError, NumericalError, RuleNotFoundError
+from fgraph.messages.gaussian import Gaussian
+from fgraph.model.graph import Graph
+from fgraph.model.nodes import covariance_status
+from fgraph.messages.products import marginal as _edge_marginal
+from fgraph.inference.schedule import Inbound, _Planner
 
 __all__ = ["loopy_bp", "LoopyResult"]
 

@@ -34,9 +34,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _linalg as la
-from ._validate import check_psd, check_vector, sum_is_finite
-from .exceptions import DimensionError, NumericalError, ParameterError
+from fgraph import linalg as la
+from fgraph.validate import check_psd, check_vector, sum_is_finite
+from fgraph.exceptions import DimensionError, NumericalError, ParameterError
 
 __all__ = ["Gaussian", "FORMS"]
 

@@ -15,9 +15,11 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg as sla
 
-from .exceptions import NumericalError
-from .gaussian import Gaussian
-from .nodes import Addition, Composite, Equality, MatMul, Observation, Source, Subtraction
+from fgraph.exceptions import NumericalError
+from fgraph.messages.gaussian import Gaussian
+from fgraph.model.composites import Composite
+from fgraph.model.graph import inside, interface_dims
+from fgraph.model.nodes import Addition, Equality, MatMul, Observation, Source, Subtraction
 
 __all__ = ["LocalSystem", "node_relations", "local_message"]
 
@@ -73,7 +75,7 @@ class LocalSystem:
     def add_node(self, node, wiring: dict, prefix: str = "") -> None:
         """Add a node whose interfaces map to region variables ``wiring[iface]``."""
         if isinstance(node, Composite):
-            inner = node.inside()
+            inner = inside(node)
             for e in inner.edges.values():
                 name = wiring[e.name] if e.name in node.interfaces else prefix + e.name
                 self.var(name, e.dim)
@@ -248,7 +250,7 @@ def local_message(node, out: str, inbound: dict, form: str) -> Gaussian:
     """
     sysm = LocalSystem()
     wiring = {i: i for i in node.interfaces}
-    dims = node.dims()
+    dims = interface_dims(node)
     for i in node.interfaces:
         d = dims.get(i) if i not in inbound else inbound[i].dim
         sysm.var(i, d if d is not None else inbound[next(iter(inbound))].dim)

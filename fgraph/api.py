@@ -1,0 +1,63 @@
+"""The three calls a user makes on a model, whether it is a graph or a chain: schedule, run, infer.
+
+A :class:`~fgraph.Graph` goes to the engine (:mod:`fgraph.inference`), a :class:`~fgraph.Chain` to its
+compiled plan (:mod:`fgraph.chain`); both return a posterior with the same reads (marginals, joints,
+conditionals, evidence).
+"""
+
+from __future__ import annotations
+
+from fgraph.chain import Chain, run_chain, schedule_chain
+from fgraph.exceptions import GraphError, ScheduleError
+from fgraph.inference import engine
+from fgraph.inference.schedule import schedule as schedule_graph
+from fgraph.model.graph import Graph
+
+__all__ = ["schedule", "run", "infer"]
+
+
+def _check_model(model, call: str) -> None:
+    if not isinstance(model, (Graph, Chain)):
+        raise GraphError(f"{call}() takes a Graph or a Chain first, got {type(model).__name__}")
+
+
+def schedule(model, targets=None, **options):
+    """Derive the message schedule of a graph (:func:`fgraph.inference.schedule.schedule`, which documents
+    the options) or the plan of a chain (:func:`fgraph.chain.schedule_chain`: ``backward=`` and
+    ``prefer=`` apply there).
+
+    Returns
+    -------
+    Schedule or ChainSchedule
+    """
+    _check_model(model, "schedule")
+    if isinstance(model, Chain):
+        other = {k: v for k, v in options.items() if k not in ("backward", "prefer") and v}
+        if targets is not None or other:
+            raise ScheduleError("a chain is scheduled whole: only backward= and prefer= apply")
+        return schedule_chain(model, backward=options.get("backward", "canonical"), prefer=options.get("prefer"))
+    return schedule_graph(model, targets, **options)
+
+
+def run(model, schedule=None, **options):
+    """Run a schedule on a graph (:func:`fgraph.inference.engine.run`) or a chain
+    (:func:`fgraph.chain.run_chain`, which documents ``method=``, ``smooth=``, ``forward=``, ``scales=``).
+
+    Returns
+    -------
+    Posterior or ChainPosterior
+    """
+    _check_model(model, "run")
+    if isinstance(model, Chain):
+        return run_chain(model, schedule, **options)
+    return engine.run(model, schedule, **options)
+
+
+def infer(model, targets=None, **options):
+    """Schedule and run in one step: ``run(model, schedule(model, targets, **options))``."""
+    _check_model(model, "infer")
+    if isinstance(model, Chain):
+        if targets is not None:
+            raise ScheduleError("a chain is inferred whole: no targets")
+        return run_chain(model, None, **options)
+    return engine.infer(model, targets, **options)
