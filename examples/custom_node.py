@@ -23,7 +23,7 @@ import _common
 import numpy as np
 
 import fgraph as fg
-from fgraph import draw, plot
+from fgraph import draw, view
 from fgraph.exceptions import DimensionError
 from fgraph.rules import register
 
@@ -125,11 +125,11 @@ def main(argv=None) -> None:
     print(f"  with c = 0 the chain restarts: x1 ~ N({zero.mean[0]:.3f}, {zero.cov[0, 0]:.3f})")
 
     t = np.arange(T)
-    fig = plot.plot_trajectory(None, t, mb, vb, truth=x, observations=y, name="MatMul model",
+    fig = view.plot_trajectory(None, t, mb, vb, truth=x, observations=y, name="MatMul model",
                                title="AR(1): the custom scale node and the built-in matrix node agree")
-    fig.axes[0].plot(t, mc, ls="none", marker="x", ms=4, color=plot.PALETTE[2], label="scale-node model")
+    fig.axes[0].plot(t, mc, ls="none", marker="x", ms=4, color=view.PALETTE[2], label="scale-node model")
     fig.axes[0].legend(loc="best", fontsize=8, frameon=False)
-    _common.wrote(plot.save_figure(fig, args.out / "trajectory.png"))
+    _common.wrote(view.save_figure(fig, args.out / "trajectory.png"))
     short = ar1(y[:3], c, q, r, custom=True)
     draw.render(short, fg.schedule(short), args.out / "graph.svg", show_rules=True)
     _common.wrote(args.out / "graph.svg")

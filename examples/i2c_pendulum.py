@@ -24,7 +24,7 @@ from __future__ import annotations
 import _common
 import numpy as np
 
-from fgraph.plot import PALETTE, plot_gains, save_figure
+from fgraph.view import PALETTE, plot_gains, save_figure
 from i2c import envs
 from i2c.nonlinear import i2c_solve
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 import _common
 import numpy as np
 
-from fgraph import draw, plot
+from fgraph import draw, view
 from kalman import LGSSM, build_graph, chain_schedule, kalman_smoother, simulate
 
 
@@ -51,9 +51,9 @@ def tracking_figure(t, truth, y, filt, smooth, path):
     fig = plt.figure(figsize=(11, 6.5))
     grid = fig.add_gridspec(2, 2, width_ratios=[1.1, 1.0])
     ax = fig.add_subplot(grid[:, 0])
-    cf, cs = plot.PALETTE[0], plot.PALETTE[2]
+    cf, cs = view.PALETTE[0], view.PALETTE[2]
     ax.plot(truth[:, 0], truth[:, 1], "k--", lw=1.0, label="truth")
-    ax.plot(y[:, 0], y[:, 1], ".", color=plot.PALETTE[1], ms=4, alpha=0.8, label="observations")
+    ax.plot(y[:, 0], y[:, 1], ".", color=view.PALETTE[1], ms=4, alpha=0.8, label="observations")
     ax.plot(filt.filtered_means[:, 0], filt.filtered_means[:, 1], color=cf, lw=1.2, label="filtered")
     ax.plot(smooth.smoothed_means[:, 0], smooth.smoothed_means[:, 1], color=cs, lw=1.6, label="smoothed")
     for k in range(0, len(t), 10):
@@ -85,7 +85,7 @@ def tracking_figure(t, truth, y, filt, smooth, path):
                 label=f"{lab} \u00b12\u03c3",
             )
         a.plot(t, truth[:, i], "k--", lw=0.9, label="truth")
-        a.plot(t, y[:, i], ".", color=plot.PALETTE[1], ms=3, alpha=0.8, label="observations")
+        a.plot(t, y[:, i], ".", color=view.PALETTE[1], ms=3, alpha=0.8, label="observations")
         a.set_ylabel(name)
         a.grid(True, alpha=0.3)
         if i == 0:
@@ -96,7 +96,7 @@ def tracking_figure(t, truth, y, filt, smooth, path):
             a.axvspan(t[gap[0]], t[gap[-1]], color="0.85", alpha=0.5, lw=0)
     a.set_xlabel("t [s]")
     fig.tight_layout()
-    plot.save_figure(fig, path)
+    view.save_figure(fig, path)
     plt.close(fig)
 
 
@@ -135,7 +135,7 @@ def main(argv=None) -> None:
     t = dt * np.arange(T)
     tracking_figure(t, sim.x, y, filt, smooth, args.out / "tracking.png")
     _common.wrote(args.out / "tracking.png")
-    plot.plot_trajectory(
+    view.plot_trajectory(
         None,
         t,
         smooth.smoothed_means,

@@ -26,7 +26,7 @@ import numpy as np
 import fgraph as fg
 from fgraph import draw
 from fgraph.exceptions import CycleError
-from fgraph.plot import PALETTE, save_figure
+from fgraph.view import PALETTE, save_figure
 
 OBS_VAR = 0.3   # variance of each cell's observation
 SMOOTH_VAR = 0.3  # variance of each neighbour difference

@@ -21,7 +21,7 @@ import _common
 import numpy as np
 
 import fgraph as fg
-from fgraph import animate, draw, plot
+from fgraph import animate, draw, view
 
 
 def random_walk(y, q: float, r: float, *, prior_var: float = 4.0) -> fg.Graph:
@@ -61,7 +61,7 @@ def main(argv=None) -> None:
     print(f"  truth inside the 2-sigma band at {100 * inside:.0f}% of the steps")
 
     t = np.arange(T)
-    plot.plot_trajectory(None, t, mean, var, truth=x, observations=y, labels=["x"],
+    view.plot_trajectory(None, t, mean, var, truth=x, observations=y, labels=["x"],
                          title="random walk: smoothed marginals", path=args.out / "trajectory.png")
     _common.wrote(args.out / "trajectory.png")
     draw.render(g, sched, args.out / "schedule.svg", title=f"random walk, {T} steps (compact view)")

@@ -21,7 +21,7 @@ import numpy as np
 
 import fgraph as fg
 from fgraph import draw
-from fgraph.plot import PALETTE, save_figure
+from fgraph.view import PALETTE, save_figure
 
 PRIOR_COV = 25.0 * np.eye(2)
 SENSORS = {  # name: (matrix or None for the identity, noise covariance)

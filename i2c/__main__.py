@@ -47,7 +47,7 @@ def demo(task: str = "pendulum", *, iterations: int | None = None, variant: str 
         from .experiments import lqr_equivalence
 
         return lqr_equivalence(out)
-    from fgraph import draw, plot
+    from fgraph import draw, view
 
     from . import envs
     from .baselines import ilqr
@@ -74,15 +74,15 @@ def demo(task: str = "pendulum", *, iterations: int | None = None, variant: str 
         curves["iLQR"] = base.costs
     # figures
     t = np.arange(env.horizon + 1)
-    fig = plot.plot_trajectory(None, t, res.x_mean, res.x_cov, labels=_labels(env),
+    fig = view.plot_trajectory(None, t, res.x_mean, res.x_cov, labels=_labels(env),
                                title=f"{task}: I2C's planned states (mean and 2-sigma band)", name="I2C")
     if base is not None:
         for ax, i in zip(fig.axes, range(env.dim_x)):
             ax.plot(t, base.xs[:, i], "k--", lw=1, label="iLQR")
         fig.axes[0].legend(fontsize=8)
-    plot.save_figure(fig, out / "trajectory.png")
-    plot.plot_gains(res.K, res.k, title=f"{task}: I2C controller u = K x + k", path=out / "gains.png")
-    plot.plot_costs(curves, title=f"{task}: predicted cost over iterations", path=out / "costs.png")
+    view.save_figure(fig, out / "trajectory.png")
+    view.plot_gains(res.K, res.k, title=f"{task}: I2C controller u = K x + k", path=out / "gains.png")
+    view.plot_costs(curves, title=f"{task}: predicted cost over iterations", path=out / "costs.png")
     env.render(res.x_mean, res.u_mean, path=out / "swingup.png", title=f"{task} swing-up planned by I2C")
     np.savez(out / "controller.npz", K=res.K, k=res.k, Sigma_k=res.Sigma_k, x=res.x_mean, u=res.u_mean)
     step = res.estep

@@ -13,7 +13,7 @@ import pytest
 import fgraph as fg
 
 pytest.importorskip("matplotlib")
-from fgraph import plot
+from fgraph import view
 
 
 def _band(ax, i=0):
@@ -32,7 +32,7 @@ def test_trajectory_bands_are_two_sigma(tmp_path):
     cov = L @ np.swapaxes(L, 1, 2) + 0.1 * np.eye(2)
     truth = mean + 0.1
     obs = np.column_stack([mean[:, 0] + 0.3, np.full(T, np.nan)])
-    fig = plot.plot_trajectory(None, t, mean, cov, truth=truth, observations=obs, labels=["p", "v"],
+    fig = view.plot_trajectory(None, t, mean, cov, truth=truth, observations=obs, labels=["p", "v"],
                                title="track", path=tmp_path / "fig" / "traj.png")
     assert (tmp_path / "fig" / "traj.png").stat().st_size > 1000
     axes = fig.axes
@@ -55,7 +55,7 @@ def test_trajectory_bands_are_two_sigma(tmp_path):
 
 def test_trajectory_scalar_and_shared_axes():
     t = np.linspace(0, 1, 5)
-    fig = plot.plot_trajectory(None, t, t ** 2, cov=np.full(5, 0.04))
+    fig = view.plot_trajectory(None, t, t ** 2, cov=np.full(5, 0.04))
     (a,) = fig.axes
     ys = _band(a)[:, 1]
     assert np.isclose(ys.min(), -0.4) and np.isclose(ys.max(), 1.4)
@@ -63,7 +63,7 @@ def test_trajectory_scalar_and_shared_axes():
 
     f2 = Figure()
     ax = f2.subplots()
-    out = plot.plot_trajectory(ax, t, np.column_stack([t, -t]), cov=np.full((5, 2), 0.01),
+    out = view.plot_trajectory(ax, t, np.column_stack([t, -t]), cov=np.full((5, 2), 0.01),
                                observations=(t[::2], t[::2, None]))
     assert out is f2 and len(ax.lines) == 3 and len(ax.collections) == 2
 
@@ -77,14 +77,14 @@ def test_trajectory_scalar_and_shared_axes():
 ])
 def test_trajectory_shape_errors(kwargs, match):
     with pytest.raises(fg.DimensionError, match=match):
-        plot.plot_trajectory(None, np.arange(4.0), **kwargs)
+        view.plot_trajectory(None, np.arange(4.0), **kwargs)
 
 
 def test_gains(tmp_path):
     T, m, n = 12, 1, 2
     K = np.stack([np.array([[-1.0 - 0.1 * k, -0.5]]) for k in range(T)])
     k = np.linspace(0, 1, T)[:, None]
-    fig = plot.plot_gains(K, k, path=tmp_path / "gains.svg")
+    fig = view.plot_gains(K, k, path=tmp_path / "gains.svg")
     assert (tmp_path / "gains.svg").read_text().lstrip().startswith("<?xml")
     a, b = fig.axes
     assert len(a.lines) == m * n
@@ -92,30 +92,30 @@ def test_gains(tmp_path):
         i, j = divmod(idx, n)
         np.testing.assert_allclose(line.get_ydata(), K[:, i, j])
     np.testing.assert_allclose(b.lines[0].get_ydata(), k[:, 0])
-    fig = plot.plot_gains([Kt for Kt in K], t=np.arange(T) * 0.1, labels=["kx", "kv"])
+    fig = view.plot_gains([Kt for Kt in K], t=np.arange(T) * 0.1, labels=["kx", "kv"])
     assert [ln.get_label() for ln in fig.axes[0].lines] == ["kx", "kv"]
     with pytest.raises(fg.DimensionError, match="k must have 1 columns"):
-        plot.plot_gains(K, np.zeros((T, 2)))
+        view.plot_gains(K, np.zeros((T, 2)))
     with pytest.raises(fg.DimensionError, match="t must have shape"):
-        plot.plot_gains(K, t=np.arange(3))
+        view.plot_gains(K, t=np.arange(3))
 
 
 def test_costs():
-    fig = plot.plot_costs({"I2C": [1000.0, 10.0, 1.2, 1.01], "iLQR": ([0, 2, 4], [50.0, 2.0, 1.0])},
+    fig = view.plot_costs({"I2C": [1000.0, 10.0, 1.2, 1.01], "iLQR": ([0, 2, 4], [50.0, 2.0, 1.0])},
                           references={"LQR": 1.0})
     (a,) = fig.axes
     assert a.get_yscale() == "log"
     np.testing.assert_allclose(a.lines[0].get_ydata(), [1000.0, 10.0, 1.2, 1.01])
     np.testing.assert_allclose(a.lines[1].get_xdata(), [0, 2, 4])
-    assert plot.plot_costs({"c": [-1.0, 2.0]}).axes[0].get_yscale() == "linear"
+    assert view.plot_costs({"c": [-1.0, 2.0]}).axes[0].get_yscale() == "linear"
     with pytest.raises(fg.DimensionError, match="non-empty dict"):
-        plot.plot_costs([1, 2])
+        view.plot_costs([1, 2])
     with pytest.raises(fg.DimensionError, match="curve 'bad'"):
-        plot.plot_costs({"bad": np.zeros((2, 2))})
+        view.plot_costs({"bad": np.zeros((2, 2))})
 
 
 def test_missing_matplotlib_is_a_clear_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "matplotlib", None)
     monkeypatch.setitem(sys.modules, "matplotlib.figure", None)
     with pytest.raises(fg.FGraphError, match="needs matplotlib"):
-        plot.plot_costs({"c": [1.0, 2.0]})
+        view.plot_costs({"c": [1.0, 2.0]})

@@ -7,12 +7,12 @@ is called. Figures are built with :class:`matplotlib.figure.Figure` directly, so
 window or touches pyplot's global state; each function returns the figure and saves it when given
 ``path=`` (any format matplotlib writes: ``.png``, ``.svg``, ``.pdf``).
 
-Colours follow the Okabe-Ito palette, as the drawings of :mod:`fgraph.draw` do.
+Colours follow the Okabe-Ito palette, as the drawings of :mod:`fgraph.view.draw` do.
 
 Examples
 --------
 >>> import numpy as np
->>> from fgraph.plot import plot_trajectory
+>>> from fgraph.view import plot_trajectory
 >>> t = np.arange(5.0)
 >>> fig = plot_trajectory(None, t, np.sin(t), cov=np.full(5, 0.1), truth=np.sin(t))
 >>> len(fig.axes)
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .exceptions import DimensionError, FGraphError
+from fgraph.exceptions import DimensionError, FGraphError
 
 __all__ = ["plot_trajectory", "plot_gains", "plot_costs", "save_figure", "PALETTE"]
 
@@ -39,7 +39,7 @@ def _mpl():
         from matplotlib.figure import Figure
     except ImportError:
         raise FGraphError(
-            "fgraph.plot needs matplotlib, which is not installed: pip install 'fgraph[plot]'"
+            "fgraph.view.plot needs matplotlib, which is not installed: pip install 'fgraph[plot]'"
         ) from None
     return Figure
 
