@@ -23,7 +23,7 @@ import _common
 import numpy as np
 
 import fgraph as fg
-from fgraph import draw, view
+from fgraph import view
 from fgraph.exceptions import DimensionError
 from fgraph.rules import register
 
@@ -131,7 +131,7 @@ def main(argv=None) -> None:
     fig.axes[0].legend(loc="best", fontsize=8, frameon=False)
     _common.wrote(view.save_figure(fig, args.out / "trajectory.png"))
     short = ar1(y[:3], c, q, r, custom=True)
-    draw.render(short, fg.schedule(short), args.out / "graph.svg", show_rules=True)
+    view.render(short, fg.schedule(short), args.out / "graph.svg", show_rules=True)
     _common.wrote(args.out / "graph.svg")
 
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 import _common
 import numpy as np
 
-from fgraph import draw, view
+from fgraph import view
 from kalman import LGSSM, build_graph, chain_schedule, kalman_smoother, simulate
 
 
@@ -152,8 +152,8 @@ def main(argv=None) -> None:
     # one section of the graph, with the smoother's schedule (a 2-step chain: one full section)
     short = build_graph(model, y[:2])
     s_short = chain_schedule(short, "rts")
-    if draw.dot_available():
-        draw.render(
+    if view.dot_available():
+        view.render(
             short.graph,
             s_short,
             args.out / "section.svg",
@@ -161,10 +161,10 @@ def main(argv=None) -> None:
             title="one section: measurement =|C, matrix A, sum + with the noise source N",
         )
         _common.wrote(args.out / "section.svg")
-        draw.render(chain.graph, sched, args.out / "chain.svg", title=f"the {T}-step chain (compact view)")
+        view.render(chain.graph, sched, args.out / "chain.svg", title=f"the {T}-step chain (compact view)")
         _common.wrote(args.out / "chain.svg")
     else:  # Graphviz missing: keep the DOT text, which any Graphviz can render later
-        (args.out / "section.dot").write_text(draw.to_dot(short.graph, s_short, show_forms=True))
+        (args.out / "section.dot").write_text(view.to_dot(short.graph, s_short, show_forms=True))
         _common.wrote(args.out / "section.dot")
         print("  (Graphviz 'dot' not found: wrote the DOT source instead of section.svg)")
     print("  schedule of the 2-step chain:")

@@ -24,7 +24,7 @@ import _common
 import numpy as np
 
 import fgraph as fg
-from fgraph import draw
+from fgraph import view
 from fgraph.exceptions import CycleError
 from fgraph.view import PALETTE, save_figure
 
@@ -142,7 +142,7 @@ def main(argv=None) -> None:
     _common.wrote(save_figure(fig, args.out / "variances.png"))
 
     small = grid_graph(y[:3, :3])
-    draw.render(small, path=args.out / "graph.svg")
+    view.render(small, path=args.out / "graph.svg")
     _common.wrote(args.out / "graph.svg")
 
 

@@ -21,7 +21,7 @@ import _common
 import numpy as np
 
 import fgraph as fg
-from fgraph import animate, draw, view
+from fgraph import view
 
 
 def random_walk(y, q: float, r: float, *, prior_var: float = 4.0) -> fg.Graph:
@@ -64,17 +64,17 @@ def main(argv=None) -> None:
     view.plot_trajectory(None, t, mean, var, truth=x, observations=y, labels=["x"],
                          title="random walk: smoothed marginals", path=args.out / "trajectory.png")
     _common.wrote(args.out / "trajectory.png")
-    draw.render(g, sched, args.out / "schedule.svg", title=f"random walk, {T} steps (compact view)")
+    view.render(g, sched, args.out / "schedule.svg", title=f"random walk, {T} steps (compact view)")
     _common.wrote(args.out / "schedule.svg")
 
     short = random_walk(y[:4], q, r)
     s_short = fg.schedule(short)
-    draw.render(short, s_short, args.out / "schedule_short.svg", show_forms=True)
+    view.render(short, s_short, args.out / "schedule_short.svg", show_forms=True)
     _common.wrote(args.out / "schedule_short.svg")
     p_short = fg.run(short, s_short)
-    _common.wrote(animate.save_html(short, s_short, args.out / "steps.html", p_short,
+    _common.wrote(view.save_html(short, s_short, args.out / "steps.html", p_short,
                                     title="random walk, 4 steps: the schedule message by message"))
-    _common.wrote(animate.save_gif(short, s_short, args.out / "steps.gif", p_short, duration=700))
+    _common.wrote(view.save_gif(short, s_short, args.out / "steps.gif", p_short, duration=700))
 
 
 if __name__ == "__main__":

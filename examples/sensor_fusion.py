@@ -20,7 +20,7 @@ import _common
 import numpy as np
 
 import fgraph as fg
-from fgraph import draw
+from fgraph import view
 from fgraph.view import PALETTE, save_figure
 
 PRIOR_COV = 25.0 * np.eye(2)
@@ -106,9 +106,9 @@ def main(argv=None) -> None:
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper right", fontsize=8)
     _common.wrote(save_figure(fig, args.out / "fusion.png"))
-    draw.render(g, sched, args.out / "graph.svg", show_forms=True, show_names=True)
+    view.render(g, sched, args.out / "graph.svg", show_forms=True, show_names=True)
     _common.wrote(args.out / "graph.svg")
-    draw.render(g, sched, args.out / "graph.png", format="png", show_forms=True, show_names=True)
+    view.render(g, sched, args.out / "graph.png", format="png", show_forms=True, show_names=True)
     _common.wrote(args.out / "graph.png")
 
 

@@ -14,7 +14,7 @@ marginals, joints, conditionals and the evidence::
 
 The pieces: :mod:`fgraph.gaussian` (messages in moment, canonical and dual form), :mod:`fgraph.nodes`,
 :mod:`fgraph.graph`, :mod:`fgraph.rules` (the rule registry), :mod:`fgraph.schedule`, :mod:`fgraph.engine`,
-:mod:`fgraph.loopy` (loopy belief propagation) and :mod:`fgraph.draw` (drawings of graphs and schedules).
+:mod:`fgraph.loopy` (loopy belief propagation) and :mod:`fgraph.view` (drawings of graphs and schedules).
 """
 
 from .exceptions import (

@@ -432,8 +432,8 @@ class Graph:
         return flat
 
     def _repr_svg_(self) -> str:
-        """Notebook display: the graph drawn with Graphviz (see :mod:`fgraph.draw`)."""
-        from .draw import to_svg
+        """Notebook display: the graph drawn with Graphviz (see :mod:`fgraph.view.draw`)."""
+        from .view.draw import to_svg
 
         return to_svg(self)
 

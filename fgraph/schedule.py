@@ -187,8 +187,8 @@ class Schedule:
         return "\n".join([head] + [str(e) for e in self.entries])
 
     def _repr_svg_(self) -> str:
-        """Notebook display: the graph with this schedule overlaid (see :mod:`fgraph.draw`)."""
-        from .draw import to_svg
+        """Notebook display: the graph with this schedule overlaid (see :mod:`fgraph.view.draw`)."""
+        from .view.draw import to_svg
 
         return to_svg(self.graph, self)
 

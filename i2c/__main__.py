@@ -47,7 +47,7 @@ def demo(task: str = "pendulum", *, iterations: int | None = None, variant: str 
         from .experiments import lqr_equivalence
 
         return lqr_equivalence(out)
-    from fgraph import draw, view
+    from fgraph import view
 
     from . import envs
     from .baselines import ilqr
@@ -88,7 +88,7 @@ def demo(task: str = "pendulum", *, iterations: int | None = None, variant: str 
     step = res.estep
     ic = i2c_chain(step.graph.dynamics, step.graph.cost, step.graph.priors, step.graph.alpha)
     sched = _section_schedule(ic)
-    draw.render(ic.chain.section, sched, path=out / "section.svg", format="svg", show_forms=True)
+    view.render(ic.chain.section, sched, path=out / "section.svg", format="svg", show_forms=True)
     return summary
 
 

@@ -301,7 +301,7 @@ def format_table(rows, *, values: bool = True) -> str:
 
 
 def plain_dot(graph: fg.Graph, *, rankdir: str = "LR", name: str | None = None) -> str:
-    """A minimal DOT text of a graph (factors as boxes, variables as labelled edges), without fgraph.draw."""
+    """A minimal DOT text of a graph (factors as boxes, variables as labelled edges), without fgraph.view."""
     def q(s):
         return '"' + str(s).replace('"', '\\"') + '"'
 
@@ -325,7 +325,7 @@ def plain_dot(graph: fg.Graph, *, rankdir: str = "LR", name: str | None = None) 
 def draw_side_by_side(d: Duality, out_dir, *, compact: int | bool | None = 3, stem: str = "duality_graphs") -> dict:
     """Draw the LQR graph and its dual Kalman graph next to each other (time axes aligned).
 
-    Uses :mod:`fgraph.draw` with Graphviz when both are available: the DOT texts, an SVG of each graph and
+    Uses :mod:`fgraph.view.draw` with Graphviz when both are available: the DOT texts, an SVG of each graph and
     one PNG with the two drawings side by side (the dual graph drawn right to left, so that ``xd_k`` sits
     under ``x_{T-k}``). Without them, writes the DOT texts of :func:`plain_dot` only.
 
@@ -334,7 +334,7 @@ def draw_side_by_side(d: Duality, out_dir, *, compact: int | bool | None = 3, st
     d : Duality
     out_dir : str or Path
     compact : int, bool or None
-        Passed to :func:`fgraph.draw.to_dot` (long chains show their first and last sections).
+        Passed to :func:`fgraph.view.to_dot` (long chains show their first and last sections).
     stem : str
         File name stem.
 
@@ -348,7 +348,7 @@ def draw_side_by_side(d: Duality, out_dir, *, compact: int | bool | None = 3, st
     out.mkdir(parents=True, exist_ok=True)
     files = {}
     try:
-        from fgraph import draw as fdraw
+        from fgraph.view import draw as fdraw
     except ImportError:  # pragma: no cover - the drawing module is optional
         fdraw = None
     lqr_g, dual_g = d.lqr.graph.graph, d.dual.graph

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 import fgraph as fg
-from fgraph import animate
+from fgraph import view
 from tests.dense import dense_posterior
 from tests.fgraph.test_draw import SVG, kalman_chain
 
@@ -77,7 +77,7 @@ CASES = [
 
 @pytest.mark.parametrize("name, msg, kind, text", CASES, ids=[c[0] for c in CASES])
 def test_summarize_table(name, msg, kind, text):
-    v = animate.summarize(msg)
+    v = view.summarize(msg)
     assert v.kind == kind
     rk, rm, rc = reference_view(msg)
     assert v.kind == rk
@@ -94,37 +94,37 @@ def test_summarize_table(name, msg, kind, text):
 def test_summarize_dual_messages():
     fwd = fg.Gaussian.moments([1.0, 0.0], [[2.0, 0.5], [0.5, 1.0]])
     definite = fg.Gaussian.canonical([0.3, -0.2], [[1.0, 0.2], [0.2, 0.5]]).to("dual", ref=fwd)
-    v = animate.summarize(definite)
+    v = view.summarize(definite)
     assert v.form == "dual" and v.kind == "gaussian"
     np.testing.assert_allclose(v.mean, np.linalg.solve([[1.0, 0.2], [0.2, 0.5]], [0.3, -0.2]), rtol=1e-9)
     rank1 = fg.Gaussian.canonical([0.5, 0.0], np.diag([2.0, 0.0])).to("dual", ref=fwd)
-    assert animate.summarize(rank1).kind == reference_view(rank1)[0] == "partial"
+    assert view.summarize(rank1).kind == reference_view(rank1)[0] == "partial"
     vague = fg.Gaussian.dual(np.zeros(2), np.zeros((2, 2)), fwd)
-    assert animate.summarize(vague).kind == "vague"
+    assert view.summarize(vague).kind == "vague"
     # a point-mass backward message has a dual pair but no canonical form
     point = fg.Gaussian.point([1.0, 2.0]).to("dual", ref=fwd)
-    assert animate.summarize(point).kind == "dual"
+    assert view.summarize(point).kind == "dual"
 
 
 def test_summarize_batched_messages():
     msg = fg.Gaussian.moments(np.array([[1.0], [5.0]]), np.array([[[1.0]], [[4.0]]]))
-    v = animate.summarize(msg)
+    v = view.summarize(msg)
     assert v.mean.tolist() == [1.0] and "batch element (0,)" in v.note
-    assert animate.summarize(msg, batch_index=(1,)).mean.tolist() == [5.0]
+    assert view.summarize(msg, batch_index=(1,)).mean.tolist() == [5.0]
 
 
 def test_charts_draw_the_two_sigma_region():
-    v = animate.summarize(fg.Gaussian.moments([1.0, 2.0], np.diag([4.0, 1.0])))
-    items = animate._chart_items(v, "#000000", 170.0, 84.0)
+    v = view.summarize(fg.Gaussian.moments([1.0, 2.0], np.diag([4.0, 1.0])))
+    items = view.charts._chart_items(v, "#000000", 170.0, 84.0)
     (poly,) = [it for it in items if it[0] == "polygon"]
     pts = np.asarray(poly[1])
     width, height = np.ptp(pts[:, 0]), np.ptp(pts[:, 1])
     assert width / height == pytest.approx(2.0, rel=1e-3)  # semi-axes 2*2 and 2*1, same scale on both axes
-    svg = animate.chart_svg(animate.summarize(fg.Gaussian.moments([0.0], [[1.0]])))
+    svg = view.chart_svg(view.summarize(fg.Gaussian.moments([0.0], [[1.0]])))
     root = ET.fromstring(svg)
     labels = [t.text for t in root.iter(f"{SVG}text")]
     assert labels == ["-2", "2"]
-    assert "vague" in animate.chart_svg(animate.summarize(fg.Gaussian.vague(1)))
+    assert "vague" in view.chart_svg(view.summarize(fg.Gaussian.vague(1)))
 
 
 # --------------------------------------------------------------------------- frames
@@ -133,7 +133,7 @@ def test_frames_follow_the_schedule_and_the_posterior():
     s = fg.schedule(g, backward="dual")
     post = fg.run(g, s)
     dense = dense_posterior(g)
-    fr = animate.frames(g, s, post)
+    fr = view.frames(g, s, post)
     assert [f.index for f in fr] == list(range(1, len(s) + 1))
     seen_marginals = 0
     for f, e in zip(fr, s.entries):
@@ -152,7 +152,7 @@ def test_frames_follow_the_schedule_and_the_posterior():
     assert seen_marginals >= len(g.edges) - sum(e.is_half for e in g.edges.values())
     assert {f.value.kind for f in fr} >= {"gaussian", "partial"}
     with pytest.raises(fg.ParameterError, match="highlight"):
-        animate.frames(g, s, post, highlight=3)
+        view.frames(g, s, post, highlight=3)
 
 
 def test_a_posterior_of_another_schedule_is_refused():
@@ -160,14 +160,14 @@ def test_a_posterior_of_another_schedule_is_refused():
     partial = fg.schedule(g, targets=["x0"])
     full = fg.schedule(g)
     with pytest.raises(fg.ScheduleError, match="has no message"):
-        animate.frames(g, full, fg.run(g, partial))
+        view.frames(g, full, fg.run(g, partial))
 
 
 @needs_dot
 def test_svg_frames(tmp_path):
     g = kalman_chain(3, blocks=False)
     s = fg.schedule(g)
-    svgs = animate.frames_svg(g, s)
+    svgs = view.frames_svg(g, s)
     assert len(svgs) == len(s)
     layout = None
     for k, svg in enumerate(svgs, 1):
@@ -184,7 +184,7 @@ def test_svg_frames(tmp_path):
                for i, el in groups.items() if i.startswith("factor:")}
         layout = layout or geo
         assert geo == layout  # frames line up
-    paths = animate.save_frames(g, s, tmp_path / "frames")
+    paths = view.save_frames(g, s, tmp_path / "frames")
     assert [p.name for p in paths][:2] == ["frame_001.svg", "frame_002.svg"] and len(paths) == len(s)
 
 
@@ -194,7 +194,7 @@ def test_gif_has_one_frame_per_message(tmp_path):
 
     g = kalman_chain(3)
     s = fg.schedule(g)
-    path = animate.save_gif(g, s, tmp_path / "out" / "steps.gif", duration=100)
+    path = view.save_gif(g, s, tmp_path / "out" / "steps.gif", duration=100)
     with Image.open(path) as im:
         assert im.format == "GIF"
         assert im.n_frames == len(s)
@@ -223,7 +223,7 @@ class _Ids(html.parser.HTMLParser):
 def test_html_page_is_self_contained(tmp_path):
     g = kalman_chain(3)
     s = fg.schedule(g)
-    page = animate.save_html(g, s, tmp_path / "page.html").read_text()
+    page = view.save_html(g, s, tmp_path / "page.html").read_text()
     p = _Ids()
     p.feed(page)
     assert not p.external
@@ -273,7 +273,7 @@ def test_step_through_page_in_chromium(browser, tmp_path):
     g = kalman_chain(3, blocks=False)  # prior, = with C and an observation, A, + with a noise source
     s = fg.schedule(g)
     post = fg.run(g, s)
-    page = animate.save_html(g, s, tmp_path / "steps.html", post, interval=150)
+    page = view.save_html(g, s, tmp_path / "steps.html", post, interval=150)
     browser.get(page.resolve().as_uri())
     WebDriverWait(browser, 30).until(lambda d: d.find_element(By.TAG_NAME, "body").get_attribute("data-ready"))
     el = browser.find_element

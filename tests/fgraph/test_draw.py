@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import fgraph as fg
-from fgraph import draw
+from fgraph import view
 from fgraph.__main__ import random_walk
 
 SVG = "{http://www.w3.org/2000/svg}"
@@ -149,12 +149,12 @@ def test_to_dot_is_pure(monkeypatch):
     monkeypatch.setattr(shutil, "which", lambda *a, **k: None)
     g = kalman_chain()
     s = fg.schedule(g)
-    text = draw.to_dot(g, s, show_forms=True, show_rules=True)
+    text = view.to_dot(g, s, show_forms=True, show_rules=True)
     assert text.startswith('digraph "kalman" {') and text.rstrip().endswith("}")
     assert text.count('class="message ') == len(s)
-    with pytest.raises(draw.GraphvizNotFoundError, match="dot.*not found"):
-        draw.render(g, s)
-    assert isinstance(draw.GraphvizNotFoundError("x"), fg.FGraphError)
+    with pytest.raises(view.GraphvizNotFoundError, match="dot.*not found"):
+        view.render(g, s)
+    assert isinstance(view.GraphvizNotFoundError("x"), fg.FGraphError)
 
 
 @needs_dot
@@ -162,7 +162,7 @@ def test_to_dot_is_pure(monkeypatch):
 def test_svg_shows_every_factor_variable_and_message(name):
     g = GRAPHS[name]()
     s = fg.schedule(g)
-    _, groups = parse(draw.to_svg(g, s))
+    _, groups = parse(view.to_svg(g, s))
     factors = {k[len("factor:"):] for k in groups if k.startswith("factor:")}
     edges = {k[len("edge:"):] for k in groups if k.startswith("edge:")}
     assert factors == set(g.nodes)
@@ -173,7 +173,7 @@ def test_svg_shows_every_factor_variable_and_message(name):
     for e in s.entries:
         el = msgs[f"msg:{e.index}"]
         assert e.direction in classes(el) and "message" in classes(el)
-        want = draw.FORWARD_COLOR if e.direction == "forward" else draw.BACKWARD_COLOR
+        want = view.FORWARD_COLOR if e.direction == "forward" else view.BACKWARD_COLOR
         assert stroke(el) == want.lower()
         assert text_of(el)[0] == str(e.index)
         # the arrow leaves the node that computes the message (the DOT title is "tail->head")
@@ -184,7 +184,7 @@ def test_svg_shows_every_factor_variable_and_message(name):
 @needs_dot
 def test_edge_labels_name_and_dimension_and_symbols():
     g = fusion()
-    _, groups = parse(draw.to_svg(g))
+    _, groups = parse(view.to_svg(g))
     assert text_of(groups["edge:rx"]) == ["rx (1)"]
     assert text_of(groups["edge:x"]) == ["x (2)"]
     assert text_of(groups["factor:R"]) == ["H"]
@@ -200,7 +200,7 @@ def test_edge_labels_name_and_dimension_and_symbols():
 
 def test_half_edges_end_at_invisible_terminals():
     g = kalman_chain()
-    text = draw.to_dot(g)
+    text = view.to_dot(g)
     assert re.search(r'"f:meas2" -> "t:xm2" \[id="edge:xm2"', text)
     assert re.search(r'"t:xm2" \[shape="point", style="invis"', text)
     assert sum(1 for e in g.edges.values() if e.is_half) == text.count('style="invis"')
@@ -209,10 +209,10 @@ def test_half_edges_end_at_invisible_terminals():
 def test_collapsed_and_expanded_composites():
     g = kalman_chain()
     s = fg.schedule(g)
-    collapsed = draw.to_dot(g, s)
+    collapsed = view.to_dot(g, s)
     assert 'id="factor:meas0"' in collapsed and "composite:meas0" not in collapsed
     assert "peripheries=2" in collapsed
-    expanded = draw.to_dot(g, s, collapse=False)
+    expanded = view.to_dot(g, s, collapse=False)
     for t in range(3):
         assert f'id="composite:meas{t}"' in expanded
         assert f'id="factor:meas{t}/eq"' in expanded and f'id="factor:meas{t}/C"' in expanded
@@ -222,7 +222,7 @@ def test_collapsed_and_expanded_composites():
     assert re.search(r'"f:meas0/eq" -> "f:A0" \[id="edge:xm0"', expanded)
     k = s.index("meas0", "out") + 1
     assert re.search(rf'"f:meas0/eq" -> "f:A0" \[id="msg:{k}"', expanded)
-    some = draw.to_dot(g, s, collapse={"meas1"})
+    some = view.to_dot(g, s, collapse={"meas1"})
     assert 'id="factor:meas1"' in some and 'id="composite:meas0"' in some and 'id="composite:meas2"' in some
     assert 'id="composite:meas1"' not in some
     assert expanded.count('class="message ') == len(s)
@@ -232,7 +232,7 @@ def test_collapsed_and_expanded_composites():
 def test_expanded_composites_render_every_inside_factor():
     g = composites()
     s = fg.schedule(g)
-    _, groups = parse(draw.to_svg(g, s, collapse=False))
+    _, groups = parse(view.to_svg(g, s, collapse=False))
     flat = g.flatten()
     factors = {k[len("factor:"):] for k in groups if k.startswith("factor:")}
     assert factors == set(flat.nodes)
@@ -246,7 +246,7 @@ def test_schedule_on_the_flattened_graph():
     g = kalman_chain()
     s = fg.schedule(g, expand=True)
     assert s.graph is not g
-    _, groups = parse(draw.to_svg(g, s))
+    _, groups = parse(view.to_svg(g, s))
     factors = {k[len("factor:"):] for k in groups if k.startswith("factor:")}
     assert factors == set(s.graph.nodes)
     assert {"composite:meas0", "composite:meas1", "composite:meas2"} <= set(groups)
@@ -256,9 +256,9 @@ def test_schedule_on_the_flattened_graph():
 def test_compact_view_of_a_long_chain():
     g, _ = random_walk(40)
     s = fg.schedule(g)
-    sec = draw.find_sections(g)
+    sec = view.find_sections(g)
     assert sorted(set(sec.values())) == list(range(40))
-    text = draw.to_dot(g, s)  # 40 sections > 30: compact by default
+    text = view.to_dot(g, s)  # 40 sections > 30: compact by default
     assert 'id="ellipsis"' in text and "sections 3\u201336" in text
     shown = set(re.findall(r'id="factor:([^"]+)"', text))
     kept = {n for n in g.nodes if sec.get(n) is None or sec[n] in (0, 1, 2, 37, 38, 39)}
@@ -266,26 +266,26 @@ def test_compact_view_of_a_long_chain():
     # the chain enters and leaves the ellipsis
     assert re.search(r'"f:plus2" -> "ellipsis" \[id="edge:x3"', text)
     assert re.search(r'"ellipsis" -> "f:x37.=" \[id="edge:x37"', text)
-    full = draw.to_dot(g, s, compact=False)
+    full = view.to_dot(g, s, compact=False)
     assert "ellipsis" not in full and full.count('class="message ') == len(s)
-    two = draw.to_dot(g, s, compact=2)
+    two = view.to_dot(g, s, compact=2)
     assert "sections 2\u201337" in two
-    assert draw.to_dot(random_walk(20)[0], compact=None).count("ellipsis") == 0
+    assert view.to_dot(random_walk(20)[0], compact=None).count("ellipsis") == 0
     with pytest.raises(fg.ParameterError, match="compact"):
-        draw.to_dot(g, compact=0)
+        view.to_dot(g, compact=0)
 
 
 def test_sections_only_for_chains():
-    assert draw.find_sections(fusion()) == {}
+    assert view.find_sections(fusion()) == {}
     g = fg.Graph("skip")
     g.source("a0", [0.0], [[1.0]], name="s0")
     g.matmul([[1.0]], "a1", "a0", name="m1")
     g.matmul([[1.0]], "a2", "a1", name="m5")  # joins section 1 to section 5 over 2: not a chain
     g.matmul([[1.0]], "a3", "a2", name="m2")
-    assert draw.find_sections(g) == {}
-    text = draw.to_dot(kalman_chain(), sections=False)
+    assert view.find_sections(g) == {}
+    text = view.to_dot(kalman_chain(), sections=False)
     assert "section:" not in text and "group=" not in text
-    text = draw.to_dot(kalman_chain())
+    text = view.to_dot(kalman_chain())
     assert all(f'id="section:{t}"' in text for t in range(3))
 
 
@@ -294,28 +294,28 @@ def test_forms_rules_and_values_in_labels():
     g = kalman_chain()
     s = fg.schedule(g, backward="dual")
     post = fg.run(g, s)
-    _, groups = parse(draw.to_svg(g, s, show_forms=True, show_rules=True))
+    _, groups = parse(view.to_svg(g, s, show_forms=True, show_rules=True))
     for e in s.entries:
         lines = text_of(groups[f"msg:{e.index}"])
         assert lines[0] == str(e.index)
         assert lines[1].startswith(e.form)
         assert lines[2] == e.rule
     assert any(e.form == "dual" for e in s.entries)
-    _, groups = parse(draw.to_svg(g, s, values={1: "first", "x1": "edge note"}))
+    _, groups = parse(view.to_svg(g, s, values={1: "first", "x1": "edge note"}))
     assert text_of(groups["msg:1"]) == ["1", "first"]
     assert text_of(groups["edge:x1"]) == ["x1 (2)", "edge note"]
-    text = draw.to_dot(g, s, values=post)
+    text = view.to_dot(g, s, values=post)
     m = post.message("prior", "out").mean
     assert f"({m[0]:.4g}, {m[1]:.4g})" in text
     with pytest.raises(fg.ParameterError, match="values"):
-        draw.to_dot(g, s, values=[1, 2])
+        view.to_dot(g, s, values=[1, 2])
 
 
 def test_highlight_states():
     g = kalman_chain()
     s = fg.schedule(g)
     for k in (1, 9, len(s)):
-        text = draw.to_dot(g, s, highlight=k)
+        text = view.to_dot(g, s, highlight=k)
         st = dict(re.findall(r'id="msg:(\d+)", class="message \w+ (\w+)"', text))
         assert len(st) == len(s)
         cons = {j + 1 for j in s.consumes(k - 1)}
@@ -326,20 +326,20 @@ def test_highlight_states():
         node = s.entries[k - 1].node
         assert re.search(rf'"f:{re.escape(node)}" \[[^]]*class="[^"]*active', text)
     assert any(s.consumes(8))  # the middle step does read earlier messages
-    text = draw.to_dot(g, s, highlight=["A1", "x1"])
+    text = view.to_dot(g, s, highlight=["A1", "x1"])
     assert re.search(r'id="factor:A1", class="factor matmul matrix highlight"', text)
     assert re.search(r'id="edge:x1", class="variable highlight"', text)
     with pytest.raises(fg.ParameterError, match="messages 1 to"):
-        draw.to_dot(g, s, highlight=len(s) + 1)
+        view.to_dot(g, s, highlight=len(s) + 1)
     with pytest.raises(fg.ParameterError, match="needs the schedule"):
-        draw.to_dot(g, highlight=1)
+        view.to_dot(g, highlight=1)
 
 
 @needs_dot
 def test_highlight_keeps_the_layout():
     g = kalman_chain()
     s = fg.schedule(g)
-    first, last = draw.render_many([draw.to_dot(g, s, highlight=1), draw.to_dot(g, s, highlight=len(s))])
+    first, last = view.render_many([view.to_dot(g, s, highlight=1), view.to_dot(g, s, highlight=len(s))])
 
     def geometry(svg):
         _, groups = parse(svg)
@@ -354,39 +354,39 @@ def test_bad_input_is_a_clear_error():
     s = fg.schedule(g)
     other = kalman_chain(2)
     with pytest.raises(fg.ScheduleError, match="derived for graph"):
-        draw.to_dot(other, s)
+        view.to_dot(other, s)
     with pytest.raises(fg.ParameterError, match="rankdir"):
-        draw.to_dot(g, rankdir="sideways")
+        view.to_dot(g, rankdir="sideways")
     with pytest.raises(fg.ParameterError, match="collapse"):
-        draw.to_dot(g, collapse="meas0")
+        view.to_dot(g, collapse="meas0")
     with pytest.raises(fg.ParameterError, match="format"):
-        draw.render(g, format="jpeg")
+        view.render(g, format="jpeg")
     g.observe("xm2", [1.0, 1.0], np.eye(2), name="late")
     with pytest.raises(fg.ScheduleError, match="changed"):
-        draw.to_dot(g, s)
+        view.to_dot(g, s)
 
 
 @needs_dot
 def test_render_formats_and_files(tmp_path):
     g = fusion()
-    png = draw.render(g, format="png")
+    png = view.render(g, format="png")
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
-    pdf = draw.render(g, format="pdf", path=tmp_path / "sub" / "g.pdf")
+    pdf = view.render(g, format="pdf", path=tmp_path / "sub" / "g.pdf")
     assert pdf[:5] == b"%PDF-" and (tmp_path / "sub" / "g.pdf").read_bytes() == pdf
-    svg = draw.render(g, fg.schedule(g), path=tmp_path / "g.svg")
+    svg = view.render(g, fg.schedule(g), path=tmp_path / "g.svg")
     assert isinstance(svg, str) and (tmp_path / "g.svg").read_text() == svg
-    many = draw.render_many([draw.to_dot(g), draw.to_dot(kalman_chain())], "png")
+    many = view.render_many([view.to_dot(g), view.to_dot(kalman_chain())], "png")
     assert len(many) == 2 and all(p[:4] == b"\x89PNG" for p in many)
-    assert len(draw.render_many([draw.to_dot(g)] * 3, "svg")) == 3
-    with pytest.raises(draw.GraphvizError, match="exited"):
-        draw._run_dot("digraph { a -> }", "svg", "dot")
+    assert len(view.render_many([view.to_dot(g)] * 3, "svg")) == 3
+    with pytest.raises(view.GraphvizError, match="exited"):
+        view.draw._run_dot("digraph { a -> }", "svg", "dot")
 
 
 @needs_dot
 def test_loopy_and_rankdir():
     g = loopy()
     assert g.has_cycle
-    _, groups = parse(draw.to_svg(g, rankdir="TB"))
+    _, groups = parse(view.to_svg(g, rankdir="TB"))
     assert {k[7:] for k in groups if k.startswith("factor:")} == set(g.nodes)
     assert {k[5:] for k in groups if k.startswith("edge:")} == set(g.edges)
 
@@ -421,12 +421,12 @@ def test_nested_composites_and_awkward_names():
     cases = {True: {"o1"}, False: {"o1/mb/eq", "o1/mb/C", "o1/noise", "o1/plus"},
              frozenset({"o1/mb"}): {"o1/mb", "o1/noise", "o1/plus"}}
     for collapse, inside in cases.items():
-        text = draw.to_dot(g, s, collapse=collapse)
+        text = view.to_dot(g, s, collapse=collapse)
         factors = set(re.findall(r'id="factor:((?:[^"\\]|\\.)*)"', text))
         assert factors == inside | {'pr\\"ior', "y"}
         assert text.count('class="message ') == len(s)
     if shutil.which("dot"):
-        _, groups = parse(draw.to_svg(g, s, collapse=False))
+        _, groups = parse(view.to_svg(g, s, collapse=False))
         assert {'factor:pr"ior', "composite:o1", "composite:o1/mb"} <= set(groups)
 
 
@@ -435,28 +435,28 @@ def test_a_plain_message_order_is_drawn_like_a_schedule():
     # eqa joins a (x1), a1 (x2), a2 (x3); eqb joins b1 (x1), b2 (x2), b (x3)
     order = [("pa", "out"), ("eqa", "x2"), ("M1", "out"), ("eqb", "x3"), ("yb", "in"), ("eqb", "x1"),
              ("M1", "in"), ("eqa", "x1"), ("eqa", "x2")]
-    text = draw.to_dot(g, order, show_forms=True, show_rules=True)
+    text = view.to_dot(g, order, show_forms=True, show_rules=True)
     labels = re.findall(r'id="msg:(\d+)", class="message (\w+)", label="([^"]*)"', text)
     assert [int(k) for k, _, _ in labels] == list(range(1, len(order) + 1))
     assert [d for _, d, _ in labels] == ["forward" if g.is_forward(*m) else "backward" for m in order]
     assert all(lab == k for k, _, lab in labels)  # a plain order has no forms or rules to show
-    mo = draw.MessageOrder.of(g, order)
+    mo = view.MessageOrder.of(g, order)
     assert mo.consumes(3) == [2]  # eqb.x3 reads M1.out; nothing has come from M2 yet
     assert mo.consumes(7) == [6]  # eqa.x1 reads M1.in
     assert mo.consumes(8) == [0]  # the repeated eqa.x2 reads pa.out again
-    text = draw.to_dot(g, order, highlight=8)
+    text = view.to_dot(g, order, highlight=8)
     assert re.search(r'id="msg:7", class="message backward consumed"', text)
     assert re.search(r'id="msg:8", class="message backward current"', text)
     with pytest.raises(fg.ScheduleError, match="no interface"):
-        draw.to_dot(g, [("pa", "in")])
+        view.to_dot(g, [("pa", "in")])
     with pytest.raises(fg.ScheduleError, match="no node"):
-        draw.to_dot(g, [("nobody", "out")])
+        view.to_dot(g, [("nobody", "out")])
 
 
 def test_loopy_bp_sweep_with_its_values():
     g = loopy()
     res = fg.loopy_bp(g, tol=1e-12)
-    text = draw.to_dot(g, res.order, values=res)
+    text = view.to_dot(g, res.order, values=res)
     assert text.count('class="message ') == len(res.order)
     m = res.messages[res.order[0]]
     assert f'label="1\\n{m.mean[0]:.4g} \u00b1' in text

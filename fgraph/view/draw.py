@@ -35,7 +35,7 @@ SVG hooks
 Examples
 --------
 >>> import numpy as np, fgraph as fg
->>> from fgraph.draw import to_dot
+>>> from fgraph.view import to_dot
 >>> g = fg.Graph("walk")
 >>> g.source("x0", [0.0], [[1.0]], name="prior")
 'prior'
@@ -53,53 +53,47 @@ True
 from __future__ import annotations
 
 import os
-import re
 import shutil
 import subprocess
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-from .exceptions import FGraphError, ParameterError, ScheduleError
-from .graph import Graph
-from .nodes import Addition, Composite, Equality, MatMul, Observation, Source
+from fgraph.exceptions import FGraphError, ParameterError, ScheduleError
+from fgraph.graph import Graph
+
+from .dot import (
+    _attrs,
+    _build,
+    _compact_keep,
+    _emit_tree,
+    _factor_line,
+    _insert,
+    _label,
+    _q,
+    _Raw,
+    _spine,
+    _top,
+    find_sections,
+)
+from .values import BACKWARD_COLOR, CONSUMED_COLOR, FORWARD_COLOR, PENDING_COLOR, summarize
 
 __all__ = [
     "to_dot",
     "render",
     "render_many",
     "to_svg",
-    "find_sections",
     "dot_available",
     "MessageOrder",
     "GraphvizError",
     "GraphvizNotFoundError",
-    "FORWARD_COLOR",
-    "BACKWARD_COLOR",
-    "CONSUMED_COLOR",
-    "CURRENT_FILL",
-    "PENDING_COLOR",
     "FORMATS",
 ]
 
-#: Colour of forward messages (Okabe-Ito blue).
-FORWARD_COLOR = "#0072B2"
-#: Colour of backward messages (Okabe-Ito vermillion).
-BACKWARD_COLOR = "#D55E00"
-#: Colour of the messages the highlighted message reads (Okabe-Ito bluish green).
-CONSUMED_COLOR = "#009E73"
-#: Fill of the node that computes the highlighted message (Okabe-Ito yellow).
-CURRENT_FILL = "#F0E442"
-#: Colour of messages not computed yet at the highlighted step.
-PENDING_COLOR = "#C8C8C8"
 #: Output formats of :func:`render`.
 FORMATS = ("svg", "png", "pdf")
 
 _FONT = "Helvetica,Arial,sans-serif"
-_SECTION_COLOR = "#D9D9D9"
-_AUTO_COMPACT_SECTIONS = 30  # compact=None elides sections of chains longer than this
-_AUTO_COMPACT_KEEP = 3
 _RANKDIRS = ("LR", "RL", "TB", "BT")
-_TRAILING_INT = re.compile(r"(\d+)\D*$")
 
 
 class GraphvizError(FGraphError):
@@ -113,207 +107,7 @@ class GraphvizNotFoundError(GraphvizError):
     """
 
 
-# --------------------------------------------------------------------------- DOT text helpers
-def _q(text) -> str:
-    """A DOT double-quoted string."""
-    return '"' + str(text).replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
-
-
-def _label(lines) -> str:
-    """A multi-line DOT label (lines centred)."""
-    return '"' + "\\n".join(str(s).replace("\\", "\\\\").replace('"', '\\"') for s in lines) + '"'
-
-
-def _css(text: str) -> str:
-    """``text`` made safe as one SVG class name."""
-    return re.sub(r"[^A-Za-z0-9_-]", "_", str(text)) or "_"
-
-
-def _attrs(d: dict) -> str:
-    parts = []
-    for k, v in d.items():
-        if v is None:
-            continue
-        if isinstance(v, _Raw):
-            parts.append(f"{k}={v.text}")
-        elif isinstance(v, bool):
-            parts.append(f"{k}={'true' if v else 'false'}")
-        elif isinstance(v, (int, float)):
-            parts.append(f"{k}={v}")
-        else:
-            parts.append(f"{k}={_q(v)}")
-    return "[" + ", ".join(parts) + "]"
-
-
-@dataclass(frozen=True)
-class _Raw:
-    text: str
-
-
-# --------------------------------------------------------------------------- sections
-def _top(name: str) -> str:
-    return name.split("/", 1)[0]
-
-
-def find_sections(graph: Graph) -> dict:
-    """Section of each node of a chain, from its trailing integer.
-
-    A node belongs to section ``t`` when its name (for nodes inside composites: the name of the top-level
-    composite) ends in the integer ``t``, possibly followed by non-digits (``plus3``, ``x3.=``,
-    ``meas3/eq``). Sections are used only when there are at least two of them and every edge joins a
-    section to itself, to the next or previous one, or to a node without a section; otherwise the graph is
-    not treated as a chain and the result is empty.
-
-    Parameters
-    ----------
-    graph : Graph
-
-    Returns
-    -------
-    dict of str to int
-        ``{node name: section}`` for the nodes that have one; empty when the graph is not a chain.
-
-    Examples
-    --------
-    >>> import fgraph as fg
-    >>> from fgraph.__main__ import random_walk
-    >>> g, _ = random_walk(3)
-    >>> s = find_sections(g)
-    >>> s["plus0"], s["x1.="], s["y2"], "prior" in s
-    (0, 1, 2, False)
-    """
-    sec = {}
-    for name in graph.nodes:
-        m = _TRAILING_INT.search(_top(name))
-        if m:
-            sec[name] = int(m.group(1))
-    keys = sorted(set(sec.values()))
-    if len(keys) < 2:
-        return {}
-    rank = {k: r for r, k in enumerate(keys)}
-    for e in graph.edges.values():
-        ss = [sec.get(n) for n, _ in e.ends]
-        ss = [rank[s] for s in ss if s is not None]
-        if len(ss) == 2 and abs(ss[0] - ss[1]) > 1:
-            return {}
-    return sec
-
-
-# --------------------------------------------------------------------------- the drawing model
-@dataclass
-class _Leaf:
-    dot_id: str
-    full: str
-    node: object
-    path: tuple  # cluster path: ("section", key), then composite prefixes
-
-
-@dataclass
-class _Link:
-    name: str  # full edge name
-    label: str
-    dim: object
-    tail: str
-    head: str
-    half: bool
-    chain: bool = False
-
-
-@dataclass
-class _Model:
-    leaves: dict = field(default_factory=dict)  # dot id -> _Leaf
-    endpoint: dict = field(default_factory=dict)  # (full node, iface) -> dot id
-    clusters: dict = field(default_factory=dict)  # composite prefix -> (label, kind, real composite?)
-    links: list = field(default_factory=list)
-    terminals: set = field(default_factory=set)
-    link_of: dict = field(default_factory=dict)  # full edge name -> _Link
-
-
-def _collapsed(collapse, full: str) -> bool:
-    if collapse is True or collapse is False:
-        return collapse
-    return full in collapse
-
-
-def _build(graph: Graph, collapse) -> _Model:
-    model = _Model()
-    _walk(graph, "", (), collapse, model, terminals=())
-    return model
-
-
-def _flat_path(name: str) -> tuple:
-    """Cluster prefixes of a flattened name ``a/b/c``: ``("a", "a/b")``."""
-    parts = name.split("/")[:-1]
-    return tuple("/".join(parts[: i + 1]) for i in range(len(parts)))
-
-
-def _walk(g: Graph, prefix: str, cpath: tuple, collapse, model: _Model, terminals) -> None:
-    for name, node in g.nodes.items():
-        full = prefix + name
-        if isinstance(node, Composite) and not _collapsed(collapse, full):
-            model.clusters[full] = (f"{full}  ({node.kind})", node.kind, True)
-            inner = node.inside()
-            _walk(inner, full + "/", cpath + (full,), collapse, model, terminals=node.interfaces)
-            for iface in node.interfaces:
-                (n_in, i_in), = inner.edges[iface].ends
-                model.endpoint[(full, iface)] = model.endpoint[(full + "/" + n_in, i_in)]
-            continue
-        flat = tuple(prefix + p for p in _flat_path(name))
-        for p in flat:
-            model.clusters.setdefault(p, (p, "composite", False))
-        dot_id = "f:" + full
-        model.leaves[dot_id] = _Leaf(dot_id, full, node, cpath + flat)
-        for iface in node.interfaces:
-            model.endpoint[(full, iface)] = dot_id
-    for e in g.edges.values():
-        if e.name in terminals or not e.ends:
-            continue
-        full = prefix + e.name
-        local = e.name.rsplit("/", 1)[-1] if prefix or "/" in e.name else e.name
-        if e.is_half:
-            (n, i), = e.ends
-            term = "t:" + full
-            model.terminals.add(term)
-            end = model.endpoint[(prefix + n, i)]
-            tail, head = (end, term) if e.tail >= 0 else (term, end)
-        else:
-            a, b = e.ends[e.tail], e.ends[1 - e.tail]
-            tail, head = model.endpoint[(prefix + a[0], a[1])], model.endpoint[(prefix + b[0], b[1])]
-        link = _Link(full, local, e.dim, tail, head, e.is_half)
-        model.links.append(link)
-        model.link_of[full] = link
-
-
-def _factor_attrs(leaf: _Leaf, show_names: bool) -> dict:
-    node = leaf.node
-    kind = node.kind
-    tip = f"{leaf.full}: {node.describe()}"
-    attrs = {"id": f"factor:{leaf.full}", "class": f"factor {_css(kind)}", "tooltip": tip}
-    name_line = [leaf.full.rsplit("/", 1)[-1]] if show_names else []
-    if isinstance(node, Observation):
-        attrs.update(shape="box", style="filled", fillcolor="black", color="black", label="",
-                     width=0.16, height=0.16, fixedsize=True,
-                     xlabel=leaf.full.rsplit("/", 1)[-1], fontsize=9)
-        attrs["class"] += " clamp" if node.clamped else " observation"
-        return attrs
-    text = node.label
-    if isinstance(node, (Equality, Addition)) and not show_names:
-        attrs.update(shape="box", label=text, width=0.36, height=0.36, fixedsize=True, fontsize=14)
-        return attrs
-    if isinstance(node, Composite):
-        attrs.update(shape="box", peripheries=2, label=_Raw(_label([text] + name_line)))
-        attrs["class"] += " composite collapsed"
-        return attrs
-    if isinstance(node, Source):
-        attrs["class"] += " source"
-        if node.status == "zero" and node.message.form == "canonical":
-            attrs["class"] += " vague"
-    elif isinstance(node, MatMul):
-        attrs["class"] += " matrix"
-    attrs.update(shape="box", label=_Raw(_label([text] + name_line)), height=0.36, width=0.36)
-    return attrs
-
-
+# --------------------------------------------------------------------------- message orders and schedules
 @dataclass(frozen=True)
 class _OrderEntry:
     """A message of a plain message order (no rule chosen): what the overlay needs of a schedule entry."""
@@ -442,8 +236,6 @@ def _resolve_values(values, schedule):
     if msgs is not None and hasattr(msgs, "get"):
         if schedule is None:
             raise ParameterError("values=<Posterior> labels the schedule's messages: give the schedule too")
-        from .animate import summarize
-
         return {e.index: summarize(msgs[(e.node, e.interface)]).short
                 for e in schedule.entries if (e.node, e.interface) in msgs}, {}
     raise ParameterError(f"values must be a dict or a Posterior, got {type(values).__name__}")
@@ -660,94 +452,6 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
     return "\n".join(out) + "\n"
 
 
-def _compact_keep(compact, n_sections: int):
-    """How many sections to keep at each end, or None for no compaction."""
-    if compact is None:
-        keep = _AUTO_COMPACT_KEEP if n_sections > _AUTO_COMPACT_SECTIONS else None
-    elif compact is False:
-        keep = None
-    elif compact is True:
-        keep = _AUTO_COMPACT_KEEP
-    elif isinstance(compact, int) and compact >= 1:
-        keep = compact
-    else:
-        raise ParameterError(f"compact must be None, True, False or a positive int, got {compact!r}")
-    if keep is None or n_sections <= 2 * keep + 1:
-        return None
-    return keep
-
-
-def _spine(g: Graph, model: _Model, sec: dict) -> set:
-    """Dot ids of the nodes on the time axis of a chain: a longest shortest path (double sweep) from the
-    first section, preferring to start where edges leave and to end where they enter."""
-    import networkx as nx
-
-    keys = sorted(set(sec.values()))
-    G = nx.Graph()
-    tails, heads = set(), set()
-    for link in model.links:
-        if not link.half:
-            G.add_edge(link.tail, link.head)
-            tails.add(link.tail)
-            heads.add(link.head)
-    first = [model.endpoint[(n, g.nodes[n].interfaces[0])] for n, s in sec.items() if s == keys[0]]
-    first = [f for f in first if f in G]
-    if not first:
-        return set()
-    order = {v: k for k, v in enumerate(G)}
-    d0 = nx.single_source_shortest_path_length(G, first[0])
-    u = max(d0, key=lambda v: (d0[v], v in tails and v not in heads, -order[v]))
-    d1 = nx.single_source_shortest_path_length(G, u)
-    v = max(d1, key=lambda w: (d1[w], w in heads and w not in tails, -order[w]))
-    return set(nx.shortest_path(G, u, v))
-
-
-def _factor_line(leaf: _Leaf, show_names: bool, emph: bool, active: bool, spine: bool = False) -> str:
-    attrs = _factor_attrs(leaf, show_names)
-    if spine:
-        attrs["group"] = "spine"
-    if active:
-        attrs.update(style="filled", fillcolor=CURRENT_FILL, penwidth=2.0)
-        if isinstance(leaf.node, Observation):
-            attrs.update(fillcolor="black", color=CURRENT_FILL, penwidth=3.0)
-        attrs["class"] += " active"
-    if emph:
-        attrs.update(penwidth=2.5)
-        attrs["class"] += " highlight"
-    return _attrs(attrs) + ";"
-
-
-def _insert(tree: dict, path: tuple, line: str) -> None:
-    node = tree
-    for p in path:
-        node = node.setdefault(("c", p), {})
-    node.setdefault(("lines",), []).append(line)
-
-
-def _emit_tree(tree: dict, model: _Model, out: list, depth: int) -> None:
-    pad = "  " * depth
-    for line in tree.get(("lines",), []):
-        out.append(pad[2:] + line)
-    for key, sub in tree.items():
-        if key == ("lines",):
-            continue
-        p = key[1]
-        if isinstance(p, tuple) and p[0] == "section":
-            attrs = {"id": f"section:{p[1]}", "class": "section", "label": str(p[1]), "style": "dashed",
-                     "color": _SECTION_COLOR, "fontcolor": "#999999", "fontsize": 9, "labeljust": "l"}
-            name = f"cluster_section_{p[1]}"
-        else:
-            label, kind, _ = model.clusters.get(p, (p, "composite", False))
-            attrs = {"id": f"composite:{p}", "class": f"composite {_css(kind)} expanded", "label": label,
-                     "style": "rounded", "color": "#777777", "fontsize": 10, "labeljust": "l"}
-            name = f"cluster_composite_{p}"
-        out.append(f"{pad}subgraph {_q(name)} {{")
-        for k, v in attrs.items():
-            out.append(f"{pad}  {k}={_q(v) if not isinstance(v, (int, float)) else v};")
-        _emit_tree(sub, model, out, depth + 1)
-        out.append(f"{pad}}}")
-
-
 # --------------------------------------------------------------------------- rendering
 def dot_available(program: str = "dot") -> bool:
     """True when the Graphviz program is installed (on ``PATH``)."""
@@ -761,7 +465,7 @@ def _run_dot(source: str, fmt: str, program: str) -> bytes:
     if exe is None:
         raise GraphvizNotFoundError(
             f"the Graphviz program {program!r} was not found on PATH; install Graphviz (for example "
-            f"'apt-get install graphviz') to render drawings. fgraph.draw.to_dot works without it."
+            f"'apt-get install graphviz') to render drawings. fgraph.view.to_dot works without it."
         )
     try:
         proc = subprocess.run([exe, f"-T{fmt}"], input=source.encode("utf-8"), capture_output=True,
