@@ -24,9 +24,9 @@ import _common
 import numpy as np
 
 import fgraph as fg
-from fgraph import draw
+from fgraph import view
 from fgraph.exceptions import CycleError
-from fgraph.plot import PALETTE, save_figure
+from fgraph.view import PALETTE, save_figure
 
 OBS_VAR = 0.3   # variance of each cell's observation
 SMOOTH_VAR = 0.3  # variance of each neighbour difference
@@ -142,7 +142,7 @@ def main(argv=None) -> None:
     _common.wrote(save_figure(fig, args.out / "variances.png"))
 
     small = grid_graph(y[:3, :3])
-    draw.render(small, path=args.out / "graph.svg")
+    view.render(small, path=args.out / "graph.svg")
     _common.wrote(args.out / "graph.svg")
 
 

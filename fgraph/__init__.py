@@ -17,7 +17,7 @@ numerics), :mod:`fgraph.messages` (Gaussian messages in moment, canonical and du
 :mod:`fgraph.model` (node types and the graph builder), :mod:`fgraph.rules` (the rule registry, one module
 per node type), :mod:`fgraph.inference` (schedules, the engine, the posterior, loopy BP),
 :mod:`fgraph.chain` (chains compiled into sequential or time-parallel runs), :mod:`fgraph.api` (schedule,
-run and infer for graphs and chains) and the views (drawings, step-through, plots).
+run and infer for graphs and chains) and :mod:`fgraph.view` (drawings, the step-through, plots).
 """
 
 from fgraph.exceptions import (
@@ -54,10 +54,10 @@ from fgraph import rules
 from fgraph.inference import LinearGaussian, LoopyResult, Posterior, Schedule, ScheduleEntry, loopy_bp
 from fgraph.chain import Chain, ChainPosterior, ChainSchedule
 from fgraph.api import infer, run, schedule
-from fgraph import draw as _draw
+from fgraph import view
 from fgraph.model import display as _display
 
-_display.register_svg(lambda graph, schedule=None: _draw.to_svg(graph, schedule))
+_display.register_svg(view.to_svg)
 
 __all__ = [
     "Gaussian", "FORMS",
