@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-fast test-latest bench lint clean sysdeps browser
+.PHONY: demo test test-fast test-latest docs bench lint clean sysdeps browser
 
 # small matrices: one BLAS thread per process is faster than many (and the tests run two processes)
 export OPENBLAS_NUM_THREADS ?= 1
@@ -47,6 +47,10 @@ test-latest: browser
 	.venv-latest/bin/python -m pip install -q --upgrade pip
 	.venv-latest/bin/python -m pip install -q --upgrade --upgrade-strategy eager -e '.[test,plot]'
 	MPLBACKEND=Agg .venv-latest/bin/python -m pytest -q -n 2
+
+# the documentation pages (docs/): links, module names and code blocks checked
+docs: $(STAMP)
+	MPLBACKEND=Agg $(BIN)/python docs/check.py
 
 bench: $(VENV)/.bench
 	$(BIN)/python benchmarks/performance.py

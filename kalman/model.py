@@ -2,7 +2,7 @@
 
 The parameter record, its validation, and simulation.
 
-The model (names as in the project glossary)::
+The model (names as in the project glossary, `docs/glossary.md`)::
 
     x[t+1] = A_t x[t] + B_t u[t] + b_t + w_t,   w_t ~ N(0, Q_t),   t = 0, ..., T-2
     y[t]   = C_t x[t] + D_t u[t] + d_t + v_t,   v_t ~ N(0, R_t),   t = 0, ..., T-1
