@@ -59,7 +59,8 @@ import fgraph as fg
 from fgraph.validate import check_matrix, check_psd, check_vector
 from fgraph.exceptions import DimensionError, ParameterError
 
-from i2c.lqr import CostObservation, LQRProblem, _frozen, _matrix, _psd, _vector
+from i2c.lqr import CostObservation, LQRProblem
+from i2c.lqr.params import frozen, step_matrices, step_psd, step_vectors
 
 __all__ = ["LAYOUTS", "I2CGraph", "I2CPriors", "LinearGaussianDynamics", "i2c_graph"]
 
@@ -96,15 +97,15 @@ class LinearGaussianDynamics:
 
     def __post_init__(self):
         T = _horizon(self.horizon)
-        A = _matrix(self.A, T, "dynamics matrix A")
+        A = step_matrices(self.A, T, "dynamics matrix A")
         n = A.shape[1]
         if A.shape[2] != n:
             raise DimensionError(f"dynamics matrix A must be square, got shape {A.shape[1:]}")
-        B = _matrix(self.B, T, "input matrix B", rows=n)
-        a = np.zeros((T, n)) if self.a is None else _vector(self.a, T, "affine term a", n)
-        S = np.zeros((T, n, n)) if self.Sigma_eta is None else _psd(self.Sigma_eta, T, "process noise Sigma_eta", n)
+        B = step_matrices(self.B, T, "input matrix B", rows=n)
+        a = np.zeros((T, n)) if self.a is None else step_vectors(self.a, T, "affine term a", n)
+        S = np.zeros((T, n, n)) if self.Sigma_eta is None else step_psd(self.Sigma_eta, T, "process noise Sigma_eta", n)
         for name, val in (("A", A), ("B", B), ("a", a), ("Sigma_eta", S)):
-            object.__setattr__(self, name, _frozen(val))
+            object.__setattr__(self, name, frozen(val))
         object.__setattr__(self, "horizon", T)
 
     @classmethod
@@ -153,12 +154,12 @@ class I2CPriors:
         V0 = check_psd(check_matrix(self.x0_cov, "prior covariance of x0"), "prior covariance of x0", n)
         if V0.ndim != 2:
             raise DimensionError(f"prior covariance of x0: expected shape ({n}, {n}), got {V0.shape}")
-        Su = _matrix(self.u_cov, T, "input prior covariance Sigma_u")
+        Su = step_matrices(self.u_cov, T, "input prior covariance Sigma_u")
         m = Su.shape[1]
-        Su = _psd(Su, T, "input prior covariance Sigma_u", m, definite=True)
-        mu = _vector(self.u_mean, T, "input prior mean mu_u", m)
+        Su = step_psd(Su, T, "input prior covariance Sigma_u", m, definite=True)
+        mu = step_vectors(self.u_mean, T, "input prior mean mu_u", m)
         for name, val in (("x0_mean", x0), ("x0_cov", V0), ("u_mean", mu), ("u_cov", Su)):
-            object.__setattr__(self, name, _frozen(val))
+            object.__setattr__(self, name, frozen(val))
         object.__setattr__(self, "horizon", T)
 
     @classmethod

@@ -63,7 +63,8 @@ import fgraph as fg
 from fgraph.exceptions import NumericalError, ParameterError
 
 from i2c.graph import I2CGraph, I2CPriors, LinearGaussianDynamics, i2c_graph
-from i2c.lqr import CostObservation, _frozen
+from i2c.lqr import CostObservation
+from i2c.lqr.params import frozen
 from i2c.policy import LinearGaussianPolicy, PolicyGains, controller
 from i2c.progress import Progress
 
@@ -215,13 +216,13 @@ def estep(dynamics: LinearGaussianDynamics, cost: CostObservation, priors: I2CPr
         evidence = _log_evidence(post)
     return EStep(
         graph=ig, posterior=post,
-        x_mean=_frozen(x_mean), x_cov=_frozen(_sym(np.stack([g.cov for g in xm]))),
-        u_mean=_frozen(u_mean), u_cov=_frozen(_sym(np.stack([g.cov for g in um]))),
-        xu_cov=None if xu is None else _frozen(xu),
-        filtered_mean=_frozen(np.stack([f.mean[:n] for f in filt])),
-        filtered_cov=_frozen(_sym(np.stack([f.cov[:n, :n] for f in filt]))),
-        predicted_mean=_frozen(np.stack([f.mean for f in pred])),
-        predicted_cov=_frozen(_sym(np.stack([f.cov for f in pred]))),
+        x_mean=frozen(x_mean), x_cov=frozen(_sym(np.stack([g.cov for g in xm]))),
+        u_mean=frozen(u_mean), u_cov=frozen(_sym(np.stack([g.cov for g in um]))),
+        xu_cov=None if xu is None else frozen(xu),
+        filtered_mean=frozen(np.stack([f.mean[:n] for f in filt])),
+        filtered_cov=frozen(_sym(np.stack([f.cov[:n, :n] for f in filt]))),
+        predicted_mean=frozen(np.stack([f.mean for f in pred])),
+        predicted_cov=frozen(_sym(np.stack([f.cov for f in pred]))),
         expected_cost=expected_cost(ig, post), mean_cost=cost.cost(x_mean, u_mean), dof=_dof(cost),
         log_evidence=evidence,
     )
@@ -306,15 +307,15 @@ def estep_chain(dynamics: LinearGaussianDynamics, cost: CostObservation, priors:
     evidence = _log_evidence(post)
     return EStep(
         graph=ic, posterior=post,
-        x_mean=_frozen(x_mean), x_cov=_frozen(_sym(np.array(xm.cov))),
-        u_mean=_frozen(u_mean), u_cov=_frozen(_sym(np.array(um.cov))),
-        xu_cov=_frozen(np.array(sm.cov[:, :n, n:])),
-        filtered_mean=_frozen(np.array(filt.mean[:, :n])),
-        filtered_cov=_frozen(_sym(np.array(filt.cov[:, :n, :n]))),
-        predicted_mean=_frozen(np.array(pred.mean[1:])),
-        predicted_cov=_frozen(_sym(np.array(pred.cov[1:]))),
+        x_mean=frozen(x_mean), x_cov=frozen(_sym(np.array(xm.cov))),
+        u_mean=frozen(u_mean), u_cov=frozen(_sym(np.array(um.cov))),
+        xu_cov=frozen(np.array(sm.cov[:, :n, n:])),
+        filtered_mean=frozen(np.array(filt.mean[:, :n])),
+        filtered_cov=frozen(_sym(np.array(filt.cov[:, :n, :n]))),
+        predicted_mean=frozen(np.array(pred.mean[1:])),
+        predicted_cov=frozen(_sym(np.array(pred.cov[1:]))),
         expected_cost=total, mean_cost=cost.cost(x_mean, u_mean), dof=_dof(cost), log_evidence=evidence,
-        filtered_u_mean=_frozen(np.array(filt.mean[:, n:])),
+        filtered_u_mean=frozen(np.array(filt.mean[:, n:])),
     )
 
 
@@ -522,8 +523,8 @@ def run_em(model, priors: I2CPriors, alpha: float, *, max_iter: int = 100, tol: 
         pol = chain_controller(last, covariance=covariance)
     else:
         pol = controller(last.graph, last.posterior, covariance=covariance, method=method)
-    return I2CResult(policy=pol, alpha=_frozen(alphas), expected_cost=_frozen(costs), mean_cost=_frozen(mcosts),
-                     log_evidence=_frozen(evid), x_mean=last.x_mean, x_cov=last.x_cov, u_mean=last.u_mean,
+    return I2CResult(policy=pol, alpha=frozen(alphas), expected_cost=frozen(costs), mean_cost=frozen(mcosts),
+                     log_evidence=frozen(evid), x_mean=last.x_mean, x_cov=last.x_cov, u_mean=last.u_mean,
                      u_cov=last.u_cov, priors=priors, estep=last, n_iter=len(alphas), converged=converged)
 
 

@@ -35,7 +35,8 @@ from fgraph.exceptions import NumericalError, ParameterError
 
 from i2c.graph import I2CPriors, LinearGaussianDynamics
 from i2c.inference import EStep, estep_chain, update_alpha, update_priors
-from i2c.lqr import CostObservation, _frozen
+from i2c.lqr import CostObservation
+from i2c.lqr.params import frozen
 from i2c.policy import LinearGaussianPolicy, PolicyGains, controller
 from i2c.progress import Progress
 
@@ -272,7 +273,7 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     pol = controller(step.graph, step.posterior)
     return NonlinearI2CResult(
         task=env.name, variant=env.variant, policy=pol, x_mean=step.x_mean, x_cov=step.x_cov,
-        u_mean=step.u_mean, u_cov=step.u_cov, alpha=_frozen(alphas), predicted_cost=_frozen(predicted),
-        expected_cost=_frozen(expected), seconds_per_iteration=elapsed / len(alphas), n_iter=len(alphas),
+        u_mean=step.u_mean, u_cov=step.u_cov, alpha=frozen(alphas), predicted_cost=frozen(predicted),
+        expected_cost=frozen(expected), seconds_per_iteration=elapsed / len(alphas), n_iter=len(alphas),
         converged=converged, estep=step,
     )
