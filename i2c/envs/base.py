@@ -31,8 +31,13 @@ import numpy as np
 from fgraph.validate import check_matrix, check_psd, check_vector
 from fgraph.exceptions import DimensionError, ParameterError
 
+from i2c.envs.arrays import array_namespace, complex_safe_clip, frozen, stack_last, traced
+from i2c.envs.render import render_trajectory
+from i2c.envs.settings import GPSSettings, I2CSettings, ILQRSettings
 from i2c.jacobians import linearize
 
+# the settings and array helpers live in their own modules; they stay importable from here, where the
+# environments' users import them
 __all__ = [
     "NOISE_LAWS",
     "VARIANTS",
@@ -50,187 +55,6 @@ VARIANTS = ("paper", "corrected")
 
 #: Laws of the simulator's process noise (see :class:`Env`).
 NOISE_LAWS = ("std_matrix", "covariance")
-
-
-def _frozen(a) -> np.ndarray:
-    a = np.array(a, dtype=float)
-    a.setflags(write=False)
-    return a
-
-
-def _namespace(*arrays):
-    """``autograd.numpy`` when autograd traces any argument, else numpy."""
-    for a in arrays:
-        if type(a).__module__.startswith("autograd"):
-            import autograd.numpy as anp
-
-            return anp
-    return np
-
-
-def stack_last(xp, arrays):
-    """Stack arrays along a new last axis after broadcasting them to a common shape."""
-    shape = np.broadcast_shapes(*(np.shape(a) for a in arrays))
-    if xp is np:  # filling a preallocated array broadcasts for free
-        out = np.empty(shape + (len(arrays),), dtype=np.result_type(*arrays))
-        for i, a in enumerate(arrays):
-            out[..., i] = a
-        return out
-    return xp.stack([xp.broadcast_to(a, shape) for a in arrays], axis=-1)
-
-
-def _traced(a) -> bool:
-    return type(a).__module__.startswith("autograd")
-
-
-def complex_safe_clip(u, low, high, xp=np):
-    """Clip ``u`` to ``[low, high]`` so that complex steps and autograd see it right.
-
-    ``np.clip`` compares complex numbers lexicographically; this compares real parts only. The derivative is
-    1 strictly inside the interval and 0 at or beyond a bound (as autograd's ``clip`` gives).
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> complex_safe_clip(np.array([-3.0, 0.5, 2.0]), -2.0, 2.0)
-    array([-2. ,  0.5,  2. ])
-    >>> complex_safe_clip(np.array([0.5 + 1e-20j, 3.0 + 1e-20j]), -2.0, 2.0).imag
-    array([1.e-20, 0.e+00])
-    """
-    if xp is np and not np.iscomplexobj(u):
-        return np.clip(u, low, high)
-    re = xp.real(u)
-    return xp.where(re >= high, high + 0.0 * re, xp.where(re <= low, low + 0.0 * re, u))
-
-
-@dataclass(frozen=True, eq=False)
-class I2CSettings:
-    """I2C settings of a task (the paper's Table 4, the reference code's values).
-
-    Attributes
-    ----------
-    alpha : float
-        Initial cost precision scale in the paper's convention (``Lambda_xi = alpha Theta``); the authors'
-        code stores ``alpha_c = 1 / alpha`` (pendulum ``alpha = 1/100``).
-    alpha_update_tol : float
-        ``tau`` (the paper's ``delta_alpha^-1``): each M-step clips ``alpha_c,new / alpha_c,old`` to
-        ``[tau, 2 - tau]``.
-    sigma_u0 : ndarray, shape (du, du)
-        Initial input prior covariance (the same for every time step; prior mean 0).
-    iterations : int
-        EM iterations of the paper's runs.
-    sigma_x0 : ndarray, shape (dx, dx)
-        Initial state covariance of the planner.
-    about : {"filtered", "posterior", "rollout"}
-        Where each E-step linearises by default (:func:`i2c.nonlinear.i2c_solve`): the point that reproduces
-        the paper's run of the task (pendulum: the filtered means; cartpole and double cartpole: the
-        posterior means; each environment's module gives the figures of the alternative).
-    """
-
-    alpha: float
-    alpha_update_tol: float
-    sigma_u0: np.ndarray
-    iterations: int
-    sigma_x0: np.ndarray
-    about: str = "filtered"
-
-    def __post_init__(self):
-        if self.about not in ("filtered", "posterior", "rollout"):
-            raise ParameterError("I2CSettings.about must be 'filtered', 'posterior' or 'rollout', "
-                                 f"got {self.about!r}")
-        object.__setattr__(self, "sigma_u0", _frozen(check_psd(self.sigma_u0, "I2CSettings.sigma_u0")))
-        object.__setattr__(self, "sigma_x0", _frozen(check_psd(self.sigma_x0, "I2CSettings.sigma_x0")))
-
-    @property
-    def alpha_code(self) -> float:
-        """``alpha_c = 1 / alpha``, the value the authors' code calls ``ALPHA``."""
-        return 1.0 / self.alpha
-
-
-@dataclass(frozen=True)
-class ILQRSettings:
-    """iLQR settings (the paper's Table 5 and the reference code's ``baseline_experiments``).
-
-    Attributes
-    ----------
-    iterations : int
-        Iterations of the paper's runs.
-    alphas : tuple of float
-        Line-search step sizes, tried in order (``10**linspace(0, -10 or -8, 50)``).
-    mult_lmbda : float
-        Levenberg-Marquardt multiplier ``m`` of the regularisation schedule (Table 5's "λ multiplier").
-    tolgrad, tolfun : float
-        Stop when the relative feedforward norm is below ``tolgrad`` (with ``lmbda < 1e-5``) or when an
-        accepted step improves the (scaled) cost by less than ``tolfun``.
-    u_limit : float
-        The forward pass clips inputs to ``[-u_limit, u_limit]`` (double cartpole ``1e9``: none; the
-        dynamics still clip at the task's limit).
-    cost_scale : float
-        The cost is multiplied by this for the optimisation (Table 5's "α", ``1/s`` of the reference code:
-        pendulum ``1e-4``, cartpoles ``1e-3``); reported costs are unscaled.
-    init_noise : float
-        The initial feedforward is ``init_noise * N(0, 1)`` (Table 5's "σ_k (init.)").
-    lmbda_init, dlmbda_init, lmbda_min, lmbda_max : float
-        Regularisation start, start of its multiplier, and range (trajopt defaults 1, 1, 1e-6, 1e3).
-    min_imp : float
-        A line-search step is accepted when actual / expected improvement exceeds this.
-    table5_lambda_range : tuple of float
-        Table 5's "λ range" column, kept for the record; its meaning is not stated in the paper and the
-        reference code's schedule uses ``lmbda_min``/``lmbda_max`` instead.
-    """
-
-    iterations: int
-    alphas: tuple
-    mult_lmbda: float
-    tolgrad: float
-    tolfun: float
-    u_limit: float
-    cost_scale: float
-    init_noise: float = 1e-2
-    lmbda_init: float = 1.0
-    dlmbda_init: float = 1.0
-    lmbda_min: float = 1e-6
-    lmbda_max: float = 1e3
-    min_imp: float = 0.0
-    table5_lambda_range: tuple = ()
-
-
-@dataclass(frozen=True)
-class GPSSettings:
-    """GPS (KL-constrained max-entropy iLQG) settings (the paper's Table 6, the reference code).
-
-    Attributes
-    ----------
-    iterations : int
-        Iterations of the paper's runs.
-    kl_bound : float
-        Base KL bound per time step ``epsilon``; the total bound is ``H * epsilon * kl_mult``.
-    u_limit : float
-        Input limit of the baseline (equal to the task's limit, which the dynamics apply).
-    init_ctl_sigma : float
-        Initial controller covariance ``init_ctl_sigma * I`` (Table 6's "Σ explore").
-    init_noise : float
-        The initial feedforward is ``init_noise * N(0, 1)`` (Table 6's "σ_k (init.)").
-    cost_scale : float
-        Cost multiplier for the optimisation (Table 6's "α"); reported costs are unscaled.
-    kl_mult_min, kl_mult_max : float
-        Range of the adaptive multiplier of the KL bound.
-    kl_accept_tol : float
-        An update is accepted when its KL is below ``(1 + kl_accept_tol) * H * epsilon``.
-    eta_bounds : tuple of float
-        Search range of the Lagrange multiplier ``eta`` of the KL constraint (``-alpha`` of trajopt).
-    """
-
-    iterations: int
-    kl_bound: float
-    u_limit: float
-    init_ctl_sigma: float
-    init_noise: float
-    cost_scale: float
-    kl_mult_min: float = 0.1
-    kl_mult_max: float = 5.0
-    kl_accept_tol: float = 0.1
-    eta_bounds: tuple = (1e-8, 1e8)
 
 
 @dataclass(frozen=True, eq=False)
@@ -338,29 +162,29 @@ class Env:
         if x0.ndim != 1:
             raise DimensionError(f"env {self.name!r}: x0 must be a vector, got shape {x0.shape}")
         dx = x0.shape[0]
-        set_("x0", _frozen(x0))
+        set_("x0", frozen(x0))
         for k in ("sigma_x0", "sigma_eta"):
-            set_(k, _frozen(check_psd(getattr(self, k), f"env {self.name!r}: {k}", dx)))
+            set_(k, frozen(check_psd(getattr(self, k), f"env {self.name!r}: {k}", dx)))
         lo = check_vector(self.u_low, f"env {self.name!r}: u_low")
         hi = check_vector(self.u_high, f"env {self.name!r}: u_high", lo.shape[-1])
         if np.any(lo >= hi):
             raise ParameterError(f"env {self.name!r}: need u_low < u_high, got {lo} and {hi}")
-        set_("u_low", _frozen(lo))
-        set_("u_high", _frozen(hi))
+        set_("u_low", frozen(lo))
+        set_("u_high", frozen(hi))
         du = lo.shape[0]
         if self.feature_spec:
             for kind, i in self.feature_spec:
                 if kind not in ("x", "sin", "cos") or not 0 <= i < dx:
                     raise ParameterError(f"env {self.name!r}: bad feature_spec entry {(kind, i)!r}")
         dphi = len(self.feature_spec)
-        set_("Q", _frozen(check_psd(self.Q, f"env {self.name!r}: Q", dphi)))
-        set_("R", _frozen(check_psd(self.R, f"env {self.name!r}: R", du, definite=True)))
+        set_("Q", frozen(check_psd(self.Q, f"env {self.name!r}: Q", dphi)))
+        set_("R", frozen(check_psd(self.R, f"env {self.name!r}: R", du, definite=True)))
         xg = (
             np.zeros(dx)
             if self.x_goal is None
             else check_vector(self.x_goal, f"env {self.name!r}: x_goal", dx)
         )
-        set_("x_goal", _frozen(xg))
+        set_("x_goal", frozen(xg))
         law = self.simulator_noise or ("std_matrix" if self.variant == "paper" else "covariance")
         if law not in NOISE_LAWS:
             raise ParameterError(
@@ -372,12 +196,12 @@ class Env:
         else:  # w ~ N(0, sigma_eta)
             w, V = np.linalg.eigh(self.sigma_eta)
             root = V * np.sqrt(np.clip(w, 0.0, None))
-        set_("_noise_root", _frozen(root))
+        set_("_noise_root", frozen(root))
         E = np.zeros((dphi, dx))
         for r, (kind, i) in enumerate(self.feature_spec):
             if kind == "x":
                 E[r, i] = 1.0
-        set_("_E_const", _frozen(E))
+        set_("_E_const", frozen(E))
 
     # ------------------------------------------------------------------ sizes and cost records
     @property
@@ -426,7 +250,7 @@ class Env:
 
     # ------------------------------------------------------------------ validation helpers
     def _arg(self, a, dim, what):
-        if _traced(a):
+        if traced(a):
             return a
         arr = np.asarray(a)
         if arr.dtype.kind not in "fciub":
@@ -442,7 +266,7 @@ class Env:
     def _xu(self, x, u):
         x = self._arg(x, self.dim_x, "x")
         u = self._arg(u, self.dim_u, "u")
-        if not (_traced(x) or _traced(u)):
+        if not (traced(x) or traced(u)):
             try:
                 np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
             except ValueError:
@@ -456,7 +280,7 @@ class Env:
         raise NotImplementedError
 
     def _f(self, x, u):
-        xp = _namespace(x, u)
+        xp = array_namespace(x, u)
         return self._step(x, complex_safe_clip(u, self.u_low, self.u_high, xp), xp)
 
     def dynamics(self, x, u):
@@ -523,7 +347,7 @@ class Env:
     def features(self, x):
         """Features ``phi(x)``, shape (..., d_phi)."""
         x = self._arg(x, self.dim_x, "x")
-        return self._phi(x, _namespace(x))
+        return self._phi(x, array_namespace(x))
 
     def feature_jacobian(self, x):
         """Analytic Jacobian of the features, shape (..., d_phi, dx)."""
@@ -539,7 +363,7 @@ class Env:
     def observe(self, x, u):
         """Cost observation ``z = [phi(x); u]`` (``u`` unclipped), shape (..., dz)."""
         x, u = self._xu(x, u)
-        xp = _namespace(x, u)
+        xp = array_namespace(x, u)
         phi = self._phi(x, xp)
         batch = np.broadcast_shapes(np.shape(phi)[:-1], np.shape(u)[:-1])
         return xp.concatenate(
@@ -565,7 +389,7 @@ class Env:
 
     def _cost(self, x, u):
         dphi = self.phi_goal
-        ex = self._phi(x, _namespace(x)) - dphi
+        ex = self._phi(x, array_namespace(x)) - dphi
         cx = np.einsum("...i,ij,...j->...", ex, self.Q, ex)
         cu = np.einsum("...i,ij,...j->...", u, self.R, u)
         return cx + cu
@@ -698,70 +522,7 @@ class Env:
         Path
             The file written.
         """
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-
-        xs = np.asarray(xs, dtype=float)
-        xs3 = xs[None] if xs.ndim == 2 else xs
-        us3 = None
-        if us is not None:
-            us = np.asarray(us, dtype=float)
-            us3 = us[None] if us.ndim == 2 else us
-        T = xs3.shape[1] - 1
-        t = self.dt * np.arange(T + 1)
-        rows = self.dim_x + (self.dim_u if us3 is not None else 0)
-        sketch = frames > 0 and self._geometry(xs3[0, 0]) is not None
-        fig = Figure(figsize=(10 if sketch else 7, 1.6 * rows + 0.8))
-        FigureCanvasAgg(fig)
-        grid = fig.add_gridspec(rows, 2 if sketch else 1, width_ratios=[2, 1] if sketch else None)
-        names = self.state_names or tuple(f"x{i}" for i in range(self.dim_x))
-        axes = []
-        for i in range(self.dim_x):
-            ax = fig.add_subplot(grid[i, 0], sharex=axes[0] if axes else None)
-            for n in range(xs3.shape[0]):
-                ax.plot(t, xs3[n, :, i], color="C0", lw=1.2 if n == 0 else 0.5, alpha=1 if n == 0 else 0.3)
-            ax.set_ylabel(names[i])
-            axes.append(ax)
-        if us3 is not None:
-            for j in range(self.dim_u):
-                ax = fig.add_subplot(grid[self.dim_x + j, 0], sharex=axes[0])
-                for n in range(us3.shape[0]):
-                    ax.step(
-                        t[:-1],
-                        us3[n, :, j],
-                        where="post",
-                        color="C1",
-                        lw=1.2 if n == 0 else 0.5,
-                        alpha=1 if n == 0 else 0.3,
-                    )
-                for lim in (self.u_low[j], self.u_high[j]):
-                    if abs(lim) < 1e6:
-                        ax.axhline(lim, color="0.6", ls="--", lw=0.8)
-                ax.set_ylabel(self.input_names[j] if j < len(self.input_names) else f"u{j}")
-                axes.append(ax)
-        axes[-1].set_xlabel("time [s]")
-        if sketch:
-            ax = fig.add_subplot(grid[:, 1])
-            from matplotlib import colormaps
-
-            cmap = colormaps["Blues"]
-            idx = np.linspace(0, T, frames).round().astype(int)
-            for j, ti in enumerate(idx):
-                cart, pts = self._geometry(xs3[0, ti])
-                color = cmap(0.3 + 0.7 * j / max(1, frames - 1))
-                if cart is not None:
-                    ax.add_patch(_cart_patch(cart, color))
-                ax.plot(pts[:, 0], pts[:, 1], "-o", color=color, lw=2, ms=3)
-                ax.annotate(f"{ti * self.dt:.2f}s", pts[-1], fontsize=7, color=color)
-            ax.axhline(0.0, color="0.7", lw=0.8)
-            ax.set_aspect("equal", adjustable="datalim")
-            ax.set_title("frames (darker = later)", fontsize=9)
-        fig.suptitle(title or f"{self.name} ({self.variant})")
-        fig.tight_layout()
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=100)
-        return path
+        return render_trajectory(self, xs, us, path=path, title=title, frames=frames)
 
     def __repr__(self) -> str:
         return (
@@ -772,9 +533,3 @@ class Env:
     def replace(self, **changes) -> Env:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
-
-
-def _cart_patch(x, color):
-    from matplotlib.patches import Rectangle
-
-    return Rectangle((x - 0.1, -0.05), 0.2, 0.1, facecolor="none", edgecolor=color, lw=1.5)

@@ -44,7 +44,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from i2c.envs.base import Env, GPSSettings, I2CSettings, ILQRSettings, stack_last
+from i2c.envs.arrays import stack_last
+from i2c.envs.base import Env
+from i2c.envs.settings import GPSSettings, I2CSettings, ILQRSettings
 
 __all__ = ["Cartpole", "CartpoleParams", "make_cartpole"]
 
