@@ -60,7 +60,7 @@ from fgraph.validate import check_matrix, check_psd, check_vector
 from fgraph.exceptions import DimensionError, ParameterError
 
 from i2c.lqr import CostObservation, LQRProblem
-from i2c.lqr.params import frozen, step_matrices, step_psd, step_vectors
+from i2c.checks import frozen, step_matrices, step_psd, step_vectors
 
 __all__ = ["LAYOUTS", "I2CGraph", "I2CPriors", "LinearGaussianDynamics", "i2c_graph"]
 

@@ -64,7 +64,7 @@ from fgraph.exceptions import NumericalError, ParameterError
 
 from i2c.graph import I2CGraph, I2CPriors, LinearGaussianDynamics, i2c_graph
 from i2c.lqr import CostObservation
-from i2c.lqr.params import frozen
+from i2c.checks import frozen
 from i2c.policy import LinearGaussianPolicy, PolicyGains, controller
 from i2c.progress import Progress
 

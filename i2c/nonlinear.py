@@ -36,7 +36,8 @@ from fgraph.exceptions import NumericalError, ParameterError
 from i2c.graph import I2CPriors, LinearGaussianDynamics
 from i2c.inference import EStep, estep_chain, update_alpha, update_priors
 from i2c.lqr import CostObservation
-from i2c.lqr.params import frozen
+from i2c.checks import frozen, integer_option, number_option
+from i2c.envs.base import Env
 from i2c.policy import LinearGaussianPolicy, PolicyGains, controller
 from i2c.progress import Progress
 
@@ -206,15 +207,22 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     -------
     NonlinearI2CResult
     """
+    if not isinstance(env, Env):
+        raise ParameterError(f"i2c_solve: env must be an environment of i2c.envs (i2c.make(name)), "
+                             f"got {type(env).__name__}")
     s = env.i2c
+    if s is None:
+        raise ParameterError(f"i2c_solve: env {env.name!r} has no I2C settings (Env.i2c is None); give them "
+                             f"with env.replace(i2c=I2CSettings(...))")
     about = s.about if about is None else about
     if about not in ("filtered", "posterior", "rollout"):
         raise ParameterError(f"about must be 'filtered', 'posterior' or 'rollout', got {about!r}")
-    iterations = s.iterations if iterations is None else int(iterations)
-    if iterations < 1:
-        raise ParameterError(f"iterations must be at least 1, got {iterations}")
-    alpha = float(s.alpha if alpha is None else alpha)
-    delta_alpha = 1.0 / s.alpha_update_tol if delta_alpha is None else float(delta_alpha)
+    iterations = s.iterations if iterations is None else integer_option(iterations, "iterations")
+    alpha = number_option(s.alpha if alpha is None else alpha, "alpha")
+    delta_alpha = 1.0 / s.alpha_update_tol if delta_alpha is None else number_option(delta_alpha, "delta_alpha")
+    tol = number_option(tol, "tol", positive=False, minimum=0.0)
+    patience = integer_option(patience, "patience")
+    init_noise = number_option(init_noise, "init_noise", positive=False, minimum=0.0)
     H, du = env.horizon, env.dim_u
     Su0 = np.asarray(s.sigma_u0 if sigma_u0 is None else sigma_u0, float)
     if Su0.ndim == 0:
@@ -222,7 +230,10 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     Seta = np.asarray(env.sigma_eta if sigma_eta is None else sigma_eta, float)
     Sx0 = np.asarray(s.sigma_x0 if sigma_x0 is None else sigma_x0, float)
     x0 = np.asarray(env.x0 if x0 is None else x0, float)
-    rng = np.random.default_rng(seed)
+    try:
+        rng = np.random.default_rng(seed)
+    except (TypeError, ValueError):
+        raise ParameterError(f"seed must be an int, a sequence of ints or a numpy Generator, got {seed!r}") from None
     mu = init_noise * rng.standard_normal((H, du)) if init_noise else np.zeros((H, du))
     priors = I2CPriors(x0_mean=x0, x0_cov=Sx0, u_mean=mu, u_cov=np.broadcast_to(Su0, (H, du, du)), horizon=H)
     x_bar = env.open_loop(mu, x0=x0)

@@ -41,6 +41,8 @@ import numpy as np
 
 from fgraph.exceptions import NumericalError, ParameterError
 
+from i2c.checks import integer_option
+from i2c.envs.base import Env
 from i2c.progress import Progress
 from i2c.baselines.common import ControlResult, quadratize, scaled_cost
 
@@ -300,13 +302,13 @@ def gps(
     >>> res.K.shape, res.k.shape, res.costs.shape, bool(res.info["kl"][0] <= 1.1 * res.info["kl_bound"][0])
     ((30, 1, 2), (30, 1), (4,), True)
     """
+    if not isinstance(env, Env):
+        raise ParameterError(f"gps: env must be an environment of i2c.envs (i2c.make(name)), got {type(env).__name__}")
     st = env.gps if settings is None else settings
     if st is None:
         raise ParameterError(f"gps: env {env.name!r} has no GPS settings; pass settings=GPSSettings(...)")
     iters = st.iterations if iterations is None else iterations
-    if int(iters) != iters or iters < 0:
-        raise ParameterError(f"gps: iterations must be a non-negative integer, got {iters!r}")
-    iters = int(iters)
+    iters = integer_option(iters, "gps: iterations", minimum=0)
     if not (st.kl_bound > 0 and st.init_ctl_sigma > 0):
         raise ParameterError(
             f"gps: kl_bound and init_ctl_sigma must be positive, got {st.kl_bound}, {st.init_ctl_sigma}"

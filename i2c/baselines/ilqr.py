@@ -36,6 +36,8 @@ import numpy as np
 
 from fgraph.exceptions import ParameterError
 
+from i2c.checks import integer_option
+from i2c.envs.base import Env
 from i2c.progress import Progress
 from i2c.baselines.common import ControlResult, quadratize, scaled_cost
 
@@ -138,13 +140,13 @@ def ilqr(
     >>> res.K.shape, res.k.shape, len(res.costs) <= 6, bool(res.costs[-1] <= res.costs[0])
     ((30, 1, 2), (30, 1), True, True)
     """
+    if not isinstance(env, Env):
+        raise ParameterError(f"ilqr: env must be an environment of i2c.envs (i2c.make(name)), got {type(env).__name__}")
     st = env.ilqr if settings is None else settings
     if st is None:
         raise ParameterError(f"ilqr: env {env.name!r} has no iLQR settings; pass settings=ILQRSettings(...)")
     iters = st.iterations if iterations is None else iterations
-    if int(iters) != iters or iters < 0:
-        raise ParameterError(f"ilqr: iterations must be a non-negative integer, got {iters!r}")
-    iters = int(iters)
+    iters = integer_option(iters, "ilqr: iterations", minimum=0)
     H, dx, du = env.horizon, env.dim_x, env.dim_u
     s, m = st.cost_scale, st.mult_lmbda
     alphas = np.asarray(st.alphas, dtype=float)

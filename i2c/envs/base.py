@@ -31,6 +31,7 @@ import numpy as np
 from fgraph.validate import check_matrix, check_psd, check_vector
 from fgraph.exceptions import DimensionError, ParameterError
 
+from i2c.checks import check_weight, integer_option, number_option
 from i2c.envs.arrays import array_namespace, complex_safe_clip, frozen, stack_last, traced
 from i2c.envs.render import render_trajectory
 from i2c.envs.settings import GPSSettings, I2CSettings, ILQRSettings
@@ -151,13 +152,8 @@ class Env:
             raise ParameterError(
                 f"env {self.name!r}: variant must be one of {VARIANTS}, got {self.variant!r}"
             )
-        if not (np.isfinite(self.dt) and self.dt > 0):
-            raise ParameterError(f"env {self.name!r}: dt must be positive, got {self.dt!r}")
-        if int(self.horizon) != self.horizon or self.horizon < 1:
-            raise ParameterError(
-                f"env {self.name!r}: horizon must be a positive integer, got {self.horizon!r}"
-            )
-        set_("horizon", int(self.horizon))
+        set_("dt", number_option(self.dt, f"env {self.name!r}: dt"))
+        set_("horizon", integer_option(self.horizon, f"env {self.name!r}: horizon"))
         x0 = check_vector(self.x0, f"env {self.name!r}: x0")
         if x0.ndim != 1:
             raise DimensionError(f"env {self.name!r}: x0 must be a vector, got shape {x0.shape}")
@@ -177,8 +173,9 @@ class Env:
                 if kind not in ("x", "sin", "cos") or not 0 <= i < dx:
                     raise ParameterError(f"env {self.name!r}: bad feature_spec entry {(kind, i)!r}")
         dphi = len(self.feature_spec)
-        set_("Q", frozen(check_psd(self.Q, f"env {self.name!r}: Q", dphi)))
-        set_("R", frozen(check_psd(self.R, f"env {self.name!r}: R", du, definite=True)))
+        # definiteness of R by the engine's rule (i2c.checks): an ill-conditioned R is definite
+        set_("Q", frozen(check_weight(self.Q, f"env {self.name!r}: Q", dphi)))
+        set_("R", frozen(check_weight(self.R, f"env {self.name!r}: R", du, definite=True)))
         xg = (
             np.zeros(dx)
             if self.x_goal is None
@@ -448,9 +445,7 @@ class Env:
             raise DimensionError(
                 f"env {self.name!r}: rollout needs K (T, {du}, {dx}) and k (T, {du}), got {K.shape} and {k.shape}"
             )
-        if int(trials) != trials or trials < 1:
-            raise ParameterError(f"env {self.name!r}: trials must be a positive integer, got {trials!r}")
-        trials = int(trials)
+        trials = integer_option(trials, f"env {self.name!r}: trials")
         T = K.shape[0]
         x = np.broadcast_to(self.x0 if x0 is None else check_vector(x0, "x0", dx), (trials, dx)).copy()
         xs = np.empty((trials, T + 1, dx))

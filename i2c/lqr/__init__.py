@@ -56,14 +56,14 @@ Examples
 """
 
 from i2c.lqr.build import LQRChain, LQRGraph, lqr_chain, lqr_graph
-from i2c.lqr.params import frozen as _frozen  # noqa: F401
-from i2c.lqr.params import step_matrices as _matrix  # noqa: F401
-from i2c.lqr.params import step_psd as _psd  # noqa: F401
-from i2c.lqr.params import step_vectors as _vector  # noqa: F401
+from i2c.checks import frozen as _frozen  # noqa: F401
+from i2c.checks import step_matrices as _matrix  # noqa: F401
+from i2c.checks import step_psd as _psd  # noqa: F401
+from i2c.checks import step_vectors as _vector  # noqa: F401
 from i2c.lqr.problem import CostObservation, LQRProblem
 from i2c.lqr.solve import LQRSolution, solve_lqr
 
 # the underscored aliases keep ``from i2c.lqr import _frozen`` (i2c.duality) working; new code imports the
-# helpers from i2c.lqr.params
+# helpers from i2c.checks
 __all__ = ["CostObservation", "LQRChain", "LQRGraph", "LQRProblem", "LQRSolution", "lqr_chain", "lqr_graph",
            "solve_lqr"]

@@ -10,6 +10,7 @@ import numpy as np
 import fgraph as fg
 from fgraph.exceptions import DimensionError, ParameterError
 
+from i2c.checks import number_option
 from i2c.lqr.problem import LQRProblem, _trajectory_cost
 
 __all__ = ["LQRChain", "LQRGraph", "lqr_chain", "lqr_graph"]
@@ -59,6 +60,17 @@ class LQRGraph:
         return list(self.x) + list(self.u) + list(self.s) + list(self.x_in) + list(self.u_in)
 
 
+
+def _precision_scale(alpha, problems) -> float:
+    """``alpha`` as a float, checked positive and such that ``alpha Q``, ``alpha R``, ``alpha Qf`` (the
+    cost precisions of the graph) are finite for every problem."""
+    alpha = number_option(alpha, "alpha")
+    big = max(p._weight_scale for p in problems)
+    if not np.isfinite(alpha * big):
+        raise ParameterError(f"alpha = {alpha:.3g} times the largest cost weight {big:.3g} (of Q, R, Qf) overflows; "
+                             f"expected alpha * max|Q, R, Qf| below {np.finfo(float).max:.3g}")
+    return alpha
+
 def lqr_graph(problem: LQRProblem, *, alpha: float = 1.0) -> LQRGraph:
     """Build the factor graph of an LQR problem (see the module docstring for its layout).
 
@@ -75,9 +87,7 @@ def lqr_graph(problem: LQRProblem, *, alpha: float = 1.0) -> LQRGraph:
     """
     if not isinstance(problem, LQRProblem):
         raise ParameterError(f"lqr_graph() takes an LQRProblem, got {type(problem).__name__}")
-    alpha = float(alpha)
-    if not np.isfinite(alpha) or alpha <= 0:
-        raise ParameterError(f"alpha must be a positive finite number, got {alpha!r}")
+    alpha = _precision_scale(alpha, (problem,))
     p = problem
     n, m, T = p.n, p.m, p.horizon
     g = fg.Graph("LQR")
@@ -192,9 +202,15 @@ class _Stacks:
 def _stack_problems(problems) -> tuple:
     if isinstance(problems, LQRProblem):
         return (problems,), ()
-    probs = tuple(problems)
+    expected = "expected an LQRProblem or a non-empty sequence of LQRProblems"
+    try:
+        probs = tuple(problems)
+    except TypeError:  # not iterable (None, a number, ...)
+        raise ParameterError(f"problem: {expected}, got {type(problems).__name__}") from None
     if not probs or not all(isinstance(p, LQRProblem) for p in probs):
-        raise ParameterError("expected an LQRProblem or a non-empty sequence of LQRProblems")
+        got = "an empty sequence" if not probs else \
+            f"a sequence holding {type(next(p for p in probs if not isinstance(p, LQRProblem))).__name__}"
+        raise ParameterError(f"problem: {expected}, got {got}")
     first = probs[0]
     for i, p in enumerate(probs):
         if (p.n, p.m, p.horizon) != (first.n, first.m, first.horizon):
@@ -220,9 +236,7 @@ def lqr_chain(problem, *, alpha: float = 1.0) -> LQRChain:
     LQRChain
     """
     probs, batch = _stack_problems(problem)
-    alpha = float(alpha)
-    if not np.isfinite(alpha) or alpha <= 0:
-        raise ParameterError(f"alpha must be a positive finite number, got {alpha!r}")
+    alpha = _precision_scale(alpha, probs)
     p0 = probs[0]
     n, m, T = p0.n, p0.m, p0.horizon
     stacks = _Stacks(probs, bool(batch))

@@ -6,11 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fgraph.validate import check_matrix, check_psd, check_vector
+from fgraph.validate import check_matrix, check_vector
 from fgraph.exceptions import DimensionError, ParameterError
 from fgraph.scan import affine_recurrence
 
-from i2c.lqr.params import frozen, same_at_every_step, step_matrices, step_psd, step_vectors
+from i2c.checks import check_weight, frozen, same_at_every_step, step_matrices, step_psd, step_vectors
 
 __all__ = ["CostObservation", "LQRProblem"]
 
@@ -77,7 +77,10 @@ class LQRProblem:
     DimensionError
         When shapes do not fit together.
     ParameterError
-        For NaN/inf, an indefinite ``Q``/``Qf`` or a ``R`` that is not positive definite.
+        For NaN/inf, an indefinite ``Q``/``Qf``, a ``R`` that is not positive definite (singular within
+        round-off of its largest eigenvalue, as the engine's nodes decide it: an ill-conditioned ``R`` is
+        fine), weights too large to symmetrise in double precision, or a horizon that is not a positive
+        integer.
     """
 
     A: np.ndarray
@@ -104,8 +107,7 @@ class LQRProblem:
         m = B.shape[2]
         Q = step_psd(self.Q, T, "state cost weight Q", n)
         R = step_psd(self.R, T, "input cost weight R", m, definite=True)
-        Qf = Q[-1] if self.Qf is None else check_psd(check_matrix(self.Qf, "terminal weight Qf"),
-                                                     "terminal weight Qf", n)
+        Qf = Q[-1] if self.Qf is None else check_weight(self.Qf, "terminal weight Qf", n)
         if Qf.ndim != 2:
             raise DimensionError(f"terminal weight Qf: expected shape ({n}, {n}), got {Qf.shape}")
         x0 = check_vector(self.x0, "initial state x0", n)
@@ -118,6 +120,8 @@ class LQRProblem:
                           ("x_goal", xg), ("u_goal", ug)):
             object.__setattr__(self, name, frozen(val))
         object.__setattr__(self, "horizon", T)
+        # the largest cost weight: the builders check that alpha times it is a finite precision
+        object.__setattr__(self, "_weight_scale", max(float(np.abs(w).max(initial=0.0)) for w in (Q, R, Qf)))
         # the per-step parameters that do not change over the T steps, found once (the arrays are read-only):
         # a chain built from the problem keeps them once instead of per step
         object.__setattr__(self, "_constant", frozenset(
@@ -240,7 +244,7 @@ class CostObservation:
             df = E_f.shape[0]
             if self.Theta_f is None:
                 raise ParameterError("terminal cost: E_f needs the weight Theta_f")
-            Theta_f = check_psd(self.Theta_f, "terminal cost weight Theta_f", df)
+            Theta_f = check_weight(self.Theta_f, "terminal cost weight Theta_f", df)
             z_f = np.zeros(df) if self.z_f is None else check_vector(self.z_f, "terminal desired value z_f", df)
             e_f = np.zeros(df) if self.e_f is None else check_vector(self.e_f, "terminal offset e_f", df)
             if Theta_f.ndim != 2 or z_f.ndim != 1 or e_f.ndim != 1:

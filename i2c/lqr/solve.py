@@ -8,11 +8,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import fgraph as fg
-from fgraph.exceptions import ParameterError
+from fgraph.exceptions import NumericalError, ParameterError
 from fgraph.messages.products import marginal as _edge_marginal
 
-from i2c.lqr.build import LQRChain, LQRGraph, _batch_cost, lqr_chain, lqr_graph
-from i2c.lqr.params import frozen
+from i2c.lqr.build import LQRChain, LQRGraph, _batch_cost, _stack_problems, lqr_chain, lqr_graph
+from i2c.checks import frozen
 from i2c.lqr.problem import LQRProblem, _rollout
 from i2c.policy import gains_from_conditional, gains_from_messages, stack_gains
 
@@ -110,18 +110,49 @@ def solve_lqr(problem, *, method: str = "messages", trajectory: str | None = "cl
     Returns
     -------
     LQRSolution
+
+    Raises
+    ------
+    ParameterError
+        ``problem`` is not an LQRProblem or a non-empty sequence of them, an option is unknown, or ``alpha`` is
+        not a positive number whose products with the cost weights are finite.
+    NumericalError
+        The message passing failed or the value functions overflowed on cost weights near the largest double
+        (above its square root), naming the weights' scale.
     """
     if method not in ("conditional", "messages"):
         raise ParameterError(f"method must be 'conditional' or 'messages', got {method!r}")
     if trajectory not in ("marginal", "closed_loop", None):
         raise ParameterError(f"trajectory must be 'marginal', 'closed_loop' or None, got {trajectory!r}")
-    if layout == "chain":
-        return _solve_chain(problem, method, trajectory, alpha)
-    if layout != "graph":
+    if layout not in ("chain", "graph"):
         raise ParameterError(f"layout must be 'chain' or 'graph', got {layout!r}")
-    if not isinstance(problem, LQRProblem):
+    if layout == "graph" and not isinstance(problem, LQRProblem):
         raise ParameterError("layout='graph' solves one LQRProblem; use layout='chain' for a batch")
-    return _solve_graph(problem, method, trajectory, alpha)
+    solve = _solve_chain if layout == "chain" else _solve_graph
+    big = max(p._weight_scale for p in _stack_problems(problem)[0])  # (and refuses what is not problems)
+    if big < _HUGE_WEIGHT:
+        return solve(problem, method, trajectory, alpha)
+    # weights this large may overflow in the recursion: let the overflow become the engine's non-finite
+    # message error (not a warning), and blame it, or values that overflowed, on the weights' scale
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):
+            sol = solve(problem, method, trajectory, alpha)
+    except NumericalError as exc:
+        raise NumericalError(_too_large(big, alpha, f"the message passing failed ({exc})")) from exc
+    if not all(np.isfinite(a).all() for a in (sol.K, sol.k, sol.P, sol.p)):
+        raise NumericalError(_too_large(big, alpha, "the value functions overflow"))
+    return sol
+
+
+#: Cost weights above this (the square root of the largest double) make the Riccati recursion's products of
+#: weights overflow: a failure of the engine on such a problem is blamed on the weights' scale.
+_HUGE_WEIGHT = float(np.sqrt(np.finfo(float).max))
+
+
+def _too_large(big: float, alpha, what: str) -> str:
+    return (f"solve_lqr: {what}: the LQRProblem's cost weights Q, R, Qf reach {big:.3g} (alpha = {alpha!r}); "
+            f"expected weights well below {_HUGE_WEIGHT:.3g} for double precision: scale Q, R and Qf down by a "
+            f"common factor (the controller does not change)")
 
 
 def _solve_graph(problem: LQRProblem, method: str, trajectory: str, alpha: float) -> LQRSolution:
