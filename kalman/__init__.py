@@ -2,10 +2,11 @@
 
 Filtering, smoothing and parameter learning of state-space models, on the fgraph engine.
 
-A linear Gaussian state-space model (:class:`LGSSM`) is assembled as a chain factor graph
-(:func:`build_graph`) from :mod:`fgraph` nodes; the engine's messages are then the filter
-(:func:`kalman_filter`), the smoother (:func:`kalman_smoother`, RTS-style or modified Bryson-Frazier),
-the lag-one cross-covariances, the log-likelihood and posterior samples (:func:`sample_posterior`).
+A linear Gaussian state-space model (:class:`LGSSM`) is assembled from :mod:`fgraph` nodes as a chain of
+sections (:func:`build_chain`; :func:`build_graph` is the same chain unrolled); the engine's messages are
+then the filter (:func:`kalman_filter`), the smoother (:func:`kalman_smoother`, RTS-style or modified
+Bryson-Frazier), the lag-one cross-covariances, the log-likelihood and posterior samples
+(:func:`sample_posterior`).
 :mod:`kalman.nonlinear` adds extended and iterated extended smoothing, :mod:`kalman.em` EM learning.
 
 Examples
@@ -21,7 +22,7 @@ Examples
 """
 
 from kalman.em import EMResult, em
-from kalman.graph import ChainGraph, build_graph
+from kalman.graph import ChainGraph, KalmanChain, build_chain, build_graph
 from kalman.model import LGSSM, Simulation, simulate
 from kalman.nonlinear import (
     NonlinearSmootherResult,
@@ -45,10 +46,12 @@ __all__ = [
     "ChainGraph",
     "EMResult",
     "FilterResult",
+    "KalmanChain",
     "NonlinearSSM",
     "NonlinearSmootherResult",
     "Simulation",
     "SmootherResult",
+    "build_chain",
     "build_graph",
     "chain_schedule",
     "em",

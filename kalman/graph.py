@@ -1,42 +1,49 @@
-"""The state-space model as a chain factor graph.
+"""The state-space model as a chain factor graph: one section, built once.
 
-A Forney-style factor graph of ``T`` sections.
+The model is assembled as an :class:`fgraph.Chain` (:func:`build_chain`): a head, ``T - 1`` copies of one
+section, and a tail. :func:`build_graph` is the same chain unrolled (:meth:`fgraph.Chain.unroll`) into an
+ordinary :class:`fgraph.Graph`, so the two layouts are the same factors by construction.
 
-Section ``t`` of the chain, built from :mod:`fgraph` nodes::
+The section ``t = 0..T-2``, from :mod:`fgraph` nodes (the unrolled names in brackets)::
 
-            y[t] (observation node "obs{t}" on the branch edge "y{t}")
-             |
-    x{t} --[=|C]-- xf{t} --[A]-- xa{t} --[+]-- x{t+1} --> section t+1
-          "meas{t}"          "A{t}"    | "plus{t}"
-                                      w{t}  (source "noise{t}": N(B_t u_t + b_t, Q_t))
+                  y[t]  (observation node "obs[t]" on the branch edge "y[t]")
+                   |
+    x[t] --[=|C]-- xf[t] --[A]-- xa[t] --[+]-- x[t+1] --> section t+1
+          "meas[t]"          "A[t]"   | "plus[t]"
+                                     w[t]  (source "noise[t]": N(B_t u_t + b_t, Q_t))
 
-The prior ``N(m0, P0)`` is the source ``"prior"`` on ``x0``. The measurement block ``=|C`` is the composite
-``out = in``, ``branch = C in``; the observation node on its branch carries the value
-``y[t] - D_t u_t - d_t`` and the noise ``R_t``. The last section ends in the open half edge ``xf{T-1}``.
+The head is the prior ``N(m0, P0)``, the source ``"prior"`` on ``x[0]``; the tail is the measurement block
+``"meas[T-1]"`` of the last observation (edges ``xf[T-1]``, ``y[T-1]``), with no tail at all when ``y[T-1]``
+is fully missing. The measurement block ``=|C`` is the composite ``out = in``, ``branch = C in``; the
+observation node on its branch carries the value ``y[t] - D_t u_t - d_t`` and the noise ``R_t``. Parameters
+that change along time are :func:`fgraph.per_step` arrays, so the section is built once whatever ``T`` is.
+A single step (``T = 1``) has no section: :func:`build_graph` then joins the head and the tail, built by the
+same functions.
 
 Missing observations
-    Rows of ``y[t]`` that are NaN are dropped: the measurement uses the observed rows of ``C_t`` and the
-    observed block of ``R_t``; a fully missing ``y[t]`` gets no measurement block at all (then the
-    filtered edge of section ``t`` is ``x{t}`` itself). In a batch of sequences whose missing entries
-    differ at a step, the observation is written in canonical form with the precision
-    ``P_o' R_oo^-1 P_o`` (zero on the missing rows), which is the same factor.
+    When some entry of ``y`` is missing, the observation is written in canonical form with the precision
+    ``P_o' R_oo^-1 P_o`` (zero on the missing rows; all zero for a fully missing step), which is the same
+    factor as dropping the missing rows. A fully missing last step has no measurement block (then the
+    filtered edge of step ``T - 1`` is ``x[T-1]`` itself).
 
 Messages
-    The forward message on ``x{t}`` is the one-step prediction ``p(x[t] | y[0:t-1])`` (the prior at
-    ``t = 0``), the forward message on ``xf{t}`` the filtered density ``p(x[t] | y[0:t])``, the marginal
-    of ``x{t}`` the smoothed density. :func:`build_graph` is the one place the chain is assembled, so that
-    a faster construction can replace it behind the same :class:`ChainGraph` record.
+    The forward message on ``x[t]`` is the one-step prediction ``p(x[t] | y[0:t-1])`` (the prior at
+    ``t = 0``), the forward message on ``xf[t]`` the filtered density ``p(x[t] | y[0:t])``, the marginal
+    of ``x[t]`` the smoothed density.
 
 Examples
 --------
 >>> import numpy as np
->>> from kalman import LGSSM, build_graph
+>>> from kalman import LGSSM, build_chain, build_graph
 >>> model = LGSSM(A=0.9, C=1.0, Q=1.0, R=0.5, m0=[0.0], P0=1.0)
->>> chain = build_graph(model, [[0.3], [np.nan], [1.2]])
->>> chain.state, chain.filtered
-(('x0', 'x1', 'x2'), ('xf0', 'x1', 'xf2'))
->>> chain.measurement
-('meas0', None, 'meas2')
+>>> y = [[0.3], [np.nan], [1.2]]
+>>> build_chain(model, y).chain
+<Chain 'kalman': 2 sections of 5 nodes>
+>>> graph = build_graph(model, y)
+>>> graph.state, graph.filtered
+(('x[0]', 'x[1]', 'x[2]'), ('xf[0]', 'xf[1]', 'xf[2]'))
+>>> graph.measurement
+('meas[0]', 'meas[1]', 'meas[2]')
 """
 
 from __future__ import annotations
@@ -49,17 +56,48 @@ import fgraph as fg
 
 from kalman.model import LGSSM, check_inputs, check_observations
 
-__all__ = ["ChainGraph", "KalmanChain", "build_graph", "build_chain"]
+__all__ = ["ChainGraph", "KalmanChain", "build_chain", "build_graph"]
+
+#: Names of the section's carry-in and carry-out edges (the unrolled carry edges are ``x[0..T-1]``).
+CARRY = ("x", "x_next")
+
+
+@dataclass(frozen=True, eq=False)
+class KalmanChain:
+    """The model as a :class:`fgraph.Chain`: one section repeated, not unrolled (see the module docstring).
+
+    Attributes
+    ----------
+    chain : fgraph.Chain
+        ``T - 1`` sections on the carry edges ``("x", "x_next")``; head: the prior, tail: the last
+        measurement (None when ``y[T-1]`` is fully missing).
+    model : LGSSM
+    T, n, m : int
+        Horizon, state and observation dimensions.
+    batch_shape : tuple of int
+        Leading batch dimensions of the data (``()`` for one sequence).
+    observed : ndarray of bool, shape (..., T, m)
+        Which entries of ``y`` were observed.
+    """
+
+    chain: fg.Chain
+    model: LGSSM
+    T: int
+    n: int
+    m: int
+    batch_shape: tuple
+    observed: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
 class ChainGraph:
-    """A model assembled as a chain graph, with names to read it.
+    """The model's chain unrolled into one graph, with the names to read it.
 
     Attributes
     ----------
     graph : fgraph.Graph
-        The chain of ``T`` sections.
+        The unrolled chain (:meth:`fgraph.Chain.unroll` of :attr:`KalmanChain.chain`; for ``T = 1`` the
+        prior and the measurement of ``y[0]``).
     model : LGSSM
         The model it was built from.
     T, n, m : int
@@ -69,18 +107,19 @@ class ChainGraph:
     state : tuple of str, length T
         Edge ``x[t]``: forward message = one-step prediction, marginal = smoothed density.
     filtered : tuple of str, length T
-        Edge whose forward message is the filtered density of ``x[t]`` (``state[t]`` where ``y[t]`` is
-        fully missing).
+        Edge ``xf[t]`` whose forward message is the filtered density of ``x[t]`` (``x[T-1]`` when the last
+        step is fully missing).
     measurement : tuple of (str or None), length T
-        Measurement-block node of step ``t`` (None where ``y[t]`` is fully missing).
+        Measurement-block node ``meas[t]`` (None for a fully missing last step).
     observation : tuple of (str or None), length T
-        Observation node on the measurement branch.
+        Observation node ``obs[t]`` on the measurement branch ``y[t]``.
     dynamics : tuple of str, length T-1
-        Matrix node ``xa[t] = A_t xf[t]``.
+        Matrix node ``A[t]``: ``xa[t] = A_t xf[t]``.
     transition : tuple of str, length T-1
-        Addition node ``x[t+1] = xa[t] + w[t]`` (interfaces ``out``, ``in1`` = ``xa[t]``, ``in2`` = ``w[t]``).
+        Addition node ``plus[t]``: ``x[t+1] = xa[t] + w[t]`` (interfaces ``out``, ``in1`` = ``xa[t]``,
+        ``in2`` = ``w[t]``).
     noise : tuple of str, length T-1
-        Source node of ``w[t] ~ N(B_t u_t + b_t, Q_t)``.
+        Source node ``noise[t]`` of ``w[t] ~ N(B_t u_t + b_t, Q_t)``.
     observed : ndarray of bool, shape (..., T, m)
         Which entries of ``y`` were observed.
     """
@@ -113,7 +152,7 @@ class ChainGraph:
         return keys
 
     def section(self, t: int) -> list:
-        """Names of the nodes of section ``t``."""
+        """Names of the nodes of step ``t`` (the prior with step 0)."""
         names = [self.measurement[t], self.observation[t]]
         if t < self.T - 1:
             names += [self.dynamics[t], self.noise[t], self.transition[t]]
@@ -122,8 +161,43 @@ class ChainGraph:
         return [v for v in names if v is not None]
 
 
-def _precision_embedding(R: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Precision ``P_o' R_oo^-1 P_o`` of the observed rows per element."""
+@dataclass(frozen=True)
+class _Data:
+    """Checked data, steps first: ``value = y - D u - d`` and ``mask`` of shape ``(T, ..., m)``, the
+    transition offsets ``c = B u + b`` of shape ``(T-1, ..., n)`` (None without inputs or ``b``)."""
+
+    T: int
+    batch: tuple
+    value: np.ndarray
+    mask: np.ndarray
+    c: np.ndarray | None
+    observed: np.ndarray
+
+
+def _prepare(model: LGSSM, y, u, min_steps: int = 1) -> _Data:
+    if not isinstance(model, LGSSM):
+        raise fg.ParameterError(f"expected an LGSSM model first, got {type(model).__name__}")
+    y = check_observations(model, y)
+    T = y.shape[-2]
+    if T < min_steps:
+        raise fg.DimensionError("a chain needs T >= 2 observations; use build_graph for a single step")
+    u = check_inputs(model, u, T)
+    batch = tuple(np.broadcast_shapes(y.shape[:-2], () if u is None else u.shape[:-2]))
+    y = np.broadcast_to(y, batch + y.shape[-2:])
+    c, e = model.offsets(T, u)
+    nb = len(batch)
+
+    def steps_first(a):  # (..., T, k) -> (T, ..., k)
+        return np.moveaxis(np.broadcast_to(a, batch + a.shape[-2:]), nb, 0)
+
+    observed = ~np.isnan(y)
+    has_c = u is not None or model.b is not None
+    return _Data(T=T, batch=batch, value=steps_first(y - e), mask=steps_first(observed),
+                 c=steps_first(c) if has_c else None, observed=observed)
+
+
+def _precision_embedding(R: np.ndarray, mask: np.ndarray, what: str) -> np.ndarray:
+    """Precision ``P_o' R_oo^-1 P_o`` of the observed rows, for every element of ``mask`` (shape (..., m))."""
     m = R.shape[-1]
     W = np.zeros(mask.shape + (m,))
     flat_mask = mask.reshape(-1, m)
@@ -133,39 +207,119 @@ def _precision_embedding(R: np.ndarray, mask: np.ndarray) -> np.ndarray:
         idx = np.flatnonzero(pat)
         if idx.size == 0:
             continue
-        Roo = R[np.ix_(idx, idx)]
-        L = np.linalg.cholesky(Roo)
+        try:
+            L = np.linalg.cholesky(R[np.ix_(idx, idx)])
+        except np.linalg.LinAlgError:
+            raise fg.NumericalError(
+                f"{what}: the observed block of R is singular; with missing entries it must be definite"
+            ) from None
         Linv = np.linalg.solve(L, np.eye(idx.size))
-        block = Linv.T @ Linv
         sel = np.flatnonzero(np.ravel(inverse) == k)
-        flat_W[np.ix_(sel, idx, idx)] = block
+        flat_W[np.ix_(sel, idx, idx)] = Linv.T @ Linv
     return W
 
 
-def _prepare(model: LGSSM, y, u, min_steps: int = 1):
-    """The checked data of a model: ``(y, u, T, batch, c, e, observed)`` with ``y`` and the offsets ``c, e``
-    (of the dynamics and the observations) broadcast to the batch of sequences."""
-    y = check_observations(model, y)
-    T = y.shape[-2]
-    if T < min_steps:
-        raise fg.DimensionError("a chain needs T >= 2 observations; use build_graph for a single step")
-    u = check_inputs(model, u, T)
-    batch = np.broadcast_shapes(y.shape[:-2], () if u is None else u.shape[:-2])
-    y = np.broadcast_to(y, batch + y.shape[-2:])
-    c, e = model.offsets(T, u)
-    c = np.broadcast_to(c, batch + c.shape[-2:])
-    e = np.broadcast_to(e, batch + e.shape[-2:])
-    return y, u, T, batch, c, e, ~np.isnan(y)
+def _measure(g: fg.Graph, model: LGSSM, data: _Data, steps: slice | int, in_: str, suffix: str) -> None:
+    """The measurement block of ``y`` at ``steps`` on the edge ``in_``: ``"meas" + suffix`` onto
+    ``"xf" + suffix``, its observation ``"obs" + suffix`` on the branch ``"y" + suffix``.
+
+    A slice of steps makes the parameters :func:`fgraph.per_step` (the section), an int one step (the tail).
+    """
+    per = isinstance(steps, slice)
+    wrap = fg.per_step if per else (lambda a: a)
+
+    def param(name):
+        v = getattr(model, name)
+        return wrap(np.asarray(v)[steps]) if name in model.per_step else v
+
+    value, mask = data.value[steps], data.mask[steps]
+    xf, yb = f"xf{suffix}", f"y{suffix}"
+    g.measurement(param("C"), xf, in_, yb, name=f"meas{suffix}", label="C")
+    if mask.all():
+        g.observe(yb, wrap(value), param("R"), name=f"obs{suffix}")
+        return
+    R = np.asarray(model.R)
+    if per:
+        first = steps.start or 0
+        W = np.stack([_precision_embedding(R[first + k] if "R" in model.per_step else R, mask[k],
+                                           f"step {first + k}") for k in range(value.shape[0])])
+    else:
+        W = _precision_embedding(R[steps] if "R" in model.per_step else R, mask, f"step {steps}")
+    g.observe(yb, wrap(np.where(mask, value, 0.0)), precision=wrap(W), name=f"obs{suffix}")
 
 
-def build_graph(model: LGSSM, y, u=None, *, name: str = "kalman") -> ChainGraph:
-    """Assemble the model and observations as a chain factor graph.
+def _section(model: LGSSM, data: _Data, name: str) -> fg.Graph:
+    """The section of steps ``0..T-2``: measurement, transition matrix, noise, sum."""
+    T, n = data.T, model.n
+    steps = slice(0, T - 1)
+    cin, cout = CARRY
+
+    def param(p):
+        v = getattr(model, p)
+        return fg.per_step(np.asarray(v)[steps]) if p in model.per_step else v
+
+    sec = fg.Graph(f"{name} section")
+    _measure(sec, model, data, steps, cin, "")
+    sec.matmul(param("A"), "xa", "xf", name="A", label="A")
+    mean = np.zeros(n) if data.c is None else fg.per_step(data.c)
+    sec.source("w", mean, param("Q"), name="noise")
+    sec.addition(cout, "xa", "w", name="plus")
+    return sec
+
+
+def _prior(g: fg.Graph, model: LGSSM, edge: str) -> None:
+    g.source(edge, model.m0, model.P0, name="prior")
+
+
+def _chain(model: LGSSM, data: _Data, name: str) -> KalmanChain:
+    T = data.T
+    cin, cout = CARRY
+    head = fg.Graph(f"{name} prior")
+    _prior(head, model, cin)
+    tail = None
+    if data.mask[T - 1].any():
+        tail = fg.Graph(f"{name} last measurement")
+        _measure(tail, model, data, T - 1, cout, f"[{T - 1}]")  # unrolled names: meas[T-1], xf[T-1]
+    chain = fg.Chain(_section(model, data, name), T - 1, carry=CARRY, head=head, tail=tail, name=name)
+    return KalmanChain(chain=chain, model=model, T=T, n=model.n, m=model.m, batch_shape=data.batch,
+                       observed=data.observed)
+
+
+def build_chain(model: LGSSM, y, u=None, *, name: str = "kalman") -> KalmanChain:
+    """Assemble the model and observations as a chain of sections (see the module docstring).
 
     Parameters
     ----------
     model : LGSSM
     y : array_like, shape (..., T, m)
-        Observations; NaN marks missing entries. Leading dimensions are a batch of sequences.
+        Observations (NaN: missing), ``T >= 2``; leading dimensions are a batch of sequences.
+    u : array_like, shape (..., T, p), optional
+        Known inputs.
+    name : str
+        Name of the chain.
+
+    Returns
+    -------
+    KalmanChain
+
+    Raises
+    ------
+    DimensionError, ParameterError
+        For data that do not fit the model (see :func:`kalman.model.check_observations`), or ``T < 2``.
+    NumericalError
+        When the observed block of ``R_t`` is singular at a step with missing entries.
+    """
+    return _chain(model, _prepare(model, y, u, min_steps=2), name)
+
+
+def build_graph(model: LGSSM, y, u=None, *, name: str = "kalman") -> ChainGraph:
+    """The chain of :func:`build_chain` unrolled into one graph, with the names of its edges and nodes.
+
+    Parameters
+    ----------
+    model : LGSSM
+    y : array_like, shape (..., T, m)
+        Observations; NaN marks missing entries; ``T >= 1``. Leading dimensions are a batch of sequences.
     u : array_like, shape (..., T, p), optional
         Known inputs.
     name : str
@@ -177,174 +331,33 @@ def build_graph(model: LGSSM, y, u=None, *, name: str = "kalman") -> ChainGraph:
 
     Raises
     ------
-    DimensionError, ParameterError
-        For data that do not fit the model (see :func:`kalman.model.check_observations`).
-    NumericalError
-        When the observed block of a singular ``R_t`` cannot be inverted in a batch with differing
-        missing entries (give such data one sequence at a time).
+    DimensionError, ParameterError, NumericalError
+        As :func:`build_chain`.
     """
-    y, u, T, batch, c, e, observed = _prepare(model, y, u)
-    n, m = model.n, model.m
-    g = fg.Graph(name)
-    g.source("x0", model.m0, model.P0, name="prior")
-    state, filtered, meas, obs, dyn, trans, noise = [], [], [], [], [], [], []
-    zero_mean = np.zeros(n)
-    for t in range(T):
-        x = f"x{t}"
-        state.append(x)
-        mask = observed[..., t, :]
-        C, R = model.param("C", t), model.param("R", t)
-        value = y[..., t, :] - e[..., t, :]
-        if not mask.any():
-            xf = x
-            meas.append(None)
-            obs.append(None)
-        else:
-            xf = f"xf{t}"
-            first = mask.reshape(-1, m)[0]
-            uniform = bool(np.all(mask == first))
-            if uniform and first.all():
-                g.measurement(C, out=xf, in_=x, branch=f"y{t}", name=f"meas{t}", label="C")
-                g.observe(f"y{t}", value, R, name=f"obs{t}")
-            elif uniform:
-                idx = np.flatnonzero(first)
-                g.measurement(C[idx], out=xf, in_=x, branch=f"y{t}", name=f"meas{t}", label="C")
-                g.observe(f"y{t}", value[..., idx], R[np.ix_(idx, idx)], name=f"obs{t}")
-            else:
-                try:
-                    W = _precision_embedding(R, mask)
-                except np.linalg.LinAlgError:
-                    raise fg.NumericalError(
-                        f"step {t}: the observed block of R[{t}] is singular; with a batch whose missing "
-                        f"entries differ it must be definite (give the sequences one at a time)"
-                    ) from None
-                g.measurement(C, out=xf, in_=x, branch=f"y{t}", name=f"meas{t}", label="C")
-                g.observe(f"y{t}", np.where(mask, value, 0.0), precision=W, name=f"obs{t}")
-            meas.append(f"meas{t}")
-            obs.append(f"obs{t}")
-        filtered.append(xf)
-        if t < T - 1:
-            xa, w = f"xa{t}", f"w{t}"
-            g.matmul(model.param("A", t), out=xa, in_=xf, name=f"A{t}", label="A")
-            mean = c[..., t, :] if (u is not None or model.b is not None) else zero_mean
-            g.source(w, mean, model.param("Q", t), name=f"noise{t}")
-            g.addition(f"x{t + 1}", xa, w, name=f"plus{t}")
-            dyn.append(f"A{t}")
-            noise.append(f"noise{t}")
-            trans.append(f"plus{t}")
+    data = _prepare(model, y, u)
+    T = data.T
+    last = bool(data.mask[T - 1].any())
+    if T >= 2:
+        g = _chain(model, data, name).chain.unroll()
+    else:  # no section: the head and the tail on one edge
+        g = fg.Graph(name)
+        _prior(g, model, "x[0]")
+        if last:
+            _measure(g, model, data, 0, "x[0]", "[0]")
+    meas = [f"meas[{t}]" for t in range(T - 1)] + [f"meas[{T - 1}]" if last else None]
     return ChainGraph(
         graph=g,
         model=model,
         T=T,
-        n=n,
-        m=m,
-        batch_shape=tuple(batch),
-        state=tuple(state),
-        filtered=tuple(filtered),
+        n=model.n,
+        m=model.m,
+        batch_shape=data.batch,
+        state=tuple(f"x[{t}]" for t in range(T)),
+        filtered=tuple(f"xf[{t}]" for t in range(T - 1)) + (f"xf[{T - 1}]" if last else f"x[{T - 1}]",),
         measurement=tuple(meas),
-        observation=tuple(obs),
-        dynamics=tuple(dyn),
-        transition=tuple(trans),
-        noise=tuple(noise),
-        observed=observed,
+        observation=tuple(None if v is None else "obs" + v[4:] for v in meas),
+        dynamics=tuple(f"A[{t}]" for t in range(T - 1)),
+        transition=tuple(f"plus[{t}]" for t in range(T - 1)),
+        noise=tuple(f"noise[{t}]" for t in range(T - 1)),
+        observed=data.observed,
     )
-
-
-@dataclass(frozen=True, eq=False)
-class KalmanChain:
-    """The model as a :class:`fgraph.Chain`: one section repeated, not unrolled.
-
-    Section ``t`` (``t = 0..T-2``) is the measurement block of ``y[t]`` on the carry edge ``x`` (its
-    observation written in canonical form when entries are missing: zero precision on missing rows, the
-    same factor as dropping them), the transition matrix ``A_t`` and the sum with the noise
-    ``N(B_t u_t + b_t, Q_t)`` onto ``x_next``; the head is the prior on ``x[0]``, the tail the measurement
-    of ``y[T-1]``. Per-step parameters are :func:`fgraph.per_step` arrays, so building costs one section
-    whatever ``T`` is, and :func:`fgraph.run` runs it by parallel scans over time.
-
-    Attributes
-    ----------
-    chain : fgraph.Chain
-    model : LGSSM
-    T, n, m : int
-    batch_shape : tuple of int
-    observed : ndarray of bool, shape (..., T, m)
-    """
-
-    chain: fg.Chain
-    model: LGSSM
-    T: int
-    n: int
-    m: int
-    batch_shape: tuple
-    observed: np.ndarray
-
-
-def _observation(g, edge, value, mask, R, per_step_R: bool, *, name):
-    """Observe ``edge`` per step (leading axis of ``value``) with the rows where ``mask`` holds."""
-    if mask.all():
-        g.observe(edge, fg.per_step(value), fg.per_step(R) if per_step_R else R, name=name)
-        return
-    W = np.stack([_precision_embedding(np.asarray(R[k] if per_step_R else R), mask[k])
-                  for k in range(value.shape[0])])
-    g.observe(edge, fg.per_step(np.where(mask, value, 0.0)), precision=fg.per_step(W), name=name)
-
-
-def build_chain(model: LGSSM, y, u=None, *, name: str = "kalman") -> KalmanChain:
-    """Assemble the model and observations as a chain of sections (see :class:`KalmanChain`).
-
-    Parameters
-    ----------
-    model : LGSSM
-    y : array_like, shape (..., T, m)
-        Observations (NaN: missing); ``T >= 2``.
-    u : array_like, shape (..., T, p), optional
-
-    Returns
-    -------
-    KalmanChain
-    """
-    y, u, T, batch, c, e, observed = _prepare(model, y, u, min_steps=2)
-    n, m = model.n, model.m
-    nb = len(batch)
-
-    def steps_first(a):  # (..., T, k) -> (T, ..., k)
-        return np.moveaxis(np.asarray(a), nb, 0)
-
-    value = steps_first(y - e)
-    mask = steps_first(observed)
-
-    def param(name_, lo, hi):
-        v = getattr(model, name_)
-        if name_ in model.per_step:
-            return fg.per_step(np.asarray(v)[lo:hi])
-        return v
-
-    sec = fg.Graph(f"{name} section")
-    C_sec = param("C", 0, T - 1)
-    sec.measurement(C_sec, "xf", "x", "yb", name="meas", label="C")
-    R = np.asarray(model.R)
-    per_R = "R" in model.per_step
-    _observation(sec, "yb", value[: T - 1], mask[: T - 1], R[: T - 1] if per_R else R, per_R, name="obs")
-    sec.matmul(param("A", 0, T - 1), "xa", "xf", name="A", label="A")
-    if u is not None or model.b is not None:
-        sec.source("w", fg.per_step(steps_first(c)), param("Q", 0, T - 1), name="noise")
-    else:
-        sec.source("w", np.zeros(n), param("Q", 0, T - 1), name="noise")
-    sec.addition("x_next", "xa", "w", name="plus")
-    head = fg.Graph(f"{name} prior")
-    head.source("x", model.m0, model.P0, name="prior")
-    tail = fg.Graph(f"{name} last measurement")
-    C_last = model.param("C", T - 1)
-    R_last = model.param("R", T - 1)
-    last_mask = mask[T - 1]
-    if last_mask.any():
-        tail.measurement(C_last, "xf", "x_next", "yb", name="meas", label="C")
-        if last_mask.all():
-            tail.observe("yb", value[T - 1], R_last, name="obs")
-        else:
-            W = _precision_embedding(np.asarray(R_last), last_mask)
-            tail.observe("yb", np.where(last_mask, value[T - 1], 0.0), precision=W, name="obs")
-    else:
-        tail = None
-    chain = fg.Chain(sec, T - 1, carry=("x", "x_next"), head=head, tail=tail, name=name)
-    return KalmanChain(chain=chain, model=model, T=T, n=n, m=m, batch_shape=tuple(batch), observed=observed)

@@ -2,25 +2,26 @@
 
 Kalman filtering, smoothing and posterior sampling as message passing on the chain graph.
 
-Nothing here is a Kalman recursion: :func:`kalman.graph.build_graph` assembles the model from
-:mod:`fgraph` nodes, :func:`fgraph.schedule` derives the messages and :func:`fgraph.run` computes them.
+Nothing here is a Kalman recursion: :func:`kalman.graph.build_chain` assembles the model from :mod:`fgraph`
+nodes as a chain of sections, :func:`fgraph.run` computes its messages (by parallel scans over time), and
+every number is read from the run's :class:`fgraph.ChainPosterior`. A single step, or a graph built with
+:func:`kalman.build_graph` and passed as ``chain=``, runs on the unrolled graph and is read from its
+:class:`fgraph.Posterior` instead; the two are the same factors.
 
-* The **filter** is the forward messages: on ``x[t]`` the one-step prediction, on ``xf[t]`` (after the
-  measurement block) the filtered density; the log-likelihood ``log p(y)`` is the evidence of the graph
-  (:attr:`fgraph.Posterior.log_evidence`), which on the forward schedule is the scale of the last forward
-  message.
+* The **filter** is the forward messages: on ``x[t]`` the one-step prediction, after the measurement block
+  (``xf[t]``, :meth:`fgraph.ChainPosterior.filtered`) the filtered density; the log-likelihood ``log p(y)``
+  is the evidence of the graph (``log_evidence``).
 * The **smoother** is the marginals of the state edges. ``method="rts"`` schedules the backward messages
   in canonical form (``backward="canonical"``; an information-form backward pass, equivalent to the RTS
   smoother); ``method="dual"`` in the dual form ``(xi_tilde, W_tilde)`` (``backward="dual"``, the modified
   Bryson-Frazier smoother, which needs no inversion and is safe for unobservable systems).
-* The **lag-one cross-covariances** ``Cov(x[t+1], x[t] | y)`` come from the messages around section
-  ``t``: the forward messages on ``xf[t]`` (``P_f``) and ``x[t+1]`` (``P_p``) and the backward message on
-  ``x[t+1]`` in dual form (``W_tilde = (P_p + V_b)^-1``): conditioning the forward joint of
-  ``(xf[t], x[t+1])``, whose cross-covariance is ``A_t P_f``, on the backward message gives
-  ``Cov(x[t+1], x[t] | y) = (I - P_p W_tilde) A_t P_f`` (no inversion of ``P_p``).
-* **Posterior samples** are drawn forward in time from ``p(x[0] | y)`` and the conditionals
-  ``p(x[t+1] | A_t x[t], y)`` that the engine reads around each sum node
-  (:meth:`fgraph.Posterior.conditional`).
+* The **lag-one cross-covariances** ``Cov(x[t+1], x[t] | y)`` are the chain posterior's
+  :meth:`~fgraph.ChainPosterior.cross_cov` (transposed), or on the unrolled graph the joint of the two
+  state edges (:meth:`fgraph.Posterior.joint`).
+* **Posterior samples** are the chain posterior's :meth:`~fgraph.ChainPosterior.sample` (backward
+  sampling). Where that sampler cannot run (one step, or singular predicted covariances), they are drawn
+  forward in time from ``p(x[0] | y)`` and the conditionals ``p(x[t+1] | A_t x[t], y)`` that the unrolled
+  graph's posterior reads around each sum node (:meth:`fgraph.Posterior.conditional`).
 
 Examples
 --------
@@ -48,7 +49,7 @@ import fgraph as fg
 from fgraph import linalg as la
 
 from kalman.graph import ChainGraph, KalmanChain, build_chain, build_graph
-from kalman.model import LGSSM, psd_sqrt
+from kalman.model import LGSSM
 
 __all__ = [
     "METHODS",
@@ -257,15 +258,12 @@ def _chain_smoother(kc: KalmanChain, post, method: str) -> SmootherResult:
 
 
 def _cross_covs(chain: ChainGraph, post: fg.Posterior) -> np.ndarray:
-    batch, n = chain.batch_shape, chain.n
-    out = np.zeros(batch + (max(chain.T - 1, 0), n, n))
-    eye = np.eye(n)
+    """``Cov(x[t+1], x[t] | y)`` from the posterior's joint of the two state edges (one region per step)."""
+    n = chain.n
+    out = np.zeros(chain.batch_shape + (max(chain.T - 1, 0), n, n))
     for t in range(chain.T - 1):
-        filt = _fwd(chain, post, chain.filtered[t])
-        fwd, bwd = post.messages_on(chain.state[t + 1])
-        Wt = bwd.to("dual", ref=fwd).W_tilde
-        A = chain.model.param("A", t)
-        out[..., t, :, :] = (eye - fwd.cov @ Wt) @ A @ filt.cov
+        J = post.joint(edges=[chain.state[t], chain.state[t + 1]]).cov
+        out[..., t, :, :] = J[..., n:, :n]
     return out
 
 
@@ -275,7 +273,7 @@ def _smooth(chain: ChainGraph, method: str):
 
 
 def _read_smoother(chain: ChainGraph, post: fg.Posterior, method: str) -> SmootherResult:
-    """Marginals, cross-covariances and the forward messages of a smoother run."""
+    """Marginals, cross-covariances and the forward messages of a smoother run on the unrolled graph."""
     batch = chain.batch_shape
     sm, sc = [], []
     for t in range(chain.T):
@@ -283,7 +281,7 @@ def _read_smoother(chain: ChainGraph, post: fg.Posterior, method: str) -> Smooth
         sm.append(a)
         sc.append(b)
     filt = _read_filter(chain, post)
-    res = SmootherResult(
+    return SmootherResult(
         smoothed_means=np.stack(sm, -2),
         smoothed_covs=np.stack(sc, -3),
         cross_covs=_cross_covs(chain, post),
@@ -291,7 +289,6 @@ def _read_smoother(chain: ChainGraph, post: fg.Posterior, method: str) -> Smooth
         filter=filt,
         method=method,
     )
-    return res
 
 
 def kalman_smoother(
@@ -375,17 +372,16 @@ def sample_posterior(model: LGSSM, y, n: int, seed=None, u=None) -> np.ndarray:
             draws = None
         if draws is not None:
             return np.moveaxis(draws, 1, 1 + len(kc.batch_shape))
+    # one step, or predicted covariances too singular for the chain's backward sampler: draw forward in time
+    # from the unrolled graph's posterior, x[0] from its marginal, x[t+1] from p(x[t+1] | A_t x[t], y)
     chain = _prepare(model, y, u, None)
     _, post = _smooth(chain, "rts")
-    batch, nx = chain.batch_shape, chain.n
-    out = np.zeros((n,) + batch + (chain.T, nx))
-    first = post.marginal(chain.state[0])
-    m0, V0 = _moments(first, batch)
-    x = m0 + la.mv(psd_sqrt(V0), rng.standard_normal((n,) + batch + (nx,)))
-    out[..., 0, :] = x
+    x = post.marginal(chain.state[0]).sample(rng, (n,))
+    x = np.broadcast_to(x, (n,) + chain.batch_shape + x.shape[-1:])
+    out = [x]
     for t in range(chain.T - 1):
         cond = post.conditional(chain.transition[t], target="out", given="in1")
-        xa = la.mv(chain.model.param("A", t), x)
-        x = la.mv(cond.K, xa) + cond.k + la.mv(psd_sqrt(cond.cov), rng.standard_normal((n,) + batch + (nx,)))
-        out[..., t + 1, :] = x
-    return out
+        mean = la.mv(cond.K, la.mv(chain.model.param("A", t), x)) + cond.k
+        x = fg.Gaussian("moments", mean, cond.cov, None).sample(rng)
+        out.append(x)
+    return np.stack(out, axis=-2)

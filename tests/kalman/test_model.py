@@ -176,19 +176,25 @@ def test_simulate_with_inputs_and_singular_noise():
 
 
 # ------------------------------------------------------------------------------- graph layout
-def test_chain_graph_layout_and_missing_rows():
-    m = base(C=np.eye(2), R=np.eye(2))
-    y = np.array([[1.0, 2.0], [np.nan, np.nan], [np.nan, 3.0]])
+def test_unrolled_graph_has_the_chain_names_and_masks_missing_rows():
+    """build_graph is the chain unrolled: edges ``edge[t]``, nodes ``node[t]``; a missing entry is a zero row
+    and column of the observation precision, a fully missing step an all-zero precision, and a fully
+    missing last step has no measurement block."""
+    m = base(C=np.eye(2), R=2.0 * np.eye(2))
+    y = np.array([[1.0, 2.0], [np.nan, np.nan], [np.nan, 3.0], [np.nan, np.nan]])
     chain = build_graph(m, y)
     g = chain.graph
-    assert chain.state == ("x0", "x1", "x2") and chain.filtered == ("xf0", "x1", "xf2")
-    assert chain.measurement == ("meas0", None, "meas2")
-    assert chain.transition == ("plus0", "plus1") and chain.dynamics == ("A0", "A1")
-    assert g.nodes["meas2"].C.shape == (1, 2)  # the observed row of C only
-    np.testing.assert_array_equal(g.nodes["meas2"].C, [[0.0, 1.0]])
-    assert g.edges["y2"].dim == 1 and g.edges["y0"].dim == 2
-    assert g.edges["xf2"].is_half
-    assert not g.has_cycle
-    assert "obs1" not in g.nodes
-    assert set(chain.section(0)) == {"prior", "meas0", "obs0", "A0", "noise0", "plus0"}
-    assert chain.observed.tolist() == [[True, True], [False, False], [False, True]]
+    assert chain.state == ("x[0]", "x[1]", "x[2]", "x[3]")
+    assert chain.filtered == ("xf[0]", "xf[1]", "xf[2]", "x[3]")
+    assert chain.measurement == ("meas[0]", "meas[1]", "meas[2]", None)
+    assert chain.observation == ("obs[0]", "obs[1]", "obs[2]", None)
+    assert chain.transition == ("plus[0]", "plus[1]", "plus[2]") and chain.dynamics == ("A[0]", "A[1]", "A[2]")
+    assert set(g.edges) == {f"{e}[{t}]" for e in ("x", "xf", "y", "xa", "w") for t in range(3)} | {"x[3]"}
+    assert g.edges["x[3]"].is_half and not g.has_cycle
+    W = [g.nodes[f"obs[{t}]"].message.to("canonical").precision for t in range(3)]
+    np.testing.assert_allclose(W[0], 0.5 * np.eye(2))
+    np.testing.assert_array_equal(W[1], np.zeros((2, 2)))
+    np.testing.assert_allclose(W[2], [[0.0, 0.0], [0.0, 0.5]])
+    assert set(chain.section(0)) == {"prior", "meas[0]", "obs[0]", "A[0]", "noise[0]", "plus[0]"}
+    assert chain.section(3) == []
+    assert chain.observed.tolist() == [[True, True], [False, False], [False, True], [False, False]]

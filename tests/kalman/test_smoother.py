@@ -304,17 +304,43 @@ def test_singular_prior_point_mass():
         assert_ll(ks.log_likelihood, ref.loglik)
 
 
-def test_cross_covariances_match_engine_joint():
-    """The cross-covariance formula agrees with ``post.joint``."""
-    rng = np.random.default_rng(11)
-    model = random_model(rng, 3, 2, 8, tv=True)
-    y = data(rng, model, 8, whole=0.2, partial=0.2)
-    chain = build_graph(model, y)
-    post = fg.run(chain.graph, chain_schedule(chain, "rts"))
-    ks = kalman_smoother(model, y, chain=chain)
-    for t in range(7):
-        J = post.joint(edges=[chain.state[t], chain.state[t + 1]])
-        assert_rel(ks.cross_covs[t], J.cov[3:, :3], 1e-9, what=f"cross cov {t}")
+LAYOUT_CASES = [  # n, m, time-varying, whole rows missing, entries missing, inputs, batch, last step missing
+    (2, 1, False, 0.0, 0.0, 0, (), False),
+    (3, 2, True, 0.2, 0.2, 0, (), False),
+    (3, 3, True, 0.2, 0.25, 2, (), True),
+    (2, 2, False, 0.1, 0.3, 1, (3,), False),
+]
+
+
+@pytest.mark.parametrize("n,m,tv,whole,partial,p,batch,last", LAYOUT_CASES)
+def test_unrolled_graph_and_chain_give_the_same_posterior(n, m, tv, whole, partial, p, batch, last):
+    """``build_graph`` (the unrolled chain, run on the graph engine and read from its Posterior) and
+    ``build_chain`` (run as a chain, read from the ChainPosterior) agree to 1e-10 on the filtered, predicted
+    and smoothed densities, the cross-covariances and the log-likelihood, with missing rows and entries,
+    inputs and a batch of sequences; both against the dense joint posterior."""
+    rng = np.random.default_rng(20 + n + 10 * m + p)
+    T = 9
+    model = random_model(rng, n, m, T, tv=tv, tv_noise=tv, inputs=p)
+    u = rng.standard_normal(batch + (T, p)) if p else None
+    ys = np.stack([data(rng, model, T, whole=whole, partial=partial, u=None if u is None else u[k] if batch
+                        else u) for k in range(int(np.prod(batch)))]).reshape(batch + (T, m))
+    if last:
+        ys[..., T - 1, :] = np.nan
+    for method in METHODS:
+        via_chain = kalman_smoother(model, ys, u, method=method)
+        via_graph = kalman_smoother(model, ys, u, method=method, chain=build_graph(model, ys, u))
+        for field in ("smoothed_means", "smoothed_covs", "cross_covs", "log_likelihood"):
+            a, b = getattr(via_graph, field), getattr(via_chain, field)
+            assert a.shape == b.shape, field
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * max(1.0, np.max(np.abs(b))), err_msg=field)
+        for field in ("filtered_means", "filtered_covs", "predicted_means", "predicted_covs"):
+            a, b = getattr(via_graph.filter, field), getattr(via_chain.filter, field)
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * max(1.0, np.max(np.abs(b))), err_msg=field)
+    for k in np.ndindex(batch):
+        ref = dense_precision(model, ys[k], None if u is None else u[k])
+        assert_rel(via_graph.smoothed_means[k], ref.mean)
+        assert_rel(via_graph.cross_covs[k], ref.crosses())
+        assert_ll(via_graph.log_likelihood[k], ref.loglik)
 
 
 # ------------------------------------------------------------------------------- batches
@@ -410,6 +436,32 @@ def test_posterior_samples_have_the_smoothed_moments():
     np.testing.assert_array_equal(again, sample_posterior(model, y, 3, seed=1))
     with pytest.raises(fg.ParameterError, match="positive integer"):
         sample_posterior(model, y, 0)
+
+
+def test_samples_with_singular_predicted_covariances_have_the_smoothed_moments():
+    """Where the chain's backward sampler cannot run (a known start and rank-one process noise make the
+    predicted covariances singular), the forward draws from the unrolled graph's conditionals have the
+    dense posterior's moments; a single step draws from the smoothed marginal."""
+    dt = 0.5
+    G = np.array([[0.5 * dt**2], [dt]])
+    model = LGSSM(A=[[1.0, dt], [0.0, 1.0]], C=[[1.0, 0.0]], Q=G @ G.T, R=[[0.3]], m0=[0.0, 0.2],
+                  P0=np.zeros((2, 2)))
+    y = np.array([[0.1], [0.3], [np.nan], [0.8], [1.0]])
+    ref = dense_covariance(model, y)
+    N = 20000
+    s = sample_posterior(model, y, N, seed=3)
+    assert s.shape == (N, 5, 2)
+    flat = s.reshape(N, -1)
+    sd = np.sqrt(np.diag(ref.cov))
+    assert np.all(np.abs(flat.mean(0) - ref.mean.ravel()) <= 5 * sd / np.sqrt(N) + 1e-12)
+    se = np.sqrt((np.outer(sd**2, sd**2) + ref.cov**2) / N)
+    assert np.all(np.abs(np.cov(flat, rowvar=False) - ref.cov) <= 5 * se + 1e-12)
+    one = LGSSM(A=0.5, C=1.0, Q=1.0, R=1.0, m0=[2.0], P0=3.0)
+    draws = sample_posterior(one, np.ones((3, 1, 1)), N, seed=4)  # a batch of three one-step sequences
+    assert draws.shape == (N, 3, 1, 1)
+    # N(2, 3) observed once as 1 with unit noise: N(2 - 3/4, 3/4)
+    assert np.all(np.abs(draws.mean(0) - 1.25) <= 5 * np.sqrt(0.75 / N))
+    assert np.all(np.abs(draws.var(0) - 0.75) <= 5 * 0.75 * np.sqrt(2 / N))
 
 
 def test_samples_of_a_batch():
