@@ -10,8 +10,9 @@ is the covariance recursion of a Kalman filter run *backwards in time* on the *d
     y_k      = B_t' xd_k + v_k,   v_k ~ N(0, R_t)        (input matrix -> measurement matrix C = B')
     xd_0 ~ N(0, Qf),                                     with t = T - 1 - k,
 
-whose predicted covariance is ``Pi_k = P_{T-k}``. :func:`duality` builds both factor graphs with fgraph
-nodes, runs the engine on each, and compares what the two recursions produce: the precisions of the LQR
+whose predicted covariance is ``Pi_k = P_{T-k}``. :func:`duality` builds both factor graphs (the LQR graph
+with :mod:`i2c.lqr`, the dual filter with kalman's builder on the time-reversed model of :func:`dual_model`),
+runs the engine on each, and compares what the two recursions produce: the precisions of the LQR
 graph's backward messages and the covariances of the dual graph's forward messages, the LQR gains and the
 dual Kalman gains (``K_t = -L_k' A_t``), the inverse maximum-entropy control covariance and the innovation
 covariance. :func:`correspondence_table` lists the corresponding quantities (like the seed paper's
@@ -40,6 +41,8 @@ import numpy as np
 import fgraph as fg
 from fgraph.exceptions import ParameterError
 
+from kalman import LGSSM, ChainGraph, FilterResult, build_graph, kalman_filter
+
 from i2c.lqr import LQRProblem, LQRSolution, _frozen, solve_lqr
 
 __all__ = [
@@ -49,56 +52,83 @@ __all__ = [
     "correspondence_table",
     "draw_side_by_side",
     "dual_kalman_graph",
+    "dual_model",
     "duality",
     "format_table",
     "plain_dot",
 ]
 
 
+def dual_model(problem: LQRProblem) -> tuple[LGSSM, np.ndarray]:
+    """The dual system of an LQR problem, time reversed, as a Kalman model and its data.
+
+    Dual step ``k = 0..T`` is LQR step ``t = T - 1 - k``: transition ``A_t'``, process noise ``Q_t``,
+    measurement matrix ``C_k = B_t'`` and noise ``R_t``, prior ``N(0, Qf)``. The measurements are zero (the
+    covariance recursion does not depend on the data, nor on the problem's affine terms and goals, which
+    have no counterpart in Kalman's duality); the last state ``xd_T`` is not measured (its row of ``y`` is
+    NaN, so ``C_T`` and ``R_T`` are placeholders that no factor uses).
+
+    Parameters
+    ----------
+    problem : LQRProblem
+
+    Returns
+    -------
+    model : kalman.LGSSM
+        ``T + 1`` steps, state dimension ``n``, observation dimension ``m``.
+    y : ndarray, shape (T + 1, m)
+        Zeros, the last row NaN.
+    """
+    if not isinstance(problem, LQRProblem):
+        raise ParameterError(f"the dual system takes an LQRProblem, got {type(problem).__name__}")
+    p = problem
+    n, m, T = p.n, p.m, p.horizon
+    rev = np.arange(T)[::-1]  # dual step k uses LQR step T - 1 - k
+    C = np.concatenate([np.swapaxes(p.B[rev], 1, 2), np.zeros((1, m, n))])
+    R = np.concatenate([p.R[rev], np.eye(m)[None]])
+    model = LGSSM(A=np.swapaxes(p.A[rev], 1, 2), C=C, Q=p.Q[rev], R=R, m0=np.zeros(n), P0=p.Qf)
+    y = np.zeros((T + 1, m))
+    y[T] = np.nan
+    return model, y
+
+
 @dataclass(frozen=True, eq=False)
 class DualKalmanGraph:
-    """The Kalman filter graph of the dual system, time reversed.
+    """The Kalman filter graph of the dual system, time reversed: :func:`kalman.build_graph` of
+    :func:`dual_model`, its nodes labelled with their LQR meaning (``C=B'``, ``A'``).
 
     Attributes
     ----------
     graph : fgraph.Graph
     problem : LQRProblem
+    model : kalman.LGSSM
+        The dual system (:func:`dual_model`).
+    y : ndarray, shape (T + 1, m)
+        Its (zero) measurements, the last one missing.
+    kalman : kalman.ChainGraph
+        The names of the graph's edges and nodes per dual step.
     x : tuple of str
-        Dual state edges ``xd_0 .. xd_T``; ``xd_k`` corresponds to the LQR state ``x_{T-k}``.
+        Edges ``x[0] .. x[T]`` of the dual states ``xd_0 .. xd_T``; ``xd_k`` corresponds to the LQR state
+        ``x_{T-k}``.
     filtered : tuple of str
-        Edges after each measurement update (``xf_k``).
+        Edges ``xf[k]`` after each measurement update (``k < T``).
     """
 
     graph: fg.Graph
     problem: LQRProblem
+    model: LGSSM
+    y: np.ndarray
+    kalman: ChainGraph
     x: tuple
     filtered: tuple
 
 
 def dual_kalman_graph(problem: LQRProblem) -> DualKalmanGraph:
-    """Build the dual Kalman filter graph of an LQR problem (see the module docstring).
-
-    The dual measurements are zero: the covariance recursion does not depend on the data (nor on the
-    problem's affine terms and goals, which have no counterpart in Kalman's duality).
-    """
-    if not isinstance(problem, LQRProblem):
-        raise ParameterError(f"dual_kalman_graph() takes an LQRProblem, got {type(problem).__name__}")
-    p = problem
-    n, m, T = p.n, p.m, p.horizon
-    g = fg.Graph("dual Kalman filter")
-    g.source("xd0", np.zeros(n), p.Qf, name="prior0")
-    xs, filt = ["xd0"], []
-    for k in range(T):
-        t = T - 1 - k
-        xin, xf, y = f"xd{k}", f"xf{k}", f"y{k}"
-        g.measurement(p.B[t].T, out=xf, in_=xin, branch=y, name=f"meas{k}", label="C=B'")
-        g.observe(y, np.zeros(m), cov=p.R[t], name=f"obs{k}")
-        g.matmul(p.A[t].T, f"xa{k}", xf, name=f"At{k}", label="A'")
-        g.source(f"w{k}", np.zeros(n), p.Q[t], name=f"noise{k}")
-        g.addition(f"xd{k + 1}", f"xa{k}", f"w{k}", name=f"plus{k}")
-        xs.append(f"xd{k + 1}")
-        filt.append(xf)
-    return DualKalmanGraph(graph=g, problem=p, x=tuple(xs), filtered=tuple(filt))
+    """Build the dual Kalman filter graph of an LQR problem with kalman's builder (see :func:`dual_model`)."""
+    model, y = dual_model(problem)
+    kg = build_graph(model, y, name="dual Kalman filter", labels={"C": "C=B'", "A": "A'"})
+    return DualKalmanGraph(graph=kg.graph, problem=problem, model=model, y=y, kalman=kg, x=kg.state,
+                           filtered=kg.filtered[:-1])
 
 
 @dataclass(frozen=True, eq=False)
@@ -143,7 +173,8 @@ class Duality:
     lqr : LQRSolution
         Solved on the LQR graph (:func:`i2c.lqr.solve_lqr`).
     dual : DualKalmanGraph
-    dual_posterior : fgraph.Posterior
+    dual_filter : kalman.FilterResult
+        The Kalman filter of the dual graph (its forward messages), in dual time ``k``.
     P : ndarray, shape (T + 1, n, n)
         Value matrices from the LQR graph's backward messages.
     P_dual : ndarray, shape (T + 1, n, n)
@@ -164,7 +195,7 @@ class Duality:
     problem: LQRProblem
     lqr: LQRSolution = field(repr=False)
     dual: DualKalmanGraph = field(repr=False)
-    dual_posterior: fg.Posterior = field(repr=False)
+    dual_filter: FilterResult = field(repr=False)
     P: np.ndarray
     P_dual: np.ndarray
     K: np.ndarray
@@ -194,24 +225,20 @@ def duality(problem: LQRProblem) -> Duality:
     """
     sol = solve_lqr(problem, layout="graph")  # the unrolled graph: its stack nodes are named per step
     dk = dual_kalman_graph(problem)
-    post = fg.infer(dk.graph, list(dk.x) + list(dk.filtered))
+    filt = kalman_filter(dk.model, dk.y, chain=dk.kalman)  # the forward messages of the drawn graph
     p = problem
     T = p.horizon
-    Pi = np.stack([post.messages_on(e)[0].cov for e in dk.x])  # predicted covariances Pi_0 .. Pi_T
+    Pi = filt.predicted_covs  # Pi_0 .. Pi_T
     P_dual = Pi[::-1]
-    K_dual = np.empty((T, p.m, p.n))
-    S_dual = np.empty((T, p.m, p.m))
-    for k in range(T):
-        t = T - 1 - k
-        C = p.B[t].T
-        S = C @ Pi[k] @ C.T + p.R[t]
-        L = np.linalg.solve(S, C @ Pi[k]).T  # Pi C' S^-1 (S symmetric)
-        K_dual[t] = -L.T @ p.A[t]
-        S_dual[t] = S
+    C = dk.model.C[:T]  # C_k = B_t', t = T - 1 - k
+    S = C @ Pi[:T] @ np.swapaxes(C, 1, 2) + dk.model.R[:T]
+    L = np.swapaxes(np.linalg.solve(S, C @ Pi[:T]), 1, 2)  # Pi C' S^-1 (S symmetric)
+    K_dual = -(np.swapaxes(L, 1, 2) @ p.A[::-1])[::-1]  # -L_k' A_t, put in LQR time
+    S_dual = S[::-1]
     cov_u = np.stack([sol.posterior.conditional(s, target="in2", given="in1").cov for s in sol.graph.stack])
     S_lqr = np.stack([np.linalg.solve(c, np.eye(p.m)) / sol.graph.alpha for c in cov_u])
     S_lqr = 0.5 * (S_lqr + np.swapaxes(S_lqr, -1, -2))
-    return Duality(problem=p, lqr=sol, dual=dk, dual_posterior=post, P=sol.P, P_dual=_frozen(P_dual), K=sol.K,
+    return Duality(problem=p, lqr=sol, dual=dk, dual_filter=filt, P=sol.P, P_dual=_frozen(P_dual), K=sol.K,
                    K_dual=_frozen(K_dual), S=_frozen(S_lqr), S_dual=_frozen(S_dual),
                    max_rel_diff_P=_rel(sol.P, P_dual), max_rel_diff_K=_rel(sol.K, K_dual),
                    max_rel_diff_S=_rel(S_lqr, S_dual))
@@ -236,11 +263,12 @@ def correspondence_table(d: Duality, t: int = 0) -> list:
     if not 0 <= t < T:
         raise ParameterError(f"step t must be in [0, {T}), got {t!r}")
     k = T - 1 - t
-    prior = d.dual.graph.nodes["prior0"].message.cov
-    meas = d.dual.graph.nodes[f"meas{k}"]
-    At = d.dual.graph.nodes[f"At{k}"].A
-    W = d.dual.graph.nodes[f"noise{k}"].message.cov
-    V = d.dual.graph.nodes[f"obs{k}"].message.cov
+    names, nodes = d.dual.kalman, d.dual.graph.nodes
+    prior = nodes["prior"].message.cov
+    meas = nodes[names.measurement[k]]
+    At = nodes[names.dynamics[k]].A
+    W = nodes[names.noise[k]].message.cov
+    V = nodes[names.observation[k]].message.cov
     lg = d.lqr.graph
     alpha = lg.alpha
     Wq = lg.graph.nodes[f"costx{t}"].message.precision / alpha

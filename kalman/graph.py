@@ -219,7 +219,8 @@ def _precision_embedding(R: np.ndarray, mask: np.ndarray, what: str) -> np.ndarr
     return W
 
 
-def _measure(g: fg.Graph, model: LGSSM, data: _Data, steps: slice | int, in_: str, suffix: str) -> None:
+def _measure(g: fg.Graph, model: LGSSM, data: _Data, steps: slice | int, in_: str, suffix: str,
+             label: str = "C") -> None:
     """The measurement block of ``y`` at ``steps`` on the edge ``in_``: ``"meas" + suffix`` onto
     ``"xf" + suffix``, its observation ``"obs" + suffix`` on the branch ``"y" + suffix``.
 
@@ -234,7 +235,7 @@ def _measure(g: fg.Graph, model: LGSSM, data: _Data, steps: slice | int, in_: st
 
     value, mask = data.value[steps], data.mask[steps]
     xf, yb = f"xf{suffix}", f"y{suffix}"
-    g.measurement(param("C"), xf, in_, yb, name=f"meas{suffix}", label="C")
+    g.measurement(param("C"), xf, in_, yb, name=f"meas{suffix}", label=label)
     if mask.all():
         g.observe(yb, wrap(value), param("R"), name=f"obs{suffix}")
         return
@@ -248,7 +249,7 @@ def _measure(g: fg.Graph, model: LGSSM, data: _Data, steps: slice | int, in_: st
     g.observe(yb, wrap(np.where(mask, value, 0.0)), precision=wrap(W), name=f"obs{suffix}")
 
 
-def _section(model: LGSSM, data: _Data, name: str) -> fg.Graph:
+def _section(model: LGSSM, data: _Data, name: str, labels: dict) -> fg.Graph:
     """The section of steps ``0..T-2``: measurement, transition matrix, noise, sum."""
     T, n = data.T, model.n
     steps = slice(0, T - 1)
@@ -259,8 +260,8 @@ def _section(model: LGSSM, data: _Data, name: str) -> fg.Graph:
         return fg.per_step(np.asarray(v)[steps]) if p in model.per_step else v
 
     sec = fg.Graph(f"{name} section")
-    _measure(sec, model, data, steps, cin, "")
-    sec.matmul(param("A"), "xa", "xf", name="A", label="A")
+    _measure(sec, model, data, steps, cin, "", labels["C"])
+    sec.matmul(param("A"), "xa", "xf", name="A", label=labels["A"])
     mean = np.zeros(n) if data.c is None else fg.per_step(data.c)
     sec.source("w", mean, param("Q"), name="noise")
     sec.addition(cout, "xa", "w", name="plus")
@@ -271,7 +272,16 @@ def _prior(g: fg.Graph, model: LGSSM, edge: str) -> None:
     g.source(edge, model.m0, model.P0, name="prior")
 
 
-def _chain(model: LGSSM, data: _Data, name: str) -> KalmanChain:
+def _labels(labels) -> dict:
+    out = {"C": "C", "A": "A"}
+    for key, text in (labels or {}).items():
+        if key not in out:
+            raise fg.ParameterError(f"labels: the drawn matrices are 'A' and 'C', got {key!r}")
+        out[key] = str(text)
+    return out
+
+
+def _chain(model: LGSSM, data: _Data, name: str, labels: dict) -> KalmanChain:
     T = data.T
     cin, cout = CARRY
     head = fg.Graph(f"{name} prior")
@@ -279,13 +289,13 @@ def _chain(model: LGSSM, data: _Data, name: str) -> KalmanChain:
     tail = None
     if data.mask[T - 1].any():
         tail = fg.Graph(f"{name} last measurement")
-        _measure(tail, model, data, T - 1, cout, f"[{T - 1}]")  # unrolled names: meas[T-1], xf[T-1]
-    chain = fg.Chain(_section(model, data, name), T - 1, carry=CARRY, head=head, tail=tail, name=name)
+        _measure(tail, model, data, T - 1, cout, f"[{T - 1}]", labels["C"])  # unrolled: meas[T-1], xf[T-1]
+    chain = fg.Chain(_section(model, data, name, labels), T - 1, carry=CARRY, head=head, tail=tail, name=name)
     return KalmanChain(chain=chain, model=model, T=T, n=model.n, m=model.m, batch_shape=data.batch,
                        observed=data.observed)
 
 
-def build_chain(model: LGSSM, y, u=None, *, name: str = "kalman") -> KalmanChain:
+def build_chain(model: LGSSM, y, u=None, *, name: str = "kalman", labels: dict | None = None) -> KalmanChain:
     """Assemble the model and observations as a chain of sections (see the module docstring).
 
     Parameters
@@ -297,6 +307,8 @@ def build_chain(model: LGSSM, y, u=None, *, name: str = "kalman") -> KalmanChain
         Known inputs.
     name : str
         Name of the chain.
+    labels : dict, optional
+        Labels of the matrices ``"A"`` and ``"C"`` in drawings (default: their names).
 
     Returns
     -------
@@ -309,10 +321,10 @@ def build_chain(model: LGSSM, y, u=None, *, name: str = "kalman") -> KalmanChain
     NumericalError
         When the observed block of ``R_t`` is singular at a step with missing entries.
     """
-    return _chain(model, _prepare(model, y, u, min_steps=2), name)
+    return _chain(model, _prepare(model, y, u, min_steps=2), name, _labels(labels))
 
 
-def build_graph(model: LGSSM, y, u=None, *, name: str = "kalman") -> ChainGraph:
+def build_graph(model: LGSSM, y, u=None, *, name: str = "kalman", labels: dict | None = None) -> ChainGraph:
     """The chain of :func:`build_chain` unrolled into one graph, with the names of its edges and nodes.
 
     Parameters
@@ -324,6 +336,8 @@ def build_graph(model: LGSSM, y, u=None, *, name: str = "kalman") -> ChainGraph:
         Known inputs.
     name : str
         Name of the graph.
+    labels : dict, optional
+        Labels of the matrices ``"A"`` and ``"C"`` in drawings (default: their names).
 
     Returns
     -------
@@ -334,16 +348,16 @@ def build_graph(model: LGSSM, y, u=None, *, name: str = "kalman") -> ChainGraph:
     DimensionError, ParameterError, NumericalError
         As :func:`build_chain`.
     """
-    data = _prepare(model, y, u)
+    data, labels = _prepare(model, y, u), _labels(labels)
     T = data.T
     last = bool(data.mask[T - 1].any())
     if T >= 2:
-        g = _chain(model, data, name).chain.unroll()
+        g = _chain(model, data, name, labels).chain.unroll()
     else:  # no section: the head and the tail on one edge
         g = fg.Graph(name)
         _prior(g, model, "x[0]")
         if last:
-            _measure(g, model, data, 0, "x[0]", "[0]")
+            _measure(g, model, data, 0, "x[0]", "[0]", labels["C"])
     meas = [f"meas[{t}]" for t in range(T - 1)] + [f"meas[{T - 1}]" if last else None]
     return ChainGraph(
         graph=g,

@@ -67,8 +67,11 @@ def test_dual_graph_is_a_kalman_filter_graph():
     # dual step k uses the LQR matrices of step t = T - 1 - k, transposed
     k = 1
     t = p.horizon - 1 - k
-    np.testing.assert_array_equal(dk.graph.nodes[f"At{k}"].A, p.A[t].T)
-    np.testing.assert_array_equal(dk.graph.nodes[f"meas{k}"].C, p.B[t].T)
+    np.testing.assert_array_equal(dk.graph.nodes[f"A[{k}]"].A, p.A[t].T)
+    np.testing.assert_array_equal(dk.graph.nodes[f"meas[{k}]"].C, p.B[t].T)
+    assert dk.x == tuple(f"x[{k}]" for k in range(p.horizon + 1))
+    assert f"meas[{p.horizon}]" not in dk.graph.nodes  # the last dual state is not measured
+    assert dk.graph.nodes["meas[0]"].label == "=|C=B'" and dk.graph.nodes["A[0]"].label == "A'"
     with pytest.raises(fg.ParameterError, match="LQRProblem"):
         dual_kalman_graph(None)
 
@@ -111,7 +114,7 @@ def test_side_by_side_drawing(tmp_path):
             assert im.width > 100 and im.height > 100
         assert "<svg" in files["lqr_svg"].read_text()
     plain = plain_dot(d.dual.graph, rankdir="RL")
-    assert plain.startswith("digraph") and "rankdir=RL" in plain and '"meas0"' in plain
+    assert plain.startswith("digraph") and "rankdir=RL" in plain and '"meas[0]"' in plain
 
 
 def test_duality_example_runs(tmp_path, capsys):

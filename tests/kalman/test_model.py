@@ -198,3 +198,7 @@ def test_unrolled_graph_has_the_chain_names_and_masks_missing_rows():
     assert set(chain.section(0)) == {"prior", "meas[0]", "obs[0]", "A[0]", "noise[0]", "plus[0]"}
     assert chain.section(3) == []
     assert chain.observed.tolist() == [[True, True], [False, False], [False, True], [False, False]]
+    drawn = build_graph(m, y[:3], labels={"A": "F", "C": "H"}).graph
+    assert drawn.nodes["A[0]"].label == "F" and drawn.nodes["meas[2]"].label == "=|H"
+    with pytest.raises(fg.ParameterError, match="labels"):
+        build_graph(m, y, labels={"B": "G"})
