@@ -33,7 +33,7 @@ from types import MappingProxyType
 import numpy as np
 
 from fgraph import linalg as la
-from fgraph.exceptions import FGraphError, GraphError, NumericalError, ScheduleError
+from fgraph.exceptions import DimensionError, FGraphError, GraphError, NumericalError, ScheduleError
 from fgraph.inference.compute import compute_entry, vague_for as _vague_for
 from fgraph.inference.schedule import Schedule, schedule as _schedule
 from fgraph.messages.gaussian import Gaussian
@@ -75,9 +75,15 @@ def run(graph: Graph, schedule: Schedule | None = None, *, boundary=None, **sche
         Derived with :func:`fgraph.schedule` (with ``schedule_options``) when omitted.
     boundary : dict of str to Gaussian, optional
         Messages entering on the open side of half edges; their forms must match the schedule's.
+        A schedule derived with ``boundary=`` needs a message on each of its boundary edges.
 
     Raises
     ------
+    ScheduleError
+        When the schedule is for another graph or an older version of it, or a boundary message is missing,
+        unknown to the schedule, or not in the form the schedule expects.
+    DimensionError
+        When a boundary message has the wrong dimension.
     NumericalError
         When a message comes out non-finite or a matrix that must be definite is not, naming the node,
         the edge and the rule.
@@ -92,16 +98,45 @@ def run(graph: Graph, schedule: Schedule | None = None, *, boundary=None, **sche
     if g.version != schedule.version or (schedule.source is not None
                                          and schedule.source.version != schedule.source_version):
         raise ScheduleError(f"graph {g.name!r} changed after the schedule was derived; derive it again")
-    boundary = dict(boundary or {})
-    for edge, msg in boundary.items():
-        want = schedule.boundary.get(edge)
-        if want is None or want.form != msg.form:
-            raise ScheduleError(f"boundary message on {edge!r} in form {msg.form!r} does not match the schedule")
+    boundary = _check_boundary(g, schedule, boundary)
     msgs: dict = {}
     for entry, rule in zip(schedule.entries, schedule.rules):
         msgs[(entry.node, entry.interface)] = compute_entry(g, entry, rule, msgs, boundary)
     return Posterior(graph=g, schedule=schedule, messages=MappingProxyType(msgs),
                      boundary=MappingProxyType(boundary))
+
+
+def _check_boundary(g: Graph, schedule: Schedule, boundary) -> dict:
+    """The boundary messages of a run, checked against the schedule: one Gaussian for every half edge the
+    schedule was derived with a boundary message on (a missing one would silently be vague), none for other
+    edges, each of the edge's dimension and of the form the schedule chose its rules for."""
+    boundary = dict(boundary or {})
+    known = sorted(schedule.boundary)
+    missing = [e for e in known if e not in boundary]
+    if missing:
+        raise ScheduleError(
+            f"the schedule was derived with boundary messages on {known}, but run() got none for {missing}; "
+            f"pass the same boundary= to run() (without it the open side would be taken as vague)"
+        )
+    for edge, msg in boundary.items():
+        if not isinstance(msg, Gaussian):
+            raise ScheduleError(f"boundary message on edge {edge!r}: expected a Gaussian, got {type(msg).__name__}")
+        want = schedule.boundary.get(edge)
+        if want is None:
+            where = (f"graph {g.name!r} has no edge {edge!r}" if edge not in g.edges
+                     else f"edge {edge!r} has no boundary message in the schedule")
+            raise ScheduleError(
+                f"boundary message for edge {edge!r}, which the schedule does not know: {where}; the schedule "
+                f"has boundary messages on {known} (derive the schedule with this boundary=)"
+            )
+        dim = g.edges[edge].dim
+        if msg.dim != dim:
+            raise DimensionError(f"boundary message on edge {edge!r} has dimension {msg.dim}, but the edge has "
+                                 f"dimension {dim}")
+        if want.form != msg.form:
+            raise ScheduleError(f"boundary message on edge {edge!r} is in {msg.form} form, but the schedule was "
+                                f"derived for a {want.form} message there; derive it with this boundary=")
+    return boundary
 
 
 def infer(graph: Graph, targets=None, **options) -> "Posterior":
@@ -160,6 +195,24 @@ class Posterior:
         tail, head = ends[e.tail], ends[1 - e.tail]
         return self.message(*tail), self.message(*head)
 
+    def _matching_messages(self, edge: str) -> tuple[Gaussian, Gaussian]:
+        """:meth:`messages_on`, refusing messages whose batch shapes do not broadcast (the nodes on the two
+        sides of the edge were given batches of different sizes)."""
+        fwd, bwd = self.messages_on(edge)
+        if fwd.batch_shape != bwd.batch_shape:
+            try:
+                np.broadcast_shapes(fwd.batch_shape, bwd.batch_shape)
+            except ValueError:
+                e = self.graph.edges[edge]
+                ends = [e.tail_end(), e.head_end()]
+                side = ["the open side" if end is None else f"node {end[0]!r}" for end in ends]
+                raise DimensionError(
+                    f"edge {edge!r}: the forward message (from {side[0]}) has batch shape {fwd.batch_shape} and "
+                    f"the backward message (from {side[1]}) has batch shape {bwd.batch_shape}; they do not "
+                    f"broadcast: give the nodes on the two sides batches of matching shapes"
+                ) from None
+        return fwd, bwd
+
     # ------------------------------------------------------------------ answers
     def marginal(self, edge: str) -> Gaussian:
         """Marginal of ``edge`` in moment form (seed paper eq. 5).
@@ -171,7 +224,7 @@ class Posterior:
         """
         got = self._cache.get(("marginal", edge))
         if got is None:
-            fwd, bwd = self.messages_on(edge)
+            fwd, bwd = self._matching_messages(edge)
             got = _edge_marginal(fwd, bwd, edge)
             self._cache[("marginal", edge)] = got
         return got
@@ -195,7 +248,7 @@ class Posterior:
             val = None
             for edge in sorted(comp, key=lambda e: (not self.graph.edges[e].is_half, e)):
                 try:
-                    fwd, bwd = self.messages_on(edge)
+                    fwd, bwd = self._matching_messages(edge)
                 except ScheduleError:
                     continue
                 if fwd.log_scale is None or bwd.log_scale is None:

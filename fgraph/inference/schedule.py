@@ -38,8 +38,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from fgraph import rules as _rules
-from fgraph.exceptions import FGraphError, GraphError, RuleNotFoundError, ScheduleError
+from fgraph.exceptions import DimensionError, FGraphError, GraphError, RuleNotFoundError, ScheduleError
 from fgraph.inference.compute import compute_entry, vague_for
+from fgraph.messages.gaussian import Gaussian
 from fgraph.model import display
 from fgraph.model.composites import Composite
 from fgraph.model.graph import Graph
@@ -524,6 +525,11 @@ def schedule(graph: Graph, targets=None, *, messages=None, partial=None, prefer:
             raise GraphError(f"boundary message for unknown edge {edge!r}")
         if not graph.edges[edge].is_half:
             raise GraphError(f"boundary message for edge {edge!r}, which is not a half edge")
+        if not isinstance(msg, (Gaussian, Inbound)):
+            raise ScheduleError(f"boundary message on edge {edge!r}: expected a Gaussian, got {type(msg).__name__}")
+        if isinstance(msg, Gaussian) and msg.dim != graph.edges[edge].dim:
+            raise DimensionError(f"boundary message on edge {edge!r} has dimension {msg.dim}, but the edge has "
+                                 f"dimension {graph.edges[edge].dim}")
         binfo[edge] = msg if isinstance(msg, Inbound) else _inbound_of_message(msg)
     planner = _Planner(graph, prefer=prefer, backward=backward, boundary=binfo)
     planner.boundary_values = {e: m for e, m in (boundary or {}).items() if not isinstance(m, Inbound)}
