@@ -26,13 +26,16 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import numbers
 import weakref
 from dataclasses import dataclass, field
 
 import networkx as nx
+import numpy as np
 
-from fgraph.exceptions import CycleError, DimensionError, GraphError
+from fgraph.exceptions import CycleError, DimensionError, GraphError, ParameterError
 from fgraph.model import display
 from fgraph.model.composites import Composite, InputBlock, MeasurementBlock, Stack
 from fgraph.model.nodes import Addition, Equality, MatMul, Node, Observation, Source, Subtraction
@@ -112,16 +115,36 @@ class Graph:
 
     # ------------------------------------------------------------------ building
     def variable(self, name: str, dim: int | None = None) -> str:
-        """Declare an edge (variable) ``name`` with an optional dimension; returns the name."""
+        """Declare an edge (variable) ``name`` with an optional dimension; returns the name.
+
+        Giving a dimension to an edge already connected to nodes spreads it through the nodes that imply
+        dimensions (equality, sums), as :meth:`add` does.
+
+        Raises
+        ------
+        DimensionError
+            When ``dim`` is not a positive integer, or conflicts with the edge's dimension or with a node the
+            edge reaches (then no edge's dimension changes).
+        """
         if not isinstance(name, str) or not name:
             raise GraphError(f"edge names must be non-empty strings, got {name!r}")
+        if dim is not None:
+            dim = _checked_dim(name, dim)
         edge = self.edges.get(name)
         if edge is None:
-            self.edges[name] = Edge(name, None if dim is None else int(dim))
+            self.edges[name] = Edge(name, dim)
         elif dim is not None and edge.dim is not None and edge.dim != dim:
             raise DimensionError(f"edge {name!r} has dimension {edge.dim}, cannot redeclare it with {dim}")
-        elif dim is not None:
-            edge.dim = int(dim)
+        elif dim is not None and edge.dim is None:
+            before = {e.name: e.dim for e in self.edges.values()}
+            edge.dim = dim
+            try:
+                self._propagate_dims([name])
+            except DimensionError as exc:
+                for e, d in before.items():
+                    self.edges[e].dim = d
+                raise DimensionError(f"cannot give edge {name!r} dimension {dim}: {exc}") from None
+            self.version += 1
         return name
 
     def add(self, node: Node, *edges: str, name: str | None = None, **by_interface: str) -> str:
@@ -290,24 +313,32 @@ class Graph:
     # ------------------------------------------------------------------ convenience builders
     def source(self, out: str, mean=None, cov=None, *, precision=None, xi=None, name: str | None = None) -> str:
         """Add a Gaussian source ``N(mean, cov)`` (or canonical ``precision``, ``xi``) on edge ``out``."""
-        return self.add(Source(mean, cov, precision=precision, xi=xi), out, name=name)
+        with _about("source", name, out):
+            node = Source(mean, cov, precision=precision, xi=xi)
+        return self.add(node, out, name=name)
 
     def vague(self, out: str, dim: int, *, name: str | None = None) -> str:
         """Add a vague (zero-precision) prior of dimension ``dim`` on edge ``out``."""
-        return self.add(Source.vague(dim), out, name=name)
+        return self.add(Source.vague(_checked_dim(out, dim)), out, name=name)
 
     def observe(self, edge: str, value, cov=None, *, precision=None, name: str | None = None) -> str:
         """Observe ``edge`` as ``value`` with noise ``cov`` (or ``precision``); without noise, clamp it."""
-        return self.add(Observation(value, cov, precision=precision), edge, name=name)
+        with _about("observation", name, edge):
+            node = Observation(value, cov, precision=precision)
+        return self.add(node, edge, name=name)
 
     def clamp(self, edge: str, value, *, name: str | None = None) -> str:
         """Clamp ``edge`` to ``value`` (a point-mass observation)."""
-        return self.add(Observation(value), edge, name=name)
+        with _about("clamp", name, edge):
+            node = Observation(value)
+        return self.add(node, edge, name=name)
 
     def matmul(self, A, out: str, in_: str, *, name: str | None = None, label: str | None = None) -> str:
         """Add ``out = A in``."""
         label = label or (name if name is not None else "A")
-        return self.add(MatMul(A, label=label), out, in_, name=name)
+        with _about("matmul", name, out):
+            node = MatMul(A, label=label)
+        return self.add(node, out, in_, name=name)
 
     def addition(self, out: str, in1: str, in2: str, *, name: str | None = None) -> str:
         """Add ``out = in1 + in2``."""
@@ -323,11 +354,15 @@ class Graph:
 
     def measurement(self, C, out: str, in_: str, branch: str, *, name=None, label: str = "C") -> str:
         """Add the measurement block: ``out = in`` and ``branch = C in``."""
-        return self.add(MeasurementBlock(C, label=label), out, in_, branch, name=name)
+        with _about("measurement block", name, out):
+            node = MeasurementBlock(C, label=label)
+        return self.add(node, out, in_, branch, name=name)
 
     def input_block(self, B, out: str, in1: str, in2: str, *, name=None, label: str = "B") -> str:
         """Add the input block: ``out = in1 + B in2``."""
-        return self.add(InputBlock(B, label=label), out, in1, in2, name=name)
+        with _about("input block", name, out):
+            node = InputBlock(B, label=label)
+        return self.add(node, out, in1, in2, name=name)
 
     def stack(self, out: str, in1: str, in2: str, *, name: str | None = None) -> str:
         """Add the concatenation ``out = [in1; in2]`` (dimensions from the edges)."""
@@ -468,6 +503,27 @@ def interface_dims(node: Node) -> dict:
         g = inside(node)
         own = {i: g.edges[i].dim for i in node.interfaces if g.edges[i].dim is not None}
     return own
+
+
+@contextlib.contextmanager
+def _about(kind: str, name, edge: str):
+    """Prefix the parameter errors of a node built by a convenience method with the node and its edge."""
+    try:
+        yield
+    except (ParameterError, DimensionError) as exc:
+        where = f"node {name!r} ({kind}) on edge {edge!r}" if name is not None else f"{kind} on edge {edge!r}"
+        raise type(exc)(f"{where}: {exc}") from None
+
+
+def _checked_dim(edge: str, dim) -> int:
+    """``dim`` as a positive int, refusing bools, strings, non-integral and non-positive numbers."""
+    if isinstance(dim, (bool, np.bool_)) or not isinstance(dim, (numbers.Integral, numbers.Real)):
+        raise DimensionError(f"edge {edge!r}: a dimension must be a positive integer, got {dim!r}")
+    if not isinstance(dim, numbers.Integral) and not float(dim).is_integer():
+        raise DimensionError(f"edge {edge!r}: a dimension must be a positive integer, got {dim!r} (not integral)")
+    if dim < 1:
+        raise DimensionError(f"edge {edge!r}: a dimension must be a positive integer, got {dim!r}")
+    return int(dim)
 
 
 def _check_dims(node: Node, dims: dict) -> dict:
