@@ -9,7 +9,8 @@ import numpy as np
 from fgraph import linalg as la
 from fgraph.exceptions import DimensionError, NumericalError, ParameterError
 
-__all__ = ["real_array", "check_vector", "check_matrix", "check_psd", "psd_eigen", "symmetric", "definite_factor", "sum_is_finite", "SYM_RTOL"]
+__all__ = ["real_array", "check_vector", "check_matrix", "check_psd", "psd_eigen", "symmetric", "definite_factor", "sum_is_finite", "check_batch",
+           "SYM_RTOL"]
 
 #: Relative tolerance for symmetry and positive-semidefiniteness checks of user input.
 SYM_RTOL = 1e-8
@@ -67,6 +68,17 @@ def check_vector(x, what: str, dim: int | None = None) -> np.ndarray:
     if dim is not None and arr.shape[-1] != dim:
         raise DimensionError(f"{what}: expected a vector of length {dim}, got shape {arr.shape}")
     return arr
+
+
+def check_batch(owner: str, **shapes) -> tuple:
+    """The common batch shape of several parameters of ``owner`` (e.g. ``"the source"``), given as
+    ``name=batch_shape``; raises :class:`DimensionError` naming them and their shapes when they do not
+    broadcast."""
+    try:
+        return np.broadcast_shapes(*shapes.values())
+    except ValueError:
+        listed = " and ".join(f"{k} {tuple(v)}" for k, v in shapes.items())
+        raise DimensionError(f"the batch shapes of {owner}'s {listed} do not broadcast") from None
 
 
 def check_matrix(x, what: str, rows: int | None = None, cols: int | None = None) -> np.ndarray:

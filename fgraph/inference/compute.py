@@ -49,6 +49,13 @@ def compute_entry(g: Graph, entry, rule, msgs: dict, boundary: dict, node=None) 
         out = rule(node, *args, out=i)
     except (NumericalError, np.linalg.LinAlgError) as exc:
         raise NumericalError(f"{_where(entry)}: {exc}") from None
+    except ValueError as exc:
+        if isinstance(exc, FGraphError):
+            raise
+        clash = _batch_clash(node, entry, conn, args)
+        if clash is None:  # not a shape problem of the input: a genuine bug, keep its traceback
+            raise
+        raise DimensionError(f"{_where(entry)}: {clash}") from None
     dim = g.edges[entry.edge].dim
     if out.dim != dim:
         raise DimensionError(f"{_where(entry)} returned a message of dimension {out.dim} for an edge of "
@@ -59,6 +66,25 @@ def compute_entry(g: Graph, entry, rule, msgs: dict, boundary: dict, node=None) 
     if not out.is_finite():
         raise NumericalError(f"{_where(entry)} produced non-finite values; check the parameters around this node")
     return out
+
+
+def _batch_clash(node, entry, conn, args) -> str | None:
+    """Why the batch shapes at a node do not broadcast (its parameters' and its inbound messages'), or
+    None when they do. Only called after a rule failed, so that the common path pays nothing."""
+    shapes = {}
+    for attr, v in vars(node).items():
+        if isinstance(v, Gaussian):
+            shapes[f"its parameter {attr!r}"] = v.batch_shape
+        elif isinstance(v, np.ndarray) and v.ndim > 2:
+            shapes[f"its parameter {attr!r}"] = v.shape[:-2]
+    for (iface, _), m in zip(entry.inputs, args):
+        shapes[f"the message on edge {conn[iface]!r}"] = m.batch_shape
+    try:
+        np.broadcast_shapes(*shapes.values())
+        return None
+    except ValueError:
+        listed = ", ".join(f"{k} {v}" for k, v in shapes.items())
+        return f"batch shapes that do not broadcast: {listed}"
 
 
 def _where(entry) -> str:

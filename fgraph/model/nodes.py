@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from fgraph import linalg as la
-from fgraph.validate import _eigen_checked, check_matrix, check_vector, definite_factor, symmetric
+from fgraph.validate import _eigen_checked, check_batch, check_matrix, check_vector, definite_factor, symmetric
 from fgraph.exceptions import DimensionError, GraphError, ParameterError
 from fgraph.messages.gaussian import Gaussian
 
@@ -314,6 +314,7 @@ class Source(Node):
                 raise ParameterError("a Source with cov= needs mean=")
             mean = check_vector(mean, "mean of source")
             cov, self.status = _psd_status(cov, "cov of source", mean.shape[-1])
+            check_batch("the source", mean=mean.shape[:-1], cov=cov.shape[:-2])
             self.message = Gaussian.moments(mean, cov, check=False)
         else:
             precision, self.status, eig = _psd_status(precision, "precision of source", vectors=True)
@@ -323,6 +324,7 @@ class Source(Node):
             elif mean is not None:
                 raise ParameterError("a Source takes mean= or xi= with precision=, not both")
             xi = check_vector(xi, "xi of source", n)
+            check_batch("the source", xi=xi.shape[:-1], precision=precision.shape[:-2])
             self.message = Gaussian.canonical(xi, precision, _canonical_log_scale(xi, precision, eig, mean),
                                               check=False)
 
@@ -344,6 +346,7 @@ class Source(Node):
 def _mean_to_xi(mean, precision) -> tuple:
     """The checked ``mean`` and ``xi = W mean``."""
     mean = check_vector(mean, "mean of source", precision.shape[-1])
+    check_batch("the source", mean=mean.shape[:-1], precision=precision.shape[:-2])
     return mean, (precision @ mean[..., None])[..., 0]
 
 
@@ -398,6 +401,7 @@ class Observation(Node):
             raise ParameterError("an Observation takes cov= or precision=, not both")
         if precision is not None:
             precision, self.status, eig = _psd_status(precision, "precision of observation", n, vectors=True)
+            check_batch("the observation", value=value.shape[:-1], precision=precision.shape[:-2])
             xi = (precision @ value[..., None])[..., 0]
             self.message = Gaussian.canonical(xi, precision, _canonical_log_scale(xi, precision, eig, value),
                                               check=False)
@@ -406,6 +410,7 @@ class Observation(Node):
                 cov, self.status = np.zeros(value.shape + (n,)), "zero"
             else:
                 cov, self.status = _psd_status(cov, "cov of observation", n)
+                check_batch("the observation", value=value.shape[:-1], cov=cov.shape[:-2])
             self.message = Gaussian.moments(value, cov, check=False)
         self.clamped = self.message.form == "moments" and self.status == "zero"
 
