@@ -46,7 +46,7 @@ import numpy as np
 
 import fgraph as fg
 
-from kalman.model import LGSSM, check_inputs, check_observations
+from kalman.model import LGSSM, check_count, check_inputs, check_observations, check_tolerance
 from kalman.smoother import kalman_filter, kalman_smoother
 
 __all__ = ["EM_VARS", "PYKALMAN_NAMES", "EMResult", "em", "em_step"]
@@ -229,7 +229,11 @@ def em_step(model: LGSSM, y, u=None, em_vars=("A", "C", "Q", "R", "m0", "P0"), m
 def _check_vars(em_vars) -> frozenset:
     if isinstance(em_vars, str):
         em_vars = EM_VARS if em_vars == "all" else (em_vars,)
-    em_vars = frozenset(em_vars)
+    try:
+        em_vars = frozenset(em_vars)
+    except TypeError:
+        raise fg.ParameterError(f"em_vars must be 'all' or an iterable of names among {list(EM_VARS)}, "
+                                f"got {em_vars!r}") from None
     bad = em_vars - set(EM_VARS)
     if bad:
         raise fg.ParameterError(f"EM cannot learn {sorted(bad)}; it learns {list(EM_VARS)}")
@@ -256,7 +260,7 @@ def em(
         Observations (NaN = missing); a batch of sequences is one data set.
     u : array_like, shape (..., T, p), optional
     n_iter : int
-        Most iterations.
+        Most iterations (0 evaluates the initial model only).
     em_vars : iterable of str or "all"
         Among ``("A", "C", "Q", "R", "m0", "P0", "b", "d")``; "all" learns all eight.
     tol : float, optional
@@ -267,10 +271,18 @@ def em(
     Returns
     -------
     EMResult
+
+    Raises
+    ------
+    ParameterError
+        For a bad option (``n_iter`` not a non-negative integer, ``tol`` not a non-negative finite number,
+        unknown ``em_vars``), naming it.
     """
     _check_vars(em_vars)
-    if isinstance(n_iter, bool) or not isinstance(n_iter, (int, np.integer)) or n_iter < 0:
-        raise fg.ParameterError(f"n_iter must be a non-negative integer, got {n_iter!r}")
+    n_iter = check_count(n_iter, "n_iter", minimum=0)
+    tol = check_tolerance(tol, "tol")
+    if not isinstance(model, LGSSM):
+        raise fg.ParameterError(f"em takes an LGSSM model first, got {type(model).__name__}")
     iterates = [model]
     lls = []
     converged = False

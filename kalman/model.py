@@ -45,7 +45,8 @@ import numpy as np
 from fgraph.validate import SYM_RTOL, real_array
 from fgraph.exceptions import DimensionError, ParameterError
 
-__all__ = ["LGSSM", "Simulation", "check_inputs", "check_observations", "psd_sqrt", "simulate"]
+__all__ = ["LGSSM", "Simulation", "check_count", "check_inputs", "check_observations", "check_tolerance", "psd_sqrt",
+           "rng_from", "simulate"]
 
 #: (rank, time axis, psd) of every parameter: rank 2 = matrix, 1 = vector; time axis "trans" has T-1
 #: steps, "obs" T steps, None is never time-varying.
@@ -61,6 +62,62 @@ _SPEC = {
     "m0": (1, None, False),
     "P0": (2, None, True),
 }
+
+
+#: Parameters every model needs (the others default to None: no inputs, no offsets).
+_REQUIRED = ("A", "C", "Q", "R", "m0", "P0")
+
+
+def rng_from(seed) -> np.random.Generator:
+    """A random generator from ``seed``: None, a non-negative integer (or sequence of them), or a Generator.
+
+    Raises
+    ------
+    ParameterError
+        For anything else (a string, a negative or fractional number).
+    """
+    if isinstance(seed, np.random.Generator):
+        return seed
+    if isinstance(seed, (bool, np.bool_, float, str, bytes)):
+        raise ParameterError(f"seed must be None, a non-negative integer or a numpy Generator, got {seed!r}")
+    try:
+        return np.random.default_rng(seed)
+    except (TypeError, ValueError):
+        raise ParameterError(
+            f"seed must be None, a non-negative integer or a numpy Generator, got {seed!r}"
+        ) from None
+
+
+def check_tolerance(value, name: str, *, allow_none: bool = True):
+    """A tolerance option: a finite real number ``>= 0`` (or None when ``allow_none``); returns it as float.
+
+    Raises
+    ------
+    ParameterError
+        Naming the option, for strings, bools, NaN, inf or negative numbers.
+    """
+    if value is None and allow_none:
+        return None
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ParameterError(f"{name} must be a non-negative finite number{' or None' if allow_none else ''}, "
+                             f"got {value!r}")
+    if not np.isfinite(value) or value < 0:
+        raise ParameterError(f"{name} must be a non-negative finite number, got {value!r}")
+    return float(value)
+
+
+def check_count(value, name: str, *, minimum: int = 1) -> int:
+    """An iteration or sample count: an integer ``>= minimum`` (not a bool); returns it as int.
+
+    Raises
+    ------
+    ParameterError
+        Naming the option.
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < minimum:
+        kind = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+        raise ParameterError(f"{name} must be {kind}, got {value!r}")
+    return int(value)
 
 
 def _check_psd_stack(arr: np.ndarray, name: str, per_step: bool) -> np.ndarray:
@@ -225,6 +282,9 @@ class LGSSM:
     def __post_init__(self):
         per = set()
         vals = {}
+        missing = [k for k in _REQUIRED if getattr(self, k) is None]
+        if missing:
+            raise ParameterError(f"LGSSM parameters {missing} are None; {list(_REQUIRED)} are required")
         for name, (rank, axis, psd) in _SPEC.items():
             v = getattr(self, name)
             if v is None:
@@ -322,6 +382,9 @@ class LGSSM:
     def replace(self, **changes) -> LGSSM:
         """A copy with some parameters replaced (validated again)."""
         fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.init}
+        unknown = sorted(set(changes) - set(fields))
+        if unknown:
+            raise ParameterError(f"LGSSM has no parameter(s) {unknown}; its parameters are {list(fields)}")
         fields.update(changes)
         return LGSSM(**fields)
 
@@ -468,11 +531,13 @@ def simulate(model: LGSSM, T: int, u=None, seed=None) -> Simulation:
     >>> sim.y.shape
     (3, 1)
     """
+    if not isinstance(model, LGSSM):
+        raise ParameterError(f"simulate takes an LGSSM model first, got {type(model).__name__}")
     T = model.check_horizon(T)
     u = check_inputs(model, u, T)
     if u is not None and u.ndim != 2:
         raise DimensionError(f"simulate takes inputs of shape (T, p), got {u.shape}")
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    rng = rng_from(seed)
     c, e = model.offsets(T, u)
     n, m = model.n, model.m
     x = np.zeros((T, n))

@@ -48,7 +48,7 @@ import fgraph as fg
 from fgraph import linalg as la
 from fgraph.validate import real_array
 
-from kalman.model import LGSSM, check_observations
+from kalman.model import LGSSM, check_count, check_observations, check_tolerance
 from kalman.smoother import SmootherResult, kalman_smoother
 
 __all__ = [
@@ -311,8 +311,18 @@ def linearize(model: NonlinearSSM, x, u=None, jacobian: str = "auto") -> LGSSM:
     >>> lin.A[:, 0, 0], lin.C[:, 0, 0]
     (array([2., 2.]), array([1., 1., 1.]))
     """
-    x = np.asarray(x, float)
+    if not isinstance(model, NonlinearSSM):
+        raise fg.ParameterError(f"expected a NonlinearSSM model first, got {type(model).__name__}")
+    x = real_array(x, "nominal trajectory x")
+    if x.ndim != 2 or x.shape[1] != model.n or x.shape[0] < 1:
+        raise fg.DimensionError(f"nominal trajectory x: expected shape (T, {model.n}), got {x.shape}")
     T, n = x.shape
+    if u is not None:
+        u = real_array(u, "inputs u")
+        if u.ndim != 2 or u.shape[0] not in (T, T - 1):
+            raise fg.DimensionError(f"inputs u: expected shape (T, p) with T={T}, got {u.shape}")
+        if u.shape[0] == T - 1:
+            u = np.concatenate([u, u[-1:]], axis=0)
     jf, jh = _jac_fn(model, "f", jacobian), _jac_fn(model, "h", jacobian)
     A = np.zeros((T - 1, n, n))
     b = np.zeros((T - 1, n))
@@ -499,8 +509,8 @@ def iterated_extended_smoother(
     NonlinearSmootherResult
     """
     y, u, x_init = _check(model, y, u, x_init)
-    if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
-        raise fg.ParameterError(f"max_iter must be a positive integer, got {max_iter!r}")
+    max_iter = check_count(max_iter, "max_iter")
+    tol = check_tolerance(tol, "tol", allow_none=False)
     x = _nominal(model, y.shape[0], u) if x_init is None else x_init.copy()
     J = map_objective(model, x, y, u)
     history = [J]

@@ -48,7 +48,7 @@ import fgraph as fg
 from fgraph import linalg as la
 
 from kalman.graph import ChainGraph, KalmanChain, build_chain, build_graph
-from kalman.model import LGSSM, psd_sqrt
+from kalman.model import LGSSM, check_count, psd_sqrt, rng_from
 
 __all__ = [
     "METHODS",
@@ -126,13 +126,24 @@ def chain_schedule(chain: ChainGraph, method: str | None = "rts") -> fg.Schedule
     method : {"rts", "dual", None}
         Smoother variant; None schedules only the forward messages (the filter).
     """
+    _check_chain(chain)
     if method is None:
         return fg.schedule(chain.graph, messages=chain.forward_messages())
-    if method not in METHODS:
-        raise fg.ScheduleError(f"unknown smoother method {method!r}; the methods are {sorted(METHODS)}")
+    _check_method(method)
     return fg.schedule(
         chain.graph, targets=list(chain.state), messages=chain.forward_messages(), backward=METHODS[method]
     )
+
+
+def _check_method(method) -> str:
+    if not isinstance(method, str) or method not in METHODS:
+        raise fg.ScheduleError(f"unknown smoother method {method!r}; the methods are {sorted(METHODS)}")
+    return method
+
+
+def _check_chain(chain) -> None:
+    if not isinstance(chain, ChainGraph):
+        raise fg.ParameterError(f"chain= takes a ChainGraph from kalman.build_graph, got {type(chain).__name__}")
 
 
 def _moments(msg: fg.Gaussian, batch: tuple):
@@ -173,6 +184,7 @@ def _prepare(model, y, u, chain):
         if not isinstance(model, LGSSM):
             raise fg.ParameterError(f"expected an LGSSM model first, got {type(model).__name__}")
         chain = build_graph(model, y, u)
+    _check_chain(chain)
     return chain
 
 
@@ -328,8 +340,7 @@ def kalman_smoother(
     >>> bool(np.allclose(rts.smoothed_means, mbf.smoothed_means)), rts.cross_covs.shape
     (True, (3, 2, 2))
     """
-    if method not in METHODS:
-        raise fg.ScheduleError(f"unknown smoother method {method!r}; the methods are {sorted(METHODS)}")
+    _check_method(method)
     if chain is None and _use_chain(model, y):
         kc = build_chain(model, y, u)
         return _chain_smoother(kc, fg.run(kc.chain, backward=METHODS[method]), method)
@@ -363,9 +374,8 @@ def sample_posterior(model: LGSSM, y, n: int, seed=None, u=None) -> np.ndarray:
     >>> sample_posterior(model, [[1.0], [0.5], [0.2]], 4, seed=0).shape
     (4, 3, 1)
     """
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-        raise fg.ParameterError(f"the number of samples must be a positive integer, got {n!r}")
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    check_count(n, "the number of samples n")
+    rng = rng_from(seed)
     if _use_chain(model, y):
         kc = build_chain(model, y, u)
         post = fg.run(kc.chain)
