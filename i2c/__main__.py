@@ -13,7 +13,9 @@ compares it with iLQR on the same task. It writes into ``--out`` (default ``out/
 * ``controller.npz``: ``K``, ``k``, ``Sigma_k`` and the planned trajectory.
 
 ``--task lqr`` runs the linear LQR-equivalence problem of the paper's Appendix C.1 instead (Figure 3).
-The last line printed is one JSON object with the figures.
+The last line printed is one JSON object with the figures. The experiments of :mod:`i2c.experiments`
+(``lqr-equivalence``, ``table2``) are commands here too. Bad input ends in one line ``error: ...`` on
+stderr and exit status 2 (:mod:`fgraph.cli`).
 """
 
 from __future__ import annotations
@@ -25,13 +27,14 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import argparse  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+
+from fgraph import cli  # noqa: E402
 
 __all__ = ["demo", "main"]
 
@@ -107,23 +110,37 @@ def _labels(env) -> list:
             "double_cartpole": ["x", "theta1", "theta2", "x dot", "theta1 dot", "theta2 dot"]}[env.name]
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m i2c", description=__doc__.split("\n")[0])
+def build_parser() -> cli.Parser:
+    """The parser of ``python -m i2c``: ``demo``, and the experiments of :mod:`i2c.experiments`."""
+    from i2c import experiments
+
+    parser = cli.Parser(prog="python -m i2c", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="command")
     p = sub.add_parser("demo", help="I2C on a swing-up (default: the pendulum), with figures",
                        description=__doc__.split("\n\n")[1])
     p.add_argument("--task", choices=TASKS, default="pendulum", help="task (default %(default)s)")
-    p.add_argument("--iterations", type=int, default=None, help="EM iterations (default: the paper's)")
+    p.add_argument("--iterations", type=cli.positive_int, default=None, help="EM iterations (default: the paper's)")
     p.add_argument("--variant", choices=("paper", "corrected"), default="paper", help="model variant")
-    p.add_argument("--trials", type=int, default=20, help="noisy evaluation rollouts (default %(default)s)")
+    p.add_argument("--trials", type=cli.positive_int, default=20,
+                   help="noisy evaluation rollouts (default %(default)s)")
     p.add_argument("--no-baseline", action="store_true", help="skip the iLQR comparison")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=cli.nonnegative_int, default=0)
     p.add_argument("--out", default="out/demo", help="output folder (default %(default)s)")
+    p.set_defaults(func=_run_demo)
+    for add in experiments.COMMANDS:
+        add(sub)
     return parser
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    """Run the command named on the command line; bad input ends in ``error: ...`` and exit status 2."""
+    parser = build_parser()
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    cli.check_out(parser, args.out)
+    return cli.run(parser, args.func, args)
+
+
+def _run_demo(args) -> int:
     r = demo(args.task, iterations=args.iterations, variant=args.variant, out=args.out, trials=args.trials,
              baseline=not args.no_baseline, seed=args.seed)
     if args.task != "lqr":

@@ -13,13 +13,14 @@ experiment that adds its argparse subparser).
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from fgraph import cli
+from fgraph.exceptions import ParameterError
 from i2c.graph import I2CPriors, LinearGaussianDynamics
 from i2c.inference import solve_i2c
 from i2c.lqr import CostObservation, LQRProblem, solve_lqr
@@ -148,12 +149,15 @@ def _add_lqr_equivalence(sub) -> None:
     p = sub.add_parser("lqr-equivalence", help="seed Figure 3: I2C generalises finite-horizon LQR",
                        description=lqr_equivalence.__doc__.split("\n")[0])
     p.add_argument("--out", default="out/lqr-equivalence", help="folder for the figure (default %(default)s)")
-    p.add_argument("--alpha", type=float, default=1e5, help="cost precision scale (default %(default)g)")
-    p.add_argument("--sigma-u", type=float, default=100.0, help="input prior variance (default %(default)g)")
-    p.add_argument("--sigma-eta", type=float, default=0.0, help="process noise variance (default %(default)g)")
-    p.add_argument("--sigma-x0", type=float, default=0.0, help="initial state variance (default %(default)g)")
-    p.add_argument("--horizon", type=int, default=60, help="number of steps (default %(default)s)")
-    p.add_argument("--em-iters", type=int, default=1, help="number of E-steps (default %(default)s)")
+    p.add_argument("--alpha", type=cli.positive_float, default=1e5, help="cost precision scale (default %(default)g)")
+    p.add_argument("--sigma-u", type=cli.positive_float, default=100.0,
+                   help="input prior variance (default %(default)g)")
+    p.add_argument("--sigma-eta", type=cli.nonnegative_float, default=0.0,
+                   help="process noise variance (default %(default)g)")
+    p.add_argument("--sigma-x0", type=cli.nonnegative_float, default=0.0,
+                   help="initial state variance (default %(default)g)")
+    p.add_argument("--horizon", type=cli.positive_int, default=60, help="number of steps (default %(default)s)")
+    p.add_argument("--em-iters", type=cli.positive_int, default=1, help="number of E-steps (default %(default)s)")
     p.set_defaults(func=_run_lqr_equivalence)
 
 
@@ -266,6 +270,7 @@ def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int 
     """
     from i2c import envs
 
+    tasks, algorithms = _names(tasks, TASKS, "task"), _names(algorithms, ALGORITHMS, "algorithm")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -273,8 +278,6 @@ def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int 
         env = envs.make(task, variant=variant)
         runs = {}
         for alg in algorithms:
-            if alg not in ALGORITHMS:
-                raise ValueError(f"unknown algorithm {alg!r}; the algorithms are {ALGORITHMS}")
             if progress:
                 print(f"[table2] {task}: optimising with {alg} ...", file=sys.stderr, flush=True)
             run = _optimise(env, alg, iterations, seed, init_noise, progress, about)
@@ -294,6 +297,16 @@ def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int 
             pass
     _write_table2(out, rows, variant)
     return rows
+
+
+def _names(given, valid: tuple, what: str) -> tuple:
+    """``given`` (a name or a sequence of names) as a tuple of names among ``valid``."""
+    names = (given,) if isinstance(given, str) else tuple(given)
+    bad = [n for n in names if n not in valid]
+    if bad or not names:
+        raise ParameterError(f"unknown {what}(s) {bad}; expected names among {list(valid)}" if bad
+                             else f"no {what} given; expected names among {list(valid)}")
+    return names
 
 
 def _write_table2(out: Path, rows: list, variant: str) -> None:
@@ -323,7 +336,7 @@ def _print_table2(rows: list) -> None:
 
 
 def _run_table2(args) -> int:
-    rows = table2(args.out, tasks=tuple(args.tasks.split(",")), algorithms=tuple(args.algorithms.split(",")),
+    rows = table2(args.out, tasks=args.tasks, algorithms=args.algorithms,
                   trials=args.trials, iterations=args.iterations, variant=args.variant, seed=args.seed,
                   init_noise=args.init_noise, about=args.about)
     _print_table2(rows)
@@ -334,13 +347,18 @@ def _run_table2(args) -> int:
 def _add_table2(sub) -> None:
     p = sub.add_parser("table2", help="seed Table 2: I2C, iLQR and GPS on the swing-ups, evaluated under noise",
                        description=table2.__doc__.split("\n")[0])
-    p.add_argument("--tasks", default=",".join(TASKS), help="comma-separated tasks (default %(default)s)")
-    p.add_argument("--algorithms", default=",".join(ALGORITHMS), help="comma-separated algorithms (default %(default)s)")
-    p.add_argument("--trials", type=int, default=100, help="evaluation rollouts per controller (default %(default)s)")
-    p.add_argument("--iterations", type=int, default=None, help="iterations of every algorithm (default: the paper's)")
+    p.add_argument("--tasks", type=cli.names_among(TASKS, "task"), default=",".join(TASKS),
+                   help="comma-separated tasks (default %(default)s)")
+    p.add_argument("--algorithms", type=cli.names_among(ALGORITHMS, "algorithm"), default=",".join(ALGORITHMS),
+                   help="comma-separated algorithms (default %(default)s)")
+    p.add_argument("--trials", type=cli.positive_int, default=100,
+                   help="evaluation rollouts per controller (default %(default)s)")
+    p.add_argument("--iterations", type=cli.positive_int, default=None,
+                   help="iterations of every algorithm (default: the paper's)")
     p.add_argument("--variant", choices=("paper", "corrected"), default="paper", help="model variant (default %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="seed of initialisations and evaluation (default %(default)s)")
-    p.add_argument("--init-noise", type=float, default=1e-2,
+    p.add_argument("--seed", type=cli.nonnegative_int, default=0,
+                   help="seed of initialisations and evaluation (default %(default)s)")
+    p.add_argument("--init-noise", type=cli.nonnegative_float, default=1e-2,
                    help="I2C initial input prior mean scale (default %(default)g; 0: the symmetric start)")
     p.add_argument("--about", choices=("filtered", "posterior", "rollout"), default=None,
                    help="where I2C linearises (default: each task's; pendulum filtered, the cartpoles posterior)")
@@ -352,9 +370,9 @@ def _add_table2(sub) -> None:
 COMMANDS = [_add_lqr_equivalence, _add_table2]
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser() -> cli.Parser:
     """The argument parser with one subcommand per entry of :data:`COMMANDS`."""
-    parser = argparse.ArgumentParser(prog="python -m i2c.experiments", description=__doc__.split("\n")[0])
+    parser = cli.Parser(prog="python -m i2c.experiments", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="experiment")
     for add in COMMANDS:
         add(sub)
@@ -362,9 +380,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    """Run the experiment named on the command line."""
-    args = build_parser().parse_args(argv)
-    return args.func(args)
+    """Run the experiment named on the command line; bad input ends in ``error: ...`` and exit status 2."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    cli.check_out(parser, args.out)
+    return cli.run(parser, args.func, args)
 
 
 if __name__ == "__main__":
