@@ -67,7 +67,7 @@ sys.path.append(str(HERE))  # after the root: benchmarks/kalman.py must not shad
 
 import fgraph as fg  # noqa: E402
 from kalman import kalman_smoother, simulate  # noqa: E402
-from fgraph.chain import _SCHEDULE_CACHE, schedule_chain  # noqa: E402
+from fgraph.chain.schedule import _SCHEDULE_CACHE, schedule_chain  # noqa: E402
 from kalman.graph import build_chain  # noqa: E402
 from _peers import numpy_rts, random_model, run_filterpy, run_pykalman  # noqa: E402
 

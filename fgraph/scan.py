@@ -851,7 +851,7 @@ def supports_parallel(chain, sched) -> bool:
 def section_elements(chain, sched, steps: slice | None = None) -> Elements:
     """The elements of all sections of a chain (``steps``: of the sections ``steps.start`` to
     ``steps.stop - 1``), from two batched runs of the section's schedules."""
-    from .chain import _run_section
+    from .chain.schedule import _run_section
 
     bwd, fwd = _section_schedules(chain, sched)
     sec = chain.section
@@ -940,7 +940,9 @@ def run_parallel(chain, sched, smooth: bool = True, forward: bool = True, scales
     """Forward and backward messages on every carry edge by prefix and suffix scans (``forward=False``: the
     backward messages only, by the suffix scan alone; ``scales=False``: a backward-only run skips the
     messages' log-scales, which then are None)."""
-    from .chain import ChainPosterior, _head_message, _run_sequential, _tail_message
+    from .chain.posterior import ChainPosterior
+    from .chain.schedule import _head_message, _tail_message
+    from .chain.sequential import _run_sequential
 
     if not supports_parallel(chain, sched):
         return _run_sequential(chain, sched, smooth=smooth, forward=forward)
@@ -1037,7 +1039,7 @@ def _suffix_status(el: Elements, tail: Gaussian) -> str | None:
 
 def _sequential_instead(chain, sched, smooth: bool, growth: float, forward: bool = True):
     """The sequential sweep, for a chain whose element products grow past what the scan resolves."""
-    from .chain import _run_sequential
+    from .chain.sequential import _run_sequential
 
     post = _run_sequential(chain, sched, smooth=smooth, forward=forward)
     post.fallback = (f"element products grew to {growth:.3g} (limit {_GROWTH_LIMIT:g}): unstable transitions "
@@ -1101,7 +1103,7 @@ def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     the rest is computed on demand from them (the backward messages as dual pairs, the elements, the
     gains). None where a predicted covariance is singular (the information-form scan of the unblocked run
     then smooths). ``smooth=False``: the forward scan alone (a filter keeps its forward messages only)."""
-    from .chain import ChainPosterior
+    from .chain.posterior import ChainPosterior
     from .rules.equality import product
 
     T, n = chain.length, chain.dim

@@ -1,0 +1,39 @@
+"""Chains: a section graph repeated ``T`` times, scheduled once and run without unrolling.
+
+A :class:`Chain` is the graph ``head - section[0] - section[1] - ... - section[T-1] - tail``: the section's
+carry-out edge of step ``t`` is the carry-in edge of step ``t + 1``. Parameters that change along the chain
+are given to the section's nodes as :func:`fgraph.per_step` arrays (leading axis of length ``T``); all
+others are shared. :meth:`Chain.unroll` builds the equivalent ordinary :class:`~fgraph.Graph` (edges named
+``edge[t]``, the carry edge ``x[t]`` for ``t = 0..T``), which is what every chain result is tested against.
+
+Scheduling a chain (:func:`fgraph.schedule` of a chain) derives a handful of small schedules on one section,
+so the plan's size does not depend on ``T``:
+
+* the forward schedule: the message out of a section through its carry-out edge, given the forward message
+  on its carry-in edge;
+* the full schedule: every message of a section, given the forward message on the carry-in edge and the
+  backward message on the carry-out edge (this is the backward sweep, and the section's posterior).
+
+:func:`fgraph.run` of a chain then runs them, either **sequentially** (a forward sweep then a backward sweep
+over ``t``, with every rule bound once and the per-step nodes prepared once) or **in parallel over time**
+(:mod:`fgraph.chain.parallel`: the sections become elements of an associative operator that a parallel-prefix
+scan combines, vectorised over ``t``; Särkkä and García-Fernández 2021). Both give the messages on every carry
+edge; the posterior of any section, or of all sections at once (batched over ``t``), comes from the full schedule.
+``smooth=False`` runs the forward pass alone (filtering); ``forward=False`` the backward pass alone (a control
+problem's value functions), with the backward schedule: the message out through the carry-in edge given the
+backward message on the carry-out edge only.
+
+The package's modules import one way, each only those listed before it: :mod:`~fgraph.chain.model` (the
+:class:`Chain`), :mod:`~fgraph.chain.schedule` (its schedules and the runs of one section), the scan maths
+(:mod:`~fgraph.chain.elements`, :mod:`~fgraph.chain.scans`, :mod:`~fgraph.chain.carry`,
+:mod:`~fgraph.chain.sections`, :mod:`~fgraph.chain.steady`), :mod:`~fgraph.chain.posterior` (the
+:class:`ChainPosterior`), :mod:`~fgraph.chain.sequential`, :mod:`~fgraph.chain.parallel` and
+:mod:`~fgraph.chain.run` (:func:`run_chain`).
+"""
+
+from .model import Chain
+from .schedule import ChainSchedule, schedule_chain
+from .posterior import ChainPosterior
+from .run import run_chain
+
+__all__ = ["Chain", "ChainSchedule", "ChainPosterior", "schedule_chain", "run_chain"]

@@ -1,0 +1,183 @@
+"""The chain model: :class:`Chain`, a section graph repeated along a carry edge, and the helpers that give
+its per-step parameters aligned batch axes and copy its nodes when it is unrolled."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+
+from fgraph.exceptions import DimensionError, GraphError
+from fgraph.gaussian import Gaussian
+from fgraph.graph import Graph
+
+
+class Chain:
+    """A section graph repeated ``length`` times along a carry edge.
+
+    Parameters
+    ----------
+    section : Graph
+        One section. Its carry-in and carry-out edges are half edges (their open sides face the previous and
+        the next section). Node parameters given as :func:`fgraph.per_step` arrays vary along the chain.
+    length : int
+        Number of sections ``T`` (at least 1).
+    carry : (str, str)
+        Names of the carry-in and carry-out edges of the section.
+    head : Graph, optional
+        Factors on the first carry edge ``x[0]`` (e.g. the prior); it contains the carry-in edge name as a
+        half edge. Without a head the chain starts from a vague message.
+    tail : Graph, optional
+        Factors on the last carry edge ``x[T]`` (e.g. a terminal cost); it contains the carry-out edge name as
+        a half edge.
+    name : str, optional
+
+    Examples
+    --------
+    >>> import numpy as np, fgraph as fg
+    >>> sec = fg.Graph("walk section")
+    >>> _ = sec.measurement([[1.0]], "xf", "x", "yb", name="meas")
+    >>> _ = sec.observe("yb", fg.per_step([[0.1], [0.4], [0.2]]), [[1.0]], name="y")
+    >>> _ = sec.source("w", [0.0], [[0.5]], name="w")
+    >>> _ = sec.addition("x_next", "xf", "w", name="plus")
+    >>> head = fg.Graph("prior")
+    >>> _ = head.source("x", [0.0], [[1.0]], name="prior")
+    >>> chain = fg.Chain(sec, 3, carry=("x", "x_next"), head=head)
+    >>> post = fg.run(chain)
+    >>> post.marginal("x").mean.shape
+    (4, 1)
+    """
+
+    def __init__(self, section: Graph, length: int, carry=("x", "x_next"), *, head: Graph | None = None,
+                 tail: Graph | None = None, name: str | None = None):
+        if not isinstance(section, Graph):
+            raise GraphError(f"a Chain needs a section Graph, got {type(section).__name__}")
+        if int(length) != length or length < 1:
+            raise GraphError(f"a chain needs at least one section, got length {length!r}")
+        self.section, self.length = section, int(length)
+        self.carry = tuple(carry)
+        self.head, self.tail = head, tail
+        self.name = name or f"chain of {self.length} x {section.name!r}"
+        self.version = 0
+        self._check()
+        self._align_batches()
+
+    def _check(self):
+        cin, cout = self.carry
+        sec = self.section
+        for e in (cin, cout):
+            if e not in sec.edges:
+                raise GraphError(f"chain: the section has no carry edge {e!r}")
+            if not sec.edges[e].is_half:
+                raise GraphError(
+                    f"chain: the carry edge {e!r} must be a half edge of the section (its other side is the "
+                    f"neighbouring section); it is connected to {len(sec.edges[e].ends)} interfaces here. Join "
+                    f"the factors on it with an equality node: g.equality({e!r}, '{e}_a', '{e}_b'), or use a "
+                    f"measurement block"
+                )
+        if sec.edges[cin].dim != sec.edges[cout].dim:
+            raise DimensionError(f"chain: carry-in {cin!r} has dimension {sec.edges[cin].dim}, carry-out "
+                                 f"{cout!r} has {sec.edges[cout].dim}")
+        sec.check_complete()
+        sec.check_acyclic()
+        for name, node in sec.nodes.items():
+            steps = node.steps()
+            if steps is not None and steps != self.length:
+                raise DimensionError(f"chain: node {name!r} has per-step parameters for {steps} sections, "
+                                     f"the chain has {self.length}")
+        for g, e in ((self.head, cin), (self.tail, cout)):
+            if g is not None:
+                if e not in g.edges or not g.edges[e].is_half:
+                    raise GraphError(f"chain: {g.name!r} must hold the carry edge {e!r} as a half edge")
+                if g.edges[e].dim != sec.edges[e].dim:
+                    raise DimensionError(f"chain: edge {e!r} has dimension {g.edges[e].dim} in {g.name!r} "
+                                         f"but {sec.edges[e].dim} in the section")
+                g.check_complete()
+                g.check_acyclic()
+
+    def _align_batches(self):
+        """Give every per-step parameter the chain's number of batch axes (singleton axes after the step
+        axis), so that broadcasting lines the step axis up with the step axis."""
+        nodes = list(self.section.nodes.values())
+        extra = [g.nodes.values() for g in (self.head, self.tail) if g is not None]
+        depth = 0
+        for node in nodes + [n for part in extra for n in part]:
+            for attr, core in _param_cores(node):
+                shape = _shape_of(getattr(node, attr))
+                depth = max(depth, len(shape) - core - (1 if attr in node.per_step else 0))
+        self.batch_ndim = depth
+        for node in nodes:
+            for attr in node.per_step:
+                value = getattr(node, attr)
+                core = dict(_param_cores(node))[attr]
+                have = len(_shape_of(value)) - core - 1
+                if have < depth:
+                    setattr(node, attr, _insert_axes(value, depth - have))
+
+    @property
+    def dim(self) -> int:
+        """Dimension of the carry edge."""
+        return self.section.edges[self.carry[0]].dim
+
+    def unroll(self) -> Graph:
+        """The equivalent ordinary graph (nodes ``node[t]``, edges ``edge[t]``, carry edges ``x[0..T]``)."""
+        cin, cout = self.carry
+        g = Graph(self.name)
+
+        def copy_graph(src, rename, suffix, t=None):
+            for e in src.edges.values():
+                g.variable(rename.get(e.name, e.name + suffix), e.dim)
+            for n, node in src.nodes.items():
+                clone = node.at(t) if t is not None else _clone(node)
+                if clone is node:
+                    clone = _clone(node)
+                clone.name = None
+                wiring = {i: rename.get(e, e + suffix) for i, e in src.conn[n].items()}
+                g.add(clone, name=n + suffix, **wiring)
+
+        if self.head is not None:
+            copy_graph(self.head, {cin: f"{cin}[0]"}, "")
+        for t in range(self.length):
+            copy_graph(self.section, {cin: f"{cin}[{t}]", cout: f"{cin}[{t + 1}]"}, f"[{t}]", t)
+        if self.tail is not None:
+            copy_graph(self.tail, {cout: f"{cin}[{self.length}]"}, "")
+        return g
+
+    def __repr__(self) -> str:
+        return f"<Chain {self.name!r}: {self.length} sections of {len(self.section.nodes)} nodes>"
+
+
+def _param_cores(node):
+    """``(attribute, number of core axes)`` of a node's array parameters (the rest are batch axes)."""
+    out = []
+    for attr, core in (("A", 2), ("C", 2), ("B", 2), ("message", 1)):
+        if hasattr(node, attr) and getattr(node, attr) is not None:
+            out.append((attr, core))
+    return out
+
+
+def _shape_of(value):
+    return value.batch_shape + (value.dim,) if isinstance(value, Gaussian) else np.shape(value)
+
+
+def _insert_axes(value, k):
+    if isinstance(value, Gaussian):
+        a, b = value.native()
+        T = value.batch_shape[0]
+        grow = (T,) + (1,) * k
+        ls = None if value.log_scale is None else np.asarray(value.log_scale).reshape(
+            grow + np.shape(value.log_scale)[1:])
+        return Gaussian(value.form, a.reshape(grow + a.shape[1:]), b.reshape(grow + b.shape[1:]), ls)
+    value = np.asarray(value)
+    return value.reshape((value.shape[0],) + (1,) * k + value.shape[1:])
+
+
+def _clone(node):
+    new = copy.copy(node)
+    new.name = None
+    return new
+
+
+def _open_end(g: Graph, edge: str):
+    (end,) = g.edges[edge].ends
+    return end

@@ -1,0 +1,379 @@
+"""The answers of a chain run: :class:`ChainPosterior` holds the messages on the carry edges (forward,
+backward, or the marginals a smoother scan produced directly) and reads from them the marginals, the
+section posteriors (one section, or all at once batched over ``t``), the filtered densities, the
+cross-covariances, posterior samples and the evidence."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+
+from fgraph import _linalg as la
+from fgraph.engine import Posterior
+from fgraph.exceptions import GraphError, NumericalError, ScheduleError
+from fgraph.gaussian import Gaussian
+from fgraph.graph import Graph
+from fgraph.rules.equality import log_integral, marginal, product
+from fgraph.schedule import Schedule, schedule as _schedule
+
+from .model import _open_end
+from .schedule import _run_section, _sig, _tail_message
+from fgraph.scan import filtered, rts_gains, section_elements
+
+
+class ChainPosterior:
+    """Messages of a chain run, and the answers read from them.
+
+    Attributes
+    ----------
+    chain : Chain
+    schedule : ChainSchedule
+    method : str
+        ``"sequential"`` or ``"parallel"``.
+    fallback : str or None
+        Why a parallel run fell back to the sequential sweep (element products of unstable transitions
+        that grow past what the scan resolves to the sequential schedule's accuracy), else None.
+    """
+
+    def __init__(self, chain, schedule, forward, backward, method, tail=None, marginals=None):
+        self.fallback = None
+        self.chain, self.schedule = chain, schedule
+        # lists (sequential), stacked Gaussians (parallel), or a function that builds them on first use
+        self._fwd_src, self._bwd = forward, backward
+        self.method = method
+        self._tail = tail
+        self._sections = None
+        self._filtered = None  # a function that builds the filtered carry messages, where a run has one
+        self._marg = marginals
+        self._end = None  # forward x[T] times the tail's message, moment form with its scale (_end_product)
+        # the status of the backward carry messages x[1..T] where the run can vouch for it: a function the
+        # first read asks (so that a run whose messages no schedule reads does not pay for it), then its answer
+        self._bwd_status = None
+
+    @property
+    def _fwd(self):
+        if self._fwd_src is None:
+            raise ScheduleError(f"this run of chain {self.chain.name!r} computed the backward messages only "
+                                "(forward=False): forward messages, marginals and the evidence need a run with "
+                                "forward=True")
+        if callable(self._fwd_src):
+            self._fwd_src = self._fwd_src()
+        return self._fwd_src
+
+    @property
+    def tail_message(self) -> Gaussian:
+        """The message the tail sends onto the last carry edge ``x[T]`` (vague without a tail)."""
+        if self._tail is None:
+            self._tail = _tail_message(self.chain, self.schedule)
+        return self._tail
+
+    def forward(self, t: int | None = None) -> Gaussian:
+        """The forward message on the carry edge ``x[t]`` (all ``t = 0..T`` stacked by default)."""
+        return _pick(self._fwd, t)
+
+    def backward(self, t: int | None = None) -> Gaussian:
+        """The backward message on the carry edge ``x[t]`` (all ``t = 0..T`` stacked by default).
+
+        After a smoother scan that produced the marginals directly, the backward messages are the dual
+        pairs ``W_tilde = V_f^-1 (V_f - V) V_f^-1``, ``xi_tilde = V_f^-1 (m_f - m)``.
+        """
+        if self._bwd is None:
+            if self._marg is None:
+                raise ScheduleError("this chain run computed forward messages only (smooth=False)")
+            try:
+                self._bwd = _dual_from_marginals(self._fwd, self._marg)
+            except NumericalError:  # a point-mass start: x[0]'s backward message from section 0 itself
+                later = _dual_from_marginals(self._fwd[1:], self._marg[1:])
+                cin, cout = self.chain.carry
+                f0, b1 = self.forward(0), later[0]
+                sched = self.schedule.full_schedule(_sig(f0), _sig(b1))
+                nodes = {n: node.at(0) for n, node in self.chain.section.nodes.items()}
+                b0 = _run_section(sched, nodes, {cin: f0, cout: b1})[_open_end(self.chain.section, cin)]
+                self._bwd = [b0] + [later[t] for t in range(self.chain.length)]
+        return _pick(self._bwd, t)
+
+    def marginal(self, edge: str | None = None, t: int | None = None) -> Gaussian:
+        """Marginal of ``edge`` in section ``t`` (all sections, batched over ``t``, by default).
+
+        The carry edge (``chain.carry[0]``) has ``T + 1`` marginals, ``x[0..T]``; other section edges ``T``.
+        """
+        cin, cout = self.chain.carry
+        edge = cin if edge is None else edge
+        if edge == cin:
+            if self._marg is None:
+                if isinstance(self._fwd, list):
+                    self._marg = _stack_gaussians([_marginal(f, b, f"{cin}[{k}]")
+                                                   for k, (f, b) in enumerate(zip(self._fwd, self._bwd))])
+                else:
+                    self._marg = _marginal(self._fwd, self._bwd, cin)
+            return self._marg if t is None else self._marg[t]
+        if edge == cout:
+            m = self.marginal(cin)
+            return m[1:] if t is None else m[t + 1]
+        post = self.sections()
+        if edge not in post.graph.edges:
+            raise GraphError(f"no edge {edge!r} in the section of chain {self.chain.name!r}")
+        m = post.marginal(edge)
+        return m if t is None else m[t]
+
+    def forward_message(self, edge: str) -> Gaussian:
+        """The forward message on a section edge, for every section at once (batched over ``t``); needs
+        only the forward messages on the carry edges (also after ``smooth=False``)."""
+        ch = self.chain
+        sec = ch.section
+        if edge not in sec.edges:
+            raise GraphError(f"no edge {edge!r} in the section of chain {ch.name!r}")
+        end = sec.edges[edge].tail_end()
+        if end is None:
+            raise GraphError(f"edge {edge!r} enters the section from outside: it has no forward message here")
+        cin = ch.carry[0]
+        T = ch.length
+        fwd = _stack_gaussians(self._fwd[:-1]) if isinstance(self._fwd, list) else self._fwd[:T]
+        key = ("forward", edge, _sig(fwd))
+        sched = self.schedule.extract.get(key)
+        if sched is None:
+            sched = _schedule(sec, messages=[end], boundary={cin: _sig(fwd)}, prefer=self.schedule.prefer)
+            self.schedule.extract[key] = sched
+        return _run_section(sched, dict(sec.nodes), {cin: fwd})[end]
+
+    def section_messages(self, ends) -> dict:
+        """Chosen messages of the section, for every section at once (batched over ``t``).
+
+        Parameters
+        ----------
+        ends : iterable of (node, interface)
+            The message out of ``node`` through ``interface`` is wanted.
+
+        Returns
+        -------
+        dict
+            ``{(node, interface): Gaussian}`` with a leading axis over the ``T`` sections. Only the messages
+            these need are computed (a schedule derived once per request and cached), not the whole
+            section posterior of :meth:`sections`, which is used instead when it already exists.
+        """
+        ends = [tuple(e) for e in ends]
+        sec = self.chain.section
+        for node, iface in ends:
+            if node not in sec.nodes or iface not in sec.conn[node]:
+                raise GraphError(f"no interface {iface!r} of a node {node!r} in the section of chain "
+                                 f"{self.chain.name!r}")
+        if self._sections is not None:
+            return {e: self._sections.message(*e) for e in ends}
+        cin, cout = self.chain.carry
+        if self._fwd_src is None:  # a backward-only run: the messages that need no forward message
+            bwd = _stack_gaussians(self._bwd[1:]) if isinstance(self._bwd, list) else self._bwd[1:]
+            boundary = {cout: bwd}
+        else:
+            fwd, bwd = _section_boundaries(self)
+            boundary = {cin: fwd, cout: bwd}
+        if callable(self._bwd_status):
+            self._bwd_status = self._bwd_status()
+        sigs = {edge: _sig(msg, self._bwd_status if edge == cout else None) for edge, msg in boundary.items()}
+        key = ("messages", tuple(ends), sigs.get(cin), sigs[cout])
+        sched = self.schedule.extract.get(key)
+        if sched is None:
+            sched = _schedule(sec, messages=ends, boundary=sigs, prefer=self.schedule.prefer)
+            if cin not in boundary:
+                _check_no_forward(sched, sec, cin, self.chain.name)
+            self.schedule.extract[key] = sched
+        msgs = _run_section(sched, dict(sec.nodes), boundary)
+        return {e: msgs[e] for e in ends}
+
+    def sections(self) -> Posterior:
+        """The posterior of every section at once: a :class:`~fgraph.Posterior` of the section graph whose
+        nodes and messages carry a leading batch axis over the ``T`` sections."""
+        if self._sections is None:
+            self._sections = _batched_sections(self)
+        return self._sections
+
+    def section(self, t: int) -> Posterior:
+        """The posterior of section ``t`` (a :class:`~fgraph.Posterior` of the section graph)."""
+        ch = self.chain
+        if not 0 <= t < ch.length:
+            raise GraphError(f"section {t} is outside the chain of {ch.length} sections")
+        cin, cout = ch.carry
+        f, b = self.forward(t), self.backward(t + 1)
+        sched = self.schedule.full_schedule(_sig(f), _sig(b))
+        nodes = {n: node.at(t) for n, node in ch.section.nodes.items()}
+        msgs = _run_section(sched, nodes, {cin: f, cout: b})
+        g = _section_copy(ch.section, nodes)
+        return Posterior(graph=g, schedule=_rebind(sched, g), messages=msgs, boundary={cin: f, cout: b})
+
+    def elements(self):
+        """The sections as elements of the scan operator (see :mod:`fgraph.scan`), computed once."""
+        if getattr(self, "_elements", None) is None:
+            self._elements = section_elements(self.chain, self.schedule)
+        return self._elements
+
+    def _rts(self):
+        """The sections' RTS elements ``(E, g, L)`` (kept from the smoother when it computed them)."""
+        if getattr(self, "_gains", None) is None:
+            self._gains = rts_gains(self.elements(), self.forward())
+        elif callable(self._gains):
+            self._gains = self._gains()
+        return self._gains
+
+    def filtered(self) -> Gaussian:
+        """Each carry edge after the evidence of its own section, for ``t = 0..T`` (the last one with the
+        tail's evidence): ``p(x[t] | head, sections 0..t)``, for a Kalman chain the filtered densities."""
+        T = self.chain.length
+        inner = self._filtered() if callable(self._filtered) else filtered(self.elements(), self.forward())
+        try:
+            end = self._end_product()
+        except NumericalError:
+            raise NumericalError("the marginal on edge 'last carry edge' is improper: the messages carry no "
+                                 "information about some direction (precision of the product is singular)") from None
+        last = Gaussian("moments", end.mean, end.cov, None)
+        return _stack_gaussians([inner[t] for t in range(T)] + [last]) if T < 2 else _concat(inner, last)
+
+    def _end_product(self) -> Gaussian:
+        """The forward message on ``x[T]`` times the tail's, in moment form with its scale: the last filtered
+        (and smoothed) marginal and, by its scale, the evidence. Computed once (a smoother scan hands it over)."""
+        if self._end is None:
+            self._end = product(self.forward(self.chain.length), self.tail_message).to("moments")
+        return self._end
+
+    def cross_cov(self) -> np.ndarray:
+        """``Cov(x[t], x[t+1])`` of the posterior for ``t = 0..T-1``, shape ``(T, ..., n, n)``.
+
+        From the RTS gains ``E_t`` of the sections: ``Cov(x[t], x[t+1]) = E_t V[t+1]``; where a predicted
+        covariance is singular, from the joint of each section's posterior.
+        """
+        marg = self.marginal()
+        gains = self._rts()
+        if gains is not None:
+            return gains[0] @ marg.cov[1:]
+        cin, cout = self.chain.carry
+        n = self.chain.dim
+        out = []
+        for t in range(self.chain.length):
+            J = self.section(t).joint(edges=[cin, cout]).cov
+            out.append(J[..., :n, n:])
+        return np.stack(out)
+
+    def sample(self, size: int, seed=None) -> np.ndarray:
+        """Draw ``size`` joint samples of the carry edges ``x[0..T]`` from the posterior.
+
+        Backward sampling: ``x[T]`` from its marginal, then ``x[t] | x[t+1] ~ N(E_t x[t+1] + g_t, L_t)`` with
+        the sections' RTS elements. Returns an array of shape ``(size, T + 1, ..., n)``.
+        """
+        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        gains = self._rts()
+        if gains is None:
+            raise NumericalError("posterior sampling along the chain needs definite predicted covariances")
+        E, g, L = gains
+        marg = self.marginal()
+        T = self.chain.length
+        x = marg[T].sample(rng, (size,))
+        out = [x]
+        for t in range(T - 1, -1, -1):
+            cond = Gaussian("moments", np.einsum("...ij,...j->...i", E[t], x) + g[t], L[t], None)
+            x = cond.sample(rng)
+            out.append(x)
+        return np.stack(out[::-1], axis=1)
+
+    @property
+    def log_evidence(self):
+        """Log evidence of the whole chain, head and tail included."""
+        T = self.chain.length
+        f, tail = self.forward(T), self.tail_message
+        if f.log_scale is None or tail.log_scale is None:
+            return log_integral(f, tail, "last carry edge")  # raises: no scale to read
+        try:
+            return self._end_product().log_scale
+        except NumericalError:
+            raise NumericalError("the evidence is not finite: the product on edge 'last carry edge' is "
+                                 "improper") from None
+
+
+def _concat(stack: Gaussian, last: Gaussian) -> Gaussian:
+    """Append one moment-form message to a stack along the leading axis (means and covariances keep their
+    own batch shapes: a batch of sequences through one model shares its covariances)."""
+
+    def cat(a, b, core):
+        inner = np.broadcast_shapes(a.shape[1:-core], b.shape[:-core])
+        return np.concatenate([np.broadcast_to(a, a.shape[:1] + inner + a.shape[-core:]),
+                               np.broadcast_to(b, inner + b.shape[-core:])[None]])
+
+    return Gaussian("moments", cat(stack.mean, last.mean, 1), cat(stack.cov, last.cov, 2), None)
+
+
+def _dual_from_marginals(fwd: Gaussian, marg: Gaussian) -> Gaussian:
+    Vf = fwd.cov
+    xt = la.solve_vec(Vf, fwd.mean - marg.mean, "forward covariance")
+    X = la.solve(Vf, Vf - marg.cov, "forward covariance")  # V_f^-1 (V_f - V)
+    Wt = la.sym(la.T(la.solve(Vf, la.T(X), "forward covariance")))
+    return Gaussian.dual(xt, Wt, fwd)
+
+
+def _pick(msgs, t):
+    if isinstance(msgs, list):
+        return _stack_gaussians(msgs) if t is None else msgs[t]
+    return msgs if t is None else msgs[t]
+
+
+def _marginal(f, b, edge):
+    return marginal(f, b, edge)
+
+
+def _stack_gaussians(msgs: list) -> Gaussian:
+    """Stack messages of one form along a new leading axis."""
+    forms = {m.form for m in msgs}
+    if len(forms) != 1:
+        msgs = [m.to("moments") for m in msgs]
+    form = msgs[0].form
+    bs = np.broadcast_shapes(*[m.batch_shape for m in msgs])
+    a = np.stack([np.broadcast_to(m.native()[0], bs + (m.dim,)) for m in msgs])
+    b = np.stack([np.broadcast_to(m.native()[1], bs + (m.dim, m.dim)) for m in msgs])
+    scales = [m.log_scale for m in msgs]
+    ls = None if any(s is None for s in scales) else np.stack([np.broadcast_to(s, bs) for s in scales])
+    if form == "dual":
+        refs = _stack_gaussians([m.ref for m in msgs])
+        return Gaussian("dual", a, b, None, refs)
+    return Gaussian(form, a, b, ls)
+
+
+def _section_copy(section: Graph, nodes: dict) -> Graph:
+    """A shallow copy of the section graph whose nodes are replaced (per-step or batched views)."""
+    g = copy.copy(section)
+    g.nodes = dict(nodes)
+    return g
+
+
+def _rebind(sched: Schedule, g: Graph) -> Schedule:
+    return dataclasses.replace(sched, graph=g, source=g, version=g.version, source_version=g.version)
+
+
+def _section_boundaries(post: ChainPosterior):
+    """The carry messages into every section at once: forward on the carry-in, backward on the carry-out."""
+    T = post.chain.length
+    fwd = _stack_gaussians(post._fwd[:-1]) if isinstance(post._fwd, list) else post._fwd[:T]
+    if post._bwd is None and post._marg is not None:  # the carry-out boundaries only: t = 1..T
+        bwd = _dual_from_marginals(post._fwd[1:], post._marg[1:])
+    else:
+        post.backward()
+        bwd = _stack_gaussians(post._bwd[1:]) if isinstance(post._bwd, list) else post._bwd[1:]
+    return fwd, bwd
+
+
+def _check_no_forward(sched: Schedule, sec: Graph, cin: str, name: str) -> None:
+    """Refuse a section schedule that reads the carry-in message, which a backward-only run does not have."""
+    for e in sched.entries:
+        for iface, _ in e.inputs:
+            if sec.other_end(e.node, iface) is None and sec.conn[e.node][iface] == cin:
+                raise ScheduleError(
+                    f"chain {name!r}: the message out of node {e.node!r} through {e.interface!r} needs the forward "
+                    f"message on the carry edge {cin!r}, which this run did not compute (forward=False)")
+
+
+def _batched_sections(post: ChainPosterior) -> Posterior:
+    ch = post.chain
+    cin, cout = ch.carry
+    fwd, bwd = _section_boundaries(post)
+    sched = post.schedule.full_schedule(_sig(fwd), _sig(bwd))
+    nodes = dict(ch.section.nodes)  # full per-step arrays: the leading batch axis runs over sections
+    g = _section_copy(ch.section, nodes)
+    msgs = _run_section(_rebind(sched, g), nodes, {cin: fwd, cout: bwd})
+    return Posterior(graph=g, schedule=_rebind(sched, g), messages=msgs, boundary={cin: fwd, cout: bwd})

@@ -1,0 +1,40 @@
+"""The sequential run of a chain: a forward sweep then a backward sweep over ``t`` (or the backward sweep
+alone), every section schedule bound once and the per-step nodes prepared once."""
+
+from __future__ import annotations
+
+from .model import Chain, _open_end
+from .posterior import ChainPosterior
+from .schedule import ChainSchedule, _head_message, _run_section, _sig, _tail_message
+
+
+def _run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forward: bool = True) -> ChainPosterior:
+    T = chain.length
+    cin, cout = chain.carry
+    sec = chain.section
+    nodes_t = [{n: node.at(t) for n, node in sec.nodes.items()} for t in range(T)]
+    if not forward:  # the backward sweep alone
+        bwd = [None] * (T + 1)
+        tail = bwd[T] = _tail_message(chain, sched)
+        inner_end = _open_end(sec, cin)
+        for t in range(T - 1, -1, -1):
+            s = sched.backward_schedule(_sig(bwd[t + 1]))
+            bwd[t] = _run_section(s, nodes_t[t], {cout: bwd[t + 1]})[inner_end]
+        return ChainPosterior(chain, sched, None, bwd, "sequential", tail=tail)
+    fwd = [_head_message(chain, sched)]
+    for t in range(T):
+        s = sched.forward_schedule(_sig(fwd[-1]))
+        msgs = _run_section(s, nodes_t[t], {cin: fwd[-1]})
+        fwd.append(msgs[s.entries[-1].message])
+    bwd = [None] * (T + 1)
+    tail = bwd[T] = _tail_message(chain, sched)
+    if not smooth:
+        return ChainPosterior(chain, sched, fwd, None, "sequential", tail=tail)
+    if sched.backward == "dual":
+        bwd[T] = bwd[T].to("dual", ref=fwd[T])
+    inner_end = _open_end(sec, cin)
+    for t in range(T - 1, -1, -1):
+        s = sched.full_schedule(_sig(fwd[t]), _sig(bwd[t + 1]))
+        msgs = _run_section(s, nodes_t[t], {cin: fwd[t], cout: bwd[t + 1]})
+        bwd[t] = msgs[inner_end]
+    return ChainPosterior(chain, sched, fwd, bwd, "sequential", tail=tail)
