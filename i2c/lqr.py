@@ -65,7 +65,7 @@ import fgraph as fg
 from fgraph._validate import check_matrix, check_psd, check_vector
 from fgraph.exceptions import DimensionError, ParameterError
 from fgraph.rules.equality import marginal as _edge_marginal
-from fgraph.scan import affine_recurrence
+from fgraph.chain.scans import affine_recurrence
 
 __all__ = ["CostObservation", "LQRChain", "LQRGraph", "LQRProblem", "LQRSolution", "lqr_chain", "lqr_graph",
            "solve_lqr"]
@@ -726,8 +726,8 @@ def solve_lqr(problem, *, method: str = "messages", trajectory: str | None = "cl
         feedback from states other than ``x0``); ``xs``, ``us`` and ``cost`` are then None, and the
         engine runs the backward messages only. Otherwise how the optimal trajectory is read:
         ``"closed_loop"`` (default) rolls the posterior conditionals ``u_t = K_t x_t + k_t`` out from ``x_0`` through ``x_{t+1} = A_t x_t + B_t u_t + a_t`` (all steps at
-        once, :func:`fgraph.scan.affine_recurrence`); with ``layout="chain"`` and ``method="messages"`` the
-        engine then runs the backward messages only (``fgraph.run(chain, forward=False)``: the Riccati
+        once, :func:`fgraph.chain.scans.affine_recurrence`); with ``layout="chain"`` and ``method="messages"``
+        the engine then runs the backward messages only (``fgraph.run(chain, forward=False)``: the Riccati
         recursion), since no forward message on the states is needed. ``"marginal"`` takes the posterior
         marginal means (forward message from the clamped ``x_0`` times backward message, on every edge):
         the same numbers in exact arithmetic, but the forward messages are the open-loop prior predictive

@@ -18,7 +18,8 @@ so the plan's size does not depend on ``T``:
 over ``t``, with every rule bound once and the per-step nodes prepared once) or **in parallel over time**
 (:mod:`fgraph.chain.parallel`: the sections become elements of an associative operator that a parallel-prefix
 scan combines, vectorised over ``t``; Särkkä and García-Fernández 2021). Both give the messages on every carry
-edge; the posterior of any section, or of all sections at once (batched over ``t``), comes from the full schedule.
+edge; the posterior of any section, or of all sections at once (batched over ``t``), comes from the full
+schedule.
 ``smooth=False`` runs the forward pass alone (filtering); ``forward=False`` the backward pass alone (a control
 problem's value functions), with the backward schedule: the message out through the carry-in edge given the
 backward message on the carry-out edge only.

@@ -20,7 +20,7 @@ from fgraph.schedule import Schedule, schedule as _schedule
 
 from .model import _open_end
 from .schedule import _run_section, _sig, _tail_message
-from fgraph.scan import filtered, rts_gains, section_elements
+from .sections import filtered, rts_gains, section_elements
 
 
 class ChainPosterior:
@@ -202,7 +202,7 @@ class ChainPosterior:
         return Posterior(graph=g, schedule=_rebind(sched, g), messages=msgs, boundary={cin: f, cout: b})
 
     def elements(self):
-        """The sections as elements of the scan operator (see :mod:`fgraph.scan`), computed once."""
+        """The sections as elements of the scan operator (see :mod:`fgraph.chain.elements`), computed once."""
         if getattr(self, "_elements", None) is None:
             self._elements = section_elements(self.chain, self.schedule)
         return self._elements

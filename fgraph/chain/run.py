@@ -6,7 +6,7 @@ from __future__ import annotations
 from fgraph.exceptions import ScheduleError
 
 from .model import Chain
-from fgraph.scan import run_parallel, supports_parallel
+from .parallel import run_parallel, supports_parallel
 from .posterior import ChainPosterior
 from .schedule import ChainSchedule, schedule_chain
 from .sequential import _run_sequential

@@ -101,9 +101,9 @@ def test_parallel_equals_sequential_to_round_off(seed):
 @pytest.mark.parametrize("T", [2, 3, 6, 17])
 def test_wide_carry_short_chains_scan_odd_even_and_match_the_dense_reference(T):
     """Carry edges wider than the doubling's limit take the odd-even scans even on short chains."""
-    from fgraph import scan
+    from fgraph.chain import scans
 
-    chain = random_chain(40 + T, T=T, n=scan._SHORT_DIM + 2)
+    chain = random_chain(40 + T, T=T, n=scans._SHORT_DIM + 2)
     post = fg.run(chain, method="parallel")
     assert post.method == "parallel" and post.fallback is None
     _check_against_unrolled(chain, post)
@@ -188,12 +188,12 @@ def _constant_wide_chain(seed, T, n, tail=True):
 @pytest.mark.slow
 @pytest.mark.parametrize("T, tail", [(24, True), (13, False)])
 def test_constant_wide_chains_share_matrices_and_match_the_dense_reference(T, tail):
-    from fgraph import scan
+    from fgraph.chain import carry, scans
 
-    chain = _constant_wide_chain(T, T, scan._SHORT_DIM + 2, tail)
+    chain = _constant_wide_chain(T, T, scans._SHORT_DIM + 2, tail)
     post = fg.run(chain, method="parallel")
     assert post.method == "parallel" and post.fallback is None
-    assert scan._shares(post._elements)
+    assert carry._shares(post._elements)
     _check_against_unrolled(chain, post)
     # the backward messages (information-form suffix scan) against the sequential sweep
     seq = fg.run(chain, method="sequential")
@@ -282,15 +282,14 @@ def test_chain_errors():
 def test_linear_part_without_offsets_equals_the_general_probes(batch, monkeypatch):
     """Section elements from the offset-free linear run equal those of the general (n + 1)-probe run, which
     a node that cannot drop its offsets (``without_offsets() -> None``) forces."""
-    from fgraph import scan
-    from fgraph.chain import schedule_chain
+    from fgraph.chain import schedule_chain, sections
     from fgraph.nodes import Source
 
     chain = random_chain(6, T=40, batch=batch)
     cs = schedule_chain(chain)
-    fast = scan.section_elements(chain, cs)
+    fast = sections.section_elements(chain, cs)
     monkeypatch.setattr(Source, "without_offsets", lambda self: None)
-    slow = scan.section_elements(chain, cs)
+    slow = sections.section_elements(chain, cs)
     for name in ("A", "b", "C", "eta", "J", "c"):
         a, b = getattr(fast, name), getattr(slow, name)
         shape = np.broadcast_shapes(a.shape, b.shape)
@@ -440,7 +439,7 @@ def test_backward_only_run_knows_definite_messages_only_when_they_are():
 @pytest.mark.parametrize("T", [1, 2, 7, 64, 300])
 @pytest.mark.parametrize("B, n", [(2, 3), (40, 3), (2, 9)])  # doubled; swept (a batch; wide matrices)
 def test_affine_recurrence_equals_the_loop(T, B, n):
-    from fgraph.scan import affine_recurrence
+    from fgraph.chain.scans import affine_recurrence
 
     rng = np.random.default_rng(T)
     K = 0.6 / np.sqrt(n / 3) * rng.standard_normal((T, B, n, n))
@@ -457,18 +456,18 @@ def test_affine_recurrence_equals_the_loop(T, B, n):
 
 def _spy_blocks(monkeypatch, block):
     """Smooth in blocks of ``block`` sections; the list returned records each blocked run's result."""
-    from fgraph import scan
+    from fgraph.chain import parallel
 
     runs = []
-    real = scan._run_blocked
+    real = parallel._run_blocked
 
     def spy(*args):
         post = real(*args)
         runs.append(post)
         return post
 
-    monkeypatch.setattr(scan, "_BLOCK", block)
-    monkeypatch.setattr(scan, "_run_blocked", spy)
+    monkeypatch.setattr(parallel, "_BLOCK", block)
+    monkeypatch.setattr(parallel, "_run_blocked", spy)
     return runs
 
 
@@ -549,7 +548,7 @@ def test_blocks_whose_products_grow_run_sequentially(monkeypatch):
 def test_which_chains_change_their_matrices():
     """Blocks are for sections whose matrices change; data that change along a chain of fixed matrices
     leave the scan its one set of matrices (and the steady state)."""
-    from fgraph.scan import _matrices_change
+    from fgraph.chain.parallel import _matrices_change
 
     assert _matrices_change(random_chain(3, T=20, changing=True))
     assert not _matrices_change(_invariant_chain(20))

@@ -4,7 +4,9 @@ elements composes to the dense answer of its joint Gaussian."""
 import numpy as np
 import pytest
 
-from fgraph import scan
+from fgraph.chain import carry, elements, scans, sections
+from fgraph.chain.elements import Elements
+from fgraph.gaussian import Gaussian
 
 
 def _elements(rng, N, n, constant_J=False):
@@ -13,7 +15,7 @@ def _elements(rng, N, n, constant_J=False):
         return X @ np.swapaxes(X, -1, -2) / n + 0.2 * np.eye(n)
 
     J = spd(1) if constant_J else spd(N)
-    return scan.Elements(0.5 * rng.standard_normal((N, n, n)), rng.standard_normal((N, n)), spd(N),
+    return Elements(0.5 * rng.standard_normal((N, n, n)), rng.standard_normal((N, n)), spd(N),
                          rng.standard_normal((N, n)), np.broadcast_to(J, (N, n, n)).copy() if not constant_J
                          else J, rng.standard_normal(N))
 
@@ -21,12 +23,12 @@ def _elements(rng, N, n, constant_J=False):
 def test_fused_combine_equals_the_general_combine():
     rng = np.random.default_rng(3)
     e1, e2 = _elements(rng, 7, 3), _elements(rng, 7, 3)
-    fast = scan.combine(e1, e2)  # every field (7, ...): the fused path
+    fast = elements.combine(e1, e2)  # every field (7, ...): the fused path
     # the same e2 with its precision stored once per step (7 copies) and once for all (a length-1 step
     # axis) takes the general path when the copies are equal
-    e2c = scan.Elements(e2.A, e2.b, e2.C, e2.eta, e2.J[:1], e2.c)
-    e2s = scan.Elements(e2.A, e2.b, e2.C, e2.eta, np.broadcast_to(e2.J[:1], e2.J.shape).copy(), e2.c)
-    slow, fast_c = scan.combine(e1, e2c), scan.combine(e1, e2s)
+    e2c = Elements(e2.A, e2.b, e2.C, e2.eta, e2.J[:1], e2.c)
+    e2s = Elements(e2.A, e2.b, e2.C, e2.eta, np.broadcast_to(e2.J[:1], e2.J.shape).copy(), e2.c)
+    slow, fast_c = elements.combine(e1, e2c), elements.combine(e1, e2s)
     for a, b in zip(slow.fields(), fast_c.fields()):
         np.testing.assert_allclose(np.broadcast_to(a, np.broadcast_shapes(a.shape, b.shape)), b, rtol=1e-12,
                                    atol=1e-12)
@@ -39,12 +41,12 @@ def _constant_elements(rng, N, n, data=()):
     one = _elements(rng, 1, n)
     lead = (1,) * (1 + len(data))  # the chains' layout: (steps, *data, core), length 1 where constant
     A, C, J = (x.reshape(lead + (n, n)) for x in (one.A, one.C, one.J))
-    return scan.Elements(A, rng.standard_normal((N,) + data + (n,)), C, rng.standard_normal((N,) + data + (n,)), J,
+    return Elements(A, rng.standard_normal((N,) + data + (n,)), C, rng.standard_normal((N,) + data + (n,)), J,
                          rng.standard_normal((N,) + data))
 
 
 def _head(rng, n):
-    return scan.Elements(np.zeros((1, n, n)), rng.standard_normal((1, n)), np.eye(n)[None], np.zeros((1, n)),
+    return Elements(np.zeros((1, n, n)), rng.standard_normal((1, n)), np.eye(n)[None], np.zeros((1, n)),
                          np.zeros((1, n, n)), np.zeros(1))
 
 
@@ -57,10 +59,10 @@ def _assert_same_elements(x, y, rtol=1e-10):
 def test_shared_combine_equals_the_general_combine():
     rng = np.random.default_rng(11)
     e1, e2 = _constant_elements(rng, 9, 3, data=(2,)), _constant_elements(rng, 9, 3, data=(2,))
-    shared = scan._combine_shared(e1, e2, scan._single(e1.A, e1.C, e1.J, e2.A, e2.C, e2.J), None)
+    shared = elements._combine_shared(e1, e2, elements._single(e1.A, e1.C, e1.J, e2.A, e2.C, e2.J), None)
     assert shared.A.shape == (1, 1, 3, 3) and shared.b.shape == (9, 2, 3)  # matrices kept once
-    full = [scan.Elements(*(np.broadcast_to(x, (9,) + x.shape[1:]).copy() for x in e.fields())) for e in (e1, e2)]
-    _assert_same_elements(shared, scan.combine(*full))
+    full = [Elements(*(np.broadcast_to(x, (9,) + x.shape[1:]).copy() for x in e.fields())) for e in (e1, e2)]
+    _assert_same_elements(shared, elements.combine(*full))
 
 
 @pytest.mark.parametrize("N, n, data", [(400, 3, ()), (300, 2, ()), (33, 7, (4,)), (20, 9, ())])
@@ -70,19 +72,19 @@ def test_shared_doubling_equals_the_general_scans(N, n, data):
     rng = np.random.default_rng(N + n)
     el = _constant_elements(rng, N, n, data)
     head = _head(rng, n)
-    tail = scan.Elements(np.zeros((1, n, n)), np.zeros((1, n)), np.zeros((1, n, n)), rng.standard_normal((1, n)),
+    tail = Elements(np.zeros((1, n, n)), np.zeros((1, n)), np.zeros((1, n, n)), rng.standard_normal((1, n)),
                          np.eye(n)[None], np.zeros(1))
-    assert scan._shares(el) and not scan._doubles(N + 1, n)  # long or wide: not the split scans
-    _assert_same_elements(scan.prefix_from(head, el),
-                          scan.prefix_scan(scan.Elements.concat([head, el]), source=True))
-    _assert_same_elements(scan.suffix_to(el, tail), scan.suffix_scan(scan.Elements.concat([el, tail]), sink=True))
+    assert carry._shares(el) and not scans._doubles(N + 1, n)  # long or wide: not the split scans
+    _assert_same_elements(carry.prefix_from(head, el),
+                          scans.prefix_scan(Elements.concat([head, el]), source=True))
+    _assert_same_elements(carry.suffix_to(el, tail), scans.suffix_scan(Elements.concat([el, tail]), sink=True))
 
 
 def _check_prefix_against_dense(el, head, pre):
     """x0 ~ N(m0, P0); x[t+1] = A_t x[t] + b_t + N(0, C_t) with evidence exp(-x'J_t x/2 + eta_t'x) on x[t]:
     the prefix products' (b, C) on x[t] equal the dense conditional of x[t] given the evidence before it."""
     N, n = len(el), el.C.shape[-1]
-    el = scan.Elements(*(el.full(x) for x in el.fields()))
+    el = Elements(*(el.full(x) for x in el.fields()))
     m0, P0 = head.b[0], head.C[0]
     D = n * (N + 1)
     Lam, h = np.zeros((D, D)), np.zeros(D)
@@ -115,15 +117,15 @@ def test_prefix_products_give_the_forward_messages_of_the_joint_gaussian():
     rng = np.random.default_rng(5)
     el = _elements(rng, 6, 2)
     head = _head(rng, 2)
-    _check_prefix_against_dense(el, head, scan.prefix_scan(scan.Elements.concat([head, el]), source=True))
+    _check_prefix_against_dense(el, head, scans.prefix_scan(Elements.concat([head, el]), source=True))
 
 
 def test_shared_prefix_products_give_the_forward_messages_of_the_joint_gaussian():
     rng = np.random.default_rng(6)
     el = _constant_elements(rng, 13, 7)
     head = _head(rng, 7)
-    assert scan._shares(el)  # blocks wider than the doubling's
-    _check_prefix_against_dense(el, head, scan.prefix_from(head, el))
+    assert carry._shares(el)  # blocks wider than the doubling's
+    _check_prefix_against_dense(el, head, carry.prefix_from(head, el))
 
 
 @pytest.mark.parametrize("constant", [False, True])
@@ -136,18 +138,18 @@ def test_split_scans_equal_the_element_scans(data, constant):
     N, n = 37, 3
     el = _elements(rng, N, n)
     lead = (1,) * len(data)
-    el = scan.Elements(el.A.reshape((N,) + lead + (n, n)), rng.standard_normal((N,) + data + (n,)),
+    el = Elements(el.A.reshape((N,) + lead + (n, n)), rng.standard_normal((N,) + data + (n,)),
                        el.C.reshape((N,) + lead + (n, n)), rng.standard_normal((N,) + data + (n,)),
                        el.J.reshape((N,) + lead + (n, n)), rng.standard_normal((N,) + data))
     if constant:  # one set of matrices for all sections: the complete products' matrices by shared doubling
         el = _constant_elements(rng, N, n, data)
     head = _head(rng, n)
-    assert not scan._shares(el)
+    assert not carry._shares(el)
     done = []
-    split = scan.prefix_from(head, el, filtered=done)
-    ref = scan.prefix_scan(scan.Elements.concat([head, el]), source=True)
+    split = carry.prefix_from(head, el, filtered=done)
+    ref = scans.prefix_scan(Elements.concat([head, el]), source=True)
     # the filtered messages it gives on the way are the product of each forward message with its evidence
-    here = scan.filtered(el, scan.Gaussian("moments", ref.b, ref.C, None))
+    here = sections.filtered(el, Gaussian("moments", ref.b, ref.C, None))
     np.testing.assert_allclose(done[0].mean, here.mean, rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(done[0].cov, here.cov, rtol=1e-10, atol=1e-10)
     for a, b in ((split.b, ref.b), (split.C, ref.C), (split.c, ref.c)):
@@ -155,10 +157,10 @@ def test_split_scans_equal_the_element_scans(data, constant):
         np.testing.assert_allclose(np.broadcast_to(a, shape), np.broadcast_to(b, shape), rtol=1e-10, atol=1e-10)
     if not data:
         _check_prefix_against_dense(el, head, split)
-    tail = scan.Elements(np.zeros((1, n, n)), np.zeros((1, n)), np.zeros((1, n, n)), rng.standard_normal((1, n)),
+    tail = Elements(np.zeros((1, n, n)), np.zeros((1, n)), np.zeros((1, n, n)), rng.standard_normal((1, n)),
                          np.eye(n)[None], np.zeros(1))
-    split = scan.suffix_to(el, tail)
-    ref = scan.suffix_scan(scan.Elements.concat([el, tail]), sink=True)
+    split = carry.suffix_to(el, tail)
+    ref = scans.suffix_scan(Elements.concat([el, tail]), sink=True)
     for a, b in ((split.eta, ref.eta), (split.J, ref.J), (split.c, ref.c)):
         shape = np.broadcast_shapes(a.shape, b.shape)
         np.testing.assert_allclose(np.broadcast_to(a, shape), np.broadcast_to(b, shape), rtol=1e-10, atol=1e-10)
@@ -171,20 +173,20 @@ def test_odd_even_prefix_from_the_head_equals_the_scan_of_the_joined_sequence(N,
     even N)."""
     rng = np.random.default_rng(N * n)
     eye = np.eye(n)
-    el = scan.Elements(0.5 * rng.standard_normal((N, n, n)), rng.standard_normal((N, n)),
+    el = Elements(0.5 * rng.standard_normal((N, n, n)), rng.standard_normal((N, n)),
                        np.broadcast_to(0.3 * eye, (N, n, n)).copy(), rng.standard_normal((N, n)),
                        np.broadcast_to(0.2 * eye, (N, n, n)).copy(), rng.standard_normal(N))
     head = _head(rng, n)
-    sequential = scan._sweep(scan.Elements.concat([head, el]), lambda a, b: scan.combine(a, b, source=True))
-    _assert_same_elements(scan._prefix_odd_even(head, el, None), sequential, rtol=1e-12)
+    sequential = scans._sweep(Elements.concat([head, el]), lambda a, b: elements.combine(a, b, source=True))
+    _assert_same_elements(scans._prefix_odd_even(head, el, None), sequential, rtol=1e-12)
 
 
 def test_doubling_rows_grow_a_buffer_when_a_level_broadcasts_wider():
     """_write_rows: a level whose products carry an axis the earlier ones lack gets a wider buffer, the
     rows before it broadcast into it."""
     done, fresh = np.arange(6.0).reshape(2, 3), np.ones((2, 4, 3))
-    buf = scan._write_rows(None, done[:1], done[1:], 1, 4)  # rows 0 and 1
-    out = scan._write_rows(buf, buf[:2], fresh, 2, 4)  # rows 2 and 3, with a new axis
+    buf = scans._write_rows(None, done[:1], done[1:], 1, 4)  # rows 0 and 1
+    out = scans._write_rows(buf, buf[:2], fresh, 2, 4)  # rows 2 and 3, with a new axis
     assert out.shape == (4, 4, 3)
     np.testing.assert_array_equal(out[:2], np.broadcast_to(done[:, None], (2, 4, 3)))
     np.testing.assert_array_equal(out[2:], fresh)
@@ -192,7 +194,7 @@ def test_doubling_rows_grow_a_buffer_when_a_level_broadcasts_wider():
     # a buffer whose next axis also has length 4: nothing is misread)
     buf = np.zeros((8, 4, 3))
     rows = np.arange(12.0).reshape(4, 3)
-    out = scan._write_rows(buf, buf[:4], rows, 4, 8)
+    out = scans._write_rows(buf, buf[:4], rows, 4, 8)
     assert out is buf
     np.testing.assert_array_equal(out[4:], np.broadcast_to(rows[:, None], (4, 4, 3)))
 
@@ -204,24 +206,24 @@ def test_shared_suffix_into_a_batch_of_tails_equals_the_general_scan(N, n, data)
     matrices against the tails' batch and give the general scan's suffix products."""
     rng = np.random.default_rng(N)
     el = _constant_elements(rng, N, n, data)
-    el = scan.Elements(*(x.reshape(x.shape[:1] + (1,) + x.shape[1:]) for x in el.fields()), N=el.N)
+    el = Elements(*(x.reshape(x.shape[:1] + (1,) + x.shape[1:]) for x in el.fields()), N=el.N)
     B, ones = 5, (1,) * len(data)
     M = rng.standard_normal((B, n, n))
     J = (M @ np.swapaxes(M, -1, -2) + np.eye(n)).reshape((1, B) + ones + (n, n))
-    tail = scan.Elements(np.zeros((1, 1) + ones + (n, n)), np.zeros((1, 1) + ones + (n,)),
+    tail = Elements(np.zeros((1, 1) + ones + (n, n)), np.zeros((1, 1) + ones + (n,)),
                          np.zeros((1, 1) + ones + (n, n)), rng.standard_normal((1, B) + data + (n,)), J,
                          np.zeros((1, B) + data))
-    assert scan._shares(el)
-    got = scan.suffix_to(el, tail)
+    assert carry._shares(el)
+    got = carry.suffix_to(el, tail)
     assert got.J.shape[:2] == (N + 1, B)
-    _assert_same_elements(got, scan.suffix_scan(scan.Elements.concat([el, tail]), sink=True))
+    _assert_same_elements(got, scans.suffix_scan(Elements.concat([el, tail]), sink=True))
 
 
 
 def _fixed_elements(rng, n, batch=()):
     """One section for every step, data included: every field of leading length 1 (``batch``: axes after it)."""
     one = _elements(rng, 1, n)
-    return scan.Elements(*(np.broadcast_to(x.reshape(x.shape[:1] + (1,) * len(batch) + x.shape[1:]),
+    return Elements(*(np.broadcast_to(x.reshape(x.shape[:1] + (1,) * len(batch) + x.shape[1:]),
                                            x.shape[:1] + batch + x.shape[1:]).copy() for x in one.fields()), N=1)
 
 
@@ -234,16 +236,16 @@ def test_suffix_of_identical_sections_in_homogeneous_coordinates_equals_the_gene
     give the general scan's messages and scales, over a batch of problems with their own sections."""
     rng = np.random.default_rng(N * n)
     one = _fixed_elements(rng, n, batch)
-    el = scan.Elements(*one.fields(), N=N)
+    el = Elements(*one.fields(), N=N)
     M = rng.standard_normal(batch + (n, n))
-    tail = scan.Elements(np.zeros((1, n, n)), np.zeros((1, n)), np.zeros((1, n, n)),
+    tail = Elements(np.zeros((1, n, n)), np.zeros((1, n)), np.zeros((1, n, n)),
                          rng.standard_normal((1,) + batch + (n,)), (M @ np.swapaxes(M, -1, -2) + np.eye(n))[None],
                          rng.standard_normal((1,) + batch))
-    assert scan._fixed(el) and scan._shares(el)
+    assert carry._fixed(el) and carry._shares(el)
     growth = []
-    got = scan._fixed_suffix(el, tail, growth, scales)
-    full = scan.Elements(*(np.broadcast_to(x, (N,) + x.shape[1:]) for x in el.fields()))
-    ref = scan.suffix_scan(scan.Elements.concat([full, tail]), sink=True)
+    got = carry._fixed_suffix(el, tail, growth, scales)
+    full = Elements(*(np.broadcast_to(x, (N,) + x.shape[1:]) for x in el.fields()))
+    ref = scans.suffix_scan(Elements.concat([full, tail]), sink=True)
     assert got.J.shape == (N + 1,) + batch + (n, n) and got.eta.shape == (N + 1,) + batch + (n,)
     for a, b in ((got.eta, ref.eta), (got.J, ref.J)) + (((got.c, ref.c),) if scales else ()):
         np.testing.assert_allclose(a, np.broadcast_to(b, a.shape), rtol=1e-9, atol=1e-9)

@@ -208,9 +208,9 @@ def _check_against_filterpy(model, y, methods):
 def test_a_long_time_varying_model_smoothed_block_by_block_matches_filterpy(whole, monkeypatch):
     """Past two blocks of sections whose matrices change the engine smooths block by block (blocks of 16
     here): the same filtered and smoothed densities and likelihood as filterpy's."""
-    from fgraph import scan
+    from fgraph.chain import parallel
 
-    monkeypatch.setattr(scan, "_BLOCK", 16)
+    monkeypatch.setattr(parallel, "_BLOCK", 16)
     rng = np.random.default_rng(7)
     T = 75
     model = random_model(rng, 3, 2, T, tv=True, tv_noise=True, offsets=False)
