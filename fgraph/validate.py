@@ -125,7 +125,7 @@ def symmetric(x, what: str, dim: int | None = None) -> tuple:
 
 def definite_factor(arr: np.ndarray, well: float = 0.0) -> np.ndarray | None:
     """The lower Cholesky factor of symmetric ``arr (..., n, n)`` when every matrix is positive definite with
-    healthy pivots (:func:`fgraph._linalg.chol`), else None. ``well > 0`` also asks every squared pivot to
+    healthy pivots (:func:`fgraph.linalg.chol`), else None. ``well > 0`` also asks every squared pivot to
     exceed ``well`` times its matrix's largest diagonal entry (clearly well conditioned: a matrix of rank
     ``n - 1`` can factor with healthy pivots relative to its own diagonal)."""
     try:

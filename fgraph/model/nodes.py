@@ -76,7 +76,7 @@ def _eigen_definite(w: np.ndarray) -> bool:
 
 
 def _psd_status(x, what: str, dim: int | None = None, *, vectors: bool = False) -> tuple:
-    """:func:`~fgraph._validate.check_psd` and :func:`covariance_status` of its result at the cost of one
+    """:func:`~fgraph.validate.check_psd` and :func:`covariance_status` of its result at the cost of one
     factorisation where it settles the status: a Cholesky factor with healthy pivots (``"definite"``; with
     ``vectors``, clearly well conditioned ones), else an eigendecomposition (``"zero"``, or clearly
     ``"definite"``). With ``vectors`` also that factorisation for :func:`_canonical_log_scale`: the Cholesky
@@ -195,7 +195,7 @@ class Node:
 
         Gaussian messages are affine in the offsets while covariances, precisions and gains do not depend on
         them, so the engine computes a section's linear part on the node without offsets, with no data axes
-        (see :func:`fgraph.scan.section_elements`). Nodes without offsets return themselves; the default,
+        (see :func:`fgraph.chain.sections.section_elements`). Nodes without offsets return themselves; the default,
         None, means "do not know" and keeps the general path. Used only in batched runs, never with
         :meth:`at`.
         """

@@ -279,7 +279,7 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
         factors and edges to emphasise.
     values : dict, Posterior or LoopyResult, optional
         Extra label lines: ``{message number: text}`` and ``{edge name: text}``, or a result with
-        ``messages`` (a :class:`~fgraph.engine.Posterior`, a :class:`~fgraph.loopy.LoopyResult`) whose
+        ``messages`` (a :class:`~fgraph.inference.engine.Posterior`, a :class:`~fgraph.inference.loopy.LoopyResult`) whose
         message values label the arrows.
     sections : None, False, or dict of str to int
         Section of each node (default :func:`find_sections`); ``False`` treats the graph as no chain.

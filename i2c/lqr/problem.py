@@ -8,7 +8,7 @@ import numpy as np
 
 from fgraph.validate import check_matrix, check_vector
 from fgraph.exceptions import DimensionError, ParameterError
-from fgraph.scan import affine_recurrence
+from fgraph.chain import affine_recurrence
 
 from i2c.checks import check_weight, frozen, same_at_every_step, step_matrices, step_psd, step_vectors
 

@@ -1,4 +1,4 @@
-"""Tests of the Gaussian message type (fgraph.gaussian): conversions with exact scales, degenerate messages,
+"""Tests of the Gaussian message type (fgraph.messages.gaussian): conversions with exact scales, degenerate messages,
 batches, sampling and input validation.
 
 References are independent of the engine: scipy's multivariate normal density evaluated pointwise,
