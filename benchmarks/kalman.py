@@ -52,11 +52,11 @@ CASES = [
 def stages(model, y):
     """Our time split as :func:`kalman.kalman_smoother` spends it: build the chain, schedule one section
     (cached per structure after the first call: this is the cost of a fresh structure), run, read."""
-    from fgraph.chain.schedule import _SCHEDULE_CACHE, schedule_chain
+    from fgraph.chain import clear_cache, schedule_chain
     from kalman.graph import build_chain
     from kalman.smoother import _chain_smoother
 
-    _SCHEDULE_CACHE.clear()
+    clear_cache()
     t0 = time.perf_counter()
     kc = build_chain(model, y)
     t1 = time.perf_counter()

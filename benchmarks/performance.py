@@ -67,7 +67,7 @@ sys.path.append(str(HERE))  # after the root: benchmarks/kalman.py must not shad
 
 import fgraph as fg  # noqa: E402
 from kalman import kalman_smoother, simulate  # noqa: E402
-from fgraph.chain.schedule import _SCHEDULE_CACHE, schedule_chain  # noqa: E402
+from fgraph.chain import clear_cache, schedule_chain  # noqa: E402
 from kalman.graph import build_chain  # noqa: E402
 from _peers import numpy_rts, random_model, run_filterpy, run_pykalman  # noqa: E402
 
@@ -468,7 +468,7 @@ def section_chain(quick: bool) -> dict:
     for label, tv in (("time-invariant", False), ("time-varying A_t", True)):
         model = _chain_model(tv, T)
         y = simulate(model, T, seed=2).y
-        _SCHEDULE_CACHE.clear()  # schedule from scratch: the build is timed as a first use would pay it
+        clear_cache()  # schedule from scratch: the build is timed as a first use would pay it
         t0 = time.perf_counter()
         kc = build_chain(model, y)
         sched = schedule_chain(kc.chain)

@@ -52,7 +52,7 @@ from fgraph.model import (
 )
 from fgraph import rules
 from fgraph.inference import LinearGaussian, LoopyResult, Posterior, Schedule, ScheduleEntry, loopy_bp
-from fgraph.chain import Chain, ChainPosterior, ChainSchedule
+from fgraph.chain import Chain, ChainPlan, ChainPosterior, ChainSchedule
 from fgraph.api import infer, run, schedule
 from fgraph import view
 from fgraph.model import display as _display
@@ -66,7 +66,7 @@ __all__ = [
     "Graph", "Edge", "inside", "rules", "linalg", "validate",
     "Schedule", "ScheduleEntry", "schedule",
     "run", "infer", "Posterior", "LinearGaussian", "loopy_bp", "LoopyResult",
-    "Chain", "ChainSchedule", "ChainPosterior", "PerStep", "per_step",
+    "Chain", "ChainSchedule", "ChainPlan", "ChainPosterior", "PerStep", "per_step",
     "FGraphError", "DimensionError", "ParameterError", "GraphError", "CycleError", "ScheduleError",
     "RuleNotFoundError", "NumericalError",
 ]

@@ -23,8 +23,8 @@ def _check_model(model, call: str) -> None:
 
 def schedule(model, targets=None, **options):
     """Derive the message schedule of a graph (:func:`fgraph.inference.schedule.schedule`, which documents
-    the options) or the plan of a chain (:func:`fgraph.chain.schedule_chain`: ``backward=`` and
-    ``prefer=`` apply there).
+    the options) or the plan of a chain (:func:`fgraph.chain.schedule_chain`: ``backward=``, ``prefer=``,
+    ``method=`` (the strategy) and ``block=`` apply there).
 
     Returns
     -------
@@ -32,10 +32,12 @@ def schedule(model, targets=None, **options):
     """
     _check_model(model, "schedule")
     if isinstance(model, Chain):
-        other = {k: v for k, v in options.items() if k not in ("backward", "prefer") and v}
+        keys = ("backward", "prefer", "method", "block")
+        other = {k: v for k, v in options.items() if k not in keys and v}
         if targets is not None or other:
-            raise ScheduleError("a chain is scheduled whole: only backward= and prefer= apply")
-        return schedule_chain(model, backward=options.get("backward", "canonical"), prefer=options.get("prefer"))
+            raise ScheduleError("a chain is scheduled whole: only backward=, prefer=, method= and block= apply")
+        return schedule_chain(model, backward=options.get("backward", "canonical"), prefer=options.get("prefer"),
+                              method=options.get("method") or "auto", block=options.get("block"))
     return schedule_graph(model, targets, **options)
 
 

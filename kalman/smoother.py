@@ -47,6 +47,7 @@ import numpy as np
 
 import fgraph as fg
 from fgraph import linalg as la
+from fgraph.chain import check_method
 
 from kalman.graph import ChainGraph, KalmanChain, build_chain, build_graph
 from kalman.model import LGSSM, check_count, rng_from
@@ -81,6 +82,8 @@ class FilterResult:
         Covariances of ``p(x[t] | y[0:t-1])`` (``P0`` at ``t = 0``).
     log_likelihood : ndarray, shape (...)
         ``log p(y)`` of the observed entries (a float array of shape ``()`` for one sequence).
+    plan : fgraph.ChainPlan or None
+        How the chain path ran (its strategy, why, and any fallback); None for a run on the unrolled graph.
     """
 
     filtered_means: np.ndarray
@@ -88,6 +91,7 @@ class FilterResult:
     predicted_means: np.ndarray
     predicted_covs: np.ndarray
     log_likelihood: np.ndarray
+    plan: fg.ChainPlan | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -108,6 +112,8 @@ class SmootherResult:
         The forward messages of the same run.
     method : str
         ``"rts"`` or ``"dual"``.
+    plan : fgraph.ChainPlan or None
+        How the chain path ran (its strategy, why, and any fallback); None for a run on the unrolled graph.
     """
 
     smoothed_means: np.ndarray
@@ -116,6 +122,7 @@ class SmootherResult:
     log_likelihood: np.ndarray
     filter: FilterResult
     method: str
+    plan: fg.ChainPlan | None = None
 
 
 def chain_schedule(chain: ChainGraph, method: str | None = "rts") -> fg.Schedule:
@@ -189,7 +196,8 @@ def _prepare(model, y, u, chain):
     return chain
 
 
-def kalman_filter(model: LGSSM, y, u=None, *, chain: ChainGraph | None = None) -> FilterResult:
+def kalman_filter(model: LGSSM, y, u=None, *, chain: ChainGraph | None = None, strategy: str = "auto",
+                  block: int | None = None) -> FilterResult:
     """Filter: the forward messages of the chain graph.
 
     Parameters
@@ -202,6 +210,12 @@ def kalman_filter(model: LGSSM, y, u=None, *, chain: ChainGraph | None = None) -
     chain : ChainGraph, optional
         A graph already built with :func:`kalman.build_graph` for these data (``model``, ``y``, ``u``
         are then ignored).
+    strategy : {"auto", "sequential", "parallel", "steady-state", "blocked"}
+        How the chain path runs (:func:`fgraph.chain.plan_chain`); ``"auto"`` chooses from the model's
+        shape. The result's ``plan`` says what ran. Not used on the unrolled graph (``chain=`` given, or
+        a single step).
+    block : int, optional
+        Sections per block of the ``"blocked"`` strategy.
 
     Returns
     -------
@@ -214,9 +228,10 @@ def kalman_filter(model: LGSSM, y, u=None, *, chain: ChainGraph | None = None) -
     >>> res.filtered_means, res.predicted_covs
     (array([[0.5]]), array([[[1.]]]))
     """
+    check_method(strategy, block)
     if chain is None and _use_chain(model, y):
         kc = build_chain(model, y, u)
-        return _chain_filter(kc, fg.run(kc.chain, smooth=False))
+        return _chain_filter(kc, fg.run(kc.chain, smooth=False, method=strategy, block=block))
     chain = _prepare(model, y, u, chain)
     post = fg.run(chain.graph, chain_schedule(chain, None))
     return _read_filter(chain, post)
@@ -254,7 +269,7 @@ def _chain_filter(kc: KalmanChain, post) -> FilterResult:
     fm, fc = moments(filt)
     ll = np.broadcast_to(np.asarray(post.log_evidence, float), batch)
     return FilterResult(filtered_means=fm, filtered_covs=fc, predicted_means=pm, predicted_covs=pc,
-                        log_likelihood=np.array(ll))
+                        log_likelihood=np.array(ll), plan=post.plan)
 
 
 def _chain_smoother(kc: KalmanChain, post, method: str) -> SmootherResult:
@@ -266,7 +281,7 @@ def _chain_smoother(kc: KalmanChain, post, method: str) -> SmootherResult:
     cc = _steps_last(_full(cc, (kc.T - 1,) + batch + (n, n)), nb, 2)
     filt = _chain_filter(kc, post)
     return SmootherResult(smoothed_means=sm, smoothed_covs=sc, cross_covs=cc,
-                          log_likelihood=filt.log_likelihood, filter=filt, method=method)
+                          log_likelihood=filt.log_likelihood, filter=filt, method=method, plan=post.plan)
 
 
 def _cross_covs(chain: ChainGraph, post: fg.Posterior) -> np.ndarray:
@@ -304,7 +319,8 @@ def _read_smoother(chain: ChainGraph, post: fg.Posterior, method: str) -> Smooth
 
 
 def kalman_smoother(
-    model: LGSSM, y, u=None, method: str = "rts", *, chain: ChainGraph | None = None
+    model: LGSSM, y, u=None, method: str = "rts", *, chain: ChainGraph | None = None, strategy: str = "auto",
+    block: int | None = None,
 ) -> SmootherResult:
     """Smooth the observations: the marginals of the chain graph.
 
@@ -321,6 +337,12 @@ def kalman_smoother(
         ``(xi_tilde, W_tilde)`` (modified Bryson-Frazier). The marginals are the same.
     chain : ChainGraph, optional
         A graph already built with :func:`kalman.build_graph`.
+    strategy : {"auto", "sequential", "parallel", "steady-state", "blocked"}
+        How the chain path runs (:func:`fgraph.chain.plan_chain`); ``"auto"`` chooses from the model's
+        shape. The result's ``plan`` says what ran. Not used on the unrolled graph (``chain=`` given, or
+        a single step).
+    block : int, optional
+        Sections per block of the ``"blocked"`` strategy.
 
     Returns
     -------
@@ -338,9 +360,11 @@ def kalman_smoother(
     (True, (3, 2, 2))
     """
     _check_method(method)
+    check_method(strategy, block)
     if chain is None and _use_chain(model, y):
         kc = build_chain(model, y, u)
-        return _chain_smoother(kc, fg.run(kc.chain, backward=METHODS[method]), method)
+        post = fg.run(kc.chain, backward=METHODS[method], method=strategy, block=block)
+        return _chain_smoother(kc, post, method)
     chain = _prepare(model, y, u, chain)
     return _smooth(chain, method)[0]
 

@@ -14,7 +14,8 @@ so the plan's size does not depend on ``T``:
 * the full schedule: every message of a section, given the forward message on the carry-in edge and the
   backward message on the carry-out edge (this is the backward sweep, and the section's posterior).
 
-:func:`fgraph.run` of a chain then runs them, either **sequentially** (a forward sweep then a backward sweep
+:func:`fgraph.run` of a chain then runs them by the plan chosen when it was scheduled
+(:mod:`fgraph.chain.plan`; ``method=`` asks for a strategy), either **sequentially** (a forward sweep then a backward sweep
 over ``t``, with every rule bound once and the per-step nodes prepared once) or **in parallel over time**
 (:mod:`fgraph.chain.parallel`: the sections become elements of an associative operator that a parallel-prefix
 scan combines, vectorised over ``t``; Särkkä and García-Fernández 2021). Both give the messages on every carry
@@ -27,15 +28,18 @@ backward message on the carry-out edge only.
 The package's modules import one way, each only those listed before it: :mod:`~fgraph.chain.model` (the
 :class:`Chain`), :mod:`~fgraph.chain.schedule` (its schedules and the runs of one section), the scan maths
 (:mod:`~fgraph.chain.elements`, :mod:`~fgraph.chain.scans`, :mod:`~fgraph.chain.carry`,
-:mod:`~fgraph.chain.sections`, :mod:`~fgraph.chain.steady`), :mod:`~fgraph.chain.posterior` (the
+:mod:`~fgraph.chain.sections`, :mod:`~fgraph.chain.steady`), :mod:`~fgraph.chain.plan` (the strategy of a
+run, :class:`ChainPlan`), :mod:`~fgraph.chain.posterior` (the
 :class:`ChainPosterior`), :mod:`~fgraph.chain.sequential`, :mod:`~fgraph.chain.parallel` and
 :mod:`~fgraph.chain.run` (:func:`run_chain`).
 """
 
 from .model import Chain
-from .schedule import ChainSchedule, schedule_chain
-from .posterior import ChainPosterior
+from .schedule import ChainSchedule, clear_cache
+from .plan import ChainPlan, check_method, plan_chain, schedule_chain
+from .posterior import ChainMessages, ChainPosterior
 from .run import run_chain
 from .scans import affine_recurrence
 
-__all__ = ["Chain", "ChainSchedule", "ChainPosterior", "schedule_chain", "run_chain", "affine_recurrence"]
+__all__ = ["Chain", "ChainSchedule", "ChainPlan", "ChainMessages", "ChainPosterior", "schedule_chain", "plan_chain",
+           "check_method", "run_chain", "affine_recurrence", "clear_cache"]

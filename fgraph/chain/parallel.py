@@ -17,15 +17,14 @@ How a scan runs is chosen from the shapes, to spend numpy calls where they pay:
   work in ``O(log T)`` calls);
 * every step holding a batch of at least ``_BATCH_LOOP`` problems: a sweep along the chain, one combine
   per step over the whole batch (``O(T)`` work; the batch already fills each call);
-* sections whose matrices do not change (only their data do): the covariance recursion runs to its fixed
-  point and the means follow linear recurrences (:func:`~fgraph.chain.steady.steady_state`); a batch of data
-  sequences through the same matrices takes this path even when the covariances never settle;
-* a filter or smoother of more than two blocks (``_BLOCK``) of sections whose matrices change: block by
-  block (:func:`_run_blocked`), the forward scan from each block's end, then the RTS scan back from each
-  block's first marginal, so that its memory is what it returns plus one block's work (the elements of a
-  block are computed twice);
 * element products that grow past ``_GROWTH_LIMIT`` (unstable transitions over long spans): the
-  sequential sweep instead, reported in ``ChainPosterior.fallback``.
+  sequential sweep instead, reported in the posterior's plan (``post.plan.fallback``).
+
+The run also takes the plan's other two scanning strategies (:mod:`fgraph.chain.plan`): the steady state of
+sections whose matrices do not change (:func:`~fgraph.chain.steady.steady_state`), and a filter or smoother
+block by block (:func:`_run_blocked`): the forward scan from each block's end, then the RTS scan back from
+each block's first marginal, so that its memory is what it returns plus one block's work (the elements of a
+block are computed twice).
 """
 
 from __future__ import annotations
@@ -41,97 +40,109 @@ from fgraph.messages.products import product
 
 from .carry import prefix_from, suffix_to
 from .elements import Elements, _constant
-from .posterior import ChainPosterior
-from .scans import _BATCH_LOOP, _affine, _step_aligned, _suffix
+from .plan import ChainPlan, _why_not_scan
+from .posterior import ChainMessages
+from .scans import _affine, _step_aligned, _suffix
 from .schedule import _head_message, _tail_message
-from .sections import _rts_marginals, _rts_sequence, _rts_with_filtered, _section_schedules, section_elements
-from .sequential import _run_sequential
-from .steady import _data_batch, steady_state
+from .sections import _rts_marginals, _rts_sequence, _rts_with_filtered, section_elements
+from .sequential import run_sequential
+from .steady import steady_state
 
 __all__ = ["run_parallel", "supports_parallel"]
 
 
 _GROWTH_LIMIT = 1e4
-_BLOCK = 4096  # sections per block when a long chain whose matrices change is smoothed block by block
 
 
 def supports_parallel(chain, sched) -> bool:
     """Whether the chain's sections fit the element form (decided from the section schedules)."""
-    try:
-        bwd, fwd = _section_schedules(chain, sched)
-    except FGraphError:
-        return False
-    b, f = bwd.entries[-1], fwd.entries[-1]
-    return ((b.form == "canonical" or b.status == "definite") and (f.form == "moments" or f.status == "definite")
-            and sched.backward == "canonical")
+    return _why_not_scan(chain, sched) is None
 
 
-def run_parallel(chain, sched, smooth: bool = True, forward: bool = True, scales: bool = True):
+def run_parallel(chain, sched, plan: ChainPlan, smooth: bool = True, forward: bool = True,
+                 scales: bool = True) -> tuple[ChainMessages, ChainPlan]:
     """Forward and backward messages on every carry edge by prefix and suffix scans (``forward=False``: the
     backward messages only, by the suffix scan alone; ``scales=False``: a backward-only run skips the
-    messages' log-scales, which then are None)."""
-    if not supports_parallel(chain, sched):
-        return _run_sequential(chain, sched, smooth=smooth, forward=forward)
+    messages' log-scales, which then are None), by the plan's strategy (``"parallel"``, ``"steady-state"``
+    or ``"blocked"``).
+
+    Returns
+    -------
+    (ChainMessages, ChainPlan)
+        The messages, and the plan as it ran (with its fallback where the run took another strategy).
+    """
+    unfit = _why_not_scan(chain, sched)
+    if unfit is not None:
+        return _instead(chain, sched, plan, unfit, smooth, forward)
     n = chain.dim
     head = _head_message(chain, sched) if forward else None
     tail = _tail_message(chain, sched)
     try:
         head = head.to("moments") if forward else None
         tail = tail.to("canonical")
-    except FGraphError:
-        return _run_sequential(chain, sched, smooth=smooth, forward=forward)
-    if forward and chain.length > 2 * _BLOCK and _matrices_change(chain):
-        post = _run_blocked(chain, sched, head, tail, smooth)  # long, sections that change: block by block
-        if post is not None:
-            return post
+    except FGraphError as err:
+        return _instead(chain, sched, plan, f"the head's or tail's message has no element form ({err})", smooth,
+                        forward)
+    if plan.strategy == "blocked":
+        try:
+            return _run_blocked(chain, sched, head, tail, plan.block, smooth), plan
+        except _Declined as no:
+            if no.sequential:
+                return _instead(chain, sched, plan, str(no), smooth, forward)
+            plan = plan.instead("parallel", str(no))
     el = section_elements(chain, sched)
-    # the head and tail as elements, each field at its own batch shape (a batch of data sequences keeps
-    # its matrices shared)
     e_tail = _sink_element(tail, n)
     growth = []
     if not forward:  # the backward messages alone
         suf = suffix_to(el, e_tail, growth=growth, scales=scales)
         if max(growth, default=0.0) > _GROWTH_LIMIT:
-            return _sequential_instead(chain, sched, smooth, max(growth), forward=False)
+            return _instead(chain, sched, plan, _grew(max(growth)), smooth, forward)
         bwd = Gaussian("canonical", suf.eta, suf.J, suf.c if scales else None)
-        post = ChainPosterior(chain, sched, None, bwd, "parallel", tail=tail)
-        post._elements = el
-        post._bwd_status = functools.partial(_suffix_status, el, tail)
-        return post
-    e_head = _source_element(head, n)
-    if _constant(el) and (len(el) >= 256 or _data_batch(el, head) >= _BATCH_LOOP):
-        steady = steady_state(el, head, tail, smooth)
+        return ChainMessages(backward=bwd, tail=tail, elements=el,
+                             backward_status=functools.partial(_suffix_status, el, tail)), plan
+    if plan.strategy == "steady-state":
+        steady = steady_state(el, head, tail, smooth) if _constant(el) else None
         if steady is not None:
             fwd, marg, gains, filt = steady
-            post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail, marginals=marg)
-            post._elements = el
-            post._gains = gains
-            post._filtered = filt
-            return post
+            return ChainMessages(forward=fwd, tail=tail, marginals=marg, elements=el, gains=gains,
+                                 filtered=filt), plan
+        plan = plan.instead("parallel", "the covariance recursion did not reach its fixed point in time"
+                            if _constant(el) else "the section's matrices change along the chain")
     done = []
-    pre = prefix_from(e_head, el, growth=growth, filtered=done)  # forward on x[t]
+    pre = prefix_from(_source_element(head, n), el, growth=growth, filtered=done)  # forward on x[t]
     if max(growth, default=0.0) > _GROWTH_LIMIT:
-        return _sequential_instead(chain, sched, smooth, max(growth))
+        return _instead(chain, sched, plan, _grew(max(growth)), smooth, forward)
     fwd = Gaussian("moments", pre.b, pre.C, pre.c)
     del pre  # its other fields (zero for a prefix from the head) need not live through the smoother
     if not smooth:
-        post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail)
-        post._elements = el
-        return post
+        return ChainMessages(forward=fwd, tail=tail, elements=el), plan
     marg, gains, here, last = _rts_marginals(el, fwd, tail, done[0] if done else None)
     if marg is not None:
-        post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail, marginals=marg)
-        post._gains = gains
-        post._filtered = lambda: here
-        post._end = last
-    else:
-        suf = suffix_to(el, e_tail, growth=growth)  # backward on x[t]
-        if max(growth, default=0.0) > _GROWTH_LIMIT:
-            return _sequential_instead(chain, sched, smooth, max(growth))
-        bwd = Gaussian("canonical", suf.eta, suf.J, suf.c)
-        post = ChainPosterior(chain, sched, fwd, bwd, "parallel", tail=tail)
-    post._elements = el
-    return post
+        return ChainMessages(forward=fwd, tail=tail, marginals=marg, elements=el, gains=gains,
+                             filtered=lambda: here, end=last), plan
+    suf = suffix_to(el, e_tail, growth=growth)  # backward on x[t]
+    if max(growth, default=0.0) > _GROWTH_LIMIT:
+        return _instead(chain, sched, plan, _grew(max(growth)), smooth, forward)
+    return ChainMessages(forward=fwd, backward=Gaussian("canonical", suf.eta, suf.J, suf.c), tail=tail,
+                         elements=el), plan
+
+
+class _Declined(Exception):
+    """A strategy that cannot run this chain, and why; ``sequential``: only the sequential sweep can."""
+
+    def __init__(self, why: str, sequential: bool):
+        super().__init__(why)
+        self.sequential = sequential
+
+
+def _grew(growth: float) -> str:
+    return (f"element products grew to {growth:.3g} (limit {_GROWTH_LIMIT:g}): unstable transitions over long "
+            "spans, which the sequential sweep resolves to its accuracy")
+
+
+def _instead(chain, sched, plan: ChainPlan, why: str, smooth: bool, forward: bool):
+    """The sequential sweep instead of the plan's strategy, for the reason ``why``."""
+    return run_sequential(chain, sched, smooth=smooth, forward=forward), plan.instead("sequential", why)
 
 
 def _source_element(msg: Gaussian, n: int) -> Elements:
@@ -161,45 +172,26 @@ def _suffix_status(el: Elements, tail: Gaussian) -> str | None:
     return None
 
 
-def _sequential_instead(chain, sched, smooth: bool, growth: float, forward: bool = True):
-    """The sequential sweep, for a chain whose element products grow past what the scan resolves."""
-    post = _run_sequential(chain, sched, smooth=smooth, forward=forward)
-    post.fallback = (f"element products grew to {growth:.3g} (limit {_GROWTH_LIMIT:g}): unstable transitions "
-                     "over long spans; ran sequentially to keep the sequential schedule's accuracy")
-    return post
-
-
-def _matrices_change(chain) -> bool:
-    """Whether a section's matrices can change along the chain: a node has a per-section matrix (a
-    transition, or a covariance or precision of its message), not only per-section data."""
-    for node in chain.section.nodes.values():
-        for attr in node.per_step:
-            value = getattr(node, attr)
-            mat = value.native()[1] if isinstance(value, Gaussian) else np.asarray(value)
-            if mat.ndim > 2 and mat.shape[0] > 1:  # (a message's one covariance beside its data: 2-D)
-                return True
-    return False
-
-
-def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, smooth: bool = True):
-    """The smoother of a long chain whose sections change, in blocks of ``_BLOCK`` sections, so that its
+def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, block: int, smooth: bool = True):
+    """The smoother of a long chain whose sections change, in blocks of ``block`` sections, so that its
     peak memory is the forward messages and the marginals it returns plus one block's work, not every
     section's elements, RTS elements and filtered messages at once: the forward scan block after block from
     the last block's end, then the RTS scan backward block after block from the next block's first marginal
     (each block's elements computed again). The posterior keeps the forward messages and the marginals;
     the rest is computed on demand from them (the backward messages as dual pairs, the elements, the
-    gains). None where a predicted covariance is singular (the information-form scan of the unblocked run
-    then smooths). ``smooth=False``: the forward scan alone (a filter keeps its forward messages only)."""
+    gains). Raises :class:`_Declined` where a predicted covariance is singular (the information-form scan of
+    the unblocked run then smooths) or the element products grow. ``smooth=False``: the forward scan alone
+    (a filter keeps its forward messages only)."""
     T, n = chain.length, chain.dim
-    starts = list(range(0, T, _BLOCK))
+    starts = list(range(0, T, block))
     carry, mean, cov, c = head, None, None, None
     for t0 in starts:
-        t1 = min(t0 + _BLOCK, T)
+        t1 = min(t0 + block, T)
         el = section_elements(chain, sched, slice(t0, t1))
         growth = []
         pre = prefix_from(_source_element(carry, n), el, growth=growth)
         if max(growth, default=0.0) > _GROWTH_LIMIT:
-            return _sequential_instead(chain, sched, True, max(growth))
+            raise _Declined(_grew(max(growth)), sequential=True)
         if mean is None:
             mean = np.empty((T + 1,) + pre.b.shape[1:])
             cov = np.empty((T + 1,) + pre.C.shape[1:])
@@ -209,23 +201,21 @@ def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, smooth: bool = Tr
         del pre
     fwd = Gaussian("moments", mean, cov, c)
     if not smooth:
-        return ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail)
+        return ChainMessages(forward=fwd, tail=tail)
     last = product(fwd[T], tail).to("moments")
     # (the tail may carry batch axes the forward messages lack)
     sm = np.empty((T + 1,) + np.broadcast_shapes(mean.shape[1:], np.shape(last.mean)))
     sv = np.empty((T + 1,) + np.broadcast_shapes(cov.shape[1:], np.shape(last.cov)))
     sm[T], sv[T] = last.mean, last.cov
     for t0 in reversed(starts):  # the last block's elements are still those of the forward scan
-        t1 = min(t0 + _BLOCK, T)
+        t1 = min(t0 + block, T)
         if t0 != starts[-1]:
             el = section_elements(chain, sched, slice(t0, t1))
         gains, _ = _rts_with_filtered(el, fwd[t0:t1 + 1])
         if gains is None:
-            return None
+            raise _Declined("a predicted covariance is singular, which the blocked RTS smoother cannot divide "
+                            "by: the information-form scan over the whole chain", sequential=False)
         out = _suffix(_rts_sequence(gains, sm[t1], sv[t1]), _affine)
         sm[t0:t1], sv[t0:t1] = out.f[1][:t1 - t0], out.f[2][:t1 - t0]
         del gains, out
-    post = ChainPosterior(chain, sched, fwd, None, "parallel", tail=tail,
-                          marginals=Gaussian("moments", sm, sv, None))
-    post._end = last
-    return post
+    return ChainMessages(forward=fwd, tail=tail, marginals=Gaussian("moments", sm, sv, None), end=last)

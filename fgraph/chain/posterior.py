@@ -23,34 +23,86 @@ from .schedule import _run_section, _sig, _tail_message
 from .sections import filtered, rts_gains, section_elements
 
 
+@dataclasses.dataclass(frozen=True)
+class ChainMessages:
+    """What a run of a chain computed, from which its :class:`ChainPosterior` is built.
+
+    Attributes
+    ----------
+    forward, backward : list of Gaussian, Gaussian, callable or None
+        The messages on the carry edges ``x[0..T]``: a list (the sequential sweep), stacked Gaussians with a
+        leading axis of ``T + 1`` (the scans), a function that builds them on first use, or None where the
+        run did not compute them.
+    tail : Gaussian or None
+        The tail's message onto ``x[T]``.
+    marginals : Gaussian or None
+        The marginals of the carry edges where a smoother produced them directly (the backward messages
+        are then read from them).
+    elements : Elements or None
+        The sections as scan elements, where the run built them.
+    gains : tuple, callable or None
+        The sections' RTS elements ``(E, g, L)``, or a function that computes them.
+    filtered : callable or None
+        A function that returns the filtered carry messages ``x[0..T-1]``.
+    end : Gaussian or None
+        The forward message on ``x[T]`` times the tail's, in moment form with its scale.
+    backward_status : str, callable or None
+        The status of the backward carry messages ``x[1..T]`` where the run can vouch for it (a function
+        asked on first read).
+    """
+
+    forward: object = None
+    backward: object = None
+    tail: Gaussian | None = None
+    marginals: Gaussian | None = None
+    elements: object = None
+    gains: object = None
+    filtered: object = None
+    end: Gaussian | None = None
+    backward_status: object = None
+
+
 class ChainPosterior:
     """Messages of a chain run, and the answers read from them.
+
+    Parameters
+    ----------
+    chain : Chain
+    schedule : ChainSchedule
+    messages : ChainMessages
+        What the run computed.
+    plan : ChainPlan
+        How it ran.
 
     Attributes
     ----------
     chain : Chain
     schedule : ChainSchedule
-    method : str
-        ``"sequential"`` or ``"parallel"``.
-    fallback : str or None
-        Why a parallel run fell back to the sequential sweep (element products of unstable transitions
-        that grow past what the scan resolves to the sequential schedule's accuracy), else None.
+    plan : ChainPlan
+        The strategy that ran, why, and the fallback taken if any (:mod:`fgraph.chain.plan`).
     """
 
-    def __init__(self, chain, schedule, forward, backward, method, tail=None, marginals=None):
-        self.fallback = None
-        self.chain, self.schedule = chain, schedule
-        # lists (sequential), stacked Gaussians (parallel), or a function that builds them on first use
-        self._fwd_src, self._bwd = forward, backward
-        self.method = method
-        self._tail = tail
+    def __init__(self, chain, schedule, messages: ChainMessages, plan):
+        self.chain, self.schedule, self.plan = chain, schedule, plan
+        self._fwd_src, self._bwd = messages.forward, messages.backward
+        self._tail = messages.tail
         self._sections = None
-        self._filtered = None  # a function that builds the filtered carry messages, where a run has one
-        self._marg = marginals
-        self._end = None  # forward x[T] times the tail's message, moment form with its scale (_end_product)
-        # the status of the backward carry messages x[1..T] where the run can vouch for it: a function the
-        # first read asks (so that a run whose messages no schedule reads does not pay for it), then its answer
-        self._bwd_status = None
+        self._filtered = messages.filtered
+        self._marg = messages.marginals
+        self._end = messages.end
+        self._elements = messages.elements
+        self._gains = messages.gains
+        self._bwd_status = messages.backward_status
+
+    @property
+    def method(self) -> str:
+        """``"sequential"`` or ``"parallel"``: whether the run swept the chain or ran in parallel over time."""
+        return self.plan.method
+
+    @property
+    def fallback(self) -> str | None:
+        """Why the run took another strategy than the one planned, else None (``plan.fallback``)."""
+        return self.plan.fallback
 
     @property
     def _fwd(self):
@@ -203,13 +255,13 @@ class ChainPosterior:
 
     def elements(self):
         """The sections as elements of the scan operator (see :mod:`fgraph.chain.elements`), computed once."""
-        if getattr(self, "_elements", None) is None:
+        if self._elements is None:
             self._elements = section_elements(self.chain, self.schedule)
         return self._elements
 
     def _rts(self):
         """The sections' RTS elements ``(E, g, L)`` (kept from the smoother when it computed them)."""
-        if getattr(self, "_gains", None) is None:
+        if self._gains is None:
             self._gains = rts_gains(self.elements(), self.forward())
         elif callable(self._gains):
             self._gains = self._gains()

@@ -1,28 +1,33 @@
-"""Running a chain: :func:`run_chain` checks the options, chooses between the sequential sweep
-(:mod:`fgraph.chain.sequential`) and the time-parallel scan (:mod:`fgraph.chain.parallel`), and runs it."""
+"""Running a chain: :func:`run_chain` checks the options, plans the run (:mod:`fgraph.chain.plan`), runs the
+sequential sweep (:mod:`fgraph.chain.sequential`) or a time-parallel strategy (:mod:`fgraph.chain.parallel`),
+and builds the :class:`~fgraph.chain.ChainPosterior` from what it computed."""
 
 from __future__ import annotations
 
 from fgraph.exceptions import ScheduleError
 
 from .model import Chain
-from .parallel import run_parallel, supports_parallel
+from .parallel import run_parallel
+from .plan import plan_chain, schedule_chain
 from .posterior import ChainPosterior
-from .schedule import ChainSchedule, schedule_chain
-from .sequential import _run_sequential
+from .schedule import ChainSchedule
+from .sequential import run_sequential
 
 
-def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str = "auto",
-              backward: str = "canonical", prefer: str | None = None, smooth: bool = True,
-              forward: bool = True, scales: bool = True) -> ChainPosterior:
+def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str | None = None,
+              block: int | None = None, backward: str = "canonical", prefer: str | None = None,
+              smooth: bool = True, forward: bool = True, scales: bool = True) -> ChainPosterior:
     """Run a chain (see :mod:`fgraph.chain`).
 
     Parameters
     ----------
     chain : Chain
     sched : ChainSchedule, optional
-    method : {"auto", "sequential", "parallel"}
-        ``"auto"`` runs in parallel over time when the sections fit the scan and the chain is long enough.
+    method : {"auto", "sequential", "parallel", "steady-state", "blocked"}, optional
+        The strategy (:mod:`fgraph.chain.plan`); default: the schedule's (``"auto"`` unless it was scheduled
+        with another), which chooses from the chain's shape.
+    block : int, optional
+        Sections per block of the blocked strategy.
     backward, prefer : str
         As in :func:`fgraph.schedule` (used when ``sched`` is derived here).
     smooth : bool
@@ -32,12 +37,16 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str =
         control problem; needs ``smooth`` and canonical backward messages). Reads that need forward
         messages (marginals, the evidence) then raise :class:`~fgraph.ScheduleError`.
     scales : bool
-        With ``forward=False``: False lets the run skip the backward messages' log-scales (a determinant
-        per combine of the time-parallel scan, about a fifth of an LQR's backward pass), which are then None;
-        the sequential sweep computes them anyway.
+        With ``forward=False``: False lets the time-parallel run skip the backward messages' log-scales (a
+        determinant per combine), which are then None; the sequential sweep computes them anyway.
+
+    Returns
+    -------
+    ChainPosterior
+        Its ``plan`` says which strategy ran, why, and the fallback taken if any.
     """
     if sched is None:
-        sched = schedule_chain(chain, backward=backward, prefer=prefer)
+        sched = schedule_chain(chain, backward=backward, prefer=prefer, method=method or "auto", block=block)
     if not forward:
         if not smooth:
             raise ScheduleError("forward=False and smooth=False leave nothing to compute")
@@ -47,14 +56,10 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str =
     elif not scales:
         raise ScheduleError("scales=False is for backward-only runs (forward=False): a full run's scales are "
                             "its evidence")
-    if method not in ("auto", "sequential", "parallel"):
-        raise ScheduleError(f"method must be 'auto', 'sequential' or 'parallel', got {method!r}")
-    if method == "auto":
-        method = "parallel" if _parallel_pays(chain, sched) else "sequential"
-    if method == "parallel":
-        return run_parallel(chain, sched, smooth=smooth, forward=forward, scales=scales)
-    return _run_sequential(chain, sched, smooth=smooth, forward=forward)
-
-
-def _parallel_pays(chain: Chain, sched: ChainSchedule) -> bool:
-    return chain.length >= 4 and sched.backward == "canonical" and supports_parallel(chain, sched)
+    plan = plan_chain(chain, sched, sched.method if method is None else method,
+                      sched.block if block is None else block, forward=forward, smooth=smooth)
+    if plan.strategy == "sequential":
+        messages = run_sequential(chain, sched, smooth=smooth, forward=forward)
+    else:
+        messages, plan = run_parallel(chain, sched, plan, smooth=smooth, forward=forward, scales=scales)
+    return ChainPosterior(chain, sched, messages, plan)

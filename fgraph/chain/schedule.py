@@ -30,6 +30,12 @@ class ChainSchedule:
         Section full schedules keyed by the carry-in and carry-out message signatures.
     head, tail : Schedule or None
         Schedules of the head (its message onto ``x[0]``) and tail (its message onto ``x[T]``).
+    method : str
+        The strategy asked for (``"auto"``: chosen from the chain's shape), see :mod:`fgraph.chain.plan`.
+    block : int or None
+        Sections per block of the blocked strategy, where given.
+    plan : ChainPlan or None
+        The plan of a full run (forward and backward messages) with these options.
     """
 
     chain: Chain
@@ -42,6 +48,9 @@ class ChainSchedule:
     head_full: dict = field(default_factory=dict)
     tail_full: dict = field(default_factory=dict)
     extract: dict = field(default_factory=dict)
+    method: str = "auto"
+    block: int | None = None
+    plan: object = None
 
     def _opts(self):
         return dict(backward=self.backward, prefer=self.prefer)
@@ -78,6 +87,8 @@ class ChainSchedule:
     def __str__(self) -> str:
         parts = [f"Chain schedule for {self.chain.name!r} ({self.chain.length} sections), backward "
                  f"messages {self.backward}"]
+        if self.plan is not None:
+            parts.append(str(self.plan))
         for k, s in self.forward.items():
             parts.append(f"-- section forward schedule (carry-in {k.form}, {k.status}):")
             parts.append("\n".join(str(e) for e in s))
@@ -103,8 +114,9 @@ def _structure(g: Graph | None) -> tuple | None:
     return nodes, edges
 
 
-def schedule_chain(chain: Chain, *, backward: str = "canonical", prefer: str | None = None) -> ChainSchedule:
-    """Derive the schedules of a chain on one section (see :mod:`fgraph.chain`).
+def chain_schedules(chain: Chain, backward: str = "canonical", prefer: str | None = None) -> ChainSchedule:
+    """The schedules of a chain on one section (see :mod:`fgraph.chain`), not yet planned
+    (:func:`fgraph.chain.schedule_chain` plans them).
 
     Chains with the same structure (node types, parameter facts, wiring) share their schedules: derived once,
     they are looked up afterwards (repeated smoothing, EM iterations, I2C iterations)."""
@@ -115,16 +127,20 @@ def schedule_chain(chain: Chain, *, backward: str = "canonical", prefer: str | N
     except TypeError:
         key = None
     cached = _SCHEDULE_CACHE.get(key) if key is not None else None
-    if cached is not None:
-        cs = copy.copy(cached)
-        cs.chain = chain
-        return cs
-    cs = _derive_chain_schedules(chain, backward, prefer)
-    if key is not None:
-        if len(_SCHEDULE_CACHE) > 256:
-            _SCHEDULE_CACHE.clear()
-        _SCHEDULE_CACHE[key] = cs
+    if cached is None:
+        cached = _derive_chain_schedules(chain, backward, prefer)
+        if key is not None:
+            if len(_SCHEDULE_CACHE) > 256:
+                _SCHEDULE_CACHE.clear()
+            _SCHEDULE_CACHE[key] = cached
+    cs = copy.copy(cached)
+    cs.chain = chain
     return cs
+
+
+def clear_cache() -> None:
+    """Forget the chain schedules derived so far (the next chain of each structure derives its own)."""
+    _SCHEDULE_CACHE.clear()
 
 
 def _derive_chain_schedules(chain: Chain, backward: str, prefer) -> ChainSchedule:

@@ -4,11 +4,13 @@ alone), every section schedule bound once and the per-step nodes prepared once."
 from __future__ import annotations
 
 from .model import Chain, _open_end
-from .posterior import ChainPosterior
+from .posterior import ChainMessages
 from .schedule import ChainSchedule, _head_message, _run_section, _sig, _tail_message
 
 
-def _run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forward: bool = True) -> ChainPosterior:
+def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forward: bool = True) -> ChainMessages:
+    """The messages on every carry edge by a forward sweep then a backward sweep (``smooth=False``: the
+    forward sweep alone; ``forward=False``: the backward sweep alone)."""
     T = chain.length
     cin, cout = chain.carry
     sec = chain.section
@@ -20,7 +22,7 @@ def _run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, for
         for t in range(T - 1, -1, -1):
             s = sched.backward_schedule(_sig(bwd[t + 1]))
             bwd[t] = _run_section(s, nodes_t[t], {cout: bwd[t + 1]})[inner_end]
-        return ChainPosterior(chain, sched, None, bwd, "sequential", tail=tail)
+        return ChainMessages(backward=bwd, tail=tail)
     fwd = [_head_message(chain, sched)]
     for t in range(T):
         s = sched.forward_schedule(_sig(fwd[-1]))
@@ -29,7 +31,7 @@ def _run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, for
     bwd = [None] * (T + 1)
     tail = bwd[T] = _tail_message(chain, sched)
     if not smooth:
-        return ChainPosterior(chain, sched, fwd, None, "sequential", tail=tail)
+        return ChainMessages(forward=fwd, tail=tail)
     if sched.backward == "dual":
         bwd[T] = bwd[T].to("dual", ref=fwd[T])
     inner_end = _open_end(sec, cin)
@@ -37,4 +39,4 @@ def _run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, for
         s = sched.full_schedule(_sig(fwd[t]), _sig(bwd[t + 1]))
         msgs = _run_section(s, nodes_t[t], {cin: fwd[t], cout: bwd[t + 1]})
         bwd[t] = msgs[inner_end]
-    return ChainPosterior(chain, sched, fwd, bwd, "sequential", tail=tail)
+    return ChainMessages(forward=fwd, backward=bwd, tail=tail)

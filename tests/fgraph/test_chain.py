@@ -193,7 +193,7 @@ def test_constant_wide_chains_share_matrices_and_match_the_dense_reference(T, ta
     chain = _constant_wide_chain(T, T, scans._SHORT_DIM + 2, tail)
     post = fg.run(chain, method="parallel")
     assert post.method == "parallel" and post.fallback is None
-    assert carry._shares(post._elements)
+    assert carry._shares(post.elements())
     _check_against_unrolled(chain, post)
     # the backward messages (information-form suffix scan) against the sequential sweep
     seq = fg.run(chain, method="sequential")
@@ -321,10 +321,9 @@ def test_time_invariant_chain_reaches_the_same_answer_as_the_sequential_sweep(ba
     """Long chains settle to the covariances' fixed point; a batch of data sequences through shared matrices
     takes the same path even when they never settle (T = 20: every step is transient)."""
     chain = _invariant_chain(T, batch)
-    a = fg.run(chain, method="parallel")
+    a = fg.run(chain)
     b = fg.run(chain, method="sequential")
-    assert a.method == "parallel"
-    assert callable(a._gains), "the steady-state path (lazy RTS gains) was not taken"
+    assert a.plan.strategy == "steady-state" and a.fallback is None
     ma, mb = a.marginal("x"), b.marginal("x")
     scale = 1.0 + np.max(np.abs(mb.cov)) + np.max(np.abs(mb.mean))
     assert _close(ma.mean, mb.mean, scale) and _close(np.broadcast_to(ma.cov, mb.cov.shape), mb.cov, scale)
@@ -454,40 +453,22 @@ def test_affine_recurrence_equals_the_loop(T, B, n):
     np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-10 * np.abs(ref).max())
 
 
-def _spy_blocks(monkeypatch, block):
-    """Smooth in blocks of ``block`` sections; the list returned records each blocked run's result."""
-    from fgraph.chain import parallel
-
-    runs = []
-    real = parallel._run_blocked
-
-    def spy(*args):
-        post = real(*args)
-        runs.append(post)
-        return post
-
-    monkeypatch.setattr(parallel, "_BLOCK", block)
-    monkeypatch.setattr(parallel, "_run_blocked", spy)
-    return runs
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("seed, batch", [(0, ()), (2, ()), (5, ()), (7, (3,))])
-def test_a_long_chain_whose_sections_change_is_smoothed_block_by_block(seed, batch, monkeypatch):
+def test_a_long_chain_whose_sections_change_is_smoothed_block_by_block(seed, batch):
     """Past two blocks of sections that change, the smoother runs block by block (its memory: the forward
     messages and the marginals it returns, plus one block's work); marginals on the carry and inside the
     sections, the evidence, the filtered densities and the cross-covariances equal the dense reference
     and the sequential sweep."""
-    runs = _spy_blocks(monkeypatch, 16)
     chain = random_chain(seed, T=71, batch=batch, changing=True)
-    post = fg.run(chain, method="parallel")
-    assert len(runs) == 1 and runs[0] is post and post.method == "parallel" and post.fallback is None
+    post = fg.run(chain, block=16)  # the default plan, with blocks of 16 sections
+    assert post.plan.strategy == "blocked" and post.plan.block == 16 and post.fallback is None
     if not batch:  # the dense reference is for one problem; a batch is checked against the sequential sweep
         _check_against_unrolled(chain, post)
     seq = fg.run(chain, method="sequential")
     np.testing.assert_allclose(post.log_evidence, seq.log_evidence, rtol=1e-9)
-    filt = fg.run(chain, method="parallel", smooth=False)  # the filter alone, block by block too
-    assert len(runs) == 2 and runs[1] is filt
+    filt = fg.run(chain, block=16, smooth=False)  # the filter alone, block by block too
+    assert filt.plan.strategy == "blocked" and filt.fallback is None
     np.testing.assert_allclose(filt.log_evidence, seq.log_evidence, rtol=1e-9)
     for a, b in ((filt.forward().mean, seq.forward().mean), (filt.forward().cov, seq.forward().cov),
                  (filt.filtered().mean, seq.filtered().mean)):
@@ -501,10 +482,9 @@ def test_a_long_chain_whose_sections_change_is_smoothed_block_by_block(seed, bat
         assert _close(a, b, scale)
 
 
-def test_blocks_of_a_chain_with_singular_predictions_use_the_information_scan(monkeypatch):
+def test_blocks_of_a_chain_with_singular_predictions_use_the_information_scan():
     """A clamped start and a deterministic component: the predicted covariances are singular, the blocked
     RTS smoother declines, and the run takes the information-form scan over the whole chain."""
-    runs = _spy_blocks(monkeypatch, 16)
     rng = np.random.default_rng(0)
     T = 80
     sec = fg.Graph("s")
@@ -517,17 +497,16 @@ def test_blocks_of_a_chain_with_singular_predictions_use_the_information_scan(mo
     head = fg.Graph("h")
     head.clamp("x", [0.0, 1.0], name="x0")
     chain = fg.Chain(sec, T, carry=("x", "x_next"), head=head)
-    a, b = fg.run(chain, method="parallel"), fg.run(chain, method="sequential")
-    assert runs == [None] and a.method == "parallel"
+    a, b = fg.run(chain, block=16), fg.run(chain, method="sequential")
+    assert a.plan.requested == "auto" and a.plan.strategy == "parallel" and "singular" in a.fallback
     np.testing.assert_allclose(a.marginal("x").mean, b.marginal("x").mean, rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(a.marginal("x").cov, b.marginal("x").cov, rtol=1e-8, atol=1e-12)
 
 
-def test_blocks_whose_products_grow_run_sequentially(monkeypatch):
+def test_blocks_whose_products_grow_run_sequentially():
     """An unobserved unstable chain whose transitions change: the element products within a block grow
     past what the scan resolves, and the blocked run falls back to the sequential sweep as the unblocked
     one does."""
-    runs = _spy_blocks(monkeypatch, 64)
     rng = np.random.default_rng(1)
     T = 130
     sec = fg.Graph("unstable")
@@ -540,16 +519,57 @@ def test_blocks_whose_products_grow_run_sequentially(monkeypatch):
     tail = fg.Graph("t")
     tail.observe("x_next", [1.0, -1.0], 0.1 * np.eye(2), name="end")
     chain = fg.Chain(sec, T, carry=("x", "x_next"), head=head, tail=tail)
-    a, b = fg.run(chain, method="parallel"), fg.run(chain, method="sequential")
-    assert len(runs) == 1 and a.method == "sequential" and "grew" in a.fallback
+    a, b = fg.run(chain, method="blocked", block=64), fg.run(chain, method="sequential")
+    assert a.plan.strategy == "sequential" and "grew" in a.fallback
     np.testing.assert_allclose(a.marginal("x").mean, b.marginal("x").mean, rtol=1e-12, atol=1e-12)
 
 
 def test_which_chains_change_their_matrices():
     """Blocks are for sections whose matrices change; data that change along a chain of fixed matrices
     leave the scan its one set of matrices (and the steady state)."""
-    from fgraph.chain.parallel import _matrices_change
+    from fgraph.chain.plan import matrices_change as _matrices_change
 
     assert _matrices_change(random_chain(3, T=20, changing=True))
     assert not _matrices_change(_invariant_chain(20))
     assert not _matrices_change(_invariant_chain(20, batch=(2,)))
+
+
+def test_the_plan_is_data_printed_with_the_schedule():
+    """Scheduling a chain plans its run: the plan is a value on the schedule, printed with it, and the
+    same plan comes back on the posterior of a run with that schedule."""
+    chain = _invariant_chain(600)
+    sched = fg.schedule(chain)
+    assert isinstance(sched.plan, fg.ChainPlan) and sched.plan.strategy == "steady-state"
+    assert "plan: steady-state" in str(sched)
+    post = fg.run(chain, sched)
+    assert post.plan == sched.plan and post.method == "parallel"
+    short = fg.schedule(_invariant_chain(3))
+    assert short.plan.strategy == "sequential" and "plan: sequential" in str(short)
+    seq = fg.schedule(chain, method="sequential")
+    assert fg.run(chain, seq).plan.strategy == "sequential"
+
+
+def test_a_strategy_that_cannot_run_is_replaced_and_the_plan_says_why():
+    """``method="steady-state"`` on sections whose matrices change cannot reach a fixed point: the run
+    scans instead and its plan records the request and the reason."""
+    chain = random_chain(3, T=40, changing=True)
+    post = fg.run(chain, method="steady-state")
+    assert post.plan.requested == "steady-state" and post.plan.strategy != "steady-state"
+    assert "change" in post.fallback and "steady-state" in str(post.plan)
+    ref = fg.run(chain, method="sequential")
+    np.testing.assert_allclose(post.marginal("x").mean, ref.marginal("x").mean, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("options, match", [
+    ({"method": "fastest"}, "method must be one of"),
+    ({"method": ["parallel"]}, "method must be one of"),
+    ({"block": 0}, "block must be a positive number"),
+    ({"block": 2.5}, "block must be a positive number"),
+    ({"block": True}, "block must be a positive number"),
+])
+def test_a_bad_strategy_or_block_is_refused_by_name(options, match):
+    chain = random_chain(1, T=10)
+    with pytest.raises(fg.ScheduleError, match=match):
+        fg.run(chain, **options)
+    with pytest.raises(fg.ScheduleError, match=match):
+        fg.schedule(chain, **options)

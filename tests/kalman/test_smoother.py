@@ -205,17 +205,44 @@ def _check_against_filterpy(model, y, methods):
 
 
 @pytest.mark.parametrize("whole", [0.0, 0.2])
-def test_a_long_time_varying_model_smoothed_block_by_block_matches_filterpy(whole, monkeypatch):
+def test_a_long_time_varying_model_smoothed_block_by_block_matches_filterpy(whole):
     """Past two blocks of sections whose matrices change the engine smooths block by block (blocks of 16
     here): the same filtered and smoothed densities and likelihood as filterpy's."""
-    from fgraph.chain import parallel
-
-    monkeypatch.setattr(parallel, "_BLOCK", 16)
     rng = np.random.default_rng(7)
     T = 75
     model = random_model(rng, 3, 2, T, tv=True, tv_noise=True, offsets=False)
     y = data(rng, model, T, whole=whole)
-    _check_against_filterpy(model, y, METHODS)
+    fm, fc, sm, sc, ll = filterpy_run(model, y)
+    kf = kalman_filter(model, y, block=16)
+    assert kf.plan.strategy == "blocked" and kf.plan.block == 16
+    assert_rel(kf.filtered_means, fm, what="filtered means")
+    assert_rel(kf.filtered_covs, fc, what="filtered covs")
+    assert_ll(kf.log_likelihood, ll)
+    for method in METHODS:
+        ks = kalman_smoother(model, y, method=method, block=16)
+        assert ks.plan.strategy == ("blocked" if method == "rts" else "sequential")
+        assert_rel(ks.smoothed_means, sm, what=f"{method} smoothed means")
+        assert_rel(ks.smoothed_covs, sc, what=f"{method} smoothed covs")
+        assert_ll(ks.log_likelihood, ll)
+
+
+def test_the_result_says_how_the_chain_ran():
+    """A filter or smoother on the chain path carries the plan it ran by; a strategy that cannot run
+    says so, and an unknown strategy is refused by name."""
+    rng = np.random.default_rng(8)
+    model = random_model(rng, 2, 1, 40, tv=True, tv_noise=True, offsets=False)
+    y = data(rng, model, 40)
+    seq = kalman_smoother(model, y, strategy="sequential")
+    assert seq.plan.strategy == "sequential" and seq.plan.requested == "sequential"
+    par = kalman_smoother(model, y, strategy="parallel")
+    assert par.plan.strategy == "parallel" and par.plan.fallback is None
+    np.testing.assert_allclose(par.smoothed_means, seq.smoothed_means, rtol=1e-9, atol=1e-9)
+    steady = kalman_filter(model, y, strategy="steady-state")
+    assert steady.plan.strategy != "steady-state" and "change" in steady.plan.fallback
+    with pytest.raises(fg.ScheduleError, match="method must be one of"):
+        kalman_filter(model, y, strategy="fastest")
+    with pytest.raises(fg.ScheduleError, match="block"):
+        kalman_smoother(model, y, block=0)
 
 
 # ------------------------------------------------------------------------------- dense joint posterior

@@ -1,0 +1,248 @@
+"""The plan of a chain run: which strategy runs a chain's schedules, chosen once when the chain is scheduled
+and kept as data (:class:`ChainPlan`), printed with the schedule and returned on the posterior.
+
+The strategies:
+
+* ``"sequential"``: a forward sweep then a backward sweep over ``t`` (:mod:`fgraph.chain.sequential`),
+  every section schedule bound once; ``O(T)`` work in ``O(T)`` rule calls. The only strategy for dual
+  backward messages and for sections that do not fit the scan's element form.
+* ``"parallel"``: the sections as elements of an associative operator, combined by prefix and suffix scans
+  vectorised over ``t`` (:mod:`fgraph.chain.parallel`): ``O(log T)`` numpy calls. How the scan combines
+  (``scan``: doubling for short narrow chains, a sweep along the chain where every step already holds a
+  batch of problems, else the work-efficient odd-even scan) follows from the shapes.
+* ``"steady-state"``: sections whose matrices do not change (only their data do): the covariance
+  recursion runs to its fixed point and the means follow linear recurrences (:mod:`fgraph.chain.steady`).
+* ``"blocked"``: the scans block by block of ``block`` sections, so that a long smoother whose sections
+  change holds one block's work at a time besides what it returns.
+
+``method="auto"`` chooses among them from the chain's shape (length, carry dimension, batch, whether the
+sections' matrices change); any other method asks for that strategy. Where the chosen strategy cannot run
+or detects that it would lose accuracy, the run takes another and says why in the posterior's plan
+(:attr:`ChainPlan.fallback`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fgraph.exceptions import FGraphError, ScheduleError
+from fgraph.messages.gaussian import Gaussian
+
+from .model import _param_cores
+from .scans import _BATCH_LOOP, _doubles
+from .schedule import ChainSchedule, chain_schedules
+from .sections import _section_schedules
+
+__all__ = ["ChainPlan", "plan_chain", "schedule_chain", "check_method", "STRATEGIES", "METHODS"]
+
+STRATEGIES = ("sequential", "parallel", "steady-state", "blocked")
+METHODS = ("auto",) + STRATEGIES
+
+BLOCK = 4096  # sections per block of the blocked strategy unless a block size is given
+_MIN_SCAN = 4  # below this many sections the scan's fixed cost does not pay
+_MIN_STEADY = 256  # from this many sections (or a batch of data sequences) the steady state pays
+
+
+@dataclass(frozen=True)
+class ChainPlan:
+    """How a chain runs.
+
+    Attributes
+    ----------
+    strategy : {"sequential", "parallel", "steady-state", "blocked"}
+        The strategy that runs (see :mod:`fgraph.chain.plan`).
+    reason : str
+        Why it was chosen.
+    requested : str
+        The ``method=`` asked for (``"auto"`` by default).
+    block : int or None
+        Sections per block (``"blocked"`` only).
+    scan : str or None
+        How the scans combine the elements (``"doubling"``, ``"odd-even"`` or ``"sweep"``) for the
+        strategies that scan.
+    fallback : str or None
+        On a posterior: why the run took another strategy than the one planned, else None.
+    """
+
+    strategy: str
+    reason: str
+    requested: str = "auto"
+    block: int | None = None
+    scan: str | None = None
+    fallback: str | None = None
+
+    @property
+    def method(self) -> str:
+        """``"sequential"`` or ``"parallel"`` (every strategy but the sequential sweep runs in parallel
+        over time)."""
+        return "sequential" if self.strategy == "sequential" else "parallel"
+
+    def instead(self, strategy: str, why: str) -> "ChainPlan":
+        """This plan after the run took ``strategy`` instead, for the reason ``why``."""
+        return dataclasses.replace(self, strategy=strategy, fallback=why,
+                                   block=self.block if strategy == "blocked" else None,
+                                   scan=None if strategy == "sequential" else self.scan)
+
+    def __str__(self) -> str:
+        text = f"plan: {self.strategy}"
+        if self.block is not None:
+            text += f" in blocks of {self.block} sections"
+        if self.scan is not None:
+            text += f", {self.scan} scan"
+        text += f" ({self.reason})"
+        if self.requested != "auto":
+            text += f"; method={self.requested!r} requested"
+        if self.fallback is not None:
+            text += f"; ran {self.strategy} instead: {self.fallback}"
+        return text
+
+
+def check_method(method, block=None) -> None:
+    """Raise :class:`~fgraph.ScheduleError` unless ``method`` names a strategy (or ``"auto"``) and ``block``
+    is None or a positive number of sections."""
+    if not isinstance(method, str) or method not in METHODS:
+        raise ScheduleError(f"method must be one of {', '.join(map(repr, METHODS))}, got {method!r}")
+    if block is not None and (isinstance(block, bool) or not isinstance(block, (int, np.integer)) or block < 1):
+        raise ScheduleError(f"block must be a positive number of sections, got {block!r}")
+
+
+def schedule_chain(chain, *, backward: str = "canonical", prefer: str | None = None, method: str = "auto",
+                   block: int | None = None) -> ChainSchedule:
+    """Derive the schedules of a chain on one section (see :mod:`fgraph.chain`) and plan its run.
+
+    Parameters
+    ----------
+    chain : Chain
+    backward, prefer : str
+        As in :func:`fgraph.schedule`.
+    method, block
+        The strategy and the block size of the blocked strategy (:func:`plan_chain`).
+
+    Returns
+    -------
+    ChainSchedule
+        Its ``plan`` is the strategy of a full run; printing the schedule shows it.
+    """
+    cs = chain_schedules(chain, backward, prefer)
+    cs.plan = plan_chain(chain, cs, method, block)
+    cs.method, cs.block = method, block
+    return cs
+
+
+def plan_chain(chain, sched, method: str = "auto", block: int | None = None, *, forward: bool = True,
+               smooth: bool = True) -> ChainPlan:
+    """Choose the strategy of a chain run.
+
+    Parameters
+    ----------
+    chain : Chain
+    sched : ChainSchedule
+    method : {"auto", "sequential", "parallel", "steady-state", "blocked"}
+        ``"auto"`` chooses from the chain's shape; the others ask for a strategy (one that cannot apply to
+        the chain is replaced by one that can, the plan saying why).
+    block : int, optional
+        Sections per block for the blocked strategy (default 4096; with ``"auto"``, chains longer than two
+        blocks whose matrices change run blocked).
+    forward, smooth : bool
+        The run's options (see :func:`fgraph.chain.run_chain`).
+
+    Returns
+    -------
+    ChainPlan
+    """
+    check_method(method, block)
+    if method == "sequential":
+        return ChainPlan("sequential", "asked for", method)
+    T = chain.length
+    unfit = _why_not_scan(chain, sched)
+    if unfit is not None:
+        plan = ChainPlan("sequential", unfit, method)
+        return plan if method == "auto" else plan.instead("sequential", f"method={method!r}: {unfit}")
+    scan = _scan_kind(chain)
+    changes = matrices_change(chain)
+    size = BLOCK if block is None else int(block)
+    if method == "auto":
+        if T < _MIN_SCAN:
+            return ChainPlan("sequential", f"{T} sections: too few for the scan to pay", method)
+        if forward and changes and T > 2 * size:
+            return ChainPlan("blocked", f"{T} sections whose matrices change: block by block, so that memory "
+                             "holds one block's work", method, size, scan)
+        batch = _data_batch(chain)
+        if forward and not changes and (T >= _MIN_STEADY or batch >= _BATCH_LOOP):
+            why = f"{T} sections" if T >= _MIN_STEADY else f"a batch of {batch} data sequences"
+            return ChainPlan("steady-state", f"{why} through matrices that do not change: the covariances "
+                             "run to their fixed point", method, None, scan)
+        return ChainPlan("parallel", "the sections fit the scan's element form", method, None, scan)
+    plan = ChainPlan(method, "asked for", method, size if method == "blocked" else None, scan)
+    if not forward and method in ("steady-state", "blocked"):
+        return plan.instead("parallel", f"method={method!r} is for runs with forward messages (forward=False "
+                            "scans the backward messages alone)")
+    if method == "steady-state" and changes:
+        return plan.instead("parallel", "the section's matrices change along the chain: no steady state")
+    return plan
+
+
+def _why_not_scan(chain, sched) -> str | None:
+    """Why the chain's sections do not fit the scan's element form, or None where they do."""
+    if sched.backward != "canonical":
+        return f"{sched.backward} backward messages are defined against the forward ones: sequential sweep"
+    try:
+        bwd, fwd = _section_schedules(chain, sched)
+    except FGraphError as err:
+        return f"the section has no element form ({err})"
+    b, f = bwd.entries[-1], fwd.entries[-1]
+    if not (b.form == "canonical" or b.status == "definite"):
+        return f"the section's backward carry message is {b.form} ({b.status}), not canonical"
+    if not (f.form == "moments" or f.status == "definite"):
+        return f"the section's forward carry message is {f.form} ({f.status}), not in moment form"
+    return None
+
+
+def matrices_change(chain) -> bool:
+    """Whether a section's matrices can change along the chain: a node has a per-section matrix (a
+    transition, or a covariance or precision of its message), not only per-section data."""
+    for node in chain.section.nodes.values():
+        for attr in node.per_step:
+            value = getattr(node, attr)
+            mat = value.native()[1] if isinstance(value, Gaussian) else np.asarray(value)
+            if mat.ndim > 2 and mat.shape[0] > 1:  # (a message's one covariance beside its data: 2-D)
+                return True
+    return False
+
+
+def _batch_shapes(chain) -> tuple[tuple, tuple]:
+    """The batch shapes of the chain's vectors (data, means) and of its matrices, from its nodes'
+    parameters (the step axis of per-step parameters left out)."""
+    vec, mat = (), ()
+    parts = [(chain.section, True)] + [(g, False) for g in (chain.head, chain.tail) if g is not None]
+    for g, sectioned in parts:
+        for node in g.nodes.values():
+            for attr, core in _param_cores(node):
+                value = getattr(node, attr)
+                step = 1 if sectioned and attr in node.per_step else 0
+                if isinstance(value, Gaussian):
+                    a, b = value.native()
+                    vs, ms = np.shape(a)[step:-1], np.shape(b)[step:-2]
+                else:
+                    shape = np.shape(value)[step:len(np.shape(value)) - core]
+                    vs, ms = shape, (shape if core == 2 else ())
+                vec, mat = np.broadcast_shapes(vec, vs, ms), np.broadcast_shapes(mat, ms)
+    return vec, mat
+
+
+def _data_batch(chain) -> int:
+    """How many data sequences share each set of the chain's matrices (1 for a single sequence)."""
+    vec, mat = _batch_shapes(chain)
+    return math.prod(vec) // max(1, math.prod(mat))
+
+
+def _scan_kind(chain) -> str:
+    """How the scans combine the chain's elements (the same tests the scans make)."""
+    vec, _ = _batch_shapes(chain)
+    if math.prod(vec) >= _BATCH_LOOP:
+        return "sweep"
+    return "doubling" if _doubles(chain.length + 1, chain.dim) else "odd-even"
