@@ -7,7 +7,7 @@ The target's state is ``x = (p_x, p_y, v_x, v_y)``; it moves with nearly constan
 position ``y[t] = C x[t] + v[t]``, ``v[t] ~ N(0, R)``, with a gap of missing reports in the middle. The
 model is an :class:`kalman.LGSSM`; :func:`kalman.build_chain` assembles it as a chain of sections
 (measurement block ``=|C``, matrix ``A``, sum ``+`` with the noise source ``N``) and
-:func:`kalman.build_graph` unrolls that chain into the graph drawn here (edges ``x[t]``, ``xf[t]``, ...);
+:func:`kalman.build_graph` unrolls that chain into the graph drawn here (edges ``xp[t]``, ``x[t]``, ...);
 the engine's forward messages are the filter and the marginals the smoother.
 
 Figures written to ``--out``:

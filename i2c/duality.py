@@ -111,7 +111,8 @@ class DualKalmanGraph:
         Edges ``x[0] .. x[T]`` of the dual states ``xd_0 .. xd_T``; ``xd_k`` corresponds to the LQR state
         ``x_{T-k}``.
     filtered : tuple of str
-        Edges ``xf[k]`` after each measurement update (``k < T``).
+        Edges ``x[k]`` after each measurement update (``k < T``): their forward messages are the filtered
+        densities.
     """
 
     graph: fg.Graph

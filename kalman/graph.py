@@ -1,35 +1,39 @@
 """The state-space model as a chain factor graph: one section, built once.
 
-The model is assembled as an :class:`fgraph.Chain` (:func:`build_chain`): a head, ``T - 1`` copies of one
-section, and a tail. :func:`build_graph` is the same chain unrolled (:meth:`fgraph.Chain.unroll`) into an
-ordinary :class:`fgraph.Graph`, so the two layouts are the same factors by construction.
+The model is assembled as an :class:`fgraph.Chain` (:func:`build_chain`): a head and ``T - 1`` copies of
+one section. :func:`build_graph` is the same chain unrolled (:meth:`fgraph.Chain.unroll`) into an ordinary
+:class:`fgraph.Graph`, so the two layouts are the same factors by construction.
 
-The section ``t = 0..T-2``, from :mod:`fgraph` nodes (the unrolled names in brackets)::
+The head is the prior ``N(m0, P0)`` (the source ``"prior"`` on ``xp[0]``) and the measurement of
+``y[0]``; the section ``t = 1..T-1`` is the transition into step ``t`` and the measurement of ``y[t]``
+(the unrolled names in brackets)::
 
-                  y[t]  (observation node "obs[t]" on the branch edge "y[t]")
-                   |
-    x[t] --[=|C]-- xf[t] --[A]-- xa[t] --[+]-- x[t+1] --> section t+1
-          "meas[t]"          "A[t]"   | "plus[t]"
-                                     w[t]  (source "noise[t]": N(B_t u_t + b_t, Q_t))
+                                                       y[t]  (observation "obs[t]" on the branch "y[t]")
+                                                        |
+    x[t-1] --[A]-- xa[t] --[+]-- xp[t] --[=|C]-- x[t] --> section t+1
+          "A[t]"     "plus[t]" |         "meas[t]"
+                              w[t]  (source "noise[t]": N(B u[t-1] + b, Q) of step t-1)
 
-The head is the prior ``N(m0, P0)``, the source ``"prior"`` on ``x[0]``; the tail is the measurement block
-``"meas[T-1]"`` of the last observation (edges ``xf[T-1]``, ``y[T-1]``), with no tail at all when ``y[T-1]``
-is fully missing. The measurement block ``=|C`` is the composite ``out = in``, ``branch = C in``; the
-observation node on its branch carries the value ``y[t] - D_t u_t - d_t`` and the noise ``R_t``. Parameters
-that change along time are :func:`fgraph.per_step` arrays, so the section is built once whatever ``T`` is.
-A single step (``T = 1``) has no section: :func:`build_graph` then joins the head and the tail, built by the
-same functions.
+Section ``t`` holds the model's transition parameters of step ``t - 1`` (``A[t-1]``, ``Q[t-1]``, the
+offset ``B u[t-1] + b``: ``x[t] = A x[t-1] + ...``) and the observation parameters of step ``t``. Each
+element of the engine's scans is then the update of a prediction by one observation (the grouping of
+Särkkä and García-Fernández's parallel Kalman filter), the forward messages on the carry edges are the
+filtered densities, and an observation's information enters through ``C Q C' + R`` rather than as a
+precision ``C' R^-1 C`` of its own, which keeps near-singular observation noise accurate. The measurement
+block ``=|C`` is the composite ``out = in``, ``branch = C in``; the observation node on its branch
+carries the value ``y[t] - D_t u_t - d_t`` and the noise ``R_t``. Parameters that change along time are
+:func:`fgraph.per_step` arrays, so the section is built once whatever ``T`` is. A single step (``T = 1``)
+has no section: :func:`build_graph` then builds the head alone.
 
 Missing observations
     When some entry of ``y`` is missing, the observation is written in canonical form with the precision
     ``P_o' R_oo^-1 P_o`` (zero on the missing rows; all zero for a fully missing step), which is the same
-    factor as dropping the missing rows. A fully missing last step has no measurement block (then the
-    filtered edge of step ``T - 1`` is ``x[T-1]`` itself).
+    factor as dropping the missing rows.
 
 Messages
-    The forward message on ``x[t]`` is the one-step prediction ``p(x[t] | y[0:t-1])`` (the prior at
-    ``t = 0``), the forward message on ``xf[t]`` the filtered density ``p(x[t] | y[0:t])``, the marginal
-    of ``x[t]`` the smoothed density.
+    The forward message on ``xp[t]`` is the one-step prediction ``p(x[t] | y[0:t-1])`` (the prior at
+    ``t = 0``), the forward message on ``x[t]`` the filtered density ``p(x[t] | y[0:t])``, the marginal
+    of ``x[t]`` (and of ``xp[t]``, the same variable) the smoothed density.
 
 Examples
 --------
@@ -40,10 +44,10 @@ Examples
 >>> build_chain(model, y).chain
 <Chain 'kalman': 2 sections of 5 nodes>
 >>> graph = build_graph(model, y)
->>> graph.state, graph.filtered
-(('x[0]', 'x[1]', 'x[2]'), ('xf[0]', 'xf[1]', 'xf[2]'))
->>> graph.measurement
-('meas[0]', 'meas[1]', 'meas[2]')
+>>> graph.state, graph.predicted
+(('x[0]', 'x[1]', 'x[2]'), ('xp[0]', 'xp[1]', 'xp[2]'))
+>>> graph.measurement, graph.dynamics
+(('meas[0]', 'meas[1]', 'meas[2]'), ('A[1]', 'A[2]'))
 """
 
 from __future__ import annotations
@@ -69,8 +73,8 @@ class KalmanChain:
     Attributes
     ----------
     chain : fgraph.Chain
-        ``T - 1`` sections on the carry edges ``("x", "x_next")``; head: the prior, tail: the last
-        measurement (None when ``y[T-1]`` is fully missing).
+        ``T - 1`` sections on the carry edges ``("x", "x_next")``; head: the prior and the measurement of
+        ``y[0]``; no tail.
     model : LGSSM
     T, n, m : int
         Horizon, state and observation dimensions.
@@ -96,8 +100,8 @@ class ChainGraph:
     Attributes
     ----------
     graph : fgraph.Graph
-        The unrolled chain (:meth:`fgraph.Chain.unroll` of :attr:`KalmanChain.chain`; for ``T = 1`` the
-        prior and the measurement of ``y[0]``).
+        The unrolled chain (:meth:`fgraph.Chain.unroll` of :attr:`KalmanChain.chain`, sections numbered
+        from 1; for ``T = 1`` the head alone).
     model : LGSSM
         The model it was built from.
     T, n, m : int
@@ -105,21 +109,23 @@ class ChainGraph:
     batch_shape : tuple of int
         Leading batch dimensions of the data (``()`` for one sequence).
     state : tuple of str, length T
-        Edge ``x[t]``: forward message = one-step prediction, marginal = smoothed density.
+        Edge ``x[t]``: forward message = filtered density, marginal = smoothed density.
     filtered : tuple of str, length T
-        Edge ``xf[t]`` whose forward message is the filtered density of ``x[t]`` (``x[T-1]`` when the last
-        step is fully missing).
-    measurement : tuple of (str or None), length T
-        Measurement-block node ``meas[t]`` (None for a fully missing last step).
-    observation : tuple of (str or None), length T
+        The edges whose forward message is the filtered density of ``x[t]``: ``state`` itself.
+    predicted : tuple of str, length T
+        Edge ``xp[t]``: forward message = one-step prediction ``p(x[t] | y[0:t-1])`` (the prior at
+        ``t = 0``).
+    measurement : tuple of str, length T
+        Measurement-block node ``meas[t]`` from ``xp[t]`` onto ``x[t]``.
+    observation : tuple of str, length T
         Observation node ``obs[t]`` on the measurement branch ``y[t]``.
     dynamics : tuple of str, length T-1
-        Matrix node ``A[t]``: ``xa[t] = A_t xf[t]``.
+        Matrix node ``A[t+1]``: ``xa[t+1] = A_t x[t]``.
     transition : tuple of str, length T-1
-        Addition node ``plus[t]``: ``x[t+1] = xa[t] + w[t]`` (interfaces ``out``, ``in1`` = ``xa[t]``,
-        ``in2`` = ``w[t]``).
+        Addition node ``plus[t+1]``: ``xp[t+1] = xa[t+1] + w[t+1]`` (interfaces ``out``, ``in1`` =
+        ``xa[t+1]``, ``in2`` = ``w[t+1]``).
     noise : tuple of str, length T-1
-        Source node ``noise[t]`` of ``w[t] ~ N(B_t u_t + b_t, Q_t)``.
+        Source node ``noise[t+1]`` of ``w[t+1] ~ N(B_t u_t + b_t, Q_t)``.
     observed : ndarray of bool, shape (..., T, m)
         Which entries of ``y`` were observed.
     """
@@ -132,6 +138,7 @@ class ChainGraph:
     batch_shape: tuple
     state: tuple
     filtered: tuple
+    predicted: tuple
     measurement: tuple
     observation: tuple
     dynamics: tuple
@@ -140,25 +147,15 @@ class ChainGraph:
     observed: np.ndarray
 
     def forward_messages(self) -> list:
-        """Keys of the forward messages on state and filtered edges."""
+        """Keys of the forward messages on the predicted and state edges."""
         g = self.graph
-        keys, seen = [], set()
-        for t in range(self.T):
-            for e in (self.state[t], self.filtered[t]):
-                end = g.edges[e].tail_end()
-                if end not in seen:
-                    seen.add(end)
-                    keys.append(end)
-        return keys
+        return [g.edges[e].tail_end() for t in range(self.T) for e in (self.predicted[t], self.state[t])]
 
     def section(self, t: int) -> list:
-        """Names of the nodes of step ``t`` (the prior with step 0)."""
-        names = [self.measurement[t], self.observation[t]]
-        if t < self.T - 1:
-            names += [self.dynamics[t], self.noise[t], self.transition[t]]
-        if t == 0:
-            names = ["prior"] + names
-        return [v for v in names if v is not None]
+        """Names of the nodes of step ``t``: its transition (from step ``t - 1``; the prior at ``t = 0``)
+        and its measurement."""
+        names = ["prior"] if t == 0 else [self.dynamics[t - 1], self.noise[t - 1], self.transition[t - 1]]
+        return names + [self.measurement[t], self.observation[t]]
 
 
 @dataclass(frozen=True)
@@ -219,12 +216,12 @@ def _precision_embedding(R: np.ndarray, mask: np.ndarray, what: str) -> np.ndarr
     return W
 
 
-def _measure(g: fg.Graph, model: LGSSM, data: _Data, steps: slice | int, in_: str, suffix: str,
+def _measure(g: fg.Graph, model: LGSSM, data: _Data, steps: slice | int, in_: str, out: str, suffix: str,
              label: str = "C") -> None:
-    """The measurement block of ``y`` at ``steps`` on the edge ``in_``: ``"meas" + suffix`` onto
-    ``"xf" + suffix``, its observation ``"obs" + suffix`` on the branch ``"y" + suffix``.
+    """The measurement block of ``y`` at ``steps`` from the edge ``in_`` onto ``out``: ``"meas" + suffix``,
+    its observation ``"obs" + suffix`` on the branch ``"y" + suffix``.
 
-    A slice of steps makes the parameters :func:`fgraph.per_step` (the section), an int one step (the tail).
+    A slice of steps makes the parameters :func:`fgraph.per_step` (the section), an int one step (the head).
     """
     per = isinstance(steps, slice)
     wrap = fg.per_step if per else (lambda a: a)
@@ -234,8 +231,8 @@ def _measure(g: fg.Graph, model: LGSSM, data: _Data, steps: slice | int, in_: st
         return wrap(np.asarray(v)[steps]) if name in model.per_step else v
 
     value, mask = data.value[steps], data.mask[steps]
-    xf, yb = f"xf{suffix}", f"y{suffix}"
-    g.measurement(param("C"), xf, in_, yb, name=f"meas{suffix}", label=label)
+    yb = f"y{suffix}"
+    g.measurement(param("C"), out, in_, yb, name=f"meas{suffix}", label=label)
     if mask.all():
         g.observe(yb, wrap(value), param("R"), name=f"obs{suffix}")
         return
@@ -250,26 +247,29 @@ def _measure(g: fg.Graph, model: LGSSM, data: _Data, steps: slice | int, in_: st
 
 
 def _section(model: LGSSM, data: _Data, name: str, labels: dict) -> fg.Graph:
-    """The section of steps ``0..T-2``: measurement, transition matrix, noise, sum."""
+    """The section of steps ``1..T-1``: the transition from the step before (its matrix, noise and sum)
+    and the measurement."""
     T, n = data.T, model.n
-    steps = slice(0, T - 1)
+    moves = slice(0, T - 1)  # the transition parameters of steps 0..T-2
     cin, cout = CARRY
 
     def param(p):
         v = getattr(model, p)
-        return fg.per_step(np.asarray(v)[steps]) if p in model.per_step else v
+        return fg.per_step(np.asarray(v)[moves]) if p in model.per_step else v
 
     sec = fg.Graph(f"{name} section")
-    _measure(sec, model, data, steps, cin, "", labels["C"])
-    sec.matmul(param("A"), "xa", "xf", name="A", label=labels["A"])
+    sec.matmul(param("A"), "xa", cin, name="A", label=labels["A"])
     mean = np.zeros(n) if data.c is None else fg.per_step(data.c)
     sec.source("w", mean, param("Q"), name="noise")
-    sec.addition(cout, "xa", "w", name="plus")
+    sec.addition("xp", "xa", "w", name="plus")
+    _measure(sec, model, data, slice(1, T), "xp", cout, "", labels["C"])
     return sec
 
 
-def _prior(g: fg.Graph, model: LGSSM, edge: str) -> None:
-    g.source(edge, model.m0, model.P0, name="prior")
+def _head(g: fg.Graph, model: LGSSM, data: _Data, edge: str, labels: dict) -> None:
+    """The prior on ``xp[0]`` and the measurement of ``y[0]`` onto ``edge``."""
+    g.source("xp[0]", model.m0, model.P0, name="prior")
+    _measure(g, model, data, 0, "xp[0]", edge, "[0]", labels["C"])
 
 
 def _labels(labels) -> dict:
@@ -283,14 +283,9 @@ def _labels(labels) -> dict:
 
 def _chain(model: LGSSM, data: _Data, name: str, labels: dict) -> KalmanChain:
     T = data.T
-    cin, cout = CARRY
     head = fg.Graph(f"{name} prior")
-    _prior(head, model, cin)
-    tail = None
-    if data.mask[T - 1].any():
-        tail = fg.Graph(f"{name} last measurement")
-        _measure(tail, model, data, T - 1, cout, f"[{T - 1}]", labels["C"])  # unrolled: meas[T-1], xf[T-1]
-    chain = fg.Chain(_section(model, data, name, labels), T - 1, carry=CARRY, head=head, tail=tail, name=name)
+    _head(head, model, data, CARRY[0], labels)
+    chain = fg.Chain(_section(model, data, name, labels), T - 1, carry=CARRY, head=head, name=name)
     return KalmanChain(chain=chain, model=model, T=T, n=model.n, m=model.m, batch_shape=data.batch,
                        observed=data.observed)
 
@@ -350,15 +345,11 @@ def build_graph(model: LGSSM, y, u=None, *, name: str = "kalman", labels: dict |
     """
     data, labels = _prepare(model, y, u), _labels(labels)
     T = data.T
-    last = bool(data.mask[T - 1].any())
     if T >= 2:
-        g = _chain(model, data, name, labels).chain.unroll()
-    else:  # no section: the head and the tail on one edge
+        g = _chain(model, data, name, labels).chain.unroll(first=1)
+    else:  # no section: the head alone
         g = fg.Graph(name)
-        _prior(g, model, "x[0]")
-        if last:
-            _measure(g, model, data, 0, "x[0]", "[0]", labels["C"])
-    meas = [f"meas[{t}]" for t in range(T - 1)] + [f"meas[{T - 1}]" if last else None]
+        _head(g, model, data, "x[0]", labels)
     return ChainGraph(
         graph=g,
         model=model,
@@ -367,11 +358,12 @@ def build_graph(model: LGSSM, y, u=None, *, name: str = "kalman", labels: dict |
         m=model.m,
         batch_shape=data.batch,
         state=tuple(f"x[{t}]" for t in range(T)),
-        filtered=tuple(f"xf[{t}]" for t in range(T - 1)) + (f"xf[{T - 1}]" if last else f"x[{T - 1}]",),
-        measurement=tuple(meas),
-        observation=tuple(None if v is None else "obs" + v[4:] for v in meas),
-        dynamics=tuple(f"A[{t}]" for t in range(T - 1)),
-        transition=tuple(f"plus[{t}]" for t in range(T - 1)),
-        noise=tuple(f"noise[{t}]" for t in range(T - 1)),
+        filtered=tuple(f"x[{t}]" for t in range(T)),
+        predicted=tuple(f"xp[{t}]" for t in range(T)),
+        measurement=tuple(f"meas[{t}]" for t in range(T)),
+        observation=tuple(f"obs[{t}]" for t in range(T)),
+        dynamics=tuple(f"A[{t}]" for t in range(1, T)),
+        transition=tuple(f"plus[{t}]" for t in range(1, T)),
+        noise=tuple(f"noise[{t}]" for t in range(1, T)),
         observed=data.observed,
     )

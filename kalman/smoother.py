@@ -8,9 +8,9 @@ every number is read from the run's :class:`fgraph.ChainPosterior`. A single ste
 :func:`kalman.build_graph` and passed as ``chain=``, runs on the unrolled graph and is read from its
 :class:`fgraph.Posterior` instead; the two are the same factors.
 
-* The **filter** is the forward messages: on ``x[t]`` the one-step prediction, after the measurement block
-  (``xf[t]``, :meth:`fgraph.ChainPosterior.filtered`) the filtered density; the log-likelihood ``log p(y)``
-  is the evidence of the graph (``log_evidence``).
+* The **filter** is the forward messages: on ``xp[t]`` the one-step prediction, after the measurement
+  block, on the carry edge ``x[t]``, the filtered density; the log-likelihood ``log p(y)`` is the evidence
+  of the graph (``log_evidence``).
 * The **smoother** is the marginals of the state edges. ``method="rts"`` schedules the backward messages
   in canonical form (``backward="canonical"``; an information-form backward pass, equivalent to the RTS
   smoother); ``method="dual"`` in the dual form ``(xi_tilde, W_tilde)`` (``backward="dual"``, the modified
@@ -169,7 +169,7 @@ def _read_filter(chain: ChainGraph, post: fg.Posterior) -> FilterResult:
     batch = chain.batch_shape
     fm, fc, pm, pc = [], [], [], []
     for t in range(chain.T):
-        pred = _fwd(chain, post, chain.state[t])
+        pred = _fwd(chain, post, chain.predicted[t])
         filt = _fwd(chain, post, chain.filtered[t])
         a, b = _moments(pred, batch)
         pm.append(a)
@@ -256,17 +256,21 @@ def _full(a, shape) -> np.ndarray:
 
 def _chain_filter(kc: KalmanChain, post) -> FilterResult:
     nb, batch = len(kc.batch_shape), kc.batch_shape
-    n = kc.n
-    pred = post.forward()
-    filt = post.filtered()
+    n, model = kc.n, kc.model
+    filt = post.forward()  # the carry edges x[0..T-1]
+    pred = post.forward_message("xp")  # the sections' predictions x[1..T-1]; x[0]'s is the prior
 
-    def moments(msg):
-        m = _full(msg.mean, (kc.T,) + batch + (n,))
-        V = _full(msg.cov, (kc.T,) + batch + (n, n))
+    def moments(msg, T, first=None):
+        msg = msg.to("moments") if msg.form != "moments" else msg
+        m = _full(msg.mean, (T,) + batch + (n,))
+        V = _full(msg.cov, (T,) + batch + (n, n))
+        if first is not None:
+            m = np.concatenate([np.broadcast_to(first[0], (1,) + batch + (n,)), m])
+            V = np.concatenate([np.broadcast_to(first[1], (1,) + batch + (n, n)), V])
         return _steps_last(m, nb, 1), _steps_last(V, nb, 2)
 
-    pm, pc = moments(pred.to("moments") if pred.form != "moments" else pred)
-    fm, fc = moments(filt)
+    pm, pc = moments(pred, kc.T - 1, (np.asarray(model.m0, float), np.asarray(model.P0, float)))
+    fm, fc = moments(filt, kc.T)
     ll = np.broadcast_to(np.asarray(post.log_evidence, float), batch)
     return FilterResult(filtered_means=fm, filtered_covs=fc, predicted_means=pm, predicted_covs=pc,
                         log_likelihood=np.array(ll), plan=post.plan)

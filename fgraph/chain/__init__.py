@@ -20,7 +20,9 @@ over ``t``, with every rule bound once and the per-step nodes prepared once) or 
 (:mod:`fgraph.chain.parallel`: the sections become elements of an associative operator that a parallel-prefix
 scan combines, vectorised over ``t``; Särkkä and García-Fernández 2021). Both give the messages on every carry
 edge; the posterior of any section, or of all sections at once (batched over ``t``), comes from the full
-schedule.
+schedule. A time-parallel run checks its messages against the section's rules and, where they miss them
+(precisions and covariances of very different sizes cancel in its combines), hands over to the sequential
+sweep, saying why in the posterior's plan.
 ``smooth=False`` runs the forward pass alone (filtering); ``forward=False`` the backward pass alone (a control
 problem's value functions), with the backward schedule: the message out through the carry-in edge given the
 backward message on the carry-out edge only.
@@ -30,8 +32,9 @@ The package's modules import one way, each only those listed before it: :mod:`~f
 (:mod:`~fgraph.chain.elements`, :mod:`~fgraph.chain.scans`, :mod:`~fgraph.chain.carry`,
 :mod:`~fgraph.chain.sections`, :mod:`~fgraph.chain.steady`), :mod:`~fgraph.chain.plan` (the strategy of a
 run, :class:`ChainPlan`), :mod:`~fgraph.chain.posterior` (the
-:class:`ChainPosterior`), :mod:`~fgraph.chain.sequential`, :mod:`~fgraph.chain.parallel` and
-:mod:`~fgraph.chain.run` (:func:`run_chain`).
+:class:`ChainPosterior`), :mod:`~fgraph.chain.sequential`, :mod:`~fgraph.chain.guard` (the accuracy check
+of the time-parallel runs: their messages against the section's own rules), :mod:`~fgraph.chain.parallel`
+and :mod:`~fgraph.chain.run` (:func:`run_chain`).
 """
 
 from .model import Chain

@@ -119,8 +119,13 @@ class Chain:
         """Dimension of the carry edge."""
         return self.section.edges[self.carry[0]].dim
 
-    def unroll(self) -> Graph:
-        """The equivalent ordinary graph (nodes ``node[t]``, edges ``edge[t]``, carry edges ``x[0..T]``)."""
+    def unroll(self, first: int = 0) -> Graph:
+        """The equivalent ordinary graph (nodes ``node[t]``, edges ``edge[t]``, carry edges ``x[0..T]``).
+
+        ``first`` numbers the sections' nodes and edges from ``first`` instead of 0 (a section that ends in
+        step ``t + 1``'s evidence, say, can carry the number of that step); the carry edges stay
+        ``x[0..T]``.
+        """
         cin, cout = self.carry
         g = Graph(self.name)
 
@@ -138,7 +143,7 @@ class Chain:
         if self.head is not None:
             copy_graph(self.head, {cin: f"{cin}[0]"}, "")
         for t in range(self.length):
-            copy_graph(self.section, {cin: f"{cin}[{t}]", cout: f"{cin}[{t + 1}]"}, f"[{t}]", t)
+            copy_graph(self.section, {cin: f"{cin}[{t}]", cout: f"{cin}[{t + 1}]"}, f"[{t + first}]", t)
         if self.tail is not None:
             copy_graph(self.tail, {cout: f"{cin}[{self.length}]"}, "")
         return g

@@ -33,17 +33,18 @@ import functools
 
 import numpy as np
 
-from fgraph.exceptions import FGraphError
+from fgraph.exceptions import FGraphError, NumericalError
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.nodes import covariance_status
 from fgraph.messages.products import product
 
 from .carry import prefix_from, suffix_to
 from .elements import Elements, _constant
+from .guard import scan_inaccuracy
 from .plan import ChainPlan, _why_not_scan
 from .posterior import ChainMessages
 from .scans import _affine, _step_aligned, _suffix
-from .schedule import _head_message, _tail_message
+from .schedule import ChainSchedule, _head_message, _tail_message, chain_schedules
 from .sections import _rts_marginals, _rts_sequence, _rts_with_filtered, section_elements
 from .sequential import run_sequential
 from .steady import steady_state
@@ -60,20 +61,32 @@ def supports_parallel(chain, sched) -> bool:
 
 
 def run_parallel(chain, sched, plan: ChainPlan, smooth: bool = True, forward: bool = True,
-                 scales: bool = True) -> tuple[ChainMessages, ChainPlan]:
+                 scales: bool = True) -> tuple[ChainMessages, ChainPlan, ChainSchedule]:
     """Forward and backward messages on every carry edge by prefix and suffix scans (``forward=False``: the
     backward messages only, by the suffix scan alone; ``scales=False``: a backward-only run skips the
     messages' log-scales, which then are None), by the plan's strategy (``"parallel"``, ``"steady-state"``
     or ``"blocked"``).
 
+    Every scan's messages are checked against the section's own rules (:mod:`fgraph.chain.guard`); where
+    they miss them, the sequential sweep runs instead, with dual backward messages where canonical ones were
+    asked for (they do not form the large precisions that made the scan lose its accuracy).
+
     Returns
     -------
-    (ChainMessages, ChainPlan)
-        The messages, and the plan as it ran (with its fallback where the run took another strategy).
+    (ChainMessages, ChainPlan, ChainSchedule)
+        The messages, the plan as it ran (with its fallback where the run took another strategy) and the
+        schedules they were computed with.
     """
     unfit = _why_not_scan(chain, sched)
     if unfit is not None:
         return _instead(chain, sched, plan, unfit, smooth, forward)
+    try:
+        return _run_scans(chain, sched, plan, smooth, forward, scales)
+    except NumericalError as err:  # a combine met a matrix singular to working precision
+        return _instead(chain, sched, plan, f"the scan's combines failed: {err}", smooth, forward, accuracy=True)
+
+
+def _run_scans(chain, sched, plan: ChainPlan, smooth: bool, forward: bool, scales: bool):
     n = chain.dim
     head = _head_message(chain, sched) if forward else None
     tail = _tail_message(chain, sched)
@@ -85,11 +98,13 @@ def run_parallel(chain, sched, plan: ChainPlan, smooth: bool = True, forward: bo
                         forward)
     if plan.strategy == "blocked":
         try:
-            return _run_blocked(chain, sched, head, tail, plan.block, smooth), plan
+            msgs = _run_blocked(chain, sched, head, tail, plan.block, smooth)
         except _Declined as no:
             if no.sequential:
                 return _instead(chain, sched, plan, str(no), smooth, forward)
             plan = plan.instead("parallel", str(no))
+        else:
+            return _checked(chain, sched, plan, msgs, msgs.forward, None, smooth, forward)
     el = section_elements(chain, sched)
     e_tail = _sink_element(tail, n)
     growth = []
@@ -98,14 +113,16 @@ def run_parallel(chain, sched, plan: ChainPlan, smooth: bool = True, forward: bo
         if max(growth, default=0.0) > _GROWTH_LIMIT:
             return _instead(chain, sched, plan, _grew(max(growth)), smooth, forward)
         bwd = Gaussian("canonical", suf.eta, suf.J, suf.c if scales else None)
-        return ChainMessages(backward=bwd, tail=tail, elements=el,
-                             backward_status=functools.partial(_suffix_status, el, tail)), plan
+        msgs = ChainMessages(backward=bwd, tail=tail, elements=el,
+                             backward_status=functools.partial(_suffix_status, el, tail))
+        return _checked(chain, sched, plan, msgs, None, bwd, smooth, forward)
     if plan.strategy == "steady-state":
         steady = steady_state(el, head, tail, smooth) if _constant(el) else None
         if steady is not None:
             fwd, marg, gains, filt = steady
-            return ChainMessages(forward=fwd, tail=tail, marginals=marg, elements=el, gains=gains,
-                                 filtered=filt), plan
+            msgs = ChainMessages(forward=fwd, tail=tail, marginals=marg, elements=el, gains=gains,
+                                 filtered=filt)
+            return _checked(chain, sched, plan, msgs, fwd, None, smooth, forward)
         plan = plan.instead("parallel", "the covariance recursion did not reach its fixed point in time"
                             if _constant(el) else "the section's matrices change along the chain")
     done = []
@@ -115,16 +132,21 @@ def run_parallel(chain, sched, plan: ChainPlan, smooth: bool = True, forward: bo
     fwd = Gaussian("moments", pre.b, pre.C, pre.c)
     del pre  # its other fields (zero for a prefix from the head) need not live through the smoother
     if not smooth:
-        return ChainMessages(forward=fwd, tail=tail, elements=el), plan
+        return _checked(chain, sched, plan, ChainMessages(forward=fwd, tail=tail, elements=el), fwd, None,
+                        smooth, forward)
+    why = scan_inaccuracy(chain, sched, fwd=fwd)  # before the smoother builds on the forward messages
+    if why is not None:
+        return _instead(chain, sched, plan, why, smooth, forward, accuracy=True)
     marg, gains, here, last = _rts_marginals(el, fwd, tail, done[0] if done else None)
     if marg is not None:
         return ChainMessages(forward=fwd, tail=tail, marginals=marg, elements=el, gains=gains,
-                             filtered=lambda: here, end=last), plan
+                             filtered=lambda: here, end=last), plan, sched
     suf = suffix_to(el, e_tail, growth=growth)  # backward on x[t]
     if max(growth, default=0.0) > _GROWTH_LIMIT:
         return _instead(chain, sched, plan, _grew(max(growth)), smooth, forward)
-    return ChainMessages(forward=fwd, backward=Gaussian("canonical", suf.eta, suf.J, suf.c), tail=tail,
-                         elements=el), plan
+    bwd = Gaussian("canonical", suf.eta, suf.J, suf.c)
+    msgs = ChainMessages(forward=fwd, backward=bwd, tail=tail, elements=el)
+    return _checked(chain, sched, plan, msgs, None, bwd, smooth, forward)
 
 
 class _Declined(Exception):
@@ -140,9 +162,29 @@ def _grew(growth: float) -> str:
             "spans, which the sequential sweep resolves to its accuracy")
 
 
-def _instead(chain, sched, plan: ChainPlan, why: str, smooth: bool, forward: bool):
-    """The sequential sweep instead of the plan's strategy, for the reason ``why``."""
-    return run_sequential(chain, sched, smooth=smooth, forward=forward), plan.instead("sequential", why)
+def _checked(chain, sched, plan: ChainPlan, msgs: ChainMessages, fwd, bwd, smooth: bool, forward: bool):
+    """``msgs`` when the scan's messages ``fwd``/``bwd`` pass the accuracy check, else the sequential sweep."""
+    why = scan_inaccuracy(chain, sched, fwd=fwd, bwd=bwd)
+    if why is None:
+        return msgs, plan, sched
+    return _instead(chain, sched, plan, why, smooth, forward, accuracy=True)
+
+
+def _instead(chain, sched, plan: ChainPlan, why: str, smooth: bool, forward: bool, accuracy: bool = False):
+    """The sequential sweep instead of the plan's strategy, for the reason ``why``; after a loss of accuracy
+    a smoother's canonical backward messages become dual ones where the chain has dual schedules."""
+    if accuracy and smooth and forward and sched.backward == "canonical":
+        try:
+            dual = chain_schedules(chain, backward="dual", prefer=sched.prefer)
+            msgs = run_sequential(chain, dual, smooth=smooth, forward=forward)
+        except FGraphError:
+            pass
+        else:
+            dual.plan, dual.method, dual.block = sched.plan, sched.method, sched.block
+            why += ("; the backward messages in dual form, which need no precision of an observation on "
+                    "its own")
+            return msgs, plan.instead("sequential", why), dual
+    return run_sequential(chain, sched, smooth=smooth, forward=forward), plan.instead("sequential", why), sched
 
 
 def _source_element(msg: Gaussian, n: int) -> Elements:

@@ -61,5 +61,5 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str |
     if plan.strategy == "sequential":
         messages = run_sequential(chain, sched, smooth=smooth, forward=forward)
     else:
-        messages, plan = run_parallel(chain, sched, plan, smooth=smooth, forward=forward, scales=scales)
+        messages, plan, sched = run_parallel(chain, sched, plan, smooth=smooth, forward=forward, scales=scales)
     return ChainPosterior(chain, sched, messages, plan)

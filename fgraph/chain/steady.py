@@ -173,8 +173,13 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     c = np.concatenate([c0[None], c0[None] + np.cumsum(delta, axis=0)])
     del Jb, r, ld, delta  # the smoother below needs memory more than these
 
-    def forward():
-        return Gaussian("moments", b, full_C(), c)
+    def forward(index: slice | None = None):
+        """The forward messages on ``x[0..T]``, or on ``x[index]`` alone (without building the rest)."""
+        if index is None:
+            return Gaussian("moments", b, full_C(), c)
+        ts = range(T + 1)[index]
+        C = np.stack([np.broadcast_to(C_at(t), np.shape(Cs[last])) for t in ts]) if len(ts) else None
+        return Gaussian("moments", b[index], C, c[index])
 
     def filtered_inner():  # x[t] after its own section's evidence, t < T: M_t and b_t + M_t (eta_t - J b_t)
         mean = np.empty((T,) + bs + (n,))

@@ -573,3 +573,59 @@ def test_a_bad_strategy_or_block_is_refused_by_name(options, match):
         fg.run(chain, **options)
     with pytest.raises(fg.ScheduleError, match=match):
         fg.schedule(chain, **options)
+
+
+def _sharp_sensor_chain(T, r=1e-12, seed=0):
+    """A chain whose section measures its carry-in through two sensors of noise ``r I`` before a rotating
+    transition: the observation's precision ``1 / r`` meets the process noise in the scan's combines."""
+    rng = np.random.default_rng(seed)
+    n, m = 3, 2
+    Qo, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    A, C = 0.95 * Qo, rng.standard_normal((m, n))
+    x, ys = np.zeros(n), []
+    for _ in range(T + 1):
+        ys.append(C @ x + np.sqrt(r) * rng.standard_normal(m))
+        x = A @ x + np.sqrt(0.1) * rng.standard_normal(n)
+    y = np.array(ys)
+    sec = fg.Graph("sharp")
+    sec.measurement(C, "xf", "x", "yb", name="meas")
+    sec.observe("yb", fg.per_step(y[:T]), r * np.eye(m), name="y")
+    sec.matmul(A, "xa", "xf", name="A")
+    sec.source("w", np.zeros(n), 0.1 * np.eye(n), name="w")
+    sec.addition("x_next", "xa", "w", name="plus")
+    head = fg.Graph("head")
+    head.source("x", np.zeros(n), np.eye(n), name="prior")
+    chain = fg.Chain(sec, T, carry=("x", "x_next"), head=head)
+    return chain, (A, C, 0.1 * np.eye(n), r * np.eye(m), np.zeros(n), np.eye(n), y)
+
+
+def test_a_scan_that_loses_its_accuracy_hands_over_and_says_why():
+    """Observation noise 1e-12 beside process noise 0.1: the scan's forward messages miss the section's
+    rules; the run takes the sequential sweep, whose predictions agree with a 50-digit filter."""
+    from tests.precise import kalman as precise_kalman
+
+    chain, (A, C, Q, R, m0, P0, y) = _sharp_sensor_chain(400)
+    ref = precise_kalman(A, C, Q, R, m0, P0, y)
+    post = fg.run(chain, method="parallel", smooth=False)
+    assert post.plan.requested == "parallel" and post.plan.strategy == "sequential"
+    assert "miss the section's own rules" in post.fallback
+    fwd = post.forward()
+    scale = max(1.0, np.max(np.abs(ref["predicted_means"])))
+    assert np.max(np.abs(fwd.mean - ref["predicted_means"])) < 1e-9 * scale
+    assert np.max(np.abs(fwd.cov - ref["predicted_covs"])) < 1e-9 * max(1.0, np.max(ref["predicted_covs"]))
+
+
+def test_the_accuracy_check_reads_the_messages_not_the_model():
+    """The same chain with ordinary noise passes the check, and the check measures a disturbed scan: a
+    forward message shifted by 1e-6 of its scale is reported."""
+    from fgraph.chain.guard import TOLERANCE, forward_mismatch
+
+    chain, _ = _sharp_sensor_chain(64, r=0.5)
+    post = fg.run(chain, method="parallel", smooth=False)
+    assert post.plan.strategy == "parallel" and post.fallback is None
+    fwd = post.forward()
+    sched = fg.schedule(chain)
+    assert forward_mismatch(chain, sched, fwd) < 1e-12
+    bad = fg.Gaussian("moments", fwd.mean + 1e-6 * (np.arange(fwd.mean.shape[0]) == 30)[:, None], fwd.cov,
+                      fwd.log_scale)
+    assert forward_mismatch(chain, sched, bad) > 10 * TOLERANCE

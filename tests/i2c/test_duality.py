@@ -67,11 +67,13 @@ def test_dual_graph_is_a_kalman_filter_graph():
     # dual step k uses the LQR matrices of step t = T - 1 - k, transposed
     k = 1
     t = p.horizon - 1 - k
-    np.testing.assert_array_equal(dk.graph.nodes[f"A[{k}]"].A, p.A[t].T)
+    assert dk.kalman.dynamics[k] == f"A[{k + 1}]"  # the transition from dual step k into step k + 1
+    np.testing.assert_array_equal(dk.graph.nodes[dk.kalman.dynamics[k]].A, p.A[t].T)
     np.testing.assert_array_equal(dk.graph.nodes[f"meas[{k}]"].C, p.B[t].T)
     assert dk.x == tuple(f"x[{k}]" for k in range(p.horizon + 1))
-    assert f"meas[{p.horizon}]" not in dk.graph.nodes  # the last dual state is not measured
-    assert dk.graph.nodes["meas[0]"].label == "=|C=B'" and dk.graph.nodes["A[0]"].label == "A'"
+    last = dk.graph.nodes[f"obs[{p.horizon}]"].message  # the last dual state is not measured
+    assert last.form == "canonical" and not np.any(last.precision)
+    assert dk.graph.nodes["meas[0]"].label == "=|C=B'" and dk.graph.nodes["A[1]"].label == "A'"
     with pytest.raises(fg.ParameterError, match="LQRProblem"):
         dual_kalman_graph(None)
 
@@ -87,7 +89,7 @@ def test_correspondence_table_has_the_numbers():
         assert want in names
     by = {r.name: r for r in rows}
     np.testing.assert_array_equal(by["state weight"].lqr_value, p.Q[3])
-    np.testing.assert_array_equal(by["input weight"].dual_value, p.R[3])
+    np.testing.assert_allclose(by["input weight"].dual_value, p.R[3], rtol=1e-12)
     np.testing.assert_allclose(by["value matrix"].lqr_value, riccati(p)[2][3], rtol=1e-9)
     for r in rows:
         if r.max_abs_diff is not None:

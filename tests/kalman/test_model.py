@@ -177,28 +177,31 @@ def test_simulate_with_inputs_and_singular_noise():
 
 # ------------------------------------------------------------------------------- graph layout
 def test_unrolled_graph_has_the_chain_names_and_masks_missing_rows():
-    """build_graph is the chain unrolled: edges ``edge[t]``, nodes ``node[t]``; a missing entry is a zero row
-    and column of the observation precision, a fully missing step an all-zero precision, and a fully
-    missing last step has no measurement block."""
+    """build_graph is the chain unrolled: edges ``edge[t]``, nodes ``node[t]``, section ``t`` the transition
+    into step ``t`` and its measurement; a missing entry is a zero row and column of the observation
+    precision, a fully missing step an all-zero precision."""
     m = base(C=np.eye(2), R=2.0 * np.eye(2))
     y = np.array([[1.0, 2.0], [np.nan, np.nan], [np.nan, 3.0], [np.nan, np.nan]])
     chain = build_graph(m, y)
     g = chain.graph
-    assert chain.state == ("x[0]", "x[1]", "x[2]", "x[3]")
-    assert chain.filtered == ("xf[0]", "xf[1]", "xf[2]", "x[3]")
-    assert chain.measurement == ("meas[0]", "meas[1]", "meas[2]", None)
-    assert chain.observation == ("obs[0]", "obs[1]", "obs[2]", None)
-    assert chain.transition == ("plus[0]", "plus[1]", "plus[2]") and chain.dynamics == ("A[0]", "A[1]", "A[2]")
-    assert set(g.edges) == {f"{e}[{t}]" for e in ("x", "xf", "y", "xa", "w") for t in range(3)} | {"x[3]"}
+    assert chain.state == chain.filtered == ("x[0]", "x[1]", "x[2]", "x[3]")
+    assert chain.predicted == ("xp[0]", "xp[1]", "xp[2]", "xp[3]")
+    assert chain.measurement == ("meas[0]", "meas[1]", "meas[2]", "meas[3]")
+    assert chain.observation == ("obs[0]", "obs[1]", "obs[2]", "obs[3]")
+    assert chain.transition == ("plus[1]", "plus[2]", "plus[3]") and chain.dynamics == ("A[1]", "A[2]", "A[3]")
+    assert set(g.edges) == ({f"{e}[{t}]" for e in ("x", "xp", "y") for t in range(4)}
+                            | {f"{e}[{t}]" for e in ("xa", "w") for t in range(1, 4)})
     assert g.edges["x[3]"].is_half and not g.has_cycle
-    W = [g.nodes[f"obs[{t}]"].message.to("canonical").precision for t in range(3)]
+    assert g.conn["A[1]"]["in"] == "x[0]" and g.conn["meas[1]"] == {"out": "x[1]", "in": "xp[1]", "branch": "y[1]"}
+    W = [g.nodes[f"obs[{t}]"].message.to("canonical").precision for t in range(4)]
     np.testing.assert_allclose(W[0], 0.5 * np.eye(2))
     np.testing.assert_array_equal(W[1], np.zeros((2, 2)))
     np.testing.assert_allclose(W[2], [[0.0, 0.0], [0.0, 0.5]])
-    assert set(chain.section(0)) == {"prior", "meas[0]", "obs[0]", "A[0]", "noise[0]", "plus[0]"}
-    assert chain.section(3) == []
+    np.testing.assert_array_equal(W[3], np.zeros((2, 2)))
+    assert set(chain.section(0)) == {"prior", "meas[0]", "obs[0]"}
+    assert set(chain.section(3)) == {"A[3]", "noise[3]", "plus[3]", "meas[3]", "obs[3]"}
     assert chain.observed.tolist() == [[True, True], [False, False], [False, True], [False, False]]
     drawn = build_graph(m, y[:3], labels={"A": "F", "C": "H"}).graph
-    assert drawn.nodes["A[0]"].label == "F" and drawn.nodes["meas[2]"].label == "=|H"
+    assert drawn.nodes["A[1]"].label == "F" and drawn.nodes["meas[2]"].label == "=|H"
     with pytest.raises(fg.ParameterError, match="labels"):
         build_graph(m, y, labels={"B": "G"})

@@ -431,9 +431,11 @@ def test_schedules_are_the_filter_and_two_passes():
     assert all(e.direction == "forward" for e in filt.entries if e.kind != "observation")
     rts = chain_schedule(chain, "rts")
     dual = chain_schedule(chain, "dual")
-    back_rts = [e for e in rts.entries if e.direction == "backward" and e.edge in chain.state]
-    back_dual = [e for e in dual.entries if e.direction == "backward" and e.edge in chain.state]
-    assert len(back_rts) == len(back_dual) == 4  # one backward message into every state edge
+    # x[3] ends the graph (nothing comes back on it) and xp[0] holds only the prior
+    edges = set(chain.state[:-1]) | set(chain.predicted[1:])
+    back_rts = [e for e in rts.entries if e.direction == "backward" and e.edge in edges]
+    back_dual = [e for e in dual.entries if e.direction == "backward" and e.edge in edges]
+    assert len(back_rts) == len(back_dual) == 6  # one backward message into each of those edges
     assert all(e.form == "canonical" for e in back_rts)
     assert all(e.form == "dual" for e in back_dual)
     with pytest.raises(fg.ScheduleError, match="unknown smoother method"):
