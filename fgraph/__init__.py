@@ -37,6 +37,7 @@ from fgraph.model import (
     Composite,
     Edge,
     Equality,
+    Factor,
     Graph,
     InputBlock,
     MatMul,
@@ -61,7 +62,7 @@ _display.register_svg(view.to_svg)
 
 __all__ = [
     "Gaussian", "FORMS",
-    "Node", "Equality", "Addition", "Subtraction", "MatMul", "Source", "Observation", "Composite",
+    "Node", "Factor", "Equality", "Addition", "Subtraction", "MatMul", "Source", "Observation", "Composite",
     "MeasurementBlock", "InputBlock", "Stack",
     "Graph", "Edge", "inside", "rules", "linalg", "validate",
     "Schedule", "ScheduleEntry", "schedule",

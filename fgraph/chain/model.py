@@ -148,12 +148,9 @@ class Chain:
 
 
 def _param_cores(node):
-    """``(attribute, number of core axes)`` of a node's array parameters (the rest are batch axes)."""
-    out = []
-    for attr, core in (("A", 2), ("C", 2), ("B", 2), ("message", 1)):
-        if hasattr(node, attr) and getattr(node, attr) is not None:
-            out.append((attr, core))
-    return out
+    """``(attribute, number of core axes)`` of a node's array parameters (the rest are batch axes): its
+    declared :attr:`~fgraph.model.nodes.Node.params` that are set."""
+    return [(attr, core) for attr, core in node.params if getattr(node, attr, None) is not None]
 
 
 def _shape_of(value):

@@ -1,6 +1,7 @@
 """The model: node types (elementary and composite) and the graph builder that wires them by edges."""
 
 from fgraph.model.composites import Composite, InputBlock, MeasurementBlock, Stack
+from fgraph.model.factor import Factor, checked_factor
 from fgraph.model.graph import Edge, Graph, inside, interface_dims
 from fgraph.model.nodes import (
     Addition,
@@ -17,7 +18,7 @@ from fgraph.model.nodes import (
 )
 
 __all__ = [
-    "Node", "Equality", "Addition", "Subtraction", "MatMul", "Source", "Observation",
+    "Node", "Factor", "checked_factor", "Equality", "Addition", "Subtraction", "MatMul", "Source", "Observation",
     "Composite", "MeasurementBlock", "InputBlock", "Stack", "PerStep", "per_step",
     "Graph", "Edge", "inside", "interface_dims", "covariance_status", "matrix_status",
 ]

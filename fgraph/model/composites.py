@@ -1,7 +1,8 @@
 """Composite nodes: sub-graphs with terminals that behave as one node.
 
-The built-in ones (:class:`MeasurementBlock`, :class:`InputBlock`, :class:`Stack`) come with fused shortcut
-rules; any other composite is evaluated by message passing on its inside. The inside graph itself is built
+The built-in ones (:class:`MeasurementBlock`, :class:`InputBlock`, :class:`Stack`) declare their relations
+directly (:meth:`~fgraph.model.nodes.Node.factor`) and come with fused shortcut rules; any other composite
+means its inside graph and is evaluated by message passing on it. The inside graph itself is built
 by :func:`fgraph.model.graph.inside`, so that nodes hold parameters only.
 """
 
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from fgraph.model.factor import Factor
 from fgraph.model.nodes import Node, _steps, matrix_status
 from fgraph.validate import check_matrix
 
@@ -47,6 +49,10 @@ class Composite(Node):
         (:func:`fgraph.model.graph.interface_dims`)."""
         return {}
 
+    def factor(self, dims: dict) -> "Factor | None":
+        """None: a generic composite's function is that of its inside graph (:func:`fgraph.inside`)."""
+        return None
+
     def build(self, g) -> None:  # pragma: no cover - abstract
         """Add the inside nodes to ``g``; the terminal edges are named after :attr:`interfaces`."""
         raise NotImplementedError
@@ -63,7 +69,7 @@ class MeasurementBlock(Composite):
     C : array_like, shape (..., m, n)
     """
 
-    interfaces, outputs, kind = ("out", "in", "branch"), ("out", "branch"), "measurement"
+    interfaces, outputs, kind, params = ("out", "in", "branch"), ("out", "branch"), "measurement", (("C", 2),)
 
     def without_offsets(self) -> "Node":
         return self  # no offsets
@@ -84,6 +90,11 @@ class MeasurementBlock(Composite):
         m, n = self.C.shape[-2:]
         return {"out": n, "in": n, "branch": m}
 
+    def factor(self, dims: dict) -> Factor:
+        """``out - in = 0`` and ``branch - C in = 0``."""
+        m, n = self.C.shape[-2:]
+        return Factor([{"out": np.eye(n), "in": -np.eye(n)}, {"branch": np.eye(m), "in": -self.C}])
+
     def signature(self) -> tuple:
         return tuple(sorted(self.ranks.items()))
 
@@ -96,7 +107,7 @@ class InputBlock(Composite):
     B : array_like, shape (..., n, m)
     """
 
-    interfaces, outputs, kind = ("out", "in1", "in2"), ("out",), "input"
+    interfaces, outputs, kind, params = ("out", "in1", "in2"), ("out",), "input", (("B", 2),)
 
     def without_offsets(self) -> "Node":
         return self  # no offsets
@@ -116,6 +127,11 @@ class InputBlock(Composite):
     def dims(self) -> dict:
         n, m = self.B.shape[-2:]
         return {"out": n, "in1": n, "in2": m}
+
+    def factor(self, dims: dict) -> Factor:
+        """``out - in1 - B in2 = 0``."""
+        n = self.B.shape[-2]
+        return Factor([{"out": np.eye(n), "in1": -np.eye(n), "in2": -self.B}])
 
     def signature(self) -> tuple:
         return tuple(sorted(self.ranks.items()))
@@ -149,6 +165,10 @@ class Stack(Composite):
 
     def dims(self) -> dict:
         return {"out": self.n1 + self.n2, "in1": self.n1, "in2": self.n2}
+
+    def factor(self, dims: dict) -> Factor:
+        """``out - [in1; 0] - [0; in2] = 0``."""
+        return Factor([{"out": np.eye(self.n1 + self.n2), "in1": -self.S1, "in2": -self.S2}])
 
     def signature(self) -> tuple:
         return (self.n1, self.n2)

@@ -1,8 +1,9 @@
 """Factor node types of a Forney-style factor graph.
 
 Each node type declares its interfaces in one line (an ordered tuple with ``out`` first where the node has a
-direction), a short label for drawings, and its node function in the docstring. Nodes hold parameters and
-nothing else: the message-update rules live in :mod:`fgraph.rules`, one module per node type.
+direction), a short label for drawings, its array parameters (:attr:`Node.params`) and its node function as
+data (:meth:`Node.factor`, a :class:`~fgraph.model.factor.Factor`). Nodes hold parameters and nothing else:
+the message-update rules live in :mod:`fgraph.rules`, one module per node type.
 
 Interfaces listed in ``outputs`` point away from the node: an edge on such an interface is drawn, and its
 *forward* message runs, from this node to the other end.
@@ -19,6 +20,7 @@ from fgraph import linalg as la
 from fgraph.validate import _eigen_checked, check_batch, check_matrix, check_vector, definite_factor, symmetric
 from fgraph.exceptions import DimensionError, GraphError, ParameterError
 from fgraph.messages.gaussian import Gaussian
+from fgraph.model.factor import Factor
 
 __all__ = [
     "PerStep",
@@ -137,16 +139,59 @@ class Node:
         Short text for drawings.
     name : str or None
         Set when the node is added to a graph.
+    params : tuple of (str, int)
+        Class attribute: the node's array parameters as ``(attribute, core rank)``, the core rank being the
+        number of trailing axes that are not batch (or per-section) axes: 2 for a matrix, 1 for a Gaussian
+        (its vector axis), 0 for a scalar. Chains read it to line up batch axes.
+    per_step : frozenset of str
+        The parameters given per section of a chain (:func:`per_step`). Assigning a :class:`PerStep` value
+        to an attribute declared in ``params`` marks it.
+
+    The node's meaning is :meth:`factor`; a node type without it can still carry rules, but joints,
+    conditionals and the numeric fallback rules around it need it.
     """
 
     interfaces: tuple = ()
     outputs: tuple = ()
     kind: str = "node"
     label: str = "?"
+    params: tuple = ()
     per_step: frozenset = frozenset()
 
     def __init__(self):
         self.name = None
+
+    def __setattr__(self, attr, value):
+        # a per-section value of a declared parameter marks it, so a node type needs no marking code of its own
+        if isinstance(value, PerStep) and any(attr == a for a, _ in type(self).params):
+            object.__setattr__(self, "per_step", self.per_step | {attr})
+        object.__setattr__(self, attr, value)
+
+    def factor(self, dims: dict) -> "Factor | None":
+        """The node function as data: its linear relations and Gaussian terms.
+
+        Parameters
+        ----------
+        dims : dict of str to int
+            Dimension of every interface's edge.
+
+        Returns
+        -------
+        Factor or None
+            ``Factor(relations, gaussians)``: ``relations`` a sequence of ``{interface: M}`` with ``M`` of
+            shape ``(..., r, n_interface)`` for the relations ``sum_i M_i x_i = 0``; ``gaussians``
+            ``{interface: Gaussian}``. None (composites only): the node means its inside graph.
+
+        Raises
+        ------
+        GraphError
+            By default: the node type does not declare its function.
+        """
+        raise GraphError(
+            f"node {self.name!r} ({self.kind}, class {type(self).__name__}) does not declare its node function, "
+            f"so the engine cannot form joints, conditionals or fallback messages around it: give "
+            f"{type(self).__name__} a factor(dims) method returning fgraph.model.Factor (see Node.factor)"
+        )
 
     def at(self, t: "int | slice") -> "Node":
         """This node with its per-section parameters (``per_step``) taken at section ``t``, or for a slice
@@ -224,6 +269,11 @@ class Equality(Node):
         self.degree = int(degree)
         self.interfaces = tuple(f"x{i}" for i in range(1, self.degree + 1))
 
+    def factor(self, dims: dict) -> Factor:
+        """``x1 - xj = 0`` for every ``j > 1``."""
+        eye = np.eye(dims["x1"])
+        return Factor([{"x1": eye, j: -eye} for j in self.interfaces[1:]])
+
     def check_dims(self, dims: dict) -> dict:
         known = {n for n in dims.values() if n is not None}
         if len(known) > 1:
@@ -247,11 +297,21 @@ class Addition(Node):
         n = known.pop() if known else None
         return {i: n for i in self.interfaces} if n is not None else dict(dims)
 
+    def factor(self, dims: dict) -> Factor:
+        """``out - in1 - in2 = 0``."""
+        eye = np.eye(dims["out"])
+        return Factor([{"out": eye, "in1": -eye, "in2": -eye}])
+
 
 class Subtraction(Addition):
     """Difference constraint: ``f(out, in1, in2) = delta(out - in1 + in2)``."""
 
     kind, label = "subtraction", "\u2212"
+
+    def factor(self, dims: dict) -> Factor:
+        """``out - in1 + in2 = 0``."""
+        eye = np.eye(dims["out"])
+        return Factor([{"out": eye, "in1": -eye, "in2": eye}])
 
 
 class MatMul(Node):
@@ -265,7 +325,7 @@ class MatMul(Node):
         Name shown in drawings (default ``"A"``).
     """
 
-    interfaces, outputs, kind = ("out", "in"), ("out",), "matmul"
+    interfaces, outputs, kind, params = ("out", "in"), ("out",), "matmul", (("A", 2),)
 
     def without_offsets(self) -> "Node":
         return self  # no offsets
@@ -279,6 +339,10 @@ class MatMul(Node):
 
     def dims(self) -> dict:
         return {"out": self.A.shape[-2], "in": self.A.shape[-1]}
+
+    def factor(self, dims: dict) -> Factor:
+        """``out - A in = 0``."""
+        return Factor([{"out": np.eye(self.A.shape[-2]), "in": -self.A}])
 
     def signature(self) -> tuple:
         return tuple(sorted(self.ranks.items()))
@@ -299,7 +363,7 @@ class Source(Node):
         Precision-weighted mean (with ``precision``).
     """
 
-    interfaces, outputs, kind, label = ("out",), ("out",), "source", "N"
+    interfaces, outputs, kind, label, params = ("out",), ("out",), "source", "N", (("message", 1),)
 
     def __init__(self, mean=None, cov=None, *, precision=None, xi=None):
         super().__init__()
@@ -335,6 +399,10 @@ class Source(Node):
 
     def dims(self) -> dict:
         return {"out": self.message.dim}
+
+    def factor(self, dims: dict) -> Factor:
+        """The density ``N(out; mean, cov)`` as the Gaussian term on ``out``."""
+        return Factor(gaussians={"out": self.message})
 
     def signature(self) -> tuple:
         return (self.message.form, self.status)
@@ -389,7 +457,7 @@ class Observation(Node):
         Observation noise precision (may be singular: a cost that ignores some directions).
     """
 
-    interfaces, kind, label = ("in",), "observation", "\u25a0"
+    interfaces, kind, label, params = ("in",), "observation", "\u25a0", (("message", 1),)
 
     def __init__(self, value, cov=None, *, precision=None):
         super().__init__()
@@ -416,6 +484,10 @@ class Observation(Node):
 
     def dims(self) -> dict:
         return {"in": self.message.dim}
+
+    def factor(self, dims: dict) -> Factor:
+        """The likelihood ``N(value; in, cov)`` (a point mass for a clamp) as the Gaussian term on ``in``."""
+        return Factor(gaussians={"in": self.message})
 
     def signature(self) -> tuple:
         return (self.message.form, self.status)

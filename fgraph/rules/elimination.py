@@ -1,7 +1,8 @@
 """Exact Gaussian inference on a small region of a graph, for joints and conditionals around nodes.
 
-A region is a set of nodes; its variables are the edges touching it (composites contribute their insides).
-Deterministic nodes give linear constraints, sources, observations and the inbound messages from outside
+A region is a set of nodes; its variables are the edges touching it. Each node contributes its declared
+function (:meth:`fgraph.model.nodes.Node.factor`; a generic composite its inside): its relations give linear
+constraints, its Gaussian terms soft terms; sources, observations and the inbound messages from outside
 the region give quadratic (soft) terms; a moment-form message with a singular covariance contributes soft
 terms on the range of its covariance and constraints on the rest. The posterior of the region is the
 Gaussian restricted to the constraint set, parametrised by an orthonormal basis ``N`` of the null space of
@@ -17,32 +18,12 @@ import scipy.linalg as sla
 
 from fgraph.exceptions import NumericalError
 from fgraph.messages.gaussian import Gaussian
-from fgraph.model.composites import Composite
+from fgraph.model.factor import checked_factor
 from fgraph.model.graph import inside, interface_dims
-from fgraph.model.nodes import Addition, Equality, MatMul, Observation, Source, Subtraction
 
-__all__ = ["LocalSystem", "node_relations", "local_message"]
+__all__ = ["LocalSystem", "local_message"]
 
 _EIG_RTOL = 1e-12
-
-
-def node_relations(node):
-    """Linear relations ``sum_i M_i x_i = 0`` of a deterministic node, as dicts ``{interface: M_i}``;
-    None for nodes that are soft factors (sources, observations)."""
-    if isinstance(node, Equality):
-        return [("x1", "xj", j) for j in node.interfaces[1:]]
-    if isinstance(node, Subtraction):
-        return [{"out": 1.0, "in1": -1.0, "in2": 1.0}]
-    if isinstance(node, Addition):
-        return [{"out": 1.0, "in1": -1.0, "in2": -1.0}]
-    if isinstance(node, MatMul):
-        return [{"out": 1.0, "in": ("-A", node.A)}]
-    if isinstance(node, (Source, Observation)):
-        return None
-    raise NumericalError(
-        f"node {node.name!r} ({node.kind}) does not describe its relations, so the engine cannot form "
-        f"joints around it; give its class a relations() method or register a joint rule"
-    )
 
 
 class LocalSystem:
@@ -73,8 +54,11 @@ class LocalSystem:
         self.cons.append(terms)
 
     def add_node(self, node, wiring: dict, prefix: str = "") -> None:
-        """Add a node whose interfaces map to region variables ``wiring[iface]``."""
-        if isinstance(node, Composite):
+        """Add a node's function (:meth:`~fgraph.model.nodes.Node.factor`) on the region variables
+        ``wiring[iface]``; a composite that leaves its function to its inside adds the inside's nodes, with
+        inner edges named ``prefix + edge``."""
+        fac = checked_factor(node, {i: self.vars[wiring[i]][1] for i in node.interfaces})
+        if fac is None:
             inner = inside(node)
             for e in inner.edges.values():
                 name = wiring[e.name] if e.name in node.interfaces else prefix + e.name
@@ -83,26 +67,10 @@ class LocalSystem:
                 w = {i: (wiring[e] if e in node.interfaces else prefix + e) for i, e in inner.conn[nname].items()}
                 self.add_node(n, w, prefix + nname + "/")
             return
-        rel = node_relations(node)
-        if rel is None:
-            (iface,) = node.interfaces
-            self.add_soft(wiring[iface], node.message)
-            return
-        for r in rel:
-            if isinstance(r, tuple):  # equality x1 = xj
-                _, _, j = r
-                n = self.vars[wiring["x1"]][1]
-                self.add_relation({wiring["x1"]: np.eye(n), wiring[j]: -np.eye(n)})
-                continue
-            terms = {}
-            for iface, coef in r.items():
-                name = wiring[iface]
-                n = self.vars[name][1]
-                if isinstance(coef, tuple):
-                    terms[name] = -np.asarray(coef[1])
-                else:
-                    terms[name] = coef * np.eye(n)
-            self.add_relation(terms)
+        for iface, msg in fac.gaussians.items():
+            self.add_soft(wiring[iface], msg)
+        for block in fac.relations:
+            self.add_relation({wiring[iface]: np.asarray(M, dtype=float) for iface, M in block.items()})
 
     # ------------------------------------------------------------------ solving
     def _assemble(self, idx, given: set):

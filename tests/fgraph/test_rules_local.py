@@ -250,13 +250,14 @@ def test_scheduler_uses_the_fallback_and_matches_dense():
     assert_close(post.log_evidence, dm.logZ, "log evidence", RTOL)
 
 
-def test_node_without_relations_is_a_clear_error():
+def test_node_without_a_declared_factor_is_a_clear_error():
+    """A node type that does not declare its function: the error names the node, its kind and the method."""
     class Opaque(fg.Node):
         interfaces, outputs, kind, label = ("out", "in"), ("out",), "opaque", "?"
 
     node = Opaque()
     node.name = "mystery"
-    with pytest.raises(fg.NumericalError, match="'mystery'.*relations"):
+    with pytest.raises(fg.GraphError, match=r"'mystery' \(opaque.*factor\(dims\)"):
         local_message(node, "out", {"in": fg.Gaussian.moments([0.0], [[1.0]])}, "moments")
 
 
