@@ -32,6 +32,15 @@ class Chain:
         a half edge.
     name : str, optional
 
+    Attributes
+    ----------
+    section : Graph
+        The section as given or, where per-step parameters need more batch axes to line up with the rest
+        (:attr:`batch_ndim`), a copy of it holding aligned copies of those nodes. The graphs and nodes the
+        caller passed in are never changed.
+    batch_ndim : int
+        Number of batch axes of the chain's parameters (beside the step axis of per-step ones).
+
     Examples
     --------
     >>> import numpy as np, fgraph as fg
@@ -81,6 +90,12 @@ class Chain:
         sec.check_complete()
         sec.check_acyclic()
         for name, node in sec.nodes.items():
+            undeclared = sorted(set(node.per_step) - {a for a, _ in node.params})
+            if undeclared:
+                raise GraphError(
+                    f"chain: node {name!r} ({node.kind}, class {type(node).__name__}) has per-step parameters "
+                    f"{undeclared} that its class does not declare in params (attribute, core rank), so the "
+                    f"chain cannot tell their batch axes: add them to {type(node).__name__}.params")
             steps = node.steps()
             if steps is not None and steps != self.length:
                 raise DimensionError(f"chain: node {name!r} has per-step parameters for {steps} sections, "
@@ -97,22 +112,28 @@ class Chain:
 
     def _align_batches(self):
         """Give every per-step parameter the chain's number of batch axes (singleton axes after the step
-        axis), so that broadcasting lines the step axis up with the step axis."""
-        nodes = list(self.section.nodes.values())
+        axis), so that broadcasting lines the step axis up with the step axis. The nodes that need it are
+        replaced by aligned copies in a copy of the section graph: the caller's nodes are left as they are."""
+        nodes = self.section.nodes
         extra = [g.nodes.values() for g in (self.head, self.tail) if g is not None]
         depth = 0
-        for node in nodes + [n for part in extra for n in part]:
+        for node in list(nodes.values()) + [n for part in extra for n in part]:
             for attr, core in _param_cores(node):
                 shape = _shape_of(getattr(node, attr))
                 depth = max(depth, len(shape) - core - (1 if attr in node.per_step else 0))
         self.batch_ndim = depth
-        for node in nodes:
-            for attr in node.per_step:
-                value = getattr(node, attr)
-                core = dict(_param_cores(node))[attr]
-                have = len(_shape_of(value)) - core - 1
-                if have < depth:
-                    setattr(node, attr, _insert_axes(value, depth - have))
+        aligned = {}
+        for name, node in nodes.items():
+            cores = dict(_param_cores(node))
+            grow = {a: depth - (len(_shape_of(getattr(node, a))) - cores[a] - 1) for a in node.per_step}
+            if any(k > 0 for k in grow.values()):
+                new = copy.copy(node)
+                for attr, k in grow.items():
+                    if k > 0:
+                        setattr(new, attr, _insert_axes(getattr(node, attr), k))
+                aligned[name] = new
+        if aligned:
+            self.section = self.section.copy(nodes=aligned)
 
     @property
     def dim(self) -> int:

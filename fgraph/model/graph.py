@@ -113,6 +113,31 @@ class Graph:
         self._parent: dict[str, str] = {}  # union-find over nodes, to know about cycles while building
         self._cycle_edge: str | None = None
 
+    def copy(self, nodes: dict | None = None) -> "Graph":
+        """A copy of the graph with its own edges and wiring, sharing the node objects.
+
+        Parameters
+        ----------
+        nodes : dict of str to Node, optional
+            Nodes (by name) to hold in place of this graph's own, e.g. copies with other parameters; each
+            must have the interfaces of the node it replaces.
+
+        Raises
+        ------
+        GraphError
+            When a replacement names no node of the graph or has other interfaces.
+        """
+        nodes = dict(nodes or {})
+        for n, node in nodes.items():
+            if n not in self.nodes or node.interfaces != self.nodes[n].interfaces:
+                raise GraphError(f"graph {self.name!r}: cannot put {node!r} in place of node {n!r}")
+        new = copy.copy(self)
+        new.nodes = {**self.nodes, **nodes}
+        new.conn = {n: dict(w) for n, w in self.conn.items()}
+        new.edges = {k: Edge(e.name, e.dim, list(e.ends), e.tail) for k, e in self.edges.items()}
+        new._parent, new._counters = dict(self._parent), dict(self._counters)
+        return new
+
     # ------------------------------------------------------------------ building
     def variable(self, name: str, dim: int | None = None) -> str:
         """Declare an edge (variable) ``name`` with an optional dimension; returns the name.

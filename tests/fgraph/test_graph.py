@@ -2,6 +2,7 @@
 
 import networkx as nx
 import numpy as np
+import pytest
 
 import fgraph as fg
 from tests.dense import DenseModel
@@ -84,3 +85,20 @@ def test_components_and_evidence_of_a_forest():
     ref = DenseModel(g)
     ref.solve()
     np.testing.assert_allclose(post.log_evidence, ref.logZ, rtol=1e-12)
+
+
+def test_copy_has_its_own_wiring_and_takes_replacement_nodes():
+    g = fg.Graph("original")
+    g.source("x", [0.0], [[1.0]], name="prior")
+    g.matmul([[2.0]], "y", "x", name="A")
+    other = fg.MatMul([[3.0]])
+    other.name = "A"
+    c = g.copy(nodes={"A": other})
+    assert c.nodes["A"] is other and g.nodes["A"] is not other and c.nodes["prior"] is g.nodes["prior"]
+    c.observe("y", [1.0], [[0.5]], name="obs")
+    assert "obs" not in g.nodes and len(g.edges["y"].ends) == 1 and "y" not in g.conn.get("obs", {})
+    np.testing.assert_allclose(fg.infer(c).marginal("y").mean, [3.0 * (1.0 * 3.0) / (9.0 + 0.5)])
+    with pytest.raises(fg.GraphError, match="in place of node 'prior'"):
+        g.copy(nodes={"prior": fg.Addition()})
+    with pytest.raises(fg.GraphError, match="in place of node 'B'"):
+        g.copy(nodes={"B": fg.MatMul([[1.0]])})
