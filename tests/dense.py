@@ -1,8 +1,11 @@
 """Dense reference inference for any factor graph: the joint Gaussian of all edges, conditioned directly.
 
-Independent of the engine's message passing: every edge is a block of one big vector ``x``; sources,
-observations and their noise give a quadratic ``-x'Jx/2 + h'x + c``; deterministic nodes (equality, sum,
-matrix), clamps and the null directions of singular covariances give linear constraints ``H x = d``. The
+Independent of the engine's message passing: every edge is a block of one big vector ``x``. Each node
+contributes the function it declares (:meth:`fgraph.Node.factor`, read here directly, not through the
+engine's elimination; a generic composite its inside graph): its Gaussian terms (sources, observations) give
+a quadratic ``-x'Jx/2 + h'x + c``, its linear relations (equality, sum, matrix), clamps and the null
+directions of singular covariances give linear constraints ``H x = d``. A term's scale enters ``c`` as the
+message defines it (``exp(log_scale) N(mean, cov)``, ``exp(log_scale - x'Wx/2 + xi'x)``). The
 posterior is the Gaussian restricted to the constraint set, solved from the KKT system
 
     [[J, H'], [H, 0]] [x; lam] = [h; d],
@@ -84,27 +87,15 @@ class DenseModel:
             if only is not None and nname not in only:
                 continue
             w = {i: en(e) for i, e in g.conn[nname].items()}
-            if isinstance(node, fg.Composite):
+            fac = node.factor({i: self.offsets[w[i]][1] for i in node.interfaces})
+            if fac is None:  # a generic composite means its inside graph
                 self._collect(fg.inside(node), prefix + nname + "/", {i: w[i] for i in node.interfaces})
-            elif isinstance(node, fg.Equality):
-                ifs = node.interfaces
-                n = self.offsets[w[ifs[0]]][1]
-                for j in ifs[1:]:
-                    self._terms.append(("hard", {w[ifs[0]]: np.eye(n), w[j]: -np.eye(n)}, np.zeros(n)))
-            elif isinstance(node, fg.Subtraction):
-                n = self.offsets[w["out"]][1]
-                self._add_hard({w["out"]: np.eye(n), w["in1"]: -np.eye(n), w["in2"]: np.eye(n)}, n)
-            elif isinstance(node, fg.Addition):
-                n = self.offsets[w["out"]][1]
-                self._add_hard({w["out"]: np.eye(n), w["in1"]: -np.eye(n), w["in2"]: -np.eye(n)}, n)
-            elif isinstance(node, fg.MatMul):
-                A = self._b(node.A)
-                self._add_hard({w["out"]: np.eye(A.shape[0]), w["in"]: -A}, A.shape[0])
-            elif isinstance(node, (fg.Source, fg.Observation)):
-                (iface,) = node.interfaces
-                self._add_gaussian(w[iface], node.message)
-            else:
-                raise TypeError(f"dense reference: unknown node {node!r}")
+                continue
+            for block in fac.relations:
+                mats = {w[i]: self._b(M) for i, M in block.items()}
+                self._add_hard(mats, next(iter(mats.values())).shape[0])
+            for iface, msg in fac.gaussians.items():
+                self._add_gaussian(w[iface], msg)
 
     def _add_hard(self, blocks, r, d=None):
         # merge repeated variables (e.g. in1 and in2 on the same edge cannot happen in a valid graph)
@@ -113,23 +104,18 @@ class DenseModel:
     def _add_gaussian(self, name, msg: fg.Gaussian):
         o, n = self.offsets[name]
         sl = slice(o, o + n)
-        if msg.form == "canonical":
-            xi, W = self._bv(msg.xi), self._b(msg.precision)
-            w, U = np.linalg.eigh(W)
-            keep = w > 1e-12 * max(np.max(np.abs(w)), 1e-300)
-            pinv = (U[:, keep] / w[keep]) @ U[:, keep].T
-            c = 0.5 * (np.sum(np.log(w[keep])) - keep.sum() * LOG2PI - xi @ pinv @ xi)
-            self._terms.append(("soft", sl, W, xi, c))
+        ls = 0.0 if msg.log_scale is None else float(self._take(msg.log_scale, 0))
+        if msg.form == "canonical":  # exp(ls - x'Wx/2 + xi'x)
+            self._terms.append(("soft", sl, self._b(msg.precision), self._bv(msg.xi), ls))
             return
-        m, V = self._bv(msg.mean), self._b(msg.cov)
+        m, V = self._bv(msg.mean), self._b(msg.cov)  # exp(ls) N(m, V): a density on the range of V
         w, U = np.linalg.eigh(V)
         top = np.max(np.abs(w)) if w.size else 0.0
         keep = w > 1e-12 * top if top > 0 else np.zeros(n, bool)
         U1, U0, w1 = U[:, keep], U[:, ~keep], w[keep]
-        if keep.any():
-            P = (U1 / w1) @ U1.T
-            c = -0.5 * (keep.sum() * LOG2PI + np.sum(np.log(w1)) + m @ P @ m)
-            self._terms.append(("soft", sl, P, P @ m, c))
+        P = (U1 / w1) @ U1.T
+        c = ls - 0.5 * (keep.sum() * LOG2PI + np.sum(np.log(w1)) + m @ P @ m)
+        self._terms.append(("soft", sl, P, P @ m, c))
         if (~keep).any():
             self._terms.append(("hard", {name: U0.T}, U0.T @ m))
 

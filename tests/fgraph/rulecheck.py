@@ -149,14 +149,21 @@ class Spec:
 
 
 # --------------------------------------------------------------------------- graphs
-def tiny_graph(make_node, inbound: dict, probe_on: str | None = None, probe_params=None, name="n"):
+def tiny_graph(make_node, inbound: dict, probe_on: str | None = None, probe_params=None, name="n",
+               scales=None):
     """Graph with the node ``name`` (interfaces on edges of the same names), a Source per inbound interface
-    (``inbound[iface]`` are its keyword arguments, the node is ``src_<iface>``) and optionally a probe."""
+    (``inbound[iface]`` are its keyword arguments, the node is ``src_<iface>``) and optionally a probe.
+
+    ``scales``: ``{iface: s}`` multiplies the inbound source on ``iface`` by ``exp(s)`` (its message's log
+    scale grows by ``s``), so that rules are seen to carry scales through."""
     g = fg.Graph("rule-check")
     node = make_node()
     g.add(node, *node.interfaces, name=name)
     for iface, kw in inbound.items():
-        g.add(fg.Source(**kw), iface, name=f"src_{iface}")
+        src = fg.Source(**kw)
+        if scales and iface in scales:
+            src.message = src.message.with_scale(src.message.log_scale + scales[iface])
+        g.add(src, iface, name=f"src_{iface}")
     if probe_on is not None:
         p, P = probe_params
         g.add(fg.Source(p, P), probe_on, name="probe")
@@ -374,7 +381,9 @@ def predict(rule, node, out, msgs: dict):
     for iface, form in pairs:
         assert msgs[iface].form == form, f"{rule.name}: {iface} must be {form}, got {msgs[iface].form}"
     args = [msgs[i] for i, _ in pairs]
-    if rule.out == "*":
+    if rule.numeric:  # a numeric fallback decides from the messages themselves
+        pred = rule.check(node, out, {i: m for (i, _), m in zip(pairs, args)})
+    elif rule.out == "*":
         infos = [(i, Inbound(m.form, status_of(m), False)) for (i, _), m in zip(pairs, args)]
         pred = rule.check(node, (out, infos))
     else:
@@ -433,6 +442,8 @@ def check_rule(
     rtol=RTOL,
     probes=3,
     dense_node=None,
+    scales=False,
+    reference=None,
 ):
     """Realise the inbound ``specs`` by sources, apply ``rule`` and check its message against the dense model.
 
@@ -447,12 +458,23 @@ def check_rule(
     ``n`` gives the dimension of interfaces whose dimension the node does not imply; ``batch`` is the batch
     shape of the inbound messages and ``node_batch`` that of the node's matrix. Where the two broadcast,
     the dense model (which takes one batch index for everything) is built from ``dense_node`` (the node
-    with its matrix broadcast to the full batch) and from the inbound parameters broadcast likewise.
+    with its matrix broadcast to the full batch) and from the inbound parameters broadcast likewise. With
+    ``scales`` the inbound messages carry random non-zero log scales (see :func:`tiny_graph`).
+
+    ``reference`` (``{interface: Spec}``) adds sources that only the forward messages of dual inputs see: the
+    rest of a larger graph, for a rule that reads a dual message but not what its reference depends on
+    (a generic rule reads no message on its outgoing interface, the reference of a dual input may).
+
+    A result without a scale (``log_scale`` None) from inputs that all carry one is accepted only where the
+    message has infinite mass: the dense model with a probe on ``out`` has no finite evidence.
     """
     full = np.broadcast_shapes(tuple(batch), tuple(node_batch))
     rng = np.random.default_rng(seed)
     dims = fg.model.interface_dims(make_node())
     kwargs = {i: source_kwargs(rng, s.realised, s.status, dims.get(i, n), batch) for i, s in specs.items()}
+    ref_kwargs = {i: source_kwargs(rng, s.realised, s.status, dims.get(i, n), batch)
+                  for i, s in (reference or {}).items()}
+    logs = {i: float(rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 2.0)) for i in specs} if scales else None
 
     nb = len(batch)
     dense_kwargs = {
@@ -460,9 +482,14 @@ def check_rule(
     }
 
     def make_graph(pp=None, probe_on=None):
-        return tiny_graph(dense_node or make_node, dense_kwargs, probe_on, pp)
+        return tiny_graph(dense_node or make_node, dense_kwargs, probe_on, pp, scales=logs)
 
-    g0 = tiny_graph(make_node, kwargs)
+    def make_reference_graph():
+        wide = {**dense_kwargs, **{i: {k: np.broadcast_to(v, full + np.shape(v)[nb:]) for k, v in kw.items()}
+                                   for i, kw in ref_kwargs.items()}}
+        return tiny_graph(dense_node or make_node, wide)
+
+    g0 = tiny_graph(make_node, kwargs, scales=logs)
     node = g0.nodes["n"]
     msgs = inbound_messages(g0, kwargs)
     g = make_graph()
@@ -476,7 +503,10 @@ def check_rule(
     for i, s in specs.items():
         if s.form != "dual":
             continue
-        refs = [forward_reference(make_graph, i, f"src_{i}", idx) for idx in elements(full)]
+        try:
+            refs = [forward_reference(make_reference_graph, i, f"src_{i}", idx) for idx in elements(full)]
+        except ValueError:  # no finite forward message on the edge to express the dual message against
+            return Outcome(None, None, None, g, msgs, inconsistent=True)
         m = np.stack([r[0] for r in refs]).reshape(full + refs[0][0].shape)
         V = np.stack([r[1] for r in refs]).reshape(full + refs[0][1].shape)
         # the dense covariance of a point mass is zero up to round-off (which the user-input check refuses)
@@ -511,5 +541,16 @@ def check_rule(
         assert res.ref is msgs[out], "a dual result must refer to the forward message on its edge"
     else:
         scale = all(s.form != "dual" for s in specs.values())
+        if scale and res.log_scale is None:
+            p, P = probe(res.dim, 0)
+            for idx in elements(full):
+                dm = DenseModel(make_graph((p, P), out), batch_index=idx)
+                try:
+                    dm.solve()
+                except ValueError:
+                    continue
+                raise AssertionError(f"{rule.name} dropped the scale of a message of finite mass "
+                                     f"(dense log evidence {dm.logZ:.6g} with a probe, element {idx})")
+            return Outcome(res, pred, None, g, msgs)
         check_against_dense(lambda pp: make_graph(pp, out), out, res, rtol=rtol, probes=probes, scale=scale)
     return Outcome(res, pred, None, g, msgs)
