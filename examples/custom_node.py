@@ -1,17 +1,22 @@
 """Writing a custom node type with its own message-update rules, checked against built-in nodes.
 
-A *scaling* node ``f(out, in) = delta(out - c in)`` with a scalar ``c`` is declared in a few lines (its
-interfaces, the output direction, a kind for the rule registry and a label for drawings). Its rules are
-two small pure functions registered with :func:`fgraph.rules.register`, keyed by (node kind, outgoing
-interface, inbound forms):
+A *scaling* node ``f(out, in) = delta(out - c in)`` is one class that says what it is once: its interfaces,
+the output direction, a kind for the rule registry, a label for drawings, its array parameter with its core
+rank (``params = (("c", 0),)``: ``c`` is a scalar, any leading axes are batch or chain-step axes) and its
+function as data (``factor``: the relation ``out - c in = 0``). Its rules are two small pure functions
+registered with :func:`fgraph.rules.register`, keyed by (node kind, outgoing interface, inbound forms):
 
 * forward ``out`` from a moment-form message: ``m_out = c m``, ``V_out = c^2 V``;
 * backward ``in`` from a canonical message: ``xi_in = c xi``, ``W_in = c^2 W``.
 
 Both invert nothing, so they hold for ``c = 0`` too. Before the backward rule is registered the scheduler
-refuses the model with an error that names the missing key and prints a stub to paste; afterwards an AR(1)
-chain ``x[t+1] = c x[t] + w[t]`` built with the new node gives the same marginals and evidence as the
-same chain built with the built-in matrix node ``MatMul(c I)``.
+computes the backward messages with the numeric fallback rule, which eliminates the declared factor densely
+(a node without rules or factor would get an error that names the missing key and prints a stub to paste);
+registered, the closed-form rule takes its place. An AR(1) chain ``x[t+1] = c x[t] + w[t]`` built with the new node gives the same marginals and evidence as the
+same chain built with the built-in matrix node ``MatMul(c I)``. Nothing else in the toolkit knows the new
+node, yet joints and conditionals around it come from its declared factor, and a :class:`fgraph.Chain` with
+a per-step ``c = fg.per_step(...)`` runs sequentially and in parallel over time to the unrolled graph's
+answer.
 
 Figures written to ``--out``: ``trajectory.png`` (smoothed marginals of both models, which coincide) and
 ``graph.svg`` (a short chain with the new ``×c`` boxes and its schedule, rules shown).
@@ -29,14 +34,21 @@ from fgraph.rules import register
 
 
 class Scale(fg.Node):
-    """Scaling by a scalar: ``f(out, in) = delta(out - c in)``."""
+    """Scaling by a scalar: ``f(out, in) = delta(out - c in)``; ``c`` of shape ``(...)`` (batch axes)."""
 
-    interfaces, outputs, kind = ("out", "in"), ("out",), "scale"
+    interfaces, outputs, kind, label, params = ("out", "in"), ("out",), "scale", "\u00d7c", (("c", 0),)
 
-    def __init__(self, c: float):
+    def __init__(self, c):
         super().__init__()
-        self.c = float(c)
-        self.label = f"\u00d7{self.c:g}"
+        self.c = c if isinstance(c, fg.PerStep) else np.asarray(c, dtype=float)  # per_step(c) marks itself
+        if self.c.ndim == 0:
+            self.label = f"\u00d7{float(self.c):g}"
+
+    def factor(self, dims: dict) -> fg.Factor:
+        """``out - c in = 0``: what joints, conditionals and fallback rules around the node read."""
+        eye = np.eye(dims["out"])
+        c = np.asarray(self.c, dtype=float)[..., None, None]
+        return fg.Factor([{"out": np.broadcast_to(eye, c.shape[:-2] + eye.shape), "in": -c * eye}])
 
     def check_dims(self, dims: dict) -> dict:
         """Both edges have the same dimension."""
@@ -49,28 +61,32 @@ class Scale(fg.Node):
         return {i: n for i in self.interfaces}
 
     def signature(self) -> tuple:
-        return (self.c == 0.0,)  # rule choices depend on whether c is zero
+        return (bool(np.all(self.c != 0.0)), bool(np.any(self.c != 0.0)))  # rule choices depend on c = 0
 
 
 def _status(node, statuses):
     """A zero scale sends a point mass forward and a vague message backward; otherwise nothing changes."""
-    return "zero" if node.c == 0.0 else statuses[0]
+    if np.all(node.c != 0.0):
+        return statuses[0]
+    return "zero" if not np.any(node.c) else "singular"
 
 
 def register_forward():
     @register("scale", "out", inputs={"in": "moments"}, out="moments", check=_status)
     def scale_out_moments(node, x):
         """``m = c m_in``, ``V = c^2 V_in`` (the scale of the message is unchanged)."""
-        c = node.c
-        return fg.Gaussian.moments(c * x.mean, c * c * x.cov, x.log_scale, check=False)
+        c = np.asarray(node.c, dtype=float)
+        return fg.Gaussian.moments(c[..., None] * x.mean, (c * c)[..., None, None] * x.cov, x.log_scale,
+                                   check=False)
 
 
 def register_backward():
     @register("scale", "in", inputs={"out": "canonical"}, out="canonical", check=_status)
     def scale_in_canonical(node, y):
         """``xi = c xi_out``, ``W = c^2 W_out``: the message ``mu_out(c x)``."""
-        c = node.c
-        return fg.Gaussian.canonical(c * y.xi, c * c * y.precision, y.log_scale, check=False)
+        c = np.asarray(node.c, dtype=float)
+        return fg.Gaussian.canonical(c[..., None] * y.xi, (c * c)[..., None, None] * y.precision, y.log_scale,
+                                     check=False)
 
 
 def ar1(y, c: float, q: float, r: float, *, custom: bool) -> fg.Graph:
@@ -87,6 +103,20 @@ def ar1(y, c: float, q: float, r: float, *, custom: bool) -> fg.Graph:
     return g
 
 
+def ar1_chain(y, c, q: float, r: float) -> fg.Chain:
+    """The AR(1) model as a :class:`fgraph.Chain` with a per-step ``c`` (shape ``(T,)``): section ``t`` maps
+    ``x[t]`` (observed as ``y[t]``) to ``x[t+1]``."""
+    sec = fg.Graph("ar1 section")
+    sec.equality("x", "xo", "xc", name="eq")
+    sec.observe("xo", fg.per_step(np.asarray(y, dtype=float)[:, None]), [[r]], name="y")
+    sec.add(Scale(fg.per_step(c)), "a", "xc", name="c")
+    sec.source("w", [0.0], [[q]], name="w")
+    sec.addition("x_next", "a", "w", name="plus")
+    head = fg.Graph("prior")
+    head.source("x", [0.0], [[1.0]], name="prior")
+    return fg.Chain(sec, len(y), carry=("x", "x_next"), head=head)
+
+
 def main(argv=None) -> None:
     args = _common.setup("custom_node", __doc__, argv)
     T, c, q, r = 40, 0.9, 0.2, 0.5
@@ -98,15 +128,19 @@ def main(argv=None) -> None:
     y = x + rng.normal(0.0, np.sqrt(r), T)
 
     register_forward()
-    try:
-        fg.schedule(ar1(y[:3], c, q, r, custom=True))
-    except fg.RuleNotFoundError as exc:
-        print("  with only the forward rule registered, the scheduler says:")
-        for line in str(exc).splitlines()[:3]:
-            print(f"    | {line}")
-    else:
-        raise SystemExit("expected a RuleNotFoundError before the backward rule is registered")
+    short = ar1(y[:3], c, q, r, custom=True)
+    before = fg.schedule(short)
+    fallback = [e for e in before.entries if e.node == "c0" and e.interface == "in"]
+    print(f"  with only the forward rule registered, the backward message {fallback[0].node}.in is planned "
+          f"with the numeric fallback [{fallback[0].rule}] (dense elimination of the declared factor)")
+    m_before = fg.run(short, before).marginal("x0").mean[0]
     register_backward()
+    after = [e.rule for e in fg.schedule(short).entries if e.node == "c0" and e.interface == "in"]
+    m_after = fg.infer(short).marginal("x0").mean[0]
+    print(f"  registered, the closed-form rule takes its place: [{after[0]}]; "
+          f"|change of the marginal| {abs(m_after - m_before):.1e}")
+    if after != ["scale_in_canonical"] or abs(m_after - m_before) > 1e-10:
+        raise SystemExit("the closed-form backward rule was not chosen, or disagrees with the fallback")
 
     custom = ar1(y, c, q, r, custom=True)
     builtin = ar1(y, c, q, r, custom=False)
@@ -123,6 +157,27 @@ def main(argv=None) -> None:
         raise SystemExit("the custom node disagrees with the built-in matrix node")
     zero = fg.infer(ar1(y[:3], 0.0, q, r, custom=True)).marginal("x1")
     print(f"  with c = 0 the chain restarts: x1 ~ N({zero.mean[0]:.3f}, {zero.cov[0, 0]:.3f})")
+
+    # joints and conditionals around the new node come from its declared factor
+    cj, bj = pc.joint("c5"), pb.joint("c5")
+    cond = pc.conditional("c5", target="in", given="out")
+    d_joint = max(np.max(np.abs(cj.mean - bj.mean)), np.max(np.abs(cj.cov - bj.cov)))
+    print(f"  joint of (a5, x5) around the scale node vs MatMul: max difference {d_joint:.2e}; "
+          f"p(x5 | a5) = N({cond.K[0, 0]:.4f} a5 + {cond.k[0]:.2e}, {cond.cov[0, 0]:.1e})")
+    if d_joint > 1e-10 or abs(cond.K[0, 0] - 1.0 / c) > 1e-10:
+        raise SystemExit("the joint around the custom node disagrees with the built-in matrix node")
+
+    # a chain whose sections each have their own c, run both ways and against its unrolled graph
+    chain = ar1_chain(y, c + 0.05 * np.sin(np.arange(T)), q, r)
+    unrolled = fg.infer(chain.unroll())
+    ref = np.stack([unrolled.marginal(f"x[{t}]").mean for t in range(T + 1)])
+    for method in ("sequential", "parallel"):
+        cp = fg.run(chain, method=method)
+        d = max(np.max(np.abs(cp.marginal("x").mean - ref)),
+                abs(float(cp.log_evidence) - float(unrolled.log_evidence)))
+        print(f"  chain with a per-step c, {method} run vs the unrolled graph: max difference {d:.2e}")
+        if d > 1e-9:
+            raise SystemExit(f"the {method} chain with the custom node disagrees with its unrolled graph")
 
     t = np.arange(T)
     fig = view.plot_trajectory(None, t, mb, vb, truth=x, observations=y, name="MatMul model",
