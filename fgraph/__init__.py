@@ -52,7 +52,8 @@ from fgraph.model import (
     per_step,
 )
 from fgraph import rules
-from fgraph.inference import LinearGaussian, LoopyResult, Posterior, Schedule, ScheduleEntry, loopy_bp
+from fgraph.inference import (ExactPosterior, LinearGaussian, LoopyResult, Posterior, Schedule, ScheduleEntry,
+                              infer_exact, loopy_bp)
 from fgraph.chain import Chain, ChainPlan, ChainPosterior, ChainSchedule
 from fgraph.api import infer, run, schedule
 from fgraph import view
@@ -66,7 +67,7 @@ __all__ = [
     "MeasurementBlock", "InputBlock", "Stack",
     "Graph", "Edge", "inside", "rules", "linalg", "validate",
     "Schedule", "ScheduleEntry", "schedule",
-    "run", "infer", "Posterior", "LinearGaussian", "loopy_bp", "LoopyResult",
+    "run", "infer", "Posterior", "LinearGaussian", "loopy_bp", "LoopyResult", "ExactPosterior", "infer_exact",
     "Chain", "ChainSchedule", "ChainPlan", "ChainPosterior", "PerStep", "per_step",
     "FGraphError", "DimensionError", "ParameterError", "GraphError", "CycleError", "ScheduleError",
     "RuleNotFoundError", "NumericalError",

@@ -10,6 +10,7 @@ from __future__ import annotations
 from fgraph.chain import Chain, run_chain, schedule_chain
 from fgraph.exceptions import GraphError, ScheduleError
 from fgraph.inference import engine
+from fgraph.inference.exact import infer_exact
 from fgraph.inference.schedule import schedule as schedule_graph
 from fgraph.model.graph import Graph
 
@@ -56,10 +57,23 @@ def run(model, schedule=None, **options):
 
 
 def infer(model, targets=None, **options):
-    """Schedule and run in one step: ``run(model, schedule(model, targets, **options))``."""
+    """Schedule and run in one step: ``run(model, schedule(model, targets, **options))``.
+
+    ``method="exact"`` on a graph solves the joint of all its edges instead (:func:`fgraph.inference.exact.
+    infer_exact`): exact on graphs with cycles, point masses through wide matrices and vague messages through
+    tall ones, and refusing an improper posterior or contradicting constraints by name.
+    """
     _check_model(model, "infer")
     if isinstance(model, Chain):
         if targets is not None:
             raise ScheduleError("a chain is inferred whole: no targets")
         return run_chain(model, None, **options)
+    if options.get("method") == "exact":
+        rest = sorted(set(options) - {"method"})
+        if rest:
+            raise ScheduleError(f"method='exact' solves the whole graph and takes no schedule options, got {rest}")
+        return infer_exact(model, targets)
+    if "method" in options:
+        raise ScheduleError(f"method must be 'exact' for a graph (or left out for message passing), got "
+                            f"{options['method']!r}")
     return engine.infer(model, targets, **options)
