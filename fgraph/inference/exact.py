@@ -36,7 +36,7 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from fgraph.exceptions import FGraphError, NumericalError, ScheduleError
+from fgraph.exceptions import NumericalError, ScheduleError
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.factor import checked_factor
 from fgraph.model.graph import Graph, inside

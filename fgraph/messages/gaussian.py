@@ -67,6 +67,10 @@ class Gaussian:
                  "_finite", "_logdet")
 
     def __init__(self, form, a, b, log_scale=None, ref=None):
+        if type(a) is not np.ndarray:  # (array_like parameters from outside the engine)
+            a = np.asarray(a, dtype=float)
+        if type(b) is not np.ndarray:
+            b = np.asarray(b, dtype=float)
         self.form = form
         self._mean = self._cov = self._xi = self._prec = self._xt = self._Wt = None
         if form == "moments":

@@ -594,3 +594,10 @@ def test_indexing_out_of_range_is_an_index_error():
     g = fg.Gaussian.moments(np.zeros((4, 3, 2)), np.eye(2)[None, None])
     with pytest.raises(IndexError):
         g[:, 5]
+
+
+def test_a_message_built_from_lists_is_the_message_built_from_arrays():
+    a = fg.Gaussian("moments", [0.5, 1.0], [[2.0, 0.1], [0.1, 1.0]], None)
+    b = fg.Gaussian("moments", np.array([0.5, 1.0]), np.array([[2.0, 0.1], [0.1, 1.0]]), None)
+    assert a.dim == 2 and a.batch_shape == ()
+    np.testing.assert_array_equal(a.to("canonical").precision, b.to("canonical").precision)
