@@ -99,13 +99,13 @@ def cell(n: int, T: int, tv: bool, reps: int, seq_max: int) -> dict:
         if s == "sequential" and T > seq_max:
             short = model(n, seq_max, tv)
             ys = simulate(short, seq_max, seed=1).y
-            out[s] = best(lambda: kalman_smoother(short, ys, strategy=s), 1) * T / seq_max
+            out[s] = best(lambda mod=short, y=ys, s=s: kalman_smoother(mod, y, strategy=s), 1) * T / seq_max
             out[s + "_extrapolated"] = True
             continue
         res = kalman_smoother(mod, y, strategy=s)
         if s == "auto":
             ran = res.plan.strategy
-        out[s] = best(lambda: kalman_smoother(mod, y, strategy=s), reps)
+        out[s] = best(lambda s=s: kalman_smoother(mod, y, strategy=s), reps)
     if T > seq_max:
         short = model(n, seq_max, tv)
         ys = simulate(short, seq_max, seed=1).y
