@@ -405,15 +405,23 @@ class _Planner:
             return self.choose(node, out, num, backward)
         except RuleNotFoundError:
             pass
+        got = self.local_rule(node, out, values)
+        if got is None:
+            raise exc
+        return got
+
+    def local_rule(self, node, out, values):
+        """The first numeric fallback rule (:mod:`fgraph.rules.local`) that computes the message from the
+        inbound ``values`` (every other interface's), as a choice, or None."""
         others = {k: values[k] for k in node.interfaces if k != out and k in values}
+        if len(others) != len(node.interfaces) - 1:
+            return None
         for rule in _rules.candidates("local", "*"):
-            if len(others) != len(node.interfaces) - 1:
-                break
             status = rule.check(node, out, others)
             if status is not None:
                 inputs = tuple((k, values[k].form) for k in node.interfaces if k != out)
                 return rule, inputs, (), status, rule.out
-        raise exc
+        return None
 
     def choose(self, node, out, avail, backward):
         cands = _rules.candidates(node.kind, out)
@@ -440,7 +448,9 @@ class _Planner:
             raise _rules.missing_rule_error(node, out, self.g.conn[node.name][out], avail)
         return best[1]
 
-    def evaluate(self, rule, node, out, avail):
+    def evaluate(self, rule, node, out, avail, *, raw: bool = False):
+        """``(cost, inputs, conversions, status, form)`` of ``rule`` for this message, or None where it does
+        not apply; ``raw`` keeps a risky status's ``"?"`` (the check cannot tell) instead of costing it."""
         spec = rule.inputs
         pairs = list(spec) if isinstance(spec, tuple) else spec.assign(node, out, avail)
         if pairs is None:
@@ -469,7 +479,7 @@ class _Planner:
             status, form = res
         else:
             status, form = res, rule.out
-        if status.startswith("?"):
+        if status.startswith("?") and not raw:
             status = status[1:]
             cost += _RISKY_COST
         return cost, tuple(pairs), tuple(conversions), status, form
