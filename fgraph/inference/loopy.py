@@ -3,13 +3,20 @@
 Exact inference (:func:`fgraph.schedule`) refuses graphs with cycles; :func:`loopy_bp` iterates the same
 message-update rules instead.
 
-The schedule
+Schedules
     An iteration updates messages in an order given by a schedule, a function of the graph that lists
     ``(node, interface)`` messages (each at least once); every update reads the latest inbound messages
-    (Gauss-Seidel). All messages start vague. The default, :func:`sweep`, takes every message in
-    breadth-first node order from the first node added, then in reverse (forward-backward). On a graph
-    without cycles the reverse sweep of the first iteration computes every message towards the first node
-    exactly and the forward sweep of the second every other one, so the third iteration changes nothing.
+    (Gauss-Seidel). All messages start vague.
+
+    * :func:`colours` (the default): the nodes are coloured greedily in breadth-first order so that no two
+      neighbours share a colour, and an iteration updates the messages out of each colour class in turn.
+      Messages out of one class read none of each other, so a class is one vectorised step; trees and
+      grids take two classes.
+    * :func:`sweep`: every message in breadth-first node order from the first node added, then in reverse
+      (forward-backward). On a graph without cycles the reverse sweep of the first iteration computes every
+      message towards the first node exactly and the forward sweep of the second every other one, so the
+      third iteration changes nothing; its updates depend on each other in long chains (as many steps as
+      the search is deep), so it vectorises less.
 Rules
     Every message is computed by the rule the exact scheduler would choose (:class:`fgraph.schedule`'s
     planner) from what its inbound messages are at that moment: their forms and statuses (zero, definite or
@@ -74,7 +81,7 @@ from fgraph.messages.gaussian import Gaussian
 from fgraph.messages.products import marginal as _edge_marginal
 from fgraph.model.graph import Graph
 
-__all__ = ["loopy_bp", "LoopyResult", "sweep"]
+__all__ = ["loopy_bp", "LoopyResult", "colours", "sweep"]
 
 
 @dataclass(frozen=True)
@@ -183,14 +190,36 @@ def _bfs_nodes(g: Graph) -> list:
 def sweep(graph: Graph) -> list:
     """One iteration of the sweep schedule: every message in breadth-first node order, then in reverse.
 
-    Exact on a graph without cycles after three iterations. Its updates depend on each other in chains as
-    long as the breadth-first search is deep: that many vectorised levels per sweep.
+    Exact on a graph without cycles after three iterations; a long sequence of dependent updates (as many
+    levels as the breadth-first search is deep), so it vectorises less than :func:`colours`.
     """
     order = [(n, i) for n in _bfs_nodes(graph) for i in graph.nodes[n].interfaces]
     return order + order[::-1]
 
 
-_SCHEDULES = {"sweep": sweep}
+def colours(graph: Graph) -> list:
+    """One iteration of the colour schedule: the messages out of each colour class of nodes in turn.
+
+    The nodes are coloured greedily in breadth-first order (each gets the first colour none of its
+    neighbours has); nodes of one colour share no edge, so the messages out of one class read none of
+    each other and each class is one vectorised level. A graph whose nodes form two classes (every tree,
+    every grid) takes two levels per iteration.
+    """
+    colour: dict = {}
+    for n in _bfs_nodes(graph):
+        ends = (graph.other_end(n, i) for i in graph.nodes[n].interfaces)
+        used = {colour.get(o[0]) for o in ends if o is not None}
+        c = 0
+        while c in used:
+            c += 1
+        colour[n] = c
+    classes: dict = {}
+    for n, c in colour.items():
+        classes.setdefault(c, []).extend((n, i) for i in graph.nodes[n].interfaces)
+    return [m for c in sorted(classes) for m in classes[c]]
+
+
+_SCHEDULES = {"colours": colours, "sweep": sweep}
 
 
 def _canonical(forms: np.ndarray, a: np.ndarray, B: np.ndarray):
@@ -235,7 +264,7 @@ def _damper(store, d: float):
     return mix
 
 
-def loopy_bp(graph: Graph, *, schedule="sweep", max_iter: int = 200, tol: float = 1e-10,
+def loopy_bp(graph: Graph, *, schedule="colours", max_iter: int = 200, tol: float = 1e-10,
              damping: float = 0.0) -> LoopyResult:
     """Loopy Gaussian belief propagation.
 
@@ -243,10 +272,11 @@ def loopy_bp(graph: Graph, *, schedule="sweep", max_iter: int = 200, tol: float 
     ----------
     graph : Graph
         Any graph (cycles allowed).
-    schedule : "sweep" or callable
-        The messages one iteration updates, in order: :func:`sweep` (default; every message in
-        breadth-first order and back, exact on a graph without cycles after three iterations), or a
-        callable ``schedule(graph) -> list of (node, interface)`` that names every message at least once.
+    schedule : {"colours", "sweep"} or callable
+        The messages one iteration updates, in order: :func:`colours` (default; the messages out of each
+        colour class of nodes in turn, which vectorises best), :func:`sweep` (every message in breadth-first
+        order and back, exact on a graph without cycles after three iterations), or a callable
+        ``schedule(graph) -> list of (node, interface)`` that names every message at least once.
     max_iter : int
         Iteration limit.
     tol : float

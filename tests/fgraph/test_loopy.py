@@ -13,10 +13,10 @@ import fgraph as fg
 import fgraph.inference.batched as batched
 from tests.dense import DenseModel
 from tests.fgraph.randgraph import random_tree
-from fgraph.inference.loopy import sweep
+from fgraph.inference.loopy import colours
 from tests.fgraph.test_property import _refused_correctly
 
-SCHEDULES = ["sweep"]
+SCHEDULES = ["colours", "sweep"]
 RTOL = 1e-9  # relative to 1 + the largest entry of the reference's mean and covariance, as in test_property
 TREE_CHUNKS, TREES_PER_CHUNK = 4, 55  # 220 graphs per schedule; the first chunk in the fast suite
 
@@ -264,12 +264,22 @@ def test_schedules_and_a_custom_one_reach_the_same_means():
             np.testing.assert_allclose(res.marginal(e).mean, ref.marginal(e)[0], rtol=1e-8, atol=1e-10)
 
 
+def test_colour_classes_share_no_edge_and_cover_every_message():
+    g, _, _ = grid(4)
+    updates = colours(g)
+    assert sorted(updates) == sorted((n, i) for n, node in g.nodes.items() for i in node.interfaces)
+    res = fg.loopy_bp(g, max_iter=1)
+    assert res.plan.startswith(f"{len(updates)} updates in 2 levels")  # the grid's nodes take two colours
+    sweep = fg.loopy_bp(g, max_iter=1, schedule="sweep")
+    assert len(sweep.updates) == 2 * len(updates)
+
+
 def test_bad_schedules_are_named_errors():
     g = loopy_graph(np.random.default_rng(0))
     with pytest.raises(fg.ScheduleError, match="unknown loopy schedule 'flood'"):
         fg.loopy_bp(g, schedule="flood")
     with pytest.raises(fg.ScheduleError, match="never updates"):
-        fg.loopy_bp(g, schedule=lambda graph: sweep(graph)[:1])
+        fg.loopy_bp(g, schedule=lambda graph: colours(graph)[:1])
     with pytest.raises(fg.ScheduleError, match="no message"):
         fg.loopy_bp(g, schedule=lambda graph: [("nobody", "out")])
     with pytest.raises(fg.ScheduleError, match="a name or a callable"):
