@@ -4,7 +4,9 @@ A scalar field ``x[i, j]`` on an ``n x n`` grid is observed with noise at every 
 are tied by a smoothness factor: ``x[i, j] - x[k, l]`` is observed to be ``0`` with variance ``s2``. Every
 4-cycle of the grid is a loop of the factor graph, so exact inference (``fgraph.schedule``) refuses the graph
 with a :class:`fgraph.exceptions.CycleError` that names a cycle; :func:`fgraph.loopy_bp` iterates the same
-message-update rules instead, with and without damping.
+message-update rules instead: with its default schedule (the messages out of each colour class of nodes in
+turn, two vectorised steps per iteration on a grid) with and without damping, and with the breadth-first
+sweep and back (fewer, longer iterations).
 
 The example checks the loopy means against the exact posterior (a dense solve of the grid's precision
 matrix, built independently of the graph): at convergence they agree to the tolerance (Weiss and Freeman
@@ -12,7 +14,8 @@ matrix, built independently of the graph): at convergence they agree to the tole
 
 Figures written to ``--out``:
 
-* ``convergence.png``: the residual of each iteration, for no damping and for damping 0.3, on a log scale;
+* ``convergence.png``: the residual of each iteration with the default schedule (without and with damping
+  0.3) and with the sweep, on a log scale;
 * ``field.png``: the true field, the observations, the loopy-BP means and the exact means;
 * ``variances.png``: loopy-BP variances against the exact ones;
 * ``graph.svg``: the grid's factor graph (for the 3 x 3 grid, to stay readable).
@@ -99,27 +102,30 @@ def main(argv=None) -> None:
         print(f"  exact inference refuses it: {str(err).splitlines()[0][:110]}...")
 
     runs = {}
-    for damping in (0.0, 0.3):
-        res = fg.loopy_bp(g, max_iter=300, tol=1e-10, damping=damping)
-        runs[damping] = res
-        print(f"  damping {damping}: {res.report()}")
+    settings = {"colours": {}, "colours, damping 0.3": dict(damping=0.3), "sweep": dict(schedule="sweep")}
+    for label, kw in settings.items():
+        res = fg.loopy_bp(g, max_iter=300, tol=1e-10, **kw)
+        runs[label] = res
+        print(f"  {label}: {res.report()}; {res.plan}")
     exact_mean, exact_var = exact_posterior(y)
-    mean, var = loopy_field(runs[0.0], n)
+    mean, var = loopy_field(runs["colours"], n)
+    sweep_mean, _ = loopy_field(runs["sweep"], n)
     err_mean = float(np.max(np.abs(mean - exact_mean)))
     ratio = var / exact_var
     print(f"  max |loopy mean - exact mean| = {err_mean:.2e}")
     print(f"  loopy variance / exact variance: min {ratio.min():.3f}, max {ratio.max():.3f} "
           "(below 1: loopy BP is overconfident)")
-    if not runs[0.0].converged or err_mean > 1e-6:
+    err_sweep = float(np.max(np.abs(sweep_mean - exact_mean)))
+    if not all(r.converged for r in runs.values()) or max(err_mean, err_sweep) > 1e-6:
         raise SystemExit("loopy BP did not reach the exact means")
 
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(6.0, 3.6))
-    for (damping, res), color in zip(runs.items(), PALETTE):
+    for (label, res), color in zip(runs.items(), PALETTE):
         ax.semilogy(np.arange(1, len(res.residuals) + 1), res.residuals, color=color,
-                    label=f"damping {damping} ({res.iterations} iterations)")
+                    label=f"{label} ({res.iterations} iterations)")
     ax.axhline(1e-10, color="0.5", lw=0.8, ls="--", label="tolerance")
-    ax.set(xlabel="iteration (forward + backward sweep)", ylabel="residual",
+    ax.set(xlabel="iteration", ylabel="residual (largest change of a message)",
            title=f"loopy BP on the {n} x {n} grid")
     ax.legend()
     _common.wrote(save_figure(fig, args.out / "convergence.png"))
