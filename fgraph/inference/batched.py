@@ -14,13 +14,15 @@ Groups
     interface, with the same inbound forms and statuses, form a group. The rule is chosen once per group, as
     the exact scheduler would choose it (:class:`fgraph.inference.schedule._Planner`), from what the inbound
     messages are now: their forms and statuses. A stored message's status comes from its value (zero;
-    definite: positive definite and well conditioned, :data:`WELL_CONDITIONED`; else singular), made more
-    degenerate where the rule that computed it proves so from its own inputs' statuses, because round-off
-    hides degeneracy (a covariance that cancelled to 1e-16 looks definite; a proved zero is stored as an
-    exact zero); what a rule's check cannot tell (a sum of singular precisions may be definite) the value
-    decides. The group runs as one call of that registered rule over the stacked messages and a node whose
-    parameters are stacked along a leading axis (the rules broadcast over leading batch axes), through the
-    same :func:`~fgraph.inference.compute.compute_entry` as every scheduled message.
+    definite: positive definite and well conditioned, :data:`fgraph.inference.store.WELL_CONDITIONED`;
+    else singular), made more degenerate where the rule that computed it proves so from its own inputs'
+    statuses, because round-off hides degeneracy (a covariance that cancelled to 1e-16 looks definite; a
+    proved zero is stored as an exact zero, and so is a matrix a check cannot prove definite that is within
+    :data:`ROUNDOFF` of the inbound ones' size); what a rule's check cannot tell (a sum of singular
+    precisions may be definite) the value decides. The group runs as one call of that registered rule
+    over the stacked messages and a node whose parameters are stacked along a leading axis (the rules
+    broadcast over leading batch axes), through the same :func:`~fgraph.inference.compute.compute_entry`
+    as every scheduled message.
 Fallback
     Per message where a group cannot run stacked: composite nodes, parameters with batch axes of their own,
     messages with batch axes, a stacked call that fails (then each message fails or succeeds on its own,
@@ -31,16 +33,14 @@ Skipping
     Rules are pure functions of the inbound messages and the node, so an update whose inbound messages have
     not changed since its message was last computed is skipped.
 Store
-    The messages live in one pair of arrays per edge dimension (vectors ``(M, d)`` and matrices
-    ``(M, d, d)`` of each message in its own form, plus a form-and-status code per message), so that
-    gathering a group's inputs and scattering its outputs are array indexing. Messages carry no scale
+    The messages live in a :class:`fgraph.inference.store.MessageStore` (arrays per edge dimension), so
+    that gathering a group's inputs and scattering its outputs are array indexing. Messages carry no scale
     factors.
 """
 
 from __future__ import annotations
 
 import copy
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -48,166 +48,17 @@ import numpy as np
 from fgraph.exceptions import FGraphError, NumericalError, RuleNotFoundError
 from fgraph.inference.compute import compute_entry, vague_for
 from fgraph.inference.schedule import Inbound, ScheduleEntry, _Planner
+from fgraph.inference.store import FORMS, STATUSES, MessageStore, StoreView, code_of
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.composites import Composite
 from fgraph.model.graph import Graph
 from fgraph.rules.registry import missing_rule_error
 
-__all__ = ["MessageStore", "StoreView", "LevelPlan", "Group", "levels_of", "statuses", "stacked_node"]
-
-FORMS = ("moments", "canonical")
-STATUSES = ("definite", "singular", "zero")
-VAGUE = 3 * FORMS.index("canonical") + STATUSES.index("zero")  # the code of a vague message
-
-
-def code_of(form: str, status: str) -> int:
-    """The store's code of a message's form and status."""
-    return 3 * FORMS.index(form) + STATUSES.index(status)
-
-
-#: A matrix counts as definite when, scaled to a unit diagonal, its smallest eigenvalue exceeds this: positive
-#: definite and well conditioned, so that converting it loses few digits.
-WELL_CONDITIONED = 1e-4
+__all__ = ["LevelPlan", "Group", "levels_of", "stacked_node", "ROUNDOFF"]
 
 #: Where a rule's check cannot prove a result definite, a matrix no larger than this times the largest
 #: inbound matrix in its form is a zero that round-off left nonzero, and is stored as zero.
 ROUNDOFF = 1e-10
-
-
-def statuses(mat: np.ndarray) -> np.ndarray:
-    """Codes ``(k,)`` of the statuses of ``k`` stacked matrices ``(k, ..., d, d)`` from their values: zero,
-    definite (positive definite and well conditioned: :data:`WELL_CONDITIONED`) or else singular; over
-    their own batch axes, if any, the least definite."""
-    k = mat.shape[0]
-    out = np.full(k, STATUSES.index("singular"), dtype=np.int8)
-    flat = mat.reshape(k, -1)
-    nonzero = flat.any(axis=1)
-    out[~nonzero] = STATUSES.index("zero")
-    if mat.shape[-1] == 1:  # 1 x 1: definite when positive
-        out[nonzero & (flat > 0).all(axis=1)] = STATUSES.index("definite")
-        return out
-    rest = np.flatnonzero(nonzero)
-    if rest.size:
-        sub = mat[rest] if rest.size < k else mat
-        diag = np.diagonal(sub, axis1=-2, axis2=-1)
-        positive = diag > 0
-        s = 1.0 / np.sqrt(np.where(positive, diag, 1.0))
-        w = np.linalg.eigvalsh(sub * s[..., :, None] * s[..., None, :])[..., 0]
-        well = (positive.all(axis=-1) & (w > WELL_CONDITIONED)).reshape(len(rest), -1).all(axis=1)
-        out[rest[well]] = STATUSES.index("definite")
-    return out
-
-
-class MessageStore:
-    """Messages as arrays: slot ``s`` holds a vector and a matrix in its form, and a form-and-status code.
-
-    Parameters
-    ----------
-    dims : sequence of int
-        The dimension of each slot's edge. Every slot starts vague.
-    """
-
-    def __init__(self, dims):
-        self.dims = np.asarray(dims, dtype=np.intp)
-        self.code = np.full(len(self.dims), VAGUE, dtype=np.int8)
-        self.stamp = np.zeros(len(self.dims), dtype=np.int64)  # when each message last changed
-        self.index = np.zeros(len(self.dims), dtype=np.intp)
-        self.batch_shape: tuple = ()
-        self.vec: dict = {}
-        self.mat: dict = {}
-        for d in np.unique(self.dims).tolist():
-            sel = np.flatnonzero(self.dims == d)
-            self.index[sel] = np.arange(sel.size)
-            self.vec[d] = np.zeros((sel.size, d))
-            self.mat[d] = np.zeros((sel.size, d, d))
-
-    def copy(self) -> "MessageStore":
-        new = copy.copy(self)
-        new.code = self.code.copy()
-        new.stamp = self.stamp.copy()
-        new.vec = {d: v.copy() for d, v in self.vec.items()}
-        new.mat = {d: m.copy() for d, m in self.mat.items()}
-        return new
-
-    def form(self, slot: int) -> str:
-        return FORMS[self.code[slot] // 3]
-
-    def message(self, slot: int) -> Gaussian:
-        """The message in ``slot`` (views of the store's arrays)."""
-        d, j = int(self.dims[slot]), self.index[slot]
-        return Gaussian(self.form(slot), self.vec[d][j], self.mat[d][j], None)
-
-    def arrays(self, slots: np.ndarray) -> tuple:
-        """``(forms, vectors, matrices)`` of the messages in ``slots`` (of one dimension); forms index
-        :data:`FORMS`."""
-        d, j = int(self.dims[slots[0]]), self.index[slots]
-        return self.code[slots] // 3, self.vec[d][j], self.mat[d][j]
-
-    def largest_change(self, before: "MessageStore") -> float:
-        """The largest change of a message since the copy ``before``: of its vector and of its matrix, each
-        relative to ``1 + max |value|``; infinite where a message changed form (or the batch shape grew)."""
-        if self.batch_shape != before.batch_shape or ((self.code // 3) != (before.code // 3)).any():
-            return np.inf
-        r = 0.0
-        for d in self.vec:
-            for new, old in ((self.vec[d], before.vec[d]), (self.mat[d], before.mat[d])):
-                if new.size:
-                    k = new.shape[0]
-                    change = np.abs(new - old).reshape(k, -1).max(axis=1)
-                    r = max(r, float((change / (1.0 + np.abs(new).reshape(k, -1).max(axis=1))).max()))
-        return r
-
-    def gather(self, slots: np.ndarray) -> Gaussian:
-        """The messages in ``slots`` (of one dimension and one form) stacked along a leading axis."""
-        d, j = int(self.dims[slots[0]]), self.index[slots]
-        return Gaussian(self.form(slots[0]), self.vec[d][j], self.mat[d][j], None)
-
-    def put(self, slots: np.ndarray, msg: Gaussian, time: int = 0, *, proved: str | None = None,
-            zero=None) -> None:
-        """Store the stacked messages ``msg`` (leading axis over ``slots``, all of one dimension); those that
-        differ from the stored ones get the stamp ``time``.
-
-        Their statuses come from their values (:func:`statuses`) and what the rule that computed them proves
-        from its inputs' statuses (``proved``, its check's status; None or ``"?..."``: nothing), the more
-        degenerate of the two: round-off hides degeneracy (a cancelled covariance of 1e-16 looks definite),
-        and a proved zero is stored as an exact zero, as are the matrices ``zero`` (a mask) marks."""
-        a, B = msg.native()
-        if a.shape[1:-1] != self.batch_shape or B.shape[1:-2] != self.batch_shape:
-            self.widen(np.broadcast_shapes(a.shape[1:-1], B.shape[1:-2]))
-            a, B = (_broadcast_after_first(x, self.batch_shape, core) for x, core in ((a, 1), (B, 2)))
-        k = len(slots)
-        if proved == "zero":
-            B = np.zeros(B.shape)
-        elif zero is not None and zero.any():
-            B = np.array(B)
-            B[zero] = 0.0
-        status = statuses(np.asarray(B))
-        if proved == "singular":
-            status = np.maximum(status, STATUSES.index("singular"))  # (zero stays zero)
-        code = 3 * FORMS.index(msg.form) + status
-        d, j = int(self.dims[slots[0]]), self.index[slots]
-        changed = ((self.code[slots] != code) | (self.vec[d][j] != a).reshape(k, -1).any(axis=1)
-                   | (self.mat[d][j] != B).reshape(k, -1).any(axis=1))
-        self.vec[d][j] = a
-        self.mat[d][j] = B
-        self.code[slots] = code
-        self.stamp[slots[changed]] = time
-
-    def widen(self, batch_shape: tuple) -> None:
-        """Give every message the batch shape broadcast from the current one and ``batch_shape``."""
-        new = np.broadcast_shapes(self.batch_shape, tuple(batch_shape))
-        if new != self.batch_shape:
-            for store, core in ((self.vec, 1), (self.mat, 2)):
-                for d, x in store.items():
-                    store[d] = np.array(_broadcast_after_first(x, new, core))
-            self.batch_shape = new
-
-
-def _broadcast_after_first(x: np.ndarray, batch_shape: tuple, core: int) -> np.ndarray:
-    """``x (k, ..., *core axes)`` broadcast to ``(k, *batch_shape, *core axes)``."""
-    have = x.ndim - 1 - core
-    x = x.reshape(x.shape[:1] + (1,) * (len(batch_shape) - have) + x.shape[1:])
-    return np.broadcast_to(x, x.shape[:1] + tuple(batch_shape) + x.shape[x.ndim - core:])
 
 
 def levels_of(writes, reads) -> list:
@@ -283,24 +134,6 @@ class _CurrentValues(_Planner):
     def inbound_value(self, n, k):
         src = self.g.other_end(n, k)
         return vague_for(self.g, self.g.conn[n][k]) if src is None else self.store.message(self.slot_of[src])
-
-
-class StoreView(Mapping):
-    """The messages of a store as a read-only mapping ``(node, interface) -> Gaussian`` (built on access)."""
-
-    __slots__ = ("store", "slot_of")
-
-    def __init__(self, store: MessageStore, slot_of: dict):
-        self.store, self.slot_of = store, slot_of
-
-    def __getitem__(self, key) -> Gaussian:
-        return self.store.message(self.slot_of[key])
-
-    def __iter__(self):
-        return iter(self.slot_of)
-
-    def __len__(self) -> int:
-        return len(self.slot_of)
 
 
 _OPEN = Inbound("canonical", "zero", False)  # what enters through an open half edge

@@ -75,7 +75,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fgraph.exceptions import FGraphError, GraphError, NumericalError, RuleNotFoundError, ScheduleError
-from fgraph.inference.batched import FORMS, LevelPlan, StoreView
+from fgraph.inference.batched import LevelPlan
+from fgraph.inference.store import FORMS, StoreView
 from fgraph.inference.compute import vague_for as _vague_for
 from fgraph.messages.gaussian import Gaussian
 from fgraph.messages.products import marginal as _edge_marginal

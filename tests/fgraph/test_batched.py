@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 import fgraph as fg
-from fgraph.inference.batched import FORMS, STATUSES, MessageStore, levels_of, stacked_node, statuses
+from fgraph.inference.batched import levels_of, stacked_node
+from fgraph.inference.store import FORMS, STATUSES, MessageStore, statuses
 
 
 def _sequential(writes, reads, start):
