@@ -200,7 +200,8 @@ class LevelPlan:
 
     def _group(self, key, part) -> Group:
         nodes = tuple(node for node, _, _ in part)
-        grp = Group(nodes=nodes, iface=key[3], inputs=key[4], out=np.array([w for _, w, _ in part], dtype=np.intp),
+        grp = Group(nodes=nodes, iface=key[3], inputs=key[4],
+                    out=np.array([w for _, w, _ in part], dtype=np.intp),
                     ins=np.array([r for _, _, r in part], dtype=np.intp).reshape(len(part), len(key[4])),
                     key=key[:7], backward=key[6], constant=not key[4])
         grp.stacked = stacked_node(nodes)
@@ -363,7 +364,8 @@ class LevelPlan:
             rule, inputs, conversions, st, form = choice
             n, i = grp.nodes[j].name, grp.iface
             got = ScheduleEntry(
-                index=int(grp.out[j]) + 1, node=n, interface=i, edge=self.g.conn[n][i], kind=grp.nodes[j].kind,
+                index=int(grp.out[j]) + 1, node=n, interface=i, edge=self.g.conn[n][i],
+                kind=grp.nodes[j].kind,
                 direction="backward" if grp.backward else "forward", rule=rule.name, inputs=inputs,
                 conversions=conversions, form=form, status=st)
             if keep:
@@ -404,6 +406,10 @@ class LevelPlan:
             exc = missing_rule_error(node, grp.iface, self.g.conn[node.name][grp.iface], avail)
             numeric = self.planner.choose_numeric(node, grp.iface, avail, grp.backward, exc)
         else:
+            if isinstance(node, Composite):
+                # the generic composite rule runs the inside schedule its check derived last for these
+                # forms, maybe for other statuses (another row of this group): derive it for this row's
+                self.planner.evaluate(choice[0], node, grp.iface, self._avail(grp, row))
             try:
                 return compute_entry(self.g, self._entry(grp, j, choice), choice[0], view, {}), True
             except NumericalError as exc:
