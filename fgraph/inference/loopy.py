@@ -41,8 +41,8 @@ Convergence
     The residual of an iteration is the largest change of any message over the iteration: of its vector
     and of its matrix in its own form, each relative to ``1 + max |value|`` (a message that changed form
     counts as an infinite change). Iteration stops when it falls below ``tol`` or after ``max_iter``
-    iterations. ``converged`` is True only when, in addition, every message was computed in the last
-    iteration: a message that no rule computes raises :class:`~fgraph.exceptions.RuleNotFoundError`; one
+    iterations. ``converged`` is True only when, in addition, the latest update of every message
+    succeeded: a message that no rule computes raises :class:`~fgraph.exceptions.RuleNotFoundError`; one
     whose computation failed numerically leaves ``converged`` False with the reason in
     :attr:`LoopyResult.reason`, and the marginals on its edge raise instead of returning a stale value.
     For Gaussian models, the means at a fixed point are exact (Weiss and Freeman 2001); the variances are in
@@ -103,14 +103,14 @@ class LoopyResult:
     computed : int
         Messages computed over the run (an update whose inbound messages did not change is skipped).
     converged : bool
-        The residual fell below the tolerance and every message was computed in the last iteration.
+        The residual fell below the tolerance and the latest update of every message succeeded.
     iterations : int
     residuals : tuple of float
         The residual after each iteration.
     reason : str
         Why the iteration stopped, in words.
     missing : tuple of (str, str)
-        Messages that could not be computed in the last iteration (their marginals raise).
+        Messages whose latest update failed (the beliefs on their edges raise).
     """
 
     graph: Graph
@@ -328,13 +328,15 @@ def loopy_bp(graph: Graph, *, schedule="colours", max_iter: int = 200, tol: floa
         where = (f"the message {n}.{i} onto edge {g.conn[n][i]!r} (and {len(missing) - 1} more)"
                  if len(missing) > 1 else f"the message {n}.{i} onto edge {g.conn[n][i]!r}")
         if isinstance(exc, RuleNotFoundError):
-            raise RuleNotFoundError(f"loopy BP could not compute {where} after {it} iterations: {exc}") from None
-        reason = f"{where} could not be computed in the last iteration: {exc}"
+            raise RuleNotFoundError(f"loopy BP could not compute {where} after {it} iterations: "
+                                    f"{exc}") from None
+        reason = f"{where} could not be computed: {exc}"
     elif converged:
         reason = f"converged: largest change {residuals[-1]:.3g} < tol {tol:.3g}"
     else:
         reason = f"iteration limit {max_iter} reached with a change of {residuals[-1]:.3g} (tol {tol:.3g})"
-    return LoopyResult(graph=g, messages=StoreView(store, plan.slot_of), order=tuple(order), converged=converged,
+    return LoopyResult(graph=g, messages=StoreView(store, plan.slot_of), order=tuple(order),
+                       converged=converged,
                        iterations=it, residuals=tuple(residuals), reason=reason, missing=missing,
                        updates=tuple(updates), plan=plan.describe(), computed=plan.computed)
 
@@ -343,8 +345,8 @@ def _updates(g: Graph, schedule) -> list:
     """The checked update sequence of one iteration."""
     if isinstance(schedule, str):
         if schedule not in _SCHEDULES:
-            raise ScheduleError(f"unknown loopy schedule {schedule!r}: expected one of {sorted(_SCHEDULES)} or a "
-                                f"callable")
+            raise ScheduleError(f"unknown loopy schedule {schedule!r}: expected one of {sorted(_SCHEDULES)} "
+                                f"or a callable")
         schedule = _SCHEDULES[schedule]
     if not callable(schedule):
         raise ScheduleError(f"schedule must be a name or a callable, got {type(schedule).__name__}")
@@ -352,8 +354,8 @@ def _updates(g: Graph, schedule) -> list:
     every = {(n, i) for n, node in g.nodes.items() for i in node.interfaces}
     for m in updates:
         if len(m) != 2 or m not in every:
-            raise ScheduleError(f"the loopy schedule names {m!r}, which is no message (node, interface) of graph "
-                                f"{g.name!r}")
+            raise ScheduleError(f"the loopy schedule names {m!r}, which is no message (node, interface) of "
+                                f"graph {g.name!r}")
     left = every.difference(updates)
     if left:
         n, i = min(left)
