@@ -16,7 +16,8 @@ import numpy as np
 
 from fgraph.messages.gaussian import Gaussian
 
-__all__ = ["FORMS", "STATUSES", "VAGUE", "WELL_CONDITIONED", "code_of", "statuses", "MessageStore", "StoreView"]
+__all__ = ["FORMS", "STATUSES", "VAGUE", "WELL_CONDITIONED", "code_of", "statuses", "MessageStore",
+           "StoreView"]
 
 FORMS = ("moments", "canonical")
 STATUSES = ("definite", "singular", "zero")

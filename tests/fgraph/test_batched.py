@@ -1,4 +1,4 @@
-"""The compiled form of a sequence of message updates: levels, statuses from values, stacked nodes, the store."""
+"""A compiled sequence of message updates: levels, statuses from values, stacked nodes, the store."""
 
 import numpy as np
 import pytest
