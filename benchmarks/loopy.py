@@ -10,6 +10,9 @@ variance 0.3). Rows of the table:
 ``loopy_bp sweep``
     The same with ``schedule="sweep"`` (the forward-backward sweep in breadth-first order), where the
     installed fgraph has the option.
+``fgraph exact``
+    ``fgraph.infer(graph, cells, method="exact")`` (:mod:`fgraph.inference.exact`): the exact posterior
+    from the graph's declared factors, means and the cells' variances; its largest gap to scipy's.
 ``scipy sparse``
     The exact posterior from the grid's precision matrix (built with scipy.sparse, independent of the
     graph): the means by one sparse LU solve, the marginal variances from the same factorisation (columns
@@ -25,8 +28,8 @@ Usage: ``python benchmarks/loopy.py [--size 30] [--repeat 3] [--damping 0.0] [--
 Prints the table and, as its LAST line, one JSON object: ``grid``, ``loopy_bp_s``, ``loopy_bp_iterations``,
 ``loopy_bp_converged``, ``messages_per_s``, ``max_mean_error``, ``var_ratio_min``, ``var_ratio_max``,
 ``runtime_warnings``, ``exact_sparse_s`` (means and variances), ``sparse_means_s`` (the means alone),
-``loopy_over_sparse``, ``build_s``, and ``sweep_s`` / ``sweep_iterations`` (null where the schedule option is
-missing). Run against another checkout (e.g. the code before a change) by copying the script into its
+``loopy_over_sparse``, ``build_s``, ``sweep_s`` / ``sweep_iterations`` (null where the schedule option is
+missing), and ``exact_s``, ``exact_max_error``, ``exact_over_sparse``. Run against another checkout (e.g. the code before a change) by copying the script into its
 ``benchmarks/``: it imports the fgraph of the checkout it sits in.
 """
 
@@ -189,6 +192,17 @@ def main(argv=None) -> None:
     print(f"loopy_bp / scipy sparse: {main_run['s'] / sparse_s:.0f} x (means and variances), "
           f"{main_run['s'] / means_s:.0f} x (the means alone)")
     sweep = runs.get("loopy_bp sweep")
+    cells = [f"x{i}_{j}" for i in range(n) for j in range(n)]
+
+    def exact():
+        post = fg.infer(g, cells, method="exact")
+        ms = [post.marginal(c) for c in cells]
+        return (np.array([m.mean[0] for m in ms]).reshape(n, n), np.array([m.cov[0, 0] for m in ms]).reshape(n, n))
+
+    exact_s, (xm, xv) = _best(exact, args.repeat)
+    exact_err = max(float(np.max(np.abs(xm - emean))), float(np.max(np.abs(xv - evar))))
+    print(f"fgraph exact: {exact_s:.3f} s (means and variances), largest gap to scipy's {exact_err:.1e}; "
+          f"{exact_s / sparse_s:.0f} x scipy sparse")
     print(json.dumps({
         "grid": n, "loopy_bp_s": round(main_run["s"], 4), "loopy_bp_iterations": main_run["res"].iterations,
         "loopy_bp_converged": bool(main_run["res"].converged), "messages_per_s": round(main_run["rate"]),
@@ -198,6 +212,7 @@ def main(argv=None) -> None:
         "loopy_over_sparse": round(main_run["s"] / sparse_s, 1),
         "build_s": round(build, 3), "sweep_s": None if sweep is None else round(sweep["s"], 4),
         "sweep_iterations": None if sweep is None else sweep["res"].iterations,
+        "exact_s": round(exact_s, 4), "exact_max_error": exact_err, "exact_over_sparse": round(exact_s / sparse_s, 1),
     }))
 
 
