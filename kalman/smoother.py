@@ -41,7 +41,7 @@ array([0.8, 1.4])
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -79,7 +79,8 @@ class FilterResult:
     predicted_means : ndarray, shape (..., T, n)
         Means of ``p(x[t] | y[0:t-1])`` (the prior mean ``m0`` at ``t = 0``).
     predicted_covs : ndarray, shape (..., T, n, n)
-        Covariances of ``p(x[t] | y[0:t-1])`` (``P0`` at ``t = 0``).
+        Covariances of ``p(x[t] | y[0:t-1])`` (``P0`` at ``t = 0``). On the chain path both are computed
+        when first read (from the filtered densities through one batched run of the transition).
     log_likelihood : ndarray, shape (...)
         ``log p(y)`` of the observed entries (a float array of shape ``()`` for one sequence).
     plan : fgraph.ChainPlan or None
@@ -88,10 +89,22 @@ class FilterResult:
 
     filtered_means: np.ndarray
     filtered_covs: np.ndarray
-    predicted_means: np.ndarray
-    predicted_covs: np.ndarray
+    _predicted: object = field(repr=False)  # (means, covs), or a function giving them on first use
     log_likelihood: np.ndarray
     plan: fg.ChainPlan | None = None
+
+    @property
+    def predicted_means(self) -> np.ndarray:
+        return self._predictions()[0]
+
+    @property
+    def predicted_covs(self) -> np.ndarray:
+        return self._predictions()[1]
+
+    def _predictions(self):
+        if callable(self._predicted):  # the chain path computes them when first read
+            object.__setattr__(self, "_predicted", self._predicted())
+        return self._predicted
 
 
 @dataclass(frozen=True, eq=False)
@@ -181,8 +194,7 @@ def _read_filter(chain: ChainGraph, post: fg.Posterior) -> FilterResult:
     return FilterResult(
         filtered_means=np.stack(fm, -2),
         filtered_covs=np.stack(fc, -3),
-        predicted_means=np.stack(pm, -2),
-        predicted_covs=np.stack(pc, -3),
+        _predicted=(np.stack(pm, -2), np.stack(pc, -3)),
         log_likelihood=np.array(ll),
     )
 
@@ -258,7 +270,6 @@ def _chain_filter(kc: KalmanChain, post) -> FilterResult:
     nb, batch = len(kc.batch_shape), kc.batch_shape
     n, model = kc.n, kc.model
     filt = post.forward()  # the carry edges x[0..T-1]
-    pred = post.forward_message("xp")  # the sections' predictions x[1..T-1]; x[0]'s is the prior
 
     def moments(msg, T, first=None):
         msg = msg.to("moments") if msg.form != "moments" else msg
@@ -269,10 +280,13 @@ def _chain_filter(kc: KalmanChain, post) -> FilterResult:
             V = np.concatenate([np.broadcast_to(first[1], (1,) + batch + (n, n)), V])
         return _steps_last(m, nb, 1), _steps_last(V, nb, 2)
 
-    pm, pc = moments(pred, kc.T - 1, (np.asarray(model.m0, float), np.asarray(model.P0, float)))
+    def predictions():
+        pred = post.forward_message("xp")  # the sections' predictions x[1..T-1]; x[0]'s is the prior
+        return moments(pred, kc.T - 1, (np.asarray(model.m0, float), np.asarray(model.P0, float)))
+
     fm, fc = moments(filt, kc.T)
     ll = np.broadcast_to(np.asarray(post.log_evidence, float), batch)
-    return FilterResult(filtered_means=fm, filtered_covs=fc, predicted_means=pm, predicted_covs=pc,
+    return FilterResult(filtered_means=fm, filtered_covs=fc, _predicted=predictions,
                         log_likelihood=np.array(ll), plan=post.plan)
 
 

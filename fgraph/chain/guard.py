@@ -36,7 +36,7 @@ TOLERANCE = 1e-8
 #: length, else sections evenly spaced along it (fewer where each holds a batch of problems, but at least
 #: :data:`MIN_STEPS`), so that the check costs a bounded fraction of a long run and holds no per-step array
 #: of the whole chain that the run does not.
-CHECK_STEPS = 2048
+CHECK_STEPS = 512
 MIN_STEPS = 16
 
 

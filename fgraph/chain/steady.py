@@ -177,8 +177,12 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
         """The forward messages on ``x[0..T]``, or on ``x[index]`` alone (without building the rest)."""
         if index is None:
             return Gaussian("moments", b, full_C(), c)
-        ts = range(T + 1)[index]
-        C = np.stack([np.broadcast_to(C_at(t), np.shape(Cs[last])) for t in ts]) if len(ts) else None
+        ts = np.arange(T + 1)[index]
+        C = np.empty((len(ts),) + np.broadcast_shapes(np.shape(Cs[last]), np.shape(Cc)))
+        for i in np.flatnonzero(ts < kk):  # the transient steps' own covariances
+            C[i] = Cs[ts[i]]
+        C[(ts >= kk) & (ts < T)] = Cs[last]
+        C[ts == T] = Cc
         return Gaussian("moments", b[index], C, c[index])
 
     def filtered_inner():  # x[t] after its own section's evidence, t < T: M_t and b_t + M_t (eta_t - J b_t)
