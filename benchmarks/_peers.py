@@ -23,8 +23,11 @@ def random_model(n, m, seed):
 
 
 def numpy_rts(A, C, Q, R, m0, P0, y):
-    """Textbook Kalman filter + RTS smoother (the reference loop)."""
+    """Textbook Kalman filter + RTS smoother (the reference loop); ``A`` of shape (T - 1, n, n) is a
+    transition per step (``x[t+1] = A[t] x[t]``)."""
     T, n = y.shape[0], len(m0)
+    A = np.asarray(A)
+    step = (lambda t: A[t]) if A.ndim == 3 else (lambda t: A)
     mf = np.zeros((T, n))
     Pf = np.zeros((T, n, n))
     mp = np.zeros((T, n))
@@ -32,8 +35,9 @@ def numpy_rts(A, C, Q, R, m0, P0, y):
     m, P = m0, P0
     for t in range(T):
         if t:
-            m = A @ m
-            P = A @ P @ A.T + Q
+            At = step(t - 1)
+            m = At @ m
+            P = At @ P @ At.T + Q
         mp[t], Pp[t] = m, P
         S = C @ P @ C.T + R
         K = np.linalg.solve(S, C @ P).T
@@ -42,7 +46,7 @@ def numpy_rts(A, C, Q, R, m0, P0, y):
         mf[t], Pf[t] = m, P
     ms, Ps = mf.copy(), Pf.copy()
     for t in range(T - 2, -1, -1):
-        G = np.linalg.solve(Pp[t + 1], A @ Pf[t]).T
+        G = np.linalg.solve(Pp[t + 1], step(t) @ Pf[t]).T
         ms[t] = mf[t] + G @ (ms[t + 1] - mp[t + 1])
         Ps[t] = Pf[t] + G @ (Ps[t + 1] - Pp[t + 1]) @ G.T
     return ms, Ps

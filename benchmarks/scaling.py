@@ -36,6 +36,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from kalman import LGSSM, kalman_smoother, simulate  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _peers import numpy_rts as _peers_rts  # noqa: E402
+
 STRATEGIES = ("auto", "sequential", "parallel", "steady-state", "blocked")
 
 
@@ -54,29 +57,9 @@ def model(n: int, T: int, tv: bool, seed: int = 0) -> LGSSM:
                  P0=np.eye(n))
 
 
-def numpy_rts(model: LGSSM, y: np.ndarray) -> np.ndarray:
-    """A plain filter and RTS smoother: the smoothed means."""
-    T, n = y.shape[0], model.n
-    A = np.asarray(model.A)
-    C, Q, R = np.asarray(model.C), np.asarray(model.Q), np.asarray(model.R)
-    fm, fc, pm, pc = np.empty((T, n)), np.empty((T, n, n)), np.empty((T, n)), np.empty((T, n, n))
-    m, P = np.asarray(model.m0, float), np.asarray(model.P0, float)
-    for t in range(T):
-        if t:
-            At = A[t - 1] if A.ndim == 3 else A
-            m, P = At @ m, At @ P @ At.T + Q
-        pm[t], pc[t] = m, P
-        S = C @ P @ C.T + R
-        K = np.linalg.solve(S, C @ P).T
-        m = m + K @ (y[t] - C @ m)
-        P = P - K @ S @ K.T
-        fm[t], fc[t] = m, P
-    sm = fm.copy()
-    for t in range(T - 2, -1, -1):
-        At = A[t] if A.ndim == 3 else A  # (x[t+1] = A[t] x[t])
-        G = np.linalg.solve(pc[t + 1], At @ fc[t]).T
-        sm[t] = fm[t] + G @ (sm[t + 1] - pm[t + 1])
-    return sm
+def numpy_rts(model: LGSSM, y: np.ndarray):
+    """The plain filter and RTS smoother of the benchmarks (:func:`_peers.numpy_rts`)."""
+    return _peers_rts(model.A, model.C, model.Q, model.R, model.m0, model.P0, y)
 
 
 def best(fn, reps: int) -> float:
