@@ -25,6 +25,7 @@ from i2c.graph import I2CPriors, LinearGaussianDynamics, i2c_graph
 from i2c.inference import (
     alpha_kl,
     estep,
+    estep_chain,
     expected_cost,
     kl_ratio_bound,
     run_em,
@@ -440,3 +441,44 @@ def test_bad_inputs_are_refused():
     step = estep(dyn, cost, pri, 1.0)
     with pytest.raises(fg.ParameterError, match="covariance"):
         controller(step.graph, step.posterior, covariance="joint")
+
+
+def test_bounded_alpha_update_moves_both_ways():
+    """From far above its fixed point alpha comes down (to alpha / delta with the bound), from far below it
+    goes up (to alpha * delta): the bound clips the ratio in both directions."""
+    dyn, cost, pri = _joint_cost_setting(3)
+    step = estep(dyn, cost, pri, 0.5)
+    fixed = step.dof / step.expected_cost
+    high, low = 1e3 * fixed, 1e-3 * fixed
+    assert update_alpha(step, high) == pytest.approx(fixed, rel=1e-12) and fixed < high
+    assert update_alpha(step, high, delta_alpha=2.0) == pytest.approx(high / 2.0, rel=1e-12)
+    assert update_alpha(step, low, delta_alpha=2.0) == pytest.approx(low * 2.0, rel=1e-12)
+    assert update_alpha(step, fixed * 1.5, delta_alpha=2.0) == pytest.approx(fixed, rel=1e-12)
+
+
+@pytest.mark.parametrize("method", ["sequential", "parallel"])
+def test_chain_estep_expected_cost_equals_dense_conditioning(method):
+    """The chain E-step (the default of I2C's loop) gives the expected cost of the dense posterior of the
+    unrolled graph, its covariance term included, and the same moments."""
+    dyn, cost, pri = _joint_cost_setting(5, T=6)
+    alpha = 0.7
+    ref_step = estep(dyn, cost, pri, alpha)
+    model = dense_posterior(ref_step.graph.graph)
+    g = ref_step.graph
+    total, trace = 0.0, 0.0
+    for t in range(dyn.horizon):
+        m, V = model.joint([g.x[t], g.u[t]])
+        H = np.hstack([cost.E[t], cost.F[t]])
+        r = cost.z[t] - cost.e[t] - H @ m
+        total += r @ cost.Theta[t] @ r + np.trace(cost.Theta[t] @ H @ V @ H.T)
+        trace += np.trace(cost.Theta[t] @ H @ V @ H.T)
+    m, V = model.marginal(g.x[-1])
+    r = cost.z_f - cost.e_f - cost.E_f @ m
+    total += r @ cost.Theta_f @ r + np.trace(cost.Theta_f @ cost.E_f @ V @ cost.E_f.T)
+    step = estep_chain(dyn, cost, pri, alpha, method=method)
+    assert step.expected_cost == pytest.approx(total, rel=1e-9)
+    assert trace > 1e-3 * total  # the covariance term is a visible part of what is pinned
+    for t in range(dyn.horizon + 1):
+        mt, Vt = model.marginal(g.x[t])
+        np.testing.assert_allclose(step.x_mean[t], mt, rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(step.x_cov[t], Vt, rtol=1e-9, atol=1e-10)

@@ -272,3 +272,29 @@ def test_em_recovers_a_simulated_model():
     newton = np.linalg.solve(info, g)
     assert np.all(np.abs(newton) <= 0.1 * se), newton / se
     assert np.all(np.abs(est - true) <= 4 * se), (est - true) / se
+
+
+def test_initial_state_update_on_a_batch_counts_the_spread_of_the_sequences():
+    """m0 and P0 learned from a batch of sequences: the mean of the sequences' smoothed x[0] and, for P0,
+    their smoothed covariances plus the spread of those means around m0 (the sequences start apart, so a
+    P0 without the spread is visibly too small). Reference: pykalman's smoother run per sequence."""
+    rng = np.random.default_rng(11)
+    T, n, m = 25, 2, 1
+    truth = random_model(rng, n, m, T, offsets=False)
+    starts = 3.0 * rng.standard_normal((6, n))  # six sequences from far-apart initial states
+    ys = np.stack([simulate(truth.replace(m0=s, P0=0.01 * np.eye(n)), T, seed=rng).y for s in starts])
+    new, _ = em_step(truth, ys, em_vars=("m0", "P0"))
+    means, covs = [], []
+    for y in ys:
+        pk = PykalmanKF(transition_matrices=truth.A, observation_matrices=truth.C, transition_covariance=truth.Q,
+                        observation_covariance=truth.R, initial_state_mean=truth.m0,
+                        initial_state_covariance=truth.P0)
+        mu, P = pk.smooth(y)
+        means.append(mu[0])
+        covs.append(P[0])
+    means, covs = np.array(means), np.array(covs)
+    m0 = means.mean(0)
+    spread = np.mean([np.outer(d, d) for d in means - m0], 0)
+    np.testing.assert_allclose(new.m0, m0, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(new.P0, covs.mean(0) + spread, rtol=1e-8, atol=1e-10)
+    assert np.trace(spread) > 10 * np.trace(covs.mean(0))  # the spread term is what this test pins
