@@ -437,8 +437,9 @@ class Graph:
         if cyc:
             text = " - ".join(cyc + [cyc[0]])
             raise CycleError(
-                f"graph {self.name!r} has a cycle ({text}); exact inference needs a cycle-free graph: use "
-                f"fgraph.loopy_bp for loopy belief propagation",
+                f"graph {self.name!r} has a cycle ({text}); message passing needs a cycle-free graph: use "
+                f"fgraph.infer(graph, method='exact') for the exact posterior, or fgraph.loopy_bp for loopy "
+                f"belief propagation",
                 cyc,
             )
 

@@ -101,7 +101,7 @@ def test_a_loopy_grid_matches_dense_conditioning():
     equals dense conditioning to 1e-10, marginals and evidence."""
     g = grid(5)
     assert g.has_cycle
-    with pytest.raises(fg.CycleError):
+    with pytest.raises(fg.CycleError, match="method='exact'"):
         fg.infer(g)
     ref = DenseModel(g)
     ref.solve()
