@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-fast test-latest docs bench lint clean sysdeps browser
+.PHONY: demo test test-fast test-latest docs bench lint mutants clean sysdeps browser
 
 # small matrices: one BLAS thread per process is faster than many (and the tests run two processes)
 export OPENBLAS_NUM_THREADS ?= 1
@@ -63,5 +63,15 @@ $(VENV)/.dev: $(STAMP)
 lint: $(VENV)/.dev
 	$(BIN)/python -m ruff check fgraph kalman i2c tests examples benchmarks
 
+# mutation testing (the mutation extra) of the modules in pyproject's [tool.mutmut]: the whole set takes
+# hours; MUTANTS='fgraph.chain.guard*' runs the mutants whose names match; then the kill rate and survivors
+$(VENV)/.mutation: $(STAMP)
+	$(PIP) -e '.[test,plot,mutation]'
+	touch $(VENV)/.mutation
+
+mutants: $(VENV)/.mutation
+	OPENBLAS_NUM_THREADS=1 MPLBACKEND=Agg $(BIN)/mutmut run --max-children 2 $(MUTANTS) || true
+	$(BIN)/python .ci/mutation_rate.py
+
 clean:
-	rm -rf $(VENV) .venv-latest out .pytest_cache
+	rm -rf $(VENV) .venv-latest out .pytest_cache mutants
