@@ -42,6 +42,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse
 import cProfile
+import importlib.util
 import inspect
 import json
 import pstats
@@ -58,32 +59,20 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import fgraph as fg
 
-OBS_VAR = 0.3
-SMOOTH_VAR = 0.3
+def _example():
+    """The grid of ``examples/loopy.py`` (its builder, variances and neighbour pairs), loaded by path: this
+    script is a module ``loopy`` too."""
+    path = Path(__file__).resolve().parents[1] / "examples" / "loopy.py"
+    sys.path.insert(0, str(path.parent))  # (the example imports its folder's _common)
+    spec = importlib.util.spec_from_file_location("loopy_example", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
-def neighbour_pairs(n: int):
-    """The grid's neighbour pairs ``((i, j), (k, l))``, right and down."""
-    for i in range(n):
-        for j in range(n):
-            if j + 1 < n:
-                yield (i, j), (i, j + 1)
-            if i + 1 < n:
-                yield (i, j), (i + 1, j)
-
-
-def grid_graph(y: np.ndarray) -> fg.Graph:
-    """One observation per cell, one observed difference per neighbour pair."""
-    n = y.shape[0]
-    g = fg.Graph(f"grid{n}")
-    for i in range(n):
-        for j in range(n):
-            g.observe(f"x{i}_{j}", [y[i, j]], [[OBS_VAR]], name=f"y{i}_{j}")
-    for a, b in neighbour_pairs(n):
-        d = f"d{a[0]}_{a[1]}-{b[0]}_{b[1]}"
-        g.subtraction(d, f"x{a[0]}_{a[1]}", f"x{b[0]}_{b[1]}", name=f"sub{a[0]}_{a[1]}-{b[0]}_{b[1]}")
-        g.observe(d, [0.0], [[SMOOTH_VAR]], name=f"smooth{a[0]}_{a[1]}-{b[0]}_{b[1]}")
-    return g
+_EX = _example()
+OBS_VAR, SMOOTH_VAR = _EX.OBS_VAR, _EX.SMOOTH_VAR
+neighbour_pairs, grid_graph = _EX.neighbour_pairs, _EX.grid_graph
 
 
 def precision_matrix(n: int):
