@@ -95,7 +95,7 @@ def _jacobian_model(env, method: str):
         return env.linearize, env.feature_jacobian
     if method not in ("complex", "fd", "autograd"):
         raise ParameterError(f"jacobians must be 'env', 'complex', 'fd' or 'autograd', got {method!r}")
-    from i2c.jacobians import jacobian, linearize
+    from fgraph.jacobians import jacobian, linearize
 
     def lin(x, u):
         return linearize(env.dynamics, x, u, method=method)

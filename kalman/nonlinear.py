@@ -20,8 +20,8 @@ linearised to the :class:`~kalman.model.LGSSM` with ``A_t = df/dx(xbar[t])``,
   backtracking line search on the objective keeps the iteration descending (Sarkka & Svensson 2020).
   At convergence the trajectory is a stationary point of the MAP objective.
 
-Jacobians come from the user (``f_jac``, ``h_jac``) or are computed: ``"fd"`` central finite
-differences, ``"complex"`` the complex step (exact to round-off for functions that are analytic in the
+Jacobians come from the user (``f_jac``, ``h_jac``) or are computed by :mod:`fgraph.jacobians`: ``"fd"``
+central finite differences, ``"complex"`` the complex step (exact to round-off for functions that are analytic in the
 real sense and accept complex input: no ``abs``, comparisons or ``np.real``), ``"autograd"`` when the
 `autograd` package is installed and the functions use ``autograd.numpy``. ``"auto"`` takes the user's
 Jacobians, then autograd if it is installed and works on the function, then central differences.
@@ -46,6 +46,7 @@ import numpy as np
 
 import fgraph as fg
 from fgraph import linalg as la
+from fgraph.jacobians import jacobian
 from fgraph.validate import real_array
 
 from kalman.model import LGSSM, check_count, check_observations, check_tolerance
@@ -57,7 +58,6 @@ __all__ = [
     "NonlinearSmootherResult",
     "extended_smoother",
     "iterated_extended_smoother",
-    "jacobian",
     "linearize",
     "map_objective",
 ]
@@ -149,79 +149,16 @@ class NonlinearSSM:
         return out
 
 
-def _fd(fun, x: np.ndarray, k: int) -> np.ndarray:
-    """Central differences with steps ``eps^(1/3) max(1, |x_j|)``."""
-    J = np.zeros((k, x.size))
-    for j in range(x.size):
-        h = np.cbrt(np.finfo(float).eps) * max(1.0, abs(x[j]))
-        e = np.zeros_like(x)
-        e[j] = h
-        J[:, j] = (np.asarray(fun(x + e), float).reshape(k) - np.asarray(fun(x - e), float).reshape(k)) / (
-            2 * h
-        )
-    return J
-
-
-def _complex_step(fun, x: np.ndarray, k: int, what: str) -> np.ndarray:
-    h = 1e-30
-    J = np.zeros((k, x.size))
-    for j in range(x.size):
-        z = x.astype(complex)
-        z[j] += 1j * h
-        out = np.asarray(fun(z))
-        if not np.iscomplexobj(out):
-            raise fg.ParameterError(
-                f"{what} does not carry complex input through (it returned real values), "
-                f"so the complex-step Jacobian is not available; use jacobian='fd'"
-            )
-        J[:, j] = out.reshape(k).imag / h
-    return J
-
-
-def _autograd_jac(fun, x: np.ndarray, k: int) -> np.ndarray:
-    import autograd  # optional dependency
-
-    return np.asarray(autograd.jacobian(fun)(x), float).reshape(k, x.size)
-
-
-def jacobian(fun, x, k: int, method: str = "fd", what: str = "function") -> np.ndarray:
-    """Jacobian of ``fun: (n,) -> (k,)`` at ``x`` by ``method``.
-
-    ``method`` is one of ``"fd"``, ``"complex"``, ``"autograd"``.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> from kalman.nonlinear import jacobian
-    >>> jacobian(np.sin, np.array([0.0]), 1, "complex")
-    array([[1.]])
-    """
-    x = np.asarray(x, float)
-    if method == "fd":
-        return _fd(fun, x, k)
-    if method == "complex":
-        return _complex_step(fun, x, k, what)
-    if method == "autograd":
-        try:
-            return _autograd_jac(fun, x, k)
-        except ImportError:
-            raise fg.ParameterError(
-                "jacobian='autograd' needs the autograd package (pip install autograd)"
-            ) from None
-    raise fg.ParameterError(f"unknown Jacobian method {method!r}; the methods are {JACOBIANS}")
-
-
 def _jac_fn(model: NonlinearSSM, which: str, method: str):
-    """A function ``(x, u) -> Jacobian`` for ``f`` or ``h``."""
+    """A function ``(x, u) -> Jacobian`` for ``f`` or ``h`` (:func:`fgraph.jacobians.jacobian`)."""
     if method not in JACOBIANS:
         raise fg.ParameterError(f"unknown Jacobian method {method!r}; the methods are {JACOBIANS}")
     user = model.f_jac if which == "f" else model.h_jac
     fun = model.f if which == "f" else model.h
     k = model.n if which == "f" else model.m
-    what = f"the model's {which}"
 
     def bound(u):
-        return fun if u is None else (lambda x: fun(x, u))
+        return (lambda x: np.reshape(fun(x), (k,))) if u is None else (lambda x: np.reshape(fun(x, u), (k,)))
 
     if user is not None and method == "auto":
 
@@ -239,20 +176,16 @@ def _jac_fn(model: NonlinearSSM, which: str, method: str):
         try:
             import autograd  # noqa: F401
 
-            chosen = "autograd"
-        except ImportError:
-            chosen = "fd"
-        if chosen == "autograd":
-
             def ja(x, u):
                 try:
-                    return _autograd_jac(bound(u), np.asarray(x, float), k)
+                    return jacobian(bound(u), x, method="autograd", vectorized=False)
                 except (TypeError, ValueError, AttributeError, NotImplementedError):  # not traceable
-                    return _fd(bound(u), np.asarray(x, float), k)
+                    return jacobian(bound(u), x, method="fd", vectorized=False)
 
             return ja
-        method = "fd"
-    return lambda x, u: jacobian(bound(u), x, k, method, what)
+        except ImportError:
+            method = "fd"
+    return lambda x, u: jacobian(bound(u), x, method=method, vectorized=False)
 
 
 def _nominal(model: NonlinearSSM, T: int, u) -> np.ndarray:

@@ -20,7 +20,7 @@ MAX_LINES = 600
 
 #: fgraph's layers, lowest first: a module's layer is that of the longest prefix listed
 LAYERS = (
-    ("fgraph.exceptions", "fgraph.linalg", "fgraph.validate"),
+    ("fgraph.exceptions", "fgraph.linalg", "fgraph.validate", "fgraph.jacobians"),
     ("fgraph.messages",),
     ("fgraph.model",),
     ("fgraph.rules",),

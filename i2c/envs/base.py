@@ -7,7 +7,7 @@ is ``(z - z_g)' Theta (z - z_g)``. Subclasses give the one-step map ``_step(x, u
 table ``feature_spec`` of ``("x", i)``, ``("sin", i)``, ``("cos", i)`` entries.
 
 The dynamics are complex-step safe (the input clip is written with ``where`` on the real part), so
-:func:`i2c.jacobians.jacobian` with ``method="complex"`` differentiates them exactly; :meth:`Env.jacobians` uses
+:func:`fgraph.jacobians.jacobian` with ``method="complex"`` differentiates them exactly; :meth:`Env.jacobians` uses
 exactly that internally (complex step, vectorised over any batch), and the feature Jacobian is analytic. Where
 the input is clipped (also exactly at the bound), ``B = 0``, as autograd's ``clip`` gives.
 
@@ -35,7 +35,7 @@ from i2c.checks import check_weight, integer_option, number_option
 from i2c.envs.arrays import array_namespace, complex_safe_clip, frozen, stack_last, traced
 from i2c.envs.render import render_trajectory
 from i2c.envs.settings import GPSSettings, I2CSettings, ILQRSettings
-from i2c.jacobians import linearize
+from fgraph.jacobians import linearize
 
 # the settings and array helpers live in their own modules; they stay importable from here, where the
 # environments' users import them

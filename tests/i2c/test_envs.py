@@ -8,7 +8,7 @@ import pytest
 
 from fgraph.exceptions import DimensionError, ParameterError
 from i2c.envs import ENVIRONMENTS, VARIANTS, make
-from i2c.jacobians import jacobian
+from fgraph.jacobians import jacobian
 
 NAMES = tuple(ENVIRONMENTS)
 CASES = [(n, v) for n in NAMES for v in VARIANTS]

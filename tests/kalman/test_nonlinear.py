@@ -21,7 +21,6 @@ from kalman import (
     linearize,
     map_objective,
 )
-from kalman.nonlinear import jacobian
 from tests.kalman.test_smoother import assert_rel, data, random_model
 
 DT, G = 0.05, 9.81
@@ -198,24 +197,14 @@ def test_jacobian_methods_agree_on_the_pendulum(pendulum_case):
     assert_rel(fd.smoothed_covs, cs.smoothed_covs, 1e-7)
 
 
-def test_jacobian_helpers():
-    x = np.array([0.3, -0.7])
+def test_jacobian_methods_are_checked_by_name():
+    model = NonlinearSSM(f=lambda x: x, h=lambda x: x, Q=1.0, R=1.0, m0=[0.0], P0=1.0)
+    with pytest.raises(fg.ParameterError, match="unknown Jacobian method 'symbolic'"):
+        extended_smoother(model, [[1.0], [2.0]], jacobian="symbolic")
+    real_only = NonlinearSSM(f=lambda x: np.real(x), h=lambda x: x, Q=1.0, R=1.0, m0=[0.0], P0=1.0)
+    with pytest.raises(fg.ParameterError, match="not complex-step safe"):
+        extended_smoother(real_only, [[1.0], [2.0]], jacobian="complex")
 
-    def fun(v):
-        return np.array([np.sin(v[0]) * v[1], np.exp(v[1])])
-
-    exact = np.array([[np.cos(x[0]) * x[1], np.sin(x[0])], [0.0, np.exp(x[1])]])
-    np.testing.assert_allclose(jacobian(fun, x, 2, "complex"), exact, rtol=1e-15, atol=1e-16)
-    np.testing.assert_allclose(jacobian(fun, x, 2, "fd"), exact, rtol=1e-9, atol=1e-10)
-    with pytest.raises(fg.ParameterError, match="complex-step Jacobian is not available"):
-        jacobian(lambda v: np.real(v) ** 2, x, 2, "complex")
-    with pytest.raises(fg.ParameterError, match="unknown Jacobian method"):
-        jacobian(fun, x, 2, "symbolic")
-    try:
-        import autograd  # noqa: F401
-    except ImportError:
-        with pytest.raises(fg.ParameterError, match="needs the autograd package"):
-            jacobian(fun, x, 2, "autograd")
 
 
 def test_nonlinear_model_errors():

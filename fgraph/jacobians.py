@@ -1,7 +1,10 @@
 """Jacobians of batched vector functions: complex step, central differences, autograd.
 
-Every function here works on functions ``f(x, *args)`` that broadcast over leading batch dimensions: ``x`` has
-shape ``(..., n)``, ``f`` returns ``(..., m)`` and the Jacobian has shape ``(..., m, n)``. The extra arguments
+The one Jacobian module of the toolkit: the nonlinear node (:class:`fgraph.Nonlinear`), ``kalman``'s extended
+smoothers and ``i2c``'s linearisations all differentiate here. Functions ``f(x, *args)`` broadcast over leading
+batch dimensions: ``x`` has shape ``(..., n)``, ``f`` returns ``(..., m)`` and the Jacobian has shape
+``(..., m, n)``; a function written for one vector ``(n,) -> (m,)`` is differentiated with
+``vectorized=False`` (one call per perturbation). The extra arguments
 broadcast with ``x`` the way numpy broadcasts (trailing dimensions aligned), so a time-varying linearisation
 ``linearize(f, xs, us)`` with ``xs (H, dx)`` and ``us (H, du)`` is one vectorised call.
 
@@ -16,7 +19,7 @@ Methods
     derivative 0 at the bound, as autograd's ``clip`` does); ``np.abs(x)`` -> ``np.where(x.real < 0, -x, x)``;
     ``np.maximum(a, b)`` -> ``np.where(a.real >= b.real, a, b)``; and comparisons must read ``.real``. A
     function that calls ``.astype(float)``, ``np.real`` or ``float()`` on its input silently returns zero
-    derivatives. The environments of :mod:`i2c.envs` are written this way.
+    derivatives. The environments of ``i2c.envs`` are written this way.
 ``"fd"``
     Central finite differences with the step ``eps * max(1, |x_j|)``, ``eps = cbrt(machine epsilon)``
     (about ``6e-6``) unless given; the error is ``O(eps^2)`` times the third derivative, about 1e-10 relative
@@ -28,7 +31,7 @@ Methods
 Examples
 --------
 >>> import numpy as np
->>> from i2c.jacobians import jacobian, linearize
+>>> from fgraph.jacobians import jacobian, linearize
 >>> f = lambda x: np.stack([np.sin(x[..., 0]) * x[..., 1], x[..., 1] ** 2], axis=-1)
 >>> jacobian(f, np.array([0.0, 3.0]))
 array([[3., 0.],
@@ -65,7 +68,20 @@ def _output(f, x, args, what) -> np.ndarray:
     return out
 
 
-def jacobian(f: Callable, x, *args, method: str = "complex", eps: float | None = None) -> np.ndarray:
+def _looped(f: Callable) -> Callable:
+    """``f`` for one vector ``(n,) -> (m,)`` applied over the leading axes of its first argument."""
+
+    def batched(z, *args):
+        z = np.asarray(z)
+        flat = z.reshape(-1, z.shape[-1])
+        rows = [np.atleast_1d(np.asarray(f(v, *args))) for v in flat]
+        return np.stack(rows).reshape(z.shape[:-1] + rows[0].shape[-1:])
+
+    return batched
+
+
+def jacobian(f: Callable, x, *args, method: str = "complex", eps: float | None = None,
+             vectorized: bool = True) -> np.ndarray:
     """Jacobian of a batched vector function ``f(x, *args)``.
 
     Parameters
@@ -82,6 +98,9 @@ def jacobian(f: Callable, x, *args, method: str = "complex", eps: float | None =
     eps : float, optional
         Step: ``1e-20`` for the complex step; relative step for finite differences (default
         ``cbrt(machine epsilon)``). Not used by autograd.
+    vectorized : bool
+        Whether ``f`` broadcasts over leading axes of ``x``; with False, ``f`` takes one vector ``(n,)``
+        and is called once per perturbation.
 
     Returns
     -------
@@ -112,6 +131,10 @@ def jacobian(f: Callable, x, *args, method: str = "complex", eps: float | None =
     if eps is not None and not (np.isfinite(eps) and eps > 0):
         raise ParameterError(f"jacobian: eps must be a positive finite number, got {eps!r}")
     n = x.shape[-1]
+    if not vectorized:
+        if method == "autograd":
+            return _autograd_jacobian(f, x, args) if x.ndim == 1 else _looped_autograd(f, x, args)
+        f = _looped(f)
     if method == "autograd":
         return _autograd_jacobian(f, x, args)
     f0 = _output(f, x, args, "jacobian")
@@ -136,6 +159,12 @@ def jacobian(f: Callable, x, *args, method: str = "complex", eps: float | None =
         jac = (out_p - out_m) / (2.0 * np.moveaxis(step, -1, 0)[..., None])
     jac = np.broadcast_to(jac, (n,) + batch + (f0.shape[-1],))
     return np.ascontiguousarray(np.moveaxis(jac, 0, -1))
+
+
+def _looped_autograd(f, x, args) -> np.ndarray:
+    flat = x.reshape(-1, x.shape[-1])
+    jacs = [_autograd_jacobian(f, v, args) for v in flat]
+    return np.stack(jacs).reshape(x.shape[:-1] + jacs[0].shape)
 
 
 def _autograd_jacobian(f, x, args) -> np.ndarray:

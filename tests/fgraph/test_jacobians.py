@@ -1,4 +1,4 @@
-"""i2c.jacobians against closed-form derivatives."""
+"""fgraph.jacobians against closed-form derivatives."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fgraph.exceptions import DimensionError, ParameterError
-from i2c.jacobians import jacobian, linearize
+from fgraph.jacobians import jacobian, linearize
 
 RTOL_EXACT = 1e-13  # complex step, autograd
 RTOL_FD = 1e-8
