@@ -32,6 +32,8 @@ from fgraph.exceptions import (
 )
 from fgraph import linalg, validate
 from fgraph.messages import FORMS, Gaussian
+from fgraph.messages.approximations import Cubature, GaussHermite, Linearization, Unscented
+from fgraph import jacobians
 from fgraph.model import (
     Addition,
     Composite,
@@ -43,6 +45,7 @@ from fgraph.model import (
     MatMul,
     MeasurementBlock,
     Node,
+    Nonlinear,
     Observation,
     PerStep,
     Source,
@@ -52,8 +55,8 @@ from fgraph.model import (
     per_step,
 )
 from fgraph import rules
-from fgraph.inference import (ExactPosterior, LinearGaussian, LoopyResult, Posterior, Schedule, ScheduleEntry,
-                              infer_exact, loopy_bp)
+from fgraph.inference import (ExactPosterior, IteratedPosterior, LinearGaussian, LoopyResult, Posterior, Schedule,
+                              ScheduleEntry, infer_exact, linearize, linearize_in_order, loopy_bp)
 from fgraph.chain import Chain, ChainPlan, ChainPosterior, ChainSchedule
 from fgraph.api import infer, run, schedule
 from fgraph import view
@@ -64,10 +67,11 @@ _display.register_svg(view.to_svg)
 __all__ = [
     "Gaussian", "FORMS",
     "Node", "Factor", "Equality", "Addition", "Subtraction", "MatMul", "Source", "Observation", "Composite",
-    "MeasurementBlock", "InputBlock", "Stack",
+    "MeasurementBlock", "InputBlock", "Stack", "Nonlinear",
     "Graph", "Edge", "inside", "rules", "linalg", "validate",
     "Schedule", "ScheduleEntry", "schedule",
     "run", "infer", "Posterior", "LinearGaussian", "loopy_bp", "LoopyResult", "ExactPosterior", "infer_exact",
+    "linearize", "linearize_in_order", "IteratedPosterior", "Unscented", "Cubature", "GaussHermite", "Linearization",
     "Chain", "ChainSchedule", "ChainPlan", "ChainPosterior", "PerStep", "per_step",
     "FGraphError", "DimensionError", "ParameterError", "GraphError", "CycleError", "ScheduleError",
     "RuleNotFoundError", "NumericalError",

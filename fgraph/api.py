@@ -8,9 +8,10 @@ conditionals, evidence).
 from __future__ import annotations
 
 from fgraph.chain import Chain, run_chain, schedule_chain
-from fgraph.exceptions import GraphError, ScheduleError
+from fgraph.exceptions import GraphError, RuleNotFoundError, ScheduleError
 from fgraph.inference import engine
 from fgraph.inference.exact import infer_exact
+from fgraph.inference.linearize import iterate, nonlinear_nodes
 from fgraph.inference.schedule import schedule as schedule_graph
 from fgraph.model.graph import Graph
 
@@ -39,7 +40,16 @@ def schedule(model, targets=None, **options):
             raise ScheduleError("a chain is scheduled whole: only backward=, prefer=, method= and block= apply")
         return schedule_chain(model, backward=options.get("backward", "canonical"), prefer=options.get("prefer"),
                               method=options.get("method") or "auto", block=options.get("block"))
-    return schedule_graph(model, targets, **options)
+    try:
+        return schedule_graph(model, targets, **options)
+    except RuleNotFoundError as exc:
+        if not any(not model.nodes[n].is_linearized for n in nonlinear_nodes(model)):
+            raise
+        raise RuleNotFoundError(
+            f"{exc}\nthe graph has nonlinear nodes without a linearisation: their backward rules linearise about "
+            f"the forward message on their input, which here depends on their own backward message through the "
+            f"rest of the graph; linearise them first, fgraph.linearize_in_order(graph) (what fgraph.infer does) "
+            f"or fgraph.linearize(graph, about)") from None
 
 
 def run(model, schedule=None, **options):
@@ -62,6 +72,12 @@ def infer(model, targets=None, **options):
     ``method="exact"`` on a graph solves the joint of all its edges instead (:func:`fgraph.inference.exact.
     infer_exact`): exact on graphs with cycles, point masses through wide matrices and vague messages through
     tall ones, and refusing an improper posterior or contradicting constraints by name.
+
+    A graph with nonlinear nodes is linearised node by node in the order they were added
+    (:func:`fgraph.inference.linearize.linearize_in_order`: the extended / unscented filter's linearisation
+    points, so the posterior is the corresponding smoother), and with ``iterations=k`` (and ``tol=``)
+    relinearised up to ``k`` times about the posterior (iterated posterior linearisation,
+    :func:`fgraph.inference.linearize.iterate`); the result carries the convergence record.
     """
     _check_model(model, "infer")
     if isinstance(model, Chain):
@@ -76,4 +92,6 @@ def infer(model, targets=None, **options):
     if "method" in options:
         raise ScheduleError(f"method must be 'exact' for a graph (or left out for message passing), got "
                             f"{options['method']!r}")
+    if "iterations" in options or "tol" in options or nonlinear_nodes(model):
+        return iterate(model, targets, **{"iterations": 0, **options})
     return engine.infer(model, targets, **options)

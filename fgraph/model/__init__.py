@@ -3,6 +3,7 @@
 from fgraph.model.composites import Composite, InputBlock, MeasurementBlock, Stack
 from fgraph.model.factor import Factor, checked_factor
 from fgraph.model.graph import Edge, Graph, inside, interface_dims
+from fgraph.model.nonlinear import Nonlinear
 from fgraph.model.nodes import (
     Addition,
     Equality,
@@ -19,6 +20,6 @@ from fgraph.model.nodes import (
 
 __all__ = [
     "Node", "Factor", "checked_factor", "Equality", "Addition", "Subtraction", "MatMul", "Source", "Observation",
-    "Composite", "MeasurementBlock", "InputBlock", "Stack", "PerStep", "per_step",
+    "Composite", "MeasurementBlock", "InputBlock", "Stack", "Nonlinear", "PerStep", "per_step",
     "Graph", "Edge", "inside", "interface_dims", "covariance_status", "matrix_status",
 ]

@@ -19,7 +19,7 @@ from fgraph.rules.registry import (
     register,
     rules_for,
 )
-from fgraph.rules import addition, composite, equality, local, matmul, source  # noqa: F401  (registers them)
+from fgraph.rules import addition, composite, equality, local, matmul, nonlinear, source  # noqa: F401  (registers them)
 
 __all__ = [
     "Rule",

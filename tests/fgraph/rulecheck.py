@@ -444,6 +444,7 @@ def check_rule(
     dense_node=None,
     scales=False,
     reference=None,
+    own=None,
 ):
     """Realise the inbound ``specs`` by sources, apply ``rule`` and check its message against the dense model.
 
@@ -467,6 +468,10 @@ def check_rule(
 
     A result without a scale (``log_scale`` None) from inputs that all carry one is accepted only where the
     message has infinite mass: the dense model with a probe on ``out`` has no finite evidence.
+
+    ``own`` (a Spec) is the message on the outgoing interface itself for a rule that reads it as its
+    linearisation point (the nonlinear node's backward rules): passed to the rule, absent from the dense
+    model, whose message does not depend on it when the node's function is linear.
     """
     full = np.broadcast_shapes(tuple(batch), tuple(node_batch))
     rng = np.random.default_rng(seed)
@@ -492,6 +497,8 @@ def check_rule(
     g0 = tiny_graph(make_node, kwargs, scales=logs)
     node = g0.nodes["n"]
     msgs = inbound_messages(g0, kwargs)
+    if own is not None:
+        msgs[out] = fg.Source(**source_kwargs(rng, own.realised, own.status, dims.get(out, n), batch)).message
     g = make_graph()
     if any(s.form == "dual" for s in specs.values()):
         # a dual message needs the forward message on its edge and the marginal there: with contradictory

@@ -54,6 +54,26 @@ class NoisyMap(fg.Composite):
         g.addition("out", "mx", "w", name="plus")
 
 
+class LinearMap(fg.Nonlinear):
+    """A nonlinear node whose function is linear, ``out = M1 in1 + ... + Mk ink``: every approximation is
+    exact for it, so its adaptive rules must equal dense conditioning of the linear relation it declares."""
+
+    def __init__(self, Ms, approximation):
+        Ms = [np.asarray(M, float) for M in Ms]
+        cuts = np.cumsum([0] + [M.shape[1] for M in Ms])
+
+        def f(*xs):
+            return sum(np.einsum("ij,...j->...i", M, x) for M, x in zip(Ms, xs))
+
+        super().__init__(f, Ms[0].shape[0], tuple(M.shape[1] for M in Ms) if len(Ms) > 1 else Ms[0].shape[1],
+                         approximation=approximation)
+        self.Ms, self.cuts = Ms, cuts
+
+    def factor(self, dims):
+        m = self.out_dim
+        return fg.Factor([{"out": np.eye(m), **{i: -M for i, M in zip(self.inputs, self.Ms)}}])
+
+
 def _source(form, status, seed=1):
     return lambda: fg.Source(**source_kwargs(np.random.default_rng(seed), form, status, 2))
 
@@ -102,6 +122,12 @@ FACTORIES = {
         ("user-scale-zero", lambda: test_user_node.Scale(0.0)),
     ] + COMPOSITES,
     "user_scale": [("c=1.7", lambda: test_user_node.Scale(1.7)), ("c=0", lambda: test_user_node.Scale(0.0))],
+    "nonlinear": [
+        ("unscented-tall", lambda: LinearMap([MATRICES["tall"]], fg.Unscented(alpha=0.7, beta=2.0))),
+        ("cubature-wide", lambda: LinearMap([MATRICES["wide"]], "cubature")),
+        ("gauss-hermite-square", lambda: LinearMap([MATRICES["square"]], fg.GaussHermite(2))),
+        ("linearization-two-inputs", lambda: LinearMap([MATRICES["square"], MATRICES["tall"].T], "linearization")),
+    ],
 }
 
 
@@ -121,7 +147,8 @@ def _form_patterns(rule, node, out):
     if isinstance(rule.inputs, tuple):
         return [dict(rule.inputs)]
     others = [i for i in node.interfaces if i != out]
-    own = [None, "moments"] if isinstance(rule.inputs, DualOf) else [None]  # a dual rule reads its reference
+    # a dual rule reads its reference, a nonlinear node's backward rule its linearisation point
+    own = [None, "moments"] if isinstance(rule.inputs, DualOf) or getattr(rule.inputs, "reads_own", False) else [None]
     found = []
     for forms in itertools.product(("moments", "canonical", "dual"), repeat=len(others)):
         for mine in own:
@@ -177,8 +204,9 @@ def walk(rule) -> tuple:
     for _, make in FACTORIES[rule.kind]:
         for out, specs, reference, k in _cases(rule, make):
             tried += 1
+            own = specs.pop(out) if getattr(rule.inputs, "reads_own", False) else None
             got = check_rule(rule, make, out, specs, seed=k, n=N_FREE, rtol=RTOL, probes=2,
-                             scales=bool(specs), reference=reference)
+                             scales=bool(specs), reference=reference, own=own)
             checked += got.result is not None
     return tried, checked
 
