@@ -68,7 +68,7 @@ __all__ = [
     "Gaussian", "FORMS",
     "Node", "Factor", "Equality", "Addition", "Subtraction", "MatMul", "Source", "Observation", "Composite",
     "MeasurementBlock", "InputBlock", "Stack", "Nonlinear",
-    "Graph", "Edge", "inside", "rules", "linalg", "validate",
+    "Graph", "Edge", "inside", "rules", "linalg", "validate", "jacobians",
     "Schedule", "ScheduleEntry", "schedule",
     "run", "infer", "Posterior", "LinearGaussian", "loopy_bp", "LoopyResult", "ExactPosterior", "infer_exact",
     "linearize", "linearize_in_order", "IteratedPosterior", "Unscented", "Cubature", "GaussHermite", "Linearization",
