@@ -8,6 +8,7 @@ conditionals, evidence).
 from __future__ import annotations
 
 from fgraph.chain import Chain, run_chain, schedule_chain
+from fgraph.chain.linearize import chain_nonlinear_nodes, iterate_chain
 from fgraph.exceptions import GraphError, RuleNotFoundError, ScheduleError
 from fgraph.inference import engine
 from fgraph.inference.exact import infer_exact
@@ -38,6 +39,10 @@ def schedule(model, targets=None, **options):
         other = {k: v for k, v in options.items() if k not in keys and v}
         if targets is not None or other:
             raise ScheduleError("a chain is scheduled whole: only backward=, prefer=, method= and block= apply")
+        if chain_nonlinear_nodes(model, adaptive_only=True):
+            raise ScheduleError(f"chain {model.name!r} has nonlinear nodes without a linearisation, so it has no "
+                                f"plan of its own: fgraph.run or fgraph.infer linearise it per step first, or "
+                                f"schedule fgraph.chain.linearize_chain(chain)")
         return schedule_chain(model, backward=options.get("backward", "canonical"), prefer=options.get("prefer"),
                               method=options.get("method") or "auto", block=options.get("block"))
     try:
@@ -62,6 +67,8 @@ def run(model, schedule=None, **options):
     """
     _check_model(model, "run")
     if isinstance(model, Chain):
+        if schedule is None and chain_nonlinear_nodes(model, adaptive_only=True):
+            return iterate_chain(model, run=run_chain, **options)
         return run_chain(model, schedule, **options)
     return engine.run(model, schedule, **options)
 
@@ -77,12 +84,16 @@ def infer(model, targets=None, **options):
     (:func:`fgraph.inference.linearize.linearize_in_order`: the extended / unscented filter's linearisation
     points, so the posterior is the corresponding smoother), and with ``iterations=k`` (and ``tol=``)
     relinearised up to ``k`` times about the posterior (iterated posterior linearisation,
-    :func:`fgraph.inference.linearize.iterate`); the result carries the convergence record.
+    :func:`fgraph.inference.linearize.iterate`); the result carries the convergence record. A chain with
+    nonlinear nodes in its section is linearised per step the same way (:mod:`fgraph.chain.linearize`), every
+    relinearised pass running by the chain's plan (time-parallel where it pays).
     """
     _check_model(model, "infer")
     if isinstance(model, Chain):
         if targets is not None:
             raise ScheduleError("a chain is inferred whole: no targets")
+        if "iterations" in options or "tol" in options or chain_nonlinear_nodes(model):
+            return iterate_chain(model, run=run_chain, **options)
         return run_chain(model, None, **options)
     if options.get("method") == "exact":
         rest = sorted(set(options) - {"method"})

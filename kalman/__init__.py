@@ -32,6 +32,14 @@ from kalman.nonlinear import (
     linearize,
     map_objective,
 )
+from kalman.sigma import (
+    build_nonlinear_chain,
+    cubature_smoother,
+    gauss_hermite_smoother,
+    posterior_linearization_smoother,
+    sigma_point_smoother,
+    unscented_smoother,
+)
 from kalman.smoother import (
     FilterResult,
     SmootherResult,
@@ -53,6 +61,12 @@ __all__ = [
     "SmootherResult",
     "build_chain",
     "build_graph",
+    "build_nonlinear_chain",
+    "cubature_smoother",
+    "gauss_hermite_smoother",
+    "posterior_linearization_smoother",
+    "sigma_point_smoother",
+    "unscented_smoother",
     "chain_schedule",
     "em",
     "extended_smoother",

@@ -24,7 +24,7 @@ Jacobians come from the user (``f_jac``, ``h_jac``) or are computed by :mod:`fgr
 central finite differences, ``"complex"`` the complex step (exact to round-off for functions that are analytic in the
 real sense and accept complex input: no ``abs``, comparisons or ``np.real``), ``"autograd"`` when the
 `autograd` package is installed and the functions use ``autograd.numpy``. ``"auto"`` takes the user's
-Jacobians, then autograd if it is installed and works on the function, then central differences.
+Jacobians, then the complex step where the functions carry complex input through, then central differences.
 
 Examples
 --------
@@ -173,18 +173,16 @@ def _jac_fn(model: NonlinearSSM, which: str, method: str):
 
         return jf
     if method == "auto":
-        try:
-            import autograd  # noqa: F401
+        # the complex step where f carries complex input through (exact), else central differences;
+        # autograd only when asked for: on code written with plain numpy it returns zeros with a warning
 
-            def ja(x, u):
-                try:
-                    return jacobian(bound(u), x, method="autograd", vectorized=False)
-                except (TypeError, ValueError, AttributeError, NotImplementedError):  # not traceable
-                    return jacobian(bound(u), x, method="fd", vectorized=False)
+        def jauto(x, u):
+            try:
+                return jacobian(bound(u), x, method="complex", vectorized=False)
+            except (fg.ParameterError, TypeError, ValueError):
+                return jacobian(bound(u), x, method="fd", vectorized=False)
 
-            return ja
-        except ImportError:
-            method = "fd"
+        return jauto
     return lambda x, u: jacobian(bound(u), x, method=method, vectorized=False)
 
 
@@ -336,6 +334,10 @@ class NonlinearSmootherResult:
         Number of linearisations (smoother runs).
     converged : bool
         Whether the trajectory stopped moving within ``tol`` (always True for one linearisation).
+    filtered_means, filtered_covs : ndarray, shape (T, n) and (T, n, n), or None
+        The first pass's filtered densities (the sigma-point smoothers of :mod:`kalman.sigma`).
+    convergence : fgraph.inference.Convergence or None
+        The record of the relinearisations (:mod:`kalman.sigma` with ``iterations``).
     """
 
     smoothed_means: np.ndarray
@@ -346,6 +348,9 @@ class NonlinearSmootherResult:
     objective: np.ndarray
     n_iter: int
     converged: bool
+    filtered_means: np.ndarray | None = None
+    filtered_covs: np.ndarray | None = None
+    convergence: object = None
 
 
 def _lin_smooth(model, y, u, x, jacobian, method):

@@ -12,7 +12,6 @@ without a line search); with sigma points it is the iterated posterior linearisa
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -114,13 +113,9 @@ def linearize(graph: Graph, about) -> Graph:
 
 
 def _replaced(graph: Graph, nodes: dict) -> Graph:
-    new = copy.copy(graph)
-    new.nodes = dict(graph.nodes)
     for n, node in nodes.items():
         node.name = n
-        new.nodes[n] = node
-    new.version = graph.version + 1
-    return new
+    return graph.copy(nodes=nodes)
 
 
 def _cut(graph: Graph, name: str) -> Nonlinear:

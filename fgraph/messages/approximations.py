@@ -38,6 +38,7 @@ Examples
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -152,7 +153,7 @@ class SigmaPoints(Approximation):
     jacobian = "auto"
 
     def unit(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Points and weights for ``N(0, I_n)``.
+        """Points and weights for ``N(0, I_n)`` (computed once per rule and dimension; read-only).
 
         Returns
         -------
@@ -160,6 +161,9 @@ class SigmaPoints(Approximation):
         wm, wc : ndarray, shape (k,)
             Mean and covariance weights (each sums to one but for the unscented ``wc``).
         """
+        return _unit(self, n)
+
+    def _unit(self, n: int) -> tuple:
         raise NotImplementedError
 
     def points(self, mean, cov) -> np.ndarray:
@@ -179,13 +183,14 @@ class SigmaPoints(Approximation):
             return self._slr_singular(f, m, P, xi, wm, wc, out_dim, what)
         X = m[..., None, :] + xi @ la.T(L)
         Y = _evaluate(f, X, out_dim, what)  # (..., k, m)
-        ybar = np.einsum("k,...km->...m", wm, Y)
+        ybar = wm @ Y
         dY = Y - ybar[..., None, :]
-        S = np.einsum("k,...ki,...kj->...ij", wc, dY, dY)
-        G = np.einsum("k,...ki,...kj->...ij", wc, xi, dY)  # (..., n, m): C = L G
-        # A = C' P^-1 = G' L^-1, Omega = S - G' G
+        S = la.T(dY * wc[:, None]) @ dY
+        G = la.T(xi * wc[:, None]) @ dY  # (..., n, m): C = L G
+        # A = C' P^-1 = G' L^-1; Omega = S - G' G, as the weighted Gram matrix of the regression's residuals
+        # (the rules' points have sum wc xi xi' = I), which keeps it PSD where the weights are
         A = la.T(np.linalg.solve(la.T(L), G))
-        Omega = self._psd(S - la.T(G) @ G, S, what, wm, wc)
+        Omega = self._psd(_residual_gram(dY, xi, G, wc), S, what, wm, wc)
         return A, ybar - la.mv(A, m), Omega
 
     def _slr_singular(self, f, m, P, xi, wm, wc, out_dim, what):
@@ -198,21 +203,22 @@ class SigmaPoints(Approximation):
         L = U * root[..., None, :]
         X = m[..., None, :] + xi @ la.T(L)
         Y = _evaluate(f, X, out_dim, what)
-        ybar = np.einsum("k,...km->...m", wm, Y)
+        ybar = wm @ Y
         dY = Y - ybar[..., None, :]
-        S = np.einsum("k,...ki,...kj->...ij", wc, dY, dY)
-        G = np.einsum("k,...ki,...kj->...ij", wc, xi, dY) * pos[..., :, None]  # eigen coordinates, range only
+        S = la.T(dY * wc[:, None]) @ dY
+        G = (la.T(xi * wc[:, None]) @ dY) * pos[..., :, None]  # eigen coordinates, range only
         inv_root = np.where(pos, 1.0 / np.where(pos, root, 1.0), 0.0)
         A_range = la.T(G * inv_root[..., :, None]) @ la.T(U)  # G' diag(1/root) U' on the range
         J = _jac(f, m, self.jacobian, what)
         null = U * (~pos)[..., None, :]
         A = A_range + J @ null @ la.T(U)
-        Omega = self._psd(S - la.T(G) @ G, S, what, wm, wc)
+        Omega = self._psd(_residual_gram(dY, xi, G, wc), S, what, wm, wc)
         return A, ybar - la.mv(A, m), Omega
 
     def _psd(self, Om, S, what, wm, wc):
         Om = la.sym(Om)
-        if not Om.size:
+        if not Om.size or wc.min() >= 0.0:
+            # with non-negative weights Omega is the Schur complement of a weighted sample covariance: PSD
             return Om
         w, V = np.linalg.eigh(Om)
         scale = np.maximum(np.abs(np.diagonal(S, axis1=-2, axis2=-1)).max(axis=-1), 1e-300)
@@ -269,7 +275,7 @@ class Unscented(SigmaPoints):
         kappa = max(3.0 - n, 0.0) if self.kappa is None else self.kappa
         return self.alpha**2 * (n + kappa) - n
 
-    def unit(self, n):
+    def _unit(self, n):
         lam = self.lam(n)
         if n + lam <= 0:
             raise ParameterError(f"Unscented: n + lambda = {n + lam:.3g} must be positive (alpha={self.alpha}, "
@@ -300,7 +306,7 @@ class Cubature(SigmaPoints):
     def __post_init__(self):
         _jacobian_method(self.jacobian)
 
-    def unit(self, n):
+    def _unit(self, n):
         c = np.sqrt(n)
         xi = np.concatenate([c * np.eye(n), -c * np.eye(n)])
         w = np.full(2 * n, 0.5 / n)
@@ -329,7 +335,7 @@ class GaussHermite(SigmaPoints):
             raise ParameterError(f"GaussHermite: degree must be a positive integer, got {self.degree!r}")
         _jacobian_method(self.jacobian)
 
-    def unit(self, n):
+    def _unit(self, n):
         if self.degree**n > 1_000_000:
             raise ParameterError(f"GaussHermite: degree {self.degree} in {n} dimensions needs {self.degree}^{n} "
                                  f"points; use Cubature() or Unscented() in high dimensions")
@@ -357,6 +363,21 @@ def approximation(spec) -> Approximation:
         return APPROXIMATIONS[spec]()
     raise ParameterError(f"unknown approximation {spec!r}; expected an fgraph Approximation or one of "
                          f"{sorted(APPROXIMATIONS)}")
+
+
+def _residual_gram(dY, xi, G, wc):
+    """``sum_k wc_k r_k r_k'`` with ``r_k = dY_k - G' xi_k``: ``S - G' G`` for point sets with
+    ``sum_k wc_k xi_k xi_k' = I``."""
+    r = dY - xi @ G
+    return la.sym(la.T(r * wc[:, None]) @ r)
+
+
+@functools.lru_cache(maxsize=256)
+def _unit(rule: SigmaPoints, n: int) -> tuple:
+    arrays = rule._unit(n)
+    for a in arrays:
+        a.setflags(write=False)
+    return arrays
 
 
 def _sqrt(P: np.ndarray) -> np.ndarray:

@@ -71,15 +71,12 @@ class Nonlinear(Composite):
     --------
     >>> import numpy as np, fgraph as fg
     >>> g = fg.Graph("range")
-    >>> g.source("x", mean=[1.0, 1.0], cov=0.01 * np.eye(2))
-    'x.N'
-    >>> g.add(fg.Nonlinear(lambda x: np.linalg.norm(x, axis=-1, keepdims=True), 1), "r", "x", name="h")
-    'h'
-    >>> g.observe("r", [1.5], cov=[[0.01]])
-    'r.obs'
-    >>> post = fg.infer(g)
-    >>> post.marginal("x").mean.round(2)
-    array([1.05, 1.05])
+    >>> _ = g.source("x", mean=[1.0, 1.0], cov=0.01 * np.eye(2))
+    >>> _ = g.add(fg.Nonlinear(lambda x: np.linalg.norm(x, axis=-1, keepdims=True), 1), "r", "x", name="h")
+    >>> _ = g.observe("r", [1.5], cov=[[0.01]])
+    >>> post = fg.infer(g)          # the node linearised about its input's prior (an unscented update)
+    >>> post.marginal("x").mean.round(3)
+    array([1.029, 1.029])
     """
 
     kind = "nonlinear"

@@ -12,9 +12,12 @@ exactly:
   as dual-form rules do). Multiplied by that forward message it gives the unscented / cubature / extended
   Rauch-Tung-Striebel smoother's marginal.
 
-A linearised node is an ordinary linear-Gaussian composite, and these rules step aside for it. A vague
-forward message into the node cannot be propagated through ``f`` (it has no mean to linearise about): the
-scheduler then finds no rule and says so, naming the node.
+A linearised node is an exact linear-Gaussian factor: ``nonlinear_out_moments`` and
+``nonlinear_in_linearized`` pass messages through its own ``(A, b, Omega)`` (and where their inputs are not
+in moment form, the generic composite rule runs its inside). A vague message on ``out`` goes back vague
+(``nonlinear_in_vague``, no linearisation point needed). A vague forward message into an adaptive node
+cannot be propagated through ``f`` (it has no mean to linearise about): the scheduler then finds no rule and
+says so, naming the node.
 """
 
 from __future__ import annotations
@@ -26,7 +29,8 @@ from fgraph.messages.gaussian import Gaussian
 from fgraph.rules.addition import sum_mixed
 from fgraph.rules.registry import AllOthers, register
 
-__all__ = ["nonlinear_out_moments", "nonlinear_in_canonical", "input_belief", "SelfAndOthers"]
+__all__ = ["nonlinear_out_moments", "nonlinear_in_canonical", "nonlinear_in_vague", "nonlinear_in_linearized",
+           "input_belief", "SelfAndOthers", "OutAndOthers"]
 
 
 def _scale(msgs):
@@ -50,16 +54,17 @@ def input_belief(msgs) -> tuple:
 
 
 def _linearize(node, msgs):
+    """The node's linearisation (its own once linearised, else its approximation about ``msgs``)."""
     mean, P, dims = input_belief(msgs)
+    if node.is_linearized:
+        return node.A, node.b, node.Omega, mean, P, dims
     f = node.stacked(dims)
     A, b, Om = node.approximation.slr(f, mean, P, out_dim=node.out_dim, what=f"nonlinear node {node.name!r}")
     return A, b, Om, mean, P, dims
 
 
 def _st_out(node, st):
-    if node.is_linearized:
-        return None  # a linear-Gaussian composite: its own rules
-    if all(s == "zero" for s in st):
+    if all(s == "zero" for s in st) and (not node.is_linearized or not np.any(node.Omega)):
         return "zero"
     return "?singular"
 
@@ -97,10 +102,15 @@ def _st_in(node, st):
 def nonlinear_in_canonical(node, x_fwd, y, *others, out):
     """Backward to an input through the linearisation about the inputs' forward messages."""
     order = list(node.inputs)
-    j = order.index(out)
     rest = iter(others)
     msgs = [x_fwd if i == out else next(rest) for i in order]
     A, b, Om, mean, P, dims = _linearize(node, msgs)
+    return _backward(node, A, b, Om, mean, P, dims, order.index(out), y, others)
+
+
+def _backward(node, A, b, Om, mean, P, dims, j, y, others):
+    """The message to input ``j`` through ``out = A z + b + e`` with the other inputs integrated out under
+    their forward messages (``mean``, ``P``: the stacked inputs; input ``j``'s block is not read)."""
     cuts = np.cumsum((0,) + dims)
     Aj = A[..., :, cuts[j]:cuts[j + 1]]
     keep = np.ones(cuts[-1], bool)
@@ -112,3 +122,50 @@ def nonlinear_in_canonical(node, x_fwd, y, *others, out):
     on_Ax = sum_mixed(v, y)  # the message on A_j x_j: mu_out convolved with the rest
     return Gaussian("canonical", la.mv(la.T(Aj), on_Ax._xi), la.sym(la.congruence(Aj, on_Ax._prec)),
                     on_Ax.log_scale)
+
+
+class OutAndOthers:
+    """The message on ``out`` (canonical) and the other inputs' forward messages (moments)."""
+
+    def __str__(self):
+        return "out=canonical, rest=moments"
+
+    def assign(self, node, out, avail):
+        if out == "out":
+            return None
+        return [("out", "canonical")] + [(i, "moments") for i in node.inputs if i != out]
+
+
+def _st_in_vague(node, st):
+    return "zero" if not node.is_linearized and st[0] == "zero" else None
+
+
+def _st_in_linearized(node, st):
+    if not node.is_linearized:
+        return None
+    return "zero" if st[0] == "zero" or not np.any(node.A) else "?singular"
+
+
+@register("nonlinear", "*", OutAndOthers(), "canonical", check=_st_in_linearized, wants_out=True)
+def nonlinear_in_linearized(node, y, *others, out):
+    """Backward to an input through the node's own linearisation (no linearisation point needed)."""
+    order = list(node.inputs)
+    j = order.index(out)
+    dims = node.in_dims
+    n = dims[j]
+    batch = np.broadcast_shapes(y.batch_shape, *(m.batch_shape for m in others))
+    dummy = Gaussian("moments", np.zeros(batch + (n,)), np.zeros(batch + (n, n)), 0.0)
+    rest = iter(others)
+    mean, P, _ = input_belief([dummy if i == out else next(rest) for i in order])
+    return _backward(node, node.A, node.b, node.Omega, mean, P, dims, j, y, others)
+
+
+@register("nonlinear", "*", OutAndOthers(), "canonical", check=_st_in_vague, wants_out=True, priority=-0.5)
+def nonlinear_in_vague(node, y, *others, out):
+    """A vague message on ``out`` goes back vague, whatever the function (no linearisation point needed)."""
+    n = node.in_dims[node.inputs.index(out)] if None not in node.in_dims else None
+    if n is None:
+        raise ValueError("nonlinear_in_vague needs the input dimensions")  # pragma: no cover - dims are known
+    batch = np.broadcast_shapes(y.batch_shape, *(m.batch_shape for m in others))
+    ls = _scale((y,) + others)
+    return Gaussian("canonical", np.zeros(batch + (n,)), np.zeros(batch + (n, n)), ls)

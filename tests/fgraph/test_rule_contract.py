@@ -127,6 +127,15 @@ FACTORIES = {
         ("cubature-wide", lambda: LinearMap([MATRICES["wide"]], "cubature")),
         ("gauss-hermite-square", lambda: LinearMap([MATRICES["square"]], fg.GaussHermite(2))),
         ("linearization-two-inputs", lambda: LinearMap([MATRICES["square"], MATRICES["tall"].T], "linearization")),
+        ("linearised-tall", lambda: LinearMap([MATRICES["tall"]], "cubature").linearized(MATRICES["tall"], np.zeros(3),
+                                                                                       np.zeros((3, 3)))),
+        ("linearised-two-inputs", lambda: LinearMap([MATRICES["square"], MATRICES["wide"]], "unscented").linearized(
+            np.hstack([MATRICES["square"], MATRICES["wide"]]), np.zeros(2), np.zeros((2, 2)))),
+        # a linearisation with an offset and noise: the node means its inside (matrices, N(b, Omega), sums)
+        ("linearised-noisy", lambda: fg.Nonlinear(np.sin, 3, 2).linearized(MATRICES["tall"], [0.3, -1.0, 0.5],
+                                                                          np.diag([0.4, 0.0, 1.5]))),
+        ("linearised-noisy-two-inputs", lambda: fg.Nonlinear(lambda a, b: a + b, 2, (2, 2)).linearized(
+            np.hstack([MATRICES["square"], MATRICES["singular"][:2, :2]]), [1.0, 2.0], [[0.5, 0.1], [0.1, 0.3]])),
     ],
 }
 

@@ -1,0 +1,232 @@
+"""Chains whose sections hold nonlinear nodes: linearised per step, then run as linear chains.
+
+A section with adaptive :class:`~fgraph.Nonlinear` nodes cannot be compiled into scan elements (its
+messages are not affine in the carry). :func:`linearize_chain` gives each nonlinear node a linearisation
+per step (per-step ``A``, ``b``, ``Omega``), after which the chain is an ordinary linear one and runs with
+any strategy, time-parallel included:
+
+* **first pass** (``about=None``): the filter's linearisation points. The section's forward schedule (carry
+  in, carry out left open) runs step by step; in it every nonlinear node linearises about the forward
+  messages of its inputs, as its rules do: a transition about the filtered density, an observation function
+  about the predicted one. This pass is sequential in time, as a filter is; the linearised chain's smoother
+  is then the extended / unscented / cubature Rauch-Tung-Striebel smoother.
+* **relinearisation** (``about=`` a posterior of the chain): every node about the posterior of its inputs in
+  every section, all steps in one vectorised call of its function: iterated posterior linearisation
+  (Garcia-Fernandez, Svensson & Sarkka 2017), each pass time-parallel (Yaghoobi, Corenflos, Hassan & Sarkka
+  2021).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fgraph.exceptions import FGraphError, GraphError, ParameterError
+from fgraph.messages.gaussian import Gaussian
+from fgraph.model.nodes import per_step
+from fgraph.model.nonlinear import Nonlinear
+from fgraph.inference.linearize import Convergence, IteratedPosterior, input_posterior
+from fgraph.inference.schedule import Inbound, schedule as _schedule
+from fgraph.rules.nonlinear import input_belief
+
+from .model import Chain, _open_end
+from .schedule import _run_section, _sig
+from fgraph.inference.compute import compute_entry
+
+__all__ = ["chain_nonlinear_nodes", "linearize_chain", "iterate_chain"]
+
+
+def chain_nonlinear_nodes(chain: Chain, adaptive_only: bool = False) -> list:
+    """Names of the nonlinear nodes of the chain's section (``adaptive_only``: those without a
+    linearisation)."""
+    return [n for n, node in chain.section.nodes.items()
+            if isinstance(node, Nonlinear) and not (adaptive_only and node.is_linearized)]
+
+
+def _check_ends(chain: Chain):
+    for part in (chain.head, chain.tail):
+        if part is not None and any(isinstance(n, Nonlinear) for n in part.nodes.values()):
+            raise GraphError(f"chain {chain.name!r}: nonlinear nodes are supported in the section, not in the "
+                             f"head or the tail")
+    if chain.batch_ndim:
+        raise ParameterError(f"chain {chain.name!r}: a section with nonlinear nodes takes no batch axes yet "
+                             f"(run one chain per problem)")
+
+
+def _head_forward(chain: Chain) -> Gaussian:
+    cin = chain.carry[0]
+    if chain.head is None:
+        raise GraphError(f"chain {chain.name!r}: a section with nonlinear nodes needs a head (a prior on the "
+                         f"first carry edge) to linearise about")
+    end = _open_end(chain.head, cin)
+    sched = _schedule(chain.head, messages=[end])
+    return _run_section(sched, dict(chain.head.nodes), {})[end]
+
+
+def _inbound(sec, msgs, boundary, name, iface):
+    src = sec.other_end(name, iface)
+    if src is None:
+        return boundary[sec.conn[name][iface]]
+    return msgs[src]
+
+
+def _with_linearizations(chain: Chain, lins: dict) -> Chain:
+    sec = chain.section
+    nodes = {}
+    for name, (A, b, Om) in lins.items():
+        node = sec.nodes[name]
+        dims = tuple(sec.edges[sec.conn[name][i]].dim for i in node.inputs)
+        base = node.adaptive()
+        base.in_dims = dims
+        lin = base.linearized(per_step(A), per_step(b), per_step(Om))
+        lin.name = name
+        nodes[name] = lin
+    return Chain(sec.copy(nodes=nodes), chain.length, chain.carry, head=chain.head, tail=chain.tail,
+                 name=chain.name)
+
+
+def _slr(node, name, dims, mean, cov):
+    return node.approximation.slr(node.stacked(dims), mean, cov, out_dim=node.out_dim,
+                                  what=f"nonlinear node {name!r}")
+
+
+def _first_pass(chain: Chain) -> dict:
+    """Step by step, the section's forward schedule; each nonlinear node is linearised the first time a
+    message out of it needs a linearisation point (its inputs' inbound messages are then known), and that
+    step's messages use the linearisation."""
+    sec = chain.section
+    cin, cout = chain.carry
+    names = chain_nonlinear_nodes(chain, adaptive_only=True)
+    end = _open_end(sec, cout)
+    carry = _head_forward(chain)
+    open_out = {cout: Inbound("canonical", "zero", False)}
+    scheds = {}
+    per = {n: [] for n in names}
+    vague = Gaussian("canonical", np.zeros(chain.dim), np.zeros((chain.dim, chain.dim)), None)
+    needs_point = {"nonlinear_out_moments", "nonlinear_in_canonical"}
+    for t in range(chain.length):
+        key = _sig(carry)
+        sched = scheds.get(key)
+        if sched is None:
+            # the messages into the nonlinear nodes first: their backward rules read them
+            into = [sec.other_end(n, i) for n in names for i in sec.nodes[n].inputs]
+            # (those from single-interface nodes, sources, need nothing and come first)
+            first = sorted((m for m in into if m is not None), key=lambda m: len(sec.nodes[m[0]].interfaces) > 1)
+            sched = scheds[key] = _schedule(sec, messages=[end], partial=first, boundary={cin: key, **open_out})
+        nodes = {k: node.at(t) for k, node in sec.nodes.items()}
+        boundary = {cin: carry, cout: vague}
+        msgs: dict = {}
+        done = set()
+        for entry, rule in zip(sched.entries, sched.rules):
+            n = entry.node
+            if n in per and n not in done and rule.name in needs_point:
+                nodes[n] = _linearized_at(sec, nodes[n], n, msgs, boundary, per[n])
+                done.add(n)
+            msgs[entry.message] = compute_entry(sec, entry, rule, msgs, boundary, node=nodes[n])
+        for n in set(names) - done:  # no message of this step needed its linearisation point
+            _linearized_at(sec, nodes[n], n, msgs, boundary, per[n])
+        carry = msgs[end]
+    return {n: tuple(np.stack([step[k] for step in per[n]]) for k in range(3)) for n in names}
+
+
+def _linearized_at(sec, node, name, msgs, boundary, record: list):
+    try:
+        ins = [_inbound(sec, msgs, boundary, name, i).to("moments") for i in node.inputs]
+    except (KeyError, FGraphError):
+        raise GraphError(f"nonlinear node {name!r}: the forward messages of its inputs are not known when the "
+                         f"section's forward pass needs them, so it has no point to linearise about") from None
+    mean, P, dims = input_belief(ins)
+    lin = _slr(node, name, dims, mean, P)
+    record.append(lin)
+    new = node.adaptive()
+    new.in_dims = dims
+    new = new.linearized(*lin)
+    new.name = name
+    return new
+
+
+def linearize_chain(chain: Chain, about=None) -> Chain:
+    """The chain with every nonlinear node of its section linearised per step.
+
+    Parameters
+    ----------
+    chain : Chain
+        Its head holds the prior; no batch axes.
+    about : ChainPosterior, optional
+        Linearise about the posterior of each node's inputs in every section; default: the filter's
+        linearisation points (see the module docstring).
+
+    Returns
+    -------
+    Chain
+        The same chain with linearised nodes (per-step ``A``, ``b``, ``Omega``).
+    """
+    _check_ends(chain)
+    names = chain_nonlinear_nodes(chain)
+    if not names:
+        return chain
+    if about is None:
+        if not chain_nonlinear_nodes(chain, adaptive_only=True):
+            return chain
+        return _with_linearizations(chain, _first_pass(chain))
+    sections = about.sections()
+    sec = chain.section
+    lins = {}
+    for n in names:
+        belief = input_posterior(sections, n)
+        node = sec.nodes[n]
+        dims = tuple(sec.edges[sec.conn[n][i]].dim for i in node.inputs)
+        lins[n] = _slr(node, n, dims, belief.mean, belief.cov)
+    return _with_linearizations(chain, lins)
+
+
+def _change(old, new) -> float:
+    dm = np.max(np.abs(new.mean - old.mean) / (1.0 + np.abs(old.mean)))
+    dc = np.max(np.abs(new.cov - old.cov)) / max(float(np.max(np.abs(old.cov))), 1e-300)
+    return float(max(dm, dc))
+
+
+def iterate_chain(chain: Chain, *, iterations: int = 0, tol: float = 1e-9, run=None, start=None, **options):
+    """Linearise a chain's nonlinear nodes (first pass), run it, and relinearise about the posterior up to
+    ``iterations`` times until the carry marginals move by at most ``tol`` (iterated posterior
+    linearisation, each pass time-parallel where the plan chooses so).
+
+    Parameters
+    ----------
+    chain : Chain
+    iterations : int
+    tol : float
+    run : callable
+        ``run(chain, **options) -> ChainPosterior`` (the chain runner).
+    start : (Chain, ChainPosterior), optional
+        A linearised chain and its posterior to relinearise from, instead of the first pass.
+    **options
+        Passed to ``run`` (``method=``, ``block=``, ...).
+
+    Returns
+    -------
+    IteratedPosterior
+        The last linearised chain's posterior, that chain (as ``graph``) and the convergence record.
+    """
+    if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 0:
+        raise ParameterError(f"iterations must be a non-negative integer, got {iterations!r}")
+    if not (np.isfinite(tol) and tol >= 0):
+        raise ParameterError(f"tol must be a non-negative number, got {tol!r}")
+    if start is None:
+        lin = linearize_chain(chain)
+        post = run(lin, **options)
+    else:
+        lin, post = start
+    changes = []
+    for _ in range(iterations):
+        old = post.marginal()
+        lin = linearize_chain(chain, about=post)
+        try:
+            post = run(lin, **options)
+        except FGraphError as exc:
+            raise type(exc)(f"iterated linearisation of chain {chain.name!r}, relinearisation "
+                            f"{len(changes) + 1}: {exc}") from None
+        changes.append(_change(old, post.marginal()))
+        if changes[-1] <= tol:
+            break
+    conv = Convergence(len(changes), np.asarray(changes), bool(changes) and changes[-1] <= tol, float(tol))
+    return IteratedPosterior(post, lin, conv)
