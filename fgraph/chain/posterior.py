@@ -374,7 +374,12 @@ def _stack_gaussians(msgs: list) -> Gaussian:
     """Stack messages of one form along a new leading axis."""
     forms = {m.form for m in msgs}
     if len(forms) != 1:
-        msgs = [m.to("moments") for m in msgs]
+        # one form for all: moments where every message has a covariance, else canonical (a backward
+        # message without information in some direction has no covariance)
+        try:
+            msgs = [m.to("moments") for m in msgs]
+        except NumericalError:
+            msgs = [m.to("canonical") for m in msgs]
     form = msgs[0].form
     bs = np.broadcast_shapes(*[m.batch_shape for m in msgs])
     a = np.stack([np.broadcast_to(m.native()[0], bs + (m.dim,)) for m in msgs])
