@@ -7,8 +7,8 @@
   bearing sensors, T = 100 steps of 0.1 s.
 
 For each, ``--runs`` Monte-Carlo runs (default 100) of EKS (linearised about the filter's densities), IEKS
-(``kalman.iterated_extended_smoother``: Gauss-Newton with a line search), UKS, CKS, GHKS (degree 3) and IPLS
-(cubature, 10 relinearisations): the RMSE of the smoothed means and the NEES per state dimension (1 for a
+(the linearisation iterated about the posterior, Gauss-Newton without a line search, 10 relinearisations at
+most), UKS, CKS, GHKS (degree 3) and IPLS (cubature, 10 relinearisations at most): the RMSE of the smoothed means and the NEES per state dimension (1 for a
 consistent smoother), averaged over steps and runs. Then the times at T = 1,000 (n = 4, m = 2): filterpy's
 ``UnscentedKalmanFilter.batch_filter`` + ``rts_smoother`` against ``kalman.unscented_smoother`` and IPLS,
 measured in the same run. Last line: one JSON object with ``ungm_rmse`` (per method), ``bearings_rmse``,
@@ -32,7 +32,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import fgraph as fg  # noqa: E402
 from kalman import (  # noqa: E402
     NonlinearSSM,
-    iterated_extended_smoother,
     posterior_linearization_smoother,
     sigma_point_smoother,
 )
@@ -94,8 +93,8 @@ def run_method(name, model, y, u, jac):
     lin = fg.Linearization(jacobian=jac)
     if name == "EKS":
         return sigma_point_smoother(model, y, u, approximation=lin)
-    if name == "IEKS":
-        return iterated_extended_smoother(model, y, u, jacobian=jac, tol=1e-8, max_iter=50)
+    if name == "IEKS":  # Gauss-Newton: the linearisation iterated about the posterior, 10 times at most
+        return sigma_point_smoother(model, y, u, approximation=lin, iterations=10, tol=1e-8)
     if name == "UKS":
         return sigma_point_smoother(model, y, u, approximation=fg.Unscented())
     if name == "CKS":

@@ -267,3 +267,52 @@ def test_several_inputs_and_the_drawing():
     lin = fg.linearize(g, post)
     exact = fg.infer(lin, method="exact")
     np.testing.assert_allclose(exact.marginal("x").mean, fg.infer(lin).marginal("x").mean, rtol=1e-10)
+
+
+# --------------------------------------------------------------------------- chains
+def _chain(approx, y):
+    f, h, Q, R, m0, P0 = _model()
+    sec = fg.Graph("step")
+    sec.add(fg.Nonlinear(f, 2, 2, approximation=approx), "fx", "x", name="f")
+    sec.source("w", np.zeros(2), Q, name="w")
+    sec.addition("xp", "fx", "w", name="plus")
+    sec.equality("xp", "x_next", "xh", name="eq")
+    sec.add(fg.Nonlinear(h, 1, 2, approximation=approx), "hx", "xh", name="h")
+    sec.observe("hx", fg.per_step(y), R, name="y")
+    head = fg.Graph("prior")
+    head.source("x", m0, P0, name="prior")
+    return fg.Chain(sec, len(y), carry=("x", "x_next"), head=head)
+
+
+@pytest.mark.parametrize("approx", [Linearization(), Unscented(alpha=0.5, beta=2.0, kappa=1.0), Cubature(),
+                                    GaussHermite(3)], ids=str)
+def test_a_chain_of_nonlinear_sections_equals_its_unrolled_graph(approx):
+    y = _data(T=12)
+    chain = _chain(approx, y)
+    ref = fg.infer(chain.unroll(), iterations=2)
+    for method in ("sequential", "parallel"):
+        post = fg.infer(chain, iterations=2, method=method)
+        for t in (0, 5, 12):
+            np.testing.assert_allclose(post.marginal("x", t).mean, ref.marginal(f"x[{t}]").mean, rtol=1e-9,
+                                       atol=1e-11)
+            np.testing.assert_allclose(post.marginal("x", t).cov, ref.marginal(f"x[{t}]").cov, rtol=1e-9,
+                                       atol=1e-11)
+        np.testing.assert_allclose(post.log_evidence, ref.log_evidence, rtol=1e-9)
+        assert post.convergence.iterations == 2
+
+
+def test_an_adaptive_chain_is_refused_a_plan_of_its_own_with_the_way_out():
+    chain = _chain(Cubature(), _data(T=4))
+    with pytest.raises(fg.ScheduleError, match="linearise it per step first"):
+        fg.schedule(chain)
+    lin = fg.chain.linearize_chain(chain)
+    assert "plan:" in str(fg.schedule(lin))
+
+
+def test_linearised_graphs_draw_and_step_through(tmp_path):
+    g = fg.linearize_in_order(_unrolled(Unscented(), _data(T=3)))
+    sched = fg.schedule(g)
+    svg = fg.view.to_svg(g, sched)
+    assert svg.count("<svg") == 1 and ">f<" in svg
+    fg.view.save_html(g, sched, tmp_path / "steps.html")
+    assert (tmp_path / "steps.html").stat().st_size > 1000
