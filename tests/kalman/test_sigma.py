@@ -148,3 +148,20 @@ def test_a_function_written_for_one_vector_is_called_point_by_point():
     y = np.random.default_rng(0).standard_normal((12, 1))
     np.testing.assert_allclose(unscented_smoother(vec, y).smoothed_means, kalman_smoother(lin, y).smoothed_means,
                                rtol=1e-10, atol=1e-12)
+
+
+def test_unscented_smoother_equals_pykalmans_additive_unscented_filter_and_smoother():
+    """pykalman draws the update's points from the predicted density too; its default kappa is 3 - n."""
+    from pykalman import AdditiveUnscentedKalmanFilter
+
+    model = coupled()
+    y = simulate(model, 30, seed=3)
+    ukf = AdditiveUnscentedKalmanFilter(model.f, model.h, model.Q, model.R, np.array(model.m0),
+                                        np.array(model.P0))
+    fm, fc = ukf.filter(y)
+    sm, sc = ukf.smooth(y)
+    res = unscented_smoother(model, y, alpha=1.0, beta=0.0, kappa=3.0 - model.n)
+    np.testing.assert_allclose(res.filtered_means, fm, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(res.filtered_covs, fc, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(res.smoothed_means, sm, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(res.smoothed_covs, sc, rtol=1e-10, atol=1e-12)
