@@ -127,8 +127,9 @@ def monte_carlo(problem, runs, T=100, seed=0):
         print(f"  {problem.__name__}: run {r + 1}/{runs}", end="\r", file=sys.stderr, flush=True)
     print(file=sys.stderr)
     rmse = {k: float(np.sqrt(np.mean(v))) if v else float("nan") for k, v in err.items()}
+    median = {k: float(np.median(np.sqrt(v))) if v else float("nan") for k, v in err.items()}
     mean_nees = {k: float(np.mean(v)) if v else float("nan") for k, v in nees.items()}
-    return rmse, mean_nees, fails
+    return rmse, median, mean_nees, fails
 
 
 # --------------------------------------------------------------------------- speed at T = 1,000
@@ -171,13 +172,15 @@ def main(argv=None) -> dict:
     runs = 10 if args.quick else args.runs
     out = {}
     for problem in (ungm, bearings):
-        rmse, nees, fails = monte_carlo(problem, runs)
+        rmse, median, nees, fails = monte_carlo(problem, runs)
         key = problem.__name__
-        print(f"\n{key} ({runs} runs, T = 100): RMSE and NEES per state dimension (1 = consistent)")
-        print(f"  {'method':6s} {'RMSE':>10s} {'NEES/n':>10s} {'failed':>7s}")
+        print(f"\n{key} ({runs} runs, T = 100): RMSE over all runs, the median run's RMSE (a few divergent runs "
+              f"dominate the first), NEES per state dimension (1 = consistent)")
+        print(f"  {'method':6s} {'RMSE':>10s} {'median':>10s} {'NEES/n':>10s} {'failed':>7s}")
         for k in METHODS:
-            print(f"  {k:6s} {rmse[k]:10.4f} {nees[k]:10.3f} {fails[k]:7d}")
+            print(f"  {k:6s} {rmse[k]:10.4f} {median[k]:10.4f} {nees[k]:10.3f} {fails[k]:7d}")
         out[f"{key}_rmse"] = rmse
+        out[f"{key}_median_rmse"] = median
         out[f"{key}_nees"] = nees
     t = speed(1 if args.quick else 3)
     print("\nT = 1,000, n = 4, m = 2 (best of the repeats, same run):")

@@ -30,6 +30,7 @@ from fgraph.rules.addition import sum_mixed
 from fgraph.rules.registry import AllOthers, register
 
 __all__ = ["nonlinear_out_moments", "nonlinear_in_canonical", "nonlinear_in_vague", "nonlinear_in_linearized",
+           "nonlinear_in_linearized_moments", "OutMomentsAndOthers",
            "input_belief", "SelfAndOthers", "OutAndOthers"]
 
 
@@ -169,3 +170,50 @@ def nonlinear_in_vague(node, y, *others, out):
     batch = np.broadcast_shapes(y.batch_shape, *(m.batch_shape for m in others))
     ls = _scale((y,) + others)
     return Gaussian("canonical", np.zeros(batch + (n,)), np.zeros(batch + (n, n)), ls)
+
+
+class OutMomentsAndOthers(OutAndOthers):
+    """The message on ``out`` in moment form and the other inputs' forward messages (moments)."""
+
+    def __str__(self):
+        return "out=moments, rest=moments"
+
+    def assign(self, node, out, avail):
+        pairs = super().assign(node, out, avail)
+        return None if pairs is None else [("out", "moments")] + pairs[1:]
+
+
+def _st_in_linearized_moments(node, st):
+    return "?singular" if node.is_linearized and st[0] == "definite" else None
+
+
+@register("nonlinear", "*", OutMomentsAndOthers(), "canonical", check=_st_in_linearized_moments, wants_out=True)
+def nonlinear_in_linearized_moments(node, y, *others, out):
+    """Backward to an input of a linearised node from a definite moment-form message on ``out`` (an
+    observation's): the likelihood ``N(m_y; A_j x + c, V_y + V)`` of the input, ``V`` the noise and the other
+    inputs' spread."""
+    order = list(node.inputs)
+    j = order.index(out)
+    dims = node.in_dims
+    cuts = np.cumsum((0,) + dims)
+    A = node.A
+    Aj = A[..., :, cuts[j]:cuts[j + 1]]
+    keep = np.ones(cuts[-1], bool)
+    keep[cuts[j]:cuts[j + 1]] = False
+    if others:
+        mean, P, _ = input_belief(list(others))
+        A_o = A[..., :, keep]
+        c = la.mv(A_o, mean) + node.b
+        V = la.congruence(la.T(A_o), P) + node.Omega
+    else:
+        c, V = node.b, node.Omega
+    S = la.sym(y._cov + V)
+    what = f"noise of the message into linearised node {node.name!r} (V_out + Omega)"
+    L = la.chol(S, what)
+    r = y._mean - c
+    SiA = la.solve(S, Aj, what)
+    Sir = la.solve_vec(S, r, what)
+    ls = _scale((y,) + others)
+    if ls is not None:
+        ls = ls - 0.5 * (S.shape[-1] * la.LOG2PI + la.logdet_chol(L) + la.dot(r, Sir))
+    return Gaussian("canonical", la.mv(la.T(Aj), Sir), la.sym(la.T(Aj) @ SiA), ls)
