@@ -37,7 +37,7 @@ from fgraph.inference.engine import run
 from fgraph.exceptions import FGraphError, ParameterError, ScheduleError
 
 from fgraph.view.charts import _CHART_H, _CHART_W, _chart_items, _items_svg
-from fgraph.view.draw import GraphvizError, render_many, to_dot
+from fgraph.view.draw import GraphvizError, as_graph, render_many, to_dot
 from fgraph.view.values import BACKWARD_COLOR, FORWARD_COLOR, MessageValue, summarize
 
 __all__ = ["Frame", "frames", "frames_svg", "save_frames"]
@@ -162,6 +162,7 @@ def frames(graph, schedule, posterior=None, **options) -> list:
     """
     if "highlight" in options:
         raise ParameterError("frames() sets highlight itself; do not pass it")
+    graph, schedule = as_graph(graph, schedule)
     if len(schedule) == 0:
         raise ScheduleError("the schedule has no messages to step through")
     posterior = _posterior_for(graph, schedule, posterior)

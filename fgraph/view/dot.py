@@ -74,9 +74,10 @@ def find_sections(graph: Graph) -> dict:
 
     A node belongs to section ``t`` when its name (for nodes inside composites: the name of the top-level
     composite) ends in the integer ``t``, possibly followed by non-digits (``plus3``, ``x3.=``,
-    ``meas3/eq``). Sections are used only when there are at least two of them and every edge joins a
-    section to itself, to the next or previous one, or to a node without a section; otherwise the graph is
-    not treated as a chain and the result is empty.
+    ``meas3/eq``). Sections are used only when there are at least two of them, every edge joins a
+    section to itself, to the next or previous one, or to a node without a section, and every section is
+    joined to the next by an edge (a time axis); otherwise the graph is not treated as a chain (numbered
+    sensors ``sensor1``, ``sensor2`` on one variable are no chain) and the result is empty.
 
     Parameters
     ----------
@@ -105,11 +106,16 @@ def find_sections(graph: Graph) -> dict:
     if len(keys) < 2:
         return {}
     rank = {k: r for r, k in enumerate(keys)}
+    steps = set()
     for e in graph.edges.values():
         ss = [sec.get(n) for n, _ in e.ends]
         ss = [rank[s] for s in ss if s is not None]
         if len(ss) == 2 and abs(ss[0] - ss[1]) > 1:
             return {}
+        if len(ss) == 2 and ss[0] != ss[1]:
+            steps.add(min(ss))
+    if len(steps) < len(keys) - 1:  # not a time axis: numbered nodes side by side (sensor1, sensor2)
+        return {}
     return sec
 
 
@@ -205,8 +211,9 @@ def _factor_attrs(leaf: _Leaf, show_names: bool) -> dict:
     attrs = {"id": f"factor:{leaf.full}", "class": f"factor {_css(kind)}", "tooltip": tip}
     name_line = [leaf.full.rsplit("/", 1)[-1]] if show_names else []
     if isinstance(node, Observation):
-        attrs.update(shape="box", style="filled", fillcolor="black", color="black", label="",
-                     width=0.16, height=0.16, fixedsize=True,
+        # an exact clamp is a filled square, an observation with noise a hollow one
+        attrs.update(shape="box", style="filled", fillcolor="black" if node.clamped else "white", color="black",
+                     label="", width=0.16, height=0.16, fixedsize=True, penwidth=1.0 if node.clamped else 2.0,
                      xlabel=leaf.full.rsplit("/", 1)[-1], fontsize=9)
         attrs["class"] += " clamp" if node.clamped else " observation"
         return attrs
@@ -221,7 +228,11 @@ def _factor_attrs(leaf: _Leaf, show_names: bool) -> dict:
     if isinstance(node, Source):
         attrs["class"] += " source"
         if node.status == "zero" and node.message.form == "canonical":
+            # a vague (improper, flat) prior: "1" in a dashed box, against the proper source's "N"
             attrs["class"] += " vague"
+            attrs.update(shape="box", style="dashed", label=_Raw(_label(["\u221d1"] + name_line)), height=0.36,
+                         width=0.36)
+            return attrs
     elif isinstance(node, MatMul):
         attrs["class"] += " matrix"
     attrs.update(shape="box", label=_Raw(_label([text] + name_line)), height=0.36, width=0.36)
@@ -315,3 +326,60 @@ def _emit_tree(tree: dict, model: _Model, out: list, depth: int) -> None:
             out.append(f"{pad}  {k}={_q(v) if not isinstance(v, (int, float)) else v};")
         _emit_tree(sub, model, out, depth + 1)
         out.append(f"{pad}}}")
+
+
+# --------------------------------------------------------------------------- the legend
+def _html(text: str) -> str:
+    return str(text).replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+
+
+def _legend_rows(model: _Model, messages: bool, forward: str, backward: str) -> list:
+    """``(glyph, meaning)`` rows for what the drawing shows (glyphs as HTML-like label text)."""
+    from fgraph.model.composites import InputBlock, MeasurementBlock, Stack
+
+    rows = []
+    if messages:
+        rows.append((f'<FONT COLOR="{forward}">&#8594; k</FONT>', "forward message number k"))
+        rows.append((f'<FONT COLOR="{backward}">&#8594; k</FONT>', "backward message number k"))
+    rows.append(("x (n)", "variable x of dimension n (an edge)"))
+    seen = []
+    for leaf in model.leaves.values():
+        node = leaf.node
+        if isinstance(node, Observation):
+            key = ("&#9632;", "clamp: the variable fixed exactly") if node.clamped else \
+                  ("&#9633;", "observation with noise")
+        elif isinstance(node, Source):
+            vague = node.status == "zero" and node.message.form == "canonical"
+            key = ("&#8733;1 (dashed)", "vague prior (flat, improper)") if vague else ("N", "Gaussian source (prior)")
+        elif isinstance(node, Equality):
+            key = ("=", "equality: copies of one variable")
+        elif isinstance(node, Addition):
+            key = (_html(node.label), "sum" if node.label == "+" else "difference")
+        elif isinstance(node, MeasurementBlock):
+            key = ("=|C", "measurement block: = with a matrix branch C")
+        elif isinstance(node, InputBlock):
+            key = ("+|B", "input block: + with a matrix branch B")
+        elif isinstance(node, Stack):
+            key = ("[;]", "stack: out = [in1; in2]")
+        elif isinstance(node, MatMul):
+            key = ("A", "matrix: out = A in (its label)")
+        elif isinstance(node, Composite):
+            key = ("double box", "composite node: a sub-graph drawn as one box")
+        else:
+            key = (_html(node.label), _html(node.describe()))
+        if key not in seen:
+            seen.append(key)
+    return rows + seen
+
+
+def legend_lines(model: _Model, messages: bool, forward: str, backward: str, font: str) -> list:
+    """DOT statements of the legend: a cluster with one table node, ``id="legend"``."""
+    rows = "".join(f'<TR><TD ALIGN="RIGHT">{g}</TD><TD ALIGN="LEFT">{m}</TD></TR>'
+                   for g, m in _legend_rows(model, messages, forward, backward))
+    table = f'<<TABLE BORDER="0" CELLBORDER="0" CELLSPACING="1">{rows}</TABLE>>'
+    return ["  subgraph \"cluster_legend\" " + "{",
+            "    " + _attrs({"id": "legend", "class": "legend", "label": "legend", "fontsize": 9,
+                             "color": "#BBBBBB", "style": "rounded"}).replace("[", "graph [", 1) + ";",
+            "    " + _q("legend") + " " + _attrs({"shape": "plaintext", "label": _Raw(table), "fontsize": 9,
+                                                  "fontname": font, "id": "legend-table"}) + ";",
+            "  }"]

@@ -74,10 +74,12 @@ from fgraph.view.dot import (
     _spine,
     _top,
     find_sections,
+    legend_lines,
 )
 from fgraph.view.values import BACKWARD_COLOR, CONSUMED_COLOR, FORWARD_COLOR, PENDING_COLOR, summarize
 
 __all__ = [
+    "as_graph",
     "to_dot",
     "render",
     "render_many",
@@ -241,19 +243,37 @@ def _resolve_values(values, schedule):
     raise ParameterError(f"values must be a dict or a Posterior, got {type(values).__name__}")
 
 
+def as_graph(model, schedule=None, *, derive: bool = True):
+    """``(graph, schedule)`` to draw: a :class:`~fgraph.Chain` becomes its unrolled graph (drawn compactly
+    when long), with that graph's schedule in place of a chain schedule (derived with ``derive``)."""
+    from fgraph.chain import Chain, ChainSchedule
+    from fgraph.inference.schedule import schedule as derive_schedule
+
+    if not isinstance(model, Chain):
+        return model, schedule
+    g = model.unroll()
+    if schedule is None and not derive:
+        return g, None
+    if schedule is None or isinstance(schedule, ChainSchedule):
+        schedule = derive_schedule(g)
+    return g, schedule
+
+
 def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules: bool = False,
            collapse=True, compact=None, rankdir: str = "LR", highlight=None, values=None,
            sections=None, section_boxes=None, show_names: bool = False,
-           title: str | None = None) -> str:
+           title: str | None = None, legend: bool = True) -> str:
     """The DOT text of a factor graph and a schedule overlay.
 
     A pure function: it runs no program. Render the text with :func:`render`.
 
     Parameters
     ----------
-    graph : Graph
+    graph : Graph or Chain
+        A chain is drawn unrolled (:meth:`fgraph.Chain.unroll`; compactly when long).
     schedule : Schedule, MessageOrder or sequence of (node, interface), optional
-        Drawn as numbered arrows beside the edges. For a schedule derived with ``expand=True`` the
+        Drawn as numbered arrows beside the edges (for a chain: its unrolled graph's schedule, derived here
+        in place of a chain schedule). For a schedule derived with ``expand=True`` the
         flattened graph it runs on is drawn, its composites' insides grouped in clusters. A plain sequence
         of messages (such as the sweep order of :func:`fgraph.loopy_bp`) is drawn the same way, without
         forms and rules.
@@ -289,6 +309,9 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
         Print node names inside the factor boxes.
     title : str, optional
         Title shown above the drawing (default: none).
+    legend : bool
+        Add the legend (``id="legend"``): the message colours, what ``x (n)`` means, and the glyph of every
+        node type drawn.
 
     Returns
     -------
@@ -302,6 +325,7 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
     ParameterError
         For an unknown ``rankdir``, a bad ``highlight`` or ``compact``.
     """
+    graph, schedule = as_graph(graph, schedule, derive=False)
     if rankdir not in _RANKDIRS:
         raise ParameterError(f"rankdir must be one of {_RANKDIRS}, got {rankdir!r}")
     if not isinstance(collapse, (bool, set, frozenset, list, tuple)):
@@ -448,6 +472,8 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
             elif state == "pending":
                 attrs.update(color=PENDING_COLOR, fontcolor=PENDING_COLOR, style="dotted")
             out.append(f"  {_q(a)} -> {_q(b)} {_attrs(attrs)};")
+    if legend:
+        out += legend_lines(model, schedule is not None, FORWARD_COLOR, BACKWARD_COLOR, _FONT)
     out.append("}")
     return "\n".join(out) + "\n"
 

@@ -17,7 +17,7 @@ from fgraph.exceptions import FGraphError
 
 from fgraph.view.animate import _PANEL_H, _PANEL_MIN_W, Frame, _compose_svg, frames
 from fgraph.view.charts import _CHART_H, _CHART_W, _chart_items
-from fgraph.view.draw import render_many
+from fgraph.view.draw import as_graph, render_many
 from fgraph.view.values import BACKWARD_COLOR, CONSUMED_COLOR, FORWARD_COLOR
 
 __all__ = ["save_gif", "save_html"]
@@ -117,6 +117,7 @@ def save_gif(graph, schedule, path, posterior=None, *, duration: int = 900, loop
         import PIL  # noqa: F401
     except ImportError:  # pragma: no cover - pillow is in the plot extra
         raise FGraphError("save_gif needs Pillow: pip install 'fgraph[plot]'") from None
+    graph, schedule = as_graph(graph, schedule)
     fr = frames(graph, schedule, posterior, **options)
     pngs = render_many([f.dot for f in fr], "png")
     import io
@@ -275,6 +276,7 @@ def save_html(graph, schedule, path, posterior=None, *, title: str | None = None
     -------
     Path
     """
+    graph, schedule = as_graph(graph, schedule)
     fr = frames(graph, schedule, posterior, **options)
     svgs = render_many([f.dot for f in fr], "svg")
     blocks = []

@@ -191,9 +191,9 @@ def test_edge_labels_name_and_dimension_and_symbols():
     assert text_of(groups["factor:minus"]) == ["\u2212"]
     assert text_of(groups["factor:prior"]) == ["N"]
     assert text_of(groups["factor:x.="]) == ["="]
-    for obs in ("gps", "radar", "camera"):  # small filled boxes
+    for obs, fill in (("gps", "white"), ("radar", "white"), ("camera", "black")):  # hollow: noise; filled: exact
         poly = next(groups[f"factor:{obs}"].iter(f"{SVG}polygon"))
-        assert poly.get("fill") == "black"
+        assert poly.get("fill") == fill
     assert "clamp" in classes(groups["factor:camera"]) and "observation" in classes(groups["factor:gps"])
     assert "equality" in classes(groups["factor:x.="])
 
@@ -460,3 +460,45 @@ def test_loopy_bp_sweep_with_its_values():
     assert text.count('class="message ') == len(res.order)
     m = res.messages[res.order[0]]
     assert f'label="1\\n{m.mean[0]:.4g} \u00b1' in text
+
+
+def test_every_drawing_has_a_legend_naming_the_glyphs_it_shows():
+    g = fusion()
+    svg = view.to_svg(g, fg.schedule(g))
+    _, groups = parse(svg)
+    assert "legend" in groups
+    legend = " ".join(text_of(groups["legend-table"]))
+    assert "forward message" in legend and "clamp" in legend and "observation with noise" in legend
+    assert 'id="legend"' not in view.to_svg(g, legend=False)
+
+
+def test_a_vague_prior_and_a_proper_one_have_different_glyphs():
+    g = fg.Graph("priors")
+    g.source("a", [0.0], [[1.0]], name="proper")
+    g.vague("b", 1, name="flat")
+    g.addition("s", "a", "b", name="plus")
+    g.observe("s", [1.0], [[0.1]], name="obs")
+    _, groups = parse(view.to_svg(g))
+    assert text_of(groups["factor:proper"]) == ["N"] and text_of(groups["factor:flat"]) == ["\u221d1"]
+    assert "vague" in classes(groups["factor:flat"])
+    poly = next(groups["factor:flat"].iter(f"{SVG}polygon"))
+    assert poly.get("stroke-dasharray")
+
+
+def test_numbered_nodes_side_by_side_are_no_chain_but_a_chain_draws_with_its_sections():
+    g = fg.Graph("fusion")
+    g.source("x", [0.0, 0.0], np.eye(2), name="prior")
+    g.observe("x", [1.0, 0.5], 0.1 * np.eye(2), name="sensor1")
+    g.observe("x", [0.8, 0.7], 0.2 * np.eye(2), name="sensor2")
+    assert view.find_sections(g) == {}
+    assert "section:" not in view.to_dot(g)
+    sec = fg.Graph("walk section")
+    sec.measurement([[1.0]], "xf", "x", "yb", name="meas")
+    sec.observe("yb", fg.per_step(np.zeros((4, 1))), [[0.5]], name="y")
+    sec.source("w", [0.0], [[0.1]], name="w")
+    sec.addition("x_next", "xf", "w", name="plus")
+    head = fg.Graph("prior")
+    head.source("x", [0.0], [[1.0]], name="prior")
+    chain = fg.Chain(sec, 4, carry=("x", "x_next"), head=head)
+    text = view.to_dot(chain, fg.schedule(chain))
+    assert all(f'id="section:{t}"' in text for t in range(4)) and 'id="msg:1"' in text
