@@ -73,7 +73,8 @@ def demo(task: str = "pendulum", *, iterations: int | None = None, variant: str 
     if baseline:
         base = ilqr(env, iterations=iterations, seed=seed, progress=True)
         bro = env.rollout(base.K, base.k, trials=trials, seed=seed)
-        summary.update(ilqr_predicted_cost=float(base.predicted_cost), ilqr_evaluated_mean=float(bro.costs.mean()))
+        summary.update(ilqr_predicted_cost=float(base.predicted_cost), ilqr_evaluated_mean=float(bro.costs.mean()),
+                       ilqr_final_state=[float(v) for v in base.xs[-1]])
         curves["iLQR"] = base.costs
     # figures
     t = np.arange(env.horizon + 1)
@@ -84,7 +85,8 @@ def demo(task: str = "pendulum", *, iterations: int | None = None, variant: str 
             ax.plot(t, base.xs[:, i], "k--", lw=1, label="iLQR")
         fig.axes[0].legend(fontsize=8)
     view.save_figure(fig, out / "trajectory.png")
-    view.plot_gains(res.K, res.k, title=f"{task}: I2C controller u = K x + k", path=out / "gains.png")
+    view.plot_gains(res.K, res.k, title=f"{task}: I2C controller u = k + K x (k in absolute coordinates)",
+                    path=out / "gains.png")
     view.plot_costs(curves, title=f"{task}: predicted cost over iterations", path=out / "costs.png")
     env.render(res.x_mean, res.u_mean, path=out / "swingup.png", title=f"{task} swing-up planned by I2C")
     np.savez(out / "controller.npz", K=res.K, k=res.k, Sigma_k=res.Sigma_k, x=res.x_mean, u=res.u_mean)
@@ -124,7 +126,8 @@ def build_parser() -> cli.Parser:
     p.add_argument("--trials", type=cli.positive_int, default=20,
                    help="noisy evaluation rollouts (default %(default)s)")
     p.add_argument("--no-baseline", action="store_true", help="skip the iLQR comparison")
-    p.add_argument("--seed", type=cli.nonnegative_int, default=0)
+    p.add_argument("--seed", type=cli.nonnegative_int, default=0,
+                   help="seed of the noisy evaluation rollouts (default %(default)s)")
     p.add_argument("--out", default="out/demo", help="output folder (default %(default)s)")
     p.set_defaults(func=_run_demo)
     for add in experiments.COMMANDS:
@@ -150,8 +153,10 @@ def _run_demo(args) -> int:
         print(f"  evaluated (noisy sim) {r['evaluated_mean']:12.1f} +- {r['evaluated_std']:.2f}  "
               f"(ratio {r['ratio']:.3f})")
         if "ilqr_predicted_cost" in r:
-            print(f"  iLQR: predicted {r['ilqr_predicted_cost']:.1f}, evaluated {r['ilqr_evaluated_mean']:.1f}")
-        print(f"  final state {np.round(r['final_state'], 3).tolist()}; figures in {args.out}")
+            print(f"  iLQR with the same iteration budget: predicted {r['ilqr_predicted_cost']:.1f}, evaluated "
+                  f"{r['ilqr_evaluated_mean']:.1f}, final state {np.round(r['ilqr_final_state'], 3).tolist()} "
+                  f"(compare with the goal: a plan that ends away from it did not swing up within the budget)")
+        print(f"  I2C's final state {np.round(r['final_state'], 3).tolist()}; figures in {args.out}")
     print(json.dumps(r))
     return 0
 

@@ -15,7 +15,7 @@ with :mod:`i2c.lqr`, the dual filter with kalman's builder on the time-reversed 
 runs the engine on each, and compares what the two recursions produce: the precisions of the LQR
 graph's backward messages and the covariances of the dual graph's forward messages, the LQR gains and the
 dual Kalman gains (``K_t = -L_k' A_t``), the inverse maximum-entropy control covariance and the innovation
-covariance. :func:`correspondence_table` lists the corresponding quantities (like the seed paper's
+covariance. :func:`correspondence_table` lists the corresponding quantities (like the paper's (Watson et al. 2019)
 Table 1, extended by the dual filter) with their numbers; :func:`format_table` prints it;
 :func:`draw_side_by_side` draws the two graphs next to each other, time axes aligned.
 

@@ -1,4 +1,4 @@
-"""Experiments of the seed paper, reproduced from the command line.
+"""Experiments of Watson et al. (2019), reproduced from the command line.
 
 ::
 
@@ -30,7 +30,7 @@ __all__ = ["COMMANDS", "TABLE2_COLUMNS", "appendix_c1_problem", "build_parser", 
 
 
 def appendix_c1_problem(horizon: int = 60) -> LQRProblem:
-    """The linear problem of seed Appendix C.1 (eqs. 99-100), from ``x0 = [5, 5]``.
+    """The linear problem of Watson et al. 2019, Appendix C.1 (eqs. 99-100), from ``x0 = [5, 5]``.
 
     ``A = [[1.1, 0], [0.1, 1.1]]``, ``B = [0.1, 0]'``, ``a = [-1, -2]`` (``a = x_g - A x_g``: the goal is an
     equilibrium with zero input), ``Q = diag(10, 10)``, ``R = 1``, ``x_g = [10, 10]``, ``u_g = 0``,
@@ -81,7 +81,7 @@ def _figure_lqr_equivalence(path: Path, lqr, step, K_i2c, k_i2c) -> None:
 def lqr_equivalence(out="out/lqr-equivalence", *, alpha: float = 1e5, sigma_u: float = 100.0,
                     sigma_eta: float = 0.0, sigma_x0: float = 0.0, horizon: int = 60, em_iters: int = 1,
                     figure: bool = True) -> dict:
-    """Seed Figure 3: I2C on the Appendix C.1 problem against the dynamic-programming LQR solution.
+    """Figure 3 of Watson et al. (2019): I2C on the Appendix C.1 problem against the dynamic-programming LQR solution.
 
     I2C runs ``em_iters`` E-steps (default one forward-backward pass, as in the authors' comparison script)
     with input priors ``N(0, sigma_u)``, cost precision ``alpha Theta``, process noise ``sigma_eta I`` and
@@ -123,7 +123,7 @@ def lqr_equivalence(out="out/lqr-equivalence", *, alpha: float = 1e5, sigma_u: f
 
 
 def _print_lqr_equivalence(r: dict) -> None:
-    print("Seed Figure 3 / Appendix C.1: I2C against finite-horizon LQR (dynamic programming)")
+    print("Watson et al. (2019), Figure 3 / Appendix C.1: I2C against finite-horizon LQR (dynamic programming)")
     print(f"  horizon {r['horizon']}, alpha {r['alpha']:.3g}, Sigma_u {r['sigma_u']:.3g}, "
           f"{r['em_iters']} E-step(s)")
     print(f"  max |K_i2c - K_lqr|       {r['max_abs_diff_K']:.3e}")
@@ -146,7 +146,7 @@ def _run_lqr_equivalence(args) -> int:
 
 
 def _add_lqr_equivalence(sub) -> None:
-    p = sub.add_parser("lqr-equivalence", help="seed Figure 3: I2C generalises finite-horizon LQR",
+    p = sub.add_parser("lqr-equivalence", help="Watson et al. 2019, Figure 3: I2C generalises finite-horizon LQR",
                        description=lqr_equivalence.__doc__.split("\n")[0])
     p.add_argument("--out", default="out/lqr-equivalence", help="folder for the figure (default %(default)s)")
     p.add_argument("--alpha", type=cli.positive_float, default=1e5, help="cost precision scale (default %(default)g)")
@@ -167,7 +167,7 @@ TABLE2_COLUMNS = ("task", "algorithm", "predicted_cost", "evaluated_mean", "eval
                   "seconds_per_iteration")
 TASKS = ("pendulum", "cartpole", "double_cartpole")
 ALGORITHMS = ("i2c", "ilqr", "gps")
-PAPER_TABLE2 = {  # seed Table 2: predicted cost, evaluated mean (100 trials)
+PAPER_TABLE2 = {  # Watson et al. 2019, Table 2: predicted cost, evaluated mean (100 trials)
     ("pendulum", "i2c"): (1.35e4, 1.37e4), ("pendulum", "ilqr"): (1.66e4, 1.11e5), ("pendulum", "gps"): (2.00e4, 7.01e4),
     ("cartpole", "i2c"): (1.73e5, 1.74e5), ("cartpole", "ilqr"): (1.14e5, 1.76e7), ("cartpole", "gps"): (1.65e5, 2.94e6),
     ("double_cartpole", "i2c"): (3.12e5, 3.21e5), ("double_cartpole", "ilqr"): (2.37e5, 1.76e7),
@@ -201,7 +201,7 @@ def _figure_costs(path: Path, task: str, runs: dict) -> None:
         ax.plot(np.arange(len(run["costs"])), run["costs"], label=name.upper() if name != "i2c" else "I2C")
     ax.set_xlabel("Iterations")
     ax.set_ylabel("Cost")
-    ax.set_title(f"{task}: predicted cost over iterations (seed Figure 4)")
+    ax.set_title(f"{task}: predicted cost over iterations (Watson et al. 2019, Figure 4)")
     ax.set_yscale("log")
     ax.grid(alpha=0.3)
     ax.legend()
@@ -227,7 +227,7 @@ def _figure_trajectories(path: Path, env, runs: dict) -> None:
         ax.grid(alpha=0.3)
     axes[0].legend(ncol=len(runs), fontsize=8)
     axes[-1].set_xlabel("Timesteps")
-    axes[0].set_title(f"{env.name}: planned state-action trajectories after convergence (seed Figures 5, 7, 8)")
+    axes[0].set_title(f"{env.name}: planned state-action trajectories at the last iteration (Watson et al. 2019, Figures 5, 7, 8)")
     fig.savefig(path, dpi=110)
 
 
@@ -239,12 +239,12 @@ def _state_names(env) -> list:
 def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int = 100, iterations=None,
            variant: str = "paper", seed: int = 0, init_noise: float = 1e-2, progress: bool = True,
            about: str | None = None) -> list:
-    """Seed Table 2: optimise each algorithm on each swing-up, evaluate its deterministic controller.
+    """Table 2 of Watson et al. (2019): optimise each algorithm on each swing-up, evaluate its deterministic controller.
 
     Every controller ``u_t = K_t x_t + k_t`` runs ``trials`` seeded times on the stochastic simulator
     (:meth:`i2c.envs.Env.rollout`); the row reports the predicted cost (I2C: the posterior mean trajectory's
     cost; iLQR, GPS: their plan's), the evaluated mean and standard deviation, their ratio, and the seconds
-    per iteration. Figures: cost curves per task (seed Figure 4) and planned trajectories (Figures 5, 7, 8).
+    per iteration. Figures: cost curves per task (Watson et al. 2019, Figure 4) and planned trajectories (Figures 5, 7, 8).
 
     Parameters
     ----------
@@ -345,7 +345,7 @@ def _run_table2(args) -> int:
 
 
 def _add_table2(sub) -> None:
-    p = sub.add_parser("table2", help="seed Table 2: I2C, iLQR and GPS on the swing-ups, evaluated under noise",
+    p = sub.add_parser("table2", help="Watson et al. 2019, Table 2: I2C, iLQR and GPS on the swing-ups, evaluated under noise",
                        description=table2.__doc__.split("\n")[0])
     p.add_argument("--tasks", type=cli.names_among(TASKS, "task"), default=",".join(TASKS),
                    help="comma-separated tasks (default %(default)s)")

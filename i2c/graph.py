@@ -1,6 +1,6 @@
-"""The factor graph of linear-Gaussian Input Inference for Control (seed paper Section 2.1, Figure 2).
+"""The factor graph of linear-Gaussian Input Inference for Control (Watson et al. 2019 Section 2.1, Figure 2).
 
-The model (seed eqs. 2-3)::
+The model (Watson et al. 2019, eqs. 2-3)::
 
     x_{t+1} = A_t x_t + B_t u_t + a_t + eta_t,      eta_t ~ N(0, Sigma_eta_t)      (dynamics)
     z_t     = E_t x_t + F_t u_t + e_t + xi_t,       xi_t  ~ N(0, (alpha Theta_t)^-1) (cost observation)
@@ -29,7 +29,7 @@ I2C only has to supply the linearisation. :func:`i2c_graph` builds the graph in 
     equality node with the state cost branch ``E_t x_t`` to ``x'_t`` (edge ``xf_t``), then
     ``x''_t = A_t x'_t`` (``xa_t``), ``x'''_t = x''_t + w_t`` (``xp_t``); ``u_t`` passes the input cost
     branch ``F_t u_t`` to ``u'_t`` (``uf_t``), ``u''_t = B_t u'_t`` (``ub_t``), and
-    ``x_{t+1} = x'''_t + u''_t``. Here the messages of seed Section B (eqs. 18-45) are the engine's
+    ``x_{t+1} = x'''_t + u''_t``. Here the messages of Watson et al. 2019, Section B (eqs. 18-45) are the engine's
     messages on these edges, and the scale matrices Gamma and Psi of Section B.4 can be formed from them
     (:func:`i2c.policy.turn_off_factors`). Both branches observe the full ``z_t - e_t`` with the full
     weight; for a separable cost this changes the graph's function only by a constant factor, so the
@@ -76,7 +76,7 @@ def _horizon(T) -> int:
 
 @dataclass(frozen=True, eq=False)
 class LinearGaussianDynamics:
-    """Linear-Gaussian dynamics ``x[t+1] = A_t x_t + B_t u_t + a_t + eta_t`` (seed eq. 2), one model per step.
+    """Linear-Gaussian dynamics ``x[t+1] = A_t x_t + B_t u_t + a_t + eta_t`` (Watson et al. 2019, eq. 2), one model per step.
 
     Parameters
     ----------
@@ -276,7 +276,7 @@ def i2c_graph(dynamics: LinearGaussianDynamics, cost: CostObservation, priors: I
     cost : CostObservation
     priors : I2CPriors
     alpha : float
-        Scale of the cost precision ``alpha Theta`` (seed Sec. 2.1).
+        Scale of the cost precision ``alpha Theta`` (Watson et al. 2019, Sec. 2.1).
     layout : {"stacked", "factorised"}
 
     Returns

@@ -1,12 +1,12 @@
-"""Expectation maximisation for linear-Gaussian I2C (seed paper Section 2.1, Algorithm 1).
+"""Expectation maximisation for linear-Gaussian I2C (Watson et al. 2019 Section 2.1, Algorithm 1).
 
 **E-step** (:func:`estep`): build the graph of :func:`i2c.graph.i2c_graph` for the current priors and
 ``alpha`` and let the engine pass the messages (the forward pass is the "filter" with input innovations,
-seed eqs. 18-29; the backward pass gives the smoothed marginals, eqs. 30-45). The E-step takes one linear
+Watson et al. 2019, eqs. 18-29; the backward pass gives the smoothed marginals, eqs. 30-45). The E-step takes one linear
 model per time step (:class:`~i2c.graph.LinearGaussianDynamics`, :class:`~i2c.lqr.CostObservation`), so a
 nonlinear I2C supplies its linearisation and reuses it unchanged.
 
-**M-step**: :func:`update_alpha` (seed eq. 6 with the update-ratio bound of eq. 10) and
+**M-step**: :func:`update_alpha` (Watson et al. 2019, eq. 6 with the update-ratio bound of eq. 10) and
 :func:`update_priors` (``mu_u <- posterior mean``, ``Sigma_u <- posterior covariance``).
 
 **Loop** (:func:`run_em`, :func:`solve_i2c`): E-step, convergence check, M-step, with an iteration limit and
@@ -31,7 +31,7 @@ follow the paper and say so:
   ``1 / tau``; take ``delta_alpha = 1 / tau`` for the same limit on increases.
 * The forward and backward passes run on the exact tree (joint state-input innovation, joint marginals);
   the code factorises the state and input updates, which is exact only for separable costs.
-* The controller is the conditional of the joint posterior ``p(u_t | x_t)`` (seed Sec. 2.1); ``Sigma_k`` is
+* The controller is the conditional of the joint posterior ``p(u_t | x_t)`` (Watson et al. 2019, Sec. 2.1); ``Sigma_k`` is
   its covariance by default, or the marginal posterior covariance of ``u_t`` (eq. 9 as written, and the
   code) with ``covariance="marginal"``. See :mod:`i2c.policy` for the paper's closed forms (eqs. 7-9).
 * A convergence test on the relative change of the expected cost and of ``alpha`` ends the loop early
@@ -104,9 +104,9 @@ class EStep:
     xu_cov : ndarray, shape (T, n, m) or None
         Posterior state-input cross-covariances (stacked layout).
     filtered_mean, filtered_cov : ndarray, shapes (T, n), (T, n, n)
-        The state after the cost innovation of its own step (seed ``x'_t``; "Filtered" in Figure 3).
+        The state after the cost innovation of its own step (Watson et al. 2019: ``x'_t``; "Filtered" in Figure 3).
     predicted_mean, predicted_cov : ndarray, shapes (T, n), (T, n, n)
-        The forward message on ``x_{t+1}`` (seed ``x_{t+1}`` forward; "Prediction" in Figure 3).
+        The forward message on ``x_{t+1}`` (Watson et al. 2019: ``x_{t+1}`` forward; "Prediction" in Figure 3).
     expected_cost : float
         Posterior expectation of the cost ``sum_t (z_t - E_t x_t - F_t u_t - e_t)' Theta_t (...)``, terminal
         step included (in cost units, without ``alpha``).
@@ -143,7 +143,7 @@ def _sym(a):
 
 
 def expected_cost(graph: I2CGraph, post) -> float:
-    """Posterior expectation of the cost (the ``tr(Theta Sigma_xi_hat)`` of seed eq. 6), terminal included.
+    """Posterior expectation of the cost (the ``tr(Theta Sigma_xi_hat)`` of Watson et al. 2019, eq. 6), terminal included.
 
     Reads the marginals of the observed edges ``c_t = E_t x_t + F_t u_t`` (stacked layout: one edge, the
     exact joint; factorised: the sum of the ``E x`` and ``F u`` branches, whose cross term does not enter
@@ -339,7 +339,7 @@ def alpha_kl(ratio, dz: int):
     """KL divergence between successive cost observation models for ``alpha_new / alpha_old = ratio``.
 
     With ``Sigma_xi = (alpha Theta)^-1``, ``KL(N(0, Sigma_old) || N(0, Sigma_new)) = dz (r - 1 - log r) / 2``
-    (seed eq. 10), zero at ``r = 1`` and increasing in ``r`` for ``r > 1``.
+    (Watson et al. 2019, eq. 10), zero at ``r = 1`` and increasing in ``r`` for ``r > 1``.
     """
     r = np.asarray(ratio, float)
     return 0.5 * dz * (r - 1.0 - np.log(r))
@@ -363,7 +363,7 @@ def kl_ratio_bound(delta_xi: float, dz: int) -> float:
 
 
 def update_alpha(step: EStep, alpha: float, *, delta_alpha: float | None = None) -> float:
-    """The M-step for ``alpha`` (seed eq. 6), with the update-ratio bound of eq. 10.
+    """The M-step for ``alpha`` (Watson et al. 2019, eq. 6), with the update-ratio bound of eq. 10.
 
     Parameters
     ----------
@@ -447,7 +447,7 @@ def run_em(model, priors: I2CPriors, alpha: float, *, max_iter: int = 100, tol: 
            delta_alpha: float | None = None, learn_alpha: bool = True, learn_priors: bool = True,
            layout: str = "chain", covariance: str = "conditional", method: str = "messages",
            progress: bool = True) -> I2CResult:
-    """Run I2C's EM loop (seed Algorithm 1) on linear(ised) models.
+    """Run I2C's EM loop (Watson et al. 2019, Algorithm 1) on linear(ised) models.
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Nonlinear I2C by approximate inference (seed paper Section 2.2, Algorithm 1).
+"""Nonlinear I2C by approximate inference (Watson et al. 2019 Section 2.2, Algorithm 1).
 
 For ``x[t+1] ~ N(f(x[t], u[t]), Sigma_eta)`` with the cost observation ``z_t = g(x_t, u_t) = [phi(x_t); u_t]``,
 every EM iteration
@@ -9,7 +9,7 @@ every EM iteration
    ``phi(x_T) ~ E_f x_T + e_f``);
 2. runs the **E-step** of the linear-Gaussian I2C on that linearisation (the chain form of the stacked graph,
    :func:`i2c.inference.estep_chain`: one section, parallel scans over time);
-3. takes the **M-step**: ``alpha`` by seed eq. 6 with the update-ratio bound ``delta_alpha`` of eq. 10, and
+3. takes the **M-step**: ``alpha`` by Watson et al. 2019, eq. 6 with the update-ratio bound ``delta_alpha`` of eq. 10, and
    the input priors ``mu_u, Sigma_u`` set to the posterior's.
 
 Where the authors' code differs (``../shared/reference/i2c-reference-setup.md`` Section 2): it linearises
@@ -164,7 +164,7 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
               sigma_u0=None, sigma_eta=None, sigma_x0=None, x0=None, jacobians: str = "env", terminal: bool = True,
               tol: float = 1e-5, patience: int = 5, init_noise: float = 0.0, seed=0, progress: bool = True,
               callback=None, about: str | None = None, method: str = "auto") -> NonlinearI2CResult:
-    """Nonlinear I2C (seed Algorithm 1) on an environment of :mod:`i2c.envs`.
+    """Nonlinear I2C (Watson et al. 2019, Algorithm 1) on an environment of :mod:`i2c.envs`.
 
     Parameters
     ----------

@@ -1,6 +1,6 @@
 """Time-varying linear-Gaussian controllers read from the posterior of an LQR or I2C graph.
 
-The controller is the posterior conditional ``p(u_t | x_t) = N(K_t x_t + k_t, Sigma_k_t)`` (seed Sec. 2.1,
+The controller is the posterior conditional ``p(u_t | x_t) = N(K_t x_t + k_t, Sigma_k_t)`` (Watson et al. 2019, Sec. 2.1,
 "the conditional distribution p(u | x) can be found and used as a policy"). In a graph where ``x_t`` and
 ``u_t`` meet at a stack node ``s_t = [x_t; u_t]`` it depends only on the messages around that node: the
 forward message of ``u_t`` (prior times its own cost terms) and the backward message of ``s_t`` (cost and
@@ -208,8 +208,8 @@ def controller(graph, post, *, covariance: str = "conditional", method: str = "m
         The engine's result on ``graph.graph``.
     covariance : {"conditional", "marginal"}
         ``Sigma_k``: the covariance of ``p(u_t | x_t)`` (default; the maximum-entropy covariance
-        ``(R + B' P_{t+1} B)^-1 / alpha`` in the LQR limit, seed Sec. 2.1.1), or the marginal posterior
-        covariance of ``u_t`` (seed eq. 9 as written, and the authors' code), which adds the posterior
+        ``(R + B' P_{t+1} B)^-1 / alpha`` in the LQR limit, Watson et al. 2019, Sec. 2.1.1), or the marginal posterior
+        covariance of ``u_t`` (Watson et al. 2019, eq. 9 as written, and the authors' code), which adds the posterior
         uncertainty of ``x_t`` seen through the gain.
     method : {"messages", "conditional"}
         :func:`gains_from_messages` (default) or :func:`gains_from_conditional`: the same conditional, in
@@ -255,7 +255,7 @@ def _chain_policy(graph, post, covariance: str) -> LinearGaussianPolicy:
 
 @dataclass(frozen=True, eq=False)
 class TurnOffFactors:
-    """The scale matrices of seed Section B.4 and the messages they are made of, per step ``t``.
+    """The scale matrices of Watson et al. 2019, Section B.4 and the messages they are made of, per step ``t``.
 
     Notation: ``x'''_t = A_t x'_t + a_t + eta_t`` is the state before the input is added (edge ``xp_t``),
     ``u''_t = B_t u'_t`` the input's contribution (edge ``ub_t``), ``x_{t+1} = x'''_t + u''_t``.
@@ -294,7 +294,7 @@ def _need_factorised(graph):
 
 
 def turn_off_factors(graph, post) -> TurnOffFactors:
-    """Gamma and Psi of seed Section B.4 from the engine's messages on the factorised I2C graph.
+    """Gamma and Psi of Watson et al. 2019, Section B.4 from the engine's messages on the factorised I2C graph.
 
     Parameters
     ----------
@@ -325,7 +325,7 @@ def turn_off_factors(graph, post) -> TurnOffFactors:
 
 
 def paper_controller(graph, post) -> LinearGaussianPolicy:
-    """The controller of seed eqs. 7-9, from the engine's messages on the factorised I2C graph.
+    """The controller of Watson et al. 2019, eqs. 7-9, from the engine's messages on the factorised I2C graph.
 
     ``K_t = -Sigma_u_t B_t' Gamma_{t+1} Lambda_bwd(x_{t+1}) Psi_{t+1} A_t`` (eq. 7) with ``Sigma_u_t`` the
     marginal posterior covariance of ``u_t`` (eq. 81); ``k_t = mu_u_t - K_t mu_x_t`` (eq. 8 is eq. 77 with

@@ -34,14 +34,19 @@ class Progress:
     stream : file-like, optional
     width : int
         Number of characters of the bar.
+    unit : str
+        What is counted, in the header written when the stream is not a terminal (default EM or solver
+        iterations).
     """
 
-    def __init__(self, total: int, desc: str = "", *, enabled: bool = True, stream=None, width: int = 30):
+    def __init__(self, total: int, desc: str = "", *, enabled: bool = True, stream=None, width: int = 30,
+                 unit: str = "iterations"):
         self.total = max(int(total), 1)
         self.desc = desc
         self.enabled = bool(enabled)
         self.stream = sys.stderr if stream is None else stream
         self.width = int(width)
+        self.unit = unit
         self.done = 0
         self.info = ""
         isatty = getattr(self.stream, "isatty", None)
@@ -70,7 +75,7 @@ class Progress:
 
     def __enter__(self):
         if self.enabled and not self.tty:
-            self.stream.write(f"{self.desc}: {self.total} steps\n")
+            self.stream.write(f"{self.desc}: {self.total} {self.unit}\n")
         return self
 
     def __exit__(self, *exc) -> None:

@@ -4,7 +4,7 @@
 converts those the schedule says to convert, calls the rule, and checks the result (shape, finiteness).
 :func:`infer` is schedule-then-run. The result is a :class:`Posterior`, an immutable record from which
 
-* :meth:`Posterior.marginal` gives the marginal of an edge (the product of its two messages, seed eq. 5);
+* :meth:`Posterior.marginal` gives the marginal of an edge (the product of its two messages, Watson et al. 2019, eq. 5);
 * :meth:`Posterior.joint` the joint marginal of the edges around a node, or of any set of edges;
 * :meth:`Posterior.conditional` a linear-Gaussian conditional such as ``p(u | x)`` around a node, which
   LQR and I2C read their controllers from;
@@ -215,7 +215,7 @@ class Posterior:
 
     # ------------------------------------------------------------------ answers
     def marginal(self, edge: str) -> Gaussian:
-        """Marginal of ``edge`` in moment form (seed paper eq. 5).
+        """Marginal of ``edge`` in moment form (Watson et al. 2019 eq. 5).
 
         Raises
         ------

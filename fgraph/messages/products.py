@@ -6,7 +6,7 @@ combine through ``G = (V_1 + V_2)^-1`` (Loeliger et al. 2007, Table 2). The mixe
 message, the other canonical) needs neither covariance nor precision to be invertible:
 ``V = (I + V W)^-1 V``, ``m = (I + V W)^-1 (m + V xi)``, which is what lets a point mass meet a vague message
 exactly. Each product also returns the log of its normaliser (``log_scale``), so that the product of the two
-messages on an edge gives the evidence of the whole graph (seed paper eq. 5 for the marginal).
+messages on an edge gives the evidence of the whole graph (Watson et al. 2019 eq. 5 for the marginal).
 """
 
 from __future__ import annotations
@@ -144,7 +144,7 @@ def _definite_sum(a: Gaussian, b: Gaussian) -> bool:
 
 
 def marginal(fwd: Gaussian, bwd: Gaussian, edge: str = "edge") -> Gaussian:
-    """Marginal ``p(x)`` on an edge from its two messages (seed paper eq. 5), in moment form.
+    """Marginal ``p(x)`` on an edge from its two messages (Watson et al. 2019 eq. 5), in moment form.
 
     Raises
     ------

@@ -1,7 +1,7 @@
 """Rules of the addition node ``out = in1 + in2`` and the subtraction node ``out = in1 - in2``.
 
 Every rule is one identity, :func:`sum_messages`, the message of ``a + b`` for independent ``a`` and ``b``
-(seed paper Figure 1b), in the form the inputs allow:
+(Watson et al. 2019 Figure 1b), in the form the inputs allow:
 
 * moments, moments -> moments: ``m = m_a + m_b``, ``V = V_a + V_b``;
 * moments, canonical -> canonical: ``W = (I + W_b V_a)^-1 W_b``, ``xi = (I + W_b V_a)^-1 xi_b + W m_a``,

@@ -1,4 +1,4 @@
-"""Rules of the equality node: the product of its inbound messages (seed paper Figure 1c).
+"""Rules of the equality node: the product of its inbound messages (Watson et al. 2019 Figure 1c).
 
 The product identities themselves are :mod:`fgraph.messages.products`, which also give edge marginals and
 the evidence.
@@ -37,7 +37,7 @@ def _status_sum_any(node, st):
 
 @register("equality", "*", AllOthers("canonical"), "canonical", check=_status_sum_any, wants_out=True)
 def equality_canonical(node, *msgs, out):
-    """All inbound canonical: parameters add (seed Fig. 1c)."""
+    """All inbound canonical: parameters add (Watson et al. 2019, Fig. 1c)."""
     return product_canonical(msgs)
 
 

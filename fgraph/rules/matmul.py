@@ -1,4 +1,4 @@
-"""Rules of the matrix node ``out = A in`` (seed paper Figure 1a; Loeliger et al. 2007, Tables 2-3).
+"""Rules of the matrix node ``out = A in`` (Watson et al. 2019 Figure 1a; Loeliger et al. 2007, Tables 2-3).
 
 Forward messages stay in moment form (``m_out = A m``, ``V_out = A V A'``) and backward messages in
 canonical form (``xi_in = A' xi``, ``W_in = A' W A``): both hold for any ``A``, square, tall, wide or

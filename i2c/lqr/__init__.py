@@ -1,6 +1,6 @@
 """Finite-horizon LQR as message passing on a factor graph.
 
-The problem (seed paper, Appendix A)::
+The problem (Watson et al. 2019, Appendix A)::
 
     minimise   sum_{t<T} (x_t - xg_t)' Q_t (x_t - xg_t) + (u_t - ug_t)' R_t (u_t - ug_t)
                + (x_T - xg_T)' Qf (x_T - xg_T)
@@ -11,7 +11,7 @@ a Gaussian pseudo-observation: ``exp(-alpha (x - xg)' Q (x - xg) / 2)`` is the l
 goal ``xg`` with noise precision ``alpha Q`` (given with ``precision=``, since ``Q`` may be singular). The
 inputs have vague (zero-precision) priors and ``x_0`` is clamped. Then
 
-* the **backward messages are the Riccati recursion** (seed Table 1, Section B.5): the backward message on
+* the **backward messages are the Riccati recursion** (Watson et al. 2019, Table 1, Section B.5): the backward message on
   ``x_t`` is ``exp(-alpha (x' P_t x + 2 p_t' x) / 2)``, so its precision is ``alpha P_t`` and its
   precision-weighted mean is ``-alpha p_t``;
 * the **controller** ``u_t = K_t x_t + k_t`` is the mean of the posterior conditional ``p(u_t | x_t)``,

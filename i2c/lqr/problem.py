@@ -1,4 +1,4 @@
-"""The LQR problem record and the cost as a pseudo-observation (seed paper, Appendix A and eq. 3)."""
+"""The LQR problem record and the cost as a pseudo-observation (Watson et al. 2019, Appendix A and eq. 3)."""
 
 from __future__ import annotations
 
@@ -181,14 +181,14 @@ class LQRProblem:
         return float(_trajectory_cost(xs - self.x_goal, us - self.u_goal, self.Q, self.Qf, self.R))
 
     def cost_observation(self) -> CostObservation:
-        """The same costs as a :class:`CostObservation` ``z = [x; u]`` (seed eq. 3)."""
+        """The same costs as a :class:`CostObservation` ``z = [x; u]`` (Watson et al. 2019, eq. 3)."""
         return CostObservation.from_lqr(self)
 
 
 # --------------------------------------------------------------------------- the cost observation
 @dataclass(frozen=True, eq=False)
 class CostObservation:
-    """The cost as a pseudo-observation ``z_t = E_t x_t + F_t u_t + e_t`` (seed eq. 3).
+    """The cost as a pseudo-observation ``z_t = E_t x_t + F_t u_t + e_t`` (Watson et al. 2019, eq. 3).
 
     The cost of step ``t`` is ``(z_t - E_t x_t - F_t u_t - e_t)' Theta_t (...)`` where ``z_t`` is the
     desired value; the terminal cost is ``(z_f - E_f x_T - e_f)' Theta_f (...)``. For LQR,
