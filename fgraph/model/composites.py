@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from fgraph.model.factor import Factor
+from fgraph.model.inputs import as_matrix
 from fgraph.model.nodes import Node, _steps, matrix_status
 from fgraph.validate import check_matrix
 
@@ -77,7 +78,8 @@ class MeasurementBlock(Composite):
     def __init__(self, C, label: str = "C"):
         super().__init__()
         self.per_step = _steps(C=C)
-        self.C = check_matrix(C, f"matrix {label!r} of measurement block")
+        self.C = check_matrix(as_matrix(C, f"matrix {label!r}", steps=bool(self.per_step)),
+                              f"matrix {label!r} of measurement block")
         self.label = f"=|{label}"
         self.matrix_label = label
         self.ranks = matrix_status(self.C)

@@ -21,6 +21,7 @@ from fgraph.validate import _eigen_checked, check_batch, check_matrix, check_vec
 from fgraph.exceptions import DimensionError, GraphError, ParameterError
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.factor import Factor
+from fgraph.model.inputs import as_matrix, as_square, observed_components
 
 __all__ = [
     "PerStep",
@@ -333,7 +334,7 @@ class MatMul(Node):
     def __init__(self, A, label: str = "A"):
         super().__init__()
         self.per_step = _steps(A=A)
-        self.A = check_matrix(A, f"matrix {label!r}")
+        self.A = check_matrix(as_matrix(A, f"matrix {label!r}", steps=bool(self.per_step)), f"matrix {label!r}")
         self.label = label
         self.ranks = matrix_status(self.A)
 
@@ -371,6 +372,9 @@ class Source(Node):
             self.per_step = frozenset({"message"})
         if (cov is None) == (precision is None):
             raise ParameterError("a Source needs exactly one of cov= or precision=")
+        n = np.shape(mean if xi is None else xi)[-1:] or (1,)  # a scalar or 1-D noise: sigma^2 I, a diagonal
+        cov, precision = (as_square(v, n[0], f"{w} of source", steps=isinstance(v, PerStep))
+                          for v, w in ((cov, "cov"), (precision, "precision")))
         if cov is not None:
             if xi is not None:
                 raise ParameterError("a Source with cov= takes mean=, not xi=")
@@ -463,10 +467,13 @@ class Observation(Node):
         super().__init__()
         if _steps(value=value, cov=cov, precision=precision):
             self.per_step = frozenset({"message"})
-        value = check_vector(value, "observed value")
-        n = value.shape[-1]
+        n = np.shape(value)[-1] if np.ndim(value) else 1  # a scalar or 1-D noise: sigma^2 I, a diagonal
+        cov, precision = (as_square(v, n, f"{w} of observation", steps=isinstance(v, PerStep))
+                          for v, w in ((cov, "cov"), (precision, "precision")))
         if cov is not None and precision is not None:
             raise ParameterError("an Observation takes cov= or precision=, not both")
+        value, cov, precision = observed_components(value, cov, precision, "observed value")  # NaN: missing
+        value = check_vector(value, "observed value")
         if precision is not None:
             precision, self.status, eig = _psd_status(precision, "precision of observation", n, vectors=True)
             check_batch("the observation", value=value.shape[:-1], precision=precision.shape[:-2])

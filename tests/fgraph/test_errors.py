@@ -51,8 +51,8 @@ def test_bad_observation_and_matrix():
         fg.MatMul([[1.0, np.nan]])
     with pytest.raises(ParameterError, match="complex"):
         fg.MatMul([[1.0, 2j]])
-    with pytest.raises(DimensionError, match="matrix"):
-        fg.MatMul([1.0, 2.0])
+    with pytest.raises(ParameterError, match="real numeric"):
+        fg.MatMul([["a", "b"]])
 
 
 def test_dimension_mismatch_names_node_and_edge():
