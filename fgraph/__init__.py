@@ -17,18 +17,23 @@ numerics), :mod:`fgraph.messages` (Gaussian messages in moment, canonical and du
 :mod:`fgraph.model` (node types and the graph builder), :mod:`fgraph.rules` (the rule registry, one module
 per node type), :mod:`fgraph.inference` (schedules, the engine, the posterior, loopy BP),
 :mod:`fgraph.chain` (chains compiled into sequential or time-parallel runs), :mod:`fgraph.api` (schedule,
-run and infer for graphs and chains) and :mod:`fgraph.view` (drawings, the step-through, plots).
+run and infer for graphs and chains), :mod:`fgraph.frontend` (models written as Python expressions on
+handles, :class:`fgraph.Model`) and :mod:`fgraph.view` (drawings, the step-through, plots).
 """
 
 from fgraph.exceptions import (
     CycleError,
     DimensionError,
     FGraphError,
+    DisconnectedModelWarning,
     GraphError,
+    HandleError,
+    ModelWarning,
     NumericalError,
     ParameterError,
     RuleNotFoundError,
     ScheduleError,
+    SingleFactorWarning,
 )
 from fgraph import linalg, validate
 from fgraph.messages import FORMS, Gaussian
@@ -56,6 +61,7 @@ from fgraph.inference import (ExactPosterior, LinearGaussian, LoopyResult, Poste
                               infer_exact, loopy_bp)
 from fgraph.chain import Chain, ChainPlan, ChainPosterior, ChainSchedule
 from fgraph.api import infer, run, schedule
+from fgraph.frontend import Model, ModelPosterior, Steps, Variable, stack
 from fgraph import view
 from fgraph.model import display as _display
 
@@ -70,7 +76,9 @@ __all__ = [
     "run", "infer", "Posterior", "LinearGaussian", "loopy_bp", "LoopyResult", "ExactPosterior", "infer_exact",
     "Chain", "ChainSchedule", "ChainPlan", "ChainPosterior", "PerStep", "per_step",
     "FGraphError", "DimensionError", "ParameterError", "GraphError", "CycleError", "ScheduleError",
-    "RuleNotFoundError", "NumericalError",
+    "RuleNotFoundError", "NumericalError", "HandleError",
+    "ModelWarning", "DisconnectedModelWarning", "SingleFactorWarning",
+    "Model", "Variable", "Steps", "ModelPosterior", "stack",
 ]
 
 __version__ = "0.1.0"

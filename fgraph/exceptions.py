@@ -9,10 +9,15 @@ errors without catching unrelated ones. Messages name the node, the edge and wha
     ├── DimensionError        (also a ValueError)   shapes that do not fit
     ├── ParameterError        (also a ValueError)   NaN/inf, complex, non-symmetric or indefinite matrices
     ├── GraphError                                  structure: duplicate names, unknown edges, dangling edges
-    │   └── CycleError                              exact inference asked for on a graph with a cycle
+    │   ├── CycleError                              exact inference asked for on a graph with a cycle
+    │   └── HandleError       (also a LookupError)  a misspelt name, or a handle of another model
     ├── ScheduleError                               an invalid (partial) schedule
     │   └── RuleNotFoundError (also a LookupError)  no rule for a message, with the rules that exist
     └── NumericalError        (also ArithmeticError) a singular or improper quantity at run time
+
+Warnings about a model that runs but is probably not what was meant derive from :class:`ModelWarning`
+(a ``UserWarning``): :class:`DisconnectedModelWarning` (a model of several components) and
+:class:`SingleFactorWarning` (a variable in one factor only).
 """
 
 from __future__ import annotations
@@ -26,6 +31,10 @@ __all__ = [
     "ScheduleError",
     "RuleNotFoundError",
     "NumericalError",
+    "HandleError",
+    "ModelWarning",
+    "DisconnectedModelWarning",
+    "SingleFactorWarning",
 ]
 
 
@@ -59,6 +68,14 @@ class CycleError(GraphError):
         self.cycle = list(cycle or [])
 
 
+class HandleError(GraphError, LookupError):
+    """A variable was named that the model does not have (a misspelt name), or a handle of another model
+    (or of a chain's step, used outside it) was given."""
+
+    def __str__(self) -> str:  # (LookupError would quote the message like a key)
+        return str(self.args[0]) if self.args else ""
+
+
 class ScheduleError(FGraphError):
     """A schedule cannot be derived, or a schedule given by the user is invalid."""
 
@@ -69,3 +86,17 @@ class RuleNotFoundError(ScheduleError, LookupError):
 
 class NumericalError(FGraphError, ArithmeticError):
     """A matrix that must be positive definite is not, or a result would be improper or non-finite."""
+
+
+class ModelWarning(UserWarning):
+    """Base class of the warnings about a model that runs but is probably not what was meant."""
+
+
+class DisconnectedModelWarning(ModelWarning):
+    """The model falls into several components: no factor joins them, so they are inferred independently
+    (often a factor given the wrong variable)."""
+
+
+class SingleFactorWarning(ModelWarning):
+    """A variable is in a single factor: nothing else informs it, so its posterior is that factor alone
+    (often a variable created and then never used)."""

@@ -27,6 +27,7 @@ LAYERS = (
     ("fgraph.inference",),
     ("fgraph.chain",),
     ("fgraph.api",),
+    ("fgraph.frontend",),
     ("fgraph.view",),
     ("fgraph", "fgraph.__main__"),
     ("kalman",),

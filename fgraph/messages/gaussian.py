@@ -356,6 +356,12 @@ class Gaussian:
             body = f"xi_tilde={_short(self._xt)}, W_tilde={_short(self._Wt)}"
         return f"Gaussian.{self.form}({body}{batch})"
 
+    def _repr_html_(self) -> str:
+        """Notebook display: form, dimension, batch shape and parameters as a table."""
+        from fgraph.messages.html import gaussian_html
+
+        return gaussian_html(self)
+
 
 def _check_batch(vec, mat, what):
     try:
