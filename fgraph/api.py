@@ -27,6 +27,14 @@ def schedule(model, targets=None, **options):
     the options) or the plan of a chain (:func:`fgraph.chain.schedule_chain`: ``backward=``, ``prefer=``,
     ``method=`` (the strategy) and ``block=`` apply there).
 
+    Parameters
+    ----------
+    model : Graph or Chain
+    targets : sequence of str, optional
+        Edges whose marginals are wanted (a graph only; default every edge).
+    **options
+        Schedule options (see above).
+
     Returns
     -------
     Schedule or ChainSchedule
@@ -46,6 +54,14 @@ def run(model, schedule=None, **options):
     """Run a schedule on a graph (:func:`fgraph.inference.engine.run`) or a chain
     (:func:`fgraph.chain.run_chain`, which documents ``method=``, ``smooth=``, ``forward=``, ``scales=``).
 
+    Parameters
+    ----------
+    model : Graph or Chain
+    schedule : Schedule or ChainSchedule, optional
+        Derived here when omitted.
+    **options
+        Run options (see above).
+
     Returns
     -------
     Posterior or ChainPosterior
@@ -62,6 +78,18 @@ def infer(model, targets=None, **options):
     ``method="exact"`` on a graph solves the joint of all its edges instead (:func:`fgraph.inference.exact.
     infer_exact`): exact on graphs with cycles, point masses through wide matrices and vague messages through
     tall ones, and refusing an improper posterior or contradicting constraints by name.
+
+    Parameters
+    ----------
+    model : Graph or Chain
+    targets : sequence of str, optional
+        Edges whose marginals are wanted (a graph only).
+    **options
+        Schedule and run options, or ``method=``.
+
+    Returns
+    -------
+    Posterior, ExactPosterior or ChainPosterior
     """
     _check_model(model, "infer")
     if isinstance(model, Chain):

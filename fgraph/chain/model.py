@@ -143,9 +143,15 @@ class Chain:
     def unroll(self, first: int = 0) -> Graph:
         """The equivalent ordinary graph (nodes ``node[t]``, edges ``edge[t]``, carry edges ``x[0..T]``).
 
-        ``first`` numbers the sections' nodes and edges from ``first`` instead of 0 (a section that ends in
-        step ``t + 1``'s evidence, say, can carry the number of that step); the carry edges stay
-        ``x[0..T]``.
+        Parameters
+        ----------
+        first : int
+            Number the sections' nodes and edges from ``first`` instead of 0 (a section that ends in step
+            ``t + 1``'s evidence, say, can carry the number of that step); the carry edges stay ``x[0..T]``.
+
+        Returns
+        -------
+        Graph
         """
         cin, cout = self.carry
         g = Graph(self.name)

@@ -106,6 +106,8 @@ class Gaussian:
         log_scale : float or array_like, shape (...)
         check : bool
             Validate shapes, finiteness, symmetry and semidefiniteness (user input); rules pass ``False``.
+        what : str
+            How to name the message in an error message.
         """
         if check:
             mean = check_vector(mean, f"mean of {what}")
@@ -126,6 +128,11 @@ class Gaussian:
             Precision-weighted mean.
         precision : array_like, shape (..., n, n)
             Symmetric positive semidefinite; zero for the vague message.
+        log_scale : float or array_like, shape (...)
+        check : bool
+            Validate the parameters (user input); rules pass ``False``.
+        what : str
+            How to name the message in an error message.
         """
         if check:
             xi = check_vector(xi, f"xi of {what}")
@@ -138,7 +145,15 @@ class Gaussian:
 
     @classmethod
     def dual(cls, xi_tilde, W_tilde, ref: "Gaussian") -> "Gaussian":
-        """A backward message in the dual form ``(xi_tilde, W_tilde)`` relative to the forward message ``ref``."""
+        """A backward message in the dual form ``(xi_tilde, W_tilde)`` relative to the forward message ``ref``.
+
+        Parameters
+        ----------
+        xi_tilde : array_like, shape (..., n)
+        W_tilde : array_like, shape (..., n, n)
+        ref : Gaussian
+            The forward message on the same edge.
+        """
         xi_tilde = np.asarray(xi_tilde, dtype=float)
         W_tilde = np.asarray(W_tilde, dtype=float)
         if ref.dim != xi_tilde.shape[-1]:
@@ -147,13 +162,26 @@ class Gaussian:
 
     @classmethod
     def vague(cls, dim: int, batch_shape: tuple = ()) -> "Gaussian":
-        """The vague (uniform, zero-precision) message of dimension ``dim``."""
+        """The vague (uniform, zero-precision) message of dimension ``dim``.
+
+        Parameters
+        ----------
+        dim : int
+        batch_shape : tuple of int
+        """
         shape = tuple(batch_shape)
         return cls("canonical", np.zeros(shape + (dim,)), np.zeros(shape + (dim, dim)), np.zeros(shape))
 
     @classmethod
     def point(cls, value, *, what: str = "point mass") -> "Gaussian":
-        """A point mass (zero covariance) at ``value`` of shape ``(..., n)``."""
+        """A point mass (zero covariance) at ``value`` of shape ``(..., n)``.
+
+        Parameters
+        ----------
+        value : array_like, shape (..., n)
+        what : str
+            How to name the value in an error message.
+        """
         value = check_vector(value, what)
         n = value.shape[-1]
         return cls("moments", value, np.zeros(value.shape + (n,)), np.zeros(value.shape[:-1]))

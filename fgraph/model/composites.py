@@ -67,7 +67,10 @@ class MeasurementBlock(Composite):
 
     Parameters
     ----------
-    C : array_like, shape (..., m, n)
+    C : array_like, shape (..., m, n); or (n,)
+        The branch's matrix; a 1-D array is the ``1 x n`` row.
+    label : str
+        Shown in drawings.
     """
 
     interfaces, outputs, kind, params = ("out", "in", "branch"), ("out", "branch"), "measurement", (("C", 2),)
@@ -107,6 +110,8 @@ class InputBlock(Composite):
     Parameters
     ----------
     B : array_like, shape (..., n, m)
+    label : str
+        Shown in drawings.
     """
 
     interfaces, outputs, kind, params = ("out", "in1", "in2"), ("out",), "input", (("B", 2),)

@@ -26,19 +26,17 @@ Examples
 
 from __future__ import annotations
 
-import contextlib
 import copy
-import numbers
 import weakref
 from dataclasses import dataclass, field
 
 import networkx as nx
-import numpy as np
 
-from fgraph.exceptions import CycleError, DimensionError, GraphError, ParameterError
+from fgraph.exceptions import CycleError, DimensionError, GraphError
 from fgraph.model import display
-from fgraph.model.composites import Composite, InputBlock, MeasurementBlock, Stack
-from fgraph.model.nodes import Addition, Equality, MatMul, Node, Observation, Source, Subtraction
+from fgraph.model.builders import GraphBuilders, _checked_dim
+from fgraph.model.composites import Composite
+from fgraph.model.nodes import Equality, Node
 
 __all__ = ["Graph", "Edge", "inside", "interface_dims"]
 
@@ -87,7 +85,7 @@ def _end_score(node: Node, iface: str) -> int:
     return 1 if isinstance(node, Equality) else 0
 
 
-class Graph:
+class Graph(GraphBuilders):
     """A Forney-style factor graph under construction.
 
     Parameters
@@ -145,6 +143,18 @@ class Graph:
         Giving a dimension to an edge already connected to nodes spreads it through the nodes that imply
         dimensions (equality, sums), as :meth:`add` does.
 
+        Parameters
+        ----------
+        name : str
+            The edge (created if new).
+        dim : int, optional
+            Its dimension ``n``.
+
+        Returns
+        -------
+        str
+            ``name``.
+
         Raises
         ------
         DimensionError
@@ -177,6 +187,22 @@ class Graph:
 
         Edges are given positionally in the order of ``node.interfaces``, or by interface name (a trailing
         underscore is dropped, so ``in_="x"`` names the ``in`` interface). Unknown edge names create edges.
+
+        Parameters
+        ----------
+        node : Node
+            A node not yet in a graph.
+        *edges : str
+            Edge names for the node's interfaces, in order (``out`` first where it has one).
+        name : str, optional
+            The node's name (default ``"<kind><k>"``).
+        **by_interface : str
+            Edge names by interface name, for interfaces not given positionally.
+
+        Returns
+        -------
+        str
+            The node's name.
 
         Raises
         ------
@@ -335,70 +361,16 @@ class Graph:
         self.conn[b][ib] = second
         self._set_tail(self.edges[second])
 
-    # ------------------------------------------------------------------ convenience builders
-    def source(self, out: str, mean=None, cov=None, *, precision=None, xi=None, name: str | None = None) -> str:
-        """Add a Gaussian source ``N(mean, cov)`` (or canonical ``precision``, ``xi``) on edge ``out``."""
-        with _about("source", name, out):
-            node = Source(mean, cov, precision=precision, xi=xi)
-        return self.add(node, out, name=name)
-
-    def vague(self, out: str, dim: int, *, name: str | None = None) -> str:
-        """Add a vague (zero-precision) prior of dimension ``dim`` on edge ``out``."""
-        return self.add(Source.vague(_checked_dim(out, dim)), out, name=name)
-
-    def observe(self, edge: str, value, cov=None, *, precision=None, name: str | None = None) -> str:
-        """Observe ``edge`` as ``value`` with noise ``cov`` (or ``precision``); without noise, clamp it."""
-        with _about("observation", name, edge):
-            node = Observation(value, cov, precision=precision)
-        return self.add(node, edge, name=name)
-
-    def clamp(self, edge: str, value, *, name: str | None = None) -> str:
-        """Clamp ``edge`` to ``value`` (a point-mass observation)."""
-        with _about("clamp", name, edge):
-            node = Observation(value)
-        return self.add(node, edge, name=name)
-
-    def matmul(self, A, out: str, in_: str, *, name: str | None = None, label: str | None = None) -> str:
-        """Add ``out = A in``."""
-        label = label or (name if name is not None else "A")
-        with _about("matmul", name, out):
-            node = MatMul(A, label=label)
-        return self.add(node, out, in_, name=name)
-
-    def addition(self, out: str, in1: str, in2: str, *, name: str | None = None) -> str:
-        """Add ``out = in1 + in2``."""
-        return self.add(Addition(), out, in1, in2, name=name)
-
-    def subtraction(self, out: str, in1: str, in2: str, *, name: str | None = None) -> str:
-        """Add ``out = in1 - in2``."""
-        return self.add(Subtraction(), out, in1, in2, name=name)
-
-    def equality(self, *edges: str, name: str | None = None) -> str:
-        """Add an equality node joining ``edges`` (any number, at least two)."""
-        return self.add(Equality(len(edges)), *edges, name=name)
-
-    def measurement(self, C, out: str, in_: str, branch: str, *, name=None, label: str = "C") -> str:
-        """Add the measurement block: ``out = in`` and ``branch = C in``."""
-        with _about("measurement block", name, out):
-            node = MeasurementBlock(C, label=label)
-        return self.add(node, out, in_, branch, name=name)
-
-    def input_block(self, B, out: str, in1: str, in2: str, *, name=None, label: str = "B") -> str:
-        """Add the input block: ``out = in1 + B in2``."""
-        with _about("input block", name, out):
-            node = InputBlock(B, label=label)
-        return self.add(node, out, in1, in2, name=name)
-
-    def stack(self, out: str, in1: str, in2: str, *, name: str | None = None) -> str:
-        """Add the concatenation ``out = [in1; in2]`` (dimensions from the edges)."""
-        n1, n2 = self.edges.get(in1), self.edges.get(in2)
-        if n1 is None or n2 is None or n1.dim is None or n2.dim is None:
-            raise DimensionError(f"stack node: the dimensions of {in1!r} and {in2!r} must be known first")
-        return self.add(Stack(n1.dim, n2.dim), out, in1, in2, name=name)
-
     # ------------------------------------------------------------------ queries
     def other_end(self, node: str, iface: str):
-        """The ``(node, interface)`` at the other end of the edge on ``node.iface``, or None (open)."""
+        """The ``(node, interface)`` at the other end of the edge on ``node.iface``, or None (open).
+
+        Parameters
+        ----------
+        node : str
+        iface : str
+            One of the node's interfaces.
+        """
         edge = self.edges[self.conn[node][iface]]
         if len(edge.ends) == 1:
             return None
@@ -406,7 +378,14 @@ class Graph:
         return b if a == (node, iface) else a
 
     def is_forward(self, node: str, iface: str) -> bool:
-        """True when the message leaving ``node`` through ``iface`` runs along its edge's direction."""
+        """True when the message leaving ``node`` through ``iface`` runs along its edge's direction.
+
+        Parameters
+        ----------
+        node : str
+        iface : str
+            One of the node's interfaces.
+        """
         edge = self.edges[self.conn[node][iface]]
         return edge.tail >= 0 and edge.ends[edge.tail] == (node, iface)
 
@@ -529,27 +508,6 @@ def interface_dims(node: Node) -> dict:
         g = inside(node)
         own = {i: g.edges[i].dim for i in node.interfaces if g.edges[i].dim is not None}
     return own
-
-
-@contextlib.contextmanager
-def _about(kind: str, name, edge: str):
-    """Prefix the parameter errors of a node built by a convenience method with the node and its edge."""
-    try:
-        yield
-    except (ParameterError, DimensionError) as exc:
-        where = f"node {name!r} ({kind}) on edge {edge!r}" if name is not None else f"{kind} on edge {edge!r}"
-        raise type(exc)(f"{where}: {exc}") from None
-
-
-def _checked_dim(edge: str, dim) -> int:
-    """``dim`` as a positive int, refusing bools, strings, non-integral and non-positive numbers."""
-    if isinstance(dim, (bool, np.bool_)) or not isinstance(dim, (numbers.Integral, numbers.Real)):
-        raise DimensionError(f"edge {edge!r}: a dimension must be a positive integer, got {dim!r}")
-    if not isinstance(dim, numbers.Integral) and not float(dim).is_integer():
-        raise DimensionError(f"edge {edge!r}: a dimension must be a positive integer, got {dim!r} (not integral)")
-    if dim < 1:
-        raise DimensionError(f"edge {edge!r}: a dimension must be a positive integer, got {dim!r}")
-    return int(dim)
 
 
 def _check_dims(node: Node, dims: dict) -> dict:

@@ -50,7 +50,18 @@ class PerStep(np.ndarray):
 
 
 def per_step(value) -> PerStep:
-    """Mark ``value`` (leading axis = section index) as a per-section parameter of a chain."""
+    """Mark ``value`` (leading axis = section index) as a per-section parameter of a chain.
+
+    Parameters
+    ----------
+    value : array_like, shape (T, ...)
+        Row ``t`` is section ``t``'s value; what follows the first axis is read as the parameter would be
+        (e.g. ``(T, n, n)`` matrices, ``(T,)`` scalars of a covariance ``s_t I``).
+
+    Returns
+    -------
+    PerStep
+    """
     return PerStep(value)
 
 
@@ -256,7 +267,13 @@ class Node:
 
 
 class Equality(Node):
-    """Equality constraint of any degree: ``f(x1, ..., xk) = delta(x1 - x2) ... delta(x1 - xk)``."""
+    """Equality constraint of any degree: ``f(x1, ..., xk) = delta(x1 - x2) ... delta(x1 - xk)``.
+
+    Parameters
+    ----------
+    degree : int
+        Number of interfaces ``k`` (at least 2): ``x1, ..., xk``.
+    """
 
     kind, label = "equality", "="
 
@@ -398,7 +415,12 @@ class Source(Node):
 
     @classmethod
     def vague(cls, dim: int) -> "Source":
-        """A vague (zero-precision, improper uniform) prior of dimension ``dim``."""
+        """A vague (zero-precision, improper uniform) prior of dimension ``dim``.
+
+        Parameters
+        ----------
+        dim : int
+        """
         return cls(precision=np.zeros((dim, dim)))
 
     def dims(self) -> dict:
