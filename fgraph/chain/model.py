@@ -178,6 +178,23 @@ class Chain:
     def __repr__(self) -> str:
         return f"<Chain {self.name!r}: {self.length} sections of {len(self.section.nodes)} nodes>"
 
+    def _repr_html_(self) -> str:
+        """Notebook display: the chain's facts and its section drawn (where Graphviz is there to draw it)."""
+        from fgraph.exceptions import FGraphError
+        from fgraph.messages.html import facts_table
+        from fgraph.model import display
+
+        facts = facts_table(f"chain {self.name!r}", [
+            ("sections", self.length), ("carry", f"{self.carry[0]} -> {self.carry[1]} (dimension {self.dim})"),
+            ("head", self.head.name if self.head is not None else "none (a vague start)"),
+            ("tail", self.tail.name if self.tail is not None else "none"),
+            ("section", f"{len(self.section.nodes)} nodes, {len(self.section.edges)} edges")])
+        try:
+            drawing = display.svg(self.section)
+        except (FGraphError, OSError, RuntimeError):  # no renderer, or no Graphviz
+            drawing = ""
+        return facts + drawing
+
 
 def _param_cores(node):
     """``(attribute, number of core axes)`` of a node's array parameters (the rest are batch axes): its

@@ -14,6 +14,7 @@ from fgraph import linalg as la
 from fgraph.inference.engine import Posterior
 from fgraph.exceptions import GraphError, NumericalError, ScheduleError
 from fgraph.messages.gaussian import Gaussian
+from fgraph.messages.html import posterior_html
 from fgraph.model.graph import Graph
 from fgraph.messages.products import log_integral, marginal, product
 from fgraph.inference.schedule import Schedule, schedule as _schedule
@@ -93,6 +94,14 @@ class ChainPosterior:
         self._elements = messages.elements
         self._gains = messages.gains
         self._bwd_status = messages.backward_status
+
+    def _repr_html_(self) -> str:
+        """Notebook display: the plan, the marginals of ``x[0]`` and ``x[T]``, and the log evidence."""
+        cin, T = self.chain.carry[0], self.chain.length
+        names = [f"{cin}[0]", f"{cin}[{T}]"]
+        return posterior_html(f"posterior of chain {self.chain.name!r}", names,
+                              lambda e: self.marginal(t=0 if e == names[0] else T), lambda: self.log_evidence,
+                              facts=[("sections", T), ("plan", self.plan)])
 
     @property
     def method(self) -> str:

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import numpy as np
 
 from fgraph import linalg as la
 from fgraph.exceptions import GraphError, HandleError
 from fgraph.frontend.handles import Steps, Variable
 from fgraph.inference.engine import LinearGaussian, Posterior, infer as _infer_graph
 from fgraph.messages.gaussian import Gaussian
-from fgraph.messages.html import posterior_table
+from fgraph.messages.html import posterior_html
 
 __all__ = ["ModelPosterior"]
 
@@ -146,12 +145,9 @@ class ModelPosterior:
 
     # ------------------------------------------------------------------ notebook
     def _repr_html_(self) -> str:
-        rows = [(name, self[h]) for name, h in self.model.variables.items()]
-        try:
-            evidence = float(np.sum(self.log_evidence))
-        except Exception:  # (a run without the scales: nothing to show)
-            evidence = None
-        return posterior_table(f"posterior of model {self.model.name!r}", rows, evidence)
+        """Notebook display: the named variables' marginals (the first twelve) and the log evidence."""
+        return posterior_html(f"posterior of model {self.model.name!r}", list(self.model.variables), self.__getitem__,
+                              lambda: self.log_evidence, facts=[("method", f"{self.method} ({self.reason})")])
 
     def __repr__(self) -> str:
         return f"<ModelPosterior of model {self.model.name!r}>"

@@ -37,6 +37,7 @@ from fgraph.exceptions import DimensionError, FGraphError, GraphError, Numerical
 from fgraph.inference.compute import compute_entry, vague_for as _vague_for
 from fgraph.inference.schedule import Schedule, schedule as _schedule
 from fgraph.messages.gaussian import Gaussian
+from fgraph.messages.html import posterior_html
 from fgraph.messages.products import log_integral, marginal as _edge_marginal
 from fgraph.model.composites import Stack
 from fgraph.model.graph import Graph
@@ -163,6 +164,11 @@ class Posterior:
     messages: object
     boundary: object = field(default_factory=dict)
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def _repr_html_(self) -> str:
+        """Notebook display: the targets' marginals (the first twelve) and the log evidence."""
+        return posterior_html(f"posterior of graph {self.graph.name!r}", self.schedule.targets, self.marginal,
+                              lambda: self.log_evidence)
 
     # ------------------------------------------------------------------ messages
     def message(self, node: str, interface: str) -> Gaussian:

@@ -18,7 +18,7 @@ import html
 
 import numpy as np
 
-__all__ = ["gaussian_html", "facts_table", "posterior_table"]
+__all__ = ["gaussian_html", "facts_table", "posterior_table", "posterior_html"]
 
 #: Largest matrix shown entry by entry; larger ones (and batches) show their shape and the first element.
 _SHOWN = 6
@@ -69,8 +69,8 @@ def facts_table(title: str, rows) -> str:
     return _table(title, [(k, html.escape(str(v))) for k, v in rows])
 
 
-def posterior_table(title: str, rows, log_evidence=None) -> str:
-    """A titled HTML table of named marginals (mean and standard deviations of each), and the evidence.
+def posterior_table(title: str, rows, log_evidence=None, facts=()) -> str:
+    """A titled HTML table of facts, named marginals (mean and standard deviations of each) and the evidence.
 
     Parameters
     ----------
@@ -78,8 +78,10 @@ def posterior_table(title: str, rows, log_evidence=None) -> str:
     rows : iterable of (str, Gaussian)
         Marginals in moment form.
     log_evidence : float, optional
+    facts : iterable of (str, object)
+        Rows shown first (the text is escaped).
     """
-    out = []
+    out = [(html.escape(str(k)), html.escape(str(v))) for k, v in facts]
     for name, g in rows:
         sd = np.sqrt(np.clip(np.diagonal(g.cov, axis1=-2, axis2=-1), 0.0, None))
         shape = f" (batch {g.batch_shape})" if g.batch_shape else ""
@@ -87,6 +89,39 @@ def posterior_table(title: str, rows, log_evidence=None) -> str:
     if log_evidence is not None:
         out.append(("log evidence", f"{log_evidence:.6g}"))
     return _table(title, out)
+
+
+def posterior_html(title: str, names, read, evidence, facts=(), limit: int = 12) -> str:
+    """A posterior's display: some facts, the marginals of the first ``limit`` of ``names`` that can be
+    read, and the log evidence where it can be formed.
+
+    Parameters
+    ----------
+    title : str
+    names : sequence of str
+    read : callable
+        ``read(name) -> Gaussian`` in moment form; names it raises a toolkit error for are left out.
+    evidence : callable
+        ``evidence() -> float or array``; left out when it raises a toolkit error.
+    facts : iterable of (str, object)
+        Rows shown first.
+    limit : int
+    """
+    from fgraph.exceptions import FGraphError
+
+    names = list(names)
+    rows = []
+    for name in names[:limit]:
+        try:
+            rows.append((name, read(name)))
+        except FGraphError:
+            continue
+    try:
+        ev = float(np.sum(evidence()))
+    except FGraphError:
+        ev = None
+    facts = list(facts) + ([("not shown", f"{len(names) - limit} more")] if len(names) > limit else [])
+    return posterior_table(title, rows, ev, facts)
 
 
 def _table(title: str, rows) -> str:

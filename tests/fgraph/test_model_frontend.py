@@ -418,5 +418,5 @@ def test_displays():
     w = m.normal([0.0], 1.0, name="w")
     m.observe(w, 1.0, cov=1.0)
     post = m.infer()
-    assert "posterior of model" in post._repr_html_() and "<table" in post[w]._repr_html_()
+    assert "posterior of model" in post._repr_html_() and "<table" in post[w]._repr_html_()  # (test_html.py)
     assert repr(m) == "<Model 'shown': 2 factors>"
