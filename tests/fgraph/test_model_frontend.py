@@ -420,3 +420,15 @@ def test_displays():
     post = m.infer()
     assert "posterior of model" in post._repr_html_() and "<table" in post[w]._repr_html_()  # (test_html.py)
     assert repr(m) == "<Model 'shown': 2 factors>"
+
+
+def test_the_readme_example_of_the_front_end_runs_as_written():
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
+    block = text.split("## Models as Python expressions")[1].split("```python\n")[1].split("```")[0]
+    env = {}
+    exec(compile(block, "README.md", "exec"), env)
+    X, y = env["X"], env["y"]
+    S = np.linalg.solve(np.eye(2) + X.T @ X / 0.1, np.eye(2))
+    close(env["post"][env["w"]].mean, S @ X.T @ y / 0.1)
