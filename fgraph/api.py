@@ -19,7 +19,8 @@ __all__ = ["schedule", "run", "infer"]
 
 def _check_model(model, call: str) -> None:
     if not isinstance(model, (Graph, Chain)):
-        raise GraphError(f"{call}() takes a Graph or a Chain first, got {type(model).__name__}")
+        hint = f"; a Model infers itself: model.{call}()" if type(model).__name__ == "Model" and call == "infer" else ""
+        raise GraphError(f"{call}() takes a Graph or a Chain first, got {type(model).__name__}{hint}")
 
 
 def schedule(model, targets=None, **options):

@@ -13,6 +13,7 @@ would close a loop around the chain), is refused.
 
 from __future__ import annotations
 
+import copy
 import warnings
 from collections import Counter
 from dataclasses import dataclass, field
@@ -110,8 +111,6 @@ def _emit(built: Built, part: str, g: Graph, ops: list, carries: dict) -> None:
 
 def _fresh(node):
     """A copy of a recorded node, free to be added to a graph (the record is kept for the next build)."""
-    import copy
-
     new = copy.copy(node)
     new.name = None
     return new

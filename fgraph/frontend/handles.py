@@ -121,6 +121,11 @@ class Steps:
         self.model, self.first, self.last, self.length = model, first, last, int(length)
         self.name, self.dim = first.name, first.dim
 
+    def _not_in_expressions(self, *_):
+        return self.model._own(self, "an expression")  # raises, pointing to .first and .last
+
+    __rmatmul__ = __add__ = __radd__ = __sub__ = __rsub__ = __mul__ = __rmul__ = __getitem__ = _not_in_expressions
+
     def __repr__(self) -> str:
         return (f"<Steps {self.name!r}[0..{self.length}] of dimension {self.dim}, model {self.model.name!r}>")
 

@@ -18,15 +18,22 @@ from __future__ import annotations
 import contextlib
 import difflib
 from dataclasses import dataclass
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
 from fgraph.exceptions import DimensionError, GraphError, HandleError, ParameterError, ScheduleError
+from fgraph.api import infer
+from fgraph.frontend.build import build_model
 from fgraph.frontend.handles import Steps, Variable
+from fgraph.frontend.posterior import ModelPosterior
+from fgraph.model import display
 from fgraph.model.composites import Stack
 from fgraph.model.graph import Graph
 from fgraph.model.nodes import Addition, MatMul, Node, Observation, PerStep, Source, Subtraction
+
+if TYPE_CHECKING:  # (an annotation only)
+    from fgraph.chain import Chain
 
 __all__ = ["Model"]
 
@@ -219,7 +226,7 @@ class Model:
 
     # ------------------------------------------------------------------ chains
     def chain(self, step: Callable, init: Variable, *data, length: int | None = None,
-              name: str | None = None):
+              name: str | None = None) -> "Steps | tuple":
         """A chain of ``T`` steps, one step written once as a Python function of handles.
 
         ``step(x, *data)`` is called once, with ``x`` the handle of the state ``x[t]`` and the ``data`` as
@@ -314,7 +321,7 @@ class Model:
         """``{name: Variable}`` of the named variables, in the order they were made."""
         return {k: v for k, v in self._names.items() if isinstance(v, Variable)}
 
-    def build(self):
+    def build(self) -> "Graph | Chain":
         """The model as a graph, or as a chain when it has one (built once per version of the model).
 
         Returns
@@ -328,13 +335,11 @@ class Model:
         SingleFactorWarning
             When a variable is in a single factor.
         """
-        from fgraph.frontend.build import build_model
-
         if self._built is None or self._built[0] != self.version:
             self._built = (self.version, build_model(self))
         return self._built[1].model
 
-    def infer(self, method: str = "auto", **options):
+    def infer(self, method: str = "auto", **options) -> "ModelPosterior":
         """Schedule and run the model (:func:`fgraph.infer` of :meth:`build`).
 
         With ``method="auto"`` a model without a chain runs by message passing where the scheduler finds
@@ -363,9 +368,6 @@ class Model:
         ScheduleError
             With ``method="messages"``, when no schedule exists (the error names the message).
         """
-        from fgraph.api import infer
-        from fgraph.frontend.posterior import ModelPosterior
-
         self.build()
         built = self._built[1]
         g = built.model
@@ -390,8 +392,6 @@ class Model:
 
     def _repr_svg_(self) -> str:
         """Notebook display: the model's graph (a chain's step for a chain) drawn by :mod:`fgraph.view`."""
-        from fgraph.model import display
-
         built = self.build()
         return display.svg(built.section if self._chain is not None else built)
 

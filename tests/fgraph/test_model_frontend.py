@@ -311,7 +311,8 @@ def test_the_head_and_tail_of_a_chain_are_read_with_the_chains_messages():
     m.observe(x + b, 1.0, cov=0.5)
     drift = np.array([[0.1], [-0.3], [0.05]])
     xs = m.chain(lambda x, d: x + d + m.normal([0.0], 0.1), x, fg.per_step(drift))  # d: a constant per step
-    m.observe(2.0 * xs.last, 0.4 + 2.0 * drift.sum(), cov=0.2)
+    z = 2.0 * xs.last  # part of the tail
+    m.observe(z, 0.4 + 2.0 * drift.sum(), cov=0.2)
     post = m.infer()
     # reference: z = [x0, b, w1, w2, w3]; x3 = x0 + w1 + w2 + w3
     H = np.array([[1.0, 1.0, 0, 0, 0], [2.0, 0, 2.0, 2.0, 2.0]])
@@ -321,6 +322,8 @@ def test_the_head_and_tail_of_a_chain_are_read_with_the_chains_messages():
     close(post[b].cov, cov[1:2, 1:2])
     close(post[xs.last].mean, H[1:] @ mean / 2 + drift.sum())
     close(post[xs.first].mean, mean[:1])
+    close(post[z].mean, H[1:] @ mean + 2.0 * drift.sum())
+    close(post[z].cov, H[1:] @ cov @ H[1:].T)
     close(post.log_evidence, lz)
 
 
@@ -360,6 +363,8 @@ def test_a_step_that_uses_a_handle_from_outside_it_or_a_step_handle_used_outside
         m.observe(kept[0], 0.0, cov=1.0)
     with pytest.raises(HandleError, match="use its .last"):
         m.observe(xs, 0.0, cov=1.0)
+    with pytest.raises(HandleError, match="use its .last"):
+        np.eye(1) @ xs
     with pytest.raises(GraphError, match="already has a chain"):
         m.chain(lambda x: x + 1.0, x, length=2)
 
