@@ -139,17 +139,21 @@ class OneOf:
 
     def assign(self, node, out, avail):
         others = [i for i in node.interfaces if i != out]
+        rest, first = ({i: _price(avail, i, form) for i in others} for form in (self.rest, self.first))
+        bad = [i for i in others if rest[i] is None]
+        total = sum(c for c in rest.values() if c is not None)
         best, best_cost = None, None
-        for j in others:
-            cand = [(j, self.first)] + [(i, self.rest) for i in others if i != j]
-            cost = _assignment_cost(cand, avail)
-            if cost is None:
+        for j in others:  # (the costs add over interfaces: O(1) for each choice of the 'first' one)
+            if first[j] is None or any(b != j for b in bad):
                 continue
+            cost = total - (rest[j] or 0) + first[j]
             # among equal costs prefer giving the 'first' slot to a non-definite native message
             tie = 0 if avail[j].status != "definite" else 1
             if best is None or (cost, tie) < best_cost:
-                best, best_cost = cand, (cost, tie)
-        return best
+                best, best_cost = j, (cost, tie)
+        if best is None:
+            return None
+        return [(best, self.first)] + [(i, self.rest) for i in others if i != best]
 
 
 @dataclass(frozen=True)
@@ -164,13 +168,22 @@ class DualOf:
 
     def assign(self, node, out, avail):
         others = [i for i in node.interfaces if i != out]
+        ref = _price(avail, out, "moments")
+        if ref is None:
+            return None
+        rest, dual = ({i: _price(avail, i, form) for i in others} for form in (self.rest, "dual"))
+        bad = [i for i in others if rest[i] is None]
+        total = sum(c for c in rest.values() if c is not None)
         best, best_cost = None, None
-        for j in others:
-            cand = [(out, "moments"), (j, "dual")] + [(i, self.rest) for i in others if i != j]
-            cost = _assignment_cost(cand, avail)
-            if cost is not None and (best is None or cost < best_cost):
-                best, best_cost = cand, cost
-        return best
+        for j in others:  # (the costs add over interfaces: O(1) for each choice of the dual one)
+            if dual[j] is None or any(b != j for b in bad):
+                continue
+            cost = ref + total - (rest[j] or 0) + dual[j]
+            if best is None or cost < best_cost:
+                best, best_cost = j, cost
+        if best is None:
+            return None
+        return [(out, "moments"), (best, "dual")] + [(i, self.rest) for i in others if i != best]
 
 
 @dataclass(frozen=True)
@@ -183,17 +196,28 @@ class MixedDual:
         return f"one=moments, one=dual, rest={self.rest}"
 
     def assign(self, node, out, avail):
+        # the cost adds over interfaces: price each interface in each role once, then search the pairs in
+        # the order (and with the ties) of trying every full assignment, at O(1) a pair instead of O(k)
         others = [i for i in node.interfaces if i != out]
+        rest, mom, dual = ({i: _price(avail, i, form) for i in others} for form in (self.rest, "moments", "dual"))
+        bad = [i for i in others if rest[i] is None]
+        if len(bad) > 2:
+            return None
+        total = sum(c for c in rest.values() if c is not None)
         best, best_cost = None, None
         for j in others:
+            if mom[j] is None:
+                continue
             for k in others:
-                if k == j:
+                if k == j or dual[k] is None or any(b != j and b != k for b in bad):
                     continue
-                cand = [(j, "moments"), (k, "dual")] + [(i, self.rest) for i in others if i not in (j, k)]
-                cost = _assignment_cost(cand, avail)
-                if cost is not None and (best is None or cost < best_cost):
-                    best, best_cost = cand, cost
-        return best
+                cost = total - (rest[j] or 0) - (rest[k] or 0) + mom[j] + dual[k]
+                if best is None or cost < best_cost:
+                    best, best_cost = (j, k), cost
+        if best is None:
+            return None
+        j, k = best
+        return [(j, "moments"), (k, "dual")] + [(i, self.rest) for i in others if i not in (j, k)]
 
 
 @dataclass(frozen=True)
@@ -234,6 +258,13 @@ def conversion(info, form):
             return 1, "definite"
         return None
     return None
+
+
+def _price(avail, iface, form):
+    """Cost of bringing the message on ``iface`` into ``form`` (:func:`conversion`), or None."""
+    info = avail.get(iface)
+    c = None if info is None else conversion(info, form)
+    return None if c is None else c[0]
 
 
 def _assignment_cost(pairs, avail):
