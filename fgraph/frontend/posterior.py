@@ -53,9 +53,12 @@ class ModelPosterior:
     """
 
     def __init__(self, model, built, posterior, method: str = "messages", reason: str = ""):
-        self.model, self._built, self.posterior = model, built, posterior
-        self.method, self.reason = method, reason
-        self._parts: dict = {}
+        for attr, value in (("model", model), ("_built", built), ("posterior", posterior), ("method", method),
+                            ("reason", reason), ("_parts", {})):
+            object.__setattr__(self, attr, value)
+
+    def __setattr__(self, attr, value):
+        raise AttributeError(f"a ModelPosterior is immutable: cannot set {attr!r}")
 
     # ------------------------------------------------------------------ marginals
     def __getitem__(self, h) -> Gaussian:

@@ -369,6 +369,29 @@ def test_a_step_that_uses_a_handle_from_outside_it_or_a_step_handle_used_outside
         m.chain(lambda x: x + 1.0, x, length=2)
 
 
+def test_a_chain_model_refuses_factors_off_the_chain_and_a_loop_around_it():
+    m = fg.Model("off the chain")
+    x = m.normal([0.0], 1.0, name="x")
+    xs = m.chain(lambda x: 0.5 * x, x, length=2)
+    m.observe(m.normal([0.0], 1.0, name="stray"), 1.0, cov=1.0)
+    with pytest.raises(GraphError, match=r"variables \['stray'\] are connected neither to x\[0\]"):
+        m.infer()
+    m = fg.Model("loop")
+    x = m.normal([0.0], 1.0, name="x")
+    xs = m.chain(lambda x: 0.5 * x, x, length=2)
+    m.observe(xs.last - x, 0.0, cov=1.0)
+    with pytest.raises(GraphError, match="connect x\\[0\\] \\('x'\\) and x\\[T\\]"):
+        m.infer()
+
+
+def test_a_posterior_is_immutable():
+    m = fg.Model("fixed")
+    m.observe(m.normal([0.0], 1.0, name="w"), 1.0, cov=1.0)
+    post = m.infer()
+    with pytest.raises(AttributeError, match="immutable"):
+        post.method = "exact"
+
+
 def test_a_step_must_return_a_new_state_and_the_length_must_agree_with_the_data():
     m = fg.Model("chain")
     x = m.normal([0.0], 1.0, name="x")
