@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 
 from fgraph import linalg as la
 from fgraph.exceptions import GraphError, HandleError
@@ -9,6 +10,8 @@ from fgraph.frontend.handles import Steps, Variable
 from fgraph.inference.engine import LinearGaussian, Posterior, infer as _infer_graph
 from fgraph.messages.gaussian import Gaussian
 from fgraph.messages.html import posterior_html
+from fgraph.model.composites import Stack
+from fgraph.model.nodes import Addition, MatMul, Source, Subtraction
 
 __all__ = ["ModelPosterior"]
 
@@ -67,7 +70,9 @@ class ModelPosterior:
         Parameters
         ----------
         h : Variable, Steps or str
-            A handle of the model, or the name of one.
+            A handle of the model, or the name of one; a handle made after the inference as an expression
+            of handles the posterior knows (``post[x[0]]``, ``post[A @ x - b]``) is read as that linear
+            map of their joint.
 
         Returns
         -------
@@ -82,11 +87,51 @@ class ModelPosterior:
         if isinstance(h, Steps):
             self._check(h)
             return self.posterior.marginal()
+        h = self._handle(h)
         spec = self.model._chain
-        if spec is not None and self._handle(h) in (spec.init, spec.last):
+        if spec is not None and h in (spec.init, spec.last):
             return self.posterior.marginal(t=0 if h is spec.init else spec.length)
+        if h not in self._built.where:
+            return self._derived(h)
         part, edge = self._locate(h)
         return self._part(part).marginal(edge)
+
+    def _derived(self, h: Variable) -> Gaussian:
+        """The marginal of a handle made after the inference as an expression of handles the posterior
+        knows (``post[x[0]]``, ``post[A @ x + b]``): the linear map ``M z + c`` of their joint."""
+        terms, c = self._linear(h)
+        vs = list(terms)
+        if not vs:  # a constant
+            return Gaussian("moments", c, np.zeros((h.dim, h.dim)), None)
+        J = self.joint(*vs) if len(vs) > 1 else self[vs[0]]
+        M = np.concatenate([terms[v] for v in vs], axis=-1)
+        return Gaussian("moments", la.mv(M, J.mean) + c, la.sym(M @ J.cov @ la.T(M)), None)
+
+    def _linear(self, h: Variable) -> tuple:
+        """``({v: M_v}, c)`` with ``h = sum_v M_v v + c`` over handles ``v`` the posterior knows."""
+        spec = self.model._chain
+        if h in self._built.where or (spec is not None and h in (spec.init, spec.last)):
+            return {h: np.eye(h.dim)}, np.zeros(h.dim)
+        op = next((op for op in reversed(self.model._main.ops) if op.wiring[0] == ("out", h)), None)
+        node = None if op is None else op.node
+        if isinstance(node, Source) and node.message.form == "moments" and not node.message.cov.any():
+            return {}, node.message.mean  # a constant
+        if isinstance(node, (MatMul, Addition, Stack)):
+            parts = [self._linear(v) for _, v in op.wiring[1:]]
+            if isinstance(node, MatMul):
+                maps = [node.A]
+            elif isinstance(node, Stack):
+                maps = [node.S1, node.S2]
+            else:
+                maps = [np.eye(h.dim), (-1.0 if isinstance(node, Subtraction) else 1.0) * np.eye(h.dim)]
+            terms, c = {}, np.zeros(h.dim)
+            for A, (sub, d) in zip(maps, parts):
+                for v, M in sub.items():
+                    terms[v] = terms[v] + A @ M if v in terms else A @ M
+                c = c + la.mv(A, d)
+            return terms, c
+        raise HandleError(f"the handle {h.name!r} of model {self.model.name!r} was made after the model was "
+                          f"inferred and is not an expression of the handles it knows (infer again)")
 
     @property
     def log_evidence(self):

@@ -181,6 +181,10 @@ def test_expressions_sums_differences_scalings_slices_stacks_and_constants_are_t
     close(post[e1].mean, M1 @ mean + d1)
     close(post[e3].cov, M3 @ cov @ M3.T)
     close(post.log_evidence, lz)
+    later = 2.0 * x[0] - u[1:] + 1.0   # made after inference: read as a linear map of the joint
+    row = np.array([[2.0, 0, 0, 0, -1.0]])
+    close(post[later].mean, row @ mean + 1.0)
+    close(post[later].cov, row @ cov @ row.T)
     cond = post.conditional(u, x)
     K = np.linalg.solve(cov[:3, :3], cov[:3, 3:]).T
     close(cond.K, K)
