@@ -7,6 +7,8 @@ conditionals, evidence).
 
 from __future__ import annotations
 
+from typing import Sequence
+
 from fgraph.chain import Chain, run_chain, schedule_chain
 from fgraph.exceptions import GraphError, ScheduleError
 from fgraph.inference import engine
@@ -23,7 +25,7 @@ def _check_model(model, call: str) -> None:
         raise GraphError(f"{call}() takes a Graph or a Chain first, got {type(model).__name__}{hint}")
 
 
-def schedule(model, targets=None, **options):
+def schedule(model: Graph | Chain, targets: Sequence[str] | None = None, **options):
     """Derive the message schedule of a graph (:func:`fgraph.inference.schedule.schedule`, which documents
     the options) or the plan of a chain (:func:`fgraph.chain.schedule_chain`: ``backward=``, ``prefer=``,
     ``method=`` (the strategy) and ``block=`` apply there).
@@ -51,7 +53,7 @@ def schedule(model, targets=None, **options):
     return schedule_graph(model, targets, **options)
 
 
-def run(model, schedule=None, **options):
+def run(model: Graph | Chain, schedule=None, **options):
     """Run a schedule on a graph (:func:`fgraph.inference.engine.run`) or a chain
     (:func:`fgraph.chain.run_chain`, which documents ``method=``, ``smooth=``, ``forward=``, ``scales=``).
 
@@ -73,7 +75,7 @@ def run(model, schedule=None, **options):
     return engine.run(model, schedule, **options)
 
 
-def infer(model, targets=None, **options):
+def infer(model: Graph | Chain, targets: Sequence[str] | None = None, **options):
     """Schedule and run in one step: ``run(model, schedule(model, targets, **options))``.
 
     ``method="exact"`` on a graph solves the joint of all its edges instead (:func:`fgraph.inference.exact.

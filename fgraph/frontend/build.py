@@ -14,14 +14,19 @@ would close a loop around the chain), is refused.
 from __future__ import annotations
 
 import copy
+import sys
 import warnings
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from fgraph.chain import Chain
 from fgraph.exceptions import DisconnectedModelWarning, GraphError, SingleFactorWarning
 from fgraph.model.graph import Graph
 from fgraph.model.nodes import Equality
+
+if TYPE_CHECKING:  # (the model imports this module)
+    from fgraph.frontend.model import Model
 
 __all__ = ["Built", "build_model"]
 
@@ -49,7 +54,7 @@ class Built:
     aliases: dict = field(default_factory=dict)
 
 
-def build_model(model) -> Built:
+def build_model(model: "Model") -> Built:
     """Wire ``model`` into a :class:`~fgraph.Graph` (or a :class:`~fgraph.Chain`) and warn about a model of
     several components or a variable in a single factor."""
     spec = model._chain
@@ -157,13 +162,21 @@ def _warn(what: str, g: Graph, carries: set) -> None:
         listed = "; ".join(", ".join(sorted({_base(e) for e in c})[:4]) for c in comps)
         warnings.warn(f"model {what!r} falls into {len(comps)} unconnected parts ({listed}): no factor joins "
                       f"them, so they are inferred independently; is a factor given the wrong handle?",
-                      DisconnectedModelWarning, stacklevel=4)
+                      DisconnectedModelWarning, stacklevel=_user_level())
     single = [e.name for e in g.edges.values() if e.is_half and e.name not in carries]
     if single:
         ends = ", ".join(f"{e!r} (only in {g.edges[e].ends[0][0]!r})" for e in single)
         warnings.warn(f"model {what!r}: the variable(s) {ends} are in a single factor, so nothing else informs "
                       f"them and the posterior is that factor alone; was a handle made and not used?",
-                      SingleFactorWarning, stacklevel=4)
+                      SingleFactorWarning, stacklevel=_user_level())
+
+
+def _user_level() -> int:
+    """The ``stacklevel`` that points a warning at the first caller outside fgraph (the user's line)."""
+    frame, level = sys._getframe(1), 1
+    while frame is not None and frame.f_globals.get("__name__", "").split(".")[0] == "fgraph":
+        frame, level = frame.f_back, level + 1
+    return level
 
 
 def _base(edge: str) -> str:

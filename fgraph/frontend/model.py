@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Callable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from fgraph.exceptions import DimensionError, GraphError, HandleError, ParameterError, ScheduleError
 from fgraph.api import infer
@@ -112,7 +113,8 @@ class Model:
         self._built = None
 
     # ------------------------------------------------------------------ variables
-    def normal(self, mean=None, cov=None, *, precision=None, xi=None, name: str | None = None) -> Variable:
+    def normal(self, mean: ArrayLike | None = None, cov: ArrayLike | None = None, *, precision: ArrayLike | None = None,
+               xi: ArrayLike | None = None, name: str | None = None) -> Variable:
         """A Gaussian variable ``N(mean, cov)`` (a source node), or in canonical form ``(xi, precision)``.
 
         Parameters
@@ -160,7 +162,8 @@ class Model:
         return self._new("vague", Source.vague(int(dim)), (), name)
 
     # ------------------------------------------------------------------ factors
-    def observe(self, h: Variable, value, cov=None, *, precision=None, name: str | None = None) -> str:
+    def observe(self, h: Variable, value: ArrayLike, cov: ArrayLike | None = None, *,
+                precision: ArrayLike | None = None, name: str | None = None) -> str:
         """Observe ``h`` as ``value`` with Gaussian noise: the factor ``N(value; h, cov)``.
 
         Parameters
@@ -201,7 +204,7 @@ class Model:
             _same_dim(node.dims()["in"], h, "observed value")
         return self._factor("observe", node, h, name)
 
-    def clamp(self, h: Variable, value, *, name: str | None = None) -> str:
+    def clamp(self, h: Variable, value: ArrayLike, *, name: str | None = None) -> str:
         """Clamp ``h`` to ``value``: the exact observation ``delta(h - value)``.
 
         Parameters

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 
 from fgraph import linalg as la
@@ -134,7 +136,7 @@ class ModelPosterior:
                           f"inferred and is not an expression of the handles it knows (infer again)")
 
     @property
-    def log_evidence(self):
+    def log_evidence(self) -> float | np.ndarray:
         """Log evidence of the model, ``log`` of the integral of the product of all its factors."""
         return self.posterior.log_evidence
 
@@ -154,7 +156,8 @@ class ModelPosterior:
         part, edges = self._same_part(handles)
         return self._part(part).joint(edges=edges)
 
-    def conditional(self, target, given) -> LinearGaussian:
+    def conditional(self, target: Variable | Steps | str | Sequence, given: Variable | Steps | str | Sequence
+                    ) -> LinearGaussian:
         """The posterior conditional ``p(target | given) = N(K given + k, cov)``.
 
         Read around a node that holds them all where there is one (exact also where ``given`` is known

@@ -16,7 +16,12 @@ from __future__ import annotations
 
 import html
 
+from typing import TYPE_CHECKING, Callable, Iterable, Sequence
+
 import numpy as np
+
+if TYPE_CHECKING:  # (the message type imports this module)
+    from fgraph.messages.gaussian import Gaussian
 
 __all__ = ["gaussian_html", "facts_table", "posterior_table", "posterior_html"]
 
@@ -30,7 +35,7 @@ def _array(a) -> str:
         return f"<pre style='margin:0'>{html.escape(np.array2string(a))}</pre>"
 
 
-def gaussian_html(g) -> str:
+def gaussian_html(g: "Gaussian") -> str:
     """A message as an HTML table: its form, dimension and batch shape, and its parameters (the first
     element of a batch, and only the shape of matrices larger than 6 x 6).
 
@@ -58,7 +63,7 @@ def gaussian_html(g) -> str:
     return _table("Gaussian message", rows)
 
 
-def facts_table(title: str, rows) -> str:
+def facts_table(title: str, rows: Iterable) -> str:
     """A titled two-column HTML table of ``(name, text)`` rows (the text is escaped).
 
     Parameters
@@ -69,7 +74,7 @@ def facts_table(title: str, rows) -> str:
     return _table(title, [(k, html.escape(str(v))) for k, v in rows])
 
 
-def posterior_table(title: str, rows, log_evidence=None, facts=()) -> str:
+def posterior_table(title: str, rows: Iterable, log_evidence: float | None = None, facts: Iterable = ()) -> str:
     """A titled HTML table of facts, named marginals (mean and standard deviations of each) and the evidence.
 
     Parameters
@@ -91,7 +96,8 @@ def posterior_table(title: str, rows, log_evidence=None, facts=()) -> str:
     return _table(title, out)
 
 
-def posterior_html(title: str, names, read, evidence, facts=(), limit: int = 12) -> str:
+def posterior_html(title: str, names: Sequence[str], read: Callable, evidence: Callable, facts: Iterable = (),
+                   limit: int = 12) -> str:
     """A posterior's display: some facts, the marginals of the first ``limit`` of ``names`` that can be
     read, and the log evidence where it can be formed.
 

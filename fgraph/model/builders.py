@@ -14,6 +14,7 @@ import contextlib
 import numbers
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from fgraph.exceptions import DimensionError, ParameterError
 from fgraph.model.composites import InputBlock, MeasurementBlock, Stack
@@ -25,7 +26,8 @@ __all__ = ["GraphBuilders"]
 class GraphBuilders:
     """The convenience builders of :class:`~fgraph.Graph` (a mixin: they call ``self.add``)."""
 
-    def source(self, out: str, mean=None, cov=None, *, precision=None, xi=None, name: str | None = None) -> str:
+    def source(self, out: str, mean: ArrayLike | None = None, cov: ArrayLike | None = None, *,
+               precision: ArrayLike | None = None, xi: ArrayLike | None = None, name: str | None = None) -> str:
         """Add a Gaussian source (prior) ``N(mean, cov)`` on edge ``out``, or in canonical form.
 
         Parameters
@@ -86,7 +88,8 @@ class GraphBuilders:
         """
         return self.add(Source.vague(_checked_dim(out, dim)), out, name=name)
 
-    def observe(self, edge: str, value, cov=None, *, precision=None, name: str | None = None) -> str:
+    def observe(self, edge: str, value: ArrayLike, cov: ArrayLike | None = None, *, precision: ArrayLike | None = None,
+                name: str | None = None) -> str:
         """Observe ``edge`` as ``value`` with Gaussian noise, the factor ``N(value; edge, cov)``; without
         a noise, clamp it.
 
@@ -130,7 +133,7 @@ class GraphBuilders:
             node = Observation(value, cov, precision=precision)
         return self.add(node, edge, name=name)
 
-    def clamp(self, edge: str, value, *, name: str | None = None) -> str:
+    def clamp(self, edge: str, value: ArrayLike, *, name: str | None = None) -> str:
         """Clamp ``edge`` to ``value``: the point-mass observation ``delta(edge - value)``.
 
         Parameters
@@ -150,7 +153,7 @@ class GraphBuilders:
             node = Observation(value)
         return self.add(node, edge, name=name)
 
-    def matmul(self, A, out: str, in_: str, *, name: str | None = None, label: str | None = None) -> str:
+    def matmul(self, A: ArrayLike, out: str, in_: str, *, name: str | None = None, label: str | None = None) -> str:
         """Add the matrix node ``out = A in`` (the output edge first).
 
         Parameters
@@ -241,7 +244,7 @@ class GraphBuilders:
         """
         return self.add(Equality(len(edges)), *edges, name=name)
 
-    def measurement(self, C, out: str, in_: str, branch: str, *, name: str | None = None,
+    def measurement(self, C: ArrayLike, out: str, in_: str, branch: str, *, name: str | None = None,
                     label: str = "C") -> str:
         """Add the measurement block (``=`` with a matrix branch): ``out = in`` and ``branch = C in``.
 
@@ -267,7 +270,7 @@ class GraphBuilders:
             node = MeasurementBlock(C, label=label)
         return self.add(node, out, in_, branch, name=name)
 
-    def input_block(self, B, out: str, in1: str, in2: str, *, name: str | None = None,
+    def input_block(self, B: ArrayLike, out: str, in1: str, in2: str, *, name: str | None = None,
                     label: str = "B") -> str:
         """Add the input block (``+`` with a matrix branch): ``out = in1 + B in2``.
 

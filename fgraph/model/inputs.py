@@ -28,6 +28,7 @@ array([[1., 0.],
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from fgraph import linalg as la
 from fgraph.exceptions import DimensionError, NumericalError, ParameterError
@@ -36,7 +37,7 @@ from fgraph.validate import real_array
 __all__ = ["as_square", "as_matrix", "observed_components"]
 
 
-def as_square(x, n: int, what: str, *, steps: bool = False):
+def as_square(x: ArrayLike | None, n: int, what: str, *, steps: bool = False) -> ArrayLike | None:
     """A covariance or precision as a (batch of) ``n x n`` matrices: a scalar is ``x I``, a 1-D array a
     diagonal.
 
@@ -74,7 +75,7 @@ def as_square(x, n: int, what: str, *, steps: bool = False):
     return x
 
 
-def as_matrix(x, what: str, *, steps: bool = False):
+def as_matrix(x: ArrayLike, what: str, *, steps: bool = False) -> ArrayLike:
     """A matrix parameter, with a 1-D array of length ``n`` read as the ``1 x n`` row.
 
     Parameters
@@ -98,7 +99,7 @@ def as_matrix(x, what: str, *, steps: bool = False):
     return x
 
 
-def observed_components(value, cov, precision, what: str):
+def observed_components(value: ArrayLike, cov: ArrayLike | None, precision: ArrayLike | None, what: str) -> tuple:
     """An observation whose value has NaN (missing) entries, as the factor of its observed components.
 
     Parameters

@@ -441,8 +441,9 @@ def test_a_variable_in_a_single_factor_warns():
     w = m.normal([0.0, 0.0], 1.0, name="w")
     m.observe(w, [1.0, 1.0], cov=1.0)
     np.eye(2) @ w  # made and never used
-    with pytest.warns(fg.SingleFactorWarning, match="'matmul:1' \\(only in 'matmul:1'\\)"):
+    with pytest.warns(fg.SingleFactorWarning, match="'matmul:1' \\(only in 'matmul:1'\\)") as caught:
         m.infer()
+    assert caught[0].filename == __file__  # the warning points at the user's line
 
 
 def test_displays():
