@@ -240,6 +240,9 @@ class Model:
         of the model on ``init`` (``x[0]``) and whose tail is the part on the returned ``steps.last``
         (``x[T]``). The same ``step`` called in a plain loop, ``x = step(x, y[t])``, unrolls instead.
 
+        Inside the step a per-step argument is the whole array (steps first), so numpy on it acts on every
+        step at once; a known input enters as a handle, ``B @ m.normal(u_t, 0.0)``, not as ``B @ u_t``.
+
         Parameters
         ----------
         step : callable
