@@ -65,6 +65,15 @@ def per_step(value) -> PerStep:
     return PerStep(value)
 
 
+def _length(x) -> int:
+    """The trailing length of a vector parameter (1 for a scalar or None); its own check refuses junk."""
+    try:
+        shape = np.shape(x)
+    except ValueError:  # ragged
+        return 1
+    return shape[-1] if shape else 1
+
+
 def _steps(**values) -> frozenset:
     """Names of the given values that are per-section arrays."""
     return frozenset(k for k, v in values.items() if isinstance(v, PerStep))
@@ -389,8 +398,8 @@ class Source(Node):
             self.per_step = frozenset({"message"})
         if (cov is None) == (precision is None):
             raise ParameterError("a Source needs exactly one of cov= or precision=")
-        n = np.shape(mean if xi is None else xi)[-1:] or (1,)  # a scalar or 1-D noise: sigma^2 I, a diagonal
-        cov, precision = (as_square(v, n[0], f"{w} of source", steps=isinstance(v, PerStep))
+        n = _length(mean if xi is None else xi)  # a scalar or 1-D noise: sigma^2 I, a diagonal
+        cov, precision = (as_square(v, n, f"{w} of source", steps=isinstance(v, PerStep))
                           for v, w in ((cov, "cov"), (precision, "precision")))
         if cov is not None:
             if xi is not None:
@@ -489,7 +498,7 @@ class Observation(Node):
         super().__init__()
         if _steps(value=value, cov=cov, precision=precision):
             self.per_step = frozenset({"message"})
-        n = np.shape(value)[-1] if np.ndim(value) else 1  # a scalar or 1-D noise: sigma^2 I, a diagonal
+        n = _length(value)  # a scalar or 1-D noise: sigma^2 I, a diagonal
         cov, precision = (as_square(v, n, f"{w} of observation", steps=isinstance(v, PerStep))
                           for v, w in ((cov, "cov"), (precision, "precision")))
         if cov is not None and precision is not None:

@@ -106,3 +106,10 @@ def test_a_one_dimensional_row_given_as_a_matrix_is_one_by_n():
     assert abs(post.log_evidence - lz) < TOL
     assert fg.MeasurementBlock([1.0, 0.0]).C.shape == (1, 2)
     assert fg.MatMul(fg.per_step([[1.0, 2.0], [3.0, 4.0]])).A.shape == (2, 1, 2)
+
+
+def test_a_ragged_value_is_still_refused_by_name_before_any_convention_applies():
+    with pytest.raises(ParameterError, match="observed value: cannot be read as an array"):
+        fg.Observation([[1.0, 2.0], [3.0]], 1.0)
+    with pytest.raises(ParameterError, match="mean of source: cannot be read as an array"):
+        fg.Source([[1.0, 2.0], [3.0]], 1.0)
