@@ -7,6 +7,8 @@ conditionals, evidence).
 
 from __future__ import annotations
 
+from typing import Sequence
+
 from fgraph.chain import Chain, run_chain, schedule_chain
 from fgraph.chain.linearize import chain_nonlinear_nodes, iterate_chain
 from fgraph.exceptions import GraphError, RuleNotFoundError, ScheduleError
@@ -21,13 +23,22 @@ __all__ = ["schedule", "run", "infer"]
 
 def _check_model(model, call: str) -> None:
     if not isinstance(model, (Graph, Chain)):
-        raise GraphError(f"{call}() takes a Graph or a Chain first, got {type(model).__name__}")
+        hint = f"; a Model infers itself: model.{call}()" if type(model).__name__ == "Model" and call == "infer" else ""
+        raise GraphError(f"{call}() takes a Graph or a Chain first, got {type(model).__name__}{hint}")
 
 
-def schedule(model, targets=None, **options):
+def schedule(model: Graph | Chain, targets: Sequence[str] | None = None, **options):
     """Derive the message schedule of a graph (:func:`fgraph.inference.schedule.schedule`, which documents
     the options) or the plan of a chain (:func:`fgraph.chain.schedule_chain`: ``backward=``, ``prefer=``,
     ``method=`` (the strategy) and ``block=`` apply there).
+
+    Parameters
+    ----------
+    model : Graph or Chain
+    targets : sequence of str, optional
+        Edges whose marginals are wanted (a graph only; default every edge).
+    **options
+        Schedule options (see above).
 
     Returns
     -------
@@ -57,9 +68,17 @@ def schedule(model, targets=None, **options):
             f"or fgraph.linearize(graph, about)") from None
 
 
-def run(model, schedule=None, **options):
+def run(model: Graph | Chain, schedule=None, **options):
     """Run a schedule on a graph (:func:`fgraph.inference.engine.run`) or a chain
     (:func:`fgraph.chain.run_chain`, which documents ``method=``, ``smooth=``, ``forward=``, ``scales=``).
+
+    Parameters
+    ----------
+    model : Graph or Chain
+    schedule : Schedule or ChainSchedule, optional
+        Derived here when omitted.
+    **options
+        Run options (see above).
 
     Returns
     -------
@@ -73,7 +92,7 @@ def run(model, schedule=None, **options):
     return engine.run(model, schedule, **options)
 
 
-def infer(model, targets=None, **options):
+def infer(model: Graph | Chain, targets: Sequence[str] | None = None, **options):
     """Schedule and run in one step: ``run(model, schedule(model, targets, **options))``.
 
     ``method="exact"`` on a graph solves the joint of all its edges instead (:func:`fgraph.inference.exact.
@@ -87,6 +106,18 @@ def infer(model, targets=None, **options):
     :func:`fgraph.inference.linearize.iterate`); the result carries the convergence record. A chain with
     nonlinear nodes in its section is linearised per step the same way (:mod:`fgraph.chain.linearize`), every
     relinearised pass running by the chain's plan (time-parallel where it pays).
+
+    Parameters
+    ----------
+    model : Graph or Chain
+    targets : sequence of str, optional
+        Edges whose marginals are wanted (a graph only).
+    **options
+        Schedule and run options, or ``method=``.
+
+    Returns
+    -------
+    Posterior, ExactPosterior or ChainPosterior
     """
     _check_model(model, "infer")
     if isinstance(model, Chain):

@@ -143,9 +143,15 @@ class Chain:
     def unroll(self, first: int = 0) -> Graph:
         """The equivalent ordinary graph (nodes ``node[t]``, edges ``edge[t]``, carry edges ``x[0..T]``).
 
-        ``first`` numbers the sections' nodes and edges from ``first`` instead of 0 (a section that ends in
-        step ``t + 1``'s evidence, say, can carry the number of that step); the carry edges stay
-        ``x[0..T]``.
+        Parameters
+        ----------
+        first : int
+            Number the sections' nodes and edges from ``first`` instead of 0 (a section that ends in step
+            ``t + 1``'s evidence, say, can carry the number of that step); the carry edges stay ``x[0..T]``.
+
+        Returns
+        -------
+        Graph
         """
         cin, cout = self.carry
         g = Graph(self.name)
@@ -171,6 +177,23 @@ class Chain:
 
     def __repr__(self) -> str:
         return f"<Chain {self.name!r}: {self.length} sections of {len(self.section.nodes)} nodes>"
+
+    def _repr_html_(self) -> str:
+        """Notebook display: the chain's facts and its section drawn (where Graphviz is there to draw it)."""
+        from fgraph.exceptions import FGraphError
+        from fgraph.messages.html import facts_table
+        from fgraph.model import display
+
+        facts = facts_table(f"chain {self.name!r}", [
+            ("sections", self.length), ("carry", f"{self.carry[0]} -> {self.carry[1]} (dimension {self.dim})"),
+            ("head", self.head.name if self.head is not None else "none (a vague start)"),
+            ("tail", self.tail.name if self.tail is not None else "none"),
+            ("section", f"{len(self.section.nodes)} nodes, {len(self.section.edges)} edges")])
+        try:
+            drawing = display.svg(self.section)
+        except (FGraphError, OSError, RuntimeError):  # no renderer, or no Graphviz
+            drawing = ""
+        return facts + drawing
 
 
 def _param_cores(node):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from fgraph.model.factor import Factor
+from fgraph.model.inputs import as_matrix
 from fgraph.model.nodes import Node, _steps, matrix_status
 from fgraph.validate import check_matrix
 
@@ -66,7 +67,10 @@ class MeasurementBlock(Composite):
 
     Parameters
     ----------
-    C : array_like, shape (..., m, n)
+    C : array_like, shape (..., m, n); or (n,)
+        The branch's matrix; a 1-D array is the ``1 x n`` row.
+    label : str
+        Shown in drawings.
     """
 
     interfaces, outputs, kind, params = ("out", "in", "branch"), ("out", "branch"), "measurement", (("C", 2),)
@@ -77,7 +81,8 @@ class MeasurementBlock(Composite):
     def __init__(self, C, label: str = "C"):
         super().__init__()
         self.per_step = _steps(C=C)
-        self.C = check_matrix(C, f"matrix {label!r} of measurement block")
+        self.C = check_matrix(as_matrix(C, f"matrix {label!r}", steps=bool(self.per_step)),
+                              f"matrix {label!r} of measurement block")
         self.label = f"=|{label}"
         self.matrix_label = label
         self.ranks = matrix_status(self.C)
@@ -105,6 +110,8 @@ class InputBlock(Composite):
     Parameters
     ----------
     B : array_like, shape (..., n, m)
+    label : str
+        Shown in drawings.
     """
 
     interfaces, outputs, kind, params = ("out", "in1", "in2"), ("out",), "input", (("B", 2),)

@@ -21,6 +21,7 @@ from fgraph.validate import _eigen_checked, check_batch, check_matrix, check_vec
 from fgraph.exceptions import DimensionError, GraphError, ParameterError
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.factor import Factor
+from fgraph.model.inputs import as_matrix, as_square, observed_components
 
 __all__ = [
     "PerStep",
@@ -49,8 +50,28 @@ class PerStep(np.ndarray):
 
 
 def per_step(value) -> PerStep:
-    """Mark ``value`` (leading axis = section index) as a per-section parameter of a chain."""
+    """Mark ``value`` (leading axis = section index) as a per-section parameter of a chain.
+
+    Parameters
+    ----------
+    value : array_like, shape (T, ...)
+        Row ``t`` is section ``t``'s value; what follows the first axis is read as the parameter would be
+        (e.g. ``(T, n, n)`` matrices, ``(T,)`` scalars of a covariance ``s_t I``).
+
+    Returns
+    -------
+    PerStep
+    """
     return PerStep(value)
+
+
+def _length(x) -> int:
+    """The trailing length of a vector parameter (1 for a scalar or None); its own check refuses junk."""
+    try:
+        shape = np.shape(x)
+    except ValueError:  # ragged
+        return 1
+    return shape[-1] if shape else 1
 
 
 def _steps(**values) -> frozenset:
@@ -255,7 +276,13 @@ class Node:
 
 
 class Equality(Node):
-    """Equality constraint of any degree: ``f(x1, ..., xk) = delta(x1 - x2) ... delta(x1 - xk)``."""
+    """Equality constraint of any degree: ``f(x1, ..., xk) = delta(x1 - x2) ... delta(x1 - xk)``.
+
+    Parameters
+    ----------
+    degree : int
+        Number of interfaces ``k`` (at least 2): ``x1, ..., xk``.
+    """
 
     kind, label = "equality", "="
 
@@ -333,7 +360,7 @@ class MatMul(Node):
     def __init__(self, A, label: str = "A"):
         super().__init__()
         self.per_step = _steps(A=A)
-        self.A = check_matrix(A, f"matrix {label!r}")
+        self.A = check_matrix(as_matrix(A, f"matrix {label!r}", steps=bool(self.per_step)), f"matrix {label!r}")
         self.label = label
         self.ranks = matrix_status(self.A)
 
@@ -371,6 +398,9 @@ class Source(Node):
             self.per_step = frozenset({"message"})
         if (cov is None) == (precision is None):
             raise ParameterError("a Source needs exactly one of cov= or precision=")
+        n = _length(mean if xi is None else xi)  # a scalar or 1-D noise: sigma^2 I, a diagonal
+        cov, precision = (as_square(v, n, f"{w} of source", steps=isinstance(v, PerStep))
+                          for v, w in ((cov, "cov"), (precision, "precision")))
         if cov is not None:
             if xi is not None:
                 raise ParameterError("a Source with cov= takes mean=, not xi=")
@@ -394,7 +424,12 @@ class Source(Node):
 
     @classmethod
     def vague(cls, dim: int) -> "Source":
-        """A vague (zero-precision, improper uniform) prior of dimension ``dim``."""
+        """A vague (zero-precision, improper uniform) prior of dimension ``dim``.
+
+        Parameters
+        ----------
+        dim : int
+        """
         return cls(precision=np.zeros((dim, dim)))
 
     def dims(self) -> dict:
@@ -463,10 +498,13 @@ class Observation(Node):
         super().__init__()
         if _steps(value=value, cov=cov, precision=precision):
             self.per_step = frozenset({"message"})
-        value = check_vector(value, "observed value")
-        n = value.shape[-1]
+        n = _length(value)  # a scalar or 1-D noise: sigma^2 I, a diagonal
+        cov, precision = (as_square(v, n, f"{w} of observation", steps=isinstance(v, PerStep))
+                          for v, w in ((cov, "cov"), (precision, "precision")))
         if cov is not None and precision is not None:
             raise ParameterError("an Observation takes cov= or precision=, not both")
+        value, cov, precision = observed_components(value, cov, precision, "observed value")  # NaN: missing
+        value = check_vector(value, "observed value")
         if precision is not None:
             precision, self.status, eig = _psd_status(precision, "precision of observation", n, vectors=True)
             check_batch("the observation", value=value.shape[:-1], precision=precision.shape[:-2])
