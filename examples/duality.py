@@ -5,7 +5,11 @@ write it as a factor graph whose backward messages solve it, and write down the 
 (a Kalman filter running backwards in time) as a second factor graph. The engine passes messages on both;
 the matrices they compute are the same. Then the correspondence table, with numbers, and the figures:
 
-* ``duality_graphs.png``: the two graphs, one above the other, time axes aligned (dual drawn right to left);
+* ``duality_graphs.png``: the two graphs side by side with their numbered messages (the dual drawn right to
+  left, time reversed), the matched messages of the first backward step highlighted;
+* ``duality_steps.html``: a step-through of the two recursions (a 5-step problem): at each LQR step the
+  backward message on ``x_t`` beside the dual filter's forward message on ``xd_{T-t}``, with both matrices;
+* ``duality_table.md``: the correspondence table at three steps, with values;
 * ``duality_recursions.png``: the value matrix P_t from the LQR graph and the predicted covariance of the
   dual filter at step T - t, and the LQR gain next to minus the transposed Kalman gain times A.
 
@@ -24,7 +28,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import fgraph as fg
-from i2c.duality import correspondence_table, draw_side_by_side, duality, format_table
+from i2c.duality import correspondence_table, duality, format_values, table_markdown
+from i2c.duality_views import draw_side_by_side, save_paired_steps
 from i2c.lqr import LQRProblem
 
 
@@ -98,10 +103,17 @@ def main(argv=None) -> dict:
     print(f"   gain K_t vs -L_(T-1-t)' A_t (L the Kalman gain):              {d.max_rel_diff_K:.2e}")
     print(f"   R + B'P_(t+1)B (control precision) vs innovation covariance:  {d.max_rel_diff_S:.2e}")
 
-    print("\n5. The correspondence table (values at t = 0):\n")
-    print(format_table(correspondence_table(d, 0)))
+    print("\n5. The correspondence (Watson et al. 2019, Table 1), values at three steps; the table with what")
+    print("   each quantity is in each graph is in duality_table.md:")
+    for t in (0, T // 2, T - 1):
+        print(f"\n   t = {t} (dual step {T - 1 - t}):")
+        print("\n".join("   " + line for line in format_values(correspondence_table(d, t), width=97).splitlines()))
+    (out / "duality_table.md").write_text(table_markdown(d, (0, T // 2, T - 1)))
 
     files = draw_side_by_side(d, out)
+    files["table"] = out / "duality_table.md"
+    if fg.view.dot_available():  # the paired step-through, on a short horizon so that every step is drawn
+        files["steps"] = save_paired_steps(duality(cart_problem(5)), out / "duality_steps.html")
     fig_path = out / "duality_recursions.png"
     _figure(d, fig_path)
     print("\n6. Figures:")

@@ -50,12 +50,12 @@ __all__ = [
     "DualKalmanGraph",
     "Duality",
     "correspondence_table",
-    "draw_side_by_side",
     "dual_kalman_graph",
     "dual_model",
     "duality",
     "format_table",
-    "plain_dot",
+    "format_values",
+    "table_markdown",
 ]
 
 
@@ -329,93 +329,57 @@ def format_table(rows, *, values: bool = True) -> str:
     return "\n".join(out)
 
 
-def plain_dot(graph: fg.Graph, *, rankdir: str = "LR", name: str | None = None) -> str:
-    """A minimal DOT text of a graph (factors as boxes, variables as labelled edges), without fgraph.view."""
-    def q(s):
-        return '"' + str(s).replace('"', '\\"') + '"'
-
-    lines = [f"digraph {q(name or graph.name)} {{", f"  rankdir={rankdir};", "  node [shape=box, fontsize=10];"]
-    for n, node in graph.nodes.items():
-        shape = "box" if node.interfaces and len(node.interfaces) > 1 else "square"
-        lines.append(f"  {q(n)} [label={q(node.label)}, shape={shape}];")
-    for e in graph.edges.values():
-        ends = [n for n, _ in e.ends]
-        if len(ends) == 2:
-            a, b = (ends[e.tail], ends[1 - e.tail]) if e.tail >= 0 else (ends[1], ends[0])
-            lines.append(f"  {q(a)} -> {q(b)} [label={q(f'{e.name} ({e.dim})')}, fontsize=9];")
-        else:
-            term = q(f"open:{e.name}")
-            lines.append(f"  {term} [shape=point, style=invis];")
-            lines.append(f"  {q(ends[0])} -> {term} [label={q(e.name)}, fontsize=9];")
-    lines.append("}")
-    return "\n".join(lines) + "\n"
-
-
-def draw_side_by_side(d: Duality, out_dir, *, compact: int | bool | None = 3, stem: str = "duality_graphs") -> dict:
-    """Draw the LQR graph and its dual Kalman graph next to each other (time axes aligned).
-
-    Uses :mod:`fgraph.view.draw` with Graphviz when both are available: the DOT texts, an SVG of each graph and
-    one PNG with the two drawings side by side (the dual graph drawn right to left, so that ``xd_k`` sits
-    under ``x_{T-k}``). Without them, writes the DOT texts of :func:`plain_dot` only.
+def table_markdown(d: Duality, steps=None) -> str:
+    """The correspondence table (:func:`correspondence_table`) at several steps, as Markdown.
 
     Parameters
     ----------
     d : Duality
-    out_dir : str or Path
-    compact : int, bool or None
-        Passed to :func:`fgraph.view.to_dot` (long chains show their first and last sections).
-    stem : str
-        File name stem.
+    steps : sequence of int, optional
+        LQR time steps (default ``0``, ``T // 2`` and ``T - 1``).
 
     Returns
     -------
-    dict of str to Path
-        The files written, by kind (``"lqr_dot"``, ``"dual_dot"``, and ``"png"``, ``"lqr_svg"``,
-        ``"dual_svg"`` when rendered).
+    str
+        One section per step: quantity, its LQR symbol, where it sits in each graph, both values and their
+        largest difference.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    files = {}
-    try:
-        from fgraph.view import draw as fdraw
-    except ImportError:  # pragma: no cover - the drawing module is optional
-        fdraw = None
-    lqr_g, dual_g = d.lqr.graph.graph, d.dual.graph
-    if fdraw is not None:
-        lqr_dot = fdraw.to_dot(lqr_g, compact=compact, title="LQR: backward messages = Riccati recursion")
-        dual_dot = fdraw.to_dot(dual_g, compact=compact, rankdir="RL",
-                                title="dual Kalman filter (time reversed): forward messages")
-    else:  # pragma: no cover
-        lqr_dot, dual_dot = plain_dot(lqr_g), plain_dot(dual_g, rankdir="RL")
-    files["lqr_dot"] = out / f"{stem}_lqr.dot"
-    files["dual_dot"] = out / f"{stem}_dual.dot"
-    files["lqr_dot"].write_text(lqr_dot)
-    files["dual_dot"].write_text(dual_dot)
-    if fdraw is None or not fdraw.dot_available():
-        return files
-    svgs = fdraw.render_many([lqr_dot, dual_dot], "svg")
-    files["lqr_svg"] = out / f"{stem}_lqr.svg"
-    files["dual_svg"] = out / f"{stem}_dual.svg"
-    files["lqr_svg"].write_text(svgs[0])
-    files["dual_svg"].write_text(svgs[1])
-    pngs = fdraw.render_many([lqr_dot, dual_dot], "png")
-    try:
-        import io
+    T = d.problem.horizon
+    steps = sorted({0, T // 2, T - 1}) if steps is None else list(steps)
+    out = ["# LQR and its dual Kalman filter: the correspondence (Watson et al. 2019, Table 1)", "",
+           f"Problem: n = {d.problem.n}, m = {d.problem.m}, T = {T}. Largest relative differences over all steps: "
+           f"value matrix {d.max_rel_diff_P:.2e}, gain {d.max_rel_diff_K:.2e}, control precision "
+           f"{d.max_rel_diff_S:.2e}.", ""]
+    for t in steps:
+        out += [f"## LQR step t = {t} (dual step k = {T - 1 - t})", "",
+                "| quantity | LQR | LQR factor graph | dual Kalman graph | LQR value | dual value | max abs diff |",
+                "| --- | --- | --- | --- | --- | --- | --- |"]
+        for r in correspondence_table(d, t):
+            diff = r.max_abs_diff
+            out.append(f"| {r.name} | {r.lqr} | {r.lqr_graph} | {r.dual_graph} | {_fmt(r.lqr_value)} | "
+                       f"{_fmt(r.dual_value)} | {'-' if diff is None else f'{diff:.2e}'} |")
+        out.append("")
+    return "\n".join(out)
 
-        from PIL import Image
-    except ImportError:  # pragma: no cover - pillow is in the plot extra
-        files["lqr_png"] = out / f"{stem}_lqr.png"
-        files["dual_png"] = out / f"{stem}_dual.png"
-        files["lqr_png"].write_bytes(pngs[0])
-        files["dual_png"].write_bytes(pngs[1])
-        return files
-    ims = [Image.open(io.BytesIO(b)).convert("RGB") for b in pngs]
-    w = max(im.width for im in ims)
-    canvas = Image.new("RGB", (w, sum(im.height for im in ims) + 20), "white")
-    y = 0
-    for im in ims:
-        canvas.paste(im, ((w - im.width) // 2, y))
-        y += im.height + 20
-    files["png"] = out / f"{stem}.png"
-    canvas.save(files["png"])
-    return files
+
+def format_values(rows, width: int = 100) -> str:
+    """The values of :class:`Correspondence` rows in at most ``width`` columns: quantity, LQR value, dual
+    value, largest difference (the descriptions are in :func:`table_markdown`)."""
+    lines = []
+    for r in rows:
+        if r.lqr_value is None and r.dual_value is None:
+            continue
+        diff = r.max_abs_diff
+        cells = [r.name, _fmt(r.lqr_value), _fmt(r.dual_value), "-" if diff is None else f"{diff:.1e}"]
+        lines.append(cells)
+    room = (width - 3 * 3 - 9 - 18) // 2  # three separators, the difference and the quantity columns
+    head = ["quantity", "LQR value", "dual value", "max|diff|"]
+
+    def cut(text, n):
+        return text if len(text) <= n else text[:n - 1] + "\u2026"
+
+    lines = [[cut(c[0], 18), cut(c[1], room), cut(c[2], room), c[3]] for c in lines]
+    widths = [max(len(x[i]) for x in [head] + lines) for i in range(4)]
+    out = [" | ".join(h.ljust(w) for h, w in zip(head, widths)), "-+-".join("-" * w for w in widths)]
+    out += [" | ".join(c.ljust(w) for c, w in zip(line, widths)) for line in lines]
+    return "\n".join(out)

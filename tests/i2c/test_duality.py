@@ -17,12 +17,13 @@ import fgraph as fg
 from i2c.duality import (
     Correspondence,
     correspondence_table,
-    draw_side_by_side,
     dual_kalman_graph,
     duality,
     format_table,
-    plain_dot,
+    format_values,
+    table_markdown,
 )
+from i2c.duality_views import MAX_WIDTH, draw_side_by_side, matched_messages, plain_dot, save_paired_steps
 from tests.i2c.test_lqr import assert_rel, random_problem, riccati
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -113,8 +114,10 @@ def test_side_by_side_drawing(tmp_path):
         from PIL import Image
 
         with Image.open(files["png"]) as im:
-            assert im.width > 100 and im.height > 100
-        assert "<svg" in files["lqr_svg"].read_text()
+            assert 100 < im.width <= MAX_WIDTH and im.height > 100
+            assert im.width > im.height  # side by side, not stacked
+        svg = files["lqr_svg"].read_text()
+        assert "<svg" in svg and 'id="msg:1"' in svg and "current" in svg  # numbered, the matched one marked
     plain = plain_dot(d.dual.graph, rankdir="RL")
     assert plain.startswith("digraph") and "rankdir=RL" in plain and '"meas[0]"' in plain
 
@@ -125,6 +128,36 @@ def test_duality_example_runs(tmp_path, capsys):
     spec.loader.exec_module(mod)
     res = mod.main(["--out", str(tmp_path), "--horizon", "15"])
     out = capsys.readouterr().out
-    assert "correspondence table" in out and "value matrix" in out
+    assert "correspondence" in out and "value matrix" in out
+    assert all(len(line) <= 100 for line in out.splitlines())
     assert res["max_rel_diff_P"] < 1e-10 and res["max_rel_diff_K"] < 1e-10
     assert Path(res["figure"]).stat().st_size > 1000
+    assert "## LQR step t = 7" in Path(res["files"]["table"]).read_text()
+    if shutil.which("dot"):
+        assert "class='frame'" in Path(res["files"]["steps"]).read_text()
+
+
+def test_matched_messages_carry_the_same_matrix():
+    """The backward message on x_t of the LQR graph and the dual filter's forward message on xd_(T-t)."""
+    p = random_problem(3, 2, 1, 6, False)
+    d = duality(p)
+    T = p.horizon
+    for t in (0, 3, T - 1):
+        k_lqr, k_dual = matched_messages(d, t)
+        entry = d.lqr.posterior.schedule.entries[k_lqr - 1]  # the value message (see LQRGraph.value)
+        assert d.dual.x[T - t] == fg.schedule(d.dual.graph).entries[k_dual - 1].edge
+        prec = d.lqr.posterior.message(entry.node, entry.interface).to("canonical").precision / d.lqr.graph.alpha
+        assert_rel(prec, riccati(p)[2][t], 1e-9)
+
+
+def test_the_paired_step_through_and_the_markdown_table(tmp_path):
+    p = random_problem(2, 2, 1, 4, False)
+    d = duality(p)
+    md = table_markdown(d)
+    assert md.count("## LQR step t =") == 3 and "| value matrix |" in md
+    for line in format_values(correspondence_table(d, 1)).splitlines():
+        assert len(line) <= 100
+    if shutil.which("dot"):
+        page = save_paired_steps(d, tmp_path / "paired.html").read_text()
+        assert page.count("class='frame'") == p.horizon and page.count("<svg") == 2 * p.horizon
+        assert "LQR step t = 0" in page and "Pi_4" in page
