@@ -170,9 +170,11 @@ ALGORITHMS = ("i2c", "ilqr", "gps")
 PAPER_TABLE2 = {  # Watson et al. 2019, Table 2: predicted cost, evaluated mean (100 trials)
     ("pendulum", "i2c"): (1.35e4, 1.37e4), ("pendulum", "ilqr"): (1.66e4, 1.11e5), ("pendulum", "gps"): (2.00e4, 7.01e4),
     ("cartpole", "i2c"): (1.73e5, 1.74e5), ("cartpole", "ilqr"): (1.14e5, 1.76e7), ("cartpole", "gps"): (1.65e5, 2.94e6),
-    ("double_cartpole", "i2c"): (3.12e5, 3.21e5), ("double_cartpole", "ilqr"): (2.37e5, 1.76e7),
-    ("double_cartpole", "gps"): (3.76e5, 2.94e6),
+    ("double_cartpole", "i2c"): (3.12e5, 3.21e5), ("double_cartpole", "ilqr"): (2.37e5, 1.75e8),
+    ("double_cartpole", "gps"): (3.76e5, 2.08e7),
 }
+# The printed Table 2 repeats the cartpole's evaluated iLQR and GPS costs (1.76e7, 2.94e6) in the double
+# cartpole's row, a misprint: the authors' stored evaluation data give 1.75e8 and 2.08e7, used above.
 
 
 def _optimise(env, algorithm: str, iterations, seed: int, init_noise: float, progress: bool,
@@ -336,6 +338,15 @@ def _print_table2(rows: list) -> None:
 
 
 def _run_table2(args) -> int:
+    if args.seeds > 1:
+        from i2c.table2 import table2_seeds
+
+        res = table2_seeds(args.out, tasks=args.tasks, algorithms=args.algorithms, seeds=args.seeds,
+                           first_seed=args.seed, trials=args.trials, iterations=args.iterations,
+                           variant=args.variant, init_noise=args.init_noise, about=args.about)
+        print((Path(args.out) / "table2_seeds.md").read_text())
+        print(json.dumps(res["rows"]))
+        return 0
     rows = table2(args.out, tasks=args.tasks, algorithms=args.algorithms,
                   trials=args.trials, iterations=args.iterations, variant=args.variant, seed=args.seed,
                   init_noise=args.init_noise, about=args.about)
@@ -357,7 +368,10 @@ def _add_table2(sub) -> None:
                    help="iterations of every algorithm (default: the paper's)")
     p.add_argument("--variant", choices=("paper", "corrected"), default="paper", help="model variant (default %(default)s)")
     p.add_argument("--seed", type=cli.nonnegative_int, default=0,
-                   help="seed of initialisations and evaluation (default %(default)s)")
+                   help="seed of initialisations and evaluation; with --seeds the first one (default %(default)s)")
+    p.add_argument("--seeds", type=cli.positive_int, default=5,
+                   help="planning seeds: medians, spreads and swing-up success rates over them (default "
+                        "%(default)s; 1: the single-seed table with the paper's values beside it)")
     p.add_argument("--init-noise", type=cli.nonnegative_float, default=1e-2,
                    help="I2C initial input prior mean scale (default %(default)g; 0: the symmetric start)")
     p.add_argument("--about", choices=("filtered", "posterior", "rollout"), default=None,

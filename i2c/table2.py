@@ -1,0 +1,210 @@
+"""Table 2 over planning seeds: medians, spreads and a computed swing-up success rate.
+
+One seed is not a result: the planned cost of I2C (and of iLQR and GPS) depends on the planning seed, which
+sets the random initial input. :func:`table2_seeds` plans each algorithm on each task from ``seeds``
+seeds, evaluates every plan's controller with ``trials`` noisy rollouts and reports, per task and
+algorithm, the median and interquartile range of the predicted and the evaluated cost over the seeds, the
+median evaluated/predicted ratio and two success rates:
+
+* **plans**: the fraction of seeds whose planned trajectory swings up (:func:`swung_up`);
+* **rollouts**: the fraction of all noisy rollouts (all seeds) that do.
+
+A trajectory *swings up* when, over the last ``fraction`` of the horizon, every pole is within
+``angle_tol`` radians of upright (angles wrapped to ``(-pi, pi]``) and the cart, where there is one, within
+``cart_tol`` metres of its goal: the cart's position is part of the cost on both cartpoles.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fgraph.exceptions import ParameterError
+
+__all__ = ["POLES", "SwingUp", "swung_up", "table2_seeds", "SEED_COLUMNS"]
+
+#: The pole angles and the cart position in each task's state (``None``: no cart).
+POLES = {"pendulum": ((0,), None), "cartpole": ((1,), 0), "double_cartpole": ((1, 2), 0)}
+
+#: Columns of ``table2_seeds.csv``.
+SEED_COLUMNS = ("task", "algorithm", "seeds", "predicted_median", "predicted_iqr", "evaluated_median",
+                "evaluated_iqr", "ratio_median", "plan_success", "rollout_success", "seconds_per_iteration")
+
+
+@dataclass(frozen=True)
+class SwingUp:
+    """The swing-up criterion (see the module docstring).
+
+    Parameters
+    ----------
+    angle_tol : float
+        Largest angle from upright, radians (default 0.3, about 17 degrees).
+    cart_tol : float
+        Largest distance of the cart from its goal, metres (default 0.5).
+    fraction : float
+        The final part of the horizon that must be upright (default 0.1).
+    """
+
+    angle_tol: float = 0.3
+    cart_tol: float = 0.5
+    fraction: float = 0.1
+
+    def __post_init__(self):
+        for name in ("angle_tol", "cart_tol", "fraction"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ParameterError(f"SwingUp: {name} must be positive, got {v!r}")
+        if self.fraction > 1:
+            raise ParameterError(f"SwingUp: fraction must be at most 1, got {self.fraction!r}")
+
+
+def swung_up(env, xs, criterion: SwingUp = SwingUp()) -> np.ndarray:
+    """Whether trajectories swing up and stay up (see the module docstring).
+
+    Parameters
+    ----------
+    env : i2c.envs.Env
+        One of the tasks of :data:`POLES`.
+    xs : array_like, shape (..., H + 1, dx)
+    criterion : SwingUp
+
+    Returns
+    -------
+    ndarray of bool, shape (...)
+    """
+    if env.name not in POLES:
+        raise ParameterError(f"swung_up: no swing-up criterion for task {env.name!r}; tasks: {sorted(POLES)}")
+    poles, cart = POLES[env.name]
+    xs = np.asarray(xs, float)
+    n = xs.shape[-2]
+    last = xs[..., n - max(1, int(np.ceil(criterion.fraction * n))):, :]
+    goal = np.asarray(env.x_goal, float)
+    d = last[..., list(poles)] - goal[list(poles)]
+    wrapped = np.abs(np.angle(np.exp(1j * d)))
+    ok = np.all(wrapped <= criterion.angle_tol, axis=(-2, -1))
+    if cart is not None:
+        ok &= np.all(np.abs(last[..., cart] - goal[cart]) <= criterion.cart_tol, axis=-1)
+    return ok
+
+
+def _iqr(v) -> float:
+    q1, q3 = np.percentile(v, [25, 75])
+    return float(q3 - q1)
+
+
+def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 5, first_seed: int = 0,
+                 trials: int = 30, iterations=None, variant: str = "paper", init_noise: float = 1e-2,
+                 about: str | None = None, criterion: SwingUp = SwingUp(), progress: bool = True) -> dict:
+    """Table 2 over planning seeds (see the module docstring).
+
+    Parameters
+    ----------
+    out : str or Path
+        Folder for ``table2_seeds.md``, ``.csv``, ``.json`` and ``costs_over_seeds.png``.
+    tasks, algorithms : sequence of str, optional
+        Default: all of :data:`i2c.experiments.TASKS` and :data:`i2c.experiments.ALGORITHMS`.
+    seeds : int
+        Planning seeds ``first_seed .. first_seed + seeds - 1``.
+    first_seed : int
+    trials : int
+        Noisy rollouts per plan (seeded by the planning seed).
+    iterations : int, optional
+        Iterations of every algorithm (default: the paper's).
+    variant : {"paper", "corrected"}
+    init_noise : float
+        I2C's initial input prior mean scale (0: the symmetric start).
+    about : str, optional
+        Where I2C linearises (default: each task's).
+    criterion : SwingUp
+    progress : bool
+
+    Returns
+    -------
+    dict
+        ``{"rows": [...], "runs": [...]}``: one aggregated row per (task, algorithm) with the keys of
+        :data:`SEED_COLUMNS`, and one run per (task, algorithm, seed).
+    """
+    from i2c import envs
+    from i2c.experiments import ALGORITHMS, TASKS, _names, _optimise
+
+    tasks = _names(TASKS if tasks is None else tasks, TASKS, "task")
+    algorithms = _names(ALGORITHMS if algorithms is None else algorithms, ALGORITHMS, "algorithm")
+    if isinstance(seeds, bool) or not isinstance(seeds, (int, np.integer)) or seeds < 1:
+        raise ParameterError(f"seeds must be a positive integer, got {seeds!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs, rows = [], []
+    for task in tasks:
+        env = envs.make(task, variant=variant)
+        for alg in algorithms:
+            mine = []
+            for s in range(first_seed, first_seed + seeds):
+                if progress:
+                    print(f"[table2] {task}/{alg}: seed {s} ({s - first_seed + 1}/{seeds})", file=sys.stderr,
+                          flush=True)
+                run = _optimise(env, alg, iterations, s, init_noise, False, about)
+                ro = env.rollout(run["K"], run["k"], trials=trials, seed=s, noise=True)
+                mine.append(dict(task=task, algorithm=alg, seed=s, predicted=float(run["predicted"]),
+                                 evaluated=float(np.mean(ro.costs)), plan_up=bool(swung_up(env, run["xs"], criterion)),
+                                 rollouts_up=float(np.mean(swung_up(env, ro.xs, criterion))),
+                                 seconds=float(run["seconds"])))
+            runs += mine
+            pred = np.array([r["predicted"] for r in mine])
+            ev = np.array([r["evaluated"] for r in mine])
+            rows.append(dict(task=task, algorithm=alg, seeds=seeds, predicted_median=float(np.median(pred)),
+                             predicted_iqr=_iqr(pred), evaluated_median=float(np.median(ev)), evaluated_iqr=_iqr(ev),
+                             ratio_median=float(np.median(ev / pred)),
+                             plan_success=float(np.mean([r["plan_up"] for r in mine])),
+                             rollout_success=float(np.mean([r["rollouts_up"] for r in mine])),
+                             seconds_per_iteration=float(np.median([r["seconds"] for r in mine]))))
+    _write(out, rows, runs, variant, criterion, init_noise)
+    try:
+        _figure(out / "costs_over_seeds.png", runs, tasks, algorithms)
+    except ImportError:  # matplotlib is an optional extra
+        pass
+    return {"rows": rows, "runs": runs}
+
+
+def _write(out: Path, rows, runs, variant, criterion, init_noise) -> None:
+    with open(out / "table2_seeds.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=SEED_COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r[k] for k in SEED_COLUMNS})
+    (out / "table2_seeds.json").write_text(json.dumps({"rows": rows, "runs": runs}, indent=1))
+    seeds = rows[0]["seeds"] if rows else 0
+    lines = [f"# Table 2 over {seeds} planning seeds ({variant} variant, initial input scale {init_noise:g})", "",
+             f"Swing-up: every pole within {criterion.angle_tol:g} rad of upright and the cart within "
+             f"{criterion.cart_tol:g} m of its goal over the last {criterion.fraction:.0%} of the horizon.", "",
+             "| task | algorithm | predicted cost, median (IQR) | evaluated cost, median (IQR) | ratio | "
+             "plans up | rollouts up | s/iteration |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['task']} | {r['algorithm']} | {r['predicted_median']:.4g} ({r['predicted_iqr']:.3g}) | "
+                     f"{r['evaluated_median']:.4g} ({r['evaluated_iqr']:.3g}) | {r['ratio_median']:.3g} | "
+                     f"{r['plan_success']:.0%} | {r['rollout_success']:.0%} | {r['seconds_per_iteration']:.3g} |")
+    (out / "table2_seeds.md").write_text("\n".join(lines) + "\n")
+
+
+def _figure(path: Path, runs, tasks, algorithms) -> None:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(4 * len(tasks), 3.6), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, len(tasks)))
+    for ax, task in zip(axes, tasks):
+        for j, alg in enumerate(algorithms):
+            mine = [r for r in runs if r["task"] == task and r["algorithm"] == alg]
+            for key, dx, marker in (("predicted", -0.12, "o"), ("evaluated", 0.12, "x")):
+                v = [r[key] for r in mine]
+                ax.scatter(np.full(len(v), j + dx), v, marker=marker, s=22,
+                           color=["C0", "C1", "C2"][j % 3], label=key if j == 0 else None)
+        ax.set_yscale("log")
+        ax.set_xticks(range(len(algorithms)), algorithms)
+        ax.set_title(f"{task}: cost over seeds")
+        ax.legend(fontsize=8)
+    fig.savefig(path, dpi=110)

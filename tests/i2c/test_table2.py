@@ -1,0 +1,68 @@
+"""Table 2 over planning seeds: the swing-up criterion on constructed trajectories, and the table itself."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import fgraph as fg
+from i2c import envs
+from i2c.experiments import PAPER_TABLE2
+from i2c.table2 import SwingUp, swung_up, table2_seeds
+
+
+def _trajectory(env, final, H=None):
+    H = env.horizon if H is None else H
+    xs = np.tile(np.asarray(env.x0, float), (H + 1, 1))
+    xs[-(H // 5):] = final
+    return xs
+
+
+def test_a_trajectory_that_ends_upright_swings_up_and_one_that_hangs_does_not():
+    env = envs.make("pendulum")
+    assert swung_up(env, _trajectory(env, [2 * np.pi + 0.05, 0.0]))  # upright, one turn later
+    assert not swung_up(env, _trajectory(env, [np.pi, 0.0]))
+    assert not swung_up(env, _trajectory(env, [0.5, 0.0]))  # 29 degrees off
+    assert swung_up(env, _trajectory(env, [0.5, 0.0]), SwingUp(angle_tol=0.6))
+
+
+def test_the_cartpoles_need_every_pole_up_and_the_cart_home():
+    env = envs.make("double_cartpole")
+    up = np.zeros(6)
+    assert swung_up(env, _trajectory(env, up))
+    one_down = up.copy()
+    one_down[2] = np.pi
+    assert not swung_up(env, _trajectory(env, one_down))
+    away = up.copy()
+    away[0] = 3.3  # the cart drifting off, poles upright
+    assert not swung_up(env, _trajectory(env, away))
+    batch = np.stack([_trajectory(env, up), _trajectory(env, away)])
+    np.testing.assert_array_equal(swung_up(env, batch), [True, False])
+
+
+def test_bad_criteria_are_refused():
+    with pytest.raises(fg.ParameterError, match="angle_tol"):
+        SwingUp(angle_tol=0.0)
+    with pytest.raises(fg.ParameterError, match="fraction"):
+        SwingUp(fraction=2.0)
+
+
+def test_the_misprinted_double_cartpole_values_are_corrected():
+    assert PAPER_TABLE2[("double_cartpole", "ilqr")][1] == 1.75e8
+    assert PAPER_TABLE2[("double_cartpole", "gps")][1] == 2.08e7
+
+
+def test_the_table_over_seeds_aggregates_every_seed(tmp_path):
+    res = table2_seeds(tmp_path, tasks=("pendulum",), algorithms=("i2c",), seeds=3, trials=2, iterations=3,
+                       progress=False)
+    (row,) = res["rows"]
+    runs = res["runs"]
+    assert [r["seed"] for r in runs] == [0, 1, 2]
+    assert row["predicted_median"] == pytest.approx(np.median([r["predicted"] for r in runs]))
+    assert row["plan_success"] == np.mean([r["plan_up"] for r in runs])
+    assert 0.0 <= row["rollout_success"] <= 1.0
+    md = (tmp_path / "table2_seeds.md").read_text()
+    assert "| pendulum | i2c |" in md and "over 3 planning seeds" in md
+    assert json.loads((tmp_path / "table2_seeds.json").read_text())["rows"][0]["seeds"] == 3
