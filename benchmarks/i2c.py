@@ -1,21 +1,30 @@
-"""Seconds per EM iteration of nonlinear I2C on each task, against the authors' code, with the converged cost.
+"""Seconds per EM iteration of nonlinear I2C on each task, like for like against the authors' code.
 
 For the pendulum (horizon 100), the cartpole and the double cartpole (1,000 each), with the paper's
 settings (``paper`` variant): ``i2c.nonlinear.i2c_solve`` for a number of EM iterations with the engine's
 time-parallel schedule and again with the sequential sweep, reporting seconds per iteration, the predicted
 cost after those iterations for both schedules (they must agree: the schedule changes the speed, not the
-answer) and the speed-up over the authors' code (0.19 s per iteration on the pendulum and 7.1 s on the
-cartpole on a CPU like ours; no figure is given for the double cartpole).
+answer), and the speed-up over the authors' CoRL code, like for like:
+
+* **EM step** (linearisation, E-step, M-step; ours also evaluates the predicted cost): ours against the
+  authors' EM step alone, 0.175 s on the pendulum and 6.7 s on the cartpole;
+* **whole iteration** (the EM step and the controller ``p(u_t | x_t)`` read from the posterior): ours, the EM
+  step plus one controller read-out, against the authors' whole iteration, 0.36 s and 12.9 s.
+
+The authors' figures were measured side by side with ours on this kind of machine (2 cores, BLAS
+single-threaded, the CoRL code's own timers around its EM step and its iteration, the minimum over runs;
+recorded in issue 18); there is none for the double cartpole.
 
 Usage::
 
     python benchmarks/i2c.py [--quick] [--iterations N]
 
 ``--quick`` runs 5 iterations per task (default: the pendulum's full 100, 20 on the carts, where one
-sequential iteration takes seconds). Prints a table and, as the LAST line, a JSON list with one object per
-task: ``task``, ``horizon``, ``iterations``, ``s_per_iteration``, ``s_per_iteration_sequential``,
-``predicted_cost``, ``predicted_cost_sequential``, ``cost_rel_diff``, ``authors_s_per_iteration``,
-``speedup_over_authors``.
+sequential iteration takes seconds). Prints a table and, as the LAST line, a JSON object with
+``i2c_pendulum_em_step_speedup``, ``i2c_cartpole_em_step_speedup``, ``i2c_cartpole_iteration_speedup`` and
+``rows``, one object per task: ``task``, ``horizon``, ``iterations``, ``s_per_iteration`` (the EM step),
+``s_controller``, ``s_per_iteration_sequential``, ``predicted_cost``, ``predicted_cost_sequential``,
+``cost_rel_diff``, ``em_step_speedup``, ``iteration_speedup``.
 """
 
 from __future__ import annotations
@@ -33,10 +42,14 @@ from pathlib import Path  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import fgraph as fg  # noqa: E402
 from i2c import envs  # noqa: E402
 from i2c.nonlinear import i2c_solve  # noqa: E402
+from i2c.policy import controller  # noqa: E402
 
-AUTHORS = {"pendulum": 0.19, "cartpole": 7.1, "double_cartpole": None}  # s per EM iteration (issue 5)
+#: The authors' seconds per EM step and per whole iteration (see the module docstring).
+AUTHORS_EM = {"pendulum": 0.175, "cartpole": 6.7, "double_cartpole": None}
+AUTHORS_ITERATION = {"pendulum": 0.36, "cartpole": 12.9, "double_cartpole": None}
 FULL = {"pendulum": 100, "cartpole": 20, "double_cartpole": 20}
 
 
@@ -57,29 +70,45 @@ def main(argv=None) -> list:
                             method=method)
             runs[method] = (res, time.perf_counter() - t0)
         par, seq = runs["auto"][0], runs["sequential"][0]
-        authors = AUTHORS[task]
+        step = par.estep
+        t_ctrl = min(_controller_seconds(step) for _ in range(3))
+        em, it = AUTHORS_EM[task], AUTHORS_ITERATION[task]
         rows.append({
             "task": task, "horizon": env.horizon, "iterations": its,
-            "s_per_iteration": par.seconds_per_iteration,
+            "s_per_iteration": par.seconds_per_iteration, "s_controller": t_ctrl,
             "s_per_iteration_sequential": seq.seconds_per_iteration,
             "predicted_cost": par.final_cost, "predicted_cost_sequential": seq.final_cost,
             "cost_rel_diff": abs(par.final_cost - seq.final_cost) / abs(seq.final_cost),
-            "authors_s_per_iteration": authors,
-            "speedup_over_authors": None if authors is None else authors / par.seconds_per_iteration,
+            "em_step_speedup": None if em is None else em / par.seconds_per_iteration,
+            "iteration_speedup": None if it is None else it / (par.seconds_per_iteration + t_ctrl),
         })
-    print("I2C seconds per EM iteration (paper variant and settings; BLAS single-threaded)")
-    head = (f"{'task':<16} {'H':>5} {'its':>4} {'s/it':>8} {'s/it seq':>9} {'authors':>8} {'speedup':>8} "
-            f"{'cost':>12} {'cost seq':>12} {'rel diff':>9}")
+    print("I2C seconds per EM step and per whole iteration (paper variant and settings; BLAS single-threaded);")
+    print("speed-ups like for like against the authors' EM step and whole iteration")
+    head = (f"{'task':<16} {'H':>5} {'its':>4} {'EM s':>8} {'ctrl s':>8} {'EM seq s':>9} {'EM x':>7} "
+            f"{'iter x':>7} {'cost':>12} {'cost seq':>12} {'rel diff':>9}")
     print(head)
     print("-" * len(head))
     for r in rows:
-        a = "-" if r["authors_s_per_iteration"] is None else f"{r['authors_s_per_iteration']:.2f}"
-        sp = "-" if r["speedup_over_authors"] is None else f"{r['speedup_over_authors']:.0f}x"
+        em = "-" if r["em_step_speedup"] is None else f"{r['em_step_speedup']:.0f}x"
+        it = "-" if r["iteration_speedup"] is None else f"{r['iteration_speedup']:.0f}x"
         print(f"{r['task']:<16} {r['horizon']:>5} {r['iterations']:>4} {r['s_per_iteration']:>8.4f} "
-              f"{r['s_per_iteration_sequential']:>9.4f} {a:>8} {sp:>8} {r['predicted_cost']:>12.6g} "
-              f"{r['predicted_cost_sequential']:>12.6g} {r['cost_rel_diff']:>9.1e}")
-    print(json.dumps(rows))
-    return rows
+              f"{r['s_controller']:>8.4f} {r['s_per_iteration_sequential']:>9.4f} {em:>7} {it:>7} "
+              f"{r['predicted_cost']:>12.6g} {r['predicted_cost_sequential']:>12.6g} {r['cost_rel_diff']:>9.1e}")
+    by = {r["task"]: r for r in rows}
+    result = {"i2c_pendulum_em_step_speedup": by["pendulum"]["em_step_speedup"],
+              "i2c_cartpole_em_step_speedup": by["cartpole"]["em_step_speedup"],
+              "i2c_cartpole_iteration_speedup": by["cartpole"]["iteration_speedup"], "rows": rows}
+    print(json.dumps(result))
+    return result
+
+
+def _controller_seconds(step) -> float:
+    """Seconds to read the controller from a fresh run of the last E-step's chain (the posterior caches
+    what the controller reads, so the run is repeated and only the read-out timed)."""
+    post = fg.run(step.graph.chain)
+    t0 = time.perf_counter()
+    controller(step.graph, post)
+    return time.perf_counter() - t0
 
 
 if __name__ == "__main__":
