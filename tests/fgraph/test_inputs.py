@@ -6,22 +6,12 @@ import numpy as np
 import pytest
 
 import fgraph as fg
+from tests.closed_forms import LOG2PI, conditioned, gauss_logpdf  # noqa: F401
 from fgraph.exceptions import DimensionError, ParameterError
 
 TOL = 1e-12
-LOG2PI = np.log(2 * np.pi)
 
 
-def gauss_logpdf(y, mean, cov):
-    r = y - mean
-    return -0.5 * (len(y) * LOG2PI + np.linalg.slogdet(cov)[1] + r @ np.linalg.solve(cov, r))
-
-
-def conditioned(m, P, H, y, R):
-    """Posterior mean, covariance and log evidence of x ~ N(m, P) observed as y = H x + N(0, R)."""
-    S = H @ P @ H.T + R
-    G = np.linalg.solve(S, H @ P).T
-    return m + G @ (y - H @ m), P - G @ S @ G.T, gauss_logpdf(y, H @ m, S)
 
 
 def posterior_of(build):

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 import fgraph as fg
+from tests.closed_forms import LOG2PI, conditioned, gauss_logpdf  # noqa: F401
 from fgraph.exceptions import DimensionError, GraphError, HandleError
 
 TOL = 1e-10
-LOG2PI = np.log(2 * np.pi)
 
 
 @pytest.fixture(autouse=True)
@@ -21,16 +21,6 @@ def _model_warnings_are_errors():
         yield
 
 
-def gauss_logpdf(y, mean, cov):
-    r = y - mean
-    return -0.5 * (len(y) * LOG2PI + np.linalg.slogdet(cov)[1] + r @ np.linalg.solve(cov, r))
-
-
-def conditioned(m, P, H, y, R):
-    """Posterior mean, covariance and log evidence of z ~ N(m, P) observed as y = H z + N(0, R)."""
-    S = H @ P @ H.T + R
-    G = np.linalg.solve(S, H @ P).T
-    return m + G @ (y - H @ m), P - G @ S @ G.T, gauss_logpdf(y, H @ m, S)
 
 
 def close(a, b, tol=TOL):
