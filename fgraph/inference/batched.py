@@ -435,15 +435,17 @@ def stacked_node(nodes):
     """One node standing for ``nodes`` (of one type) in a stacked rule call, or None.
 
     Attributes equal across the nodes (or strings: names, labels) are kept; arrays of one shape with two
-    axes (matrices) and messages without batch axes are stacked along a new leading axis. Anything else
-    that differs, parameters that carry batch axes, and composites (whose rules run their insides) give
-    None.
+    axes (matrices), arrays of one shape with exactly the core rank their node type declares for them
+    (:attr:`fgraph.Node.params`: a user node's scalar), and messages without batch axes are stacked along
+    a new leading axis. Anything else that differs, parameters that carry batch axes, and composites (whose
+    rules run their insides) give None.
     """
     first = nodes[0]
     if len(nodes) == 1:
         return first
     if isinstance(first, Composite):
         return None
+    ranks = dict(type(first).params)
     stacked = {}
     for attr, v in vars(first).items():
         if isinstance(v, str):
@@ -451,11 +453,13 @@ def stacked_node(nodes):
         vals = [vars(nd).get(attr) for nd in nodes]
         if isinstance(v, np.ndarray) or isinstance(v, Gaussian):
             if all(x is v for x in vals):
-                if isinstance(v, np.ndarray) and v.ndim > 2 or isinstance(v, Gaussian) and v.batch_shape:
+                if (isinstance(v, np.ndarray) and v.ndim > ranks.get(attr, 2)
+                        or isinstance(v, Gaussian) and v.batch_shape):
                     return None
                 continue
             if isinstance(v, np.ndarray):
-                if v.ndim != 2 or any(not isinstance(x, np.ndarray) or x.shape != v.shape for x in vals):
+                if v.ndim != ranks.get(attr, 2) or any(not isinstance(x, np.ndarray) or x.shape != v.shape
+                                                       for x in vals):
                     return None
                 stacked[attr] = np.stack(vals)
             else:

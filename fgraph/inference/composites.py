@@ -65,6 +65,6 @@ def composite_inside(node, *msgs, out):
         infos = [(i, Inbound(m.form, "dual" if m.form == "dual" else covariance_status(m.native()[1]), False))
                  for i, m in zip(others, msgs)]
         sched = inside_schedule(node, out, infos)
-    post = run(inside(node), sched, boundary=dict(zip(others, msgs)))
+    post = run(inside(node), sched, boundary=dict(zip(others, msgs)), plan="sequential")
     last = sched.entries[-1]
     return post.message(last.node, last.interface)

@@ -34,6 +34,7 @@ import numpy as np
 
 from fgraph import linalg as la
 from fgraph.exceptions import DimensionError, FGraphError, GraphError, NumericalError, ScheduleError
+from fgraph.inference import plan as _plan
 from fgraph.inference.compute import compute_entry, vague_for as _vague_for
 from fgraph.inference.schedule import Schedule, schedule as _schedule
 from fgraph.messages.gaussian import Gaussian
@@ -65,7 +66,8 @@ class LinearGaussian:
         return la.mv(self.K, np.asarray(x, float)) + self.k
 
 
-def run(graph: Graph, schedule: Schedule | None = None, *, boundary=None, **schedule_options) -> "Posterior":
+def run(graph: Graph, schedule: Schedule | None = None, *, boundary=None, plan: str = "auto",
+        **schedule_options) -> "Posterior":
     """Execute a schedule on a graph and return the :class:`Posterior`.
 
     Parameters
@@ -76,6 +78,12 @@ def run(graph: Graph, schedule: Schedule | None = None, *, boundary=None, **sche
     boundary : dict of str to Gaussian, optional
         Messages entering on the open side of half edges; their forms must match the schedule's.
         A schedule derived with ``boundary=`` needs a message on each of its boundary edges.
+    plan : {"auto", "batched", "sequential"}
+        ``"sequential"`` computes the entries one by one; ``"batched"`` compiles the schedule into levels of
+        groups of like messages, each one vectorised rule call (:mod:`fgraph.inference.plan`: the same
+        rules on the same inputs, falling back message by message per group where a rule cannot be
+        stacked); ``"auto"`` takes the batched plan for schedules of at least
+        :data:`fgraph.inference.plan.AUTO_MIN` messages. :attr:`Posterior.plan` says which ran and why.
 
     Raises
     ------
@@ -99,11 +107,16 @@ def run(graph: Graph, schedule: Schedule | None = None, *, boundary=None, **sche
                                          and schedule.source.version != schedule.source_version):
         raise ScheduleError(f"graph {g.name!r} changed after the schedule was derived; derive it again")
     boundary = _check_boundary(g, schedule, boundary)
+    strategy, why = _plan.choose(plan, len(schedule.entries))
+    if strategy == "batched":
+        msgs, how = _plan.run_plan(schedule, boundary, why)
+        return Posterior(graph=g, schedule=schedule, messages=msgs, boundary=MappingProxyType(boundary), plan=how)
     msgs: dict = {}
     for entry, rule in zip(schedule.entries, schedule.rules):
         msgs[(entry.node, entry.interface)] = compute_entry(g, entry, rule, msgs, boundary)
     return Posterior(graph=g, schedule=schedule, messages=MappingProxyType(msgs),
-                     boundary=MappingProxyType(boundary))
+                     boundary=MappingProxyType(boundary),
+                     plan=_plan.SchedulePlan("sequential", why, messages=len(schedule.entries)))
 
 
 def _check_boundary(g: Graph, schedule: Schedule, boundary) -> dict:
@@ -139,11 +152,11 @@ def _check_boundary(g: Graph, schedule: Schedule, boundary) -> dict:
     return boundary
 
 
-def infer(graph: Graph, targets=None, **options) -> "Posterior":
-    """Schedule and run in one step: ``run(graph, schedule(graph, targets, **options))``."""
+def infer(graph: Graph, targets=None, *, plan: str = "auto", **options) -> "Posterior":
+    """Schedule and run in one step: ``run(graph, schedule(graph, targets, **options), plan=plan)``."""
     boundary = options.get("boundary")
     sched = _schedule(graph, targets, **options)
-    return run(graph, sched, boundary=boundary)
+    return run(graph, sched, boundary=boundary, plan=plan)
 
 
 @dataclass(frozen=True)
@@ -156,12 +169,16 @@ class Posterior:
     schedule : Schedule
     messages : mapping of (node, interface) to Gaussian
         Every computed message, keyed by where it leaves.
+    plan : SchedulePlan
+        How the schedule ran: sequentially or by its batched plan, and why
+        (:class:`fgraph.inference.plan.SchedulePlan`).
     """
 
     graph: Graph
     schedule: Schedule
     messages: object
     boundary: object = field(default_factory=dict)
+    plan: object = None
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     # ------------------------------------------------------------------ messages

@@ -4,7 +4,8 @@ A :class:`MessageStore` holds many messages in one pair of arrays per edge dimen
 and matrices ``(M, d, d)`` of each message in its own form), with a form-and-status code per message and
 the time it last changed, so that gathering stacked inputs and scattering stacked outputs are array
 indexing. :func:`statuses` classifies stacked matrices from their values. Used by the compiled update
-sequences of :mod:`fgraph.inference.batched` (loopy belief propagation).
+sequences of :mod:`fgraph.inference.batched` (loopy belief propagation) and by the batched plan of a
+schedule (:mod:`fgraph.inference.plan`), whose store also keeps each message's log scale.
 """
 
 from __future__ import annotations
@@ -65,10 +66,16 @@ class MessageStore:
     ----------
     dims : sequence of int
         The dimension of each slot's edge. Every slot starts vague.
+    scales : bool
+        Keep each message's log scale (None where a message has none); without, messages come back
+        without scale factors.
     """
 
-    def __init__(self, dims):
+    def __init__(self, dims, *, scales: bool = False):
         self.dims = np.asarray(dims, dtype=np.intp)
+        self.scales = scales
+        self.log_scale = np.zeros(len(self.dims))
+        self.scaled = np.zeros(len(self.dims), dtype=bool)  # whether the slot's message has a log scale
         self.code = np.full(len(self.dims), VAGUE, dtype=np.int8)
         self.stamp = np.zeros(len(self.dims), dtype=np.int64)  # when each message last changed
         self.index = np.zeros(len(self.dims), dtype=np.intp)
@@ -85,6 +92,8 @@ class MessageStore:
         new = copy.copy(self)
         new.code = self.code.copy()
         new.stamp = self.stamp.copy()
+        new.log_scale = self.log_scale.copy()
+        new.scaled = self.scaled.copy()
         new.vec = {d: v.copy() for d, v in self.vec.items()}
         new.mat = {d: m.copy() for d, m in self.mat.items()}
         return new
@@ -95,7 +104,8 @@ class MessageStore:
     def message(self, slot: int) -> Gaussian:
         """The message in ``slot`` (views of the store's arrays)."""
         d, j = int(self.dims[slot]), self.index[slot]
-        return Gaussian(self.form(slot), self.vec[d][j], self.mat[d][j], None)
+        ls = self.log_scale[slot] if self.scaled[slot] else None
+        return Gaussian(self.form(slot), self.vec[d][j], self.mat[d][j], ls)
 
     def arrays(self, slots: np.ndarray) -> tuple:
         """``(forms, vectors, matrices)`` of the messages in ``slots`` (of one dimension); forms index
@@ -118,24 +128,38 @@ class MessageStore:
         return r
 
     def gather(self, slots: np.ndarray) -> Gaussian:
-        """The messages in ``slots`` (of one dimension and one form) stacked along a leading axis."""
+        """The messages in ``slots`` (of one dimension and one form) stacked along a leading axis (with
+        their log scales where all of them have one)."""
         d, j = int(self.dims[slots[0]]), self.index[slots]
-        return Gaussian(self.form(slots[0]), self.vec[d][j], self.mat[d][j], None)
+        ls = self.log_scale[slots] if self.scaled[slots].all() else None
+        return Gaussian(self.form(slots[0]), self.vec[d][j], self.mat[d][j], ls)
 
     def put(self, slots: np.ndarray, msg: Gaussian, time: int = 0, *, proved: str | None = None,
-            zero=None) -> None:
+            zero=None, classify: bool = True) -> None:
         """Store the stacked messages ``msg`` (leading axis over ``slots``, all of one dimension); those that
         differ from the stored ones get the stamp ``time``.
 
         Their statuses come from their values (:func:`statuses`) and what the rule that computed them proves
         from its inputs' statuses (``proved``, its check's status; None or ``"?..."``: nothing), the more
         degenerate of the two: round-off hides degeneracy (a cancelled covariance of 1e-16 looks definite),
-        and a proved zero is stored as an exact zero, as are the matrices ``zero`` (a mask) marks."""
+        and a proved zero is stored as an exact zero, as are the matrices ``zero`` (a mask) marks. With
+        ``classify=False`` (a run whose rules a schedule fixed) the values are not classified: the status is
+        recorded as singular, which proves nothing, and no change is stamped."""
         a, B = msg.native()
         if a.shape[1:-1] != self.batch_shape or B.shape[1:-2] != self.batch_shape:
             self.widen(np.broadcast_shapes(a.shape[1:-1], B.shape[1:-2]))
             a, B = (_broadcast_after_first(x, self.batch_shape, core) for x, core in ((a, 1), (B, 2)))
         k = len(slots)
+        if self.scales:
+            self.scaled[slots] = msg.log_scale is not None
+            if msg.log_scale is not None:
+                self.log_scale[slots] = msg.log_scale
+        if not classify:
+            d, j = int(self.dims[slots[0]]), self.index[slots]
+            self.vec[d][j] = a
+            self.mat[d][j] = B
+            self.code[slots] = 3 * FORMS.index(msg.form) + STATUSES.index("singular")
+            return
         if proved == "zero":
             B = np.zeros(B.shape)
         elif zero is not None and zero.any():
