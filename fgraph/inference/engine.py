@@ -83,7 +83,8 @@ def run(graph: Graph, schedule: Schedule | None = None, *, boundary=None, plan: 
         groups of like messages, each one vectorised rule call (:mod:`fgraph.inference.plan`: the same
         rules on the same inputs, falling back message by message per group where a rule cannot be
         stacked); ``"auto"`` takes the batched plan for schedules of at least
-        :data:`fgraph.inference.plan.AUTO_MIN` messages. :attr:`Posterior.plan` says which ran and why.
+        :data:`fgraph.inference.plan.AUTO_MIN` messages where it saves at least half the rule calls
+        (:func:`fgraph.inference.plan.choose`). :attr:`Posterior.plan` says which ran and why.
 
     Raises
     ------
@@ -107,7 +108,7 @@ def run(graph: Graph, schedule: Schedule | None = None, *, boundary=None, plan: 
                                          and schedule.source.version != schedule.source_version):
         raise ScheduleError(f"graph {g.name!r} changed after the schedule was derived; derive it again")
     boundary = _check_boundary(g, schedule, boundary)
-    strategy, why = _plan.choose(plan, len(schedule.entries))
+    strategy, why = _plan.choose(plan, schedule)
     if strategy == "batched":
         msgs, how = _plan.run_plan(schedule, boundary, why)
         return Posterior(graph=g, schedule=schedule, messages=msgs, boundary=MappingProxyType(boundary), plan=how)

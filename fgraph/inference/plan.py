@@ -28,8 +28,9 @@ Checks, and the fallback per group
     inbound messages have batch axes, and where the stacked call fails (then each message fails or succeeds
     on its own, with its own error).
 
-:func:`fgraph.run` takes ``plan="auto"`` (batched for schedules of at least :data:`AUTO_MIN` messages),
-``"batched"`` or ``"sequential"``; the posterior's :attr:`~fgraph.inference.engine.Posterior.plan` says
+:func:`fgraph.run` takes ``plan="auto"`` (batched for schedules of at least :data:`AUTO_MIN` messages
+whose plan makes at most half as many rule calls as there are messages: :func:`choose`), ``"batched"`` or
+``"sequential"``; the posterior's :attr:`~fgraph.inference.engine.Posterior.plan` says
 which ran, and for a batched run its groups, levels and fallbacks.
 """
 
@@ -231,6 +232,7 @@ class _Compiled:
                     grp.reason = "composite nodes (their rules run their inside graphs)"
             self.groups.append(grp)
         self._plan = None  # the plan's groups, until a group's reason changes
+        self.calls = sum(1 if len(grp.members) > 1 and not grp.reason else len(grp.members) for grp in self.groups)
 
     def plan(self, reason: str) -> SchedulePlan:
         reasons = tuple(grp.reason for grp in self.groups if len(grp.members) > 1)
@@ -468,13 +470,22 @@ def _lift(msg: Gaussian) -> Gaussian:
     return Gaussian(msg.form, a[None], B[None], ls)
 
 
-def choose(plan, n_messages: int) -> tuple:
-    """``(strategy, reason)`` for a run's ``plan=`` option and its schedule's length."""
+def choose(plan, schedule) -> tuple:
+    """``(strategy, reason)`` for a run's ``plan=`` option and its schedule.
+
+    ``"auto"`` takes the batched plan for a schedule of at least :data:`AUTO_MIN` messages whose plan makes
+    at most half as many rule calls as there are messages: a deep, narrow schedule (a long chain, whose
+    messages depend on each other one after another) gains nothing from it.
+    """
     if plan not in PLANS:
         raise ScheduleError(f"plan must be one of {PLANS}, got {plan!r}")
-    if plan == "auto":
-        if n_messages >= AUTO_MIN:
-            return "batched", f"auto: {n_messages} messages, at least {AUTO_MIN}"
-        return "sequential", f"auto: {n_messages} messages, under {AUTO_MIN}"
-    return plan, f"plan={plan!r}"
-
+    n = len(schedule.entries)
+    if plan != "auto":
+        return plan, f"plan={plan!r}"
+    if n < AUTO_MIN:
+        return "sequential", f"auto: {n} messages, under {AUTO_MIN}"
+    calls = _compiled(schedule).calls
+    if 2 * calls > n:
+        return "sequential", (f"auto: the batched plan would make {calls} rule calls for {n} messages (a deep, "
+                              f"narrow schedule)")
+    return "batched", f"auto: {n} messages in {calls} rule calls"

@@ -258,6 +258,17 @@ def test_auto_takes_the_batched_plan_for_long_schedules_and_the_posterior_says_s
     assert fg.infer(small, plan="batched").plan.strategy == "batched"
 
 
+def test_auto_runs_a_deep_narrow_schedule_sequentially_and_says_why():
+    g = fg.Graph("walk")
+    g.source("x0", [0.0], [[1.0]], name="prior")
+    for t in range(AUTO_MIN):
+        g.source(f"w{t}", [0.0], [[0.5]], name=f"w{t}")
+        g.addition(f"x{t + 1}", f"x{t}", f"w{t}", name=f"plus{t}")
+    post = fg.run(g)
+    assert post.plan.strategy == "sequential" and "deep, narrow" in post.plan.reason
+    assert_same_run(g, fg.schedule(g))
+
+
 def test_an_unknown_plan_is_a_named_error():
     g = fg.Graph("one")
     g.source("x", [0.0], [[1.0]], name="p")
