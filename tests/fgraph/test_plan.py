@@ -285,6 +285,10 @@ class Picky(fg.Node):
         super().__init__()
         self.c = np.asarray(c, dtype=float)
 
+    def factor(self, dims):
+        c = self.c[..., None, None]
+        return fg.Factor([{"out": np.eye(dims["out"]), "in": -c * np.eye(dims["in"])}])
+
     def check_dims(self, dims):
         n = next((v for v in dims.values() if v is not None), None)
         return dict(dims) if n is None else {i: n for i in self.interfaces}

@@ -23,7 +23,7 @@ import fgraph as fg
 from fgraph import linalg as la
 from fgraph.inference.schedule import Inbound
 from fgraph.rules import DualOf, all_rules, equality
-from tests.fgraph import test_user_node
+from tests.fgraph import test_plan, test_user_node
 from tests.fgraph.rulecheck import DUAL_BACKWARD, Spec, check_rule, matrix, source_kwargs
 
 RTOL = 1e-8
@@ -102,6 +102,8 @@ FACTORIES = {
         ("user-scale-zero", lambda: test_user_node.Scale(0.0)),
     ] + COMPOSITES,
     "user_scale": [("c=1.7", lambda: test_user_node.Scale(1.7)), ("c=0", lambda: test_user_node.Scale(0.0))],
+    "user_first_scale": [("c=1.5", lambda: test_plan.FirstScale(1.5))],
+    "user_picky": [("c=2", lambda: test_plan.Picky(2.0))],
 }
 
 
