@@ -37,6 +37,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from fgraph.exceptions import NumericalError, ScheduleError
+from fgraph.inference.reduced import reduce_system
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.factor import checked_factor
 from fgraph.model.graph import Graph, inside
@@ -62,12 +63,16 @@ class ExactPosterior:
         The edges the posterior was asked for (every edge by default); reading others raises.
     batch_shape : tuple of int
         Leading batch dimensions (the graph's nodes' batch axes, broadcast).
+    method : {"reduced", "saddle"}
+        How it was solved: the positive definite precision left by substituting the relations, with
+        marginals by selected inversion (:mod:`fgraph.inference.reduced`), or the saddle-point system.
     """
 
     graph: Graph
     targets: tuple
     batch_shape: tuple
     _systems: list = field(repr=False)
+    method: str = "saddle"
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def marginal(self, edge: str) -> Gaussian:
@@ -84,6 +89,9 @@ class ExactPosterior:
                 raise ScheduleError(f"edge {e!r} was not among the targets of this exact posterior")
         key = tuple(edges)
         got = self._cache.get(key)
+        if got is None and not self.batch_shape:
+            mean, cov = self._systems[0].joint(edges)
+            got = self._cache[key] = Gaussian("moments", mean, cov, None)
         if got is None:
             parts = [s.joint(edges) for s in self._systems]
             means = np.stack([p[0] for p in parts]).reshape(self.batch_shape + parts[0][0].shape)
@@ -130,6 +138,9 @@ def infer_exact(graph: Graph, targets=None) -> ExactPosterior:
                 raise ScheduleError(f"target {e!r} is not an edge of graph {graph.name!r}")
     terms, offsets, N = _collect(graph)
     batch = _batch_shape(terms)
+    fast = None if batch else reduce_system(terms, offsets, N, targets, graph.name)
+    if fast is not None:
+        return ExactPosterior(graph=graph, targets=targets, batch_shape=(), _systems=[fast], method="reduced")
     systems = [_System(terms, offsets, N, idx, targets, graph.name) for idx in np.ndindex(*batch)]
     return ExactPosterior(graph=graph, targets=targets, batch_shape=batch, _systems=systems)
 
@@ -184,9 +195,7 @@ def _merge_copies(terms, offsets):
             (a, Ma), (b, Mb) = term[1].items()
             n = offsets[a][1]
             if offsets[b][1] == n and Ma.shape[-2:] == (n, n) and Mb.shape[-2:] == (n, n):
-                eye = np.eye(n)
-                if (np.array_equal(np.broadcast_to(Ma, Ma.shape), np.broadcast_to(eye, Ma.shape))
-                        and np.array_equal(Mb, np.broadcast_to(-eye, Mb.shape))):
+                if _is_eye(Ma, n, 1.0) and _is_eye(Mb, n, -1.0):
                     ra, rb = root(a), root(b)
                     if ra != rb:
                         parent[rb] = ra
@@ -199,6 +208,19 @@ def _merge_copies(terms, offsets):
             merged[r] = (size, offsets[r][1])
             size += offsets[r][1]
     return kept, {e: merged[root(e)] for e in offsets}, size
+
+
+_EYES: dict = {}
+
+
+def _is_eye(M: np.ndarray, n: int, sign: float) -> bool:
+    """Whether every matrix of ``M (..., n, n)`` is ``sign I``."""
+    if n == 1:
+        return bool(np.all(M == sign))
+    eye = _EYES.get(n)
+    if eye is None:
+        eye = _EYES[n] = np.eye(n)
+    return bool(np.all(M == sign * eye))
 
 
 def _batch_shape(terms) -> tuple:
