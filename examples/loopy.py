@@ -11,6 +11,8 @@ sweep and back (fewer, longer iterations).
 The example checks the loopy means against the exact posterior (a dense solve of the grid's precision
 matrix, built independently of the graph): at convergence they agree to the tolerance (Weiss and Freeman
 2001), while the loopy variances are too small (overconfident), as they are for Gaussian loopy BP in general.
+It then solves the same graph with ``fgraph.infer(graph, method="exact")``, whose means, variances and log
+evidence are exact (checked against the dense solve).
 
 Figures written to ``--out``:
 
@@ -118,6 +120,17 @@ def main(argv=None) -> None:
     err_sweep = float(np.max(np.abs(sweep_mean - exact_mean)))
     if not all(r.converged for r in runs.values()) or max(err_mean, err_sweep) > 1e-6:
         raise SystemExit("loopy BP did not reach the exact means")
+
+    # the exact method on the same graph: the joint of all edges solved at once, variances and evidence too
+    cells = [cell(i, j) for i in range(n) for j in range(n)]
+    post = fg.infer(g, cells, method="exact")
+    ex_mean = np.array([post.marginal(c).mean[0] for c in cells]).reshape(n, n)
+    ex_var = np.array([post.marginal(c).cov[0, 0] for c in cells]).reshape(n, n)
+    gap = max(float(np.max(np.abs(ex_mean - exact_mean))), float(np.max(np.abs(ex_var - exact_var))))
+    print(f"  fgraph exact ({post.method} path): means and variances within {gap:.1e} of the dense solve; "
+          f"log evidence {float(post.log_evidence):.3f}")
+    if gap > 1e-9:
+        raise SystemExit("the exact method disagrees with the dense solve")
 
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(6.0, 3.6))
