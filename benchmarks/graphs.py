@@ -21,7 +21,8 @@ Rows of the table, all measured in this run:
     Where ``gtsam`` is importable (it is not a dependency), its linear ``GaussianFactorGraph`` on the same
     grid, eliminated for the means.
 
-Usage: ``python benchmarks/graphs.py [--quick]`` (``--quick``: one repeat, no 300 x 300 grid).
+Usage: ``python benchmarks/graphs.py [--quick]`` (``--quick``: one repeat, no 300 x 300 grid; the 300 x 300
+exact run is also skipped, saying why, when the 100 x 100 one takes more than :data:`SKIP_300_AFTER_S`).
 
 Prints the table and, as its LAST line, one JSON object with ``tree4000_messages_per_s`` (the batched run),
 ``tree4000_sequential_messages_per_s``, ``tree4000_end_to_end_messages_per_s``, ``tree4000_build_s``,
@@ -61,6 +62,10 @@ def _load(name: str, path: Path):
 
 
 _GRID = _load("loopy_benchmark", Path(__file__).resolve().parent / "loopy.py")  # the grid, its scipy solve
+
+
+#: The 300 x 300 exact run is skipped (null in the JSON, the reason printed) when the 100 x 100 one takes longer.
+SKIP_300_AFTER_S = 10.0
 
 
 def walk(T: int, seed: int = 0) -> fg.Graph:
@@ -186,7 +191,14 @@ def main(argv=None) -> dict:
         loopy_s, res = _best(lambda: fg.loopy_bp(g30, max_iter=1000, tol=1e-10), repeat)
     print(f"\ngrid30 loopy_bp: {loopy_s:.3f} s, {res.iterations} iterations, converged {res.converged}")
     grids = {100: grid_exact(100, repeat)}
-    if not args.quick:
+    skipped = ""
+    if args.quick:
+        skipped = "--quick"
+    elif grids[100]["exact_s"] > SKIP_300_AFTER_S:
+        # the marginals of the exact method cost about (unknowns x targets): 81 x the 100 x 100 grid's
+        skipped = (f"the 100 x 100 grid took {grids[100]['exact_s']:.0f} s, more than {SKIP_300_AFTER_S:.0f} s; "
+                   f"300 x 300 would take about {81 * grids[100]['exact_s'] / 60:.0f} min")
+    else:
         grids[300] = grid_exact(300, 1)
     print(f"{'grid':<8}{'unknowns':>9}{'exact s':>10}{'sparse means s':>16}{'exact / sparse':>16}{'max gap':>10}"
           f"{'GTSAM s':>10}")
@@ -196,6 +208,8 @@ def main(argv=None) -> dict:
         gt = "-" if peers[n] is None else f"{peers[n]:.3f}"
         print(f"{n:>4}x{n:<3}{n * n:>9}{r['exact_s']:>10.3f}{r['sparse_s']:>16.4f}"
               f"{r['exact_s'] / r['sparse_s']:>16.1f}{r['gap']:>10.1e}{gt:>10}")
+    if skipped:
+        print(f"300 x 300 exact skipped: {skipped}")
     walk_row, rtree = trees["tree4000"], trees["random tree"]
     out = {
         "tree4000_messages_per_s": round(walk_row["rate"]),

@@ -162,14 +162,16 @@ def _collect(graph: Graph):
             if key not in offsets:
                 offsets[key] = (size[0], e.dim)
                 size[0] += e.dim
+        top = not prefix and not rename  # (the graph itself: edges keep their names)
         for nname, node in g.nodes.items():
-            wires = {i: name(e) for i, e in g.conn[nname].items()}
+            wires = g.conn[nname] if top else {i: name(e) for i, e in g.conn[nname].items()}
             fac = checked_factor(node, {i: offsets[wires[i]][1] for i in node.interfaces})
             if fac is None:
                 walk(inside(node), f"{prefix}{nname}/", {i: wires[i] for i in node.interfaces})
                 continue
             for block in fac.relations:
-                terms.append(("rel", {wires[i]: np.asarray(M, float) for i, M in block.items()}))
+                terms.append(("rel", {wires[i]: M if type(M) is np.ndarray and M.dtype == float
+                                      else np.asarray(M, float) for i, M in block.items()}))
             for iface, msg in fac.gaussians.items():
                 terms.append(("can" if msg.form == "canonical" else "mom", wires[iface], msg))
 

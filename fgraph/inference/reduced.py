@@ -78,12 +78,9 @@ def reduce_system(terms, offsets, N, targets, graph_name):
         for o, M in block:
             n = dims[o]
             if count[o] == 1 and M.shape == (n, n):
-                eye = np.eye(n)
-                if np.array_equal(M, eye):
-                    pick = (o, -1.0)
-                elif np.array_equal(M, -eye):
-                    pick = (o, 1.0)
-                if pick is not None:
+                sign = _unit_sign(M, n)
+                if sign:
+                    pick = (o, -sign)
                     break
         if pick is None:
             return None
@@ -202,6 +199,22 @@ def reduce_system(terms, offsets, N, targets, graph_name):
                          {ypos[o]: dims[o] for o in ypos})
 
 
+_EYES: dict = {}
+
+
+def _unit_sign(M: np.ndarray, n: int) -> float:
+    """``1`` where ``M`` is ``I``, ``-1`` where it is ``-I``, else ``0``."""
+    d = M[0, 0]
+    if d not in (1.0, -1.0):
+        return 0.0
+    if n == 1:
+        return float(d)
+    eye = _EYES.get(n)
+    if eye is None:
+        eye = _EYES[n] = np.eye(n)
+    return float(d) if np.array_equal(M, d * eye) else 0.0
+
+
 def _conditioned(A, lu) -> bool:
     """Whether ``A`` is far enough from singular for its factorisation to mean something: the 1-norm
     condition number, estimated from a few solves, below ``1 / (1e3 eps)`` (the saddle-point system's test,
@@ -223,37 +236,37 @@ def selected_inverse(lu) -> tuple:
     D = lu.U.diagonal()
     indptr, indices, data = L.indptr, L.indices, L.data
     # the strictly lower pattern, column by column (SuperLU stores the unit diagonal explicitly)
-    start = np.zeros(n + 1, dtype=np.intp)
-    rows_of, vals_of = [], []
-    for j in range(n):
-        r = indices[indptr[j]:indptr[j + 1]]
-        v = data[indptr[j]:indptr[j + 1]]
-        below = r > j
-        rows_of.append(r[below])
-        vals_of.append(v[below])
-        start[j + 1] = start[j] + int(below.sum())
-    keys = np.concatenate([j * n + rows_of[j] for j in range(n)]) if n else np.zeros(0, dtype=np.intp)
+    col = np.repeat(np.arange(n), np.diff(indptr))
+    below = indices > col
+    rows, vals, col = indices[below], data[below], col[below]
+    start = np.r_[0, np.cumsum(np.bincount(col, minlength=n))].astype(np.intp)
+    keys = col.astype(np.int64) * n + rows
     Z = np.zeros(len(keys))
     zd = np.zeros(n)
+    pairs: dict = {}  # s -> the positions a < b of an s x s matrix
     for j in range(n - 1, -1, -1):
-        S, ell = rows_of[j], vals_of[j]
-        s = len(S)
-        if not s:
+        a, b = start[j], start[j + 1]
+        if a == b:
             zd[j] = 1.0 / D[j]
             continue
+        S, ell = rows[a:b], vals[a:b]
+        s = b - a
         # Z[S, S]: the diagonal, and for p < q in S the entry (q, p), stored in column p
         ZSS = np.diag(zd[S])
         if s > 1:
-            iu, ju = np.triu_indices(s, 1)  # positions a < b: rows S[b] > cols S[a]
+            got = pairs.get(s)
+            if got is None:
+                got = pairs[s] = np.triu_indices(s, 1)  # positions a < b: rows S[b] > cols S[a]
+            iu, ju = got
             want = S[iu] * n + S[ju]
-            pos = np.minimum(np.searchsorted(keys, want), len(keys) - 1)
-            if not np.array_equal(keys[pos], want):
+            pos = np.searchsorted(keys, want)
+            if pos[-1] >= len(keys) or not np.array_equal(keys[pos], want):
                 return None  # the stored pattern is not closed under elimination (entries were dropped)
-            vals = Z[pos]
-            ZSS[iu, ju] = vals
-            ZSS[ju, iu] = vals
+            v = Z[pos]
+            ZSS[iu, ju] = v
+            ZSS[ju, iu] = v
         zj = -ZSS @ ell
-        Z[start[j]:start[j + 1]] = zj
+        Z[a:b] = zj
         zd[j] = 1.0 / D[j] - ell @ zj
     return keys, Z, zd
 
