@@ -162,8 +162,7 @@ class _Compiled:
 
     def __init__(self, schedule):
         g = self.g = schedule.graph
-        entries = schedule.entries
-        self.schedule = schedule
+        entries = self.entries = schedule.entries  # (not the schedule: the cache must not keep it alive)
         self.key_of = [e.message for e in entries]
         self.slot_of = {m: k for k, m in enumerate(self.key_of)}
         dims = [g.edges[e.edge].dim for e in entries]
@@ -241,7 +240,7 @@ class _Compiled:
                                      entries=tuple(grp.members), batched=len(grp.members) > 1 and not grp.reason,
                                      reason=grp.reason) for grp in self.groups)
             self._plan = (reasons, groups)
-        return SchedulePlan("batched", reason, self._plan[1], self.levels, len(self.schedule.entries))
+        return SchedulePlan("batched", reason, self._plan[1], self.levels, len(self.entries))
 
 
 class _Group:
@@ -389,9 +388,9 @@ def run_plan(schedule, boundary: dict, reason: str) -> tuple:
 def _stacked(comp, grp, store, msgs, boundary):
     """The group's messages by one stacked rule call, or None (then it runs message by message, and its
     reason says why)."""
-    g, schedule = comp.g, comp.schedule
+    g, entries = comp.g, comp.entries
     first = int(grp.out[0])
-    entry = schedule.entries[first]
+    entry = entries[first]
     n0 = entry.node
     args, bound = {}, {}
     for col, (iface, _) in enumerate(grp.inputs):
@@ -404,7 +403,7 @@ def _stacked(comp, grp, store, msgs, boundary):
         else:
             args[g.other_end(n0, iface)] = got
     if grp.node is None:
-        grp.node = stacked_node([g.nodes[schedule.entries[j].node] for j in grp.out.tolist()])
+        grp.node = stacked_node([g.nodes[entries[j].node] for j in grp.out.tolist()])
         if grp.node is None:
             grp.reason = ("parameters that differ other than as matrices or messages of one shape, or have "
                           "batch axes")
@@ -422,7 +421,7 @@ def _stacked(comp, grp, store, msgs, boundary):
         for row in (0, len(grp.out) - 1):
             j = int(grp.out[row])
             try:
-                alone = compute_entry(g, schedule.entries[j], grp.rule, msgs, boundary)
+                alone = compute_entry(g, entries[j], grp.rule, msgs, boundary)
             except Exception:  # noqa: BLE001 - the message-by-message run raises it with its own context
                 alone = None
             if alone is None or not _agree(out, row, alone):

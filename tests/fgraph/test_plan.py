@@ -313,3 +313,19 @@ def test_a_failing_message_raises_the_same_error_as_the_sequential_run():
     with pytest.raises(fg.NumericalError) as bat:
         fg.run(g, sched, plan="batched")
     assert str(bat.value) == str(seq.value) and "s2" in str(bat.value)
+
+
+def test_the_compiled_plan_does_not_keep_its_schedule_alive():
+    import gc
+    import weakref
+
+    g = fg.Graph("pairs")
+    for k in range(AUTO_MIN):
+        g.source(f"x{k}", [0.0], [[1.0]], name=f"p{k}")
+        g.observe(f"x{k}", [1.0], [[1.0]], name=f"o{k}")
+    sched = fg.schedule(g)
+    post = fg.run(g, sched, plan="batched")
+    ref = weakref.ref(sched)
+    del sched, post
+    gc.collect()
+    assert ref() is None
