@@ -21,8 +21,9 @@ Rows of the table, all measured in this run:
     Where ``gtsam`` is importable (it is not a dependency), its linear ``GaussianFactorGraph`` on the same
     grid, eliminated for the means.
 
-Usage: ``python benchmarks/graphs.py [--quick]`` (``--quick``: one repeat, no 300 x 300 grid; the 300 x 300
-exact run is also skipped, saying why, when the 100 x 100 one takes more than :data:`SKIP_300_AFTER_S`).
+Usage: ``python benchmarks/graphs.py [--quick] [--with-300]`` (``--quick``: one repeat; the 300 x 300 grid
+runs only with ``--with-300``, and not even then when the 100 x 100 one takes more than
+:data:`SKIP_300_AFTER_S`: its graph build and exact solve took over 20 minutes here).
 
 Prints the table and, as its LAST line, one JSON object with ``tree4000_messages_per_s`` (the batched run),
 ``tree4000_sequential_messages_per_s``, ``tree4000_end_to_end_messages_per_s``, ``tree4000_build_s``,
@@ -171,6 +172,7 @@ def gtsam_grid(y: np.ndarray, repeat: int):
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="one repeat, no 300 x 300 grid")
+    p.add_argument("--with-300", action="store_true", help="also the 300 x 300 grid (slow: see the docstring)")
     args = p.parse_args(argv)
     repeat = 1 if args.quick else 3
     trees = {"tree4000": tree_row(lambda: walk(4000), repeat),
@@ -194,6 +196,9 @@ def main(argv=None) -> dict:
     skipped = ""
     if args.quick:
         skipped = "--quick"
+    elif not args.with_300:
+        skipped = ("pass --with-300 (building its 450,000-node graph and solving it took over 20 min on a shared "
+                   "two-core machine)")
     elif grids[100]["exact_s"] > SKIP_300_AFTER_S:
         # the marginals of the exact method cost about (unknowns x targets): 81 x the 100 x 100 grid's
         skipped = (f"the 100 x 100 grid took {grids[100]['exact_s']:.0f} s, more than {SKIP_300_AFTER_S:.0f} s; "
