@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from fgraph import cli
-from fgraph.exceptions import ParameterError
 from i2c.graph import I2CPriors, LinearGaussianDynamics
 from i2c.inference import solve_i2c
 from i2c.lqr import CostObservation, LQRProblem, solve_lqr
+from i2c.table2 import ALGORITHMS, TASKS, check_names, optimise, table2_seeds
 
 __all__ = ["COMMANDS", "TABLE2_COLUMNS", "appendix_c1_problem", "build_parser", "lqr_equivalence", "main",
            "table2"]
@@ -165,8 +165,6 @@ def _add_lqr_equivalence(sub) -> None:
 #: Columns of ``table2.csv`` (and keys of the JSON rows).
 TABLE2_COLUMNS = ("task", "algorithm", "predicted_cost", "evaluated_mean", "evaluated_std", "ratio",
                   "seconds_per_iteration")
-TASKS = ("pendulum", "cartpole", "double_cartpole")
-ALGORITHMS = ("i2c", "ilqr", "gps")
 PAPER_TABLE2 = {  # Watson et al. 2019, Table 2: predicted cost, evaluated mean (100 trials)
     ("pendulum", "i2c"): (1.35e4, 1.37e4), ("pendulum", "ilqr"): (1.66e4, 1.11e5), ("pendulum", "gps"): (2.00e4, 7.01e4),
     ("cartpole", "i2c"): (1.73e5, 1.74e5), ("cartpole", "ilqr"): (1.14e5, 1.76e7), ("cartpole", "gps"): (1.65e5, 2.94e6),
@@ -175,23 +173,6 @@ PAPER_TABLE2 = {  # Watson et al. 2019, Table 2: predicted cost, evaluated mean 
 }
 # The printed Table 2 repeats the cartpole's evaluated iLQR and GPS costs (1.76e7, 2.94e6) in the double
 # cartpole's row, a misprint: the authors' stored evaluation data give 1.75e8 and 2.08e7, used above.
-
-
-def _optimise(env, algorithm: str, iterations, seed: int, init_noise: float, progress: bool,
-              about: str | None = None) -> dict:
-    """Run one algorithm; returns its controller, plan, cost curve and timing."""
-    if algorithm == "i2c":
-        from i2c.nonlinear import i2c_solve
-
-        r = i2c_solve(env, iterations=iterations, seed=seed, init_noise=init_noise, progress=progress,
-                      patience=10**9, about=about)
-        return dict(K=r.K, k=r.k, xs=np.array(r.x_mean), us=np.array(r.u_mean), costs=np.array(r.predicted_cost),
-                    predicted=r.final_cost, seconds=r.seconds_per_iteration)
-    from i2c.baselines import gps, ilqr
-
-    r = (ilqr if algorithm == "ilqr" else gps)(env, iterations=iterations, seed=seed, progress=progress)
-    return dict(K=r.K, k=r.k, xs=np.array(r.xs), us=np.array(r.us), costs=np.array(r.costs),
-                predicted=float(r.predicted_cost), seconds=float(r.seconds_per_iteration))
 
 
 def _figure_costs(path: Path, task: str, runs: dict) -> None:
@@ -213,7 +194,7 @@ def _figure_costs(path: Path, task: str, runs: dict) -> None:
 def _figure_trajectories(path: Path, env, runs: dict) -> None:
     from matplotlib.figure import Figure
 
-    names = _state_names(env)
+    names = _statecheck_names(env)
     rows = env.dim_x + env.dim_u
     fig = Figure(figsize=(9, 1.6 * rows + 0.6), layout="constrained")
     axes = fig.subplots(rows, 1, sharex=True)
@@ -233,7 +214,7 @@ def _figure_trajectories(path: Path, env, runs: dict) -> None:
     fig.savefig(path, dpi=110)
 
 
-def _state_names(env) -> list:
+def _statecheck_names(env) -> list:
     return {"pendulum": ["θ", "θ̇"], "cartpole": ["x", "θ", "ẋ", "θ̇"],
             "double_cartpole": ["x", "θ₁", "θ₂", "ẋ", "θ̇₁", "θ̇₂"]}.get(env.name, [f"x{i}" for i in range(env.dim_x)])
 
@@ -272,7 +253,7 @@ def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int 
     """
     from i2c import envs
 
-    tasks, algorithms = _names(tasks, TASKS, "task"), _names(algorithms, ALGORITHMS, "algorithm")
+    tasks, algorithms = check_names(tasks, TASKS, "task"), check_names(algorithms, ALGORITHMS, "algorithm")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -282,7 +263,7 @@ def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int 
         for alg in algorithms:
             if progress:
                 print(f"[table2] {task}: optimising with {alg} ...", file=sys.stderr, flush=True)
-            run = _optimise(env, alg, iterations, seed, init_noise, progress, about)
+            run = optimise(env, alg, iterations, seed, init_noise, progress, about)
             ro = env.rollout(run["K"], run["k"], trials=trials, seed=seed, noise=True)
             mean, std = float(np.mean(ro.costs)), float(np.std(ro.costs))
             rows.append(dict(task=task, algorithm=alg, predicted_cost=run["predicted"], evaluated_mean=mean,
@@ -299,16 +280,6 @@ def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int 
             pass
     _write_table2(out, rows, variant)
     return rows
-
-
-def _names(given, valid: tuple, what: str) -> tuple:
-    """``given`` (a name or a sequence of names) as a tuple of names among ``valid``."""
-    names = (given,) if isinstance(given, str) else tuple(given)
-    bad = [n for n in names if n not in valid]
-    if bad or not names:
-        raise ParameterError(f"unknown {what}(s) {bad}; expected names among {list(valid)}" if bad
-                             else f"no {what} given; expected names among {list(valid)}")
-    return names
 
 
 def _write_table2(out: Path, rows: list, variant: str) -> None:
@@ -339,8 +310,7 @@ def _print_table2(rows: list) -> None:
 
 def _run_table2(args) -> int:
     if args.seeds > 1:
-        from i2c.table2 import table2_seeds
-
+        
         res = table2_seeds(args.out, tasks=args.tasks, algorithms=args.algorithms, seeds=args.seeds,
                            first_seed=args.seed, trials=args.trials, iterations=args.iterations,
                            variant=args.variant, init_noise=args.init_noise, about=args.about)

@@ -26,7 +26,11 @@ import numpy as np
 
 from fgraph.exceptions import ParameterError
 
-__all__ = ["POLES", "SwingUp", "swung_up", "table2_seeds", "SEED_COLUMNS"]
+__all__ = ["TASKS", "ALGORITHMS", "POLES", "SwingUp", "swung_up", "optimise", "check_names", "table2_seeds",
+           "SEED_COLUMNS"]
+
+TASKS = ("pendulum", "cartpole", "double_cartpole")
+ALGORITHMS = ("i2c", "ilqr", "gps")
 
 #: The pole angles and the cart position in each task's state (``None``: no cart).
 POLES = {"pendulum": ((0,), None), "cartpole": ((1,), 0), "double_cartpole": ((1, 2), 0)}
@@ -92,6 +96,34 @@ def swung_up(env, xs, criterion: SwingUp = SwingUp()) -> np.ndarray:
     return ok
 
 
+def optimise(env, algorithm: str, iterations, seed: int, init_noise: float, progress: bool,
+              about: str | None = None) -> dict:
+    """Run one algorithm on an environment: its controller ``K, k``, plan ``xs, us``, cost curve and seconds
+    per iteration (a dict)."""
+    if algorithm == "i2c":
+        from i2c.nonlinear import i2c_solve
+
+        r = i2c_solve(env, iterations=iterations, seed=seed, init_noise=init_noise, progress=progress,
+                      patience=10**9, about=about)
+        return dict(K=r.K, k=r.k, xs=np.array(r.x_mean), us=np.array(r.u_mean), costs=np.array(r.predicted_cost),
+                    predicted=r.final_cost, seconds=r.seconds_per_iteration)
+    from i2c.baselines import gps, ilqr
+
+    r = (ilqr if algorithm == "ilqr" else gps)(env, iterations=iterations, seed=seed, progress=progress)
+    return dict(K=r.K, k=r.k, xs=np.array(r.xs), us=np.array(r.us), costs=np.array(r.costs),
+                predicted=float(r.predicted_cost), seconds=float(r.seconds_per_iteration))
+
+
+def check_names(given, valid: tuple, what: str) -> tuple:
+    """``given`` (a name or a sequence of names) as a tuple of names among ``valid``."""
+    names = (given,) if isinstance(given, str) else tuple(given)
+    bad = [n for n in names if n not in valid]
+    if bad or not names:
+        raise ParameterError(f"unknown {what}(s) {bad}; expected names among {list(valid)}" if bad
+                             else f"no {what} given; expected names among {list(valid)}")
+    return names
+
+
 def _iqr(v) -> float:
     q1, q3 = np.percentile(v, [25, 75])
     return float(q3 - q1)
@@ -107,7 +139,7 @@ def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 
     out : str or Path
         Folder for ``table2_seeds.md``, ``.csv``, ``.json`` and ``costs_over_seeds.png``.
     tasks, algorithms : sequence of str, optional
-        Default: all of :data:`i2c.experiments.TASKS` and :data:`i2c.experiments.ALGORITHMS`.
+        Default: all of :data:`TASKS` and :data:`ALGORITHMS`.
     seeds : int
         Planning seeds ``first_seed .. first_seed + seeds - 1``.
     first_seed : int
@@ -130,10 +162,9 @@ def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 
         :data:`SEED_COLUMNS`, and one run per (task, algorithm, seed).
     """
     from i2c import envs
-    from i2c.experiments import ALGORITHMS, TASKS, _names, _optimise
 
-    tasks = _names(TASKS if tasks is None else tasks, TASKS, "task")
-    algorithms = _names(ALGORITHMS if algorithms is None else algorithms, ALGORITHMS, "algorithm")
+    tasks = check_names(TASKS if tasks is None else tasks, TASKS, "task")
+    algorithms = check_names(ALGORITHMS if algorithms is None else algorithms, ALGORITHMS, "algorithm")
     if isinstance(seeds, bool) or not isinstance(seeds, (int, np.integer)) or seeds < 1:
         raise ParameterError(f"seeds must be a positive integer, got {seeds!r}")
     out = Path(out)
@@ -147,7 +178,7 @@ def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 
                 if progress:
                     print(f"[table2] {task}/{alg}: seed {s} ({s - first_seed + 1}/{seeds})", file=sys.stderr,
                           flush=True)
-                run = _optimise(env, alg, iterations, s, init_noise, False, about)
+                run = optimise(env, alg, iterations, s, init_noise, False, about)
                 ro = env.rollout(run["K"], run["k"], trials=trials, seed=s, noise=True)
                 mine.append(dict(task=task, algorithm=alg, seed=s, predicted=float(run["predicted"]),
                                  evaluated=float(np.mean(ro.costs)), plan_up=bool(swung_up(env, run["xs"], criterion)),
