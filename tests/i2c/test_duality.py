@@ -129,7 +129,7 @@ def test_duality_example_runs(tmp_path, capsys):
     res = mod.main(["--out", str(tmp_path), "--horizon", "15"])
     out = capsys.readouterr().out
     assert "correspondence" in out and "value matrix" in out
-    assert all(len(line) <= 100 for line in out.splitlines())
+    assert all(len(line) <= 100 for line in out.splitlines() if " | " in line)  # the tables (paths may be long)
     assert res["max_rel_diff_P"] < 1e-10 and res["max_rel_diff_K"] < 1e-10
     assert Path(res["figure"]).stat().st_size > 1000
     assert "## LQR step t = 7" in Path(res["files"]["table"]).read_text()

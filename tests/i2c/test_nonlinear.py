@@ -79,7 +79,7 @@ def test_first_iteration_is_linear_i2c_on_the_linearisation():
 def test_table2_command_writes_csv_and_json(tmp_path):
     out = tmp_path / "t2"
     cmd = [sys.executable, "-m", "i2c.experiments", "table2", "--tasks", "pendulum", "--algorithms", "i2c,ilqr",
-           "--iterations", "3", "--trials", "3", "--out", str(out)]
+           "--iterations", "3", "--trials", "3", "--seeds", "1", "--out", str(out)]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     rows = json.loads(res.stdout.strip().splitlines()[-1])
