@@ -48,9 +48,17 @@ test-latest: browser
 	.venv-latest/bin/python -m pip install -q --upgrade --upgrade-strategy eager -e '.[test,plot]'
 	MPLBACKEND=Agg .venv-latest/bin/python -m pytest -q -n 2
 
-# the documentation pages (docs/): links, module names and code blocks checked
-docs: $(STAMP)
+# the documentation site (the docs extra: Sphinx, furo, numpydoc, myst-nb): docs/check.py checks the pages'
+# links, module names and code blocks, then Sphinx builds docs/_build/html with warnings as errors, running
+# every tutorial notebook (docs/tutorials/) on the way
+$(VENV)/.docs: $(STAMP)
+	$(PIP) -e '.[test,plot,docs]'
+	touch $(VENV)/.docs
+
+docs: $(VENV)/.docs sysdeps
 	MPLBACKEND=Agg $(BIN)/python docs/check.py
+	MPLBACKEND=Agg $(BIN)/python -m sphinx -b html -W --keep-going -q docs docs/_build/html
+	@echo "docs: the site is docs/_build/html/index.html"
 
 bench: $(VENV)/.bench
 	$(BIN)/python benchmarks/performance.py
@@ -74,4 +82,4 @@ mutants: $(VENV)/.mutation
 	$(BIN)/python .ci/mutation_rate.py
 
 clean:
-	rm -rf $(VENV) .venv-latest out .pytest_cache mutants
+	rm -rf $(VENV) .venv-latest out .pytest_cache mutants docs/_build docs/api/generated

@@ -44,7 +44,7 @@ def problems_of(page: Path) -> list:
 
 def main() -> int:
     sys.path.insert(0, str(ROOT))
-    pages = sorted(DOCS.rglob("*.md"))
+    pages = sorted(p for p in DOCS.rglob("*.md") if "_build" not in p.relative_to(DOCS).parts)
     found = [p for page in pages for p in problems_of(page)]
     for line in found:
         print(line, file=sys.stderr)
