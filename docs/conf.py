@@ -8,7 +8,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-os.environ.setdefault("MPLBACKEND", "Agg")
+# the notebooks' kernels inherit this environment: without MPLBACKEND, ipykernel shows figures inline
+# (make docs sets Agg for docs/check.py; headless matplotlib picks Agg by itself)
+os.environ.pop("MPLBACKEND", None)
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 project = "fgraph"

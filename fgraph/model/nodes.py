@@ -276,7 +276,7 @@ class Node:
 
 
 class Equality(Node):
-    """Equality constraint of any degree: ``f(x1, ..., xk) = delta(x1 - x2) * ... * delta(x1 - xk)``.
+    """Equality constraint of any degree: ``f(x1, ..., xk) = prod_{i > 1} delta(x1 - xi)``.
 
     Parameters
     ----------
