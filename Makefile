@@ -83,4 +83,4 @@ mutants: $(VENV)/.mutation
 	$(BIN)/python .ci/mutation_rate.py
 
 clean:
-	rm -rf $(VENV) .venv-latest out .pytest_cache mutants docs/_build docs/api/generated
+	rm -rf $(VENV) .venv-latest out .pytest_cache mutants docs/_build docs/api/generated docs/api/fgraph.md docs/api/kalman.md docs/api/i2c.md
