@@ -51,6 +51,7 @@ nb_execution_raise_on_error = True
 nb_execution_timeout = 120
 nb_execution_show_tb = True
 nb_merge_streams = True
+nb_render_markdown_format = "myst"  # Markdown outputs (the duality table) with tables, as the pages
 
 # --- output
 html_theme = "furo"
