@@ -57,8 +57,8 @@ $(VENV)/.docs: $(STAMP)
 
 docs: $(VENV)/.docs sysdeps
 	MPLBACKEND=Agg $(BIN)/python docs/check.py
-	rm -rf docs/api/generated  # autosummary leaves the pages of names no longer public
-	MPLBACKEND=Agg $(BIN)/python -m sphinx -b html -W --keep-going -q docs docs/_build/html
+	rm -rf docs/api/generated  # autosummary leaves the pages of names no longer public; -E rereads every page, so every tutorial runs
+	MPLBACKEND=Agg $(BIN)/python -m sphinx -E -b html -W --keep-going -q docs docs/_build/html
 	@echo "docs: the site is docs/_build/html/index.html"
 
 bench: $(VENV)/.bench
