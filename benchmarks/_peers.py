@@ -6,9 +6,21 @@ them without shadowing the ``kalman`` package.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from kalman import LGSSM
+
+
+def best_of(f, repeat: int):
+    """``(seconds, result)``: the fastest of ``repeat`` calls of ``f()`` and the last call's result."""
+    times, out = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = f()
+        times.append(time.perf_counter() - t0)
+    return min(times), out
 
 
 def random_model(n, m, seed):

@@ -53,6 +53,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import fgraph as fg
+from benchmarks._peers import best_of as _best  # noqa: E402
 
 
 def _load(name: str, path: Path):
@@ -96,15 +97,6 @@ def random_tree(n: int, seed: int = 0) -> fg.Graph:
         g.addition(f"x{k}", f"x{parent[k]}", f"w{k}", name=f"plus{k}")
         g.observe(f"x{k}", [y[k]], [[1.0]], name=f"y{k}")
     return g
-
-
-def _best(f, repeat: int):
-    times, out = [], None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = f()
-        times.append(time.perf_counter() - t0)
-    return min(times), out
 
 
 def tree_row(build, repeat: int) -> dict:

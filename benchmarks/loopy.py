@@ -47,7 +47,6 @@ import inspect
 import json
 import pstats
 import sys
-import time
 import warnings
 from pathlib import Path
 
@@ -58,6 +57,7 @@ import scipy.sparse.linalg as spla
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import fgraph as fg
+from benchmarks._peers import best_of as _best  # noqa: E402
 
 def _example():
     """The grid of ``examples/loopy.py`` (its builder, variances and neighbour pairs), loaded by path: this
@@ -107,15 +107,6 @@ def exact_sparse(y: np.ndarray, block: int = 512):
         E[cols, np.arange(len(cols))] = 1.0
         var[cols] = lu.solve(E)[cols, np.arange(len(cols))]
     return mean.reshape(n, n), var.reshape(n, n)
-
-
-def _best(f, repeat: int):
-    times, out = [], None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = f()
-        times.append(time.perf_counter() - t0)
-    return min(times), out
 
 
 def _loopy(g, n, repeat, damping, profile, **kw):
