@@ -181,12 +181,7 @@ class SigmaPoints(Approximation):
         L = definite_factor(P)
         if L is None:
             return self._slr_singular(f, m, P, xi, wm, wc, out_dim, what)
-        X = m[..., None, :] + xi @ la.T(L)
-        Y = _evaluate(f, X, out_dim, what)  # (..., k, m)
-        ybar = wm @ Y
-        dY = Y - ybar[..., None, :]
-        S = la.T(dY * wc[:, None]) @ dY
-        G = la.T(xi * wc[:, None]) @ dY  # (..., n, m): C = L G
+        ybar, dY, S, G = _point_moments(f, m, L, xi, wm, wc, out_dim, what)  # G (..., n, m): C = L G
         # A = C' P^-1 = G' L^-1; Omega = S - G' G, as the weighted Gram matrix of the regression's residuals
         # (the rules' points have sum wc xi xi' = I), which keeps it PSD where the weights are
         A = la.T(np.linalg.solve(la.T(L), G))
@@ -200,13 +195,8 @@ class SigmaPoints(Approximation):
         tol = 1e-12 * np.maximum(np.abs(w).max(axis=-1, keepdims=True), 1e-300)
         pos = w > tol
         root = np.where(pos, np.sqrt(np.where(pos, w, 0.0)), 0.0)
-        L = U * root[..., None, :]
-        X = m[..., None, :] + xi @ la.T(L)
-        Y = _evaluate(f, X, out_dim, what)
-        ybar = wm @ Y
-        dY = Y - ybar[..., None, :]
-        S = la.T(dY * wc[:, None]) @ dY
-        G = (la.T(xi * wc[:, None]) @ dY) * pos[..., :, None]  # eigen coordinates, range only
+        ybar, dY, S, G = _point_moments(f, m, U * root[..., None, :], xi, wm, wc, out_dim, what)
+        G = G * pos[..., :, None]  # eigen coordinates, range only
         inv_root = np.where(pos, 1.0 / np.where(pos, root, 1.0), 0.0)
         A_range = la.T(G * inv_root[..., :, None]) @ la.T(U)  # G' diag(1/root) U' on the range
         J = _jac(f, m, self.jacobian, what)
@@ -363,6 +353,15 @@ def approximation(spec) -> Approximation:
         return APPROXIMATIONS[spec]()
     raise ParameterError(f"unknown approximation {spec!r}; expected an fgraph Approximation or one of "
                          f"{sorted(APPROXIMATIONS)}")
+
+
+def _point_moments(f, m, L, xi, wm, wc, out_dim, what):
+    """``f`` on the points ``m + L xi_k`` in one call: the weighted mean ``ybar (..., m)``, the deviations
+    ``dY (..., k, m)``, their covariance ``S (..., m, m)`` and ``G = sum_k wc_k xi_k dY_k' (..., n, m)``."""
+    Y = _evaluate(f, m[..., None, :] + xi @ la.T(L), out_dim, what)  # (..., k, m)
+    ybar = wm @ Y
+    dY = Y - ybar[..., None, :]
+    return ybar, dY, la.T(dY * wc[:, None]) @ dY, la.T(xi * wc[:, None]) @ dY
 
 
 def _residual_gram(dY, xi, G, wc):

@@ -59,9 +59,7 @@ def _linearize(node, msgs):
     mean, P, dims = input_belief(msgs)
     if node.is_linearized:
         return node.A, node.b, node.Omega, mean, P, dims
-    f = node.stacked(dims)
-    A, b, Om = node.approximation.slr(f, mean, P, out_dim=node.out_dim, what=f"nonlinear node {node.name!r}")
-    return A, b, Om, mean, P, dims
+    return node.regression(mean, P, dims) + (mean, P, dims)
 
 
 def _st_out(node, st):
@@ -105,20 +103,29 @@ def nonlinear_in_canonical(node, x_fwd, y, *others, out):
     order = list(node.inputs)
     rest = iter(others)
     msgs = [x_fwd if i == out else next(rest) for i in order]
-    A, b, Om, mean, P, dims = _linearize(node, msgs)
-    return _backward(node, A, b, Om, mean, P, dims, order.index(out), y, others)
+    A, b, Om, _, _, dims = _linearize(node, msgs)
+    return _backward(A, b, Om, dims, order.index(out), y, others)
 
 
-def _backward(node, A, b, Om, mean, P, dims, j, y, others):
-    """The message to input ``j`` through ``out = A z + b + e`` with the other inputs integrated out under
-    their forward messages (``mean``, ``P``: the stacked inputs; input ``j``'s block is not read)."""
-    cuts = np.cumsum((0,) + dims)
+def _split(A, b, Om, dims, j, others):
+    """``out = A_j x_j + v``: the columns ``A_j`` of input ``j`` and the mean and covariance of ``v``, the
+    other inputs (under their forward messages ``others``, in interface order) through their columns plus
+    ``b`` and the noise ``N(0, Omega)``."""
+    cuts = np.cumsum((0,) + tuple(dims))
     Aj = A[..., :, cuts[j]:cuts[j + 1]]
+    if not others:
+        return Aj, b, Om
     keep = np.ones(cuts[-1], bool)
     keep[cuts[j]:cuts[j + 1]] = False
     A_o = A[..., :, keep]
-    c = la.mv(A_o, mean[..., keep]) + b
-    V = la.sym(la.congruence(la.T(A_o), P[..., keep, :][..., :, keep]) + Om)
+    mean, P, _ = input_belief(list(others))
+    return Aj, la.mv(A_o, mean) + b, la.sym(la.congruence(la.T(A_o), P) + Om)
+
+
+def _backward(A, b, Om, dims, j, y, others):
+    """The message to input ``j`` (canonical ``y`` on ``out``) through ``out = A z + b + e`` with the other
+    inputs integrated out under their forward messages."""
+    Aj, c, V = _split(A, b, Om, dims, j, others)
     v = Gaussian("moments", -c, V, _scale(others) if others else 0.0)
     on_Ax = sum_mixed(v, y)  # the message on A_j x_j: mu_out convolved with the rest
     return Gaussian("canonical", la.mv(la.T(Aj), on_Ax._xi), la.sym(la.congruence(Aj, on_Ax._prec)),
@@ -150,15 +157,7 @@ def _st_in_linearized(node, st):
 @register("nonlinear", "*", OutAndOthers(), "canonical", check=_st_in_linearized, wants_out=True)
 def nonlinear_in_linearized(node, y, *others, out):
     """Backward to an input through the node's own linearisation (no linearisation point needed)."""
-    order = list(node.inputs)
-    j = order.index(out)
-    dims = node.in_dims
-    n = dims[j]
-    batch = np.broadcast_shapes(y.batch_shape, *(m.batch_shape for m in others))
-    dummy = Gaussian("moments", np.zeros(batch + (n,)), np.zeros(batch + (n, n)), 0.0)
-    rest = iter(others)
-    mean, P, _ = input_belief([dummy if i == out else next(rest) for i in order])
-    return _backward(node, node.A, node.b, node.Omega, mean, P, dims, j, y, others)
+    return _backward(node.A, node.b, node.Omega, node.in_dims, node.inputs.index(out), y, others)
 
 
 @register("nonlinear", "*", OutAndOthers(), "canonical", check=_st_in_vague, wants_out=True, priority=-0.5)
@@ -192,21 +191,7 @@ def nonlinear_in_linearized_moments(node, y, *others, out):
     """Backward to an input of a linearised node from a definite moment-form message on ``out`` (an
     observation's): the likelihood ``N(m_y; A_j x + c, V_y + V)`` of the input, ``V`` the noise and the other
     inputs' spread."""
-    order = list(node.inputs)
-    j = order.index(out)
-    dims = node.in_dims
-    cuts = np.cumsum((0,) + dims)
-    A = node.A
-    Aj = A[..., :, cuts[j]:cuts[j + 1]]
-    keep = np.ones(cuts[-1], bool)
-    keep[cuts[j]:cuts[j + 1]] = False
-    if others:
-        mean, P, _ = input_belief(list(others))
-        A_o = A[..., :, keep]
-        c = la.mv(A_o, mean) + node.b
-        V = la.congruence(la.T(A_o), P) + node.Omega
-    else:
-        c, V = node.b, node.Omega
+    Aj, c, V = _split(node.A, node.b, node.Omega, node.in_dims, node.inputs.index(out), others)
     S = la.sym(y._cov + V)
     what = f"noise of the message into linearised node {node.name!r} (V_out + Omega)"
     L = la.chol(S, what)
