@@ -24,7 +24,8 @@ from fgraph.exceptions import FGraphError, GraphError, ParameterError
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.nodes import per_step
 from fgraph.model.nonlinear import Nonlinear
-from fgraph.inference.linearize import Convergence, IteratedPosterior, input_posterior
+from fgraph.inference.linearize import (Convergence, IteratedPosterior, belief_change, check_iteration,
+                                        input_posterior)
 from fgraph.inference.schedule import Inbound, schedule as _schedule
 from fgraph.rules.nonlinear import input_belief
 
@@ -75,18 +76,11 @@ def _with_linearizations(chain: Chain, lins: dict) -> Chain:
     for name, (A, b, Om) in lins.items():
         node = sec.nodes[name]
         dims = tuple(sec.edges[sec.conn[name][i]].dim for i in node.inputs)
-        base = node.adaptive()
-        base.in_dims = dims
-        lin = base.linearized(per_step(A), per_step(b), per_step(Om))
+        lin = node.linearized(per_step(A), per_step(b), per_step(Om), in_dims=dims)
         lin.name = name
         nodes[name] = lin
     return Chain(sec.copy(nodes=nodes), chain.length, chain.carry, head=chain.head, tail=chain.tail,
                  name=chain.name)
-
-
-def _slr(node, name, dims, mean, cov):
-    return node.approximation.slr(node.stacked(dims), mean, cov, out_dim=node.out_dim,
-                                  what=f"nonlinear node {name!r}")
 
 
 def _first_pass(chain: Chain) -> dict:
@@ -135,11 +129,9 @@ def _linearized_at(sec, node, name, msgs, boundary, record: list):
         raise GraphError(f"nonlinear node {name!r}: the forward messages of its inputs are not known when the "
                          f"section's forward pass needs them, so it has no point to linearise about") from None
     mean, P, dims = input_belief(ins)
-    lin = _slr(node, name, dims, mean, P)
+    lin = node.regression(mean, P, dims)
     record.append(lin)
-    new = node.adaptive()
-    new.in_dims = dims
-    new = new.linearized(*lin)
+    new = node.linearized(*lin, in_dims=dims)
     new.name = name
     return new
 
@@ -175,14 +167,8 @@ def linearize_chain(chain: Chain, about=None) -> Chain:
         belief = input_posterior(sections, n)
         node = sec.nodes[n]
         dims = tuple(sec.edges[sec.conn[n][i]].dim for i in node.inputs)
-        lins[n] = _slr(node, n, dims, belief.mean, belief.cov)
+        lins[n] = node.regression(belief.mean, belief.cov, dims)
     return _with_linearizations(chain, lins)
-
-
-def _change(old, new) -> float:
-    dm = np.max(np.abs(new.mean - old.mean) / (1.0 + np.abs(old.mean)))
-    dc = np.max(np.abs(new.cov - old.cov)) / max(float(np.max(np.abs(old.cov))), 1e-300)
-    return float(max(dm, dc))
 
 
 def iterate_chain(chain: Chain, *, iterations: int = 0, tol: float = 1e-9, run=None, start=None, **options):
@@ -207,10 +193,7 @@ def iterate_chain(chain: Chain, *, iterations: int = 0, tol: float = 1e-9, run=N
     IteratedPosterior
         The last linearised chain's posterior, that chain (as ``graph``) and the convergence record.
     """
-    if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 0:
-        raise ParameterError(f"iterations must be a non-negative integer, got {iterations!r}")
-    if not (np.isfinite(tol) and tol >= 0):
-        raise ParameterError(f"tol must be a non-negative number, got {tol!r}")
+    check_iteration(iterations, tol)
     if start is None:
         lin = linearize_chain(chain)
         post = run(lin, **options)
@@ -225,7 +208,7 @@ def iterate_chain(chain: Chain, *, iterations: int = 0, tol: float = 1e-9, run=N
         except FGraphError as exc:
             raise type(exc)(f"iterated linearisation of chain {chain.name!r}, relinearisation "
                             f"{len(changes) + 1}: {exc}") from None
-        changes.append(_change(old, post.marginal()))
+        changes.append(belief_change(old, post.marginal()))
         if changes[-1] <= tol:
             break
     conv = Convergence(len(changes), np.asarray(changes), bool(changes) and changes[-1] <= tol, float(tol))

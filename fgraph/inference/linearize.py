@@ -27,7 +27,7 @@ from fgraph.rules.nonlinear import input_belief
 from fgraph.inference.engine import Posterior, infer as _infer
 
 __all__ = ["nonlinear_nodes", "input_posterior", "linearize", "linearize_in_order", "iterate", "Convergence",
-           "IteratedPosterior"]
+           "IteratedPosterior", "belief_change", "check_iteration"]
 
 
 def nonlinear_nodes(graph: Graph) -> list:
@@ -70,8 +70,7 @@ def input_posterior(post: Posterior, name: str) -> Gaussian:
     if node.is_linearized:
         A, b, Om = node.A, node.b, node.Omega
     else:
-        A, b, Om = node.approximation.slr(node.stacked(dims), mean, P, out_dim=node.out_dim,
-                                          what=f"nonlinear node {name!r}")
+        A, b, Om = node.regression(mean, P, dims)
     back = _inbound(post, name, "out").to("canonical")
     on_Az = sum_mixed(Gaussian("moments", -b, Om, 0.0), back)
     joint_back = Gaussian("canonical", la.mv(la.T(A), on_Az._xi), la.sym(la.congruence(A, on_Az._prec)), 0.0)
@@ -125,7 +124,7 @@ def _cut(graph: Graph, name: str) -> Nonlinear:
     node = graph.nodes[name]
     dims = tuple(graph.edges[graph.conn[name][i]].dim for i in node.inputs)
     m = node.out_dim
-    return _with_dims(node, dims).linearized(np.zeros((m, sum(dims))), np.zeros(m), np.eye(m))
+    return node.linearized(np.zeros((m, sum(dims))), np.zeros(m), np.eye(m), in_dims=dims)
 
 
 def _belief(post: Posterior, graph: Graph, name: str) -> Gaussian:
@@ -187,15 +186,7 @@ def _linearized_about(graph: Graph, name: str, belief: Gaussian) -> Nonlinear:
     if belief.dim != sum(dims):
         raise ParameterError(f"linearize: the belief of node {name!r} has dimension {belief.dim}, its inputs "
                              f"{sum(dims)}")
-    A, b, Om = node.approximation.slr(node.stacked(dims), belief.mean, belief.cov, out_dim=node.out_dim,
-                                      what=f"nonlinear node {name!r}")
-    return _with_dims(node, dims).linearized(A, b, Om)
-
-
-def _with_dims(node: Nonlinear, dims: tuple) -> Nonlinear:
-    new = node.adaptive()
-    new.in_dims = tuple(dims)
-    return new
+    return node.linearized(*node.regression(belief.mean, belief.cov, dims), in_dims=dims)
 
 
 @dataclass(frozen=True)
@@ -243,15 +234,21 @@ class IteratedPosterior:
         return getattr(self.posterior, attr)
 
 
-def _change(old: dict, new: dict) -> float:
-    worst = 0.0
-    for n, b in new.items():
-        a = old[n]
-        dm = np.max(np.abs(b.mean - a.mean) / (1.0 + np.abs(a.mean)))
-        scale = max(float(np.max(np.abs(a.cov))), 1e-300)
-        dc = float(np.max(np.abs(b.cov - a.cov))) / scale
-        worst = max(worst, float(dm), dc)
-    return worst
+def belief_change(old: Gaussian, new: Gaussian) -> float:
+    """How far a belief moved: the largest change of its mean relative to ``1 + |mean|``, or of its
+    covariance relative to the covariance's scale (the measure of :class:`Convergence`)."""
+    dm = np.max(np.abs(new.mean - old.mean) / (1.0 + np.abs(old.mean)))
+    dc = np.max(np.abs(new.cov - old.cov)) / max(float(np.max(np.abs(old.cov))), 1e-300)
+    return float(max(dm, dc))
+
+
+def check_iteration(iterations, tol) -> None:
+    """Refuse an iteration limit that is not a non-negative integer or a tolerance that is not a
+    non-negative number."""
+    if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 0:
+        raise ParameterError(f"iterations must be a non-negative integer, got {iterations!r}")
+    if not (np.isfinite(tol) and tol >= 0):
+        raise ParameterError(f"tol must be a non-negative number, got {tol!r}")
 
 
 def iterate(graph: Graph, targets=None, *, iterations: int = 20, tol: float = 1e-9, **options) -> IteratedPosterior:
@@ -273,10 +270,7 @@ def iterate(graph: Graph, targets=None, *, iterations: int = 20, tol: float = 1e
     -------
     IteratedPosterior
     """
-    if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 0:
-        raise ParameterError(f"iterations must be a non-negative integer, got {iterations!r}")
-    if not (np.isfinite(tol) and tol >= 0):
-        raise ParameterError(f"tol must be a non-negative number, got {tol!r}")
+    check_iteration(iterations, tol)
     names = nonlinear_nodes(graph)
     g = linearize_in_order(graph, **options) if names else graph
     post = _infer(g, targets, **options)
@@ -291,7 +285,7 @@ def iterate(graph: Graph, targets=None, *, iterations: int = 20, tol: float = 1e
         except FGraphError as exc:
             raise type(exc)(f"iterated linearisation, relinearisation {len(changes) + 1}: {exc}") from None
         new = {n: input_posterior(post, n) for n in names}
-        changes.append(_change(beliefs, new))
+        changes.append(max(belief_change(beliefs[n], new[n]) for n in names))
         beliefs = new
         if changes[-1] <= tol:
             break

@@ -134,7 +134,21 @@ class Nonlinear(Composite):
         """Whether the node holds a linearisation (and so is an exact linear-Gaussian factor)."""
         return self.A is not None
 
-    def linearized(self, A, b, Omega) -> "Nonlinear":
+    def regression(self, mean, cov, dims: tuple) -> tuple:
+        """The approximation's linearisation ``(A, b, Omega)`` of ``f`` about ``N(mean, cov)``.
+
+        Parameters
+        ----------
+        mean : array_like, shape (..., n)
+            Of the stacked inputs.
+        cov : array_like, shape (..., n, n)
+        dims : tuple of int
+            The inputs' dimensions (summing to ``n``).
+        """
+        return self.approximation.slr(self.stacked(dims), mean, cov, out_dim=self.out_dim,
+                                      what=f"nonlinear node {self.name!r}")
+
+    def linearized(self, A, b, Omega, *, in_dims=None) -> "Nonlinear":
         """A copy of this node (not in any graph) holding the linearisation ``out = A in + b + e``.
 
         Parameters
@@ -145,18 +159,22 @@ class Nonlinear(Composite):
         Omega : array_like, shape (..., m, m)
             Positive semidefinite. Per-step values (:func:`fgraph.per_step`) give a chain section a
             linearisation per step.
+        in_dims : sequence of int, optional
+            The inputs' dimensions, where the node does not know them yet.
         """
         new = copy.copy(self)
         new.name = None
         new.per_step = _steps(A=A, b=b, Omega=Omega)
+        if in_dims is not None:
+            new.in_dims = tuple(int(d) for d in in_dims)
         what = f"linearisation of nonlinear node {self.name!r}"
         A_ = check_matrix(A, f"{what}: A", rows=self.out_dim)
-        known = [d for d in self.in_dims if d is not None]
-        if len(known) == len(self.in_dims) and A_.shape[-1] != sum(known):
+        known = [d for d in new.in_dims if d is not None]
+        if len(known) == len(new.in_dims) and A_.shape[-1] != sum(known):
             raise DimensionError(f"{what}: A has {A_.shape[-1]} columns, the inputs have {sum(known)} dimensions")
-        if len(self.in_dims) == 1 and self.in_dims[0] is None:
+        if len(new.in_dims) == 1 and new.in_dims[0] is None:
             new.in_dims = (A_.shape[-1],)
-        elif None in self.in_dims:
+        elif None in new.in_dims:
             raise DimensionError(f"{what}: with several inputs their dimensions (in_dims) must be given")
         given = {"A": A, "b": b, "Omega": Omega}
         checked = {"A": A_, "b": check_vector(b, f"{what}: b", self.out_dim),
