@@ -71,9 +71,9 @@ def matched_messages(d: Duality, t: int, schedules=None) -> tuple:
     return k_lqr, k_dual
 
 
-def _dots(d: Duality, t: int | None, compact):
-    lqr_sched, dual_sched = _schedules(d)
-    hl = matched_messages(d, t, (lqr_sched, dual_sched)) if t is not None else (None, None)
+def _dots(d: Duality, t: int | None, compact, schedules):
+    lqr_sched, dual_sched = schedules
+    hl = matched_messages(d, t, schedules) if t is not None else (None, None)
     T = d.problem.horizon
     what = "" if t is None else f" (highlighted: step t = {t})"
     lqr = fg.view.to_dot(d.lqr.graph.graph, lqr_sched, compact=compact, highlight=hl[0],
@@ -124,7 +124,7 @@ def draw_side_by_side(d: Duality, out_dir, *, compact: int | bool | None = 3, st
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     T = d.problem.horizon
-    lqr_dot, dual_dot = _dots(d, T - 1 if step is None else step, compact)
+    lqr_dot, dual_dot = _dots(d, T - 1 if step is None else step, compact, _schedules(d))
     files = {"lqr_dot": out / f"{stem}_lqr.dot", "dual_dot": out / f"{stem}_dual.dot"}
     files["lqr_dot"].write_text(lqr_dot)
     files["dual_dot"].write_text(dual_dot)
@@ -192,16 +192,16 @@ def save_paired_steps(d: Duality, path, *, compact: int | bool | None = False) -
     Path
     """
     T = d.problem.horizon
+    schedules = _schedules(d)
     dots, labels = [], []
     steps = list(range(T - 1, -1, -1))
     for t in steps:
-        dots += list(_dots(d, t, compact))
+        dots += list(_dots(d, t, compact, schedules))
         labels.append(f"LQR step t = {t}  |  dual step k = {T - t}")
     svgs = fg.view.render_many(dots, "svg")
-    lqr_sched, dual_sched = _schedules(d)
     frames = []
     for i, t in enumerate(steps):
-        k_lqr, k_dual = matched_messages(d, t, (lqr_sched, dual_sched))
+        k_lqr, k_dual = matched_messages(d, t, schedules)
         prec = d.P[t]  # the backward message's precision on x_t over alpha (read by solve_lqr)
         vals = (_matrix_html(f"LQR message {k_lqr}: precision / alpha = P_{t}", prec)
                 + _matrix_html(f"dual message {k_dual}: covariance Pi_{T - t}", d.P_dual[t])
