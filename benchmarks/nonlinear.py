@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 import warnings
 from pathlib import Path
 
@@ -35,6 +34,7 @@ from kalman import (  # noqa: E402
     posterior_linearization_smoother,
     sigma_point_smoother,
 )
+from benchmarks._peers import best_of  # noqa: E402
 from tests.kalman.test_sigma import coupled, simulate  # noqa: E402
 
 METHODS = ("EKS", "IEKS", "UKS", "CKS", "GHKS", "IPLS")
@@ -144,22 +144,17 @@ def filterpy_uks(model, y):
     return ukf.rts_smoother(xs, Ps)
 
 
-def best_of(fn, repeat):
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * min(times)
+def best_ms(fn, repeat):
+    return 1e3 * best_of(fn, repeat)[0]
 
 
 def speed(repeat):
     model = coupled()
     y = simulate(model, 1000, seed=1)
-    t_fp = best_of(lambda: filterpy_uks(model, y), repeat)
-    t_uks = best_of(lambda: sigma_point_smoother(model, y, approximation=fg.Unscented(kappa=0.0)), repeat)
-    t_ipls = best_of(lambda: posterior_linearization_smoother(model, y, iterations=10, tol=0.0), repeat)
-    t_first = best_of(lambda: sigma_point_smoother(model, y, approximation=fg.Cubature()), repeat)
+    t_fp = best_ms(lambda: filterpy_uks(model, y), repeat)
+    t_uks = best_ms(lambda: sigma_point_smoother(model, y, approximation=fg.Unscented(kappa=0.0)), repeat)
+    t_ipls = best_ms(lambda: posterior_linearization_smoother(model, y, iterations=10, tol=0.0), repeat)
+    t_first = best_ms(lambda: sigma_point_smoother(model, y, approximation=fg.Cubature()), repeat)
     return {"ukf_rts_T1000_filterpy_ms": t_fp, "uks_T1000_ours_ms": t_uks, "ipls_T1000_ms": t_ipls,
             "ipls_10_iterations_ms": t_ipls - t_first}
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 from fgraph.exceptions import ParameterError
 from fgraph.model.graph import Graph
-from fgraph.model.composites import Composite
+from fgraph.model.composites import Composite, InputBlock, MeasurementBlock, Stack
 from fgraph.model.graph import inside
 from fgraph.model.nodes import Addition, Equality, MatMul, Observation, Source
 
@@ -335,8 +335,6 @@ def _html(text: str) -> str:
 
 def _legend_rows(model: _Model, messages: bool, forward: str, backward: str) -> list:
     """``(glyph, meaning)`` rows for what the drawing shows (glyphs as HTML-like label text)."""
-    from fgraph.model.composites import InputBlock, MeasurementBlock, Stack
-
     rows = []
     if messages:
         rows.append((f'<FONT COLOR="{forward}">&#8594; k</FONT>', "forward message number k"))
