@@ -12,9 +12,8 @@ import pytest
 import fgraph as fg
 import fgraph.inference.batched as batched
 from tests.dense import DenseModel
-from tests.fgraph.randgraph import random_tree
 from fgraph.inference.loopy import colours
-from tests.fgraph.test_property import _refused_correctly
+from tests.fgraph.test_property import _refused_correctly, proper_random_trees
 
 SCHEDULES = ["colours", "sweep"]
 RTOL = 1e-9  # relative to 1 + the largest entry of the reference's mean and covariance, as in test_property
@@ -124,21 +123,6 @@ def test_equality_of_two_wide_observations_into_a_tall_matrix(schedule):
     assert not np.allclose(res.marginal("yc").cov, np.eye(3), atol=1e-3)
 
 
-def _tree_cases(chunk: int):
-    """Random cycle-free graphs (``tests/fgraph/randgraph.py``) whose dense posterior is proper."""
-    seed = 300000 + chunk * 100000
-    while True:
-        seed += 1
-        rng = np.random.default_rng(seed)
-        g = random_tree(rng, int(rng.integers(2, 31)))
-        ref = DenseModel(g)
-        try:
-            ref.solve()
-        except (ValueError, np.linalg.LinAlgError):
-            continue  # improper or contradictory: no exact answer to compare with
-        yield seed, g, ref
-
-
 def _engine_refuses(g) -> bool:
     try:
         fg.schedule(g)
@@ -154,7 +138,7 @@ def test_random_trees_match_dense_reference(schedule, chunk):
     """Exact, or refused for a message without a Gaussian form, or not converged with the message missing:
     never a converged run with a wrong or missing belief."""
     compared, failures = 0, []
-    for seed, g, ref in _tree_cases(chunk):
+    for seed, g, ref in proper_random_trees(300000 + chunk * 100000):
         if compared == TREES_PER_CHUNK:
             break
         try:

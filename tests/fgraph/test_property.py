@@ -69,11 +69,11 @@ def _compare(g, ref, post, mode):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("chunk", range(CHUNKS))
-def test_random_trees_match_dense_reference(chunk):
-    compared, refused, seed = 0, 0, chunk * 100000
-    failures = []
-    while compared < PER_CHUNK:
+def proper_random_trees(first_seed: int):
+    """``(seed, graph, dense reference)`` of random cycle-free graphs (``tests/fgraph/randgraph.py``) from
+    the seeds after ``first_seed`` whose dense posterior is proper, without end."""
+    seed = first_seed
+    while True:
         seed += 1
         rng = np.random.default_rng(seed)
         g = random_tree(rng, int(rng.integers(2, 31)))
@@ -82,6 +82,16 @@ def test_random_trees_match_dense_reference(chunk):
             ref.solve()
         except (ValueError, np.linalg.LinAlgError):
             continue  # improper or contradictory: no exact answer to compare with
+        yield seed, g, ref
+
+
+@pytest.mark.parametrize("chunk", range(CHUNKS))
+def test_random_trees_match_dense_reference(chunk):
+    compared, refused = 0, 0
+    failures = []
+    for seed, g, ref in proper_random_trees(chunk * 100000):
+        if compared >= PER_CHUNK:
+            break
         try:
             posts = {mode: fg.infer(g, **opts) for mode, opts in MODES.items()}
         except fg.RuleNotFoundError as exc:
