@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import Sequence
 
 from fgraph.chain import Chain, run_chain, schedule_chain
-from fgraph.chain.linearize import chain_nonlinear_nodes, iterate_chain
+from fgraph.chain.linearize import chain_nonlinear_nodes, iterate_chain, needs_linearization, tail_nonlinear_nodes
 from fgraph.exceptions import GraphError, RuleNotFoundError, ScheduleError
 from fgraph.inference import engine
 from fgraph.inference.exact import infer_exact
@@ -50,7 +50,7 @@ def schedule(model: Graph | Chain, targets: Sequence[str] | None = None, **optio
         other = {k: v for k, v in options.items() if k not in keys and v}
         if targets is not None or other:
             raise ScheduleError("a chain is scheduled whole: only backward=, prefer=, method= and block= apply")
-        if chain_nonlinear_nodes(model, adaptive_only=True):
+        if needs_linearization(model):
             raise ScheduleError(f"chain {model.name!r} has nonlinear nodes without a linearisation, so it has no "
                                 f"plan of its own: fgraph.run or fgraph.infer linearise it per step first, or "
                                 f"schedule fgraph.chain.linearize_chain(chain)")
@@ -86,7 +86,7 @@ def run(model: Graph | Chain, schedule=None, **options):
     """
     _check_model(model, "run")
     if isinstance(model, Chain):
-        if schedule is None and chain_nonlinear_nodes(model, adaptive_only=True):
+        if schedule is None and needs_linearization(model):
             return iterate_chain(model, run=run_chain, **options)
         return run_chain(model, schedule, **options)
     return engine.run(model, schedule, **options)
@@ -123,7 +123,7 @@ def infer(model: Graph | Chain, targets: Sequence[str] | None = None, **options)
     if isinstance(model, Chain):
         if targets is not None:
             raise ScheduleError("a chain is inferred whole: no targets")
-        if "iterations" in options or "tol" in options or chain_nonlinear_nodes(model):
+        if "iterations" in options or "tol" in options or chain_nonlinear_nodes(model) or tail_nonlinear_nodes(model):
             return iterate_chain(model, run=run_chain, **options)
         return run_chain(model, None, **options)
     if options.get("method") == "exact":

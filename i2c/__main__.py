@@ -91,7 +91,7 @@ def demo(task: str = "pendulum", *, iterations: int | None = None, variant: str 
     env.render(res.x_mean, res.u_mean, path=out / "swingup.png", title=f"{task} swing-up planned by I2C")
     np.savez(out / "controller.npz", K=res.K, k=res.k, Sigma_k=res.Sigma_k, x=res.x_mean, u=res.u_mean)
     step = res.estep
-    ic = i2c_chain(step.graph.dynamics, step.graph.cost, step.graph.priors, step.graph.alpha)
+    ic = step.graph
     sched = _section_schedule(ic)
     view.render(ic.chain.section, sched, path=out / "section.svg", format="svg", show_forms=True)
     return summary

@@ -54,6 +54,7 @@ Examples
 from __future__ import annotations
 
 from collections.abc import Callable
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -74,7 +75,7 @@ __all__ = [
     "I2CResult",
     "chain_controller",
     "estep_chain",
-    "forward_points",
+    "read_estep",
     "i2c_chain",
     "alpha_kl",
     "estep",
@@ -164,10 +165,10 @@ def expected_cost(graph: I2CGraph, post) -> float:
     return total
 
 
-def _dof(cost: CostObservation) -> int:
-    ranks = [np.linalg.matrix_rank(W) for W in cost.Theta] if np.any(cost.Theta) else [0]
-    rf = np.linalg.matrix_rank(cost.Theta_f) if cost.Theta_f.size else 0
-    return int(sum(ranks) + rf)
+def _dof(Theta, Theta_f) -> int:
+    """Number of observed cost dimensions, ``sum_t rank(Theta_t)``, terminal included."""
+    terminal = int(np.linalg.matrix_rank(Theta_f)) if Theta_f is not None and Theta_f.size else 0
+    return int(np.sum(np.linalg.matrix_rank(Theta))) + terminal
 
 
 def _log_evidence(post):
@@ -223,7 +224,7 @@ def estep(dynamics: LinearGaussianDynamics, cost: CostObservation, priors: I2CPr
         filtered_cov=frozen(_sym(np.stack([f.cov[:n, :n] for f in filt]))),
         predicted_mean=frozen(np.stack([f.mean for f in pred])),
         predicted_cov=frozen(_sym(np.stack([f.cov for f in pred]))),
-        expected_cost=expected_cost(ig, post), mean_cost=cost.cost(x_mean, u_mean), dof=_dof(cost),
+        expected_cost=expected_cost(ig, post), mean_cost=cost.cost(x_mean, u_mean), dof=_dof(cost.Theta, cost.Theta_f),
         log_evidence=evidence,
     )
 
@@ -234,22 +235,61 @@ class I2CChain:
     """The stacked I2C graph as an :class:`fgraph.Chain` (one section, parameters per step).
 
     The section is the stacked layout of :mod:`i2c.graph` for one step: ``s = [x; u]`` with the input prior
-    on ``u``, the cost branch ``[E F] s`` observed with precision ``alpha Theta``, and the dynamics branch
-    ``x_next = [A B] s + w``, ``w ~ N(a, Sigma_eta)``; the head is the prior on ``x_0``, the tail the
-    terminal cost. Running it costs one section's schedule whatever the horizon, in parallel over time.
+    on ``u``, the cost branch (``[E F] s``, or the features ``h(s)`` as a nonlinear node,
+    :mod:`i2c.approximate`) observed with precision ``alpha Theta``, and the dynamics branch
+    (``x_next = [A B] s + w``, ``w ~ N(a, Sigma_eta)``, or ``f(s) + w``); the head is the prior on ``x_0``, the
+    tail the terminal cost on the edge ``cf``. Running it costs one section's schedule whatever the horizon,
+    in parallel over time.
+
+    Attributes
+    ----------
+    chain : fgraph.Chain
+    priors : I2CPriors
+    alpha : float
+    target : ndarray, shape (T, dz)
+        What the cost edge ``c`` is observed at (``z - e`` of a linear cost).
+    Theta : ndarray, shape (T, dz, dz)
+        The cost weights (precision ``alpha Theta``).
+    target_f, Theta_f : ndarray or None
+        The same for the terminal cost edge ``cf`` (None without one).
+    dynamics, cost : LinearGaussianDynamics, CostObservation or None
+        The linear models it was built from (:func:`i2c_chain`).
     """
 
     chain: fg.Chain
-    dynamics: LinearGaussianDynamics
-    cost: CostObservation
     priors: I2CPriors
     alpha: float
+    target: np.ndarray
+    Theta: np.ndarray
+    target_f: np.ndarray | None = None
+    Theta_f: np.ndarray | None = None
+    dynamics: LinearGaussianDynamics | None = None
+    cost: CostObservation | None = None
     layout: str = "chain"
 
     @property
     def horizon(self) -> int:
         """Number of steps ``T``."""
-        return self.dynamics.horizon
+        return self.priors.horizon
+
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return self.priors.x0_mean.shape[-1]
+
+    @property
+    def m(self) -> int:
+        """Input dimension."""
+        return self.priors.u_mean.shape[-1]
+
+    @property
+    def dof(self) -> int:
+        """Number of observed cost dimensions, ``sum_t rank(Theta_t)`` (terminal included)."""
+        return _dof(self.Theta, self.Theta_f)
+
+    def replace(self, **changes) -> "I2CChain":
+        """A copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
 
 
 def i2c_chain(dynamics: LinearGaussianDynamics, cost: CostObservation, priors: I2CPriors,
@@ -274,21 +314,35 @@ def i2c_chain(dynamics: LinearGaussianDynamics, cost: CostObservation, priors: I
     head = fg.Graph("x0 prior")
     head.source("x", pr.x0_mean, pr.x0_cov, name="x0prior")
     tail = None
-    if c.E_f.shape[0]:
+    terminal = bool(c.E_f.shape[0])
+    if terminal:
         tail = fg.Graph("terminal cost")
         tail.matmul(c.E_f, "cf", "x_next", name="Ef", label="E_f")
         tail.observe("cf", c.z_f - c.e_f, precision=alpha * c.Theta_f, name="cost_f")
     chain = fg.Chain(sec, d.horizon, carry=("x", "x_next"), head=head, tail=tail, name="I2C")
-    return I2CChain(chain=chain, dynamics=d, cost=c, priors=pr, alpha=alpha)
+    return I2CChain(chain=chain, priors=pr, alpha=alpha, target=c.z - c.e, Theta=c.Theta,
+                    target_f=c.z_f - c.e_f if terminal else None, Theta_f=c.Theta_f if terminal else None,
+                    dynamics=d, cost=c)
 
 
-def estep_chain(dynamics: LinearGaussianDynamics, cost: CostObservation, priors: I2CPriors, alpha: float,
-                *, method: str = "auto") -> EStep:
-    """One E-step on the chain form of the stacked graph (the same posterior as :func:`estep`)."""
-    ic = i2c_chain(dynamics, cost, priors, alpha)
-    post = fg.run(ic.chain, method=method)
+def read_estep(ic: I2CChain, post, *, mean_cost=None) -> EStep:
+    """The :class:`EStep` of a run of an I2C chain.
+
+    Parameters
+    ----------
+    ic : I2CChain
+        The chain that ran (``ic.chain`` is ``post.chain``).
+    post : fgraph.chain.ChainPosterior
+    mean_cost : callable, optional
+        ``mean_cost(x_mean, u_mean) -> float``, the cost of the posterior mean trajectory (default: the
+        linear cost model's).
+
+    Returns
+    -------
+    EStep
+    """
     sections = post.sections()
-    n, T = dynamics.n, dynamics.horizon
+    n, T = ic.n, ic.horizon
     xm = post.marginal("x")
     um = sections.marginal("u")
     sm = sections.marginal("s")
@@ -297,14 +351,19 @@ def estep_chain(dynamics: LinearGaussianDynamics, cost: CostObservation, priors:
     pred = post.forward()
     x_mean = np.array(xm.mean)
     u_mean = np.array(um.mean)
-    c = cost
-    r = c.z - c.e - cm.mean
-    total = float(np.einsum("ti,tij,tj->", r, c.Theta, r) + np.sum(c.Theta * cm.cov))
-    if c.E_f.shape[0]:
-        mT, VT = xm.mean[T], xm.cov[T]
-        rf = c.z_f - c.e_f - c.E_f @ mT
-        total += float(rf @ c.Theta_f @ rf + np.sum(c.Theta_f * (c.E_f @ VT @ c.E_f.T)))
-    evidence = _log_evidence(post)
+    r = ic.target - cm.mean
+    total = float(np.einsum("ti,tij,tj->", r, ic.Theta, r) + np.sum(ic.Theta * cm.cov))
+    if ic.Theta_f is not None:
+        if ic.cost is not None:  # a linear terminal cost: cf = E_f x_T
+            Ef, mT, VT = ic.cost.E_f, xm.mean[T], xm.cov[T]
+            cf_mean, cf_cov = Ef @ mT, Ef @ VT @ Ef.T
+        else:
+            cf = fg.chain.tail_posterior(post).marginal("cf")
+            cf_mean, cf_cov = cf.mean, cf.cov
+        rf = ic.target_f - cf_mean
+        total += float(rf @ ic.Theta_f @ rf + np.sum(ic.Theta_f * cf_cov))
+    if mean_cost is None:
+        mean_cost = ic.cost.cost
     return EStep(
         graph=ic, posterior=post,
         x_mean=frozen(x_mean), x_cov=frozen(_sym(np.array(xm.cov))),
@@ -314,19 +373,16 @@ def estep_chain(dynamics: LinearGaussianDynamics, cost: CostObservation, priors:
         filtered_cov=frozen(_sym(np.array(filt.cov[:, :n, :n]))),
         predicted_mean=frozen(np.array(pred.mean[1:])),
         predicted_cov=frozen(_sym(np.array(pred.cov[1:]))),
-        expected_cost=total, mean_cost=cost.cost(x_mean, u_mean), dof=_dof(cost), log_evidence=evidence,
-        filtered_u_mean=frozen(np.array(filt.mean[:, n:])),
+        expected_cost=total, mean_cost=float(mean_cost(x_mean, u_mean)), dof=ic.dof,
+        log_evidence=_log_evidence(post), filtered_u_mean=frozen(np.array(filt.mean[:, n:])),
     )
 
 
-def forward_points(dynamics: LinearGaussianDynamics, cost: CostObservation, priors: I2CPriors, alpha: float):
-    """The forward pass only: filtered state and input means (after each step's cost innovation) and the
-    predicted state means, shapes ``(T, n)``, ``(T, m)``, ``(T, n)`` (``x_1 .. x_T``)."""
+def estep_chain(dynamics: LinearGaussianDynamics, cost: CostObservation, priors: I2CPriors, alpha: float,
+                *, method: str = "auto") -> EStep:
+    """One E-step on the chain form of the stacked graph (the same posterior as :func:`estep`)."""
     ic = i2c_chain(dynamics, cost, priors, alpha)
-    post = fg.run(ic.chain, smooth=False)
-    filt = post.forward_message("sd").to("moments")
-    n = dynamics.n
-    return np.array(filt.mean[:, :n]), np.array(filt.mean[:, n:]), np.array(post.forward().mean[1:])
+    return read_estep(ic, fg.run(ic.chain, method=method))
 
 
 def chain_controller(step: EStep, *, covariance: str = "conditional") -> LinearGaussianPolicy:

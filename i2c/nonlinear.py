@@ -34,7 +34,8 @@ import numpy as np
 from fgraph.exceptions import NumericalError, ParameterError
 
 from i2c.graph import I2CPriors, LinearGaussianDynamics
-from i2c.inference import EStep, estep_chain, update_alpha, update_priors
+from i2c.approximate import beliefs, env_chain, estep_env, inference_method
+from i2c.inference import EStep, update_alpha, update_priors
 from i2c.lqr import CostObservation
 from i2c.checks import frozen, integer_option, number_option
 from i2c.envs.base import Env
@@ -160,10 +161,23 @@ def _closed_loop(env, pol, x0):
     return xs, us
 
 
+def _next_beliefs(env, step, about: str, x0):
+    """What the next E-step linearises about (``about`` of :func:`i2c_solve`), and ``at``."""
+    if about == "filtered":
+        return step.posterior, "forward"
+    if about == "posterior":
+        return step.posterior, "posterior"
+    pol = controller(step.graph, step.posterior)
+    xs, us = _closed_loop(env, pol, x0)
+    s_cov = step.posterior.sections().marginal("s").cov
+    return beliefs(step.graph, (xs, us, np.array(s_cov), np.array(step.x_cov[-1]))), "posterior"
+
+
 def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None, delta_alpha: float | None = None,
               sigma_u0=None, sigma_eta=None, sigma_x0=None, x0=None, jacobians: str = "env", terminal: bool = True,
               tol: float = 1e-5, patience: int = 5, init_noise: float = 0.0, seed=0, progress: bool = True,
-              callback=None, about: str | None = None, method: str = "auto") -> NonlinearI2CResult:
+              callback=None, about: str | None = None, method: str = "auto", inference="linearization",
+              relinearizations: int | None = None) -> NonlinearI2CResult:
     """Nonlinear I2C (Watson et al. 2019, Algorithm 1) on an environment of :mod:`i2c.envs`.
 
     Parameters
@@ -202,6 +216,13 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     method : {"auto", "parallel", "sequential"}
         How the engine runs each E-step's chain (:func:`fgraph.run`): the time-parallel scans (chosen by
         ``"auto"`` when the sections fit them) or the sequential sweep; the answers agree to round-off.
+    inference : str or Approximation
+        How the nonlinear nodes of the section are approximated (:mod:`i2c.approximate`):
+        ``"linearization"`` (the paper), ``"cubature"``, ``"gauss-hermite"``, ``"unscented"`` or
+        ``"posterior-linearization"``.
+    relinearizations : int, optional
+        Relinearisations about each E-step's own posterior (default: 3 for ``"posterior-linearization"``,
+        else 0).
 
     Returns
     -------
@@ -235,21 +256,23 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     except (TypeError, ValueError):
         raise ParameterError(f"seed must be an int, a sequence of ints or a numpy Generator, got {seed!r}") from None
     mu = init_noise * rng.standard_normal((H, du)) if init_noise else np.zeros((H, du))
+    inf = inference_method(inference, jacobians=jacobians, relinearizations=relinearizations)
     priors = I2CPriors(x0_mean=x0, x0_cov=Sx0, u_mean=mu, u_cov=np.broadcast_to(Su0, (H, du, du)), horizon=H)
-    x_bar = env.open_loop(mu, x0=x0)
-    u_bar = mu
-    x_obs = None
+    # the first E-step: the noiseless rollout of the prior means for the linearisation, the filter's own
+    # densities for the sigma-point rules
+    about_next = beliefs(env_chain(env, priors, alpha, Seta, inference=inf, terminal=terminal),
+                         (env.open_loop(mu, x0=x0), mu)) if inf.is_linearization else None
+    at = "posterior"
     alphas, predicted, expected = [], [], []
     step = None
     converged = False
     calm = 0
     t0 = time.perf_counter()
-    with Progress(iterations, f"I2C {env.name}", enabled=progress) as bar:
+    with Progress(iterations, f"I2C {env.name}", unit="EM iterations", enabled=progress) as bar:
         for it in range(iterations):
-            dyn, cost = linearised_models(env, x_bar, u_bar, Seta, jacobians=jacobians, terminal=terminal,
-                                          x_obs=x_obs)
-            step = estep_chain(dyn, cost, priors, alpha, method=method)
-            pc = float(env.trajectory_cost(step.x_mean, step.u_mean))
+            ic = env_chain(env, priors, alpha, Seta, inference=inf, terminal=terminal)
+            step = estep_env(ic, inf, about_next, at=at, method=method, mean_cost=env.trajectory_cost)
+            pc = step.mean_cost
             if not np.isfinite(pc):
                 raise NumericalError(f"I2C on {env.name}: the predicted cost became {pc} at iteration {it}")
             alphas.append(alpha)
@@ -269,17 +292,7 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
                 break
             alpha = update_alpha(step, alpha, delta_alpha=delta_alpha)
             priors = update_priors(step)
-            if about == "rollout":
-                pol = controller(step.graph, step.posterior)
-                x_bar, u_bar = _closed_loop(env, pol, x0)
-            elif about == "filtered":
-                # the authors' points: f at the filtered means, g at the predicted means (of the last E-step)
-                x_bar = np.concatenate([step.filtered_mean, step.predicted_mean[-1:]])
-                u_bar = np.array(step.filtered_u_mean)
-                x_obs = np.concatenate([x0[None], step.predicted_mean])
-            else:
-                x_bar, u_bar = np.array(step.x_mean), np.array(step.u_mean)
-                x_obs = None
+            about_next, at = _next_beliefs(env, step, about, x0)
     elapsed = time.perf_counter() - t0
     pol = controller(step.graph, step.posterior)
     return NonlinearI2CResult(

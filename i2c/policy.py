@@ -243,7 +243,7 @@ def _chain_policy(graph, post, covariance: str) -> LinearGaussianPolicy:
     sections = post.sections()
     cond = sections.conditional("stack", target="in2", given="in1")
     T = graph.horizon
-    n, m = graph.dynamics.n, graph.dynamics.m
+    n, m = graph.n, graph.m
     cov = cond.cov
     if covariance == "marginal":
         cov = sections.marginal("u").cov

@@ -43,7 +43,8 @@ from .plan import ChainPlan, check_method, plan_chain, schedule_chain
 from .posterior import ChainMessages, ChainPosterior
 from .run import run_chain
 from .scans import affine_recurrence
+from .ends import tail_graph, tail_posterior
 from .linearize import iterate_chain, linearize_chain
 
 __all__ = ["Chain", "ChainSchedule", "ChainPlan", "ChainMessages", "ChainPosterior", "schedule_chain", "plan_chain",
-           "check_method", "run_chain", "affine_recurrence", "clear_cache", "linearize_chain", "iterate_chain"]
+           "check_method", "run_chain", "affine_recurrence", "clear_cache", "linearize_chain", "iterate_chain", "tail_graph", "tail_posterior"]

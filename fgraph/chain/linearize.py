@@ -24,16 +24,18 @@ from fgraph.exceptions import FGraphError, GraphError, ParameterError
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.nodes import per_step
 from fgraph.model.nonlinear import Nonlinear
+from fgraph.inference.engine import infer as _infer
 from fgraph.inference.linearize import (Convergence, IteratedPosterior, belief_change, check_iteration,
-                                        input_posterior)
+                                        input_posterior, linearize, linearize_in_order)
 from fgraph.inference.schedule import Inbound, schedule as _schedule
 from fgraph.rules.nonlinear import input_belief
 
+from .ends import tail_graph
 from .model import Chain, _open_end
 from .schedule import _run_section, _sig
 from fgraph.inference.compute import compute_entry
 
-__all__ = ["chain_nonlinear_nodes", "linearize_chain", "iterate_chain"]
+__all__ = ["chain_nonlinear_nodes", "tail_nonlinear_nodes", "needs_linearization", "linearize_chain", "iterate_chain"]
 
 
 def chain_nonlinear_nodes(chain: Chain, adaptive_only: bool = False) -> list:
@@ -44,13 +46,26 @@ def chain_nonlinear_nodes(chain: Chain, adaptive_only: bool = False) -> list:
 
 
 def _check_ends(chain: Chain):
-    for part in (chain.head, chain.tail):
-        if part is not None and any(isinstance(n, Nonlinear) for n in part.nodes.values()):
-            raise GraphError(f"chain {chain.name!r}: nonlinear nodes are supported in the section, not in the "
-                             f"head or the tail")
+    if chain.head is not None and any(isinstance(n, Nonlinear) for n in chain.head.nodes.values()):
+        raise GraphError(f"chain {chain.name!r}: nonlinear nodes are supported in the section and the tail, not in "
+                         f"the head (give the first carry edge a Gaussian prior there)")
     if chain.batch_ndim:
         raise ParameterError(f"chain {chain.name!r}: a section with nonlinear nodes takes no batch axes yet "
                              f"(run one chain per problem)")
+
+
+def needs_linearization(chain: Chain) -> bool:
+    """Whether the chain's section or tail holds a nonlinear node without a linearisation."""
+    tail = chain.tail.nodes.values() if chain.tail is not None else ()
+    return bool(chain_nonlinear_nodes(chain, adaptive_only=True)) or any(
+        isinstance(n, Nonlinear) and not n.is_linearized for n in tail)
+
+
+def tail_nonlinear_nodes(chain: Chain) -> list:
+    """Names of the nonlinear nodes of the chain's tail."""
+    if chain.tail is None:
+        return []
+    return [n for n, node in chain.tail.nodes.items() if isinstance(node, Nonlinear)]
 
 
 def _head_forward(chain: Chain) -> Gaussian:
@@ -70,7 +85,7 @@ def _inbound(sec, msgs, boundary, name, iface):
     return msgs[src]
 
 
-def _with_linearizations(chain: Chain, lins: dict) -> Chain:
+def _with_linearizations(chain: Chain, lins: dict, tail: dict | None = None) -> Chain:
     sec = chain.section
     nodes = {}
     for name, (A, b, Om) in lins.items():
@@ -79,8 +94,30 @@ def _with_linearizations(chain: Chain, lins: dict) -> Chain:
         lin = node.linearized(per_step(A), per_step(b), per_step(Om), in_dims=dims)
         lin.name = name
         nodes[name] = lin
-    return Chain(sec.copy(nodes=nodes), chain.length, chain.carry, head=chain.head, tail=chain.tail,
+    new_tail = chain.tail if not tail else chain.tail.copy(nodes=tail)
+    return Chain(sec.copy(nodes=nodes), chain.length, chain.carry, head=chain.head, tail=new_tail,
                  name=chain.name)
+
+
+def _tail_linearized(chain: Chain, message: Gaussian, about_tail=None) -> dict:
+    """The tail's nonlinear nodes linearised: in order about the forward beliefs given ``message`` on
+    ``x[T]`` (``about_tail=None``), or about the posterior of their inputs in the tail graph whose nodes
+    ``about_tail`` holds (a linearised tail of an earlier run)."""
+    names = tail_nonlinear_nodes(chain)
+    if not names:
+        return {}
+    if about_tail is None:
+        lin = linearize_in_order(tail_graph(chain, message))
+    else:
+        post = _infer(tail_graph(chain, message, nodes={n: about_tail.nodes[n] for n in names}))
+        beliefs = {n: input_posterior(post, n) for n in names}
+        lin = linearize(tail_graph(chain, message), beliefs)
+    out = {}
+    for n in names:
+        node = lin.nodes[n]
+        node.name = n
+        out[n] = node
+    return out
 
 
 def _first_pass(chain: Chain) -> dict:
@@ -119,7 +156,7 @@ def _first_pass(chain: Chain) -> dict:
         for n in set(names) - done:  # no message of this step needed its linearisation point
             _linearized_at(sec, nodes[n], n, msgs, boundary, per[n])
         carry = msgs[end]
-    return {n: tuple(np.stack([step[k] for step in per[n]]) for k in range(3)) for n in names}
+    return {n: tuple(np.stack([step[k] for step in per[n]]) for k in range(3)) for n in names}, carry
 
 
 def _linearized_at(sec, node, name, msgs, boundary, record: list):
@@ -136,39 +173,118 @@ def _linearized_at(sec, node, name, msgs, boundary, record: list):
     return new
 
 
-def linearize_chain(chain: Chain, about=None) -> Chain:
-    """The chain with every nonlinear node of its section linearised per step.
+def _forward_belief(about, sec, fwd: Gaussian, name: str) -> Gaussian:
+    """The filter's messages into node ``name``'s inputs in every section (each section given the forward
+    message on its carry edge only), stacked as independent."""
+    node = sec.nodes[name]
+    ins = []
+    for i in node.inputs:
+        src = sec.other_end(name, i)
+        edge = sec.conn[name][i]
+        if src is None:
+            ins.append(fwd.to("moments"))
+        elif sec.edges[edge].tail_end() == tuple(src):
+            ins.append(about.forward_message(edge).to("moments"))
+        else:
+            raise GraphError(f"nonlinear node {name!r}: its input edge {edge!r} points into the node's input "
+                             f"from the far side, so the run has no forward message on it to linearise about")
+    mean, P, _ = input_belief(ins)
+    return Gaussian("moments", mean, P, None)
+
+
+def _as_belief(value, name: str) -> Gaussian:
+    if isinstance(value, Gaussian):
+        return value.to("moments")
+    try:
+        mean, cov = value
+    except (TypeError, ValueError):
+        raise ParameterError(f"linearize_chain: the belief of node {name!r} must be a Gaussian or a pair "
+                             f"(mean, cov), got {type(value).__name__}") from None
+    return Gaussian("moments", np.asarray(mean, float), np.asarray(cov, float), None)
+
+
+def linearize_chain(chain: Chain, about=None, *, at: str = "posterior") -> Chain:
+    """The chain with every nonlinear node of its section and its tail linearised (the section's per step).
 
     Parameters
     ----------
     chain : Chain
         Its head holds the prior; no batch axes.
-    about : ChainPosterior, optional
-        Linearise about the posterior of each node's inputs in every section; default: the filter's
-        linearisation points (see the module docstring).
+    about : ChainPosterior or dict, optional
+        Default: the filter's linearisation points, in one sequential pass (see the module docstring).
+        A posterior of the chain (a run of an earlier linearisation): each node is linearised about the
+        belief of its inputs in every section, batched over the steps (``at``). A dict: the belief of each
+        nonlinear node's stacked inputs by node name, a :class:`~fgraph.Gaussian` or ``(mean, cov)`` of shapes
+        ``(T, n)``, ``(T, n, n)`` for section nodes and ``(n,)``, ``(n, n)`` for tail nodes (every
+        nonlinear node named).
+    at : {"posterior", "forward"}
+        With a posterior as ``about``: the posterior of the inputs (iterated posterior linearisation), or
+        the forward messages into them (the filter's points of that run, all steps at once).
 
     Returns
     -------
     Chain
-        The same chain with linearised nodes (per-step ``A``, ``b``, ``Omega``).
+        The same chain with linearised nodes (per-step ``A``, ``b``, ``Omega`` in the section).
     """
     _check_ends(chain)
+    if at not in ("posterior", "forward"):
+        raise ParameterError(f"linearize_chain: at must be 'posterior' or 'forward', got {at!r}")
     names = chain_nonlinear_nodes(chain)
-    if not names:
+    tails = tail_nonlinear_nodes(chain)
+    if not names and not tails:
         return chain
-    if about is None:
-        if not chain_nonlinear_nodes(chain, adaptive_only=True):
-            return chain
-        return _with_linearizations(chain, _first_pass(chain))
-    sections = about.sections()
     sec = chain.section
+    if about is None:
+        if not chain_nonlinear_nodes(chain, adaptive_only=True) and not tails:
+            return chain
+        lins, carry = _first_pass(chain) if chain_nonlinear_nodes(chain, adaptive_only=True) else ({}, None)
+        if tails and carry is None:
+            carry = _section_forward(chain)
+        return _with_linearizations(chain, lins, _tail_linearized(chain, carry))
+    if isinstance(about, dict):
+        missing = sorted(set(names + tails) - set(about))
+        unknown = sorted(set(about) - set(names + tails))
+        if missing or unknown:
+            raise GraphError(f"linearize_chain: about must give the belief of every nonlinear node of chain "
+                             f"{chain.name!r} ({names + tails}); missing {missing}, unknown {unknown}")
+        beliefs = {n: _as_belief(about[n], n) for n in names}
+        lins = {n: sec.nodes[n].regression(beliefs[n].mean, beliefs[n].cov,
+                                           tuple(sec.edges[sec.conn[n][i]].dim for i in sec.nodes[n].inputs))
+                for n in names}
+        tail = {}
+        if tails:
+            lin = linearize(tail_graph(chain, _vague(chain)), {n: _as_belief(about[n], n) for n in tails})
+            tail = {n: lin.nodes[n] for n in tails}
+            for n, node in tail.items():
+                node.name = n
+        return _with_linearizations(chain, lins, tail)
+    sections = about.sections() if at == "posterior" else None
     lins = {}
+    if at == "forward":
+        fwd = about.forward()[:chain.length]
     for n in names:
-        belief = input_posterior(sections, n)
+        if at == "posterior":
+            belief = input_posterior(sections, n)
+        else:
+            belief = _forward_belief(about, sec, fwd, n)
         node = sec.nodes[n]
         dims = tuple(sec.edges[sec.conn[n][i]].dim for i in node.inputs)
         lins[n] = node.regression(belief.mean, belief.cov, dims)
-    return _with_linearizations(chain, lins)
+    last = about.forward(chain.length)
+    tail = _tail_linearized(chain, last, about.chain.tail if at == "posterior" else None)
+    return _with_linearizations(chain, lins, tail)
+
+
+def _vague(chain: Chain) -> Gaussian:
+    return Gaussian("canonical", np.zeros(chain.dim), np.zeros((chain.dim, chain.dim)), None)
+
+
+def _section_forward(chain: Chain) -> Gaussian:
+    """The forward message on ``x[T]`` of a chain whose section is linear (its tail alone nonlinear)."""
+    from .run import run_chain
+
+    head_only = Chain(chain.section, chain.length, chain.carry, head=chain.head, tail=None, name=chain.name)
+    return run_chain(head_only, smooth=False).forward(chain.length)
 
 
 def iterate_chain(chain: Chain, *, iterations: int = 0, tol: float = 1e-9, run=None, start=None, **options):

@@ -431,6 +431,8 @@ class _Planner:
         for order, rule in enumerate(cands):
             if rule.numeric:
                 continue
+            if best is not None and best[0][0] <= rule.priority:
+                continue  # its cost is at least its priority, and a later rule loses a tie: no need to check it
             res = self.evaluate(rule, node, out, avail)
             if res is None:
                 continue

@@ -21,6 +21,8 @@ that holds such a linearisation is an exact linear-Gaussian factor, so every lin
 A singular ``P`` (a point mass, or a Gaussian on a subspace) is exact: the points span the range of ``P``,
 ``A`` along it comes from the regression, and along the null space of ``P`` from the Jacobian at the
 mean (the limit of the regression as the spread there goes to zero); a point mass gives the linearisation.
+A direction whose spread is below 1e-6 of the belief's scale counts as null: the points cannot resolve it
+above the round-off of ``f``.
 With negative weights (an unscented transform with a small ``alpha``) ``Omega`` can come out indefinite;
 that is refused with a :class:`~fgraph.exceptions.NumericalError` naming the weights, never passed on.
 
@@ -178,6 +180,22 @@ class SigmaPoints(Approximation):
         xi, wm, wc = self.unit(n)
         if not P.any():  # a point mass: the regression's limit is the linearisation, exactly
             return Linearization(self.jacobian).slr(f, m, P, out_dim=out_dim, what=what)
+        ok = _resolved(np.linalg.eigvalsh(P), m).all(axis=-1)
+        if not ok.all():
+            single = self._slr_singular(f, m, P, xi, wm, wc, out_dim, what)
+            if not ok.any():
+                return single
+            # per element of the batch: the Cholesky points where every direction is resolved (the same
+            # points as one element alone would get), the eigen-split elsewhere
+            mb = np.broadcast_to(m, P.shape[:-1])
+            full = self._slr_definite(f, mb[ok], P[ok], xi, wm, wc, out_dim, what)
+            out = tuple(np.array(a) for a in single)
+            for a, b in zip(out, full):
+                a[ok] = b
+            return out
+        return self._slr_definite(f, m, P, xi, wm, wc, out_dim, what)
+
+    def _slr_definite(self, f, m, P, xi, wm, wc, out_dim, what):
         L = definite_factor(P)
         if L is None:
             return self._slr_singular(f, m, P, xi, wm, wc, out_dim, what)
@@ -192,8 +210,7 @@ class SigmaPoints(Approximation):
         """``P`` singular: the points span its range; ``A`` there by regression, on its null space the
         Jacobian at the mean."""
         w, U = np.linalg.eigh(P)
-        tol = 1e-12 * np.maximum(np.abs(w).max(axis=-1, keepdims=True), 1e-300)
-        pos = w > tol
+        pos = _resolved(w, m)
         root = np.where(pos, np.sqrt(np.where(pos, w, 0.0)), 0.0)
         ybar, dY, S, G = _point_moments(f, m, U * root[..., None, :], xi, wm, wc, out_dim, what)
         G = G * pos[..., :, None]  # eigen coordinates, range only
@@ -353,6 +370,15 @@ def approximation(spec) -> Approximation:
         return APPROXIMATIONS[spec]()
     raise ParameterError(f"unknown approximation {spec!r}; expected an fgraph Approximation or one of "
                          f"{sorted(APPROXIMATIONS)}")
+
+
+def _resolved(w: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """Which eigen-directions of the covariance (eigenvalues ``w (..., n)``) the points resolve: a spread
+    below ``1e-6`` of the belief's scale (its largest spread or mean entry) moves ``f`` by no more than its
+    round-off, so a regression along it would divide round-off by the spread; there the regression's limit,
+    the Jacobian, is used instead (its error is of the order of the spread squared)."""
+    scale = np.maximum(np.abs(w).max(axis=-1, keepdims=True), (m ** 2).max(axis=-1, keepdims=True))
+    return w > 1e-12 * np.maximum(scale, 1e-300)
 
 
 def _point_moments(f, m, L, xi, wm, wc, out_dim, what):

@@ -316,3 +316,67 @@ def test_linearised_graphs_draw_and_step_through(tmp_path):
     assert svg.count("<svg") == 1 and ">f<" in svg
     fg.view.save_html(g, sched, tmp_path / "steps.html")
     assert (tmp_path / "steps.html").stat().st_size > 1000
+
+
+def _chain_with_terminal(approx, y, y_end):
+    chain = _chain(approx, y)
+    tail = fg.Graph("terminal")
+    tail.add(fg.Nonlinear(lambda x: np.sin(x[..., :1]) + x[..., 1:] ** 2, 1, 2, approximation=approx), "g",
+             "x_next", name="g")
+    tail.observe("g", [y_end], 0.05, name="y_end")
+    return fg.Chain(chain.section, chain.length, carry=chain.carry, head=chain.head, tail=tail)
+
+
+@pytest.mark.parametrize("approx", [Linearization(), Cubature(), GaussHermite(3)], ids=str)
+def test_a_nonlinear_node_in_the_tail_is_linearised_with_the_sections(approx):
+    chain = _chain_with_terminal(approx, _data(T=8), 0.4)
+    ref = fg.infer(chain.unroll(), iterations=2)
+    for method in ("sequential", "parallel"):
+        post = fg.infer(chain, iterations=2, method=method)
+        for t in (0, 8):
+            np.testing.assert_allclose(post.marginal("x", t).mean, ref.marginal(f"x[{t}]").mean, rtol=1e-9,
+                                       atol=1e-11)
+            np.testing.assert_allclose(post.marginal("x", t).cov, ref.marginal(f"x[{t}]").cov, rtol=1e-9,
+                                       atol=1e-11)
+        np.testing.assert_allclose(post.log_evidence, ref.log_evidence, rtol=1e-9)
+        tail = fg.chain.tail_posterior(post.posterior if hasattr(post, "posterior") else post)
+        np.testing.assert_allclose(tail.marginal("g").mean, ref.marginal("g").mean, rtol=1e-9)
+
+
+def test_a_chain_linearises_about_given_beliefs_and_about_a_runs_forward_messages():
+    chain = _chain_with_terminal(Cubature(), _data(T=6), 0.4)
+    first = fg.chain.linearize_chain(chain)
+    post = fg.run(first)
+    # the forward messages of the first pass's own run are the points it linearised about
+    again = fg.chain.linearize_chain(chain, about=post, at="forward")
+    for name in ("f", "h"):
+        np.testing.assert_allclose(again.section.nodes[name].A, first.section.nodes[name].A, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(again.section.nodes[name].Omega, first.section.nodes[name].Omega, rtol=1e-9,
+                                   atol=1e-12)
+    np.testing.assert_allclose(again.tail.nodes["g"].A, first.tail.nodes["g"].A, rtol=1e-9)
+    # given beliefs: a point mass linearises (the Jacobian), whatever the rule
+    T = chain.length
+    mean = np.tile([0.3, -0.2], (T, 1))
+    about = {"f": (mean, np.zeros((T, 2, 2))), "h": (mean, np.zeros((T, 2, 2))),
+             "g": (np.array([0.3, -0.2]), np.zeros((2, 2)))}
+    lin = fg.chain.linearize_chain(chain, about=about)
+    np.testing.assert_allclose(lin.tail.nodes["g"].A, [[np.cos(0.3), -0.4]], rtol=1e-12)
+    with pytest.raises(fg.GraphError, match="missing"):
+        fg.chain.linearize_chain(chain, about={"f": about["f"]})
+    with pytest.raises(fg.ParameterError, match="at must be"):
+        fg.chain.linearize_chain(chain, about=post, at="filtered")
+
+
+@pytest.mark.parametrize("rule", [Unscented(), Cubature(), GaussHermite(3)], ids=str)
+def test_a_spread_below_the_round_off_of_f_is_a_null_direction_not_a_division_of_round_off(rule):
+    # P[0, 0] = 5e-32: the round-off left of an exactly known coordinate; a regression along it would divide
+    # f's round-off (1e-16) by the spread (2e-16)
+    A = np.array([[1.0, 0.1, 0.0], [-0.2, 0.95, 0.1]])
+    m = np.array([0.95, -0.675, 0.0])
+    P = np.diag([4.93e-32, 5e-3, 2.0])
+    A_hat, b, Om = rule.slr(lambda s: s @ A.T, m, P)
+    np.testing.assert_allclose(A_hat, A, atol=1e-13)
+    np.testing.assert_allclose(b, 0.0, atol=1e-13)
+    # and a spread the points resolve is regressed, not linearised: sin over N(0, 0.5^2) shrinks the slope
+    A_sin, _, _ = rule.slr(np.sin, np.zeros(1), 0.25 * np.eye(1))
+    assert A_sin[0, 0] < 0.97  # exact: exp(-1/8) = 0.88; a linearisation would give 1
