@@ -54,7 +54,6 @@ def demo(task: str = "pendulum", *, iterations: int | None = None, variant: str 
 
     from i2c import envs
     from i2c.baselines import ilqr
-    from i2c.inference import i2c_chain
     from i2c.nonlinear import i2c_solve
 
     env = envs.make(task, variant=variant)
