@@ -3,25 +3,26 @@
 For ``x[t+1] ~ N(f(x[t], u[t]), Sigma_eta)`` with the cost observation ``z_t = g(x_t, u_t) = [phi(x_t); u_t]``,
 every EM iteration
 
-1. **linearises** ``f`` and ``g`` about the current trajectory: the posterior means of the previous E-step
-   (at the first iteration, the noiseless rollout of the prior input means from ``x_0``), giving one affine
-   model per step, ``f ~ A_t x + B_t u + a_t`` and ``g ~ E_t x + F_t u + e_t`` (and the terminal
-   ``phi(x_T) ~ E_f x_T + e_f``);
-2. runs the **E-step** of the linear-Gaussian I2C on that linearisation (the chain form of the stacked graph,
-   :func:`i2c.inference.estep_chain`: one section, parallel scans over time);
-3. takes the **M-step**: ``alpha`` by Watson et al. 2019, eq. 6 with the update-ratio bound ``delta_alpha`` of eq. 10, and
-   the input priors ``mu_u, Sigma_u`` set to the posterior's.
+1. gives the **nonlinear nodes** ``f`` and ``g`` of the I2C section (:mod:`i2c.approximate`; ``phi(x_T)`` in
+   the tail) an affine model per step about the beliefs of the previous E-step: ``f ~ A_t s + b_t + e_t``,
+   ``e_t ~ N(0, Omega_t)``, with ``s = [x; u]``. The paper's linearisation (Jacobians at the means,
+   ``Omega = 0``) or a statistical linear regression by cubature, Gauss-Hermite or the unscented transform,
+   optionally relinearised about the E-step's own posterior (``inference=``). At the first iteration the
+   linearisation is about the noiseless rollout of the prior input means from ``x_0``;
+2. runs the **E-step**: message passing on the linearised chain (one section, parallel scans over time);
+3. takes the **M-step**: ``alpha`` by Watson et al. 2019, eq. 6 with the update-ratio bound ``delta_alpha`` of
+   eq. 10, and the input priors ``mu_u, Sigma_u`` set to the posterior's.
 
 Where the authors' code differs (``../shared/reference/i2c-reference-setup.md`` Section 2): it linearises
 ``g`` at the prior means and ``f`` at the filtered means *during* its forward pass (an extended-Kalman
-forward pass) and propagates the means through the nonlinear ``f``. Linearising about the whole current
-trajectory before the pass, as the paper's Section 2.2 states, makes each E-step exact message passing on a
-linear graph (the engine's parallel scans apply) and is the Gauss-Newton view of the same fixed point. The
-predicted cost is the cost of the posterior mean trajectory under the nonlinear cost, terminal step included
-(the authors' "planned cost").
+forward pass) and propagates the means through the nonlinear ``f``. Linearising about the previous E-step's
+beliefs before the pass (``about="filtered"`` takes the same points one E-step behind) makes each E-step
+exact message passing on a linear graph (the engine's parallel scans apply) and is the Gauss-Newton view of
+the same fixed point. The predicted cost is the cost of the posterior mean trajectory under the nonlinear
+cost, terminal step included (the authors' "planned cost").
 
-Jacobians come from the environment (complex step, exact to round-off; ``jacobians="env"``), or are computed
-here by complex step, central finite differences or autograd (``"complex"``, ``"fd"``, ``"autograd"``).
+Jacobians are by complex step (exact to round-off; ``jacobians="env"`` or ``"complex"``), central finite
+differences or autograd (``"fd"``, ``"autograd"``).
 """
 
 from __future__ import annotations
@@ -67,6 +68,8 @@ class NonlinearI2CResult(PolicyGains):
     n_iter : int
     converged : bool
         Whether the convergence test ended the loop before the iteration limit.
+    inference : str
+        The inference method of the E-steps (:mod:`i2c.approximate`).
     """
 
     task: str
@@ -83,6 +86,7 @@ class NonlinearI2CResult(PolicyGains):
     n_iter: int
     converged: bool
     estep: EStep = field(repr=False, default=None)
+    inference: str = "linearization"
 
     @property
     def final_cost(self) -> float:
@@ -299,5 +303,5 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
         task=env.name, variant=env.variant, policy=pol, x_mean=step.x_mean, x_cov=step.x_cov,
         u_mean=step.u_mean, u_cov=step.u_cov, alpha=frozen(alphas), predicted_cost=frozen(predicted),
         expected_cost=frozen(expected), seconds_per_iteration=elapsed / len(alphas), n_iter=len(alphas),
-        converged=converged, estep=step,
+        converged=converged, estep=step, inference=inf.name,
     )
