@@ -26,9 +26,8 @@ per step, and runs the linearised chain (time-parallel where it pays):
       linearisation);
     * ``"rollout"``: the noiseless closed-loop rollout of the posterior's controller, with the posterior's
       covariances about it.
-At the first E-step the points are the noiseless rollout of the prior input means (a point mass) for the
-linearisation, and the filter's own densities (one sequential first pass, :func:`fgraph.chain.linearize_chain`)
-for the sigma-point rules.
+At the first E-step the beliefs are the noiseless rollout of the prior input means with the input prior's
+spread (the state a point mass): all steps in one call, and for the linearisation the rollout's points.
 """
 
 from __future__ import annotations

@@ -262,10 +262,13 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     mu = init_noise * rng.standard_normal((H, du)) if init_noise else np.zeros((H, du))
     inf = inference_method(inference, jacobians=jacobians, relinearizations=relinearizations)
     priors = I2CPriors(x0_mean=x0, x0_cov=Sx0, u_mean=mu, u_cov=np.broadcast_to(Su0, (H, du, du)), horizon=H)
-    # the first E-step: the noiseless rollout of the prior means for the linearisation, the filter's own
-    # densities for the sigma-point rules
+    # the first E-step regresses about the noiseless rollout of the prior means, with the input prior's
+    # spread (a point mass for the linearisation), all steps in one call
+    n = env.dim_x
+    s_cov = np.zeros((H, n + du, n + du))
+    s_cov[:, n:, n:] = Su0
     about_next = beliefs(env_chain(env, priors, alpha, Seta, inference=inf, terminal=terminal),
-                         (env.open_loop(mu, x0=x0), mu)) if inf.is_linearization else None
+                         (env.open_loop(mu, x0=x0), mu, s_cov, np.zeros((n, n))))
     at = "posterior"
     alphas, predicted, expected = [], [], []
     step = None
