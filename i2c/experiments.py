@@ -15,12 +15,16 @@ from __future__ import annotations
 
 import json
 import sys
+import textwrap
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from fgraph import cli
 from i2c.graph import I2CPriors, LinearGaussianDynamics
+from i2c.equivalence import (FILTERED_VS_POSTERIOR, EquivalenceWarning, check_conditions, figure_gap_sweep,
+                             gap_sweep)
 from i2c.inference import solve_i2c
 from i2c.lqr import CostObservation, LQRProblem, solve_lqr
 from i2c.table2 import ALGORITHMS, TASKS, check_names, optimise, table2_seeds
@@ -92,7 +96,9 @@ def lqr_equivalence(out="out/lqr-equivalence", *, alpha: float = 1e5, sigma_u: f
     dict
         ``max_abs_diff_K``, ``max_abs_diff_k``, ``max_abs_diff_x`` (I2C posterior means against the LQR
         trajectory), ``K0``, ``k0`` (I2C's first gains), ``cost_i2c``, ``cost_lqr`` (closed-loop cost of each
-        controller from ``x0``, terminal step included), and the settings and figure path.
+        controller from ``x0``, terminal step included), ``warnings`` (where process noise or EM move I2C
+        away from LQR, :mod:`i2c.equivalence`), and the settings and figure paths (the comparison, and the
+        gap swept over ``alpha`` and ``Sigma_u``).
     """
     prob = appendix_c1_problem(horizon)
     lqr = solve_lqr(prob)
@@ -115,10 +121,12 @@ def lqr_equivalence(out="out/lqr-equivalence", *, alpha: float = 1e5, sigma_u: f
         "horizon": int(horizon),
         "em_iters": int(res.n_iter),
     }
+    result["warnings"] = check_conditions(sigma_eta, res.n_iter, result["max_abs_diff_K"])
     if figure:
         path = Path(out) / "lqr_equivalence.png"
         _figure_lqr_equivalence(path, lqr, res.estep, res.K, res.k)
         result["figure"] = str(path)
+        result["sweep_figure"] = str(figure_gap_sweep(gap_sweep(prob), Path(out) / "lqr_equivalence_sweep.png"))
     return result
 
 
@@ -133,13 +141,20 @@ def _print_lqr_equivalence(r: dict) -> None:
           f"{np.array2string(np.array(r['k0']), precision=6)}")
     print(f"  closed-loop cost from x0: I2C {r['cost_i2c']:.6f}, LQR {r['cost_lqr']:.6f} "
           f"(ratio {r['cost_i2c'] / r['cost_lqr']:.9f})")
+    print("  I2C is the LQR controller of the input weight R + (alpha Sigma_u)^-1:")
+    print("  the gap vanishes as alpha or Sigma_u grows.")
+    print(textwrap.fill(FILTERED_VS_POSTERIOR, 98, initial_indent="  ", subsequent_indent="  "))
+    for w in r.get("warnings", ()):
+        print(f"  warning: {w}")
     if "figure" in r:
-        print(f"  figure: {r['figure']}")
+        print(f"  figures: {r['figure']}, {r['sweep_figure']} (the gap against alpha and Sigma_u)")
 
 
 def _run_lqr_equivalence(args) -> int:
-    r = lqr_equivalence(args.out, alpha=args.alpha, sigma_u=args.sigma_u, sigma_eta=args.sigma_eta,
-                        sigma_x0=args.sigma_x0, horizon=args.horizon, em_iters=args.em_iters)
+    with warnings.catch_warnings():  # the report prints them, one line each
+        warnings.simplefilter("ignore", EquivalenceWarning)
+        r = lqr_equivalence(args.out, alpha=args.alpha, sigma_u=args.sigma_u, sigma_eta=args.sigma_eta,
+                            sigma_x0=args.sigma_x0, horizon=args.horizon, em_iters=args.em_iters)
     _print_lqr_equivalence(r)
     print(json.dumps(r))
     return 0
