@@ -81,8 +81,8 @@ def gain_gap(problem: LQRProblem, alpha: float, sigma_u: float, lqr=None) -> flo
     return float(np.max(np.abs(res.K - lqr.K)))
 
 
-def gap_sweep(problem: LQRProblem, alphas=10.0 ** np.arange(1, 10), sigmas=10.0 ** np.arange(-1, 5)) -> dict:
-    """The gain gap on a grid of ``alpha`` and ``Sigma_u``.
+def gap_sweep(problem: LQRProblem, alphas=None, sigmas=None) -> dict:
+    """The gain gap on a grid of ``alpha`` (default ``1e1 .. 1e9``) and ``Sigma_u`` (default ``1e-1 .. 1e4``).
 
     Returns
     -------
@@ -90,7 +90,8 @@ def gap_sweep(problem: LQRProblem, alphas=10.0 ** np.arange(1, 10), sigmas=10.0 
         ``alphas (a,)``, ``sigmas (s,)``, ``gap (a, s)``.
     """
     lqr = solve_lqr(problem)
-    alphas, sigmas = np.asarray(alphas, float), np.asarray(sigmas, float)
+    alphas = 10.0 ** np.arange(1, 10) if alphas is None else np.asarray(alphas, float)
+    sigmas = 10.0 ** np.arange(-1, 5) if sigmas is None else np.asarray(sigmas, float)
     gap = np.array([[gain_gap(problem, a, s, lqr) for s in sigmas] for a in alphas])
     return {"alphas": alphas, "sigmas": sigmas, "gap": gap}
 

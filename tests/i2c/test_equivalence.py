@@ -38,7 +38,7 @@ def test_process_noise_and_em_are_warned_about_and_the_default_is_not(tmp_path):
 def test_the_command_writes_the_sweep_figure_and_prints_the_warning(tmp_path, capsys):
     assert main(["lqr-equivalence", "--out", str(tmp_path), "--horizon", "20", "--sigma-eta", "0.1"]) == 0
     out = capsys.readouterr().out
-    assert "warning: process noise" in out and "posterior (smoothed) means" in out
+    assert "warning: process noise" in out and "posterior (smoothed) means" in " ".join(out.split())
     r = json.loads(out.strip().splitlines()[-1])
     assert (tmp_path / "lqr_equivalence_sweep.png").stat().st_size > 10_000
     assert r["sweep_figure"].endswith("lqr_equivalence_sweep.png")
