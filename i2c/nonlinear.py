@@ -181,7 +181,7 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
               sigma_u0=None, sigma_eta=None, sigma_x0=None, x0=None, jacobians: str = "env", terminal: bool = True,
               tol: float = 1e-5, patience: int = 5, init_noise: float = 0.0, seed=0, progress: bool = True,
               callback=None, about: str | None = None, method: str = "auto", inference="linearization",
-              relinearizations: int | None = None) -> NonlinearI2CResult:
+              relinearizations: int | None = None, settle: bool = True) -> NonlinearI2CResult:
     """Nonlinear I2C (Watson et al. 2019, Algorithm 1) on an environment of :mod:`i2c.envs`.
 
     Parameters
@@ -227,6 +227,11 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     relinearizations : int, optional
         Relinearisations about each E-step's own posterior (default: 3 for ``"posterior-linearization"``,
         else 0).
+    settle : bool
+        With a sigma-point rule and no relinearisations: relinearise the last E-step once about its own
+        posterior before the controller is read (the result's posterior is then that E-step's). A regression
+        about the forward beliefs averages the dynamics over their spread, and its controller does not hold
+        the pendulum upright under the true dynamics (0 of 20 noisy rollouts, against 20 of 20 settled).
 
     Returns
     -------
@@ -301,6 +306,13 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
             priors = update_priors(step)
             about_next, at = _next_beliefs(env, step, about, x0)
     elapsed = time.perf_counter() - t0
+    if not inf.is_linearization and not inf.relinearizations and settle:
+        # the controller of a regression about the forward beliefs sends the system elsewhere than the plan
+        # (the averaged dynamics are not the system's about the posterior): relinearise the last E-step about
+        # its own posterior before reading p(u | x)
+        ic = step.graph
+        step = estep_env(env_chain(env, ic.priors, ic.alpha, Seta, inference=inf, terminal=terminal), inf,
+                         step.posterior, at="posterior", method=method, mean_cost=env.trajectory_cost)
     pol = controller(step.graph, step.posterior)
     return NonlinearI2CResult(
         task=env.name, variant=env.variant, policy=pol, x_mean=step.x_mean, x_cov=step.x_cov,

@@ -160,3 +160,13 @@ def test_quadrature_i2c_plans_the_pendulum_swing_up(inference):
     env = make("pendulum")
     res = i2c_solve(env, inference=inference, init_noise=1e-2, progress=False)
     assert swung_up(env, res.x_mean)
+
+
+@pytest.mark.slow
+def test_the_settled_cubature_controller_holds_the_pendulum_under_noise():
+    env = make("pendulum")
+    res = i2c_solve(env, inference="cubature", init_noise=1e-2, progress=False)
+    ro = env.rollout(res.policy.K, res.policy.k, trials=10, seed=3)
+    assert swung_up(env, ro.xs).all()
+    raw = i2c_solve(env, inference="cubature", init_noise=1e-2, progress=False, settle=False)
+    assert swung_up(env, raw.x_mean)  # the plan swings up; its controller alone would not hold it
