@@ -168,6 +168,9 @@ def expected_cost(graph: I2CGraph, post) -> float:
 def _dof(Theta, Theta_f) -> int:
     """Number of observed cost dimensions, ``sum_t rank(Theta_t)``, terminal included."""
     terminal = int(np.linalg.matrix_rank(Theta_f)) if Theta_f is not None and Theta_f.size else 0
+    Theta = np.asarray(Theta)
+    if Theta.ndim == 3 and (Theta == Theta[:1]).all():  # the same weights every step: one rank, not T
+        return Theta.shape[0] * int(np.linalg.matrix_rank(Theta[0])) + terminal
     return int(np.sum(np.linalg.matrix_rank(Theta))) + terminal
 
 

@@ -273,6 +273,9 @@ def iterate(graph: Graph, targets=None, *, iterations: int = 20, tol: float = 1e
     check_iteration(iterations, tol)
     names = nonlinear_nodes(graph)
     g = linearize_in_order(graph, **options) if names else graph
+    if targets is not None:  # the relinearisation reads the messages around every nonlinear node too
+        around = [graph.conn[n][i] for n in names for i in graph.nodes[n].interfaces]
+        targets = list(dict.fromkeys([*targets, *around]))
     post = _infer(g, targets, **options)
     if not names:
         return IteratedPosterior(post, g, Convergence(0, np.zeros(0), True, tol))

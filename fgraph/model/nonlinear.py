@@ -57,6 +57,12 @@ class Nonlinear(Composite):
         ``"cubature"``, ``"gauss-hermite"``, ``"linearization"`` or an instance with its parameters.
     vectorized : bool
         Whether ``f`` broadcasts over leading axes.
+    backward : {"linearized", "divide"}
+        How an adaptive node sends messages back to its inputs: through its linearisation about their
+        forward messages (default; no Gaussian is divided), or as ForneyLab's joint -> marginalise -> divide
+        (the joint of inputs and output under that linearisation, conditioned on the message on ``out``,
+        marginalised onto the input and divided by its forward message), which needs definite forward
+        messages and refuses a backward message that comes out not positive semidefinite.
     label : str
         Text in drawings.
 
@@ -84,7 +90,7 @@ class Nonlinear(Composite):
     params = (("A", 2), ("b", 1), ("Omega", 2))
 
     def __init__(self, f: Callable, out_dim: int, in_dims=None, *, approximation="unscented",
-                 vectorized: bool = True, label: str = "f"):
+                 vectorized: bool = True, backward: str = "linearized", label: str = "f"):
         super().__init__()
         if not callable(f):
             raise ParameterError(f"nonlinear node: f must be callable, got {f!r}")
@@ -103,6 +109,9 @@ class Nonlinear(Composite):
         self.in_dims = dims
         self.approximation: Approximation = _approximation(approximation)
         self.vectorized = bool(vectorized)
+        if backward not in ("linearized", "divide"):
+            raise ParameterError(f"nonlinear node: backward must be 'linearized' or 'divide', got {backward!r}")
+        self.backward = backward
         self.label = label
         self.interfaces = _interfaces(len(dims))
         self.A = self.b = self.Omega = None

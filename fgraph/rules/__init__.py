@@ -19,7 +19,7 @@ from fgraph.rules.registry import (
     register,
     rules_for,
 )
-from fgraph.rules import addition, composite, equality, local, matmul, nonlinear, source  # noqa: F401  (registers them)
+from fgraph.rules import addition, composite, equality, local, matmul, nonlinear, nonlinear_divide, source  # noqa: F401,E501  (registers them)
 
 __all__ = [
     "Rule",

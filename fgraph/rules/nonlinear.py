@@ -92,7 +92,7 @@ class SelfAndOthers:
 
 
 def _st_in(node, st):
-    if node.is_linearized:
+    if node.is_linearized or node.backward != "linearized":
         return None
     return "zero" if st[1] == "zero" else "?singular"
 

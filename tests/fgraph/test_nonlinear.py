@@ -380,3 +380,43 @@ def test_a_spread_below_the_round_off_of_f_is_a_null_direction_not_a_division_of
     # and a spread the points resolve is regressed, not linearised: sin over N(0, 0.5^2) shrinks the slope
     A_sin, _, _ = rule.slr(np.sin, np.zeros(1), 0.25 * np.eye(1))
     assert A_sin[0, 0] < 0.97  # exact: exp(-1/8) = 0.88; a linearisation would give 1
+
+
+def _range_graph(backward, prior_cov=0.3):
+    g = fg.Graph("range")
+    g.source("x", mean=[1.0, 0.5], cov=prior_cov * np.eye(2), name="prior")
+    g.add(fg.Nonlinear(lambda x: np.linalg.norm(x, axis=-1, keepdims=True), 1, 2, approximation=Cubature(),
+                       backward=backward), "r", "x", name="range")
+    g.observe("r", [1.6], cov=[[0.04]], name="sensor")
+    return g
+
+
+def test_joint_marginalise_divide_is_the_kalman_update_of_the_joint_regression():
+    g = _range_graph("divide")
+    post = fg.run(g, fg.schedule(g, ["x"]))  # the adaptive node's own rules (fg.infer would linearise it)
+    # the reference: the cubature regression of the range about the prior, then a plain Kalman update
+    m, P = np.array([1.0, 0.5]), 0.3 * np.eye(2)
+    A, b, Om = Cubature().slr(lambda x: np.linalg.norm(x, axis=-1, keepdims=True), m, P)
+    S = A @ P @ A.T + Om + 0.04
+    G = np.linalg.solve(S, A @ P).T
+    np.testing.assert_allclose(post.marginal("x").mean, m + G @ (np.array([1.6]) - A @ m - b), rtol=1e-10)
+    np.testing.assert_allclose(post.marginal("x").cov, P - G @ S @ G.T, rtol=1e-10)
+    lin = fg.infer(_range_graph("linearized"), ["x"])  # with targets, as without
+    np.testing.assert_allclose(post.marginal("x").mean, lin.marginal("x").mean, rtol=1e-10)
+    np.testing.assert_allclose(fg.infer(_range_graph("linearized")).marginal("x").cov, post.marginal("x").cov,
+                               rtol=1e-10)
+    assert "nonlinear_in_divide" in str(fg.schedule(_range_graph("divide"), ["x"]))
+
+
+def test_a_division_that_is_not_positive_semidefinite_or_of_a_point_mass_is_refused():
+    from fgraph.rules.nonlinear_divide import divided
+
+    with pytest.raises(fg.NumericalError, match="not positive semidefinite"):
+        divided(np.zeros(2), 2.0 * np.eye(2), np.zeros(2), np.eye(2), "h", "in")
+    with pytest.raises(fg.NumericalError, match="not positive definite"):
+        divided(np.zeros(2), np.eye(2), np.zeros(2), np.diag([1.0, 0.0]), "h", "in")
+    # a point-mass prior has no division: the scheduler finds no backward rule and names the node
+    with pytest.raises(fg.FGraphError, match="range"):
+        fg.schedule(_range_graph("divide", prior_cov=0.0), ["x"])
+    with pytest.raises(fg.ParameterError, match="backward must be"):
+        fg.Nonlinear(np.sin, 1, backward="invert")

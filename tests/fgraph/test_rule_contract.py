@@ -58,7 +58,7 @@ class LinearMap(fg.Nonlinear):
     """A nonlinear node whose function is linear, ``out = M1 in1 + ... + Mk ink``: every approximation is
     exact for it, so its adaptive rules must equal dense conditioning of the linear relation it declares."""
 
-    def __init__(self, Ms, approximation):
+    def __init__(self, Ms, approximation, backward="linearized"):
         Ms = [np.asarray(M, float) for M in Ms]
         cuts = np.cumsum([0] + [M.shape[1] for M in Ms])
 
@@ -66,7 +66,7 @@ class LinearMap(fg.Nonlinear):
             return sum(np.einsum("ij,...j->...i", M, x) for M, x in zip(Ms, xs))
 
         super().__init__(f, Ms[0].shape[0], tuple(M.shape[1] for M in Ms) if len(Ms) > 1 else Ms[0].shape[1],
-                         approximation=approximation)
+                         approximation=approximation, backward=backward)
         self.Ms, self.cuts = Ms, cuts
 
     def factor(self, dims):
@@ -129,6 +129,9 @@ FACTORIES = {
         ("cubature-wide", lambda: LinearMap([MATRICES["wide"]], "cubature")),
         ("gauss-hermite-square", lambda: LinearMap([MATRICES["square"]], fg.GaussHermite(2))),
         ("linearization-two-inputs", lambda: LinearMap([MATRICES["square"], MATRICES["tall"].T], "linearization")),
+        ("cubature-divide-tall", lambda: LinearMap([MATRICES["tall"]], "cubature", backward="divide")),
+        ("unscented-divide-two-inputs", lambda: LinearMap([MATRICES["square"], MATRICES["tall"].T], "unscented",
+                                                          backward="divide")),
         ("linearised-tall", lambda: LinearMap([MATRICES["tall"]], "cubature").linearized(MATRICES["tall"], np.zeros(3),
                                                                                        np.zeros((3, 3)))),
         ("linearised-two-inputs", lambda: LinearMap([MATRICES["square"], MATRICES["wide"]], "unscented").linearized(
