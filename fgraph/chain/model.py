@@ -196,6 +196,38 @@ class Chain:
         return facts + drawing
 
 
+def matrices_change(chain) -> bool:
+    """Whether a section's matrices can change along the chain: a node has a per-section matrix (a
+    transition, or a covariance or precision of its message), not only per-section data."""
+    for node in chain.section.nodes.values():
+        for attr in node.per_step:
+            value = getattr(node, attr)
+            mat = value.native()[1] if isinstance(value, Gaussian) else np.asarray(value)
+            if mat.ndim > 2 and mat.shape[0] > 1:  # (a message's one covariance beside its data: 2-D)
+                return True
+    return False
+
+
+def batch_shapes(chain) -> tuple[tuple, tuple]:
+    """The batch shapes of the chain's vectors (data, means) and of its matrices, from its nodes'
+    parameters (the step axis of per-step parameters left out)."""
+    vec, mat = (), ()
+    parts = [(chain.section, True)] + [(g, False) for g in (chain.head, chain.tail) if g is not None]
+    for g, sectioned in parts:
+        for node in g.nodes.values():
+            for attr, core in _param_cores(node):
+                value = getattr(node, attr)
+                step = 1 if sectioned and attr in node.per_step else 0
+                if isinstance(value, Gaussian):
+                    a, b = value.native()
+                    vs, ms = np.shape(a)[step:-1], np.shape(b)[step:-2]
+                else:
+                    shape = np.shape(value)[step:len(np.shape(value)) - core]
+                    vs, ms = shape, (shape if core == 2 else ())
+                vec, mat = np.broadcast_shapes(vec, vs, ms), np.broadcast_shapes(mat, ms)
+    return vec, mat
+
+
 def _param_cores(node):
     """``(attribute, number of core axes)`` of a node's array parameters (the rest are batch axes): its
     declared :attr:`~fgraph.model.nodes.Node.params` that are set."""

@@ -16,7 +16,8 @@ The strategies:
   change holds one block's work at a time besides what it returns.
 
 ``method="auto"`` chooses among them from the chain's shape (length, carry dimension, batch, whether the
-sections' matrices change); any other method asks for that strategy. Where the chosen strategy cannot run
+sections' matrices change) and, between the sequential sweep and the scan, from a cost model of both
+(:func:`estimate_costs`, its figures in the plan's reason); any other method asks for that strategy. Where the chosen strategy cannot run
 or detects that it would lose accuracy, the run takes another and says why in the posterior's plan
 (:attr:`ChainPlan.fallback`).
 """
@@ -30,14 +31,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from fgraph.exceptions import FGraphError, ScheduleError
-from fgraph.messages.gaussian import Gaussian
 
-from .model import _param_cores
+from .model import batch_shapes, matrices_change
 from .scans import _BATCH_LOOP, _doubles
 from .schedule import ChainSchedule, chain_schedules
 from .sections import _section_schedules
 
-__all__ = ["ChainPlan", "plan_chain", "schedule_chain", "check_method", "STRATEGIES", "METHODS"]
+__all__ = ["ChainPlan", "plan_chain", "schedule_chain", "check_method", "estimate_costs", "STRATEGIES", "METHODS"]
 
 STRATEGIES = ("sequential", "parallel", "steady-state", "blocked")
 METHODS = ("auto",) + STRATEGIES
@@ -162,7 +162,8 @@ def plan_chain(chain, sched, method: str = "auto", block: int | None = None, *, 
     if unfit is not None:
         plan = ChainPlan("sequential", unfit, method)
         return plan if method == "auto" else plan.instead("sequential", f"method={method!r}: {unfit}")
-    scan = _scan_kind(chain)
+    vec, mat = batch_shapes(chain)
+    scan = _scan_kind(chain, vec)
     changes = matrices_change(chain)
     size = BLOCK if block is None else int(block)
     if method == "auto":
@@ -171,12 +172,16 @@ def plan_chain(chain, sched, method: str = "auto", block: int | None = None, *, 
         if forward and changes and T > 2 * size:
             return ChainPlan("blocked", f"{T} sections whose matrices change: block by block, so that memory "
                              "holds one block's work", method, size, scan)
-        batch = _data_batch(chain)
+        batch = math.prod(vec) // max(1, math.prod(mat))
         if forward and not changes and (T >= _MIN_STEADY or batch >= _BATCH_LOOP):
             why = f"{T} sections" if T >= _MIN_STEADY else f"a batch of {batch} data sequences"
             return ChainPlan("steady-state", f"{why} through matrices that do not change: the covariances "
                              "run to their fixed point", method, None, scan)
-        return ChainPlan("parallel", "the sections fit the scan's element form", method, None, scan)
+        cost = estimate_costs(chain, scan, changes, math.prod(mat), forward=forward, smooth=smooth)
+        figures = f"estimated {_ms(cost['parallel'])} scanning, {_ms(cost['sequential'])} sequentially"
+        if cost["sequential"] < cost["parallel"]:
+            return ChainPlan("sequential", f"the sweep costs less than the scan's extra work: {figures}", method)
+        return ChainPlan("parallel", f"the sections fit the scan's element form; {figures}", method, None, scan)
     plan = ChainPlan(method, "asked for", method, size if method == "blocked" else None, scan)
     if not forward and method in ("steady-state", "blocked"):
         return plan.instead("parallel", f"method={method!r} is for runs with forward messages (forward=False "
@@ -202,47 +207,74 @@ def _why_not_scan(chain, sched) -> str | None:
     return None
 
 
-def matrices_change(chain) -> bool:
-    """Whether a section's matrices can change along the chain: a node has a per-section matrix (a
-    transition, or a covariance or precision of its message), not only per-section data."""
-    for node in chain.section.nodes.values():
-        for attr in node.per_step:
-            value = getattr(node, attr)
-            mat = value.native()[1] if isinstance(value, Gaussian) else np.asarray(value)
-            if mat.ndim > 2 and mat.shape[0] > 1:  # (a message's one covariance beside its data: 2-D)
-                return True
-    return False
-
-
-def _batch_shapes(chain) -> tuple[tuple, tuple]:
-    """The batch shapes of the chain's vectors (data, means) and of its matrices, from its nodes'
-    parameters (the step axis of per-step parameters left out)."""
-    vec, mat = (), ()
-    parts = [(chain.section, True)] + [(g, False) for g in (chain.head, chain.tail) if g is not None]
-    for g, sectioned in parts:
-        for node in g.nodes.values():
-            for attr, core in _param_cores(node):
-                value = getattr(node, attr)
-                step = 1 if sectioned and attr in node.per_step else 0
-                if isinstance(value, Gaussian):
-                    a, b = value.native()
-                    vs, ms = np.shape(a)[step:-1], np.shape(b)[step:-2]
-                else:
-                    shape = np.shape(value)[step:len(np.shape(value)) - core]
-                    vs, ms = shape, (shape if core == 2 else ())
-                vec, mat = np.broadcast_shapes(vec, vs, ms), np.broadcast_shapes(mat, ms)
-    return vec, mat
-
-
-def _data_batch(chain) -> int:
-    """How many data sequences share each set of the chain's matrices (1 for a single sequence)."""
-    vec, mat = _batch_shapes(chain)
-    return math.prod(vec) // max(1, math.prod(mat))
-
-
-def _scan_kind(chain) -> str:
-    """How the scans combine the chain's elements (the same tests the scans make)."""
-    vec, _ = _batch_shapes(chain)
+def _scan_kind(chain, vec: tuple | None = None) -> str:
+    """How the scans combine the chain's elements (the same tests the scans make); ``vec``: the batch shape
+    of the chain's vectors where already known (:func:`_batch_shapes`)."""
+    vec = batch_shapes(chain)[0] if vec is None else vec
     if math.prod(vec) >= _BATCH_LOOP:
         return "sweep"
     return "doubling" if _doubles(chain.length + 1, chain.dim) else "odd-even"
+
+
+# The cost model's figures, in seconds, measured on the development machine with single-threaded BLAS
+# (their ratios matter, not their values): the fixed cost of one rule call on one step's messages
+# (validation, dispatch, a dozen small numpy calls), of one rule call batched over all steps, of one numpy
+# call of a scan, and the time per ``n^3`` of a rule's matrix work and of a combine of two elements (a
+# solve and three products of carry-sized matrices).
+RULE_CALL = 5e-5
+BATCHED_RULE_CALL = 1e-4
+SCAN_CALL = 4e-6
+RULE_WORK = 1e-10
+COMBINE_WORK = 1.2e-9
+_CALLS_PER_LEVEL = 40  # numpy calls of one level of a scan (one combine of every pair, its vectors and scales)
+
+
+def estimate_costs(chain, scan: str, changes: bool, problems: int = 1, *, forward: bool = True,
+                   smooth: bool = True) -> dict:
+    """Estimated seconds of a run by the sequential sweep and by the time-parallel scan.
+
+    The sweep calls each rule of the section once per step (``RULE_CALL`` plus its matrix work); the scan
+    computes the elements in a few batched runs of the section, combines them (``O(T log T)`` combines by
+    doubling, ``O(T)`` by the odd-even scan or a sweep, ``O(log T)`` levels of numpy calls) and checks its
+    messages against the rules in one more batched run (:mod:`fgraph.chain.guard`). A short chain of wide
+    carries is where the sweep wins: the scan's combines and its check each cost about as much matrix work
+    as the sweep itself.
+
+    Parameters
+    ----------
+    chain : Chain
+    scan : {"doubling", "odd-even", "sweep"}
+        How the scans would combine (:func:`_scan_kind`).
+    changes : bool
+        Whether the section's matrices change along the chain (:func:`matrices_change`).
+    problems : int
+        Sets of matrices per step (a batch of problems each with its own matrices).
+    forward, smooth : bool
+        The run's options (a backward-only run passes the section once per step, a smoother twice).
+
+    Returns
+    -------
+    dict
+        ``{"sequential": seconds, "parallel": seconds}``.
+    """
+    T, n = chain.length, chain.dim
+    entries = len(chain.section.nodes)  # about one message per node in each pass over the section
+    passes = 1 if not (forward and smooth) else 3  # forward and full schedules (the full one: two per node)
+    work = RULE_WORK * n ** 3 * problems  # one rule's matrix work on one step
+    sequential = T * passes * entries * (RULE_CALL + work)
+    per_step = T if changes else 1  # the elements' matrix work: once where the matrices do not change
+    elements = 3 * entries * (BATCHED_RULE_CALL + per_step * work)
+    checked = min(T, 512)  # (fgraph.chain.guard.CHECK_STEPS)
+    guard = (2 if forward and smooth else 1) * entries * (BATCHED_RULE_CALL + checked * work)
+    levels = max(1, math.ceil(math.log2(T + 1)))
+    combines = {"doubling": (T + 1) * levels, "odd-even": 2 * (T + 1), "sweep": T + 1}[scan]
+    if not changes:  # one set of matrices shared by every product of a span (fgraph.chain.carry)
+        combines = T + 1 + levels
+    calls = (T + 1) * _CALLS_PER_LEVEL if scan == "sweep" else 2 * levels * _CALLS_PER_LEVEL
+    scans = 2 if forward and smooth else 1  # a smoother's prefix scan and its RTS scan
+    parallel = elements + guard + scans * (calls * SCAN_CALL + combines * COMBINE_WORK * n ** 3 * problems)
+    return {"sequential": sequential, "parallel": parallel}
+
+
+def _ms(seconds: float) -> str:
+    return f"{seconds * 1e3:.2g} ms"

@@ -8,9 +8,9 @@ from fgraph.exceptions import ScheduleError
 
 from .model import Chain
 from .parallel import run_parallel
-from .plan import plan_chain, schedule_chain
+from .plan import check_method, plan_chain
 from .posterior import ChainPosterior
-from .schedule import ChainSchedule
+from .schedule import ChainSchedule, chain_schedules
 from .sequential import run_sequential
 
 
@@ -45,19 +45,31 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str |
     ChainPosterior
         Its ``plan`` says which strategy ran, why, and the fallback taken if any.
     """
-    if sched is None:
-        sched = schedule_chain(chain, backward=backward, prefer=prefer, method=method or "auto", block=block)
     if not forward:
         if not smooth:
             raise ScheduleError("forward=False and smooth=False leave nothing to compute")
-        if sched.backward != "canonical":
-            raise ScheduleError(f"a backward-only run needs canonical backward messages; the {sched.backward} "
+        form = backward if sched is None else sched.backward
+        if form != "canonical":
+            raise ScheduleError(f"a backward-only run needs canonical backward messages; the {form} "
                                 "form is defined against the forward messages")
     elif not scales:
         raise ScheduleError("scales=False is for backward-only runs (forward=False): a full run's scales are "
                             "its evidence")
-    plan = plan_chain(chain, sched, sched.method if method is None else method,
-                      sched.block if block is None else block, forward=forward, smooth=smooth)
+    if sched is None:  # schedule and plan once, for this run's options
+        check_method(method or "auto", block)
+        sched = chain_schedules(chain, backward, prefer)
+        sched.method, sched.block = method or "auto", block
+        plan = plan_chain(chain, sched, sched.method, block, forward=forward, smooth=smooth)
+        if forward and smooth:
+            sched.plan = plan  # the plan of a full run, which the schedule prints
+    else:
+        method = sched.method if method is None else method
+        block = sched.block if block is None else block
+        if (sched.plan is not None and sched.chain is chain and forward and smooth and method == sched.method
+                and block == sched.block):
+            plan = sched.plan  # planned for this chain and these options when it was scheduled
+        else:
+            plan = plan_chain(chain, sched, method, block, forward=forward, smooth=smooth)
     if plan.strategy == "sequential":
         messages = run_sequential(chain, sched, smooth=smooth, forward=forward)
     else:
