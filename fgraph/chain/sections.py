@@ -13,6 +13,7 @@ from fgraph.messages.products import product, product_mixed
 from fgraph.inference.schedule import Inbound, schedule as _schedule
 
 from .elements import Elements
+from .model import batch_shapes, matrices_change
 from .scans import Seq, _affine, _suffix
 from .schedule import _run_section
 
@@ -57,8 +58,8 @@ def section_elements(chain, sched, steps: slice | None = None) -> Elements:
     # leading axis is the step axis even where no parameter varies along the chain
     vague = Gaussian("canonical", np.zeros(lead + (n,)), np.zeros(lead + (n, n)), np.zeros(lead))
     mb = _run_section(bwd, nodes, {cout: vague})[bwd.entries[-1].message].to("canonical")
-    bare = {k: node.without_offsets() for k, node in nodes.items()}
-    if all(v is not None for v in bare.values()) and not _constant_offsets(nodes, bare):
+    bare = None if _offsets_within_matrices(chain) else {k: node.without_offsets() for k, node in nodes.items()}
+    if bare is not None and all(v is not None for v in bare.values()) and not _constant_offsets(nodes, bare):
         # the linear part (A, C) does not depend on the offsets (data, source means): probe it on the nodes
         # without offsets, so that it carries data axes only where matrices vary; the offsets b come from
         # one run from x = 0 on the real nodes
@@ -69,8 +70,9 @@ def section_elements(chain, sched, steps: slice | None = None) -> Elements:
         zero = Gaussian("moments", np.zeros(lead + (n,)), np.zeros(lead + (n, n)), None)
         b = _run_section(fwd, nodes, {cin: zero})[fwd.entries[-1].message].to("moments").mean
     else:
-        # offsets that do not vary (or nodes the engine cannot strip of them): one run, the probes at 0 and the
-        # unit vectors, which differ in their means only (covariance work is done once, not per probe)
+        # offsets that do not vary, or vary only where the matrices do (or nodes the engine cannot strip of
+        # them): one run, the probes at 0 and the unit vectors, which differ in their means only (covariance
+        # work is done once, not per probe)
         probes = np.concatenate([np.zeros((1, n)), np.eye(n)]).reshape((n + 1,) + lead + (n,))
         probe = Gaussian("moments", probes, np.zeros((n, n)), None)
         mf = _run_section(fwd, nodes, {cin: probe})[fwd.entries[-1].message].to("moments")
@@ -83,6 +85,14 @@ def section_elements(chain, sched, steps: slice | None = None) -> Elements:
     # a matrix that came out with a step axis only by broadcasting against the data is kept once
     return Elements(_same(A), _lead(b, 1, nb), _same(C), _lead(mb.xi, 1, nb),
                     _same(_lead(mb.precision, 2, nb)), _lead(c, 0, nb), N=T)
+
+
+def _offsets_within_matrices(chain) -> bool:
+    """Whether the section's matrices change along the chain and its offsets carry no axis the matrices
+    lack (no batch of data sequences through shared matrices): the linear part then has every axis of the
+    offsets anyway, and one run gives it with the offsets (:func:`section_elements`)."""
+    vec, mat = batch_shapes(chain)
+    return vec == mat and matrices_change(chain)
 
 
 def _constant_offsets(nodes: dict, bare: dict) -> bool:
