@@ -6,13 +6,18 @@ Measures, for (n, m, T) = (2, 1, 60) and (20, 5, 60):
   closed form from the messages), against the plain numpy dynamic-programming recursion in the same run;
 * one I2C EM iteration (E-step by the engine plus the M-step);
 * the split of a solve into graph building, scheduling, running, reading the gains (conditional or from the
-  messages) and reading the marginals, and a cProfile summary of the slowest functions.
+  messages) and reading the marginals, and a cProfile summary of the slowest functions;
+* with ``--grid``: the controller alone (``solve_lqr(problem, trajectory=None)``) against a plain numpy Riccati
+  loop that computes only ``K_t`` and ``P_t``, for (n, m) in (2, 1), (8, 2), (20, 5), (50, 10), (100, 20) at
+  T = 60 and n = 4, m = 2 at T = 1,000 and 10,000 (keys ``grid_n{n}_m{m}_T{T}``: both times, their ratio,
+  the strategy that ran and the largest relative difference of the gains and value matrices), each pair
+  timed alternately and the minimum taken.
 
 Prints a readable table and, as the LAST line, one JSON object. BLAS runs single-threaded unless
 ``--blas-threads`` says otherwise: the matrices are small, and multi-threaded OpenBLAS on a shared machine
 made the engine's dense conditional 10-100 times slower in our measurements.
 
-Usage: ``python benchmarks/lqr.py [--repeat 3] [--blas-threads 1] [--profile]``
+Usage: ``python benchmarks/lqr.py [--repeat 3] [--blas-threads 1] [--profile] [--grid] [--grid-only]``
 """
 
 from __future__ import annotations
@@ -27,6 +32,8 @@ def _args(argv):
     p.add_argument("--repeat", type=int, default=3, help="repetitions, the median is reported (default 3)")
     p.add_argument("--blas-threads", default="1", help="OPENBLAS/OMP/MKL threads (default 1; 'keep' leaves them)")
     p.add_argument("--profile", action="store_true", help="print the cProfile summaries")
+    p.add_argument("--grid", action="store_true", help="also time the controller against a Riccati loop on the grid")
+    p.add_argument("--grid-only", action="store_true", help="the grid alone")
     return p.parse_args(argv)
 
 
@@ -78,6 +85,51 @@ def dp(p: LQRProblem):
         P, pv = (p.Q[t] + A.T @ P @ A + A.T @ P @ B @ K[t],
                  A.T @ (P @ a + pv + P @ B @ k[t]) - p.Q[t] @ p.x_goal[t])
     return K, k
+
+
+GRID = [(2, 1, 60), (8, 2, 60), (20, 5, 60), (50, 10, 60), (100, 20, 60), (4, 2, 1000), (4, 2, 10000)]
+
+
+def riccati(p: LQRProblem):
+    """The plain numpy Riccati loop that computes only the gains ``K_t`` and value matrices ``P_t`` (the peer
+    of ``solve_lqr(p, trajectory=None)``'s ``K`` and ``P``)."""
+    T = p.horizon
+    A, B, Q, R = p.A, p.B, p.Q, p.R
+    K, P = np.empty((T, p.m, p.n)), np.empty((T + 1, p.n, p.n))
+    P[T] = Pt = p.Qf
+    for t in range(T - 1, -1, -1):
+        At, Bt = A[t], B[t]
+        BP = Bt.T @ Pt
+        K[t] = Kt = -np.linalg.solve(R[t] + BP @ Bt, BP @ At)
+        Pt = Q[t] + At.T @ Pt @ At + (BP @ At).T @ Kt
+        P[t] = Pt = 0.5 * (Pt + Pt.T)
+    return K, P
+
+
+def grid(repeat: int) -> dict:
+    """The controller against :func:`riccati` on :data:`GRID`, each pair timed alternately (min of runs)."""
+    out = {}
+    print("\nthe controller (solve_lqr, trajectory=None) against a numpy Riccati loop computing K_t and P_t")
+    print(f"{'cell':>18} | {'ours ms':>9} | {'loop ms':>9} | {'ours/loop':>9} | {'max rel diff':>12} | plan")
+    for n, m, T in GRID:
+        p = problem(n, m, T)
+        reps = max(3, repeat) if T * n ** 3 < 1e7 else max(1, min(repeat, 3))
+        ours, loop = [], []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            sol = solve_lqr(p, trajectory=None)
+            ours.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            K, P = riccati(p)
+            loop.append(time.perf_counter() - t0)
+        diff = max(float(np.max(np.abs(sol.K - K)) / np.max(np.abs(K))),
+                   float(np.max(np.abs(sol.P - P)) / np.max(np.abs(P))))
+        key = f"grid_n{n}_m{m}_T{T}"
+        out[key] = {"ours_s": min(ours), "loop_s": min(loop), "ours_over_loop": min(ours) / min(loop),
+                    "strategy": sol.posterior.plan.strategy, "max_rel_diff": diff}
+        print(f"{key:>18} | {min(ours) * 1e3:9.2f} | {min(loop) * 1e3:9.2f} | {min(ours) / min(loop):9.2f} | "
+              f"{diff:12.1e} | {sol.posterior.plan.strategy}", flush=True)
+    return out
 
 
 def timed(fn, repeat):
@@ -132,6 +184,10 @@ def profile(fn, top=12) -> str:
 def main() -> dict:
     repeat = ARGS.repeat
     result = {"blas_threads": ARGS.blas_threads, "repeat": repeat}
+    if ARGS.grid_only:
+        result.update(grid(repeat))
+        print(json.dumps(result))
+        return result
     rows = []
     profiles = {}
     for n, m, T in SIZES:
@@ -160,6 +216,8 @@ def main() -> dict:
     print(f"{'size':>14} | " + " | ".join(f"{s:>19}" for s in names))
     for key, *_, stages in rows:
         print(f"{key:>14} | " + " | ".join(f"{stages[s]:19.4f}" for s in names))
+    if ARGS.grid:
+        result.update(grid(repeat))
     if ARGS.profile:
         for key, (lq, em) in profiles.items():
             print(f"\n--- cProfile: LQR solve {key}\n{lq}\n--- cProfile: EM iteration {key}\n{em}")

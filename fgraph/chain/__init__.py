@@ -39,11 +39,11 @@ and :mod:`~fgraph.chain.run` (:func:`run_chain`).
 
 from .model import Chain
 from .schedule import ChainSchedule, clear_cache
-from .plan import ChainPlan, check_method, plan_chain, schedule_chain
+from .plan import ChainPlan, check_method, estimate_costs, plan_chain, schedule_chain
 from .posterior import ChainMessages, ChainPosterior
 from .run import run_chain
 from .scans import affine_recurrence
 from .linearize import iterate_chain, linearize_chain
 
 __all__ = ["Chain", "ChainSchedule", "ChainPlan", "ChainMessages", "ChainPosterior", "schedule_chain", "plan_chain",
-           "check_method", "run_chain", "affine_recurrence", "clear_cache", "linearize_chain", "iterate_chain"]
+           "estimate_costs", "check_method", "run_chain", "affine_recurrence", "clear_cache", "linearize_chain", "iterate_chain"]

@@ -219,12 +219,14 @@ def _scan_kind(chain, vec: tuple | None = None) -> str:
 # The cost model's figures, in seconds, measured on the development machine with single-threaded BLAS
 # (their ratios matter, not their values): the fixed cost of one rule call on one step's messages
 # (validation, dispatch, a dozen small numpy calls), of one rule call batched over all steps, of one numpy
-# call of a scan, and the time per ``n^3`` of a rule's matrix work and of a combine of two elements (a
-# solve and three products of carry-sized matrices).
+# call of a scan, and the time per ``n^3`` of a rule's matrix work on one step (forward and full schedules,
+# whose moment-form products factor covariances, and the canonical backward schedule of a backward-only run)
+# and of a combine of two elements (a solve and three products of carry-sized matrices).
 RULE_CALL = 5e-5
 BATCHED_RULE_CALL = 1e-4
 SCAN_CALL = 4e-6
-RULE_WORK = 1e-10
+RULE_WORK = 2e-9
+BACKWARD_RULE_WORK = 1e-10
 COMBINE_WORK = 1.2e-9
 _CALLS_PER_LEVEL = 40  # numpy calls of one level of a scan (one combine of every pair, its vectors and scales)
 
@@ -233,12 +235,12 @@ def estimate_costs(chain, scan: str, changes: bool, problems: int = 1, *, forwar
                    smooth: bool = True) -> dict:
     """Estimated seconds of a run by the sequential sweep and by the time-parallel scan.
 
-    The sweep calls each rule of the section once per step (``RULE_CALL`` plus its matrix work); the scan
-    computes the elements in a few batched runs of the section, combines them (``O(T log T)`` combines by
-    doubling, ``O(T)`` by the odd-even scan or a sweep, ``O(log T)`` levels of numpy calls) and checks its
-    messages against the rules in one more batched run (:mod:`fgraph.chain.guard`). A short chain of wide
-    carries is where the sweep wins: the scan's combines and its check each cost about as much matrix work
-    as the sweep itself.
+    The sweep calls each rule of the section once per step and pass (``RULE_CALL`` plus its matrix work);
+    the scan computes the elements in batched runs of the section (the probes share one run's covariance
+    work), combines them (``O(T log T)`` combines by doubling, ``O(T)`` by the odd-even scan or a sweep,
+    ``O(log T)`` levels of numpy calls) and checks its messages against the rules in one more batched run
+    (:mod:`fgraph.chain.guard`). A short chain of wide carries is where the sweep can win: the scan's combines
+    and its check each cost about as much matrix work as the sweep itself.
 
     Parameters
     ----------
@@ -250,7 +252,8 @@ def estimate_costs(chain, scan: str, changes: bool, problems: int = 1, *, forwar
     problems : int
         Sets of matrices per step (a batch of problems each with its own matrices).
     forward, smooth : bool
-        The run's options (a backward-only run passes the section once per step, a smoother twice).
+        The run's options: a smoother passes the section twice per step (the forward schedule, then the
+        full one, about two messages per node), a filter or a backward-only run once.
 
     Returns
     -------
@@ -258,14 +261,13 @@ def estimate_costs(chain, scan: str, changes: bool, problems: int = 1, *, forwar
         ``{"sequential": seconds, "parallel": seconds}``.
     """
     T, n = chain.length, chain.dim
-    entries = len(chain.section.nodes)  # about one message per node in each pass over the section
-    passes = 1 if not (forward and smooth) else 3  # forward and full schedules (the full one: two per node)
-    work = RULE_WORK * n ** 3 * problems  # one rule's matrix work on one step
+    entries = len(chain.section.nodes)  # about one message per node in each direction
+    passes = 3 if forward and smooth else 1
+    work = (RULE_WORK if forward else BACKWARD_RULE_WORK) * n ** 3 * problems  # one rule on one step
     sequential = T * passes * entries * (RULE_CALL + work)
     per_step = T if changes else 1  # the elements' matrix work: once where the matrices do not change
-    elements = 3 * entries * (BATCHED_RULE_CALL + per_step * work)
-    checked = min(T, 512)  # (fgraph.chain.guard.CHECK_STEPS)
-    guard = (2 if forward and smooth else 1) * entries * (BATCHED_RULE_CALL + checked * work)
+    elements = entries * (3 * BATCHED_RULE_CALL + 1.5 * per_step * work)
+    guard = entries * (BATCHED_RULE_CALL + min(T, 512) * work)  # (fgraph.chain.guard.CHECK_STEPS)
     levels = max(1, math.ceil(math.log2(T + 1)))
     combines = {"doubling": (T + 1) * levels, "odd-even": 2 * (T + 1), "sweep": T + 1}[scan]
     if not changes:  # one set of matrices shared by every product of a span (fgraph.chain.carry)
