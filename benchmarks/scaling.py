@@ -4,7 +4,7 @@ A random Kalman model with ``n`` states and ``m = n / 2`` observations is smooth
 invariant (``ti``) and with a transition per step (``tv``), by :func:`kalman.kalman_smoother` with each
 ``strategy=`` (``auto``, ``sequential``, ``parallel``, ``steady-state``, ``blocked``) and by a numpy RTS loop
 (a filter and the RTS recursion, one step at a time, ``solve`` for the gains). Each time is the best of a
-few runs. Cells whose arrays would not fit a memory budget (``T n^2`` above ``--budget``) are skipped, and
+few runs, the strategies and the loop timed in turn. Cells whose arrays would not fit a memory budget (``T n^2`` above ``--budget``) are skipped, and
 the sequential sweep and the numpy loop are timed only up to ``--seq-max`` steps (they take ``O(T)``
 Python steps; their time is then extrapolated from that horizon and marked so).
 
@@ -14,7 +14,9 @@ Usage::
 
 Prints a table per cell and, as the last line, one JSON object with a key per cell,
 ``"{ti|tv}_n{n}_T{T}"``, holding the seconds of every strategy, ``numpy_rts``, the strategy the default
-ran, ``default_over_fastest`` and ``default_over_numpy``.
+ran, ``default_over_fastest`` and ``default_over_numpy``, and the lists ``cells_over_1.1x_fastest`` and
+``cells_slower_than_numpy`` (the issue's targets: both empty). ``--quick`` runs n in 2, 8, 32 and T in 100,
+1,000 only (the full grid takes long on a shared machine).
 """
 
 from __future__ import annotations
@@ -75,7 +77,7 @@ def cell(n: int, T: int, tv: bool, reps: int, seq_max: int) -> dict:
     mod = model(n, T, tv)
     y = simulate(mod, T, seed=1).y
     out: dict = {}
-    ran = None
+    runs = {}  # what is timed at this cell's horizon, round-robin so that the machine's load drifts over all
     for s in STRATEGIES:
         if s == "steady-state" and tv:
             continue
@@ -85,17 +87,20 @@ def cell(n: int, T: int, tv: bool, reps: int, seq_max: int) -> dict:
             out[s] = best(lambda mod=short, y=ys, s=s: kalman_smoother(mod, y, strategy=s), 1) * T / seq_max
             out[s + "_extrapolated"] = True
             continue
-        res = kalman_smoother(mod, y, strategy=s)
-        if s == "auto":
-            ran = res.plan.strategy
-        out[s] = best(lambda s=s: kalman_smoother(mod, y, strategy=s), reps)
+        runs[s] = lambda s=s: kalman_smoother(mod, y, strategy=s)
+    ran = kalman_smoother(mod, y, strategy="auto").plan.strategy
     if T > seq_max:
         short = model(n, seq_max, tv)
         ys = simulate(short, seq_max, seed=1).y
         out["numpy_rts"] = best(lambda: numpy_rts(short, ys), 1) * T / seq_max
         out["numpy_rts_extrapolated"] = True
     else:
-        out["numpy_rts"] = best(lambda: numpy_rts(mod, y), reps)
+        runs["numpy_rts"] = lambda: numpy_rts(mod, y)
+    for f in runs.values():  # once untimed: schedules derived, caches warm
+        f()
+    for _ in range(reps):
+        for s, f in runs.items():
+            out[s] = min(out.get(s, np.inf), best(f, 1))
     times = {k: v for k, v in out.items() if k in STRATEGIES and k != "auto"}
     out["default_ran"] = ran
     out["default_over_fastest"] = out["auto"] / min(times.values())
@@ -105,7 +110,7 @@ def cell(n: int, T: int, tv: bool, reps: int, seq_max: int) -> dict:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="n in 2, 8, 32 and T in 100, 1,000, one run each")
+    ap.add_argument("--quick", action="store_true", help="n in 2, 8, 32 and T in 100, 1,000, two runs each")
     ap.add_argument("--n", default="2,4,8,16,32,64")
     ap.add_argument("--T", default="100,1000,10000,100000")
     ap.add_argument("--budget", type=float, default=2e7, help="largest T n^2 timed (memory)")
@@ -113,7 +118,7 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     ns = [2, 8, 32] if args.quick else [int(v) for v in args.n.split(",")]
     Ts = [100, 1000] if args.quick else [int(v) for v in args.T.split(",")]
-    reps = 1 if args.quick else 3
+    reps = 2 if args.quick else 3
     results: dict = {}
     print(f"{'cell':18s} " + " ".join(f"{s:>12s}" for s in STRATEGIES) + f" {'numpy_rts':>10s}  default ran, /fastest, /numpy")
     for tv in (False, True):
@@ -128,6 +133,14 @@ def main(argv=None) -> dict:
                 row = " ".join(f"{r[s]:12.4f}" if s in r else f"{'-':>12s}" for s in STRATEGIES)
                 print(f"{key:18s} {row} {r['numpy_rts']:10.4f}  {r['default_ran']}, "
                       f"{r['default_over_fastest']:.2f}x, {r['default_over_numpy']:.2f}x", flush=True)
+    slow = sorted(k for k, r in results.items() if r["default_over_fastest"] > 1.1)
+    behind = sorted(k for k, r in results.items() if r["default_over_numpy"] > 1.0)
+    print(f"default within 1.1x of the fastest strategy: {len(results) - len(slow)} of {len(results)} cells"
+          + (f" (not: {', '.join(slow)})" if slow else ""))
+    print(f"default not slower than the numpy RTS loop: {len(results) - len(behind)} of {len(results)} cells"
+          + (f" (slower: {', '.join(behind)})" if behind else ""))
+    results["cells_over_1.1x_fastest"] = slow
+    results["cells_slower_than_numpy"] = behind
     print(json.dumps(results))
     return results
 

@@ -5,7 +5,9 @@ The strategies:
 
 * ``"sequential"``: a forward sweep then a backward sweep over ``t`` (:mod:`fgraph.chain.sequential`),
   every section schedule bound once; ``O(T)`` work in ``O(T)`` rule calls. The only strategy for dual
-  backward messages and for sections that do not fit the scan's element form.
+  backward messages and for sections that do not fit the scan's element form, and the cheaper one for
+  short chains of wide carries (:func:`estimate_costs`), where the scan's combines and its accuracy check
+  each repeat about the sweep's matrix work.
 * ``"parallel"``: the sections as elements of an associative operator, combined by prefix and suffix scans
   vectorised over ``t`` (:mod:`fgraph.chain.parallel`): ``O(log T)`` numpy calls. How the scan combines
   (``scan``: doubling for short narrow chains, a sweep along the chain where every step already holds a
