@@ -5,6 +5,8 @@
     python -m i2c.experiments lqr-equivalence [--out DIR]    # Figure 3: I2C generalises finite-horizon LQR
     python -m i2c.experiments table2 [--tasks ...] [--algorithms i2c,ilqr,gps] [--trials 100] [--out DIR]
                                                              # Table 2, Figures 4, 5, 7, 8: the swing-ups
+    python -m i2c.experiments mpc --task pendulum|cartpole [--episodes 100] [--iters 1] [--out DIR]
+                                                             # closed-loop I2C-MPC vs open loop and iLQR-MPC
 
 Each experiment prints a readable report and, as its LAST stdout line, one JSON object with its figures;
 figures are saved under ``--out``. Subcommands are registered in :data:`COMMANDS` (one function per
@@ -23,6 +25,7 @@ from fgraph import cli
 from i2c.graph import I2CPriors, LinearGaussianDynamics
 from i2c.inference import solve_i2c
 from i2c.lqr import CostObservation, LQRProblem, solve_lqr
+from i2c.mpc_experiment import add_mpc_command
 from i2c.table2 import ALGORITHMS, TASKS, check_names, optimise, table2_seeds
 
 __all__ = ["COMMANDS", "TABLE2_COLUMNS", "appendix_c1_problem", "build_parser", "lqr_equivalence", "main",
@@ -351,7 +354,7 @@ def _add_table2(sub) -> None:
 
 
 #: One function per experiment; each adds its subparser (with ``set_defaults(func=...)``).
-COMMANDS = [_add_lqr_equivalence, _add_table2]
+COMMANDS = [_add_lqr_equivalence, _add_table2, add_mpc_command]
 
 
 def build_parser() -> cli.Parser:

@@ -34,7 +34,8 @@ import time
 
 import numpy as np
 
-from fgraph.exceptions import ParameterError
+from fgraph.exceptions import DimensionError, ParameterError
+from fgraph.validate import check_matrix
 
 from i2c.checks import integer_option
 from i2c.envs.base import Env
@@ -107,7 +108,7 @@ def _line_search(env, xs, us, K, kff, alphas, u_limit):
 
 
 def ilqr(
-    env, iterations: int | None = None, *, seed=0, progress: bool = True, settings=None
+    env, iterations: int | None = None, *, seed=0, progress: bool = True, settings=None, us_init=None, x0=None
 ) -> ControlResult:
     """Optimise a deterministic time-varying linear controller by iLQR.
 
@@ -123,6 +124,10 @@ def ilqr(
         Show a progress bar on stderr.
     settings : ILQRSettings, optional
         Replaces ``env.ilqr``.
+    us_init : array_like, shape (H, du), optional
+        Initial nominal inputs (clipped to ``+-u_limit``) in place of the seeded random ones: a warm start.
+    x0 : array_like, shape (dx,), optional
+        Initial state (default ``env.x0``).
 
     Returns
     -------
@@ -154,9 +159,15 @@ def ilqr(
         raise ParameterError(
             f"ilqr: alphas must be a non-empty list of positive step sizes, got {st.alphas!r}"
         )
-    rng = np.random.default_rng(seed)
-    us = np.clip(st.init_noise * rng.standard_normal((H, du)), -st.u_limit, st.u_limit)
-    xs = env.open_loop(us)
+    if us_init is None:
+        rng = np.random.default_rng(seed)
+        us = st.init_noise * rng.standard_normal((H, du))
+    else:
+        us = check_matrix(us_init, "ilqr: us_init")
+        if us.shape != (H, du):
+            raise DimensionError(f"ilqr: us_init must have shape ({H}, {du}), got {us.shape}")
+    us = np.clip(us, -st.u_limit, st.u_limit)
+    xs = env.open_loop(us, x0=x0)
     J = float(scaled_cost(env, xs, us, s))
     lmbda, dlmbda = st.lmbda_init, st.dlmbda_init
     K = np.zeros((H, du, dx))

@@ -452,8 +452,7 @@ class Env:
         us = np.empty((trials, T, du))
         xs[:, 0] = x
         if noise:
-            rng = np.random.default_rng(seed)
-            w = rng.standard_normal((T, trials, dx)) @ self._noise_root.T
+            w = self.process_noise(T, trials, seed)
         for t in range(T):
             u = x @ K[t].T + k[t]
             us[:, t] = u
@@ -462,6 +461,29 @@ class Env:
                 x = x + w[t]
             xs[:, t + 1] = x
         return Rollout(xs=xs, us=us, costs=self.trajectory_cost(xs, us))
+
+    def process_noise(self, steps: int, trials: int = 1, seed=0) -> np.ndarray:
+        """The simulator's process noise ``w[t]`` of :meth:`rollout` (the variant's law), seeded.
+
+        A closed-loop simulation that adds ``w[t, n]`` after step ``t`` of trial ``n`` sees the noise that
+        :meth:`rollout` with the same ``trials`` and ``seed`` adds.
+
+        Parameters
+        ----------
+        steps : int
+            Number of steps ``T``.
+        trials : int
+            Number of trials ``N``.
+        seed : int or numpy.random.Generator
+
+        Returns
+        -------
+        ndarray, shape (T, N, dx)
+        """
+        steps = integer_option(steps, f"env {self.name!r}: steps")
+        trials = integer_option(trials, f"env {self.name!r}: trials")
+        rng = np.random.default_rng(seed)
+        return rng.standard_normal((steps, trials, self.dim_x)) @ self._noise_root.T
 
     def open_loop(self, us, x0=None) -> np.ndarray:
         """Noiseless rollout of an input sequence.
