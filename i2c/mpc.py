@@ -32,6 +32,7 @@ What is applied between replans (``apply``):
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -553,6 +554,12 @@ def closed_loop(env, planner, *, episodes: int = 1, seed=0, apply: str = "feedba
                 x = env.dynamics(x, u) + w[t, n]
                 xs[n, t + 1] = x
             bar.update(n + 1, cost=float(env.trajectory_cost(xs[n], us[n])))
+            if progress and not bar.tty and (n + 1) % max(1, episodes // 10) == 0 and n + 1 < episodes:
+                # a log (no terminal) gets a line every tenth of the run
+                ms = np.median(secs[: n + 1]) * 1e3 if n_replans else float("nan")
+                print(f"{planner.name} {env.name}: {n + 1}/{episodes} episodes, mean cost "
+                      f"{np.mean(env.trajectory_cost(xs[: n + 1], us[: n + 1])):.6g}, {ms:.1f} ms/replan",
+                      file=sys.stderr, flush=True)
     return MPCEpisodes(planner=planner.name, xs=frozen(xs), us=frozen(us), costs=frozen(env.trajectory_cost(xs, us)),
                        plan_seconds=frozen(secs), first_plan=plan0, apply=apply, replan_every=replan_every,
                        seed=seed if isinstance(seed, int) else 0)

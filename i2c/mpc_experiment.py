@@ -71,7 +71,8 @@ def _row(name, costs, xs, env, secs, replans) -> dict:
 def mpc_experiment(task: str = "pendulum", out="out/mpc", *, episodes: int = 100, iterations: int = 1,
                    ilqr_iterations: int | None = None, seed: int = 0, variant: str = "paper",
                    apply: str = "feedback", replan_every: int | None = None, horizon: int | None = None,
-                   repeats: int = 5, gif: bool = True, progress: bool = True) -> dict:
+                   offline_iterations: int | None = None, repeats: int = 5, gif: bool = True,
+                   progress: bool = True) -> dict:
     """Closed-loop cost of I2C-MPC, the open-loop I2C controller and iLQR-MPC on one task (module docstring).
 
     Parameters
@@ -94,6 +95,8 @@ def mpc_experiment(task: str = "pendulum", out="out/mpc", *, episodes: int = 100
         Simulator steps between replans (default :func:`control_steps`: 50 Hz).
     horizon : int, optional
         Planning horizon of the MPC (default the task's; the open-loop controller always plans the task's).
+    offline_iterations : int, optional
+        Iterations of the offline I2C and iLQR plans (default the task's, as in Table 2).
     repeats : int
         Repeats of the side-by-side timing of one E-step and one replan (best of).
     gif : bool
@@ -127,16 +130,17 @@ def mpc_experiment(task: str = "pendulum", out="out/mpc", *, episodes: int = 100
     wall = time.perf_counter()
 
     say(f"{task}: offline I2C plan (horizon {penv.horizon}) ...")
-    i2c = I2CPlanner(penv, iterations=iterations, seed=seed)
+    i2c = I2CPlanner(penv, iterations=iterations, offline_iterations=offline_iterations, seed=seed)
     plan0 = i2c.plan(progress=progress)
-    full = plan0 if penv is env else I2CPlanner(env, seed=seed).plan(progress=progress)
+    full = plan0 if penv is env else I2CPlanner(env, offline_iterations=offline_iterations, seed=seed).plan(
+        progress=progress)
     ol = env.rollout(full.K, full.k, trials=episodes, seed=seed)
     say(f"{task}: open-loop controller {np.mean(ol.costs):.6g}; I2C-MPC, {episodes} episodes, replanning every "
         f"{every} step(s) with {iterations} EM iteration(s) ...")
     mpc = closed_loop(env, i2c, episodes=episodes, seed=seed, apply=apply, replan_every=every, first_plan=plan0,
                       progress=progress)
     say(f"{task}: offline iLQR plan ...")
-    il = ILQRPlanner(penv, iterations=ilqr_iterations, seed=seed)
+    il = ILQRPlanner(penv, iterations=ilqr_iterations, offline_iterations=offline_iterations, seed=seed)
     iplan0 = il.plan(progress=progress)
     say(f"{task}: iLQR-MPC, {episodes} episodes ...")
     impc = closed_loop(env, il, episodes=episodes, seed=seed, apply=apply, replan_every=every, first_plan=iplan0,
@@ -160,7 +164,7 @@ def mpc_experiment(task: str = "pendulum", out="out/mpc", *, episodes: int = 100
     files = {"table": str(stem.with_suffix(".md")), "csv": str(stem.with_suffix(".csv"))}
     settings = dict(task=task, variant=variant, episodes=episodes, seed=seed, iterations=iterations,
                     ilqr_iterations=ilqr_iterations, replan_every=every, horizon=penv.horizon, apply=apply,
-                    dt=env.dt)
+                    dt=env.dt, offline_iterations=i2c.offline_iterations)
     _write_table(stem, rows, settings, estep_ms, replan_ms)
     try:
         from i2c.mpc_views import closed_loop_figure, episode_gif
@@ -208,7 +212,8 @@ def _write_table(stem: Path, rows, settings, estep_ms, replan_ms) -> None:
 def _run(args) -> int:
     r = mpc_experiment(args.task, args.out, episodes=args.episodes, iterations=args.iters,
                        ilqr_iterations=args.ilqr_iters, seed=args.seed, variant=args.variant, apply=args.apply,
-                       replan_every=args.replan_every, horizon=args.horizon, gif=not args.no_gif)
+                       replan_every=args.replan_every, horizon=args.horizon, offline_iterations=args.offline_iters,
+                       gif=not args.no_gif)
     print(Path(r["files"]["table"]).read_text())
     for k in ("figure", "gif"):
         if k in r["files"]:
@@ -235,6 +240,8 @@ def add_mpc_command(sub) -> None:
     p.add_argument("--replan-every", type=cli.positive_int, default=None,
                    help="simulator steps between replans (default: 50 Hz; pendulum 1, cartpole 10)")
     p.add_argument("--horizon", type=cli.positive_int, default=None, help="planning horizon (default: the task's)")
+    p.add_argument("--offline-iters", type=cli.positive_int, default=None,
+                   help="iterations of the offline I2C and iLQR plans (default: the task's)")
     p.add_argument("--no-gif", action="store_true", help="do not write the GIF")
     p.add_argument("--out", default="out/mpc", help="output folder (default %(default)s)")
     p.set_defaults(func=_run)

@@ -61,7 +61,7 @@ def closed_loop_figure(path, env, runs: dict, *, dpi: int = 110) -> Path:
     return path
 
 
-def episode_gif(path, env, xs, us, *, title: str | None = None, frames: int = 60, size: float = 4.0,
+def episode_gif(path, env, xs, us, *, title: str | None = None, frames: int = 40, size: float = 4.0,
                 dpi: int = 90, duration: int | None = None) -> Path:
     """Save an animated GIF of one episode: the system's sketch and the input over time.
 
@@ -99,37 +99,42 @@ def episode_gif(path, env, xs, us, *, title: str | None = None, frames: int = 60
     xlo = min([-reach] + [float(np.min(p[1][:, 0])) - 0.2 for p in pts])
     xhi = max([reach] + [float(np.max(p[1][:, 0])) + 0.2 for p in pts])
     lim = (env.u_low[0] * 1.1, env.u_high[0] * 1.1) if abs(env.u_high[0]) < 1e6 else None
-    cost = np.cumsum(env.cost(xs[:-1], us))
+    cost = np.concatenate([[0.0], np.cumsum(env.cost(xs[:-1], us))])
+    # one figure whose artists move from frame to frame (a figure per frame costs a layout each)
+    fig = Figure(figsize=(2 * size, size), dpi=dpi)
+    FigureCanvasAgg(fig)
+    ax, axu = fig.subplots(1, 2, width_ratios=[1, 1.2])
+    fig.subplots_adjust(left=0.07, right=0.97, bottom=0.16, top=0.82, wspace=0.3)
+    box = Rectangle((0.0, -0.05), 0.2, 0.1, facecolor="0.85", edgecolor="k", visible=bool(carts))
+    ax.add_patch(box)
+    (rod,) = ax.plot([], [], "-o", color="C0", lw=3, ms=5)
+    ax.axhline(0.0, color="0.6", lw=0.8)
+    ax.set_xlim(xlo, xhi)
+    ax.set_ylim(-reach, reach)
+    ax.set_aspect("equal")
+    if carts:
+        ax.set_xlabel("cart position [m]", fontsize=9)
+    t = env.dt * np.arange(T)
+    axu.plot(t, us[:, 0], color="0.75", lw=1)
+    (done,) = axu.plot([], [], color="C1", lw=1.5)
+    if lim is not None:
+        axu.set_ylim(*lim)
+    axu.set_xlabel("time [s]", fontsize=9)
+    axu.set_ylabel(env.input_names[0], fontsize=9)
+    axu.grid(alpha=0.3)
+    fig.suptitle(title or f"{env.name}", fontsize=11)
     images = []
     for n, ti in enumerate(idx):
-        fig = Figure(figsize=(2 * size, size), dpi=dpi)
-        FigureCanvasAgg(fig)
-        ax, axu = fig.subplots(1, 2, width_ratios=[1, 1.2])
         cart, p = pts[n]
         if cart is not None:
-            ax.add_patch(Rectangle((cart - 0.1, -0.05), 0.2, 0.1, facecolor="0.85", edgecolor="k"))
-        ax.plot(p[:, 0], p[:, 1], "-o", color="C0", lw=3, ms=5)
-        ax.axhline(0.0, color="0.6", lw=0.8)
-        ax.set_xlim(xlo, xhi)
-        ax.set_ylim(-reach, reach)
-        ax.set_aspect("equal")
+            box.set_x(cart - 0.1)
+        rod.set_data(p[:, 0], p[:, 1])
+        done.set_data(t[:ti], us[:ti, 0])
         ax.set_title(f"t = {ti * env.dt:.2f} s", fontsize=10)
-        if carts:
-            ax.set_xlabel("cart position [m]", fontsize=9)
-        t = env.dt * np.arange(T)
-        axu.plot(t, us[:, 0], color="0.7", lw=1)
-        k = min(ti, T)
-        axu.plot(t[:k], us[:k, 0], color="C1", lw=1.5)
-        if lim is not None:
-            axu.set_ylim(*lim)
-        axu.set_xlabel("time [s]", fontsize=9)
-        axu.set_ylabel(env.input_names[0], fontsize=9)
-        axu.set_title(f"cost so far {cost[k - 1] if k else 0.0:.4g}", fontsize=10)
-        axu.grid(alpha=0.3)
-        fig.suptitle(title or f"{env.name}", fontsize=11)
-        fig.tight_layout()
+        axu.set_title(f"cost so far {cost[ti]:.4g}", fontsize=10)
         fig.canvas.draw()
-        images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3]).convert("P", palette=Image.ADAPTIVE))
+        rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
+        images.append(Image.fromarray(rgb).convert("P", palette=Image.ADAPTIVE))
     if duration is None:
         duration = max(20, int(round(1e3 * env.dt * (idx[1] - idx[0]))))
     path = Path(path)
