@@ -41,7 +41,7 @@ import numpy as np
 from fgraph.exceptions import DimensionError, ParameterError
 from fgraph.validate import check_matrix, check_vector
 
-from i2c.checks import frozen, integer_option, number_option
+from i2c.checks import check_weight, frozen, integer_option, number_option
 from i2c.envs.base import Env
 from i2c.graph import I2CPriors
 from i2c.inference import EStep, estep_chain, update_alpha, update_priors
@@ -246,12 +246,10 @@ class I2CPlanner:
         set_("delta_alpha", da)
         if self.u_cov is not None:
             du = self.env.dim_u
-            c = np.asarray(self.u_cov, float) if not np.isscalar(self.u_cov) else self.u_cov * np.eye(du)
-            c = check_matrix(c, "I2CPlanner: u_cov", du, du)
-            if c.shape != (du, du) or not np.all(np.linalg.eigvalsh(0.5 * (c + c.T)) > 0) or not np.allclose(c, c.T):
-                raise ParameterError(f"I2CPlanner: u_cov must be a symmetric positive definite ({du}, {du}) "
-                                     f"matrix, got {c!r}")
-            set_("u_cov", frozen(c))
+            c = check_matrix(self.u_cov, "I2CPlanner: u_cov", du, du)
+            if c.shape != (du, du):
+                raise DimensionError(f"I2CPlanner: u_cov must have shape ({du}, {du}), got {c.shape}")
+            set_("u_cov", frozen(check_weight(c, "I2CPlanner: u_cov", du, definite=True)))
         set_("init_noise", number_option(self.init_noise, "I2CPlanner: init_noise", positive=False, minimum=0.0))
         if self.method not in ("auto", "parallel", "sequential"):
             raise ParameterError(f"I2CPlanner: method must be 'auto', 'parallel' or 'sequential', "
@@ -432,7 +430,7 @@ class ILQRPlanner:
 
     @staticmethod
     def _plan(r) -> ILQRPlan:
-        lm = r.info["lmbda"]
+        lm = r.info["lmbda"]  # empty only after zero iterations: then 1, the default start value
         return ILQRPlan(K=r.K, k=r.k, xs=r.xs, us=r.us, lmbda=float(lm[-1]) if len(lm) else 1.0,
                         predicted_cost=float(r.predicted_cost))
 
@@ -458,8 +456,8 @@ class MPCEpisodes:
         The offline plan every episode starts from.
     apply : {"feedback", "mean"}
     replan_every : int
-    seed : int
-        Seed of the process noise (:meth:`i2c.envs.Env.process_noise`).
+    seed : int or None
+        Seed of the process noise (:meth:`i2c.envs.Env.process_noise`; None when a Generator was given).
     """
 
     planner: str
@@ -470,7 +468,7 @@ class MPCEpisodes:
     first_plan: object = field(repr=False)
     apply: str = "feedback"
     replan_every: int = 1
-    seed: int = 0
+    seed: int | None = 0
 
     @property
     def mean_cost(self) -> float:
@@ -562,4 +560,4 @@ def closed_loop(env, planner, *, episodes: int = 1, seed=0, apply: str = "feedba
                       file=sys.stderr, flush=True)
     return MPCEpisodes(planner=planner.name, xs=frozen(xs), us=frozen(us), costs=frozen(env.trajectory_cost(xs, us)),
                        plan_seconds=frozen(secs), first_plan=plan0, apply=apply, replan_every=replan_every,
-                       seed=seed if isinstance(seed, int) else 0)
+                       seed=int(seed) if isinstance(seed, (int, np.integer)) else None)
