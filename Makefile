@@ -17,7 +17,7 @@ PIP := $(BIN)/python -m pip install -q -c constraints.txt
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(PIP) -e '.[test,plot]'
+	$(PIP) -e '.[test,plot,dask]'
 	touch $(STAMP)
 
 # the benchmark peers (dynamax brings JAX, ~600 MB): only for `make bench`
@@ -45,7 +45,7 @@ test-fast: $(STAMP) sysdeps
 test-latest: browser
 	test -x .venv-latest/bin/python || $(PYTHON) -m venv .venv-latest
 	.venv-latest/bin/python -m pip install -q --upgrade pip
-	.venv-latest/bin/python -m pip install -q --upgrade --upgrade-strategy eager -e '.[test,plot]'
+	.venv-latest/bin/python -m pip install -q --upgrade --upgrade-strategy eager -e '.[test,plot,dask]'
 	MPLBACKEND=Agg .venv-latest/bin/python -m pytest -q -n 2
 
 # the documentation site (the docs extra: Sphinx, furo, numpydoc, myst-nb): docs/check.py checks the pages'
