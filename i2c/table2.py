@@ -17,8 +17,9 @@ A trajectory *swings up* when, over the last ``fraction`` of the horizon, every 
 from __future__ import annotations
 
 import csv
+import inspect
 import json
-import sys
+import numbers
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +28,7 @@ import numpy as np
 from fgraph.exceptions import ParameterError
 
 __all__ = ["TASKS", "ALGORITHMS", "POLES", "SwingUp", "swung_up", "optimise", "check_names", "table2_seeds",
-           "SEED_COLUMNS"]
+           "SEED_COLUMNS", "PlanRecord", "plan_job", "check_plan_job"]
 
 TASKS = ("pendulum", "cartpole", "double_cartpole")
 ALGORITHMS = ("i2c", "ilqr", "gps")
@@ -96,20 +97,21 @@ def swung_up(env, xs, criterion: SwingUp = SwingUp()) -> np.ndarray:
     return ok
 
 
-def optimise(env, algorithm: str, iterations, seed: int, init_noise: float, progress: bool,
-              about: str | None = None) -> dict:
+def optimise(env, algorithm: str, iterations, seed: int, init_noise: float = 0.0, progress: bool = False,
+             about: str | None = None, **settings) -> dict:
     """Run one algorithm on an environment: its controller ``K, k``, plan ``xs, us``, cost curve and seconds
-    per iteration (a dict)."""
+    per iteration (a dict). ``init_noise`` and ``about`` are I2C's; ``settings`` are further keyword
+    arguments of the planner (:func:`check_plan_job` checks them against its signature)."""
     if algorithm == "i2c":
         from i2c.nonlinear import i2c_solve
 
-        r = i2c_solve(env, iterations=iterations, seed=seed, init_noise=init_noise, progress=progress,
-                      patience=10**9, about=about)
+        r = i2c_solve(env, **{"iterations": iterations, "seed": seed, "init_noise": init_noise, "progress": progress,
+                              "patience": 10**9, "about": about, **settings})
         return dict(K=r.K, k=r.k, xs=np.array(r.x_mean), us=np.array(r.u_mean), costs=np.array(r.predicted_cost),
                     predicted=r.final_cost, seconds=r.seconds_per_iteration)
     from i2c.baselines import gps, ilqr
 
-    r = (ilqr if algorithm == "ilqr" else gps)(env, iterations=iterations, seed=seed, progress=progress)
+    r = (ilqr if algorithm == "ilqr" else gps)(env, iterations=iterations, seed=seed, progress=progress, **settings)
     return dict(K=r.K, k=r.k, xs=np.array(r.xs), us=np.array(r.us), costs=np.array(r.costs),
                 predicted=float(r.predicted_cost), seconds=float(r.seconds_per_iteration))
 
@@ -124,6 +126,102 @@ def check_names(given, valid: tuple, what: str) -> tuple:
     return names
 
 
+@dataclass(frozen=True)
+class PlanRecord:
+    """What one plan job (:func:`plan_job`) found.
+
+    Attributes
+    ----------
+    predicted : float
+        The planner's predicted cost (I2C: of the posterior mean trajectory).
+    evaluated : float
+        Mean cost of the controller over the noisy rollouts.
+    evaluated_std : float
+        Their standard deviation.
+    plan_up : bool
+        Whether the planned trajectory swings up (:func:`swung_up`).
+    rollouts_up : float
+        The fraction of the noisy rollouts that swing up.
+    seconds : float
+        Seconds per planner iteration (a measurement: see :attr:`timings`).
+    """
+
+    predicted: float
+    evaluated: float
+    evaluated_std: float
+    plan_up: bool
+    rollouts_up: float
+    seconds: float
+
+    #: The fields that measure time, not functions of the job's parameters.
+    timings = ("seconds",)
+
+
+def _planner(algorithm: str):
+    if algorithm == "i2c":
+        from i2c.nonlinear import i2c_solve
+
+        return i2c_solve
+    from i2c.baselines import gps, ilqr
+
+    return ilqr if algorithm == "ilqr" else gps
+
+
+def check_plan_job(task: str, algorithm: str, settings: dict, options: dict) -> None:
+    """Refuse a plan job that cannot run: an unknown task or algorithm, a setting the planner does not take,
+    bad trials, iterations, variant or criterion (:class:`~fgraph.exceptions.ParameterError`)."""
+    check_names(task, TASKS, "task")
+    check_names(algorithm, ALGORITHMS, "algorithm")
+    params = inspect.signature(_planner(algorithm)).parameters
+    accepted = [p for p in params if p not in ("env", "iterations", "seed", "progress", "callback")]
+    bad = [k for k in settings if k not in accepted]
+    if bad:
+        raise ParameterError(f"plan job: {algorithm} takes no setting(s) {bad}; its settings: {accepted}")
+    trials = options.get("trials", 30)
+    if isinstance(trials, bool) or not isinstance(trials, numbers.Integral) or trials < 1:
+        raise ParameterError(f"plan job: trials must be a positive integer, got {trials!r}")
+    it = options.get("iterations")
+    if it is not None and (isinstance(it, bool) or not isinstance(it, numbers.Integral) or it < 1):
+        raise ParameterError(f"plan job: iterations must be a positive integer or None, got {it!r}")
+    if options.get("variant", "paper") not in ("paper", "corrected"):
+        raise ParameterError(f"plan job: variant must be 'paper' or 'corrected', got {options['variant']!r}")
+    if not isinstance(options.get("criterion", SwingUp()), SwingUp):
+        raise ParameterError(f"plan job: criterion must be a SwingUp, got {options['criterion']!r}")
+
+
+def plan_job(task: str, algorithm: str, seed: int, settings: dict, *, trials: int = 30, variant: str = "paper",
+             iterations: int | None = None, criterion: SwingUp = SwingUp()) -> PlanRecord:
+    """One cell of Table 2 over seeds: plan, then evaluate the controller under noise (the sweep's ``"plan"`` job).
+
+    Parameters
+    ----------
+    task, algorithm : str
+        Among :data:`TASKS` and :data:`ALGORITHMS`.
+    seed : int
+        Seed of the planner's initialisation and of the ``trials`` noisy rollouts.
+    settings : dict
+        Keyword arguments of the planner (:func:`i2c.nonlinear.i2c_solve`, :func:`i2c.baselines.ilqr`,
+        :func:`i2c.baselines.gps`), e.g. ``{"init_noise": 0.01, "about": "posterior"}``.
+    trials : int
+    variant : {"paper", "corrected"}
+    iterations : int, optional
+        The planner's iterations (default: the paper's).
+    criterion : SwingUp
+
+    Returns
+    -------
+    PlanRecord
+    """
+    from i2c import envs
+
+    env = envs.make(task, variant=variant)
+    run = optimise(env, algorithm, iterations, seed, **settings)
+    ro = env.rollout(run["K"], run["k"], trials=trials, seed=seed, noise=True)
+    return PlanRecord(predicted=float(run["predicted"]), evaluated=float(np.mean(ro.costs)),
+                      evaluated_std=float(np.std(ro.costs)), plan_up=bool(swung_up(env, run["xs"], criterion)),
+                      rollouts_up=float(np.mean(swung_up(env, ro.xs, criterion))), seconds=float(run["seconds"]))
+
+
 def _iqr(v) -> float:
     q1, q3 = np.percentile(v, [25, 75])
     return float(q3 - q1)
@@ -131,8 +229,9 @@ def _iqr(v) -> float:
 
 def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 5, first_seed: int = 0,
                  trials: int = 30, iterations=None, variant: str = "paper", init_noise: float = 1e-2,
-                 about: str | None = None, criterion: SwingUp = SwingUp(), progress: bool = True) -> dict:
-    """Table 2 over planning seeds (see the module docstring).
+                 about: str | None = None, criterion: SwingUp = SwingUp(), progress: bool = True,
+                 workers: int | None = None, scheduler: str | None = None) -> dict:
+    """Table 2 over planning seeds (see the module docstring), one sweep job per (task, algorithm, seed).
 
     Parameters
     ----------
@@ -154,6 +253,11 @@ def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 
         Where I2C linearises (default: each task's).
     criterion : SwingUp
     progress : bool
+        A progress bar of finished jobs on stderr.
+    workers, scheduler : optional
+        Run the jobs on a local Dask cluster of ``workers`` processes or on the Dask scheduler at the
+        address ``scheduler`` (:func:`i2c.sweep.run_sweep`; the ``dask`` extra); default serially. The
+        numbers are the same either way.
 
     Returns
     -------
@@ -161,7 +265,7 @@ def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 
         ``{"rows": [...], "runs": [...]}``: one aggregated row per (task, algorithm) with the keys of
         :data:`SEED_COLUMNS`, and one run per (task, algorithm, seed).
     """
-    from i2c import envs
+    from i2c.sweep import Job, run_sweep
 
     tasks = check_names(TASKS if tasks is None else tasks, TASKS, "task")
     algorithms = check_names(ALGORITHMS if algorithms is None else algorithms, ALGORITHMS, "algorithm")
@@ -169,22 +273,18 @@ def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 
         raise ParameterError(f"seeds must be a positive integer, got {seeds!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    runs, rows = [], []
+    options = dict(trials=trials, variant=variant, iterations=iterations, criterion=criterion)
+    jobs = [Job("plan", task, alg, s, settings=dict(init_noise=init_noise, about=about) if alg == "i2c" else {},
+                options=options)
+            for task in tasks for alg in algorithms for s in range(first_seed, first_seed + seeds)]
+    sweep = run_sweep(jobs, workers=workers, scheduler=scheduler, progress=progress)
+    runs = [dict(task=j.task, algorithm=j.algorithm, seed=j.seed, predicted=r.predicted, evaluated=r.evaluated,
+                 plan_up=r.plan_up, rollouts_up=r.rollouts_up, seconds=r.seconds)
+            for j, r in zip(sweep.jobs, sweep.records)]
+    rows = []
     for task in tasks:
-        env = envs.make(task, variant=variant)
         for alg in algorithms:
-            mine = []
-            for s in range(first_seed, first_seed + seeds):
-                if progress:
-                    print(f"[table2] {task}/{alg}: seed {s} ({s - first_seed + 1}/{seeds})", file=sys.stderr,
-                          flush=True)
-                run = optimise(env, alg, iterations, s, init_noise, False, about)
-                ro = env.rollout(run["K"], run["k"], trials=trials, seed=s, noise=True)
-                mine.append(dict(task=task, algorithm=alg, seed=s, predicted=float(run["predicted"]),
-                                 evaluated=float(np.mean(ro.costs)), plan_up=bool(swung_up(env, run["xs"], criterion)),
-                                 rollouts_up=float(np.mean(swung_up(env, ro.xs, criterion))),
-                                 seconds=float(run["seconds"])))
-            runs += mine
+            mine = [r for r in runs if r["task"] == task and r["algorithm"] == alg]
             pred = np.array([r["predicted"] for r in mine])
             ev = np.array([r["evaluated"] for r in mine])
             rows.append(dict(task=task, algorithm=alg, seeds=seeds, predicted_median=float(np.median(pred)),
