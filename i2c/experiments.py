@@ -5,6 +5,9 @@
     python -m i2c.experiments lqr-equivalence [--out DIR]    # Figure 3: I2C generalises finite-horizon LQR
     python -m i2c.experiments table2 [--tasks ...] [--algorithms i2c,ilqr,gps] [--trials 100] [--out DIR]
                                                              # Table 2, Figures 4, 5, 7, 8: the swing-ups
+    python -m i2c.experiments sweep --tasks ... --algorithms ... --seeds N [--set key=v1,v2 ...]
+                              [--workers N | --scheduler ADDRESS | --serial] [--out DIR]
+                                                             # a grid of jobs on Dask (i2c.sweep)
 
 Each experiment prints a readable report and, as its LAST stdout line, one JSON object with its figures;
 figures are saved under ``--out``. Subcommands are registered in :data:`COMMANDS` (one function per
@@ -13,20 +16,24 @@ experiment that adds its argparse subparser).
 
 from __future__ import annotations
 
+import ast
 import json
+import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from fgraph import cli
+from fgraph.exceptions import ParameterError
 from i2c.graph import I2CPriors, LinearGaussianDynamics
 from i2c.inference import solve_i2c
 from i2c.lqr import CostObservation, LQRProblem, solve_lqr
+from i2c.sweep import JOB_KINDS, grid, run_sweep, settings_product
 from i2c.table2 import ALGORITHMS, TASKS, check_names, optimise, table2_seeds
 
 __all__ = ["COMMANDS", "TABLE2_COLUMNS", "appendix_c1_problem", "build_parser", "lqr_equivalence", "main",
-           "table2"]
+           "table2", "parse_setting"]
 
 
 def appendix_c1_problem(horizon: int = 60) -> LQRProblem:
@@ -310,13 +317,16 @@ def _print_table2(rows: list) -> None:
 
 def _run_table2(args) -> int:
     if args.seeds > 1:
-        
         res = table2_seeds(args.out, tasks=args.tasks, algorithms=args.algorithms, seeds=args.seeds,
                            first_seed=args.seed, trials=args.trials, iterations=args.iterations,
-                           variant=args.variant, init_noise=args.init_noise, about=args.about)
+                           variant=args.variant, init_noise=args.init_noise, about=args.about,
+                           workers=args.workers, scheduler=args.scheduler)
         print((Path(args.out) / "table2_seeds.md").read_text())
         print(json.dumps(res["rows"]))
         return 0
+    if args.workers is not None or args.scheduler is not None:
+        raise ParameterError("table2: --workers and --scheduler run the seeds of --seeds N > 1 on Dask; "
+                             "the single-seed table runs here")
     rows = table2(args.out, tasks=args.tasks, algorithms=args.algorithms,
                   trials=args.trials, iterations=args.iterations, variant=args.variant, seed=args.seed,
                   init_noise=args.init_noise, about=args.about)
@@ -346,12 +356,88 @@ def _add_table2(sub) -> None:
                    help="I2C initial input prior mean scale (default %(default)g; 0: the symmetric start)")
     p.add_argument("--about", choices=("filtered", "posterior", "rollout"), default=None,
                    help="where I2C linearises (default: each task's; pendulum filtered, the cartpoles posterior)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=cli.positive_int, default=None,
+                       help="with --seeds: run the jobs on a local Dask cluster of N processes (default: serially)")
+    where.add_argument("--scheduler", default=None,
+                       help="with --seeds: run the jobs on the Dask scheduler at this address (tcp://host:8786)")
     p.add_argument("--out", default="out/table2", help="output folder (default %(default)s)")
     p.set_defaults(func=_run_table2)
 
 
+# --------------------------------------------------------------------------- sweeps
+def parse_setting(text: str) -> tuple:
+    """``key=v1,v2,...`` (a ``--set`` option) as ``(key, [v1, v2, ...])``; each value a Python literal
+    (number, ``True``, ``None``, a quoted string) or else the text itself."""
+    key, eq, values = text.partition("=")
+    key = key.strip()
+    if not eq or not key.isidentifier() or not values.strip():
+        raise ParameterError(f"--set: expected key=value or key=v1,v2,... with a keyword-argument name as key, "
+                             f"got {text!r}")
+
+    def literal(v: str):
+        try:
+            return ast.literal_eval(v)
+        except (ValueError, SyntaxError):
+            return v
+
+    return key, [literal(v.strip()) for v in values.split(",")]
+
+
+def _run_sweep(args) -> int:
+    axes = {}
+    for text in args.set or ():
+        key, values = parse_setting(text)
+        if key in axes:
+            raise ParameterError(f"--set: {key!r} given twice; give its values once, comma-separated")
+        axes[key] = values
+    options = {k: getattr(args, k) for k in ("trials", "iterations", "variant") if getattr(args, k) is not None}
+    jobs = grid(args.tasks, args.algorithms, args.seeds, settings_product(axes), kind=args.kind,
+                      first_seed=args.first_seed, **options)
+    workers = args.workers
+    if not args.serial and args.scheduler is None and workers is None:
+        workers = max(1, min(os.cpu_count() or 1, len(jobs)))
+    result = run_sweep(jobs, workers=workers, scheduler=args.scheduler)
+    paths = result.write(args.out)
+    print(paths["md"].read_text())
+    print(json.dumps({"jobs": len(jobs), "where": result.where, "wall_seconds": result.wall_seconds,
+                      "csv": str(paths["csv"]), "md": str(paths["md"]), "rows": result.rows()}))
+    return 0
+
+
+def _add_sweep(sub) -> None:
+    p = sub.add_parser("sweep", help="a grid of independent jobs (tasks x algorithms x settings x seeds), on Dask",
+                       description="A grid of independent jobs, tasks x algorithms x settings x seeds, run on a "
+                                   "local Dask cluster (default), an existing one (--scheduler) or serially; "
+                                   "writes sweep.md and sweep.csv (one row per job).")
+    p.add_argument("--kind", choices=sorted(JOB_KINDS), default="plan",
+                   help="what each job computes (default %(default)s: plan, then evaluate under noise)")
+    p.add_argument("--tasks", type=lambda t: tuple(s.strip() for s in t.split(",")), default=",".join(TASKS),
+                   help="comma-separated tasks (default %(default)s)")
+    p.add_argument("--algorithms", type=lambda t: tuple(s.strip() for s in t.split(",")), default="i2c",
+                   help="comma-separated algorithms (default %(default)s)")
+    p.add_argument("--seeds", type=cli.positive_int, default=3, help="number of seeds (default %(default)s)")
+    p.add_argument("--first-seed", type=cli.nonnegative_int, default=0, help="the first seed (default %(default)s)")
+    p.add_argument("--set", action="append", metavar="KEY=V1[,V2...]",
+                   help="a planner keyword and its values, one grid axis (repeatable; e.g. --set "
+                        "inference=linearization,cubature --set about=posterior)")
+    p.add_argument("--trials", type=cli.positive_int, default=None,
+                   help="noisy evaluation rollouts per job (default: the job kind's, 30 for plan)")
+    p.add_argument("--iterations", type=cli.positive_int, default=None,
+                   help="planner iterations (default: the paper's)")
+    p.add_argument("--variant", choices=("paper", "corrected"), default=None, help="model variant (default paper)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=cli.positive_int, default=None,
+                       help="processes of the local Dask cluster (default: the cores, at most one per job)")
+    where.add_argument("--scheduler", default=None,
+                       help="address of a running Dask scheduler (tcp://host:8786) whose workers run the jobs")
+    where.add_argument("--serial", action="store_true", help="run the jobs one after another in this process")
+    p.add_argument("--out", default="out/sweep", help="output folder (default %(default)s)")
+    p.set_defaults(func=_run_sweep)
+
+
 #: One function per experiment; each adds its subparser (with ``set_defaults(func=...)``).
-COMMANDS = [_add_lqr_equivalence, _add_table2]
+COMMANDS = [_add_lqr_equivalence, _add_table2, _add_sweep]
 
 
 def build_parser() -> cli.Parser:
