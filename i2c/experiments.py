@@ -37,7 +37,7 @@ from i2c.inference import solve_i2c
 from i2c.lqr import CostObservation, LQRProblem, solve_lqr
 from i2c.mpc_experiment import add_mpc_command
 from i2c.sweep import JOB_KINDS, grid, run_sweep, settings_product
-from i2c.table2 import ALGORITHMS, TASKS, check_names, optimise, table2_seeds
+from i2c.table2 import ALGORITHMS, PLANNERS, TASKS, check_names, optimise, table2_seeds
 
 __all__ = ["COMMANDS", "TABLE2_COLUMNS", "appendix_c1_problem", "build_parser", "lqr_equivalence", "main",
            "table2", "parse_setting"]
@@ -206,7 +206,7 @@ def _figure_costs(path: Path, task: str, runs: dict) -> None:
     fig = Figure(figsize=(6, 4), layout="constrained")
     ax = fig.subplots()
     for name, run in runs.items():
-        ax.plot(np.arange(len(run["costs"])), run["costs"], label=name.upper() if name != "i2c" else "I2C")
+        ax.plot(np.arange(len(run["costs"])), run["costs"], label=_label(name))
     ax.set_xlabel("Iterations")
     ax.set_ylabel("Cost")
     ax.set_title(f"{task}: predicted cost over iterations (Watson et al. 2019, Figure 4)")
@@ -224,7 +224,7 @@ def _figure_trajectories(path: Path, env, runs: dict) -> None:
     fig = Figure(figsize=(9, 1.6 * rows + 0.6), layout="constrained")
     axes = fig.subplots(rows, 1, sharex=True)
     for name, run in runs.items():
-        label = "I2C" if name == "i2c" else name.upper()
+        label = _label(name)
         for i in range(env.dim_x):
             axes[i].plot(run["xs"][:, i], label=label)
             axes[i].set_ylabel(names[i])
@@ -237,6 +237,13 @@ def _figure_trajectories(path: Path, env, runs: dict) -> None:
     axes[-1].set_xlabel("Timesteps")
     axes[0].set_title(f"{env.name}: planned state-action trajectories at the last iteration (Watson et al. 2019, Figures 5, 7, 8)")
     fig.savefig(path, dpi=110)
+
+
+def _label(name: str) -> str:
+    """``i2c`` -> ``I2C``, ``i2c-cubature`` -> ``I2C (cubature)``, ``ilqr`` -> ``ILQR``."""
+    if name.startswith("i2c-"):
+        return f"I2C ({name.removeprefix('i2c-')})"
+    return "I2C" if name == "i2c" else name.upper()
 
 
 def _statecheck_names(env) -> list:
@@ -278,7 +285,7 @@ def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int 
     """
     from i2c import envs
 
-    tasks, algorithms = check_names(tasks, TASKS, "task"), check_names(algorithms, ALGORITHMS, "algorithm")
+    tasks, algorithms = check_names(tasks, TASKS, "task"), check_names(algorithms, PLANNERS, "algorithm")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -358,8 +365,9 @@ def _add_table2(sub) -> None:
                        description=table2.__doc__.split("\n")[0])
     p.add_argument("--tasks", type=cli.names_among(TASKS, "task"), default=",".join(TASKS),
                    help="comma-separated tasks (default %(default)s)")
-    p.add_argument("--algorithms", type=cli.names_among(ALGORITHMS, "algorithm"), default=",".join(ALGORITHMS),
-                   help="comma-separated algorithms (default %(default)s)")
+    p.add_argument("--algorithms", type=cli.names_among(PLANNERS, "algorithm"), default=",".join(ALGORITHMS),
+                   help="comma-separated algorithms (default %(default)s; I2C with another inference method: "
+                        + ", ".join(PLANNERS[len(ALGORITHMS):]) + ")")
     p.add_argument("--trials", type=cli.positive_int, default=100,
                    help="evaluation rollouts per controller (default %(default)s)")
     p.add_argument("--iterations", type=cli.positive_int, default=None,

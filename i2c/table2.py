@@ -27,11 +27,15 @@ import numpy as np
 
 from fgraph.exceptions import ParameterError
 
-__all__ = ["TASKS", "ALGORITHMS", "POLES", "SwingUp", "swung_up", "optimise", "check_names", "table2_seeds",
+__all__ = ["TASKS", "ALGORITHMS", "I2C_VARIANTS", "PLANNERS", "POLES", "SwingUp", "swung_up", "optimise", "check_names", "table2_seeds",
            "SEED_COLUMNS", "PlanRecord", "plan_job", "check_plan_job"]
 
 TASKS = ("pendulum", "cartpole", "double_cartpole")
 ALGORITHMS = ("i2c", "ilqr", "gps")
+#: I2C with another inference method than the paper's linearisation (:mod:`i2c.approximate`): ``i2c-<method>``.
+I2C_VARIANTS = ("i2c-cubature", "i2c-gauss-hermite", "i2c-unscented", "i2c-posterior-linearization")
+#: Every planner name Table 2 and the sweeps take.
+PLANNERS = ALGORITHMS + I2C_VARIANTS
 
 #: The pole angles and the cart position in each task's state (``None``: no cart).
 POLES = {"pendulum": ((0,), None), "cartpole": ((1,), 0), "double_cartpole": ((1, 2), 0)}
@@ -101,10 +105,13 @@ def optimise(env, algorithm: str, iterations, seed: int, init_noise: float = 0.0
              about: str | None = None, **settings) -> dict:
     """Run one algorithm on an environment: its controller ``K, k``, plan ``xs, us``, cost curve and seconds
     per iteration (a dict). ``init_noise`` and ``about`` are I2C's; ``settings`` are further keyword
-    arguments of the planner (:func:`check_plan_job` checks them against its signature)."""
-    if algorithm == "i2c":
+    arguments of the planner (:func:`check_plan_job` checks them against its signature). ``"i2c-<method>"``
+    is I2C with ``inference="<method>"``."""
+    if algorithm.startswith("i2c"):
         from i2c.nonlinear import i2c_solve
 
+        if algorithm != "i2c":
+            settings = {"inference": algorithm.removeprefix("i2c-"), **settings}
         r = i2c_solve(env, **{"iterations": iterations, "seed": seed, "init_noise": init_noise, "progress": progress,
                               "patience": 10**9, "about": about, **settings})
         return dict(K=r.K, k=r.k, xs=np.array(r.x_mean), us=np.array(r.u_mean), costs=np.array(r.predicted_cost),
@@ -158,7 +165,7 @@ class PlanRecord:
 
 
 def _planner(algorithm: str):
-    if algorithm == "i2c":
+    if algorithm.startswith("i2c"):
         from i2c.nonlinear import i2c_solve
 
         return i2c_solve
@@ -171,7 +178,7 @@ def check_plan_job(task: str, algorithm: str, settings: dict, options: dict) -> 
     """Refuse a plan job that cannot run: an unknown task or algorithm, a setting the planner does not take,
     bad trials, iterations, variant or criterion (:class:`~fgraph.exceptions.ParameterError`)."""
     check_names(task, TASKS, "task")
-    check_names(algorithm, ALGORITHMS, "algorithm")
+    check_names(algorithm, PLANNERS, "algorithm")
     params = inspect.signature(_planner(algorithm)).parameters
     accepted = [p for p in params if p not in ("env", "iterations", "seed", "progress", "callback")]
     bad = [k for k in settings if k not in accepted]
@@ -268,13 +275,13 @@ def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 
     from i2c.sweep import Job, run_sweep
 
     tasks = check_names(TASKS if tasks is None else tasks, TASKS, "task")
-    algorithms = check_names(ALGORITHMS if algorithms is None else algorithms, ALGORITHMS, "algorithm")
+    algorithms = check_names(ALGORITHMS if algorithms is None else algorithms, PLANNERS, "algorithm")
     if isinstance(seeds, bool) or not isinstance(seeds, (int, np.integer)) or seeds < 1:
         raise ParameterError(f"seeds must be a positive integer, got {seeds!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     options = dict(trials=trials, variant=variant, iterations=iterations, criterion=criterion)
-    jobs = [Job("plan", task, alg, s, settings=dict(init_noise=init_noise, about=about) if alg == "i2c" else {},
+    jobs = [Job("plan", task, alg, s, settings=dict(init_noise=init_noise, about=about) if alg.startswith("i2c") else {},
                 options=options)
             for task in tasks for alg in algorithms for s in range(first_seed, first_seed + seeds)]
     sweep = run_sweep(jobs, workers=workers, scheduler=scheduler, progress=progress)

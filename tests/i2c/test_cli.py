@@ -49,7 +49,8 @@ def _fails(main, argv, capsys) -> str:
          "argument --tasks: unknown task 'foo'; expected a comma-separated list among pendulum, cartpole, "
          "double_cartpole"),
         (["table2", "--algorithms", "foo,i2c"],
-         "argument --algorithms: unknown algorithm 'foo'; expected a comma-separated list among i2c, ilqr, gps"),
+         "argument --algorithms: unknown algorithm 'foo'; expected a comma-separated list among i2c, ilqr, gps, "
+         "i2c-cubature, i2c-gauss-hermite, i2c-unscented, i2c-posterior-linearization"),
         (["table2", "--trials", "0"], "argument --trials: expected a positive integer, got '0'"),
         ([], "the following arguments are required: command"),
     ],
@@ -95,7 +96,7 @@ def test_a_genuine_bug_keeps_its_traceback(monkeypatch, tmp_path):
 
 def test_table2_function_refuses_unknown_names_with_a_toolkit_error(tmp_path):
     with pytest.raises(fg.ParameterError, match=r"unknown algorithm\(s\) \['foo'\]; expected names among "
-                                                r"\['i2c', 'ilqr', 'gps'\]"):
+                                                r"\['i2c', 'ilqr', 'gps', 'i2c-cubature', "):
         experiments.table2(tmp_path, tasks=("pendulum",), algorithms=("foo",), progress=False)
     with pytest.raises(fg.ParameterError, match=r"unknown task\(s\) \['foo'\]"):
         experiments.table2(tmp_path, tasks="foo", progress=False)
@@ -108,5 +109,6 @@ def test_command_line_prints_no_traceback_as_a_program():
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
         "error: argument --algorithms: unknown algorithm 'foo'; expected a comma-separated list among i2c, ilqr, "
-        "gps (see python -m i2c table2 --help)"
+        "gps, i2c-cubature, i2c-gauss-hermite, i2c-unscented, i2c-posterior-linearization (see python -m i2c table2 "
+        "--help)"
     ]

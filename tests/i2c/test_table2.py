@@ -66,3 +66,24 @@ def test_the_table_over_seeds_aggregates_every_seed(tmp_path):
     md = (tmp_path / "table2_seeds.md").read_text()
     assert "| pendulum | i2c |" in md and "over 3 planning seeds" in md
     assert json.loads((tmp_path / "table2_seeds.json").read_text())["rows"][0]["seeds"] == 3
+
+
+def test_an_i2c_variant_is_i2c_with_that_inference_method(tmp_path):
+    from i2c.envs import make
+    from i2c.nonlinear import i2c_solve
+    from i2c.table2 import plan_job
+
+    rec = plan_job("pendulum", "i2c-cubature", 4, {"init_noise": 0.01}, trials=2, iterations=3)
+    env = make("pendulum")
+    ref = i2c_solve(env, iterations=3, seed=4, init_noise=0.01, inference="cubature", patience=10**9,
+                    progress=False)
+    assert rec.predicted == pytest.approx(ref.final_cost, rel=1e-12)
+    ro = env.rollout(ref.K, ref.k, trials=2, seed=4, noise=True)
+    assert rec.evaluated == pytest.approx(float(np.mean(ro.costs)), rel=1e-12)
+    lin = plan_job("pendulum", "i2c", 4, {"init_noise": 0.01}, trials=2, iterations=3)
+    assert lin.predicted != rec.predicted  # another method, another plan
+    res = table2_seeds(tmp_path, tasks=("pendulum",), algorithms=("i2c", "i2c-gauss-hermite"), seeds=1, trials=2,
+                       iterations=2, progress=False)
+    assert [r["algorithm"] for r in res["rows"]] == ["i2c", "i2c-gauss-hermite"]
+    with pytest.raises(fg.ParameterError, match="unknown algorithm"):
+        table2_seeds(tmp_path, tasks=("pendulum",), algorithms=("i2c-magic",), seeds=1, progress=False)
