@@ -46,7 +46,7 @@ from i2c.envs.base import Env
 from i2c.graph import I2CPriors
 from i2c.inference import EStep, estep_chain, update_alpha, update_priors
 from i2c.nonlinear import i2c_solve, linearised_models
-from i2c.policy import LinearGaussianPolicy, controller
+from i2c.policy import LinearGaussianPolicy, PolicyGains, controller
 from i2c.progress import Progress
 
 __all__ = ["ABOUT", "APPLY", "I2CPlan", "I2CPlanner", "ILQRPlan", "ILQRPlanner", "MPCEpisodes", "closed_loop",
@@ -102,7 +102,7 @@ def _check_steps(steps, horizon: int) -> int:
 
 # --------------------------------------------------------------------------- I2C
 @dataclass(frozen=True, eq=False)
-class I2CPlan:
+class I2CPlan(PolicyGains):
     """An I2C plan and the warm start of its next E-step.
 
     Attributes
@@ -135,16 +135,6 @@ class I2CPlan:
     u_mean: np.ndarray
     x_mean: np.ndarray
     predicted_cost: float
-
-    @property
-    def K(self) -> np.ndarray:
-        """Feedback gains ``(H, du, dx)``."""
-        return self.policy.K
-
-    @property
-    def k(self) -> np.ndarray:
-        """Feedforward terms ``(H, du)``."""
-        return self.policy.k
 
     @property
     def horizon(self) -> int:

@@ -31,7 +31,7 @@ from fgraph.rules.registry import AllOthers, register
 
 __all__ = ["nonlinear_out_moments", "nonlinear_in_canonical", "nonlinear_in_vague", "nonlinear_in_linearized",
            "nonlinear_in_linearized_moments", "OutMomentsAndOthers",
-           "input_belief", "SelfAndOthers", "OutAndOthers"]
+           "input_belief", "in_order", "SelfAndOthers", "OutAndOthers"]
 
 
 def _scale(msgs):
@@ -100,11 +100,14 @@ def _st_in(node, st):
 @register("nonlinear", "*", SelfAndOthers(), "canonical", check=_st_in, wants_out=True)
 def nonlinear_in_canonical(node, x_fwd, y, *others, out):
     """Backward to an input through the linearisation about the inputs' forward messages."""
-    order = list(node.inputs)
+    A, b, Om, _, _, dims = _linearize(node, in_order(node, x_fwd, others, out))
+    return _backward(A, b, Om, dims, node.inputs.index(out), y, others)
+
+
+def in_order(node, x_fwd, others, out) -> list:
+    """The forward messages of all inputs in interface order: ``x_fwd`` on ``out``, ``others`` elsewhere."""
     rest = iter(others)
-    msgs = [x_fwd if i == out else next(rest) for i in order]
-    A, b, Om, _, _, dims = _linearize(node, msgs)
-    return _backward(A, b, Om, dims, order.index(out), y, others)
+    return [x_fwd if i == out else next(rest) for i in node.inputs]
 
 
 def _split(A, b, Om, dims, j, others):

@@ -19,7 +19,7 @@ import numpy as np
 from fgraph import linalg as la
 from fgraph.exceptions import NumericalError
 from fgraph.messages.gaussian import Gaussian
-from fgraph.rules.nonlinear import SelfAndOthers, _linearize
+from fgraph.rules.nonlinear import SelfAndOthers, _linearize, in_order
 from fgraph.rules.registry import register
 from fgraph.validate import definite_factor
 
@@ -40,10 +40,7 @@ def _st_in_divide(node, st):
 @register("nonlinear", "*", SelfAndOthers(), "canonical", check=_st_in_divide, wants_out=True)
 def nonlinear_in_divide(node, x_fwd, y, *others, out):
     """Backward to an input: the joint with ``out`` conditioned on ``out``'s message, marginalised, divided."""
-    order = list(node.inputs)
-    rest = iter(others)
-    msgs = [x_fwd if i == out else next(rest) for i in order]
-    A, b, Om, m, P, dims = _linearize(node, msgs)
+    A, b, Om, m, P, dims = _linearize(node, in_order(node, x_fwd, others, out))
     C = P @ la.T(A)
     S = la.sym(la.congruence(la.T(A), P) + Om)
     W_y, xi_y = y._prec, y._xi
@@ -54,7 +51,7 @@ def nonlinear_in_divide(node, x_fwd, y, *others, out):
     post_m = m + la.mv(C @ M, r)
     post_P = la.sym(P - C @ M @ W_y @ la.T(C))
     cuts = np.cumsum((0,) + tuple(dims))
-    j = order.index(out)
+    j = node.inputs.index(out)
     sl = slice(cuts[j], cuts[j + 1])
     msg = divided(post_m[..., sl], post_P[..., sl, sl], x_fwd._mean, x_fwd._cov, node.name, out)
     scales = [y.log_scale] + [o.log_scale for o in others]
