@@ -69,7 +69,8 @@ def _write_api_pages() -> None:
         "kalman": "Kalman filtering and smoothing, EM and nonlinear smoothers on fgraph chains.",
         "i2c": "LQR, Input Inference for Control, its environments and baselines.",
     }
-    extra = {"i2c": ["i2c.approximate", "i2c.duality", "i2c.duality_views", "i2c.equivalence"], "fgraph": ["fgraph.view"],
+    extra = {"i2c": ["i2c.approximate", "i2c.duality", "i2c.duality_views", "i2c.equivalence", "i2c.mpc", "i2c.sweep"],
+             "fgraph": ["fgraph.view"],
              "kalman": ["kalman.sigma"]}
     out = Path(__file__).resolve().parent / "api"
     out.mkdir(exist_ok=True)

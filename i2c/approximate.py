@@ -26,6 +26,7 @@ per step, and runs the linearised chain (time-parallel where it pays):
       linearisation);
     * ``"rollout"``: the noiseless closed-loop rollout of the posterior's controller, with the posterior's
       covariances about it.
+
 At the first E-step the beliefs are the noiseless rollout of the prior input means with the input prior's
 spread (the state a point mass): all steps in one call, and for the linearisation the rollout's points.
 """
