@@ -14,8 +14,8 @@ compares it with iLQR on the same task. It writes into ``--out`` (default ``out/
 
 ``--task lqr`` runs the linear LQR-equivalence problem of the paper's Appendix C.1 instead (Figure 3).
 The last line printed is one JSON object with the figures. The experiments of :mod:`i2c.experiments`
-(``lqr-equivalence``, ``table2``) are commands here too. Bad input ends in one line ``error: ...`` on
-stderr and exit status 2 (:mod:`fgraph.cli`).
+(``lqr-equivalence``, ``table2``, ``mpc``, ``sweep``) are commands here too. Bad input ends in one line
+``error: ...`` on stderr and exit status 2 (:mod:`fgraph.cli`).
 """
 
 from __future__ import annotations
