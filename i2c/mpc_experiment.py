@@ -18,6 +18,7 @@ the loop (every replan of every episode); beside it, one E-step alone and one re
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import sys
 import time
@@ -32,7 +33,8 @@ from i2c.checks import integer_option
 from i2c.mpc import APPLY, I2CPlanner, ILQRPlanner, closed_loop
 from i2c.table2 import check_names, swung_up
 
-__all__ = ["MPC_COLUMNS", "MPC_TASKS", "add_mpc_command", "control_steps", "mpc_experiment"]
+__all__ = ["MPC_COLUMNS", "MPC_TASKS", "MPCRecord", "add_mpc_command", "check_mpc_job", "control_steps", "mpc_experiment",
+           "mpc_job"]
 
 #: The tasks of the MPC evaluation.
 MPC_TASKS = ("pendulum", "cartpole")
@@ -245,3 +247,90 @@ def add_mpc_command(sub) -> None:
     p.add_argument("--no-gif", action="store_true", help="do not write the GIF")
     p.add_argument("--out", default="out/mpc", help="output folder (default %(default)s)")
     p.set_defaults(func=_run)
+
+
+# --------------------------------------------------------------------------- the sweep's "mpc" job
+_PLANNERS = {"i2c": I2CPlanner, "ilqr": ILQRPlanner}
+_LOOP = ("apply", "replan_every")
+
+
+@dataclasses.dataclass(frozen=True)
+class MPCRecord:
+    """What one MPC job (:func:`mpc_job`) found, over its noisy episodes.
+
+    Attributes
+    ----------
+    closed_loop, closed_loop_std : float
+        Mean and standard deviation of the receding-horizon controller's cost.
+    open_loop : float
+        Mean cost of the offline plan's controller under the same noise.
+    rollouts_up : float
+        The fraction of the receding-horizon episodes that swing up (:func:`i2c.table2.swung_up`).
+    plan_ms : float
+        Median replan time (a measurement: see :attr:`timings`).
+    """
+
+    closed_loop: float
+    closed_loop_std: float
+    open_loop: float
+    rollouts_up: float
+    plan_ms: float
+
+    #: The fields that measure time, not functions of the job's parameters.
+    timings = ("plan_ms",)
+
+
+def check_mpc_job(task: str, algorithm: str, settings: dict, options: dict) -> None:
+    """Refuse an MPC job that cannot run (:class:`~fgraph.exceptions.ParameterError`)."""
+    check_names(task, MPC_TASKS, "task")
+    check_names(algorithm, tuple(_PLANNERS), "MPC planner")
+    fields = [f.name for f in dataclasses.fields(_PLANNERS[algorithm]) if f.init and f.name not in ("env", "seed")]
+    bad = [k for k in settings if k not in fields and k not in _LOOP]
+    if bad:
+        raise ParameterError(f"mpc job: {algorithm} takes no setting(s) {bad}; its settings: {fields + list(_LOOP)}")
+    integer_option(options.get("trials", 10), "mpc job: trials (episodes)")
+    if options.get("iterations") is not None:
+        integer_option(options["iterations"], "mpc job: iterations (per replan)")
+
+
+def mpc_job(task: str, algorithm: str, seed: int, settings: dict, *, trials: int = 10, iterations=None,
+            variant: str = "paper") -> MPCRecord:
+    """Receding-horizon control of one task by one planner over ``trials`` noisy episodes (the sweep's
+    ``"mpc"`` job), with the offline plan's controller under the same noise beside it.
+
+    Parameters
+    ----------
+    task : str
+        Among :data:`MPC_TASKS`.
+    algorithm : {"i2c", "ilqr"}
+        The planner (:class:`~i2c.mpc.I2CPlanner`, :class:`~i2c.mpc.ILQRPlanner`).
+    seed : int
+        Seed of the planner and of the episodes' noise.
+    settings : dict
+        The planner's fields, and ``apply`` / ``replan_every`` of :func:`~i2c.mpc.closed_loop`.
+    trials : int
+        Episodes.
+    iterations : int, optional
+        Iterations per replan (default: the planner's).
+    variant : {"paper", "corrected"}
+
+    Returns
+    -------
+    MPCRecord
+    """
+    from i2c.envs import make
+
+    check_mpc_job(task, algorithm, settings, {"trials": trials, "iterations": iterations})
+    env = make(task, variant=variant)
+    loop = {k: settings[k] for k in _LOOP if k in settings}
+    kw = {k: v for k, v in settings.items() if k not in _LOOP}
+    if iterations is not None:
+        kw["iterations"] = iterations
+    planner = _PLANNERS[algorithm](env, seed=seed, **kw)
+    first = planner.plan()
+    run = closed_loop(env, planner, episodes=trials, seed=seed, first_plan=first, **loop)
+    offline = env.rollout(first.K, first.k, trials=trials, seed=seed, noise=True)
+    replans = np.asarray(run.plan_seconds, float)
+    return MPCRecord(closed_loop=float(np.mean(run.costs)), closed_loop_std=float(np.std(run.costs)),
+                     open_loop=float(np.mean(offline.costs)), rollouts_up=float(np.mean(swung_up(env, run.xs))),
+                     plan_ms=float(1e3 * np.median(replans)) if replans.size else 0.0)

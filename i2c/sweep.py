@@ -100,6 +100,7 @@ class JobKind:
 #: The job kinds by name.
 JOB_KINDS: dict[str, JobKind] = {
     "plan": JobKind("plan", "i2c.table2:plan_job", "i2c.table2:check_plan_job"),
+    "mpc": JobKind("mpc", "i2c.mpc_experiment:mpc_job", "i2c.mpc_experiment:check_mpc_job"),
 }
 
 

@@ -209,3 +209,21 @@ def test_bad_sweep_command_lines_end_in_one_error_line(argv, message, capsys, tm
         main(argv + ["--out", str(tmp_path)])
     assert info.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_an_mpc_job_through_the_sweep_is_the_receding_horizon_loop_called_directly():
+    from i2c.envs import make
+    from i2c.mpc import I2CPlanner, closed_loop
+    from i2c.sweep import Job, run_sweep
+
+    settings = {"offline_iterations": 4, "replan_every": 50}
+    (rec,) = run_sweep([Job("mpc", "pendulum", "i2c", 2, settings=settings, options={"trials": 2})],
+                       progress=False).records
+    env = make("pendulum")
+    planner = I2CPlanner(env, seed=2, offline_iterations=4)
+    first = planner.plan()
+    run = closed_loop(env, planner, episodes=2, seed=2, first_plan=first, replan_every=50)
+    assert rec.closed_loop == float(np.mean(run.costs))
+    assert rec.open_loop == float(np.mean(env.rollout(first.K, first.k, trials=2, seed=2).costs))
+    with pytest.raises(fg.ParameterError, match="takes no setting"):
+        run_sweep([Job("mpc", "pendulum", "i2c", 0, settings={"inference": "cubature"})], progress=False)
