@@ -26,7 +26,7 @@ from fgraph.model.nodes import per_step
 from fgraph.model.nonlinear import Nonlinear
 from fgraph.inference.engine import infer as _infer
 from fgraph.inference.linearize import (Convergence, IteratedPosterior, belief_change, check_iteration,
-                                        input_posterior, linearize, linearize_in_order)
+                                        input_dims, input_posterior, linearize, linearize_in_order)
 from fgraph.inference.schedule import Inbound, schedule as _schedule
 from fgraph.rules.nonlinear import input_belief
 
@@ -89,9 +89,7 @@ def _with_linearizations(chain: Chain, lins: dict, tail: dict | None = None) -> 
     sec = chain.section
     nodes = {}
     for name, (A, b, Om) in lins.items():
-        node = sec.nodes[name]
-        dims = tuple(sec.edges[sec.conn[name][i]].dim for i in node.inputs)
-        lin = node.linearized(per_step(A), per_step(b), per_step(Om), in_dims=dims)
+        lin = sec.nodes[name].linearized(per_step(A), per_step(b), per_step(Om), in_dims=input_dims(sec, name))
         lin.name = name
         nodes[name] = lin
     new_tail = chain.tail if not tail else chain.tail.copy(nodes=tail)
@@ -110,14 +108,8 @@ def _tail_linearized(chain: Chain, message: Gaussian, about_tail=None) -> dict:
         lin = linearize_in_order(tail_graph(chain, message))
     else:
         post = _infer(tail_graph(chain, message, nodes={n: about_tail.nodes[n] for n in names}))
-        beliefs = {n: input_posterior(post, n) for n in names}
-        lin = linearize(tail_graph(chain, message), beliefs)
-    out = {}
-    for n in names:
-        node = lin.nodes[n]
-        node.name = n
-        out[n] = node
-    return out
+        lin = linearize(tail_graph(chain, message), {n: input_posterior(post, n) for n in names})
+    return {n: lin.nodes[n] for n in names}
 
 
 def _first_pass(chain: Chain) -> dict:
@@ -132,7 +124,7 @@ def _first_pass(chain: Chain) -> dict:
     open_out = {cout: Inbound("canonical", "zero", False)}
     scheds = {}
     per = {n: [] for n in names}
-    vague = Gaussian("canonical", np.zeros(chain.dim), np.zeros((chain.dim, chain.dim)), None)
+    vague = _vague(chain)
     needs_point = {"nonlinear_out_moments", "nonlinear_in_canonical"}
     for t in range(chain.length):
         key = _sig(carry)
@@ -235,9 +227,10 @@ def linearize_chain(chain: Chain, about=None, *, at: str = "posterior") -> Chain
         return chain
     sec = chain.section
     if about is None:
-        if not chain_nonlinear_nodes(chain, adaptive_only=True) and not tails:
+        adaptive = chain_nonlinear_nodes(chain, adaptive_only=True)
+        if not adaptive and not tails:
             return chain
-        lins, carry = _first_pass(chain) if chain_nonlinear_nodes(chain, adaptive_only=True) else ({}, None)
+        lins, carry = _first_pass(chain) if adaptive else ({}, None)
         if tails and carry is None:
             carry = _section_forward(chain)
         return _with_linearizations(chain, lins, _tail_linearized(chain, carry))
@@ -248,30 +241,19 @@ def linearize_chain(chain: Chain, about=None, *, at: str = "posterior") -> Chain
             raise GraphError(f"linearize_chain: about must give the belief of every nonlinear node of chain "
                              f"{chain.name!r} ({names + tails}); missing {missing}, unknown {unknown}")
         beliefs = {n: _as_belief(about[n], n) for n in names}
-        lins = {n: sec.nodes[n].regression(beliefs[n].mean, beliefs[n].cov,
-                                           tuple(sec.edges[sec.conn[n][i]].dim for i in sec.nodes[n].inputs))
-                for n in names}
         tail = {}
         if tails:
             lin = linearize(tail_graph(chain, _vague(chain)), {n: _as_belief(about[n], n) for n in tails})
             tail = {n: lin.nodes[n] for n in tails}
-            for n, node in tail.items():
-                node.name = n
-        return _with_linearizations(chain, lins, tail)
-    sections = about.sections() if at == "posterior" else None
-    lins = {}
-    if at == "forward":
-        fwd = about.forward()[:chain.length]
-    for n in names:
+    else:
         if at == "posterior":
-            belief = input_posterior(sections, n)
+            sections = about.sections()
+            beliefs = {n: input_posterior(sections, n) for n in names}
         else:
-            belief = _forward_belief(about, sec, fwd, n)
-        node = sec.nodes[n]
-        dims = tuple(sec.edges[sec.conn[n][i]].dim for i in node.inputs)
-        lins[n] = node.regression(belief.mean, belief.cov, dims)
-    last = about.forward(chain.length)
-    tail = _tail_linearized(chain, last, about.chain.tail if at == "posterior" else None)
+            fwd = about.forward()[:chain.length]
+            beliefs = {n: _forward_belief(about, sec, fwd, n) for n in names}
+        tail = _tail_linearized(chain, about.forward(chain.length), about.chain.tail if at == "posterior" else None)
+    lins = {n: sec.nodes[n].regression(b.mean, b.cov, input_dims(sec, n)) for n, b in beliefs.items()}
     return _with_linearizations(chain, lins, tail)
 
 

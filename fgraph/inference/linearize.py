@@ -26,7 +26,7 @@ from fgraph.rules.addition import sum_mixed
 from fgraph.rules.nonlinear import input_belief
 from fgraph.inference.engine import Posterior, infer as _infer
 
-__all__ = ["nonlinear_nodes", "input_posterior", "linearize", "linearize_in_order", "iterate", "Convergence",
+__all__ = ["nonlinear_nodes", "input_dims", "input_posterior", "linearize", "linearize_in_order", "iterate", "Convergence",
            "IteratedPosterior", "belief_change", "check_iteration"]
 
 
@@ -117,12 +117,17 @@ def _replaced(graph: Graph, nodes: dict) -> Graph:
     return graph.copy(nodes=nodes)
 
 
+def input_dims(graph: Graph, name: str) -> tuple:
+    """The dimensions of nonlinear node ``name``'s input edges, in interface order."""
+    return tuple(graph.edges[graph.conn[name][i]].dim for i in graph.nodes[name].inputs)
+
+
 def _cut(graph: Graph, name: str) -> Nonlinear:
     """Node ``name`` with no influence on its inputs: ``out = 0 in + e``, ``e ~ N(0, I)``; in a graph without
     cycles nothing beyond its output reaches its inputs but through it, so the inputs' beliefs are those of
     the graph without the node."""
     node = graph.nodes[name]
-    dims = tuple(graph.edges[graph.conn[name][i]].dim for i in node.inputs)
+    dims = input_dims(graph, name)
     m = node.out_dim
     return node.linearized(np.zeros((m, sum(dims))), np.zeros(m), np.eye(m), in_dims=dims)
 
@@ -182,7 +187,7 @@ def _linearized_about(graph: Graph, name: str, belief: Gaussian) -> Nonlinear:
         raise ParameterError(f"linearize: the belief of node {name!r} must be a Gaussian, got "
                              f"{type(belief).__name__}")
     belief = belief.to("moments")
-    dims = tuple(graph.edges[graph.conn[name][i]].dim for i in node.inputs)
+    dims = input_dims(graph, name)
     if belief.dim != sum(dims):
         raise ParameterError(f"linearize: the belief of node {name!r} has dimension {belief.dim}, its inputs "
                              f"{sum(dims)}")
