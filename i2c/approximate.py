@@ -176,32 +176,32 @@ def env_chain(env, priors: I2CPriors, alpha: float, sigma_eta, *, inference: Inf
                     Theta_f=np.asarray(env.Q, float) if terminal else None)
 
 
-def beliefs(ic: I2CChain, points) -> dict:
-    """Point masses at a trajectory, as the beliefs of the nonlinear nodes (see :func:`fgraph.chain.linearize_chain`).
+def beliefs(x, u, *, s_cov=None, xT_cov=None, terminal: bool = True) -> dict:
+    """Gaussians about a trajectory (point masses by default), as the beliefs of the nonlinear nodes of
+    :func:`env_chain` (see :func:`fgraph.chain.linearize_chain`).
 
     Parameters
     ----------
-    ic : I2CChain
-        From :func:`env_chain`.
-    points : (ndarray, ndarray), shapes (H + 1, dx), (H, du)
-        States and inputs; or ``(x, u, s_cov, xT_cov)`` with covariances ``(H, dx + du, dx + du)``,
-        ``(dx, dx)`` about them.
+    x : ndarray, shape (H + 1, dx)
+    u : ndarray, shape (H, du)
+    s_cov : ndarray, shape (H, dx + du, dx + du), optional
+        Covariance of ``s_t = [x_t; u_t]`` about the trajectory (default zero).
+    xT_cov : ndarray, shape (dx, dx), optional
+        Covariance of ``x_H`` (default zero).
+    terminal : bool
+        Whether the chain has the terminal features node (its tail).
 
     Returns
     -------
     dict
         By node name: ``(mean, cov)`` of its stacked inputs.
     """
-    x, u = points[0], points[1]
     H = u.shape[0]
     s = np.concatenate([x[:H], u], axis=-1)
-    if len(points) == 4:
-        s_cov, xT_cov = points[2], points[3]
-    else:
-        s_cov, xT_cov = np.zeros(s.shape + s.shape[-1:]), np.zeros((x.shape[-1],) * 2)
+    s_cov = np.zeros(s.shape + s.shape[-1:]) if s_cov is None else s_cov
     out = {"f": (s, s_cov), "h": (s, s_cov)}
-    if ic.chain.tail is not None:
-        out["phi"] = (x[H], xT_cov)
+    if terminal:
+        out["phi"] = (x[H], np.zeros((x.shape[-1],) * 2) if xT_cov is None else xT_cov)
     return out
 
 

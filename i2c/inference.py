@@ -366,6 +366,9 @@ def read_estep(ic: I2CChain, post, *, mean_cost=None) -> EStep:
         rf = ic.target_f - cf_mean
         total += float(rf @ ic.Theta_f @ rf + np.sum(ic.Theta_f * cf_cov))
     if mean_cost is None:
+        if ic.cost is None:
+            raise ParameterError("read_estep: a chain built from nonlinear nodes has no linear cost model: give "
+                                 "mean_cost(x_mean, u_mean)")
         mean_cost = ic.cost.cost
     return EStep(
         graph=ic, posterior=post,

@@ -174,7 +174,8 @@ def _next_beliefs(env, step, about: str, x0):
     pol = controller(step.graph, step.posterior)
     xs, us = _closed_loop(env, pol, x0)
     s_cov = step.posterior.sections().marginal("s").cov
-    return beliefs(step.graph, (xs, us, np.array(s_cov), np.array(step.x_cov[-1]))), "posterior"
+    return beliefs(xs, us, s_cov=np.array(s_cov), xT_cov=np.array(step.x_cov[-1]),
+                   terminal=step.graph.Theta_f is not None), "posterior"
 
 
 def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None, delta_alpha: float | None = None,
@@ -272,8 +273,7 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     n = env.dim_x
     s_cov = np.zeros((H, n + du, n + du))
     s_cov[:, n:, n:] = Su0
-    about_next = beliefs(env_chain(env, priors, alpha, Seta, inference=inf, terminal=terminal),
-                         (env.open_loop(mu, x0=x0), mu, s_cov, np.zeros((n, n))))
+    about_next = beliefs(env.open_loop(mu, x0=x0), mu, s_cov=s_cov, terminal=terminal)
     at = "posterior"
     alphas, predicted, expected = [], [], []
     step = None
