@@ -56,18 +56,11 @@ def nonlinear_in_divide(node, x_fwd, y, *others, out):
     msg = divided(post_m[..., sl], post_P[..., sl, sl], x_fwd._mean, x_fwd._cov, node.name, out)
     scales = [y.log_scale] + [o.log_scale for o in others]
     if any(v is None for v in scales):
-        return msg
+        return Gaussian("canonical", msg._xi, msg._prec, None)
     # the mass of the message under the forward one: E[y(out)] for out ~ N(ybar, S), times the others' scales
-    log_mass = (sum(scales) - 0.5 * np.linalg.slogdet(eye + S @ W_y)[1] + la.dot(xi_y, ybar)
+    log_mass = (sum(scales) - 0.5 * la.slogdet(eye + S @ W_y)[1] + la.dot(xi_y, ybar)
                 - 0.5 * la.dot(ybar, la.mv(W_y, ybar)) + 0.5 * la.dot(r, la.mv(S @ M, r)))
-    return Gaussian("canonical", msg._xi, msg._prec, log_mass + _log_ratio(msg, post_m[..., sl], post_P[..., sl, sl],
-                                                                           x_fwd._mean, x_fwd._cov))
-
-
-def _log_ratio(msg, post_mean, post_cov, fwd_mean, fwd_cov):
-    """``log [N(x; post) / N(x; fwd)] - (xi' x - x' W x / 2)``: the constant of the quotient."""
-    quad = la.dot(fwd_mean, la.solve_vec(fwd_cov, fwd_mean)) - la.dot(post_mean, la.solve_vec(post_cov, post_mean))
-    return 0.5 * (quad - np.linalg.slogdet(post_cov)[1] + np.linalg.slogdet(fwd_cov)[1])
+    return Gaussian("canonical", msg._xi, msg._prec, log_mass + msg.log_scale)
 
 
 def divided(post_mean, post_cov, fwd_mean, fwd_cov, node: str = "?", iface: str = "in") -> Gaussian:
@@ -84,15 +77,16 @@ def divided(post_mean, post_cov, fwd_mean, fwd_cov, node: str = "?", iface: str 
     Returns
     -------
     Gaussian
-        Canonical form, without a scale (the rule adds it).
+        Canonical form; its scale is the quotient's constant, ``log [N(x; post) / N(x; fwd)]`` less
+        ``xi' x - x' W x / 2``.
     """
     what = f"nonlinear node {node!r}, joint -> marginalise -> divide towards {iface!r}"
     Lp, Lf = definite_factor(post_cov), definite_factor(fwd_cov)
     if Lp is None or Lf is None:
         raise NumericalError(f"{what}: the {'posterior' if Lp is None else 'forward'} covariance of the input is "
                              f"not positive definite, so it cannot be divided; use backward='linearized'")
-    Wp = la.solve(post_cov, np.broadcast_to(np.eye(post_cov.shape[-1]), post_cov.shape), what)
-    Wf = la.solve(fwd_cov, np.broadcast_to(np.eye(fwd_cov.shape[-1]), fwd_cov.shape), what)
+    Wp = la.solve(post_cov, np.broadcast_to(la.eye(post_cov.shape[-1]), post_cov.shape), what)
+    Wf = la.solve(fwd_cov, np.broadcast_to(la.eye(fwd_cov.shape[-1]), fwd_cov.shape), what)
     W = la.sym(Wp - Wf)
     w = np.linalg.eigvalsh(W)
     scale = np.maximum(np.abs(np.linalg.eigvalsh(Wp)).max(axis=-1), 1e-300)
@@ -100,5 +94,6 @@ def divided(post_mean, post_cov, fwd_mean, fwd_cov, node: str = "?", iface: str 
         raise NumericalError(f"{what}: the divided precision is not positive semidefinite (smallest eigenvalue "
                              f"{w.min():.3g} against a scale of {scale.max():.3g}): the posterior is wider than "
                              f"the forward message; use backward='linearized' (no division)")
-    xi = la.mv(Wp, post_mean) - la.mv(Wf, fwd_mean)
-    return Gaussian("canonical", xi, W, None)
+    xi_p, xi_f = la.mv(Wp, post_mean), la.mv(Wf, fwd_mean)
+    constant = 0.5 * (la.dot(fwd_mean, xi_f) - la.dot(post_mean, xi_p) - la.logdet_chol(Lp) + la.logdet_chol(Lf))
+    return Gaussian("canonical", xi_p - xi_f, W, constant)
