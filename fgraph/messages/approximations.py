@@ -181,19 +181,21 @@ class SigmaPoints(Approximation):
         if not P.any():  # a point mass: the regression's limit is the linearisation, exactly
             return Linearization(self.jacobian).slr(f, m, P, out_dim=out_dim, what=what)
         ok = _resolved(np.linalg.eigvalsh(P), m).all(axis=-1)
-        if not ok.all():
-            single = self._slr_singular(f, m, P, xi, wm, wc, out_dim, what)
-            if not ok.any():
-                return single
-            # per element of the batch: the Cholesky points where every direction is resolved (the same
-            # points as one element alone would get), the eigen-split elsewhere
-            mb = np.broadcast_to(m, P.shape[:-1])
-            full = self._slr_definite(f, mb[ok], P[ok], xi, wm, wc, out_dim, what)
-            out = tuple(np.array(a) for a in single)
-            for a, b in zip(out, full):
-                a[ok] = b
-            return out
-        return self._slr_definite(f, m, P, xi, wm, wc, out_dim, what)
+        if ok.all():
+            return self._slr_definite(f, m, P, xi, wm, wc, out_dim, what)
+        if not ok.any():
+            return self._slr_singular(f, m, P, xi, wm, wc, out_dim, what)
+        # per element of the batch: the Cholesky points where every direction is resolved (the same points as
+        # one element alone would get), the eigen-split elsewhere
+        mb = np.broadcast_to(m, P.shape[:-1])
+        full = self._slr_definite(f, mb[ok], P[ok], xi, wm, wc, out_dim, what)
+        split = self._slr_singular(f, mb[~ok], P[~ok], xi, wm, wc, out_dim, what)
+        out = []
+        for a, b in zip(full, split):
+            res = np.empty(ok.shape + a.shape[1:])
+            res[ok], res[~ok] = a, b
+            out.append(res)
+        return tuple(out)
 
     def _slr_definite(self, f, m, P, xi, wm, wc, out_dim, what):
         L = definite_factor(P)
