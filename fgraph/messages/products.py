@@ -47,14 +47,19 @@ def product_canonical(msgs) -> Gaussian:
 def product_moments(a: Gaussian, b: Gaussian) -> Gaussian:
     """Product of two moment-form messages (Loeliger et al. 2007, eqs. II.5-II.6).
 
-    ``G = (V_a + V_b)^-1``, ``m = m_a + V_a G (m_b - m_a)``, ``V = V_a - V_a G V_a``; the normaliser is
-    ``N(m_a; m_b, V_a + V_b)``. Needs ``V_a + V_b`` positive definite.
+    ``G = (V_a + V_b)^-1``, ``m = m_a + V_a G (m_b - m_a)``, ``V = V_a G V_b`` (which is ``V_a - V_a G V_a``
+    without its cancellation: exactly zero where either factor is a point mass, accurate where one covariance
+    is tiny against the other); the normaliser is ``N(m_a; m_b, V_a + V_b)``. Needs ``V_a + V_b`` positive
+    definite. Where neither covariance is definite, ``V`` is confined to the intersection of their ranges
+    (:func:`_on_common_range`), which round-off alone would leave with a spurious spread across it.
     """
     S = a._cov + b._cov
     L = la.chol(S, "sum of the two covariances (moment-form product)")
     d = b._mean - a._mean
     K = la.T(la.solve(S, a._cov))  # V_a S^-1
-    V = la.sym(a._cov - K @ a._cov)
+    V = la.sym(K @ b._cov)
+    if not (has_definite_cov(a) or has_definite_cov(b)):
+        V = _on_common_range(V, a._cov, b._cov)
     m = a._mean + la.mv(K, d)
     ls = add_scales(a.log_scale, b.log_scale)
     if ls is not None:
@@ -133,6 +138,25 @@ def has_definite_cov(m: Gaussian) -> bool:
         return True
     except np.linalg.LinAlgError:
         return False
+
+
+def _null_basis(V):
+    """Eigenvectors of the PSD ``V`` (shape ``(..., n, n)``) at round-off of its largest eigenvalue, as
+    columns, the others zeroed: shape ``(..., n, n)``."""
+    w, U = np.linalg.eigh(V)
+    cut = V.shape[-1] * np.finfo(float).eps * np.abs(w).max(axis=-1, keepdims=True)
+    return U * (w <= cut)[..., None, :]
+
+
+def _on_common_range(V, Va, Vb):
+    """``P V P`` with ``P`` the projector onto ``range(V_a) ∩ range(V_b)``, the complement of the span of
+    both null spaces (exactly zero where they span everything); null directions count as one where they
+    agree to ``sqrt(eps)``, the accuracy with which round-off determines them. Shapes ``(..., n, n)``."""
+    N = np.concatenate([_null_basis(Va), _null_basis(Vb)], axis=-1)
+    U, sv, _ = np.linalg.svd(N, full_matrices=False)
+    R = U * (sv <= np.sqrt(np.finfo(float).eps))[..., None, :]  # a basis of the common range
+    P = R @ la.T(R)
+    return la.sym(P @ V @ P)
 
 
 def _definite_sum(a: Gaussian, b: Gaussian) -> bool:

@@ -67,8 +67,8 @@ def assert_same_run(g, sched, boundary=None):
 def _random_forest(seed, options, count=12):
     """A forest of ``count`` random trees, each with a proper dense posterior that the sequential run of a
     schedule with ``options`` gets right (a message without any Gaussian form is refused, which
-    tests/fgraph/test_property.py checks; a tree the sequential run gets wrong is pinned in
-    :func:`test_known_fault_a_point_mass_pulled_back_through_a_wide_matrix`)."""
+    tests/fgraph/test_property.py checks; a point mass on a measurement branch is pinned in
+    :func:`test_a_point_mass_pulled_back_through_a_wide_matrix_on_a_measurement_branch_is_exact`)."""
     rng = np.random.default_rng(seed)
     trees = []
     while len(trees) < count:
@@ -96,10 +96,9 @@ def _compare_dense(g, post):
     assert abs(le - ref.logZ) <= RTOL * (1.0 + abs(ref.logZ))
 
 
-@pytest.mark.xfail(strict=True, reason="engine fault on main, not the plan: a point mass on a measurement "
-                   "branch pulled back through a 1 x 3 matrix by local_canonical comes out as a finite "
-                   "precision of 1e16 instead of being refused")
-def test_known_fault_a_point_mass_pulled_back_through_a_wide_matrix():
+def test_a_point_mass_pulled_back_through_a_wide_matrix_on_a_measurement_branch_is_exact():
+    """The tree of seed 1002 whose measurement branch carries a point mass: the product of moments gave it a
+    round-off covariance (4e-17) instead of zero, which the canonical conversion made a precision of 1e16."""
     rng = np.random.default_rng(1002)
     trees = []
     while len(trees) < 10:
