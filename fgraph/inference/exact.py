@@ -29,6 +29,7 @@ the edges asked for, whose marginals are then exact anyway.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,7 +37,8 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from fgraph.exceptions import NumericalError, ScheduleError
+from fgraph.exceptions import GraphError, NumericalError, ScheduleError
+from fgraph.inference.engine import LinearGaussian
 from fgraph.inference.reduced import reduce_system
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.factor import checked_factor
@@ -50,6 +52,22 @@ LOG2PI = math.log(2.0 * math.pi)
 DENSE_LIMIT = 3000
 _RANK_TOL = 1e-10  # singular values below this fraction of the largest count as zero
 _CHUNK = 128  # right-hand sides per solve when the marginals are read
+#: Unknowns up to which the saddle system is factorised densely: SuperLU can abort the process on a singular
+#: matrix (scipy gh-3312), and a system this small costs a dense LU no more than a sparse one.
+DENSE_FACTOR = 600
+
+
+class _DenseLU:
+    """A dense LU (:func:`scipy.linalg.lu_factor`) behind the part of SuperLU's interface used here."""
+
+    def __init__(self, K: np.ndarray):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)  # a singular K is judged by the caller
+            self._lu = scipy.linalg.lu_factor(K, check_finite=False)
+        self.U = sp.csc_matrix(np.triu(self._lu[0]))
+
+    def solve(self, b, trans="N"):
+        return scipy.linalg.lu_solve(self._lu, b, trans=0 if trans == "N" else 1, check_finite=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,6 +84,9 @@ class ExactPosterior:
     method : {"reduced", "saddle"}
         How it was solved: the positive definite precision left by substituting the relations, with
         marginals by selected inversion (:mod:`fgraph.inference.reduced`), or the saddle-point system.
+    reason : str or None
+        Why the exact method ran where message passing was asked for (:func:`fgraph.infer` on a graph with a
+        message that has no Gaussian form); ``None`` when it was asked for.
     """
 
     graph: Graph
@@ -73,6 +94,7 @@ class ExactPosterior:
     batch_shape: tuple
     _systems: list = field(repr=False)
     method: str = "saddle"
+    reason: str | None = None
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def marginal(self, edge: str) -> Gaussian:
@@ -98,6 +120,54 @@ class ExactPosterior:
             covs = np.stack([p[1] for p in parts]).reshape(self.batch_shape + parts[0][1].shape)
             got = self._cache[key] = Gaussian("moments", means, covs, None)
         return got
+
+    def conditional(self, node: str, target, given) -> LinearGaussian:
+        """The conditional ``p(target | given)`` of the posterior between interfaces of ``node``, from the joint
+        of their edges: ``K = V_tg V_gg^-1``, ``k = m_t - K m_g``, ``cov = V_tt - K V_gt``.
+
+        Parameters
+        ----------
+        node : str
+        target, given : str or sequence of str
+            Interfaces of ``node``.
+
+        Returns
+        -------
+        LinearGaussian
+            ``target | given ~ N(K given + k, cov)``, shapes ``batch_shape + (n_t, n_g)``, ``(n_t,)``,
+            ``(n_t, n_t)``.
+
+        Raises
+        ------
+        NumericalError
+            Where the joint spread of ``given`` is singular (a point mass in the posterior): the joint does
+            not determine the conditional there; message passing reads it around the node.
+        """
+        g = self.graph
+        if node not in g.nodes:
+            raise GraphError(f"no node {node!r} in graph {g.name!r}")
+        target = [target] if isinstance(target, str) else list(target)
+        given = [given] if isinstance(given, str) else list(given)
+        for i in target + given:
+            if i not in g.conn[node]:
+                raise GraphError(f"node {node!r} has no interface {i!r}; it has {list(g.conn[node])}")
+        t_edges, g_edges = [g.conn[node][i] for i in target], [g.conn[node][i] for i in given]
+        joint = self.joint(t_edges + g_edges)
+        nt = sum(g.edges[e].dim for e in t_edges)
+        m, V = joint.mean, joint.cov
+        Vgg = V[..., nt:, nt:]
+        try:
+            L = np.linalg.cholesky(Vgg)
+        except np.linalg.LinAlgError:
+            raise NumericalError(
+                f"graph {g.name!r}: the posterior spread of {', '.join(map(repr, g_edges))} (given, at node "
+                f"{node!r}) is singular, so the joint does not determine the conditional; message passing "
+                f"reads it from the messages around the node") from None
+        Y = np.linalg.solve(L, np.swapaxes(V[..., :nt, nt:], -1, -2))  # L^-1 V_gt
+        K = np.swapaxes(np.linalg.solve(np.swapaxes(L, -1, -2), Y), -1, -2)
+        k = m[..., :nt] - np.einsum("...ij,...j->...i", K, m[..., nt:])
+        cov = V[..., :nt, :nt] - K @ V[..., nt:, :nt]
+        return LinearGaussian(K, k, 0.5 * (cov + np.swapaxes(cov, -1, -2)))
 
     @property
     def log_evidence(self):
@@ -323,7 +393,7 @@ class _System:
             return
         try:
             with np.errstate(all="ignore"):
-                lu = spla.splu(self.K)
+                lu = _DenseLU(self.K.toarray()) if self.size <= DENSE_FACTOR else spla.splu(self.K)
                 x = lu.solve(self.rhs)
             if np.all(np.isfinite(x)) and self._residual_ok(self.K, x, self.rhs) and self._conditioned(lu):
                 self.lu, self.x = lu, x

@@ -92,3 +92,20 @@ def test_unknown_names_raise():
         post.joint("q")
     with pytest.raises(fg.GraphError, match="no interface 'bad'"):
         post.conditional("st", "bad", "in1")
+
+
+def test_the_exact_posterior_reads_the_same_conditional_as_message_passing():
+    """p(x | z) at a wide matrix node z = A x, from the exact joint and from the messages around the node;
+    a point mass in the given edge is refused by the exact posterior by name."""
+    rng = np.random.default_rng(4)
+    g = fg.Graph("conditional")
+    g.source("x", rng.standard_normal(3), np.eye(3) + 0.3, name="prior")
+    g.matmul(rng.standard_normal((2, 3)), "z", "x", name="M")
+    g.observe("z", rng.standard_normal(2), 0.2 * np.eye(2), name="y")
+    a = fg.infer(g).conditional("M", target="in", given="out")
+    b = fg.infer(g, method="exact").conditional("M", target="in", given="out")
+    for got, want in [(b.K, a.K), (b.k, a.k), (b.cov, a.cov)]:
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+    g.clamp("x", np.zeros(3), name="pin")
+    with pytest.raises(fg.NumericalError, match="singular, so the joint does not determine the conditional"):
+        fg.infer(g, method="exact").conditional("M", target="out", given="in")
