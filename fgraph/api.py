@@ -7,11 +7,12 @@ conditionals, evidence).
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Sequence
 
 from fgraph.chain import Chain, run_chain, schedule_chain
 from fgraph.chain.linearize import chain_nonlinear_nodes, iterate_chain, needs_linearization, tail_nonlinear_nodes
-from fgraph.exceptions import GraphError, RuleNotFoundError, ScheduleError
+from fgraph.exceptions import FGraphError, GraphError, NumericalError, RuleNotFoundError, ScheduleError
 from fgraph.inference import engine
 from fgraph.inference.exact import infer_exact
 from fgraph.inference.linearize import iterate, nonlinear_nodes
@@ -99,6 +100,12 @@ def infer(model: Graph | Chain, targets: Sequence[str] | None = None, **options)
     infer_exact`): exact on graphs with cycles, point masses through wide matrices and vague messages through
     tall ones, and refusing an improper posterior or contradicting constraints by name.
 
+    A linear graph one of whose messages has no Gaussian form (a point mass pulled back through a wide
+    matrix is flat along the matrix's null space and a delta across it; a vague message pushed through a
+    tall matrix the reverse), so that no rule computes it or its integral diverges, is solved by the exact
+    method instead; the result's ``reason`` says so. Where that posterior is improper or its constraints contradict each
+    other, the :class:`~fgraph.NumericalError` names the edges.
+
     A graph with nonlinear nodes is linearised node by node in the order they were added
     (:func:`fgraph.inference.linearize.linearize_in_order`: the extended / unscented filter's linearisation
     points, so the posterior is the corresponding smoother), and with ``iterations=k`` (and ``tol=``)
@@ -136,4 +143,25 @@ def infer(model: Graph | Chain, targets: Sequence[str] | None = None, **options)
                             f"{options['method']!r}")
     if "iterations" in options or "tol" in options or nonlinear_nodes(model):
         return iterate(model, targets, **{"iterations": 0, **options})
-    return engine.infer(model, targets, **options)
+    try:
+        return engine.infer(model, targets, **options)
+    except (RuleNotFoundError, NumericalError) as exc:
+        if options.get("boundary"):  # messages from outside the graph: there is no whole joint to solve
+            raise
+        return _exact_instead(model, targets, exc)
+
+
+def _exact_instead(graph: Graph, targets, exc: FGraphError):
+    """The exact posterior of a graph one of whose messages has no Gaussian form (``exc``: no rule computes
+    it, or its integral diverges), with the reason recorded; ``exc`` itself where the exact method does not
+    take the graph's nodes."""
+    first = str(exc).splitlines()[0]
+    try:
+        post = infer_exact(graph, targets)
+    except NumericalError as bad:  # the posterior itself is improper or contradictory: that is the reason
+        raise NumericalError(f"{bad}\n(message passing had refused the graph first: {first})") from None
+    except FGraphError:
+        raise exc from None
+    why = "no Gaussian form for one message" if isinstance(exc, RuleNotFoundError) else "a message it cannot form"
+    return dataclasses.replace(post, reason=f"solved exactly by sparse elimination, because message passing has "
+                                            f"{why}: {first}")

@@ -387,11 +387,18 @@ class Model:
             method, reason = "exact", f"the graph has a cycle ({' - '.join(g.find_cycle())})"
         if method != "exact":
             try:
-                return ModelPosterior(self, built, infer(g, **options), "messages", "a schedule exists")
+                post = infer(g, **options)
             except ScheduleError as exc:
                 if method == "messages":
                     raise
                 reason = f"message passing has no schedule: {str(exc).splitlines()[0]}"
+            else:
+                fell_back = getattr(post, "reason", None)  # fgraph.infer solved it exactly, and says why
+                if fell_back is None:
+                    return ModelPosterior(self, built, post, "messages", "a schedule exists")
+                if method == "messages":
+                    raise ScheduleError(f"model {self.name!r}: message passing has no schedule: {fell_back}")
+                return ModelPosterior(self, built, post, "exact", f"message passing has no schedule: {fell_back}")
         if options:
             raise ParameterError(f"model {self.name!r}: exact inference takes no options, got {sorted(options)}")
         return ModelPosterior(self, built, infer(g, method="exact"), "exact", reason)

@@ -50,7 +50,7 @@ def test_random_trees_with_degenerate_messages_match_dense_conditioning(seed0):
         except (ValueError, np.linalg.LinAlgError):
             continue  # improper or contradictory: the refusals are claimed below
         try:
-            fg.infer(g)
+            fg.schedule(g)
         except fg.RuleNotFoundError:
             refused_by_rules += 1
         post = fg.infer(g, method="exact")

@@ -3,10 +3,10 @@
 Each graph has 2 to 30 factors of every node type (equality of any degree, sums, differences, matrices of
 every shape, sources, observations, the built-in composites and a user composite), edge dimensions 1 to 5,
 point-mass and vague priors and clamps mixed in. The reference conditions the dense joint Gaussian directly
-(``tests/dense.py``, KKT system). Graphs whose exact posterior is improper are skipped (there is nothing to
-compare); a message that has no Gaussian form at all (a delta that is also flat, e.g. a clamp pulled back
-through a wide matrix) must be refused with RuleNotFoundError — checked against the dense representability
-test — and those graphs are not counted. At least 200 graphs are compared in every run.
+(``tests/dense.py``, KKT system). Graphs whose exact posterior is improper must be refused by name; a
+message that has no Gaussian form at all (a delta that is also flat, e.g. a clamp pulled back through a wide
+matrix) is refused by the scheduler — checked against the dense representability test — and ``fg.infer``
+then solves the graph exactly. At least 300 well-posed graphs are compared in every run, none refused.
 """
 
 import re
@@ -20,7 +20,7 @@ from tests.fgraph.randgraph import random_tree
 
 RTOL = 1e-8
 CHUNKS = 4
-PER_CHUNK = 55  # graphs compared per chunk: 4 x 55 = 220 per run
+PER_CHUNK = 80  # graphs compared per chunk: 4 x 80 = 320 per run
 MODES = {
     "canonical": dict(),
     "dual": dict(backward="dual"),
@@ -68,7 +68,6 @@ def _compare(g, ref, post, mode):
     return worst
 
 
-@pytest.mark.slow
 def proper_random_trees(first_seed: int):
     """``(seed, graph, dense reference)`` of random cycle-free graphs (``tests/fgraph/randgraph.py``) from
     the seeds after ``first_seed`` whose dense posterior is proper, without end."""
@@ -86,25 +85,59 @@ def proper_random_trees(first_seed: int):
 
 
 @pytest.mark.parametrize("chunk", range(CHUNKS))
-def test_random_trees_match_dense_reference(chunk):
-    compared, refused = 0, 0
+def test_random_trees_match_dense_reference_and_none_is_refused(chunk):
+    """Every well-posed tree gets its exact posterior from fg.infer under every schedule option: by message
+    passing, or, where a message has no Gaussian form (checked against the dense representability test), by
+    the exact method with the reason recorded."""
+    compared, by_exact = 0, 0
     failures = []
     for seed, g, ref in proper_random_trees(chunk * 100000):
         if compared >= PER_CHUNK:
             break
-        try:
-            posts = {mode: fg.infer(g, **opts) for mode, opts in MODES.items()}
-        except fg.RuleNotFoundError as exc:
-            assert _refused_correctly(g, exc), f"seed {seed}: refused a representable message: {exc}"
-            refused += 1
-            continue
+        posts = {mode: fg.infer(g, **opts) for mode, opts in MODES.items()}
+        reasons = {mode: getattr(post, "reason", None) for mode, post in posts.items()}
+        for mode, reason in reasons.items():
+            if reason is None:
+                continue
+            by_exact += 1
+            try:
+                fg.run(g, fg.schedule(g, **MODES[mode]))
+            except fg.RuleNotFoundError as refused:
+                assert "no Gaussian form" in reason
+                assert _refused_correctly(g, refused), f"seed {seed}: fell back on a representable message"
+            except fg.NumericalError:
+                assert "cannot form" in reason
+            else:
+                raise AssertionError(f"seed {seed}: fell back though message passing runs")
         for mode, post in posts.items():
             err = _compare(g, ref, post, mode)
             if err > RTOL:
                 failures.append((seed, mode, err))
         compared += 1
     assert not failures, f"marginals or evidence differ from the dense reference: {failures}"
-    assert compared >= PER_CHUNK
+    assert by_exact > 0, "the degenerate mixes must include messages without a Gaussian form"
+
+
+def test_ill_posed_random_trees_are_refused_with_the_reason():
+    """A tree whose dense posterior is improper or contradictory is refused by name: by fg.infer, or when its
+    marginals or evidence are read — never answered with numbers."""
+    refused, seed = 0, 700000
+    while refused < 30:
+        seed += 1
+        rng = np.random.default_rng(seed)
+        g = random_tree(rng, int(rng.integers(2, 31)))
+        try:
+            DenseModel(g).solve()
+            continue
+        except (ValueError, np.linalg.LinAlgError):
+            pass
+        with pytest.raises(fg.NumericalError) as bad:
+            post = fg.infer(g)
+            for e in g.edges:
+                post.marginal(e)
+            post.log_evidence
+        assert re.search(r"improper|contradict|diverge|repeat", str(bad.value)), f"seed {seed}: {bad.value}"
+        refused += 1
 
 
 def test_marginals_do_not_depend_on_the_order_of_a_partial_schedule():

@@ -342,10 +342,12 @@ def test_bad_solver_options_are_refused():
         p.closed_loop(np.zeros((3, 2, 2)), np.zeros((3, 1)))
 
 
-@pytest.mark.xfail(strict=True, raises=fg.RuleNotFoundError,
+@pytest.mark.xfail(strict=True, raises=fg.NumericalError,
                    reason="engine: the forward message of s = [x; u] with x a point mass and u vague has neither a "
-                          "moment nor a canonical form, so a joint cost branch [E F] s cannot be scheduled with vague "
-                          "input priors; lqr_graph puts the input cost on the input edge instead")
+                          "moment nor a canonical form, so message passing cannot schedule a joint cost branch [E F] s "
+                          "with vague input priors; fg.infer solves the graph exactly instead, but x0 is a point mass "
+                          "in that joint, which then does not determine p(u | x); lqr_graph puts the input cost on "
+                          "the input edge instead")
 def test_joint_cost_branch_with_vague_inputs():
     p = random_problem(17, 2, 1, 3, False)
     g = fg.Graph("joint cost LQR")
