@@ -29,6 +29,7 @@ block are computed twice).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import numpy as np
@@ -53,6 +54,8 @@ __all__ = ["run_parallel", "supports_parallel"]
 
 
 _GROWTH_LIMIT = 1e4
+#: Sections per block of the blocked scan that runs where a scan over the whole chain lost its accuracy.
+_SHORT_BLOCK = 32
 
 
 def supports_parallel(chain, sched) -> bool:
@@ -171,8 +174,15 @@ def _checked(chain, sched, plan: ChainPlan, msgs: ChainMessages, fwd, bwd, smoot
 
 
 def _instead(chain, sched, plan: ChainPlan, why: str, smooth: bool, forward: bool, accuracy: bool = False):
-    """The sequential sweep instead of the plan's strategy, for the reason ``why``; after a loss of accuracy
-    a smoother's canonical backward messages become dual ones where the chain has dual schedules."""
+    """Another strategy instead of the plan's, for the reason ``why``. After a loss of accuracy in a scan over
+    the whole chain, the blocked scan first (its combines span ``_SHORT_BLOCK`` sections, which bounds the
+    cancellation), checked like every scan; then, or for any other reason, the sequential sweep, where a
+    smoother's canonical backward messages become dual ones if the chain has dual schedules."""
+    if accuracy and forward and plan.strategy != "blocked" and chain.length > 2 * _SHORT_BLOCK:
+        got, failed = _short_blocks(chain, sched, plan, why, smooth)
+        if got is not None:
+            return got
+        why += f"; the scan in blocks of {_SHORT_BLOCK} sections {failed}"
     if accuracy and smooth and forward and sched.backward == "canonical":
         try:
             dual = chain_schedules(chain, backward="dual", prefer=sched.prefer)
@@ -185,6 +195,25 @@ def _instead(chain, sched, plan: ChainPlan, why: str, smooth: bool, forward: boo
                     "its own")
             return msgs, plan.instead("sequential", why), dual
     return run_sequential(chain, sched, smooth=smooth, forward=forward), plan.instead("sequential", why), sched
+
+
+def _short_blocks(chain, sched, plan: ChainPlan, why: str, smooth: bool):
+    """The blocked scan in blocks of ``_SHORT_BLOCK`` sections, checked like every scan but falling back to
+    nothing: ``(result, None)``, or ``(None, what went wrong)``."""
+    try:
+        head = _head_message(chain, sched).to("moments")
+        tail = _tail_message(chain, sched).to("canonical")
+        msgs = _run_blocked(chain, sched, head, tail, _SHORT_BLOCK, smooth)
+    except _Declined as no:
+        return None, f"could not run ({no})"
+    except FGraphError as err:
+        return None, f"failed ({err})"
+    missed = scan_inaccuracy(chain, sched, fwd=msgs.forward)
+    if missed is not None:
+        return None, f"missed too ({missed})"
+    ran = dataclasses.replace(plan.instead("blocked", f"{why}; blocks of {_SHORT_BLOCK} sections keep the "
+                                                      "combines short"), block=_SHORT_BLOCK)
+    return (msgs, ran, sched), None
 
 
 def _source_element(msg: Gaussian, n: int) -> Elements:

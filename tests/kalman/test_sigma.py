@@ -165,3 +165,16 @@ def test_unscented_smoother_equals_pykalmans_additive_unscented_filter_and_smoot
     np.testing.assert_allclose(res.filtered_covs, fc, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(res.smoothed_means, sm, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(res.smoothed_covs, sc, rtol=1e-10, atol=1e-12)
+
+
+def test_a_long_unscented_smoother_keeps_its_accuracy_where_the_whole_chain_scan_misses():
+    """T = 1,000 of the coupled pendulums: the scan over the whole linearised chain misses the sections' own
+    rules (1e-7 against 1e-8), the scan in short blocks takes over, and its moments are the sequential
+    sweep's (the rules' own order, checked against filterpy above) to 1e-8."""
+    model = coupled()
+    y = simulate(model, 1000, seed=1)
+    fast = unscented_smoother(model, y, alpha=1.0, beta=0.0, kappa=0.0)
+    ref = unscented_smoother(model, y, alpha=1.0, beta=0.0, kappa=0.0, method="sequential")
+    for name in ("filtered_means", "filtered_covs", "smoothed_means", "smoothed_covs"):
+        np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), rtol=1e-8, atol=1e-9, err_msg=name)
+    np.testing.assert_allclose(fast.log_likelihood, ref.log_likelihood, rtol=1e-8)
