@@ -9,20 +9,25 @@ the drawing a panel states the message (node, interface, edge, direction, form, 
 reads, and its value:
 
 * a Gaussian message of a 1-D edge as its mean and 2-sigma interval, of a 2-D edge as its mean and 2-sigma
-  ellipse, of a larger edge as its mean vector and the standard deviations on the diagonal, each with a
-  small chart;
+  ellipse, of a larger edge as its mean vector and the standard deviations on the diagonal;
 * a vague message (zero precision) as "vague": it has no mean; a partly vague message (singular precision)
   by its precision rank; a point mass by its value.
+
+Beside the text, a value chart (:mod:`fgraph.view.charts`) draws the message, the latest message of the
+other direction on the same edge and, once both are known, the edge's marginal, on one axis fixed per edge
+for all frames (:func:`fgraph.view.charts.value_range`), so that a change of a message is a change of the
+picture.
 
 Messages in canonical or dual form are converted for display only where that is exact (a definite
 precision; a dual pair whose canonical form exists), never by regularising. When both messages of an edge
 are known, the panel also shows the edge's marginal.
 
-Every frame has the same layout (the highlight changes colours only), so the frames line up in an
-animation. Exports: :func:`frames_svg` (and :func:`save_frames`) here; in :mod:`fgraph.view.export`,
+Every frame has the same layout (the highlight changes colours only, and the panel has one height for
+all frames), so the frames line up in an animation. Exports: :func:`frames_svg` (and :func:`save_frames`) here; in :mod:`fgraph.view.export`,
 :func:`~fgraph.view.export.save_gif` (PNG frames from ``dot`` assembled with Pillow) and
 :func:`~fgraph.view.export.save_html`, a single self-contained page (inline SVG and script, no network
-access) with play, pause, step and back buttons and a slider. Message values come from
+access) that holds one drawing and per message only data, with play, pause, step and back buttons, a
+slider, zoom and pan. Message values come from
 :func:`fgraph.view.summarize`.
 """
 
@@ -30,19 +35,19 @@ from __future__ import annotations
 
 import html
 import re
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
 from fgraph.inference.engine import run
 from fgraph.exceptions import FGraphError, ParameterError, ScheduleError
 
-from fgraph.view.charts import _CHART_H, _CHART_W, _chart_items, _items_svg
+from fgraph.view.charts import _CHART_H, _CHART_W, _chart_items, _items_svg, value_range
 from fgraph.view.draw import GraphvizError, as_graph, render_many, to_dot
 from fgraph.view.values import BACKWARD_COLOR, FORWARD_COLOR, MessageValue, summarize
 
 __all__ = ["Frame", "frames", "frames_svg", "save_frames"]
 
-_PANEL_H = 100.0  # pt
 _PANEL_MIN_W = 660.0  # pt
 
 
@@ -63,7 +68,15 @@ class Frame:
     marginal : MessageValue or None
         The marginal of the message's edge, once both of its messages are known.
     dot : str
-        DOT text of the drawing with this message highlighted.
+        DOT text of the drawing with this message highlighted (empty for the frames of the HTML page,
+        which draws one drawing for all of them).
+    opposite : int or None
+        Number of the latest message computed so far in the other direction on the same edge.
+    opposite_value : MessageValue or None
+        That message.
+    axis : tuple of ndarray or None
+        The chart's axis, ``(lo, hi)`` per component, the same for every frame of the edge
+        (:func:`fgraph.view.charts.value_range` over the edge's messages and marginal).
     """
 
     index: int
@@ -72,6 +85,9 @@ class Frame:
     value: MessageValue
     marginal: MessageValue | None
     dot: str
+    opposite: int | None = None
+    opposite_value: MessageValue | None = None
+    axis: tuple | None = None
 
     @property
     def color(self) -> str:
@@ -85,20 +101,24 @@ class Frame:
         return "none (no inbound messages)" if not self.entry.inputs else "none (only open, vague sides)"
 
     def caption(self) -> list:
-        """The panel's text lines."""
+        """The panel's text lines: the message, what it reads, its value, the marginal (``""`` until known)."""
         e = self.entry
         arrow = "\u2192"
         conv = "".join(f"; converts {i} {a}{arrow}{b}" for i, a, b in e.conversions)
         reads = self.reads()
-        lines = [
+        return [
             (f"message {self.index}: {e.node}.{e.interface} {arrow} {e.edge}   "
              f"({e.direction}, {e.form}, rule {e.rule})"),
             f"reads messages: {reads}{conv}",
             f"value: {self.value.text}" + (f"  [{self.value.note}]" if self.value.note else ""),
+            "" if self.marginal is None else f"marginal of {e.edge} now known: {self.marginal.text}",
         ]
-        if self.marginal is not None:
-            lines.append(f"marginal of {e.edge} now known: {self.marginal.text}")
-        return lines
+
+    def chart_items(self, width: float = _CHART_W, height: float = _CHART_H) -> list:
+        """Drawing primitives of the frame's value chart (see :mod:`fgraph.view.charts`)."""
+        other_color = BACKWARD_COLOR if self.entry.direction == "forward" else FORWARD_COLOR
+        return _chart_items(self.value, self.color, width, height, other=self.opposite_value,
+                            other_color=other_color, marginal=self.marginal, axis=self.axis)
 
     def to_json(self) -> dict:
         """Plain data for the HTML page."""
@@ -109,6 +129,7 @@ class Frame:
             "reads": self.reads(),
             "value": self.value.to_json(),
             "marginal": None if self.marginal is None else self.marginal.to_json(),
+            "opposite": self.opposite,
             "caption": self.caption(),
         }
 
@@ -149,7 +170,7 @@ def frames(graph, schedule, posterior=None, **options) -> list:
 
     Parameters
     ----------
-    graph : Graph
+    graph : Graph or Chain
     schedule : Schedule
     posterior : Posterior, optional
         From ``fgraph.run(graph, schedule)`` (run here when omitted).
@@ -163,17 +184,43 @@ def frames(graph, schedule, posterior=None, **options) -> list:
     if "highlight" in options:
         raise ParameterError("frames() sets highlight itself; do not pass it")
     graph, schedule = as_graph(graph, schedule)
+    return _frames(graph, schedule, posterior, lambda k: to_dot(graph, schedule, highlight=k, **options))
+
+
+def _frames(graph, schedule, posterior, draw) -> list:
+    """The frames of ``schedule``; ``draw(k)`` is the DOT text of frame ``k``."""
     if len(schedule) == 0:
         raise ScheduleError("the schedule has no messages to step through")
     posterior = _posterior_for(graph, schedule, posterior)
+    values = [summarize(posterior.message(e.node, e.interface)) for e in schedule.entries]
+    marginals = [_marginal_at(posterior, schedule, e.index) for e in schedule.entries]
+    by_edge: dict = {}
+    for e, v, m in zip(schedule.entries, values, marginals):
+        vs, ms = by_edge.setdefault(e.edge, ([], []))
+        vs.append(v)
+        if m is not None:
+            ms.append(m)
+    axes = {edge: value_range(vs, ms[0] if ms else _edge_marginal(posterior, edge))
+            for edge, (vs, ms) in by_edge.items()}
+    latest: dict = {}  # (edge, direction) -> number of the latest message so far
     out = []
-    for e in schedule.entries:
+    for e, v, m in zip(schedule.entries, values, marginals):
         k = e.index
-        value = summarize(posterior.message(e.node, e.interface))
+        other_dir = "backward" if e.direction == "forward" else "forward"
+        opp = latest.get((e.edge, other_dir))
         cons = tuple(j + 1 for j in schedule.consumes(k - 1))
-        out.append(Frame(k, e, cons, value, _marginal_at(posterior, schedule, k),
-                         to_dot(graph, schedule, highlight=k, **options)))
+        out.append(Frame(k, e, cons, v, m, draw(k), opposite=opp,
+                         opposite_value=None if opp is None else values[opp - 1], axis=axes[e.edge]))
+        latest[(e.edge, e.direction)] = k
     return out
+
+
+def _edge_marginal(posterior, edge):
+    """The marginal of ``edge`` for its chart's axis (``None`` when it cannot be formed)."""
+    try:
+        return summarize(posterior.marginal(edge))
+    except FGraphError:
+        return None
 
 
 _SVG_SIZE = re.compile(r'<svg\s+width="([\d.]+)pt"\s+height="([\d.]+)pt"')
@@ -183,31 +230,53 @@ def _strip_prolog(svg: str) -> str:
     return svg[svg.index("<svg"):].strip()
 
 
-def _panel_svg(frame: Frame, width: float) -> str:
-    lines = frame.caption()
-    parts = [f'<rect x="0" y="0" width="{width:.1f}" height="{_PANEL_H}" fill="white" stroke="#DDDDDD"/>']
+_LINE_H = 15.0  # pt between caption lines
+_CHAR_W = 5.9  # pt: the average width of a character of the 11 pt caption (Helvetica), for wrapping
+
+
+def _caption_rows(frame: Frame, width: float) -> list:
+    """``(line number, text)`` of the caption wrapped to the panel's text column (left of the chart)."""
+    chars = max(30, int((width - _CHART_W - 32) / _CHAR_W))
+    rows = []
+    for i, line in enumerate(frame.caption()):
+        for part in textwrap.wrap(line, chars, subsequent_indent="    ") or ([""] if i < 3 else []):
+            rows.append((i, part))
+    return rows
+
+
+def _panel_height(frames_, width: float) -> float:
+    """One panel height for all frames (the frames line up): the longest caption or the chart."""
+    rows = max(len(_caption_rows(f, width)) for f in frames_)
+    return max(_CHART_H + 16.0, 12.0 + _LINE_H * rows)
+
+
+def _panel_svg(frame: Frame, width: float, height: float) -> str:
+    parts = [f'<rect x="0" y="0" width="{width:.1f}" height="{height:.1f}" fill="white" stroke="#DDDDDD"/>']
+    tids = ("frame-message", "frame-reads", "frame-value", "frame-marginal")
     y = 18.0
-    for i, line in enumerate(lines):
+    seen = set()
+    for i, line in _caption_rows(frame, width):
         weight = ' font-weight="bold"' if i == 0 else ""
         fill = frame.color if i == 0 else "#222222"
-        tid = ("frame-message", "frame-reads", "frame-value", "frame-marginal")[i]
-        parts.append(f'<text id="{tid}" x="8" y="{y:.1f}" font-size="11" fill="{fill}"{weight} '
-                     f'font-family="Helvetica,Arial,sans-serif">{html.escape(line)}</text>')
-        y += 19.0
+        tid = "" if i in seen else f'id="{tids[i]}" '
+        seen.add(i)
+        parts.append(f'<text {tid}x="8" y="{y:.1f}" font-size="11" fill="{fill}"{weight} '
+                     f'font-family="Helvetica,Arial,sans-serif" xml:space="preserve">{html.escape(line)}</text>')
+        y += _LINE_H
     cx = width - _CHART_W - 8
     parts.append(f'<g id="frame-chart" transform="translate({cx:.1f},8)">'
-                 f'{_items_svg(_chart_items(frame.value, frame.color, _CHART_W, _CHART_H))}</g>')
+                 f'{_items_svg(frame.chart_items())}</g>')
     return "".join(parts)
 
 
-def _compose_svg(frame: Frame, graph_svg: str, total: int) -> str:
+def _compose_svg(frame: Frame, graph_svg: str, total: int, panel_h: float) -> str:
     g = _strip_prolog(graph_svg)
     m = _SVG_SIZE.match(g)
     if m is None:
         raise GraphvizError("unexpected SVG from Graphviz: no size in points")
     gw, gh = float(m.group(1)), float(m.group(2))
     width = max(gw, _PANEL_MIN_W)
-    height = gh + _PANEL_H
+    height = gh + panel_h
     x = (width - gw) / 2
     inner = _SVG_SIZE.sub(f'<svg x="{x:.2f}" y="0" width="{gw}" height="{gh}"', g, count=1)
     e = frame.entry
@@ -217,7 +286,7 @@ def _compose_svg(frame: Frame, graph_svg: str, total: int) -> str:
         f'class="fgraph-frame" data-index="{frame.index}" data-total="{total}" '
         f'data-message="{html.escape(e.node)}.{html.escape(e.interface)}">'
         f'<rect width="100%" height="100%" fill="white"/>{inner}'
-        f'<g id="frame-panel" transform="translate(0,{gh:.2f})">{_panel_svg(frame, width)}</g></svg>'
+        f'<g id="frame-panel" transform="translate(0,{gh:.2f})">{_panel_svg(frame, width, panel_h)}</g></svg>'
     )
 
 
@@ -241,7 +310,10 @@ def frames_svg(graph, schedule, posterior=None, **options) -> list:
     """
     fr = frames(graph, schedule, posterior, **options)
     svgs = render_many([f.dot for f in fr], "svg")
-    return [_compose_svg(f, s, len(fr)) for f, s in zip(fr, svgs)]
+    sizes = [_SVG_SIZE.search(s) for s in svgs]
+    width = max([_PANEL_MIN_W] + [float(m.group(1)) for m in sizes if m])
+    panel_h = _panel_height(fr, width)
+    return [_compose_svg(f, s, len(fr), panel_h) for f, s in zip(fr, svgs)]
 
 
 def save_frames(graph, schedule, directory, posterior=None, **options) -> list:

@@ -120,11 +120,53 @@ def test_charts_draw_the_two_sigma_region():
     pts = np.asarray(poly[1])
     width, height = np.ptp(pts[:, 0]), np.ptp(pts[:, 1])
     assert width / height == pytest.approx(2.0, rel=1e-3)  # semi-axes 2*2 and 2*1, same scale on both axes
-    svg = view.chart_svg(view.summarize(fg.Gaussian.moments([0.0], [[1.0]])))
-    root = ET.fromstring(svg)
+    # 1-D on the axis [-4, 4]: the message's line spans mean -+ 2 sd = [-2, 2], a quarter of the axis in
+    # from each end, and the ticks are round numbers
+    axis = (np.array([-4.0]), np.array([4.0]))
+    root = ET.fromstring(view.chart_svg(view.summarize(fg.Gaussian.moments([0.0], [[1.0]])), axis=axis))
+    lines = [el for el in root.iter(f"{SVG}line")]
+    (msg,) = [el for el in lines if el.get("stroke-width") == "5.0"]
+    ticks = sorted({float(el.get("x1")) for el in lines if float(el.get("y2")) - float(el.get("y1")) == 6})
+    left, right = ticks[0], ticks[-1]
+    x1, x2 = float(msg.get("x1")), float(msg.get("x2"))
+    assert [x1, x2] == pytest.approx([left + (right - left) / 4, right - (right - left) / 4], abs=0.01)
     labels = [t.text for t in root.iter(f"{SVG}text")]
-    assert labels == ["-2", "2"]
+    assert [t for t in labels if not t[-1].isdigit()] == ["message", "opposite", "marginal"]
+    assert [float(t) for t in labels if t[-1].isdigit()] == [-4, -2, 0, 2, 4]
     assert "vague" in view.chart_svg(view.summarize(fg.Gaussian.vague(1)))
+
+
+def test_value_range_is_fixed_per_edge_and_spans_the_values():
+    a = view.summarize(fg.Gaussian.moments([0.0], [[1.0]]))
+    b = view.summarize(fg.Gaussian.moments([10.0], [[4.0]]))
+    lo, hi = view.charts.value_range([a, b])
+    assert (lo[0], hi[0]) == pytest.approx((-2.5, 15.0))  # 0 - 2.5*1 and 10 + 2.5*2
+    # a message 100 times broader than the marginal counts at most 4 times the marginal's width
+    m = view.summarize(fg.Gaussian.moments([0.0], [[1.0]]))
+    broad = view.summarize(fg.Gaussian.moments([0.0], [[1e4]]))
+    lo, hi = view.charts.value_range([broad], m)
+    assert (lo[0], hi[0]) == pytest.approx((-10.0, 10.0))
+    assert view.charts.value_range([view.summarize(fg.Gaussian.vague(1))]) is None
+    lo, hi = view.charts.value_range([view.summarize(fg.Gaussian.point([3.0]))])
+    assert lo[0] < 3.0 < hi[0]
+
+
+def test_frames_of_one_edge_share_the_axis_and_differ_in_the_chart():
+    g = kalman_chain(3, blocks=False)
+    s = fg.schedule(g)
+    fr = view.frames(g, s)
+    by_edge = {}
+    for f in fr:
+        by_edge.setdefault(f.entry.edge, []).append(f)
+    pairs = [v for v in by_edge.values() if len(v) == 2 and all(f.axis is not None for f in v)]
+    assert pairs
+    for first, second in pairs:
+        np.testing.assert_array_equal(first.axis[0], second.axis[0])
+        np.testing.assert_array_equal(first.axis[1], second.axis[1])
+        assert second.opposite == first.index and second.opposite_value is first.value
+        assert first.opposite is None
+        assert first.chart_items() != second.chart_items()
+        assert second.marginal is not None and first.marginal is None
 
 
 # --------------------------------------------------------------------------- frames
@@ -230,11 +272,15 @@ def test_html_page_is_self_contained(tmp_path):
     assert len(p.ids) == len(set(p.ids)), "ids must be unique in the page"
     for i in ("current-index", "current-value", "current-message", "step", "play", "pause", "prev", "slider"):
         assert i in p.ids
-    assert sum(1 for i in p.ids if re.fullmatch(r"frame-\d+", i)) == len(s)
+    assert p.ids.count("graph") == 1  # one drawing for all the messages
+    assert {i for i in p.ids if i.startswith("msg:")} == {f"msg:{k}" for k in range(1, len(s) + 1)}
     assert not re.search(r"https?://(?!www\.w3\.org/)", page)
     data = json.loads(re.search(r'<script id="schedule-data" type="application/json">(.*?)</script>', page,
                                 re.DOTALL).group(1))
     assert [d["index"] for d in data] == list(range(1, len(s) + 1))
+    assert all(d["chart"] for d in data)
+    with pytest.raises(fg.ParameterError, match="highlight"):
+        view.save_html(g, s, tmp_path / "bad.html", highlight=2)
 
 
 # --------------------------------------------------------------------------- the page in a browser
