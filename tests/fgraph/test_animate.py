@@ -310,55 +310,85 @@ def browser():
             driver.quit()
 
 
+def _ready(browser, page):
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    browser.get(page.resolve().as_uri())
+    WebDriverWait(browser, 30).until(lambda d: d.find_element(By.TAG_NAME, "body").get_attribute("data-ready"))
+
+
+def _png(data: bytes):
+    from PIL import Image
+
+    with Image.open(io.BytesIO(data)) as im:
+        return im.convert("RGB")
+
+
 @pytest.mark.browser
 @needs_dot
 def test_step_through_page_in_chromium(browser, tmp_path):
+    from PIL import ImageChops
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
 
     g = kalman_chain(3, blocks=False)  # prior, = with C and an observation, A, + with a noise source
     s = fg.schedule(g)
     post = fg.run(g, s)
-    page = view.save_html(g, s, tmp_path / "steps.html", post, interval=150)
-    browser.get(page.resolve().as_uri())
-    WebDriverWait(browser, 30).until(lambda d: d.find_element(By.TAG_NAME, "body").get_attribute("data-ready"))
+    _ready(browser, view.save_html(g, s, tmp_path / "steps.html", post, interval=150))
     el = browser.find_element
     assert el(By.ID, "total").text == str(len(s))
     mid = (len(s) + 1) // 2
-    kinds = set()
+    first_two = {}  # edge -> its first two messages, whose charts are compared as pixels
+    for e in s.entries:
+        first_two.setdefault(e.edge, []).append(e.index)
+    shots = {k for ks in [ks for ks in first_two.values() if len(ks) >= 2][:3] for k in ks[:2]}
+    kinds, charts = set(), {}
+    state = """
+        var ids = function (c) { return Array.from(document.querySelectorAll("#graph g.message." + c),
+                                                  function (m) { return m.id; }); };
+        var v = document.getElementById("current-value");
+        return {index: document.getElementById("current-index").textContent,
+                message: document.getElementById("current-message").textContent, text: v.textContent,
+                kind: v.dataset.kind, mean: v.dataset.mean, current: ids("current"), consumed: ids("consumed"),
+                pending: ids("pending")};"""
     for k in range(1, len(s) + 1):
         if k > 1:
             el(By.ID, "step").click()
         e = s.entries[k - 1]
-        assert el(By.ID, "current-index").text == str(k)
-        assert el(By.ID, "current-message").text.startswith(f"message {k}: {e.node}.{e.interface} \u2192 {e.edge}")
-        value = el(By.ID, "current-value")
+        st = browser.execute_script(state)
+        assert st["index"] == str(k)
+        assert st["message"].startswith(f"message {k}: {e.node}.{e.interface} \u2192 {e.edge}")
         kind, mean, cov = reference_view(post.message(e.node, e.interface))
-        assert value.get_attribute("data-kind") == kind
+        assert st["kind"] == kind
         kinds.add(kind)
-        shown = json.loads(value.get_attribute("data-mean"))
+        shown = json.loads(st["mean"])
         if mean is None:
             assert shown is None
         else:
             np.testing.assert_allclose(shown, mean, rtol=1e-9, atol=1e-12)
-            nums = _numbers(value.text)
+            nums = _numbers(st["text"])
             np.testing.assert_allclose(nums[: len(mean)], mean, rtol=1e-3, atol=1e-4)  # the text rounds
             if len(mean) == 1 and kind == "gaussian":  # then the 2-sigma interval
                 sd = np.sqrt(cov[0, 0])
-                lo, hi = _numbers(value.text.split("interval", 1)[1])
+                lo, hi = _numbers(st["text"].split("interval", 1)[1])
                 np.testing.assert_allclose([lo, hi], [mean[0] - 2 * sd, mean[0] + 2 * sd], rtol=1e-3, atol=1e-4)
-        # the visible frame highlights message k and the messages it reads
-        frame = el(By.CSS_SELECTOR, ".frame.active")
-        assert frame.get_attribute("id") == f"frame-{k}"
-        current = frame.find_elements(By.CSS_SELECTOR, "g.message.current")
-        assert [c.get_attribute("data-id") for c in current] == [f"msg:{k}"]
-        consumed = {c.get_attribute("data-id") for c in frame.find_elements(By.CSS_SELECTOR, "g.message.consumed")}
-        assert consumed == {f"msg:{j + 1}" for j in s.consumes(k - 1)}
-        assert len(browser.find_elements(By.CSS_SELECTOR, ".frame.active")) == 1
+        # the one drawing highlights message k and the messages it reads; later ones are pending
+        assert st["current"] == [f"msg:{k}"]
+        assert set(st["consumed"]) == {f"msg:{j + 1}" for j in s.consumes(k - 1)}
+        assert set(st["pending"]) == {f"msg:{j}" for j in range(k + 1, len(s) + 1)}
+        if k in shots:
+            charts.setdefault(e.edge, []).append((k, _png(el(By.ID, "value-chart").screenshot_as_png)))
         if k == mid:
             ARTIFACTS.mkdir(parents=True, exist_ok=True)
             assert browser.save_screenshot(str(ARTIFACTS / "step_through_mid.png"))
     assert kinds >= {"gaussian", "partial"}
+    # the value chart's pixels change between a message and a later one on the same edge
+    pairs = [v for v in charts.values() if len(v) >= 2]
+    assert pairs
+    for (k1, first), (k2, second) in (v[:2] for v in pairs):
+        assert first.size == second.size
+        assert ImageChops.difference(first, second).getbbox() is not None, f"messages {k1} and {k2}"
     el(By.ID, "step").click()  # stays on the last message
     assert el(By.ID, "current-index").text == str(len(s))
     el(By.ID, "prev").click()
@@ -366,14 +396,105 @@ def test_step_through_page_in_chromium(browser, tmp_path):
     browser.execute_script("var s = document.getElementById('slider'); s.value = '3';"
                            "s.dispatchEvent(new Event('input'));")
     assert el(By.ID, "current-index").text == "3"
+    assert [c.get_attribute("id") for c in browser.find_elements(By.CSS_SELECTOR, "#graph g.message.current")] \
+        == ["msg:3"]
     el(By.ID, "play").click()
     WebDriverWait(browser, 30).until(lambda d: int(d.find_element(By.ID, "current-index").text) > 4)
     el(By.ID, "pause").click()
     assert el(By.TAG_NAME, "body").get_attribute("data-playing") == "false"
-    from PIL import Image
+    stopped = el(By.ID, "current-index").text
+    browser.execute_script("return new Promise(function (r) { setTimeout(r, 400); });")
+    assert el(By.ID, "current-index").text == stopped  # paused: no more steps
+    shot = _png((ARTIFACTS / "step_through_mid.png").read_bytes())
+    assert shot.size[0] > 100 and shot.size[1] > 100
 
-    with Image.open(io.BytesIO((ARTIFACTS / "step_through_mid.png").read_bytes())) as shot:
-        assert shot.size[0] > 100 and shot.size[1] > 100
+
+def _view(browser):
+    """The drawing's view box ``(x, y, w, h)`` in points and its zoom in pixels per point."""
+    box = browser.find_element("id", "drawing")
+    return [float(v) for v in box.get_attribute("data-viewbox").split()], float(box.get_attribute("data-zoom"))
+
+
+@pytest.mark.browser
+@needs_dot
+def test_zoom_pan_and_the_current_message_in_view(browser, tmp_path):
+    from fgraph.__main__ import random_walk
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.actions.wheel_input import ScrollOrigin
+    from selenium.webdriver.common.by import By
+
+    g, _ = random_walk(20)
+    s = fg.schedule(g)
+    _ready(browser, view.save_html(g, s, tmp_path / "walk.html"))
+    # every message of the schedule is drawn, and at every frame the current one is inside the drawing's box
+    outside = browser.execute_script("""
+        var box = document.getElementById("drawing").getBoundingClientRect(), out = [], missing = [];
+        var n = Number(document.getElementById("total").textContent);
+        for (var k = 1; k <= n; k++) {
+          if (k > 1) document.getElementById("step").click();
+          var m = document.getElementById("msg:" + k);
+          if (!m) { missing.push(k); continue; }
+          var r = m.getBoundingClientRect();
+          if (r.left < box.left || r.right > box.right || r.top < box.top || r.bottom > box.bottom) out.push(k);
+        }
+        return [out, missing, Number(document.body.dataset.index)];""")
+    assert outside == [[], [], len(s)]
+    (x, y, w, h), zoom = _view(browser)
+    el = browser.find_element
+    el(By.ID, "zoom-in").click()
+    (x2, y2, w2, h2), zoom2 = _view(browser)
+    assert zoom2 == pytest.approx(1.25 * zoom, rel=1e-3)
+    assert (x2 + w2 / 2, y2 + h2 / 2) == pytest.approx((x + w / 2, y + h / 2), abs=0.5)  # about the centre
+    el(By.ID, "zoom-out").click()
+    assert _view(browser)[1] == pytest.approx(zoom, rel=1e-3)
+    # the wheel zooms (scrolling up: in), dragging pans by the dragged pixels over the zoom
+    box = el(By.ID, "drawing")
+    ActionChains(browser).scroll_from_origin(ScrollOrigin.from_element(box), 0, -200).perform()
+    (x3, y3, _, _), zoom3 = _view(browser)
+    assert zoom3 > zoom
+    ActionChains(browser).move_to_element(box).click_and_hold().move_by_offset(-120, 60).release().perform()
+    (x4, y4, _, _), zoom4 = _view(browser)
+    assert zoom4 == zoom3
+    assert (x4 - x3, y4 - y3) == pytest.approx((120 / zoom3, -60 / zoom3), rel=0.05)
+    # fit shows the whole drawing
+    el(By.ID, "zoom-fit").click()
+    inside = browser.execute_script("""
+        var b = document.getElementById("drawing").getBoundingClientRect();
+        var r = document.querySelector("#graph > g").getBoundingClientRect();
+        return r.left >= b.left - 1 && r.right <= b.right + 1 && r.top >= b.top - 1 && r.bottom <= b.bottom + 1;""")
+    assert inside
+    # a step after panning away brings the current message back into view
+    ActionChains(browser).move_to_element(box).click_and_hold().move_by_offset(-400, 0).release().perform()
+    el(By.ID, "zoom-in").click()
+    el(By.ID, "zoom-in").click()
+    el(By.ID, "prev").click()
+    k = int(el(By.ID, "current-index").text)
+    inside = browser.execute_script("""
+        var b = document.getElementById("drawing").getBoundingClientRect();
+        var r = document.getElementById("msg:" + arguments[0]).getBoundingClientRect();
+        return r.left >= b.left && r.right <= b.right && r.top >= b.top && r.bottom <= b.bottom;""", k)
+    assert k == len(s) - 1 and inside
+
+
+@needs_dot
+def test_page_size_grows_with_the_number_of_messages(tmp_path):
+    from fgraph.__main__ import random_walk
+
+    g, _ = random_walk(20)
+    s = fg.schedule(g)
+    assert len(s) == 154
+    size = view.save_html(g, s, tmp_path / "walk20.html").stat().st_size
+    assert size <= 2_000_000
+    g, _ = random_walk(130)
+    s = fg.schedule(g)
+    assert len(s) >= 1000
+    big = view.save_html(g, s, tmp_path / "walk130.html").stat().st_size
+    assert big <= 10_000_000
+    assert big / size < 2 * len(s) / 154  # linear in the messages, not quadratic
+    g = kalman_chain(90, blocks=False)  # 2-D edges: ellipse charts
+    s = fg.schedule(g)
+    assert len(s) >= 1000
+    assert view.save_html(g, s, tmp_path / "kalman90.html").stat().st_size <= 10_000_000
 
 
 def test_engine_batched_message_indexing():
