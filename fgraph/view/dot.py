@@ -282,6 +282,37 @@ def _spine(g: Graph, model: _Model, sec: dict) -> set:
     return set(nx.shortest_path(G, u, v))
 
 
+def _section_order_lines(model: _Model, section_of, drawn) -> list:
+    """Invisible edges that rank each section's nodes no earlier than the edge that enters it.
+
+    Two section boxes that share a rank are stacked by dot, and a chain comes out as a staircase. A node
+    without inbound edges (a prior, a flat input prior) is ranked as early as its out-edges allow, so a
+    section's input chain can start in the ranks of the section before; an invisible edge from the head of
+    each edge entering a section to each of the section's sources (``minlen=0``) keeps it out of them. (The
+    entering edge spans two ranks, see :func:`to_dot`, so that leaves hanging off the section before, such
+    as an observation of its last state, keep a rank of their own.) ``drawn`` is the set of dot ids drawn.
+    """
+    has_in = {link.head for link in model.links}
+    sources: dict = {}
+    for dot_id, leaf in model.leaves.items():
+        if dot_id in drawn and dot_id not in has_in:
+            sources.setdefault(section_of(leaf.full), []).append(dot_id)
+    lines, seen = [], set()
+    for link in model.links:
+        if link.tail not in drawn or link.head not in drawn or link.head not in model.leaves \
+                or link.tail not in model.leaves:
+            continue
+        ts, hs = section_of(model.leaves[link.tail].full), section_of(model.leaves[link.head].full)
+        if ts is None or hs is None or not ts < hs:
+            continue
+        for src in sources.get(hs, ()):
+            if (link.head, src) not in seen and src != link.head:
+                seen.add((link.head, src))
+                lines.append(f"  {_q(link.head)} -> {_q(src)} "
+                             + _attrs({"style": "invis", "weight": 0, "minlen": 0}) + ";")
+    return lines
+
+
 def _factor_line(leaf: _Leaf, show_names: bool, emph: bool, active: bool, spine: bool = False) -> str:
     attrs = _factor_attrs(leaf, show_names)
     if spine:

@@ -63,6 +63,7 @@ from fgraph.model.graph import Graph
 
 from fgraph.view.dot import (
     _attrs,
+    _section_order_lines,
     _build,
     _compact_keep,
     _emit_tree,
@@ -432,15 +433,20 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
         ts = section_of(model.leaves[link.tail].full) if link.tail in model.leaves else None
         hs = section_of(model.leaves[link.head].full) if link.head in model.leaves else None
         weight = 8 if (link.tail in spine and link.head in spine) else 2
-        if ts is not None and hs is not None and ts != hs:
-            weight = max(weight, 4)
         attrs = {"id": f"edge:{link.name}", "class": "variable" + (" half" if link.half else ""),
                  "label": _Raw(_label(lines)), "arrowhead": "vee", "color": "#333333",
                  "tooltip": f"edge {link.name}, dimension {link.dim}", "weight": weight}
+        if ts is not None and hs is not None and ts != hs:
+            attrs["weight"] = max(weight, 4)
+            if section_boxes and ts < hs:  # a rank between two section boxes (see _section_order_lines)
+                attrs["minlen"] = 2
         if link.name in emph:
             attrs.update(penwidth=2.5, color="black", fontcolor="black")
             attrs["class"] += " highlight"
         out.append(f"  {_q(tail)} -> {_q(head)} {_attrs(attrs)};")
+
+    if sec and section_boxes:
+        out += _section_order_lines(model, section_of, {i for i in model.leaves if not hidden(i)})
 
     # schedule -------------------------------------------------------------------------
     if schedule is not None:

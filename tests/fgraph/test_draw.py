@@ -203,7 +203,7 @@ def test_half_edges_end_at_invisible_terminals():
     text = view.to_dot(g)
     assert re.search(r'"f:meas2" -> "t:xm2" \[id="edge:xm2"', text)
     assert re.search(r'"t:xm2" \[shape="point", style="invis"', text)
-    assert sum(1 for e in g.edges.values() if e.is_half) == text.count('style="invis"')
+    assert sum(1 for e in g.edges.values() if e.is_half) == text.count('shape="point", style="invis"')
 
 
 def test_collapsed_and_expanded_composites():
@@ -502,3 +502,39 @@ def test_numbered_nodes_side_by_side_are_no_chain_but_a_chain_draws_with_its_sec
     chain = fg.Chain(sec, 4, carry=("x", "x_next"), head=head)
     text = view.to_dot(chain, fg.schedule(chain))
     assert all(f'id="section:{t}"' in text for t in range(4)) and 'id="msg:1"' in text
+
+
+def controlled_chain(T: int) -> fg.Graph:
+    """A chain whose input enters each section through two matrices, a longer path than the state's."""
+    g = fg.Graph("controlled")
+    g.source("x0", [0.0], [[1.0]], name="prior")
+    for t in range(T):
+        g.source(f"u{t}", [0.0], [[1.0]], name=f"u{t}")
+        g.matmul([[0.5]], f"gu{t}", f"u{t}", name=f"G{t}", label="G")
+        g.matmul([[0.5]], f"bu{t}", f"gu{t}", name=f"B{t}", label="B")
+        g.matmul([[1.0]], f"xa{t}", f"x{t}", name=f"A{t}", label="A")
+        g.addition(f"x{t + 1}", f"xa{t}", f"bu{t}", name=f"plus{t}")
+        g.observe(f"x{t}", [float(t)], [[1.0]], name=f"y{t}")
+    return g
+
+
+def _section_boxes(svg: str) -> dict:
+    """``{section: (left, right, top, bottom)}`` of the section boxes of a rendered drawing."""
+    out = {}
+    for m in re.finditer(r'<g id="section:(\d+)" class="cluster section">.*?points="([^"]+)"', svg, re.S):
+        pts = np.array([[float(v) for v in p.split(",")] for p in m.group(2).split()])
+        out[int(m.group(1))] = (pts[:, 0].min(), pts[:, 0].max(), pts[:, 1].min(), pts[:, 1].max())
+    return out
+
+
+@needs_dot
+def test_sections_are_drawn_in_a_row_not_a_staircase():
+    # the input's source ranks earlier than the section's state: unconstrained, the section boxes share
+    # ranks with the section before and dot stacks them diagonally
+    g = controlled_chain(4)
+    assert sorted(set(view.find_sections(g).values())) == [0, 1, 2, 3]
+    boxes = _section_boxes(view.to_svg(g, fg.schedule(g)))
+    assert sorted(boxes) == [0, 1, 2, 3]
+    for k in range(3):
+        assert boxes[k][1] < boxes[k + 1][0]  # one after the other along the time axis
+        assert boxes[k][2] < boxes[k + 1][3] and boxes[k + 1][2] < boxes[k][3]  # and side by side
