@@ -282,15 +282,27 @@ def _spine(g: Graph, model: _Model, sec: dict) -> set:
     return set(nx.shortest_path(G, u, v))
 
 
+def _tails_with_leaves(model: _Model, section_of) -> set:
+    """Dot ids with an out-edge inside their own section: an edge from one of them into the next section
+    spans two ranks, so that what hangs off it keeps a rank of its own (see :func:`_section_order_lines`)."""
+    out = set()
+    for link in model.links:
+        if link.tail in model.leaves and link.head in model.leaves:
+            ts = section_of(model.leaves[link.tail].full)
+            if ts is not None and ts == section_of(model.leaves[link.head].full):
+                out.add(link.tail)
+    return out
+
+
 def _section_order_lines(model: _Model, section_of, drawn) -> list:
     """Invisible edges that rank each section's nodes no earlier than the edge that enters it.
 
     Two section boxes that share a rank are stacked by dot, and a chain comes out as a staircase. A node
     without inbound edges (a prior, a flat input prior) is ranked as early as its out-edges allow, so a
     section's input chain can start in the ranks of the section before; an invisible edge from the head of
-    each edge entering a section to each of the section's sources (``minlen=0``) keeps it out of them. (The
-    entering edge spans two ranks, see :func:`to_dot`, so that leaves hanging off the section before, such
-    as an observation of its last state, keep a rank of their own.) ``drawn`` is the set of dot ids drawn.
+    each edge entering a section to each of the section's sources (``minlen=0``) keeps it out of them. (An
+    entering edge whose tail also feeds its own section, such as an observation of the section's last
+    state, spans two ranks: :func:`_tails_with_leaves`.) ``drawn`` is the set of dot ids drawn.
     """
     has_in = {link.head for link in model.links}
     sources: dict = {}

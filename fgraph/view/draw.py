@@ -64,6 +64,7 @@ from fgraph.model.graph import Graph
 from fgraph.view.dot import (
     _attrs,
     _section_order_lines,
+    _tails_with_leaves,
     _build,
     _compact_keep,
     _emit_tree,
@@ -416,6 +417,7 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
     # variables -------------------------------------------------------------------------
     seen_pairs = set()
     drawn_edges = {}
+    stretched = _tails_with_leaves(model, section_of) if sec and section_boxes else set()
     for link in model.links:
         tail = "ellipsis" if hidden(link.tail) else link.tail
         head = "ellipsis" if hidden(link.head) else link.head
@@ -438,7 +440,7 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
                  "tooltip": f"edge {link.name}, dimension {link.dim}", "weight": weight}
         if ts is not None and hs is not None and ts != hs:
             attrs["weight"] = max(weight, 4)
-            if section_boxes and ts < hs:  # a rank between two section boxes (see _section_order_lines)
+            if section_boxes and ts < hs and link.tail in stretched:  # a rank between two section boxes
                 attrs["minlen"] = 2
         if link.name in emph:
             attrs.update(penwidth=2.5, color="black", fontcolor="black")

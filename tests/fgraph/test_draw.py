@@ -518,6 +518,20 @@ def controlled_chain(T: int) -> fg.Graph:
     return g
 
 
+def observed_chain(T: int) -> fg.Graph:
+    """A chain whose sections end with an observed state (the shape of the dual Kalman graph)."""
+    g = fg.Graph("observed")
+    g.source("x0", [0.0, 0.0], np.eye(2), name="prior")
+    for t in range(T):
+        g.measurement([[1.0, 0.0]], out=f"xm{t}", in_=f"x{t}", branch=f"yb{t}", name=f"meas{t}")
+        g.observe(f"yb{t}", [float(t)], [[0.5]], name=f"y{t}")
+        if t + 1 < T:
+            g.matmul([[1.0, 1.0], [0.0, 1.0]], f"xa{t + 1}", f"xm{t}", name=f"A{t + 1}", label="A")
+            g.source(f"w{t + 1}", [0.0, 0.0], 0.1 * np.eye(2), name=f"w{t + 1}")
+            g.addition(f"x{t + 1}", f"xa{t + 1}", f"w{t + 1}", name=f"plus{t + 1}")
+    return g
+
+
 def _section_boxes(svg: str) -> dict:
     """``{section: (left, right, top, bottom)}`` of the section boxes of a rendered drawing."""
     out = {}
@@ -528,10 +542,12 @@ def _section_boxes(svg: str) -> dict:
 
 
 @needs_dot
-def test_sections_are_drawn_in_a_row_not_a_staircase():
-    # the input's source ranks earlier than the section's state: unconstrained, the section boxes share
-    # ranks with the section before and dot stacks them diagonally
-    g = controlled_chain(4)
+@pytest.mark.parametrize("chain", [controlled_chain, observed_chain])
+def test_sections_are_drawn_in_a_row_not_a_staircase(chain):
+    # unconstrained, the section boxes share ranks with the section before (the input's source ranks
+    # earlier than the section's state) or after (the observation of the last state), and dot stacks them
+    # diagonally
+    g = chain(4)
     assert sorted(set(view.find_sections(g).values())) == [0, 1, 2, 3]
     boxes = _section_boxes(view.to_svg(g, fg.schedule(g)))
     assert sorted(boxes) == [0, 1, 2, 3]
