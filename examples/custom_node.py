@@ -185,7 +185,7 @@ def main(argv=None) -> None:
     fig.axes[0].plot(t, mc, ls="none", marker="x", ms=4, color=view.PALETTE[2], label="scale-node model")
     fig.axes[0].legend(loc="best", fontsize=8, frameon=False)
     _common.wrote(view.save_figure(fig, args.out / "trajectory.png"))
-    short = ar1(y[:3], c, q, r, custom=True)
+    short = ar1(y[:2], c, q, r, custom=True)  # two steps: the rule names fit in 2,000 px
     view.render(short, fg.schedule(short), args.out / "graph.svg", show_rules=True)
     _common.wrote(args.out / "graph.svg")
 

@@ -6,7 +6,7 @@ write it as a factor graph whose backward messages solve it, and write down the 
 the matrices they compute are the same. Then the correspondence table, with numbers, and the figures:
 
 * ``duality_graphs.png``: the two graphs side by side with their numbered messages (the dual drawn right to
-  left, time reversed), the matched messages of the first backward step highlighted;
+  left, time reversed), the matched messages of the last backward step (t = 0) highlighted;
 * ``duality_steps.html``: a step-through of the two recursions (a 5-step problem): at each LQR step the
   backward message on ``x_t`` beside the dual filter's forward message on ``xd_{T-t}``, with both matrices;
 * ``duality_table.md``: the correspondence table at three steps, with values;

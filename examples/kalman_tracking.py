@@ -162,7 +162,8 @@ def main(argv=None) -> None:
             title="one section: measurement =|C, matrix A, sum + with the noise source N",
         )
         _common.wrote(args.out / "section.svg")
-        view.render(chain.graph, sched, args.out / "chain.svg", title=f"the {T}-step chain (compact view)")
+        view.render(chain.graph, sched, args.out / "chain.svg", compact=1,
+                    title=f"the {T}-step chain (compact view: its first and last sections)")
         _common.wrote(args.out / "chain.svg")
     else:  # Graphviz missing: keep the DOT text, which any Graphviz can render later
         (args.out / "section.dot").write_text(view.to_dot(short.graph, s_short, show_forms=True))

@@ -84,23 +84,35 @@ def _dots(d: Duality, t: int | None, compact, schedules):
     return lqr, dual
 
 
-def _side_by_side(pngs, path: Path) -> None:
+def _side_by_side(pngs, path: Path) -> float:
+    """Two drawings next to each other, or one above the other when side by side is wider than
+    :data:`MAX_WIDTH`; shrunk to :data:`MAX_WIDTH` only when even that is too wide. Returns the scale."""
     from PIL import Image
 
     ims = [Image.open(io.BytesIO(b)).convert("RGB") for b in pngs]
     gap = 30
-    canvas = Image.new("RGB", (sum(im.width for im in ims) + gap, max(im.height for im in ims)), "white")
-    x = 0
+    across = sum(im.width for im in ims) + gap <= MAX_WIDTH
+    if across:
+        size = (sum(im.width for im in ims) + gap, max(im.height for im in ims))
+    else:
+        size = (max(im.width for im in ims), sum(im.height for im in ims) + gap)
+    canvas = Image.new("RGB", size, "white")
+    at = 0
     for im in ims:
-        canvas.paste(im, (x, (canvas.height - im.height) // 2))
-        x += im.width + gap
-    if canvas.width > MAX_WIDTH:
-        scale = MAX_WIDTH / canvas.width
+        if across:
+            canvas.paste(im, (at, (canvas.height - im.height) // 2))
+            at += im.width + gap
+        else:
+            canvas.paste(im, ((canvas.width - im.width) // 2, at))
+            at += im.height + gap
+    scale = min(1.0, MAX_WIDTH / canvas.width)
+    if scale < 1.0:
         canvas = canvas.resize((MAX_WIDTH, max(1, round(canvas.height * scale))), Image.LANCZOS)
     canvas.save(path)
+    return scale
 
 
-def draw_side_by_side(d: Duality, out_dir, *, compact: int | bool | None = 3, stem: str = "duality_graphs",
+def draw_side_by_side(d: Duality, out_dir, *, compact: int | bool | None = 1, stem: str = "duality_graphs",
                       step: int | None = None) -> dict:
     """Draw the LQR graph and its dual Kalman graph next to each other, with their numbered messages.
 
@@ -109,22 +121,25 @@ def draw_side_by_side(d: Duality, out_dir, *, compact: int | bool | None = 3, st
     d : Duality
     out_dir : str or Path
     compact : int, bool or None
-        Passed to :func:`fgraph.view.to_dot` (long chains show their first and last sections).
+        Passed to :func:`fgraph.view.to_dot` (long chains show their first and last ``compact`` sections;
+        with one each the drawings stay under :data:`MAX_WIDTH` pixels at full size).
     stem : str
         File name stem.
     step : int, optional
-        LQR step ``t`` whose matched messages are highlighted (default ``T - 1``, the first backward step).
+        LQR step ``t`` whose matched messages are highlighted (default 0: the last backward step, the one
+        that gives the first gain; its section and its dual's stay in view in the compact drawing).
 
     Returns
     -------
     dict of str to Path
         The files written, by kind: ``"lqr_dot"``, ``"dual_dot"``, and where Graphviz runs ``"lqr_svg"``,
-        ``"dual_svg"`` and ``"png"`` (the two drawings side by side, at most :data:`MAX_WIDTH` pixels wide).
+        ``"dual_svg"`` and ``"png"`` (the two drawings side by side, or the LQR graph above its dual when
+        that is too wide; at most :data:`MAX_WIDTH` pixels wide).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     T = d.problem.horizon
-    lqr_dot, dual_dot = _dots(d, T - 1 if step is None else step, compact, _schedules(d))
+    lqr_dot, dual_dot = _dots(d, 0 if step is None else step, compact, _schedules(d))
     files = {"lqr_dot": out / f"{stem}_lqr.dot", "dual_dot": out / f"{stem}_dual.dot"}
     files["lqr_dot"].write_text(lqr_dot)
     files["dual_dot"].write_text(dual_dot)

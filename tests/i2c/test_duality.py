@@ -7,6 +7,7 @@ covariance recursion written here in numpy, both independent of the engine.
 from __future__ import annotations
 
 import importlib.util
+import io
 import shutil
 from pathlib import Path
 
@@ -113,9 +114,14 @@ def test_side_by_side_drawing(tmp_path):
         assert files["png"].stat().st_size > 1000
         from PIL import Image
 
+        parts = [Image.open(io.BytesIO(b)).size for b in
+                 fg.view.render_many([files["lqr_dot"].read_text(), files["dual_dot"].read_text()], "png")]
+        across = (sum(w for w, _ in parts) + 30, max(h for _, h in parts))
+        stacked = (max(w for w, _ in parts), sum(h for _, h in parts) + 30)
         with Image.open(files["png"]) as im:
             assert 100 < im.width <= MAX_WIDTH and im.height > 100
-            assert im.width > im.height  # side by side, not stacked
+            # side by side when that fits, else one above the other; never shrunk (the text stays legible)
+            assert im.size == (across if across[0] <= MAX_WIDTH else stacked)
         svg = files["lqr_svg"].read_text()
         assert "<svg" in svg and 'id="msg:1"' in svg and "current" in svg  # numbered, the matched one marked
     plain = plain_dot(d.dual.graph, rankdir="RL")
