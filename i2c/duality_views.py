@@ -138,7 +138,6 @@ def draw_side_by_side(d: Duality, out_dir, *, compact: int | bool | None = 1, st
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    T = d.problem.horizon
     lqr_dot, dual_dot = _dots(d, 0 if step is None else step, compact, _schedules(d))
     files = {"lqr_dot": out / f"{stem}_lqr.dot", "dual_dot": out / f"{stem}_dual.dot"}
     files["lqr_dot"].write_text(lqr_dot)
