@@ -17,7 +17,7 @@ from fgraph.model.composites import Composite, InputBlock, MeasurementBlock, Sta
 from fgraph.model.graph import inside
 from fgraph.model.nodes import Addition, Equality, MatMul, Observation, Source
 
-from fgraph.view.values import CURRENT_FILL
+from fgraph.view.values import CURRENT_FILL, summarize
 
 __all__ = ["find_sections"]
 
@@ -280,6 +280,57 @@ def _spine(g: Graph, model: _Model, sec: dict) -> set:
     d1 = nx.single_source_shortest_path_length(G, u)
     v = max(d1, key=lambda w: (d1[w], w in heads and w not in tails, -order[w]))
     return set(nx.shortest_path(G, u, v))
+
+
+def _step_states(schedule, k: int) -> dict:
+    """``{message number: state}`` at step ``k`` (1-based): done, current, consumed, pending."""
+    n = len(schedule)
+    if not 1 <= k <= n:
+        raise ParameterError(f"highlight={k}: the schedule has messages 1 to {n}")
+    consumed = {j + 1 for j in schedule.consumes(k - 1)}
+    states = {}
+    for e in schedule.entries:
+        i = e.index
+        states[i] = ("current" if i == k else "consumed" if i in consumed
+                     else "done" if i < k else "pending")
+    return states
+
+
+def _message_label(entry, show_forms: bool, show_rules: bool, extra) -> list:
+    lines = [str(entry.index)]
+    if show_forms and entry.form:
+        conv = "".join(f", {i}: {a}->{b}" for i, a, b in entry.conversions)
+        lines.append(entry.form + conv)
+    if show_rules and entry.rule:
+        lines.append(entry.rule)
+    if extra:
+        lines.append(str(extra))
+    return lines
+
+
+def _resolve_values(values, schedule):
+    """``(per message number, per edge)`` texts from a dict or a Posterior."""
+    if values is None:
+        return {}, {}
+    if isinstance(values, dict):
+        msg, edge = {}, {}
+        for key, text in values.items():
+            if isinstance(key, bool):
+                raise ParameterError(f"values: keys are message numbers (int) or edge names (str), got {key!r}")
+            if isinstance(key, int):
+                msg[key] = text
+            elif isinstance(key, str):
+                edge[key] = text
+            else:
+                raise ParameterError(f"values: keys are message numbers (int) or edge names (str), got {key!r}")
+        return msg, edge
+    msgs = getattr(values, "messages", None)
+    if msgs is not None and hasattr(msgs, "get"):
+        if schedule is None:
+            raise ParameterError("values=<Posterior> labels the schedule's messages: give the schedule too")
+        return {e.index: summarize(msgs[(e.node, e.interface)]).short
+                for e in schedule.entries if (e.node, e.interface) in msgs}, {}
+    raise ParameterError(f"values must be a dict or a Posterior, got {type(values).__name__}")
 
 
 def _tails_with_leaves(model: _Model, section_of) -> set:

@@ -63,6 +63,9 @@ from fgraph.model.graph import Graph
 
 from fgraph.view.dot import (
     _attrs,
+    _message_label,
+    _resolve_values,
+    _step_states,
     _section_order_lines,
     _tails_with_leaves,
     _build,
@@ -78,7 +81,7 @@ from fgraph.view.dot import (
     find_sections,
     legend_lines,
 )
-from fgraph.view.values import BACKWARD_COLOR, CONSUMED_COLOR, FORWARD_COLOR, PENDING_COLOR, summarize
+from fgraph.view.values import BACKWARD_COLOR, CONSUMED_COLOR, FORWARD_COLOR, PENDING_COLOR
 
 __all__ = [
     "as_graph",
@@ -192,57 +195,6 @@ def _check_schedule(graph: Graph, schedule):
                                          and schedule.source.version != schedule.source_version):
         raise ScheduleError(f"graph {g.name!r} changed after the schedule was derived; derive it again")
     return g
-
-
-def _step_states(schedule, k: int) -> dict:
-    """``{message number: state}`` at step ``k`` (1-based): done, current, consumed, pending."""
-    n = len(schedule)
-    if not 1 <= k <= n:
-        raise ParameterError(f"highlight={k}: the schedule has messages 1 to {n}")
-    consumed = {j + 1 for j in schedule.consumes(k - 1)}
-    states = {}
-    for e in schedule.entries:
-        i = e.index
-        states[i] = ("current" if i == k else "consumed" if i in consumed
-                     else "done" if i < k else "pending")
-    return states
-
-
-def _message_label(entry, show_forms: bool, show_rules: bool, extra) -> list:
-    lines = [str(entry.index)]
-    if show_forms and entry.form:
-        conv = "".join(f", {i}: {a}->{b}" for i, a, b in entry.conversions)
-        lines.append(entry.form + conv)
-    if show_rules and entry.rule:
-        lines.append(entry.rule)
-    if extra:
-        lines.append(str(extra))
-    return lines
-
-
-def _resolve_values(values, schedule):
-    """``(per message number, per edge)`` texts from a dict or a Posterior."""
-    if values is None:
-        return {}, {}
-    if isinstance(values, dict):
-        msg, edge = {}, {}
-        for key, text in values.items():
-            if isinstance(key, bool):
-                raise ParameterError(f"values: keys are message numbers (int) or edge names (str), got {key!r}")
-            if isinstance(key, int):
-                msg[key] = text
-            elif isinstance(key, str):
-                edge[key] = text
-            else:
-                raise ParameterError(f"values: keys are message numbers (int) or edge names (str), got {key!r}")
-        return msg, edge
-    msgs = getattr(values, "messages", None)
-    if msgs is not None and hasattr(msgs, "get"):
-        if schedule is None:
-            raise ParameterError("values=<Posterior> labels the schedule's messages: give the schedule too")
-        return {e.index: summarize(msgs[(e.node, e.interface)]).short
-                for e in schedule.entries if (e.node, e.interface) in msgs}, {}
-    raise ParameterError(f"values must be a dict or a Posterior, got {type(values).__name__}")
 
 
 def as_graph(model, schedule=None, *, derive: bool = True):
