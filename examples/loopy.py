@@ -20,7 +20,8 @@ Figures written to ``--out``:
   0.3) and with the sweep, on a log scale;
 * ``field.png``: the true field, the observations, the loopy-BP means and the exact means;
 * ``variances.png``: loopy-BP variances against the exact ones;
-* ``graph.svg``: the grid's factor graph (for the 3 x 3 grid, to stay readable).
+* ``graph.svg``: the grid's factor graph (for the 3 x 3 grid, to stay readable), drawn as a grid: each
+  cell's ``=`` node at its place, the difference node between two neighbours.
 """
 
 from __future__ import annotations
@@ -63,6 +64,21 @@ def grid_graph(y: np.ndarray) -> fg.Graph:
         g.subtraction(d, cell(*a), cell(*b), name=f"sub{a[0]}_{a[1]}-{b[0]}_{b[1]}")
         g.observe(d, [0.0], [[SMOOTH_VAR]], name=f"smooth{a[0]}_{a[1]}-{b[0]}_{b[1]}")
     return g
+
+
+def grid_positions(n: int, spacing: float = 3.4) -> dict:
+    """Places (inches, ``y`` up) for :func:`fgraph.view.to_dot`: the grid's nodes where its cells are."""
+    pos = {}
+    for i in range(n):
+        for j in range(n):
+            pos[cell(i, j) + ".="] = (spacing * j, -spacing * i)  # the equality node of a cell's copies
+            pos[f"y{i}_{j}"] = (spacing * j + 0.8, -spacing * i + 0.8)
+    for a, b in neighbour_pairs(n):
+        x, y = spacing * (a[1] + b[1]) / 2, -spacing * (a[0] + b[0]) / 2
+        pair = f"{a[0]}_{a[1]}-{b[0]}_{b[1]}"
+        pos[f"sub{pair}"] = (x, y)
+        pos[f"smooth{pair}"] = (x, y + 0.7) if a[0] == b[0] else (x + 1.0, y)
+    return pos
 
 
 def exact_posterior(y: np.ndarray):
@@ -161,7 +177,7 @@ def main(argv=None) -> None:
     _common.wrote(save_figure(fig, args.out / "variances.png"))
 
     small = grid_graph(y[:3, :3])
-    view.render(small, path=args.out / "graph.svg")
+    view.render(small, path=args.out / "graph.svg", positions=grid_positions(3))
     _common.wrote(args.out / "graph.svg")
 
 

@@ -8,6 +8,7 @@ model's pieces into DOT statements. Nothing here reads a schedule or runs a prog
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 
@@ -333,6 +334,30 @@ def _resolve_values(values, schedule):
     raise ParameterError(f"values must be a dict or a Posterior, got {type(values).__name__}")
 
 
+def _pins(positions, graph: Graph) -> tuple:
+    """``({node name: pos}, legend pos)`` in Graphviz's ``"x,y!"`` (inches, pinned) from ``positions``."""
+    if not isinstance(positions, dict):
+        raise ParameterError(f"positions must be a dict {{node name: (x, y)}}, got {type(positions).__name__}")
+    unknown = sorted(str(n) for n in positions if n not in graph.nodes)
+    if unknown:
+        raise ParameterError(f"positions: no node named {', '.join(map(repr, unknown[:5]))} in "
+                             f"{graph.name!r}; its nodes are {', '.join(sorted(graph.nodes)[:8])}, ...")
+    pins = {}
+    for name, xy in positions.items():
+        try:
+            x, y = (float(v) for v in xy)
+        except (TypeError, ValueError):
+            raise ParameterError(f"positions[{name!r}] must be a pair of numbers (x, y), got {xy!r}") from None
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ParameterError(f"positions[{name!r}] must be finite, got {xy!r}")
+        pins[name] = (x, y)
+    if not pins:
+        return {}, None
+    right = max(x for x, _ in pins.values()) + 2.2
+    top = max(y for _, y in pins.values())
+    return {n: f"{x:g},{y:g}!" for n, (x, y) in pins.items()}, f"{right:g},{top:g}!"
+
+
 def _tails_with_leaves(model: _Model, section_of) -> set:
     """Dot ids with an out-edge inside their own section: an edge from one of them into the next section
     spans two ranks, so that what hangs off it keeps a rank of its own (see :func:`_section_order_lines`)."""
@@ -376,8 +401,11 @@ def _section_order_lines(model: _Model, section_of, drawn) -> list:
     return lines
 
 
-def _factor_line(leaf: _Leaf, show_names: bool, emph: bool, active: bool, spine: bool = False) -> str:
+def _factor_line(leaf: _Leaf, show_names: bool, emph: bool, active: bool, spine: bool = False,
+                 pos: str | None = None) -> str:
     attrs = _factor_attrs(leaf, show_names)
+    if pos is not None:
+        attrs["pos"] = pos
     if spine:
         attrs["group"] = "spine"
     if active:
@@ -464,14 +492,17 @@ def _legend_rows(model: _Model, messages: bool, forward: str, backward: str) -> 
     return rows + seen
 
 
-def legend_lines(model: _Model, messages: bool, forward: str, backward: str, font: str) -> list:
-    """DOT statements of the legend: a cluster with one table node, ``id="legend"``."""
+def legend_lines(model: _Model, messages: bool, forward: str, backward: str, font: str,
+                 pos: str | None = None) -> list:
+    """DOT statements of the legend: a cluster with one table node, ``id="legend"`` (pinned at ``pos``)."""
     rows = "".join(f'<TR><TD ALIGN="RIGHT">{g}</TD><TD ALIGN="LEFT">{m}</TD></TR>'
                    for g, m in _legend_rows(model, messages, forward, backward))
     table = f'<<TABLE BORDER="0" CELLBORDER="0" CELLSPACING="1">{rows}</TABLE>>'
+    node = {"shape": "plaintext", "label": _Raw(table), "fontsize": 9, "fontname": font, "id": "legend-table"}
+    if pos is not None:
+        node["pos"] = pos
     return ["  subgraph \"cluster_legend\" " + "{",
             "    " + _attrs({"id": "legend", "class": "legend", "label": "legend", "fontsize": 9,
                              "color": "#BBBBBB", "style": "rounded"}).replace("[", "graph [", 1) + ";",
-            "    " + _q("legend") + " " + _attrs({"shape": "plaintext", "label": _Raw(table), "fontsize": 9,
-                                                  "fontname": font, "id": "legend-table"}) + ";",
+            "    " + _q("legend") + " " + _attrs(node) + ";",
             "  }"]

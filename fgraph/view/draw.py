@@ -63,6 +63,7 @@ from fgraph.model.graph import Graph
 
 from fgraph.view.dot import (
     _attrs,
+    _pins,
     _message_label,
     _resolve_values,
     _step_states,
@@ -216,7 +217,7 @@ def as_graph(model, schedule=None, *, derive: bool = True):
 def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules: bool = False,
            collapse=True, compact=None, rankdir: str = "LR", highlight=None, values=None,
            sections=None, section_boxes=None, show_names: bool = False,
-           title: str | None = None, legend: bool = True) -> str:
+           title: str | None = None, legend: bool = True, positions=None) -> str:
     """The DOT text of a factor graph and a schedule overlay.
 
     A pure function: it runs no program. Render the text with :func:`render`.
@@ -266,6 +267,10 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
     legend : bool
         Add the legend (``id="legend"``): the message colours, what ``x (n)`` means, and the glyph of every
         node type drawn.
+    positions : dict of str to (float, float), optional
+        Places for nodes, ``{name: (x, y)}`` in inches, ``y`` up: the drawing is then laid out by
+        Graphviz's ``neato`` with these nodes pinned (the others placed around them), edges as splines and
+        no section boxes, so that a grid can be drawn as a grid. The legend goes to the right.
 
     Returns
     -------
@@ -277,7 +282,7 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
     ScheduleError
         When the schedule belongs to another graph or the graph changed since it was derived.
     ParameterError
-        For an unknown ``rankdir``, a bad ``highlight`` or ``compact``.
+        For an unknown ``rankdir``, a bad ``highlight``, ``compact`` or ``positions``.
     """
     graph, schedule = as_graph(graph, schedule, derive=False)
     if rankdir not in _RANKDIRS:
@@ -291,8 +296,12 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
     g = _check_schedule(graph, schedule)
     model = _build(g, collapse)
 
+    pins, legend_pin = _pins(positions, g) if positions is not None else ({}, None)
+
     # sections and compaction ------------------------------------------------------
-    if sections is None:
+    if pins:  # neato draws no clusters in place
+        sec = {}
+    elif sections is None:
         sec = find_sections(g)
     elif sections is False:
         sec = {}
@@ -332,6 +341,8 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
     out = [f"digraph {_q(g.name)} {{"]
     gattrs = {"rankdir": rankdir, "class": "fgraph", "fontname": _FONT, "nodesep": 0.3, "ranksep": 0.35,
               "newrank": True, "tooltip": g.name}
+    if pins:
+        gattrs.update(layout="neato", splines="true")
     if title:
         gattrs.update(label=title, labelloc="t", fontsize=14)
     out.append("  graph " + _attrs(gattrs) + ";")
@@ -352,7 +363,7 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
             path = (("section", key),) + path
         node_line = "  " + _q(leaf.dot_id) + " " + _factor_line(leaf, show_names, leaf.full in emph,
                                                                leaf.full == active_node,
-                                                               leaf.dot_id in spine)
+                                                               leaf.dot_id in spine, pins.get(leaf.full))
         _insert(tree, path, node_line)
     _emit_tree(tree, model, out, depth=1)
     if elided:
@@ -433,7 +444,7 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
                 attrs.update(color=PENDING_COLOR, fontcolor=PENDING_COLOR, style="dotted")
             out.append(f"  {_q(a)} -> {_q(b)} {_attrs(attrs)};")
     if legend:
-        out += legend_lines(model, schedule is not None, FORWARD_COLOR, BACKWARD_COLOR, _FONT)
+        out += legend_lines(model, schedule is not None, FORWARD_COLOR, BACKWARD_COLOR, _FONT, legend_pin)
     out.append("}")
     return "\n".join(out) + "\n"
 

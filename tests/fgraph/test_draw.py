@@ -554,3 +554,58 @@ def test_sections_are_drawn_in_a_row_not_a_staircase(chain):
     for k in range(3):
         assert boxes[k][1] < boxes[k + 1][0]  # one after the other along the time axis
         assert boxes[k][2] < boxes[k + 1][3] and boxes[k + 1][2] < boxes[k][3]  # and side by side
+
+
+def grid(n: int) -> tuple:
+    """An ``n x n`` grid of scalar cells tied to their right and lower neighbours, and places for its nodes
+    (each cell's ``=`` node at its cell, the tie between two cells midway)."""
+    g = fg.Graph(f"grid{n}")
+    pos = {}
+    for i in range(n):
+        for j in range(n):
+            g.observe(f"x{i}_{j}", [0.0], [[1.0]], name=f"y{i}_{j}")
+            pos[f"x{i}_{j}.="], pos[f"y{i}_{j}"] = (3.0 * j, -3.0 * i), (3.0 * j + 0.8, -3.0 * i + 0.8)
+    for i in range(n):
+        for j in range(n):
+            for k, l in ((i, j + 1), (i + 1, j)):
+                if k < n and l < n:
+                    name = f"sub{i}_{j}-{k}_{l}"
+                    g.subtraction(f"d{i}_{j}-{k}_{l}", f"x{i}_{j}", f"x{k}_{l}", name=name)
+                    g.observe(f"d{i}_{j}-{k}_{l}", [0.0], [[0.1]], name=f"tie{i}_{j}-{k}_{l}")
+                    pos[name] = (1.5 * (j + l), -1.5 * (i + k))
+                    pos[f"tie{i}_{j}-{k}_{l}"] = (1.5 * (j + l) + 0.5, -1.5 * (i + k) + 0.5)
+    return g, pos
+
+
+def _centres(svg: str, prefix: str) -> dict:
+    """``{node: (x, y)}``: centres of the drawn factor boxes whose names start with ``prefix``."""
+    out = {}
+    for m in re.finditer(r'<g id="factor:([^"]+)" class="node[^"]*">.*?points="([^"]+)"', svg, re.S):
+        if m.group(1).startswith(prefix):
+            pts = np.array([[float(v) for v in p.split(",")] for p in m.group(2).split()])
+            out[m.group(1)] = pts.mean(axis=0)
+    return out
+
+
+@needs_dot
+def test_a_grid_with_positions_is_drawn_as_a_grid():
+    g, pos = grid(3)
+    svg = view.to_svg(g, positions=pos)
+    assert "section:" not in svg
+    cells = _centres(svg, "x")
+    assert len(cells) == 9
+    xy = np.array([cells[f"x{i}_{j}.="] for i in range(3) for j in range(3)]).reshape(3, 3, 2)
+    # rows share a y, columns an x, equally spaced (3 inches = 216 pt), at the same scale both ways
+    np.testing.assert_allclose(xy[:, :, 1] - xy[:, :1, 1], 0.0, atol=0.5)
+    np.testing.assert_allclose(xy[:, :, 0] - xy[:1, :, 0], 0.0, atol=0.5)
+    np.testing.assert_allclose(np.diff(xy[0, :, 0]), 216.0, atol=0.5)
+    np.testing.assert_allclose(np.diff(xy[:, 0, 1]), 216.0, atol=0.5)  # SVG y grows downwards
+    w, h = (float(v) for v in re.search(r'<svg width="([\d.]+)pt" height="([\d.]+)pt"', svg).groups())
+    assert 0.5 < w / h < 2.0
+    assert "neato" not in view.to_dot(g)  # without places: dot, as before
+    with pytest.raises(fg.ParameterError, match="no node named 'nowhere'"):
+        view.to_dot(g, positions={"nowhere": (0, 0)})
+    with pytest.raises(fg.ParameterError, match="pair of numbers"):
+        view.to_dot(g, positions={"y0_0": (0,)})
+    with pytest.raises(fg.ParameterError, match="dict"):
+        view.to_dot(g, positions=[(0, 0)])
