@@ -422,10 +422,6 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
             tail, head = drawn_edges[entry.edge]
             src = model.endpoint[(entry.node, entry.interface)]
             src = "ellipsis" if hidden(src) else src
-            if src == tail:
-                a, b = tail, head
-            else:
-                a, b = head, tail
             state = states.get(entry.index)
             color = FORWARD_COLOR if entry.direction == "forward" else BACKWARD_COLOR
             attrs = {"id": f"msg:{entry.index}",
@@ -442,7 +438,10 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
                 attrs.update(color=CONSUMED_COLOR, fontcolor=CONSUMED_COLOR, penwidth=2.5)
             elif state == "pending":
                 attrs.update(color=PENDING_COLOR, fontcolor=PENDING_COLOR, style="dotted")
-            out.append(f"  {_q(a)} -> {_q(b)} {_attrs(attrs)};")
+            if src != tail:  # drawn along its edge, pointing back: dot lays it beside the edge, not in a loop
+                attrs["dir"] = "back"
+                attrs["arrowtail"] = attrs.pop("arrowhead")
+            out.append(f"  {_q(tail)} -> {_q(head)} {_attrs(attrs)};")
     if legend:
         out += legend_lines(model, schedule is not None, FORWARD_COLOR, BACKWARD_COLOR, _FONT, legend_pin)
     out.append("}")

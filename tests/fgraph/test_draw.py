@@ -176,9 +176,16 @@ def test_svg_shows_every_factor_variable_and_message(name):
         want = view.FORWARD_COLOR if e.direction == "forward" else view.BACKWARD_COLOR
         assert stroke(el) == want.lower()
         assert text_of(el)[0] == str(e.index)
-        # the arrow leaves the node that computes the message (the DOT title is "tail->head")
-        title = el.find(f"{SVG}title").text
-        assert title.startswith(f"f:{e.node}->"), title
+        # the arrowhead points at the node that receives the message: it is nearer to it than to the node
+        # that computes it (the arrow is drawn along its edge, "tail->head" in the DOT title either way)
+        other = g.other_end(e.node, e.interface)
+        if other is not None:
+            head = np.array([[float(v) for v in p.split(",")]
+                             for p in next(el.iter(f"{SVG}polygon")).get("points").split()]).mean(axis=0)
+            at = {n: np.array([[float(v) for v in p.split(",")] for p in
+                               next(groups[f"factor:{n}"].iter(f"{SVG}polygon")).get("points").split()]).mean(axis=0)
+                  for n in (e.node, other[0])}
+            assert np.linalg.norm(head - at[other[0]]) < np.linalg.norm(head - at[e.node]), e
 
 
 @needs_dot
@@ -609,3 +616,32 @@ def test_a_grid_with_positions_is_drawn_as_a_grid():
         view.to_dot(g, positions={"y0_0": (0,)})
     with pytest.raises(fg.ParameterError, match="dict"):
         view.to_dot(g, positions=[(0, 0)])
+
+
+def _stray(svg: str, schedule) -> dict:
+    """``{message number: pt}``: how far each message arrow's path (its Bezier control points) strays from
+    its edge's path, the largest distance from a control point to the edge."""
+    paths = {}
+    for m in re.finditer(r'<g id="((?:msg|edge):[^"]+)" class="edge[^"]*">.*?<path[^>]* d="([^"]+)"', svg, re.S):
+        paths[m.group(1)] = np.array([float(v) for v in re.findall(r"-?\d+(?:\.\d+)?", m.group(2))]).reshape(-1, 2)
+    out = {}
+    t = np.linspace(0.0, 1.0, 20)[:, None]
+    for e in schedule.entries:
+        msg, edge = paths.get(f"msg:{e.index}"), paths.get(f"edge:{e.edge}")
+        if msg is not None and edge is not None:
+            dense = np.vstack([a + t * (b - a) for a, b in zip(edge[:-1], edge[1:])])
+            out[e.index] = np.sqrt(((msg[:, None, :] - dense[None, :, :]) ** 2).sum(-1)).min(axis=1).max()
+    return out
+
+
+@needs_dot
+@pytest.mark.parametrize("make", [fusion, kalman_chain])
+def test_message_arrows_follow_their_edge(make):
+    # a backward message drawn from its head to its tail is a back edge to dot, routed in a loop around
+    # the nodes (157 pt away from its edge in the Kalman chain); drawn along the edge with its arrowhead at
+    # the tail, it runs beside the edge
+    g = make()
+    s = fg.schedule(g)
+    stray = _stray(view.to_svg(g, s), s)
+    assert len(stray) == len(s)
+    assert max(stray.values()) < 80.0, sorted(stray.items(), key=lambda kv: -kv[1])[:3]
