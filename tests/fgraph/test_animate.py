@@ -283,6 +283,23 @@ def test_html_page_is_self_contained(tmp_path):
         view.save_html(g, s, tmp_path / "bad.html", highlight=2)
 
 
+@needs_dot
+def test_html_page_of_a_chain(tmp_path):
+    sec = fg.Graph("walk section")
+    sec.measurement([[1.0]], "xf", "x", "yb", name="meas")
+    sec.observe("yb", fg.per_step(np.array([[0.5], [1.0], [0.2]])), [[0.5]], name="y")
+    sec.source("w", [0.0], [[0.1]], name="w")
+    sec.addition("x_next", "xf", "w", name="plus")
+    head = fg.Graph("prior")
+    head.source("x", [0.0], [[1.0]], name="prior")
+    chain = fg.Chain(sec, 3, carry=("x", "x_next"), head=head)
+    n = len(fg.schedule(chain.unroll()))  # the page steps through the unrolled graph's schedule
+    page = view.save_html(chain, fg.schedule(chain), tmp_path / "chain.html").read_text()
+    data = json.loads(re.search(r'<script id="schedule-data" type="application/json">(.*?)</script>', page,
+                                re.DOTALL).group(1))
+    assert len(data) == n and 'id="msg:1"' in page and 'id="section:2"' in page
+
+
 # --------------------------------------------------------------------------- the page in a browser
 def _numbers(text: str) -> list:
     return [float(x) for x in re.findall(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?", text)]
