@@ -77,6 +77,7 @@ def value_range(values, marginal: MessageValue | None = None):
 # --------------------------------------------------------------------------- charts (backend-neutral)
 _MARGINAL_COLOR = "#222222"
 _NO_MEAN = {"vague": "vague: no mean", "partial": "partly vague: no mean", "dual": "dual pair: no mean"}
+_NO_MEAN_SHORT = {"vague": "vague", "partial": "partly vague", "dual": "dual pair"}  # beside a 2-D chart
 
 
 def _rows(value, color, other, other_color, marginal):
@@ -206,7 +207,7 @@ def _ellipse_items(rows, lo, hi, w, h) -> list:
         ly = top + 10.0 + 14.0 * r
         items.append(("line", lx, ly - 3.5, lx + 14, ly - 3.5, color if v is not None else "#DDDDDD",
                       min(width, 3.0)))
-        text = label if v is None or v.mean is not None else f"{label}: {_NO_MEAN.get(v.kind, v.kind)}"
+        text = label if v is None or v.mean is not None else f"{label}: {_NO_MEAN_SHORT.get(v.kind, v.kind)}"
         items.append(("text", lx + 18, ly, text, 10, "start", color if v is not None else "#AAAAAA"))
         if v is None or v.mean is None:
             continue
