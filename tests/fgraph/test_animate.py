@@ -446,16 +446,21 @@ def test_zoom_pan_and_the_current_message_in_view(browser, tmp_path):
     # every message of the schedule is drawn, and at every frame the current one is inside the drawing's box
     outside = browser.execute_script("""
         var box = document.getElementById("drawing").getBoundingClientRect(), out = [], missing = [];
-        var n = Number(document.getElementById("total").textContent);
+        var n = Number(document.getElementById("total").textContent), places = {};
+        var place = function (id, sized) { var r = document.getElementById(id).getBoundingClientRect();
+                                           return [r.left, r.top].concat(sized ? [r.width, r.height] : []).join(); };
         for (var k = 1; k <= n; k++) {
           if (k > 1) document.getElementById("step").click();
+          places[place("drawing", 1) + " " + place("value-chart", 1) + " " + place("current-message")] = true;
           var m = document.getElementById("msg:" + k);
           if (!m) { missing.push(k); continue; }
           var r = m.getBoundingClientRect();
           if (r.left < box.left || r.right > box.right || r.top < box.top || r.bottom > box.bottom) out.push(k);
         }
-        return [out, missing, Number(document.body.dataset.index)];""")
-    assert outside == [[], [], len(s)]
+        return [out, missing, Number(document.body.dataset.index), Object.keys(places).length];""")
+    # every message drawn, each inside the box when current; the drawing, the chart and the caption's first
+    # line never move
+    assert outside == [[], [], len(s), 1]
     (x, y, w, h), zoom = _view(browser)
     el = browser.find_element
     el(By.ID, "zoom-in").click()
