@@ -63,6 +63,12 @@ from fgraph.model.graph import Graph
 
 from fgraph.view.dot import (
     _attrs,
+    _pins,
+    _message_label,
+    _resolve_values,
+    _step_states,
+    _section_order_lines,
+    _tails_with_leaves,
     _build,
     _compact_keep,
     _emit_tree,
@@ -76,7 +82,7 @@ from fgraph.view.dot import (
     find_sections,
     legend_lines,
 )
-from fgraph.view.values import BACKWARD_COLOR, CONSUMED_COLOR, FORWARD_COLOR, PENDING_COLOR, summarize
+from fgraph.view.values import BACKWARD_COLOR, CONSUMED_COLOR, FORWARD_COLOR, PENDING_COLOR
 
 __all__ = [
     "as_graph",
@@ -192,57 +198,6 @@ def _check_schedule(graph: Graph, schedule):
     return g
 
 
-def _step_states(schedule, k: int) -> dict:
-    """``{message number: state}`` at step ``k`` (1-based): done, current, consumed, pending."""
-    n = len(schedule)
-    if not 1 <= k <= n:
-        raise ParameterError(f"highlight={k}: the schedule has messages 1 to {n}")
-    consumed = {j + 1 for j in schedule.consumes(k - 1)}
-    states = {}
-    for e in schedule.entries:
-        i = e.index
-        states[i] = ("current" if i == k else "consumed" if i in consumed
-                     else "done" if i < k else "pending")
-    return states
-
-
-def _message_label(entry, show_forms: bool, show_rules: bool, extra) -> list:
-    lines = [str(entry.index)]
-    if show_forms and entry.form:
-        conv = "".join(f", {i}: {a}->{b}" for i, a, b in entry.conversions)
-        lines.append(entry.form + conv)
-    if show_rules and entry.rule:
-        lines.append(entry.rule)
-    if extra:
-        lines.append(str(extra))
-    return lines
-
-
-def _resolve_values(values, schedule):
-    """``(per message number, per edge)`` texts from a dict or a Posterior."""
-    if values is None:
-        return {}, {}
-    if isinstance(values, dict):
-        msg, edge = {}, {}
-        for key, text in values.items():
-            if isinstance(key, bool):
-                raise ParameterError(f"values: keys are message numbers (int) or edge names (str), got {key!r}")
-            if isinstance(key, int):
-                msg[key] = text
-            elif isinstance(key, str):
-                edge[key] = text
-            else:
-                raise ParameterError(f"values: keys are message numbers (int) or edge names (str), got {key!r}")
-        return msg, edge
-    msgs = getattr(values, "messages", None)
-    if msgs is not None and hasattr(msgs, "get"):
-        if schedule is None:
-            raise ParameterError("values=<Posterior> labels the schedule's messages: give the schedule too")
-        return {e.index: summarize(msgs[(e.node, e.interface)]).short
-                for e in schedule.entries if (e.node, e.interface) in msgs}, {}
-    raise ParameterError(f"values must be a dict or a Posterior, got {type(values).__name__}")
-
-
 def as_graph(model, schedule=None, *, derive: bool = True):
     """``(graph, schedule)`` to draw: a :class:`~fgraph.Chain` becomes its unrolled graph (drawn compactly
     when long), with that graph's schedule in place of a chain schedule (derived with ``derive``)."""
@@ -262,7 +217,7 @@ def as_graph(model, schedule=None, *, derive: bool = True):
 def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules: bool = False,
            collapse=True, compact=None, rankdir: str = "LR", highlight=None, values=None,
            sections=None, section_boxes=None, show_names: bool = False,
-           title: str | None = None, legend: bool = True) -> str:
+           title: str | None = None, legend: bool = True, positions=None) -> str:
     """The DOT text of a factor graph and a schedule overlay.
 
     A pure function: it runs no program. Render the text with :func:`render`.
@@ -312,6 +267,10 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
     legend : bool
         Add the legend (``id="legend"``): the message colours, what ``x (n)`` means, and the glyph of every
         node type drawn.
+    positions : dict of str to (float, float), optional
+        Places for nodes, ``{name: (x, y)}`` in inches, ``y`` up: the drawing is then laid out by
+        Graphviz's ``neato`` with these nodes pinned (the others placed around them), edges as splines and
+        no section boxes, so that a grid can be drawn as a grid. The legend goes to the right.
 
     Returns
     -------
@@ -323,7 +282,7 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
     ScheduleError
         When the schedule belongs to another graph or the graph changed since it was derived.
     ParameterError
-        For an unknown ``rankdir``, a bad ``highlight`` or ``compact``.
+        For an unknown ``rankdir``, a bad ``highlight``, ``compact`` or ``positions``.
     """
     graph, schedule = as_graph(graph, schedule, derive=False)
     if rankdir not in _RANKDIRS:
@@ -337,8 +296,12 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
     g = _check_schedule(graph, schedule)
     model = _build(g, collapse)
 
+    pins, legend_pin = _pins(positions, g) if positions is not None else ({}, None)
+
     # sections and compaction ------------------------------------------------------
-    if sections is None:
+    if pins:  # neato draws no clusters in place
+        sec = {}
+    elif sections is None:
         sec = find_sections(g)
     elif sections is False:
         sec = {}
@@ -378,6 +341,8 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
     out = [f"digraph {_q(g.name)} {{"]
     gattrs = {"rankdir": rankdir, "class": "fgraph", "fontname": _FONT, "nodesep": 0.3, "ranksep": 0.35,
               "newrank": True, "tooltip": g.name}
+    if pins:
+        gattrs.update(layout="neato", splines="true")
     if title:
         gattrs.update(label=title, labelloc="t", fontsize=14)
     out.append("  graph " + _attrs(gattrs) + ";")
@@ -398,7 +363,7 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
             path = (("section", key),) + path
         node_line = "  " + _q(leaf.dot_id) + " " + _factor_line(leaf, show_names, leaf.full in emph,
                                                                leaf.full == active_node,
-                                                               leaf.dot_id in spine)
+                                                               leaf.dot_id in spine, pins.get(leaf.full))
         _insert(tree, path, node_line)
     _emit_tree(tree, model, out, depth=1)
     if elided:
@@ -415,6 +380,7 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
     # variables -------------------------------------------------------------------------
     seen_pairs = set()
     drawn_edges = {}
+    stretched = _tails_with_leaves(model, section_of) if sec and section_boxes else set()
     for link in model.links:
         tail = "ellipsis" if hidden(link.tail) else link.tail
         head = "ellipsis" if hidden(link.head) else link.head
@@ -432,15 +398,20 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
         ts = section_of(model.leaves[link.tail].full) if link.tail in model.leaves else None
         hs = section_of(model.leaves[link.head].full) if link.head in model.leaves else None
         weight = 8 if (link.tail in spine and link.head in spine) else 2
-        if ts is not None and hs is not None and ts != hs:
-            weight = max(weight, 4)
         attrs = {"id": f"edge:{link.name}", "class": "variable" + (" half" if link.half else ""),
                  "label": _Raw(_label(lines)), "arrowhead": "vee", "color": "#333333",
                  "tooltip": f"edge {link.name}, dimension {link.dim}", "weight": weight}
+        if ts is not None and hs is not None and ts != hs:
+            attrs["weight"] = max(weight, 4)
+            if section_boxes and ts < hs and link.tail in stretched:  # a rank between two section boxes
+                attrs["minlen"] = 2
         if link.name in emph:
             attrs.update(penwidth=2.5, color="black", fontcolor="black")
             attrs["class"] += " highlight"
         out.append(f"  {_q(tail)} -> {_q(head)} {_attrs(attrs)};")
+
+    if sec and section_boxes:
+        out += _section_order_lines(model, section_of, {i for i in model.leaves if not hidden(i)})
 
     # schedule -------------------------------------------------------------------------
     if schedule is not None:
@@ -451,10 +422,6 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
             tail, head = drawn_edges[entry.edge]
             src = model.endpoint[(entry.node, entry.interface)]
             src = "ellipsis" if hidden(src) else src
-            if src == tail:
-                a, b = tail, head
-            else:
-                a, b = head, tail
             state = states.get(entry.index)
             color = FORWARD_COLOR if entry.direction == "forward" else BACKWARD_COLOR
             attrs = {"id": f"msg:{entry.index}",
@@ -471,9 +438,12 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
                 attrs.update(color=CONSUMED_COLOR, fontcolor=CONSUMED_COLOR, penwidth=2.5)
             elif state == "pending":
                 attrs.update(color=PENDING_COLOR, fontcolor=PENDING_COLOR, style="dotted")
-            out.append(f"  {_q(a)} -> {_q(b)} {_attrs(attrs)};")
+            if src != tail:  # drawn along its edge, pointing back: dot lays it beside the edge, not in a loop
+                attrs["dir"] = "back"
+                attrs["arrowtail"] = attrs.pop("arrowhead")
+            out.append(f"  {_q(tail)} -> {_q(head)} {_attrs(attrs)};")
     if legend:
-        out += legend_lines(model, schedule is not None, FORWARD_COLOR, BACKWARD_COLOR, _FONT)
+        out += legend_lines(model, schedule is not None, FORWARD_COLOR, BACKWARD_COLOR, _FONT, legend_pin)
     out.append("}")
     return "\n".join(out) + "\n"
 

@@ -176,9 +176,16 @@ def test_svg_shows_every_factor_variable_and_message(name):
         want = view.FORWARD_COLOR if e.direction == "forward" else view.BACKWARD_COLOR
         assert stroke(el) == want.lower()
         assert text_of(el)[0] == str(e.index)
-        # the arrow leaves the node that computes the message (the DOT title is "tail->head")
-        title = el.find(f"{SVG}title").text
-        assert title.startswith(f"f:{e.node}->"), title
+        # the arrowhead points at the node that receives the message: it is nearer to it than to the node
+        # that computes it (the arrow is drawn along its edge, "tail->head" in the DOT title either way)
+        other = g.other_end(e.node, e.interface)
+        if other is not None:
+            head = np.array([[float(v) for v in p.split(",")]
+                             for p in next(el.iter(f"{SVG}polygon")).get("points").split()]).mean(axis=0)
+            at = {n: np.array([[float(v) for v in p.split(",")] for p in
+                               next(groups[f"factor:{n}"].iter(f"{SVG}polygon")).get("points").split()]).mean(axis=0)
+                  for n in (e.node, other[0])}
+            assert np.linalg.norm(head - at[other[0]]) < np.linalg.norm(head - at[e.node]), e
 
 
 @needs_dot
@@ -203,7 +210,7 @@ def test_half_edges_end_at_invisible_terminals():
     text = view.to_dot(g)
     assert re.search(r'"f:meas2" -> "t:xm2" \[id="edge:xm2"', text)
     assert re.search(r'"t:xm2" \[shape="point", style="invis"', text)
-    assert sum(1 for e in g.edges.values() if e.is_half) == text.count('style="invis"')
+    assert sum(1 for e in g.edges.values() if e.is_half) == text.count('shape="point", style="invis"')
 
 
 def test_collapsed_and_expanded_composites():
@@ -502,3 +509,139 @@ def test_numbered_nodes_side_by_side_are_no_chain_but_a_chain_draws_with_its_sec
     chain = fg.Chain(sec, 4, carry=("x", "x_next"), head=head)
     text = view.to_dot(chain, fg.schedule(chain))
     assert all(f'id="section:{t}"' in text for t in range(4)) and 'id="msg:1"' in text
+
+
+def controlled_chain(T: int) -> fg.Graph:
+    """A chain whose input enters each section through two matrices, a longer path than the state's."""
+    g = fg.Graph("controlled")
+    g.source("x0", [0.0], [[1.0]], name="prior")
+    for t in range(T):
+        g.source(f"u{t}", [0.0], [[1.0]], name=f"u{t}")
+        g.matmul([[0.5]], f"gu{t}", f"u{t}", name=f"G{t}", label="G")
+        g.matmul([[0.5]], f"bu{t}", f"gu{t}", name=f"B{t}", label="B")
+        g.matmul([[1.0]], f"xa{t}", f"x{t}", name=f"A{t}", label="A")
+        g.addition(f"x{t + 1}", f"xa{t}", f"bu{t}", name=f"plus{t}")
+        g.observe(f"x{t}", [float(t)], [[1.0]], name=f"y{t}")
+    return g
+
+
+def observed_chain(T: int) -> fg.Graph:
+    """A chain whose sections end with an observed state (the shape of the dual Kalman graph)."""
+    g = fg.Graph("observed")
+    g.source("x0", [0.0, 0.0], np.eye(2), name="prior")
+    for t in range(T):
+        g.measurement([[1.0, 0.0]], out=f"xm{t}", in_=f"x{t}", branch=f"yb{t}", name=f"meas{t}")
+        g.observe(f"yb{t}", [float(t)], [[0.5]], name=f"y{t}")
+        if t + 1 < T:
+            g.matmul([[1.0, 1.0], [0.0, 1.0]], f"xa{t + 1}", f"xm{t}", name=f"A{t + 1}", label="A")
+            g.source(f"w{t + 1}", [0.0, 0.0], 0.1 * np.eye(2), name=f"w{t + 1}")
+            g.addition(f"x{t + 1}", f"xa{t + 1}", f"w{t + 1}", name=f"plus{t + 1}")
+    return g
+
+
+def _section_boxes(svg: str) -> dict:
+    """``{section: (left, right, top, bottom)}`` of the section boxes of a rendered drawing."""
+    out = {}
+    for m in re.finditer(r'<g id="section:(\d+)" class="cluster section">.*?points="([^"]+)"', svg, re.S):
+        pts = np.array([[float(v) for v in p.split(",")] for p in m.group(2).split()])
+        out[int(m.group(1))] = (pts[:, 0].min(), pts[:, 0].max(), pts[:, 1].min(), pts[:, 1].max())
+    return out
+
+
+@needs_dot
+@pytest.mark.parametrize("chain", [controlled_chain, observed_chain])
+def test_sections_are_drawn_in_a_row_not_a_staircase(chain):
+    # unconstrained, the section boxes share ranks with the section before (the input's source ranks
+    # earlier than the section's state) or after (the observation of the last state), and dot stacks them
+    # diagonally
+    g = chain(4)
+    assert sorted(set(view.find_sections(g).values())) == [0, 1, 2, 3]
+    boxes = _section_boxes(view.to_svg(g, fg.schedule(g)))
+    assert sorted(boxes) == [0, 1, 2, 3]
+    for k in range(3):
+        assert boxes[k][1] < boxes[k + 1][0]  # one after the other along the time axis
+        assert boxes[k][2] < boxes[k + 1][3] and boxes[k + 1][2] < boxes[k][3]  # and side by side
+
+
+def grid(n: int) -> tuple:
+    """An ``n x n`` grid of scalar cells tied to their right and lower neighbours, and places for its nodes
+    (each cell's ``=`` node at its cell, the tie between two cells midway)."""
+    g = fg.Graph(f"grid{n}")
+    pos = {}
+    for i in range(n):
+        for j in range(n):
+            g.observe(f"x{i}_{j}", [0.0], [[1.0]], name=f"y{i}_{j}")
+            pos[f"x{i}_{j}.="], pos[f"y{i}_{j}"] = (3.0 * j, -3.0 * i), (3.0 * j + 0.8, -3.0 * i + 0.8)
+    for i in range(n):
+        for j in range(n):
+            for k, l in ((i, j + 1), (i + 1, j)):
+                if k < n and l < n:
+                    name = f"sub{i}_{j}-{k}_{l}"
+                    g.subtraction(f"d{i}_{j}-{k}_{l}", f"x{i}_{j}", f"x{k}_{l}", name=name)
+                    g.observe(f"d{i}_{j}-{k}_{l}", [0.0], [[0.1]], name=f"tie{i}_{j}-{k}_{l}")
+                    pos[name] = (1.5 * (j + l), -1.5 * (i + k))
+                    pos[f"tie{i}_{j}-{k}_{l}"] = (1.5 * (j + l) + 0.5, -1.5 * (i + k) + 0.5)
+    return g, pos
+
+
+def _centres(svg: str, prefix: str) -> dict:
+    """``{node: (x, y)}``: centres of the drawn factor boxes whose names start with ``prefix``."""
+    out = {}
+    for m in re.finditer(r'<g id="factor:([^"]+)" class="node[^"]*">.*?points="([^"]+)"', svg, re.S):
+        if m.group(1).startswith(prefix):
+            pts = np.array([[float(v) for v in p.split(",")] for p in m.group(2).split()])
+            out[m.group(1)] = pts.mean(axis=0)
+    return out
+
+
+@needs_dot
+def test_a_grid_with_positions_is_drawn_as_a_grid():
+    g, pos = grid(3)
+    svg = view.to_svg(g, positions=pos)
+    assert "section:" not in svg
+    cells = _centres(svg, "x")
+    assert len(cells) == 9
+    xy = np.array([cells[f"x{i}_{j}.="] for i in range(3) for j in range(3)]).reshape(3, 3, 2)
+    # rows share a y, columns an x, equally spaced (3 inches = 216 pt), at the same scale both ways
+    np.testing.assert_allclose(xy[:, :, 1] - xy[:, :1, 1], 0.0, atol=0.5)
+    np.testing.assert_allclose(xy[:, :, 0] - xy[:1, :, 0], 0.0, atol=0.5)
+    np.testing.assert_allclose(np.diff(xy[0, :, 0]), 216.0, atol=0.5)
+    np.testing.assert_allclose(np.diff(xy[:, 0, 1]), 216.0, atol=0.5)  # SVG y grows downwards
+    w, h = (float(v) for v in re.search(r'<svg width="([\d.]+)pt" height="([\d.]+)pt"', svg).groups())
+    assert 0.5 < w / h < 2.0
+    assert "neato" not in view.to_dot(g)  # without places: dot, as before
+    with pytest.raises(fg.ParameterError, match="no node named 'nowhere'"):
+        view.to_dot(g, positions={"nowhere": (0, 0)})
+    with pytest.raises(fg.ParameterError, match="pair of numbers"):
+        view.to_dot(g, positions={"y0_0": (0,)})
+    with pytest.raises(fg.ParameterError, match="dict"):
+        view.to_dot(g, positions=[(0, 0)])
+
+
+def _stray(svg: str, schedule) -> dict:
+    """``{message number: pt}``: how far each message arrow's path (its Bezier control points) strays from
+    its edge's path, the largest distance from a control point to the edge."""
+    paths = {}
+    for m in re.finditer(r'<g id="((?:msg|edge):[^"]+)" class="edge[^"]*">.*?<path[^>]* d="([^"]+)"', svg, re.S):
+        paths[m.group(1)] = np.array([float(v) for v in re.findall(r"-?\d+(?:\.\d+)?", m.group(2))]).reshape(-1, 2)
+    out = {}
+    t = np.linspace(0.0, 1.0, 20)[:, None]
+    for e in schedule.entries:
+        msg, edge = paths.get(f"msg:{e.index}"), paths.get(f"edge:{e.edge}")
+        if msg is not None and edge is not None:
+            dense = np.vstack([a + t * (b - a) for a, b in zip(edge[:-1], edge[1:])])
+            out[e.index] = np.sqrt(((msg[:, None, :] - dense[None, :, :]) ** 2).sum(-1)).min(axis=1).max()
+    return out
+
+
+@needs_dot
+@pytest.mark.parametrize("make", [fusion, kalman_chain])
+def test_message_arrows_follow_their_edge(make):
+    # a backward message drawn from its head to its tail is a back edge to dot, routed in a loop around
+    # the nodes (157 pt away from its edge in the Kalman chain); drawn along the edge with its arrowhead at
+    # the tail, it runs beside the edge
+    g = make()
+    s = fg.schedule(g)
+    stray = _stray(view.to_svg(g, s), s)
+    assert len(stray) == len(s)
+    assert max(stray.values()) < 80.0, sorted(stray.items(), key=lambda kv: -kv[1])[:3]
