@@ -139,7 +139,7 @@ def _run_scans(chain, sched, plan: ChainPlan, smooth: bool, forward: bool, scale
                         smooth, forward)
     why = scan_inaccuracy(chain, sched, fwd=fwd)  # before the smoother builds on the forward messages
     if why is not None:
-        return _instead(chain, sched, plan, why, smooth, forward, accuracy=True)
+        return _instead(chain, sched, plan, why, smooth, forward, accuracy=True, elements=el)
     marg, gains, here, last = _rts_marginals(el, fwd, tail, done[0] if done else None)
     if marg is not None:
         return ChainMessages(forward=fwd, tail=tail, marginals=marg, elements=el, gains=gains,
@@ -170,16 +170,18 @@ def _checked(chain, sched, plan: ChainPlan, msgs: ChainMessages, fwd, bwd, smoot
     why = scan_inaccuracy(chain, sched, fwd=fwd, bwd=bwd)
     if why is None:
         return msgs, plan, sched
-    return _instead(chain, sched, plan, why, smooth, forward, accuracy=True)
+    return _instead(chain, sched, plan, why, smooth, forward, accuracy=True, elements=msgs.elements)
 
 
-def _instead(chain, sched, plan: ChainPlan, why: str, smooth: bool, forward: bool, accuracy: bool = False):
+def _instead(chain, sched, plan: ChainPlan, why: str, smooth: bool, forward: bool, accuracy: bool = False,
+             elements: Elements | None = None):
     """Another strategy instead of the plan's, for the reason ``why``. After a loss of accuracy in a scan over
     the whole chain, the blocked scan first (its combines span ``_SHORT_BLOCK`` sections, which bounds the
     cancellation), checked like every scan; then, or for any other reason, the sequential sweep, where a
-    smoother's canonical backward messages become dual ones if the chain has dual schedules."""
+    smoother's canonical backward messages become dual ones if the chain has dual schedules. ``elements``:
+    the sections' elements where the failed scan computed them (the blocked scan slices them)."""
     if accuracy and forward and plan.strategy != "blocked" and chain.length > 2 * _SHORT_BLOCK:
-        got, failed = _short_blocks(chain, sched, plan, why, smooth)
+        got, failed = _short_blocks(chain, sched, plan, why, smooth, elements)
         if got is not None:
             return got
         why += f"; the scan in blocks of {_SHORT_BLOCK} sections {failed}"
@@ -197,13 +199,13 @@ def _instead(chain, sched, plan: ChainPlan, why: str, smooth: bool, forward: boo
     return run_sequential(chain, sched, smooth=smooth, forward=forward), plan.instead("sequential", why), sched
 
 
-def _short_blocks(chain, sched, plan: ChainPlan, why: str, smooth: bool):
+def _short_blocks(chain, sched, plan: ChainPlan, why: str, smooth: bool, elements: Elements | None):
     """The blocked scan in blocks of ``_SHORT_BLOCK`` sections, checked like every scan but falling back to
     nothing: ``(result, None)``, or ``(None, what went wrong)``."""
     try:
         head = _head_message(chain, sched).to("moments")
         tail = _tail_message(chain, sched).to("canonical")
-        msgs = _run_blocked(chain, sched, head, tail, _SHORT_BLOCK, smooth)
+        msgs = _run_blocked(chain, sched, head, tail, _SHORT_BLOCK, smooth, elements)
     except _Declined as no:
         return None, f"could not run ({no})"
     except FGraphError as err:
@@ -243,7 +245,8 @@ def _suffix_status(el: Elements, tail: Gaussian) -> str | None:
     return None
 
 
-def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, block: int, smooth: bool = True):
+def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, block: int, smooth: bool = True,
+                 elements: Elements | None = None):
     """The smoother of a long chain whose sections change, in blocks of ``block`` sections, so that its
     peak memory is the forward messages and the marginals it returns plus one block's work, not every
     section's elements, RTS elements and filtered messages at once: the forward scan block after block from
@@ -252,13 +255,20 @@ def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, block: int, smoot
     the rest is computed on demand from them (the backward messages as dual pairs, the elements, the
     gains). Raises :class:`_Declined` where a predicted covariance is singular (the information-form scan of
     the unblocked run then smooths) or the element products grow. ``smooth=False``: the forward scan alone
-    (a filter keeps its forward messages only)."""
+    (a filter keeps its forward messages only). ``elements``: every section's elements where they are at hand
+    (each block then takes its slice instead of computing its own)."""
     T, n = chain.length, chain.dim
+
+    def block_elements(t0, t1):
+        if elements is not None:
+            return elements.take(slice(t0, t1))
+        return section_elements(chain, sched, slice(t0, t1))
+
     starts = list(range(0, T, block))
     carry, mean, cov, c = head, None, None, None
     for t0 in starts:
         t1 = min(t0 + block, T)
-        el = section_elements(chain, sched, slice(t0, t1))
+        el = block_elements(t0, t1)
         growth = []
         pre = prefix_from(_source_element(carry, n), el, growth=growth)
         if max(growth, default=0.0) > _GROWTH_LIMIT:
@@ -281,7 +291,7 @@ def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, block: int, smoot
     for t0 in reversed(starts):  # the last block's elements are still those of the forward scan
         t1 = min(t0 + block, T)
         if t0 != starts[-1]:
-            el = section_elements(chain, sched, slice(t0, t1))
+            el = block_elements(t0, t1)
         gains, _ = _rts_with_filtered(el, fwd[t0:t1 + 1])
         if gains is None:
             raise _Declined("a predicted covariance is singular, which the blocked RTS smoother cannot divide "
