@@ -25,12 +25,16 @@ moment or canonical form) run sequentially instead.
 from __future__ import annotations
 
 import functools
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from fgraph import linalg as la
 
-__all__ = ["Elements", "combine"]
+if TYPE_CHECKING:
+    from fgraph.messages.gaussian import Gaussian
+
+__all__ = ["Elements", "combine", "sink_element", "source_element"]
 
 
 class Elements:
@@ -297,3 +301,19 @@ def _single(*mats):
 def _constant(el: Elements) -> bool:
     """The section's matrices do not change along the chain (only its data do)."""
     return el.A.shape[0] == 1 and el.C.shape[0] == 1 and el.J.shape[0] == 1
+
+
+def source_element(msg: Gaussian, n: int) -> Elements:
+    """The moment-form message ``msg`` entering a chain as a source element (``A = 0``, ``b, C`` its mean and
+    covariance, ``c`` its scale), each field with a length-1 step axis and the message's own batch axes."""
+    zero_nn, zero_n = np.zeros((1, n, n)), np.zeros((1, n))
+    return Elements(zero_nn, np.asarray(msg.mean)[None], np.asarray(msg.cov)[None], zero_n, zero_nn,
+                    np.asarray(msg.log_scale)[None])
+
+
+def sink_element(msg: Gaussian, n: int) -> Elements:
+    """The canonical message ``msg`` leaving a chain as a sink element (``A = 0, b = 0, C = 0``, ``eta, J`` its
+    information vector and precision, ``c`` its scale), shaped as :func:`source_element`'s fields."""
+    zero_nn, zero_n = np.zeros((1, n, n)), np.zeros((1, n))
+    return Elements(zero_nn, zero_n, zero_nn, np.asarray(msg.xi)[None], np.asarray(msg.precision)[None],
+                    np.asarray(msg.log_scale)[None])

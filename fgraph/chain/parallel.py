@@ -40,7 +40,7 @@ from fgraph.model.nodes import covariance_status
 from fgraph.messages.products import product
 
 from .carry import prefix_from, suffix_to
-from .elements import Elements, _constant
+from .elements import Elements, _constant, sink_element, source_element
 from .guard import scan_inaccuracy
 from .plan import ChainPlan, _why_not_scan
 from .posterior import ChainMessages
@@ -109,7 +109,7 @@ def _run_scans(chain, sched, plan: ChainPlan, smooth: bool, forward: bool, scale
         else:
             return _checked(chain, sched, plan, msgs, msgs.forward, None, smooth, forward)
     el = section_elements(chain, sched)
-    e_tail = _sink_element(tail, n)
+    e_tail = sink_element(tail, n)
     growth = []
     if not forward:  # the backward messages alone
         suf = suffix_to(el, e_tail, growth=growth, scales=scales)
@@ -129,7 +129,7 @@ def _run_scans(chain, sched, plan: ChainPlan, smooth: bool, forward: bool, scale
         plan = plan.instead("parallel", "the covariance recursion did not reach its fixed point in time"
                             if _constant(el) else "the section's matrices change along the chain")
     done = []
-    pre = prefix_from(_source_element(head, n), el, growth=growth, filtered=done)  # forward on x[t]
+    pre = prefix_from(source_element(head, n), el, growth=growth, filtered=done)  # forward on x[t]
     if max(growth, default=0.0) > _GROWTH_LIMIT:
         return _instead(chain, sched, plan, _grew(max(growth)), smooth, forward)
     fwd = Gaussian("moments", pre.b, pre.C, pre.c)
@@ -218,22 +218,6 @@ def _short_blocks(chain, sched, plan: ChainPlan, why: str, smooth: bool, element
     return (msgs, ran, sched), None
 
 
-def _source_element(msg: Gaussian, n: int) -> Elements:
-    """The moment-form message ``msg`` entering a chain as a source element (``A = 0``, ``b, C`` its mean and
-    covariance, ``c`` its scale), each field with a length-1 step axis and the message's own batch axes."""
-    zero_nn, zero_n = np.zeros((1, n, n)), np.zeros((1, n))
-    return Elements(zero_nn, np.asarray(msg.mean)[None], np.asarray(msg.cov)[None], zero_n, zero_nn,
-                    np.asarray(msg.log_scale)[None])
-
-
-def _sink_element(msg: Gaussian, n: int) -> Elements:
-    """The canonical message ``msg`` leaving a chain as a sink element (``A = 0, b = 0, C = 0``, ``eta, J`` its
-    information vector and precision, ``c`` its scale), shaped as :func:`_source_element`'s fields."""
-    zero_nn, zero_n = np.zeros((1, n, n)), np.zeros((1, n))
-    return Elements(zero_nn, zero_n, zero_nn, np.asarray(msg.xi)[None], np.asarray(msg.precision)[None],
-                    np.asarray(msg.log_scale)[None])
-
-
 def _suffix_status(el: Elements, tail: Gaussian) -> str | None:
     """``"definite"`` when every backward carry message ``x[1..T]`` is known to have a definite precision
     without testing them: the tail's is, and every section's own ``J`` is (tested on the elements, often one
@@ -270,7 +254,7 @@ def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, block: int, smoot
         t1 = min(t0 + block, T)
         el = block_elements(t0, t1)
         growth = []
-        pre = prefix_from(_source_element(carry, n), el, growth=growth)
+        pre = prefix_from(source_element(carry, n), el, growth=growth)
         if max(growth, default=0.0) > _GROWTH_LIMIT:
             raise _Declined(_grew(max(growth)), sequential=True)
         if mean is None:

@@ -19,6 +19,9 @@ from fgraph.model.graph import Graph
 from fgraph.messages.products import log_integral, marginal, product
 from fgraph.inference.schedule import Schedule, schedule as _schedule
 
+from .carry import suffix_to
+from .elements import sink_element
+from .guard import scan_inaccuracy
 from .model import _open_end
 from .schedule import _run_section, _sig, _tail_message
 from .sections import filtered, rts_gains, section_elements
@@ -145,14 +148,18 @@ class ChainPosterior:
                 raise ScheduleError("this chain run computed forward messages only (smooth=False)")
             try:
                 self._bwd = _dual_from_marginals(self._fwd, self._marg)
-            except NumericalError:  # a point-mass start: x[0]'s backward message from section 0 itself
-                later = _dual_from_marginals(self._fwd[1:], self._marg[1:])
-                cin, cout = self.chain.carry
-                f0, b1 = self.forward(0), later[0]
-                sched = self.schedule.full_schedule(_sig(f0), _sig(b1))
-                nodes = {n: node.at(0) for n, node in self.chain.section.nodes.items()}
-                b0 = _run_section(sched, nodes, {cin: f0, cout: b1})[_open_end(self.chain.section, cin)]
-                self._bwd = [b0] + [later[t] for t in range(self.chain.length)]
+            except NumericalError:
+                try:  # a point-mass start: x[0]'s backward message from section 0 itself
+                    later = _dual_from_marginals(self._fwd[1:], self._marg[1:])
+                except NumericalError:  # singular forward covariances later on
+                    self._bwd = _backward_by_suffix(self)
+                else:
+                    cin, cout = self.chain.carry
+                    f0, b1 = self.forward(0), later[0]
+                    sched = self.schedule.full_schedule(_sig(f0), _sig(b1))
+                    nodes = {n: node.at(0) for n, node in self.chain.section.nodes.items()}
+                    b0 = _run_section(sched, nodes, {cin: f0, cout: b1})[_open_end(self.chain.section, cin)]
+                    self._bwd = [b0] + [later[t] for t in range(self.chain.length)]
         return _pick(self._bwd, t)
 
     def marginal(self, edge: str | None = None, t: int | None = None) -> Gaussian:
@@ -361,12 +368,36 @@ def _concat(stack: Gaussian, last: Gaussian) -> Gaussian:
     return Gaussian("moments", cat(stack.mean, last.mean, 1), cat(stack.cov, last.cov, 2), None)
 
 
+#: The largest condition number of a forward covariance the dual pairs are read from the marginals with.
+_DUAL_CONDITION = 1e6
+
+
 def _dual_from_marginals(fwd: Gaussian, marg: Gaussian) -> Gaussian:
+    """The dual backward pairs ``W_tilde = V_f^-1 (V_f - V) V_f^-1``, ``xi_tilde = V_f^-1 (m_f - m)`` of
+    marginals ``marg`` and forward messages ``fwd``; NumericalError where a forward covariance is singular
+    or so ill-conditioned (condition number above :data:`_DUAL_CONDITION`) that the two solves by it would
+    lose the pair's accuracy; the marginals then do not determine it."""
     Vf = fwd.cov
+    w = np.linalg.eigvalsh(Vf)
+    if not np.all(w[..., 0] > w[..., -1] / _DUAL_CONDITION):
+        raise NumericalError("a forward covariance is singular or ill-conditioned: the marginals do not "
+                             "determine the dual pairs")
     xt = la.solve_vec(Vf, fwd.mean - marg.mean, "forward covariance")
     X = la.solve(Vf, Vf - marg.cov, "forward covariance")  # V_f^-1 (V_f - V)
     Wt = la.sym(la.T(la.solve(Vf, la.T(X), "forward covariance")))
     return Gaussian.dual(xt, Wt, fwd)
+
+
+def _backward_by_suffix(post: ChainPosterior) -> Gaussian:
+    """The backward messages on ``x[0..T]`` in canonical form by the suffix scan of the sections' elements
+    from the tail, checked against the section's rules like every scan (NumericalError where they miss)."""
+    ch = post.chain
+    suf = suffix_to(post.elements(), sink_element(post.tail_message.to("canonical"), ch.dim))
+    bwd = Gaussian("canonical", suf.eta, suf.J, suf.c)
+    why = scan_inaccuracy(ch, post.schedule, bwd=bwd)
+    if why is not None:
+        raise NumericalError(f"chain {ch.name!r}: the backward messages of singular forward covariances: {why}")
+    return bwd
 
 
 def _pick(msgs, t):
@@ -417,7 +448,11 @@ def _section_boundaries(post: ChainPosterior):
     T = post.chain.length
     fwd = _stack_gaussians(post._fwd[:-1]) if isinstance(post._fwd, list) else post._fwd[:T]
     if post._bwd is None and post._marg is not None:  # the carry-out boundaries only: t = 1..T
-        bwd = _dual_from_marginals(post._fwd[1:], post._marg[1:])
+        try:
+            bwd = _dual_from_marginals(post._fwd[1:], post._marg[1:])
+        except NumericalError:  # singular forward covariances: the backward messages themselves
+            post.backward()
+            bwd = _stack_gaussians(post._bwd[1:]) if isinstance(post._bwd, list) else post._bwd[1:]
     else:
         post.backward()
         bwd = _stack_gaussians(post._bwd[1:]) if isinstance(post._bwd, list) else post._bwd[1:]

@@ -645,3 +645,36 @@ def test_the_accuracy_check_reads_the_messages_not_the_model():
     bad = fg.Gaussian("moments", fwd.mean + 1e-6 * (np.arange(fwd.mean.shape[0]) == 30)[:, None], fwd.cov,
                       fwd.log_scale)
     assert forward_mismatch(chain, sched, bad) > 10 * TOLERANCE
+
+
+def _driven_chain(T: int = 25):
+    """A known start driven by a scalar input without process noise (x' = A x + B u, u ~ N(0, 1)), its
+    position observed: the forward covariance of x[1] has rank 1, the later ones are badly conditioned."""
+    sec = fg.Graph("driven section")
+    sec.matmul([[1.0, 0.1], [-0.2, 0.95]], "xa", "x", name="A")
+    sec.source("u", [0.0], [[1.0]], name="u")
+    sec.matmul([[0.0], [0.1]], "bu", "u", name="B")
+    sec.addition("xp", "xa", "bu", name="plus")
+    sec.measurement([[1.0, 0.0]], "x_next", "xp", "y", name="C")
+    sec.observe("y", fg.per_step(np.sin(np.arange(T))[:, None]), [[0.5]], name="obs")
+    head = fg.Graph("start")
+    head.clamp("x", [1.0, -0.5], name="x0")
+    return fg.Chain(sec, T, carry=("x", "x_next"), head=head)
+
+
+@pytest.mark.parametrize("method", ["sequential", "parallel"])
+def test_sections_of_a_chain_with_singular_forward_covariances_match_the_dense_reference(method):
+    """The section posteriors read after a scan whose marginals came out directly need backward messages,
+    which the marginals do not determine where a forward covariance is singular (or nearly): the run then
+    computes them, and every section edge matches dense conditioning of the unrolled graph."""
+    chain = _driven_chain()
+    post = fg.run(chain, method=method)
+    ref = DenseModel(chain.unroll())
+    ref.solve()
+    secs = post.sections()
+    for edge in ("xa", "xp", "bu"):
+        got = secs.marginal(edge)
+        for t in range(chain.length):
+            m, V = ref.marginal(f"{edge}[{t}]")
+            scale = 1.0 + np.max(np.abs(V)) + np.max(np.abs(m))
+            assert _close(got.mean[t], m, scale) and _close(got.cov[t], V, scale), f"{edge}[{t}] differs"
