@@ -87,6 +87,11 @@ class MeasurementBlock(Composite):
         self.matrix_label = label
         self.ranks = matrix_status(self.C)
 
+    def meaning(self) -> str:
+        """``=`` with a matrix branch, naming the branch's matrix."""
+        C = self.matrix_label
+        return f"measurement block (= with a matrix branch): out = in and branch = {C} in"
+
     def build(self, g) -> None:
         g.equality("in", "out", "c_in", name="eq")
         g.matmul(self.C, "branch", "c_in", name=self.matrix_label, label=self.matrix_label)
@@ -127,6 +132,10 @@ class InputBlock(Composite):
         self.matrix_label = label
         self.ranks = matrix_status(self.B)
 
+    def meaning(self) -> str:
+        """``+`` with a matrix branch, naming the branch's matrix."""
+        return f"input block (+ with a matrix branch): out = in1 + {self.matrix_label} in2"
+
     def build(self, g) -> None:
         g.matmul(self.B, "b_in2", "in2", name=self.matrix_label, label=self.matrix_label)
         g.addition("out", "in1", "b_in2", name="plus")
@@ -154,6 +163,9 @@ class Stack(Composite):
     """
 
     interfaces, outputs, kind, label = ("out", "in1", "in2"), ("out",), "stack", "[;]"
+
+    def meaning(self) -> str:
+        return "stack: out = [in1; in2], the two inputs one above the other"
 
     def without_offsets(self) -> "Node":
         return self  # no offsets

@@ -267,9 +267,22 @@ class Node:
         """
         return None
 
+    def meaning(self) -> str:
+        """The node function in one line, for tooltips and legends.
+
+        By default the first line of the node type's docstring (the first class below :class:`Node` and
+        ``Composite`` that has one), which states the node function; node types whose parameters change
+        what the node is (a clamp, a vague prior) say so themselves.
+        """
+        for cls in type(self).__mro__:
+            if cls.__name__ in ("Node", "Composite") or not cls.__dict__.get("__doc__"):
+                continue
+            return cls.__doc__.strip().splitlines()[0].replace("``", "").rstrip(".")
+        return self.kind
+
     def describe(self) -> str:
-        """One line for printing."""
-        return f"{self.kind} {self.label}"
+        """One line for printing and tooltips: kind, label and what the node means."""
+        return f"{self.kind} {self.label}: {self.meaning()}"
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name!r}>"
@@ -367,6 +380,11 @@ class MatMul(Node):
     def dims(self) -> dict:
         return {"out": self.A.shape[-2], "in": self.A.shape[-1]}
 
+    def meaning(self) -> str:
+        """``out = <label> in`` with the matrix's shape."""
+        m, n = self.A.shape[-2:]
+        return f"matrix multiplication out = {self.label} in ({self.label} is {m}x{n})"
+
     def factor(self, dims: dict) -> Factor:
         """``out - A in = 0``."""
         return Factor([{"out": np.eye(self.A.shape[-2]), "in": -self.A}])
@@ -431,6 +449,16 @@ class Source(Node):
         dim : int
         """
         return cls(precision=np.zeros((dim, dim)))
+
+    @property
+    def is_vague(self) -> bool:
+        """True for a vague prior: zero precision, a flat (improper) density."""
+        return self.status == "zero" and self.message.form == "canonical"
+
+    def meaning(self) -> str:
+        if self.is_vague:
+            return "vague prior on out: zero precision, a flat (improper) density"
+        return "Gaussian source (prior): out ~ N(mean, cov)"
 
     def dims(self) -> dict:
         return {"out": self.message.dim}
@@ -519,6 +547,11 @@ class Observation(Node):
                 check_batch("the observation", value=value.shape[:-1], cov=cov.shape[:-2])
             self.message = Gaussian.moments(value, cov, check=False)
         self.clamped = self.message.form == "moments" and self.status == "zero"
+
+    def meaning(self) -> str:
+        if self.clamped:
+            return "clamp: in fixed exactly at the value, delta(in - value)"
+        return "observation of in with Gaussian noise, N(value; in, cov)"
 
     def dims(self) -> dict:
         return {"in": self.message.dim}

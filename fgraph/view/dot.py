@@ -20,7 +20,7 @@ from fgraph.model.nodes import Addition, Equality, MatMul, Observation, Source
 
 from fgraph.view.values import CURRENT_FILL, summarize
 
-__all__ = ["find_sections"]
+__all__ = ["find_sections", "highlight_rows", "FORM_ROWS"]
 
 _SECTION_COLOR = "#D9D9D9"
 _AUTO_COMPACT_SECTIONS = 30  # compact=None elides sections of chains longer than this
@@ -208,7 +208,7 @@ def _walk(g: Graph, prefix: str, cpath: tuple, collapse, model: _Model, terminal
 def _factor_attrs(leaf: _Leaf, show_names: bool) -> dict:
     node = leaf.node
     kind = node.kind
-    tip = f"{leaf.full}: {node.describe()}"
+    tip = f"{leaf.full}: {node.meaning()}"
     attrs = {"id": f"factor:{leaf.full}", "class": f"factor {_css(kind)}", "tooltip": tip}
     name_line = [leaf.full.rsplit("/", 1)[-1]] if show_names else []
     if isinstance(node, Observation):
@@ -228,7 +228,7 @@ def _factor_attrs(leaf: _Leaf, show_names: bool) -> dict:
         return attrs
     if isinstance(node, Source):
         attrs["class"] += " source"
-        if node.status == "zero" and node.message.form == "canonical":
+        if node.is_vague:
             # a vague (improper, flat) prior: "1" in a dashed box, against the proper source's "N"
             attrs["class"] += " vague"
             attrs.update(shape="box", style="dashed", label=_Raw(_label(["\u221d1"] + name_line)), height=0.36,
@@ -455,54 +455,89 @@ def _html(text: str) -> str:
     return str(text).replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
 
 
-def _legend_rows(model: _Model, messages: bool, forward: str, backward: str) -> list:
-    """``(glyph, meaning)`` rows for what the drawing shows (glyphs as HTML-like label text)."""
+def _legend_rows(model: _Model, messages: bool, forward: str, backward: str, extras=()) -> list:
+    """``(glyph, meaning)`` rows for what the drawing shows (glyphs as HTML-like label text).
+
+    The glyphs come from the nodes drawn; ``extras`` are further ``(glyph, meaning)`` rows (the states of a
+    highlighted step, the parametrisation labels), placed after the message colours.
+    """
     rows = []
     if messages:
-        rows.append((f'<FONT COLOR="{forward}">&#8594; k</FONT>', "forward message number k"))
+        rows.append((f'<FONT COLOR="{forward}">&#8594; k</FONT>', "forward message number k (schedule order)"))
         rows.append((f'<FONT COLOR="{backward}">&#8594; k</FONT>', "backward message number k"))
+    rows += list(extras)
     rows.append(("x (n)", "variable x of dimension n (an edge)"))
-    seen = []
+    if any("#" in link.label for link in model.links):
+        rows.append(("x#2", "copy 2 of x, made by an automatic = node"))
+    seen, matrices = [], []
     for leaf in model.leaves.values():
         node = leaf.node
         if isinstance(node, Observation):
             key = ("&#9632;", "clamp: the variable fixed exactly") if node.clamped else \
                   ("&#9633;", "observation with noise")
         elif isinstance(node, Source):
-            vague = node.status == "zero" and node.message.form == "canonical"
-            key = ("&#8733;1 (dashed)", "vague prior (flat, improper)") if vague else ("N", "Gaussian source (prior)")
+            key = ("&#8733;1 (dashed)", "vague prior (flat, improper)") if node.is_vague else \
+                  ("N", "Gaussian source (prior)")
         elif isinstance(node, Equality):
             key = ("=", "equality: copies of one variable")
         elif isinstance(node, Addition):
             key = (_html(node.label), "sum" if node.label == "+" else "difference")
         elif isinstance(node, MeasurementBlock):
-            key = ("=|C", "measurement block: = with a matrix branch C")
+            key = ("=|C", "measurement block: = with a matrix branch (branch = C in)")
         elif isinstance(node, InputBlock):
-            key = ("+|B", "input block: + with a matrix branch B")
+            key = ("+|B", "input block: + with a matrix branch (out = in1 + B in2)")
         elif isinstance(node, Stack):
             key = ("[;]", "stack: out = [in1; in2]")
         elif isinstance(node, MatMul):
-            key = ("A", "matrix: out = A in (its label)")
+            if node.label not in matrices:
+                matrices.append(node.label)
+            key = ("A", "matrix: out = A in")
         elif isinstance(node, Composite):
             key = ("double box", "composite node: a sub-graph drawn as one box")
         else:
-            key = (_html(node.label), _html(node.describe()))
+            key = (_html(node.label), _html(node.meaning()))
         if key not in seen:
             seen.append(key)
-    return rows + seen
+    if matrices:  # the matrices' own labels, a block matrix [A B] read as one matrix
+        shown = ", ".join(_html(m) for m in matrices[:4]) + (", ..." if len(matrices) > 4 else "")
+        text = "matrix M: out = M in" + ("; [A B] is A and B side by side" if any(" " in m and m.startswith("[")
+                                                                              for m in matrices) else "")
+        seen[seen.index(("A", "matrix: out = A in"))] = (shown, text)
+    rows += seen
+    rows.append(("(hover)", "a node's or message's tooltip says what it is"))
+    return rows
+
+
+def highlight_rows(current: str, consumed: str, pending: str) -> list:
+    """``(glyph, meaning)`` rows for the states of a highlighted step."""
+    return [("<B>&#8594; k</B> (thick)", "the current message"),
+            (f'<FONT COLOR="{consumed}">&#8594; k</FONT>', "the messages it is computed from"),
+            (f'<FONT COLOR="{pending}">&#8594; k</FONT> (dotted)', "messages not computed yet"),
+            (f'<FONT COLOR="{current}">&#9632;</FONT>', "the node that computes it")]
+
+
+#: Legend rows of the parametrisation labels (``to_dot(show_forms=True)``).
+FORM_ROWS = [("moments", "the message in mean and covariance"),
+             ("canonical", "the message in precision-weighted mean and precision"),
+             ("x2: a-&gt;b", "the input on interface x2 converted from form a to form b first")]
 
 
 def legend_lines(model: _Model, messages: bool, forward: str, backward: str, font: str,
-                 pos: str | None = None) -> list:
-    """DOT statements of the legend: a cluster with one table node, ``id="legend"`` (pinned at ``pos``)."""
+                 pos: str | None = None, extras=()) -> list:
+    """DOT statements of the legend: a cluster with one table node, ``id="legend"`` (pinned at ``pos``).
+
+    The word "legend" heads the table rather than labelling the cluster: neato, which lays out pinned
+    drawings, draws a cluster's label over its contents.
+    """
     rows = "".join(f'<TR><TD ALIGN="RIGHT">{g}</TD><TD ALIGN="LEFT">{m}</TD></TR>'
-                   for g, m in _legend_rows(model, messages, forward, backward))
-    table = f'<<TABLE BORDER="0" CELLBORDER="0" CELLSPACING="1">{rows}</TABLE>>'
+                   for g, m in _legend_rows(model, messages, forward, backward, extras))
+    head = '<TR><TD COLSPAN="2"><B>legend</B></TD></TR>'
+    table = f'<<TABLE BORDER="0" CELLBORDER="0" CELLSPACING="1">{head}{rows}</TABLE>>'
     node = {"shape": "plaintext", "label": _Raw(table), "fontsize": 9, "fontname": font, "id": "legend-table"}
     if pos is not None:
         node["pos"] = pos
     return ["  subgraph \"cluster_legend\" " + "{",
-            "    " + _attrs({"id": "legend", "class": "legend", "label": "legend", "fontsize": 9,
+            "    " + _attrs({"id": "legend", "class": "legend", "label": "", "fontsize": 9,
                              "color": "#BBBBBB", "style": "rounded"}).replace("[", "graph [", 1) + ";",
             "    " + _q("legend") + " " + _attrs(node) + ";",
             "  }"]

@@ -79,10 +79,12 @@ from fgraph.view.dot import (
     _Raw,
     _spine,
     _top,
+    FORM_ROWS,
     find_sections,
+    highlight_rows,
     legend_lines,
 )
-from fgraph.view.values import BACKWARD_COLOR, CONSUMED_COLOR, FORWARD_COLOR, PENDING_COLOR
+from fgraph.view.values import BACKWARD_COLOR, CONSUMED_COLOR, CURRENT_FILL, FORWARD_COLOR, PENDING_COLOR
 
 __all__ = [
     "as_graph",
@@ -443,7 +445,11 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
                 attrs["arrowtail"] = attrs.pop("arrowhead")
             out.append(f"  {_q(tail)} -> {_q(head)} {_attrs(attrs)};")
     if legend:
-        out += legend_lines(model, schedule is not None, FORWARD_COLOR, BACKWARD_COLOR, _FONT, legend_pin)
+        extras = highlight_rows(CURRENT_FILL, CONSUMED_COLOR, PENDING_COLOR) if states else []
+        if show_forms and schedule is not None:
+            extras += FORM_ROWS
+        out += legend_lines(model, schedule is not None, FORWARD_COLOR, BACKWARD_COLOR, _FONT, legend_pin,
+                            extras)
     out.append("}")
     return "\n".join(out) + "\n"
 
