@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import importlib.util
 import io
+import json
+import re
 import shutil
 from pathlib import Path
 
@@ -25,6 +27,7 @@ from i2c.duality import (
     table_markdown,
 )
 from i2c.duality_views import MAX_WIDTH, draw_side_by_side, matched_messages, plain_dot, save_paired_steps
+from tests.fgraph.test_animate import browser  # noqa: F401 (the headless Chromium fixture)
 from tests.i2c.test_lqr import assert_rel, random_problem, riccati
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -140,7 +143,7 @@ def test_duality_example_runs(tmp_path, capsys):
     assert Path(res["figure"]).stat().st_size > 1000
     assert "## LQR step t = 7" in Path(res["files"]["table"]).read_text()
     if shutil.which("dot"):
-        assert "class='frame'" in Path(res["files"]["steps"]).read_text()
+        assert 'id="step-data"' in Path(res["files"]["steps"]).read_text()
 
 
 def test_matched_messages_carry_the_same_matrix():
@@ -151,9 +154,15 @@ def test_matched_messages_carry_the_same_matrix():
     for t in (0, 3, T - 1):
         k_lqr, k_dual = matched_messages(d, t)
         entry = d.lqr.posterior.schedule.entries[k_lqr - 1]  # the value message (see LQRGraph.value)
-        assert d.dual.x[T - t] == fg.schedule(d.dual.graph).entries[k_dual - 1].edge
+        dual_entry = fg.schedule(d.dual.graph).entries[k_dual - 1]
+        assert dual_entry.edge == d.dual.kalman.predicted[T - t] and dual_entry.direction == "forward"
         prec = d.lqr.posterior.message(entry.node, entry.interface).to("canonical").precision / d.lqr.graph.alpha
         assert_rel(prec, riccati(p)[2][t], 1e-9)
+        # the dual message itself, run on the dual graph, has the covariance P_t (the predicted, not the
+        # filtered density: the forward message on x[T-t] comes after the measurement)
+        dual_post = fg.run(d.dual.graph, fg.schedule(d.dual.graph))
+        cov = dual_post.message(dual_entry.node, dual_entry.interface).to("moments").cov
+        assert_rel(cov, riccati(p)[2][t], 1e-9)
 
 
 def test_the_paired_step_through_and_the_markdown_table(tmp_path):
@@ -165,5 +174,50 @@ def test_the_paired_step_through_and_the_markdown_table(tmp_path):
         assert len(line) <= 100
     if shutil.which("dot"):
         page = save_paired_steps(d, tmp_path / "paired.html").read_text()
-        assert page.count("class='frame'") == p.horizon and page.count("<svg") == 2 * p.horizon
-        assert "LQR step t = 0" in page and "Pi_4" in page
+        # one drawing per graph, the steps as data: the page grows with the horizon, not with its square
+        assert page.count("<svg") == 2
+        steps = json.loads(re.search(r'<script id="step-data" type="application/json">(.*?)</script>', page,
+                                     re.S).group(1))
+        assert [s["t"] for s in steps] == list(range(p.horizon - 1, -1, -1))
+        for s in steps:
+            assert (s["lqr"]["index"], s["dual"]["index"]) == matched_messages(d, s["t"])
+            assert f"P_{s['t']}" in s["values"] and f"Pi_{p.horizon - s['t']}" in s["values"]
+            assert f"LQR gain K_{s['t']}" in s["values"]
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(shutil.which("dot") is None, reason="Graphviz dot is not installed")
+def test_the_paired_page_highlights_both_matched_messages_in_view_at_every_step(browser, tmp_path):
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    p = random_problem(3, 2, 1, 5, False)
+    d = duality(p)
+    page = save_paired_steps(d, tmp_path / "paired.html")
+    browser.get(page.resolve().as_uri())
+    WebDriverWait(browser, 30).until(lambda b: b.find_element(By.TAG_NAME, "body").get_attribute("data-ready"))
+    state = """
+      var out = [];
+      ["lqr-pane", "dual-pane"].forEach(function (id) {
+        var pane = document.getElementById(id), cur = pane.querySelectorAll("g.message.current");
+        var b = cur.length ? cur[0].getBoundingClientRect() : null, c = pane.getBoundingClientRect();
+        out.push({n: cur.length, id: cur.length ? cur[0].id : null,
+                  inside: b !== null && b.left >= c.left && b.right <= c.right && b.top >= c.top
+                          && b.bottom <= c.bottom,
+                  active: pane.querySelectorAll("g.factor.active").length});
+      });
+      return {panes: out, step: document.body.dataset.step, values: document.getElementById("values").textContent};
+    """
+    T = p.horizon
+    for i, t in enumerate(range(T - 1, -1, -1)):
+        if i:
+            browser.find_element(By.ID, "next").click()
+        st = browser.execute_script(state)
+        k_lqr, k_dual = matched_messages(d, t)
+        assert st["step"] == str(t)
+        assert [q["id"] for q in st["panes"]] == [f"msg:{k_lqr}", f"msg:{k_dual}"]
+        assert all(q["n"] == 1 and q["inside"] and q["active"] == 1 for q in st["panes"]), st
+        assert f"P_{t}" in st["values"] and f"Pi_{T - t}" in st["values"]
+    browser.find_element(By.ID, "zoom-in").click()
+    st = browser.execute_script(state)
+    assert all(q["inside"] for q in st["panes"]), st  # zooming keeps the highlighted messages in view
