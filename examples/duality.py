@@ -11,7 +11,8 @@ the matrices they compute are the same. Then the correspondence table, with numb
   backward message on ``x_t`` beside the dual filter's forward message on ``xd_{T-t}``, with both matrices;
 * ``duality_table.md``: the correspondence table at three steps, with values;
 * ``duality_recursions.png``: the value matrix P_t from the LQR graph and the predicted covariance of the
-  dual filter at step T - t, and the LQR gain next to minus the transposed Kalman gain times A.
+  dual filter at step T - t, the LQR gain next to minus the transposed Kalman gain times A, and beside them
+  the residuals of the two pairs at every step (round-off, at machine precision).
 
 Run it with ``python examples/duality.py [--out DIR]`` (default ``out/examples/duality``); it takes seconds
 and needs no display.
@@ -45,8 +46,8 @@ def _figure(d, path: Path) -> None:
 
     T = d.problem.horizon
     t = np.arange(T + 1)
-    fig = Figure(figsize=(10, 4), layout="constrained")
-    ax1, ax2 = fig.subplots(1, 2)
+    fig = Figure(figsize=(14, 4.2), layout="constrained")
+    ax1, ax2, ax3 = fig.subplots(1, 3, gridspec_kw={"width_ratios": [1.1, 1.1, 0.9]})
     for (i, j), c in zip([(0, 0), (0, 1), (1, 1)], ["C0", "C1", "C2"]):
         ax1.plot(t, d.P[:, i, j], "-", color=c, lw=3, alpha=0.5, label=f"LQR graph: P_t[{i},{j}]")
         ax1.plot(t, d.P_dual[:, i, j], "k--", lw=1, label="dual filter: Pi_{T-t}" if i + j == 0 else None)
@@ -60,6 +61,18 @@ def _figure(d, path: Path) -> None:
     ax2.set_xlabel("LQR time t")
     ax2.set_title("feedback gain = -(Kalman gain)' A")
     ax2.legend(fontsize=8)
+    # the residuals: the curves coincide, so how far apart they are is only visible on a log scale
+    eps = np.finfo(float).eps
+    rP = np.abs(d.P - d.P_dual).max(axis=(1, 2)) / np.abs(d.P).max()
+    rK = np.abs(d.K - d.K_dual).max(axis=(1, 2)) / np.abs(d.K).max()
+    ax3.semilogy(t, np.maximum(rP, eps / 10), "o-", ms=3, label="value matrix P_t vs Pi_{T-t}")
+    ax3.semilogy(t[:-1], np.maximum(rK, eps / 10), "s-", ms=3, label="gain K_t vs -L' A")
+    ax3.axhline(eps, color="0.5", lw=0.8, ls=":")
+    ax3.text(0, eps * 1.5, "machine epsilon", fontsize=8, color="0.4")
+    ax3.set_ylim(eps / 20, max(1e-12, 10 * max(rP.max(), rK.max())))
+    ax3.set_xlabel("LQR time t (exact zeros drawn at eps / 10)")
+    ax3.set_title("residual (largest entry, relative)")
+    ax3.legend(fontsize=8, loc="upper right")
     fig.savefig(path, dpi=110)
 
 

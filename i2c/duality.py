@@ -298,7 +298,8 @@ def correspondence_table(d: Duality, t: int = 0) -> list:
         Correspondence("linear term", "p_t", "-(precision-weighted mean of the backward message on x_t) / alpha",
                        "none (the covariance recursion does not see goals or affine terms)", d.lqr.p[t], None),
         Correspondence("time", "t = 0 .. T (backward pass)", "backward messages, x_T to x_0",
-                       "k = T - t (forward pass, xd_0 to xd_T)", None, None),
+                       "forward pass, xd_0 to xd_T: state xd_k is x_{T-k}, step k uses A_t, B_t of t = T-1-k",
+                       None, None),
     ]
 
 
@@ -329,6 +330,11 @@ def format_table(rows, *, values: bool = True) -> str:
     return "\n".join(out)
 
 
+def _md(text) -> str:
+    """A Markdown table cell: a ``|`` inside it would end the cell."""
+    return str(text).replace("|", "\\|")
+
+
 def table_markdown(d: Duality, steps=None) -> str:
     """The correspondence table (:func:`correspondence_table`) at several steps, as Markdown.
 
@@ -349,29 +355,48 @@ def table_markdown(d: Duality, steps=None) -> str:
     out = ["# LQR and its dual Kalman filter: the correspondence (Watson et al. 2019, Table 1)", "",
            f"Problem: n = {d.problem.n}, m = {d.problem.m}, T = {T}. Largest relative differences over all steps: "
            f"value matrix {d.max_rel_diff_P:.2e}, gain {d.max_rel_diff_K:.2e}, control precision "
-           f"{d.max_rel_diff_S:.2e}.", ""]
+           f"{d.max_rel_diff_S:.2e}.", "",
+           "LQR step t pairs with dual step k = T-1-t (its matrices A_t', B_t', Q_t, R_t) and with the dual "
+           "state xd_{T-t} (the value matrix P_t is the predicted covariance of xd_{T-t}).", ""]
     for t in steps:
-        out += [f"## LQR step t = {t} (dual step k = {T - 1 - t})", "",
+        out += [f"## LQR step t = {t} (dual step k = {T - 1 - t}, dual state xd_{T - t})", "",
                 "| quantity | LQR | LQR factor graph | dual Kalman graph | LQR value | dual value | max abs diff |",
                 "| --- | --- | --- | --- | --- | --- | --- |"]
         for r in correspondence_table(d, t):
             diff = r.max_abs_diff
-            out.append(f"| {r.name} | {r.lqr} | {r.lqr_graph} | {r.dual_graph} | {_fmt(r.lqr_value)} | "
-                       f"{_fmt(r.dual_value)} | {'-' if diff is None else f'{diff:.2e}'} |")
+            cells = [r.name, r.lqr, r.lqr_graph, r.dual_graph, _fmt(r.lqr_value), _fmt(r.dual_value),
+                     "-" if diff is None else f"{diff:.2e}"]
+            out.append("| " + " | ".join(_md(c) for c in cells) + " |")
         out.append("")
     return "\n".join(out)
 
 
+def _cell_lines(v) -> list:
+    """A value as lines: one per row of a matrix, so that nothing is cut off."""
+    if v is None:
+        return ["-"]
+    a = np.asarray(v, float)
+    if a.ndim < 2 or a.size > 36:
+        return [_fmt(v)]
+    text = np.array2string(a, precision=4, suppress_small=False, separator=", ")
+    return [line.strip() for line in text.splitlines()]
+
+
 def format_values(rows, width: int = 100) -> str:
     """The values of :class:`Correspondence` rows in at most ``width`` columns: quantity, LQR value, dual
-    value, largest difference (the descriptions are in :func:`table_markdown`)."""
+    value, largest difference (the descriptions are in :func:`table_markdown`). A matrix takes one line per
+    row; a value wider than its column is cut with an ellipsis."""
     lines = []
     for r in rows:
         if r.lqr_value is None and r.dual_value is None:
             continue
         diff = r.max_abs_diff
-        cells = [r.name, _fmt(r.lqr_value), _fmt(r.dual_value), "-" if diff is None else f"{diff:.1e}"]
-        lines.append(cells)
+        left, right = _cell_lines(r.lqr_value), _cell_lines(r.dual_value)
+        for i in range(max(len(left), len(right))):
+            first = i == 0
+            lines.append([r.name if first else "", left[i] if i < len(left) else "",
+                          right[i] if i < len(right) else "",
+                          ("-" if diff is None else f"{diff:.1e}") if first else ""])
     room = (width - 3 * 3 - 9 - 18) // 2  # three separators, the difference and the quantity columns
     head = ["quantity", "LQR value", "dual value", "max|diff|"]
 
@@ -380,6 +405,6 @@ def format_values(rows, width: int = 100) -> str:
 
     lines = [[cut(c[0], 18), cut(c[1], room), cut(c[2], room), c[3]] for c in lines]
     widths = [max(len(x[i]) for x in [head] + lines) for i in range(4)]
-    out = [" | ".join(h.ljust(w) for h, w in zip(head, widths)), "-+-".join("-" * w for w in widths)]
-    out += [" | ".join(c.ljust(w) for c, w in zip(line, widths)) for line in lines]
+    out = [" | ".join(h.ljust(w) for h, w in zip(head, widths)).rstrip(), "-+-".join("-" * w for w in widths)]
+    out += [" | ".join(c.ljust(w) for c, w in zip(line, widths)).rstrip() for line in lines]
     return "\n".join(out)

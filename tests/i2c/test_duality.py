@@ -170,8 +170,14 @@ def test_the_paired_step_through_and_the_markdown_table(tmp_path):
     d = duality(p)
     md = table_markdown(d)
     assert md.count("## LQR step t =") == 3 and "| value matrix |" in md
-    for line in format_values(correspondence_table(d, 1)).splitlines():
-        assert len(line) <= 100
+    rows = [line for line in md.splitlines() if line.startswith("| ")]
+    assert len(rows) == 3 * (len(correspondence_table(d, 1)) + 2)  # with the header and its rule
+    for line in rows:  # seven cells each: the | of p(u_t | x_t) is escaped, not a cell border
+        assert len(re.split(r"(?<!\\)\|", line)) == 9, line
+    text = format_values(correspondence_table(d, 1))
+    assert all(len(line) <= 100 for line in text.splitlines()) and "\u2026" not in text  # nothing cut off
+    P1 = np.array2string(d.P[1], precision=4, separator=", ").splitlines()
+    assert all(row.strip() in text for row in P1)  # the value matrix, row by row
     if shutil.which("dot"):
         page = save_paired_steps(d, tmp_path / "paired.html").read_text()
         # one drawing per graph, the steps as data: the page grows with the horizon, not with its square
