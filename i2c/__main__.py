@@ -13,7 +13,7 @@ compares it with iLQR on the same task. It writes into ``--out`` (default ``out/
 * ``controller.npz``: ``K``, ``k``, ``Sigma_k`` and the planned trajectory.
 
 ``--task lqr`` runs the linear LQR-equivalence problem of the paper's Appendix C.1 instead (Figure 3).
-The last line printed is one JSON object with the figures. The experiments of :mod:`i2c.experiments`
+The last line printed is one JSON object with the results. The experiments of :mod:`i2c.experiments`
 (``lqr-equivalence``, ``table2``, ``mpc``, ``sweep``) are commands here too. Bad input ends in one line
 ``error: ...`` on stderr and exit status 2 (:mod:`fgraph.cli`).
 """
@@ -27,6 +27,7 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+import argparse  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -66,6 +67,7 @@ def demo(task: str = "pendulum", *, iterations: int | None = None, variant: str 
         "evaluated_mean": float(ro.costs.mean()), "evaluated_std": float(ro.costs.std()),
         "ratio": float(ro.costs.mean() / res.final_cost), "seconds": elapsed,
         "seconds_per_iteration": res.seconds_per_iteration, "final_state": [float(v) for v in res.x_mean[-1]],
+        "goal": [float(v) for v in env.x_goal], "swung_up": _swung_up(env, res.x_mean),
     }
     curves = {"I2C": res.predicted_cost}
     base = None
@@ -73,7 +75,7 @@ def demo(task: str = "pendulum", *, iterations: int | None = None, variant: str 
         base = ilqr(env, iterations=iterations, seed=seed, progress=True)
         bro = env.rollout(base.K, base.k, trials=trials, seed=seed)
         summary.update(ilqr_predicted_cost=float(base.predicted_cost), ilqr_evaluated_mean=float(bro.costs.mean()),
-                       ilqr_final_state=[float(v) for v in base.xs[-1]])
+                       ilqr_final_state=[float(v) for v in base.xs[-1]], ilqr_swung_up=_swung_up(env, base.xs))
         curves["iLQR"] = base.costs
     # figures
     t = np.arange(env.horizon + 1)
@@ -96,6 +98,14 @@ def demo(task: str = "pendulum", *, iterations: int | None = None, variant: str 
     return summary
 
 
+def _swung_up(env, xs):
+    """Whether a planned trajectory swings up and stays up (:func:`i2c.table2.swung_up`), None off the tasks
+    it knows."""
+    from i2c.table2 import POLES, swung_up
+
+    return bool(swung_up(env, xs)) if env.name in POLES else None
+
+
 def _section_schedule(ic):
     """The full schedule of one section of the I2C chain (boundary messages as in a run)."""
     import fgraph as fg
@@ -111,6 +121,12 @@ def _labels(env) -> list:
             "double_cartpole": ["x", "theta1", "theta2", "x dot", "theta1 dot", "theta2 dot"]}[env.name]
 
 
+def _demo_description() -> str:
+    """The module docstring's account of the demo, with the list of files it writes (plain text)."""
+    parts = __doc__.split("\n\n")
+    return "\n\n".join(parts[1:4]).replace("``", "").replace(":mod:", "").replace("`", "")
+
+
 def build_parser() -> cli.Parser:
     """The parser of ``python -m i2c``: ``demo``, and the experiments of :mod:`i2c.experiments`."""
     from i2c import experiments
@@ -118,7 +134,7 @@ def build_parser() -> cli.Parser:
     parser = cli.Parser(prog="python -m i2c", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="command")
     p = sub.add_parser("demo", help="I2C on a swing-up (default: the pendulum), with figures",
-                       description=__doc__.split("\n\n")[1])
+                       description=_demo_description(), formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", choices=TASKS, default="pendulum", help="task (default %(default)s)")
     p.add_argument("--iterations", type=cli.positive_int, default=None, help="EM iterations (default: the paper's)")
     p.add_argument("--variant", choices=("paper", "corrected"), default="paper", help="model variant")
@@ -126,7 +142,8 @@ def build_parser() -> cli.Parser:
                    help="noisy evaluation rollouts (default %(default)s)")
     p.add_argument("--no-baseline", action="store_true", help="skip the iLQR comparison")
     p.add_argument("--seed", type=cli.nonnegative_int, default=0,
-                   help="seed of the noisy evaluation rollouts (default %(default)s)")
+                   help="random seed of the starts (I2C's initial input prior means, iLQR's initial inputs) "
+                        "and of the noisy evaluation rollouts (default %(default)s)")
     p.add_argument("--out", default="out/demo", help="output folder (default %(default)s)")
     p.set_defaults(func=_run_demo)
     for add in experiments.COMMANDS:
@@ -151,13 +168,23 @@ def _run_demo(args) -> int:
         print(f"  predicted cost        {r['predicted_cost']:12.1f}")
         print(f"  evaluated (noisy sim) {r['evaluated_mean']:12.1f} +- {r['evaluated_std']:.2f}  "
               f"(ratio {r['ratio']:.3f})")
+        goal = np.round(r["goal"], 3).tolist()
+        print(f"  I2C's plan ends at {np.round(r['final_state'], 3).tolist()} (goal {goal}): "
+              f"{_up_words(r['swung_up'])}")
         if "ilqr_predicted_cost" in r:
             print(f"  iLQR with the same iteration budget: predicted {r['ilqr_predicted_cost']:.1f}, evaluated "
-                  f"{r['ilqr_evaluated_mean']:.1f}, final state {np.round(r['ilqr_final_state'], 3).tolist()} "
-                  f"(compare with the goal: a plan that ends away from it did not swing up within the budget)")
-        print(f"  I2C's final state {np.round(r['final_state'], 3).tolist()}; figures in {args.out}")
+                  f"{r['ilqr_evaluated_mean']:.1f}")
+            print(f"  iLQR's plan ends at {np.round(r['ilqr_final_state'], 3).tolist()}: "
+                  f"{_up_words(r['ilqr_swung_up'])}")
+        print(f"  figures in {args.out}")
     print(json.dumps(r))
     return 0
+
+
+def _up_words(up) -> str:
+    if up is None:
+        return "no swing-up criterion for this task"
+    return "swings up and stays up" if up else "does NOT swing up within its iteration budget"
 
 
 if __name__ == "__main__":

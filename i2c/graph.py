@@ -19,13 +19,13 @@ I2C only has to supply the linearisation. :func:`i2c_graph` builds the graph in 
         u_t ----'               |                        |
                                sc_t --[E F]-- c_t --obs  w_t = N(a_t, Sigma_eta_t)
 
-    It is a tree even for a joint cost (``z = E x + F u`` with ``E' Theta F != 0``), whereas the seed's
-    Figure 2, which sums an ``E x`` branch and an ``F u`` branch into one ``z``, has a cycle. The
+    It is a tree even for a joint cost (``z = E x + F u`` with ``E' Theta F != 0``), whereas Figure 2 of
+    Watson et al. (2019), which sums an ``E x`` branch and an ``F u`` branch into one ``z``, has a cycle. The
     controller ``p(u_t | x_t)`` is read at the stack node; the forward message on ``sd_t`` is the
     *filtered* joint of ``(x_t, u_t)`` (after the cost innovation).
 
 ``"factorised"`` (separable costs, ``E_t' Theta_t F_t = 0``)
-    The seed's Figure 2 without its cycle, with its intermediate variables as edges: ``x_t`` passes an
+    Figure 2 of Watson et al. (2019) without its cycle, with its intermediate variables as edges: ``x_t`` passes an
     equality node with the state cost branch ``E_t x_t`` to ``x'_t`` (edge ``xf_t``), then
     ``x''_t = A_t x'_t`` (``xa_t``), ``x'''_t = x''_t + w_t`` (``xp_t``); ``u_t`` passes the input cost
     branch ``F_t u_t`` to ``u'_t`` (``uf_t``), ``u''_t = B_t u'_t`` (``ub_t``), and

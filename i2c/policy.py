@@ -289,8 +289,8 @@ class TurnOffFactors:
 
 def _need_factorised(graph):
     if getattr(graph, "layout", None) != "factorised":
-        raise GraphError("Gamma and Psi live on the intermediate edges x'''_t and u''_t of the seed's Figure 2: "
-                         "build the graph with layout='factorised'")
+        raise GraphError("Gamma and Psi live on the intermediate edges x'''_t and u''_t of Figure 2 of Watson et al. "
+                         "(2019): build the graph with layout='factorised'")
 
 
 def turn_off_factors(graph, post) -> TurnOffFactors:

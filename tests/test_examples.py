@@ -49,6 +49,8 @@ def test_demo_figures_fit(task, tmp_path):
     proc = subprocess.run(cmd, check=False, cwd=EXAMPLES.parent, env=env, capture_output=True, text=True,
                           timeout=900)
     assert proc.returncode == 0, f"demo --task {task} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    if task == "pendulum":  # it says whether the plan swings up (two iterations cannot)
+        assert "I2C's plan ends at" in proc.stdout and "does NOT swing up within its iteration budget" in proc.stdout
     figures = [p for p in out.rglob("*") if p.suffix.lower() in FIGURES]
     assert figures
     assert [p for f in figures for p in figure_problems(f)] == []

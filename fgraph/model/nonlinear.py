@@ -247,3 +247,9 @@ class Nonlinear(Composite):
     def describe(self) -> str:
         state = "linearised" if self.is_linearized else str(self.approximation)
         return f"nonlinear {self.label} ({state})"
+
+    def meaning(self) -> str:
+        """``out = f(in1, ..., ink)`` with the label as ``f`` and how it is approximated."""
+        state = "linearised" if self.is_linearized else str(self.approximation)
+        ins = ", ".join(self.interfaces[1:])
+        return f"nonlinear function out = {self.label}({ins}), Gaussian approximation: {state}"

@@ -17,6 +17,7 @@ from fgraph.model.graph import Graph
 from fgraph.model.composites import Composite, InputBlock, MeasurementBlock, Stack
 from fgraph.model.graph import inside
 from fgraph.model.nodes import Addition, Equality, MatMul, Observation, Source
+from fgraph.model.nonlinear import Nonlinear
 
 from fgraph.view.values import CURRENT_FILL, summarize
 
@@ -492,6 +493,8 @@ def _legend_rows(model: _Model, messages: bool, forward: str, backward: str, ext
             if node.label not in matrices:
                 matrices.append(node.label)
             key = ("A", "matrix: out = A in")
+        elif isinstance(node, Nonlinear):
+            key = (_html(node.label), f"nonlinear function: out = {_html(node.label)}(in), approximated")
         elif isinstance(node, Composite):
             key = ("double box", "composite node: a sub-graph drawn as one box")
         else:

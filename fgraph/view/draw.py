@@ -446,8 +446,8 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
             out.append(f"  {_q(tail)} -> {_q(head)} {_attrs(attrs)};")
     if legend:
         extras = highlight_rows(CURRENT_FILL, CONSUMED_COLOR, PENDING_COLOR) if states else []
-        if show_forms and schedule is not None:
-            extras += FORM_ROWS
+        if show_forms and schedule is not None:  # the conversion row only where a label shows one
+            extras += FORM_ROWS[:2] + [r for r in FORM_ROWS[2:] if any(e.conversions for e in schedule.entries)]
         out += legend_lines(model, schedule is not None, FORWARD_COLOR, BACKWARD_COLOR, _FONT, legend_pin,
                             extras)
     out.append("}")

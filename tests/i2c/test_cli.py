@@ -112,3 +112,16 @@ def test_command_line_prints_no_traceback_as_a_program():
         "gps, i2c-cubature, i2c-gauss-hermite, i2c-unscented, i2c-posterior-linearization (see python -m i2c table2 "
         "--help)"
     ]
+
+
+def test_demo_help_lists_every_file_it_writes_and_says_what_the_seed_seeds(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "100")
+    with pytest.raises(SystemExit) as info:
+        i2c_main(["demo", "--help"])
+    assert info.value.code == 0
+    text = capsys.readouterr().out
+    for name in ("trajectory.png", "gains.png", "costs.png", "swingup.png", "section.svg", "controller.npz"):
+        assert f"* {name}:" in text, name  # the list after "It writes into --out", one item per line
+    assert "``" not in text
+    seed = " ".join(text.split("\n  --seed SEED", 1)[1].split("\n  --out OUT", 1)[0].split())
+    assert "initial input prior means" in seed and "iLQR's initial inputs" in seed and "rollouts" in seed

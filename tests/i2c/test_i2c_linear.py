@@ -278,7 +278,7 @@ def test_regime_1_high_process_and_input_uncertainty_cuts_the_controller_off():
     """Gamma -> 0 and Lambda_bwd(x''') -> 0 (along B): p(u_t | x_t) no longer sees the backward messages and is a
     weighted average of its prior and its goal, u ~ N((L_u mu_u + alpha R ug) / (L_u + alpha R), (L_u + alpha R)^-1).
 
-    The seed's "Psi -> 0" cannot happen: Psi = I + Sigma_fwd(x''') Lambda_bwd(x''') has eigenvalues >= 1.
+    The paper's (Watson et al. 2019) "Psi -> 0" cannot happen: Psi = I + Sigma_fwd(x''') Lambda_bwd(x''') has eigenvalues >= 1.
     """
     p, pol, f, _, _ = _regime(HIGH, HIGH)
     B = p.B[0]
@@ -297,7 +297,7 @@ def test_regime_1_high_process_and_input_uncertainty_cuts_the_controller_off():
 
 def test_regime_2_high_process_low_input_uncertainty():
     """Gamma -> 0, Psi -> Gamma^-1 and Lambda_bwd(x''') -> Lambda_bwd(x_{t+1}). Psi cancels Gamma in eq. 7, whose
-    gain stays -Sigma_u B' Lambda_bwd(x_{t+1}) A (the seed's "reactivation"); the conditional p(u_t | x_t) stays
+    gain stays -Sigma_u B' Lambda_bwd(x_{t+1}) A (the "reactivation" of Watson et al. 2019); the conditional p(u_t | x_t) stays
     at its confident prior, u ~ N(mu_u, Sigma_u), because the process noise lies between u_t and x_{t+1}."""
     p, pol, f, pc, _ = _regime(HIGH, LOW)
     eye = np.eye(2)

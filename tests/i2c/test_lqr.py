@@ -1,7 +1,7 @@
 """LQR on the factor graph against the dynamic-programming Riccati recursion and the algebraic Riccati equation.
 
 The references are independent of the engine: :func:`riccati` is the textbook backward recursion of the
-seed paper's Appendix A (eqs. 11-17, with the sign of the last term of eq. 16 corrected), and
+Watson et al. (2019), Appendix A (eqs. 11-17, with the sign of the last term of eq. 16 corrected), and
 ``scipy.linalg.solve_discrete_are`` gives the infinite-horizon limit. The dense joint-Gaussian conditioning
 of ``tests/dense.py`` checks the graph's posterior independently of message passing.
 """
