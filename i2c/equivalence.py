@@ -66,8 +66,8 @@ def check_conditions(sigma_eta: float, em_iters: int, gap: float) -> list:
                     f"(max |K_i2c - K_lqr| = {gap:.3g}); the equivalence holds for sigma_eta = 0")
     if em_iters > 1:
         msgs.append(f"{em_iters} E-steps: EM re-estimates alpha and sets the input prior to the last posterior, so "
-                    f"the controller is that of another problem (max |K_i2c - K_lqr| = {gap:.3g}); the "
-                    f"equivalence holds for one E-step")
+                    f"the feedback gains are those of another problem (max |K_i2c - K_lqr| = {gap:.3g}; the "
+                    f"noiseless trajectory from x0 may still be LQR's); the equivalence holds for one E-step")
     for m in msgs:
         warnings.warn(m, EquivalenceWarning, stacklevel=3)
     return msgs

@@ -54,7 +54,8 @@ def appendix_c1_problem(horizon: int = 60) -> LQRProblem:
                       R=[[1.0]], x0=[5.0, 5.0], horizon=horizon, x_goal=[10.0, 10.0], u_goal=[0.0])
 
 
-def _figure_lqr_equivalence(path: Path, lqr, step, K_i2c, k_i2c) -> None:
+def _figure_lqr_equivalence(path: Path, lqr, step, K_i2c, k_i2c, notes=()) -> None:
+    """Figure 3's two panels; ``notes`` (the warnings of :func:`i2c.equivalence.check_conditions`) head it."""
     from matplotlib.figure import Figure
 
     T = lqr.K.shape[0]
@@ -88,6 +89,8 @@ def _figure_lqr_equivalence(path: Path, lqr, step, K_i2c, k_i2c) -> None:
     for ax in axes[:, 1]:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
+    if notes:  # the figure says itself that this setting is not the equivalence
+        fig.suptitle("\n".join(textwrap.fill("Not LQR: " + w, 140) for w in notes), color="C3", fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
 
@@ -127,6 +130,7 @@ def lqr_equivalence(out="out/lqr-equivalence", *, alpha: float = 1e5, sigma_u: f
         "cost_i2c": prob.cost(xs_i, us_i),
         "cost_lqr": prob.cost(xs_l, us_l),
         "alpha": float(res.alpha[-1]),
+        "alpha_start": float(alpha),
         "sigma_u": float(sigma_u),
         "horizon": int(horizon),
         "em_iters": int(res.n_iter),
@@ -134,7 +138,7 @@ def lqr_equivalence(out="out/lqr-equivalence", *, alpha: float = 1e5, sigma_u: f
     result["warnings"] = check_conditions(sigma_eta, res.n_iter, result["max_abs_diff_K"])
     if figure:
         path = Path(out) / "lqr_equivalence.png"
-        _figure_lqr_equivalence(path, lqr, res.estep, res.K, res.k)
+        _figure_lqr_equivalence(path, lqr, res.estep, res.K, res.k, result["warnings"])
         result["figure"] = str(path)
         result["sweep_figure"] = str(figure_gap_sweep(gap_sweep(prob), Path(out) / "lqr_equivalence_sweep.png"))
     return result
@@ -142,8 +146,9 @@ def lqr_equivalence(out="out/lqr-equivalence", *, alpha: float = 1e5, sigma_u: f
 
 def _print_lqr_equivalence(r: dict) -> None:
     print("Watson et al. (2019), Figure 3 / Appendix C.1: I2C against finite-horizon LQR (dynamic programming)")
-    print(f"  horizon {r['horizon']}, alpha {r['alpha']:.3g}, Sigma_u {r['sigma_u']:.3g}, "
-          f"{r['em_iters']} E-step(s)")
+    start = r.get("alpha_start", r["alpha"])
+    alpha = f"alpha {start:.3g}" + (f" (EM's last estimate {r['alpha']:.3g})" if r["alpha"] != start else "")
+    print(f"  horizon {r['horizon']}, {alpha}, Sigma_u {r['sigma_u']:.3g}, {r['em_iters']} E-step(s)")
     print(f"  max |K_i2c - K_lqr|       {r['max_abs_diff_K']:.3e}")
     print(f"  max |k_i2c - k_lqr|       {r['max_abs_diff_k']:.3e}")
     print(f"  max |x_posterior - x_lqr| {r['max_abs_diff_x']:.3e}")
@@ -151,13 +156,14 @@ def _print_lqr_equivalence(r: dict) -> None:
           f"{np.array2string(np.array(r['k0']), precision=6)}")
     print(f"  closed-loop cost from x0: I2C {r['cost_i2c']:.6f}, LQR {r['cost_lqr']:.6f} "
           f"(ratio {r['cost_i2c'] / r['cost_lqr']:.9f})")
-    print("  I2C is the LQR controller of the input weight R + (alpha Sigma_u)^-1:")
-    print("  the gap vanishes as alpha or Sigma_u grows.")
+    print("  Without process noise and after one E-step, I2C is the LQR controller of the input weight")
+    print("  R + (alpha Sigma_u)^-1: the gap vanishes as alpha or Sigma_u grows (the sweep figure).")
     print(textwrap.fill(FILTERED_VS_POSTERIOR, 98, initial_indent="  ", subsequent_indent="  "))
     for w in r.get("warnings", ()):
-        print(f"  warning: {w}")
+        print(textwrap.fill(f"warning: {w}", 98, initial_indent="  ", subsequent_indent="    "))
     if "figure" in r:
-        print(f"  figures: {r['figure']}, {r['sweep_figure']} (the gap against alpha and Sigma_u)")
+        print(f"  figures: {r['figure']}")
+        print(f"           {r['sweep_figure']} (the gap against alpha and Sigma_u)")
 
 
 def _run_lqr_equivalence(args) -> int:

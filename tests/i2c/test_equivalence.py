@@ -47,3 +47,29 @@ def test_the_command_writes_the_sweep_figure_and_prints_the_warning(tmp_path, ca
 def test_gain_gap_is_zero_only_in_the_limit():
     prob = appendix_c1_problem(10)
     assert 0 < gain_gap(prob, 1e9, 1e4) < 1e-10 < gain_gap(prob, 10.0, 1.0)
+
+
+def _red_band(png) -> int:
+    """Pixels of matplotlib's C3 red in the top eighth of a figure (where a suptitle goes)."""
+    from PIL import Image
+
+    with Image.open(png) as im:
+        a = np.asarray(im.convert("RGB"), dtype=int)
+    top = a[: a.shape[0] // 8]
+    return int(np.sum(np.abs(top - np.array([214, 39, 40])).sum(axis=-1) < 60))
+
+
+def test_the_figure_says_not_lqr_where_the_setting_breaks_the_equivalence(tmp_path, capsys, monkeypatch):
+    from i2c import experiments
+
+    # the sweep figure is tested above; here a 2 x 2 grid keeps the three runs fast
+    monkeypatch.setattr(experiments, "gap_sweep", lambda prob: gap_sweep(prob, alphas=[1e2, 1e3], sigmas=[1.0, 10.0]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", EquivalenceWarning)
+        plain = lqr_equivalence(tmp_path / "plain", horizon=20)
+        noisy = lqr_equivalence(tmp_path / "noisy", horizon=20, sigma_eta=0.1)
+    assert _red_band(plain["figure"]) == 0 and _red_band(noisy["figure"]) > 200
+    assert main(["lqr-equivalence", "--out", str(tmp_path / "em"), "--horizon", "20", "--em-iters", "3"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert any("EM's last estimate" in line for line in out)  # the alpha EM ended with, beside the start
+    assert all(len(line) <= 100 for line in out[:-1] if "/" not in line)  # the report (not paths, not JSON)
