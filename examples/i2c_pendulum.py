@@ -78,8 +78,8 @@ def main(argv=None) -> None:
     a2.legend(fontsize=8)
     _common.wrote(save_figure(fig, args.out / "rollouts.png"))
 
-    plot_gains(res.K, res.k, title="I2C controller u = K x + k", labels=["theta", "theta dot"],
-               path=args.out / "gains.png")
+    plot_gains(res.K, res.k, title="I2C controller u = K x + k (x, u and k in absolute coordinates)",
+               labels=["theta", "theta dot"], path=args.out / "gains.png")
     _common.wrote(args.out / "gains.png")
     env.render(res.x_mean, res.u_mean, path=args.out / "swingup.png", title="planned swing-up")
     _common.wrote(args.out / "swingup.png")
