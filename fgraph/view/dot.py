@@ -503,8 +503,11 @@ def _legend_rows(model: _Model, messages: bool, forward: str, backward: str, ext
             seen.append(key)
     if matrices:  # the matrices' own labels, a block matrix [A B] read as one matrix
         shown = ", ".join(_html(m) for m in matrices[:4]) + (", ..." if len(matrices) > 4 else "")
-        text = "matrix M: out = M in" + ("; [A B] is A and B side by side" if any(" " in m and m.startswith("[")
-                                                                              for m in matrices) else "")
+        block = next((m for m in matrices if m.startswith("[") and m.endswith("]") and " " in m), None)
+        text = "matrix M: out = M in"
+        if block is not None:  # e.g. [A B]: the blocks side by side, multiplying the stacked input
+            parts = block[1:-1].split()
+            text += f"; {_html(block)} is {' and '.join(_html(p) for p in parts)} side by side"
         seen[seen.index(("A", "matrix: out = A in"))] = (shown, text)
     rows += seen
     rows.append(("(hover)", "a node's or message's tooltip says what it is"))
