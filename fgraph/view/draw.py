@@ -402,7 +402,7 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
         weight = 8 if (link.tail in spine and link.head in spine) else 2
         attrs = {"id": f"edge:{link.name}", "class": "variable" + (" half" if link.half else ""),
                  "label": _Raw(_label(lines)), "arrowhead": "vee", "color": "#333333",
-                 "tooltip": f"edge {link.name}, dimension {link.dim}", "weight": weight}
+                 "tooltip": _edge_tip(link), "weight": weight}
         if ts is not None and hs is not None and ts != hs:
             attrs["weight"] = max(weight, 4)
             if section_boxes and ts < hs and link.tail in stretched:  # a rank between two section boxes
@@ -452,6 +452,14 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
                             extras)
     out.append("}")
     return "\n".join(out) + "\n"
+
+
+def _edge_tip(link) -> str:
+    """An edge's tooltip; a split edge ``x#2`` is named as the copy of ``x`` it is."""
+    base, sep, copy = link.name.rpartition("#")
+    if sep and copy.isdigit():
+        return f"edge {link.name}: copy {copy} of variable {base} at its automatic = node, dimension {link.dim}"
+    return f"edge {link.name}, dimension {link.dim}"
 
 
 # --------------------------------------------------------------------------- rendering

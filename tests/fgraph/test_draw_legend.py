@@ -121,3 +121,10 @@ def test_numbered_nodes_of_a_regression_get_no_section_box():
     assert view.find_sections(g) == {}
     text = view.to_dot(g, fg.schedule(g))
     assert "section:" not in text and "cluster_section" not in text
+
+
+@needs_dot
+def test_a_split_edge_says_which_copy_it_is():
+    _, groups = parse(view.to_svg(fusion()))
+    tips = {a.get("{http://www.w3.org/1999/xlink}title") for a in groups["edge:x#2"].iter(f"{SVG}a")}
+    assert "edge x#2: copy 2 of variable x at its automatic = node, dimension 2" in tips
