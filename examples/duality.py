@@ -5,10 +5,12 @@ write it as a factor graph whose backward messages solve it, and write down the 
 (a Kalman filter running backwards in time) as a second factor graph. The engine passes messages on both;
 the matrices they compute are the same. Then the correspondence table, with numbers, and the figures:
 
-* ``duality_graphs.png``: the two graphs side by side with their numbered messages (the dual drawn right to
-  left, time reversed), the matched messages of the last backward step (t = 0) highlighted;
+* ``duality_graphs.png``: the two graphs side by side with their numbered messages (LQR time running down,
+  the dual's running up, so that the dual state xd_{T-t} is level with x_t), the matched messages of the
+  last backward step (t = 0) highlighted;
 * ``duality_steps.html``: a step-through of the two recursions (a 5-step problem): at each LQR step the
-  backward message on ``x_t`` beside the dual filter's forward message on ``xd_{T-t}``, with both matrices;
+  backward message on ``x_t`` and the dual filter's forward message on ``xp[T-t]`` (the predicted density
+  of ``xd_{T-t}``) highlighted, with both matrices and both gains;
 * ``duality_table.md``: the correspondence table at three steps, with values;
 * ``duality_recursions.png``: the value matrix P_t from the LQR graph and the predicted covariance of the
   dual filter at step T - t, the LQR gain next to minus the transposed Kalman gain times A, and beside them
@@ -105,10 +107,10 @@ def main(argv=None) -> dict:
 
     dk = d.dual
     print(f"\n3. The dual estimation problem as a factor graph: {len(dk.graph.nodes)} nodes.")
-    print("   Time runs backwards (dual step k is LQR step T - k); the transition is A', the measurement")
-    print("   matrix B', the process noise covariance Q, the measurement noise covariance R and the prior")
-    print("   covariance Qf. Its forward messages are a Kalman filter; the predicted covariance after one")
-    print("   step:")
+    print("   Time runs backwards: the dual state xd_k is the LQR state x_(T-k), and dual step k uses the")
+    print("   matrices of LQR step T-1-k. The transition is A', the measurement matrix B', the process noise")
+    print("   covariance Q, the measurement noise covariance R and the prior covariance Qf. Its forward")
+    print("   messages are a Kalman filter; the predicted covariance of xd_1, after one step:")
     print(_indent(d.P_dual[T - 1]))
 
     print("\n4. The two recursions produce the same matrices (largest differences, relative):")
