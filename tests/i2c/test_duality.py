@@ -144,6 +144,17 @@ def test_duality_example_runs(tmp_path, capsys):
     assert "## LQR step t = 7" in Path(res["files"]["table"]).read_text()
     if shutil.which("dot"):
         assert 'id="step-data"' in Path(res["files"]["steps"]).read_text()
+        from PIL import Image
+
+        with Image.open(res["files"]["png"]) as im:  # the two graphs side by side, not one above the other
+            assert im.width <= MAX_WIDTH and im.width > 1.3 * im.height
+        # the matched messages of t = 0 are the current ones of their drawings, numbered and named in the titles
+        d = duality(mod.cart_problem(15))
+        k_lqr, k_dual = matched_messages(d, 0)
+        for kind, k in (("lqr_svg", k_lqr), ("dual_svg", k_dual)):
+            svg = Path(res["files"][kind]).read_text()
+            assert re.search(rf'<g id="msg:{k}" class="edge message \w+ current"', svg), kind
+            assert f"highlighted: message {k}" in svg
 
 
 def test_matched_messages_carry_the_same_matrix():
