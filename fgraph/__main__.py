@@ -30,7 +30,7 @@ def random_walk(T: int = 5, q: float = 0.5, r: float = 1.0, seed: int = 0) -> tu
 
 def main(argv=None) -> None:
     """Print the demo's schedule and marginals; bad options end in ``error: ...`` and exit status 2."""
-    parser = cli.Parser(prog="python -m fgraph", description=__doc__.split("\n")[0])
+    parser = cli.Parser(prog="python -m fgraph", description=__doc__.split("\n")[0].replace("``", ""))
     parser.add_argument("--steps", type=cli.positive_int, default=5, help="number of time steps (default 5)")
     parser.add_argument("--backward", choices=("canonical", "dual"), default="canonical",
                         help="form of the backward messages")
