@@ -510,7 +510,7 @@ def _legend_rows(model: _Model, messages: bool, forward: str, backward: str, ext
             text += f"; {_html(block)} is {' and '.join(_html(p) for p in parts)} side by side"
         seen[seen.index(("A", "matrix: out = A in"))] = (shown, text)
     rows += seen
-    rows.append(("(hover)", "a node's or message's tooltip says what it is"))
+    rows.append(("hover", "in the SVG, a node's or message's tooltip says what it is"))
     return rows
 
 
