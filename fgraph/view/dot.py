@@ -411,7 +411,7 @@ def _factor_line(leaf: _Leaf, show_names: bool, emph: bool, active: bool, spine:
         attrs["group"] = "spine"
     if active:
         attrs.update(style="filled", fillcolor=CURRENT_FILL, penwidth=2.0)
-        if isinstance(leaf.node, Observation):
+        if isinstance(leaf.node, Observation) and leaf.node.clamped:  # stays black: a clamp, ringed
             attrs.update(fillcolor="black", color=CURRENT_FILL, penwidth=3.0)
         attrs["class"] += " active"
     if emph:

@@ -128,3 +128,17 @@ def test_a_split_edge_says_which_copy_it_is():
     _, groups = parse(view.to_svg(fusion()))
     tips = {a.get("{http://www.w3.org/1999/xlink}title") for a in groups["edge:x#2"].iter(f"{SVG}a")}
     assert "edge x#2: copy 2 of variable x at its automatic = node, dimension 2" in tips
+
+
+@needs_dot
+@pytest.mark.parametrize("name,fill", [("gps", view.CURRENT_FILL), ("camera", "black")])
+def test_an_active_observation_keeps_the_glyph_of_its_kind(name, fill):
+    # the node that computes the highlighted message is filled; a noisy observation must not turn black
+    g = fusion()
+    s = fg.schedule(g)
+    k = next(e.index for e in s.entries if e.node == name)
+    _, groups = parse(view.to_svg(g, s, highlight=k))
+    el = groups[f"factor:{name}"]
+    assert "active" in classes(el)
+    got = next(el.iter(f"{SVG}polygon")).get("fill").lower()
+    assert got == fill.lower() or (fill == "black" and got == "#000000")
