@@ -201,6 +201,7 @@ g.message.consumed polygon { stroke: __CONS__; fill: __CONS__; } g.message.consu
 g.message.pending path { stroke: __PEND__; stroke-dasharray: 1 3; }
 g.message.pending polygon { stroke: __PEND__; fill: __PEND__; } g.message.pending text { fill: __PEND__; }
 g.factor.active polygon { fill: __FILL__; stroke-width: 2px; }
+g.factor.clamp.active polygon { fill: black; stroke: __FILL__; stroke-width: 3px; }
 </style></head><body>
 <header>
 <h1>__TITLE__</h1>

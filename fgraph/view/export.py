@@ -188,6 +188,7 @@ _PAGE = """<!DOCTYPE html>
   #graph g.message.pending polygon { stroke: __PEND__; fill: __PEND__; }
   #graph g.message.pending text { fill: __PEND__; }
   #graph g.factor.active polygon, #graph g.factor.active ellipse { fill: __FILL__; stroke-width: 2px; }
+  #graph g.factor.clamp.active polygon { fill: black; stroke: __FILL__; stroke-width: 3px; }
 </style>
 </head>
 <body>
