@@ -10,6 +10,7 @@ import pytest
 
 import fgraph as fg
 from fgraph import view
+from tests.fgraph.test_animate import browser  # noqa: F401 (the headless Chromium fixture)
 from tests.fgraph.test_draw import GRAPHS, SVG, classes, fusion, loopy, needs_dot, parse, text_of
 
 
@@ -142,3 +143,24 @@ def test_an_active_observation_keeps_the_glyph_of_its_kind(name, fill):
     assert "active" in classes(el)
     got = next(el.iter(f"{SVG}polygon")).get("fill").lower()
     assert got == fill.lower() or (fill == "black" and got == "#000000")
+
+
+@pytest.mark.browser
+@needs_dot
+def test_the_step_through_page_keeps_a_clamp_black_and_fills_a_noisy_observation(browser, tmp_path):
+    from tests.fgraph.test_animate import _ready
+
+    g = fusion()
+    s = fg.schedule(g)
+    _ready(browser, view.save_html(g, s, tmp_path / "fusion.html"))
+    fills = {}
+    for name in ("camera", "gps"):
+        k = next(e.index for e in s.entries if e.node == name)
+        fills[name] = browser.execute_script("""
+            var s = document.getElementById("slider"); s.value = String(arguments[0]);
+            s.dispatchEvent(new Event("input"));
+            var f = document.getElementById("factor:" + arguments[1]);
+            return [f.classList.contains("active"), getComputedStyle(f.querySelector("polygon")).fill];""",
+                                             k, name)
+    assert fills["camera"] == [True, "rgb(0, 0, 0)"]
+    assert fills["gps"][0] and fills["gps"][1] not in ("rgb(0, 0, 0)", "rgb(255, 255, 255)")
