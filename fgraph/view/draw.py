@@ -267,8 +267,10 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
     title : str, optional
         Title shown above the drawing (default: none).
     legend : bool
-        Add the legend (``id="legend"``): the message colours, what ``x (n)`` means, and the glyph of every
-        node type drawn.
+        Add the legend (``id="legend"``): the message colours, what ``x (n)`` and a split edge ``x#2``
+        mean, the glyph of every node type drawn (the labels of its matrices), and with ``highlight=k`` the
+        states of the step, with ``show_forms`` the parametrisation labels. Every factor's tooltip states
+        its function (:meth:`fgraph.model.nodes.Node.meaning`).
     positions : dict of str to (float, float), optional
         Places for nodes, ``{name: (x, y)}`` in inches, ``y`` up: the drawing is then laid out by
         Graphviz's ``neato`` with these nodes pinned (the others placed around them), edges as splines and
