@@ -464,12 +464,12 @@ def _legend_rows(model: _Model, messages: bool, forward: str, backward: str, ext
     """
     rows = []
     if messages:
-        rows.append((f'<FONT COLOR="{forward}">&#8594; k</FONT>', "forward message number k (schedule order)"))
+        rows.append((f'<FONT COLOR="{forward}">&#8594; k</FONT>', "forward message number k"))
         rows.append((f'<FONT COLOR="{backward}">&#8594; k</FONT>', "backward message number k"))
     rows += list(extras)
     rows.append(("x (n)", "variable x of dimension n (an edge)"))
     if any("#" in link.label for link in model.links):
-        rows.append(("x#2", "copy 2 of x, made by an automatic = node"))
+        rows.append(("x#2", "copy 2 of x (an automatic = node)"))
     seen, matrices = [], []
     for leaf in model.leaves.values():
         node = leaf.node
@@ -510,7 +510,7 @@ def _legend_rows(model: _Model, messages: bool, forward: str, backward: str, ext
             text += f"; {_html(block)} is {' and '.join(_html(p) for p in parts)} side by side"
         seen[seen.index(("A", "matrix: out = A in"))] = (shown, text)
     rows += seen
-    rows.append(("hover", "in the SVG, a node's or message's tooltip says what it is"))
+    rows.append(("hover", "(in the SVG) a tooltip says what it is"))
     return rows
 
 
@@ -523,9 +523,9 @@ def highlight_rows(current: str, consumed: str, pending: str) -> list:
 
 
 #: Legend rows of the parametrisation labels (``to_dot(show_forms=True)``).
-FORM_ROWS = [("moments", "the message in mean and covariance"),
-             ("canonical", "the message in precision-weighted mean and precision"),
-             ("x2: a-&gt;b", "the input on interface x2 converted from form a to form b first")]
+FORM_ROWS = [("moments", "in mean and covariance"),
+             ("canonical", "in precision-weighted mean, precision"),
+             ("x2: a-&gt;b", "input x2 converted from form a to b")]
 
 
 def legend_lines(model: _Model, messages: bool, forward: str, backward: str, font: str,
