@@ -5,13 +5,16 @@ write it as a factor graph whose backward messages solve it, and write down the 
 (a Kalman filter running backwards in time) as a second factor graph. The engine passes messages on both;
 the matrices they compute are the same. Then the correspondence table, with numbers, and the figures:
 
-* ``duality_graphs.png``: the two graphs side by side with their numbered messages (the dual drawn right to
-  left, time reversed), the matched messages of the last backward step (t = 0) highlighted;
+* ``duality_graphs.png``: the two graphs side by side with their numbered messages (LQR time running down,
+  the dual's running up, so that the dual state xd_{T-t} is level with x_t), the matched messages of the
+  last backward step (t = 0) highlighted;
 * ``duality_steps.html``: a step-through of the two recursions (a 5-step problem): at each LQR step the
-  backward message on ``x_t`` beside the dual filter's forward message on ``xd_{T-t}``, with both matrices;
+  backward message on ``x_t`` and the dual filter's forward message on ``xp[T-t]`` (the predicted density
+  of ``xd_{T-t}``) highlighted, with both matrices and both gains;
 * ``duality_table.md``: the correspondence table at three steps, with values;
 * ``duality_recursions.png``: the value matrix P_t from the LQR graph and the predicted covariance of the
-  dual filter at step T - t, and the LQR gain next to minus the transposed Kalman gain times A.
+  dual filter at step T - t, the LQR gain next to minus the transposed Kalman gain times A, and beside them
+  the residuals of the two pairs at every step (round-off, at machine precision).
 
 Run it with ``python examples/duality.py [--out DIR]`` (default ``out/examples/duality``); it takes seconds
 and needs no display.
@@ -45,8 +48,8 @@ def _figure(d, path: Path) -> None:
 
     T = d.problem.horizon
     t = np.arange(T + 1)
-    fig = Figure(figsize=(10, 4), layout="constrained")
-    ax1, ax2 = fig.subplots(1, 2)
+    fig = Figure(figsize=(14, 4.2), layout="constrained")
+    ax1, ax2, ax3 = fig.subplots(1, 3, gridspec_kw={"width_ratios": [1.1, 1.1, 0.9]})
     for (i, j), c in zip([(0, 0), (0, 1), (1, 1)], ["C0", "C1", "C2"]):
         ax1.plot(t, d.P[:, i, j], "-", color=c, lw=3, alpha=0.5, label=f"LQR graph: P_t[{i},{j}]")
         ax1.plot(t, d.P_dual[:, i, j], "k--", lw=1, label="dual filter: Pi_{T-t}" if i + j == 0 else None)
@@ -60,6 +63,18 @@ def _figure(d, path: Path) -> None:
     ax2.set_xlabel("LQR time t")
     ax2.set_title("feedback gain = -(Kalman gain)' A")
     ax2.legend(fontsize=8)
+    # the residuals: the curves coincide, so how far apart they are is only visible on a log scale
+    eps = np.finfo(float).eps
+    rP = np.abs(d.P - d.P_dual).max(axis=(1, 2)) / np.abs(d.P).max()
+    rK = np.abs(d.K - d.K_dual).max(axis=(1, 2)) / np.abs(d.K).max()
+    ax3.semilogy(t, np.maximum(rP, eps / 10), "o-", ms=3, label="value matrix P_t vs Pi_{T-t}")
+    ax3.semilogy(t[:-1], np.maximum(rK, eps / 10), "s-", ms=3, label="gain K_t vs -L' A")
+    ax3.axhline(eps, color="0.5", lw=0.8, ls=":")
+    ax3.text(0, eps * 1.5, "machine epsilon", fontsize=8, color="0.4")
+    ax3.set_ylim(eps / 20, max(1e-12, 10 * max(rP.max(), rK.max())))
+    ax3.set_xlabel("LQR time t (exact zeros drawn at eps / 10)")
+    ax3.set_title("residual (largest entry, relative)")
+    ax3.legend(fontsize=8, loc="upper right")
     fig.savefig(path, dpi=110)
 
 
@@ -92,10 +107,10 @@ def main(argv=None) -> dict:
 
     dk = d.dual
     print(f"\n3. The dual estimation problem as a factor graph: {len(dk.graph.nodes)} nodes.")
-    print("   Time runs backwards (dual step k is LQR step T - k); the transition is A', the measurement")
-    print("   matrix B', the process noise covariance Q, the measurement noise covariance R and the prior")
-    print("   covariance Qf. Its forward messages are a Kalman filter; the predicted covariance after one")
-    print("   step:")
+    print("   Time runs backwards: the dual state xd_k is the LQR state x_(T-k), and dual step k uses the")
+    print("   matrices of LQR step T-1-k. The transition is A', the measurement matrix B', the process noise")
+    print("   covariance Q, the measurement noise covariance R and the prior covariance Qf. Its forward")
+    print("   messages are a Kalman filter; the predicted covariance of xd_1, after one step:")
     print(_indent(d.P_dual[T - 1]))
 
     print("\n4. The two recursions produce the same matrices (largest differences, relative):")

@@ -79,10 +79,12 @@ from fgraph.view.dot import (
     _Raw,
     _spine,
     _top,
+    FORM_ROWS,
     find_sections,
+    highlight_rows,
     legend_lines,
 )
-from fgraph.view.values import BACKWARD_COLOR, CONSUMED_COLOR, FORWARD_COLOR, PENDING_COLOR
+from fgraph.view.values import BACKWARD_COLOR, CONSUMED_COLOR, CURRENT_FILL, FORWARD_COLOR, PENDING_COLOR
 
 __all__ = [
     "as_graph",
@@ -265,8 +267,10 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
     title : str, optional
         Title shown above the drawing (default: none).
     legend : bool
-        Add the legend (``id="legend"``): the message colours, what ``x (n)`` means, and the glyph of every
-        node type drawn.
+        Add the legend (``id="legend"``): the message colours, what ``x (n)`` and a split edge ``x#2``
+        mean, the glyph of every node type drawn (the labels of its matrices), and with ``highlight=k`` the
+        states of the step, with ``show_forms`` the parametrisation labels. Every factor's tooltip states
+        its function (:meth:`fgraph.model.nodes.Node.meaning`).
     positions : dict of str to (float, float), optional
         Places for nodes, ``{name: (x, y)}`` in inches, ``y`` up: the drawing is then laid out by
         Graphviz's ``neato`` with these nodes pinned (the others placed around them), edges as splines and
@@ -400,7 +404,7 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
         weight = 8 if (link.tail in spine and link.head in spine) else 2
         attrs = {"id": f"edge:{link.name}", "class": "variable" + (" half" if link.half else ""),
                  "label": _Raw(_label(lines)), "arrowhead": "vee", "color": "#333333",
-                 "tooltip": f"edge {link.name}, dimension {link.dim}", "weight": weight}
+                 "tooltip": _edge_tip(link), "weight": weight}
         if ts is not None and hs is not None and ts != hs:
             attrs["weight"] = max(weight, 4)
             if section_boxes and ts < hs and link.tail in stretched:  # a rank between two section boxes
@@ -443,9 +447,21 @@ def to_dot(graph: Graph, schedule=None, *, show_forms: bool = False, show_rules:
                 attrs["arrowtail"] = attrs.pop("arrowhead")
             out.append(f"  {_q(tail)} -> {_q(head)} {_attrs(attrs)};")
     if legend:
-        out += legend_lines(model, schedule is not None, FORWARD_COLOR, BACKWARD_COLOR, _FONT, legend_pin)
+        extras = highlight_rows(CURRENT_FILL, CONSUMED_COLOR, PENDING_COLOR) if states else []
+        if show_forms and schedule is not None:  # the conversion row only where a label shows one
+            extras += FORM_ROWS[:2] + [r for r in FORM_ROWS[2:] if any(e.conversions for e in schedule.entries)]
+        out += legend_lines(model, schedule is not None, FORWARD_COLOR, BACKWARD_COLOR, _FONT, legend_pin,
+                            extras)
     out.append("}")
     return "\n".join(out) + "\n"
+
+
+def _edge_tip(link) -> str:
+    """An edge's tooltip; a split edge ``x#2`` is named as the copy of ``x`` it is."""
+    base, sep, copy = link.name.rpartition("#")
+    if sep and copy.isdigit():
+        return f"edge {link.name}: copy {copy} of variable {base} at its automatic = node, dimension {link.dim}"
+    return f"edge {link.name}, dimension {link.dim}"
 
 
 # --------------------------------------------------------------------------- rendering
