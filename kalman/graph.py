@@ -208,7 +208,7 @@ def _precision_embedding(R: np.ndarray, mask: np.ndarray, what: str) -> np.ndarr
             L = np.linalg.cholesky(R[np.ix_(idx, idx)])
         except np.linalg.LinAlgError:
             raise fg.NumericalError(
-                f"{what}: the observed block of R is singular; with missing entries it must be definite"
+                f"{what}: the observed block of R is singular, which a precision cannot hold"
             ) from None
         Linv = np.linalg.solve(L, np.eye(idx.size))
         sel = np.flatnonzero(np.ravel(inverse) == k)
@@ -232,18 +232,47 @@ def _measure(g: fg.Graph, model: LGSSM, data: _Data, steps: slice | int, in_: st
 
     value, mask = data.value[steps], data.mask[steps]
     yb = f"y{suffix}"
-    g.measurement(param("C"), out, in_, yb, name=f"meas{suffix}", label=label)
     if mask.all():
+        g.measurement(param("C"), out, in_, yb, name=f"meas{suffix}", label=label)
         g.observe(yb, wrap(value), param("R"), name=f"obs{suffix}")
         return
     R = np.asarray(model.R)
-    if per:
-        first = steps.start or 0
-        W = np.stack([_precision_embedding(R[first + k] if "R" in model.per_step else R, mask[k],
-                                           f"step {first + k}") for k in range(value.shape[0])])
-    else:
-        W = _precision_embedding(R[steps] if "R" in model.per_step else R, mask, f"step {steps}")
+    try:
+        if per:
+            first = steps.start or 0
+            W = np.stack([_precision_embedding(R[first + k] if "R" in model.per_step else R, mask[k],
+                                               f"step {first + k}") for k in range(value.shape[0])])
+        else:
+            W = _precision_embedding(R[steps] if "R" in model.per_step else R, mask, f"step {steps}")
+    except fg.NumericalError:  # an observed block without noise, which no precision holds
+        Cb, Rb = _blanked(_at(model, "C", steps, mask.ndim), _at(model, "R", steps, mask.ndim), mask)
+        g.measurement(wrap(Cb), out, in_, yb, name=f"meas{suffix}", label=label)
+        g.observe(yb, wrap(np.where(mask, value, 0.0)), wrap(Rb), name=f"obs{suffix}")
+        return
+    g.measurement(param("C"), out, in_, yb, name=f"meas{suffix}", label=label)
     g.observe(yb, wrap(np.where(mask, value, 0.0)), precision=wrap(W), name=f"obs{suffix}")
+
+
+def _at(model: LGSSM, name: str, steps: slice | int, ndim: int) -> np.ndarray:
+    """Model matrix ``name`` at ``steps`` with the batch axes of a mask of ``ndim`` axes (steps first)."""
+    M = np.asarray(getattr(model, name), float)
+    if name not in model.per_step:
+        return M
+    M = M[steps]
+    if isinstance(steps, slice):  # (k, ..., rows, cols): the batch axes between the steps and the matrix
+        return M.reshape(M.shape[:1] + (1,) * (ndim - 2) + M.shape[1:])
+    return M
+
+
+def _blanked(C: np.ndarray, R: np.ndarray, mask: np.ndarray) -> tuple:
+    """``C`` and ``R`` with the entries that ``mask`` (shape (..., m)) marks missing taken out: their rows of
+    ``C`` and rows and columns of ``R`` zero and ``1 / (2 pi)`` on the diagonal of ``R`` in their place, so
+    that a missing entry observed as 0 is the factor ``N(0; 0, 1 / (2 pi)) = 1``: exact, and in moment
+    form, for an observed block of ``R`` that is singular. Shapes ``(..., m, n)`` and ``(..., m, m)``."""
+    m = mask.shape[-1]
+    both = mask[..., :, None] & mask[..., None, :]
+    Rb = np.where(both, R, 0.0) + np.eye(m) * ((~mask)[..., None, :] / (2.0 * np.pi))
+    return np.where(mask[..., None], C, 0.0), Rb
 
 
 def _section(model: LGSSM, data: _Data, name: str, labels: dict) -> fg.Graph:
@@ -313,8 +342,12 @@ def build_chain(model: LGSSM, y, u=None, *, name: str = "kalman", labels: dict |
     ------
     DimensionError, ParameterError
         For data that do not fit the model (see :func:`kalman.model.check_observations`), or ``T < 2``.
-    NumericalError
-        When the observed block of ``R_t`` is singular at a step with missing entries.
+
+    Notes
+    -----
+    Missing entries are taken out of the observation by the precision of the observed block of ``R_t``;
+    where that block is singular (sensors without noise), by zero rows of ``C_t`` and a unit factor in
+    moment form instead.
     """
     return _chain(model, _prepare(model, y, u, min_steps=2), name, _labels(labels))
 
@@ -340,7 +373,7 @@ def build_graph(model: LGSSM, y, u=None, *, name: str = "kalman", labels: dict |
 
     Raises
     ------
-    DimensionError, ParameterError, NumericalError
+    DimensionError, ParameterError
         As :func:`build_chain`.
     """
     data, labels = _prepare(model, y, u), _labels(labels)

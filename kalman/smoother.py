@@ -41,7 +41,7 @@ array([0.8, 1.4])
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -290,7 +290,28 @@ def _chain_filter(kc: KalmanChain, post) -> FilterResult:
                         log_likelihood=np.array(ll), plan=post.plan)
 
 
-def _chain_smoother(kc: KalmanChain, post, method: str) -> SmootherResult:
+def _run_smoother(kc: KalmanChain, method: str, strategy: str, block: int | None):
+    """The chain's smoother run and the plan to report. Where the canonical backward messages of ``"rts"``
+    have no Gaussian form (noise-free sensors: ``x`` such that ``C x = y`` is neither a covariance nor a
+    precision), the dual ones (modified Bryson-Frazier), which need none, run instead, and the plan says
+    so."""
+    try:
+        post = fg.run(kc.chain, backward=METHODS[method], method=strategy, block=block)
+        return post, method, post.plan
+    except fg.RuleNotFoundError as err:
+        if method != "rts":
+            raise
+        post = fg.run(kc.chain, backward="dual", method=strategy, block=block)
+        first = str(err).splitlines()[0]
+        why = ("the canonical backward messages have no Gaussian form (" + first + "); the dual ones "
+               "(modified Bryson-Frazier), which need none, ran instead")
+        plan = post.plan
+        if plan is not None:
+            plan = replace(plan, fallback=why if plan.fallback is None else f"{why}; {plan.fallback}")
+        return post, method, plan
+
+
+def _chain_smoother(kc: KalmanChain, post, method: str, plan=None) -> SmootherResult:
     nb, batch, n = len(kc.batch_shape), kc.batch_shape, kc.n
     marg = post.marginal("x")
     sm = _steps_last(_full(marg.mean, (kc.T,) + batch + (n,)), nb, 1)
@@ -298,8 +319,10 @@ def _chain_smoother(kc: KalmanChain, post, method: str) -> SmootherResult:
     cc = np.swapaxes(post.cross_cov(), -1, -2)  # Cov(x[t+1], x[t])
     cc = _steps_last(_full(cc, (kc.T - 1,) + batch + (n, n)), nb, 2)
     filt = _chain_filter(kc, post)
+    plan = post.plan if plan is None else plan
     return SmootherResult(smoothed_means=sm, smoothed_covs=sc, cross_covs=cc,
-                          log_likelihood=filt.log_likelihood, filter=filt, method=method, plan=post.plan)
+                          log_likelihood=filt.log_likelihood, filter=replace(filt, plan=plan),
+                          method=method, plan=plan)
 
 
 def _cross_covs(chain: ChainGraph, post: fg.Posterior) -> np.ndarray:
@@ -313,7 +336,12 @@ def _cross_covs(chain: ChainGraph, post: fg.Posterior) -> np.ndarray:
 
 
 def _smooth(chain: ChainGraph, method: str):
-    post = fg.run(chain.graph, chain_schedule(chain, method))
+    try:
+        post = fg.run(chain.graph, chain_schedule(chain, method))
+    except fg.RuleNotFoundError:  # as in _run_smoother: canonical backward messages without a Gaussian form
+        if method != "rts":
+            raise
+        post = fg.run(chain.graph, chain_schedule(chain, "dual"))
     return _read_smoother(chain, post, method), post
 
 
@@ -381,8 +409,7 @@ def kalman_smoother(
     check_method(strategy, block)
     if chain is None and _use_chain(model, y):
         kc = build_chain(model, y, u)
-        post = fg.run(kc.chain, backward=METHODS[method], method=strategy, block=block)
-        return _chain_smoother(kc, post, method)
+        return _chain_smoother(kc, *_run_smoother(kc, method, strategy, block))
     chain = _prepare(model, y, u, chain)
     return _smooth(chain, method)[0]
 
@@ -417,17 +444,24 @@ def sample_posterior(model: LGSSM, y, n: int, seed=None, u=None) -> np.ndarray:
     rng = rng_from(seed)
     if _use_chain(model, y):
         kc = build_chain(model, y, u)
-        post = fg.run(kc.chain)
         try:
-            draws = post.sample(n, rng)  # (n, T, ..., nx): backward sampling with the sections' RTS elements
-        except fg.NumericalError:
+            draws = fg.run(kc.chain).sample(n, rng)  # (n, T, ..., nx): backward sampling, the RTS elements
+        except (fg.NumericalError, fg.RuleNotFoundError):
             draws = None
         if draws is not None:
             return np.moveaxis(draws, 1, 1 + len(kc.batch_shape))
-    # one step, or predicted covariances too singular for the chain's backward sampler: draw forward in time
+    # one step, predicted covariances too singular for the chain's backward sampler, or sections without an
+    # element form (noise-free sensors): draw forward in time
     # from the unrolled graph's posterior, x[0] from its marginal, x[t+1] from p(x[t+1] | A_t x[t], y)
     chain = _prepare(model, y, u, None)
     _, post = _smooth(chain, "rts")
+    try:
+        return _forward_draws(chain, post, n, rng)
+    except fg.NumericalError:  # a conditional the messages do not give (states fixed exactly by the data)
+        return _joint_draws(chain, n, rng)
+
+
+def _forward_draws(chain: ChainGraph, post: fg.Posterior, n: int, rng) -> np.ndarray:
     x = post.marginal(chain.state[0]).sample(rng, (n,))
     x = np.broadcast_to(x, (n,) + chain.batch_shape + x.shape[-1:])
     out = [x]
@@ -437,3 +471,21 @@ def sample_posterior(model: LGSSM, y, n: int, seed=None, u=None) -> np.ndarray:
         x = fg.Gaussian("moments", mean, cond.cov, None).sample(rng)
         out.append(x)
     return np.stack(out, axis=-2)
+
+
+#: The largest number of state entries (T n) drawn from their joint posterior at once.
+JOINT_DRAW_LIMIT = 4000
+
+
+def _joint_draws(chain: ChainGraph, n: int, rng) -> np.ndarray:
+    """Draws from the joint posterior of every state (the exact method), for a posterior so degenerate
+    (noise-free sensors) that neither the backward sampler nor the conditionals around the sum nodes exist;
+    its covariance may be singular (the sampler draws in its range)."""
+    size = chain.T * chain.n
+    if size > JOINT_DRAW_LIMIT:
+        raise fg.NumericalError(f"sample_posterior: the posterior is degenerate (states fixed exactly by the "
+                                f"data), so the trajectories are drawn from the joint of all {size} state entries, "
+                                f"more than JOINT_DRAW_LIMIT = {JOINT_DRAW_LIMIT}")
+    joint = fg.infer(chain.graph, list(chain.state), method="exact").joint(list(chain.state))
+    x = joint.sample(rng, (n,))
+    return x.reshape(x.shape[:-1] + (chain.T, chain.n))

@@ -12,7 +12,7 @@ import numpy as np
 
 from fgraph import linalg as la
 from fgraph.inference.engine import Posterior
-from fgraph.exceptions import GraphError, NumericalError, ScheduleError
+from fgraph.exceptions import FGraphError, GraphError, NumericalError, ScheduleError
 from fgraph.messages.gaussian import Gaussian
 from fgraph.messages.html import posterior_html
 from fgraph.model.graph import Graph
@@ -307,14 +307,22 @@ class ChainPosterior:
         """``Cov(x[t], x[t+1])`` of the posterior for ``t = 0..T-1``, shape ``(T, ..., n, n)``.
 
         From the RTS gains ``E_t`` of the sections: ``Cov(x[t], x[t+1]) = E_t V[t+1]``; where a predicted
-        covariance is singular, from the joint of each section's posterior.
+        covariance is singular or the sections have no element form, from the joints of the sections'
+        posteriors.
         """
         marg = self.marginal()
-        gains = self._rts()
+        try:
+            gains = self._rts()
+        except FGraphError:  # the sections have no element form (a message they need is degenerate)
+            gains = None
         if gains is not None:
             return gains[0] @ marg.cov[1:]
         cin, cout = self.chain.carry
         n = self.chain.dim
+        try:  # every section's joint at once
+            return self.sections().joint(edges=[cin, cout]).cov[..., :n, n:]
+        except FGraphError:
+            pass
         out = []
         for t in range(self.chain.length):
             J = self.section(t).joint(edges=[cin, cout]).cov

@@ -19,7 +19,7 @@ from pykalman.standard import _smooth as pk_smooth
 from pykalman.standard import _smooth_pair as pk_smooth_pair
 
 import fgraph as fg
-from kalman import LGSSM, build_graph, chain_schedule, kalman_filter, kalman_smoother, sample_posterior
+from kalman import LGSSM, build_graph, chain_schedule, kalman_filter, kalman_smoother, sample_posterior, simulate
 from tests.kalman.reference import dense_covariance, dense_filter, dense_precision, numpy_rts
 
 RTOL = 1e-8
@@ -73,8 +73,6 @@ def random_model(rng, n, m, T, *, tv=False, tv_noise=False, offsets=True, inputs
 
 def data(rng, model, T, *, whole=0.0, partial=0.0, u=None):
     """Observations with some rows and entries set missing."""
-    from kalman import simulate
-
     y = simulate(model, T, u=u, seed=rng).y.copy()
     rows = rng.random(T) < whole
     y[rows] = np.nan
@@ -527,3 +525,43 @@ def test_dual_schedule_computes_no_unused_branch_messages():
     chain = build_graph(model, [[1.0], [2.0], [0.5]])
     dual = chain_schedule(chain, "dual")
     assert not [e for e in dual.entries if e.interface == "branch"], str(dual)
+
+
+def _noise_free_sensor_model(r):
+    """Three states, two sensors with noise ``diag(r)``: a zero entry is a sensor without noise."""
+    rng = np.random.default_rng(0)
+    A = 0.9 * np.linalg.qr(rng.standard_normal((3, 3)))[0]
+    return LGSSM(A=A, C=rng.standard_normal((2, 3)), Q=0.1 * np.eye(3), R=np.diag(r), m0=np.zeros(3), P0=np.eye(3))
+
+
+@pytest.mark.parametrize("r", [(0.0, 0.0), (0.0, 0.3)])
+@pytest.mark.parametrize("missing", [False, True])
+def test_noise_free_sensors_match_the_dense_reference(r, missing):
+    """R = 0 and rank-deficient R, with and without missing entries: the states the sensors fix exactly
+    have no canonical backward message, the dual one runs instead (the plan says so), and marginals,
+    cross-covariances and log p(y) equal the covariance-form dense reference, on the chain and the graph."""
+    model = _noise_free_sensor_model(r)
+    y = simulate(model, 25, seed=1).y.copy()
+    if missing:
+        y[3, 0] = y[12, 1] = np.nan
+        y[7] = np.nan
+    ref = dense_covariance(model, y)
+    for ks in (kalman_smoother(model, y), kalman_smoother(model, y, chain=build_graph(model, y))):
+        assert_rel(ks.smoothed_means, ref.mean)
+        assert_rel(ks.smoothed_covs, ref.covs())
+        assert_rel(ks.cross_covs, ref.crosses())
+        assert_ll(ks.log_likelihood, ref.loglik)
+    chain_run = kalman_smoother(model, y)
+    assert "dual" in chain_run.plan.fallback
+
+
+def test_draws_of_a_noise_free_sensor_model_keep_its_exact_readings():
+    """Sensor 0 without noise: every drawn trajectory reads exactly y[t, 0] on it, and the draws' mean is
+    the dense posterior mean to within their sampling error."""
+    model = _noise_free_sensor_model((0.0, 0.3))
+    y = simulate(model, 15, seed=2).y
+    x = sample_posterior(model, y, 3000, seed=0)
+    np.testing.assert_allclose(x @ model.C[0], np.broadcast_to(y[:, 0], x.shape[:2]), atol=1e-9)
+    ref = dense_covariance(model, y)
+    sd = np.sqrt(np.einsum("tii->ti", ref.covs()))
+    assert np.all(np.abs(x.mean(0) - ref.mean) <= 5 * sd / np.sqrt(3000) + 1e-12)
