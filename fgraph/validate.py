@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from fgraph import linalg as la
-from fgraph.exceptions import DimensionError, NumericalError, ParameterError
+from fgraph.exceptions import DimensionError, GraphError, NumericalError, ParameterError
 
 __all__ = ["real_array", "check_vector", "check_matrix", "check_psd", "psd_eigen", "symmetric", "definite_factor", "sum_is_finite", "check_batch",
            "SYM_RTOL"]
@@ -173,3 +173,18 @@ def _eigen_checked(arr: np.ndarray, scale: float, what: str, definite: bool, vec
             f"(smallest eigenvalue {low:.3g})"
         )
     return arr, w, U
+
+
+def edge_list(edges, what: str) -> list:
+    """``edges`` (one edge name or an iterable of them) as a list of names; GraphError for anything else."""
+    if isinstance(edges, str):
+        return [edges]
+    try:
+        names = list(edges)
+    except TypeError:
+        raise GraphError(f"{what}: expected an edge name or a sequence of edge names, got "
+                         f"{type(edges).__name__}") from None
+    bad = [e for e in names if not isinstance(e, str)]
+    if bad:
+        raise GraphError(f"{what}: edge names are strings, got {bad[0]!r} ({type(bad[0]).__name__})")
+    return names

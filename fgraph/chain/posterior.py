@@ -393,7 +393,7 @@ def _dual_from_marginals(fwd: Gaussian, marg: Gaussian) -> Gaussian:
     xt = la.solve_vec(Vf, fwd.mean - marg.mean, "forward covariance")
     X = la.solve(Vf, Vf - marg.cov, "forward covariance")  # V_f^-1 (V_f - V)
     Wt = la.sym(la.T(la.solve(Vf, la.T(X), "forward covariance")))
-    return Gaussian.dual(xt, Wt, fwd)
+    return Gaussian.dual(xt, Wt, fwd, check=False)
 
 
 def _backward_by_suffix(post: ChainPosterior) -> Gaussian:

@@ -45,6 +45,7 @@ from fgraph.model import display
 from fgraph.model.composites import Composite
 from fgraph.model.graph import Graph
 from fgraph.model.nodes import covariance_status
+from fgraph.validate import edge_list
 
 __all__ = ["Schedule", "ScheduleEntry", "Inbound", "schedule"]
 
@@ -547,7 +548,7 @@ def schedule(graph: Graph, targets=None, *, messages=None, partial=None, prefer:
     planner.boundary_values = {e: m for e, m in (boundary or {}).items() if not isinstance(m, Inbound)}
     if targets is None:
         targets = list(graph.edges) if messages is None else []
-    targets = list(targets)
+    targets = edge_list(targets, "targets")
     for t in targets:
         if t not in graph.edges:
             raise GraphError(f"target edge {t!r} is not in graph {graph.name!r}")

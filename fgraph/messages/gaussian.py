@@ -144,7 +144,7 @@ class Gaussian:
         return cls("canonical", xi, precision, log_scale)
 
     @classmethod
-    def dual(cls, xi_tilde, W_tilde, ref: "Gaussian") -> "Gaussian":
+    def dual(cls, xi_tilde, W_tilde, ref: "Gaussian", *, check: bool = True) -> "Gaussian":
         """A backward message in the dual form ``(xi_tilde, W_tilde)`` relative to the forward message ``ref``.
 
         Parameters
@@ -153,9 +153,18 @@ class Gaussian:
         W_tilde : array_like, shape (..., n, n)
         ref : Gaussian
             The forward message on the same edge.
+        check : bool
+            Validate the parameters (user input); rules pass ``False``.
         """
-        xi_tilde = np.asarray(xi_tilde, dtype=float)
-        W_tilde = np.asarray(W_tilde, dtype=float)
+        if not isinstance(ref, Gaussian):
+            raise ParameterError(f"a dual message needs the forward message on its edge as ref, got "
+                                 f"{type(ref).__name__}")
+        if check:
+            xi_tilde = check_vector(xi_tilde, "xi_tilde of dual message")
+            W_tilde = check_psd(W_tilde, "W_tilde of dual message", xi_tilde.shape[-1])
+        else:
+            xi_tilde = np.asarray(xi_tilde, dtype=float)
+            W_tilde = np.asarray(W_tilde, dtype=float)
         if ref.dim != xi_tilde.shape[-1]:
             raise DimensionError(f"dual message of dimension {xi_tilde.shape[-1]} with a reference of {ref.dim}")
         return cls("dual", xi_tilde, W_tilde, None, ref)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from fgraph import linalg as la
-from fgraph.validate import _eigen_checked, check_batch, check_matrix, check_vector, definite_factor, symmetric
+from fgraph.validate import _eigen_checked, check_batch, check_matrix, check_vector, definite_factor, real_array, symmetric
 from fgraph.exceptions import DimensionError, GraphError, ParameterError
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.factor import Factor
@@ -46,7 +46,8 @@ class PerStep(np.ndarray):
     """
 
     def __new__(cls, value):
-        return np.asarray(value, dtype=float).view(cls)
+        # (NaN stays: missing entries of per-step observations; the parameter's own check reads the rest)
+        return real_array(value, "per_step value", allow_nan=True).view(cls)
 
 
 def per_step(value) -> PerStep:

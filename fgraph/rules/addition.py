@@ -141,7 +141,7 @@ def _register_family(kind: str, iface: str, first: str, second: str, reflect: st
         return  # "out" is the forward side: no dual rule
 
     def dual_rule(node, z, ref, _sign=sign):
-        return Gaussian.dual(_sign * z._xt, z._Wt, ref)
+        return Gaussian.dual(_sign * z._xt, z._Wt, ref, check=False)
 
     dual_rule.__doc__ = f"Dual message toward {iface!r}: the pair passes through ({'negated' if sign < 0 else 'as is'})."
     register(kind, iface, {"out": "dual", iface: "moments"}, "dual", check=_dual_check,

@@ -64,7 +64,7 @@ def innovation(pred: Gaussian, obs: Gaussian):
         if scaled:
             logdet = la.logdet_chol(L)
             ls = pred.log_scale + obs.log_scale - 0.5 * (k * la.LOG2PI + logdet + la.dot(diff, xt))
-        return Gaussian.dual(xt, Wt, pred), ls
+        return Gaussian.dual(xt, Wt, pred, check=False), ls
     W, xi = obs._prec, obs._xi
     M = np.eye(k) + W @ V
     what = "matrix I + W V (innovation of a canonical observation)"
@@ -75,7 +75,7 @@ def innovation(pred: Gaussian, obs: Gaussian):
     if scaled:
         ls = (pred.log_scale + obs.log_scale - 0.5 * la.logdet_pos(M, what) - 0.5 * la.dot(m, la.mv(W, m))
               + la.dot(xi, m) + 0.5 * la.dot(la.mv(V, xt), r))
-    return Gaussian.dual(xt, Wt, pred), ls
+    return Gaussian.dual(xt, Wt, pred, check=False), ls
 
 
 # --------------------------------------------------------------------------- measurement block
@@ -173,7 +173,7 @@ def _measurement_dual(node, z, x, b):
     Ft = la.T(F)
     Wt = la.sym(Ft @ z._Wt @ F + Ct @ d._Wt @ C)
     xt = la.mv(Ft, z._xt) + la.mv(Ct, d._xt)
-    return Gaussian.dual(xt, Wt, x)
+    return Gaussian.dual(xt, Wt, x, check=False)
 
 
 @register("measurement", "in", {"out": "dual", "in": "moments", "branch": "canonical"}, "dual", check=_st_dual)
@@ -311,7 +311,7 @@ def input_in1_moments(node, z, u):
 @register("input", "in1", {"out": "dual", "in1": "moments"}, "dual", check=_st_dual)
 def input_in1_dual(node, z, x):
     """The dual pair passes through the sum unchanged."""
-    return Gaussian.dual(z._xt, z._Wt, x)
+    return Gaussian.dual(z._xt, z._Wt, x, check=False)
 
 
 @register("input", "in2", {"out": "canonical", "in1": "moments"}, "canonical",
@@ -332,7 +332,7 @@ def input_in2_canonical_canonical(node, z, x):
 def input_in2_dual(node, z, u):
     """``xi_tilde = B' xi_tilde_out``, ``W_tilde = B' W_tilde_out B``."""
     Bt = la.T(node.B)
-    return Gaussian.dual(la.mv(Bt, z._xt), la.sym(Bt @ z._Wt @ node.B), u)
+    return Gaussian.dual(la.mv(Bt, z._xt), la.sym(Bt @ z._Wt @ node.B), u, check=False)
 
 
 # --------------------------------------------------------------------------- stack
@@ -423,7 +423,7 @@ for _keep, _other in (("in1", "in2"), ("in2", "in1")):
 
     def _dual(node, s, ref, _k=_keep):
         sl = slice(0, node.n1) if _k == "in1" else slice(node.n1, None)
-        return Gaussian.dual(s._xt[..., sl], s._Wt[..., sl, sl], ref)
+        return Gaussian.dual(s._xt[..., sl], s._Wt[..., sl, sl], ref, check=False)
 
     _mixed.__doc__ = f"Toward {_keep}: the other block in moments, marginalised by the mixed sum."
     _schur.__doc__ = f"Toward {_keep}: the other block canonical, marginalised by a Schur complement."

@@ -99,8 +99,8 @@ def equality_dual(node, x_fwd, z_dual, *rest, out):
         side = _to_dual(product_canonical(rest) if len(rest) > 1 else rest[0], x_fwd)
         Wb, xb = side._Wt, side._xt
     else:
-        return Gaussian.dual(z_dual._xt, z_dual._Wt, x_fwd)
+        return Gaussian.dual(z_dual._xt, z_dual._Wt, x_fwd, check=False)
     F = np.eye(x_fwd.dim) - V @ Wb
     Wt = la.sym(Wb + la.T(F) @ z_dual._Wt @ F)
     xt = xb + la.mv(la.T(F), z_dual._xt)
-    return Gaussian.dual(xt, Wt, x_fwd)
+    return Gaussian.dual(xt, Wt, x_fwd, check=False)

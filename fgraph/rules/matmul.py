@@ -155,4 +155,4 @@ def matmul_in_moments(node, y):
 def matmul_in_dual(node, y, x_fwd):
     """``xi_tilde = A' xi_tilde_out``, ``W_tilde = A' W_tilde_out A`` (against the forward message on in)."""
     At = la.T(node.A)
-    return Gaussian.dual(la.mv(At, y._xt), la.sym(la.congruence(node.A, y._Wt)), x_fwd)
+    return Gaussian.dual(la.mv(At, y._xt), la.sym(la.congruence(node.A, y._Wt)), x_fwd, check=False)

@@ -146,7 +146,7 @@ def _select(msg, idx):
     a, b = msg.native()
     a, b = np.asarray(a)[idx], np.asarray(b)[idx]
     if msg.form == "dual":
-        return Gaussian.dual(a, b, _select(msg.ref, idx) if msg.ref.batch_shape else msg.ref)
+        return Gaussian.dual(a, b, _select(msg.ref, idx) if msg.ref.batch_shape else msg.ref, check=False)
     if msg.form == "moments":
         return Gaussian.moments(a, b, check=False)
     return Gaussian.canonical(a, b, check=False)

@@ -181,3 +181,23 @@ def test_a_node_meeting_clashing_batches_names_itself_and_both_shapes():
     with pytest.raises(DimensionError, match=r"node 'x.=', .*batch shapes that do not broadcast: the message on "
                                              r"edge '.*' \(\d,\), the message on edge '.*' \(\d,\)"):
         fg.infer(h)
+
+
+@pytest.mark.parametrize("targets", [5, [1, 2], [None]])
+def test_targets_that_are_not_edge_names_get_a_named_error(targets):
+    g = fg.Graph("g")
+    g.source("x", [0.0], [[1.0]])
+    with pytest.raises(fg.GraphError, match="edge name"):
+        fg.infer(g, targets)
+
+
+def test_a_per_step_value_that_is_not_numeric_gets_a_named_error():
+    with pytest.raises(fg.ParameterError, match="per_step value"):
+        fg.per_step("abc")
+
+
+def test_a_dual_message_without_its_forward_reference_gets_a_named_error():
+    with pytest.raises(fg.ParameterError, match="forward message"):
+        fg.Gaussian.dual([0.0], [[1.0]], None)
+    with pytest.raises(fg.ParameterError, match="W_tilde"):
+        fg.Gaussian.dual([0.0], [[-1.0]], fg.Gaussian.moments([0.0], [[1.0]]))
