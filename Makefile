@@ -17,7 +17,7 @@ PIP := $(BIN)/python -m pip install -q -c constraints.txt
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(PIP) -e '.[test,plot,dask]'
+	$(PIP) -e '.[test,plot,dask,fast]'
 	touch $(STAMP)
 
 # the benchmark peers (dynamax brings JAX, ~600 MB): only for `make bench`

@@ -12,7 +12,8 @@ multipliers ``lam`` of the relations solve
 which needs no inverse of ``V``: a point mass (``V = 0``, a clamp) is an exact constraint and a tiny
 covariance stays accurate; a vague message is ``W = 0``. The top-left ``N x N`` block of the inverse of that
 matrix ``K`` is the posterior covariance of ``z``, so an edge's marginal costs one multi-column solve with
-the factorisation of ``K`` (SuperLU, :func:`scipy.sparse.linalg.splu`). The log evidence is
+the factorisation of ``K`` (:func:`fgraph.inference.factorize.lu`: LAPACK for a small system, SuperLU for a
+large one, neither given a matrix it can tell is singular). The log evidence is
 
     log Z = sum c - (sum_j k_j) / 2 log 2 pi + (N - r) / 2 log 2 pi - log|det K| / 2 + e(z*),
 
@@ -34,13 +35,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
-from fgraph.exceptions import NumericalError, ScheduleError
+from fgraph.exceptions import DimensionError, NumericalError, ScheduleError
+from fgraph.inference import factorize
 from fgraph.inference.reduced import reduce_system
+from fgraph.inference.terms import collect
 from fgraph.messages.gaussian import Gaussian
-from fgraph.model.factor import checked_factor
-from fgraph.model.graph import Graph, inside
+from fgraph.model.graph import Graph
 
 __all__ = ["ExactPosterior", "infer_exact", "DENSE_LIMIT"]
 
@@ -79,14 +80,58 @@ class ExactPosterior:
         """The posterior marginal of ``edge`` in moment form, shape ``batch_shape + (n,)``."""
         return self.joint([edge])
 
-    def joint(self, edges) -> Gaussian:
-        """The joint posterior of ``edges`` (their blocks concatenated in order), in moment form."""
-        edges = [edges] if isinstance(edges, str) else list(edges)
+    def marginals(self, edges=None) -> Gaussian:
+        """The marginals of many edges of one dimension at once, stacked on a leading axis.
+
+        Parameters
+        ----------
+        edges : sequence of str, optional
+            Edges of one dimension ``n`` (default: every target).
+
+        Returns
+        -------
+        Gaussian
+            In moment form, mean ``(k, *batch_shape, n)`` and covariance ``(k, *batch_shape, n, n)`` for
+            ``k`` edges: ``post.marginals(edges)[i]`` is the marginal of ``edges[i]``.
+
+        Raises
+        ------
+        ScheduleError
+            For an edge that is not a target.
+        DimensionError
+            For edges of different dimensions.
+        """
+        edges = list(self.targets if edges is None else [edges] if isinstance(edges, str) else edges)
+        self._check(edges)
+        dims = {self.graph.edges[e].dim for e in edges}
+        if len(dims) > 1:
+            raise DimensionError(f"marginals() stacks edges of one dimension, got dimensions {sorted(dims)}: "
+                                 "ask for each dimension separately")
+        parts = [s.marginal_stack(edges) for s in self._systems]
+        means = np.stack([p[0] for p in parts], axis=1)  # (k, systems, n)
+        covs = np.stack([p[1] for p in parts], axis=1)
+        k, n = len(edges), means.shape[-1]
+        return Gaussian("moments", means.reshape((k,) + self.batch_shape + (n,)),
+                        covs.reshape((k,) + self.batch_shape + (n, n)), None)
+
+    def _check(self, edges):
         for e in edges:
             if e not in self.graph.edges:
                 raise ScheduleError(f"no edge {e!r} in graph {self.graph.name!r}")
-            if e not in self.targets:
+            if e not in self._target_set:
                 raise ScheduleError(f"edge {e!r} was not among the targets of this exact posterior")
+
+    @property
+    def _target_set(self) -> frozenset:
+        got = self._cache.get("targets")
+        if got is None:
+            got = self._cache["targets"] = frozenset(self.targets)
+        return got
+
+    def joint(self, edges) -> Gaussian:
+        """The joint posterior of ``edges`` (their blocks concatenated in order), in moment form."""
+        edges = [edges] if isinstance(edges, str) else list(edges)
+        self._check(edges)
         key = tuple(edges)
         got = self._cache.get(key)
         if got is None and not self.batch_shape:
@@ -136,108 +181,17 @@ def infer_exact(graph: Graph, targets=None) -> ExactPosterior:
         for e in targets:
             if e not in graph.edges:
                 raise ScheduleError(f"target {e!r} is not an edge of graph {graph.name!r}")
-    terms, offsets, N = _collect(graph)
-    batch = _batch_shape(terms)
-    fast = None if batch else reduce_system(terms, offsets, N, targets, graph.name)
+    grouped = collect(graph)
+    batch = grouped.batch_shape
+    fast = reduce_system(grouped, graph.name)
     if fast is not None:
         return ExactPosterior(graph=graph, targets=targets, batch_shape=(), _systems=[fast], method="reduced")
+    terms, offsets, N = grouped.as_list(), grouped.edge_offsets(), grouped.size
     systems = [_System(terms, offsets, N, idx, targets, graph.name) for idx in np.ndindex(*batch)]
     return ExactPosterior(graph=graph, targets=targets, batch_shape=batch, _systems=systems)
 
 
 # ---------------------------------------------------------------------------------------------- assembly
-def _collect(graph: Graph):
-    """The terms of every node: ``("rel", {edge: M})``, ``("can", edge, Gaussian)``, ``("mom", edge, Gaussian)``,
-    with the offsets of the edges in ``z`` (composites expanded from their inside graphs)."""
-    offsets: dict[str, tuple[int, int]] = {}
-    terms: list = []
-    size = [0]
-
-    def walk(g: Graph, prefix: str, rename: dict):
-        def name(e):
-            return rename.get(e, prefix + e)
-
-        for e in g.edges.values():
-            key = name(e.name)
-            if key not in offsets:
-                offsets[key] = (size[0], e.dim)
-                size[0] += e.dim
-        top = not prefix and not rename  # (the graph itself: edges keep their names)
-        for nname, node in g.nodes.items():
-            wires = g.conn[nname] if top else {i: name(e) for i, e in g.conn[nname].items()}
-            fac = checked_factor(node, {i: offsets[wires[i]][1] for i in node.interfaces})
-            if fac is None:
-                walk(inside(node), f"{prefix}{nname}/", {i: wires[i] for i in node.interfaces})
-                continue
-            for block in fac.relations:
-                terms.append(("rel", {wires[i]: M if type(M) is np.ndarray and M.dtype == float
-                                      else np.asarray(M, float) for i, M in block.items()}))
-            for iface, msg in fac.gaussians.items():
-                terms.append(("can" if msg.form == "canonical" else "mom", wires[iface], msg))
-
-    walk(graph, "", {})
-    return _merge_copies(terms, offsets)
-
-
-def _merge_copies(terms, offsets):
-    """Edges that a relation ``x_i - x_j = 0`` makes equal (an equality node, a measurement block's
-    ``out = in``) become one block of ``z`` and the relation is dropped: the substitution integrates the
-    delta with unit Jacobian, as the coarea formula does, and leaves a smaller system."""
-    parent = {e: e for e in offsets}
-
-    def root(e):
-        while parent[e] != e:
-            parent[e] = parent[parent[e]]
-            e = parent[e]
-        return e
-
-    kept = []
-    for term in terms:
-        if term[0] == "rel" and len(term[1]) == 2:
-            (a, Ma), (b, Mb) = term[1].items()
-            n = offsets[a][1]
-            if offsets[b][1] == n and Ma.shape[-2:] == (n, n) and Mb.shape[-2:] == (n, n):
-                if _is_eye(Ma, n, 1.0) and _is_eye(Mb, n, -1.0):
-                    ra, rb = root(a), root(b)
-                    if ra != rb:
-                        parent[rb] = ra
-                    continue  # (already equal through other copies: the relation repeats them)
-        kept.append(term)
-    merged, size = {}, 0
-    for e in offsets:
-        r = root(e)
-        if r not in merged:
-            merged[r] = (size, offsets[r][1])
-            size += offsets[r][1]
-    return kept, {e: merged[root(e)] for e in offsets}, size
-
-
-_EYES: dict = {}
-
-
-def _is_eye(M: np.ndarray, n: int, sign: float) -> bool:
-    """Whether every matrix of ``M (..., n, n)`` is ``sign I``."""
-    if n == 1:
-        return bool(np.all(M == sign))
-    eye = _EYES.get(n)
-    if eye is None:
-        eye = _EYES[n] = np.eye(n)
-    return bool(np.all(M == sign * eye))
-
-
-def _batch_shape(terms) -> tuple:
-    shapes = []
-    for kind, *data in terms:
-        if kind == "rel":
-            shapes += [M.shape[:-2] for M in data[0].values()]
-        else:
-            shapes.append(data[1].batch_shape)
-    try:
-        return tuple(np.broadcast_shapes(*shapes)) if shapes else ()
-    except ValueError:
-        raise ScheduleError(f"the nodes' batch shapes {sorted(set(shapes))} do not broadcast") from None
-
-
 def _pick(a, idx: tuple, core: int) -> np.ndarray:
     """Batch element ``idx`` of ``a`` (batch axes right-aligned with ``idx``, size-1 axes broadcast)."""
     a = np.asarray(a, float)
@@ -321,29 +275,19 @@ class _System:
         if self.size == 0:
             self.x = np.zeros(0)
             return
-        try:
+        # (factorize.lu refuses, rather than hands SuperLU, a matrix it can tell is singular)
+        lu = factorize.lu(self.K)
+        if lu is not None:
             with np.errstate(all="ignore"):
-                lu = spla.splu(self.K)
                 x = lu.solve(self.rhs)
-            if np.all(np.isfinite(x)) and self._residual_ok(self.K, x, self.rhs) and self._conditioned(lu):
+            if np.all(np.isfinite(x)) and self._residual_ok(self.K, x, self.rhs) and lu.conditioned():
                 self.lu, self.x = lu, x
                 return
-        except RuntimeError:  # exactly singular
-            pass
         self._dense_analysis()
 
     def _residual_ok(self, K, x, b) -> bool:
         scale = (abs(K).max() if K.nnz else 1.0) * (np.max(np.abs(x), initial=0.0) + 1.0) + np.max(np.abs(b), initial=0.0)
         return float(np.max(np.abs(K @ x - b), initial=0.0)) <= 1e-9 * scale
-
-    def _conditioned(self, lu) -> bool:
-        """Whether ``K`` is far enough from singular for its factorisation to mean something: the 1-norm
-        condition number, estimated from a few solves, below ``1 / (1e3 eps)``."""
-        inv = spla.LinearOperator(self.K.shape, matvec=lu.solve, rmatvec=lambda y: lu.solve(y, trans="T"),
-                                  dtype=float)
-        with np.errstate(all="ignore"):
-            cond = spla.norm(self.K, 1) * spla.onenormest(inv)
-        return bool(np.isfinite(cond) and cond < 1.0 / (1e3 * np.finfo(float).eps))
 
     def _dense_analysis(self):
         """A singular system, examined by an eigendecomposition of ``K``: repeated relations, contradicting
@@ -431,6 +375,13 @@ class _System:
             self._blocks = blocks
         return self._blocks
 
+    def marginal_stack(self, edges) -> tuple:
+        """Means ``(k, n)`` and covariances ``(k, n, n)`` of ``edges`` (one dimension ``n``)."""
+        parts = [self.joint([e]) for e in edges]
+        n = self.offsets[edges[0]][1] if edges else 0
+        return (np.array([p[0] for p in parts]).reshape(len(edges), n),
+                np.array([p[1] for p in parts]).reshape(len(edges), n, n))
+
     def joint(self, edges):
         idx = np.concatenate([np.arange(o, o + n) for o, n in (self.offsets[e] for e in edges)])
         if len(edges) == 1:
@@ -456,7 +407,7 @@ class _System:
             e += -0.5 * z[sl] @ W @ z[sl] + xi @ z[sl]
         for at, o, n, m in self.moms:
             e -= 0.5 * x[at:at + n] @ (z[o:o + n] - m)
-        logdet = float(np.sum(np.log(np.abs(self.lu.U.diagonal()))))
+        logdet = self.lu.logabsdet()
         return self.c - 0.5 * self.k * LOG2PI + 0.5 * (N - self.r) * LOG2PI - 0.5 * logdet + e
 
 
