@@ -162,3 +162,26 @@ def random_tree(rng, n_factors: int, max_dim: int = 5, degenerate: bool = True, 
     for e in rng.permutation(full)[: max(1, len(full) // 8)] if full else []:
         g.observe(str(e), rng.standard_normal(dim_of(str(e))), _spd(rng, dim_of(str(e))))
     return g
+
+
+def random_loopy(rng, n_factors: int, loops: int = 3, max_dim: int = 4, degenerate: bool = True):
+    """A random graph with cycles: :func:`random_tree` (every node type) with ``loops`` soft relations
+    between random pairs of its edges, ``d = M a - b`` observed near zero (``M`` random, or the identity
+    where the dimensions agree), each closing a cycle through the tree (edges met a third time get
+    automatic equality nodes)."""
+    g = random_tree(rng, n_factors, max_dim=max_dim, degenerate=degenerate)
+    names = list(g.edges)
+    for k in range(loops):
+        if len(names) < 2:
+            break
+        a, b = (str(e) for e in rng.choice(names, size=2, replace=False))
+        na, nb = g.edges[a].dim, g.edges[b].dim
+        if na == nb and rng.random() < 0.5:
+            u = a
+        else:
+            u = f"loop{k}_u"
+            g.matmul(_matrix(rng, nb, na), u, a)
+        d = f"loop{k}_d"
+        g.subtraction(d, u, b)
+        g.observe(d, np.zeros(nb), _spd(rng, nb))
+    return g
