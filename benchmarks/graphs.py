@@ -14,23 +14,26 @@ Rows of the table, all measured in this run:
     :func:`fgraph.loopy_bp` on the 30 x 30 grid of ``examples/loopy.py`` (``benchmarks/loopy.py`` has the
     details), to ``tol = 1e-10``.
 ``gridN exact`` / ``gridN sparse``
-    ``fgraph.infer(grid, cells, method="exact")`` (means, marginal variances and the log evidence) against
-    one scipy sparse LU solve of the means alone from the grid's precision matrix (built independently of
-    the graph), for N = 100 and 300; their ratio, and the largest gap of the exact means to scipy's.
+    ``fgraph.infer(grid, cells, method="exact")`` with every cell's marginal (``post.marginals(cells)``: means
+    and variances) and the log evidence, against one scipy sparse LU solve of the means alone from the grid's
+    precision matrix (built independently of the graph), for N = 100 and 300; their ratio, the largest gap
+    of the exact means to scipy's, and how the selected inversion ran (numba or numpy). The graph's build
+    (``examples/loopy.py``'s builder) is timed apart: it is not part of either solve.
 ``GTSAM``
     Where ``gtsam`` is importable (it is not a dependency), its linear ``GaussianFactorGraph`` on the same
     grid, eliminated for the means.
 
-Usage: ``python benchmarks/graphs.py [--quick] [--with-300]`` (``--quick``: one repeat; the 300 x 300 grid
-runs only with ``--with-300``, and not even then when the 100 x 100 one takes more than
-:data:`SKIP_300_AFTER_S`: its graph build and exact solve took over 20 minutes here).
+Usage: ``python benchmarks/graphs.py [--quick] [--no-300]`` (``--quick``: one repeat and no 300 x 300 grid;
+``--no-300``: no 300 x 300 grid, whose graph of 540,000 nodes takes about a minute to build). The 300 x 300
+grid is also skipped when the 100 x 100 one takes more than :data:`SKIP_300_AFTER_S`.
 
 Prints the table and, as its LAST line, one JSON object with ``tree4000_messages_per_s`` (the batched run),
 ``tree4000_sequential_messages_per_s``, ``tree4000_end_to_end_messages_per_s``, ``tree4000_build_s``,
 ``tree4000_schedule_s``, ``tree4000_max_gap``, ``random_tree_messages_per_s``,
 ``random_tree_sequential_messages_per_s``, ``grid30_loopy_s``, ``grid100_exact_s``,
-``grid100_sparse_solve_s``, ``grid100_exact_over_sparse``, ``grid300_exact_s``, ``grid300_sparse_solve_s``
-(null with ``--quick``) and ``gtsam`` (null without it).
+``grid100_sparse_solve_s``, ``grid100_exact_over_sparse``, ``grid100_build_s``, ``grid300_exact_s``,
+``grid300_sparse_solve_s``, ``grid300_exact_over_sparse``, ``grid300_build_s`` (null where skipped),
+``selected_inversion`` and ``gtsam`` (null without it).
 """
 
 from __future__ import annotations
@@ -53,6 +56,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import fgraph as fg
+from fgraph.inference import takahashi
 from benchmarks._peers import best_of as _best  # noqa: E402
 
 
@@ -123,18 +127,20 @@ def tree_row(build, repeat: int) -> dict:
 def grid_exact(n: int, repeat: int) -> dict:
     rng = np.random.default_rng(3)
     y = rng.standard_normal((n, n))
+    t0 = time.perf_counter()
     g = _GRID.grid_graph(y)
+    build_s = time.perf_counter() - t0
     cells = [f"x{i}_{j}" for i in range(n) for j in range(n)]
 
     def exact():
         post = fg.infer(g, cells, method="exact")
-        ms = [post.marginal(c) for c in cells]
+        ms = post.marginals(cells)
         float(post.log_evidence)
-        return np.array([m.mean[0] for m in ms]).reshape(n, n), np.array([m.cov[0, 0] for m in ms])
+        return ms.mean[:, 0].reshape(n, n), ms.cov[:, 0, 0]
 
     sparse_s, smean = _best(lambda: _GRID.sparse_means(y), repeat)
     exact_s, (xm, _) = _best(exact, repeat)
-    return dict(exact_s=exact_s, sparse_s=sparse_s, gap=float(np.abs(xm - smean).max()), y=y)
+    return dict(exact_s=exact_s, sparse_s=sparse_s, build_s=build_s, gap=float(np.abs(xm - smean).max()), y=y)
 
 
 def gtsam_grid(y: np.ndarray, repeat: int):
@@ -164,7 +170,7 @@ def gtsam_grid(y: np.ndarray, repeat: int):
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="one repeat, no 300 x 300 grid")
-    p.add_argument("--with-300", action="store_true", help="also the 300 x 300 grid (slow: see the docstring)")
+    p.add_argument("--no-300", action="store_true", help="without the 300 x 300 grid (its build takes a minute)")
     args = p.parse_args(argv)
     repeat = 1 if args.quick else 3
     trees = {"tree4000": tree_row(lambda: walk(4000), repeat),
@@ -188,25 +194,24 @@ def main(argv=None) -> dict:
     skipped = ""
     if args.quick:
         skipped = "--quick"
-    elif not args.with_300:
-        skipped = ("pass --with-300 (building its 450,000-node graph and solving it took over 20 min on a shared "
-                   "two-core machine)")
+    elif args.no_300:
+        skipped = "--no-300"
     elif grids[100]["exact_s"] > SKIP_300_AFTER_S:
-        # the marginals of the exact method cost about (unknowns x targets): 81 x the 100 x 100 grid's
-        skipped = (f"the 100 x 100 grid took {grids[100]['exact_s']:.0f} s, more than {SKIP_300_AFTER_S:.0f} s; "
-                   f"300 x 300 would take about {81 * grids[100]['exact_s'] / 60:.0f} min")
+        skipped = f"the 100 x 100 grid took {grids[100]['exact_s']:.0f} s, more than {SKIP_300_AFTER_S:.0f} s"
     else:
         grids[300] = grid_exact(300, 1)
-    print(f"{'grid':<8}{'unknowns':>9}{'exact s':>10}{'sparse means s':>16}{'exact / sparse':>16}{'max gap':>10}"
-          f"{'GTSAM s':>10}")
+    print(f"{'grid':<8}{'unknowns':>9}{'build s':>9}{'exact s':>10}{'sparse means s':>16}{'exact / sparse':>16}"
+          f"{'max gap':>10}{'GTSAM s':>10}")
     peers = {}
     for n, r in grids.items():
         peers[n] = gtsam_grid(r["y"], 1 if n == 300 else repeat)
         gt = "-" if peers[n] is None else f"{peers[n]:.3f}"
-        print(f"{n:>4}x{n:<3}{n * n:>9}{r['exact_s']:>10.3f}{r['sparse_s']:>16.4f}"
+        print(f"{n:>4}x{n:<3}{n * n:>9}{r['build_s']:>9.2f}{r['exact_s']:>10.3f}{r['sparse_s']:>16.4f}"
               f"{r['exact_s'] / r['sparse_s']:>16.1f}{r['gap']:>10.1e}{gt:>10}")
     if skipped:
         print(f"300 x 300 exact skipped: {skipped}")
+    inversion = "numba" if takahashi.HAVE_NUMBA else "numpy (install the fast extra for numba)"
+    print(f"selected inversion: {inversion}")
     walk_row, rtree = trees["tree4000"], trees["random tree"]
     out = {
         "tree4000_messages_per_s": round(walk_row["rate"]),
@@ -220,8 +225,12 @@ def main(argv=None) -> dict:
         "grid100_exact_s": round(grids[100]["exact_s"], 4),
         "grid100_sparse_solve_s": round(grids[100]["sparse_s"], 5),
         "grid100_exact_over_sparse": round(grids[100]["exact_s"] / grids[100]["sparse_s"], 1),
+        "grid100_build_s": round(grids[100]["build_s"], 2),
         "grid300_exact_s": round(grids[300]["exact_s"], 3) if 300 in grids else None,
         "grid300_sparse_solve_s": round(grids[300]["sparse_s"], 4) if 300 in grids else None,
+        "grid300_exact_over_sparse": round(grids[300]["exact_s"] / grids[300]["sparse_s"], 1) if 300 in grids else None,
+        "grid300_build_s": round(grids[300]["build_s"], 2) if 300 in grids else None,
+        "selected_inversion": "numba" if takahashi.HAVE_NUMBA else "numpy",
         "gtsam": None if peers.get(100) is None else {str(k): v for k, v in peers.items()},
     }
     print(json.dumps(out))

@@ -78,7 +78,25 @@ class ExactPosterior:
 
     def marginal(self, edge: str) -> Gaussian:
         """The posterior marginal of ``edge`` in moment form, shape ``batch_shape + (n,)``."""
+        if self.method == "reduced":  # every target's marginal at once, on the first read (one pass)
+            table = self._cache.get("marginals")
+            if table is None:
+                table = self._cache["marginals"] = self._marginal_table()
+            got = table.get(edge)
+            if got is not None:
+                return got
         return self.joint([edge])
+
+    def _marginal_table(self) -> dict:
+        by_dim: dict = {}
+        for e in dict.fromkeys(self.targets):
+            by_dim.setdefault(self.graph.edges[e].dim, []).append(e)
+        table = {}
+        for edges in by_dim.values():
+            got = self.marginals(edges)
+            for k, e in enumerate(edges):
+                table[e] = Gaussian("moments", got.mean[k], got.cov[k], None)
+        return table
 
     def marginals(self, edges=None) -> Gaussian:
         """The marginals of many edges of one dimension at once, stacked on a leading axis.
@@ -115,10 +133,11 @@ class ExactPosterior:
                         covs.reshape((k,) + self.batch_shape + (n, n)), None)
 
     def _check(self, edges):
+        known, targets = self.graph.edges, self._target_set
         for e in edges:
-            if e not in self.graph.edges:
-                raise ScheduleError(f"no edge {e!r} in graph {self.graph.name!r}")
-            if e not in self._target_set:
+            if e not in targets:
+                if e not in known:
+                    raise ScheduleError(f"no edge {e!r} in graph {self.graph.name!r}")
                 raise ScheduleError(f"edge {e!r} was not among the targets of this exact posterior")
 
     @property

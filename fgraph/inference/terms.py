@@ -129,31 +129,31 @@ def collect(graph: Graph) -> Terms:
         groups: dict = {}  # (type, interfaces[, node]) -> (nodes, their edges (k, q) in chunks, their paths)
         for g, prefix, rename in level:
             _add_edges(g, prefix, rename, names, dims, index)
-            local: dict = {}
+            by_type: dict = {}
             for nname, node in g.nodes.items():
-                # (a node with per-section parameters is read on its own)
-                key = (type(node), node.interfaces, id(node)) if node.per_step else (type(node), node.interfaces)
-                got = local.get(key)
+                got = by_type.get(type(node))
                 if got is None:
-                    local[key] = [nname]
+                    by_type[type(node)] = ([nname], [node])
                 else:
-                    got.append(nname)
-            for key, nnames in local.items():
-                ifaces = key[1]
-                ends = map(g.conn.__getitem__, nnames)
-                if len(ifaces) <= 1:
-                    flat = list(map(operator.itemgetter(ifaces[0]), ends)) if ifaces else []
-                else:
-                    flat = list(itertools.chain.from_iterable(map(operator.itemgetter(*ifaces), ends)))
-                if prefix:
-                    flat = [rename.get(e, prefix + e) for e in flat]
-                wires = np.array(list(map(index.__getitem__, flat)), dtype=np.intp).reshape(len(nnames), len(ifaces))
-                grp = groups.get(key)
-                if grp is None:
-                    grp = groups[key] = ([], [], [])
-                grp[0].extend(map(g.nodes.__getitem__, nnames))
-                grp[1].append(wires)
-                grp[2].extend([prefix + n for n in nnames] if prefix else nnames)
+                    got[0].append(nname)
+                    got[1].append(node)
+            for cls, (nnames, nodes) in by_type.items():
+                for key, sub_names, sub_nodes in _by_interfaces(cls, nnames, nodes):
+                    ifaces = key[1]
+                    ends = map(g.conn.__getitem__, sub_names)
+                    if len(ifaces) <= 1:
+                        flat = list(map(operator.itemgetter(ifaces[0]), ends)) if ifaces else []
+                    else:
+                        flat = list(itertools.chain.from_iterable(map(operator.itemgetter(*ifaces), ends)))
+                    if prefix:
+                        flat = [rename.get(e, prefix + e) for e in flat]
+                    wires = np.array(list(map(index.__getitem__, flat)), dtype=np.intp)
+                    grp = groups.get(key)
+                    if grp is None:
+                        grp = groups[key] = ([], [], [])
+                    grp[0].extend(sub_nodes)
+                    grp[1].append(wires.reshape(len(sub_nodes), len(ifaces)))
+                    grp[2].extend([prefix + n for n in sub_names] if prefix else sub_names)
         level = []
         edge_dims = np.array(dims, dtype=np.intp)
         for key, (nodes, chunks, paths) in groups.items():
@@ -177,6 +177,35 @@ def collect(graph: Graph) -> Terms:
                     for iface, msg in part.gaussians.items():
                         gauss.append((w[:, col[iface]], msg))
     return _merge(tuple(names), np.array(dims, dtype=np.intp), rels, gauss, index)
+
+
+def _by_interfaces(cls, nnames: list, nodes: list) -> list:
+    """Nodes of one type split by their interfaces (an equality node's depend on its degree), each node
+    with per-section parameters on its own: ``[((type, interfaces[, node id]), names, nodes)]``."""
+    ifs = list(map(_INTERFACES, nodes))
+    if not any(map(_PER_STEP, nodes)):
+        if ifs.count(ifs[0]) == len(ifs):
+            return [((cls, ifs[0]), nnames, nodes)]
+        # (equality nodes: by their number of interfaces first, vectorised, then checked equal)
+        lens = np.fromiter(map(len, ifs), dtype=np.intp, count=len(ifs))
+        parts = [np.flatnonzero(lens == m).tolist() for m in np.unique(lens).tolist()]
+        subs = [[ifs[j] for j in pos] for pos in parts]
+        if all(sub.count(sub[0]) == len(sub) for sub in subs):
+            return [((cls, sub[0]), [nnames[j] for j in pos], [nodes[j] for j in pos])
+                    for pos, sub in zip(parts, subs)]
+    out: dict = {}
+    for nname, node, i in zip(nnames, nodes, ifs):
+        key = (cls, i, id(node)) if node.per_step else (cls, i)
+        got = out.get(key)
+        if got is None:
+            out[key] = ([nname], [node])
+        else:
+            got[0].append(nname)
+            got[1].append(node)
+    return [(key, a, b) for key, (a, b) in out.items()]
+
+
+_INTERFACES, _PER_STEP = operator.attrgetter("interfaces"), operator.attrgetter("per_step")
 
 
 def _add_edges(g: Graph, prefix: str, rename: dict, names: list, dims: list, index: dict) -> None:
@@ -251,6 +280,9 @@ def _group_factor(nodes: list, dims: dict):
 
 
 _FORM, _LOG_SCALE = operator.attrgetter("form"), operator.attrgetter("log_scale")
+#: The native parameters of each form that node parameters take (read without conversion).
+_NATIVE = {"moments": (operator.attrgetter("mean"), operator.attrgetter("cov")),
+           "canonical": (operator.attrgetter("xi"), operator.attrgetter("precision"))}
 
 
 def _stacked(nodes: list):
@@ -267,9 +299,12 @@ def _stacked(nodes: list):
                 if (set(map(type, vals)) != {Gaussian} or set(map(_FORM, vals)) != {form}
                         or unscaled != (0 if scaled else len(vals))):
                     return None
-                a, B = zip(*map(Gaussian.native, vals))
-                value = Gaussian(form, np.array(a, dtype=float), np.array(B, dtype=float),
-                                 np.array(scales, dtype=float) if scaled else None)
+                first, second = _NATIVE.get(form, (None, None))
+                if first is None:
+                    return None
+                a = np.array(list(map(first, vals)), dtype=float)
+                B = np.array(list(map(second, vals)), dtype=float)
+                value = Gaussian(form, a, B, np.array(scales, dtype=float) if scaled else None)
             else:
                 value = np.array([np.asarray(v, float) for v in vals])
         except (ValueError, TypeError):  # (shapes that do not stack)
