@@ -26,8 +26,10 @@ from scipy.sparse.csgraph import structural_rank
 
 __all__ = ["DENSE_FACTOR_LIMIT", "COND_LIMIT", "lu", "cholesky", "DenseLU", "DenseCholesky", "SparseLU"]
 
-#: Unknowns up to which a system is factored densely (LAPACK) rather than by SuperLU.
-DENSE_FACTOR_LIMIT = 400
+#: Unknowns up to which a system is factored densely (LAPACK) rather than by SuperLU: a system this small
+#: costs a dense factorisation no more than a sparse one, and SuperLU is kept away from the small singular
+#: systems of ill-posed random trees, which it aborted on (scipy gh-3312).
+DENSE_FACTOR_LIMIT = 600
 #: Largest 1-norm condition number for which a factorisation is taken to mean something: ``1 / (1e3 eps)``.
 COND_LIMIT = 1.0 / (1e3 * np.finfo(float).eps)
 

@@ -8,6 +8,7 @@ model's pieces into DOT statements. Nothing here reads a schedule or runs a prog
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 
@@ -17,7 +18,7 @@ from fgraph.model.composites import Composite, InputBlock, MeasurementBlock, Sta
 from fgraph.model.graph import inside
 from fgraph.model.nodes import Addition, Equality, MatMul, Observation, Source
 
-from fgraph.view.values import CURRENT_FILL
+from fgraph.view.values import CURRENT_FILL, summarize
 
 __all__ = ["find_sections"]
 
@@ -282,8 +283,129 @@ def _spine(g: Graph, model: _Model, sec: dict) -> set:
     return set(nx.shortest_path(G, u, v))
 
 
-def _factor_line(leaf: _Leaf, show_names: bool, emph: bool, active: bool, spine: bool = False) -> str:
+def _step_states(schedule, k: int) -> dict:
+    """``{message number: state}`` at step ``k`` (1-based): done, current, consumed, pending."""
+    n = len(schedule)
+    if not 1 <= k <= n:
+        raise ParameterError(f"highlight={k}: the schedule has messages 1 to {n}")
+    consumed = {j + 1 for j in schedule.consumes(k - 1)}
+    states = {}
+    for e in schedule.entries:
+        i = e.index
+        states[i] = ("current" if i == k else "consumed" if i in consumed
+                     else "done" if i < k else "pending")
+    return states
+
+
+def _message_label(entry, show_forms: bool, show_rules: bool, extra) -> list:
+    lines = [str(entry.index)]
+    if show_forms and entry.form:
+        conv = "".join(f", {i}: {a}->{b}" for i, a, b in entry.conversions)
+        lines.append(entry.form + conv)
+    if show_rules and entry.rule:
+        lines.append(entry.rule)
+    if extra:
+        lines.append(str(extra))
+    return lines
+
+
+def _resolve_values(values, schedule):
+    """``(per message number, per edge)`` texts from a dict or a Posterior."""
+    if values is None:
+        return {}, {}
+    if isinstance(values, dict):
+        msg, edge = {}, {}
+        for key, text in values.items():
+            if isinstance(key, bool):
+                raise ParameterError(f"values: keys are message numbers (int) or edge names (str), got {key!r}")
+            if isinstance(key, int):
+                msg[key] = text
+            elif isinstance(key, str):
+                edge[key] = text
+            else:
+                raise ParameterError(f"values: keys are message numbers (int) or edge names (str), got {key!r}")
+        return msg, edge
+    msgs = getattr(values, "messages", None)
+    if msgs is not None and hasattr(msgs, "get"):
+        if schedule is None:
+            raise ParameterError("values=<Posterior> labels the schedule's messages: give the schedule too")
+        return {e.index: summarize(msgs[(e.node, e.interface)]).short
+                for e in schedule.entries if (e.node, e.interface) in msgs}, {}
+    raise ParameterError(f"values must be a dict or a Posterior, got {type(values).__name__}")
+
+
+def _pins(positions, graph: Graph) -> tuple:
+    """``({node name: pos}, legend pos)`` in Graphviz's ``"x,y!"`` (inches, pinned) from ``positions``."""
+    if not isinstance(positions, dict):
+        raise ParameterError(f"positions must be a dict {{node name: (x, y)}}, got {type(positions).__name__}")
+    unknown = sorted(str(n) for n in positions if n not in graph.nodes)
+    if unknown:
+        raise ParameterError(f"positions: no node named {', '.join(map(repr, unknown[:5]))} in "
+                             f"{graph.name!r}; its nodes are {', '.join(sorted(graph.nodes)[:8])}, ...")
+    pins = {}
+    for name, xy in positions.items():
+        try:
+            x, y = (float(v) for v in xy)
+        except (TypeError, ValueError):
+            raise ParameterError(f"positions[{name!r}] must be a pair of numbers (x, y), got {xy!r}") from None
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ParameterError(f"positions[{name!r}] must be finite, got {xy!r}")
+        pins[name] = (x, y)
+    if not pins:
+        return {}, None
+    right = max(x for x, _ in pins.values()) + 2.2
+    top = max(y for _, y in pins.values())
+    return {n: f"{x:g},{y:g}!" for n, (x, y) in pins.items()}, f"{right:g},{top:g}!"
+
+
+def _tails_with_leaves(model: _Model, section_of) -> set:
+    """Dot ids with an out-edge inside their own section: an edge from one of them into the next section
+    spans two ranks, so that what hangs off it keeps a rank of its own (see :func:`_section_order_lines`)."""
+    out = set()
+    for link in model.links:
+        if link.tail in model.leaves and link.head in model.leaves:
+            ts = section_of(model.leaves[link.tail].full)
+            if ts is not None and ts == section_of(model.leaves[link.head].full):
+                out.add(link.tail)
+    return out
+
+
+def _section_order_lines(model: _Model, section_of, drawn) -> list:
+    """Invisible edges that rank each section's nodes no earlier than the edge that enters it.
+
+    Two section boxes that share a rank are stacked by dot, and a chain comes out as a staircase. A node
+    without inbound edges (a prior, a flat input prior) is ranked as early as its out-edges allow, so a
+    section's input chain can start in the ranks of the section before; an invisible edge from the head of
+    each edge entering a section to each of the section's sources (``minlen=0``) keeps it out of them. (An
+    entering edge whose tail also feeds its own section, such as an observation of the section's last
+    state, spans two ranks: :func:`_tails_with_leaves`.) ``drawn`` is the set of dot ids drawn.
+    """
+    has_in = {link.head for link in model.links}
+    sources: dict = {}
+    for dot_id, leaf in model.leaves.items():
+        if dot_id in drawn and dot_id not in has_in:
+            sources.setdefault(section_of(leaf.full), []).append(dot_id)
+    lines, seen = [], set()
+    for link in model.links:
+        if link.tail not in drawn or link.head not in drawn or link.head not in model.leaves \
+                or link.tail not in model.leaves:
+            continue
+        ts, hs = section_of(model.leaves[link.tail].full), section_of(model.leaves[link.head].full)
+        if ts is None or hs is None or not ts < hs:
+            continue
+        for src in sources.get(hs, ()):
+            if (link.head, src) not in seen and src != link.head:
+                seen.add((link.head, src))
+                lines.append(f"  {_q(link.head)} -> {_q(src)} "
+                             + _attrs({"style": "invis", "weight": 0, "minlen": 0}) + ";")
+    return lines
+
+
+def _factor_line(leaf: _Leaf, show_names: bool, emph: bool, active: bool, spine: bool = False,
+                 pos: str | None = None) -> str:
     attrs = _factor_attrs(leaf, show_names)
+    if pos is not None:
+        attrs["pos"] = pos
     if spine:
         attrs["group"] = "spine"
     if active:
@@ -370,14 +492,17 @@ def _legend_rows(model: _Model, messages: bool, forward: str, backward: str) -> 
     return rows + seen
 
 
-def legend_lines(model: _Model, messages: bool, forward: str, backward: str, font: str) -> list:
-    """DOT statements of the legend: a cluster with one table node, ``id="legend"``."""
+def legend_lines(model: _Model, messages: bool, forward: str, backward: str, font: str,
+                 pos: str | None = None) -> list:
+    """DOT statements of the legend: a cluster with one table node, ``id="legend"`` (pinned at ``pos``)."""
     rows = "".join(f'<TR><TD ALIGN="RIGHT">{g}</TD><TD ALIGN="LEFT">{m}</TD></TR>'
                    for g, m in _legend_rows(model, messages, forward, backward))
     table = f'<<TABLE BORDER="0" CELLBORDER="0" CELLSPACING="1">{rows}</TABLE>>'
+    node = {"shape": "plaintext", "label": _Raw(table), "fontsize": 9, "fontname": font, "id": "legend-table"}
+    if pos is not None:
+        node["pos"] = pos
     return ["  subgraph \"cluster_legend\" " + "{",
             "    " + _attrs({"id": "legend", "class": "legend", "label": "legend", "fontsize": 9,
                              "color": "#BBBBBB", "style": "rounded"}).replace("[", "graph [", 1) + ";",
-            "    " + _q("legend") + " " + _attrs({"shape": "plaintext", "label": _Raw(table), "fontsize": 9,
-                                                  "fontname": font, "id": "legend-table"}) + ";",
+            "    " + _q("legend") + " " + _attrs(node) + ";",
             "  }"]
