@@ -10,7 +10,8 @@ the pattern of a factor is closed under elimination (for ``p < q`` in ``S``, ``L
 entry) — unless the factorisation dropped entries, which :func:`selected_inverse` detects and reports.
 
 Two implementations of the same recurrence: a compiled one (numba, where installed: the ``fast`` extra),
-which walks each column's rows in order, and a numpy one, one vectorised step per column. numba is
+which walks each column's rows in order, and a numpy one (:mod:`fgraph.inference.supernodal`), which takes
+the columns by supernodes and the supernodes a level of the elimination tree at a time. numba is
 optional because the toolkit's core needs only numpy and scipy; the compiled loop is what makes the
 marginals of a graph of 10^5 unknowns cost about as much as its factorisation.
 """
@@ -20,6 +21,8 @@ from __future__ import annotations
 import importlib.util
 
 import numpy as np
+
+from fgraph.inference.supernodal import supernodal_recurrence
 
 __all__ = ["selected_inverse", "HAVE_NUMBA"]
 
@@ -111,35 +114,4 @@ def selected_inverse(lu, compiled: "bool | None" = None) -> "tuple | None":
         Z, zd = np.zeros(len(keys)), np.zeros(n)
         ok = _loop()(start, rows, np.ascontiguousarray(vals), D, Z, zd)
         return (keys, Z, zd) if ok else None
-    return _numpy_recurrence(n, start, rows, vals, keys, D)
-
-
-def _numpy_recurrence(n, start, rows, vals, keys, D):
-    Z = np.zeros(len(keys))
-    zd = np.zeros(n)
-    pairs: dict = {}  # s -> the positions a < b of an s x s matrix
-    for j in range(n - 1, -1, -1):
-        a, b = start[j], start[j + 1]
-        if a == b:
-            zd[j] = 1.0 / D[j]
-            continue
-        S, ell = rows[a:b], vals[a:b]
-        s = b - a
-        # Z[S, S]: the diagonal, and for p < q in S the entry (q, p), stored in column p
-        ZSS = np.diag(zd[S])
-        if s > 1:
-            got = pairs.get(s)
-            if got is None:
-                got = pairs[s] = np.triu_indices(s, 1)  # positions a < b: rows S[b] > cols S[a]
-            iu, ju = got
-            want = S[iu] * n + S[ju]
-            pos = np.searchsorted(keys, want)
-            if pos[-1] >= len(keys) or not np.array_equal(keys[pos], want):
-                return None  # the stored pattern is not closed under elimination (entries were dropped)
-            v = Z[pos]
-            ZSS[iu, ju] = v
-            ZSS[ju, iu] = v
-        zj = -ZSS @ ell
-        Z[a:b] = zj
-        zd[j] = 1.0 / D[j] - ell @ zj
-    return keys, Z, zd
+    return supernodal_recurrence(n, start, rows, vals, keys, D)
