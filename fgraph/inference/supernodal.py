@@ -8,11 +8,13 @@ Supernodes
     are column ``j + 1``'s) share the rows ``R`` below ``l``, so their part of the inverse is one dense
     block. With ``L_JJ`` (unit lower triangular), ``L_RJ``, ``D_J`` and ``Y = L_RJ L_JJ^-1``,
 
-        Z_RJ = -Z_RR Y,        Z_JJ = L_JJ^-T D_J^-1 L_JJ^-1 - Y' Z_RJ,
+        Z_RJ = -Z_RR Y,        Z_JJ = X' D_J^-1 X - Y' Z_RJ,        X = L_JJ^-1,
 
     from ``Z L = L^-T D^-1`` (upper triangular) read in the rows ``R`` and ``J`` of the columns ``J``.
-    ``Z_RR`` is read from the blocks already found: every pair of ``R`` is on the pattern of ``L + L'``
-    (the pattern of a factor is closed under elimination), which is checked.
+    The rows ``R`` of a supernode lie among the rows ``J + R`` of its parent in the elimination tree (the
+    pattern of a factor is closed under elimination, which is checked), so ``Z_RR`` is a sub-block of the
+    parent's block ``Z[J + R, J + R]``, read at the rows' positions there: a supernode with children keeps
+    its whole block, a leaf only its columns ``J``.
 Levels
     A supernode needs only the blocks of its ancestors in the elimination tree, so all supernodes at one
     depth are independent: each depth is one batched step (``np.linalg.solve`` and ``@`` over a stack of
@@ -63,47 +65,48 @@ class _Supernodes:
         owner, t = _segments(self.nR)
         self.Rall = rows[start[last][owner] + t]
         self.sn_of = np.repeat(np.arange(len(self.f)), self.w)
-        self.off = np.concatenate([[0], np.cumsum((self.w + self.nR) * self.w)[:-1]]).astype(np.int64)
-        self.size = int(np.sum((self.w + self.nR) * self.w))
         self.n = n
+        has = self.nR > 0
+        self.parent = np.full(len(self.f), -1, dtype=np.int64)
+        self.parent[has] = self.sn_of[self.Rall[self.Roff[has]]]
+        # a block holds the rows J + R of the inverse, in the columns J + R where children read its Z_RR
+        # (R of a child lies in J + R of its parent) and in the columns J only for a leaf
+        self.span = self.w + self.nR
+        inner = np.zeros(len(self.f), dtype=bool)
+        inner[self.parent[has]] = True
+        self.stride = np.where(inner, self.span, self.w)
+        sizes = self.span * self.stride
+        self.off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        self.size = int(sizes.sum())
 
     def depths(self) -> np.ndarray:
         """Depth of each supernode in the elimination tree (roots 0); a parent comes after its children."""
-        has = self.nR > 0
-        parent = np.full(len(self.f), -1, dtype=np.int64)
-        parent[has] = self.sn_of[self.Rall[self.Roff[has]]]
         depth = [0] * len(self.f)
-        par = parent.tolist()
+        par = self.parent.tolist()
         for J in range(len(self.f) - 1, -1, -1):
             p = par[J]
             if p >= 0:
                 depth[J] = depth[p] + 1
         return np.array(depth, dtype=np.intp)
 
-    def where(self, hi: np.ndarray, lo: np.ndarray) -> "np.ndarray | None":
-        """Flat positions of the inverse's entries ``(hi, lo)``, ``hi >= lo``, in the blocks (None where
-        one is not on the pattern)."""
-        K = self.sn_of[lo]
-        f, w = self.f[K], self.w[K]
-        inside = hi < f + w
-        rowpos = np.where(inside, hi - f, 0)
+    def relative(self) -> "np.ndarray | None":
+        """The position of every row of ``Rall`` in its parent's rows ``J + R`` (None where one is not
+        there: a pattern not closed under elimination)."""
+        owner = np.repeat(np.arange(len(self.f), dtype=np.int64), self.nR)
+        P = self.parent[owner]
+        r = self.Rall
+        fP, wP = self.f[P], self.w[P]
+        inside = (r >= fP) & (r < fP + wP)
+        rel = np.where(inside, r - fP, 0)
         out = ~inside
         if out.any():
-            Ko, ho = K[out], hi[out]
-            keys = self.sn_of_R_keys()
-            want = Ko.astype(np.int64) * self.n + ho
+            keys = np.repeat(np.arange(len(self.f), dtype=np.int64), self.nR) * self.n + self.Rall
+            want = P[out] * self.n + r[out]
             at = np.searchsorted(keys, want)
-            if at.size and (at.max() >= len(keys) or not np.array_equal(keys[at], want)):
+            if at.max() >= len(keys) or not np.array_equal(keys[at], want):
                 return None
-            rowpos[out] = w[out] + (at - self.Roff[Ko])
-        return self.off[K] + rowpos * w + (lo - f)
-
-    def sn_of_R_keys(self) -> np.ndarray:
-        got = getattr(self, "_keys", None)
-        if got is None:
-            owner = np.repeat(np.arange(len(self.f), dtype=np.int64), self.nR)
-            got = self._keys = owner * self.n + self.Rall
-        return got
+            rel[out] = wP[out] + (at - self.Roff[P[out]])
+        return rel
 
 
 def _size_class(x: np.ndarray) -> np.ndarray:
@@ -131,6 +134,9 @@ def supernodal_recurrence(n: int, start: np.ndarray, rows: np.ndarray, vals: np.
         where the pattern is not closed under elimination.
     """
     sn = _Supernodes(n, start, rows)
+    rel = sn.relative()
+    if rel is None:
+        return None
     depth = sn.depths()
     store = np.zeros(sn.size + 2)  # (+ a slot that stays zero, read by padding, and one padding writes to)
     zero, dump = sn.size, sn.size + 1
@@ -140,63 +146,62 @@ def supernodal_recurrence(n: int, start: np.ndarray, rows: np.ndarray, vals: np.
     key = np.stack([depth, _size_class(sn.w), _size_class(sn.nR + 1)])[:, order]
     cuts = np.flatnonzero(np.any(key[:, 1:] != key[:, :-1], axis=0)) + 1
     for grp in np.split(order, cuts):
-        if not _level_step(sn, grp, start, D, Lext, lzero, lone, store, zero, dump):
-            return None
+        _level_step(sn, grp, rel, start, D, Lext, lzero, lone, store, zero, dump)
     # the inverse on the pattern of L: column c of supernode K holds rows c + 1 .. l_K, then R_K
     cols = np.repeat(np.arange(n), np.diff(start))
     K = sn.sn_of[cols]
     t = np.arange(len(rows)) - start[cols]
     c = cols - sn.f[K]
-    Z = store[sn.off[K] + (c + 1 + t) * sn.w[K] + c]
+    Z = store[sn.off[K] + (c + 1 + t) * sn.stride[K] + c]
     Kd = sn.sn_of
     cd = np.arange(n) - sn.f[Kd]
-    zd = store[sn.off[Kd] + cd * sn.w[Kd] + cd]
+    zd = store[sn.off[Kd] + cd * sn.stride[Kd] + cd]
     return keys, Z, zd
 
 
-def _level_step(sn, grp, start, D, Lext, lzero, lone, store, zero, dump) -> bool:
-    """The blocks of the supernodes ``grp`` (one depth, one size class) from their ancestors' blocks."""
+def _level_step(sn, grp, rel, start, D, Lext, lzero, lone, store, zero, dump) -> None:
+    """The blocks of the supernodes ``grp`` (one depth, one size class) from their parents' blocks."""
     f, w, nR, Roff = sn.f[grp], sn.w[grp], sn.nR[grp], sn.Roff[grp]
     b, wm, Rm = len(grp), int(w.max()), int(nR.max())
     a = np.arange(wm)
-    c = a[None, None, :]
+    c, ar = a[None, None, :], a[None, :, None]
+    wc = w[:, None, None]
     # L_JJ (b, wm, wm): unit lower triangular, the identity on the padding
-    ar = a[None, :, None]
-    real = (ar > c) & (c < w[:, None, None]) & (ar < w[:, None, None])
-    pos = start[np.minimum(f[:, None, None] + c, len(start) - 2)] + (ar - c - 1)
-    idx = np.where(real, pos, lzero)
-    idx = np.where(ar == c, lone, idx)
-    Ljj = Lext[idx]
+    real = (ar > c) & (ar < wc)
+    col0 = start[np.minimum(f[:, None, None] + c, len(start) - 2)]
+    Ljj = Lext[np.where(ar == c, lone, np.where(real, col0 + (ar - c - 1), lzero))]
     Dinv = np.where(a[None, :] < w[:, None], 1.0 / D[np.minimum(f[:, None] + a, len(D) - 1)], 1.0)
-    eye = np.broadcast_to(np.eye(wm), (b, wm, wm))
-    Lt = np.swapaxes(Ljj, -1, -2)
-    M = np.linalg.solve(Lt, Dinv[:, :, None] * np.linalg.solve(Ljj, eye))  # L_JJ^-T D^-1 L_JJ^-1
+    if wm == 1:  # (single columns, most of the leaves: L_JJ = 1)
+        X = None
+        M = Dinv[:, :, None]
+    else:  # X = L_JJ^-1 (the inverse is what is computed), M = X' D^-1 X
+        X = np.linalg.solve(Ljj, np.broadcast_to(np.eye(wm), (b, wm, wm)))
+        M = np.swapaxes(X, -1, -2) @ (Dinv[:, :, None] * X)
     t = np.arange(Rm)
-    rowsR = sn.Rall[np.minimum(Roff[:, None] + t, max(len(sn.Rall) - 1, 0))] if Rm else np.zeros((b, 0), np.int64)
     validR = t[None, :] < nR[:, None]
-    out_idx = np.full((b, wm + Rm, wm), dump, dtype=np.int64)
-    inJ = (a[None, :, None] < w[:, None, None]) & (c < w[:, None, None])
-    out_idx[:, :wm] = np.where(inJ, sn.off[grp][:, None, None] + a[None, :, None] * w[:, None, None] + c, dump)
     if Rm:
-        tr = t[None, :, None]
-        realR = validR[:, :, None] & (c < w[:, None, None])
-        pos = start[np.minimum(f[:, None, None] + c, len(start) - 2)] + (w[:, None, None] - 1 - c) + tr
-        Lrj = Lext[np.where(realR, pos, lzero)]  # (b, Rm, wm)
-        Yt = np.linalg.solve(Lt, np.swapaxes(Lrj, -1, -2))  # Y' = L_JJ^-T L_RJ'  (b, wm, Rm)
-        r1, r2 = rowsR[:, :, None], rowsR[:, None, :]
+        realR = validR[:, :, None] & (c < wc)
+        Lrj = Lext[np.where(realR, col0 + (wc - 1 - c) + t[None, :, None], lzero)]  # (b, Rm, wm)
+        Yt = np.swapaxes(Lrj, -1, -2)
+        if X is not None:
+            Yt = np.swapaxes(X, -1, -2) @ Yt  # Y' = L_JJ^-T L_RJ'  (b, wm, Rm)
+        # Z_RR (b, Rm, Rm): a sub-block of the parent's block, at the rows' positions there
+        P = sn.parent[grp]
+        pos = rel[np.minimum(Roff[:, None] + t, len(rel) - 1)]  # (b, Rm)
+        sP = sn.stride[P][:, None, None]
         pair = validR[:, :, None] & validR[:, None, :]
-        hi, lo = np.maximum(r1, r2)[pair], np.minimum(r1, r2)[pair]
-        where = sn.where(hi, lo)
-        if where is None:
-            return False
-        zidx = np.full((b, Rm, Rm), zero, dtype=np.int64)
-        zidx[pair] = where
-        Zrj = -(store[zidx] @ np.swapaxes(Yt, -1, -2))  # (b, Rm, wm)
+        Zrr = store[np.where(pair, sn.off[P][:, None, None] + pos[:, :, None] * sP + pos[:, None, :], zero)]
+        Zrj = -(Zrr @ np.swapaxes(Yt, -1, -2))  # (b, Rm, wm)
         M = M - Yt @ Zrj
-        out_idx[:, wm:] = np.where(realR, sn.off[grp][:, None, None] + (w[:, None, None] + tr) * w[:, None, None] + c,
-                                   dump)
-        out = np.concatenate([0.5 * (M + np.swapaxes(M, -1, -2)), Zrj], axis=1)
+        top = np.concatenate([0.5 * (M + np.swapaxes(M, -1, -2)), np.swapaxes(Zrj, -1, -2)], axis=2)
+        out = np.concatenate([top, np.concatenate([Zrj, Zrr], axis=2)], axis=1)  # rows, columns J + R
     else:
         out = 0.5 * (M + np.swapaxes(M, -1, -2))
-    store[out_idx] = out
-    return True
+    # where each padded row / column of ``out`` goes in the block (row stride ``stride``, columns up to it)
+    q = np.arange(wm + Rm)
+    place = np.where(q[None, :] < wm, q[None, :], w[:, None] + q[None, :] - wm)  # (b, wm + Rm)
+    ok = np.where(q[None, :] < wm, q[None, :] < w[:, None], q[None, :] - wm < nR[:, None])
+    stride = sn.stride[grp]
+    okc = ok & (place < stride[:, None])
+    idx = sn.off[grp][:, None, None] + place[:, :, None] * stride[:, None, None] + place[:, None, :]
+    store[np.where(ok[:, :, None] & okc[:, None, :], idx, dump)] = out

@@ -208,13 +208,36 @@ def test_a_structurally_singular_system_never_reaches_superlu(monkeypatch):
     assert factorize.cholesky(sp.csc_matrix(np.array([[1.0, 1.0], [1.0, 1.0]]))) is None
 
 
+def _grid_precision(n: int) -> sp.csc_matrix:
+    """``I / 2 + (graph Laplacian of the n x n grid) / 0.1``: wide supernodes on several levels."""
+    idx = np.arange(n * n).reshape(n, n)
+    a = np.r_[idx[:, :-1].ravel(), idx[:-1, :].ravel()]
+    b = np.r_[idx[:, 1:].ravel(), idx[1:, :].ravel()]
+    adj = sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(n * n, n * n))
+    adj = adj + adj.T
+    return (sp.identity(n * n) * 0.5 + (sp.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj) / 0.1).tocsc()
+
+
+def _random_precision(n: int, density: float, seed: int) -> sp.csc_matrix:
+    A = sp.random(n, n, density=density, random_state=seed)
+    return (A @ A.T + sp.identity(n) * 0.5).tocsc()
+
+
+SELECTED_CASES = {
+    "random": lambda: _random_precision(200, 0.02, 2),
+    "sparse forest": lambda: _random_precision(300, 0.003, 5),  # several roots, many single columns
+    "grid": lambda: _grid_precision(18),
+    "tridiagonal": lambda: sp.diags([np.full(149, -1.0), np.full(150, 2.5), np.full(149, -1.0)], [-1, 0, 1]).tocsc(),
+}
+
+
+@pytest.mark.parametrize("case", list(SELECTED_CASES))
 @pytest.mark.parametrize("compiled", [True, False])
-def test_the_selected_inverse_equals_the_dense_inverse_on_its_pattern(compiled):
+def test_the_selected_inverse_equals_the_dense_inverse_on_its_pattern(compiled, case):
     if compiled and not takahashi.HAVE_NUMBA:
         pytest.skip("numba is not installed (the fast extra)")
-    n = 200
-    A = sp.random(n, n, density=0.02, random_state=2)
-    A = (A @ A.T + sp.identity(n) * 0.5).tocsc()
+    A = SELECTED_CASES[case]()
+    n = A.shape[0]
     import scipy.sparse.linalg as spla
 
     lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
@@ -223,7 +246,7 @@ def test_the_selected_inverse_equals_the_dense_inverse_on_its_pattern(compiled):
     P = np.asarray(lu.perm_c)
     Pinv = np.empty((n, n))
     Pinv[np.ix_(P, P)] = np.linalg.solve(A.toarray(), np.eye(n))  # the inverse in the permuted order
-    assert len(keys) > n
+    assert len(keys) > 0
     np.testing.assert_allclose(zd, np.diag(Pinv), rtol=1e-11)
     col, row = keys // n, keys % n
     np.testing.assert_allclose(Z, Pinv[row, col], rtol=1e-9, atol=1e-13)
