@@ -202,6 +202,7 @@ def _level_step(sn, grp, rel, start, D, Lext, lzero, lone, store, zero, dump) ->
     place = np.where(q[None, :] < wm, q[None, :], w[:, None] + q[None, :] - wm)  # (b, wm + Rm)
     ok = np.where(q[None, :] < wm, q[None, :] < w[:, None], q[None, :] - wm < nR[:, None])
     stride = sn.stride[grp]
-    okc = ok & (place < stride[:, None])
-    idx = sn.off[grp][:, None, None] + place[:, :, None] * stride[:, None, None] + place[:, None, :]
-    store[np.where(ok[:, :, None] & okc[:, None, :], idx, dump)] = out
+    ncol = wm + Rm if (stride > w).any() else wm  # (leaves only: their columns J)
+    okc = ok[:, :ncol] & (place[:, :ncol] < stride[:, None])
+    idx = sn.off[grp][:, None, None] + place[:, :, None] * stride[:, None, None] + place[:, None, :ncol]
+    store[np.where(ok[:, :, None] & okc[:, None, :], idx, dump)] = out[:, :, :ncol]
