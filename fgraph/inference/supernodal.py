@@ -47,9 +47,9 @@ class _Supernodes:
     def __init__(self, n: int, start: np.ndarray, rows: np.ndarray):
         cnt = np.diff(start)
         cont = np.zeros(n, dtype=bool)
-        if n > 1:
+        if n > 1 and len(rows):  # (no entries below the diagonal: every column on its own)
             prev = np.arange(n - 1)
-            head = rows[np.minimum(start[prev], max(len(rows) - 1, 0))] if len(rows) else np.zeros(0, np.int64)
+            head = rows[np.minimum(start[prev], len(rows) - 1)]
             cont[1:] = (cnt[prev] == cnt[prev + 1] + 1) & (cnt[prev] > 0) & (head == prev + 1)
         cand = np.flatnonzero(cont)
         if cand.size:  # the rest of column j - 1 must be column j's rows exactly

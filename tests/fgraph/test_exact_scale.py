@@ -228,6 +228,8 @@ SELECTED_CASES = {
     "sparse forest": lambda: _random_precision(300, 0.003, 5),  # several roots, many single columns
     "grid": lambda: _grid_precision(18),
     "tridiagonal": lambda: sp.diags([np.full(149, -1.0), np.full(150, 2.5), np.full(149, -1.0)], [-1, 0, 1]).tocsc(),
+    "diagonal": lambda: sp.diags(np.linspace(1.0, 2.0, 50)).tocsc(),  # no entry below the diagonal
+    "blocks": lambda: sp.block_diag([sp.identity(20) * 2.0, _random_precision(40, 0.05, 7)]).tocsc(),
 }
 
 
@@ -246,7 +248,26 @@ def test_the_selected_inverse_equals_the_dense_inverse_on_its_pattern(compiled, 
     P = np.asarray(lu.perm_c)
     Pinv = np.empty((n, n))
     Pinv[np.ix_(P, P)] = np.linalg.solve(A.toarray(), np.eye(n))  # the inverse in the permuted order
-    assert len(keys) > 0
     np.testing.assert_allclose(zd, np.diag(Pinv), rtol=1e-11)
     col, row = keys // n, keys % n
     np.testing.assert_allclose(Z, Pinv[row, col], rtol=1e-9, atol=1e-13)
+
+
+def test_unconnected_variables_past_the_dense_limit_equal_their_closed_form():
+    """700 scalars, each a prior times an observation and coupled to no other: a reduced precision with no
+    entry below the diagonal, factored by SuperLU (more unknowns than ``DENSE_FACTOR_LIMIT``)."""
+    n = factorize.DENSE_FACTOR_LIMIT + 100
+    rng = np.random.default_rng(4)
+    m0, v0, y, r = rng.standard_normal(n), rng.uniform(0.5, 2.0, n), rng.standard_normal(n), rng.uniform(0.1, 1.0, n)
+    g = fg.Graph("unconnected")
+    for k in range(n):
+        g.source(f"x{k}", [m0[k]], [[v0[k]]], name=f"prior{k}")
+        g.observe(f"x{k}", [y[k]], [[r[k]]], name=f"y{k}")
+    post = fg.infer(g, method="exact")
+    assert post.method == "reduced"
+    got = post.marginals([f"x{k}" for k in range(n)])
+    var = 1.0 / (1.0 / v0 + 1.0 / r)
+    np.testing.assert_allclose(got.cov[:, 0, 0], var, rtol=TOL)
+    np.testing.assert_allclose(got.mean[:, 0], var * (m0 / v0 + y / r), rtol=TOL, atol=TOL)
+    s = v0 + r  # y ~ N(m0, v0 + r)
+    np.testing.assert_allclose(post.log_evidence, np.sum(-0.5 * (np.log(2 * np.pi * s) + (y - m0) ** 2 / s)), rtol=TOL)
