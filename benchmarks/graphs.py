@@ -18,7 +18,8 @@ Rows of the table, all measured in this run:
     and variances) and the log evidence, against one scipy sparse LU solve of the means alone from the grid's
     precision matrix (built independently of the graph), for N = 100 and 300; their ratio, the largest gap
     of the exact means to scipy's, and how the selected inversion ran (numba or numpy). The graph's build
-    (``examples/loopy.py``'s builder) is timed apart: it is not part of either solve.
+    (``examples/loopy.py``'s builder) is timed apart: it is not part of either solve. The exact method and
+    scipy's solve alternate, best of 5 (100 x 100) and of 2 (300 x 300), so that both meet the same load.
 ``GTSAM``
     Where ``gtsam`` is importable (it is not a dependency), its linear ``GaussianFactorGraph`` on the same
     grid, eliminated for the means.
@@ -46,6 +47,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse
 import importlib.util
 import json
+import math
 import sys
 import time
 import warnings
@@ -138,8 +140,15 @@ def grid_exact(n: int, repeat: int) -> dict:
         float(post.log_evidence)
         return ms.mean[:, 0].reshape(n, n), ms.cov[:, 0, 0]
 
-    sparse_s, smean = _best(lambda: _GRID.sparse_means(y), repeat)
-    exact_s, (xm, _) = _best(exact, repeat)
+    # the two alternate, so that both meet the same load on a shared machine; the best of each is kept
+    sparse_s = exact_s = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        smean = _GRID.sparse_means(y)
+        t1 = time.perf_counter()
+        xm, _ = exact()
+        t2 = time.perf_counter()
+        sparse_s, exact_s = min(sparse_s, t1 - t0), min(exact_s, t2 - t1)
     return dict(exact_s=exact_s, sparse_s=sparse_s, build_s=build_s, gap=float(np.abs(xm - smean).max()), y=y)
 
 
@@ -190,7 +199,7 @@ def main(argv=None) -> dict:
         warnings.simplefilter("ignore", RuntimeWarning)
         loopy_s, res = _best(lambda: fg.loopy_bp(g30, max_iter=1000, tol=1e-10), repeat)
     print(f"\ngrid30 loopy_bp: {loopy_s:.3f} s, {res.iterations} iterations, converged {res.converged}")
-    grids = {100: grid_exact(100, repeat)}
+    grids = {100: grid_exact(100, 1 if args.quick else 5)}
     skipped = ""
     if args.quick:
         skipped = "--quick"
@@ -199,7 +208,7 @@ def main(argv=None) -> dict:
     elif grids[100]["exact_s"] > SKIP_300_AFTER_S:
         skipped = f"the 100 x 100 grid took {grids[100]['exact_s']:.0f} s, more than {SKIP_300_AFTER_S:.0f} s"
     else:
-        grids[300] = grid_exact(300, 1)
+        grids[300] = grid_exact(300, 2)
     print(f"{'grid':<8}{'unknowns':>9}{'build s':>9}{'exact s':>10}{'sparse means s':>16}{'exact / sparse':>16}"
           f"{'max gap':>10}{'GTSAM s':>10}")
     peers = {}
