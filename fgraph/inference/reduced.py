@@ -16,6 +16,12 @@ Moment terms
     A moment term ``N(z_e; m, V)`` whose covariance is definite and well conditioned (the test of
     :func:`fgraph.inference.store.statuses`) becomes the canonical term ``W = V^-1``, ``xi = V^-1 m`` (by
     Cholesky solves) with its normaliser ``-(n log 2 pi + log |V| + m' V^-1 m) / 2`` in the scale.
+Point masses
+    A moment term with a zero covariance (a clamp) on an edge that is not substituted fixes its unknowns,
+    ``y_K = m``: the posterior is the precision conditioned on them, ``Lambda_RR y_R = b_R - Lambda_RK m``,
+    with the clamped rows replaced by ``s I`` (``s`` the mean diagonal) so every unknown keeps its place,
+    their spread read as zero, and ``b_K' m - m' Lambda_KK m / 2`` and ``|Lambda_RR|`` in the evidence
+    (a delta has no normaliser).
 Precision
     ``Lambda = sum_e T_e' W_e T_e`` and ``b = sum_e T_e' xi_e`` (assembled as COO triplets); the posterior
     of ``y`` is ``N(Lambda^-1 b, Lambda^-1)`` and ``log Z = c + n_y/2 log 2 pi - log |Lambda| / 2 +
@@ -27,10 +33,11 @@ Selected inversion
     is on that pattern, so the marginal of every edge, substituted or not, is read from it; a pair off it
     (an edge whose unknowns no factor couples) costs a solve.
 
-Where any step does not apply (a relation without such an edge, a singular or badly conditioned
-covariance, batch axes, a precision that is not positive definite in the factorisation or is near
-singular by the saddle-point system's test, a symmetric factorisation that pivoted) :func:`reduce_system`
-returns None and the saddle-point system runs instead.
+Where any step does not apply (a relation without such an edge, a covariance that is neither definite
+and well conditioned nor zero, a point mass on a substituted edge or two on one edge, batch axes, a
+precision that is not positive definite in the factorisation or is near singular by the saddle-point
+system's test, a symmetric factorisation that pivoted) :func:`reduce_system` returns None and the
+saddle-point system runs instead.
 """
 
 from __future__ import annotations
@@ -65,7 +72,7 @@ def reduce_system(terms: Terms, graph_name: str) -> "ReducedSystem | None":
     defs = _definitions(terms)
     if defs is None:
         return None
-    c, canon = _canonical_terms(terms)
+    c, canon, clamps = _canonical_terms(terms)
     if canon is None:
         return None
     nb = len(terms.bdims)
@@ -75,6 +82,9 @@ def reduce_system(terms: Terms, graph_name: str) -> "ReducedSystem | None":
     ypos[free] = np.concatenate([[0], np.cumsum(fd)[:-1]]) if fd.size else []
     ny = int(fd.sum())
     if ny == 0:
+        return None
+    clamped = _clamped(clamps, defs, ypos, ny)
+    if clamped is False:
         return None
     maps = _Maps(defs, ypos, terms.bdims)
     rows, cols, vals, bparts = [], [], [], []
@@ -97,6 +107,8 @@ def reduce_system(terms: Terms, graph_name: str) -> "ReducedSystem | None":
         b += np.bincount(iq, v, minlength=ny)
     Lam = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(ny, ny))
     Lam = (0.5 * (Lam + Lam.T)).tocsc()
+    if clamped is not None:
+        Lam, b, extra, nfix, s_ = _condition(Lam, b, *clamped)
     lu = factorize.cholesky(Lam)
     if lu is None:
         return None
@@ -108,8 +120,48 @@ def reduce_system(terms: Terms, graph_name: str) -> "ReducedSystem | None":
     if not (lu.conditioned() if dense else conditioned(Lam, lu)):
         return None
     logdet = lu.logdet() if dense else float(np.log(lu.U.diagonal()).sum())
-    logZ = c + 0.5 * ny * LOG2PI - 0.5 * logdet + 0.5 * float(b @ y)
-    return ReducedSystem(terms, maps, y, lu, logZ, graph_name)
+    if clamped is not None:  # the clamped unknowns' rows are s I (s y_K = s m): out of det, b'y and n_y
+        fix = clamped[0]
+        logdet -= nfix * math.log(s_)
+        b, y_free = np.where(fix, 0.0, b), np.where(fix, 0.0, y)
+        logZ = c + extra + 0.5 * (ny - nfix) * LOG2PI - 0.5 * logdet + 0.5 * float(b @ y_free)
+    else:
+        logZ = c + 0.5 * ny * LOG2PI - 0.5 * logdet + 0.5 * float(b @ y)
+    return ReducedSystem(terms, maps, y, lu, logZ, graph_name, None if clamped is None else clamped[0])
+
+
+def _clamped(clamps: list, defs, ypos: np.ndarray, ny: int):
+    """``(mask (ny,), values (ny,))`` of the unknowns that point masses fix, None without any, or False
+    where one sits on a substituted edge or two on one edge (the saddle-point system decides those)."""
+    if not clamps:
+        return None
+    idx, vals = [], []
+    for blocks, m in clamps:
+        if (defs.group[blocks] >= 0).any():
+            return False
+        idx.append((ypos[blocks][:, None] + np.arange(m.shape[-1])).ravel())
+        vals.append(m.ravel())
+    idx, vals = np.concatenate(idx), np.concatenate(vals)
+    if len(np.unique(idx)) < len(idx):
+        return False
+    mask, value = np.zeros(ny, dtype=bool), np.zeros(ny)
+    mask[idx], value[idx] = True, vals
+    return mask, value
+
+
+def _condition(Lam, b, mask, value):
+    """The precision and information of the free unknowns given the clamped ones (``y_K = m``), with the
+    clamped rows replaced by ``s I`` and ``s m`` so that the unknowns keep their positions:
+    ``Lam_RR y_R = b_R - Lam_RK m``; ``s`` is the free part's mean diagonal (so the factor stays well
+    scaled). Also ``b_K' m - m' Lam_KK m / 2``, the clamped part of the exponent, the number of clamped
+    unknowns and ``s``."""
+    keep = sp.diags((~mask).astype(float))
+    full = Lam @ value
+    extra = float(value @ b - 0.5 * value @ full)
+    free = (keep @ Lam @ keep).tocsc()
+    s_ = float(free.diagonal().mean()) or 1.0
+    out = (free + sp.diags(np.where(mask, s_, 0.0))).tocsc()
+    return out, np.where(mask, s_ * value, b - full), extra, int(mask.sum()), s_
 
 
 class _Definitions:
@@ -154,10 +206,11 @@ def _definitions(terms: Terms) -> "_Definitions | None":
 
 
 def _canonical_terms(terms: Terms):
-    """``(c, [(blocks (k,), W (k, n, n), xi (k, n))])``: every Gaussian term in canonical form, or
-    ``(0, None)`` where a moment term's covariance is not definite and well conditioned."""
+    """``(c, [(blocks (k,), W (k, n, n), xi (k, n))], [(blocks (k,), m (k, n))])``: every Gaussian term in
+    canonical form but the point masses (a zero covariance), which are listed apart; ``(0, None, None)``
+    where a moment term's covariance is neither definite and well conditioned nor zero."""
     c = 0.0
-    out = []
+    out, clamps = [], []
     for edges, msg in terms.gaussians:
         n = msg.dim
         blocks = terms.block[edges]
@@ -167,8 +220,15 @@ def _canonical_terms(terms: Terms):
             out.append((blocks, np.asarray(msg.precision, float), np.asarray(msg.xi, float)))
             continue
         m, V = np.asarray(msg.mean, float), np.asarray(msg.cov, float)
-        if (statuses(V) != STATUSES.index("definite")).any():
-            return 0.0, None
+        st = statuses(V)
+        point = st == STATUSES.index("zero")
+        if (~point & (st != STATUSES.index("definite"))).any():
+            return 0.0, None, None
+        if point.any():
+            clamps.append((blocks[point], m[point]))
+            if point.all():
+                continue
+            blocks, m, V = blocks[~point], m[~point], V[~point]
         if n == 1:
             W = 1.0 / V
             logdet = np.log(V[:, 0, 0])
@@ -180,7 +240,7 @@ def _canonical_terms(terms: Terms):
         xi = np.einsum("kij,kj->ki", W, m)
         c -= 0.5 * float(np.sum(n * LOG2PI + logdet + np.einsum("ki,ki->k", m, xi)))
         out.append((blocks, W, xi))
-    return c, out
+    return c, out, clamps
 
 
 def _eye_like(k: int, n: int) -> np.ndarray:
@@ -226,8 +286,9 @@ def conditioned(A, lu) -> bool:
 class ReducedSystem:
     """One reduced system, with the interface of :class:`fgraph.inference.exact._System`'s answers."""
 
-    def __init__(self, terms: Terms, maps: _Maps, y, lu, logZ, graph_name):
+    def __init__(self, terms: Terms, maps: _Maps, y, lu, logZ, graph_name, clamped=None):
         self.terms, self.maps, self.y, self.lu = terms, maps, y, lu
+        self.clamped = clamped  # (ny,) the unknowns point masses fix (no spread), or None
         self.logZ, self.graph_name = logZ, graph_name
         self.index = terms.index
         self.n = len(y)
@@ -244,6 +305,12 @@ class ReducedSystem:
     def _sigma(self, r: np.ndarray, c: np.ndarray):
         """``Lambda^-1[r[m], c[m]]`` for index arrays ``r (m, a)``, ``c (m, b)``: ``(m, a, b)``, by the
         selected inverse where the pairs are on its pattern and by solves elsewhere."""
+        out = self._sigma_all(r, c)
+        if self.clamped is not None:  # (their rows stand in the factor as s I: no spread, no covariance)
+            out = np.where(self.clamped[r][:, :, None] | self.clamped[c][:, None, :], 0.0, out)
+        return out
+
+    def _sigma_all(self, r: np.ndarray, c: np.ndarray):
         sel = self._selected()
         if self.dense:  # the whole inverse
             return sel[r[:, :, None], c[:, None, :]]

@@ -14,6 +14,7 @@ import pytest
 import scipy.sparse as sp
 
 import fgraph as fg
+from fgraph.inference import exact as exact_module
 from fgraph.inference import factorize, takahashi
 from tests.dense import DenseModel
 from tests.fgraph.randgraph import random_loopy, random_tree
@@ -153,15 +154,19 @@ def _precision(n, pairs):
     return np.eye(n * n) / OBS_VAR + D.T @ D / SMOOTH_VAR
 
 
-@pytest.mark.parametrize("n, clamp", [(8, False), (12, False), (10, True)])
-def test_grids_equal_the_dense_reference(n, clamp, solver):
-    """The reduced system (no clamp) and the saddle-point system (a clamp: a point mass) on grids, every
-    edge (the differences the reduced system substitutes too) and the log evidence."""
+@pytest.mark.parametrize("n, clamp, system", [(8, False, "reduced"), (12, False, "reduced"), (10, True, "reduced"),
+                                             (10, True, "saddle")])
+def test_grids_equal_the_dense_reference(n, clamp, system, solver, monkeypatch):
+    """The reduced system (a clamp, a point mass, conditioned on in it) and the saddle-point system (where
+    the reduced one is refused) on grids, every edge (the differences the reduced system substitutes too)
+    and the log evidence."""
     g, _, _ = _grid(n, seed=n, clamp=clamp)
     ref = DenseModel(g)
     ref.solve()
+    if system == "saddle":
+        monkeypatch.setattr(exact_module, "reduce_system", lambda terms, name: None)
     post = fg.infer(g, method="exact")
-    assert post.method == ("saddle" if clamp else "reduced")
+    assert post.method == system
     assert _worst(g, post, ref) < TOL
 
 
