@@ -100,7 +100,7 @@ class _Supernodes:
         rel = np.where(inside, r - fP, 0)
         out = ~inside
         if out.any():
-            keys = np.repeat(np.arange(len(self.f), dtype=np.int64), self.nR) * self.n + self.Rall
+            keys = owner * self.n + self.Rall  # (sorted: by supernode, then row)
             want = P[out] * self.n + r[out]
             at = np.searchsorted(keys, want)
             if at.max() >= len(keys) or not np.array_equal(keys[at], want):
