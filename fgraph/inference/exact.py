@@ -36,6 +36,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
+from fgraph.validate import edge_list
 from fgraph.exceptions import DimensionError, GraphError, NumericalError, ScheduleError
 from fgraph.inference import factorize
 from fgraph.inference.engine import LinearGaussian
@@ -249,7 +250,7 @@ def infer_exact(graph: Graph, targets=None) -> ExactPosterior:
     if targets is None:
         targets = tuple(graph.edges)
     else:
-        targets = tuple([targets] if isinstance(targets, str) else targets)
+        targets = tuple(edge_list(targets, "targets"))
         for e in targets:
             if e not in graph.edges:
                 raise ScheduleError(f"target {e!r} is not an edge of graph {graph.name!r}")

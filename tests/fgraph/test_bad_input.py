@@ -183,12 +183,13 @@ def test_a_node_meeting_clashing_batches_names_itself_and_both_shapes():
         fg.infer(h)
 
 
+@pytest.mark.parametrize("method", [{}, {"method": "exact"}])
 @pytest.mark.parametrize("targets", [5, [1, 2], [None]])
-def test_targets_that_are_not_edge_names_get_a_named_error(targets):
+def test_targets_that_are_not_edge_names_get_a_named_error(targets, method):
     g = fg.Graph("g")
     g.source("x", [0.0], [[1.0]])
     with pytest.raises(fg.GraphError, match="edge name"):
-        fg.infer(g, targets)
+        fg.infer(g, targets, **method)
 
 
 def test_a_per_step_value_that_is_not_numeric_gets_a_named_error():
