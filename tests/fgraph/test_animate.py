@@ -12,7 +12,6 @@ import io
 import json
 import re
 import shutil
-import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -26,7 +25,6 @@ from tests.fgraph.test_draw import SVG, kalman_chain
 
 needs_dot = pytest.mark.skipif(shutil.which("dot") is None, reason="Graphviz dot is not installed")
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
-CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 RTOL = 1e-9
 
 
@@ -303,28 +301,6 @@ def test_html_page_of_a_chain(tmp_path):
 # --------------------------------------------------------------------------- the page in a browser
 def _numbers(text: str) -> list:
     return [float(x) for x in re.findall(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?", text)]
-
-
-@pytest.fixture
-def browser():
-    if not (Path(CHROMIUM).exists() and Path(CHROMEDRIVER).exists()):
-        pytest.skip(f"headless browser test needs {CHROMIUM} and {CHROMEDRIVER}")
-    webdriver = pytest.importorskip("selenium.webdriver")
-    from selenium.webdriver.chrome.service import Service
-
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = CHROMIUM
-    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-                "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                "--no-first-run", "--window-size=1400,1000"):
-        opts.add_argument(arg)
-    with tempfile.TemporaryDirectory(prefix="fgraph-chromium-") as profile:
-        opts.add_argument(f"--user-data-dir={profile}")
-        driver = webdriver.Chrome(service=Service(executable_path=CHROMEDRIVER), options=opts)
-        try:
-            yield driver
-        finally:
-            driver.quit()
 
 
 def _ready(browser, page):

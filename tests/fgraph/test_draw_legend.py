@@ -10,7 +10,6 @@ import pytest
 
 import fgraph as fg
 from fgraph import view
-from tests.fgraph.test_animate import browser  # noqa: F401 (the headless Chromium fixture)
 from tests.fgraph.test_draw import GRAPHS, SVG, classes, fusion, loopy, needs_dot, parse, text_of
 
 

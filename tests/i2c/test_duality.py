@@ -27,7 +27,6 @@ from i2c.duality import (
     table_markdown,
 )
 from i2c.duality_views import MAX_WIDTH, draw_side_by_side, matched_messages, plain_dot, save_paired_steps
-from tests.fgraph.test_animate import browser  # noqa: F401 (the headless Chromium fixture)
 from tests.i2c.test_lqr import assert_rel, random_problem, riccati
 
 ROOT = Path(__file__).resolve().parents[2]
