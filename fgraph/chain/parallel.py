@@ -47,7 +47,7 @@ from .posterior import ChainMessages
 from .scans import _affine, _step_aligned, _suffix
 from .schedule import ChainSchedule, _head_message, _tail_message, chain_schedules
 from .sections import _rts_marginals, _rts_sequence, _rts_with_filtered, section_elements
-from .sequential import run_sequential
+from .sequential import run_dual, run_sequential
 from .steady import steady_state
 
 __all__ = ["run_parallel", "supports_parallel"]
@@ -186,16 +186,9 @@ def _instead(chain, sched, plan: ChainPlan, why: str, smooth: bool, forward: boo
             return got
         why += f"; the scan in blocks of {_SHORT_BLOCK} sections {failed}"
     if accuracy and smooth and forward and sched.backward == "canonical":
-        try:
-            dual = chain_schedules(chain, backward="dual", prefer=sched.prefer)
-            msgs = run_sequential(chain, dual, smooth=smooth, forward=forward)
-        except FGraphError:
-            pass
-        else:
-            dual.plan, dual.method, dual.block = sched.plan, sched.method, sched.block
-            why += ("; the backward messages in dual form, which need no precision of an observation on "
-                    "its own")
-            return msgs, plan.instead("sequential", why), dual
+        got = run_dual(chain, sched, plan, why)
+        if got is not None:
+            return got
     return run_sequential(chain, sched, smooth=smooth, forward=forward), plan.instead("sequential", why), sched
 
 

@@ -11,7 +11,7 @@ from .parallel import run_parallel
 from .plan import check_method, plan_chain
 from .posterior import ChainPosterior
 from .schedule import ChainSchedule, chain_schedules
-from .sequential import run_sequential
+from .sequential import run_sequential_checked
 
 
 def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str | None = None,
@@ -71,7 +71,7 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str |
         else:
             plan = plan_chain(chain, sched, method, block, forward=forward, smooth=smooth)
     if plan.strategy == "sequential":
-        messages = run_sequential(chain, sched, smooth=smooth, forward=forward)
+        messages, plan, sched = run_sequential_checked(chain, sched, plan, smooth=smooth, forward=forward)
     else:
         messages, plan, sched = run_parallel(chain, sched, plan, smooth=smooth, forward=forward, scales=scales)
     return ChainPosterior(chain, sched, messages, plan)

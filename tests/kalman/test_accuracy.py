@@ -71,3 +71,25 @@ def test_ordinary_noise_runs_the_scan_and_matches_the_reference(T):
     ks = check_against_precise(hard_model(0.5), T, tol=1e-9)
     assert ks.plan.strategy in ("parallel", "steady-state")
     assert ks.plan.fallback is None or "own rules" not in ks.plan.fallback
+
+
+@pytest.mark.parametrize("r", [1e-12, 1e-14])
+def test_the_sequential_sweep_asked_for_keeps_its_accuracy_with_a_sharp_sensor(r):
+    """strategy="sequential" with canonical backward messages: a sensor 1e11 times sharper than its
+    predicted measurement would cost them 4 to 6 digits in the backward rules (3e-6 and 1.5e-4 of the
+    means' scale); the sweep sees it from its own messages, runs the dual ones and says so, and the
+    smoother agrees with 50 digits to 1e-9."""
+    model = hard_model(r)
+    y = simulate(model, 300, seed=1).y
+    ref = precise_kalman(model.A, model.C, model.Q, model.R, model.m0, model.P0, y)
+    ks = kalman_smoother(model, y, strategy="sequential")
+    assert ks.plan.strategy == "sequential" and "dual form" in ks.plan.fallback
+    assert rel(ks.smoothed_means, ref["smoothed_means"]) < 1e-9
+    assert rel(ks.smoothed_covs, ref["smoothed_covs"]) < 1e-9
+
+
+def test_the_sequential_sweep_keeps_canonical_messages_where_they_lose_nothing():
+    """R = 0.5 I: the same sweep keeps the canonical backward messages (no fallback)."""
+    model = hard_model(0.5)
+    ks = kalman_smoother(model, simulate(model, 50, seed=1).y, strategy="sequential")
+    assert ks.plan.strategy == "sequential" and ks.plan.fallback is None
