@@ -45,7 +45,7 @@ from .guard import scan_inaccuracy
 from .plan import ChainPlan, _why_not_scan
 from .posterior import ChainMessages
 from .scans import _affine, _step_aligned, _suffix
-from .schedule import ChainSchedule, _head_message, _tail_message, chain_schedules
+from .schedule import ChainSchedule, _head_message, _tail_message
 from .sections import _rts_marginals, _rts_sequence, _rts_with_filtered, section_elements
 from .sequential import run_dual, run_sequential
 from .steady import steady_state
