@@ -54,24 +54,28 @@ def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forw
 
 def _spread(sec, sched, msgs: dict) -> float:
     """The sharpest leaf of a section against what the rest of it predicts: over the single-interface nodes
-    (observations, sources) whose message ``N(., R)`` is in moment form with ``R`` definite, the largest
-    ``|S| / lambda_min(R)`` where ``S`` is the covariance of the forward message into the node (Frobenius
-    norm; over the batch too). A sensor of noise ``1e-12`` whose measurement is predicted with spread ``0.1``
-    gives ``1e11``: the canonical backward messages then carry precisions that large into rules that add
-    covariances of size ``0.1``."""
+    (observations, sources), the largest ``|S| |W|`` where ``W`` is the precision of the node's message
+    (``lambda_min(R)^-1`` for a definite covariance ``R`` in moment form) and ``S`` the covariance of the
+    forward message into the node (Frobenius norms; over the batch too). A sensor of noise ``1e-12``
+    whose measurement is predicted with spread ``0.1`` gives ``1e11``: the canonical backward messages then
+    carry precisions that large into rules that add covariances of size ``0.1``."""
     worst = 0.0
     forward = {e.message for e in sched.entries if e.direction == "forward"}
     for (name, iface), m in msgs.items():
-        if m.form != "moments" or len(sec.nodes[name].interfaces) != 1:
+        if m.form not in ("moments", "canonical") or len(sec.nodes[name].interfaces) != 1:
             continue
         other = sec.other_end(name, iface)
         into = msgs.get(other) if other in forward else None
         if into is None or into.form != "moments":
             continue
-        low = np.linalg.eigvalsh(m.cov)[..., 0]
-        if not np.all(low > 0):
-            continue
-        worst = max(worst, float(np.max(np.linalg.norm(into.cov, axis=(-2, -1)) / low)))
+        if m.form == "canonical":
+            sharp = np.linalg.norm(m.precision, axis=(-2, -1))
+        else:
+            low = np.linalg.eigvalsh(m.cov)[..., 0]
+            if not np.all(low > 0):
+                continue
+            sharp = 1.0 / low
+        worst = max(worst, float(np.max(np.linalg.norm(into.cov, axis=(-2, -1)) * sharp)))
     return worst
 
 

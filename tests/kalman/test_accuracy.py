@@ -82,10 +82,27 @@ def test_the_sequential_sweep_asked_for_keeps_its_accuracy_with_a_sharp_sensor(r
     model = hard_model(r)
     y = simulate(model, 300, seed=1).y
     ref = precise_kalman(model.A, model.C, model.Q, model.R, model.m0, model.P0, y)
+    _check_sequential(model, y, ref["smoothed_means"], ref["smoothed_covs"])
+
+
+def test_the_sequential_sweep_keeps_its_accuracy_with_a_sharp_sensor_and_missing_entries():
+    """The same with missing entries, whose observations are precisions (the observed block's inverse):
+    6.7e-6 off the dense covariance-form reference before, 1e-14 now."""
+    from tests.kalman.test_smoother import dense_covariance
+
+    model = hard_model(1e-12)
+    y = simulate(model, 300, seed=1).y.copy()
+    y[5, 0] = y[50, 1] = np.nan
+    y[80] = np.nan
+    ref = dense_covariance(model, y)
+    _check_sequential(model, y, ref.mean, ref.covs())
+
+
+def _check_sequential(model, y, means, covs):
     ks = kalman_smoother(model, y, strategy="sequential")
     assert ks.plan.strategy == "sequential" and "dual form" in ks.plan.fallback
-    assert rel(ks.smoothed_means, ref["smoothed_means"]) < 1e-9
-    assert rel(ks.smoothed_covs, ref["smoothed_covs"]) < 1e-9
+    assert rel(ks.smoothed_means, means) < 1e-9
+    assert rel(ks.smoothed_covs, covs) < 1e-9
 
 
 def test_the_sequential_sweep_keeps_canonical_messages_where_they_lose_nothing():
