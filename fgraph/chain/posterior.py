@@ -53,6 +53,9 @@ class ChainMessages:
     backward_status : str, callable or None
         The status of the backward carry messages ``x[1..T]`` where the run can vouch for it (a function
         asked on first read).
+    kept : dict or None
+        Section messages the sequential sweep kept as it computed them (``run_chain(..., keep=)``):
+        ``{(node, interface): [Gaussian of step t for t in 0..T-1]}``.
     """
 
     forward: object = None
@@ -64,6 +67,7 @@ class ChainMessages:
     filtered: object = None
     end: Gaussian | None = None
     backward_status: object = None
+    kept: dict | None = None
 
 
 class ChainPosterior:
@@ -97,6 +101,7 @@ class ChainPosterior:
         self._elements = messages.elements
         self._gains = messages.gains
         self._bwd_status = messages.backward_status
+        self._kept = messages.kept or {}
 
     def _repr_html_(self) -> str:
         """Notebook display: the plan, the marginals of ``x[0]`` and ``x[T]``, and the log evidence."""
@@ -219,7 +224,8 @@ class ChainPosterior:
         dict
             ``{(node, interface): Gaussian}`` with a leading axis over the ``T`` sections. Only the messages
             these need are computed (a schedule derived once per request and cached), not the whole
-            section posterior of :meth:`sections`, which is used instead when it already exists.
+            section posterior of :meth:`sections`, which is used instead when it already exists; those the
+            sequential sweep kept (``run_chain(..., keep=)``) are stacked, not computed again.
         """
         ends = [tuple(e) for e in ends]
         sec = self.chain.section
@@ -229,6 +235,8 @@ class ChainPosterior:
                                  f"{self.chain.name!r}")
         if self._sections is not None:
             return {e: self._sections.message(*e) for e in ends}
+        if all(e in self._kept for e in ends):  # kept by the sweep that computed them: stacked, not run again
+            return {e: _stack_gaussians(self._kept[e]) for e in ends}
         cin, cout = self.chain.carry
         if self._fwd_src is None:  # a backward-only run: the messages that need no forward message
             bwd = _stack_gaussians(self._bwd[1:]) if isinstance(self._bwd, list) else self._bwd[1:]

@@ -16,7 +16,7 @@ from .sequential import run_sequential
 
 def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str | None = None,
               block: int | None = None, backward: str = "canonical", prefer: str | None = None,
-              smooth: bool = True, forward: bool = True, scales: bool = True) -> ChainPosterior:
+              smooth: bool = True, forward: bool = True, scales: bool = True, keep=()) -> ChainPosterior:
     """Run a chain (see :mod:`fgraph.chain`).
 
     Parameters
@@ -39,6 +39,10 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str |
     scales : bool
         With ``forward=False``: False lets the time-parallel run skip the backward messages' log-scales (a
         determinant per combine), which are then None; the sequential sweep computes them anyway.
+    keep : sequence of (node, interface), optional
+        Section messages that :meth:`ChainPosterior.section_messages` will be asked for: the sequential
+        sweep keeps them as it computes them (a second run of every section would cost about as much as the
+        sweep); the time-parallel strategies compute them batched on request, as without ``keep``.
 
     Returns
     -------
@@ -71,7 +75,7 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str |
         else:
             plan = plan_chain(chain, sched, method, block, forward=forward, smooth=smooth)
     if plan.strategy == "sequential":
-        messages = run_sequential(chain, sched, smooth=smooth, forward=forward)
+        messages = run_sequential(chain, sched, smooth=smooth, forward=forward, keep=keep)
     else:
         messages, plan, sched = run_parallel(chain, sched, plan, smooth=smooth, forward=forward, scales=scales)
     return ChainPosterior(chain, sched, messages, plan)

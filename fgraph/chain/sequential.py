@@ -8,10 +8,26 @@ from .posterior import ChainMessages
 from .schedule import ChainSchedule, _head_message, _run_section, _sig, _tail_message
 
 
-def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forward: bool = True) -> ChainMessages:
+def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forward: bool = True,
+                   keep=()) -> ChainMessages:
     """The messages on every carry edge by a forward sweep then a backward sweep (``smooth=False``: the
-    forward sweep alone; ``forward=False``: the backward sweep alone)."""
+    forward sweep alone; ``forward=False``: the backward sweep alone).
+
+    ``keep`` lists section messages ``(node, interface)`` to keep, step by step, as the backward sweep computes
+    them (:attr:`ChainMessages.kept`): read afterwards they need no second run of the sections, which for wide
+    carries costs about as much as the sweep itself. Only those listed are kept (memory grows with them).
+    """
     T = chain.length
+    keep = [tuple(e) for e in keep]
+    kept = {e: [None] * T for e in keep}
+
+    def hold(t, msgs):  # the wanted messages of step t, where this step's schedule computed them
+        for e in keep:
+            kept[e][t] = msgs.get(e)
+
+    def done():  # every step holds every wanted message, else none are kept (they are computed on request)
+        return kept if all(m is not None for ms in kept.values() for m in ms) else None
+
     cin, cout = chain.carry
     sec = chain.section
     nodes_t = [{n: node.at(t) for n, node in sec.nodes.items()} for t in range(T)]
@@ -21,8 +37,10 @@ def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forw
         inner_end = _open_end(sec, cin)
         for t in range(T - 1, -1, -1):
             s = sched.backward_schedule(_sig(bwd[t + 1]))
-            bwd[t] = _run_section(s, nodes_t[t], {cout: bwd[t + 1]})[inner_end]
-        return ChainMessages(backward=bwd, tail=tail)
+            msgs = _run_section(s, nodes_t[t], {cout: bwd[t + 1]})
+            bwd[t] = msgs[inner_end]
+            hold(t, msgs)
+        return ChainMessages(backward=bwd, tail=tail, kept=done() if keep else None)
     fwd = [_head_message(chain, sched)]
     for t in range(T):
         s = sched.forward_schedule(_sig(fwd[-1]))
@@ -39,4 +57,5 @@ def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forw
         s = sched.full_schedule(_sig(fwd[t]), _sig(bwd[t + 1]))
         msgs = _run_section(s, nodes_t[t], {cin: fwd[t], cout: bwd[t + 1]})
         bwd[t] = msgs[inner_end]
-    return ChainMessages(forward=fwd, backward=bwd, tail=tail)
+        hold(t, msgs)
+    return ChainMessages(forward=fwd, backward=bwd, tail=tail, kept=done() if keep else None)

@@ -191,15 +191,18 @@ def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolu
     T = ch.length
     # the gains, and a closed-loop trajectory from them, need the backward messages only (the Riccati recursion)
     backward_only = trajectory != "marginal" and method == "messages"
-    post = fg.run(ch, forward=not backward_only, scales=not backward_only)  # the values need no log-scales
     g = ch.section
     x_iface = next(i for i, e in g.conn["x.="].items() if e == "x")
+    want = []
     if method == "messages":  # only the messages the gains, values and inputs need, for all steps at once
         u_ends = [g.edges["u"].tail_end(), g.edges["u"].head_end()] if trajectory == "marginal" else []
         # the values are the backward messages on x_t (the cost-to-go from step t), which a backward-only
         # run has on the carry edges; after a smoother scan they are read in the section
         value_end = [] if backward_only else [("x.=", x_iface)]
         want = [g.other_end("stack", "out"), g.other_end("stack", "in2")] + value_end + u_ends
+    # the values need no log-scales; a sequential sweep keeps the messages the gains are read from
+    post = fg.run(ch, forward=not backward_only, scales=not backward_only, keep=want)
+    if method == "messages":
         got = post.section_messages(want)
         K, k, _ = stack_gains(got[want[0]], got[want[1]], lc.problem.n, node="stack", cov=False)
         value = post.backward() if backward_only else got[value_end[0]]

@@ -357,6 +357,24 @@ def test_section_messages_equal_the_section_posterior_and_name_bad_ends():
         fg.run(chain).section_messages([("nowhere", "out")])
 
 
+@pytest.mark.parametrize("forward", [True, False])
+@pytest.mark.parametrize("method", ["sequential", "parallel"])
+def test_kept_section_messages_equal_the_section_posterior(method, forward):
+    """``keep=``: the section messages a sequential sweep kept as it computed them (a time-parallel run
+    computes them on request) equal those of the section posterior of a full time-parallel run."""
+    chain = random_chain(5, T=12)
+    g = chain.section
+    want = [("A", "in"), g.other_end("A", "out")] if not forward else [("A", "out"), ("meas", "in"), ("A", "in")]
+    post = fg.run(chain, method=method, forward=forward, keep=want)
+    got = post.section_messages(want)
+    full = fg.run(chain, method="parallel").sections()
+    for e in want:
+        ma, mb = got[e], full.message(*e)
+        mb = mb.to(ma.form) if ma.form != mb.form else mb
+        for a, b in zip(ma.native(), mb.native()):
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * (1 + np.abs(b).max()))
+
+
 @pytest.mark.parametrize("seed", range(8))
 @pytest.mark.parametrize("method", ["sequential", "parallel"])
 def test_backward_only_run_gives_the_likelihood_of_the_future(seed, method):
