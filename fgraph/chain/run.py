@@ -37,8 +37,8 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str |
         control problem; needs ``smooth`` and canonical backward messages). Reads that need forward
         messages (marginals, the evidence) then raise :class:`~fgraph.ScheduleError`.
     scales : bool
-        With ``forward=False``: False lets the time-parallel run skip the backward messages' log-scales (a
-        determinant per combine), which are then None; the sequential sweep computes them anyway.
+        With ``forward=False``: False lets the run skip the backward messages' log-scales (a determinant per
+        combine of the scan, a determinant and quadratic forms per step of the sweep), which are then None.
     keep : sequence of (node, interface), optional
         Section messages that :meth:`ChainPosterior.section_messages` will be asked for: the sequential
         sweep keeps them as it computes them (a second run of every section would cost about as much as the
@@ -75,7 +75,7 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str |
         else:
             plan = plan_chain(chain, sched, method, block, forward=forward, smooth=smooth)
     if plan.strategy == "sequential":
-        messages = run_sequential(chain, sched, smooth=smooth, forward=forward, keep=keep)
+        messages = run_sequential(chain, sched, smooth=smooth, forward=forward, keep=keep, scales=scales)
     else:
         messages, plan, sched = run_parallel(chain, sched, plan, smooth=smooth, forward=forward, scales=scales)
     return ChainPosterior(chain, sched, messages, plan)

@@ -9,13 +9,16 @@ from .schedule import ChainSchedule, _head_message, _run_section, _sig, _tail_me
 
 
 def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forward: bool = True,
-                   keep=()) -> ChainMessages:
+                   keep=(), scales: bool = True) -> ChainMessages:
     """The messages on every carry edge by a forward sweep then a backward sweep (``smooth=False``: the
     forward sweep alone; ``forward=False``: the backward sweep alone).
 
     ``keep`` lists section messages ``(node, interface)`` to keep, step by step, as the backward sweep computes
     them (:attr:`ChainMessages.kept`): read afterwards they need no second run of the sections, which for wide
     carries costs about as much as the sweep itself. Only those listed are kept (memory grows with them).
+    ``scales=False`` (with ``forward=False``): the backward sweep starts from the tail's message without its
+    log-scale, so that no rule computes one (a determinant and a quadratic form per step, wasted where only
+    the messages are wanted); the backward messages' scales are then None, as after the scan.
     """
     T = chain.length
     keep = [tuple(e) for e in keep]
@@ -33,7 +36,8 @@ def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forw
     nodes_t = [{n: node.at(t) for n, node in sec.nodes.items()} for t in range(T)]
     if not forward:  # the backward sweep alone
         bwd = [None] * (T + 1)
-        tail = bwd[T] = _tail_message(chain, sched)
+        tail = _tail_message(chain, sched)
+        bwd[T] = tail if scales else tail.with_scale(None)  # (the rules carry None on: no scale work)
         inner_end = _open_end(sec, cin)
         for t in range(T - 1, -1, -1):
             s = sched.backward_schedule(_sig(bwd[t + 1]))

@@ -357,6 +357,17 @@ def test_section_messages_equal_the_section_posterior_and_name_bad_ends():
         fg.run(chain).section_messages([("nowhere", "out")])
 
 
+@pytest.mark.parametrize("method", ["sequential", "parallel"])
+def test_backward_only_run_without_scales_gives_the_same_messages(method):
+    """``scales=False``: the backward messages of a run with scales, without their log-scales (None)."""
+    chain = random_chain(4, T=12)
+    bare = fg.run(chain, method=method, forward=False, scales=False).backward()
+    ref = fg.run(chain, method=method, forward=False).backward()
+    assert bare.log_scale is None and ref.log_scale is not None
+    scale = 1.0 + np.max(np.abs(ref.precision)) + np.max(np.abs(ref.xi))
+    assert _close(bare.precision, ref.precision, scale) and _close(bare.xi, ref.xi, scale)
+
+
 @pytest.mark.parametrize("forward", [True, False])
 @pytest.mark.parametrize("method", ["sequential", "parallel"])
 def test_kept_section_messages_equal_the_section_posterior(method, forward):
