@@ -51,15 +51,21 @@ def forward_mismatch(chain, sched, fwd) -> float:
     return _mismatch(_take(fwd, _shifted(steps)), out)
 
 
-def backward_mismatch(chain, sched, bwd: Gaussian) -> float:
+def backward_mismatch(chain, sched, bwd: Gaussian, keep=(), kept: dict | None = None) -> float:
     """The same for the backward messages ``bwd`` (canonical form, ``x[0..T]`` stacked):
-    ``rules(bwd[t + 1])`` against ``bwd[t]``."""
+    ``rules(bwd[t + 1])`` against ``bwd[t]``.
+
+    Where every section is checked, the section messages ``keep`` lists that the check's run computed are
+    put in ``kept`` (``{(node, interface): Gaussian}`` stacked over the sections): the messages of the
+    section's backward schedule from the scan's backward messages, which a read-out would compute again."""
     steps, nodes = _checked_sections(chain, _width(bwd[0:1]))
     cin, cout = chain.carry
     nxt = bwd[_shifted(steps)]
     s = sched.backward_schedule(_sig(nxt))
-    out = _run_section(s, nodes, {cout: nxt})[_open_end(chain.section, cin)]
-    return _mismatch(bwd[steps], out)
+    msgs = _run_section(s, nodes, {cout: nxt})
+    if kept is not None and steps.step == 1:
+        kept.update({tuple(e): msgs[tuple(e)] for e in keep if tuple(e) in msgs})
+    return _mismatch(bwd[steps], msgs[_open_end(chain.section, cin)])
 
 
 def _width(msg: Gaussian) -> int:
@@ -88,15 +94,17 @@ def _shifted(steps: slice) -> slice:
     return slice(steps.start + 1, steps.stop + 1, steps.step)
 
 
-def scan_inaccuracy(chain, sched, fwd: Gaussian | None = None, bwd: Gaussian | None = None) -> str | None:
+def scan_inaccuracy(chain, sched, fwd: Gaussian | None = None, bwd: Gaussian | None = None, keep=(),
+                    kept: dict | None = None) -> str | None:
     """Why the scan's messages cannot be trusted, or None when they agree with the section's rules to
-    :data:`TOLERANCE`. A rule that fails on the scan's messages counts as a disagreement."""
+    :data:`TOLERANCE`. A rule that fails on the scan's messages counts as a disagreement. ``keep``, ``kept``:
+    section messages of the backward check's run to keep (:func:`backward_mismatch`)."""
     for name, msgs, measure in (("forward", fwd, forward_mismatch), ("backward", bwd, backward_mismatch)):
         if msgs is None:
             continue
         try:
             with np.errstate(all="ignore"):
-                err = measure(chain, sched, msgs)
+                err = measure(chain, sched, msgs) if name == "forward" else measure(chain, sched, msgs, keep, kept)
         except FGraphError as exc:
             return f"the section's rules fail on the scan's {name} messages ({exc})"
         if not err <= TOLERANCE:

@@ -64,11 +64,12 @@ def supports_parallel(chain, sched) -> bool:
 
 
 def run_parallel(chain, sched, plan: ChainPlan, smooth: bool = True, forward: bool = True,
-                 scales: bool = True) -> tuple[ChainMessages, ChainPlan, ChainSchedule]:
+                 scales: bool = True, keep=()) -> tuple[ChainMessages, ChainPlan, ChainSchedule]:
     """Forward and backward messages on every carry edge by prefix and suffix scans (``forward=False``: the
     backward messages only, by the suffix scan alone; ``scales=False``: a backward-only run skips the
     messages' log-scales, which then are None), by the plan's strategy (``"parallel"``, ``"steady-state"``
-    or ``"blocked"``).
+    or ``"blocked"``). ``keep``: section messages a backward-only scan keeps from its accuracy check's run
+    (:func:`fgraph.chain.guard.backward_mismatch`), where that run covered every section.
 
     Every scan's messages are checked against the section's own rules (:mod:`fgraph.chain.guard`); where
     they miss them, the sequential sweep runs instead, with dual backward messages where canonical ones were
@@ -84,12 +85,12 @@ def run_parallel(chain, sched, plan: ChainPlan, smooth: bool = True, forward: bo
     if unfit is not None:
         return _instead(chain, sched, plan, unfit, smooth, forward)
     try:
-        return _run_scans(chain, sched, plan, smooth, forward, scales)
+        return _run_scans(chain, sched, plan, smooth, forward, scales, keep)
     except NumericalError as err:  # a combine met a matrix singular to working precision
         return _instead(chain, sched, plan, f"the scan's combines failed: {err}", smooth, forward, accuracy=True)
 
 
-def _run_scans(chain, sched, plan: ChainPlan, smooth: bool, forward: bool, scales: bool):
+def _run_scans(chain, sched, plan: ChainPlan, smooth: bool, forward: bool, scales: bool, keep=()):
     n = chain.dim
     head = _head_message(chain, sched) if forward else None
     tail = _tail_message(chain, sched)
@@ -118,7 +119,7 @@ def _run_scans(chain, sched, plan: ChainPlan, smooth: bool, forward: bool, scale
         bwd = Gaussian("canonical", suf.eta, suf.J, suf.c if scales else None)
         msgs = ChainMessages(backward=bwd, tail=tail, elements=el,
                              backward_status=functools.partial(_suffix_status, el, tail))
-        return _checked(chain, sched, plan, msgs, None, bwd, smooth, forward)
+        return _checked(chain, sched, plan, msgs, None, bwd, smooth, forward, keep)
     if plan.strategy == "steady-state":
         steady = steady_state(el, head, tail, smooth) if _constant(el) else None
         if steady is not None:
@@ -165,11 +166,14 @@ def _grew(growth: float) -> str:
             "spans, which the sequential sweep resolves to its accuracy")
 
 
-def _checked(chain, sched, plan: ChainPlan, msgs: ChainMessages, fwd, bwd, smooth: bool, forward: bool):
-    """``msgs`` when the scan's messages ``fwd``/``bwd`` pass the accuracy check, else the sequential sweep."""
-    why = scan_inaccuracy(chain, sched, fwd=fwd, bwd=bwd)
+def _checked(chain, sched, plan: ChainPlan, msgs: ChainMessages, fwd, bwd, smooth: bool, forward: bool,
+             keep=()):
+    """``msgs`` when the scan's messages ``fwd``/``bwd`` pass the accuracy check, else the sequential sweep;
+    with the section messages ``keep`` lists that the check computed (:attr:`ChainMessages.kept`)."""
+    kept = {} if keep else None
+    why = scan_inaccuracy(chain, sched, fwd=fwd, bwd=bwd, keep=keep, kept=kept)
     if why is None:
-        return msgs, plan, sched
+        return (dataclasses.replace(msgs, kept=kept) if kept else msgs), plan, sched
     return _instead(chain, sched, plan, why, smooth, forward, accuracy=True, elements=msgs.elements)
 
 

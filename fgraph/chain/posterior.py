@@ -54,8 +54,9 @@ class ChainMessages:
         The status of the backward carry messages ``x[1..T]`` where the run can vouch for it (a function
         asked on first read).
     kept : dict or None
-        Section messages the sequential sweep kept as it computed them (``run_chain(..., keep=)``):
-        ``{(node, interface): [Gaussian of step t for t in 0..T-1]}``.
+        Section messages the run kept as it computed them (``run_chain(..., keep=)``):
+        ``{(node, interface): messages of the sections 0..T-1}``, a list (the sequential sweep) or stacked
+        (the check of a backward-only scan).
     """
 
     forward: object = None
@@ -235,8 +236,8 @@ class ChainPosterior:
                                  f"{self.chain.name!r}")
         if self._sections is not None:
             return {e: self._sections.message(*e) for e in ends}
-        if all(e in self._kept for e in ends):  # kept by the sweep that computed them: stacked, not run again
-            return {e: _stack_gaussians(self._kept[e]) for e in ends}
+        if all(e in self._kept for e in ends):  # kept by the run that computed them, not computed again
+            return {e: _pick(self._kept[e], None) for e in ends}
         cin, cout = self.chain.carry
         if self._fwd_src is None:  # a backward-only run: the messages that need no forward message
             bwd = _stack_gaussians(self._bwd[1:]) if isinstance(self._bwd, list) else self._bwd[1:]

@@ -42,7 +42,7 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str |
     keep : sequence of (node, interface), optional
         Section messages that :meth:`ChainPosterior.section_messages` will be asked for: the sequential
         sweep keeps them as it computes them (a second run of every section would cost about as much as the
-        sweep); the time-parallel strategies compute them batched on request, as without ``keep``.
+        sweep), a backward-only scan those its accuracy check computed; others are computed on request.
 
     Returns
     -------
@@ -77,5 +77,6 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str |
     if plan.strategy == "sequential":
         messages = run_sequential(chain, sched, smooth=smooth, forward=forward, keep=keep, scales=scales)
     else:
-        messages, plan, sched = run_parallel(chain, sched, plan, smooth=smooth, forward=forward, scales=scales)
+        messages, plan, sched = run_parallel(chain, sched, plan, smooth=smooth, forward=forward, scales=scales,
+                                             keep=keep)
     return ChainPosterior(chain, sched, messages, plan)
