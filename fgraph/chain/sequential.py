@@ -3,6 +3,8 @@ alone), every section schedule bound once and the per-step nodes prepared once."
 
 from __future__ import annotations
 
+from fgraph.inference.schedule import Inbound
+
 from .model import Chain, _open_end
 from .posterior import ChainMessages
 from .schedule import ChainSchedule, _head_message, _run_section, _sig, _tail_message
@@ -39,8 +41,11 @@ def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forw
         tail = _tail_message(chain, sched)
         bwd[T] = tail if scales else tail.with_scale(None)  # (the rules carry None on: no scale work)
         inner_end = _open_end(sec, cin)
+        free = _status_free(sched, bwd[T].form)
         for t in range(T - 1, -1, -1):
-            s = sched.backward_schedule(_sig(bwd[t + 1]))
+            nxt = bwd[t + 1]
+            s = free if free is not None and nxt.form == bwd[T].form and _nonzero(nxt) else \
+                sched.backward_schedule(_sig(nxt))
             msgs = _run_section(s, nodes_t[t], {cout: bwd[t + 1]})
             bwd[t] = msgs[inner_end]
             hold(t, msgs)
@@ -63,3 +68,22 @@ def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forw
         bwd[t] = msgs[inner_end]
         hold(t, msgs)
     return ChainMessages(forward=fwd, backward=bwd, tail=tail, kept=done() if keep else None)
+
+
+def _nonzero(msg) -> bool:
+    """Whether a message's precision (or covariance) has a nonzero entry: its status is then "singular" or
+    "definite", never "zero"."""
+    return bool(msg.native()[1].any())
+
+
+def _status_free(sched: ChainSchedule, form: str):
+    """The section's backward schedule from a nonzero carry-out message of ``form`` where it does not depend
+    on whether that message is definite or singular (the same rules on the same inputs either way), else
+    None. Where it does not, a sweep needs no factorisation of every step's message to choose it (the test
+    that picks the schedule costs a Cholesky factorisation of the carry's size per step)."""
+    a, b = (sched.backward_schedule(Inbound(form, st, False)) for st in ("definite", "singular"))
+    same = len(a.entries) == len(b.entries) and all(
+        (x.node, x.interface, x.rule, x.inputs, x.conversions, x.form) ==
+        (y.node, y.interface, y.rule, y.inputs, y.conversions, y.form) and ra is rb
+        for x, y, ra, rb in zip(a.entries, b.entries, a.rules, b.rules))
+    return a if same else None
