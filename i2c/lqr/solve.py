@@ -68,9 +68,24 @@ class LQRSolution:
 
 def _solution(K, k, P, p, graph, posterior, xs=None, us=None, cost=None) -> LQRSolution:
     """An :class:`LQRSolution` of read-only arrays (without a trajectory: ``xs``, ``us``, ``cost`` None)."""
-    xs, us = (None if a is None else frozen(a) for a in (xs, us))
-    return LQRSolution(K=frozen(K), k=frozen(k), P=frozen(P), p=frozen(p), xs=xs, us=us, cost=cost, graph=graph,
-                       posterior=posterior)
+    xs, us = (None if a is None else _read_only(a) for a in (xs, us))
+    return LQRSolution(K=_read_only(K), k=_read_only(k), P=_read_only(P), p=_read_only(p), xs=xs, us=us, cost=cost,
+                       graph=graph, posterior=posterior)
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    """``a`` itself where the solver made it read-only already and it holds its own float data (an array
+    made for this solution, e.g. ``W / alpha``), else a read-only copy: the value matrices of a long or wide
+    problem are not copied twice."""
+    if isinstance(a, np.ndarray) and a.dtype == float and a.flags.owndata and not a.flags.writeable:
+        return a
+    return frozen(a)
+
+
+def _fresh(a: np.ndarray) -> np.ndarray:
+    """Mark an array that the solver just computed (nothing else holds it) read-only, for :func:`_read_only`."""
+    a.flags.writeable = False
+    return a
 
 
 def solve_lqr(problem, *, method: str = "messages", trajectory: str | None = "closed_loop", alpha: float = 1.0,
@@ -229,9 +244,9 @@ def _solve_chain(problem, method: str, trajectory: str, alpha: float) -> LQRSolu
                             np.broadcast_to(last.precision, lc.batch_shape + (n, n))[None]])
         xi = np.concatenate([np.broadcast_to(value.xi, (T,) + lc.batch_shape + (n,)),
                              np.broadcast_to(last.xi, lc.batch_shape + (n,))[None]])
-    P = W / lc.alpha  # symmetric already: the messages' precisions are symmetrised where they are formed
-    p = -xi / lc.alpha
-    K, k, P, p = (_batch_first(a, nb) for a in (K, k, P, p))
+    K, k, W, xi = (_batch_first(a, nb) for a in (K, k, W, xi))
+    P = _fresh(W / lc.alpha)  # symmetric already: the messages' precisions are symmetrised where they are formed
+    p = _fresh(xi / -lc.alpha)
     if trajectory is None:
         return _solution(K, k, P, p, lc, post)
     if trajectory == "marginal":
