@@ -37,10 +37,23 @@ def add_scales(*scales):
     return sum(scales)
 
 
+def _total(arrays: list) -> np.ndarray:
+    """The sum of arrays (broadcast): the first two added into a new array and the rest into it, without the
+    temporary copy of ``sum()``'s start value ``0 + a``."""
+    if len(arrays) == 1:
+        return np.array(arrays[0], dtype=float)  # a new array, as sum() gave (messages share no buffers)
+    out = arrays[0] + arrays[1]
+    for a in arrays[2:]:
+        if np.broadcast_shapes(out.shape, a.shape) == out.shape:
+            out += a
+        else:
+            out = out + a
+    return out
+
+
 def product_canonical(msgs) -> Gaussian:
     """Product of canonical messages: ``xi = sum xi_i``, ``W = sum W_i``, scales multiply."""
-    xi = sum(m._xi for m in msgs)
-    W = sum(m._prec for m in msgs)
+    xi, W = _total([m._xi for m in msgs]), _total([m._prec for m in msgs])
     return Gaussian("canonical", xi, W, add_scales(*(m.log_scale for m in msgs)))
 
 
