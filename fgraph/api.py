@@ -71,7 +71,8 @@ def schedule(model: Graph | Chain, targets: Sequence[str] | None = None, **optio
 
 def run(model: Graph | Chain, schedule=None, **options):
     """Run a schedule on a graph (:func:`fgraph.inference.engine.run`) or a chain
-    (:func:`fgraph.chain.run_chain`, which documents ``method=``, ``smooth=``, ``forward=``, ``scales=``).
+    (:func:`fgraph.chain.run_chain`, which documents ``method=``, ``smooth=``, ``forward=``, ``scales=``,
+    ``keep=``).
 
     Parameters
     ----------
