@@ -3,6 +3,7 @@ alone), every section schedule bound once and the per-step nodes prepared once."
 
 from __future__ import annotations
 
+from fgraph.exceptions import FGraphError
 from fgraph.inference.schedule import Inbound
 
 from .model import Chain, _open_end
@@ -81,7 +82,10 @@ def _status_free(sched: ChainSchedule, form: str):
     on whether that message is definite or singular (the same rules on the same inputs either way), else
     None. Where it does not, a sweep needs no factorisation of every step's message to choose it (the test
     that picks the schedule costs a Cholesky factorisation of the carry's size per step)."""
-    a, b = (sched.backward_schedule(Inbound(form, st, False)) for st in ("definite", "singular"))
+    try:
+        a, b = (sched.backward_schedule(Inbound(form, st, False)) for st in ("definite", "singular"))
+    except FGraphError:  # no schedule for one of them: the status matters (the sweep tests every step)
+        return None
     same = len(a.entries) == len(b.entries) and all(
         (x.node, x.interface, x.rule, x.inputs, x.conversions, x.form) ==
         (y.node, y.interface, y.rule, y.inputs, y.conversions, y.form) and ra is rb
