@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from fgraph.exceptions import FGraphError
+from fgraph.inference.schedule import Inbound
 
 from .guard import TOLERANCE
 from .model import Chain, _open_end
@@ -14,23 +15,47 @@ from .schedule import ChainSchedule, _head_message, _run_section, _sig, _tail_me
 
 
 def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forward: bool = True,
-                   spread: list | None = None) -> ChainMessages:
+                   keep=(), scales: bool = True, spread: list | None = None) -> ChainMessages:
     """The messages on every carry edge by a forward sweep then a backward sweep (``smooth=False``: the
-    forward sweep alone; ``forward=False``: the backward sweep alone). ``spread``: a list that receives,
-    for each section of the smoother's backward sweep, how much sharper its sharpest leaf is than what the
-    rest of the section predicts for it (:func:`_spread`)."""
+    forward sweep alone; ``forward=False``: the backward sweep alone).
+
+    ``keep`` lists section messages ``(node, interface)`` to keep, step by step, as the backward sweep computes
+    them (:attr:`ChainMessages.kept`): read afterwards they need no second run of the sections, which for wide
+    carries costs about as much as the sweep itself. Only those listed are kept (memory grows with them).
+    ``scales=False`` (with ``forward=False``): the backward sweep starts from the tail's message without its
+    log-scale, so that no rule computes one (a determinant and a quadratic form per step, wasted where only
+    the messages are wanted); the backward messages' scales are then None, as after the scan.
+    ``spread``: a list that receives, for each section of the smoother's backward sweep, how much sharper
+    its sharpest leaf is than what the rest of the section predicts for it (:func:`_spread`).
+    """
     T = chain.length
+    keep = [tuple(e) for e in keep]
+    kept = {e: [None] * T for e in keep}
+
+    def hold(t, msgs):  # the wanted messages of step t, where this step's schedule computed them
+        for e in keep:
+            kept[e][t] = msgs.get(e)
+
+    def done():  # every step holds every wanted message, else none are kept (they are computed on request)
+        return kept if all(m is not None for ms in kept.values() for m in ms) else None
+
     cin, cout = chain.carry
     sec = chain.section
     nodes_t = [{n: node.at(t) for n, node in sec.nodes.items()} for t in range(T)]
     if not forward:  # the backward sweep alone
         bwd = [None] * (T + 1)
-        tail = bwd[T] = _tail_message(chain, sched)
+        tail = _tail_message(chain, sched)
+        bwd[T] = tail if scales else tail.with_scale(None)  # (the rules carry None on: no scale work)
         inner_end = _open_end(sec, cin)
+        free = _status_free(sched, bwd[T].form)
         for t in range(T - 1, -1, -1):
-            s = sched.backward_schedule(_sig(bwd[t + 1]))
-            bwd[t] = _run_section(s, nodes_t[t], {cout: bwd[t + 1]})[inner_end]
-        return ChainMessages(backward=bwd, tail=tail)
+            nxt = bwd[t + 1]
+            s = free if free is not None and nxt.form == bwd[T].form and _nonzero(nxt) else \
+                sched.backward_schedule(_sig(nxt))
+            msgs = _run_section(s, nodes_t[t], {cout: bwd[t + 1]})
+            bwd[t] = msgs[inner_end]
+            hold(t, msgs)
+        return ChainMessages(backward=bwd, tail=tail, kept=done() if keep else None)
     fwd = [_head_message(chain, sched)]
     for t in range(T):
         s = sched.forward_schedule(_sig(fwd[-1]))
@@ -47,9 +72,32 @@ def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forw
         s = sched.full_schedule(_sig(fwd[t]), _sig(bwd[t + 1]))
         msgs = _run_section(s, nodes_t[t], {cin: fwd[t], cout: bwd[t + 1]})
         bwd[t] = msgs[inner_end]
+        hold(t, msgs)
         if spread is not None:
             spread.append(_spread(sec, s, msgs))
-    return ChainMessages(forward=fwd, backward=bwd, tail=tail)
+    return ChainMessages(forward=fwd, backward=bwd, tail=tail, kept=done() if keep else None)
+
+
+def _nonzero(msg) -> bool:
+    """Whether a message's precision (or covariance) has a nonzero entry: its status is then "singular" or
+    "definite", never "zero"."""
+    return bool(msg.native()[1].any())
+
+
+def _status_free(sched: ChainSchedule, form: str):
+    """The section's backward schedule from a nonzero carry-out message of ``form`` where it does not depend
+    on whether that message is definite or singular (the same rules on the same inputs either way), else
+    None. Where it does not, a sweep needs no factorisation of every step's message to choose it (the test
+    that picks the schedule costs a Cholesky factorisation of the carry's size per step)."""
+    try:
+        a, b = (sched.backward_schedule(Inbound(form, st, False)) for st in ("definite", "singular"))
+    except FGraphError:  # no schedule for one of them: the status matters (the sweep tests every step)
+        return None
+    same = len(a.entries) == len(b.entries) and all(
+        (x.node, x.interface, x.rule, x.inputs, x.conversions, x.form) ==
+        (y.node, y.interface, y.rule, y.inputs, y.conversions, y.form) and ra is rb
+        for x, y, ra, rb in zip(a.entries, b.entries, a.rules, b.rules))
+    return a if same else None
 
 
 def _spread(sec, sched, msgs: dict) -> float:
@@ -79,12 +127,13 @@ def _spread(sec, sched, msgs: dict) -> float:
     return worst
 
 
-def run_dual(chain: Chain, sched: ChainSchedule, plan, why: str):
+def run_dual(chain: Chain, sched: ChainSchedule, plan, why: str, keep=()):
     """The sequential smoother with dual backward messages instead of the canonical ones of ``sched``, for
-    the reason ``why``: ``(messages, plan, schedule)``, or None where the chain has no dual schedules."""
+    the reason ``why``: ``(messages, plan, schedule)``, or None where the chain has no dual schedules.
+    ``keep``: as in :func:`run_sequential`."""
     try:
         dual = chain_schedules(chain, backward="dual", prefer=sched.prefer)
-        msgs = run_sequential(chain, dual)
+        msgs = run_sequential(chain, dual, keep=keep)
     except FGraphError:
         return None
     dual.plan, dual.method, dual.block = sched.plan, sched.method, sched.block
@@ -92,7 +141,8 @@ def run_dual(chain: Chain, sched: ChainSchedule, plan, why: str):
     return msgs, plan.instead("sequential", why), dual
 
 
-def run_sequential_checked(chain: Chain, sched: ChainSchedule, plan, smooth: bool = True, forward: bool = True):
+def run_sequential_checked(chain: Chain, sched: ChainSchedule, plan, smooth: bool = True, forward: bool = True,
+                           keep=(), scales: bool = True):
     """:func:`run_sequential`; a smoother whose canonical backward messages may cost more than
     :data:`~fgraph.chain.guard.TOLERANCE` of their accuracy runs with dual ones instead where the chain has
     dual schedules, and the plan says why. ``(messages, plan, schedule)``.
@@ -102,14 +152,15 @@ def run_sequential_checked(chain: Chain, sched: ChainSchedule, plan, smooth: boo
     of noise ``1e-12`` beside a predicted spread of ``0.1`` cancels about 11 digits)."""
     checked = smooth and forward and sched.backward == "canonical"
     spread: list = []
-    msgs = run_sequential(chain, sched, smooth=smooth, forward=forward, spread=spread if checked else None)
+    msgs = run_sequential(chain, sched, smooth=smooth, forward=forward, keep=keep, scales=scales,
+                          spread=spread if checked else None)
     if checked:
         bound = float(np.finfo(float).eps) * max(spread, default=0.0)
         if bound > TOLERANCE:
             why = (f"canonical backward messages could lose up to {bound:.2g} of their accuracy (a leaf "
                    f"{bound / np.finfo(float).eps:.2g} times sharper than what its section predicts for it; "
                    f"tolerance {TOLERANCE:g})")
-            got = run_dual(chain, sched, plan, why)
+            got = run_dual(chain, sched, plan, why, keep)
             if got is not None:
                 return got
     return msgs, plan, sched
