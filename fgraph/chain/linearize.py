@@ -269,6 +269,17 @@ def _section_forward(chain: Chain) -> Gaussian:
     return run_chain(head_only, smooth=False).forward(chain.length)
 
 
+def _as_before(plan, options: dict) -> dict:
+    """The strategy of the next relinearised pass where the chooser left open: the blocked scan of the last
+    pass where it ran after a scan over the whole chain had missed its rules (the relinearised chain is the
+    same model, and a miss costs a whole scan each pass); checked like every scan, it still falls back."""
+    if options.get("method", "auto") != "auto" or plan is None:
+        return {}
+    if plan.strategy == "blocked" and plan.fallback is not None and plan.requested == "auto":
+        return {"method": "blocked", "block": plan.block}
+    return {}
+
+
 def iterate_chain(chain: Chain, *, iterations: int = 0, tol: float = 1e-9, run=None, start=None, **options):
     """Linearise a chain's nonlinear nodes (first pass), run it, and relinearise about the posterior up to
     ``iterations`` times until the carry marginals move by at most ``tol`` (iterated posterior
@@ -302,7 +313,7 @@ def iterate_chain(chain: Chain, *, iterations: int = 0, tol: float = 1e-9, run=N
         old = post.marginal()
         lin = linearize_chain(chain, about=post)
         try:
-            post = run(lin, **options)
+            post = run(lin, **{**_as_before(post.plan, options), **options})
         except FGraphError as exc:
             raise type(exc)(f"iterated linearisation of chain {chain.name!r}, relinearisation "
                             f"{len(changes) + 1}: {exc}") from None

@@ -54,8 +54,9 @@ __all__ = ["run_parallel", "supports_parallel"]
 
 
 _GROWTH_LIMIT = 1e4
-#: Sections per block of the blocked scan that runs where a scan over the whole chain lost its accuracy.
-_SHORT_BLOCK = 32
+#: Sections per block of the blocked scans that run, in this order, where a scan over the whole chain lost
+#: its accuracy: long blocks first (fewer Python steps), then short ones (less cancellation in a combine).
+_SHORT_BLOCKS = (256, 32)
 
 
 def supports_parallel(chain, sched) -> bool:
@@ -180,15 +181,18 @@ def _checked(chain, sched, plan: ChainPlan, msgs: ChainMessages, fwd, bwd, smoot
 def _instead(chain, sched, plan: ChainPlan, why: str, smooth: bool, forward: bool, accuracy: bool = False,
              elements: Elements | None = None):
     """Another strategy instead of the plan's, for the reason ``why``. After a loss of accuracy in a scan over
-    the whole chain, the blocked scan first (its combines span ``_SHORT_BLOCK`` sections, which bounds the
-    cancellation), checked like every scan; then, or for any other reason, the sequential sweep, where a
-    smoother's canonical backward messages become dual ones if the chain has dual schedules. ``elements``:
-    the sections' elements where the failed scan computed them (the blocked scan slices them)."""
-    if accuracy and forward and plan.strategy != "blocked" and chain.length > 2 * _SHORT_BLOCK:
-        got, failed = _short_blocks(chain, sched, plan, why, smooth, elements)
+    the whole chain, the blocked scans first (their combines span at most a block, which bounds the
+    cancellation; the block lengths of :data:`_SHORT_BLOCKS` in turn), checked like every scan; then, or
+    for any other reason, the sequential sweep, where a smoother's canonical backward messages become dual
+    ones if the chain has dual schedules. ``elements``: the sections' elements where the failed scan
+    computed them (the blocked scans slice them)."""
+    for block in _SHORT_BLOCKS if accuracy and forward and plan.strategy != "blocked" else ():
+        if chain.length <= 2 * block:
+            continue
+        got, failed = _short_blocks(chain, sched, plan, why, smooth, elements, block)
         if got is not None:
             return got
-        why += f"; the scan in blocks of {_SHORT_BLOCK} sections {failed}"
+        why += f"; the scan in blocks of {block} sections {failed}"
     if accuracy and smooth and forward and sched.backward == "canonical":
         got = run_dual(chain, sched, plan, why)
         if got is not None:
@@ -196,13 +200,13 @@ def _instead(chain, sched, plan: ChainPlan, why: str, smooth: bool, forward: boo
     return run_sequential(chain, sched, smooth=smooth, forward=forward), plan.instead("sequential", why), sched
 
 
-def _short_blocks(chain, sched, plan: ChainPlan, why: str, smooth: bool, elements: Elements | None):
-    """The blocked scan in blocks of ``_SHORT_BLOCK`` sections, checked like every scan but falling back to
+def _short_blocks(chain, sched, plan: ChainPlan, why: str, smooth: bool, elements: Elements | None, block: int):
+    """The blocked scan in blocks of ``block`` sections, checked like every scan but falling back to
     nothing: ``(result, None)``, or ``(None, what went wrong)``."""
     try:
         head = _head_message(chain, sched).to("moments")
         tail = _tail_message(chain, sched).to("canonical")
-        msgs = _run_blocked(chain, sched, head, tail, _SHORT_BLOCK, smooth, elements)
+        msgs = _run_blocked(chain, sched, head, tail, block, smooth, elements)
     except _Declined as no:
         return None, f"could not run ({no})"
     except FGraphError as err:
@@ -210,8 +214,8 @@ def _short_blocks(chain, sched, plan: ChainPlan, why: str, smooth: bool, element
     missed = scan_inaccuracy(chain, sched, fwd=msgs.forward)
     if missed is not None:
         return None, f"missed too ({missed})"
-    ran = dataclasses.replace(plan.instead("blocked", f"{why}; blocks of {_SHORT_BLOCK} sections keep the "
-                                                      "combines short"), block=_SHORT_BLOCK)
+    ran = dataclasses.replace(plan.instead("blocked", f"{why}; blocks of {block} sections keep the "
+                                                      "combines short"), block=block)
     return (msgs, ran, sched), None
 
 

@@ -645,15 +645,16 @@ def test_a_scan_that_loses_its_accuracy_hands_over_and_says_why():
 
 
 def test_a_scan_that_misses_over_the_whole_chain_runs_in_short_blocks_before_it_goes_sequential():
-    """Observation noise 3e-6: the scan over 1,000 sections misses the rules by about 1e-7, the scan in
-    blocks of 32 sections keeps them (a plan that says so), and its predictions agree with a 50-digit
-    filter."""
+    """Observation noise 3e-6: the scan over 1,000 sections misses the rules by about 1e-7, in blocks of 256
+    sections by 7e-8, in blocks of 32 it keeps them (a plan that says all this), and its predictions agree
+    with a 50-digit filter."""
     from tests.precise import kalman as precise_kalman
 
     chain, (A, C, Q, R, m0, P0, y) = _sharp_sensor_chain(1000, r=3e-6)
     post = fg.run(chain, method="parallel", smooth=False)
     assert post.plan.strategy == "blocked" and post.plan.block == 32
     assert "miss the section's own rules" in post.fallback and "blocks of 32" in post.fallback
+    assert "blocks of 256 sections missed too" in post.fallback
     ref = precise_kalman(A, C, Q, R, m0, P0, y)
     fwd = post.forward()
     assert np.max(np.abs(fwd.mean - ref["predicted_means"])) < 1e-8 * max(1.0, np.max(np.abs(ref["predicted_means"])))

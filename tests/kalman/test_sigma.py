@@ -178,3 +178,18 @@ def test_a_long_unscented_smoother_keeps_its_accuracy_where_the_whole_chain_scan
     for name in ("filtered_means", "filtered_covs", "smoothed_means", "smoothed_covs"):
         np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), rtol=1e-8, atol=1e-9, err_msg=name)
     np.testing.assert_allclose(fast.log_likelihood, ref.log_likelihood, rtol=1e-8)
+
+
+@pytest.mark.slow
+def test_relinearised_passes_that_start_from_the_blocked_scan_keep_its_accuracy():
+    """Posterior linearisation over 1,000 steps: the first pass's scan over the whole chain misses its
+    rules and the blocked scan holds them; the relinearised passes run the blocked scan straight away (a
+    whole-chain scan would miss again), still checked, and agree with the sequential sweep's passes to
+    1e-8."""
+    model = coupled()
+    y = simulate(model, 1000, seed=1)
+    fast = posterior_linearization_smoother(model, y, iterations=2, tol=0.0)
+    ref = posterior_linearization_smoother(model, y, iterations=2, tol=0.0, method="sequential")
+    for name in ("smoothed_means", "smoothed_covs"):
+        np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), rtol=1e-8, atol=1e-9, err_msg=name)
+    np.testing.assert_allclose(fast.log_likelihood, ref.log_likelihood, rtol=1e-8)
