@@ -57,6 +57,9 @@ _GROWTH_LIMIT = 1e4
 #: Sections per block of the blocked scans that run, in this order, where a scan over the whole chain lost
 #: its accuracy: long blocks first (fewer Python steps), then short ones (less cancellation in a combine).
 _SHORT_BLOCKS = (256, 32)
+#: The largest size, in bytes, of all sections' elements a blocked run keeps (beyond it each block's are
+#: computed again: the blocked strategy is also the one for chains too long to hold them).
+_KEEP_ELEMENTS = 64 * 2 ** 20
 
 
 def supports_parallel(chain, sched) -> bool:
@@ -241,19 +244,26 @@ def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, block: int, smoot
     gains). Raises :class:`_Declined` where a predicted covariance is singular (the information-form scan of
     the unblocked run then smooths) or the element products grow. ``smooth=False``: the forward scan alone
     (a filter keeps its forward messages only). ``elements``: every section's elements where they are at hand
-    (each block then takes its slice instead of computing its own)."""
+    (each block then takes its slice instead of computing its own). Where all blocks' elements take at most
+    :data:`_KEEP_ELEMENTS` bytes, the forward scan keeps them for the backward one and for the posterior's
+    read-outs (which would otherwise compute them again)."""
     T, n = chain.length, chain.dim
+    starts = list(range(0, T, block))
+    kept: list | None = [] if elements is None else None
 
     def block_elements(t0, t1):
         if elements is not None:
             return elements.take(slice(t0, t1))
         return section_elements(chain, sched, slice(t0, t1))
 
-    starts = list(range(0, T, block))
     carry, mean, cov, c = head, None, None, None
     for t0 in starts:
         t1 = min(t0 + block, T)
         el = block_elements(t0, t1)
+        if kept is not None:
+            kept.append(el)
+            if t0 == 0 and sum(f.nbytes for f in el.fields()) * len(starts) > _KEEP_ELEMENTS:
+                kept = None
         growth = []
         pre = prefix_from(source_element(carry, n), el, growth=growth)
         if max(growth, default=0.0) > _GROWTH_LIMIT:
@@ -266,8 +276,11 @@ def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, block: int, smoot
         carry = Gaussian("moments", mean[t1], cov[t1], c[t1])
         del pre
     fwd = Gaussian("moments", mean, cov, c)
+    if kept is not None:
+        elements = kept[0] if len(kept) == 1 else Elements.concat(kept)
+        del kept
     if not smooth:
-        return ChainMessages(forward=fwd, tail=tail)
+        return ChainMessages(forward=fwd, tail=tail, elements=elements)
     last = product(fwd[T], tail).to("moments")
     # (the tail may carry batch axes the forward messages lack)
     sm = np.empty((T + 1,) + np.broadcast_shapes(mean.shape[1:], np.shape(last.mean)))
@@ -284,4 +297,5 @@ def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, block: int, smoot
         out = _suffix(_rts_sequence(gains, sm[t1], sv[t1]), _affine)
         sm[t0:t1], sv[t0:t1] = out.f[1][:t1 - t0], out.f[2][:t1 - t0]
         del gains, out
-    return ChainMessages(forward=fwd, tail=tail, marginals=Gaussian("moments", sm, sv, None), end=last)
+    return ChainMessages(forward=fwd, tail=tail, marginals=Gaussian("moments", sm, sv, None), end=last,
+                         elements=elements)
