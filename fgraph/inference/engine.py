@@ -67,6 +67,20 @@ class LinearGaussian:
         return la.mv(self.K, np.asarray(x, float)) + self.k
 
 
+def conditional_interfaces(graph: Graph, node: str, target, given) -> tuple[list, list]:
+    """The interfaces of a conditional ``p(target | given)`` around ``node`` as two lists, each a name or a
+    sequence of names; GraphError for a node or an interface the graph does not have."""
+    if node not in graph.nodes:
+        raise GraphError(f"no node {node!r} in graph {graph.name!r}")
+    ifaces = graph.nodes[node].interfaces
+    target = [target] if isinstance(target, str) else list(target)
+    given = [given] if isinstance(given, str) else list(given)
+    for i in target + given:
+        if i not in ifaces:
+            raise GraphError(f"node {node!r} has no interface {i!r}; it has {ifaces}")
+    return target, given
+
+
 def run(graph: Graph, schedule: Schedule | None = None, *, boundary=None, plan: str = "auto",
         **schedule_options) -> "Posterior":
     """Execute a schedule on a graph and return the :class:`Posterior`.
@@ -374,14 +388,7 @@ class Posterior:
             ``target | given ~ N(K given + k, cov)``.
         """
         g = self.graph
-        if node not in g.nodes:
-            raise GraphError(f"no node {node!r} in graph {g.name!r}")
-        ifaces = g.nodes[node].interfaces
-        target = [target] if isinstance(target, str) else list(target)
-        given = [given] if isinstance(given, str) else list(given)
-        for i in target + given:
-            if i not in ifaces:
-                raise GraphError(f"node {node!r} has no interface {i!r}; it has {ifaces}")
+        target, given = conditional_interfaces(g, node, target, given)
         fast = self._stack_conditional(node, target, given)
         if fast is not None:
             return fast

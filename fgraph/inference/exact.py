@@ -37,9 +37,9 @@ import scipy.linalg
 import scipy.sparse as sp
 
 from fgraph.validate import edge_list
-from fgraph.exceptions import DimensionError, GraphError, NumericalError, ScheduleError
+from fgraph.exceptions import DimensionError, NumericalError, ScheduleError
 from fgraph.inference import factorize
-from fgraph.inference.engine import LinearGaussian
+from fgraph.inference.engine import LinearGaussian, conditional_interfaces
 from fgraph.inference.reduced import reduce_system
 from fgraph.inference.terms import collect
 from fgraph.messages.gaussian import Gaussian
@@ -192,13 +192,7 @@ class ExactPosterior:
             not determine the conditional there; message passing reads it around the node.
         """
         g = self.graph
-        if node not in g.nodes:
-            raise GraphError(f"no node {node!r} in graph {g.name!r}")
-        target = [target] if isinstance(target, str) else list(target)
-        given = [given] if isinstance(given, str) else list(given)
-        for i in target + given:
-            if i not in g.conn[node]:
-                raise GraphError(f"node {node!r} has no interface {i!r}; it has {list(g.conn[node])}")
+        target, given = conditional_interfaces(g, node, target, given)
         t_edges, g_edges = [g.conn[node][i] for i in target], [g.conn[node][i] for i in given]
         joint = self.joint(t_edges + g_edges)
         nt = sum(g.edges[e].dim for e in t_edges)
