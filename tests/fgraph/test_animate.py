@@ -21,7 +21,7 @@ import pytest
 import fgraph as fg
 from fgraph import view
 from tests.dense import dense_posterior
-from tests.fgraph.test_draw import SVG, kalman_chain
+from tests.fgraph.test_draw import SVG, kalman_chain, walk_chain
 
 needs_dot = pytest.mark.skipif(shutil.which("dot") is None, reason="Graphviz dot is not installed")
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
@@ -283,14 +283,7 @@ def test_html_page_is_self_contained(tmp_path):
 
 @needs_dot
 def test_html_page_of_a_chain(tmp_path):
-    sec = fg.Graph("walk section")
-    sec.measurement([[1.0]], "xf", "x", "yb", name="meas")
-    sec.observe("yb", fg.per_step(np.array([[0.5], [1.0], [0.2]])), [[0.5]], name="y")
-    sec.source("w", [0.0], [[0.1]], name="w")
-    sec.addition("x_next", "xf", "w", name="plus")
-    head = fg.Graph("prior")
-    head.source("x", [0.0], [[1.0]], name="prior")
-    chain = fg.Chain(sec, 3, carry=("x", "x_next"), head=head)
+    chain = walk_chain(np.array([[0.5], [1.0], [0.2]]))
     n = len(fg.schedule(chain.unroll()))  # the page steps through the unrolled graph's schedule
     page = view.save_html(chain, fg.schedule(chain), tmp_path / "chain.html").read_text()
     data = json.loads(re.search(r'<script id="schedule-data" type="application/json">(.*?)</script>', page,

@@ -492,6 +492,18 @@ def test_a_vague_prior_and_a_proper_one_have_different_glyphs():
     assert poly.get("stroke-dasharray")
 
 
+def walk_chain(y) -> fg.Chain:
+    """A random walk observed with noise 0.5 at the values ``y`` (shape (T, 1)): a chain of ``T`` sections."""
+    sec = fg.Graph("walk section")
+    sec.measurement([[1.0]], "xf", "x", "yb", name="meas")
+    sec.observe("yb", fg.per_step(y), [[0.5]], name="y")
+    sec.source("w", [0.0], [[0.1]], name="w")
+    sec.addition("x_next", "xf", "w", name="plus")
+    head = fg.Graph("prior")
+    head.source("x", [0.0], [[1.0]], name="prior")
+    return fg.Chain(sec, len(y), carry=("x", "x_next"), head=head)
+
+
 def test_numbered_nodes_side_by_side_are_no_chain_but_a_chain_draws_with_its_sections():
     g = fg.Graph("fusion")
     g.source("x", [0.0, 0.0], np.eye(2), name="prior")
@@ -499,14 +511,7 @@ def test_numbered_nodes_side_by_side_are_no_chain_but_a_chain_draws_with_its_sec
     g.observe("x", [0.8, 0.7], 0.2 * np.eye(2), name="sensor2")
     assert view.find_sections(g) == {}
     assert "section:" not in view.to_dot(g)
-    sec = fg.Graph("walk section")
-    sec.measurement([[1.0]], "xf", "x", "yb", name="meas")
-    sec.observe("yb", fg.per_step(np.zeros((4, 1))), [[0.5]], name="y")
-    sec.source("w", [0.0], [[0.1]], name="w")
-    sec.addition("x_next", "xf", "w", name="plus")
-    head = fg.Graph("prior")
-    head.source("x", [0.0], [[1.0]], name="prior")
-    chain = fg.Chain(sec, 4, carry=("x", "x_next"), head=head)
+    chain = walk_chain(np.zeros((4, 1)))
     text = view.to_dot(chain, fg.schedule(chain))
     assert all(f'id="section:{t}"' in text for t in range(4)) and 'id="msg:1"' in text
 

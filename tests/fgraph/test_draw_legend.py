@@ -10,7 +10,7 @@ import pytest
 
 import fgraph as fg
 from fgraph import view
-from tests.fgraph.test_draw import GRAPHS, SVG, classes, fusion, loopy, needs_dot, parse, text_of
+from tests.fgraph.test_draw import GRAPHS, SVG, classes, fusion, loopy, needs_dot, parse, text_of, walk_chain
 
 
 def _legend(svg: str) -> str:
@@ -49,14 +49,7 @@ def test_every_drawing_has_a_legend_group_with_its_glyphs(name):
         g = fusion()
         svg = view.to_svg(g, fg.schedule(g), show_forms=True)
     else:
-        sec = fg.Graph("walk section")
-        sec.measurement([[1.0]], "xf", "x", "yb", name="meas")
-        sec.observe("yb", fg.per_step(np.zeros((3, 1))), [[0.5]], name="y")
-        sec.source("w", [0.0], [[0.1]], name="w")
-        sec.addition("x_next", "xf", "w", name="plus")
-        head = fg.Graph("prior")
-        head.source("x", [0.0], [[1.0]], name="prior")
-        chain = fg.Chain(sec, 3, carry=("x", "x_next"), head=head)
+        chain = walk_chain(np.zeros((3, 1)))
         svg = view.to_svg(chain, fg.schedule(chain))
     legend = _legend(svg)
     assert "legend" in legend and "variable x of dimension n" in legend
