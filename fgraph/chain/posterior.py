@@ -466,14 +466,11 @@ def _section_boundaries(post: ChainPosterior):
     fwd = _stack_gaussians(post._fwd[:-1]) if isinstance(post._fwd, list) else post._fwd[:T]
     if post._bwd is None and post._marg is not None:  # the carry-out boundaries only: t = 1..T
         try:
-            bwd = _dual_from_marginals(post._fwd[1:], post._marg[1:])
+            return fwd, _dual_from_marginals(post._fwd[1:], post._marg[1:])
         except NumericalError:  # singular forward covariances: the backward messages themselves
-            post.backward()
-            bwd = _stack_gaussians(post._bwd[1:]) if isinstance(post._bwd, list) else post._bwd[1:]
-    else:
-        post.backward()
-        bwd = _stack_gaussians(post._bwd[1:]) if isinstance(post._bwd, list) else post._bwd[1:]
-    return fwd, bwd
+            post._bwd = _backward_by_suffix(post)
+    post.backward()
+    return fwd, _stack_gaussians(post._bwd[1:]) if isinstance(post._bwd, list) else post._bwd[1:]
 
 
 def _check_no_forward(sched: Schedule, sec: Graph, cin: str, name: str) -> None:
