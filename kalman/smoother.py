@@ -41,7 +41,7 @@ array([0.8, 1.4])
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -290,28 +290,7 @@ def _chain_filter(kc: KalmanChain, post) -> FilterResult:
                         log_likelihood=np.array(ll), plan=post.plan)
 
 
-def _run_smoother(kc: KalmanChain, method: str, strategy: str, block: int | None):
-    """The chain's smoother run and the plan to report. Where the canonical backward messages of ``"rts"``
-    have no Gaussian form (noise-free sensors: ``x`` such that ``C x = y`` is neither a covariance nor a
-    precision), the dual ones (modified Bryson-Frazier), which need none, run instead, and the plan says
-    so."""
-    try:
-        post = fg.run(kc.chain, backward=METHODS[method], method=strategy, block=block)
-        return post, method, post.plan
-    except fg.RuleNotFoundError as err:
-        if method != "rts":
-            raise
-        post = fg.run(kc.chain, backward="dual", method=strategy, block=block)
-        first = str(err).splitlines()[0]
-        why = ("the canonical backward messages have no Gaussian form (" + first + "); the dual ones "
-               "(modified Bryson-Frazier), which need none, ran instead")
-        plan = post.plan
-        if plan is not None:
-            plan = replace(plan, fallback=why if plan.fallback is None else f"{why}; {plan.fallback}")
-        return post, method, plan
-
-
-def _chain_smoother(kc: KalmanChain, post, method: str, plan=None) -> SmootherResult:
+def _chain_smoother(kc: KalmanChain, post, method: str) -> SmootherResult:
     nb, batch, n = len(kc.batch_shape), kc.batch_shape, kc.n
     marg = post.marginal("x")
     sm = _steps_last(_full(marg.mean, (kc.T,) + batch + (n,)), nb, 1)
@@ -319,10 +298,8 @@ def _chain_smoother(kc: KalmanChain, post, method: str, plan=None) -> SmootherRe
     cc = np.swapaxes(post.cross_cov(), -1, -2)  # Cov(x[t+1], x[t])
     cc = _steps_last(_full(cc, (kc.T - 1,) + batch + (n, n)), nb, 2)
     filt = _chain_filter(kc, post)
-    plan = post.plan if plan is None else plan
     return SmootherResult(smoothed_means=sm, smoothed_covs=sc, cross_covs=cc,
-                          log_likelihood=filt.log_likelihood, filter=replace(filt, plan=plan),
-                          method=method, plan=plan)
+                          log_likelihood=filt.log_likelihood, filter=filt, method=method, plan=post.plan)
 
 
 def _cross_covs(chain: ChainGraph, post: fg.Posterior) -> np.ndarray:
@@ -338,7 +315,7 @@ def _cross_covs(chain: ChainGraph, post: fg.Posterior) -> np.ndarray:
 def _smooth(chain: ChainGraph, method: str):
     try:
         post = fg.run(chain.graph, chain_schedule(chain, method))
-    except fg.RuleNotFoundError:  # as in _run_smoother: canonical backward messages without a Gaussian form
+    except fg.RuleNotFoundError:  # canonical backward messages without a Gaussian form (as a chain run does)
         if method != "rts":
             raise
         post = fg.run(chain.graph, chain_schedule(chain, "dual"))
@@ -409,7 +386,8 @@ def kalman_smoother(
     check_method(strategy, block)
     if chain is None and _use_chain(model, y):
         kc = build_chain(model, y, u)
-        return _chain_smoother(kc, *_run_smoother(kc, method, strategy, block))
+        post = fg.run(kc.chain, backward=METHODS[method], method=strategy, block=block)
+        return _chain_smoother(kc, post, method)
     chain = _prepare(model, y, u, chain)
     return _smooth(chain, method)[0]
 

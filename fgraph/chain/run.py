@@ -4,14 +4,14 @@ and builds the :class:`~fgraph.chain.ChainPosterior` from what it computed."""
 
 from __future__ import annotations
 
-from fgraph.exceptions import ScheduleError
+from fgraph.exceptions import RuleNotFoundError, ScheduleError
 
 from .model import Chain
 from .parallel import run_parallel
 from .plan import check_method, plan_chain
 from .posterior import ChainPosterior
 from .schedule import ChainSchedule, chain_schedules
-from .sequential import run_sequential_checked
+from .sequential import run_dual, run_sequential_checked
 
 
 def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str | None = None,
@@ -74,10 +74,18 @@ def run_chain(chain: Chain, sched: ChainSchedule | None = None, *, method: str |
             plan = sched.plan  # planned for this chain and these options when it was scheduled
         else:
             plan = plan_chain(chain, sched, method, block, forward=forward, smooth=smooth)
-    if plan.strategy == "sequential":
-        messages, plan, sched = run_sequential_checked(chain, sched, plan, smooth=smooth, forward=forward,
-                                                       keep=keep, scales=scales)
-    else:
-        messages, plan, sched = run_parallel(chain, sched, plan, smooth=smooth, forward=forward, scales=scales,
-                                             keep=keep)
+    try:
+        if plan.strategy == "sequential":
+            messages, plan, sched = run_sequential_checked(chain, sched, plan, smooth=smooth, forward=forward,
+                                                           keep=keep, scales=scales)
+        else:
+            messages, plan, sched = run_parallel(chain, sched, plan, smooth=smooth, forward=forward,
+                                                 scales=scales, keep=keep)
+    except RuleNotFoundError as err:  # e.g. x with C x = y for sensors without noise: neither form holds it
+        got = (run_dual(chain, sched, plan, "the canonical backward messages have no Gaussian form "
+                                            f"({str(err).splitlines()[0]})", keep)
+               if smooth and forward and sched.backward == "canonical" else None)
+        if got is None:
+            raise
+        messages, plan, sched = got
     return ChainPosterior(chain, sched, messages, plan)

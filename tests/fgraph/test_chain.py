@@ -59,7 +59,7 @@ def _close(a, b, scale):
     return np.max(np.abs(np.asarray(a) - np.asarray(b))) <= RTOL * scale
 
 
-def _check_against_unrolled(chain, post):
+def _check_against_unrolled(chain, post, inner=("xf",)):
     T = chain.length
     g = chain.unroll()
     ref = DenseModel(g)
@@ -69,11 +69,12 @@ def _check_against_unrolled(chain, post):
         m, V = ref.marginal(f"x[{t}]")
         scale = 1.0 + np.max(np.abs(V)) + np.max(np.abs(m))
         assert _close(M.mean[t], m, scale) and _close(M.cov[t], V, scale), f"carry x[{t}] differs"
-    inner = post.marginal("xf")
-    for t in range(T):
-        m, V = ref.marginal(f"xf[{t}]")
-        scale = 1.0 + np.max(np.abs(V)) + np.max(np.abs(m))
-        assert _close(inner.mean[t], m, scale) and _close(inner.cov[t], V, scale), f"xf[{t}] differs"
+    for edge in inner:
+        got = post.marginal(edge)
+        for t in range(T):
+            m, V = ref.marginal(f"{edge}[{t}]")
+            scale = 1.0 + np.max(np.abs(V)) + np.max(np.abs(m))
+            assert _close(got.mean[t], m, scale) and _close(got.cov[t], V, scale), f"{edge}[{t}] differs"
     np.testing.assert_allclose(post.log_evidence, ref.logZ, rtol=RTOL)
 
 
@@ -708,3 +709,24 @@ def test_sections_of_a_chain_with_singular_forward_covariances_match_the_dense_r
             m, V = ref.marginal(f"{edge}[{t}]")
             scale = 1.0 + np.max(np.abs(V)) + np.max(np.abs(m))
             assert _close(got.mean[t], m, scale) and _close(got.cov[t], V, scale), f"{edge}[{t}] differs"
+
+
+def test_a_chain_with_a_sensor_without_noise_runs_with_dual_backward_messages_and_says_so():
+    """A position read exactly (a clamp through a 1 x 2 matrix): the canonical backward message ``x`` with
+    ``C x = y`` has no Gaussian form, so the run takes dual ones, the plan says why, and the marginals and
+    the log evidence match dense conditioning of the unrolled graph."""
+    T = 12
+    rng = np.random.default_rng(2)
+    sec = fg.Graph("exact sensor")
+    sec.matmul([[1.0, 0.1], [-0.2, 0.95]], "xa", "x", name="A")
+    sec.source("w", [0.0, 0.0], 0.1 * np.eye(2), name="w")
+    sec.addition("xp", "xa", "w", name="plus")
+    sec.measurement([[1.0, 0.0]], "x_next", "xp", "y", name="C")
+    sec.clamp("y", fg.per_step(rng.standard_normal((T, 1))), name="reading")
+    head = fg.Graph("start")
+    head.source("x", [0.0, 0.0], np.eye(2), name="prior")
+    chain = fg.Chain(sec, T, carry=("x", "x_next"), head=head)
+    post = fg.run(chain)
+    assert "no Gaussian form" in post.fallback and "dual form" in post.fallback
+    _check_against_unrolled(chain, post, inner=("xa", "xp"))
+
