@@ -104,8 +104,8 @@ def infer(model: Graph | Chain, targets: Sequence[str] | None = None, **options)
     A linear graph one of whose messages has no Gaussian form (a point mass pulled back through a wide
     matrix is flat along the matrix's null space and a delta across it; a vague message pushed through a
     tall matrix the reverse), so that no rule computes it or its integral diverges, is solved by the exact
-    method instead; the result's ``reason`` says so. Where that posterior is improper or its constraints contradict each
-    other, the :class:`~fgraph.NumericalError` names the edges.
+    method instead; the result's ``reason`` says so. Where that posterior is improper or its constraints
+    contradict each other, the :class:`~fgraph.NumericalError` names the edges.
 
     A graph with nonlinear nodes is linearised node by node in the order they were added
     (:func:`fgraph.inference.linearize.linearize_in_order`: the extended / unscented filter's linearisation
