@@ -270,12 +270,13 @@ def _section_forward(chain: Chain) -> Gaussian:
 
 
 def _as_before(plan, options: dict) -> dict:
-    """The strategy of the next relinearised pass where the chooser left open: the blocked scan of the last
-    pass where it ran after a scan over the whole chain had missed its rules (the relinearised chain is the
-    same model, and a miss costs a whole scan each pass); checked like every scan, it still falls back."""
+    """The strategy of the next relinearised pass where the chooser left open: the blocked scan where the last
+    pass ran it, whether the chooser chose it or a scan over the whole chain had missed its rules (the
+    relinearised chain is the same model, and a miss costs a whole scan each pass); checked like every scan,
+    it still falls back."""
     if options.get("method", "auto") != "auto" or plan is None:
         return {}
-    if plan.strategy == "blocked" and plan.fallback is not None and plan.requested == "auto":
+    if plan.strategy == "blocked":
         return {"method": "blocked", "block": plan.block}
     return {}
 

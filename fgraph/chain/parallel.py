@@ -245,11 +245,17 @@ def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, block: int, smoot
     the unblocked run then smooths) or the element products grow. ``smooth=False``: the forward scan alone
     (a filter keeps its forward messages only). ``elements``: every section's elements where they are at hand
     (each block then takes its slice instead of computing its own). Where all blocks' elements take at most
-    :data:`_KEEP_ELEMENTS` bytes, the forward scan keeps them for the backward one and for the posterior's
-    read-outs (which would otherwise compute them again)."""
+    :data:`_KEEP_ELEMENTS` bytes (judged from the first block's), they are computed in two batched runs
+    of the section's schedule (the first block, then the rest) and kept for the backward scan and the
+    posterior's read-outs (which would otherwise compute them again)."""
     T, n = chain.length, chain.dim
     starts = list(range(0, T, block))
-    kept: list | None = [] if elements is None else None
+    if elements is None and len(starts) > 1:
+        first = section_elements(chain, sched, slice(0, block))
+        if sum(f.nbytes for f in first.fields()) * len(starts) <= _KEEP_ELEMENTS:
+            # all of them at once: one batched run of the section's schedule instead of one per block
+            elements = Elements.concat([first, section_elements(chain, sched, slice(block, T))])
+        del first
 
     def block_elements(t0, t1):
         if elements is not None:
@@ -260,10 +266,6 @@ def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, block: int, smoot
     for t0 in starts:
         t1 = min(t0 + block, T)
         el = block_elements(t0, t1)
-        if kept is not None:
-            kept.append(el)
-            if t0 == 0 and sum(f.nbytes for f in el.fields()) * len(starts) > _KEEP_ELEMENTS:
-                kept = None
         growth = []
         pre = prefix_from(source_element(carry, n), el, growth=growth)
         if max(growth, default=0.0) > _GROWTH_LIMIT:
@@ -276,9 +278,8 @@ def _run_blocked(chain, sched, head: Gaussian, tail: Gaussian, block: int, smoot
         carry = Gaussian("moments", mean[t1], cov[t1], c[t1])
         del pre
     fwd = Gaussian("moments", mean, cov, c)
-    if kept is not None:
-        elements = kept[0] if len(kept) == 1 else Elements.concat(kept)
-        del kept
+    if elements is None and len(starts) == 1:
+        elements = el
     if not smooth:
         return ChainMessages(forward=fwd, tail=tail, elements=elements)
     last = product(fwd[T], tail).to("moments")
