@@ -247,14 +247,33 @@ def linearize_chain(chain: Chain, about=None, *, at: str = "posterior") -> Chain
             tail = {n: lin.nodes[n] for n in tails}
     else:
         if at == "posterior":
-            sections = about.sections()
-            beliefs = {n: input_posterior(sections, n) for n in names}
+            beliefs = _tied_beliefs(about, names)
+            rest = [n for n in names if n not in beliefs]
+            if rest:
+                sections = about.sections()
+                beliefs.update({n: input_posterior(sections, n) for n in rest})
         else:
             fwd = about.forward()[:chain.length]
             beliefs = {n: _forward_belief(about, sec, fwd, n) for n in names}
         tail = _tail_linearized(chain, about.forward(chain.length), about.chain.tail if at == "posterior" else None)
     lins = {n: sec.nodes[n].regression(b.mean, b.cov, input_dims(sec, n)) for n, b in beliefs.items()}
     return _with_linearizations(chain, lins, tail)
+
+
+def _tied_beliefs(post, names) -> dict:
+    """The posterior of the nodes among ``names`` whose one input an equality node ties to a carry edge:
+    the carry's marginals, without the section posterior (which the other nodes need)."""
+    chain = post.chain
+    sec = chain.section
+    ties = chain.carry_ties()
+    beliefs, T = {}, chain.length
+    for n in names:
+        ins = sec.nodes[n].inputs
+        side = ties.get(sec.conn[n][ins[0]]) if len(ins) == 1 else None
+        if side is not None:  # x[t] or x[t + 1] in section t
+            m = post.marginal().to("moments")
+            beliefs[n] = Gaussian("moments", m.mean[side:side + T], m.cov[side:side + T], None)
+    return beliefs
 
 
 def _vague(chain: Chain) -> Gaussian:

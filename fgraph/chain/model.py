@@ -10,6 +10,7 @@ import numpy as np
 from fgraph.exceptions import DimensionError, GraphError
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.graph import Graph
+from fgraph.model.nodes import Equality
 
 
 class Chain:
@@ -134,6 +135,24 @@ class Chain:
                 aligned[name] = new
         if aligned:
             self.section = self.section.copy(nodes=aligned)
+
+    def carry_ties(self) -> dict:
+        """The section edges an equality node (or a run of them) ties to a carry edge: ``{edge: 0}`` for
+        the carry-in's, ``{edge: 1}`` for the carry-out's, the carry edges included. A tied edge holds the
+        same variable as its carry edge, so its marginal is the carry's."""
+        sec = self.section
+        ties = {}
+        for side, edge in enumerate(self.carry):
+            todo = [edge]
+            while todo:
+                e = todo.pop()
+                if e in ties:
+                    continue
+                ties[e] = side
+                for node, _ in sec.edges[e].ends:
+                    if isinstance(sec.nodes[node], Equality):
+                        todo.extend(sec.conn[node].values())
+        return ties
 
     @property
     def dim(self) -> int:

@@ -172,6 +172,8 @@ class ChainPosterior:
         """Marginal of ``edge`` in section ``t`` (all sections, batched over ``t``, by default).
 
         The carry edge (``chain.carry[0]``) has ``T + 1`` marginals, ``x[0..T]``; other section edges ``T``.
+        Edges an equality node ties to a carry edge (:meth:`Chain.carry_ties`) are read from the carry's
+        marginals, without the section posterior.
         """
         cin, cout = self.chain.carry
         edge = cin if edge is None else edge
@@ -183,9 +185,12 @@ class ChainPosterior:
                 else:
                     self._marg = _marginal(self._fwd, self._bwd, cin)
             return self._marg if t is None else self._marg[t]
-        if edge == cout:
+        side = self.chain.carry_ties().get(edge)
+        if side is not None:  # the carry's variable: x[t] for the carry-in's, x[t + 1] for the carry-out's
             m = self.marginal(cin)
-            return m[1:] if t is None else m[t + 1]
+            if t is None:
+                return m[:self.chain.length] if side == 0 else m[1:]
+            return m[t + side]
         post = self.sections()
         if edge not in post.graph.edges:
             raise GraphError(f"no edge {edge!r} in the section of chain {self.chain.name!r}")

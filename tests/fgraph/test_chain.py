@@ -730,3 +730,33 @@ def test_a_chain_with_a_sensor_without_noise_runs_with_dual_backward_messages_an
     assert "no Gaussian form" in post.fallback and "dual form" in post.fallback
     _check_against_unrolled(chain, post, inner=("xa", "xp"))
 
+
+
+@pytest.mark.parametrize("method", ["sequential", "parallel"])
+def test_edges_an_equality_node_ties_to_the_carry_read_the_carry_marginals_equal_to_dense_conditioning(method):
+    """``x`` split by an equality node into an observed branch and the transition's input: both branches
+    hold the carry's variable (``Chain.carry_ties``), and their marginals, read from the carry's, match dense
+    conditioning of the unrolled graph in every section."""
+    rng = np.random.default_rng(5)
+    T = 9
+    sec = fg.Graph("split section")
+    sec.equality("x", "xo", "xt", name="eq")
+    sec.matmul(rng.standard_normal((1, 2)), "yo", "xo", name="C")
+    sec.observe("yo", fg.per_step(rng.standard_normal((T, 1))), [[0.3]], name="y")
+    sec.matmul([[0.9, 0.2], [-0.1, 0.8]], "xa", "xt", name="A")
+    sec.source("w", np.zeros(2), 0.1 * np.eye(2), name="w")
+    sec.addition("x_next", "xa", "w", name="plus")
+    head = fg.Graph("prior")
+    head.source("x", [0.5, -1.0], np.eye(2), name="x0")
+    chain = fg.Chain(sec, T, carry=("x", "x_next"), head=head)
+    assert chain.carry_ties() == {"x": 0, "xo": 0, "xt": 0, "x_next": 1}
+    post = fg.run(chain, method=method)
+    ref = DenseModel(chain.unroll())
+    ref.solve()
+    for edge in ("xo", "xt", "x_next"):
+        got = post.marginal(edge)
+        assert got.mean.shape == (T, 2)
+        for t in range(T):
+            m, V = ref.marginal(f"x[{t + 1}]" if edge == "x_next" else f"{edge}[{t}]")
+            scale = 1.0 + np.max(np.abs(V)) + np.max(np.abs(m))
+            assert _close(got.mean[t], m, scale) and _close(got.cov[t], V, scale), f"{edge}[{t}] differs"
