@@ -21,8 +21,8 @@ that holds such a linearisation is an exact linear-Gaussian factor, so every lin
 A singular ``P`` (a point mass, or a Gaussian on a subspace) is exact: the points span the range of ``P``,
 ``A`` along it comes from the regression, and along the null space of ``P`` from the Jacobian at the
 mean (the limit of the regression as the spread there goes to zero); a point mass gives the linearisation.
-A direction whose spread is below 1e-6 of the belief's scale counts as null: the points cannot resolve it
-above the round-off of ``f``.
+A direction whose spread is below 1e-8 of the belief's scale counts as null: there the round-off of the
+points and of ``f`` would enter the regression's slope at more than about 1e-8 of it.
 With negative weights (an unscented transform with a small ``alpha``) ``Omega`` can come out indefinite;
 that is refused with a :class:`~fgraph.exceptions.NumericalError` naming the weights, never passed on.
 
@@ -375,12 +375,15 @@ def approximation(spec) -> Approximation:
 
 
 def _resolved(w: np.ndarray, m: np.ndarray) -> np.ndarray:
-    """Which eigen-directions of the covariance (eigenvalues ``w (..., n)``) the points resolve: a spread
-    below ``1e-6`` of the belief's scale (its largest spread or mean entry) moves ``f`` by no more than its
-    round-off, so a regression along it would divide round-off by the spread; there the regression's limit,
-    the Jacobian, is used instead (its error is of the order of the spread squared)."""
+    """Which eigen-directions of the covariance (eigenvalues ``w (..., n)``) the points resolve: along a
+    spread ``s`` the points ``m + s xi`` and ``f`` on them carry round-off of about ``eps`` times the belief's
+    scale (its largest spread or mean entry), which the regression divides by ``s``; below ``1e-8`` of the
+    scale that would put more than ``eps / 1e-8 = 2e-8`` of error into its slope, and the regression's limit,
+    the Jacobian, is used instead (its error is of the order of the spread squared). Above it the points
+    resolve the direction, however far the mean is from the origin (a pendulum angle of 1,500 rad with a
+    spread of 1e-3 is regressed, not linearised)."""
     scale = np.maximum(np.abs(w).max(axis=-1, keepdims=True), (m ** 2).max(axis=-1, keepdims=True))
-    return w > 1e-12 * np.maximum(scale, 1e-300)
+    return w > 1e-16 * np.maximum(scale, 1e-300)
 
 
 def _point_moments(f, m, L, xi, wm, wc, out_dim, what):

@@ -382,6 +382,19 @@ def test_a_spread_below_the_round_off_of_f_is_a_null_direction_not_a_division_of
     assert A_sin[0, 0] < 0.97  # exact: exp(-1/8) = 0.88; a linearisation would give 1
 
 
+@pytest.mark.parametrize("rule", [Unscented(), Cubature(), GaussHermite(3)], ids=str)
+def test_a_small_spread_far_from_the_origin_is_regressed_not_linearised(rule):
+    """A belief at 1,500.3 rad with variance 2e-6 (a spinning pendulum's angle): its spread is 1e-6 of its
+    mean but far above round-off, so ``sin`` is regressed, not linearised: the slope moves off the
+    Jacobian ``cos(m)`` by the rules' second-order term (``s^2 / 6`` of it for the cubature points
+    ``m +- s``, ``s^2 / 2`` for the others) towards the exact statistical slope ``cos(m) exp(-s^2 / 2)``."""
+    m, var = 1500.3, 2e-6
+    A, _, _ = rule.slr(np.sin, np.array([m]), np.array([[var]]))
+    exact = np.cos(m) * np.exp(-var / 2)
+    assert abs(A[0, 0] - np.cos(m)) > 2e-7 * abs(np.cos(m))  # a linearisation gives cos(m) to round-off
+    assert abs(A[0, 0] - exact) < var * abs(np.cos(m))
+
+
 def _range_graph(backward, prior_cov=0.3):
     g = fg.Graph("range")
     g.source("x", mean=[1.0, 0.5], cov=prior_cov * np.eye(2), name="prior")

@@ -85,6 +85,23 @@ def test_unscented_smoother_equals_filterpy_with_the_same_points_and_weights(alp
         np.testing.assert_allclose(res.log_likelihood, ll, rtol=1e-8)
 
 
+def test_unscented_smoother_equals_filterpy_over_a_long_run_whose_pendulum_spins_far_from_the_origin():
+    """T = 1,000 of the coupled pendulums (the benchmark's run): the first angle reaches -1,500 rad with a
+    variance of 2e-6, a spread of 1e-6 of the mean that the points still resolve; every step stays the
+    unscented filter's, so the smoother equals filterpy's to 1e-8 to the end (the rules once took such
+    directions for null ones and drifted off by 4e-4 from step 781 on)."""
+    model = coupled()
+    y = simulate(model, 1000, seed=1)
+    fx, fP, sx, sP, ll = filterpy_uks(model, y, 1.0, 0.0, 0.0)
+    assert np.abs(fx[:, 0]).max() > 1e3
+    res = unscented_smoother(model, y, kappa=0.0)
+    scale = np.abs(fx).max(axis=0)
+    np.testing.assert_allclose(res.filtered_means / scale, fx / scale, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(res.smoothed_means / scale, sx / scale, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(res.smoothed_covs, sP, rtol=1e-6, atol=1e-10)
+    np.testing.assert_allclose(res.log_likelihood, ll, rtol=1e-8)
+
+
 def _linear_case(T=30, with_inputs=False, seed=3):
     rng = np.random.default_rng(seed)
     A = np.array([[0.9, 0.2], [-0.1, 0.95]])
