@@ -11,9 +11,12 @@ For each, ``--runs`` Monte-Carlo runs (default 100) of EKS (linearised about the
 most), UKS, CKS, GHKS (degree 3) and IPLS (cubature, 10 relinearisations at most): the RMSE of the smoothed means and the NEES per state dimension (1 for a
 consistent smoother), averaged over steps and runs. Then the times at T = 1,000 (n = 4, m = 2): filterpy's
 ``UnscentedKalmanFilter.batch_filter`` + ``rts_smoother`` against ``kalman.unscented_smoother`` and IPLS,
-measured in the same run. Last line: one JSON object with ``ungm_rmse`` (per method), ``bearings_rmse``,
+measured in the same run, with a bare numpy unscented filter and RTS smoother (:func:`numpy_uks`) as the
+floor of any sequential numpy implementation; the ten relinearised passes of IPLS are timed alone, from
+one first pass. Last line: one JSON object with ``ungm_rmse`` (per method), ``bearings_rmse``,
 ``*_nees``, ``ipls_T1000_ms``, ``ipls_10_iterations_ms``, ``ukf_rts_T1000_filterpy_ms``,
-``uks_T1000_ours_ms``. ``--quick``: 10 runs.
+``uks_T1000_ours_ms``, ``uks_T1000_numpy_floor_ms``, ``uks_T1000_numpy_floor_gap``. ``--quick``: 10
+runs.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import fgraph as fg  # noqa: E402
 from kalman import (  # noqa: E402
     NonlinearSSM,
+    build_nonlinear_chain,
     posterior_linearization_smoother,
     sigma_point_smoother,
 )
@@ -144,19 +148,65 @@ def filterpy_uks(model, y):
     return ukf.rts_smoother(xs, Ps)
 
 
-def best_ms(fn, repeat):
-    return 1e3 * best_of(fn, repeat)[0]
+def numpy_uks(model, y, kappa=0.0):
+    """The floor of any sequential numpy implementation: a bare unscented filter and RTS smoother for this
+    model (``alpha = 1``, ``beta = 0``, the update's points drawn from the predicted density, as ours), no
+    checks, no missing data, written here for the timing only."""
+    n = model.n
+    w = np.full(2 * n + 1, 0.5 / (n + kappa))
+    w[0] = kappa / (n + kappa)
+    E = np.vstack([np.zeros(n), np.eye(n), -np.eye(n)]) * np.sqrt(n + kappa)
+    T = len(y)
+    mf, Pf = np.empty((T, n)), np.empty((T, n, n))
+    mp, Pp, G = np.empty((T, n)), np.empty((T, n, n)), np.empty((T, n, n))
+    x, P = np.asarray(model.m0, float), np.asarray(model.P0, float)
+    for t in range(T):
+        X = x + E @ np.linalg.cholesky(P).T
+        Z = model.h(X)
+        z = w @ Z
+        dZ, dX = Z - z, X - x
+        S = (dZ.T * w) @ dZ + model.R
+        K = np.linalg.solve(S, ((dX.T * w) @ dZ).T).T
+        x, P = x + K @ (y[t] - z), P - K @ S @ K.T
+        mf[t], Pf[t] = x, P
+        X = x + E @ np.linalg.cholesky(P).T
+        F = model.f(X)
+        x = w @ F
+        dF, dX = F - x, X - mf[t]
+        P = (dF.T * w) @ dF + model.Q
+        G[t] = np.linalg.solve(P, ((dX.T * w) @ dF).T).T
+        mp[t], Pp[t] = x, P
+    ms, Ps = mf.copy(), Pf.copy()
+    for t in range(T - 2, -1, -1):
+        ms[t] = mf[t] + G[t] @ (ms[t + 1] - mp[t])
+        Ps[t] = Pf[t] + G[t] @ (Ps[t + 1] - Pp[t]) @ G[t].T
+    return ms, Ps
 
 
 def speed(repeat):
+    """Each timing the best of ``repeat``, the contenders taking turns in every round (so that they meet
+    the same load)."""
     model = coupled()
     y = simulate(model, 1000, seed=1)
-    t_fp = best_ms(lambda: filterpy_uks(model, y), repeat)
-    t_uks = best_ms(lambda: sigma_point_smoother(model, y, approximation=fg.Unscented(kappa=0.0)), repeat)
-    t_ipls = best_ms(lambda: posterior_linearization_smoother(model, y, iterations=10, tol=0.0), repeat)
-    t_first = best_ms(lambda: sigma_point_smoother(model, y, approximation=fg.Cubature()), repeat)
-    return {"ukf_rts_T1000_filterpy_ms": t_fp, "uks_T1000_ours_ms": t_uks, "ipls_T1000_ms": t_ipls,
-            "ipls_10_iterations_ms": t_ipls - t_first}
+    chain = build_nonlinear_chain(model, y, approximation=fg.Cubature())
+    first = fg.chain.linearize_chain(chain)
+    start = (first, fg.run(first))
+    runs = {
+        "ukf_rts_T1000_filterpy_ms": lambda: filterpy_uks(model, y),
+        "uks_T1000_ours_ms": lambda: sigma_point_smoother(model, y, approximation=fg.Unscented(kappa=0.0)),
+        "uks_T1000_numpy_floor_ms": lambda: numpy_uks(model, y),
+        "ipls_T1000_ms": lambda: posterior_linearization_smoother(model, y, iterations=10, tol=0.0),
+        "ipls_10_iterations_ms": lambda: fg.chain.iterate_chain(chain, iterations=10, tol=0.0, run=fg.run,
+                                                               start=start),
+    }
+    best = {k: np.inf for k in runs}
+    for _ in range(repeat):
+        for k, fn in runs.items():
+            best[k] = min(best[k], 1e3 * best_of(fn, 1)[0])
+    ours = sigma_point_smoother(model, y, approximation=fg.Unscented(kappa=0.0)).smoothed_means
+    floor = numpy_uks(model, y)[0]
+    best["uks_T1000_numpy_floor_gap"] = float(np.abs(ours - floor).max() / np.abs(floor).max())
+    return best
 
 
 def main(argv=None) -> dict:
@@ -178,13 +228,17 @@ def main(argv=None) -> dict:
         out[f"{key}_median_rmse"] = median
         out[f"{key}_nees"] = nees
     t = speed(1 if args.quick else 3)
-    print("\nT = 1,000, n = 4, m = 2 (best of the repeats, same run):")
-    print(f"  filterpy UKF + RTS smoother       {t['ukf_rts_T1000_filterpy_ms']:9.1f} ms")
+    fp = t["ukf_rts_T1000_filterpy_ms"]
+    print("\nT = 1,000, n = 4, m = 2 (best of the repeats, taking turns in the same run):")
+    print(f"  filterpy UKF + RTS smoother       {fp:9.1f} ms")
     print(f"  ours, unscented smoother          {t['uks_T1000_ours_ms']:9.1f} ms  "
-          f"({t['ukf_rts_T1000_filterpy_ms'] / t['uks_T1000_ours_ms']:.2f}x filterpy; target 10x)")
+          f"({fp / t['uks_T1000_ours_ms']:.2f}x filterpy; target 10x)")
+    print(f"  a bare numpy UKF + RTS loop       {t['uks_T1000_numpy_floor_ms']:9.1f} ms  "
+          f"({fp / t['uks_T1000_numpy_floor_ms']:.2f}x filterpy: the floor of a sequential numpy filter; "
+          f"its means equal ours to {t['uks_T1000_numpy_floor_gap']:.1e} of their scale)")
     print(f"  ours, IPLS (cubature first pass + 10 relinearisations) {t['ipls_T1000_ms']:9.1f} ms")
-    print(f"  of which the 10 relinearised passes {t['ipls_10_iterations_ms']:9.1f} ms  "
-          f"({t['ipls_10_iterations_ms'] / t['ukf_rts_T1000_filterpy_ms']:.2f} of one filterpy pass; target < 1)")
+    print(f"  ten relinearised passes alone     {t['ipls_10_iterations_ms']:9.1f} ms  "
+          f"({t['ipls_10_iterations_ms'] / fp:.2f} of one filterpy pass; target < 1)")
     out.update(t)
     print(json.dumps(out))
     return out
