@@ -387,6 +387,24 @@ def test_kept_section_messages_equal_the_section_posterior(method, forward):
             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * (1 + np.abs(b).max()))
 
 
+def test_a_backward_only_scan_keeps_the_section_messages_its_check_computed(monkeypatch):
+    """A backward-only scan of a chain short enough for every section to be checked keeps the section
+    messages ``keep=`` asks for from its check's run: reading them runs no section schedule again."""
+    from fgraph.chain import posterior
+
+    chain = random_chain(5, T=12)
+    want = [("A", "in"), chain.section.other_end("A", "out")]
+    post = fg.run(chain, method="parallel", forward=False, keep=want)
+    assert post.plan.strategy == "parallel"
+
+    def no_run(*args, **kwargs):
+        raise AssertionError("the section's schedule ran again for messages the run had kept")
+
+    monkeypatch.setattr(posterior, "_run_section", no_run)
+    got = post.section_messages(want)
+    assert set(got) == set(want) and all(got[e].batch_shape[:1] == (12,) for e in want)
+
+
 @pytest.mark.parametrize("seed", range(8))
 @pytest.mark.parametrize("method", ["sequential", "parallel"])
 def test_backward_only_run_gives_the_likelihood_of_the_future(seed, method):
@@ -660,6 +678,32 @@ def test_a_scan_that_misses_over_the_whole_chain_runs_in_short_blocks_before_it_
     fwd = post.forward()
     assert np.max(np.abs(fwd.mean - ref["predicted_means"])) < 1e-8 * max(1.0, np.max(np.abs(ref["predicted_means"])))
     assert np.max(np.abs(fwd.cov - ref["predicted_covs"])) < 1e-8 * max(1.0, np.max(ref["predicted_covs"]))
+
+
+@pytest.mark.parametrize("batch", [(64,), (8, 8)], ids=["64", "8x8"])
+def test_the_check_of_a_long_batched_chain_reads_every_kth_section_bounding_its_work(batch):
+    """600 sections of 64 problems each: the check looks at ``CHECK_STEPS`` (section, problem) pairs at
+    most, here ``MIN_STEPS`` = 16 sections (every 38th), whatever the batch's axes. A disturbed message
+    into a checked section is reported; one between them is not seen (the check samples; it does not
+    bound the error of unchecked sections)."""
+    from fgraph.chain.guard import CHECK_STEPS, MIN_STEPS, TOLERANCE, forward_mismatch
+
+    T = 600
+    chain = random_chain(8, T=T, batch=batch, n=2)
+    post = fg.run(chain, method="parallel", smooth=False)
+    fwd = post.forward()
+    sched = fg.schedule(chain)
+    assert forward_mismatch(chain, sched, fwd) < 1e-10
+    stride = -(-T // max(MIN_STEPS, CHECK_STEPS // int(np.prod(batch))))
+    assert stride == 38
+
+    def disturbed(t):
+        mean = fwd.mean.copy()
+        mean[t] += 1e-6 * np.max(np.abs(fwd.mean))
+        return fg.Gaussian("moments", mean, fwd.cov, fwd.log_scale)
+
+    assert forward_mismatch(chain, sched, disturbed(stride + 1)) > 10 * TOLERANCE  # out of section 38
+    assert forward_mismatch(chain, sched, disturbed(5)) < 1e-10  # sections 4 and 5 are not checked
 
 
 def test_the_accuracy_check_reads_the_messages_not_the_model():
