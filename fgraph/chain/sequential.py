@@ -6,12 +6,13 @@ from __future__ import annotations
 import numpy as np
 
 from fgraph.exceptions import FGraphError
+from fgraph.inference.compute import compute_entry
 from fgraph.inference.schedule import Inbound
 
 from .guard import TOLERANCE
 from .model import Chain, _open_end
 from .posterior import ChainMessages
-from .schedule import ChainSchedule, _head_message, _run_section, _sig, _tail_message, chain_schedules
+from .schedule import ChainSchedule, _head_message, _sig, _tail_message, chain_schedules
 
 
 def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forward: bool = True,
@@ -42,6 +43,7 @@ def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forw
     cin, cout = chain.carry
     sec = chain.section
     nodes_t = [{n: node.at(t) for n, node in sec.nodes.items()} for t in range(T)]
+    leaves = _Leaves(chain)
     if not forward:  # the backward sweep alone
         bwd = [None] * (T + 1)
         tail = _tail_message(chain, sched)
@@ -52,15 +54,20 @@ def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forw
             nxt = bwd[t + 1]
             s = free if free is not None and nxt.form == bwd[T].form and _nonzero(nxt) else \
                 sched.backward_schedule(_sig(nxt))
-            msgs = _run_section(s, nodes_t[t], {cout: bwd[t + 1]})
+            msgs = _run_reusing(s, nodes_t[t], {cout: bwd[t + 1]}, leaves, t)
             bwd[t] = msgs[inner_end]
             hold(t, msgs)
         return ChainMessages(backward=bwd, tail=tail, kept=done() if keep else None)
     fwd = [_head_message(chain, sched)]
+    ahead = [] if smooth else None  # the forward sweep's section messages, for the backward sweep
     for t in range(T):
         s = sched.forward_schedule(_sig(fwd[-1]))
-        msgs = _run_section(s, nodes_t[t], {cin: fwd[-1]})
+        msgs = _run_reusing(s, nodes_t[t], {cin: fwd[-1]}, leaves, t)
         fwd.append(msgs[s.entries[-1].message])
+        if ahead is not None:
+            ahead.append((s, msgs))
+            if t == 0 and _nbytes(msgs) * T > _KEEP_AHEAD:
+                ahead = None
     bwd = [None] * (T + 1)
     tail = bwd[T] = _tail_message(chain, sched)
     if not smooth:
@@ -70,12 +77,100 @@ def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forw
     inner_end = _open_end(sec, cin)
     for t in range(T - 1, -1, -1):
         s = sched.full_schedule(_sig(fwd[t]), _sig(bwd[t + 1]))
-        msgs = _run_section(s, nodes_t[t], {cin: fwd[t], cout: bwd[t + 1]})
+        before = None if ahead is None else ahead[t]
+        msgs = _run_reusing(s, nodes_t[t], {cin: fwd[t], cout: bwd[t + 1]}, leaves, t, before, cin)
+        if ahead is not None:
+            ahead[t] = None
         bwd[t] = msgs[inner_end]
         hold(t, msgs)
         if spread is not None:
             spread.append(_spread(sec, s, msgs))
     return ChainMessages(forward=fwd, backward=bwd, tail=tail, kept=done() if keep else None)
+
+
+#: The most bytes of forward-sweep section messages a smoother keeps for its backward sweep (which
+#: would otherwise compute them again); beyond it they are computed again.
+_KEEP_AHEAD = 64 * 2 ** 20
+
+
+def _nbytes(msgs: dict) -> int:
+    return sum(a.nbytes for m in msgs.values() for a in m.native() if isinstance(a, np.ndarray))
+
+
+class _Leaves:
+    """The messages of a section's schedules that no carry message reaches (out of its sources and
+    observations, and what they alone determine): each is computed once, for all steps in one batched run
+    of its rule on the nodes' per-step parameters, and read per step, instead of once per step."""
+
+    def __init__(self, chain: Chain):
+        sec = chain.section
+        self.graph, self.carry = sec, set(chain.carry)
+        self.nodes = {k: v.at(slice(0, chain.length)) for k, v in sec.nodes.items()}
+        self.stepped = {k: v.steps() is not None for k, v in sec.nodes.items()}
+        self.free: dict = {}  # id(schedule) -> the indices of its leaf entries
+        self.values: dict = {}  # (message, form, rule) -> (Gaussian, whether it has a step axis)
+
+    def of(self, sched) -> frozenset:
+        """The indices of ``sched``'s entries that no boundary (carry) message reaches."""
+        got = self.free.get(id(sched))
+        if got is None:
+            g, leaf, idx = self.graph, set(), set()
+            for k, e in enumerate(sched.entries):
+                srcs = [g.other_end(e.node, i) for i, _ in e.inputs]
+                if "dual" in (e.form, *(f for _, f in e.inputs)):  # defined against a forward message
+                    continue
+                if all((src is None and g.conn[e.node][i] not in self.carry) or
+                       (src is not None and tuple(src) in leaf) for src, (i, _) in zip(srcs, e.inputs)):
+                    leaf.add(e.message)
+                    idx.add(k)
+            got = self.free[id(sched)] = (frozenset(idx), sched)  # (the schedule held: ids stay unique)
+        return got[0]
+
+    def value(self, entry, rule, t: int):
+        """Leaf message ``entry`` at step ``t`` (its batched run on first use)."""
+        key = (entry.message, entry.form, entry.rule)
+        got = self.values.get(key)
+        if got is None:
+            g = self.graph
+            msgs, stepped = {}, self.stepped[entry.node]
+            for i, _ in entry.inputs:
+                src = tuple(g.other_end(entry.node, i))
+                # the inputs are leaves too, computed before this entry in every schedule
+                up = next(k for k in self.values if k[0] == src)
+                msgs[src], s = self.values[up]
+                stepped = stepped or s
+            got = self.values[key] = (compute_entry(g, entry, rule, msgs, {}, node=self.nodes[entry.node]),
+                                      stepped)
+        msg, stepped = got
+        return msg[t] if stepped else msg
+
+
+def _run_reusing(sched, nodes: dict, boundary: dict, leaves: _Leaves, t: int, before=None, carry_in=None):
+    """:func:`_run_section` at step ``t`` with its leaf messages read from ``leaves``, and, with ``before``
+    = ``(schedule, messages)`` of this step's forward sweep, every message that the forward sweep computed
+    by the same rule from the same inputs (the carry-in message, leaves, or such messages) taken from it."""
+    g = sched.graph
+    free = leaves.of(sched)
+    msgs: dict = {}
+    same = set()
+    if before is not None:
+        fs, fmsgs = before
+        done = {e.message: (e, r) for e, r in zip(fs.entries, fs.rules)}
+    for k, (entry, rule) in enumerate(zip(sched.entries, sched.rules)):
+        if k in free:
+            msgs[entry.message] = leaves.value(entry, rule, t)
+            same.add(entry.message)
+            continue
+        if before is not None:
+            prior = done.get(entry.message)
+            if prior is not None and prior[1] is rule and prior[0].inputs == entry.inputs and all(
+                    tuple(src) in same if src is not None else g.conn[entry.node][i] == carry_in
+                    for src, (i, _) in ((g.other_end(entry.node, i), (i, f)) for i, f in entry.inputs)):
+                msgs[entry.message] = fmsgs[entry.message]
+                same.add(entry.message)
+                continue
+        msgs[entry.message] = compute_entry(g, entry, rule, msgs, boundary, node=nodes[entry.node])
+    return msgs
 
 
 def _nonzero(msg) -> bool:

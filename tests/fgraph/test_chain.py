@@ -804,3 +804,43 @@ def test_edges_an_equality_node_ties_to_the_carry_read_the_carry_marginals_equal
             m, V = ref.marginal(f"x[{t + 1}]" if edge == "x_next" else f"{edge}[{t}]")
             scale = 1.0 + np.max(np.abs(V)) + np.max(np.abs(m))
             assert _close(got.mean[t], m, scale) and _close(got.cov[t], V, scale), f"{edge}[{t}] differs"
+
+
+def test_the_sequential_smoother_computes_each_message_once(monkeypatch):
+    """The sequential smoother of T = 30 sections: the messages no carry message reaches (the noise
+    source's, the observation's) are computed once for all sections, batched; the backward sweep takes the
+    forward sweep's messages out of the transition and the measurement instead of computing them again.
+    Its answers match dense conditioning of the unrolled graph."""
+    from fgraph.chain import sequential
+
+    T = 30
+    rng = np.random.default_rng(4)
+    sec = fg.Graph("tracked section")
+    sec.measurement([[1.0, 0.0]], "xm", "x", "yb", name="meas")
+    sec.observe("yb", fg.per_step(rng.standard_normal((T, 1))), [[0.2]], name="y")
+    sec.matmul(fg.per_step(np.eye(2) + 0.1 * rng.standard_normal((T, 2, 2))), "xa", "xm", name="A")
+    sec.source("w", np.zeros(2), 0.05 * np.eye(2), name="w")
+    sec.addition("x_next", "xa", "w", name="plus")
+    head = fg.Graph("prior")
+    head.source("x", [0.0, 1.0], np.eye(2), name="x0")
+    chain = fg.Chain(sec, T, carry=("x", "x_next"), head=head)
+    counts = {}
+    compute = sequential.compute_entry
+
+    def counting(g, entry, *args, **kwargs):
+        counts[entry.message] = counts.get(entry.message, 0) + 1
+        return compute(g, entry, *args, **kwargs)
+
+    monkeypatch.setattr(sequential, "compute_entry", counting)
+    post = fg.run(chain, method="sequential")
+    assert post.plan.strategy == "sequential"
+    assert counts[("w", "out")] == 1 and counts[("y", "in")] == 1  # batched over the sections: once
+    assert counts[("A", "out")] == T and counts[("meas", "out")] == T  # the forward sweep's, reused
+    assert counts[("A", "in")] == T  # a backward message: once per section
+    ref = DenseModel(chain.unroll())
+    ref.solve()
+    marg = post.marginal()
+    for t in range(T + 1):
+        m, V = ref.marginal(f"x[{t}]")
+        scale = 1.0 + np.max(np.abs(V)) + np.max(np.abs(m))
+        assert _close(marg.mean[t], m, scale) and _close(marg.cov[t], V, scale), f"x[{t}] differs"
