@@ -33,6 +33,7 @@ from fgraph.rules.nonlinear import input_belief
 from .ends import tail_graph
 from .model import Chain, _open_end
 from .schedule import _run_section, _sig
+from .sequential import _Leaves
 from fgraph.inference.compute import compute_entry
 
 __all__ = ["chain_nonlinear_nodes", "tail_nonlinear_nodes", "needs_linearization", "linearize_chain", "iterate_chain"]
@@ -126,6 +127,7 @@ def _first_pass(chain: Chain) -> dict:
     per = {n: [] for n in names}
     vague = _vague(chain)
     needs_point = {"nonlinear_out_moments", "nonlinear_in_canonical"}
+    leaves = _Leaves(chain, exclude=names)  # (the nonlinear nodes are linearised step by step)
     for t in range(chain.length):
         key = _sig(carry)
         sched = scheds.get(key)
@@ -139,8 +141,12 @@ def _first_pass(chain: Chain) -> dict:
         boundary = {cin: carry, cout: vague}
         msgs: dict = {}
         done = set()
-        for entry, rule in zip(sched.entries, sched.rules):
+        free = leaves.of(sched)
+        for k, (entry, rule) in enumerate(zip(sched.entries, sched.rules)):
             n = entry.node
+            if k in free:
+                msgs[entry.message] = leaves.value(entry, rule, t)
+                continue
             if n in per and n not in done and rule.name in needs_point:
                 nodes[n] = _linearized_at(sec, nodes[n], n, msgs, boundary, per[n])
                 done.add(n)

@@ -100,11 +100,12 @@ def _nbytes(msgs: dict) -> int:
 class _Leaves:
     """The messages of a section's schedules that no carry message reaches (out of its sources and
     observations, and what they alone determine): each is computed once, for all steps in one batched run
-    of its rule on the nodes' per-step parameters, and read per step, instead of once per step."""
+    of its rule on the nodes' per-step parameters, and read per step, instead of once per step. The
+    messages out of the nodes ``exclude`` names, and those that depend on them, are not leaves."""
 
-    def __init__(self, chain: Chain):
+    def __init__(self, chain: Chain, exclude=()):
         sec = chain.section
-        self.graph, self.carry = sec, set(chain.carry)
+        self.graph, self.carry, self.exclude = sec, set(chain.carry), frozenset(exclude)
         self.nodes = {k: v.at(slice(0, chain.length)) for k, v in sec.nodes.items()}
         self.stepped = {k: v.steps() is not None for k, v in sec.nodes.items()}
         self.free: dict = {}  # id(schedule) -> the indices of its leaf entries
@@ -117,8 +118,8 @@ class _Leaves:
             g, leaf, idx = self.graph, set(), set()
             for k, e in enumerate(sched.entries):
                 srcs = [g.other_end(e.node, i) for i, _ in e.inputs]
-                if "dual" in (e.form, *(f for _, f in e.inputs)):  # defined against a forward message
-                    continue
+                if e.node in self.exclude or "dual" in (e.form, *(f for _, f in e.inputs)):
+                    continue  # (a dual message is defined against a forward one)
                 if all((src is None and g.conn[e.node][i] not in self.carry) or
                        (src is not None and tuple(src) in leaf) for src, (i, _) in zip(srcs, e.inputs)):
                     leaf.add(e.message)
