@@ -166,7 +166,7 @@ def _linearized_at(sec, node, name, msgs, boundary, record: list):
     mean, P, dims = input_belief(ins)
     lin = node.regression(mean, P, dims)
     record.append(lin)
-    new = node.linearized(*lin, in_dims=dims)
+    new = node.linearized(*lin, in_dims=dims, check=False)  # (the regression's own arrays)
     new.name = name
     return new
 

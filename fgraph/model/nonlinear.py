@@ -157,7 +157,7 @@ class Nonlinear(Composite):
         return self.approximation.slr(self.stacked(dims), mean, cov, out_dim=self.out_dim,
                                       what=f"nonlinear node {self.name!r}")
 
-    def linearized(self, A, b, Omega, *, in_dims=None) -> "Nonlinear":
+    def linearized(self, A, b, Omega, *, in_dims=None, check: bool = True) -> "Nonlinear":
         """A copy of this node (not in any graph) holding the linearisation ``out = A in + b + e``.
 
         Parameters
@@ -170,6 +170,10 @@ class Nonlinear(Composite):
             linearisation per step.
         in_dims : sequence of int, optional
             The inputs' dimensions, where the node does not know them yet.
+        check : bool
+            Validate ``A``, ``b`` and ``Omega`` (shapes, finiteness, ``Omega`` positive semidefinite). False
+            only for arrays that :meth:`regression` returned, which hold all of it by construction (the
+            engine's linearisation passes skip the eigen-decomposition the check costs on every step).
         """
         new = copy.copy(self)
         new.name = None
@@ -177,7 +181,7 @@ class Nonlinear(Composite):
         if in_dims is not None:
             new.in_dims = tuple(int(d) for d in in_dims)
         what = f"linearisation of nonlinear node {self.name!r}"
-        A_ = check_matrix(A, f"{what}: A", rows=self.out_dim)
+        A_ = check_matrix(A, f"{what}: A", rows=self.out_dim) if check else np.asarray(A)
         known = [d for d in new.in_dims if d is not None]
         if len(known) == len(new.in_dims) and A_.shape[-1] != sum(known):
             raise DimensionError(f"{what}: A has {A_.shape[-1]} columns, the inputs have {sum(known)} dimensions")
@@ -186,8 +190,11 @@ class Nonlinear(Composite):
         elif None in new.in_dims:
             raise DimensionError(f"{what}: with several inputs their dimensions (in_dims) must be given")
         given = {"A": A, "b": b, "Omega": Omega}
-        checked = {"A": A_, "b": check_vector(b, f"{what}: b", self.out_dim),
-                   "Omega": check_psd(Omega, f"{what}: Omega", self.out_dim)}
+        if check:
+            checked = {"A": A_, "b": check_vector(b, f"{what}: b", self.out_dim),
+                       "Omega": check_psd(Omega, f"{what}: Omega", self.out_dim)}
+        else:
+            checked = {"A": A_, "b": np.asarray(b), "Omega": np.asarray(Omega)}
         for attr, val in checked.items():
             setattr(new, attr, PerStep(val) if isinstance(given[attr], PerStep) else val)
         return new
