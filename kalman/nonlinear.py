@@ -269,10 +269,67 @@ def linearize(model: NonlinearSSM, x, u=None, jacobian: str = "auto") -> LGSSM:
     return LGSSM(A=A, C=C, Q=model.Q, R=model.R, m0=model.m0, P0=model.P0, b=b, d=d)
 
 
-def _chol_solve_quad(V, r, what):
-    L = la.chol(V, what)
-    z = np.linalg.solve(L, r)
-    return float(z @ z)
+def _looped(model: NonlinearSSM, which: str):
+    k = model.n if which == "f" else model.m
+
+    def call(x, *u):
+        flat = x.reshape(-1, x.shape[-1])
+        uf = [np.broadcast_to(v, x.shape[:-1] + v.shape[-1:]).reshape(-1, v.shape[-1]) for v in u]
+        rows = [model.call(which, flat[i], *(v[i] for v in uf)) for i in range(flat.shape[0])]
+        return np.stack(rows).reshape(x.shape[:-1] + (k,))
+
+    return call
+
+
+def _broadcasts(model: NonlinearSSM, which: str, u) -> bool:
+    """Whether the user's ``f`` (or ``h``), written for one vector, also maps arrays of points row by row:
+    tried on a (2, 3, n) probe around the prior mean against one call per point."""
+    fun = model.f if which == "f" else model.h
+    k = model.n if which == "f" else model.m
+    rng = np.random.default_rng(0)
+    x = model.m0 + 0.1 * rng.standard_normal((2, 3, model.n))
+    args = () if u is None else (np.broadcast_to(u[0], (2, 3) + u.shape[-1:]),)
+    try:
+        with np.errstate(all="ignore"):
+            out = np.asarray(fun(x, *args), float)
+    except Exception:  # noqa: BLE001 - any failure means: not written for arrays of points
+        return False
+    if out.shape != (2, 3, k):
+        return False
+    want = _looped(model, which)(x, *args)
+    return bool(np.allclose(out, want, rtol=1e-12, atol=1e-12))
+
+
+def _quad_sum(V, r, what) -> float:
+    """``sum_k r_k' V_k^-1 r_k`` over a stack (``V (K, d, d)``, ``r (K, d)``) by Cholesky factors; a factor
+    that fails is named by its step (``what[t]``)."""
+    if not len(r):
+        return 0.0
+    try:
+        L = la.chol(V, what)
+    except fg.NumericalError:
+        for t in range(len(V)):  # the first step that fails, for the message
+            la.chol(V[t], f"{what}[{t}]")
+        raise
+    z = np.linalg.solve(L, r[..., None])[..., 0]
+    return float(np.sum(z * z))
+
+
+def _rows(model: NonlinearSSM, which: str, x, u) -> np.ndarray:
+    """``f`` or ``h`` on every row of ``x`` (with the row of ``u``): one call on all rows where the user's
+    function maps arrays of points row by row (tried on a probe), else one checked call per row."""
+    k = model.n if which == "f" else model.m
+    if len(x) and _broadcasts(model, which, u):
+        fun = model.f if which == "f" else model.h
+        with np.errstate(all="ignore"):
+            out = np.asarray(fun(x) if u is None else fun(x, u), float).reshape(len(x), k)
+        bad = ~np.isfinite(out).all(axis=1)
+        if not bad.any():
+            return out
+        t = int(np.flatnonzero(bad)[0])
+        raise fg.NumericalError(f"NonlinearSSM: {which}(x) returned non-finite values at x={x[t]} (step {t})")
+    return np.array([model.call(which, x[t], None if u is None else u[t]) for t in range(len(x))]).reshape(
+        len(x), k)
 
 
 def map_objective(model: NonlinearSSM, x, y, u=None) -> float:
@@ -299,16 +356,19 @@ def map_objective(model: NonlinearSSM, x, y, u=None) -> float:
     y, u, x = _check(model, y, u, x)
     T = y.shape[0]
     ms = model._noise
-    J = _chol_solve_quad(model.P0, x[0] - model.m0, "prior covariance P0")
-    for t in range(T):
-        ut = None if u is None else u[t]
-        obs = ~np.isnan(y[t])
-        if obs.any():
-            r = (y[t] - model.call("h", x[t], ut))[obs]
-            J += _chol_solve_quad(ms.param("R", t)[np.ix_(obs, obs)], r, f"observation covariance R[{t}]")
-        if t < T - 1:
-            r = x[t + 1] - model.call("f", x[t], ut)
-            J += _chol_solve_quad(ms.param("Q", t), r, f"transition covariance Q[{t}]")
+    J = _quad_sum(np.asarray(model.P0, float)[None], (x[0] - model.m0)[None], "prior covariance P0")
+    r = y - _rows(model, "h", x, u)
+    obs = ~np.isnan(y)
+    R = np.stack([ms.param("R", t) for t in range(T)])
+    full = obs.all(axis=1)
+    J += _quad_sum(R[full], r[full], "observation covariance R")
+    for t in np.flatnonzero(~full & obs.any(axis=1)):  # steps observed in part: their observed block
+        o = obs[t]
+        J += _quad_sum(R[t][np.ix_(o, o)][None], r[t, o][None], f"observation covariance R[{t}]")
+    if T > 1:
+        Q = np.stack([ms.param("Q", t) for t in range(T - 1)])
+        J += _quad_sum(Q, x[1:] - _rows(model, "f", x[:-1], None if u is None else u[:-1]),
+                       "transition covariance Q")
     return 0.5 * J
 
 

@@ -35,41 +35,11 @@ import numpy as np
 import fgraph as fg
 from kalman.graph import _precision_embedding
 from kalman.model import LGSSM, check_count, check_tolerance
-from kalman.nonlinear import NonlinearSmootherResult, NonlinearSSM, _check, _objective_or_nan
+from kalman.nonlinear import (NonlinearSmootherResult, NonlinearSSM, _broadcasts, _check, _looped,
+                              _objective_or_nan)
 
 __all__ = ["build_nonlinear_chain", "sigma_point_smoother", "unscented_smoother", "cubature_smoother",
            "gauss_hermite_smoother", "posterior_linearization_smoother"]
-
-
-def _looped(model: NonlinearSSM, which: str):
-    k = model.n if which == "f" else model.m
-
-    def call(x, *u):
-        flat = x.reshape(-1, x.shape[-1])
-        uf = [np.broadcast_to(v, x.shape[:-1] + v.shape[-1:]).reshape(-1, v.shape[-1]) for v in u]
-        rows = [model.call(which, flat[i], *(v[i] for v in uf)) for i in range(flat.shape[0])]
-        return np.stack(rows).reshape(x.shape[:-1] + (k,))
-
-    return call
-
-
-def _broadcasts(model: NonlinearSSM, which: str, u) -> bool:
-    """Whether the user's ``f`` (or ``h``), written for one vector, also maps arrays of points row by row:
-    tried on a (2, 3, n) probe around the prior mean against one call per point."""
-    fun = model.f if which == "f" else model.h
-    k = model.n if which == "f" else model.m
-    rng = np.random.default_rng(0)
-    x = model.m0 + 0.1 * rng.standard_normal((2, 3, model.n))
-    args = () if u is None else (np.broadcast_to(u[0], (2, 3) + u.shape[-1:]),)
-    try:
-        with np.errstate(all="ignore"):
-            out = np.asarray(fun(x, *args), float)
-    except Exception:  # noqa: BLE001 - any failure means: not written for arrays of points
-        return False
-    if out.shape != (2, 3, k):
-        return False
-    want = _looped(model, which)(x, *args)
-    return bool(np.allclose(out, want, rtol=1e-12, atol=1e-12))
 
 
 def _batched(model: NonlinearSSM, which: str, u):

@@ -222,3 +222,55 @@ def test_nonlinear_model_errors():
         extended_smoother(model, np.zeros((2, 5, 1)))
     with pytest.raises(fg.ParameterError, match="max_iter"):
         iterated_extended_smoother(model, np.zeros((5, 1)), max_iter=0)
+
+
+def _objective_by_hand(model, x, y, Q, R):
+    """The MAP objective term by term, one step at a time, by solves."""
+    def quad(V, r):
+        return float(r @ np.linalg.solve(V, r))
+
+    J = quad(np.asarray(model.P0), x[0] - np.asarray(model.m0))
+    for t in range(len(y)):
+        o = ~np.isnan(y[t])
+        if o.any():
+            J += quad(R[np.ix_(o, o)], (y[t] - model.h(x[t]))[o])
+        if t + 1 < len(y):
+            J += quad(Q, x[t + 1] - model.f(x[t]))
+    return 0.5 * J
+
+
+@pytest.mark.parametrize("vectorised", [True, False], ids=["functions on arrays", "functions on one vector"])
+def test_map_objective_is_the_sum_of_its_terms(vectorised):
+    """Written for arrays of points, ``f`` and ``h`` are called once on the whole trajectory; written for
+    one vector (as ``pendulum``'s are), once per step. Either way the objective equals its terms summed by
+    hand, with a step missing one observation and a step missing both."""
+    rng = np.random.default_rng(3)
+    Q = np.array([[0.02, 0.005], [0.005, 0.03]])
+    R = np.array([[0.1, 0.02], [0.02, 0.2]])
+    if vectorised:
+        def f(x):
+            return np.stack([x[..., 0] + 0.1 * x[..., 1], x[..., 1] - 0.1 * np.sin(x[..., 0])], axis=-1)
+
+        def h(x):
+            return np.stack([np.sin(x[..., 0]), x[..., 0] * x[..., 1]], axis=-1)
+    else:
+        def f(x):
+            return np.array([x[0] + 0.1 * x[1], x[1] - 0.1 * float(np.sin(x[0]))])
+
+        def h(x):
+            return np.array([float(np.sin(x[0])), float(x[0] * x[1])])
+    model = NonlinearSSM(f=f, h=h, Q=Q, R=R, m0=[0.1, -0.2], P0=0.5 * np.eye(2))
+    x = rng.standard_normal((25, 2))
+    y = rng.standard_normal((25, 2))
+    y[4, 1] = np.nan
+    y[11] = np.nan
+    ref = _objective_by_hand(model, x, y, Q, R)
+    assert map_objective(model, x, y) == pytest.approx(ref, rel=1e-12)
+
+
+def test_map_objective_names_the_step_where_f_is_not_finite():
+    model = NonlinearSSM(f=lambda x: np.where(x > 2.0, np.inf, x), h=lambda x: x, Q=1.0, R=1.0, m0=[0.0],
+                         P0=1.0)
+    x = np.array([[0.0], [1.0], [3.0], [0.5]])
+    with pytest.raises(fg.NumericalError, match=r"f\(x\) returned non-finite values .*step 2"):
+        map_objective(model, x, np.zeros((4, 1)))
