@@ -1,5 +1,8 @@
 """The sequential run of a chain: a forward sweep then a backward sweep over ``t`` (or the backward sweep
-alone), every section schedule bound once and the per-step nodes prepared once."""
+alone), every section schedule bound once and the per-step nodes prepared once. Each message is computed
+once: those no carry message reaches for all steps in one batched run (:class:`_Leaves`), and the
+smoother's backward sweep takes the forward sweep's section messages where it would compute them again
+from the same inputs."""
 
 from __future__ import annotations
 
