@@ -220,11 +220,13 @@ def _scan_kind(chain, vec: tuple | None = None) -> str:
 
 # The cost model's figures, in seconds, measured on the development machine with single-threaded BLAS
 # (their ratios matter, not their values): the fixed cost of one rule call on one step's messages
-# (validation, dispatch, a dozen small numpy calls), of one rule call batched over all steps, of one numpy
+# (validation, dispatch, a dozen small numpy calls; about half that for the canonical rules of a backward-only
+# sweep, which carry no log-scales where none is asked for), of one rule call batched over all steps, of one numpy
 # call of a scan, and the time per ``n^3`` of a rule's matrix work on one step (forward and full schedules,
 # whose moment-form products factor covariances, and the canonical backward schedule of a backward-only run)
 # and of a combine of two elements (a solve and three products of carry-sized matrices).
 RULE_CALL = 5e-5
+BACKWARD_RULE_CALL = 2.5e-5
 BATCHED_RULE_CALL = 1e-4
 SCAN_CALL = 4e-6
 RULE_WORK = 2e-9
@@ -267,6 +269,10 @@ def estimate_costs(chain, scan: str, changes: bool, problems: int = 1, *, forwar
     passes = 3 if forward and smooth else 1
     work = (RULE_WORK if forward else BACKWARD_RULE_WORK) * n ** 3 * problems  # one rule on one step
     sequential = T * passes * entries * (RULE_CALL + work)
+    if not forward:  # the sweep computes the leaves' messages once, batched (fgraph.chain.sequential)
+        inner = sum(len(node.interfaces) > 1 for node in chain.section.nodes.values())
+        sequential = (T * inner * (BACKWARD_RULE_CALL + work)
+                      + (entries - inner) * (BATCHED_RULE_CALL + min(T, 1 + T * changes) * work))
     per_step = T if changes else 1  # the elements' matrix work: once where the matrices do not change
     elements = entries * (3 * BATCHED_RULE_CALL + 1.5 * per_step * work)
     guard = entries * (BATCHED_RULE_CALL + min(T, 512) * work)  # (fgraph.chain.guard.CHECK_STEPS)
@@ -276,6 +282,8 @@ def estimate_costs(chain, scan: str, changes: bool, problems: int = 1, *, forwar
         combines = T + 1 + levels
     calls = (T + 1) * _CALLS_PER_LEVEL if scan == "sweep" else 2 * levels * _CALLS_PER_LEVEL
     scans = 2 if forward and smooth else 1  # a smoother's prefix scan and its RTS scan
+    if not forward:  # the backward schedule's batched runs alone, without log-scales
+        elements, guard = elements / 3, guard / 2
     parallel = elements + guard + scans * (calls * SCAN_CALL + combines * COMBINE_WORK * n ** 3 * problems)
     return {"sequential": sequential, "parallel": parallel}
 
