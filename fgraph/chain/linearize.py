@@ -33,7 +33,7 @@ from fgraph.rules.nonlinear import input_belief
 from .ends import tail_graph
 from .model import Chain, _open_end
 from .schedule import _run_section, _sig
-from .sequential import _Leaves
+from .sequential import _StepNodes, _Leaves
 from fgraph.inference.compute import compute_entry
 
 __all__ = ["chain_nonlinear_nodes", "tail_nonlinear_nodes", "needs_linearization", "linearize_chain", "iterate_chain"]
@@ -137,7 +137,7 @@ def _first_pass(chain: Chain) -> dict:
             # (those from single-interface nodes, sources, need nothing and come first)
             first = sorted((m for m in into if m is not None), key=lambda m: len(sec.nodes[m[0]].interfaces) > 1)
             sched = scheds[key] = _schedule(sec, messages=[end], partial=first, boundary={cin: key, **open_out})
-        nodes = {k: node.at(t) for k, node in sec.nodes.items()}
+        nodes = _StepNodes(sec.nodes, t)
         boundary = {cin: carry, cout: vague}
         msgs: dict = {}
         done = set()

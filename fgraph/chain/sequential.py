@@ -45,7 +45,7 @@ def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forw
 
     cin, cout = chain.carry
     sec = chain.section
-    nodes_t = [{n: node.at(t) for n, node in sec.nodes.items()} for t in range(T)]
+    nodes_t = [_StepNodes(sec.nodes, t) for t in range(T)]
     leaves = _Leaves(chain)
     if not forward:  # the backward sweep alone
         bwd = [None] * (T + 1)
@@ -89,6 +89,19 @@ def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forw
         if spread is not None:
             spread.append(_spread(sec, s, msgs))
     return ChainMessages(forward=fwd, backward=bwd, tail=tail, kept=done() if keep else None)
+
+
+class _StepNodes(dict):
+    """The section's nodes at step ``t`` (:meth:`~fgraph.model.nodes.Node.at`), each taken on first use: the
+    nodes whose messages are all leaves are never sliced per step."""
+
+    def __init__(self, nodes: dict, t: int):
+        super().__init__()
+        self.nodes, self.t = nodes, t
+
+    def __missing__(self, name):
+        node = self[name] = self.nodes[name].at(self.t)
+        return node
 
 
 #: The most bytes of forward-sweep section messages a smoother keeps for its backward sweep (which
