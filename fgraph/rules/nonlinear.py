@@ -43,6 +43,10 @@ def input_belief(msgs) -> tuple:
     """The stacked mean ``(..., n)`` and block-diagonal covariance ``(..., n, n)`` of independent inputs in
     moment form, and their dimensions."""
     dims = tuple(m.dim for m in msgs)
+    if len(msgs) == 1:  # one input: its own moments (read-only views over the batch)
+        m = msgs[0]
+        batch = m.batch_shape
+        return np.broadcast_to(m._mean, batch + (m.dim,)), np.broadcast_to(m._cov, batch + (m.dim, m.dim)), dims
     batch = np.broadcast_shapes(*(m.batch_shape for m in msgs))
     n = sum(dims)
     mean = np.concatenate([np.broadcast_to(m._mean, batch + (m.dim,)) for m in msgs], axis=-1)
