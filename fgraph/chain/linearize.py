@@ -150,7 +150,8 @@ def _first_pass(chain: Chain) -> dict:
             if n in per and n not in done and rule.name in needs_point:
                 nodes[n] = _linearized_at(sec, nodes[n], n, msgs, boundary, per[n])
                 done.add(n)
-            msgs[entry.message] = compute_entry(sec, entry, rule, msgs, boundary, node=nodes[n])
+            msgs[entry.message] = compute_entry(sec, entry, rule, leaves.in_forms(entry, msgs, t), boundary,
+                                                node=nodes[n])
         for n in set(names) - done:  # no message of this step needed its linearisation point
             _linearized_at(sec, nodes[n], n, msgs, boundary, per[n])
         carry = msgs[end]

@@ -126,6 +126,8 @@ class _Leaves:
         self.stepped = {k: v.steps() is not None for k, v in sec.nodes.items()}
         self.free: dict = {}  # id(schedule) -> the indices of its leaf entries
         self.values: dict = {}  # (message, form, rule) -> (Gaussian, whether it has a step axis)
+        self.leaf: set = set()  # the leaf messages of every schedule seen
+        self.converted: dict = {}  # (message, form) -> (Gaussian in that form or None, step axis)
 
     def of(self, sched) -> frozenset:
         """The indices of ``sched``'s entries that no boundary (carry) message reaches."""
@@ -141,7 +143,35 @@ class _Leaves:
                     leaf.add(e.message)
                     idx.add(k)
             got = self.free[id(sched)] = (frozenset(idx), sched)  # (the schedule held: ids stay unique)
+            self.leaf |= leaf
         return got[0]
+
+    def in_forms(self, entry, msgs: dict, t: int) -> dict:
+        """``msgs``, or a copy in which the leaf messages ``entry`` reads in another form than they were
+        computed in are that form, converted once for all steps (instead of at every step's rule call)."""
+        patched = None
+        for i, form in entry.inputs:
+            src = self.graph.other_end(entry.node, i)
+            if src is None or form == "dual" or tuple(src) not in self.leaf:
+                continue
+            src = tuple(src)
+            m = msgs.get(src)
+            if m is None or m.form == form:
+                continue
+            got = self.converted.get((src, form))
+            if got is None:
+                base, stepped = next(v for k, v in self.values.items() if k[0] == src)
+                try:
+                    got = (base.to(form), stepped)
+                except FGraphError:  # (left to the rule call, which names the edge)
+                    got = (None, stepped)
+                self.converted[(src, form)] = got
+            conv, stepped = got
+            if conv is not None:
+                if patched is None:
+                    patched = dict(msgs)
+                patched[src] = conv[t] if stepped else conv
+        return msgs if patched is None else patched
 
     def value(self, entry, rule, t: int):
         """Leaf message ``entry`` at step ``t`` (its batched run on first use)."""
@@ -186,7 +216,8 @@ def _run_reusing(sched, nodes: dict, boundary: dict, leaves: _Leaves, t: int, be
                 msgs[entry.message] = fmsgs[entry.message]
                 same.add(entry.message)
                 continue
-        msgs[entry.message] = compute_entry(g, entry, rule, msgs, boundary, node=nodes[entry.node])
+        msgs[entry.message] = compute_entry(g, entry, rule, leaves.in_forms(entry, msgs, t), boundary,
+                                            node=nodes[entry.node])
     return msgs
 
 
