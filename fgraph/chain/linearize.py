@@ -127,7 +127,8 @@ def _first_pass(chain: Chain) -> dict:
     per = {n: [] for n in names}
     vague = _vague(chain)
     needs_point = {"nonlinear_out_moments", "nonlinear_in_canonical"}
-    leaves = _Leaves(chain, exclude=names)  # (the nonlinear nodes are linearised step by step)
+    # (the nonlinear nodes are linearised step by step; the open carry-out is vague at every step)
+    leaves = _Leaves(chain, exclude=names, fixed={cout: vague})
     for t in range(chain.length):
         key = _sig(carry)
         sched = scheds.get(key)

@@ -117,11 +117,15 @@ class _Leaves:
     """The messages of a section's schedules that no carry message reaches (out of its sources and
     observations, and what they alone determine): each is computed once, for all steps in one batched run
     of its rule on the nodes' per-step parameters, and read per step, instead of once per step. The
-    messages out of the nodes ``exclude`` names, and those that depend on them, are not leaves."""
+    messages out of the nodes ``exclude`` names, and those that depend on them, are not leaves; ``fixed``
+    gives the carry edges whose boundary message is the same at every step (the open carry-out of a
+    filter's pass), which then count as leaves' inputs."""
 
-    def __init__(self, chain: Chain, exclude=()):
+    def __init__(self, chain: Chain, exclude=(), fixed=None):
         sec = chain.section
-        self.graph, self.carry, self.exclude = sec, set(chain.carry), frozenset(exclude)
+        self.fixed = dict(fixed or {})  # carry edges whose boundary message is the same at every step
+        self.graph, self.exclude = sec, frozenset(exclude)
+        self.carry = set(chain.carry) - set(self.fixed)
         self.nodes = {k: v.at(slice(0, chain.length)) for k, v in sec.nodes.items()}
         self.stepped = {k: v.steps() is not None for k, v in sec.nodes.items()}
         self.free: dict = {}  # id(schedule) -> the indices of its leaf entries
@@ -181,12 +185,15 @@ class _Leaves:
             g = self.graph
             msgs, stepped = {}, self.stepped[entry.node]
             for i, _ in entry.inputs:
-                src = tuple(g.other_end(entry.node, i))
+                src = g.other_end(entry.node, i)
+                if src is None:  # an open edge: vague, or a fixed boundary message
+                    continue
+                src = tuple(src)
                 # the inputs are leaves too, computed before this entry in every schedule
                 up = next(k for k in self.values if k[0] == src)
                 msgs[src], s = self.values[up]
                 stepped = stepped or s
-            got = self.values[key] = (compute_entry(g, entry, rule, msgs, {}, node=self.nodes[entry.node]),
+            got = self.values[key] = (compute_entry(g, entry, rule, msgs, self.fixed, node=self.nodes[entry.node]),
                                       stepped)
         msg, stepped = got
         return msg[t] if stepped else msg
