@@ -806,13 +806,11 @@ def test_edges_an_equality_node_ties_to_the_carry_read_the_carry_marginals_equal
             assert _close(got.mean[t], m, scale) and _close(got.cov[t], V, scale), f"{edge}[{t}] differs"
 
 
-def test_the_sequential_smoother_computes_each_message_once(monkeypatch):
+def test_the_sequential_smoother_computes_each_message_once(rule_calls):
     """The sequential smoother of T = 30 sections: the messages no carry message reaches (the noise
     source's, the observation's) are computed once for all sections, batched; the backward sweep takes the
     forward sweep's messages out of the transition and the measurement instead of computing them again.
     Its answers match dense conditioning of the unrolled graph."""
-    from fgraph.chain import sequential
-
     T = 30
     rng = np.random.default_rng(4)
     sec = fg.Graph("tracked section")
@@ -824,14 +822,7 @@ def test_the_sequential_smoother_computes_each_message_once(monkeypatch):
     head = fg.Graph("prior")
     head.source("x", [0.0, 1.0], np.eye(2), name="x0")
     chain = fg.Chain(sec, T, carry=("x", "x_next"), head=head)
-    counts = {}
-    compute = sequential.compute_entry
-
-    def counting(g, entry, *args, **kwargs):
-        counts[entry.message] = counts.get(entry.message, 0) + 1
-        return compute(g, entry, *args, **kwargs)
-
-    monkeypatch.setattr(sequential, "compute_entry", counting)
+    counts = rule_calls
     post = fg.run(chain, method="sequential")
     assert post.plan.strategy == "sequential"
     assert counts[("w", "out")] == 1 and counts[("y", "in")] == 1  # batched over the sections: once

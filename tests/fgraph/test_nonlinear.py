@@ -284,25 +284,14 @@ def _chain(approx, y):
     return fg.Chain(sec, len(y), carry=("x", "x_next"), head=head)
 
 
-def test_the_first_pass_computes_the_messages_no_carry_reaches_once(monkeypatch):
+def test_the_first_pass_computes_the_messages_no_carry_reaches_once(rule_calls):
     """The filter's pass of a nonlinear chain runs step by step, but the noise source's message (the same
     in every section) is computed once; the nonlinear nodes' messages are computed in every step, about
     that step's beliefs. The pass still equals the unrolled graph's first linearisation."""
-    from fgraph.chain import linearize, sequential
-
     y = _data(T=12)
     chain = _chain(Cubature(), y)
-    counts = {}
-    compute = linearize.compute_entry
-
-    def counting(g, entry, *args, **kwargs):
-        counts[entry.message] = counts.get(entry.message, 0) + 1
-        return compute(g, entry, *args, **kwargs)
-
-    monkeypatch.setattr(linearize, "compute_entry", counting)
-    monkeypatch.setattr(sequential, "compute_entry", counting)
     lin = fg.chain.linearize_chain(chain)
-    assert counts[("w", "out")] == 1 and counts[("f", "out")] == 12
+    assert rule_calls[("w", "out")] == 1 and rule_calls[("f", "out")] == 12
     ref = fg.infer(chain.unroll(), iterations=0)
     post = fg.run(lin)
     np.testing.assert_allclose(post.marginal("x", 12).mean, ref.marginal("x[12]").mean, rtol=1e-9, atol=1e-11)
