@@ -52,3 +52,17 @@ def test_the_controller_alone_at_an_extreme_ratio():
 def test_ordinary_weights_keep_the_scan():
     sol = solve_lqr(problem(1.0, 1.0, T=400), trajectory=None)
     assert sol.posterior.plan.strategy != "sequential"
+
+
+def test_the_backward_scans_check_names_its_miss_and_the_sweep_takes_over():
+    """A cost ratio of 1e12 (Q = 1e6 I, R = 1e-6 I): the backward scan runs, but its messages miss the
+    section's own rules by about 1e-4 of their scale; the plan says so, and the sweep's gains equal the
+    50-digit recursion."""
+    p = problem(1e6, 1e-6, goals=False)
+    Kd, _ = precise_riccati(p.A[0], p.B[0], p.Q[0], p.R[0], p.Qf, p.horizon)
+    sol = solve_lqr(p, trajectory=None)
+    plan = sol.posterior.plan
+    assert plan.strategy == "sequential"
+    assert plan.fallback.startswith("the scan's backward messages miss the section's own rules by ")
+    assert "cancel in the scan's combines" in plan.fallback
+    assert np.max(np.abs(sol.K - Kd)) <= 1e-8 * np.max(np.abs(Kd))
