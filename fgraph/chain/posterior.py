@@ -180,8 +180,7 @@ class ChainPosterior:
         if edge == cin:
             if self._marg is None:
                 if isinstance(self._fwd, list):
-                    self._marg = _stack_gaussians([_marginal(f, b, f"{cin}[{k}]")
-                                                   for k, (f, b) in enumerate(zip(self._fwd, self._bwd))])
+                    self._marg = _marginals_of_lists(self._fwd, self._bwd, cin)
                 else:
                     self._marg = _marginal(self._fwd, self._bwd, cin)
             return self._marg if t is None else self._marg[t]
@@ -430,6 +429,29 @@ def _pick(msgs, t):
 
 def _marginal(f, b, edge):
     return marginal(f, b, edge)
+
+
+def _marginals_of_lists(fwd: list, bwd: list, edge: str) -> Gaussian:
+    """The marginals ``x[0..T]`` of a sequential sweep's message lists, stacked: the steps whose two
+    messages share their forms and batch shapes in one batched product each (step by step where that
+    group's product fails, so that the error names the step)."""
+    groups: dict = {}
+    for k, (f, b) in enumerate(zip(fwd, bwd)):
+        groups.setdefault((f.form, b.form, f.batch_shape, b.batch_shape), []).append(k)
+    out: list = [None] * len(fwd)
+    for ks in groups.values():
+        if len(ks) > 1:
+            try:
+                m = marginal(_stack_gaussians([fwd[k] for k in ks]), _stack_gaussians([bwd[k] for k in ks]), edge)
+            except NumericalError:
+                pass
+            else:
+                for j, k in enumerate(ks):
+                    out[k] = m[j]
+                continue
+        for k in ks:
+            out[k] = _marginal(fwd[k], bwd[k], f"{edge}[{k}]")
+    return _stack_gaussians(out)
 
 
 def _stack_gaussians(msgs: list) -> Gaussian:
