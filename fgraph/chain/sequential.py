@@ -87,7 +87,7 @@ def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forw
         bwd[t] = msgs[inner_end]
         hold(t, msgs)
         if spread is not None:
-            spread.append(_spread(sec, s, msgs))
+            spread.append(_spread(sec, s, msgs, leaves, t))
     return ChainMessages(forward=fwd, backward=bwd, tail=tail, kept=done() if keep else None)
 
 
@@ -149,6 +149,21 @@ class _Leaves:
             got = self.free[id(sched)] = (frozenset(idx), sched)  # (the schedule held: ids stay unique)
             self.leaf |= leaf
         return got[0]
+
+    def sharpness(self, message, form: str, t: int):
+        """:func:`_sharpness` of leaf ``message`` at step ``t``, computed once for all steps; None where no
+        leaf of that name and form was computed."""
+        key = ("sharpness", message, form)
+        if key not in self.converted:
+            got = next(((v, st) for k, (v, st) in self.values.items() if k[0] == message and v.form == form), None)
+            # (over the message's batch: its covariance may be one for all steps while its mean is not)
+            self.converted[key] = None if got is None else (
+                np.broadcast_to(_sharpness(got[0]), got[0].batch_shape), got[1])
+        got = self.converted[key]
+        if got is None:
+            return None
+        sharp, stepped = got
+        return sharp[t] if stepped else sharp
 
     def in_forms(self, entry, msgs: dict, t: int) -> dict:
         """``msgs``, or a copy in which the leaf messages ``entry`` reads in another form than they were
@@ -250,7 +265,16 @@ def _status_free(sched: ChainSchedule, form: str):
     return a if same else None
 
 
-def _spread(sec, sched, msgs: dict) -> float:
+def _sharpness(m) -> np.ndarray:
+    """``|W|`` of a leaf's message (``lambda_min(R)^-1`` for a moment-form one; NaN where ``R`` is not
+    definite)."""
+    if m.form == "canonical":
+        return np.linalg.norm(m.precision, axis=(-2, -1))
+    low = np.linalg.eigvalsh(m.cov)[..., 0]
+    return np.where(low > 0, 1.0 / np.where(low > 0, low, 1.0), np.nan)
+
+
+def _spread(sec, sched, msgs: dict, leaves: _Leaves | None = None, t: int | None = None) -> float:
     """The sharpest leaf of a section against what the rest of it predicts: over the single-interface nodes
     (observations, sources), the largest ``|S| |W|`` where ``W`` is the precision of the node's message
     (``lambda_min(R)^-1`` for a definite covariance ``R`` in moment form) and ``S`` the covariance of the
@@ -266,13 +290,11 @@ def _spread(sec, sched, msgs: dict) -> float:
         into = msgs.get(other) if other in forward else None
         if into is None or into.form != "moments":
             continue
-        if m.form == "canonical":
-            sharp = np.linalg.norm(m.precision, axis=(-2, -1))
-        else:
-            low = np.linalg.eigvalsh(m.cov)[..., 0]
-            if not np.all(low > 0):
-                continue
-            sharp = 1.0 / low
+        sharp = None if leaves is None else leaves.sharpness((name, iface), m.form, t)
+        if sharp is None:  # (not a leaf computed for all steps)
+            sharp = _sharpness(m)
+        if np.any(np.isnan(sharp)):
+            continue
         worst = max(worst, float(np.max(np.linalg.norm(into.cov, axis=(-2, -1)) * sharp)))
     return worst
 
