@@ -6,6 +6,8 @@ from the same inputs."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from fgraph.exceptions import FGraphError
@@ -52,19 +54,18 @@ def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forw
         tail = _tail_message(chain, sched)
         bwd[T] = tail if scales else tail.with_scale(None)  # (the rules carry None on: no scale work)
         inner_end = _open_end(sec, cin)
-        free = _status_free(sched, bwd[T].form)
+        memo: dict = {}
         for t in range(T - 1, -1, -1):
-            nxt = bwd[t + 1]
-            s = free if free is not None and nxt.form == bwd[T].form and _nonzero(nxt) else \
-                sched.backward_schedule(_sig(nxt))
+            s = _pick_schedule(memo, sched.backward_schedule, (bwd[t + 1],))
             msgs = _run_reusing(s, nodes_t[t], {cout: bwd[t + 1]}, leaves, t)
             bwd[t] = msgs[inner_end]
             hold(t, msgs)
         return ChainMessages(backward=bwd, tail=tail, kept=done() if keep else None)
     fwd = [_head_message(chain, sched)]
     ahead = [] if smooth else None  # the forward sweep's section messages, for the backward sweep
+    memo_f: dict = {}
     for t in range(T):
-        s = sched.forward_schedule(_sig(fwd[-1]))
+        s = _pick_schedule(memo_f, sched.forward_schedule, (fwd[-1],))
         msgs = _run_reusing(s, nodes_t[t], {cin: fwd[-1]}, leaves, t)
         fwd.append(msgs[s.entries[-1].message])
         if ahead is not None:
@@ -78,8 +79,9 @@ def run_sequential(chain: Chain, sched: ChainSchedule, smooth: bool = True, forw
     if sched.backward == "dual":
         bwd[T] = bwd[T].to("dual", ref=fwd[T])
     inner_end = _open_end(sec, cin)
+    memo_full: dict = {}
     for t in range(T - 1, -1, -1):
-        s = sched.full_schedule(_sig(fwd[t]), _sig(bwd[t + 1]))
+        s = _pick_schedule(memo_full, sched.full_schedule, (fwd[t], bwd[t + 1]))
         before = None if ahead is None else ahead[t]
         msgs = _run_reusing(s, nodes_t[t], {cin: fwd[t], cout: bwd[t + 1]}, leaves, t, before, cin)
         if ahead is not None:
@@ -249,20 +251,41 @@ def _nonzero(msg) -> bool:
     return bool(msg.native()[1].any())
 
 
-def _status_free(sched: ChainSchedule, form: str):
-    """The section's backward schedule from a nonzero carry-out message of ``form`` where it does not depend
-    on whether that message is definite or singular (the same rules on the same inputs either way), else
-    None. Where it does not, a sweep needs no factorisation of every step's message to choose it (the test
-    that picks the schedule costs a Cholesky factorisation of the carry's size per step)."""
+def _status_free(get, *forms):
+    """The section schedule ``get(*inbound)`` from nonzero boundary messages of ``forms`` where it does not
+    depend on whether each is definite or singular (the same rules on the same inputs either way), else
+    None. Where it does not, a sweep needs no factorisation of every step's messages to choose it (the test
+    that picks the schedule costs a Cholesky factorisation of the carry's size per message and step)."""
     try:
-        a, b = (sched.backward_schedule(Inbound(form, st, False)) for st in ("definite", "singular"))
+        scheds = [get(*(Inbound(f, st, False) for f, st in zip(forms, combo)))
+                  for combo in itertools.product(("definite", "singular"), repeat=len(forms))]
     except FGraphError:  # no schedule for one of them: the status matters (the sweep tests every step)
         return None
-    same = len(a.entries) == len(b.entries) and all(
-        (x.node, x.interface, x.rule, x.inputs, x.conversions, x.form) ==
-        (y.node, y.interface, y.rule, y.inputs, y.conversions, y.form) and ra is rb
-        for x, y, ra, rb in zip(a.entries, b.entries, a.rules, b.rules))
-    return a if same else None
+    a = scheds[0]
+    for b in scheds[1:]:
+        if not (len(a.entries) == len(b.entries) and all(
+                (x.node, x.interface, x.rule, x.inputs, x.conversions, x.form) ==
+                (y.node, y.interface, y.rule, y.inputs, y.conversions, y.form) and ra is rb
+                for x, y, ra, rb in zip(a.entries, b.entries, a.rules, b.rules))):
+            return None
+    return a
+
+
+class _Unset:
+    pass
+
+
+def _pick_schedule(memo: dict, get, msgs) -> "object":
+    """The schedule ``get`` gives for the boundary messages ``msgs``: the status-free one of their forms
+    where there is one (:func:`_status_free`, found once per forms), else by their signatures."""
+    if all(_nonzero(m) for m in msgs):
+        forms = tuple(m.form for m in msgs)
+        free = memo.get(forms, _Unset)
+        if free is _Unset:
+            free = memo[forms] = _status_free(get, *forms)
+        if free is not None:
+            return free
+    return get(*(_sig(m) for m in msgs))
 
 
 def _sharpness(m) -> np.ndarray:
