@@ -32,8 +32,8 @@ from fgraph.rules.nonlinear import input_belief
 
 from .ends import tail_graph
 from .model import Chain, _open_end
-from .schedule import _run_section, _sig
-from .sequential import _StepNodes, _Leaves
+from .schedule import _run_section
+from .sequential import _Leaves, _pick_schedule, _StepNodes
 from fgraph.inference.compute import compute_entry
 
 __all__ = ["chain_nonlinear_nodes", "tail_nonlinear_nodes", "needs_linearization", "linearize_chain", "iterate_chain"]
@@ -129,15 +129,19 @@ def _first_pass(chain: Chain) -> dict:
     needs_point = {"nonlinear_out_moments", "nonlinear_in_canonical"}
     # (the nonlinear nodes are linearised step by step; the open carry-out is vague at every step)
     leaves = _Leaves(chain, exclude=names, fixed={cout: vague})
+    # the messages into the nonlinear nodes first: their backward rules read them
+    into = [sec.other_end(n, i) for n in names for i in sec.nodes[n].inputs]
+    # (those from single-interface nodes, sources, need nothing and come first)
+    first = sorted((m for m in into if m is not None), key=lambda m: len(sec.nodes[m[0]].interfaces) > 1)
+
+    def derive(key):
+        if key not in scheds:
+            scheds[key] = _schedule(sec, messages=[end], partial=first, boundary={cin: key, **open_out})
+        return scheds[key]
+
+    memo: dict = {}
     for t in range(chain.length):
-        key = _sig(carry)
-        sched = scheds.get(key)
-        if sched is None:
-            # the messages into the nonlinear nodes first: their backward rules read them
-            into = [sec.other_end(n, i) for n in names for i in sec.nodes[n].inputs]
-            # (those from single-interface nodes, sources, need nothing and come first)
-            first = sorted((m for m in into if m is not None), key=lambda m: len(sec.nodes[m[0]].interfaces) > 1)
-            sched = scheds[key] = _schedule(sec, messages=[end], partial=first, boundary={cin: key, **open_out})
+        sched = _pick_schedule(memo, derive, (carry,))
         nodes = _StepNodes(sec.nodes, t)
         boundary = {cin: carry, cout: vague}
         msgs: dict = {}
