@@ -121,7 +121,7 @@ def inference_method(spec="linearization", *, jacobians: str = "env", relineariz
 
 
 def env_chain(env, priors: I2CPriors, alpha: float, sigma_eta, *, inference: Inference,
-              terminal: bool = True) -> I2CChain:
+              terminal: bool = True, Qf=None) -> I2CChain:
     """The I2C chain of an environment with its dynamics and cost features as nonlinear nodes (adaptive).
 
     Parameters
@@ -134,7 +134,9 @@ def env_chain(env, priors: I2CPriors, alpha: float, sigma_eta, *, inference: Inf
         Planning process noise.
     inference : Inference
     terminal : bool
-        The terminal cost ``(phi(x_T) - phi_g)' Q (...)`` in the tail.
+        The terminal cost ``(phi(x_T) - phi_g)' Qf (...)`` in the tail.
+    Qf : array_like, shape (d_phi, d_phi), optional
+        The terminal weight (default ``env.Q``, the paper's).
 
     Returns
     -------
@@ -142,6 +144,7 @@ def env_chain(env, priors: I2CPriors, alpha: float, sigma_eta, *, inference: Inf
     """
     n, m, H = env.dim_x, env.dim_u, env.horizon
     dz = env.dim_phi + m
+    Qf = np.asarray(env.Q if Qf is None else Qf, float)
     approx = inference.approximation
     P = fg.per_step
 
@@ -169,11 +172,11 @@ def env_chain(env, priors: I2CPriors, alpha: float, sigma_eta, *, inference: Inf
         tail = fg.Graph("terminal cost")
         tail.add(fg.Nonlinear(env.features, env.dim_phi, n, approximation=approx, label="phi"), "cf", "x_next",
                  name="phi")
-        tail.observe("cf", env.phi_goal, precision=alpha * env.Q, name="cost_f")
+        tail.observe("cf", env.phi_goal, precision=alpha * Qf, name="cost_f")
     chain = fg.Chain(sec, H, carry=("x", "x_next"), head=head, tail=tail, name=f"I2C {env.name}")
     return I2CChain(chain=chain, priors=priors, alpha=float(alpha), target=np.broadcast_to(env.z_goal, (H, dz)),
                     Theta=Theta, target_f=np.asarray(env.phi_goal, float) if terminal else None,
-                    Theta_f=np.asarray(env.Q, float) if terminal else None)
+                    Theta_f=Qf if terminal else None)
 
 
 def beliefs(x, u, *, s_cov=None, xT_cov=None, terminal: bool = True) -> dict:

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fgraph.exceptions import NumericalError, ParameterError
+from fgraph.validate import check_psd
 
 from i2c.graph import I2CPriors, LinearGaussianDynamics
 from i2c.approximate import beliefs, env_chain, estep_env, inference_method
@@ -182,7 +183,7 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
               sigma_u0=None, sigma_eta=None, sigma_x0=None, x0=None, jacobians: str = "env", terminal: bool = True,
               tol: float = 1e-5, patience: int = 5, init_noise: float = 0.0, seed=0, progress: bool = True,
               callback=None, about: str | None = None, method: str = "auto", inference="linearization",
-              relinearizations: int | None = None, settle: bool = True) -> NonlinearI2CResult:
+              relinearizations: int | None = None, settle: bool = True, Qf=None, u_init=None) -> NonlinearI2CResult:
     """Nonlinear I2C (Watson et al. 2019, Algorithm 1) on an environment of :mod:`i2c.envs`.
 
     Parameters
@@ -200,12 +201,22 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     jacobians : {"env", "complex", "fd", "autograd"}
         How ``f`` and ``phi`` are differentiated.
     terminal : bool
-        Include the terminal cost with ``Qf = Q``.
+        Include the terminal cost (weight ``Qf``).
+    Qf : array_like, shape (d_phi, d_phi), optional
+        The planner's terminal weight on ``phi(x_H)`` (default: the task's, ``env.i2c.Qf``; ``None`` there is
+        ``Q``, the paper's). The predicted cost is always the task's cost (:meth:`Env.trajectory_cost`,
+        terminal weight ``Q``), so plans with another ``Qf`` are costed like any other.
     tol, patience : float, int
         Stop early when the predicted cost changes by less than ``tol`` (relative) for ``patience``
         consecutive iterations.
     init_noise : float
         Standard deviation of a seeded random initial input prior mean (0: the symmetric start of the paper).
+    u_init : float or array_like, shape (H, du), optional
+        A deterministic initial input prior mean, added to the seeded one. From the symmetric start
+        (``init_noise=0``) a constant ``u_init`` breaks the mirror symmetry of the swing-ups deterministically:
+        the task's mirror image (the cart's position, every pole's angle from hanging, the velocities and ``u``
+        change sign) has the same cost, so
+        the sign only chooses which of two mirrored plans is found (``-u_init`` finds the mirror image).
     seed : int
     progress : bool
         Progress bar on stderr.
@@ -261,11 +272,20 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     Seta = np.asarray(env.sigma_eta if sigma_eta is None else sigma_eta, float)
     Sx0 = np.asarray(s.sigma_x0 if sigma_x0 is None else sigma_x0, float)
     x0 = np.asarray(env.x0 if x0 is None else x0, float)
+    Qf = s.Qf if Qf is None else check_psd(Qf, "i2c_solve: Qf")
+    if Qf is not None and Qf.shape != env.Q.shape:
+        raise ParameterError(f"i2c_solve: Qf must have the shape of Q, {env.Q.shape}, got {Qf.shape}")
     try:
         rng = np.random.default_rng(seed)
     except (TypeError, ValueError):
         raise ParameterError(f"seed must be an int, a sequence of ints or a numpy Generator, got {seed!r}") from None
     mu = init_noise * rng.standard_normal((H, du)) if init_noise else np.zeros((H, du))
+    if u_init is not None:
+        try:
+            mu = mu + np.broadcast_to(np.asarray(u_init, float), (H, du))
+        except ValueError:
+            raise ParameterError(f"i2c_solve: u_init must be a number or have shape {(H, du)}, got shape "
+                                 f"{np.shape(u_init)}") from None
     inf = inference_method(inference, jacobians=jacobians, relinearizations=relinearizations)
     priors = I2CPriors(x0_mean=x0, x0_cov=Sx0, u_mean=mu, u_cov=np.broadcast_to(Su0, (H, du, du)), horizon=H)
     # the first E-step regresses about the noiseless rollout of the prior means, with the input prior's
@@ -282,7 +302,7 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     t0 = time.perf_counter()
     with Progress(iterations, f"I2C {env.name}", unit="EM iterations", enabled=progress) as bar:
         for it in range(iterations):
-            ic = env_chain(env, priors, alpha, Seta, inference=inf, terminal=terminal)
+            ic = env_chain(env, priors, alpha, Seta, inference=inf, terminal=terminal, Qf=Qf)
             step = estep_env(ic, inf, about_next, at=at, method=method, mean_cost=env.trajectory_cost)
             pc = step.mean_cost
             if not np.isfinite(pc):
@@ -311,7 +331,7 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
         # (the averaged dynamics are not the system's about the posterior): relinearise the last E-step about
         # its own posterior before reading p(u | x)
         ic = step.graph
-        step = estep_env(env_chain(env, ic.priors, ic.alpha, Seta, inference=inf, terminal=terminal), inf,
+        step = estep_env(env_chain(env, ic.priors, ic.alpha, Seta, inference=inf, terminal=terminal, Qf=Qf), inf,
                          step.posterior, at="posterior", method=method, mean_cost=env.trajectory_cost)
     pol = controller(step.graph, step.posterior)
     return NonlinearI2CResult(

@@ -120,12 +120,16 @@ def make_cartpole(variant: str = "paper", **changes) -> Cartpole:
         "u_high": np.array([5.0]),
         "Q": np.diag([1.0, 1.0, 100.0, 1.0, 1.0]),
         "R": np.array([[1.0]]),
-        # linearised about the posterior means (Gauss-Newton), which reproduces the paper's run: predicted
-        # 1.65e5 (Table 2: 1.73e5), evaluated within 0.1 %; about the filtered means our I2C finds a cheaper
-        # swing-up (predicted 1.07e5, evaluated 1.09e5), 38 % below the published plan
+        # the paper's cost barely asks for the cart (weight 1 against the pole's 100, terminal weight Q): from
+        # most planning seeds the cheapest swing-ups (1.2-1.35e5) leave the cart about 3 m from its goal, still
+        # moving, and fail the swing-up criterion (1/10 seeds). The planner's terminal weight on the cart's
+        # position and velocity (1e4, 1e3: the cart 0.5 m from its goal at the end costs 2.5e3, six steps of
+        # the hanging pole) asks for the cart home; linearised about the noiseless closed-loop rollout of the
+        # last controller (iLQR-like), so that the controller's rollouts follow the plan. 9/10 seeds swing up;
+        # seed 0 predicts 1.63e5 (Table 2: 1.73e5). The costs reported are the paper's (terminal weight Q)
         "i2c": I2CSettings(
             alpha=1.0 / 67.0, alpha_update_tol=0.993, sigma_u0=[[0.25]], iterations=200, sigma_x0=sigma_x0,
-            about="posterior",
+            about="rollout", Qf=np.diag([1e4, 1.0, 100.0, 1e3, 1.0]),
         ),
         "ilqr": ILQRSettings(
             iterations=200,

@@ -171,11 +171,14 @@ def make_double_cartpole(variant: str = "paper", **changes) -> DoubleCartpole:
         "R": np.array([[0.1]]),
         # linearised about the posterior means (Gauss-Newton): about the filtered means, as the authors' code,
         # the plan leans on the process noise (transition residuals up to 125 standard deviations), does not
-        # swing up and evaluates 1.5 times its prediction; about the posterior it swings up, predicts 3.08e5
-        # (Table 2: 3.12e5) and evaluates within 0.1 % of that
+        # swing up and evaluates 1.5 times its prediction. With the paper's settings the plans (3.0-3.1e5,
+        # Table 2: 3.12e5) leave the cart 1-2 m from its goal and the cost is still falling at iteration 200
+        # with alpha held by tau = 0.9995 (alpha_c 90 -> 81.5): 2/10 seeds swing up. The planner's terminal
+        # weight on the cart (1e4, 1e3, as the cartpole's) asks for the cart home, tau = 0.99 (the pendulum's
+        # and the cartpole's bound) lets alpha follow the cost, and 350 iterations let the poles arrive
         "i2c": I2CSettings(
-            alpha=1.0 / 90.0, alpha_update_tol=0.9995, sigma_u0=[[0.04]], iterations=200, sigma_x0=sigma_x0,
-            about="posterior",
+            alpha=1.0 / 90.0, alpha_update_tol=0.99, sigma_u0=[[0.04]], iterations=350, sigma_x0=sigma_x0,
+            about="posterior", Qf=np.diag([1e4, 1.0, 100.0, 1.0, 100.0, 1e3, 1.0, 1.0]),
         ),
         "ilqr": ILQRSettings(
             iterations=200,

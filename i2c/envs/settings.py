@@ -36,6 +36,9 @@ class I2CSettings:
         Where each E-step linearises by default (:func:`i2c.nonlinear.i2c_solve`): the point that reproduces
         the paper's run of the task (pendulum: the filtered means; cartpole and double cartpole: the
         posterior means; each environment's module gives the figures of the alternative).
+    Qf : ndarray, shape (d_phi, d_phi), optional
+        The planner's terminal weight on ``phi(x_H)`` (default ``None``: ``Q``, the paper's). The tasks' costs
+        (Table 2's predicted and evaluated costs) keep ``Q`` at the terminal step whatever the planner uses.
     """
 
     alpha: float
@@ -44,6 +47,7 @@ class I2CSettings:
     iterations: int
     sigma_x0: np.ndarray
     about: str = "filtered"
+    Qf: np.ndarray | None = None
 
     def __post_init__(self):
         if self.about not in ("filtered", "posterior", "rollout"):
@@ -51,6 +55,8 @@ class I2CSettings:
                                  f"got {self.about!r}")
         object.__setattr__(self, "sigma_u0", frozen(check_psd(self.sigma_u0, "I2CSettings.sigma_u0")))
         object.__setattr__(self, "sigma_x0", frozen(check_psd(self.sigma_x0, "I2CSettings.sigma_x0")))
+        if self.Qf is not None:
+            object.__setattr__(self, "Qf", frozen(check_psd(self.Qf, "I2CSettings.Qf")))
 
     @property
     def alpha_code(self) -> float:

@@ -99,6 +99,9 @@ TABLE4 = {
     "cartpole": (0.25, 1 / 67, 0.993, 200),
     "double_cartpole": (0.04, 1 / 90, 0.9995, 200),
 }
+#: Where our defaults leave Table 4 so that the double cartpole swings up from 9/10 planning seeds
+#: (i2c/envs/double_cartpole.py): tau and iterations.
+LEAVES_TABLE4 = {"double_cartpole": (0.99, 350)}
 START_COST = {"pendulum": 400.0, "cartpole": 400.0, "double_cartpole": 800.0}
 SETUP = {
     "pendulum": (0.05, 100, [np.pi, 0]),
@@ -116,6 +119,7 @@ def test_tables_3_and_4_and_the_reference_setup(name, variant):
     np.testing.assert_array_equal(env.u_high, [ulim]), np.testing.assert_array_equal(env.u_low, [-ulim])
     np.testing.assert_array_equal(env.sigma_eta, np.diag(seta))
     su, alpha, tau, iters = TABLE4[name]
+    tau, iters = LEAVES_TABLE4.get(name, (tau, iters))
     assert env.i2c.sigma_u0[0, 0] == su and env.i2c.alpha == alpha and env.i2c.alpha_update_tol == tau
     assert env.i2c.iterations == iters and np.isclose(env.i2c.alpha_code, 1 / alpha)
     dt, H, x0 = SETUP[name]

@@ -93,13 +93,14 @@ def test_table2_command_writes_csv_and_json(tmp_path):
 
 
 def test_linearisation_point_is_the_tasks_unless_given():
-    """Each task carries its default linearisation (the cartpoles linearise about the posterior); the point
-    chosen changes the E-steps, and an unknown one is refused by name."""
+    """Each task carries its default linearisation (the cartpole about the closed-loop rollout, the double
+    cartpole about the posterior); the point chosen changes the E-steps, and an unknown one is refused by name."""
     from fgraph.exceptions import ParameterError
     from i2c.envs.base import I2CSettings
 
     assert envs.make("pendulum").i2c.about == "filtered"
-    assert envs.make("cartpole").i2c.about == envs.make("double_cartpole").i2c.about == "posterior"
+    assert envs.make("cartpole").i2c.about == "rollout"
+    assert envs.make("double_cartpole").i2c.about == "posterior"
     env = envs.make("pendulum", variant="corrected")
     runs = {a: i2c_solve(env, iterations=12, init_noise=1e-2, seed=0, progress=False, patience=10**6, about=a)
             for a in ("filtered", "posterior")}

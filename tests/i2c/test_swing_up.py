@@ -1,0 +1,73 @@
+"""The planner's terminal weight ``Qf``: what it changes (the plan) and what it does not (the task's cost)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import fgraph as fg
+from i2c import envs
+from i2c.envs.settings import I2CSettings
+from i2c.nonlinear import i2c_solve
+
+
+def _cost_by_hand(env, xs, us):
+    """The task's cost written out: ``sum_t (z_t - z_g)' Theta (z_t - z_g)`` plus ``phi(x_H)`` weighted by Q."""
+    total = 0.0
+    for t in range(us.shape[0]):
+        d = env.observe(xs[t], us[t]) - env.z_goal
+        total += d @ env.Theta @ d
+    d = env.features(xs[-1]) - env.phi_goal
+    return total + d @ env.Q @ d
+
+
+def test_the_predicted_cost_is_the_tasks_cost_whatever_terminal_weight_the_planner_uses():
+    env = envs.make("pendulum")
+    res = i2c_solve(env, iterations=3, init_noise=1e-2, seed=0, progress=False, Qf=50.0 * env.Q)
+    assert res.final_cost == pytest.approx(_cost_by_hand(env, np.array(res.x_mean), np.array(res.u_mean)),
+                                           rel=1e-10)
+
+
+@pytest.mark.slow
+def test_a_seed_that_left_the_cart_away_swings_up_with_the_tasks_terminal_weight():
+    """Cartpole seed 1: with the paper's terminal weight the plan leaves the cart over 3 m from its goal."""
+    env = envs.make("cartpole")
+    paper = i2c_solve(env, init_noise=1e-2, seed=1, progress=False, patience=10**9, Qf=env.Q, about="posterior")
+    ours = i2c_solve(env, init_noise=1e-2, seed=1, progress=False, patience=10**9)
+    last = env.horizon - env.horizon // 10
+    xs_paper, xs = np.array(paper.x_mean)[last:], np.array(ours.x_mean)[last:]
+    assert np.abs(xs_paper[:, 0]).min() > 2.0
+    assert np.abs(xs[:, 0]).max() < 0.5  # the cart home
+    assert np.all(np.cos(xs[:, 1]) > np.cos(0.3))  # the pole within 0.3 rad of upright
+
+
+def test_a_constant_initial_input_breaks_the_symmetry_and_its_negative_finds_the_mirror_image():
+    env = envs.make("pendulum")
+    runs = [i2c_solve(env, iterations=40, init_noise=0.0, progress=False, patience=10**9, u_init=s * 1e-2)
+            for s in (1.0, -1.0)]
+    xp, xm = (np.array(r.x_mean) for r in runs)
+    assert np.abs(xp[-1, 0] - np.pi) > 1.0  # left the hanging state
+    np.testing.assert_allclose(xm[:, 0], 2 * np.pi - xp[:, 0], atol=1e-6)  # the mirror image: angle
+    np.testing.assert_allclose(xm[:, 1], -xp[:, 1], atol=1e-6)  # and velocity
+    np.testing.assert_allclose(np.array(runs[1].u_mean), -np.array(runs[0].u_mean), atol=1e-6)
+    hanging = i2c_solve(env, iterations=40, init_noise=0.0, progress=False, patience=10**9)
+    assert np.abs(np.array(hanging.x_mean)[:, 0] - np.pi).max() < 1e-6  # no symmetry breaking, no swing
+
+
+def test_the_cartpoles_ask_for_the_cart_at_the_end_and_the_pendulum_keeps_the_papers_terminal_weight():
+    assert envs.make("pendulum").i2c.Qf is None
+    for task, cart in (("cartpole", [0, 3]), ("double_cartpole", [0, 5])):  # features q and q_dot
+        env = envs.make(task)
+        Qf, Q = np.diag(env.i2c.Qf), np.diag(env.Q)
+        assert np.all(Qf[cart] >= 1e3 * Q[cart])
+        poles = [i for i in range(env.dim_phi) if i not in cart]
+        np.testing.assert_array_equal(Qf[poles], Q[poles])
+
+
+def test_a_terminal_weight_that_is_not_psd_is_refused():
+    env = envs.make("pendulum")
+    with pytest.raises(fg.ParameterError, match="Qf"):
+        I2CSettings(alpha=0.01, alpha_update_tol=0.99, sigma_u0=[[0.2]], iterations=1, sigma_x0=1e-6 * np.eye(2),
+                    Qf=-np.eye(3))
+    with pytest.raises(fg.ParameterError, match="Qf"):
+        i2c_solve(env, iterations=1, progress=False, Qf=np.eye(2))
