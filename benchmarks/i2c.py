@@ -13,7 +13,10 @@ answer), and the speed-up over the authors' CoRL code, like for like:
 
 The authors' figures were measured side by side with ours on this kind of machine (2 cores, BLAS
 single-threaded, the CoRL code's own timers around its EM step and its iteration, the minimum over runs;
-recorded in issue 18); there is none for the double cartpole.
+recorded in issue 18); there is none for the double cartpole. Ours likewise: the minimum over three runs of
+the seconds per EM step (``REPEATS``) and over five controller read-outs. The EM step is timed with the
+linearisation of ``ABOUT`` (the carts: about the posterior means; the cartpole's planner default, about the
+controller's rollout, reads the controller and rolls it out inside every EM step).
 
 Usage::
 
@@ -51,6 +54,11 @@ from i2c.policy import controller  # noqa: E402
 AUTHORS_EM = {"pendulum": 0.175, "cartpole": 6.7, "double_cartpole": None}
 AUTHORS_ITERATION = {"pendulum": 0.36, "cartpole": 12.9, "double_cartpole": None}
 FULL = {"pendulum": 100, "cartpole": 20, "double_cartpole": 20}
+#: The linearisation of the EM step timed: the pendulum's default (the filtered means, as the authors' forward
+#: pass) and the posterior means on the carts (the cartpole's planner default, the controller's rollout, reads
+#: the controller and rolls it out inside every EM step, so its EM step is already a whole iteration).
+REPEATS = 3
+ABOUT = {"pendulum": "filtered", "cartpole": "posterior", "double_cartpole": "posterior"}
 
 
 def main(argv=None) -> list:
@@ -65,13 +73,18 @@ def main(argv=None) -> list:
         runs = {}
         for method in ("auto", "sequential"):
             print(f"[i2c] {task}: {its} iterations, {method} schedule ...", file=sys.stderr, flush=True)
-            t0 = time.perf_counter()
-            res = i2c_solve(env, iterations=its, init_noise=1e-2, seed=0, progress=False, patience=10**9,
-                            method=method)
-            runs[method] = (res, time.perf_counter() - t0)
+            # the minimum over runs, as the authors' figures: the seconds of a run on a shared machine are
+            # its own plus the other processes' (the sequential sweep, seconds per iteration, runs once)
+            for _ in range(REPEATS if method == "auto" else 1):
+                t0 = time.perf_counter()
+                res = i2c_solve(env, iterations=its, init_noise=1e-2, seed=0, progress=False, patience=10**9,
+                                method=method, about=ABOUT[task])
+                best = runs.get(method)
+                if best is None or res.seconds_per_iteration < best[0].seconds_per_iteration:
+                    runs[method] = (res, time.perf_counter() - t0)
         par, seq = runs["auto"][0], runs["sequential"][0]
         step = par.estep
-        t_ctrl = min(_controller_seconds(step) for _ in range(3))
+        t_ctrl = min(_controller_seconds(step) for _ in range(5))
         em, it = AUTHORS_EM[task], AUTHORS_ITERATION[task]
         rows.append({
             "task": task, "horizon": env.horizon, "iterations": its,

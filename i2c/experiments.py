@@ -259,7 +259,7 @@ def _statecheck_names(env) -> list:
 
 def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int = 100, iterations=None,
            variant: str = "paper", seed: int = 0, init_noise: float = 1e-2, progress: bool = True,
-           about: str | None = None) -> list:
+           about: str | None = None, u_init: float | None = None) -> list:
     """Table 2 of Watson et al. (2019): optimise each algorithm on each swing-up, evaluate its deterministic controller.
 
     Every controller ``u_t = K_t x_t + k_t`` runs ``trials`` seeded times on the stochastic simulator
@@ -283,6 +283,9 @@ def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int 
     progress : bool
     about : {"filtered", "posterior", "rollout"}, optional
         Where I2C linearises (default: each task's, :attr:`i2c.envs.I2CSettings.about`).
+    u_init : float, optional
+        A constant initial input prior mean of I2C, added to the seeded one (with ``init_noise=0``: the
+        symmetric start broken deterministically, :func:`i2c.nonlinear.i2c_solve`).
 
     Returns
     -------
@@ -301,7 +304,8 @@ def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int 
         for alg in algorithms:
             if progress:
                 print(f"[table2] {task}: optimising with {alg} ...", file=sys.stderr, flush=True)
-            run = optimise(env, alg, iterations, seed, init_noise, progress, about)
+            extra = {"u_init": u_init} if u_init is not None and alg.startswith("i2c") else {}
+            run = optimise(env, alg, iterations, seed, init_noise, progress, about, **extra)
             ro = env.rollout(run["K"], run["k"], trials=trials, seed=seed, noise=True)
             mean, std = float(np.mean(ro.costs)), float(np.std(ro.costs))
             rows.append(dict(task=task, algorithm=alg, predicted_cost=run["predicted"], evaluated_mean=mean,
@@ -351,7 +355,7 @@ def _run_table2(args) -> int:
         res = table2_seeds(args.out, tasks=args.tasks, algorithms=args.algorithms, seeds=args.seeds,
                            first_seed=args.seed, trials=args.trials, iterations=args.iterations,
                            variant=args.variant, init_noise=args.init_noise, about=args.about,
-                           workers=args.workers, scheduler=args.scheduler)
+                           u_init=args.u_init, workers=args.workers, scheduler=args.scheduler)
         print((Path(args.out) / "table2_seeds.md").read_text())
         print(json.dumps(res["rows"]))
         return 0
@@ -360,7 +364,7 @@ def _run_table2(args) -> int:
                              "the single-seed table runs here")
     rows = table2(args.out, tasks=args.tasks, algorithms=args.algorithms,
                   trials=args.trials, iterations=args.iterations, variant=args.variant, seed=args.seed,
-                  init_noise=args.init_noise, about=args.about)
+                  init_noise=args.init_noise, about=args.about, u_init=args.u_init)
     _print_table2(rows)
     print(json.dumps(rows))
     return 0
@@ -386,6 +390,9 @@ def _add_table2(sub) -> None:
                         "%(default)s; 1: the single-seed table with the paper's values beside it)")
     p.add_argument("--init-noise", type=cli.nonnegative_float, default=1e-2,
                    help="I2C initial input prior mean scale (default %(default)g; 0: the symmetric start)")
+    p.add_argument("--u-init", type=float, default=None,
+                   help="a constant added to I2C's initial input prior mean (with --init-noise 0: the symmetric "
+                        "start broken deterministically; its sign picks one of two mirrored plans)")
     p.add_argument("--about", choices=("filtered", "posterior", "rollout"), default=None,
                    help="where I2C linearises (default: each task's; pendulum filtered, the cartpoles posterior)")
     where = p.add_mutually_exclusive_group()

@@ -236,7 +236,8 @@ def _iqr(v) -> float:
 
 def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 5, first_seed: int = 0,
                  trials: int = 30, iterations=None, variant: str = "paper", init_noise: float = 1e-2,
-                 about: str | None = None, criterion: SwingUp = SwingUp(), progress: bool = True,
+                 about: str | None = None, u_init: float | None = None, criterion: SwingUp = SwingUp(),
+                 progress: bool = True,
                  workers: int | None = None, scheduler: str | None = None) -> dict:
     """Table 2 over planning seeds (see the module docstring), one sweep job per (task, algorithm, seed).
 
@@ -258,6 +259,8 @@ def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 
         I2C's initial input prior mean scale (0: the symmetric start).
     about : str, optional
         Where I2C linearises (default: each task's).
+    u_init : float, optional
+        A constant added to I2C's initial input prior mean (:func:`i2c.nonlinear.i2c_solve`).
     criterion : SwingUp
     progress : bool
         A progress bar of finished jobs on stderr.
@@ -281,8 +284,8 @@ def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     options = dict(trials=trials, variant=variant, iterations=iterations, criterion=criterion)
-    jobs = [Job("plan", task, alg, s, settings=dict(init_noise=init_noise, about=about) if alg.startswith("i2c") else {},
-                options=options)
+    i2c_settings = dict(init_noise=init_noise, about=about, **({} if u_init is None else {"u_init": float(u_init)}))
+    jobs = [Job("plan", task, alg, s, settings=dict(i2c_settings) if alg.startswith("i2c") else {}, options=options)
             for task in tasks for alg in algorithms for s in range(first_seed, first_seed + seeds)]
     sweep = run_sweep(jobs, workers=workers, scheduler=scheduler, progress=progress)
     runs = [dict(task=j.task, algorithm=j.algorithm, seed=j.seed, predicted=r.predicted, evaluated=r.evaluated,
@@ -300,7 +303,7 @@ def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 
                              plan_success=float(np.mean([r["plan_up"] for r in mine])),
                              rollout_success=float(np.mean([r["rollouts_up"] for r in mine])),
                              seconds_per_iteration=float(np.median([r["seconds"] for r in mine]))))
-    _write(out, rows, runs, variant, criterion, init_noise)
+    _write(out, rows, runs, variant, criterion, init_noise, u_init)
     try:
         _figure(out / "costs_over_seeds.png", runs, tasks, algorithms)
     except ImportError:  # matplotlib is an optional extra
@@ -308,7 +311,7 @@ def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 
     return {"rows": rows, "runs": runs}
 
 
-def _write(out: Path, rows, runs, variant, criterion, init_noise) -> None:
+def _write(out: Path, rows, runs, variant, criterion, init_noise, u_init=None) -> None:
     with open(out / "table2_seeds.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=SEED_COLUMNS)
         w.writeheader()
@@ -316,7 +319,8 @@ def _write(out: Path, rows, runs, variant, criterion, init_noise) -> None:
             w.writerow({k: r[k] for k in SEED_COLUMNS})
     (out / "table2_seeds.json").write_text(json.dumps({"rows": rows, "runs": runs}, indent=1))
     seeds = rows[0]["seeds"] if rows else 0
-    lines = [f"# Table 2 over {seeds} planning seeds ({variant} variant, initial input scale {init_noise:g})", "",
+    start = f"initial input scale {init_noise:g}" + ("" if u_init is None else f", constant initial input {u_init:g}")
+    lines = [f"# Table 2 over {seeds} planning seeds ({variant} variant, {start})", "",
              f"Swing-up: every pole within {criterion.angle_tol:g} rad of upright and the cart within "
              f"{criterion.cart_tol:g} m of its goal over the last {criterion.fraction:.0%} of the horizon.", "",
              "| task | algorithm | predicted cost, median (IQR) | evaluated cost, median (IQR) | ratio | "

@@ -14,7 +14,9 @@ with ``u`` clipped, integrated by explicit Euler with ``dt = 1/500`` (positions 
 
 Cost observation ``z = [x_c, sin theta, cos theta, x_c_dot, theta_dot, u]``, ``z_g = [0, 0, 1, 0, 0, 0]``,
 ``Theta = diag(1, 1, 100, 1, 1, 1)``: 400 per step at the start. ``Sigma_eta = diag(1e-12, 1e-12, 1e-6, 1e-6)``,
-``Sigma_x0 = 1e-6 I``. I2C: ``alpha = 1/67``, ``tau = 0.993``, ``Sigma_u0 = 0.25``, 200 iterations. iLQR: 200
+``Sigma_x0 = 1e-6 I``. I2C: ``alpha = 1/67``, ``tau = 0.993``, ``Sigma_u0 = 0.25``, 200 iterations; our default
+plans with a terminal weight on the cart (``Qf``: ``x_c`` 1e4, ``x_c_dot`` 1e3) and linearises about the
+controller's rollout, which swing up from 9/10 planning seeds (see ``make_cartpole``). iLQR: 200
 iterations, steps ``10**linspace(0, -8, 50)``, ``m = 1.001``, tolerances ``1e-16``, limit 5, cost scale
 ``1e-3``. GPS: KL bound 1.0, ``Sigma = 1.25``, init noise 0.1, 200 iterations.
 

@@ -21,8 +21,9 @@ semi-implicit Euler with ``dt = 1/500`` (velocities first, positions with the ne
 Cost observation ``z = [q, sin th1, cos th1, sin th2, cos th2, q_dot, th1_dot, th2_dot, u]``,
 ``z_g = [0, 0, 1, 0, 1, 0, 0, 0, 0]``, ``Q = diag(1, 1, 100, 1, 100, 1, 1, 1)``, ``R = 0.1``: 800 per step at
 the start. ``R = 0.1`` is the authors' code (Table 3 of the paper prints 1; the start cost is 800 either way).
-``Sigma_eta = diag(1e-12 x3, 1e-6 x3)``, ``Sigma_x0 = 1e-6 I``. I2C: ``alpha = 1/90``, ``tau = 0.9995``,
-``Sigma_u0 = 0.04``, 200 iterations. iLQR: 200 iterations, steps ``10**linspace(0, -8, 50)``, ``m = 1.001``,
+``Sigma_eta = diag(1e-12 x3, 1e-6 x3)``, ``Sigma_x0 = 1e-6 I``. I2C (Table 4): ``alpha = 1/90``, ``tau = 0.9995``,
+``Sigma_u0 = 0.04``, 200 iterations; our default plans with ``tau = 0.99``, 350 iterations and a terminal weight
+on the cart (``Qf``: ``q`` 1e4, ``q_dot`` 1e3), which swing up from 9/10 planning seeds (see ``make_double_cartpole``). iLQR: 200 iterations, steps ``10**linspace(0, -8, 50)``, ``m = 1.001``,
 tolerances ``1e-7``, limit ``1e9`` (none beyond the dynamics' clip at 10), cost scale ``1e-3``. GPS: KL bound
 0.75, ``Sigma = 5``, init noise 0.1, 200 iterations.
 
