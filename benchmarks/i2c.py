@@ -8,15 +8,24 @@ answer), and the speed-up over the authors' CoRL code, like for like:
 
 * **EM step** (linearisation, E-step, M-step; ours also evaluates the predicted cost): ours against the
   authors' EM step alone, 0.175 s on the pendulum and 6.7 s on the cartpole;
-* **whole iteration** (the EM step and the controller ``p(u_t | x_t)`` read from the posterior): ours, the EM
-  step plus one controller read-out, against the authors' whole iteration, 0.36 s and 12.9 s.
+* **whole iteration** (the EM step and the controller ``p(u_t | x_t)`` read from the posterior): ours, the
+  same run with the controller read from every E-step's posterior inside the iteration (``callback``),
+  against the authors' whole iteration, 0.36 s and 12.9 s (their EM step and the controller's extra
+  forward, backward and Riccati pass).
+
+Beside these: ``s_planner_iteration``, the iteration of the cartpole's planner default (``about="rollout"``:
+the controller read and rolled out noiselessly through the nonlinear dynamics every iteration, the next
+E-step linearised about that rollout; a rollout the authors' iteration does not do), and ``s_controller``,
+the controller read-out from a fresh run of the last E-step's chain alone, which recomputes the section
+marginals an iteration has already computed for its M-step.
 
 The authors' figures were measured side by side with ours on this kind of machine (2 cores, BLAS
 single-threaded, the CoRL code's own timers around its EM step and its iteration, the minimum over runs;
-recorded in issue 18); there is none for the double cartpole. Ours likewise: the minimum over three runs of
-the seconds per EM step (``REPEATS``) and over five controller read-outs. The EM step is timed with the
-linearisation of ``ABOUT`` (the carts: about the posterior means; the cartpole's planner default, about the
-controller's rollout, reads the controller and rolls it out inside every EM step).
+recorded in issue 18); there is none for the double cartpole. Ours likewise: the minimum over three runs
+(``REPEATS``) of the seconds per EM step, per whole iteration and per planner iteration, and over five
+controller read-outs. The EM
+step is timed with the linearisation of ``ABOUT`` (the pendulum's default, the filtered means; the carts'
+posterior means).
 
 Usage::
 
@@ -26,8 +35,8 @@ Usage::
 sequential iteration takes seconds). Prints a table and, as the LAST line, a JSON object with
 ``i2c_pendulum_em_step_speedup``, ``i2c_cartpole_em_step_speedup``, ``i2c_cartpole_iteration_speedup`` and
 ``rows``, one object per task: ``task``, ``horizon``, ``iterations``, ``s_per_iteration`` (the EM step),
-``s_controller``, ``s_per_iteration_sequential``, ``predicted_cost``, ``predicted_cost_sequential``,
-``cost_rel_diff``, ``em_step_speedup``, ``iteration_speedup``.
+``s_whole_iteration``, ``s_planner_iteration``, ``s_controller``, ``s_per_iteration_sequential``, ``predicted_cost``, ``predicted_cost_sequential``,
+``cost_rel_diff``, ``em_step_speedup``, ``iteration_speedup``, ``planner_iteration_speedup``.
 """
 
 from __future__ import annotations
@@ -71,33 +80,40 @@ def main(argv=None) -> list:
         env = envs.make(task, variant="paper")
         its = args.iterations or (5 if args.quick else FULL[task])
         runs = {}
-        for method in ("auto", "sequential"):
-            print(f"[i2c] {task}: {its} iterations, {method} schedule ...", file=sys.stderr, flush=True)
-            # the minimum over runs, as the authors' figures: the seconds of a run on a shared machine are
-            # its own plus the other processes' (the sequential sweep, seconds per iteration, runs once)
-            for _ in range(REPEATS if method == "auto" else 1):
-                t0 = time.perf_counter()
+        # the minimum over runs, as the authors' figures: the seconds of a run on a shared machine are its own
+        # plus the other processes' (the sequential sweep, seconds per iteration, runs once)
+        def read_controller(it, step, alpha, cost):
+            controller(step.graph, step.posterior)
+
+        for key, method, about, callback, repeats in (("auto", "auto", ABOUT[task], None, REPEATS),
+                                                      ("whole", "auto", ABOUT[task], read_controller, REPEATS),
+                                                      ("planner", "auto", "rollout", None, REPEATS),
+                                                      ("sequential", "sequential", ABOUT[task], None, 1)):
+            print(f"[i2c] {task}: {its} iterations, {method} schedule, about {about}"
+                  f"{', controller every iteration' if callback else ''} ...", file=sys.stderr, flush=True)
+            for _ in range(repeats):
                 res = i2c_solve(env, iterations=its, init_noise=1e-2, seed=0, progress=False, patience=10**9,
-                                method=method, about=ABOUT[task])
-                best = runs.get(method)
-                if best is None or res.seconds_per_iteration < best[0].seconds_per_iteration:
-                    runs[method] = (res, time.perf_counter() - t0)
-        par, seq = runs["auto"][0], runs["sequential"][0]
-        step = par.estep
-        t_ctrl = min(_controller_seconds(step) for _ in range(5))
+                                method=method, about=about, callback=callback)
+                if key not in runs or res.seconds_per_iteration < runs[key].seconds_per_iteration:
+                    runs[key] = res
+        par, seq, whole, planner = runs["auto"], runs["sequential"], runs["whole"], runs["planner"]
+        t_ctrl = min(_controller_seconds(par.estep) for _ in range(5))
         em, it = AUTHORS_EM[task], AUTHORS_ITERATION[task]
         rows.append({
             "task": task, "horizon": env.horizon, "iterations": its,
-            "s_per_iteration": par.seconds_per_iteration, "s_controller": t_ctrl,
+            "s_per_iteration": par.seconds_per_iteration, "s_whole_iteration": whole.seconds_per_iteration,
+            "s_planner_iteration": planner.seconds_per_iteration,
+            "s_controller": t_ctrl,
             "s_per_iteration_sequential": seq.seconds_per_iteration,
             "predicted_cost": par.final_cost, "predicted_cost_sequential": seq.final_cost,
             "cost_rel_diff": abs(par.final_cost - seq.final_cost) / abs(seq.final_cost),
             "em_step_speedup": None if em is None else em / par.seconds_per_iteration,
-            "iteration_speedup": None if it is None else it / (par.seconds_per_iteration + t_ctrl),
+            "iteration_speedup": None if it is None else it / whole.seconds_per_iteration,
+            "planner_iteration_speedup": None if it is None else it / planner.seconds_per_iteration,
         })
     print("I2C seconds per EM step and per whole iteration (paper variant and settings; BLAS single-threaded);")
     print("speed-ups like for like against the authors' EM step and whole iteration")
-    head = (f"{'task':<16} {'H':>5} {'its':>4} {'EM s':>8} {'ctrl s':>8} {'EM seq s':>9} {'EM x':>7} "
+    head = (f"{'task':<16} {'H':>5} {'its':>4} {'EM s':>8} {'iter s':>8} {'plan s':>8} {'ctrl s':>8} {'EM seq s':>9} {'EM x':>7} "
             f"{'iter x':>7} {'cost':>12} {'cost seq':>12} {'rel diff':>9}")
     print(head)
     print("-" * len(head))
@@ -105,6 +121,7 @@ def main(argv=None) -> list:
         em = "-" if r["em_step_speedup"] is None else f"{r['em_step_speedup']:.0f}x"
         it = "-" if r["iteration_speedup"] is None else f"{r['iteration_speedup']:.0f}x"
         print(f"{r['task']:<16} {r['horizon']:>5} {r['iterations']:>4} {r['s_per_iteration']:>8.4f} "
+              f"{r['s_whole_iteration']:>8.4f} {r['s_planner_iteration']:>8.4f} "
               f"{r['s_controller']:>8.4f} {r['s_per_iteration_sequential']:>9.4f} {em:>7} {it:>7} "
               f"{r['predicted_cost']:>12.6g} {r['predicted_cost_sequential']:>12.6g} {r['cost_rel_diff']:>9.1e}")
     by = {r["task"]: r for r in rows}

@@ -153,19 +153,6 @@ def linearised_models(env, x_bar, u_bar, Sigma_eta, *, jacobians: str = "env", t
     return dyn, CostObservation(**kw)
 
 
-def _closed_loop(env, pol, x0):
-    """Noiseless rollout of the posterior's controller ``u_t = K_t x_t + k_t`` (the dynamically consistent
-    trajectory the controller predicts)."""
-    H = pol.K.shape[0]
-    xs = np.zeros((H + 1, env.dim_x))
-    us = np.zeros((H, env.dim_u))
-    xs[0] = x0
-    for t in range(H):
-        us[t] = pol.K[t] @ xs[t] + pol.k[t]
-        xs[t + 1] = env.dynamics(xs[t], us[t])
-    return xs, us
-
-
 def _next_beliefs(env, step, about: str, x0):
     """What the next E-step linearises about (``about`` of :func:`i2c_solve`), and ``at``."""
     if about == "filtered":
@@ -173,7 +160,9 @@ def _next_beliefs(env, step, about: str, x0):
     if about == "posterior":
         return step.posterior, "posterior"
     pol = controller(step.graph, step.posterior)
-    xs, us = _closed_loop(env, pol, x0)
+    # the noiseless rollout of u_t = K_t x_t + k_t: the dynamically consistent trajectory the controller predicts
+    ro = env.rollout(pol.K, pol.k, trials=1, noise=False, x0=x0)
+    xs, us = ro.xs[0], ro.us[0]
     s_cov = step.posterior.sections().marginal("s").cov
     return beliefs(xs, us, s_cov=np.array(s_cov), xT_cov=np.array(step.x_cov[-1]),
                    terminal=step.graph.Theta_f is not None), "posterior"
