@@ -191,7 +191,9 @@ class I2CPlanner:
     offline_iterations : int, optional
         EM iterations of the offline plan (default the task's, ``env.i2c.iterations``).
     about : {"filtered", "posterior"}, optional
-        Linearisation points of the next E-step (default the task's, ``env.i2c.about``).
+        Linearisation points of the next E-step (default the task's, ``env.i2c.about``; the posterior means
+        where the task's is the controller's rollout, the cartpole's offline default, which the replans'
+        linearised models do not take).
     delta_alpha : float, optional
         Bound ``>= 1`` on the ``alpha`` update ratio (default ``1 / env.i2c.alpha_update_tol``; 1 fixes alpha).
     u_cov : array_like, shape (du, du), optional
@@ -225,6 +227,8 @@ class I2CPlanner:
         off = s.iterations if self.offline_iterations is None else self.offline_iterations
         set_("offline_iterations", integer_option(off, "I2CPlanner: offline_iterations"))
         about = s.about if self.about is None else self.about
+        if self.about is None and about not in ABOUT:
+            about = "posterior"
         if about not in ABOUT:
             raise ParameterError(f"I2CPlanner: about must be one of {ABOUT}, got {about!r}")
         set_("about", about)
@@ -263,7 +267,8 @@ class I2CPlanner:
         I2CPlan
         """
         x0 = self.env.x0 if x0 is None else _state(self.env, x0, "x0")
-        r = i2c_solve(self.env, iterations=self.offline_iterations, x0=x0, about=self.about,
+        # the paper's terminal weight Q, which the replans' cost models (linearised_models) use too
+        r = i2c_solve(self.env, iterations=self.offline_iterations, x0=x0, about=self.about, Qf=self.env.Q,
                       delta_alpha=self.delta_alpha, init_noise=self.init_noise, seed=self.seed, patience=10**9,
                       progress=progress, method=self.method)
         return self._next(r.estep, float(r.alpha[-1]), x0, r.policy, r.final_cost)

@@ -71,3 +71,11 @@ def test_a_terminal_weight_that_is_not_psd_is_refused():
                     Qf=-np.eye(3))
     with pytest.raises(fg.ParameterError, match="Qf"):
         i2c_solve(env, iterations=1, progress=False, Qf=np.eye(2))
+
+
+def test_mpc_on_the_cartpole_keeps_a_linearisation_its_replans_take():
+    from i2c.mpc import ABOUT, I2CPlanner
+
+    planner = I2CPlanner(envs.make("cartpole"))
+    assert envs.make("cartpole").i2c.about not in ABOUT
+    assert planner.about == "posterior"
