@@ -176,7 +176,9 @@ def make_double_cartpole(variant: str = "paper", **changes) -> DoubleCartpole:
         # Table 2: 3.12e5) leave the cart 1-2 m from its goal and the cost is still falling at iteration 200
         # with alpha held by tau = 0.9995 (alpha_c 90 -> 81.5): 2/10 seeds swing up. The planner's terminal
         # weight on the cart (1e4, 1e3, as the cartpole's) asks for the cart home, tau = 0.99 (the pendulum's
-        # and the cartpole's bound) lets alpha follow the cost, and 350 iterations let the poles arrive
+        # and the cartpole's bound) lets alpha follow the cost, and 350 iterations let the poles arrive:
+        # 9/10 seeds swing up (median 2.65e5); seed 0 predicts 3.28e5 (Table 2: 3.12e5). The costs reported
+        # are the paper's (terminal weight Q)
         "i2c": I2CSettings(
             alpha=1.0 / 90.0, alpha_update_tol=0.99, sigma_u0=[[0.04]], iterations=350, sigma_x0=sigma_x0,
             about="posterior", Qf=np.diag([1e4, 1.0, 100.0, 1.0, 100.0, 1e3, 1.0, 1.0]),
