@@ -21,8 +21,9 @@ semi-implicit Euler with ``dt = 1/500`` (velocities first, positions with the ne
 Cost observation ``z = [q, sin th1, cos th1, sin th2, cos th2, q_dot, th1_dot, th2_dot, u]``,
 ``z_g = [0, 0, 1, 0, 1, 0, 0, 0, 0]``, ``Q = diag(1, 1, 100, 1, 100, 1, 1, 1)``, ``R = 0.1``: 800 per step at
 the start. ``R = 0.1`` is the authors' code (Table 3 of the paper prints 1; the start cost is 800 either way).
-``Sigma_eta = diag(1e-12 x3, 1e-6 x3)``, ``Sigma_x0 = 1e-6 I``. I2C: ``alpha = 1/90``, ``tau = 0.9995``,
-``Sigma_u0 = 0.04``, 200 iterations. iLQR: 200 iterations, steps ``10**linspace(0, -8, 50)``, ``m = 1.001``,
+``Sigma_eta = diag(1e-12 x3, 1e-6 x3)``, ``Sigma_x0 = 1e-6 I``. I2C (Table 4): ``alpha = 1/90``, ``tau = 0.9995``,
+``Sigma_u0 = 0.04``, 200 iterations; our default plans with ``tau = 0.99``, 350 iterations and a terminal weight
+on the cart (``Qf``: ``q`` 1e4, ``q_dot`` 1e3), which swing up from 9/10 planning seeds (see ``make_double_cartpole``). iLQR: 200 iterations, steps ``10**linspace(0, -8, 50)``, ``m = 1.001``,
 tolerances ``1e-7``, limit ``1e9`` (none beyond the dynamics' clip at 10), cost scale ``1e-3``. GPS: KL bound
 0.75, ``Sigma = 5``, init noise 0.1, 200 iterations.
 
@@ -171,11 +172,16 @@ def make_double_cartpole(variant: str = "paper", **changes) -> DoubleCartpole:
         "R": np.array([[0.1]]),
         # linearised about the posterior means (Gauss-Newton): about the filtered means, as the authors' code,
         # the plan leans on the process noise (transition residuals up to 125 standard deviations), does not
-        # swing up and evaluates 1.5 times its prediction; about the posterior it swings up, predicts 3.08e5
-        # (Table 2: 3.12e5) and evaluates within 0.1 % of that
+        # swing up and evaluates 1.5 times its prediction. With the paper's settings the plans (3.0-3.1e5,
+        # Table 2: 3.12e5) leave the cart 1-2 m from its goal and the cost is still falling at iteration 200
+        # with alpha held by tau = 0.9995 (alpha_c 90 -> 81.5): 2/10 seeds swing up. The planner's terminal
+        # weight on the cart (1e4, 1e3, as the cartpole's) asks for the cart home, tau = 0.99 (the pendulum's
+        # and the cartpole's bound) lets alpha follow the cost, and 350 iterations let the poles arrive:
+        # 9/10 seeds swing up (median 2.65e5); seed 0 predicts 3.28e5 (Table 2: 3.12e5). The costs reported
+        # are the paper's (terminal weight Q)
         "i2c": I2CSettings(
-            alpha=1.0 / 90.0, alpha_update_tol=0.9995, sigma_u0=[[0.04]], iterations=200, sigma_x0=sigma_x0,
-            about="posterior",
+            alpha=1.0 / 90.0, alpha_update_tol=0.99, sigma_u0=[[0.04]], iterations=350, sigma_x0=sigma_x0,
+            about="posterior", Qf=np.diag([1e4, 1.0, 100.0, 1.0, 100.0, 1e3, 1.0, 1.0]),
         ),
         "ilqr": ILQRSettings(
             iterations=200,
