@@ -128,37 +128,22 @@ def collect(graph: Graph) -> Terms:
     while level:
         groups: dict = {}  # (type, interfaces[, node]) -> (nodes, their edges (k, q) in chunks, their paths)
         for g, prefix, rename in level:
-            _add_edges(g, prefix, rename, names, dims, index)
-            by_type: dict = {}
-            for nname, node in g.nodes.items():
-                got = by_type.get(type(node))
-                if got is None:
-                    by_type[type(node)] = ([nname], [node])
-                else:
-                    got[0].append(nname)
-                    got[1].append(node)
-            for cls, (nnames, nodes) in by_type.items():
-                for key, sub_names, sub_nodes in _by_interfaces(cls, nnames, nodes):
-                    ifaces = key[1]
-                    ends = map(g.conn.__getitem__, sub_names)
-                    if len(ifaces) <= 1:
-                        flat = list(map(operator.itemgetter(ifaces[0]), ends)) if ifaces else []
-                    else:
-                        flat = list(itertools.chain.from_iterable(map(operator.itemgetter(*ifaces), ends)))
-                    if prefix:
-                        flat = [rename.get(e, prefix + e) for e in flat]
-                    wires = np.array(list(map(index.__getitem__, flat)), dtype=np.intp)
-                    grp = groups.get(key)
-                    if grp is None:
-                        grp = groups[key] = ([], [], [])
-                    grp[0].extend(sub_nodes)
-                    grp[1].append(wires.reshape(len(sub_nodes), len(ifaces)))
-                    grp[2].extend([prefix + n for n in sub_names] if prefix else sub_names)
+            node_groups = g.node_groups()
+            local = _add_edges(g, prefix, rename, names, dims, index)
+            for cls, ifaces, sub_names, sub_nodes, wires in node_groups:
+                key = (cls, ifaces, id(sub_nodes[0])) if sub_nodes[0].per_step else (cls, ifaces)
+                grp = groups.get(key)
+                if grp is None:
+                    grp = groups[key] = ([], [], [])
+                grp[0].extend(sub_nodes)
+                grp[1].append(wires if local is None else local[wires])
+                grp[2].append((prefix, sub_names))
         level = []
         edge_dims = np.array(dims, dtype=np.intp)
-        for key, (nodes, chunks, paths) in groups.items():
+        for key, (nodes, chunks, named) in groups.items():
             ifaces = key[1]
             wires = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
+            paths = _Paths(named)
             for sel in _same_rows(edge_dims[wires]):
                 part_nodes = nodes if len(sel) == len(nodes) else [nodes[j] for j in sel.tolist()]
                 part_wires = wires[sel]
@@ -179,52 +164,52 @@ def collect(graph: Graph) -> Terms:
     return _merge(tuple(names), np.array(dims, dtype=np.intp), rels, gauss, index)
 
 
-def _by_interfaces(cls, nnames: list, nodes: list) -> list:
-    """Nodes of one type split by their interfaces (an equality node's depend on its degree), each node
-    with per-section parameters on its own: ``[((type, interfaces[, node id]), names, nodes)]``."""
-    ifs = list(map(_INTERFACES, nodes))
-    if not any(map(_PER_STEP, nodes)):
-        if ifs.count(ifs[0]) == len(ifs):
-            return [((cls, ifs[0]), nnames, nodes)]
-        # (equality nodes: by their number of interfaces first, vectorised, then checked equal)
-        lens = np.fromiter(map(len, ifs), dtype=np.intp, count=len(ifs))
-        parts = [np.flatnonzero(lens == m).tolist() for m in np.unique(lens).tolist()]
-        subs = [[ifs[j] for j in pos] for pos in parts]
-        if all(sub.count(sub[0]) == len(sub) for sub in subs):
-            return [((cls, sub[0]), [nnames[j] for j in pos], [nodes[j] for j in pos])
-                    for pos, sub in zip(parts, subs)]
-    out: dict = {}
-    for nname, node, i in zip(nnames, nodes, ifs):
-        key = (cls, i, id(node)) if node.per_step else (cls, i)
-        got = out.get(key)
-        if got is None:
-            out[key] = ([nname], [node])
-        else:
-            got[0].append(nname)
-            got[1].append(node)
-    return [(key, a, b) for key, (a, b) in out.items()]
+class _Paths:
+    """The paths (``prefix + name``) of a group's nodes, from its chunks ``[(prefix, names)]``, made when read."""
+
+    __slots__ = ("named", "_flat")
+
+    def __init__(self, named: list):
+        self.named, self._flat = named, None
+
+    def __getitem__(self, j: int) -> str:
+        if self._flat is None:
+            self._flat = [p + n if p else n for p, names in self.named for n in names]
+        return self._flat[j]
 
 
-_INTERFACES, _PER_STEP = operator.attrgetter("interfaces"), operator.attrgetter("per_step")
+def _add_edges(g: Graph, prefix: str, rename: dict, names: list, dims: list, index: dict):
+    """Number the edges of ``g`` not numbered yet (an inside graph's terminal edges are its composite's).
 
-
-def _add_edges(g: Graph, prefix: str, rename: dict, names: list, dims: list, index: dict) -> None:
-    """Number the edges of ``g`` not numbered yet (an inside graph's terminal edges are its composite's)."""
-    if prefix:
-        keys = [rename.get(e, prefix + e) for e in g.edges]
-        fresh = [(k, e.dim) for k, e in zip(keys, g.edges.values()) if k not in index]
-        keys, new_dims = [k for k, _ in fresh], [n for _, n in fresh]
-    elif index:
-        keys = [e for e in g.edges if e not in index]
-        new_dims = [g.edges[e].dim for e in keys]
+    Returns
+    -------
+    ndarray of int, shape (E_g,), or None
+        The number (in ``names``) of each of ``g``'s edges by its own number in ``g.wiring()``; None where
+        the two agree (the outer graph).
+    """
+    edge_dims = list(map(_DIM, g.edges.values()))
+    if not index and not prefix:  # the outer graph: numbered as its wiring numbers them
+        if None in edge_dims:
+            raise ScheduleError(f"edge {list(g.edges)[edge_dims.index(None)]!r} has no dimension: connect a "
+                                f"node that fixes it")
+        names.extend(g.edges)
+        dims.extend(edge_dims)
+        index.update(g.wiring().index)
+        return None
+    keys = [rename.get(e, prefix + e) for e in g.edges] if prefix else list(g.edges)
+    if not index:
+        fresh, new_dims = keys, edge_dims
     else:
-        keys, new_dims = list(g.edges), [e.dim for e in g.edges.values()]
+        known = list(map(index.__contains__, keys))
+        fresh = [k for k, old in zip(keys, known) if not old]
+        new_dims = [n for n, old in zip(edge_dims, known) if not old]
     if None in new_dims:
-        raise ScheduleError(f"edge {keys[new_dims.index(None)]!r} has no dimension: connect a node that fixes it")
+        raise ScheduleError(f"edge {fresh[new_dims.index(None)]!r} has no dimension: connect a node that fixes it")
     start = len(names)
-    names.extend(keys)
+    names.extend(fresh)
     dims.extend(new_dims)
-    index.update(zip(keys, range(start, start + len(keys))))
+    index.update(zip(fresh, range(start, start + len(fresh))))
+    return np.array(list(map(index.__getitem__, keys)), dtype=np.intp)
 
 
 def _same_rows(a: np.ndarray) -> list:
@@ -279,6 +264,7 @@ def _group_factor(nodes: list, dims: dict):
                                            for j, n in enumerate(nodes[1:], 1)]
 
 
+_DIM = operator.attrgetter("dim")
 _FORM, _LOG_SCALE = operator.attrgetter("form"), operator.attrgetter("log_scale")
 #: The native parameters of each form that node parameters take (read without conversion).
 _NATIVE = {"moments": (operator.attrgetter("mean"), operator.attrgetter("cov")),

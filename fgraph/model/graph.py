@@ -37,6 +37,7 @@ from fgraph.model import display
 from fgraph.model.builders import GraphBuilders, _checked_dim
 from fgraph.model.composites import Composite
 from fgraph.model.nodes import Equality, Node
+from fgraph.model.wiring import Wiring
 
 __all__ = ["Graph", "Edge", "inside", "interface_dims"]
 
@@ -110,6 +111,30 @@ class Graph(GraphBuilders):
         self._counters: dict[str, int] = {}
         self._parent: dict[str, str] = {}  # union-find over nodes, to know about cycles while building
         self._cycle_edge: str | None = None
+        self._wiring = Wiring(self.nodes)
+
+    def wiring(self) -> Wiring:
+        """The wiring as arrays, one table of edge numbers per node type (:mod:`fgraph.model.wiring`),
+        checked against the graph's dictionaries (rebuilt from them where they disagree)."""
+        if self._wiring.groups(self) is None:
+            self._wiring = Wiring.of(self)
+        return self._wiring
+
+    def node_groups(self) -> list:
+        """The nodes by type and interfaces, with the edge numbers on their interfaces.
+
+        Returns
+        -------
+        list of (type, tuple of str, list of str, list of Node, ndarray of int)
+            ``(type, interfaces, names, nodes, wires)`` for each group of ``k`` nodes, ``wires`` of shape
+            ``(k, q)`` holding the number of the edge on each of the ``q`` interfaces: its position in
+            :attr:`edges` (:meth:`wiring` numbers them).
+        """
+        got = self._wiring.groups(self)
+        if got is None:
+            self._wiring = Wiring.of(self)
+            got = self._wiring.groups(self)
+        return got
 
     def copy(self, nodes: dict | None = None) -> "Graph":
         """A copy of the graph with its own edges and wiring, sharing the node objects.
@@ -134,6 +159,9 @@ class Graph(GraphBuilders):
         new.conn = {n: dict(w) for n, w in self.conn.items()}
         new.edges = {k: Edge(e.name, e.dim, list(e.ends), e.tail) for k, e in self.edges.items()}
         new._parent, new._counters = dict(self._parent), dict(self._counters)
+        new._wiring = self._wiring.copy(new.nodes)
+        for n, node in nodes.items():
+            new._wiring.put(n, node, new.conn[n])
         return new
 
     # ------------------------------------------------------------------ building
@@ -168,6 +196,7 @@ class Graph(GraphBuilders):
         edge = self.edges.get(name)
         if edge is None:
             self.edges[name] = Edge(name, dim)
+            self._wiring.new_edge(name)
         elif dim is not None and edge.dim is not None and edge.dim != dim:
             raise DimensionError(f"edge {name!r} has dimension {edge.dim}, cannot redeclare it with {dim}")
         elif dim is not None and edge.dim is None:
@@ -262,6 +291,7 @@ class Graph(GraphBuilders):
         self._parent[name] = name
         for iface in ifaces:
             self._attach(name, iface, wiring[iface])
+        self._wiring.put(name, node, self.conn[name])
         self._propagate_dims(fresh)
         self.version += 1
         return name
@@ -315,7 +345,9 @@ class Graph(GraphBuilders):
             self.nodes[eq].interfaces = tuple(f"x{i}" for i in range(1, k + 1))
             new = f"{edge_name}#{k}"
             self.edges[new] = Edge(new, edge.dim)
+            self._wiring.new_edge(new)
             self._connect(eq, f"x{k}", new)
+            self._wiring.put(eq, self.nodes[eq], self.conn[eq])
             self._connect(node, iface, new)
             return
         self._connect(node, iface, edge_name)
@@ -351,6 +383,7 @@ class Graph(GraphBuilders):
         self._union(eq_name, a, edge.name)
         second = f"{edge.name}#2"
         self.edges[second] = Edge(second, edge.dim)
+        self._wiring.new_edge(second)
         edge.ends = [(a, ia)]
         self.conn[eq_name]["x1"] = edge.name
         edge.ends.append((eq_name, "x1"))
@@ -359,6 +392,8 @@ class Graph(GraphBuilders):
         self.edges[second].ends = [(eq_name, "x2"), (b, ib)]
         self.conn[eq_name]["x2"] = second
         self.conn[b][ib] = second
+        self._wiring.rewire(b, ib, second)
+        self._wiring.put(eq_name, eq, self.conn[eq_name])
         self._set_tail(self.edges[second])
 
     # ------------------------------------------------------------------ queries

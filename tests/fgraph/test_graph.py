@@ -1,5 +1,7 @@
 """The graph builder: edges, dimensions, automatic equality nodes, directions, flattening, networkx view."""
 
+import copy
+
 import networkx as nx
 import numpy as np
 import pytest
@@ -102,3 +104,45 @@ def test_copy_has_its_own_wiring_and_takes_replacement_nodes():
         g.copy(nodes={"prior": fg.Addition()})
     with pytest.raises(fg.GraphError, match="in place of node 'B'"):
         g.copy(nodes={"B": fg.MatMul([[1.0]])})
+
+
+def _groups_from_dicts(g):
+    """The node groups read from the graph's dictionaries, the independent reference for the tables."""
+    number = {e: k for k, e in enumerate(g.edges)}
+    out = {}
+    for name, node in g.nodes.items():
+        out.setdefault((type(node), node.interfaces), []).append(
+            (name, node, [number[g.conn[name][i]] for i in node.interfaces]))
+    return out
+
+
+def _assert_groups_match(g):
+    ref = _groups_from_dicts(g)
+    got = g.node_groups()
+    assert sum(len(names) for _, _, names, _, _ in got) == len(g.nodes)
+    for cls, ifaces, names, nodes, wires in got:
+        assert wires.shape == (len(names), len(ifaces))
+        rows = {n: (o, w) for n, o, w in ref[(cls, ifaces)]}
+        for name, node, row in zip(names, nodes, wires.tolist()):
+            assert rows[name][0] is node and rows[name][1] == row
+
+
+def test_wiring_tables_follow_equality_nodes_and_copies():
+    g = fg.Graph()
+    g.source("x", [0.0], [[1.0]], name="prior")
+    g.matmul([[2.0]], "y", "x", name="A")
+    for k in range(3):  # x gains an equality node that grows, y one of its own
+        g.observe("x", [float(k)], [[1.0]], name=f"ox{k}")
+        g.observe("y", [float(k)], [[1.0]], name=f"oy{k}")
+    g.addition("z", "x", "y", name="sum")
+    _assert_groups_match(g)
+    h = g.copy(nodes={"A": fg.MatMul([[3.0]]), "ox1": fg.Observation([5.0], [[2.0]])})
+    _assert_groups_match(h)
+    _assert_groups_match(g)  # the original keeps its own tables
+    h.observe("z", [0.0], [[1.0]], name="oz")
+    _assert_groups_match(h)
+    assert "oz" not in g.nodes and len(g.node_groups()) == len(_groups_from_dicts(g))
+    # a shallow copy that puts another node dictionary in place is read from its dictionaries
+    c = copy.copy(g)
+    c.nodes = {**g.nodes, "A": fg.MatMul([[4.0]])}
+    _assert_groups_match(c)

@@ -1,0 +1,177 @@
+"""A graph's wiring as arrays, kept while it is built: integer edge numbers per node interface, per node type.
+
+:class:`~fgraph.Graph` keeps its wiring twice: as the named dictionaries of its public API (``conn``,
+``edges``), and here as one table per node type and interface tuple, each row a node and each column one of
+its interfaces, holding the integer number of the edge on it (edges are numbered in the order they were
+created, the order of ``graph.edges``). Algorithms that read every node (the exact method's terms,
+:mod:`fgraph.inference.terms`) read a table as one array instead of walking the dictionaries node by node.
+
+Rows are appended as nodes are added; a node whose interfaces change (an equality node that gains one) gets
+a new row and its old one is marked dead; a node moved to another edge (the second end of an edge that an
+equality node splits) has its row rewritten in place. :meth:`Wiring.groups` checks the tables against the
+graph's: made for its ``nodes`` dictionary (not one a copy of the graph put in its place) and with as many
+nodes and edges; :meth:`fgraph.Graph.node_groups` rebuilds them from the dictionaries where they are not.
+Node objects swapped in place in ``graph.nodes``, by-passing the builder, are not seen: give replacements
+with :meth:`fgraph.Graph.copy`.
+
+Examples
+--------
+>>> import fgraph as fg
+>>> g = fg.Graph()
+>>> g.source("x", [0.0], [[1.0]], name="prior")
+'prior'
+>>> g.observe("x", [1.0], [[1.0]], name="y")
+'y'
+>>> [(cls.__name__, ifaces, names, wires.tolist()) for cls, ifaces, names, nodes, wires in g.node_groups()]
+[('Source', ('out',), ['prior'], [[0]]), ('Observation', ('in',), ['y'], [[0]])]
+"""
+
+from __future__ import annotations
+
+import array
+
+import numpy as np
+
+__all__ = ["Wiring", "Table"]
+
+class Table:
+    """The nodes of one type and one interface tuple: their names, objects and edge numbers.
+
+    Attributes
+    ----------
+    cls : type
+    interfaces : tuple of str
+        ``q`` interfaces, the columns.
+    names, nodes : list
+        One entry per row (dead rows included).
+    wires : array.array of int64
+        Row-major ``(rows, q)`` edge numbers.
+    alive : bytearray
+        1 for a live row, 0 for a dead one.
+    dead : int
+        Number of dead rows.
+    """
+
+    __slots__ = ("cls", "interfaces", "names", "nodes", "wires", "alive", "dead")
+
+    def __init__(self, cls: type, interfaces: tuple):
+        self.cls, self.interfaces = cls, interfaces
+        self.names: list = []
+        self.nodes: list = []
+        self.wires = array.array("q")
+        self.alive = bytearray()
+        self.dead = 0
+
+    def copy(self) -> "Table":
+        new = Table(self.cls, self.interfaces)
+        new.names, new.nodes = list(self.names), list(self.nodes)
+        new.wires, new.alive, new.dead = array.array("q", self.wires), bytearray(self.alive), self.dead
+        return new
+
+    def read(self) -> tuple:
+        """``(names, nodes, wires (k, q))`` of the live rows."""
+        q = len(self.interfaces)
+        wires = np.frombuffer(self.wires, dtype=np.int64).reshape(-1, q).astype(np.intp)
+        if not self.dead:
+            return list(self.names), list(self.nodes), wires
+        live = np.frombuffer(self.alive, dtype=np.uint8).view(bool)
+        return _pick(self.names, live), _pick(self.nodes, live), wires[live]
+
+
+def _pick(items: list, live: np.ndarray) -> list:
+    """``items`` where ``live`` (vectorised through an object array)."""
+    arr = np.empty(len(items), dtype=object)
+    arr[:] = items
+    return arr[live].tolist()
+
+
+def _key(node) -> tuple:
+    """A node's table: by type and interfaces, a node with per-section parameters in a table of its own."""
+    if node.per_step:
+        return (type(node), node.interfaces, id(node))
+    return (type(node), node.interfaces)
+
+
+class Wiring:
+    """Edge numbers and the node tables of one graph (see the module docstring).
+
+    Attributes
+    ----------
+    index : dict of str to int
+        The number of every edge, in the order of creation.
+    tables : dict of tuple to Table
+        By ``(type, interfaces)`` (and the node's id for a node with per-section parameters).
+    where : dict of str to (Table, int)
+        Each node's table and row.
+    owner : dict
+        The ``nodes`` dictionary of the graph the tables describe.
+    """
+
+    __slots__ = ("index", "tables", "where", "owner")
+
+    def __init__(self, owner: dict):
+        self.index: dict = {}
+        self.tables: dict = {}
+        self.where: dict = {}
+        self.owner = owner
+
+    def copy(self, owner: dict) -> "Wiring":
+        """A copy for the graph whose node dictionary is ``owner``."""
+        new = Wiring(owner)
+        new.index = dict(self.index)
+        new.tables = {k: t.copy() for k, t in self.tables.items()}
+        by_id = {id(t): new.tables[k] for k, t in self.tables.items()}
+        new.where = {n: (by_id[id(t)], r) for n, (t, r) in self.where.items()}
+        return new
+
+    def new_edge(self, name: str) -> None:
+        """Number a new edge."""
+        self.index[name] = len(self.index)
+
+    def put(self, name: str, node, wiring: dict) -> None:
+        """Give node ``name`` a row with the edges ``wiring[interface]`` (its old row, if any, dies)."""
+        self.drop(name)
+        key = _key(node)
+        table = self.tables.get(key)
+        if table is None:
+            table = self.tables[key] = Table(type(node), node.interfaces)
+        index = self.index
+        table.wires.extend([index[wiring[i]] for i in node.interfaces])
+        self.where[name] = (table, len(table.names))
+        table.names.append(name)
+        table.nodes.append(node)
+        table.alive.append(1)
+
+    def drop(self, name: str) -> None:
+        """Mark the row of node ``name`` dead (nothing for a node without one)."""
+        got = self.where.pop(name, None)
+        if got is not None:
+            table, row = got
+            table.alive[row] = 0
+            table.dead += 1
+
+    def rewire(self, name: str, iface: str, edge: str) -> None:
+        """Node ``name``'s interface ``iface`` now holds ``edge`` (nothing for a node without a row yet)."""
+        got = self.where.get(name)
+        if got is not None:
+            table, row = got
+            table.wires[row * len(table.interfaces) + table.interfaces.index(iface)] = self.index[edge]
+
+    @classmethod
+    def of(cls, graph) -> "Wiring":
+        """The wiring rebuilt from the graph's dictionaries."""
+        new = cls(graph.nodes)
+        for name in graph.edges:
+            new.new_edge(name)
+        for name, node in graph.nodes.items():
+            new.put(name, node, graph.conn[name])
+        return new
+
+    def groups(self, graph) -> list | None:
+        """The node tables as ``[(type, interfaces, names, nodes, wires (k, q))]``, live rows only, or None
+        where they are not the graph's: made for another ``nodes`` dictionary (a copy of the graph that
+        replaced it), or for another number of nodes or edges."""
+        if (self.owner is not graph.nodes or len(self.where) != len(graph.nodes)
+                or len(self.index) != len(graph.edges)):
+            return None
+        return [(t.cls, t.interfaces, *t.read()) for t in self.tables.values() if len(t.names) > t.dead]
