@@ -128,19 +128,21 @@ def collect(graph: Graph) -> Terms:
     while level:
         groups: dict = {}  # (type, interfaces[, node]) -> (nodes, their edges (k, q) in chunks, their paths)
         for g, prefix, rename in level:
-            node_groups = g.node_groups()
+            tables = g.wiring().live()
             local = _add_edges(g, prefix, rename, names, dims, index)
-            for cls, ifaces, sub_names, sub_nodes, wires in node_groups:
-                key = (cls, ifaces, id(sub_nodes[0])) if sub_nodes[0].per_step else (cls, ifaces)
+            for t in tables:
+                sub_names, sub_nodes, wires = t.read()
+                key = (t.cls, t.interfaces, id(sub_nodes[0])) if sub_nodes[0].per_step else (t.cls, t.interfaces)
                 grp = groups.get(key)
                 if grp is None:
-                    grp = groups[key] = ([], [], [])
+                    grp = groups[key] = ([], [], [], [])
                 grp[0].extend(sub_nodes)
                 grp[1].append(wires if local is None else local[wires])
                 grp[2].append((prefix, sub_names))
+                grp[3].append(t)
         level = []
         edge_dims = np.array(dims, dtype=np.intp)
-        for key, (nodes, chunks, named) in groups.items():
+        for key, (nodes, chunks, named, tables) in groups.items():
             ifaces = key[1]
             wires = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
             paths = _Paths(named)
@@ -148,7 +150,9 @@ def collect(graph: Graph) -> Terms:
                 part_nodes = nodes if len(sel) == len(nodes) else [nodes[j] for j in sel.tolist()]
                 part_wires = wires[sel]
                 gdims = dict(zip(ifaces, edge_dims[part_wires[0]].tolist()))
-                fac = _group_factor(part_nodes, gdims)
+                # (the parameters stacked in the table, where the group is one table's)
+                cols = tables[0].columns if len(tables) == 1 else None
+                fac = _group_factor(part_nodes, gdims, cols and (lambda attr, c=cols, s=sel: c[attr].take(s)))
                 if fac is None:  # composites meaning their inside graphs
                     for j, node in zip(sel.tolist(), part_nodes):
                         level.append((inside(node), paths[j] + "/",
@@ -233,16 +237,17 @@ def _param_key(node) -> object:
     return tuple(out)
 
 
-def _group_factor(nodes: list, dims: dict):
+def _group_factor(nodes: list, dims: dict, take=None):
     """The function of ``k`` like nodes as ``[(Factor with leading axis over nodes, node positions)]``,
-    or None for composites that mean their inside graphs."""
+    or None for composites that mean their inside graphs; ``take(attr)``, where given, is the nodes'
+    parameter ``attr`` stacked (:meth:`fgraph.model.columns.Column.take`) or None."""
     first = checked_factor(nodes[0], dims)
     if first is None:
         return None
     k = len(nodes)
     if k == 1:
         return [(_leading(first, 1), [0])]
-    stacked = _stacked(nodes)
+    stacked = _stacked(nodes, take)
     if stacked is None:  # parameters of different shapes or forms: by their shapes
         by: dict = {}
         for j, n in enumerate(nodes):
@@ -271,11 +276,15 @@ _NATIVE = {"moments": (operator.attrgetter("mean"), operator.attrgetter("cov")),
            "canonical": (operator.attrgetter("xi"), operator.attrgetter("precision"))}
 
 
-def _stacked(nodes: list):
+def _stacked(nodes: list, take=None):
     """A copy of the first node whose declared parameters are all nodes', stacked on a new leading axis, or
-    None where they differ in shape or form."""
+    None where they differ in shape or form; ``take`` as in :func:`_group_factor`."""
     rep = copy.copy(nodes[0])
     for attr, _ in type(rep).params:
+        value = None if take is None else take(attr)
+        if value is not None:
+            object.__setattr__(rep, attr, value)
+            continue
         vals = [getattr(n, attr) for n in nodes]
         try:
             if isinstance(vals[0], Gaussian):

@@ -116,7 +116,7 @@ class Graph(GraphBuilders):
     def wiring(self) -> Wiring:
         """The wiring as arrays, one table of edge numbers per node type (:mod:`fgraph.model.wiring`),
         checked against the graph's dictionaries (rebuilt from them where they disagree)."""
-        if self._wiring.groups(self) is None:
+        if not self._wiring.valid(self):
             self._wiring = Wiring.of(self)
         return self._wiring
 
@@ -130,11 +130,7 @@ class Graph(GraphBuilders):
             ``(k, q)`` holding the number of the edge on each of the ``q`` interfaces: its position in
             :attr:`edges` (:meth:`wiring` numbers them).
         """
-        got = self._wiring.groups(self)
-        if got is None:
-            self._wiring = Wiring.of(self)
-            got = self._wiring.groups(self)
-        return got
+        return [(t.cls, t.interfaces, *t.read()) for t in self.wiring().live()]
 
     def copy(self, nodes: dict | None = None) -> "Graph":
         """A copy of the graph with its own edges and wiring, sharing the node objects.

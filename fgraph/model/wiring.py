@@ -6,11 +6,12 @@ its interfaces, holding the integer number of the edge on it (edges are numbered
 created, the order of ``graph.edges``). Algorithms that read every node (the exact method's terms,
 :mod:`fgraph.inference.terms`) read a table as one array instead of walking the dictionaries node by node.
 
-Rows are appended as nodes are added; a node whose interfaces change (an equality node that gains one) gets
-a new row and its old one is marked dead; a node moved to another edge (the second end of an edge that an
-equality node splits) has its row rewritten in place. :meth:`Wiring.groups` checks the tables against the
+Rows are appended as nodes are added, with the nodes' declared parameters stacked in columns
+(:mod:`fgraph.model.columns`); a node whose interfaces change (an equality node that gains one) gets a new
+row and its old one is marked dead (dropped when the tables are next read); a node moved to another edge (the second end of an edge that an
+equality node splits) has its row rewritten in place. :meth:`Wiring.valid` checks the tables against the
 graph's: made for its ``nodes`` dictionary (not one a copy of the graph put in its place) and with as many
-nodes and edges; :meth:`fgraph.Graph.node_groups` rebuilds them from the dictionaries where they are not.
+nodes and edges; :meth:`fgraph.Graph.wiring` rebuilds them from the dictionaries where they are not.
 Node objects swapped in place in ``graph.nodes``, by-passing the builder, are not seen: give replacements
 with :meth:`fgraph.Graph.copy`.
 
@@ -32,6 +33,8 @@ import array
 
 import numpy as np
 
+from fgraph.model.columns import Column
+
 __all__ = ["Wiring", "Table"]
 
 class Table:
@@ -50,9 +53,11 @@ class Table:
         1 for a live row, 0 for a dead one.
     dead : int
         Number of dead rows.
+    columns : dict of str to Column
+        The declared parameters (:attr:`fgraph.Node.params`) of the rows, stacked.
     """
 
-    __slots__ = ("cls", "interfaces", "names", "nodes", "wires", "alive", "dead")
+    __slots__ = ("cls", "interfaces", "names", "nodes", "wires", "alive", "dead", "columns")
 
     def __init__(self, cls: type, interfaces: tuple):
         self.cls, self.interfaces = cls, interfaces
@@ -61,28 +66,44 @@ class Table:
         self.wires = array.array("q")
         self.alive = bytearray()
         self.dead = 0
+        self.columns = {attr: Column() for attr, _ in getattr(cls, "params", ())}
 
     def copy(self) -> "Table":
         new = Table(self.cls, self.interfaces)
         new.names, new.nodes = list(self.names), list(self.nodes)
         new.wires, new.alive, new.dead = array.array("q", self.wires), bytearray(self.alive), self.dead
+        new.columns = {attr: col.copy() for attr, col in self.columns.items()}
         return new
 
+    def append(self, name: str, node, wires: list) -> int:
+        """Add a row for ``node``; returns its number."""
+        self.wires.extend(wires)
+        self.names.append(name)
+        self.nodes.append(node)
+        self.alive.append(1)
+        for attr, col in self.columns.items():
+            col.append(getattr(node, attr, None))
+        return len(self.names) - 1
+
     def read(self) -> tuple:
-        """``(names, nodes, wires (k, q))`` of the live rows."""
-        q = len(self.interfaces)
-        wires = np.frombuffer(self.wires, dtype=np.int64).reshape(-1, q).astype(np.intp)
+        """``(names, nodes, wires (k, q))`` of the rows (the table's own lists: not to be changed)."""
+        return self.names, self.nodes, np.frombuffer(self.wires, dtype=np.int64).reshape(-1, len(self.interfaces))
+
+    def compact(self, where: dict) -> None:
+        """Drop the dead rows, renumbering the live ones in ``where``."""
         if not self.dead:
-            return list(self.names), list(self.nodes), wires
-        live = np.frombuffer(self.alive, dtype=np.uint8).view(bool)
-        return _pick(self.names, live), _pick(self.nodes, live), wires[live]
-
-
-def _pick(items: list, live: np.ndarray) -> list:
-    """``items`` where ``live`` (vectorised through an object array)."""
-    arr = np.empty(len(items), dtype=object)
-    arr[:] = items
-    return arr[live].tolist()
+            return
+        pos = [j for j, a in enumerate(self.alive) if a]
+        q = len(self.interfaces)
+        wires = np.frombuffer(self.wires, dtype=np.int64).reshape(-1, q)[pos]
+        self.names = [self.names[j] for j in pos]
+        self.nodes = [self.nodes[j] for j in pos]
+        for col in self.columns.values():
+            col.keep(pos)
+        self.wires = array.array("q", wires.tobytes())
+        self.alive, self.dead = bytearray(b"\x01") * len(pos), 0
+        for r, n in enumerate(self.names):
+            where[n] = (self, r)
 
 
 def _key(node) -> tuple:
@@ -136,11 +157,7 @@ class Wiring:
         if table is None:
             table = self.tables[key] = Table(type(node), node.interfaces)
         index = self.index
-        table.wires.extend([index[wiring[i]] for i in node.interfaces])
-        self.where[name] = (table, len(table.names))
-        table.names.append(name)
-        table.nodes.append(node)
-        table.alive.append(1)
+        self.where[name] = (table, table.append(name, node, [index[wiring[i]] for i in node.interfaces]))
 
     def drop(self, name: str) -> None:
         """Mark the row of node ``name`` dead (nothing for a node without one)."""
@@ -167,11 +184,17 @@ class Wiring:
             new.put(name, node, graph.conn[name])
         return new
 
-    def groups(self, graph) -> list | None:
-        """The node tables as ``[(type, interfaces, names, nodes, wires (k, q))]``, live rows only, or None
-        where they are not the graph's: made for another ``nodes`` dictionary (a copy of the graph that
-        replaced it), or for another number of nodes or edges."""
-        if (self.owner is not graph.nodes or len(self.where) != len(graph.nodes)
-                or len(self.index) != len(graph.edges)):
-            return None
-        return [(t.cls, t.interfaces, *t.read()) for t in self.tables.values() if len(t.names) > t.dead]
+    def valid(self, graph) -> bool:
+        """Whether the tables are the graph's: made for its ``nodes`` dictionary (not for a copy of the
+        graph that put another in place), with as many nodes and edges."""
+        return (self.owner is graph.nodes and len(self.where) == len(graph.nodes)
+                and len(self.index) == len(graph.edges))
+
+    def live(self) -> list:
+        """The tables that have live rows, dead rows dropped first."""
+        out = []
+        for t in self.tables.values():
+            t.compact(self.where)
+            if t.names:
+                out.append(t)
+        return out

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import fgraph as fg
+from fgraph.messages.gaussian import Gaussian
 from tests.dense import DenseModel
 
 
@@ -146,3 +147,29 @@ def test_wiring_tables_follow_equality_nodes_and_copies():
     c = copy.copy(g)
     c.nodes = {**g.nodes, "A": fg.MatMul([[4.0]])}
     _assert_groups_match(c)
+
+
+def test_wiring_columns_stack_the_nodes_parameters():
+    g = fg.Graph()
+    g.source("x", [0.0, 1.0], np.eye(2), name="prior")
+    g.vague("v", 2, name="flat")  # canonical form: a kind of its own
+    for k in range(3):
+        g.observe("x", [float(k), 1.0], (k + 1) * np.eye(2), name=f"o{k}")
+        g.matmul(np.full((1, 2), k + 1.0), f"y{k}", "x", name=f"A{k}")
+    g.observe("y0", [2.0], [[1.0]], name="o1d")  # another shape among the observations
+    h = g.copy(nodes={"o1": fg.Observation([7.0, 7.0], 2.0)})
+    for graph in (g, h):
+        for table in graph.wiring().live():
+            for attr, col in table.columns.items():
+                vals = [getattr(n, attr) for n in table.nodes]
+                kinds = {(type(v), v.form, v.native()[0].shape) if isinstance(v, Gaussian) else np.shape(v)
+                         for v in vals}
+                got = col.take(np.arange(len(vals)))
+                assert (got is None) == (len(kinds) > 1)
+                for j in range(len(vals) if got is not None else 0):
+                    if isinstance(got, Gaussian):
+                        a, B = got.native()
+                        np.testing.assert_array_equal(a[j], vals[j].native()[0])
+                        np.testing.assert_array_equal(B[j], vals[j].native()[1])
+                    else:
+                        np.testing.assert_array_equal(got[j], vals[j])

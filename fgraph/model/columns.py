@@ -1,0 +1,137 @@
+"""A node table's declared parameters, stacked while the graph is built (see :mod:`fgraph.model.wiring`).
+
+Each declared parameter (:attr:`fgraph.Node.params`) of a table's nodes is a :class:`Column`: the values
+of one kind (a Gaussian of one form and shape, or an array of one shape) go into one buffer that grows by
+doubling, so that reading a group of nodes' parameters stacked on a leading axis is one fancy index per
+array instead of a walk over the nodes. Values of no stackable kind are marked and read node by node.
+
+Nodes are taken as they are when added: a parameter reassigned on a node in a graph is not seen here (the
+exact method checks the stacked function against its first and last node's own, as before).
+
+Examples
+--------
+>>> import numpy as np
+>>> from fgraph.messages.gaussian import Gaussian
+>>> col = Column()
+>>> for m in (0.0, 1.0, 2.0):
+...     col.append(Gaussian.moments([m], [[1.0]]))
+>>> col.take(np.array([2, 0])).mean.tolist()
+[[2.0], [0.0]]
+"""
+
+from __future__ import annotations
+
+import array
+
+import numpy as np
+
+from fgraph.messages.gaussian import Gaussian
+
+__all__ = ["Column"]
+
+
+def _parts(value) -> tuple:
+    """``(kind, arrays)`` of a parameter value, or ``(None, None)`` for one that does not stack."""
+    if type(value) is Gaussian:
+        if value.form not in ("moments", "canonical"):
+            return None, None
+        a, B = value.native()
+        a, B, ls = np.asarray(a, float), np.asarray(B, float), value.log_scale
+        if ls is None:
+            return ("g", value.form, a.shape, B.shape, None), (a, B)
+        ls = np.asarray(ls, float)
+        return ("g", value.form, a.shape, B.shape, ls.shape), (a, B, ls)
+    try:
+        arr = np.asarray(value, float)
+    except (TypeError, ValueError):
+        return None, None
+    return ("a", arr.shape), (arr,)
+
+
+class _Buffer:
+    """Arrays of one kind of value, stacked on a leading axis with room to grow."""
+
+    __slots__ = ("kind", "arrays", "n")
+
+    def __init__(self, kind: tuple, parts: tuple):
+        self.kind, self.n = kind, 0
+        self.arrays = [np.empty((4,) + p.shape) for p in parts]
+
+    def push(self, parts: tuple) -> int:
+        if self.n == len(self.arrays[0]):
+            grown = []
+            for arr in self.arrays:
+                new = np.empty((2 * len(arr),) + arr.shape[1:])
+                new[: self.n] = arr
+                grown.append(new)
+            self.arrays = grown
+        for arr, p in zip(self.arrays, parts):
+            arr[self.n] = p
+        self.n += 1
+        return self.n - 1
+
+    def copy(self) -> "_Buffer":
+        new = _Buffer.__new__(_Buffer)
+        new.kind, new.n, new.arrays = self.kind, self.n, [a.copy() for a in self.arrays]
+        return new
+
+
+class Column:
+    """One declared parameter of a node table's rows, stacked by kind.
+
+    Attributes
+    ----------
+    kind : array.array of int64
+        Per row: its buffer, ``-1`` for a value that does not stack.
+    pos : array.array of int64
+        Per row: its position in that buffer.
+    """
+
+    __slots__ = ("kinds", "bufs", "kind", "pos")
+
+    def __init__(self):
+        self.kinds: dict = {}
+        self.bufs: list = []
+        self.kind = array.array("q")
+        self.pos = array.array("q")
+
+    def append(self, value) -> None:
+        """Add a row holding ``value``."""
+        kind, parts = _parts(value)
+        if kind is None:
+            self.kind.append(-1)
+            self.pos.append(-1)
+            return
+        k = self.kinds.get(kind)
+        if k is None:
+            k = self.kinds[kind] = len(self.bufs)
+            self.bufs.append(_Buffer(kind, parts))
+        self.kind.append(k)
+        self.pos.append(self.bufs[k].push(parts))
+
+    def keep(self, rows: list) -> None:
+        """Keep only ``rows`` (the live rows of a compacted table)."""
+        self.kind = array.array("q", np.frombuffer(self.kind, dtype=np.int64)[rows].tobytes())
+        self.pos = array.array("q", np.frombuffer(self.pos, dtype=np.int64)[rows].tobytes())
+
+    def copy(self) -> "Column":
+        new = Column()
+        new.kinds, new.bufs = dict(self.kinds), [b.copy() for b in self.bufs]
+        new.kind, new.pos = array.array("q", self.kind), array.array("q", self.pos)
+        return new
+
+    def take(self, rows: np.ndarray):
+        """The values of ``rows (k,)`` stacked on a new leading axis (a Gaussian or an array), or None
+        where they are not all of one stackable kind."""
+        kinds = np.frombuffer(self.kind, dtype=np.int64)[rows]
+        if not len(kinds):
+            return None
+        k = int(kinds[0])
+        if k < 0 or (kinds != k).any():
+            return None
+        pos = np.frombuffer(self.pos, dtype=np.int64)[rows]
+        buf = self.bufs[k]
+        arrays = [arr[pos] for arr in buf.arrays]
+        if buf.kind[0] == "a":
+            return arrays[0]
+        return Gaussian(buf.kind[1], arrays[0], arrays[1], arrays[2] if len(arrays) == 3 else None)
