@@ -253,7 +253,7 @@ def chol(a: np.ndarray, what: str = "matrix") -> np.ndarray:
     NumericalError
         If ``a`` is not positive definite.
     """
-    if _many_small(a, a.size // max(a.shape[-1] ** 2, 1)):
+    if a.shape[-1] == 1 or _many_small(a, a.size // max(a.shape[-1] ** 2, 1)):  # (1 x 1: a square root)
         L = _chol_small(a)
         if L is not None:
             return L

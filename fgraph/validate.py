@@ -40,6 +40,19 @@ def real_array(x, what: str, *, allow_nan: bool = False) -> np.ndarray:
     allow_nan : bool
         Let NaN through (used for missing observations); inf is always refused.
     """
+    # (a float array, e.g. a value checked once already and read again, needs no conversion)
+    arr = x if type(x) is np.ndarray and x.dtype == np.float64 else _numeric(x, what)
+    if not allow_nan and sum_is_finite(arr):
+        return arr
+    bad = np.isinf(arr) if allow_nan else ~np.isfinite(arr)
+    if np.any(bad):
+        kind = "inf" if allow_nan else "NaN or inf"
+        raise ParameterError(f"{what}: contains {kind} values")
+    return arr
+
+
+def _numeric(x, what: str) -> np.ndarray:
+    """``x`` as a float array, refusing what is not real and numeric (:func:`real_array`'s types)."""
     try:
         arr = np.asarray(x)
     except Exception as exc:  # ragged lists and the like
@@ -50,14 +63,7 @@ def real_array(x, what: str, *, allow_nan: bool = False) -> np.ndarray:
         raise ParameterError(f"{what}: expected a real array, got complex values")
     if arr.dtype.kind not in "fiub":
         raise ParameterError(f"{what}: expected a real numeric array, got dtype {arr.dtype}")
-    arr = arr.astype(float, copy=False)
-    if not allow_nan and sum_is_finite(arr):
-        return arr
-    bad = np.isinf(arr) if allow_nan else ~np.isfinite(arr)
-    if np.any(bad):
-        kind = "inf" if allow_nan else "NaN or inf"
-        raise ParameterError(f"{what}: contains {kind} values")
-    return arr
+    return arr.astype(float, copy=False)
 
 
 def check_vector(x, what: str, dim: int | None = None) -> np.ndarray:

@@ -337,13 +337,12 @@ class Graph(GraphBuilders):
             self._insert_equality(edge)
             eq = f"{edge_name}.="
             k = self.nodes[eq].degree + 1
-            self.nodes[eq].degree = k
-            self.nodes[eq].interfaces = tuple(f"x{i}" for i in range(1, k + 1))
+            self.nodes[eq].degree = k  # (its interface names follow the degree)
             new = f"{edge_name}#{k}"
             self.edges[new] = Edge(new, edge.dim)
             self._wiring.new_edge(new)
             self._connect(eq, f"x{k}", new)
-            self._wiring.put(eq, self.nodes[eq], self.conn[eq])
+            self._wiring.touch(eq, self.nodes[eq], self.conn[eq])
             self._connect(node, iface, new)
             return
         self._connect(node, iface, edge_name)
@@ -389,7 +388,7 @@ class Graph(GraphBuilders):
         self.conn[eq_name]["x2"] = second
         self.conn[b][ib] = second
         self._wiring.rewire(b, ib, second)
-        self._wiring.put(eq_name, eq, self.conn[eq_name])
+        self._wiring.touch(eq_name, eq, self.conn[eq_name])
         self._set_tail(self.edges[second])
 
     # ------------------------------------------------------------------ queries

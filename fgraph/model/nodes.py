@@ -307,8 +307,23 @@ class Equality(Node):
         super().__init__()
         if degree < 2:
             raise GraphError(f"an equality node needs at least 2 interfaces, got {degree}")
-        self.degree = int(degree)
-        self.interfaces = tuple(f"x{i}" for i in range(1, self.degree + 1))
+        self.interfaces = tuple(f"x{i}" for i in range(1, int(degree) + 1))
+
+    @property
+    def interfaces(self) -> tuple:
+        """``("x1", ..., "xk")`` for degree ``k``; the graph builder grows a node by its ``degree`` alone
+        (an equality node joining ``k`` interfaces grows ``k`` times), so the names are made when read."""
+        got = self.__dict__.get("_interfaces", ())
+        if len(got) != self.degree:
+            got = got[: self.degree] + tuple(f"x{i}" for i in range(len(got) + 1, self.degree + 1))
+            object.__setattr__(self, "_interfaces", got)
+        return got
+
+    @interfaces.setter
+    def interfaces(self, value) -> None:
+        value = tuple(value)
+        object.__setattr__(self, "_interfaces", value)
+        object.__setattr__(self, "degree", len(value))
 
     def factor(self, dims: dict) -> Factor:
         """``x1 - xj = 0`` for every ``j > 1``."""

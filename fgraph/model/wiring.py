@@ -7,8 +7,9 @@ created, the order of ``graph.edges``). Algorithms that read every node (the exa
 :mod:`fgraph.inference.terms`) read a table as one array instead of walking the dictionaries node by node.
 
 Rows are appended as nodes are added, with the nodes' declared parameters stacked in columns
-(:mod:`fgraph.model.columns`); a node whose interfaces change (an equality node that gains one) gets a new
-row and its old one is marked dead (dropped when the tables are next read); a node moved to another edge (the second end of an edge that an
+(:mod:`fgraph.model.columns`); an equality node, which gains an interface on every connection to its
+variable, gets its row when the tables are next read (a row per growth would cost the square of its
+degree); a node given another row (a replacement in a copy) leaves a dead one, dropped then; a node moved to another edge (the second end of an edge that an
 equality node splits) has its row rewritten in place. :meth:`Wiring.valid` checks the tables against the
 graph's: made for its ``nodes`` dictionary (not one a copy of the graph put in its place) and with as many
 nodes and edges; :meth:`fgraph.Graph.wiring` rebuilds them from the dictionaries where they are not.
@@ -124,20 +125,24 @@ class Wiring:
         By ``(type, interfaces)`` (and the node's id for a node with per-section parameters).
     where : dict of str to (Table, int)
         Each node's table and row.
+    stale : dict of str to (Node, dict)
+        Nodes waiting for their row (:meth:`touch`).
     owner : dict
         The ``nodes`` dictionary of the graph the tables describe.
     """
 
-    __slots__ = ("index", "tables", "where", "owner")
+    __slots__ = ("index", "tables", "where", "owner", "stale")
 
     def __init__(self, owner: dict):
         self.index: dict = {}
         self.tables: dict = {}
         self.where: dict = {}
         self.owner = owner
+        self.stale: dict = {}
 
     def copy(self, owner: dict) -> "Wiring":
         """A copy for the graph whose node dictionary is ``owner``."""
+        self.flush()
         new = Wiring(owner)
         new.index = dict(self.index)
         new.tables = {k: t.copy() for k, t in self.tables.items()}
@@ -158,6 +163,19 @@ class Wiring:
             table = self.tables[key] = Table(type(node), node.interfaces)
         index = self.index
         self.where[name] = (table, table.append(name, node, [index[wiring[i]] for i in node.interfaces]))
+
+    def touch(self, name: str, node, wiring: dict) -> None:
+        """Give node ``name`` a row with the edges ``wiring[interface]`` when the tables are next read: for
+        a node that is still growing (an equality node gains an interface on every connection to its
+        variable, so a row per growth would cost the square of its degree). ``wiring`` is read then."""
+        self.stale[name] = (node, wiring)
+
+    def flush(self) -> None:
+        """Rows for the nodes :meth:`touch` left waiting."""
+        if self.stale:
+            for name, (node, wiring) in self.stale.items():
+                self.put(name, node, wiring)
+            self.stale.clear()
 
     def drop(self, name: str) -> None:
         """Mark the row of node ``name`` dead (nothing for a node without one)."""
@@ -187,11 +205,13 @@ class Wiring:
     def valid(self, graph) -> bool:
         """Whether the tables are the graph's: made for its ``nodes`` dictionary (not for a copy of the
         graph that put another in place), with as many nodes and edges."""
+        self.flush()
         return (self.owner is graph.nodes and len(self.where) == len(graph.nodes)
                 and len(self.index) == len(graph.edges))
 
     def live(self) -> list:
         """The tables that have live rows, dead rows dropped first."""
+        self.flush()
         out = []
         for t in self.tables.values():
             t.compact(self.where)

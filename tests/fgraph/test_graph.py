@@ -136,6 +136,7 @@ def test_wiring_tables_follow_equality_nodes_and_copies():
         g.observe("x", [float(k)], [[1.0]], name=f"ox{k}")
         g.observe("y", [float(k)], [[1.0]], name=f"oy{k}")
     g.addition("z", "x", "y", name="sum")
+    assert g.nodes["x.="].interfaces == ("x1", "x2", "x3", "x4", "x5", "x6") == tuple(g.conn["x.="])
     _assert_groups_match(g)
     h = g.copy(nodes={"A": fg.MatMul([[3.0]]), "ox1": fg.Observation([5.0], [[2.0]])})
     _assert_groups_match(h)
