@@ -29,17 +29,18 @@ from fgraph.messages.gaussian import Gaussian
 
 __all__ = ["Column"]
 
+_FORMS = frozenset({"moments", "canonical"})
+
 
 def _parts(value) -> tuple:
     """``(kind, arrays)`` of a parameter value, or ``(None, None)`` for one that does not stack."""
     if type(value) is Gaussian:
-        if value.form not in ("moments", "canonical"):
+        if value.form not in _FORMS:
             return None, None
-        a, B = value.native()
-        a, B, ls = np.asarray(a, float), np.asarray(B, float), value.log_scale
+        a, B = value.native()  # (a message's own arrays; the buffers read them as floats)
+        ls = value.log_scale
         if ls is None:
             return ("g", value.form, a.shape, B.shape, None), (a, B)
-        ls = np.asarray(ls, float)
         return ("g", value.form, a.shape, B.shape, ls.shape), (a, B, ls)
     try:
         arr = np.asarray(value, float)
@@ -58,17 +59,19 @@ class _Buffer:
         self.arrays = [np.empty((4,) + p.shape) for p in parts]
 
     def push(self, parts: tuple) -> int:
-        if self.n == len(self.arrays[0]):
+        n = self.n
+        arrays = self.arrays
+        if n == len(arrays[0]):
             grown = []
-            for arr in self.arrays:
-                new = np.empty((2 * len(arr),) + arr.shape[1:])
-                new[: self.n] = arr
+            for arr in arrays:
+                new = np.empty((2 * n,) + arr.shape[1:])
+                new[:n] = arr
                 grown.append(new)
-            self.arrays = grown
-        for arr, p in zip(self.arrays, parts):
-            arr[self.n] = p
-        self.n += 1
-        return self.n - 1
+            arrays = self.arrays = grown
+        for arr, p in zip(arrays, parts):
+            arr[n] = p
+        self.n = n + 1
+        return n
 
     def copy(self) -> "_Buffer":
         new = _Buffer.__new__(_Buffer)

@@ -277,10 +277,14 @@ class Graph(GraphBuilders):
             node.name = None
             raise
         fresh = []
-        for iface, edge in wiring.items():
-            self.variable(edge)
-            if dims.get(iface) is not None and self.edges[edge].dim is None:
-                self.edges[edge].dim = dims[iface]
+        edges_ = self.edges
+        for iface, edge in wiring.items():  # (the names are checked above: new edges need no more)
+            e = edges_.get(edge)
+            if e is None:
+                e = edges_[edge] = Edge(edge)
+                self._wiring.new_edge(edge)
+            if e.dim is None and dims.get(iface) is not None:
+                e.dim = dims[iface]
                 fresh.append(edge)
         self.nodes[name] = node
         self.conn[name] = {}
@@ -356,11 +360,12 @@ class Graph(GraphBuilders):
         self._set_tail(edge)
 
     def _set_tail(self, edge: Edge) -> None:
-        scores = [_end_score(self.nodes[n], i) for n, i in edge.ends]
-        if len(scores) == 1:
-            edge.tail = 0 if scores[0] >= 1 else -1
+        ends = edge.ends
+        first = _end_score(self.nodes[ends[0][0]], ends[0][1])
+        if len(ends) == 1:
+            edge.tail = 0 if first >= 1 else -1
         else:
-            edge.tail = 0 if scores[0] >= scores[1] else 1
+            edge.tail = 0 if first >= _end_score(self.nodes[ends[1][0]], ends[1][1]) else 1
 
     def _insert_equality(self, edge: Edge) -> None:
         """Turn the full edge ``x`` into ``x -- (x.=) -- x#2`` so that a third interface can join."""
@@ -401,11 +406,11 @@ class Graph(GraphBuilders):
         iface : str
             One of the node's interfaces.
         """
-        edge = self.edges[self.conn[node][iface]]
-        if len(edge.ends) == 1:
+        ends = self.edges[self.conn[node][iface]].ends
+        if len(ends) == 1:
             return None
-        a, b = edge.ends
-        return b if a == (node, iface) else a
+        a = ends[0]
+        return ends[1] if a[1] == iface and a[0] == node else a
 
     def is_forward(self, node: str, iface: str) -> bool:
         """True when the message leaving ``node`` through ``iface`` runs along its edge's direction.

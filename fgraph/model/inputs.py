@@ -54,7 +54,8 @@ def as_square(x: ArrayLike | None, n: int, what: str, *, steps: bool = False) ->
 
     Returns
     -------
-    ndarray of shape (..., n, n), or ``x`` unchanged when it is None or already a matrix.
+    ndarray of shape (..., n, n), or ``x`` unchanged when it is None or already a matrix (read as a float
+    array where it was not an array).
 
     Raises
     ------
@@ -72,7 +73,7 @@ def as_square(x: ArrayLike | None, n: int, what: str, *, steps: bool = False) ->
             raise DimensionError(f"{what}: a 1-D value is a diagonal, expected {n} entries for an edge of "
                                  f"dimension {n}, got shape {arr.shape}")
         return arr[..., :, None] * np.eye(n)
-    return x
+    return x if isinstance(x, np.ndarray) else arr  # (a list read once: not again by the checks that follow)
 
 
 def as_matrix(x: ArrayLike, what: str, *, steps: bool = False) -> ArrayLike:
@@ -114,9 +115,10 @@ def observed_components(value: ArrayLike, cov: ArrayLike | None, precision: Arra
     Returns
     -------
     (value, cov, precision)
-        Unchanged without NaN; otherwise the value with NaN set to zero, ``cov = None`` and the precision
-        ``P_o' R_oo^-1 P_o`` of the observed rows (for a given ``precision`` ``L``, ``R_oo^-1`` is the
-        Schur complement ``L_oo - L_om L_mm^-1 L_mo``: the observed rows' marginal).
+        Unchanged without NaN (the value read as a float array where it was not an array); otherwise the
+        value with NaN set to zero, ``cov = None`` and the precision ``P_o' R_oo^-1 P_o`` of the observed rows
+        (for a given ``precision`` ``L``, ``R_oo^-1`` is the Schur complement ``L_oo - L_om L_mm^-1 L_mo``: the
+        observed rows' marginal).
 
     Raises
     ------
@@ -127,7 +129,7 @@ def observed_components(value: ArrayLike, cov: ArrayLike | None, precision: Arra
     arr = real_array(value, what, allow_nan=True)
     missing = np.isnan(arr)
     if not missing.any():
-        return value, cov, precision
+        return (value if isinstance(value, np.ndarray) else arr), cov, precision
     if cov is None and precision is None:
         raise ParameterError(f"{what}: a clamp cannot have missing (NaN) entries; clamp the observed "
                              f"components alone (a slice of the variable) or give a noise cov=")

@@ -107,13 +107,6 @@ class Table:
             where[n] = (self, r)
 
 
-def _key(node) -> tuple:
-    """A node's table: by type and interfaces, a node with per-section parameters in a table of its own."""
-    if node.per_step:
-        return (type(node), node.interfaces, id(node))
-    return (type(node), node.interfaces)
-
-
 class Wiring:
     """Edge numbers and the node tables of one graph (see the module docstring).
 
@@ -122,7 +115,7 @@ class Wiring:
     index : dict of str to int
         The number of every edge, in the order of creation.
     tables : dict of tuple to Table
-        By ``(type, interfaces)`` (and the node's id for a node with per-section parameters).
+        By ``(type, interfaces)``, a node with per-section parameters in a table of its own (its id third).
     where : dict of str to (Table, int)
         Each node's table and row.
     stale : dict of str to (Node, dict)
@@ -156,13 +149,15 @@ class Wiring:
 
     def put(self, name: str, node, wiring: dict) -> None:
         """Give node ``name`` a row with the edges ``wiring[interface]`` (its old row, if any, dies)."""
-        self.drop(name)
-        key = _key(node)
+        if name in self.where:
+            self.drop(name)
+        ifaces = node.interfaces
+        key = (type(node), ifaces, id(node)) if node.per_step else (type(node), ifaces)
         table = self.tables.get(key)
         if table is None:
-            table = self.tables[key] = Table(type(node), node.interfaces)
+            table = self.tables[key] = Table(type(node), ifaces)
         index = self.index
-        self.where[name] = (table, table.append(name, node, [index[wiring[i]] for i in node.interfaces]))
+        self.where[name] = (table, table.append(name, node, [index[wiring[i]] for i in ifaces]))
 
     def touch(self, name: str, node, wiring: dict) -> None:
         """Give node ``name`` a row with the edges ``wiring[interface]`` when the tables are next read: for
