@@ -141,7 +141,7 @@ def collect(graph: Graph) -> Terms:
                 grp[2].append((prefix, sub_names))
                 grp[3].append(t)
         level = []
-        edge_dims = np.array(dims, dtype=np.intp)
+        edge_dims = np.concatenate(dims) if len(dims) > 1 else dims[0]
         for key, (nodes, chunks, named, tables) in groups.items():
             ifaces = key[1]
             wires = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
@@ -165,7 +165,7 @@ def collect(graph: Graph) -> Terms:
                         rels.append(Relations(w[:, [col[i] for i in block]], tuple(block.values())))
                     for iface, msg in part.gaussians.items():
                         gauss.append((w[:, col[iface]], msg))
-    return _merge(tuple(names), np.array(dims, dtype=np.intp), rels, gauss, index)
+    return _merge(tuple(names), np.concatenate(dims) if len(dims) > 1 else dims[0], rels, gauss, index)
 
 
 class _Paths:
@@ -191,27 +191,29 @@ def _add_edges(g: Graph, prefix: str, rename: dict, names: list, dims: list, ind
         The number (in ``names``) of each of ``g``'s edges by its own number in ``g.wiring()``; None where
         the two agree (the outer graph).
     """
-    edge_dims = list(map(_DIM, g.edges.values()))
-    if not index and not prefix:  # the outer graph: numbered as its wiring numbers them
-        if None in edge_dims:
-            raise ScheduleError(f"edge {list(g.edges)[edge_dims.index(None)]!r} has no dimension: connect a "
-                                f"node that fixes it")
-        names.extend(g.edges)
-        dims.extend(edge_dims)
-        index.update(g.wiring().index)
-        return None
-    keys = [rename.get(e, prefix + e) for e in g.edges] if prefix else list(g.edges)
-    if not index:
+    try:
+        edge_dims = np.fromiter(map(_DIM, g.edges.values()), dtype=np.intp, count=len(g.edges))
+    except TypeError:  # (None: an edge without a dimension, -1 here)
+        edge_dims = np.array([-1 if d is None else d for d in map(_DIM, g.edges.values())], dtype=np.intp)
+    outer = not index and not prefix  # (the outer graph: numbered as its wiring numbers them)
+    keys = list(g.edges) if outer or not prefix else [rename.get(e, prefix + e) for e in g.edges]
+    if outer or not index:
         fresh, new_dims = keys, edge_dims
     else:
         known = list(map(index.__contains__, keys))
         fresh = [k for k, old in zip(keys, known) if not old]
-        new_dims = [n for n, old in zip(edge_dims, known) if not old]
-    if None in new_dims:
-        raise ScheduleError(f"edge {fresh[new_dims.index(None)]!r} has no dimension: connect a node that fixes it")
+        new_dims = edge_dims[~np.array(known, dtype=bool)]
+    if len(new_dims) and new_dims.min() < 0:
+        raise ScheduleError(f"edge {fresh[int(np.argmin(new_dims))]!r} has no dimension: connect a node that "
+                            f"fixes it")
+    if outer:
+        names.extend(keys)
+        dims.append(edge_dims)
+        index.update(g.wiring().index)
+        return None
     start = len(names)
     names.extend(fresh)
-    dims.extend(new_dims)
+    dims.append(new_dims)
     index.update(zip(fresh, range(start, start + len(fresh))))
     return np.array(list(map(index.__getitem__, keys)), dtype=np.intp)
 
