@@ -155,7 +155,7 @@ class Graph(GraphBuilders):
         new.conn = {n: dict(w) for n, w in self.conn.items()}
         new.edges = {k: Edge(e.name, e.dim, list(e.ends), e.tail) for k, e in self.edges.items()}
         new._parent, new._counters = dict(self._parent), dict(self._counters)
-        new._wiring = self._wiring.copy(new.nodes)
+        new._wiring = self.wiring().copy(new.nodes)  # (checked: this graph may be a copy with other nodes)
         for n, node in nodes.items():
             new._wiring.put(n, node, new.conn[n])
         return new

@@ -148,6 +148,11 @@ def test_wiring_tables_follow_equality_nodes_and_copies():
     c = copy.copy(g)
     c.nodes = {**g.nodes, "A": fg.MatMul([[4.0]])}
     _assert_groups_match(c)
+    d = copy.copy(g)  # ... and so is a copy of one such copy
+    d.nodes = {**g.nodes, "A": fg.MatMul([[5.0]])}
+    e = d.copy()
+    assert e.nodes["A"] is d.nodes["A"]
+    _assert_groups_match(e)
 
 
 def test_wiring_columns_stack_the_nodes_parameters():
