@@ -8,8 +8,10 @@ created, the order of ``graph.edges``). Algorithms that read every node (the exa
 
 Rows are appended as nodes are added, with the nodes' declared parameters stacked in columns
 (:mod:`fgraph.model.columns`); an equality node, which gains an interface on every connection to its
-variable, gets its row when the tables are next read (a row per growth would cost the square of its
-degree); a node given another row (a replacement in a copy) leaves a dead one, dropped then; a node moved to another edge (the second end of an edge that an
+variable, gets a new row per growth while it is small and its old row is marked dead, and once it has more
+than :data:`GROW_NOW` interfaces gets its row when the tables are next read (a row per growth would cost
+the square of its degree); dead rows (also those of replacements in a copy) are dropped when the tables are
+next read; a node moved to another edge (the second end of an edge that an
 equality node splits) has its row rewritten in place. :meth:`Wiring.valid` checks the tables against the
 graph's: made for its ``nodes`` dictionary (not one a copy of the graph put in its place) and with as many
 nodes and edges; :meth:`fgraph.Graph.wiring` rebuilds them from the dictionaries where they are not.
@@ -36,7 +38,7 @@ import numpy as np
 
 from fgraph.model.columns import Column
 
-__all__ = ["Wiring", "Table"]
+__all__ = ["Wiring", "Table", "GROW_NOW"]
 
 class Table:
     """The nodes of one type and one interface tuple: their names, objects and edge numbers.
@@ -107,6 +109,11 @@ class Table:
             where[n] = (self, r)
 
 
+#: An equality node gets a new row as it grows while it has at most this many interfaces (see
+#: :meth:`Wiring.grow`).
+GROW_NOW = 8
+
+
 class Wiring:
     """Edge numbers and the node tables of one graph (see the module docstring).
 
@@ -164,6 +171,15 @@ class Wiring:
         a node that is still growing (an equality node gains an interface on every connection to its
         variable, so a row per growth would cost the square of its degree). ``wiring`` is read then."""
         self.stale[name] = (node, wiring)
+
+    def grow(self, name: str, node, wiring: dict) -> None:
+        """Node ``name`` gained an interface: a new row now while it has at most :data:`GROW_NOW`
+        interfaces, else when the tables are next read (:meth:`touch`), so that a node that keeps growing
+        costs a row per growth only while rows are short."""
+        if len(wiring) <= GROW_NOW:
+            self.put(name, node, wiring)
+        else:
+            self.touch(name, node, wiring)
 
     def flush(self) -> None:
         """Rows for the nodes :meth:`touch` left waiting."""

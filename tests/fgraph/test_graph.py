@@ -8,6 +8,7 @@ import pytest
 
 import fgraph as fg
 from fgraph.messages.gaussian import Gaussian
+from fgraph.model.wiring import GROW_NOW
 from tests.dense import DenseModel
 
 
@@ -136,6 +137,10 @@ def test_wiring_tables_follow_equality_nodes_and_copies():
         g.observe("x", [float(k)], [[1.0]], name=f"ox{k}")
         g.observe("y", [float(k)], [[1.0]], name=f"oy{k}")
     g.addition("z", "x", "y", name="sum")
+    g.source("w", [0.0], [[1.0]], name="pw")
+    for k in range(12):  # an equality node that outgrows GROW_NOW
+        g.observe("w", [float(k)], [[1.0]], name=f"ow{k}")
+    assert g.nodes["w.="].degree == 13 > GROW_NOW
     assert g.nodes["x.="].interfaces == ("x1", "x2", "x3", "x4", "x5", "x6") == tuple(g.conn["x.="])
     _assert_groups_match(g)
     h = g.copy(nodes={"A": fg.MatMul([[3.0]]), "ox1": fg.Observation([5.0], [[2.0]])})
