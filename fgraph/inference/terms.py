@@ -128,42 +128,31 @@ def collect(graph: Graph) -> Terms:
     while level:
         groups: dict = {}  # (type, interfaces[, node]) -> (nodes, their edges (k, q) in chunks, their paths)
         for g, prefix, rename in level:
-            _add_edges(g, prefix, rename, names, dims, index)
-            by_type: dict = {}
-            for nname, node in g.nodes.items():
-                got = by_type.get(type(node))
-                if got is None:
-                    by_type[type(node)] = ([nname], [node])
-                else:
-                    got[0].append(nname)
-                    got[1].append(node)
-            for cls, (nnames, nodes) in by_type.items():
-                for key, sub_names, sub_nodes in _by_interfaces(cls, nnames, nodes):
-                    ifaces = key[1]
-                    ends = map(g.conn.__getitem__, sub_names)
-                    if len(ifaces) <= 1:
-                        flat = list(map(operator.itemgetter(ifaces[0]), ends)) if ifaces else []
-                    else:
-                        flat = list(itertools.chain.from_iterable(map(operator.itemgetter(*ifaces), ends)))
-                    if prefix:
-                        flat = [rename.get(e, prefix + e) for e in flat]
-                    wires = np.array(list(map(index.__getitem__, flat)), dtype=np.intp)
-                    grp = groups.get(key)
-                    if grp is None:
-                        grp = groups[key] = ([], [], [])
-                    grp[0].extend(sub_nodes)
-                    grp[1].append(wires.reshape(len(sub_nodes), len(ifaces)))
-                    grp[2].extend([prefix + n for n in sub_names] if prefix else sub_names)
+            tables = g.wiring().live()
+            local = _add_edges(g, prefix, rename, names, dims, index)
+            for t in tables:
+                sub_names, sub_nodes, wires = t.read()
+                key = (t.cls, t.interfaces, id(sub_nodes[0])) if sub_nodes[0].per_step else (t.cls, t.interfaces)
+                grp = groups.get(key)
+                if grp is None:
+                    grp = groups[key] = ([], [], [], [])
+                grp[0].extend(sub_nodes)
+                grp[1].append(wires if local is None else local[wires])
+                grp[2].append((prefix, sub_names))
+                grp[3].append(t)
         level = []
-        edge_dims = np.array(dims, dtype=np.intp)
-        for key, (nodes, chunks, paths) in groups.items():
+        edge_dims = np.concatenate(dims) if len(dims) > 1 else dims[0]
+        for key, (nodes, chunks, named, tables) in groups.items():
             ifaces = key[1]
             wires = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
+            paths = _Paths(named)
             for sel in _same_rows(edge_dims[wires]):
                 part_nodes = nodes if len(sel) == len(nodes) else [nodes[j] for j in sel.tolist()]
                 part_wires = wires[sel]
                 gdims = dict(zip(ifaces, edge_dims[part_wires[0]].tolist()))
-                fac = _group_factor(part_nodes, gdims)
+                # (the parameters stacked in the table, where the group is one table's)
+                cols = tables[0].columns if len(tables) == 1 else None
+                fac = _group_factor(part_nodes, gdims, cols and (lambda attr, c=cols, s=sel: c[attr].take(s)))
                 if fac is None:  # composites meaning their inside graphs
                     for j, node in zip(sel.tolist(), part_nodes):
                         level.append((inside(node), paths[j] + "/",
@@ -176,55 +165,57 @@ def collect(graph: Graph) -> Terms:
                         rels.append(Relations(w[:, [col[i] for i in block]], tuple(block.values())))
                     for iface, msg in part.gaussians.items():
                         gauss.append((w[:, col[iface]], msg))
-    return _merge(tuple(names), np.array(dims, dtype=np.intp), rels, gauss, index)
+    return _merge(tuple(names), np.concatenate(dims) if len(dims) > 1 else dims[0], rels, gauss, index)
 
 
-def _by_interfaces(cls, nnames: list, nodes: list) -> list:
-    """Nodes of one type split by their interfaces (an equality node's depend on its degree), each node
-    with per-section parameters on its own: ``[((type, interfaces[, node id]), names, nodes)]``."""
-    ifs = list(map(_INTERFACES, nodes))
-    if not any(map(_PER_STEP, nodes)):
-        if ifs.count(ifs[0]) == len(ifs):
-            return [((cls, ifs[0]), nnames, nodes)]
-        # (equality nodes: by their number of interfaces first, vectorised, then checked equal)
-        lens = np.fromiter(map(len, ifs), dtype=np.intp, count=len(ifs))
-        parts = [np.flatnonzero(lens == m).tolist() for m in np.unique(lens).tolist()]
-        subs = [[ifs[j] for j in pos] for pos in parts]
-        if all(sub.count(sub[0]) == len(sub) for sub in subs):
-            return [((cls, sub[0]), [nnames[j] for j in pos], [nodes[j] for j in pos])
-                    for pos, sub in zip(parts, subs)]
-    out: dict = {}
-    for nname, node, i in zip(nnames, nodes, ifs):
-        key = (cls, i, id(node)) if node.per_step else (cls, i)
-        got = out.get(key)
-        if got is None:
-            out[key] = ([nname], [node])
-        else:
-            got[0].append(nname)
-            got[1].append(node)
-    return [(key, a, b) for key, (a, b) in out.items()]
+class _Paths:
+    """The paths (``prefix + name``) of a group's nodes, from its chunks ``[(prefix, names)]``, made when read."""
+
+    __slots__ = ("named", "_flat")
+
+    def __init__(self, named: list):
+        self.named, self._flat = named, None
+
+    def __getitem__(self, j: int) -> str:
+        if self._flat is None:
+            self._flat = [p + n if p else n for p, names in self.named for n in names]
+        return self._flat[j]
 
 
-_INTERFACES, _PER_STEP = operator.attrgetter("interfaces"), operator.attrgetter("per_step")
+def _add_edges(g: Graph, prefix: str, rename: dict, names: list, dims: list, index: dict):
+    """Number the edges of ``g`` not numbered yet (an inside graph's terminal edges are its composite's).
 
-
-def _add_edges(g: Graph, prefix: str, rename: dict, names: list, dims: list, index: dict) -> None:
-    """Number the edges of ``g`` not numbered yet (an inside graph's terminal edges are its composite's)."""
-    if prefix:
-        keys = [rename.get(e, prefix + e) for e in g.edges]
-        fresh = [(k, e.dim) for k, e in zip(keys, g.edges.values()) if k not in index]
-        keys, new_dims = [k for k, _ in fresh], [n for _, n in fresh]
-    elif index:
-        keys = [e for e in g.edges if e not in index]
-        new_dims = [g.edges[e].dim for e in keys]
+    Returns
+    -------
+    ndarray of int, shape (E_g,), or None
+        The number (in ``names``) of each of ``g``'s edges by its own number in ``g.wiring()``; None where
+        the two agree (the outer graph).
+    """
+    try:
+        edge_dims = np.fromiter(map(_DIM, g.edges.values()), dtype=np.intp, count=len(g.edges))
+    except TypeError:  # (None: an edge without a dimension, -1 here)
+        edge_dims = np.array([-1 if d is None else d for d in map(_DIM, g.edges.values())], dtype=np.intp)
+    outer = not index and not prefix  # (the outer graph: numbered as its wiring numbers them)
+    keys = list(g.edges) if outer or not prefix else [rename.get(e, prefix + e) for e in g.edges]
+    if outer or not index:
+        fresh, new_dims = keys, edge_dims
     else:
-        keys, new_dims = list(g.edges), [e.dim for e in g.edges.values()]
-    if None in new_dims:
-        raise ScheduleError(f"edge {keys[new_dims.index(None)]!r} has no dimension: connect a node that fixes it")
+        known = list(map(index.__contains__, keys))
+        fresh = [k for k, old in zip(keys, known) if not old]
+        new_dims = edge_dims[~np.array(known, dtype=bool)]
+    if len(new_dims) and new_dims.min() < 0:
+        raise ScheduleError(f"edge {fresh[int(np.argmin(new_dims))]!r} has no dimension: connect a node that "
+                            f"fixes it")
+    if outer:
+        names.extend(keys)
+        dims.append(edge_dims)
+        index.update(g.wiring().index)
+        return None
     start = len(names)
-    names.extend(keys)
-    dims.extend(new_dims)
-    index.update(zip(keys, range(start, start + len(keys))))
+    names.extend(fresh)
+    dims.append(new_dims)
+    index.update(zip(fresh, range(start, start + len(fresh))))
+    return np.array(list(map(index.__getitem__, keys)), dtype=np.intp)
 
 
 def _same_rows(a: np.ndarray) -> list:
@@ -248,16 +239,17 @@ def _param_key(node) -> object:
     return tuple(out)
 
 
-def _group_factor(nodes: list, dims: dict):
+def _group_factor(nodes: list, dims: dict, take=None):
     """The function of ``k`` like nodes as ``[(Factor with leading axis over nodes, node positions)]``,
-    or None for composites that mean their inside graphs."""
+    or None for composites that mean their inside graphs; ``take(attr)``, where given, is the nodes'
+    parameter ``attr`` stacked (:meth:`fgraph.model.columns.Column.take`) or None."""
     first = checked_factor(nodes[0], dims)
     if first is None:
         return None
     k = len(nodes)
     if k == 1:
         return [(_leading(first, 1), [0])]
-    stacked = _stacked(nodes)
+    stacked = _stacked(nodes, take)
     if stacked is None:  # parameters of different shapes or forms: by their shapes
         by: dict = {}
         for j, n in enumerate(nodes):
@@ -279,17 +271,22 @@ def _group_factor(nodes: list, dims: dict):
                                            for j, n in enumerate(nodes[1:], 1)]
 
 
+_DIM = operator.attrgetter("dim")
 _FORM, _LOG_SCALE = operator.attrgetter("form"), operator.attrgetter("log_scale")
 #: The native parameters of each form that node parameters take (read without conversion).
 _NATIVE = {"moments": (operator.attrgetter("mean"), operator.attrgetter("cov")),
            "canonical": (operator.attrgetter("xi"), operator.attrgetter("precision"))}
 
 
-def _stacked(nodes: list):
+def _stacked(nodes: list, take=None):
     """A copy of the first node whose declared parameters are all nodes', stacked on a new leading axis, or
-    None where they differ in shape or form."""
+    None where they differ in shape or form; ``take`` as in :func:`_group_factor`."""
     rep = copy.copy(nodes[0])
     for attr, _ in type(rep).params:
+        value = None if take is None else take(attr)
+        if value is not None:
+            object.__setattr__(rep, attr, value)
+            continue
         vals = [getattr(n, attr) for n in nodes]
         try:
             if isinstance(vals[0], Gaussian):

@@ -37,6 +37,7 @@ from fgraph.model import display
 from fgraph.model.builders import GraphBuilders, _checked_dim
 from fgraph.model.composites import Composite
 from fgraph.model.nodes import Equality, Node
+from fgraph.model.wiring import Wiring
 
 __all__ = ["Graph", "Edge", "inside", "interface_dims"]
 
@@ -110,6 +111,26 @@ class Graph(GraphBuilders):
         self._counters: dict[str, int] = {}
         self._parent: dict[str, str] = {}  # union-find over nodes, to know about cycles while building
         self._cycle_edge: str | None = None
+        self._wiring = Wiring(self.nodes)
+
+    def wiring(self) -> Wiring:
+        """The wiring as arrays, one table of edge numbers per node type (:mod:`fgraph.model.wiring`),
+        checked against the graph's dictionaries (rebuilt from them where they disagree)."""
+        if not self._wiring.valid(self):
+            self._wiring = Wiring.of(self)
+        return self._wiring
+
+    def node_groups(self) -> list:
+        """The nodes by type and interfaces, with the edge numbers on their interfaces.
+
+        Returns
+        -------
+        list of (type, tuple of str, list of str, list of Node, ndarray of int)
+            ``(type, interfaces, names, nodes, wires)`` for each group of ``k`` nodes, ``wires`` of shape
+            ``(k, q)`` holding the number of the edge on each of the ``q`` interfaces: its position in
+            :attr:`edges` (:meth:`wiring` numbers them).
+        """
+        return [(t.cls, t.interfaces, *t.read()) for t in self.wiring().live()]
 
     def copy(self, nodes: dict | None = None) -> "Graph":
         """A copy of the graph with its own edges and wiring, sharing the node objects.
@@ -134,6 +155,9 @@ class Graph(GraphBuilders):
         new.conn = {n: dict(w) for n, w in self.conn.items()}
         new.edges = {k: Edge(e.name, e.dim, list(e.ends), e.tail) for k, e in self.edges.items()}
         new._parent, new._counters = dict(self._parent), dict(self._counters)
+        new._wiring = self.wiring().copy(new.nodes)  # (checked: this graph may be a copy with other nodes)
+        for n, node in nodes.items():
+            new._wiring.put(n, node, new.conn[n])
         return new
 
     # ------------------------------------------------------------------ building
@@ -168,6 +192,7 @@ class Graph(GraphBuilders):
         edge = self.edges.get(name)
         if edge is None:
             self.edges[name] = Edge(name, dim)
+            self._wiring.new_edge(name)
         elif dim is not None and edge.dim is not None and edge.dim != dim:
             raise DimensionError(f"edge {name!r} has dimension {edge.dim}, cannot redeclare it with {dim}")
         elif dim is not None and edge.dim is None:
@@ -252,16 +277,21 @@ class Graph(GraphBuilders):
             node.name = None
             raise
         fresh = []
-        for iface, edge in wiring.items():
-            self.variable(edge)
-            if dims.get(iface) is not None and self.edges[edge].dim is None:
-                self.edges[edge].dim = dims[iface]
+        edges_ = self.edges
+        for iface, edge in wiring.items():  # (the names are checked above: new edges need no more)
+            e = edges_.get(edge)
+            if e is None:
+                e = edges_[edge] = Edge(edge)
+                self._wiring.new_edge(edge)
+            if e.dim is None and dims.get(iface) is not None:
+                e.dim = dims[iface]
                 fresh.append(edge)
         self.nodes[name] = node
         self.conn[name] = {}
         self._parent[name] = name
         for iface in ifaces:
             self._attach(name, iface, wiring[iface])
+        self._wiring.put(name, node, self.conn[name])
         self._propagate_dims(fresh)
         self.version += 1
         return name
@@ -311,11 +341,12 @@ class Graph(GraphBuilders):
             self._insert_equality(edge)
             eq = f"{edge_name}.="
             k = self.nodes[eq].degree + 1
-            self.nodes[eq].degree = k
-            self.nodes[eq].interfaces = tuple(f"x{i}" for i in range(1, k + 1))
+            self.nodes[eq].degree = k  # (its interface names follow the degree)
             new = f"{edge_name}#{k}"
             self.edges[new] = Edge(new, edge.dim)
+            self._wiring.new_edge(new)
             self._connect(eq, f"x{k}", new)
+            self._wiring.grow(eq, self.nodes[eq], self.conn[eq])
             self._connect(node, iface, new)
             return
         self._connect(node, iface, edge_name)
@@ -329,11 +360,12 @@ class Graph(GraphBuilders):
         self._set_tail(edge)
 
     def _set_tail(self, edge: Edge) -> None:
-        scores = [_end_score(self.nodes[n], i) for n, i in edge.ends]
-        if len(scores) == 1:
-            edge.tail = 0 if scores[0] >= 1 else -1
+        ends = edge.ends
+        first = _end_score(self.nodes[ends[0][0]], ends[0][1])
+        if len(ends) == 1:
+            edge.tail = 0 if first >= 1 else -1
         else:
-            edge.tail = 0 if scores[0] >= scores[1] else 1
+            edge.tail = 0 if first >= _end_score(self.nodes[ends[1][0]], ends[1][1]) else 1
 
     def _insert_equality(self, edge: Edge) -> None:
         """Turn the full edge ``x`` into ``x -- (x.=) -- x#2`` so that a third interface can join."""
@@ -351,6 +383,7 @@ class Graph(GraphBuilders):
         self._union(eq_name, a, edge.name)
         second = f"{edge.name}#2"
         self.edges[second] = Edge(second, edge.dim)
+        self._wiring.new_edge(second)
         edge.ends = [(a, ia)]
         self.conn[eq_name]["x1"] = edge.name
         edge.ends.append((eq_name, "x1"))
@@ -359,6 +392,8 @@ class Graph(GraphBuilders):
         self.edges[second].ends = [(eq_name, "x2"), (b, ib)]
         self.conn[eq_name]["x2"] = second
         self.conn[b][ib] = second
+        self._wiring.rewire(b, ib, second)
+        self._wiring.put(eq_name, eq, self.conn[eq_name])
         self._set_tail(self.edges[second])
 
     # ------------------------------------------------------------------ queries
@@ -371,11 +406,11 @@ class Graph(GraphBuilders):
         iface : str
             One of the node's interfaces.
         """
-        edge = self.edges[self.conn[node][iface]]
-        if len(edge.ends) == 1:
+        ends = self.edges[self.conn[node][iface]].ends
+        if len(ends) == 1:
             return None
-        a, b = edge.ends
-        return b if a == (node, iface) else a
+        a = ends[0]
+        return ends[1] if a[1] == iface and a[0] == node else a
 
     def is_forward(self, node: str, iface: str) -> bool:
         """True when the message leaving ``node`` through ``iface`` runs along its edge's direction.

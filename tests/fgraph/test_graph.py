@@ -1,10 +1,14 @@
 """The graph builder: edges, dimensions, automatic equality nodes, directions, flattening, networkx view."""
 
+import copy
+
 import networkx as nx
 import numpy as np
 import pytest
 
 import fgraph as fg
+from fgraph.messages.gaussian import Gaussian
+from fgraph.model.wiring import GROW_NOW
 from tests.dense import DenseModel
 
 
@@ -102,3 +106,81 @@ def test_copy_has_its_own_wiring_and_takes_replacement_nodes():
         g.copy(nodes={"prior": fg.Addition()})
     with pytest.raises(fg.GraphError, match="in place of node 'B'"):
         g.copy(nodes={"B": fg.MatMul([[1.0]])})
+
+
+def _groups_from_dicts(g):
+    """The node groups read from the graph's dictionaries, the independent reference for the tables."""
+    number = {e: k for k, e in enumerate(g.edges)}
+    out = {}
+    for name, node in g.nodes.items():
+        out.setdefault((type(node), node.interfaces), []).append(
+            (name, node, [number[g.conn[name][i]] for i in node.interfaces]))
+    return out
+
+
+def _assert_groups_match(g):
+    ref = _groups_from_dicts(g)
+    got = g.node_groups()
+    assert sum(len(names) for _, _, names, _, _ in got) == len(g.nodes)
+    for cls, ifaces, names, nodes, wires in got:
+        assert wires.shape == (len(names), len(ifaces))
+        rows = {n: (o, w) for n, o, w in ref[(cls, ifaces)]}
+        for name, node, row in zip(names, nodes, wires.tolist()):
+            assert rows[name][0] is node and rows[name][1] == row
+
+
+def test_wiring_tables_follow_equality_nodes_and_copies():
+    g = fg.Graph()
+    g.source("x", [0.0], [[1.0]], name="prior")
+    g.matmul([[2.0]], "y", "x", name="A")
+    for k in range(3):  # x gains an equality node that grows, y one of its own
+        g.observe("x", [float(k)], [[1.0]], name=f"ox{k}")
+        g.observe("y", [float(k)], [[1.0]], name=f"oy{k}")
+    g.addition("z", "x", "y", name="sum")
+    g.source("w", [0.0], [[1.0]], name="pw")
+    for k in range(12):  # an equality node that outgrows GROW_NOW
+        g.observe("w", [float(k)], [[1.0]], name=f"ow{k}")
+    assert g.nodes["w.="].degree == 13 > GROW_NOW
+    assert g.nodes["x.="].interfaces == ("x1", "x2", "x3", "x4", "x5", "x6") == tuple(g.conn["x.="])
+    _assert_groups_match(g)
+    h = g.copy(nodes={"A": fg.MatMul([[3.0]]), "ox1": fg.Observation([5.0], [[2.0]])})
+    _assert_groups_match(h)
+    _assert_groups_match(g)  # the original keeps its own tables
+    h.observe("z", [0.0], [[1.0]], name="oz")
+    _assert_groups_match(h)
+    assert "oz" not in g.nodes and len(g.node_groups()) == len(_groups_from_dicts(g))
+    # a shallow copy that puts another node dictionary in place is read from its dictionaries
+    c = copy.copy(g)
+    c.nodes = {**g.nodes, "A": fg.MatMul([[4.0]])}
+    _assert_groups_match(c)
+    d = copy.copy(g)  # ... and so is a copy of one such copy
+    d.nodes = {**g.nodes, "A": fg.MatMul([[5.0]])}
+    e = d.copy()
+    assert e.nodes["A"] is d.nodes["A"]
+    _assert_groups_match(e)
+
+
+def test_wiring_columns_stack_the_nodes_parameters():
+    g = fg.Graph()
+    g.source("x", [0.0, 1.0], np.eye(2), name="prior")
+    g.vague("v", 2, name="flat")  # canonical form: a kind of its own
+    for k in range(3):
+        g.observe("x", [float(k), 1.0], (k + 1) * np.eye(2), name=f"o{k}")
+        g.matmul(np.full((1, 2), k + 1.0), f"y{k}", "x", name=f"A{k}")
+    g.observe("y0", [2.0], [[1.0]], name="o1d")  # another shape among the observations
+    h = g.copy(nodes={"o1": fg.Observation([7.0, 7.0], 2.0)})
+    for graph in (g, h):
+        for table in graph.wiring().live():
+            for attr, col in table.columns.items():
+                vals = [getattr(n, attr) for n in table.nodes]
+                kinds = {(type(v), v.form, v.native()[0].shape) if isinstance(v, Gaussian) else np.shape(v)
+                         for v in vals}
+                got = col.take(np.arange(len(vals)))
+                assert (got is None) == (len(kinds) > 1)
+                for j in range(len(vals) if got is not None else 0):
+                    if isinstance(got, Gaussian):
+                        a, B = got.native()
+                        np.testing.assert_array_equal(a[j], vals[j].native()[0])
+                        np.testing.assert_array_equal(B[j], vals[j].native()[1])
+                    else:
+                        np.testing.assert_array_equal(got[j], vals[j])
