@@ -152,7 +152,8 @@ def collect(graph: Graph) -> Terms:
                 gdims = dict(zip(ifaces, edge_dims[part_wires[0]].tolist()))
                 # (the parameters stacked in the table, where the group is one table's)
                 cols = tables[0].columns if len(tables) == 1 else None
-                fac = _group_factor(part_nodes, gdims, cols and (lambda attr, c=cols, s=sel: c[attr].take(s)))
+                fac = _group_factor(part_nodes, gdims, cols and (
+                    lambda attr, c=cols, s=sel, ns=part_nodes: c[attr].take(s, [getattr(n, attr, None) for n in ns])))
                 if fac is None:  # composites meaning their inside graphs
                     for j, node in zip(sel.tolist(), part_nodes):
                         level.append((inside(node), paths[j] + "/",

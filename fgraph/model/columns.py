@@ -5,8 +5,9 @@ of one kind (a Gaussian of one form and shape, or an array of one shape) go into
 doubling, so that reading a group of nodes' parameters stacked on a leading axis is one fancy index per
 array instead of a walk over the nodes. Values of no stackable kind are marked and read node by node.
 
-Nodes are taken as they are when added: a parameter reassigned on a node in a graph is not seen here (the
-exact method checks the stacked function against its first and last node's own, as before).
+Each row also keeps the value object it stacked, and :meth:`Column.take` given the rows' nodes checks that
+every node still holds that object: a parameter reassigned on a node after it joined the graph makes the
+group's stacked values void (the caller reads the nodes one by one), never stale.
 
 Examples
 --------
@@ -90,16 +91,18 @@ class Column:
         Per row: its position in that buffer.
     """
 
-    __slots__ = ("kinds", "bufs", "kind", "pos")
+    __slots__ = ("kinds", "bufs", "kind", "pos", "refs")
 
     def __init__(self):
         self.kinds: dict = {}
         self.bufs: list = []
         self.kind = array.array("q")
         self.pos = array.array("q")
+        self.refs: list = []  # per row, the value object stacked
 
     def append(self, value) -> None:
         """Add a row holding ``value``."""
+        self.refs.append(value)
         kind, parts = _parts(value)
         if kind is None:
             self.kind.append(-1)
@@ -116,19 +119,26 @@ class Column:
         """Keep only ``rows`` (the live rows of a compacted table)."""
         self.kind = array.array("q", np.frombuffer(self.kind, dtype=np.int64)[rows].tobytes())
         self.pos = array.array("q", np.frombuffer(self.pos, dtype=np.int64)[rows].tobytes())
+        self.refs = [self.refs[r] for r in rows]
 
     def copy(self) -> "Column":
         new = Column()
         new.kinds, new.bufs = dict(self.kinds), [b.copy() for b in self.bufs]
         new.kind, new.pos = array.array("q", self.kind), array.array("q", self.pos)
+        new.refs = list(self.refs)
         return new
 
-    def take(self, rows: np.ndarray):
+    def take(self, rows: np.ndarray, current=None):
         """The values of ``rows (k,)`` stacked on a new leading axis (a Gaussian or an array), or None
-        where they are not all of one stackable kind."""
+        where they are not all of one stackable kind, or where ``current`` (the rows' values now, in the
+        order of ``rows``) holds another object than the one stacked for a row."""
         kinds = np.frombuffer(self.kind, dtype=np.int64)[rows]
         if not len(kinds):
             return None
+        if current is not None:
+            refs = self.refs
+            if any(v is not refs[r] for v, r in zip(current, rows.tolist())):
+                return None
         k = int(kinds[0])
         if k < 0 or (kinds != k).any():
             return None

@@ -199,3 +199,26 @@ def test_a_loop_of_copies_is_one_variable():
     for e in ("x", "y", "z", "x1", "y1"):
         np.testing.assert_allclose(post.marginal(e).mean, [2.0])
         np.testing.assert_allclose(post.marginal(e).cov, [[0.5]])
+
+
+def test_a_parameter_reassigned_after_the_node_joined_the_graph_reaches_the_exact_method():
+    """The graph stacks its nodes' parameters as they are added; an observation whose message is then
+    replaced gives the exact method the new value (the stacked ones are void for that group), as message
+    passing and a graph built with the new value do."""
+    def build(values):
+        g = fg.Graph("repeated sensor")
+        g.source("x", [0.0, 0.0], np.eye(2), name="prior")
+        for i, v in enumerate(values):
+            g.observe("x", [v, -v], 0.5 * np.eye(2), name=f"o{i}")
+        return g
+
+    values = [0.1, 0.2, 0.3, 0.4, 0.5]
+    g = build(values)
+    before = fg.infer(g, ["x"], method="exact").marginal("x").mean
+    g.nodes["o2"].message = fg.Gaussian.moments([3.0, -3.0], 0.5 * np.eye(2))
+    values[2] = 3.0
+    ref = fg.infer(build(values), ["x"], method="exact").marginal("x").mean
+    got = fg.infer(g, ["x"], method="exact").marginal("x").mean
+    assert np.abs(ref - before).max() > 0.1
+    np.testing.assert_allclose(got, ref, rtol=1e-12)
+    np.testing.assert_allclose(fg.infer(g, ["x"]).marginal("x").mean, ref, rtol=1e-12)
