@@ -680,16 +680,33 @@ def test_a_scan_that_misses_over_the_whole_chain_runs_in_short_blocks_before_it_
     assert np.max(np.abs(fwd.cov - ref["predicted_covs"])) < 1e-8 * max(1.0, np.max(ref["predicted_covs"]))
 
 
-@pytest.mark.parametrize("batch", [(64,), (8, 8)], ids=["64", "8x8"])
+def _shared_model_chain(T: int, problems: int):
+    """``problems`` observation sequences through one model: batched means, covariances shared."""
+    rng = np.random.default_rng(9)
+    sec = fg.Graph("shared model")
+    sec.measurement([[1.0, 0.0]], "xm", "x", "yb", name="meas")
+    sec.observe("yb", fg.per_step(rng.standard_normal((T, problems, 1))), [[0.3]], name="y")
+    sec.matmul([[0.95, 0.1], [-0.1, 0.9]], "xa", "xm", name="A")
+    sec.source("w", np.zeros(2), 0.05 * np.eye(2), name="w")
+    sec.addition("x_next", "xa", "w", name="plus")
+    head = fg.Graph("prior")
+    head.source("x", [0.0, 0.0], np.eye(2), name="x0")
+    return fg.Chain(sec, T, carry=("x", "x_next"), head=head)
+
+
+@pytest.mark.parametrize("batch", [(64,), (8, 8), "shared"], ids=["64", "8x8", "64 through one model"])
 def test_the_check_of_a_long_batched_chain_reads_every_kth_section_bounding_its_work(batch):
     """600 sections of 64 problems each: the check looks at ``CHECK_STEPS`` (section, problem) pairs at
-    most, here ``MIN_STEPS`` = 16 sections (every 38th), whatever the batch's axes. A disturbed message
-    into a checked section is reported; one between them is not seen (the check samples; it does not
-    bound the error of unchecked sections)."""
+    most, here ``MIN_STEPS`` = 16 sections (every 38th), whatever the batch's axes and whether the
+    covariances carry them. A disturbed message into a checked section is reported; one between them is
+    not seen (the check samples; it does not bound the error of unchecked sections)."""
     from fgraph.chain.guard import CHECK_STEPS, MIN_STEPS, TOLERANCE, forward_mismatch
 
     T = 600
-    chain = random_chain(8, T=T, batch=batch, n=2)
+    if batch == "shared":
+        chain, batch = _shared_model_chain(T, 64), (64,)
+    else:
+        chain = random_chain(8, T=T, batch=batch, n=2)
     post = fg.run(chain, method="parallel", smooth=False)
     fwd = post.forward()
     sched = fg.schedule(chain)
