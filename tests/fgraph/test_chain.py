@@ -852,3 +852,23 @@ def test_the_sequential_smoother_computes_each_message_once(rule_calls):
         m, V = ref.marginal(f"x[{t}]")
         scale = 1.0 + np.max(np.abs(V)) + np.max(np.abs(m))
         assert _close(marg.mean[t], m, scale) and _close(marg.cov[t], V, scale), f"x[{t}] differs"
+
+
+def test_the_accuracy_check_of_messages_that_are_all_exactly_zero_reports_no_miss():
+    """A known zero start through a transition without noise: every forward message is the point mass at
+    zero, so the messages' scale is zero; the check measures no discrepancy (zero over a zero scale is
+    agreement, not an infinite miss), and a disturbed mean is reported."""
+    from fgraph.chain.guard import forward_mismatch
+
+    sec = fg.Graph("still")
+    sec.matmul([[0.9, 0.1], [0.0, 0.8]], "x_next", "x", name="A")
+    head = fg.Graph("start")
+    head.clamp("x", [0.0, 0.0], name="x0")
+    chain = fg.Chain(sec, 10, carry=("x", "x_next"), head=head)
+    fwd = fg.run(chain, method="sequential", smooth=False).forward()
+    assert not fwd.mean.any() and not fwd.cov.any()
+    sched = fg.schedule(chain)
+    assert forward_mismatch(chain, sched, fwd) == 0.0
+    mean = fwd.mean.copy()
+    mean[4, 0] = 1e-3
+    assert forward_mismatch(chain, sched, fg.Gaussian("moments", mean, fwd.cov, None)) > 0.0
