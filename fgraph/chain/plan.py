@@ -268,22 +268,23 @@ def estimate_costs(chain, scan: str, changes: bool, problems: int = 1, *, forwar
     entries = len(chain.section.nodes)  # about one message per node in each direction
     passes = 3 if forward and smooth else 1
     work = (RULE_WORK if forward else BACKWARD_RULE_WORK) * n ** 3 * problems  # one rule on one step
-    sequential = T * passes * entries * (RULE_CALL + work)
-    if not forward:  # the sweep computes the leaves' messages once, batched (fgraph.chain.sequential)
+    per_step = T if changes else 1  # batched matrix work: once where the matrices do not change
+    if forward:
+        sequential = T * passes * entries * (RULE_CALL + work)
+    else:  # the sweep computes the leaves' messages once, batched (fgraph.chain.sequential)
         inner = sum(len(node.interfaces) > 1 for node in chain.section.nodes.values())
         sequential = (T * inner * (BACKWARD_RULE_CALL + work)
-                      + (entries - inner) * (BATCHED_RULE_CALL + min(T, 1 + T * changes) * work))
-    per_step = T if changes else 1  # the elements' matrix work: once where the matrices do not change
-    elements = entries * (3 * BATCHED_RULE_CALL + 1.5 * per_step * work)
-    guard = entries * (BATCHED_RULE_CALL + min(T, 512) * work)  # (fgraph.chain.guard.CHECK_STEPS)
+                      + (entries - inner) * (BATCHED_RULE_CALL + per_step * work))
+    # the elements and the check: a backward-only run's backward schedule alone, without log-scales
+    share, check_share = (1.0, 1.0) if forward else (1 / 3, 1 / 2)
+    elements = share * entries * (3 * BATCHED_RULE_CALL + 1.5 * per_step * work)
+    guard = check_share * entries * (BATCHED_RULE_CALL + min(T, 512) * work)  # (fgraph.chain.guard.CHECK_STEPS)
     levels = max(1, math.ceil(math.log2(T + 1)))
     combines = {"doubling": (T + 1) * levels, "odd-even": 2 * (T + 1), "sweep": T + 1}[scan]
     if not changes:  # one set of matrices shared by every product of a span (fgraph.chain.carry)
         combines = T + 1 + levels
     calls = (T + 1) * _CALLS_PER_LEVEL if scan == "sweep" else 2 * levels * _CALLS_PER_LEVEL
     scans = 2 if forward and smooth else 1  # a smoother's prefix scan and its RTS scan
-    if not forward:  # the backward schedule's batched runs alone, without log-scales
-        elements, guard = elements / 3, guard / 2
     parallel = elements + guard + scans * (calls * SCAN_CALL + combines * COMBINE_WORK * n ** 3 * problems)
     return {"sequential": sequential, "parallel": parallel}
 
