@@ -132,8 +132,10 @@ class _Leaves:
         self.stepped = {k: v.steps() is not None for k, v in sec.nodes.items()}
         self.free: dict = {}  # id(schedule) -> the indices of its leaf entries
         self.values: dict = {}  # (message, form, rule) -> (Gaussian, whether it has a step axis)
+        self.first: dict = {}  # message -> the first of its values computed
         self.leaf: set = set()  # the leaf messages of every schedule seen
         self.converted: dict = {}  # (message, form) -> (Gaussian in that form or None, step axis)
+        self.sharp: dict = {}  # (message, form) -> (its _sharpness over the batch, step axis) or None
 
     def of(self, sched) -> frozenset:
         """The indices of ``sched``'s entries that no boundary (carry) message reaches."""
@@ -155,13 +157,13 @@ class _Leaves:
     def sharpness(self, message, form: str, t: int):
         """:func:`_sharpness` of leaf ``message`` at step ``t``, computed once for all steps; None where no
         leaf of that name and form was computed."""
-        key = ("sharpness", message, form)
-        if key not in self.converted:
+        key = (message, form)
+        if key not in self.sharp:
             got = next(((v, st) for k, (v, st) in self.values.items() if k[0] == message and v.form == form), None)
             # (over the message's batch: its covariance may be one for all steps while its mean is not)
-            self.converted[key] = None if got is None else (
+            self.sharp[key] = None if got is None else (
                 np.broadcast_to(_sharpness(got[0]), got[0].batch_shape), got[1])
-        got = self.converted[key]
+        got = self.sharp[key]
         if got is None:
             return None
         sharp, stepped = got
@@ -181,7 +183,7 @@ class _Leaves:
                 continue
             got = self.converted.get((src, form))
             if got is None:
-                base, stepped = next(v for k, v in self.values.items() if k[0] == src)
+                base, stepped = self.first[src]
                 try:
                     got = (base.to(form), stepped)
                 except FGraphError:  # (left to the rule call, which names the edge)
@@ -207,11 +209,11 @@ class _Leaves:
                     continue
                 src = tuple(src)
                 # the inputs are leaves too, computed before this entry in every schedule
-                up = next(k for k in self.values if k[0] == src)
-                msgs[src], s = self.values[up]
+                msgs[src], s = self.first[src]
                 stepped = stepped or s
             got = self.values[key] = (compute_entry(g, entry, rule, msgs, self.fixed, node=self.nodes[entry.node]),
                                       stepped)
+            self.first.setdefault(entry.message, got)
         msg, stepped = got
         return msg[t] if stepped else msg
 
@@ -235,14 +237,20 @@ def _run_reusing(sched, nodes: dict, boundary: dict, leaves: _Leaves, t: int, be
         if before is not None:
             prior = done.get(entry.message)
             if prior is not None and prior[1] is rule and prior[0].inputs == entry.inputs and all(
-                    tuple(src) in same if src is not None else g.conn[entry.node][i] == carry_in
-                    for src, (i, _) in ((g.other_end(entry.node, i), (i, f)) for i, f in entry.inputs)):
+                    _input_in(g, entry.node, i, same, carry_in) for i, _ in entry.inputs):
                 msgs[entry.message] = fmsgs[entry.message]
                 same.add(entry.message)
                 continue
         msgs[entry.message] = compute_entry(g, entry, rule, leaves.in_forms(entry, msgs, t), boundary,
                                             node=nodes[entry.node])
     return msgs
+
+
+def _input_in(g, node: str, iface: str, same: set, carry_in) -> bool:
+    """Whether the message into ``node`` through ``iface`` is one of ``same`` or, from the open side, the
+    carry-in's."""
+    src = g.other_end(node, iface)
+    return tuple(src) in same if src is not None else g.conn[node][iface] == carry_in
 
 
 def _nonzero(msg) -> bool:
@@ -271,18 +279,14 @@ def _status_free(get, *forms):
     return a
 
 
-class _Unset:
-    pass
-
-
 def _pick_schedule(memo: dict, get, msgs) -> "object":
     """The schedule ``get`` gives for the boundary messages ``msgs``: the status-free one of their forms
     where there is one (:func:`_status_free`, found once per forms), else by their signatures."""
     if all(_nonzero(m) for m in msgs):
         forms = tuple(m.form for m in msgs)
-        free = memo.get(forms, _Unset)
-        if free is _Unset:
-            free = memo[forms] = _status_free(get, *forms)
+        if forms not in memo:
+            memo[forms] = _status_free(get, *forms)
+        free = memo[forms]
         if free is not None:
             return free
     return get(*(_sig(m) for m in msgs))
