@@ -319,7 +319,9 @@ def _rows(model: NonlinearSSM, which: str, x, u) -> np.ndarray:
     """``f`` or ``h`` on every row of ``x`` (with the row of ``u``): one call on all rows where the user's
     function maps arrays of points row by row (tried on a probe), else one checked call per row."""
     k = model.n if which == "f" else model.m
-    if len(x) and _broadcasts(model, which, u):
+    if not len(x):
+        return np.zeros((0, k))
+    if _broadcasts(model, which, u):
         fun = model.f if which == "f" else model.h
         with np.errstate(all="ignore"):
             out = np.asarray(fun(x) if u is None else fun(x, u), float).reshape(len(x), k)
@@ -328,8 +330,7 @@ def _rows(model: NonlinearSSM, which: str, x, u) -> np.ndarray:
             return out
         t = int(np.flatnonzero(bad)[0])
         raise fg.NumericalError(f"NonlinearSSM: {which}(x) returned non-finite values at x={x[t]} (step {t})")
-    return np.array([model.call(which, x[t], None if u is None else u[t]) for t in range(len(x))]).reshape(
-        len(x), k)
+    return _looped(model, which)(x, *(() if u is None else (u,)))
 
 
 def map_objective(model: NonlinearSSM, x, y, u=None) -> float:
