@@ -22,6 +22,7 @@ MAX_LINES = 600
 LAYERS = (
     ("fgraph.exceptions", "fgraph.linalg", "fgraph.validate", "fgraph.jacobians"),
     ("fgraph.messages",),
+    ("fgraph.scan",),
     ("fgraph.model",),
     ("fgraph.rules",),
     ("fgraph.inference",),

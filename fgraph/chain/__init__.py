@@ -28,21 +28,22 @@ problem's value functions), with the backward schedule: the message out through 
 backward message on the carry-out edge only.
 
 The package's modules import one way, each only those listed before it: :mod:`~fgraph.chain.model` (the
-:class:`Chain`), :mod:`~fgraph.chain.schedule` (its schedules and the runs of one section), the scan maths
-(:mod:`~fgraph.chain.elements`, :mod:`~fgraph.chain.scans`, :mod:`~fgraph.chain.carry`,
-:mod:`~fgraph.chain.sections`, :mod:`~fgraph.chain.steady`), :mod:`~fgraph.chain.plan` (the strategy of a
+:class:`Chain`), :mod:`~fgraph.chain.schedule` (its schedules and the runs of one section), the sections as
+scan elements (:mod:`~fgraph.chain.sections`, on the scan maths of :mod:`fgraph.scan`) and
+:mod:`~fgraph.chain.steady`, :mod:`~fgraph.chain.plan` (the strategy of a
 run, :class:`ChainPlan`), :mod:`~fgraph.chain.posterior` (the
 :class:`ChainPosterior`), :mod:`~fgraph.chain.sequential`, :mod:`~fgraph.chain.guard` (the accuracy check
 of the time-parallel runs: their messages against the section's own rules), :mod:`~fgraph.chain.parallel`
 and :mod:`~fgraph.chain.run` (:func:`run_chain`).
 """
 
+from fgraph.scan.scans import affine_recurrence
+
 from .model import Chain
 from .schedule import ChainSchedule, clear_cache
 from .plan import ChainPlan, check_method, estimate_costs, plan_chain, schedule_chain
 from .posterior import ChainMessages, ChainPosterior
 from .run import run_chain
-from .scans import affine_recurrence
 from .ends import tail_graph, tail_posterior
 from .linearize import iterate_chain, linearize_chain
 

@@ -1,7 +1,7 @@
 """The accuracy check of the time-parallel strategies: their messages against the section's own rules.
 
 The scans combine sections as elements whose fields hold a section's evidence as a precision and its
-transition as a covariance (:mod:`fgraph.chain.elements`). Where precisions and covariances of very
+transition as a covariance (:mod:`fgraph.scan.elements`). Where precisions and covariances of very
 different sizes meet (near-singular observation noise beside ordinary process noise, cost weights of
 ratio ``1e16``), the combines cancel digits that the rules, which work on one message at a time and in
 the form that suits it, keep. Rather than bound that loss a priori, the run measures it: every forward

@@ -1,8 +1,8 @@
 """Time-parallel chains: sections as elements of an associative operator, combined by a parallel-prefix scan.
 
 :func:`run_parallel` turns the sections into elements (:mod:`fgraph.chain.sections`; the element form and
-the operator: :mod:`fgraph.chain.elements`) and scans them from the head and into the tail
-(:mod:`fgraph.chain.carry`), or runs the sequential sweep where they do not fit the element form.
+the operator: :mod:`fgraph.scan.elements`) and scans them from the head and into the tail
+(:mod:`fgraph.scan.carry`), or runs the sequential sweep where they do not fit the element form.
 
 How a scan runs is chosen from the shapes, to spend numpy calls where they pay:
 
@@ -10,10 +10,10 @@ How a scan runs is chosen from the shapes, to spend numpy calls where they pay:
   calls, ``O(T log T)`` work; otherwise the work-efficient odd-even scan. The forward messages from the
   head and the backward ones into the tail need only the complete products, so a short scan splits into
   a doubling of the matrix half of the elements and one of the affine maps the vectors then obey
-  (:func:`~fgraph.chain.carry._prefix_split`, :func:`~fgraph.chain.carry._suffix_split`: half the calls);
+  (:func:`~fgraph.scan.carry._prefix_split`, :func:`~fgraph.scan.carry._suffix_split`: half the calls);
 * sections whose matrices do not change: every product not yet complete at a doubling level spans as
-  many sections as the others, so all share one set of matrices (:func:`~fgraph.chain.carry._complete_shared`
-  in the split scans, :func:`~fgraph.chain.scans._shared_doubling` for long or wide chains: ``O(T)`` matrix
+  many sections as the others, so all share one set of matrices (:func:`~fgraph.scan.carry._complete_shared`
+  in the split scans, :func:`~fgraph.scan.scans._shared_doubling` for long or wide chains: ``O(T)`` matrix
   work in ``O(log T)`` calls);
 * every step holding a batch of at least ``_BATCH_LOOP`` problems: a sweep along the chain, one combine
   per step over the whole batch (``O(T)`` work; the batch already fills each call);
@@ -39,12 +39,12 @@ from fgraph.messages.gaussian import Gaussian
 from fgraph.model.nodes import covariance_status
 from fgraph.messages.products import product
 
-from .carry import prefix_from, suffix_to
-from .elements import Elements, _constant, sink_element, source_element
+from fgraph.scan.carry import prefix_from, suffix_to
+from fgraph.scan.elements import Elements, _constant, sink_element, source_element
 from .guard import scan_inaccuracy
 from .plan import ChainPlan, _why_not_scan
 from .posterior import ChainMessages
-from .scans import _affine, _step_aligned, _suffix
+from fgraph.scan.scans import _affine, _step_aligned, _suffix
 from .schedule import ChainSchedule, _head_message, _tail_message
 from .sections import _rts_marginals, _rts_sequence, _rts_with_filtered, section_elements
 from .sequential import run_dual, run_sequential

@@ -35,7 +35,7 @@ import numpy as np
 from fgraph.exceptions import FGraphError, ScheduleError
 
 from .model import batch_shapes, matrices_change
-from .scans import _BATCH_LOOP, _doubles
+from fgraph.scan.scans import _BATCH_LOOP, _doubles
 from .schedule import ChainSchedule, chain_schedules
 from .sections import _section_schedules
 
@@ -281,7 +281,7 @@ def estimate_costs(chain, scan: str, changes: bool, problems: int = 1, *, forwar
     guard = check_share * entries * (BATCHED_RULE_CALL + min(T, 512) * work)  # (fgraph.chain.guard.CHECK_STEPS)
     levels = max(1, math.ceil(math.log2(T + 1)))
     combines = {"doubling": (T + 1) * levels, "odd-even": 2 * (T + 1), "sweep": T + 1}[scan]
-    if not changes:  # one set of matrices shared by every product of a span (fgraph.chain.carry)
+    if not changes:  # one set of matrices shared by every product of a span (fgraph.scan.carry)
         combines = T + 1 + levels
     calls = (T + 1) * _CALLS_PER_LEVEL if scan == "sweep" else 2 * levels * _CALLS_PER_LEVEL
     scans = 2 if forward and smooth else 1  # a smoother's prefix scan and its RTS scan

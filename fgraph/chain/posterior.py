@@ -19,8 +19,8 @@ from fgraph.model.graph import Graph
 from fgraph.messages.products import log_integral, marginal, product
 from fgraph.inference.schedule import Schedule, schedule as _schedule
 
-from .carry import suffix_to
-from .elements import sink_element
+from fgraph.scan.carry import suffix_to
+from fgraph.scan.elements import sink_element
 from .guard import scan_inaccuracy
 from .model import _open_end
 from .schedule import _run_section, _sig, _tail_message
@@ -283,7 +283,7 @@ class ChainPosterior:
         return Posterior(graph=g, schedule=_rebind(sched, g), messages=msgs, boundary={cin: f, cout: b})
 
     def elements(self):
-        """The sections as elements of the scan operator (see :mod:`fgraph.chain.elements`), computed once."""
+        """The sections as elements of the scan operator (see :mod:`fgraph.scan.elements`), computed once."""
         if self._elements is None:
             self._elements = section_elements(self.chain, self.schedule)
         return self._elements

@@ -12,9 +12,9 @@ from fgraph.messages.gaussian import Gaussian
 from fgraph.messages.products import product, product_mixed
 from fgraph.inference.schedule import Inbound, schedule as _schedule
 
-from .elements import Elements
+from fgraph.scan.elements import Elements
 from .model import batch_shapes, matrices_change
-from .scans import Seq, _affine, _suffix
+from fgraph.scan.scans import Seq, _affine, _suffix
 from .schedule import _run_section
 
 __all__ = ["section_elements"]

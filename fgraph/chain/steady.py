@@ -11,8 +11,8 @@ from fgraph.exceptions import FGraphError
 from fgraph.messages.gaussian import Gaussian
 from fgraph.messages.products import product
 
-from .elements import Elements, _scale_term
-from .scans import _BATCH_LOOP
+from fgraph.scan.elements import Elements, _scale_term
+from fgraph.scan.scans import _BATCH_LOOP
 
 
 _STEADY_RTOL = 1e-13

@@ -102,7 +102,7 @@ def test_parallel_equals_sequential_to_round_off(seed):
 @pytest.mark.parametrize("T", [2, 3, 6, 17])
 def test_wide_carry_short_chains_scan_odd_even_and_match_the_dense_reference(T):
     """Carry edges wider than the doubling's limit take the odd-even scans even on short chains."""
-    from fgraph.chain import scans
+    from fgraph.scan import scans
 
     chain = random_chain(40 + T, T=T, n=scans._SHORT_DIM + 2)
     post = fg.run(chain, method="parallel")
@@ -189,7 +189,7 @@ def _constant_wide_chain(seed, T, n, tail=True):
 @pytest.mark.slow
 @pytest.mark.parametrize("T, tail", [(24, True), (13, False)])
 def test_constant_wide_chains_share_matrices_and_match_the_dense_reference(T, tail):
-    from fgraph.chain import carry, scans
+    from fgraph.scan import carry, scans
 
     chain = _constant_wide_chain(T, T, scans._SHORT_DIM + 2, tail)
     post = fg.run(chain, method="parallel")
@@ -486,7 +486,7 @@ def test_backward_only_run_knows_definite_messages_only_when_they_are():
 @pytest.mark.parametrize("T", [1, 2, 7, 64, 300])
 @pytest.mark.parametrize("B, n", [(2, 3), (40, 3), (2, 9)])  # doubled; swept (a batch; wide matrices)
 def test_affine_recurrence_equals_the_loop(T, B, n):
-    from fgraph.chain.scans import affine_recurrence
+    from fgraph.scan.scans import affine_recurrence
 
     rng = np.random.default_rng(T)
     K = 0.6 / np.sqrt(n / 3) * rng.standard_normal((T, B, n, n))

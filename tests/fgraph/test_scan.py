@@ -4,8 +4,9 @@ elements composes to the dense answer of its joint Gaussian."""
 import numpy as np
 import pytest
 
-from fgraph.chain import carry, elements, scans, sections
-from fgraph.chain.elements import Elements
+from fgraph.chain import sections
+from fgraph.scan import carry, elements, scans
+from fgraph.scan.elements import Elements
 from fgraph.messages.gaussian import Gaussian
 
 

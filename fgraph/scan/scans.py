@@ -1,5 +1,5 @@
 """Scans: inclusive prefix and suffix products of a sequence of elements
-(:class:`~fgraph.chain.elements.Elements`) or of affine maps (:class:`Seq`), by doubling (Hillis-Steele), by
+(:class:`~fgraph.scan.elements.Elements`) or of affine maps (:class:`Seq`), by doubling (Hillis-Steele), by
 the work-efficient odd-even scan or by a sweep along the sequence; and :func:`affine_recurrence`, the states
 of a linear recurrence at once.
 
