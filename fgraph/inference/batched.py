@@ -54,7 +54,7 @@ from fgraph.model.composites import Composite
 from fgraph.model.graph import Graph
 from fgraph.rules.registry import missing_rule_error
 
-__all__ = ["LevelPlan", "Group", "levels_of", "stacked_node", "ROUNDOFF"]
+__all__ = ["LevelPlan", "Group", "levels_of", "shapes_of", "stacked_node", "ROUNDOFF"]
 
 #: Where a rule's check cannot prove a result definite, a matrix no larger than this times the largest
 #: inbound matrix in its form is a zero that round-off left nonzero, and is stored as zero.
@@ -431,19 +431,31 @@ def _lift(msg: Gaussian) -> Gaussian:
                     np.broadcast_to(B, bs + B.shape[-2:])[None], None)
 
 
-def stacked_node(nodes):
+def shapes_of(node) -> tuple:
+    """The shapes of a node's array and message parameters (nodes stack only where they agree)."""
+    out = []
+    for attr, v in vars(node).items():
+        if isinstance(v, np.ndarray):
+            out.append((attr, v.shape))
+        elif isinstance(v, Gaussian):
+            out.append((attr, v.form, v.native()[0].shape, v.native()[1].shape, v.log_scale is None))
+    return tuple(out)
+
+
+def stacked_node(nodes, composites: bool = False):
     """One node standing for ``nodes`` (of one type) in a stacked rule call, or None.
 
     Attributes equal across the nodes (or strings: names, labels) are kept; arrays of one shape with two
     axes (matrices), arrays of one shape with exactly the core rank their node type declares for them
     (:attr:`fgraph.Node.params`: a user node's scalar), and messages without batch axes are stacked along
-    a new leading axis. Anything else that differs, parameters that carry batch axes, and composites (whose
-    rules run their insides) give None.
+    a new leading axis. Anything else that differs, parameters that carry batch axes, and composites give
+    None; with ``composites=True`` composites stack as other nodes do (for rules of their own that read
+    their parameters, not their insides: the stacked node's inside is built from the stacked parameters).
     """
     first = nodes[0]
     if len(nodes) == 1:
         return first
-    if isinstance(first, Composite):
+    if isinstance(first, Composite) and not composites:
         return None
     ranks = dict(type(first).params)
     stacked = {}

@@ -43,8 +43,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from fgraph.exceptions import ScheduleError
-from fgraph.inference.batched import stacked_node
+from fgraph.inference.batched import shapes_of, stacked_node
 from fgraph.inference.compute import compute_entry, vague_for
+from fgraph.inference.paths import MIN_PATH, Path, find_paths, run_unit
 from fgraph.inference.store import FORMS, MessageStore
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.composites import Composite
@@ -58,6 +59,14 @@ AGREE = 1e-12
 #: Under ``plan="auto"``, schedules of at least this many messages run batched: below it the compilation
 #: costs about as much as it saves.
 AUTO_MIN = 64
+
+#: The rule calls a path's unit is counted as when ``plan="auto"`` compares the plan with the schedule (its
+#: element runs and the scan's combines, which do not grow with the path's length in number).
+_UNIT_CALLS = 8
+
+#: The generic rule of composites, which runs the inside graph (:mod:`fgraph.inference.composites`): its
+#: groups run message by message; a composite's own rules stack as other nodes' do.
+_INSIDE_RULE = "composite_inside"
 
 #: The values of ``run(..., plan=)``.
 PLANS = ("auto", "batched", "sequential")
@@ -172,6 +181,8 @@ class _Compiled:
         static: dict = {}  # what decides a group besides the level -> its number
         keyed: dict = {}  # (level, static number) -> (member positions, their inbound slots)
         unread: dict = {}  # position -> the highest level that must not see its message yet
+        reads: list = []  # position -> its inbound slots
+        sids: list = []  # position -> the number of its static key
         other_end, rules = g.other_end, schedule.rules
         for k, e in enumerate(entries):
             n = e.node
@@ -202,22 +213,38 @@ class _Compiled:
             if k in unread:
                 lv = max(lv, unread[k] + 1)
             level.append(lv)
+            reads.append(ins)
             f = facts.get(n)
             if f is None:
                 node = g.nodes[n]
-                f = facts[n] = ((type(node), node.kind, node.signature(), _shapes(node),
+                f = facts[n] = ((type(node), node.kind, node.signature(), shapes_of(node),
                                  tuple(g.edges[g.conn[n][i]].dim for i in node.interfaces)), type(node), node.kind)
             skey = (id(rules[k]), f[0], e.interface, e.inputs, e.conversions, e.form, tuple(opened))
             sid = static.get(skey)
             if sid is None:
                 sid = static[skey] = len(static)
                 static[sid] = (rules[k], f[1], f[2], e.interface, e.inputs, tuple(opened), dual)
-            got = keyed.get((lv, sid))
-            if got is None:
-                keyed[(lv, sid)] = got = ([], [])
-            got[0].append(k)
-            got[1].append(ins)
+            sids.append(sid)
         self.dims = dims
+        self.units = []
+        self.static: dict = {}  # what the paths' units keep from run to run (fgraph.inference.paths.run_unit)
+        paths = find_paths(g, entries, self.slot_of) if len(entries) >= 2 * MIN_PATH else []
+        scanned = _unit_levels(len(entries), reads, paths) if paths else None
+        if scanned is not None:
+            level, unit_levels = scanned
+            for u, path in enumerate(paths):
+                for forward, slots in ((True, path.forward), (False, path.backward)):
+                    self.units.append(_PathUnit(unit_levels[2 * u + (not forward)], path, forward, sorted(slots)))
+        member = np.zeros(len(entries), dtype=bool)
+        for unit in self.units:
+            member[unit.members] = True
+        for k in range(len(entries)):
+            if not member[k]:
+                got = keyed.get((level[k], sids[k]))
+                if got is None:
+                    keyed[(level[k], sids[k])] = got = ([], [])
+                got[0].append(k)
+                got[1].append(reads[k])
         self.levels = max(level) + 1 if level else 0
         self.groups = []
         for (lv, sid), (members, ins) in sorted(keyed.items(), key=lambda kv: (kv[0][0], kv[1][0][0])):
@@ -227,20 +254,78 @@ class _Compiled:
             if len(members) > 1:
                 if dual:
                     grp.reason = "dual messages (each carries a reference to the forward message)"
-                elif issubclass(cls, Composite):
-                    grp.reason = "composite nodes (their rules run their inside graphs)"
+                elif issubclass(cls, Composite) and rule.name == _INSIDE_RULE:
+                    grp.reason = "composite nodes (their rule runs their inside graphs)"
             self.groups.append(grp)
-        self._plan = None  # the plan's groups, until a group's reason changes
         self.calls = sum(1 if len(grp.members) > 1 and not grp.reason else len(grp.members) for grp in self.groups)
+        self.calls += _UNIT_CALLS * len(self.units)
+        if self.units:
+            self.levels = max(self.levels, 1 + max(unit.level for unit in self.units))
+            self.groups = sorted(self.groups + self.units, key=lambda grp: (grp.level, grp.members[0]))
+        self._plan = None  # the plan's groups, until a group's reason changes
 
     def plan(self, reason: str) -> SchedulePlan:
         reasons = tuple(grp.reason for grp in self.groups if len(grp.members) > 1)
         if self._plan is None or self._plan[0] != reasons:
-            groups = tuple(PlanGroup(level=grp.level, rule=grp.rule.name, kind=grp.kind, interface=grp.iface,
+            groups = tuple(grp.summary() if isinstance(grp, _PathUnit) else
+                           PlanGroup(level=grp.level, rule=grp.rule.name, kind=grp.kind, interface=grp.iface,
                                      entries=tuple(grp.members), batched=len(grp.members) > 1 and not grp.reason,
                                      reason=grp.reason) for grp in self.groups)
             self._plan = (reasons, groups)
         return SchedulePlan("batched", reason, self._plan[1], self.levels, len(self.entries))
+
+
+class _PathUnit:
+    """One direction of a long path, run as a scan (:mod:`fgraph.inference.paths`), or where it cannot, its
+    messages one by one in the schedule's order (``reason`` says why)."""
+
+    __slots__ = ("level", "path", "forward", "members", "reason")
+
+    def __init__(self, level: int, path: Path, forward: bool, members: list):
+        self.level, self.path, self.forward, self.members = level, path, forward, members
+        self.reason = ""
+
+    def summary(self) -> PlanGroup:
+        return PlanGroup(level=self.level, rule="scan", kind="path", interface="forward" if self.forward else
+                         "backward", entries=tuple(self.members), batched=not self.reason, reason=self.reason)
+
+
+def _unit_levels(n: int, reads: list, paths: list):
+    """Levels when each direction of each path is one unit: ``(entry levels, unit levels)``, or None where
+    the units would read each other in a cycle (then the paths run in the levels).
+
+    Unit ``2 u`` is path ``u``'s forward messages, ``2 u + 1`` its backward ones; every other entry is a
+    unit of its own. A unit's level is one above the highest level among the units it reads."""
+    unit = np.arange(n + 2 * len(paths))
+    for u, path in enumerate(paths):
+        unit[list(path.forward)] = n + 2 * u
+        unit[list(path.backward)] = n + 2 * u + 1
+    deps: list = [set() for _ in range(n + 2 * len(paths))]
+    for k, ins in enumerate(reads):
+        uk = unit[k]
+        for s in ins:
+            if s < n and unit[s] != uk:
+                deps[uk].add(int(unit[s]))
+    users: list = [[] for _ in deps]
+    waiting = [len(d) for d in deps]
+    for u, d in enumerate(deps):
+        for v in d:
+            users[v].append(u)
+    lv = [0] * len(deps)
+    ready = [u for u, w in enumerate(waiting) if w == 0 and (u >= n or unit[u] == u)]
+    done = 0
+    while ready:
+        u = ready.pop()
+        done += 1
+        for w in users[u]:
+            if lv[w] <= lv[u]:
+                lv[w] = lv[u] + 1
+            waiting[w] -= 1
+            if waiting[w] == 0:
+                ready.append(w)
+    if done != len(set(unit.tolist())):
+        return None
+    return [lv[unit[k]] for k in range(n)], lv[n:]
 
 
 class _Group:
@@ -260,17 +345,6 @@ class _Group:
         self.reason = ""
         self.node = None  # the stacked node, once built
         self.checked = False  # whether a stacked run has been compared with runs of single members
-
-
-def _shapes(node) -> tuple:
-    """The shapes of a node's array and message parameters (a group's nodes stack only when they agree)."""
-    out = []
-    for attr, v in vars(node).items():
-        if isinstance(v, np.ndarray):
-            out.append((attr, v.shape))
-        elif isinstance(v, Gaussian):
-            out.append((attr, v.form, v.native()[0].shape, v.native()[1].shape, v.log_scale is None))
-    return tuple(out)
 
 
 # per schedule: its compiled plan (schedules are immutable; the entry goes with the schedule)
@@ -371,7 +445,21 @@ def run_plan(schedule, boundary: dict, reason: str) -> tuple:
         if not msg.batch_shape and msg.form in FORMS:
             store.put(np.array([s]), _lift(msg), classify=False)
             in_store[s] = True
+    cache: dict = {}  # the paths' elements, from the first of their two units to run
     for grp in comp.groups:
+        if isinstance(grp, _PathUnit):
+            got = run_unit(grp.path, grp.forward, g, entries, rules, comp.key_of, msgs,
+                           lambda slots: _gather(comp, store, msgs, slots), boundary, cache, comp.static)
+            grp.reason = got if isinstance(got, str) else ""
+            if grp.reason:
+                for j in grp.members:
+                    e = entries[j]
+                    msgs[(e.node, e.interface)] = compute_entry(g, e, rules[j], msgs, boundary)
+            else:
+                for slots, part in got:
+                    store.put(slots, part, classify=False)
+                    in_store[slots] = True
+            continue
         out = None
         if grp.out is not None and not grp.reason:
             out = _stacked(comp, grp, store, msgs, boundary)
@@ -403,7 +491,7 @@ def _stacked(comp, grp, store, msgs, boundary):
         else:
             args[g.other_end(n0, iface)] = got
     if grp.node is None:
-        grp.node = stacked_node([g.nodes[entries[j].node] for j in grp.out.tolist()])
+        grp.node = stacked_node([g.nodes[entries[j].node] for j in grp.out.tolist()], composites=True)
         if grp.node is None:
             grp.reason = ("parameters that differ other than as matrices or messages of one shape, or have "
                           "batch axes")

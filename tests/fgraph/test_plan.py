@@ -20,7 +20,7 @@ from fgraph.exceptions import ScheduleError
 from fgraph.inference.plan import AUTO_MIN, SchedulePlan, compile_plan
 from fgraph.rules import register
 from tests.dense import DenseModel
-from tests.fgraph.randgraph import random_tree
+from tests.fgraph.randgraph import Noisy, random_tree
 from tests.fgraph.test_user_node import Scale
 
 TOL = 1e-12  # batched against sequential: the same rules on the same inputs
@@ -199,17 +199,20 @@ def test_a_user_rule_that_does_not_broadcast_is_detected_and_runs_message_by_mes
     _compare_dense(g, post)
 
 
-def test_composites_run_message_by_message_with_the_reason():
+def test_composites_stack_by_their_own_rules_and_run_message_by_message_by_the_inside_rule():
     rng = np.random.default_rng(2)
     g = fg.Graph("measurements")
     for k in range(6):
         g.source(f"x{k}", rng.standard_normal(2), np.eye(2), name=f"p{k}")
         g.measurement(rng.standard_normal((1, 2)), f"xo{k}", f"x{k}", f"yb{k}", name=f"m{k}")
         g.observe(f"yb{k}", rng.standard_normal(1), [[0.2]], name=f"y{k}")
-        g.observe(f"xo{k}", rng.standard_normal(2), np.eye(2), name=f"z{k}")
+        g.add(Noisy(rng.standard_normal((2, 2)), np.eye(2)), f"z{k}", f"xo{k}", name=f"n{k}")
+        g.observe(f"z{k}", rng.standard_normal(2), np.eye(2), name=f"o{k}")
     post = assert_same_run(g, fg.schedule(g))
-    comp = [grp for grp in post.plan.groups if grp.kind == "measurement"]
-    assert comp and all(not grp.batched and "composite" in grp.reason for grp in comp)
+    meas = [grp for grp in post.plan.groups if grp.kind == "measurement" and grp.size > 1]
+    assert meas and all(grp.batched for grp in meas)  # the measurement block's own rules read its C
+    inside = [grp for grp in post.plan.groups if grp.kind == "noisy"]
+    assert inside and not any(grp.batched for grp in inside)  # the generic rule runs each one's inside
     _compare_dense(g, post)
 
 
@@ -258,11 +261,13 @@ def test_auto_takes_the_batched_plan_for_long_schedules_and_the_posterior_says_s
 
 
 def test_auto_runs_a_deep_narrow_schedule_sequentially_and_says_why():
+    """A walk whose state changes dimension at every step (1 -> 2 -> 1): no two path edges alike, so no path
+    to scan, and a level per message."""
     g = fg.Graph("walk")
     g.source("x0", [0.0], [[1.0]], name="prior")
     for t in range(AUTO_MIN):
-        g.source(f"w{t}", [0.0], [[0.5]], name=f"w{t}")
-        g.addition(f"x{t + 1}", f"x{t}", f"w{t}", name=f"plus{t}")
+        g.matmul([[1.0], [0.5]], f"z{t}", f"x{t}", name=f"up{t}")
+        g.matmul([[0.5, 0.4]], f"x{t + 1}", f"z{t}", name=f"down{t}")
     post = fg.run(g)
     assert post.plan.strategy == "sequential" and "deep, narrow" in post.plan.reason
     assert_same_run(g, fg.schedule(g))

@@ -1,0 +1,168 @@
+"""The long paths of a tree's batched plan run as scans and give what the schedule's rules give.
+
+Claims: on random caterpillars (a long path of matrices, sums with noise, equality nodes with observed or
+subtree sides and measurement blocks, in state dimensions 1 to 3, some nodes facing against the path), every
+message, marginal and the log evidence of the batched run equal the sequential run's, and on short ones the
+dense reference (``tests/dense.py``); the plan holds each direction of a path as one unit, the path split
+where the dimension changes; a unit that cannot scan (a head with no moment form) or whose scanned messages
+miss their rules runs its messages one by one, with the reason on the plan.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import fgraph as fg
+from fgraph.inference import paths
+from tests.dense import DenseModel
+
+TOL = 1e-10  # the scans against the rules, relative to the messages' size
+RTOL = 1e-8  # against the dense reference
+
+
+def _spd(rng, n, scale=1.0):
+    M = rng.standard_normal((n, n))
+    return scale * (M @ M.T / n + 0.5 * np.eye(n))
+
+
+def caterpillar(rng, length: int, n: int, *, against: float = 0.0, prior: bool = True, grow_at=None) -> fg.Graph:
+    """A path of ``length`` random nodes on a state of dimension ``n`` (``n + 1`` between ``grow_at`` and
+    the end, through a tall matrix), each with its sides; ``against``: the chance that a matrix faces
+    against the path (``x_k = A x_{k+1}``)."""
+    g = fg.Graph("caterpillar")
+    if prior:
+        g.source("x0", rng.standard_normal(n), _spd(rng, n), name="prior")
+    d = n
+    for k in range(length):
+        x, y = f"x{k}", f"x{k + 1}"
+        if grow_at is not None and k == grow_at:
+            g.matmul(np.vstack([np.eye(d), rng.standard_normal((1, d))]), y, x, name=f"grow{k}")
+            d += 1
+            continue
+        kind = rng.choice(["matmul", "plus", "eq_obs", "meas", "eq_tree"])
+        if kind == "matmul":
+            A = 0.9 * np.linalg.qr(rng.standard_normal((d, d)))[0] + 0.1 * rng.standard_normal((d, d))
+            if rng.random() < against:
+                g.matmul(A, x, y, name=f"A{k}")
+            else:
+                g.matmul(A, y, x, name=f"A{k}")
+        elif kind == "plus":
+            g.source(f"w{k}", 0.1 * rng.standard_normal(d), _spd(rng, d, 0.3), name=f"w{k}")
+            g.addition(y, x, f"w{k}", name=f"plus{k}")
+        elif kind == "eq_obs":
+            g.equality(x, y, f"o{k}", name=f"eq{k}")
+            g.observe(f"o{k}", rng.standard_normal(d), _spd(rng, d), name=f"obs{k}")
+        elif kind == "meas":
+            m = int(rng.integers(1, d + 1))
+            g.measurement(rng.standard_normal((m, d)), y, x, f"yb{k}", name=f"meas{k}")
+            g.observe(f"yb{k}", rng.standard_normal(m), _spd(rng, m, 0.5), name=f"y{k}")
+        else:  # an equality whose side is a small subtree: a matrix to an observed edge
+            g.equality(x, y, f"s{k}", name=f"eq{k}")
+            g.matmul(rng.standard_normal((2, d)), f"t{k}", f"s{k}", name=f"B{k}")
+            g.observe(f"t{k}", rng.standard_normal(2), _spd(rng, 2), name=f"ot{k}")
+    g.observe(f"x{length}", rng.standard_normal(d), _spd(rng, d), name="end")
+    return g
+
+
+def _close(a: fg.Gaussian, b: fg.Gaussian) -> bool:
+    if a.form != b.form:
+        return False
+    for x, y in zip(a.native(), b.native()):
+        if np.abs(x - y).max(initial=0.0) > TOL * (1.0 + np.abs(y).max(initial=0.0)):
+            return False
+    return True
+
+
+def same_runs(g: fg.Graph):
+    sched = fg.schedule(g)
+    seq = fg.run(g, sched, plan="sequential")
+    bat = fg.run(g, sched, plan="batched")
+    bad = [m for m in seq.messages if not _close(bat.messages[m], seq.messages[m])]
+    assert not bad, f"{len(bad)} messages differ, e.g. {bad[:3]}"
+    assert bat.log_evidence == pytest.approx(seq.log_evidence, rel=TOL, abs=TOL)
+    return bat
+
+
+def units(post):
+    return [grp for grp in post.plan.groups if grp.kind == "path"]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_random_caterpillar_scans_its_path_and_gives_the_rules_messages(seed):
+    rng = np.random.default_rng(seed)
+    g = caterpillar(rng, 120, 1 + seed % 3)
+    post = same_runs(g)
+    scanned = units(post)
+    assert len(scanned) == 2 and all(grp.batched for grp in scanned)
+    assert {grp.interface for grp in scanned} == {"forward", "backward"}
+    assert post.plan.levels < 10  # not a level per message of the path
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_nodes_facing_against_the_path_give_the_rules_messages(seed):
+    """A matrix read backwards has no element in moment form from a point mass: the path is cut there or
+    its unit runs one by one; the messages are the rules' either way."""
+    rng = np.random.default_rng(100 + seed)
+    same_runs(caterpillar(rng, 100, 2, against=0.3))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_short_caterpillar_equals_the_dense_reference(seed):
+    rng = np.random.default_rng(200 + seed)
+    g = caterpillar(rng, 40, 2)
+    post = same_runs(g)
+    assert units(post) and all(grp.batched for grp in units(post))
+    ref = DenseModel(g)
+    ref.solve()
+    for e in g.edges:
+        m, (mr, Vr) = post.marginal(e), ref.marginal(e)
+        scale = 1.0 + np.abs(Vr).max() + np.abs(mr).max()
+        assert np.abs(m.mean - mr).max() <= RTOL * scale and np.abs(m.cov - Vr).max() <= RTOL * scale, e
+    assert post.log_evidence == pytest.approx(ref.logZ, rel=RTOL)
+
+
+def test_the_path_splits_where_the_dimension_changes():
+    rng = np.random.default_rng(7)
+    g = caterpillar(rng, 90, 2, grow_at=40)
+    post = same_runs(g)
+    dims = sorted({len(post.messages[(g.edges[e].ends[0][0], g.edges[e].ends[0][1])].native()[0])
+                   for e in g.edges if e.startswith("x")})
+    assert dims == [2, 3]
+    assert len(units(post)) == 4 and all(grp.batched for grp in units(post))
+
+
+def test_a_path_without_a_proper_head_runs_one_by_one_and_says_why():
+    """A walk with no prior, its first sum the tree's first node: the message entering the path's head is
+    vague, with no moment form for the prefix scan."""
+    g = fg.Graph("no prior")
+    for k in range(40):
+        g.addition(f"x{k + 1}", f"x{k}", f"w{k}", name=f"plus{k}")
+        g.source(f"w{k}", [0.0], [[0.5]], name=f"w{k}")
+    g.observe("x40", [1.0], [[1.0]], name="end")
+    post = same_runs(g)
+    forward = [grp for grp in units(post) if grp.interface == "forward"]
+    assert forward and not forward[0].batched and "no element form" in forward[0].reason
+
+
+def test_scanned_messages_that_miss_their_rules_are_recomputed_one_by_one(monkeypatch):
+    monkeypatch.setattr(paths, "TOLERANCE", -1.0)  # every scan misses
+    rng = np.random.default_rng(5)
+    post = same_runs(caterpillar(rng, 60, 2))
+    assert units(post) and all(not grp.batched and "missed their own rules" in grp.reason for grp in units(post))
+
+
+def test_a_hard_walk_is_exact_or_recomputed():
+    """Near-singular observations (variance 1e-12) beside unit process noise over 2,000 steps: whatever the
+    scan does, the messages are the rules'."""
+    g = fg.Graph("hard walk")
+    rng = np.random.default_rng(11)
+    g.source("x0", [0.0, 0.0], np.eye(2), name="prior")
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    for t in range(2000):
+        g.measurement([[1.0, 0.0]], f"xf{t}", f"x{t}", f"yb{t}", name=f"m{t}")
+        g.observe(f"yb{t}", rng.standard_normal(1), [[1e-12]], name=f"y{t}")
+        g.matmul(A, f"xa{t}", f"xf{t}", name=f"A{t}")
+        g.source(f"w{t}", [0.0, 0.0], np.eye(2), name=f"w{t}")
+        g.addition(f"x{t + 1}", f"xa{t}", f"w{t}", name=f"plus{t}")
+    same_runs(g)
