@@ -90,7 +90,8 @@ class Path:
 
 
 def find_paths(g: Graph, entries, slot_of: dict, min_len: int = MIN_PATH) -> list:
-    """The paths of a tree schedule worth scanning (see the module's notes).
+    """The paths of a tree schedule worth scanning (see the module's notes); none for a schedule with dual
+    messages.
 
     Parameters
     ----------
@@ -104,10 +105,12 @@ def find_paths(g: Graph, entries, slot_of: dict, min_len: int = MIN_PATH) -> lis
     -------
     list of Path
     """
-    if any(e.form == "dual" or any(f == "dual" for _, f in e.inputs) or any(t == "dual" for *_, t in e.conversions)
-           for e in entries):
-        return []
-    nbrs = {n: [(i, g.other_end(n, i)) for i in node.interfaces] for n, node in g.nodes.items()}
+    other: dict = {}  # (node, interface) -> (node, interface) at the other end of its edge
+    for edge in g.edges.values():
+        if len(edge.ends) == 2:
+            a, b = edge.ends
+            other[tuple(a)], other[tuple(b)] = tuple(b), tuple(a)
+    nbrs = {n: [(i, other[(n, i)][0]) for i in node.interfaces if (n, i) in other] for n, node in g.nodes.items()}
     order, parent = [], {}
     for root in g.nodes:
         if root in parent:
@@ -117,10 +120,10 @@ def find_paths(g: Graph, entries, slot_of: dict, min_len: int = MIN_PATH) -> lis
         while stack:
             n = stack.pop()
             order.append(n)
-            for _, o in nbrs[n]:
-                if o is not None and o[0] not in parent:
-                    parent[o[0]] = n
-                    stack.append(o[0])
+            for _, m in nbrs[n]:
+                if m not in parent:
+                    parent[m] = n
+                    stack.append(m)
     size = dict.fromkeys(order, 1)
     heavy: dict = {}
     for n in reversed(order):
@@ -130,11 +133,7 @@ def find_paths(g: Graph, entries, slot_of: dict, min_len: int = MIN_PATH) -> lis
             h = heavy.get(p)
             if h is None or size[n] > size[h]:
                 heavy[p] = n
-    toward = {}  # (node, neighbour) -> the node's interface towards it
-    for n, ns in nbrs.items():
-        for i, o in ns:
-            if o is not None:
-                toward[(n, o[0])] = i
+    toward = {(n, m): i for n, ns in nbrs.items() for i, m in ns}  # (node, neighbour) -> its interface
     found = []
     for top in order:
         if parent[top] is not None and heavy.get(parent[top]) == top:
@@ -143,22 +142,22 @@ def find_paths(g: Graph, entries, slot_of: dict, min_len: int = MIN_PATH) -> lis
         while chain[-1] in heavy:
             chain.append(heavy[chain[-1]])
         if len(chain) >= min_len + 2:
-            found += _runs(g, chain, toward, slot_of, entries, min_len)
+            found += _runs(g, chain, toward, other, slot_of, entries, min_len)
     return found
 
 
-def _runs(g, chain, toward, slot_of, entries, min_len) -> list:
+def _runs(g, chain, toward, other, slot_of, entries, min_len) -> list:
     """The paths among the interior nodes of one heavy path ``chain``."""
     out, run = [], []
 
     def close():
         if len(run) >= min_len:
-            out.append(_path(g, chain, run, toward, slot_of))
+            out.append(_path(g, chain, run, toward, other, slot_of))
         run.clear()
 
     for k in range(1, len(chain) - 1):
         ok = _element_node(g, chain[k], toward[(chain[k], chain[k - 1])], toward[(chain[k], chain[k + 1])],
-                           slot_of, entries)
+                           other, slot_of, entries)
         if ok is None or (run and ok != run[-1][1]):
             close()
         if ok is not None:
@@ -167,28 +166,31 @@ def _runs(g, chain, toward, slot_of, entries, min_len) -> list:
     return out
 
 
-def _element_node(g, n, i, o, slot_of, entries):
+def _element_node(g, n, i, o, other, slot_of, entries):
     """The dimension of ``n``'s path edges where it can be an element between interfaces ``i`` and ``o``,
     else None."""
     node = g.nodes[n]
-    d = g.edges[g.conn[n][i]].dim
-    if g.edges[g.conn[n][o]].dim != d:
+    conn = g.conn[n]
+    d = g.edges[conn[i]].dim
+    if g.edges[conn[o]].dim != d:
         return None
     fs, bs = slot_of.get((n, o)), slot_of.get((n, i))
     if fs is None or bs is None:
         return None
+    ifaces = node.interfaces
     for s, skip in ((fs, o), (bs, i)):
-        if {iface for iface, _ in entries[s].inputs} != set(node.interfaces) - {skip}:
+        ins = entries[s].inputs
+        if len(ins) != len(ifaces) - 1 or any(iface == skip for iface, _ in ins):
             return None
-    for s in node.interfaces:
-        if s not in (i, o):
-            src = g.other_end(n, s)
+    for s in ifaces:
+        if s != i and s != o:
+            src = other.get((n, s))
             if src is None or src not in slot_of:
                 return None
     return d
 
 
-def _path(g, chain, run, toward, slot_of) -> Path:
+def _path(g, chain, run, toward, other, slot_of) -> Path:
     ks = [k for k, _ in run]
     nodes = tuple(chain[k] for k in ks)
     ins = tuple(toward[(chain[k], chain[k - 1])] for k in ks)
@@ -196,7 +198,7 @@ def _path(g, chain, run, toward, slot_of) -> Path:
     a, b = ks[0], ks[-1]
     head = slot_of[(chain[a - 1], toward[(chain[a - 1], chain[a])])]
     tail = slot_of[(chain[b + 1], toward[(chain[b + 1], chain[b])])]
-    sides = tuple(tuple((s, slot_of[g.other_end(n, s)]) for s in g.nodes[n].interfaces if s not in (i, o))
+    sides = tuple(tuple((s, slot_of[other[(n, s)]]) for s in g.nodes[n].interfaces if s not in (i, o))
                   for n, i, o in zip(nodes, ins, outs))
     return Path(nodes, ins, outs, run[0][1], head, tail, tuple(slot_of[(n, o)] for n, o in zip(nodes, outs)),
                 tuple(slot_of[(n, i)] for n, i in zip(nodes, ins)), sides)

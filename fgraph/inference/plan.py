@@ -294,38 +294,38 @@ def _unit_levels(n: int, reads: list, paths: list):
     """Levels when each direction of each path is one unit: ``(entry levels, unit levels)``, or None where
     the units would read each other in a cycle (then the paths run in the levels).
 
-    Unit ``2 u`` is path ``u``'s forward messages, ``2 u + 1`` its backward ones; every other entry is a
-    unit of its own. A unit's level is one above the highest level among the units it reads."""
-    unit = np.arange(n + 2 * len(paths))
+    Unit ``n + 2 u`` holds path ``u``'s forward messages, ``n + 2 u + 1`` its backward ones; every other entry
+    is a unit of its own. A unit's level is one above the highest level among the units it reads (found
+    level by level: the units whose readings are all placed)."""
+    units = n + 2 * len(paths)
+    unit = np.arange(units)
     for u, path in enumerate(paths):
         unit[list(path.forward)] = n + 2 * u
         unit[list(path.backward)] = n + 2 * u + 1
-    deps: list = [set() for _ in range(n + 2 * len(paths))]
-    for k, ins in enumerate(reads):
-        uk = unit[k]
-        for s in ins:
-            if s < n and unit[s] != uk:
-                deps[uk].add(int(unit[s]))
-    users: list = [[] for _ in deps]
-    waiting = [len(d) for d in deps]
-    for u, d in enumerate(deps):
-        for v in d:
-            users[v].append(u)
-    lv = [0] * len(deps)
-    ready = [u for u, w in enumerate(waiting) if w == 0 and (u >= n or unit[u] == u)]
-    done = 0
-    while ready:
-        u = ready.pop()
-        done += 1
-        for w in users[u]:
-            if lv[w] <= lv[u]:
-                lv[w] = lv[u] + 1
-            waiting[w] -= 1
-            if waiting[w] == 0:
-                ready.append(w)
-    if done != len(set(unit.tolist())):
+    dst = np.repeat(np.arange(n), [len(ins) for ins in reads])
+    src = np.fromiter((s for ins in reads for s in ins), dtype=np.intp, count=dst.size)
+    keep = src < n  # (open edges' slots come after the entries')
+    src, dst = unit[src[keep]], unit[dst[keep]]
+    keep = src != dst
+    pairs = np.unique(np.stack([src[keep], dst[keep]], axis=1), axis=0)
+    src, dst = pairs[:, 0], pairs[:, 1]
+    waiting = np.bincount(dst, minlength=units)
+    alive = np.zeros(units, dtype=bool)
+    alive[unit] = True  # the units that exist (an entry inside a path is no unit of its own)
+    lv = np.zeros(units, dtype=np.intp)
+    front = alive & (waiting == 0)
+    placed, level = 0, 0
+    while front.any():
+        lv[front] = level
+        placed += int(front.sum())
+        reach = dst[front[src]]
+        np.subtract.at(waiting, reach, 1)
+        front = np.zeros(units, dtype=bool)
+        front[reach[waiting[reach] == 0]] = True
+        level += 1
+    if placed != int(alive.sum()):
         return None
-    return [lv[unit[k]] for k in range(n)], lv[n:]
+    return lv[unit[:n]].tolist(), lv[n:].tolist()
 
 
 class _Group:
