@@ -5,8 +5,10 @@ Rows of the table, all measured in this run:
 ``tree4000``
     An unrolled random walk of 4,000 steps (``Chain.unroll()`` of a section ``x' = a x + w`` with the state
     observed through a measurement ``y = x + v``: 40,001 messages): build, schedule, and run by the
-    sequential and the batched plan (``fg.run(..., plan=...)``), messages per second of each run and end
-    to end (build + schedule + batched run), with the largest gap between the two runs' marginals.
+    sequential and the batched plan (``fg.run(..., plan=...)``; the batched plan scans the walk's long path,
+    :mod:`fgraph.inference.paths`), messages per second of each run and end to end (build + schedule +
+    the first batched run, which compiles the plan), with the largest gap between the two runs' marginals
+    and log evidence.
 ``random tree``
     A random tree of 4,000 scalar variables (each new one attached to a random earlier one through a sum
     with process noise, every one observed): the same columns.
