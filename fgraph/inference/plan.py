@@ -228,7 +228,8 @@ class _Compiled:
         self.dims = dims
         self.units = []
         self.static: dict = {}  # what the paths' units keep from run to run (fgraph.inference.paths.run_unit)
-        paths = find_paths(g, entries, self.slot_of) if len(entries) >= 2 * MIN_PATH else []
+        # a schedule with a path of MIN_PATH nodes to scan is at least that many levels deep
+        paths = find_paths(g, entries, self.slot_of) if level and max(level) >= MIN_PATH else []
         scanned = _unit_levels(len(entries), reads, paths) if paths else None
         if scanned is not None:
             level, unit_levels = scanned
