@@ -68,9 +68,10 @@ class Path:
     dim : int
     head, tail : int
         The plan's slots of the message into ``nodes[0]`` through ``ins[0]`` and of the one into
-        ``nodes[-1]`` through ``outs[-1]``.
+        ``nodes[-1]`` through ``outs[-1]`` (-1 where the schedule does not hold it).
     forward, backward : tuple of int
-        The slots of the messages out of each node through ``outs`` and through ``ins``.
+        The slots of the messages out of each node through ``outs`` and through ``ins`` (empty where the
+        schedule holds the messages of the other direction only: a schedule of some edges' messages).
     sides : tuple of tuple of (str, int)
         Per node, its other interfaces with the slots of the messages entering through them.
     """
@@ -152,7 +153,9 @@ def _runs(g, chain, toward, other, slot_of, entries, min_len) -> list:
 
     def close():
         if len(run) >= min_len:
-            out.append(_path(g, chain, run, toward, other, slot_of))
+            path = _path(g, chain, run, toward, other, slot_of)
+            if path.forward or path.backward:
+                out.append(path)
         run.clear()
 
     for k in range(1, len(chain) - 1):
@@ -167,41 +170,45 @@ def _runs(g, chain, toward, other, slot_of, entries, min_len) -> list:
 
 
 def _element_node(g, n, i, o, other, slot_of, entries):
-    """The dimension of ``n``'s path edges where it can be an element between interfaces ``i`` and ``o``,
-    else None."""
+    """``(dimension of the path edges, whether the forward message out through o is scheduled, whether the
+    backward one out through i is)`` where ``n`` can be an element between interfaces ``i`` and ``o``, else
+    None."""
     node = g.nodes[n]
     conn = g.conn[n]
     d = g.edges[conn[i]].dim
     if g.edges[conn[o]].dim != d:
         return None
     fs, bs = slot_of.get((n, o)), slot_of.get((n, i))
-    if fs is None or bs is None:
+    if fs is None and bs is None:
         return None
     ifaces = node.interfaces
     for s, skip in ((fs, o), (bs, i)):
-        ins = entries[s].inputs
-        if len(ins) != len(ifaces) - 1 or any(iface == skip for iface, _ in ins):
-            return None
+        if s is not None:
+            ins = entries[s].inputs
+            if len(ins) != len(ifaces) - 1 or any(iface == skip for iface, _ in ins):
+                return None
     for s in ifaces:
         if s != i and s != o:
             src = other.get((n, s))
             if src is None or src not in slot_of:
                 return None
-    return d
+    return d, fs is not None, bs is not None
 
 
 def _path(g, chain, run, toward, other, slot_of) -> Path:
     ks = [k for k, _ in run]
+    d, has_f, has_b = run[0][1]
     nodes = tuple(chain[k] for k in ks)
     ins = tuple(toward[(chain[k], chain[k - 1])] for k in ks)
     outs = tuple(toward[(chain[k], chain[k + 1])] for k in ks)
     a, b = ks[0], ks[-1]
-    head = slot_of[(chain[a - 1], toward[(chain[a - 1], chain[a])])]
-    tail = slot_of[(chain[b + 1], toward[(chain[b + 1], chain[b])])]
+    head = slot_of.get((chain[a - 1], toward[(chain[a - 1], chain[a])]), -1) if has_f else -1
+    tail = slot_of.get((chain[b + 1], toward[(chain[b + 1], chain[b])]), -1) if has_b else -1
     sides = tuple(tuple((s, slot_of[other[(n, s)]]) for s in g.nodes[n].interfaces if s not in (i, o))
                   for n, i, o in zip(nodes, ins, outs))
-    return Path(nodes, ins, outs, run[0][1], head, tail, tuple(slot_of[(n, o)] for n, o in zip(nodes, outs)),
-                tuple(slot_of[(n, i)] for n, i in zip(nodes, ins)), sides)
+    forward = tuple(slot_of[(n, o)] for n, o in zip(nodes, outs)) if has_f and head >= 0 else ()
+    backward = tuple(slot_of[(n, i)] for n, i in zip(nodes, ins)) if has_b and tail >= 0 else ()
+    return Path(nodes, ins, outs, d, head, tail, forward, backward, sides)
 
 
 class _Overlay:

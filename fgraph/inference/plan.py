@@ -235,7 +235,9 @@ class _Compiled:
             level, unit_levels = scanned
             for u, path in enumerate(paths):
                 for forward, slots in ((True, path.forward), (False, path.backward)):
-                    self.units.append(_PathUnit(unit_levels[2 * u + (not forward)], path, forward, sorted(slots)))
+                    if slots:
+                        self.units.append(_PathUnit(unit_levels[2 * u + (not forward)], path, forward,
+                                                    sorted(slots)))
         member = np.zeros(len(entries), dtype=bool)
         for unit in self.units:
             member[unit.members] = True

@@ -74,10 +74,11 @@ def _close(a: fg.Gaussian, b: fg.Gaussian) -> bool:
     return True
 
 
-def same_runs(g: fg.Graph):
-    sched = fg.schedule(g)
-    seq = fg.run(g, sched, plan="sequential")
-    bat = fg.run(g, sched, plan="batched")
+def same_runs(g: fg.Graph, **options):
+    sched = fg.schedule(g, **options)
+    boundary = options.get("boundary")
+    seq = fg.run(g, sched, plan="sequential", boundary=boundary)
+    bat = fg.run(g, sched, plan="batched", boundary=boundary)
     bad = [m for m in seq.messages if not _close(bat.messages[m], seq.messages[m])]
     assert not bad, f"{len(bad)} messages differ, e.g. {bad[:3]}"
     assert bat.log_evidence == pytest.approx(seq.log_evidence, rel=TOL, abs=TOL)
@@ -120,6 +121,29 @@ def test_a_short_caterpillar_equals_the_dense_reference(seed):
         scale = 1.0 + np.abs(Vr).max() + np.abs(mr).max()
         assert np.abs(m.mean - mr).max() <= RTOL * scale and np.abs(m.cov - Vr).max() <= RTOL * scale, e
     assert post.log_evidence == pytest.approx(ref.logZ, rel=RTOL)
+
+
+def test_a_schedule_of_the_last_edge_alone_scans_the_forward_messages():
+    rng = np.random.default_rng(8)
+    g = caterpillar(rng, 80, 2)
+    post = same_runs(g, targets=["x80"])
+    assert [grp.interface for grp in units(post)] == ["forward"] and units(post)[0].batched
+
+
+def test_boundary_messages_and_a_user_node_on_the_path():
+    """A user node (``out = c in``, rules of its own) on the path and a boundary message entering the
+    first edge."""
+    from tests.fgraph.test_user_node import Scale
+
+    rng = np.random.default_rng(9)
+    g = fg.Graph("user path")
+    for k in range(50):
+        g.add(Scale(0.9 + 0.1 * rng.random()), f"s{k}", f"x{k}", name=f"c{k}")
+        g.source(f"w{k}", [0.0], [[0.2]], name=f"w{k}")
+        g.addition(f"x{k + 1}", f"s{k}", f"w{k}", name=f"plus{k}")
+    g.observe("x50", [1.0], [[0.5]], name="end")
+    post = same_runs(g, boundary={"x0": fg.Gaussian.moments([0.3], [[2.0]])})
+    assert units(post) and all(grp.batched for grp in units(post))
 
 
 def test_the_path_splits_where_the_dimension_changes():
