@@ -236,27 +236,49 @@ class _Planner:
         self.values: dict = {}
         self._probed = 0
         self.boundary_values: dict = {}
+        # the graph's wiring as lookups, read once: each end's other end, the ends whose messages run
+        # along their edge, the plain dependencies of each message and each node's signature
+        self._other: dict = {}
+        self._along: set = set()
+        for edge in graph.edges.values():
+            ends = edge.ends
+            if len(ends) == 2:
+                a, b = ends
+                self._other[a], self._other[b] = b, a
+            if edge.tail >= 0:
+                self._along.add(ends[edge.tail])
+        self._deps: dict = {}
+        self._signature: dict = {}
+        self._inbound: dict = {}  # (form, status, dual_ok) -> the one Inbound of it
 
     # dependencies ------------------------------------------------------------
     def deps(self, msg, extras: bool):
         """Messages ``msg`` needs: the inbound messages on the node's other interfaces (sum-product) and,
         for a backward message in dual mode (``extras``), the forward messages its dual rules read."""
+        if not extras:
+            got = self._deps.get(msg)
+            if got is not None:
+                return got
         n, i = msg
         g = self.g
-        conn = g.conn[n]
+        other = self._other
         out = []
         for k in g.nodes[n].interfaces:
             if k == i:
                 continue
-            src = g.other_end(n, k)
+            src = other.get((n, k))
             if src is not None:
                 out.append(src)
-        if extras and self.has_dual(g.nodes[n], i):
-            ref = g.other_end(n, i)
+        if not extras:
+            self._deps[msg] = out
+            return out
+        if self.has_dual(g.nodes[n], i):
+            conn = g.conn[n]
+            ref = other.get(msg)
             if ref is not None:
                 out.append(ref)
             for k in g.nodes[n].interfaces:
-                if k != i and g.is_forward(n, k) and conn[k] != conn[i]:
+                if k != i and (n, k) in self._along and conn[k] != conn[i]:
                     out.append((n, k))
         return out
 
@@ -278,7 +300,7 @@ class _Planner:
                 else:
                     stack.pop()
                     ds = self.deps(msg, False)
-                    inner = not g.is_forward(*msg) and len(g.nodes[msg[0]].interfaces) > 1
+                    inner = msg not in self._along and len(g.nodes[msg[0]].interfaces) > 1
                     size[msg] = (1 + sum(size[d][0] for d in ds), int(inner) + sum(size[d][1] for d in ds))
         return size
 
@@ -294,7 +316,7 @@ class _Planner:
     def _extras(self, msg, parent_extras: bool) -> bool:
         # In dual mode, backward messages reached from backward messages read the forward messages on
         # their edges; forward messages, and everything they need, are plain sum-product (the filter).
-        return self.backward == "dual" and parent_extras and not self.g.is_forward(*msg)
+        return self.backward == "dual" and parent_extras and msg not in self._along
 
     def visit(self, root, forbidden=frozenset()):
         if root in self.done:
@@ -327,21 +349,27 @@ class _Planner:
 
     # rule choice ---------------------------------------------------------------
     def inbound(self, n, k) -> Inbound | None:
-        g = self.g
-        src = g.other_end(n, k)
+        src = self._other.get((n, k))
         ref = self.done.get((n, k))  # the forward message a dual form on this edge is expressed against
         dual_ok = ref is not None and (self.entries[ref].form == "moments" or self.entries[ref].status == "definite")
         if src is None:
-            edge = g.conn[n][k]
+            edge = self.g.conn[n][k]
             b = self.boundary.get(edge)
             if b is None:
-                return Inbound("canonical", "zero", dual_ok)
-            return Inbound(b.form, b.status, dual_ok)
+                return self._info("canonical", "zero", dual_ok)
+            return self._info(b.form, b.status, dual_ok)
         pos = self.done.get(src)
         if pos is None:
             return None
         e = self.entries[pos]
-        return Inbound(e.form, e.status, dual_ok)
+        return self._info(e.form, e.status, dual_ok)
+
+    def _info(self, form: str, status: str, dual_ok: bool) -> Inbound:
+        key = (form, status, dual_ok)
+        got = self._inbound.get(key)
+        if got is None:
+            got = self._inbound[key] = Inbound(form, status, dual_ok)
+        return got
 
     def finalize(self, msg):
         n, i = msg
@@ -352,8 +380,11 @@ class _Planner:
             info = self.inbound(n, k)
             if info is not None:
                 avail[k] = info
-        backward = not g.is_forward(n, i)
-        key = (type(node), node.kind, node.signature(), i, tuple(sorted(avail.items())), backward)
+        backward = msg not in self._along
+        sig = self._signature.get(n)
+        if sig is None:
+            sig = self._signature[n] = node.signature()
+        key = (type(node), node.kind, sig, i, tuple(sorted(avail.items())), backward)
         choice = self.memo.get(key)
         if choice is None:
             try:
@@ -573,7 +604,7 @@ def schedule(graph: Graph, targets=None, *, messages=None, partial=None, prefer:
     # forward messages first, each group by the size of what it needs: for chains this is the forward
     # pass, then the backward pass (forward messages into side branches need the backward pass first)
     sizes = planner.closure_sizes(wanted)
-    wanted.sort(key=lambda m: (not graph.is_forward(*m), sizes[m][1], sizes[m][0]))
+    wanted.sort(key=lambda m: (m not in planner._along, sizes[m][1], sizes[m][0]))
     for m in wanted:
         planner.visit(m)
     return Schedule(graph=graph, entries=tuple(planner.entries), targets=tuple(targets), backward=backward,
