@@ -21,8 +21,10 @@ Checks, and the fallback per unit (:func:`run_unit`)
     where none applies, where the nodes do not stack, where the head's message has no moment form (the
     tail's no canonical one) or where the element products grow past :data:`GROWTH_LIMIT`, the unit runs
     its messages one by one and the plan says why. The scanned messages are checked as a chain's are:
-    :data:`CHECKS` of them, evenly spaced, recomputed by their own scheduled rules from the scanned messages
-    before them, must agree to :data:`TOLERANCE` of each one's own scale; else the unit runs one by one.
+    every one is recomputed by its own scheduled rule from the scanned message before it (one stacked call
+    per rule and group of alike nodes) and must agree to :data:`TOLERANCE` of its own scale; else the unit
+    runs one by one. A wrong element, a rule that does not broadcast or a scan that lost digits shows as
+    such a one-step gap.
 """
 
 from __future__ import annotations
@@ -42,15 +44,16 @@ from .batched import shapes_of, stacked_node
 from .compute import compute_entry
 from .schedule import Inbound, schedule as _schedule
 
-__all__ = ["Path", "find_paths", "run_unit", "MIN_PATH", "CHECKS", "TOLERANCE", "GROWTH_LIMIT"]
+__all__ = ["Path", "find_paths", "run_unit", "MIN_PATH", "TOLERANCE", "GROWTH_LIMIT"]
 
 #: Paths of fewer nodes run in the levels (a scan's fixed cost does not pay below it).
 MIN_PATH = 16
-#: Scanned messages per unit recomputed by their own rules.
-CHECKS = 64
 #: The largest discrepancy of a recomputed message, relative to the scale of the unit's messages (the
 #: chains' figure, :data:`fgraph.chain.guard.TOLERANCE`).
 TOLERANCE = 1e-8
+#: A group's stacked elements and those of its first and last nodes alone must agree to this, relative to
+#: the element's size (the batched plan's figure, :data:`fgraph.inference.plan.AGREE`).
+AGREE = 1e-12
 #: Element products beyond this size (unstable maps over long spans) send the unit to the levels.
 GROWTH_LIMIT = 1e4
 
@@ -211,21 +214,6 @@ def _path(g, chain, run, toward, other, slot_of) -> Path:
     return Path(nodes, ins, outs, d, head, tail, forward, backward, sides)
 
 
-class _Overlay:
-    """Messages computed so far with some of them replaced (a check's scanned inputs)."""
-
-    def __init__(self, top: dict, below):
-        self.top, self.below = top, below
-
-    def __getitem__(self, key):
-        got = self.top.get(key)
-        return self.below[key] if got is None else got
-
-    def get(self, key, default=None):
-        got = self.top.get(key)
-        return self.below.get(key, default) if got is None else got
-
-
 def run_unit(path: Path, forward: bool, g: Graph, entries, rules, key_of, msgs, gather, boundary, cache: dict,
              static: dict):
     """The messages of one direction of ``path`` by a scan: ``(slots, messages)`` per form of the schedule's
@@ -240,7 +228,11 @@ def run_unit(path: Path, forward: bool, g: Graph, entries, rules, key_of, msgs, 
         groups = static.get(id(path))
         if groups is None:
             groups = static[id(path)] = _groups(path, g, entries)
-        el = cache[id(path)] = groups if isinstance(groups, str) else _elements(path, groups, gather)
+            if not isinstance(groups, str):
+                for direction in (True, False):
+                    static[id(path), direction] = _checks(path, direction, groups, g, entries, rules)
+        el = cache[id(path)] = groups if isinstance(groups, str) else _elements(
+            path, groups, gather, g, static.setdefault("verified", set()))
     if isinstance(el, str):
         return el
     n = path.dim
@@ -258,21 +250,72 @@ def run_unit(path: Path, forward: bool, g: Graph, entries, rules, key_of, msgs, 
         return f"the message entering the path has no element form ({exc})"
     if max(growth, default=0.0) > GROWTH_LIMIT:
         return f"element products grew to {max(growth):.3g} (limit {GROWTH_LIMIT:g})"
-    slots = path.forward if forward else path.backward
-    out, where = [], np.zeros((len(slots), 2), dtype=np.intp)  # per node: its part and row in it
-    for form in sorted({entries[s].form for s in slots}):
-        rows = np.array([k for k, s in enumerate(slots) if entries[s].form == form], dtype=np.intp)
+    if end.log_scale is None or scanned.log_scale is None:
+        scanned = Gaussian(scanned.form, *scanned.native(), None)
+        end = Gaussian(end.form, *end.native(), None)
+    # the path message entering each node: the scanned one before it, the end's at the path's end
+    first, rest = (end, _rows(scanned, slice(0, -1))) if forward else (_rows(scanned, slice(1, None)), end)
+    entering = _stack(first, rest)
+    slots = np.asarray(path.forward if forward else path.backward, dtype=np.intp)
+    out = []
+    for rows, j0, node in static[id(path), forward]:
+        entry = entries[j0]
         try:
-            part = _rows(scanned, rows).to(form)
+            mine = _rows(scanned, rows).to(entry.form)
         except FGraphError as exc:
-            return f"a scanned message has no {form} form ({exc})"
-        where[rows, 0], where[rows, 1] = len(out), np.arange(len(rows))
-        out.append((np.asarray(slots, dtype=np.intp)[rows], part))
-    why = _check(path, forward, g, entries, rules, key_of, msgs, boundary,
-                 lambda k: _row(out[where[k, 0]][1], where[k, 1]))
-    if why is not None:
-        return why
+            return f"a scanned message has no {entry.form} form ({exc})"
+        v = path.nodes[rows[0]]
+        into = path.ins[rows[0]] if forward else path.outs[rows[0]]
+        args = {g.other_end(v, into): _rows(entering, rows)}
+        for col, (s, _) in enumerate(path.sides[rows[0]]):
+            got = gather(np.array([path.sides[k][col][1] for k in rows.tolist()], dtype=np.intp))
+            if got is None:
+                return "side messages with batch axes"
+            args[g.other_end(v, s)] = got
+        try:
+            alone = compute_entry(g, entry, rules[j0], args, boundary, node=node)
+        except FGraphError as exc:
+            return f"the rule of {entry.node!r}'s message failed on the scanned messages ({exc})"
+        gap = _gap(alone, mine, len(rows))
+        if not gap <= TOLERANCE:
+            return (f"the scanned messages missed their own rules by {gap:.2g} of their scale (tolerance "
+                    f"{TOLERANCE:g})")
+        out.append((slots[rows], mine))
     return out
+
+
+def _stack(a: Gaussian, b: Gaussian) -> Gaussian:
+    """One message ``a`` (no batch axes) before the stacked ones ``b``, or the stacked ``a`` before one ``b``."""
+    (x, X), (y, Y) = a.native(), b.native()
+    one_first = x.ndim == 1
+    x, X = (x[None], X[None]) if one_first else (x, X)
+    y, Y = (y, Y) if one_first else (y[None], Y[None])
+    la, lb = a.log_scale, b.log_scale
+    ls = None
+    if la is not None and lb is not None:
+        ls = np.concatenate([np.atleast_1d(la), np.atleast_1d(lb)])
+    return Gaussian(a.form, np.concatenate([x, y]), np.concatenate([X, Y]), ls)
+
+
+def _gap(alone: Gaussian, mine: Gaussian, k: int) -> float:
+    """The largest gap of the recomputed messages to the scanned ones, each relative to the scanned
+    message's own scale (a path's messages lie on edges of different sizes): the vector against ``max
+    |vector| + sqrt(max |matrix|)``, the matrix against ``max |matrix|``, the log scale against ``1 + |log
+    scale|``."""
+    if alone.form != mine.form or alone.batch_shape != (k,):
+        return np.inf
+    (a, B), (x, Y) = alone.native(), mine.native()
+    vec = np.abs(x).reshape(k, -1).max(axis=1)
+    mat = np.abs(Y).reshape(k, -1).max(axis=1)
+    dv = np.abs(np.broadcast_to(a, x.shape) - x).reshape(k, -1).max(axis=1)
+    dm = np.abs(np.broadcast_to(B, Y.shape) - Y).reshape(k, -1).max(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.maximum(np.where(dv == 0, 0.0, dv / (vec + np.sqrt(mat))), np.where(dm == 0, 0.0, dm / mat))
+    worst = float(r.max(initial=0.0))
+    if alone.log_scale is not None and mine.log_scale is not None:
+        lx = np.broadcast_to(mine.log_scale, (k,))
+        worst = max(worst, float((np.abs(alone.log_scale - lx) / (1.0 + np.abs(lx))).max(initial=0.0)))
+    return worst
 
 
 def _scales(c, el):
@@ -282,46 +325,6 @@ def _scales(c, el):
 def _rows(msg: Gaussian, rows) -> Gaussian:
     a, B = msg.native()
     return Gaussian(msg.form, a[rows], B[rows], None if msg.log_scale is None else msg.log_scale[rows])
-
-
-def _row(msg: Gaussian, j: int) -> Gaussian:
-    a, B = msg.native()
-    return Gaussian(msg.form, a[j], B[j], None if msg.log_scale is None else msg.log_scale[j])
-
-
-def _check(path, forward, g, entries, rules, key_of, msgs, boundary, msg_of) -> str | None:
-    """Why the scanned messages (``msg_of(k)``: node ``k``'s) miss their own rules, or None.
-
-    The gap of a recomputed message is measured against the scanned message's own scale (the messages of a
-    path lie on edges of different sizes): its vector against ``max |vector| + sqrt(max |matrix|)``, its
-    matrix against ``max |matrix|``, its log scale against ``1 + |log scale|``."""
-    N = len(path)
-    slots = path.forward if forward else path.backward
-    rows = np.unique(np.linspace(0, N - 1, min(CHECKS, N)).round().astype(int)).tolist()
-    pairs = []
-    for p in rows:
-        q = p - 1 if forward else p + 1
-        top = {} if q < 0 or q >= N else {key_of[slots[q]]: msg_of(q)}
-        j = slots[p]
-        try:
-            alone = compute_entry(g, entries[j], rules[j], _Overlay(top, msgs), boundary)
-        except FGraphError as exc:
-            return f"a scanned message's rule failed on the scanned input ({exc})"
-        mine = msg_of(p)
-        if alone.form != mine.form:
-            return f"a scanned message came in {mine.form} form, its rule gives {alone.form}"
-        pairs.append((alone, mine))
-    worst = 0.0
-    for alone, m in pairs:
-        (a, B), (x, Y) = alone.native(), m.native()
-        vec, mat = float(np.abs(x).max(initial=0.0)), float(np.abs(Y).max(initial=0.0))
-        worst = max(worst, float(np.abs(a - x).max(initial=0.0)) / max(vec + np.sqrt(mat), 1e-300),
-                    float(np.abs(B - Y).max(initial=0.0)) / max(mat, 1e-300))
-        if alone.log_scale is not None and m.log_scale is not None:
-            worst = max(worst, abs(float(alone.log_scale) - float(m.log_scale)) / (1.0 + abs(float(m.log_scale))))
-    if not worst <= TOLERANCE:
-        return f"the scanned messages missed their own rules by {worst:.2g} of their scale (tolerance {TOLERANCE:g})"
-    return None
 
 
 def _groups(path: Path, g: Graph, entries):
@@ -348,40 +351,82 @@ def _groups(path: Path, g: Graph, entries):
     return out
 
 
-def _elements(path: Path, groups: list, gather):
-    """The path's nodes as scan elements, two stacked runs per group of alike nodes, or why not (a str)."""
+def _checks(path: Path, forward: bool, groups: list, g: Graph, entries, rules) -> list:
+    """The stacked rule calls that recompute every scanned message of one direction from the scanned
+    message before it: per group of alike nodes, per rule the schedule chose in it, ``(positions, entry,
+    stacked node)``."""
+    slots = path.forward if forward else path.backward
+    if not slots:
+        return []
+    out = []
+    for sel, stacked, *_ in groups:
+        keyed: dict = {}
+        for k in sel.tolist():
+            e = entries[slots[k]]
+            keyed.setdefault((id(rules[slots[k]]), e.inputs, e.conversions, e.form), []).append(k)
+        for ks in keyed.values():
+            rows = np.array(ks, dtype=np.intp)
+            node = stacked if len(ks) == len(sel) else stacked_node([g.nodes[path.nodes[k]] for k in ks],
+                                                                     composites=True)
+            out.append((rows, slots[ks[0]], node))
+    return out
+
+
+def _elements(path: Path, groups: list, gather, g: Graph, verified: set):
+    """The path's nodes as scan elements, two stacked runs per group of alike nodes, or why not (a str).
+
+    The first time a group runs (``verified`` holds the groups that have), the elements of its first and
+    last nodes are also computed with each node alone and must agree with the stacked rows to
+    :data:`AGREE`: a rule that does not broadcast over a leading axis would give every node the first's
+    element, and the scan's own check, which recomputes the messages by the same stacked rules, would
+    not see it."""
     N, n = len(path), path.dim
     A, b, C = np.zeros((N, n, n)), np.zeros((N, n)), np.zeros((N, n, n))
     eta, J, c = np.zeros((N, n)), np.zeros((N, n, n)), np.zeros(N)
     scaled = True
-    for sel, stacked, h, fwd, bwd, i, o, side_ifaces, side_slots in groups:
+    for gi, (sel, stacked, h, fwd, bwd, i, o, side_ifaces, side_slots) in enumerate(groups):
         side_msgs = {s: gather(slots) for s, slots in zip(side_ifaces, side_slots)}
         if any(m is None for m in side_msgs.values()):
             return "side messages with batch axes"
-        m = len(sel)
         try:
-            vague = Gaussian("canonical", np.zeros((1, n)), np.zeros((1, n, n)), np.zeros(1))
-            mb = _run_one(h, bwd, stacked, {**side_msgs, o: vague}).to("canonical")
-            probes = np.concatenate([np.zeros((1, n)), np.eye(n)]).reshape(n + 1, 1, n)
-            mf = _run_one(h, fwd, stacked, {**side_msgs, i: Gaussian("moments", probes, np.zeros((n, n)), None)})
-            mf = mf.to("moments")
+            rows = _element_rows(h, fwd, bwd, stacked, side_msgs, i, o, n, len(sel))
+            if len(sel) > 1 and (id(path), gi) not in verified:
+                for r in (0, len(sel) - 1):
+                    one = {s: _rows(msg, slice(r, r + 1)) for s, msg in side_msgs.items()}
+                    alone = _element_rows(h, fwd, bwd, g.nodes[path.nodes[sel[r]]], one, i, o, n, 1)
+                    for x, y in zip(rows, alone):
+                        if (x is None) != (y is None) or x is not None and np.abs(x[r] - y[0]).max(
+                                initial=0.0) > AGREE * (1.0 + np.abs(y).max(initial=0.0)):
+                            return (f"the stacked element of node {path.nodes[sel[0]]!r}'s group disagreed with "
+                                    f"a node alone (its rule does not broadcast over a leading axis)")
+                verified.add((id(path), gi))
         except FGraphError as exc:
             return f"the element of node {path.nodes[sel[0]]!r} failed ({exc})"
-        mean = np.broadcast_to(mf.mean, (n + 1, m, n))
-        cov = mf.cov if mf.cov.ndim == 3 else mf.cov[0]
-        b[sel] = mean[0]
-        A[sel] = np.moveaxis(mean[1:] - mean[0][None], 0, -1)
-        C[sel] = np.broadcast_to(cov, (m, n, n))
-        eta[sel] = np.broadcast_to(mb.xi, (m, n))
-        J[sel] = np.broadcast_to(mb.precision, (m, n, n))
-        if mb.log_scale is None:
+        A[sel], b[sel], C[sel], eta[sel], J[sel], cs = rows
+        if cs is None:
             scaled = False
         else:
-            c[sel] = np.broadcast_to(mb.log_scale, (m,))
+            c[sel] = cs
     el = Elements(A, b, C, eta, J, c, N=N)
     if not scaled:
         el.c = None
     return el
+
+
+def _element_rows(h, fwd, bwd, node, side_msgs: dict, i: str, o: str, n: int, m: int) -> tuple:
+    """``(A, b, C, eta, J, c)`` of ``m`` stacked nodes (``c`` None where the rules keep no scale): the
+    backward message out through ``i`` with nothing entering through ``o``, and the forward message out
+    through ``o`` from point masses at 0 and the unit vectors entering through ``i``."""
+    vague = Gaussian("canonical", np.zeros((1, n)), np.zeros((1, n, n)), np.zeros(1))
+    mb = _run_one(h, bwd, node, {**side_msgs, o: vague}).to("canonical")
+    probes = np.concatenate([np.zeros((1, n)), np.eye(n)]).reshape(n + 1, 1, n)
+    mf = _run_one(h, fwd, node, {**side_msgs, i: Gaussian("moments", probes, np.zeros((n, n)), None)})
+    mf = mf.to("moments")
+    mean = np.broadcast_to(mf.mean, (n + 1, m, n))
+    cov = mf.cov if mf.cov.ndim == 3 else mf.cov[0]
+    c = None if mb.log_scale is None else np.broadcast_to(mb.log_scale, (m,))
+    return (np.moveaxis(mean[1:] - mean[0][None], 0, -1), mean[0], np.broadcast_to(cov, (m, n, n)),
+            np.broadcast_to(mb.xi, (m, n)), np.broadcast_to(mb.precision, (m, n, n)), c)
 
 
 def _one_node_schedules(g: Graph, v: str, i: str, o: str, sig: tuple):

@@ -146,6 +146,22 @@ def test_boundary_messages_and_a_user_node_on_the_path():
     assert units(post) and all(grp.batched for grp in units(post))
 
 
+def test_a_user_rule_that_does_not_broadcast_on_the_path_is_detected():
+    """``out = c in`` whose rules read ``c`` as its first entry: stacked, every node would scale by the first
+    node's ``c``, and the messages recomputed by the same stacked rules would agree with the scan."""
+    from tests.fgraph.test_plan import FirstScale
+
+    g = fg.Graph("non-broadcasting path")
+    g.source("x0", [0.0], [[1.0]], name="prior")
+    for k in range(40):
+        g.add(FirstScale(0.5 + 0.02 * k), f"s{k}", f"x{k}", name=f"c{k}")
+        g.source(f"w{k}", [0.0], [[0.2]], name=f"w{k}")
+        g.addition(f"x{k + 1}", f"s{k}", f"w{k}", name=f"plus{k}")
+    g.observe("x40", [1.0], [[0.5]], name="end")
+    post = same_runs(g)
+    assert units(post) and all(not grp.batched and "does not broadcast" in grp.reason for grp in units(post))
+
+
 def test_the_path_splits_where_the_dimension_changes():
     rng = np.random.default_rng(7)
     g = caterpillar(rng, 90, 2, grow_at=40)
