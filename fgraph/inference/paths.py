@@ -48,7 +48,7 @@ __all__ = ["Path", "find_paths", "run_unit", "MIN_PATH", "TOLERANCE", "GROWTH_LI
 
 #: Paths of fewer nodes run in the levels (a scan's fixed cost does not pay below it).
 MIN_PATH = 16
-#: The largest discrepancy of a recomputed message, relative to the scale of the unit's messages (the
+#: The largest discrepancy of a recomputed message, relative to the scanned message's own scale (the
 #: chains' figure, :data:`fgraph.chain.guard.TOLERANCE`).
 TOLERANCE = 1e-8
 #: A group's stacked elements and those of its first and last nodes alone must agree to this, relative to
@@ -223,16 +223,13 @@ def run_unit(path: Path, forward: bool, g: Graph, entries, rules, key_of, msgs, 
     the stored ones, ``cache`` keeps the path's elements for its other direction within a run, ``static``
     what does not change from run to run (the groups of alike nodes and their one-node schedules).
     """
+    known = static.get(id(path))
+    if known is None:
+        known = static[id(path)] = _Static(path, g, entries, rules)
     el = cache.get(id(path))
     if el is None:
-        groups = static.get(id(path))
-        if groups is None:
-            groups = static[id(path)] = _groups(path, g, entries)
-            if not isinstance(groups, str):
-                for direction in (True, False):
-                    static[id(path), direction] = _checks(path, direction, groups, g, entries, rules)
-        el = cache[id(path)] = groups if isinstance(groups, str) else _elements(
-            path, groups, gather, g, static.setdefault("verified", set()))
+        el = cache[id(path)] = known.groups if isinstance(known.groups, str) else _elements(
+            path, known.groups, gather, g, known.verified)
     if isinstance(el, str):
         return el
     n = path.dim
@@ -258,7 +255,7 @@ def run_unit(path: Path, forward: bool, g: Graph, entries, rules, key_of, msgs, 
     entering = _stack(first, rest)
     slots = np.asarray(path.forward if forward else path.backward, dtype=np.intp)
     out = []
-    for rows, j0, node in static[id(path), forward]:
+    for rows, j0, node in known.checks[forward]:
         entry = entries[j0]
         try:
             mine = _rows(scanned, rows).to(entry.form)
@@ -274,7 +271,8 @@ def run_unit(path: Path, forward: bool, g: Graph, entries, rules, key_of, msgs, 
             args[g.other_end(v, s)] = got
         try:
             alone = compute_entry(g, entry, rules[j0], args, boundary, node=node)
-        except FGraphError as exc:
+        except Exception as exc:  # noqa: BLE001 - any failure of the stacked check: the messages run one by
+            # one, where a message's own error (if any) is raised with its context
             return f"the rule of {entry.node!r}'s message failed on the scanned messages ({exc})"
         gap = _gap(alone, mine, len(rows))
         if not gap <= TOLERANCE:
@@ -316,6 +314,20 @@ def _gap(alone: Gaussian, mine: Gaussian, k: int) -> float:
         lx = np.broadcast_to(mine.log_scale, (k,))
         worst = max(worst, float((np.abs(alone.log_scale - lx) / (1.0 + np.abs(lx))).max(initial=0.0)))
     return worst
+
+
+class _Static:
+    """What a path's units keep from run to run: its groups of alike nodes (or why it has no elements),
+    the stacked calls of each direction's check, and the groups whose stacked elements have been compared
+    with their nodes alone."""
+
+    __slots__ = ("groups", "checks", "verified")
+
+    def __init__(self, path: Path, g: Graph, entries, rules):
+        self.groups = _groups(path, g, entries)
+        self.checks = {} if isinstance(self.groups, str) else {
+            forward: _checks(path, forward, self.groups, g, entries, rules) for forward in (True, False)}
+        self.verified: set = set()
 
 
 def _scales(c, el):
@@ -390,7 +402,7 @@ def _elements(path: Path, groups: list, gather, g: Graph, verified: set):
             return "side messages with batch axes"
         try:
             rows = _element_rows(h, fwd, bwd, stacked, side_msgs, i, o, n, len(sel))
-            if len(sel) > 1 and (id(path), gi) not in verified:
+            if len(sel) > 1 and gi not in verified:
                 for r in (0, len(sel) - 1):
                     one = {s: _rows(msg, slice(r, r + 1)) for s, msg in side_msgs.items()}
                     alone = _element_rows(h, fwd, bwd, g.nodes[path.nodes[sel[r]]], one, i, o, n, 1)
@@ -399,9 +411,9 @@ def _elements(path: Path, groups: list, gather, g: Graph, verified: set):
                                 initial=0.0) > AGREE * (1.0 + np.abs(y).max(initial=0.0)):
                             return (f"the stacked element of node {path.nodes[sel[0]]!r}'s group disagreed with "
                                     f"a node alone (its rule does not broadcast over a leading axis)")
-                verified.add((id(path), gi))
-        except FGraphError as exc:
-            return f"the element of node {path.nodes[sel[0]]!r} failed ({exc})"
+                verified.add(gi)
+        except Exception as exc:  # noqa: BLE001 - as the check's: the messages then run one by one
+            return f"the element of node {path.nodes[sel[0]]!r} failed ({type(exc).__name__}: {exc})"
         A[sel], b[sel], C[sel], eta[sel], J[sel], cs = rows
         if cs is None:
             scaled = False
