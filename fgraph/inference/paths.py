@@ -216,83 +216,213 @@ def _path(g, chain, run, toward, other, slot_of) -> Path:
 
 def run_unit(path: Path, forward: bool, g: Graph, entries, rules, key_of, msgs, gather, boundary, cache: dict,
              static: dict):
-    """The messages of one direction of ``path`` by a scan: ``(slots, messages)`` per form of the schedule's
-    entries, or the reason the unit must run its messages one by one (a str).
+    """The messages of one direction of ``path`` by scans: ``(parts, note)`` with ``parts`` a list of
+    ``(slots, stacked messages)`` in the schedule's forms and ``note`` why some nodes were computed by
+    their own rules between the scans (empty where none were); or the reason the unit must run its
+    messages one by one (a str).
 
     ``msgs`` holds the messages computed so far (``(node, interface) -> Gaussian``), ``gather(slots)`` stacks
     the stored ones, ``cache`` keeps the path's elements for its other direction within a run, ``static``
-    what does not change from run to run (the groups of alike nodes and their one-node schedules).
+    what does not change from run to run (:class:`_Static`).
     """
     known = static.get(id(path))
     if known is None:
         known = static[id(path)] = _Static(path, g, entries, rules)
-    el = cache.get(id(path))
-    if el is None:
-        el = cache[id(path)] = known.groups if isinstance(known.groups, str) else _elements(
-            path, known.groups, gather, g, known.verified)
-    if isinstance(el, str):
-        return el
-    n = path.dim
-    growth: list = []
+    got = cache.get(id(path))
+    if got is None:
+        got = cache[id(path)] = _elements(path, known.groups, gather, g, known.verified)
+    el, bad, why = got
+    if bad.all():
+        return why
+    walk = _Walk(path, forward, el, bad, g, entries, rules, msgs, boundary)
     try:
-        if forward:
-            end = msgs[key_of[path.head]].to("moments")
-            pre = prefix_from(source_element(end, n), el, growth=growth)
-            scanned = Gaussian("moments", pre.b[1:], pre.C[1:], _scales(pre.c[1:], el))
+        walk.run(msgs[key_of[path.head if forward else path.tail]])
+    except _Refused as exc:
+        return str(exc)
+    if walk.growth > GROWTH_LIMIT:
+        return f"element products grew to {walk.growth:.3g} (limit {GROWTH_LIMIT:g})"
+    parts = walk.parts()
+    if isinstance(parts, str):
+        return parts
+    gap = walk.check(known.checks[forward], gather)
+    if isinstance(gap, str):
+        return gap
+    if not gap <= TOLERANCE:
+        return f"the scanned messages missed their own rules by {gap:.2g} of their scale (tolerance {TOLERANCE:g})"
+    if not walk.scanned.any():
+        return f"no message entering the path's nodes has a {walk.form} form (vague messages or point masses)"
+    unformed = len(walk.ruled) - int(bad[[k for k, _ in walk.ruled]].sum()) if walk.ruled else 0
+    notes = [f"{len(walk.ruled) - unformed} nodes without an element ({why})"] if len(walk.ruled) > unformed else []
+    if unformed:
+        notes.append(f"{unformed} reached by a message without a {walk.form} form")
+    return parts, ("computed by their rules between scans: " + "; ".join(notes)) if notes else ""
+
+
+class _Refused(Exception):
+    """Why a unit's walk cannot finish (its messages then run one by one)."""
+
+
+class _Walk:
+    """One direction of a path, walked from its end: runs of nodes with elements by one scan each, the
+    others, and those the message reaching them has no scan form for, by their own rules.
+
+    The scanned messages are kept in the scan's form (moments forward, canonical backward) in arrays over
+    the path's nodes (``vec (N, n)``, ``mat (N, n, n)``, ``ls (N,)``); ``scanned`` marks them, ``first`` the
+    first node of each scanned run (whose entering message ``entering`` holds), ``ruled`` the nodes
+    computed by their rules with their messages."""
+
+    def __init__(self, path, forward, el, bad, g, entries, rules, msgs, boundary):
+        self.path, self.forward, self.el, self.bad = path, forward, el, bad
+        self.g, self.entries, self.rules, self.msgs, self.boundary = g, entries, rules, msgs, boundary
+        N, n = len(path), path.dim
+        self.form = "moments" if forward else "canonical"
+        self.slots = np.asarray(path.forward if forward else path.backward, dtype=np.intp)
+        self.vec, self.mat, self.ls = np.zeros((N, n)), np.zeros((N, n, n)), np.zeros(N)
+        self.scaled = el.c is not None
+        self.scanned, self.first = np.zeros(N, dtype=bool), np.zeros(N, dtype=bool)
+        self.entering: dict = {}
+        self.ruled: list = []
+        self.growth = 0.0
+
+    def _into(self, k: int):
+        """The key of the path message entering node ``k``."""
+        v = self.path.nodes[k]
+        return self.g.other_end(v, self.path.ins[k] if self.forward else self.path.outs[k])
+
+    def _by_rule(self, k: int, entering: Gaussian) -> Gaussian:
+        j = self.slots[k]
+        try:
+            return compute_entry(self.g, self.entries[j], self.rules[j], _Overlay({self._into(k): entering}, self.msgs),
+                                 self.boundary)
+        except Exception as exc:  # noqa: BLE001 - the messages then run one by one, with their own errors
+            raise _Refused(f"the rule of {self.path.nodes[k]!r} failed between scans ({exc})") from None
+
+    def run(self, end: Gaussian) -> None:
+        N, n = len(self.path), self.path.dim
+        order = np.arange(N) if self.forward else np.arange(N - 1, -1, -1)
+        cur, pos = end, 0
+        while pos < N:
+            k = int(order[pos])
+            try:
+                start = None if self.bad[k] else cur.to(self.form)
+            except FGraphError:
+                start = None  # (a point mass has no canonical form: the next node by its rule)
+            if start is None:
+                cur = self._by_rule(k, cur)
+                self.ruled.append((k, cur))
+                pos += 1
+                continue
+            stop = pos
+            while stop < N and not self.bad[order[stop]]:
+                stop += 1
+            a, b = (k, int(order[stop - 1]) + 1) if self.forward else (int(order[stop - 1]), k + 1)
+            part, growth = self.el.take(slice(a, b)), []
+            if start.log_scale is None:
+                self.scaled = False
+                start = Gaussian(start.form, *start.native(), 0.0)
+            if self.forward:
+                pre = prefix_from(source_element(start, n), part, growth=growth)
+                self.vec[a:b], self.mat[a:b], c = pre.b[1:], pre.C[1:], pre.c[1:]
+            else:
+                suf = suffix_to(part, sink_element(start, n), growth=growth)
+                self.vec[a:b], self.mat[a:b], c = suf.eta[:-1], suf.J[:-1], suf.c[:-1]
+            if self.scaled:
+                self.ls[a:b] = c
+            self.growth = max(self.growth, max(growth, default=0.0))
+            self.scanned[a:b], self.first[k] = True, True
+            self.entering[k] = cur
+            last = int(order[stop - 1])
+            cur = self._message(last)
+            pos = stop
+
+    def _message(self, k: int) -> Gaussian:
+        return Gaussian(self.form, self.vec[k], self.mat[k], self.ls[k] if self.scaled else None)
+
+    def _stacked(self, rows) -> Gaussian:
+        return Gaussian(self.form, self.vec[rows], self.mat[rows], self.ls[rows] if self.scaled else None)
+
+    def parts(self):
+        """The messages as ``(slots, stacked)`` in the schedule's forms, or why not (a str)."""
+        out, self.converted = [], {}
+        rows_all = np.flatnonzero(self.scanned)
+        forms = np.array([self.entries[j].form for j in self.slots[rows_all].tolist()])
+        for form in sorted(set(forms.tolist())):
+            rows = rows_all[forms == form]
+            try:
+                part = self._stacked(rows).to(form)
+            except FGraphError as exc:
+                return f"a scanned message has no {form} form ({exc})"
+            self.converted[form] = (rows, part)
+            out.append((self.slots[rows], part))
+        for k, msg in self.ruled:
+            out.append((self.slots[[k]], _lift(msg)))
+        return out
+
+    def check(self, checks: list, gather):
+        """The largest one-step gap of the scanned messages to their rules (see :func:`_gap`), or why the
+        check could not run (a str): the messages inside scanned runs by one stacked call per rule and
+        group, the first of each run from the message that entered it."""
+        worst = 0.0
+        step = -1 if self.forward else 1
+        pred_scanned = np.zeros_like(self.scanned)
+        if self.forward:
+            pred_scanned[1:] = self.scanned[:-1]
         else:
-            end = msgs[key_of[path.tail]].to("canonical")
-            suf = suffix_to(el, sink_element(end, n), growth=growth)
-            scanned = Gaussian("canonical", suf.eta[:-1], suf.J[:-1], _scales(suf.c[:-1], el))
-    except FGraphError as exc:
-        return f"the message entering the path has no element form ({exc})"
-    if max(growth, default=0.0) > GROWTH_LIMIT:
-        return f"element products grew to {max(growth):.3g} (limit {GROWTH_LIMIT:g})"
-    if end.log_scale is None or scanned.log_scale is None:
-        scanned = Gaussian(scanned.form, *scanned.native(), None)
-        end = Gaussian(end.form, *end.native(), None)
-    # the path message entering each node: the scanned one before it, the end's at the path's end
-    first, rest = (end, _rows(scanned, slice(0, -1))) if forward else (_rows(scanned, slice(1, None)), end)
-    entering = _stack(first, rest)
-    slots = np.asarray(path.forward if forward else path.backward, dtype=np.intp)
-    out = []
-    for rows, j0, node in known.checks[forward]:
-        entry = entries[j0]
-        try:
-            mine = _rows(scanned, rows).to(entry.form)
-        except FGraphError as exc:
-            return f"a scanned message has no {entry.form} form ({exc})"
-        v = path.nodes[rows[0]]
-        into = path.ins[rows[0]] if forward else path.outs[rows[0]]
-        args = {g.other_end(v, into): _rows(entering, rows)}
-        for col, (s, _) in enumerate(path.sides[rows[0]]):
-            got = gather(np.array([path.sides[k][col][1] for k in rows.tolist()], dtype=np.intp))
-            if got is None:
-                return "side messages with batch axes"
-            args[g.other_end(v, s)] = got
-        try:
-            alone = compute_entry(g, entry, rules[j0], args, boundary, node=node)
-        except Exception as exc:  # noqa: BLE001 - any failure of the stacked check: the messages run one by
-            # one, where a message's own error (if any) is raised with its context
-            return f"the rule of {entry.node!r}'s message failed on the scanned messages ({exc})"
-        gap = _gap(alone, mine, len(rows))
-        if not gap <= TOLERANCE:
-            return (f"the scanned messages missed their own rules by {gap:.2g} of their scale (tolerance "
-                    f"{TOLERANCE:g})")
-        out.append((slots[rows], mine))
-    return out
+            pred_scanned[:-1] = self.scanned[1:]
+        inside = self.scanned & ~self.first & pred_scanned
+        for rows, j0, node in checks:
+            ok = inside[rows]
+            if not ok.any():
+                continue
+            pred = np.where(ok, rows + step, int(rows[ok][0]) + step)  # (rows not checked read a valid one)
+            entry = self.entries[j0]
+            v = self.path.nodes[rows[0]]
+            args = {self._into(int(rows[0])): self._stacked(pred)}
+            for col, (s, _) in enumerate(self.path.sides[rows[0]]):
+                got = gather(np.array([self.path.sides[k][col][1] for k in rows.tolist()], dtype=np.intp))
+                if got is None:
+                    return "side messages with batch axes"
+                args[self.g.other_end(v, s)] = got
+            try:
+                alone = compute_entry(self.g, entry, self.rules[j0], args, self.boundary, node=node)
+            except Exception as exc:  # noqa: BLE001 - any failure of the stacked check: one by one
+                return f"the rule of {entry.node!r}'s message failed on the scanned messages ({exc})"
+            if alone.batch_shape != (len(rows),):
+                return f"the check of {entry.node!r}'s messages returned batch shape {alone.batch_shape}"
+            crow, conv = self.converted[entry.form]
+            at = np.searchsorted(crow, rows[ok])
+            worst = max(worst, _gap(_rows(alone, np.flatnonzero(ok)), _rows(conv, at), int(ok.sum())))
+        for k, msg in self.entering.items():  # the first node of each run, from the message that entered it
+            j = self.slots[k]
+            try:
+                alone = compute_entry(self.g, self.entries[j], self.rules[j], _Overlay({self._into(k): msg}, self.msgs),
+                                      self.boundary)
+            except Exception as exc:  # noqa: BLE001 - as above
+                return f"the rule of {self.path.nodes[k]!r}'s message failed on the entering message ({exc})"
+            crow, conv = self.converted[self.entries[j].form]
+            worst = max(worst, _gap(_lift(alone), _rows(conv, np.searchsorted(crow, [k])), 1))
+        return worst
 
 
-def _stack(a: Gaussian, b: Gaussian) -> Gaussian:
-    """One message ``a`` (no batch axes) before the stacked ones ``b``, or the stacked ``a`` before one ``b``."""
-    (x, X), (y, Y) = a.native(), b.native()
-    one_first = x.ndim == 1
-    x, X = (x[None], X[None]) if one_first else (x, X)
-    y, Y = (y, Y) if one_first else (y[None], Y[None])
-    la, lb = a.log_scale, b.log_scale
-    ls = None
-    if la is not None and lb is not None:
-        ls = np.concatenate([np.atleast_1d(la), np.atleast_1d(lb)])
-    return Gaussian(a.form, np.concatenate([x, y]), np.concatenate([X, Y]), ls)
+class _Overlay:
+    """The messages computed so far with some replaced (a walk's messages entering a node)."""
+
+    def __init__(self, top: dict, below):
+        self.top, self.below = top, below
+
+    def __getitem__(self, key):
+        got = self.top.get(key)
+        return self.below[key] if got is None else got
+
+    def get(self, key, default=None):
+        got = self.top.get(key)
+        return self.below.get(key, default) if got is None else got
+
+
+def _lift(msg: Gaussian) -> Gaussian:
+    """One message as a stack of one."""
+    a, B = msg.native()
+    return Gaussian(msg.form, a[None], B[None], None if msg.log_scale is None else np.atleast_1d(msg.log_scale))
 
 
 def _gap(alone: Gaussian, mine: Gaussian, k: int) -> float:
@@ -330,19 +460,13 @@ class _Static:
         self.verified: set = set()
 
 
-def _scales(c, el):
-    return None if el.c is None else c
-
-
 def _rows(msg: Gaussian, rows) -> Gaussian:
     a, B = msg.native()
     return Gaussian(msg.form, a[rows], B[rows], None if msg.log_scale is None else msg.log_scale[rows])
 
 
-def _groups(path: Path, g: Graph, entries):
-    """The path's nodes in groups of alike ones: per group its positions on the path, the stacked node, the
-    one-node graph and its forward and backward schedules, the path interfaces and the sides' interfaces;
-    or why the path has no elements (a str)."""
+def _groups(path: Path, g: Graph, entries) -> list:
+    """The path's nodes in groups of alike ones (:class:`_Group`)."""
     keyed: dict = {}
     for k, (v, i, o, sides) in enumerate(zip(path.nodes, path.ins, path.outs, path.sides)):
         node = g.nodes[v]
@@ -351,16 +475,30 @@ def _groups(path: Path, g: Graph, entries):
     out = []
     for (_, _, _, i, o, sig), ks in keyed.items():
         nodes = [g.nodes[path.nodes[k]] for k in ks]
-        stacked = stacked_node(nodes, composites=True)
-        if stacked is None:
-            return f"nodes {nodes[0].name!r}, ...: parameters that do not stack"
-        try:
-            fwd, bwd, h = _one_node_schedules(g, path.nodes[ks[0]], i, o, sig)
-        except FGraphError as exc:
-            return f"node {nodes[0].name!r} has no element form between {i!r} and {o!r} ({exc})"
         sides = [np.array([path.sides[k][col][1] for k in ks], dtype=np.intp) for col in range(len(sig))]
-        out.append((np.array(ks, dtype=np.intp), stacked, h, fwd, bwd, i, o, [s for s, _, _ in sig], sides))
+        why, stacked, h, fwd, bwd = "", stacked_node(nodes, composites=True), None, None, None
+        if stacked is None:
+            why = f"nodes {nodes[0].name!r}, ...: parameters that do not stack"
+        else:
+            try:
+                fwd, bwd, h = _one_node_schedules(g, path.nodes[ks[0]], i, o, sig)
+            except FGraphError as exc:
+                why = f"node {nodes[0].name!r} has no element form between {i!r} and {o!r} ({exc})"
+        out.append(_Group(np.array(ks, dtype=np.intp), stacked, h, fwd, bwd, i, o, [s for s, _, _ in sig], sides,
+                          why))
     return out
+
+
+class _Group:
+    """Alike nodes of a path: their positions, the stacked node, the one-node graph and its forward and
+    backward schedules, the path interfaces, the sides' interfaces and slots; ``why``: the reason they
+    are computed by their own rules instead of as elements (empty where they are elements)."""
+
+    __slots__ = ("sel", "stacked", "h", "fwd", "bwd", "i", "o", "side_ifaces", "side_slots", "why")
+
+    def __init__(self, sel, stacked, h, fwd, bwd, i, o, side_ifaces, side_slots, why):
+        self.sel, self.stacked, self.h, self.fwd, self.bwd = sel, stacked, h, fwd, bwd
+        self.i, self.o, self.side_ifaces, self.side_slots, self.why = i, o, side_ifaces, side_slots, why
 
 
 def _checks(path: Path, forward: bool, groups: list, g: Graph, entries, rules) -> list:
@@ -371,7 +509,10 @@ def _checks(path: Path, forward: bool, groups: list, g: Graph, entries, rules) -
     if not slots:
         return []
     out = []
-    for sel, stacked, *_ in groups:
+    for grp in groups:
+        sel, stacked = grp.sel, grp.stacked
+        if grp.why:
+            continue
         keyed: dict = {}
         for k in sel.tolist():
             e = entries[slots[k]]
@@ -384,8 +525,10 @@ def _checks(path: Path, forward: bool, groups: list, g: Graph, entries, rules) -
     return out
 
 
-def _elements(path: Path, groups: list, gather, g: Graph, verified: set):
-    """The path's nodes as scan elements, two stacked runs per group of alike nodes, or why not (a str).
+def _elements(path: Path, groups: list, gather, g: Graph, verified: set) -> tuple:
+    """The path's nodes as scan elements, two stacked runs per group of alike nodes: ``(elements, bad,
+    why)``, ``bad (N,)`` marking the nodes without one (their groups' elements failed: they are computed by
+    their own rules between scans), ``why`` the first group's reason.
 
     The first time a group runs (``verified`` holds the groups that have), the elements of its first and
     last nodes are also computed with each node alone and must agree with the stacked rows to
@@ -395,25 +538,34 @@ def _elements(path: Path, groups: list, gather, g: Graph, verified: set):
     N, n = len(path), path.dim
     A, b, C = np.zeros((N, n, n)), np.zeros((N, n)), np.zeros((N, n, n))
     eta, J, c = np.zeros((N, n)), np.zeros((N, n, n)), np.zeros(N)
-    scaled = True
-    for gi, (sel, stacked, h, fwd, bwd, i, o, side_ifaces, side_slots) in enumerate(groups):
-        side_msgs = {s: gather(slots) for s, slots in zip(side_ifaces, side_slots)}
-        if any(m is None for m in side_msgs.values()):
-            return "side messages with batch axes"
-        try:
-            rows = _element_rows(h, fwd, bwd, stacked, side_msgs, i, o, n, len(sel))
-            if len(sel) > 1 and gi not in verified:
-                for r in (0, len(sel) - 1):
-                    one = {s: _rows(msg, slice(r, r + 1)) for s, msg in side_msgs.items()}
-                    alone = _element_rows(h, fwd, bwd, g.nodes[path.nodes[sel[r]]], one, i, o, n, 1)
-                    for x, y in zip(rows, alone):
-                        if (x is None) != (y is None) or x is not None and np.abs(x[r] - y[0]).max(
-                                initial=0.0) > AGREE * (1.0 + np.abs(y).max(initial=0.0)):
-                            return (f"the stacked element of node {path.nodes[sel[0]]!r}'s group disagreed with "
-                                    f"a node alone (its rule does not broadcast over a leading axis)")
-                verified.add(gi)
-        except Exception as exc:  # noqa: BLE001 - as the check's: the messages then run one by one
-            return f"the element of node {path.nodes[sel[0]]!r} failed ({type(exc).__name__}: {exc})"
+    bad = np.zeros(N, dtype=bool)
+    scaled, why = True, ""
+    for gi, grp in enumerate(groups):
+        sel, i, o = grp.sel, grp.i, grp.o
+        rows, fail = None, grp.why
+        if not fail:
+            side_msgs = {s: gather(slots) for s, slots in zip(grp.side_ifaces, grp.side_slots)}
+            if any(m is None for m in side_msgs.values()):
+                fail = "side messages with batch axes"
+        if not fail:
+            try:
+                rows = _element_rows(grp.h, grp.fwd, grp.bwd, grp.stacked, side_msgs, i, o, n, len(sel))
+                if len(sel) > 1 and gi not in verified:
+                    for r in (0, len(sel) - 1):
+                        one = {s: _rows(msg, slice(r, r + 1)) for s, msg in side_msgs.items()}
+                        alone = _element_rows(grp.h, grp.fwd, grp.bwd, g.nodes[path.nodes[sel[r]]], one, i, o, n, 1)
+                        for x, y in zip(rows, alone):
+                            if (x is None) != (y is None) or x is not None and np.abs(x[r] - y[0]).max(
+                                    initial=0.0) > AGREE * (1.0 + np.abs(y).max(initial=0.0)):
+                                fail = (f"the stacked element of node {path.nodes[sel[0]]!r}'s group disagreed "
+                                        f"with a node alone (its rule does not broadcast over a leading axis)")
+                    verified.add(gi)
+            except Exception as exc:  # noqa: BLE001 - as the check's: these nodes then run by their rules
+                fail = f"the element of node {path.nodes[sel[0]]!r} failed ({type(exc).__name__}: {exc})"
+        if fail:
+            bad[sel] = True
+            why = why or fail
+            continue
         A[sel], b[sel], C[sel], eta[sel], J[sel], cs = rows
         if cs is None:
             scaled = False
@@ -422,7 +574,7 @@ def _elements(path: Path, groups: list, gather, g: Graph, verified: set):
     el = Elements(A, b, C, eta, J, c, N=N)
     if not scaled:
         el.c = None
-    return el
+    return el, bad, why
 
 
 def _element_rows(h, fwd, bwd, node, side_msgs: dict, i: str, o: str, n: int, m: int) -> tuple:

@@ -268,7 +268,7 @@ class _Compiled:
         self._plan = None  # the plan's groups, until a group's reason changes
 
     def plan(self, reason: str) -> SchedulePlan:
-        reasons = tuple(grp.reason for grp in self.groups if len(grp.members) > 1)
+        reasons = tuple(grp.reason + getattr(grp, "note", "") for grp in self.groups if len(grp.members) > 1)
         if self._plan is None or self._plan[0] != reasons:
             groups = tuple(grp.summary() if isinstance(grp, _PathUnit) else
                            PlanGroup(level=grp.level, rule=grp.rule.name, kind=grp.kind, interface=grp.iface,
@@ -282,15 +282,17 @@ class _PathUnit:
     """One direction of a long path, run as a scan (:mod:`fgraph.inference.paths`), or where it cannot, its
     messages one by one in the schedule's order (``reason`` says why)."""
 
-    __slots__ = ("level", "path", "forward", "members", "reason")
+    __slots__ = ("level", "path", "forward", "members", "reason", "note")
 
     def __init__(self, level: int, path: Path, forward: bool, members: list):
         self.level, self.path, self.forward, self.members = level, path, forward, members
         self.reason = ""
+        self.note = ""  # which nodes a scanned run computed by their rules between its scans, and why
 
     def summary(self) -> PlanGroup:
         return PlanGroup(level=self.level, rule="scan", kind="path", interface="forward" if self.forward else
-                         "backward", entries=tuple(self.members), batched=not self.reason, reason=self.reason)
+                         "backward", entries=tuple(self.members), batched=not self.reason,
+                         reason=self.reason or self.note)
 
 
 def _unit_levels(n: int, reads: list, paths: list):
@@ -455,11 +457,13 @@ def run_plan(schedule, boundary: dict, reason: str) -> tuple:
                            lambda slots: _gather(comp, store, msgs, slots), boundary, cache, comp.static)
             grp.reason = got if isinstance(got, str) else ""
             if grp.reason:
+                grp.note = ""
                 for j in grp.members:
                     e = entries[j]
                     msgs[(e.node, e.interface)] = compute_entry(g, e, rules[j], msgs, boundary)
             else:
-                for slots, part in got:
+                parts, grp.note = got
+                for slots, part in parts:
                     store.put(slots, part, classify=False)
                     in_store[slots] = True
             continue

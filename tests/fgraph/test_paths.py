@@ -26,11 +26,14 @@ def _spd(rng, n, scale=1.0):
     return scale * (M @ M.T / n + 0.5 * np.eye(n))
 
 
-def caterpillar(rng, length: int, n: int, *, against: float = 0.0, prior: bool = True, grow_at=None) -> fg.Graph:
+def caterpillar(rng, length: int, n: int, *, against: float = 0.0, prior: bool = True, grow_at=None,
+                degenerate: bool = False) -> fg.Graph:
     """A path of ``length`` random nodes on a state of dimension ``n`` (``n + 1`` between ``grow_at`` and
     the end, through a tall matrix), each with its sides; ``against``: the chance that a matrix faces
-    against the path (``x_k = A x_{k+1}``)."""
+    against the path (``x_k = A x_{k+1}``); ``degenerate``: also sums with singular noise, equality nodes
+    with a vague side and one with a clamped side."""
     g = fg.Graph("caterpillar")
+    clamped = False
     if prior:
         g.source("x0", rng.standard_normal(n), _spd(rng, n), name="prior")
     d = n
@@ -40,7 +43,24 @@ def caterpillar(rng, length: int, n: int, *, against: float = 0.0, prior: bool =
             g.matmul(np.vstack([np.eye(d), rng.standard_normal((1, d))]), y, x, name=f"grow{k}")
             d += 1
             continue
-        kind = rng.choice(["matmul", "plus", "eq_obs", "meas", "eq_tree"])
+        kinds = ["matmul", "plus", "eq_obs", "meas", "eq_tree"]
+        kind = rng.choice(kinds + ["plus_singular", "eq_vague", "eq_clamp"] if degenerate else kinds)
+        if kind == "plus_singular":
+            v = rng.standard_normal((d, 1))
+            g.source(f"w{k}", np.zeros(d), v @ v.T, name=f"w{k}")
+            g.addition(y, x, f"w{k}", name=f"plus{k}")
+            continue
+        if kind == "eq_vague":
+            g.equality(x, y, f"o{k}", name=f"eq{k}")
+            g.vague(f"o{k}", d, name=f"vague{k}")
+            continue
+        if kind == "eq_clamp" and not clamped:  # (two clamps joined by exact maps may contradict)
+            clamped = True
+            g.equality(x, y, f"o{k}", name=f"eq{k}")
+            g.clamp(f"o{k}", rng.standard_normal(d), name=f"clamp{k}")
+            continue
+        if kind == "eq_clamp":
+            kind = "plus"
         if kind == "matmul":
             A = 0.9 * np.linalg.qr(rng.standard_normal((d, d)))[0] + 0.1 * rng.standard_normal((d, d))
             if rng.random() < against:
@@ -123,6 +143,39 @@ def test_a_short_caterpillar_equals_the_dense_reference(seed):
     assert post.log_evidence == pytest.approx(ref.logZ, rel=RTOL)
 
 
+@pytest.mark.parametrize("seed", range(5))
+def test_degenerate_sides_give_the_rules_messages(seed):
+    """Singular noise, vague and clamped sides: a clamped side's element (an infinite precision) has no
+    canonical form, so that node, and those its point mass reaches, run by their rules between scans."""
+    rng = np.random.default_rng(300 + seed)
+    g = caterpillar(rng, 60, 1 + seed % 2, degenerate=True)
+    post = same_runs(g)
+    scanned = units(post)
+    assert scanned and all(grp.batched for grp in scanned)  # the clamp's node by its rule, the rest scanned
+    assert any("without an element" in grp.reason for grp in scanned)
+    if seed < 2:
+        ref = DenseModel(g)
+        ref.solve()
+        for e in ("x0", "x30", "x60"):
+            m, (mr, Vr) = post.marginal(e), ref.marginal(e)
+            scale = 1.0 + np.abs(Vr).max() + np.abs(mr).max()
+            assert np.abs(m.mean - mr).max() <= RTOL * scale and np.abs(m.cov - Vr).max() <= RTOL * scale
+
+
+def test_a_path_through_the_first_node_scans_both_sides_of_it():
+    """The first node added sits in the middle of the chain: the search starts there, and the chain's two
+    halves are two paths."""
+    g = fg.Graph("middle first")
+    g.observe("x40", [0.5], [[1.0]], name="mid")
+    for k in range(80):
+        g.source(f"w{k}", [0.0], [[0.3]], name=f"w{k}")
+        g.addition(f"x{k + 1}", f"x{k}", f"w{k}", name=f"plus{k}")
+    g.source("x0", [0.0], [[1.0]], name="prior")
+    post = same_runs(g)
+    assert len(units(post)) >= 2 and all(grp.batched for grp in units(post))
+    assert post.plan.levels < 12
+
+
 def test_a_schedule_of_the_last_edge_alone_scans_the_forward_messages():
     rng = np.random.default_rng(8)
     g = caterpillar(rng, 80, 2)
@@ -148,7 +201,8 @@ def test_boundary_messages_and_a_user_node_on_the_path():
 
 def test_a_user_rule_that_does_not_broadcast_on_the_path_is_detected():
     """``out = c in`` whose rules read ``c`` as its first entry: stacked, every node would scale by the first
-    node's ``c``, and the messages recomputed by the same stacked rules would agree with the scan."""
+    node's ``c``, and the messages recomputed by the same stacked rules would agree with the scan. The
+    element check sees it: those nodes run by their rules between the scans of the sums."""
     from tests.fgraph.test_plan import FirstScale
 
     g = fg.Graph("non-broadcasting path")
@@ -159,7 +213,8 @@ def test_a_user_rule_that_does_not_broadcast_on_the_path_is_detected():
         g.addition(f"x{k + 1}", f"s{k}", f"w{k}", name=f"plus{k}")
     g.observe("x40", [1.0], [[0.5]], name="end")
     post = same_runs(g)
-    assert units(post) and all(not grp.batched and "does not broadcast" in grp.reason for grp in units(post))
+    assert units(post) and all("40 nodes without an element" in grp.reason and "does not broadcast" in grp.reason
+                               for grp in units(post))
 
 
 def test_the_path_splits_where_the_dimension_changes():
@@ -173,7 +228,7 @@ def test_the_path_splits_where_the_dimension_changes():
 
 
 def test_a_path_without_a_proper_head_runs_one_by_one_and_says_why():
-    """A walk with no prior, its first sum the tree's first node: the message entering the path's head is
+    """A walk with no prior, its first sum the tree's first node: every forward message on the path is
     vague, with no moment form for the prefix scan."""
     g = fg.Graph("no prior")
     for k in range(40):
@@ -182,7 +237,7 @@ def test_a_path_without_a_proper_head_runs_one_by_one_and_says_why():
     g.observe("x40", [1.0], [[1.0]], name="end")
     post = same_runs(g)
     forward = [grp for grp in units(post) if grp.interface == "forward"]
-    assert forward and not forward[0].batched and "no element form" in forward[0].reason
+    assert forward and not forward[0].batched and "moments form" in forward[0].reason
 
 
 def test_scanned_messages_that_miss_their_rules_are_recomputed_one_by_one(monkeypatch):
