@@ -44,7 +44,7 @@ from .batched import shapes_of, stacked_node
 from .compute import compute_entry
 from .schedule import Inbound, schedule as _schedule
 
-__all__ = ["Path", "find_paths", "run_unit", "MIN_PATH", "TOLERANCE", "GROWTH_LIMIT"]
+__all__ = ["Path", "ends_of", "find_paths", "run_unit", "MIN_PATH", "TOLERANCE", "GROWTH_LIMIT"]
 
 #: Paths of fewer nodes run in the levels (a scan's fixed cost does not pay below it).
 MIN_PATH = 16
@@ -93,7 +93,18 @@ class Path:
         return len(self.nodes)
 
 
-def find_paths(g: Graph, entries, slot_of: dict, min_len: int = MIN_PATH) -> list:
+def ends_of(g: Graph) -> dict:
+    """``(node, interface) -> (node, interface)`` at the other end of its edge, for every end of an edge
+    with two (open ends are not keys)."""
+    other: dict = {}
+    for edge in g.edges.values():
+        if len(edge.ends) == 2:
+            a, b = edge.ends
+            other[tuple(a)], other[tuple(b)] = tuple(b), tuple(a)
+    return other
+
+
+def find_paths(g: Graph, entries, slot_of: dict, min_len: int = MIN_PATH, other: dict | None = None) -> list:
     """The paths of a tree schedule worth scanning (see the module's notes); none for a schedule with dual
     messages.
 
@@ -104,16 +115,14 @@ def find_paths(g: Graph, entries, slot_of: dict, min_len: int = MIN_PATH) -> lis
     slot_of : dict of (str, str) to int
         The slot of each scheduled message ``(node, interface)``.
     min_len : int
+    other : dict, optional
+        :func:`ends_of` the graph, where the caller has it.
 
     Returns
     -------
     list of Path
     """
-    other: dict = {}  # (node, interface) -> (node, interface) at the other end of its edge
-    for edge in g.edges.values():
-        if len(edge.ends) == 2:
-            a, b = edge.ends
-            other[tuple(a)], other[tuple(b)] = tuple(b), tuple(a)
+    other = ends_of(g) if other is None else other
     nbrs = {n: [(i, other[(n, i)][0]) for i in node.interfaces if (n, i) in other] for n, node in g.nodes.items()}
     order, parent = [], {}
     for root in g.nodes:

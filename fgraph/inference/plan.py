@@ -45,7 +45,7 @@ import numpy as np
 from fgraph.exceptions import ScheduleError
 from fgraph.inference.batched import shapes_of, stacked_node
 from fgraph.inference.compute import compute_entry, vague_for
-from fgraph.inference.paths import MIN_PATH, Path, find_paths, run_unit
+from fgraph.inference.paths import MIN_PATH, Path, ends_of, find_paths, run_unit
 from fgraph.inference.store import FORMS, MessageStore
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.composites import Composite
@@ -183,12 +183,13 @@ class _Compiled:
         unread: dict = {}  # position -> the highest level that must not see its message yet
         reads: list = []  # position -> its inbound slots
         sids: list = []  # position -> the number of its static key
-        other_end, rules = g.other_end, schedule.rules
+        rules = schedule.rules
+        other = ends_of(g)
         for k, e in enumerate(entries):
             n = e.node
             ins, opened, lv = [], [], 0
             for iface, _ in e.inputs:
-                src = other_end(n, iface)
+                src = other.get((n, iface))
                 if src is None:
                     edge = g.conn[n][iface]
                     s = self.open_slot.get(edge)
@@ -229,7 +230,7 @@ class _Compiled:
         self.units = []
         self.static: dict = {}  # what the paths' units keep from run to run (fgraph.inference.paths.run_unit)
         # a schedule with a path of MIN_PATH nodes to scan is at least that many levels deep
-        paths = find_paths(g, entries, self.slot_of) if level and max(level) >= MIN_PATH else []
+        paths = find_paths(g, entries, self.slot_of, other=other) if level and max(level) >= MIN_PATH else []
         scanned = _unit_levels(len(entries), reads, paths) if paths else None
         if scanned is not None:
             level, unit_levels = scanned
