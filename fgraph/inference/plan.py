@@ -45,7 +45,8 @@ import numpy as np
 from fgraph.exceptions import ScheduleError
 from fgraph.inference.batched import shapes_of, stacked_node
 from fgraph.inference.compute import compute_entry, vague_for
-from fgraph.inference.paths import MIN_PATH, Path, ends_of, find_paths, run_unit
+from fgraph.inference.path_runs import run_unit
+from fgraph.inference.paths import MIN_PATH, Path, ends_of, find_paths
 from fgraph.inference.store import FORMS, MessageStore
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.composites import Composite
@@ -185,6 +186,7 @@ class _Compiled:
         sids: list = []  # position -> the number of its static key
         rules = schedule.rules
         other = ends_of(g)
+        any_dual = False
         for k, e in enumerate(entries):
             n = e.node
             ins, opened, lv = [], [], 0
@@ -204,6 +206,7 @@ class _Compiled:
                     opened.append(False)
                 ins.append(s)
             dual = e.form == "dual" or any(f == "dual" for _, f in e.inputs)
+            any_dual = any_dual or dual or any(to == "dual" for *_, to in e.conversions)
             for iface, _, to in e.conversions:
                 if to == "dual":  # reads the forward message on the edge, if the schedule has computed it
                     ref = self.slot_of.get((n, iface))
@@ -230,7 +233,9 @@ class _Compiled:
         self.units = []
         self.static: dict = {}  # what the paths' units keep from run to run (fgraph.inference.paths.run_unit)
         # a schedule with a path of MIN_PATH nodes to scan is at least that many levels deep
-        paths = find_paths(g, entries, self.slot_of, other=other) if level and max(level) >= MIN_PATH else []
+        # (dual messages carry a reference to the forward message on their edge: left to the levels)
+        deep = level and max(level) >= MIN_PATH and not any_dual
+        paths = find_paths(g, entries, self.slot_of, other=other) if deep else []
         scanned = _unit_levels(len(entries), reads, paths) if paths else None
         if scanned is not None:
             level, unit_levels = scanned

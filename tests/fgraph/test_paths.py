@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import fgraph as fg
-from fgraph.inference import paths
+from fgraph.inference import path_runs
 from tests.dense import DenseModel
 
 TOL = 1e-10  # the scans against the rules, relative to the messages' size
@@ -176,6 +176,13 @@ def test_a_path_through_the_first_node_scans_both_sides_of_it():
     assert post.plan.levels < 12
 
 
+def test_a_schedule_with_dual_backward_messages_runs_in_levels():
+    """Dual messages carry a reference to the forward message on their edge: no path units."""
+    rng = np.random.default_rng(12)
+    post = same_runs(caterpillar(rng, 60, 2), backward="dual")
+    assert not units(post)
+
+
 def test_a_schedule_of_the_last_edge_alone_scans_the_forward_messages():
     rng = np.random.default_rng(8)
     g = caterpillar(rng, 80, 2)
@@ -241,7 +248,7 @@ def test_a_path_without_a_proper_head_runs_one_by_one_and_says_why():
 
 
 def test_scanned_messages_that_miss_their_rules_are_recomputed_one_by_one(monkeypatch):
-    monkeypatch.setattr(paths, "TOLERANCE", -1.0)  # every scan misses
+    monkeypatch.setattr(path_runs, "TOLERANCE", -1.0)  # every scan misses
     rng = np.random.default_rng(5)
     post = same_runs(caterpillar(rng, 60, 2))
     assert units(post) and all(not grp.batched and "missed their own rules" in grp.reason for grp in units(post))
