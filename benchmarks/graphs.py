@@ -8,7 +8,7 @@ Rows of the table, all measured in this run:
     sequential and the batched plan (``fg.run(..., plan=...)``; the batched plan scans the walk's long path,
     :mod:`fgraph.inference.paths`), messages per second of each run and end to end (build + schedule +
     the first batched run, which compiles the plan), with the largest gap between the two runs' marginals
-    and log evidence.
+    (means and covariances) and the relative gap of their log evidence.
 ``random tree``
     A random tree of 4,000 scalar variables (each new one attached to a random earlier one through a sum
     with process noise, every one observed): the same columns.
@@ -32,7 +32,7 @@ grid is also skipped when the 100 x 100 one takes more than :data:`SKIP_300_AFTE
 
 Prints the table and, as its LAST line, one JSON object with ``tree4000_messages_per_s`` (the batched run),
 ``tree4000_sequential_messages_per_s``, ``tree4000_end_to_end_messages_per_s``, ``tree4000_build_s``,
-``tree4000_schedule_s``, ``tree4000_max_gap``, ``random_tree_messages_per_s``,
+``tree4000_schedule_s``, ``tree4000_max_gap``, ``tree4000_log_evidence_rel_gap``, ``random_tree_messages_per_s``,
 ``random_tree_sequential_messages_per_s``, ``grid30_loopy_s``, ``grid100_exact_s``,
 ``grid100_sparse_solve_s``, ``grid100_exact_over_sparse``, ``grid100_build_s``, ``grid300_exact_s``,
 ``grid300_sparse_solve_s``, ``grid300_exact_over_sparse``, ``grid300_build_s`` (null where skipped),
@@ -121,11 +121,11 @@ def tree_row(build, repeat: int) -> dict:
     for e in g.edges:
         a, b = bat.marginal(e), seq.marginal(e)
         gap = max(gap, float(np.abs(a.mean - b.mean).max()), float(np.abs(a.cov - b.cov).max()))
-    gap = max(gap, abs(float(bat.log_evidence - seq.log_evidence)))
+    le_gap = abs(float(bat.log_evidence - seq.log_evidence)) / abs(float(seq.log_evidence))
     n = len(sched)
     return dict(messages=n, build_s=t1 - t0, schedule_s=t2 - t1, first_run_s=t3 - t2, batched_s=bat_s,
                 sequential_s=seq_s, rate=n / bat_s, seq_rate=n / seq_s, e2e_rate=n / (t3 - t0), gap=gap,
-                plan=first.plan.describe())
+                le_gap=le_gap, plan=first.plan.describe())
 
 
 def grid_exact(n: int, repeat: int) -> dict:
@@ -187,11 +187,11 @@ def main(argv=None) -> dict:
     trees = {"tree4000": tree_row(lambda: walk(4000), repeat),
              "random tree": tree_row(lambda: random_tree(4000), repeat)}
     print(f"{'tree':<12}{'messages':>9}{'build s':>9}{'sched s':>9}{'seq s':>8}{'batch s':>9}"
-          f"{'seq msg/s':>11}{'batch msg/s':>13}{'end-to-end':>12}{'max gap':>10}")
+          f"{'seq msg/s':>11}{'batch msg/s':>13}{'end-to-end':>12}{'max gap':>10}{'log Z gap':>11}")
     for name, r in trees.items():
         print(f"{name:<12}{r['messages']:>9}{r['build_s']:>9.3f}{r['schedule_s']:>9.3f}{r['sequential_s']:>8.3f}"
               f"{r['batched_s']:>9.3f}{r['seq_rate']:>11.0f}{r['rate']:>13.0f}{r['e2e_rate']:>12.0f}"
-              f"{r['gap']:>10.1e}")
+              f"{r['gap']:>10.1e}{r['le_gap']:>11.1e}")
         print(f"{'':<12}plan: {r['plan']}")
 
     rng = np.random.default_rng(3)
@@ -229,7 +229,7 @@ def main(argv=None) -> dict:
         "tree4000_sequential_messages_per_s": round(walk_row["seq_rate"]),
         "tree4000_end_to_end_messages_per_s": round(walk_row["e2e_rate"]),
         "tree4000_build_s": round(walk_row["build_s"], 3), "tree4000_schedule_s": round(walk_row["schedule_s"], 3),
-        "tree4000_max_gap": walk_row["gap"],
+        "tree4000_max_gap": walk_row["gap"], "tree4000_log_evidence_rel_gap": walk_row["le_gap"],
         "random_tree_messages_per_s": round(rtree["rate"]),
         "random_tree_sequential_messages_per_s": round(rtree["seq_rate"]),
         "grid30_loopy_s": round(loopy_s, 4),
