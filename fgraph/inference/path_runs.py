@@ -70,9 +70,12 @@ def run_unit(path: Path, forward: bool, g: Graph, entries, rules, key_of, msgs, 
     el, bad, why = got
     if bad.all():
         return why
+    end = msgs[key_of[path.head if forward else path.tail]]
+    if end.batch_shape:
+        return f"the message entering the path has batch axes {end.batch_shape}"
     walk = _Walk(path, forward, el, bad, g, entries, rules, msgs, boundary)
     try:
-        walk.run(msgs[key_of[path.head if forward else path.tail]])
+        walk.run(end)
     except _Refused as exc:
         return str(exc)
     if walk.growth > GROWTH_LIMIT:
@@ -139,6 +142,8 @@ class _Walk:
         cur, pos = end, 0
         while pos < N:
             k = int(order[pos])
+            if cur.batch_shape:  # (a side with batch axes passed them on through a node's rule)
+                raise _Refused(f"a message on the path has batch axes {cur.batch_shape}")
             try:
                 start = None if self.bad[k] else cur.to(self.form)
             except FGraphError:

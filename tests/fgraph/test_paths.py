@@ -176,6 +176,36 @@ def test_a_path_through_the_first_node_scans_both_sides_of_it():
     assert post.plan.levels < 12
 
 
+def test_messages_with_batch_axes_run_one_by_one():
+    """A prior with a batch of three means: the messages along the path carry the batch axis, which the
+    scans' arrays do not hold."""
+    rng = np.random.default_rng(13)
+    g = fg.Graph("batched walk")
+    g.source("x0", rng.standard_normal((3, 1)), [[1.0]], name="prior")
+    for k in range(40):
+        g.source(f"w{k}", [0.0], [[0.3]], name=f"w{k}")
+        g.addition(f"x{k + 1}", f"x{k}", f"w{k}", name=f"plus{k}")
+    g.observe("x40", [1.0], [[0.5]], name="end")
+    post = same_runs(g)
+    forward = [grp for grp in units(post) if grp.interface == "forward"]
+    assert forward and not forward[0].batched and "batch axes" in forward[0].reason
+
+
+def test_a_side_with_batch_axes_runs_one_by_one():
+    """An observation in the middle with a batch of two values: its node has no element, and the batch
+    axis it passes on reaches the rest of the path."""
+    rng = np.random.default_rng(14)
+    g = fg.Graph("batched side")
+    g.source("x0", [0.0], [[1.0]], name="prior")
+    for k in range(40):
+        g.source(f"w{k}", [0.0], [[0.3]], name=f"w{k}")
+        g.addition(f"z{k}", f"x{k}", f"w{k}", name=f"plus{k}")
+        g.equality(f"z{k}", f"x{k + 1}", f"o{k}", name=f"eq{k}")
+        g.observe(f"o{k}", rng.standard_normal((2, 1)) if k == 20 else rng.standard_normal(1), [[0.5]], name=f"y{k}")
+    post = same_runs(g)
+    assert any(not grp.batched and "batch axes" in grp.reason for grp in units(post))
+
+
 def test_a_schedule_with_dual_backward_messages_runs_in_levels():
     """Dual messages carry a reference to the forward message on their edge: no path units."""
     rng = np.random.default_rng(12)
