@@ -17,11 +17,30 @@ from fgraph.scan.scans import _BATCH_LOOP
 
 _STEADY_RTOL = 1e-13
 _TRANSIENT_BUDGET = 1024
+_RATE_SPAN = 8  # steps over which the recursion's rate of contraction is measured
 
 
 def _converged(new, old) -> bool:
-    scale = np.max(np.abs(old))
-    return bool(np.max(np.abs(new - old)) <= _STEADY_RTOL * max(scale, 1e-300))
+    return _change(new, old) <= _STEADY_RTOL
+
+
+def _change(new, old) -> float:
+    """The largest change of the covariances, relative to their size."""
+    return float(np.max(np.abs(new - old))) / max(float(np.max(np.abs(old))), 1e-300)
+
+
+def _too_slow(changes: list, budget: int) -> bool:
+    """Whether the covariance recursion, contracting as its last :data:`_RATE_SPAN` steps did, would reach
+    :data:`_STEADY_RTOL` only after its budget of steps: then the scans run at once instead of after the
+    whole budget. The rate is read from the second span of steps on (the first ones are transient), and a
+    recursion that is not yet contracting is given its budget."""
+    t = len(changes)
+    if t < 2 * _RATE_SPAN or changes[-1] <= 0.0 or changes[-1 - _RATE_SPAN] <= 0.0:
+        return False
+    rate = (changes[-1] / changes[-1 - _RATE_SPAN]) ** (1.0 / _RATE_SPAN)
+    if not 0.0 < rate < 1.0:
+        return False
+    return t + np.log(_STEADY_RTOL / changes[-1]) / np.log(rate) > budget
 
 
 def _linear_recurrence(v: np.ndarray, K: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -103,7 +122,7 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     c_e = el.full(el.c)
     At = la.T(A)
     # ---- the covariance recursion C_{t+1} = A (I + C_t J)^-1 C_t A' + Ce until its fixed point
-    Cs, Ms, Ks, lds = [], [], [], []
+    Cs, Ms, Ks, lds, changes = [], [], [], [], []
     C = np.broadcast_to(head.cov, bc + (n, n))
     k = None
     budget = T if whole else min(_TRANSIENT_BUDGET, max(32, T // 8))  # beyond it the scans are cheaper
@@ -116,9 +135,12 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
         Ks.append(K)
         lds.append(la.slogdet(S)[1])
         C_next = la.sym(A @ M @ At + Ce)
-        if _converged(C_next, C):
+        changes.append(_change(C_next, C))
+        if changes[-1] <= _STEADY_RTOL:
             k = t
             break
+        if not whole and _too_slow(changes, budget):
+            return None
         C = C_next
     if k is None:
         if not whole:

@@ -317,6 +317,40 @@ def _invariant_chain(T, batch=(), seed=0, unobserved_every=0):
     return fg.Chain(sec, T, carry=("x", "x_next"), head=head, tail=tail)
 
 
+def test_a_covariance_recursion_too_slow_for_its_budget_gives_up_once_its_rate_is_known():
+    """The steady state's budget of transient steps is not spent where the recursion, contracting as it
+    does, would not settle within it."""
+    from fgraph.chain import steady
+
+    slow = [0.9 ** t for t in range(2 * steady._RATE_SPAN)]  # 1e-13 after ~280 steps
+    assert steady._too_slow(slow, budget=124) and not steady._too_slow(slow, budget=400)
+    assert not steady._too_slow(slow[:steady._RATE_SPAN], budget=124)  # too early to read a rate
+    assert not steady._too_slow([1.0] * (2 * steady._RATE_SPAN), budget=124)  # not contracting yet
+
+
+def test_a_slowly_settling_time_invariant_chain_falls_back_to_the_scan_with_the_reason():
+    """Weak observations of a slow rotation: the covariances settle after more steps than the steady
+    state's budget (an eighth of the chain); the scan runs instead, with the same answer."""
+    rng = np.random.default_rng(4)
+    T = 1000
+    sec = fg.Graph("slow")
+    sec.measurement([[1.0, 0.0]], "xf", "x", "yb", name="meas")
+    sec.observe("yb", fg.per_step(rng.standard_normal((T, 1))), [[50.0]], name="y")
+    c, s = np.cos(0.05), np.sin(0.05)
+    sec.matmul(0.995 * np.array([[c, -s], [s, c]]), "xa", "xf", name="A")
+    sec.source("w", [0.0, 0.0], 0.01 * np.eye(2), name="w")
+    sec.addition("x_next", "xa", "w", name="plus")
+    head = fg.Graph("head")
+    head.source("x", [0.0, 0.0], np.eye(2), name="prior")
+    chain = fg.Chain(sec, T, carry=("x", "x_next"), head=head)
+    a, b = fg.run(chain), fg.run(chain, method="sequential")
+    assert a.plan.requested == "auto" and a.plan.strategy == "parallel"
+    assert "fixed point" in a.fallback
+    ma, mb = a.marginal("x"), b.marginal("x")
+    scale = 1.0 + np.max(np.abs(mb.cov)) + np.max(np.abs(mb.mean))
+    assert _close(ma.mean, mb.mean, scale) and _close(np.broadcast_to(ma.cov, mb.cov.shape), mb.cov, scale)
+
+
 @pytest.mark.parametrize("batch, T", [((), 600), ((40,), 600), ((40,), 20)])
 def test_time_invariant_chain_reaches_the_same_answer_as_the_sequential_sweep(batch, T):
     """Long chains settle to the covariances' fixed point; a batch of data sequences through shared matrices
