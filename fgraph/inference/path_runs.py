@@ -45,6 +45,9 @@ TOLERANCE = 1e-8
 #: A group's stacked elements and those of its first and last nodes alone must agree to this, relative to
 #: the element's size (the batched plan's figure, :data:`fgraph.inference.plan.AGREE`).
 AGREE = 1e-12
+#: The generic rule of composites, which runs the inside graph: such nodes are not stacked (as in the
+#: batched plan's levels, :data:`fgraph.inference.plan._INSIDE_RULE`).
+_INSIDE_RULE = "composite_inside"
 #: Element products beyond this size (unstable maps over long spans) send the unit to the levels.
 GROWTH_LIMIT = 1e4
 
@@ -325,6 +328,9 @@ def _groups(path: Path, g: Graph, entries) -> list:
                 fwd, bwd, h = _one_node_schedules(g, path.nodes[ks[0]], i, o, sig)
             except FGraphError as exc:
                 why = f"node {nodes[0].name!r} has no element form between {i!r} and {o!r} ({exc})"
+            else:
+                if any(rule.name == _INSIDE_RULE for rule in fwd.rules + bwd.rules):
+                    why = f"composite nodes {nodes[0].name!r}, ...: their rule runs their inside graphs"
         out.append(_Group(np.array(ks, dtype=np.intp), stacked, h, fwd, bwd, i, o, [s for s, _, _ in sig], sides,
                           why))
     return out

@@ -254,6 +254,26 @@ def test_a_user_rule_that_does_not_broadcast_on_the_path_is_detected():
                                for grp in units(post))
 
 
+def test_composites_by_the_inside_rule_run_by_their_rules_between_scans():
+    """A user composite without shortcut rules (its rule runs its inside graph) is not stacked: stacked,
+    its messages missed their rules by up to 1.6 of their scale."""
+    from tests.fgraph.randgraph import Noisy
+
+    rng = np.random.default_rng(15)
+    g = fg.Graph("noisy path")
+    g.source("x0", [0.0, 0.0], np.eye(2), name="prior")
+    for k in range(40):
+        if k % 3 == 0:
+            g.add(Noisy(0.9 * np.eye(2) + 0.1 * rng.standard_normal((2, 2)), _spd(rng, 2, 0.1)), f"x{k + 1}",
+                  f"x{k}", name=f"nz{k}")
+        else:
+            g.source(f"w{k}", [0.0, 0.0], _spd(rng, 2, 0.3), name=f"w{k}")
+            g.addition(f"x{k + 1}", f"x{k}", f"w{k}", name=f"plus{k}")
+    g.observe("x40", [1.0, 0.0], np.eye(2), name="end")
+    post = same_runs(g)
+    assert units(post) and all(grp.batched and "inside graphs" in grp.reason for grp in units(post))
+
+
 def test_the_path_splits_where_the_dimension_changes():
     rng = np.random.default_rng(7)
     g = caterpillar(rng, 90, 2, grow_at=40)
