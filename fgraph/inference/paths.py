@@ -28,8 +28,10 @@ from fgraph.model.graph import Graph
 
 __all__ = ["Path", "ends_of", "find_paths", "MIN_PATH"]
 
-#: Paths of fewer nodes run in the levels (a scan's fixed cost does not pay below it).
-MIN_PATH = 16
+#: Paths of fewer nodes run in the levels. A unit's fixed cost (its groups' element and check calls, the
+#: scan's levels) is about that of 150-200 levels of one message: on a random tree of 4,000 variables, whose
+#: heavy paths are 16-20 nodes long, scanning them made the batched run 0.57 s instead of 0.27 s.
+MIN_PATH = 128
 
 
 @dataclass(frozen=True)
@@ -78,7 +80,7 @@ def ends_of(g: Graph) -> dict:
     return other
 
 
-def find_paths(g: Graph, entries, slot_of: dict, min_len: int = MIN_PATH, other: dict | None = None) -> list:
+def find_paths(g: Graph, entries, slot_of: dict, min_len: int | None = None, other: dict | None = None) -> list:
     """The paths of a tree schedule worth scanning (see the module's notes; the plan does not look for them
     in a schedule with dual messages).
 
@@ -88,7 +90,8 @@ def find_paths(g: Graph, entries, slot_of: dict, min_len: int = MIN_PATH, other:
     entries : sequence of ScheduleEntry
     slot_of : dict of (str, str) to int
         The slot of each scheduled message ``(node, interface)``.
-    min_len : int
+    min_len : int, optional
+        The shortest path to scan (default :data:`MIN_PATH`).
     other : dict, optional
         :func:`ends_of` the graph, where the caller has it.
 
@@ -97,6 +100,7 @@ def find_paths(g: Graph, entries, slot_of: dict, min_len: int = MIN_PATH, other:
     list of Path
     """
     other = ends_of(g) if other is None else other
+    min_len = MIN_PATH if min_len is None else min_len
     nbrs = {n: [(i, other[(n, i)][0]) for i in node.interfaces if (n, i) in other] for n, node in g.nodes.items()}
     order, parent = [], {}
     for root in g.nodes:

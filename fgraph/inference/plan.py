@@ -46,7 +46,8 @@ from fgraph.exceptions import ScheduleError
 from fgraph.inference.batched import shapes_of, stacked_node
 from fgraph.inference.compute import compute_entry, vague_for
 from fgraph.inference.path_runs import run_unit
-from fgraph.inference.paths import MIN_PATH, Path, ends_of, find_paths
+from fgraph.inference import paths as _paths
+from fgraph.inference.paths import Path, ends_of, find_paths
 from fgraph.inference.store import FORMS, MessageStore
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.composites import Composite
@@ -232,9 +233,9 @@ class _Compiled:
         self.dims = dims
         self.units = []
         self.static: dict = {}  # what the paths' units keep from run to run (fgraph.inference.paths.run_unit)
-        # a schedule with a path of MIN_PATH nodes to scan is at least that many levels deep
+        # a schedule with a path of paths.MIN_PATH nodes to scan is at least that many levels deep
         # (dual messages carry a reference to the forward message on their edge: left to the levels)
-        deep = level and max(level) >= MIN_PATH and not any_dual
+        deep = level and max(level) >= _paths.MIN_PATH and not any_dual
         paths = find_paths(g, entries, self.slot_of, other=other) if deep else []
         scanned = _unit_levels(len(entries), reads, paths) if paths else None
         if scanned is not None:

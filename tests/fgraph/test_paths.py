@@ -14,11 +14,18 @@ import numpy as np
 import pytest
 
 import fgraph as fg
-from fgraph.inference import path_runs
+from fgraph.inference import path_runs, paths
 from tests.dense import DenseModel
 
 TOL = 1e-10  # the scans against the rules, relative to the messages' size
 RTOL = 1e-8  # against the dense reference
+
+
+@pytest.fixture(autouse=True)
+def short_paths(monkeypatch):
+    """Paths from 16 nodes are scanned here (the default, paths.MIN_PATH, is a cost threshold: short graphs
+    keep the tests fast; test_short_paths_run_in_levels_by_default checks the default)."""
+    monkeypatch.setattr(paths, "MIN_PATH", 16)
 
 
 def _spd(rng, n, scale=1.0):
@@ -272,6 +279,16 @@ def test_composites_by_the_inside_rule_run_by_their_rules_between_scans():
     g.observe("x40", [1.0, 0.0], np.eye(2), name="end")
     post = same_runs(g)
     assert units(post) and all(grp.batched and "inside graphs" in grp.reason for grp in units(post))
+
+
+def test_short_paths_run_in_levels_by_default(monkeypatch):
+    """Under the default threshold a path of 60 nodes stays in the levels, one of 300 is scanned."""
+    monkeypatch.undo()
+    assert paths.MIN_PATH > 60
+    short = same_runs(caterpillar(np.random.default_rng(16), 60, 1))
+    assert not units(short)
+    long = same_runs(caterpillar(np.random.default_rng(16), 300, 1))
+    assert units(long) and all(grp.batched for grp in units(long))
 
 
 def test_the_path_splits_where_the_dimension_changes():
