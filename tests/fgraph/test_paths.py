@@ -92,6 +92,39 @@ def caterpillar(rng, length: int, n: int, *, against: float = 0.0, prior: bool =
     return g
 
 
+def spine(rng, length: int, n: int) -> fg.Graph:
+    """A path of ``length`` nodes of every kind the element form meets: differences and input blocks with
+    source sides, a user composite by its inside rule, measurement blocks with more outputs than states,
+    equality nodes with a source side, sums; each between two state edges of dimension ``n``."""
+    from tests.fgraph.randgraph import Noisy
+
+    g = fg.Graph("spine")
+    g.source("x0", rng.standard_normal(n), _spd(rng, n), name="prior")
+    for k in range(length):
+        x, y = f"x{k}", f"x{k + 1}"
+        kind = rng.choice(["sub", "input", "noisy", "wide", "eq_source", "plus"])
+        if kind == "sub":
+            g.source(f"w{k}", rng.standard_normal(n), _spd(rng, n, 0.2), name=f"w{k}")
+            g.subtraction(y, x, f"w{k}", name=f"sub{k}")
+        elif kind == "input":
+            p = int(rng.integers(1, 3))
+            g.source(f"u{k}", rng.standard_normal(p), _spd(rng, p), name=f"u{k}")
+            g.input_block(rng.standard_normal((n, p)), y, x, f"u{k}", name=f"ib{k}")
+        elif kind == "noisy":
+            g.add(Noisy(0.9 * np.eye(n) + 0.1 * rng.standard_normal((n, n)), _spd(rng, n, 0.1)), y, x, name=f"nz{k}")
+        elif kind == "wide":
+            g.measurement(rng.standard_normal((n + 1, n)), y, x, f"yb{k}", name=f"meas{k}")
+            g.observe(f"yb{k}", rng.standard_normal(n + 1), _spd(rng, n + 1), name=f"o{k}")
+        elif kind == "eq_source":
+            g.equality(x, y, f"s{k}", name=f"eq{k}")
+            g.source(f"s{k}", rng.standard_normal(n), _spd(rng, n, 3.0), name=f"sp{k}")
+        else:
+            g.source(f"w{k}", np.zeros(n), _spd(rng, n, 0.3), name=f"w{k}")
+            g.addition(y, x, f"w{k}", name=f"plus{k}")
+    g.observe(f"x{length}", rng.standard_normal(n), _spd(rng, n), name="end")
+    return g
+
+
 def _close(a: fg.Gaussian, b: fg.Gaussian) -> bool:
     if a.form != b.form:
         return False
@@ -125,6 +158,14 @@ def test_a_random_caterpillar_scans_its_path_and_gives_the_rules_messages(seed):
     assert len(scanned) == 2 and all(grp.batched for grp in scanned)
     assert {grp.interface for grp in scanned} == {"forward", "backward"}
     assert post.plan.levels < 10  # not a level per message of the path
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_a_random_spine_of_every_node_kind_gives_the_rules_messages(seed):
+    """Found by fuzzing: stacked, the user composite's scanned messages missed their rules by up to 1.6."""
+    rng = np.random.default_rng(400 + seed)
+    post = same_runs(spine(rng, 60, 1 + seed % 3))
+    assert units(post) and all(grp.batched for grp in units(post))
 
 
 @pytest.mark.parametrize("seed", range(4))
