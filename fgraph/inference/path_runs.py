@@ -52,7 +52,6 @@ _INSIDE_RULE = "composite_inside"
 GROWTH_LIMIT = 1e4
 
 
-
 def run_unit(path: Path, forward: bool, g: Graph, entries, rules, key_of, msgs, gather, boundary, cache: dict,
              static: dict):
     """The messages of one direction of ``path`` by scans: ``(parts, note)`` with ``parts`` a list of
