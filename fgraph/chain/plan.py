@@ -38,6 +38,7 @@ from .model import batch_shapes, matrices_change
 from fgraph.scan.scans import _BATCH_LOOP, _doubles
 from .schedule import ChainSchedule, chain_schedules
 from .sections import _section_schedules
+from .steady import transient_budget
 
 __all__ = ["ChainPlan", "plan_chain", "schedule_chain", "check_method", "estimate_costs", "STRATEGIES", "METHODS"]
 
@@ -180,6 +181,11 @@ def plan_chain(chain, sched, method: str = "auto", block: int | None = None, *, 
             return ChainPlan("steady-state", f"{why} through matrices that do not change: the covariances "
                              "run to their fixed point", method, None, scan)
         cost = estimate_costs(chain, scan, changes, math.prod(mat), forward=forward, smooth=smooth)
+        if forward and not changes and cost["steady"] < cost["scan matrix work"]:
+            return ChainPlan("steady-state", f"{T} sections through matrices that do not change, too few for the "
+                             f"steady state to pay by their number, but wide: the scan's matrix work "
+                             f"({_ms(cost['scan matrix work'])}) exceeds the fixed point's iterations "
+                             f"({_ms(cost['steady'])})", method, None, scan)
         figures = f"estimated {_ms(cost['parallel'])} scanning, {_ms(cost['sequential'])} sequentially"
         if cost["sequential"] < cost["parallel"]:
             return ChainPlan("sequential", f"the sweep costs less than the scan's extra work: {figures}", method)
@@ -233,6 +239,7 @@ RULE_WORK = 2e-9
 BACKWARD_RULE_WORK = 1e-10
 COMBINE_WORK = 1.2e-9
 _CALLS_PER_LEVEL = 40  # numpy calls of one level of a scan (one combine of every pair, its vectors and scales)
+STEADY_STEP_CALLS = 10  # numpy calls of one step of the steady state's covariance recursion
 
 
 def estimate_costs(chain, scan: str, changes: bool, problems: int = 1, *, forward: bool = True,
@@ -262,7 +269,10 @@ def estimate_costs(chain, scan: str, changes: bool, problems: int = 1, *, forwar
     Returns
     -------
     dict
-        ``{"sequential": seconds, "parallel": seconds}``.
+        ``{"sequential": seconds, "parallel": seconds, "scan matrix work": seconds, "steady": seconds}``: the
+        last two the scan's matrix products alone and the calls of the steady state's covariance steps (its
+        budget of them, :func:`fgraph.chain.steady.transient_budget`), which the plan compares for chains
+        whose matrices do not change.
     """
     T, n = chain.length, chain.dim
     entries = len(chain.section.nodes)  # about one message per node in each direction
@@ -285,8 +295,12 @@ def estimate_costs(chain, scan: str, changes: bool, problems: int = 1, *, forwar
         combines = T + 1 + levels
     calls = (T + 1) * _CALLS_PER_LEVEL if scan == "sweep" else 2 * levels * _CALLS_PER_LEVEL
     scans = 2 if forward and smooth else 1  # a smoother's prefix scan and its RTS scan
-    parallel = elements + guard + scans * (calls * SCAN_CALL + combines * COMBINE_WORK * n ** 3 * problems)
-    return {"sequential": sequential, "parallel": parallel}
+    matrix = scans * combines * COMBINE_WORK * n ** 3 * problems
+    parallel = elements + guard + scans * calls * SCAN_CALL + matrix
+    # the steady state spends its scan-free covariance steps (forward, and back for a smoother), at most its
+    # budget of them, each a few numpy calls: it pays where they cost less than the scan's matrix work
+    steady = scans * transient_budget(T) * STEADY_STEP_CALLS * SCAN_CALL
+    return {"sequential": sequential, "parallel": parallel, "scan matrix work": matrix, "steady": steady}
 
 
 def _ms(seconds: float) -> str:

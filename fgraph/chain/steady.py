@@ -20,6 +20,11 @@ _TRANSIENT_BUDGET = 1024
 _RATE_SPAN = 8  # steps over which the recursion's rate of contraction is measured
 
 
+def transient_budget(T: int) -> int:
+    """The covariance steps the steady state spends before the scans would have been cheaper."""
+    return min(T, _TRANSIENT_BUDGET, max(32, T // 8))
+
+
 def _converged(new, old) -> bool:
     return _change(new, old) <= _STEADY_RTOL
 
@@ -125,7 +130,7 @@ def steady_state(el: Elements, head: Gaussian, tail: Gaussian, smooth: bool = Tr
     Cs, Ms, Ks, lds, changes = [], [], [], [], []
     C = np.broadcast_to(head.cov, bc + (n, n))
     k = None
-    budget = T if whole else min(_TRANSIENT_BUDGET, max(32, T // 8))  # beyond it the scans are cheaper
+    budget = T if whole else transient_budget(T)
     for t in range(min(T, budget)):
         S = I + C @ J
         M = la.sym(la.solve(S, C, "matrix I + C J"))  # (I + C J)^-1 C

@@ -112,3 +112,33 @@ def test_one_run_elements_give_the_unrolled_graphs_answer(seed):
     post = fg.run(chain, method="parallel")
     assert post.plan.strategy == "parallel" and post.plan.fallback is None
     _check_against_unrolled(chain, post)
+
+
+def _invariant_kalman(n, T, seed=0):
+    """A time-invariant Kalman model of ``n`` states (a damped rotation, ``n / 2`` observations)."""
+    from kalman import LGSSM, simulate
+
+    rng = np.random.default_rng(seed)
+    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    m = max(1, n // 2)
+    model = LGSSM(A=0.97 * Q, C=rng.standard_normal((m, n)), Q=0.1 * np.eye(n), R=0.5 * np.eye(m),
+                  m0=np.zeros(n), P0=np.eye(n))
+    return model, simulate(model, T, seed=1).y
+
+
+@pytest.mark.parametrize("n, strategy", [(2, "parallel"), (32, "steady-state")])
+def test_a_short_time_invariant_chain_takes_the_steady_state_where_the_scans_matrix_work_outweighs_it(n, strategy):
+    """T = 100 is too few sections for the steady state to pay by their number; with 32 states the scan's
+    matrix products cost more than the fixed point's iterations (``benchmarks/scaling.py``), with 2 they do
+    not. Either way the answer is the sequential sweep's."""
+    from kalman import kalman_smoother
+
+    model, y = _invariant_kalman(n, 100)
+    auto = kalman_smoother(model, y)
+    assert auto.plan.strategy == strategy
+    if strategy == "steady-state":
+        assert "matrix work" in auto.plan.reason
+    ref = kalman_smoother(model, y, strategy="sequential")
+    scale = 1.0 + np.abs(ref.smoothed_covs).max() + np.abs(ref.smoothed_means).max()
+    assert np.abs(auto.smoothed_means - ref.smoothed_means).max() <= 1e-9 * scale
+    assert np.abs(auto.smoothed_covs - ref.smoothed_covs).max() <= 1e-9 * scale
