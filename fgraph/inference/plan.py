@@ -184,7 +184,8 @@ class _Compiled:
         keyed: dict = {}  # (level, static number) -> (member positions, their inbound slots)
         unread: dict = {}  # position -> the highest level that must not see its message yet
         reads: list = []  # position -> its inbound slots
-        sids: list = []  # position -> the number of its static key
+        opens: list = []  # position -> which of its inbound messages enter from an open edge
+        duals: list = []  # position -> whether it involves dual messages
         rules = schedule.rules
         other = ends_of(g)
         any_dual = False
@@ -219,17 +220,8 @@ class _Compiled:
                 lv = max(lv, unread[k] + 1)
             level.append(lv)
             reads.append(ins)
-            f = facts.get(n)
-            if f is None:
-                node = g.nodes[n]
-                f = facts[n] = ((type(node), node.kind, node.signature(), shapes_of(node),
-                                 tuple(g.edges[g.conn[n][i]].dim for i in node.interfaces)), type(node), node.kind)
-            skey = (id(rules[k]), f[0], e.interface, e.inputs, e.conversions, e.form, tuple(opened))
-            sid = static.get(skey)
-            if sid is None:
-                sid = static[skey] = len(static)
-                static[sid] = (rules[k], f[1], f[2], e.interface, e.inputs, tuple(opened), dual)
-            sids.append(sid)
+            opens.append(tuple(opened))
+            duals.append(dual)
         self.dims = dims
         self.units = []
         self.static: dict = {}  # what the paths' units keep from run to run (fgraph.inference.paths.run_unit)
@@ -248,13 +240,24 @@ class _Compiled:
         member = np.zeros(len(entries), dtype=bool)
         for unit in self.units:
             member[unit.members] = True
-        for k in range(len(entries)):
-            if not member[k]:
-                got = keyed.get((level[k], sids[k]))
-                if got is None:
-                    keyed[(level[k], sids[k])] = got = ([], [])
-                got[0].append(k)
-                got[1].append(reads[k])
+        for k in np.flatnonzero(~member).tolist():  # (a path's messages need no group)
+            e = entries[k]
+            n = e.node
+            f = facts.get(n)
+            if f is None:
+                node = g.nodes[n]
+                f = facts[n] = ((type(node), node.kind, node.signature(), shapes_of(node),
+                                 tuple(g.edges[g.conn[n][i]].dim for i in node.interfaces)), type(node), node.kind)
+            skey = (id(rules[k]), f[0], e.interface, e.inputs, e.conversions, e.form, opens[k])
+            sid = static.get(skey)
+            if sid is None:
+                sid = static[skey] = len(static)
+                static[sid] = (rules[k], f[1], f[2], e.interface, e.inputs, opens[k], duals[k])
+            got = keyed.get((level[k], sid))
+            if got is None:
+                keyed[(level[k], sid)] = got = ([], [])
+            got[0].append(k)
+            got[1].append(reads[k])
         self.levels = max(level) + 1 if level else 0
         self.groups = []
         for (lv, sid), (members, ins) in sorted(keyed.items(), key=lambda kv: (kv[0][0], kv[1][0][0])):
