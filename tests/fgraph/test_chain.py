@@ -328,6 +328,29 @@ def test_a_covariance_recursion_too_slow_for_its_budget_gives_up_once_its_rate_i
     assert not steady._too_slow([1.0] * (2 * steady._RATE_SPAN), budget=124)  # not contracting yet
 
 
+def test_the_steady_states_rate_is_read_from_the_last_span_of_steps():
+    """Fast at first (0.5 per step), slow later (0.95): the last span's rate says 500 steps, the first
+    span's would have said 50."""
+    from fgraph.chain import steady
+
+    span = steady._RATE_SPAN
+    changes = [0.5 ** t for t in range(span)] + [0.5 ** (span - 1) * 0.95 ** k for k in range(1, span + 1)]
+    assert steady._too_slow(changes, budget=124) and not steady._too_slow(changes, budget=600)
+    assert not steady._too_slow(changes[:-1] + [0.0], budget=124)  # settled exactly: nothing to predict
+
+
+def test_the_steady_states_budget_and_change_measure():
+    """The budget: an eighth of the chain, at least 32 steps and at most 1,024 (and never more than the
+    chain); the change of the covariances relative to their size, whatever that size."""
+    from fgraph.chain import steady
+
+    assert [steady.transient_budget(T) for T in (20, 100, 1000, 100_000)] == [20, 32, 125, 1024]
+    C = np.array([[2.0, 0.5], [0.5, 1.0]])
+    for size in (1e-8, 1.0, 1e8):
+        assert steady._change(size * 1.01 * C, size * C) == pytest.approx(0.01, rel=1e-12)
+    assert steady._converged(C * (1 + 1e-14), C) and not steady._converged(C * (1 + 1e-12), C)
+
+
 def test_a_slowly_settling_time_invariant_chain_falls_back_to_the_scan_with_the_reason():
     """Weak observations of a slow rotation: the covariances settle after more steps than the steady
     state's budget (an eighth of the chain); the scan runs instead, with the same answer."""
