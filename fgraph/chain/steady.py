@@ -40,10 +40,10 @@ def _too_slow(changes: list, budget: int) -> bool:
     whole budget. The rate is read from the second span of steps on (the first ones are transient), and a
     recursion that is not yet contracting is given its budget."""
     t = len(changes)
-    if t < 2 * _RATE_SPAN or changes[-1] <= 0.0 or changes[-1 - _RATE_SPAN] <= 0.0:
+    if t < 2 * _RATE_SPAN or changes[-1 - _RATE_SPAN] <= 0.0:
         return False
     rate = (changes[-1] / changes[-1 - _RATE_SPAN]) ** (1.0 / _RATE_SPAN)
-    if not 0.0 < rate < 1.0:
+    if not 0.0 < rate < 1.0:  # (settled exactly, or not contracting)
         return False
     return t + np.log(_STEADY_RTOL / changes[-1]) / np.log(rate) > budget
 

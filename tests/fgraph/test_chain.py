@@ -329,14 +329,17 @@ def test_a_covariance_recursion_too_slow_for_its_budget_gives_up_once_its_rate_i
 
 
 def test_the_steady_states_rate_is_read_from_the_last_span_of_steps():
-    """Fast at first (0.5 per step), slow later (0.95): the last span's rate says 500 steps, the first
-    span's would have said 50."""
+    """Fast at first (0.5 per step), slow later (0.95): the last span's rate says about 400 steps, an
+    earlier span's would say about 50, and the rate squared about 210."""
     from fgraph.chain import steady
 
     span = steady._RATE_SPAN
-    changes = [0.5 ** t for t in range(span)] + [0.5 ** (span - 1) * 0.95 ** k for k in range(1, span + 1)]
-    assert steady._too_slow(changes, budget=124) and not steady._too_slow(changes, budget=600)
+    fast = [0.5 ** t for t in range(2 * span)]
+    changes = fast + [fast[-1] * 0.95 ** k for k in range(1, span + 1)]
+    assert steady._too_slow(changes, budget=300) and not steady._too_slow(changes, budget=500)
     assert not steady._too_slow(changes[:-1] + [0.0], budget=124)  # settled exactly: nothing to predict
+    stalled = changes[:-1 - span] + [0.0] + changes[-span:]
+    assert not steady._too_slow(stalled, budget=124)  # no rate from a span that starts at zero
 
 
 def test_the_steady_states_budget_and_change_measure():
