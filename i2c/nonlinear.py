@@ -172,7 +172,8 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
               sigma_u0=None, sigma_eta=None, sigma_x0=None, x0=None, jacobians: str = "env", terminal: bool = True,
               tol: float = 1e-5, patience: int = 5, init_noise: float = 0.0, seed=0, progress: bool = True,
               callback=None, about: str | None = None, method: str = "auto", inference="linearization",
-              relinearizations: int | None = None, settle: bool = True, Qf=None, u_init=None) -> NonlinearI2CResult:
+              relinearizations: int | None = None, settle: bool = True, Qf=None, Q=None,
+              u_init=None) -> NonlinearI2CResult:
     """Nonlinear I2C (Watson et al. 2019, Algorithm 1) on an environment of :mod:`i2c.envs`.
 
     Parameters
@@ -193,8 +194,12 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
         Include the terminal cost (weight ``Qf``).
     Qf : array_like, shape (d_phi, d_phi), optional
         The planner's terminal weight on ``phi(x_H)`` (default: the task's, ``env.i2c.Qf``; ``None`` there is
-        ``Q``, the paper's). The predicted cost is always the task's cost (:meth:`Env.trajectory_cost`,
-        terminal weight ``Q``), so plans with another ``Qf`` are costed like any other.
+        the planner's running weight, as in the paper). The predicted cost is always the task's cost
+        (:meth:`Env.trajectory_cost`, terminal weight ``Q``), so plans with another ``Qf`` are costed like any
+        other.
+    Q : array_like, shape (d_phi, d_phi), optional
+        The planner's running weight on ``phi(x_t)`` (default: the task's, ``env.i2c.Q``; ``None`` there is
+        ``env.Q``, the paper's). As with ``Qf``, the predicted cost stays the task's.
     tol, patience : float, int
         Stop early when the predicted cost changes by less than ``tol`` (relative) for ``patience``
         consecutive iterations.
@@ -264,6 +269,12 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     Qf = s.Qf if Qf is None else check_psd(Qf, "i2c_solve: Qf")
     if Qf is not None and Qf.shape != env.Q.shape:
         raise ParameterError(f"i2c_solve: Qf must have the shape of Q, {env.Q.shape}, got {Qf.shape}")
+    Qrun = s.Q if Q is None else check_psd(Q, "i2c_solve: Q")
+    if Qrun is not None and Qrun.shape != env.Q.shape:
+        raise ParameterError(f"i2c_solve: Q must have the shape of the task's Q, {env.Q.shape}, got {Qrun.shape}")
+    # the planner's cost (running weight Qrun): its chains are built on a copy of the task with that weight,
+    # the predicted cost stays the task's (mean_cost=env.trajectory_cost)
+    plan_env = env if Qrun is None else env.replace(Q=np.asarray(Qrun, float))
     try:
         rng = np.random.default_rng(seed)
     except (TypeError, ValueError):
@@ -291,7 +302,7 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     t0 = time.perf_counter()
     with Progress(iterations, f"I2C {env.name}", unit="EM iterations", enabled=progress) as bar:
         for it in range(iterations):
-            ic = env_chain(env, priors, alpha, Seta, inference=inf, terminal=terminal, Qf=Qf)
+            ic = env_chain(plan_env, priors, alpha, Seta, inference=inf, terminal=terminal, Qf=Qf)
             step = estep_env(ic, inf, about_next, at=at, method=method, mean_cost=env.trajectory_cost)
             pc = step.mean_cost
             if not np.isfinite(pc):
@@ -320,7 +331,7 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
         # (the averaged dynamics are not the system's about the posterior): relinearise the last E-step about
         # its own posterior before reading p(u | x)
         ic = step.graph
-        step = estep_env(env_chain(env, ic.priors, ic.alpha, Seta, inference=inf, terminal=terminal, Qf=Qf), inf,
+        step = estep_env(env_chain(plan_env, ic.priors, ic.alpha, Seta, inference=inf, terminal=terminal, Qf=Qf), inf,
                          step.posterior, at="posterior", method=method, mean_cost=env.trajectory_cost)
     pol = controller(step.graph, step.posterior)
     return NonlinearI2CResult(

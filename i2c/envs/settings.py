@@ -37,8 +37,13 @@ class I2CSettings:
         the paper's run of the task (pendulum: the filtered means; cartpole and double cartpole: the
         posterior means; each environment's module gives the figures of the alternative).
     Qf : ndarray, shape (d_phi, d_phi), optional
-        The planner's terminal weight on ``phi(x_H)`` (default ``None``: ``Q``, the paper's). The tasks' costs
-        (Table 2's predicted and evaluated costs) keep ``Q`` at the terminal step whatever the planner uses.
+        The planner's terminal weight on ``phi(x_H)`` (default ``None``: the planner's running weight, ``Q``
+        below or the task's, as in the paper). The tasks' costs (Table 2's predicted and evaluated costs) keep
+        the task's ``Q`` at the terminal step whatever the planner uses.
+    Q : ndarray, shape (d_phi, d_phi), optional
+        The planner's running weight on ``phi(x_t)`` (default ``None``: the task's ``Env.Q``, the paper's). Like
+        ``Qf`` it changes what the planner minimises, not the cost it reports: the predicted and evaluated costs
+        are always the task's (:meth:`Env.trajectory_cost`).
     """
 
     alpha: float
@@ -48,6 +53,7 @@ class I2CSettings:
     sigma_x0: np.ndarray
     about: str = "filtered"
     Qf: np.ndarray | None = None
+    Q: np.ndarray | None = None
 
     def __post_init__(self):
         if self.about not in ("filtered", "posterior", "rollout"):
@@ -57,6 +63,8 @@ class I2CSettings:
         object.__setattr__(self, "sigma_x0", frozen(check_psd(self.sigma_x0, "I2CSettings.sigma_x0")))
         if self.Qf is not None:
             object.__setattr__(self, "Qf", frozen(check_psd(self.Qf, "I2CSettings.Qf")))
+        if self.Q is not None:
+            object.__setattr__(self, "Q", frozen(check_psd(self.Q, "I2CSettings.Q")))
 
     @property
     def alpha_code(self) -> float:

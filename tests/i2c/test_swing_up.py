@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -79,3 +81,26 @@ def test_mpc_on_the_cartpole_keeps_a_linearisation_its_replans_take():
     planner = I2CPlanner(envs.make("cartpole"))
     assert envs.make("cartpole").i2c.about not in ABOUT
     assert planner.about == "posterior"
+
+
+def test_the_planners_running_weight_changes_the_plan_not_the_cost_it_reports():
+    env = envs.make("cartpole", horizon=100)
+    Q = env.Q.copy()
+    Q[0, 0] = 10.0  # the cart
+    ours = i2c_solve(env, iterations=3, init_noise=1e-2, seed=0, progress=False, Q=Q)
+    xs, us = np.array(ours.x_mean), np.array(ours.u_mean)
+    assert ours.final_cost == pytest.approx(_cost_by_hand(env, xs, us), rel=1e-10)  # the task's cost, weight 1
+    paper = i2c_solve(env, iterations=3, init_noise=1e-2, seed=0, progress=False, Q=env.Q)
+    assert not np.allclose(np.array(paper.u_mean), us)  # another plan
+    by_settings = i2c_solve(env.replace(i2c=dataclasses.replace(env.i2c, Q=Q)), iterations=3, init_noise=1e-2,
+                            seed=0, progress=False)
+    np.testing.assert_array_equal(np.array(by_settings.u_mean), us)  # I2CSettings.Q is the default
+
+
+def test_a_running_weight_that_is_not_psd_or_of_another_shape_is_refused():
+    env = envs.make("pendulum")
+    with pytest.raises(fg.ParameterError, match="I2CSettings.Q"):
+        I2CSettings(alpha=0.01, alpha_update_tol=0.99, sigma_u0=[[0.2]], iterations=1, sigma_x0=1e-6 * np.eye(2),
+                    Q=-np.eye(3))
+    with pytest.raises(fg.ParameterError, match="Q must have the shape"):
+        i2c_solve(env, iterations=1, progress=False, Q=np.eye(2))
