@@ -131,7 +131,7 @@ def make_cartpole(variant: str = "paper", **changes) -> Cartpole:
         # seed 0 predicts 1.63e5 (Table 2: 1.73e5). The costs reported are the paper's (terminal weight Q)
         "i2c": I2CSettings(
             alpha=1.0 / 67.0, alpha_update_tol=0.993, sigma_u0=[[0.25]], iterations=200, sigma_x0=sigma_x0,
-            about="rollout", Qf=np.diag([1e4, 1.0, 100.0, 1e3, 1.0]),
+            about="rollout", Qf=np.diag([1e4, 1.0, 100.0, 1e3, 1.0]), Q=np.diag([10.0, 1.0, 100.0, 1.0, 1.0]),
         ),
         "ilqr": ILQRSettings(
             iterations=200,
