@@ -180,7 +180,7 @@ def make_double_cartpole(variant: str = "paper", **changes) -> DoubleCartpole:
         # 9/10 seeds swing up (median 2.65e5); seed 0 predicts 3.28e5 (Table 2: 3.12e5). The costs reported
         # are the paper's (terminal weight Q)
         "i2c": I2CSettings(
-            alpha=1.0 / 90.0, alpha_update_tol=0.99, sigma_u0=[[0.04]], iterations=350, sigma_x0=sigma_x0,
+            alpha=1.0 / 90.0, alpha_update_tol=0.99, sigma_u0=[[0.04]], iterations=600, sigma_x0=sigma_x0,
             about="posterior", Qf=np.diag([1e4, 1.0, 100.0, 1.0, 100.0, 1e3, 1.0, 1.0]),
         ),
         "ilqr": ILQRSettings(

@@ -99,9 +99,9 @@ TABLE4 = {
     "cartpole": (0.25, 1 / 67, 0.993, 200),
     "double_cartpole": (0.04, 1 / 90, 0.9995, 200),
 }
-#: Where our defaults leave Table 4 so that the double cartpole swings up from 9/10 planning seeds
+#: Where our defaults leave Table 4 so that the double cartpole's plans arrive upright
 #: (i2c/envs/double_cartpole.py): tau and iterations.
-LEAVES_TABLE4 = {"double_cartpole": (0.99, 350)}
+LEAVES_TABLE4 = {"double_cartpole": (0.99, 600)}
 START_COST = {"pendulum": 400.0, "cartpole": 400.0, "double_cartpole": 800.0}
 SETUP = {
     "pendulum": (0.05, 100, [np.pi, 0]),
