@@ -27,6 +27,7 @@ differences or autograd (``"fd"``, ``"autograd"``).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -71,6 +72,9 @@ class NonlinearI2CResult(PolicyGains):
         Whether the convergence test ended the loop before the iteration limit.
     inference : str
         The inference method of the E-steps (:mod:`i2c.approximate`).
+    restart_costs : ndarray, shape (restarts,), optional
+        With ``restarts > 1`` (:func:`i2c_solve`): the final predicted cost of every start, the kept plan's the
+        least; ``None`` for a single start.
     """
 
     task: str
@@ -88,6 +92,7 @@ class NonlinearI2CResult(PolicyGains):
     converged: bool
     estep: EStep = field(repr=False, default=None)
     inference: str = "linearization"
+    restart_costs: np.ndarray | None = None
 
     @property
     def final_cost(self) -> float:
@@ -173,7 +178,7 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
               tol: float = 1e-5, patience: int = 5, init_noise: float = 0.0, seed=0, progress: bool = True,
               callback=None, about: str | None = None, method: str = "auto", inference="linearization",
               relinearizations: int | None = None, settle: bool = True, Qf=None, Q=None,
-              u_init=None) -> NonlinearI2CResult:
+              u_init=None, restarts: int = 1) -> NonlinearI2CResult:
     """Nonlinear I2C (Watson et al. 2019, Algorithm 1) on an environment of :mod:`i2c.envs`.
 
     Parameters
@@ -212,6 +217,11 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
         change sign) has the same cost, so
         the sign only chooses which of two mirrored plans is found (``-u_init`` finds the mirror image).
     seed : int
+    restarts : int
+        Deterministic multi-start (default 1: one plan). With ``K > 1`` the planner runs ``K`` times from the
+        initial input means of the seeds ``seed, [seed, 1], ..., [seed, K - 1]`` (numpy seed sequences; start 0
+        is the single plan of ``seed``) and keeps the plan with the least predicted task cost (the returned
+        ``restart_costs`` lists them all). It costs ``K`` plans' time; ``seed`` must be an int.
     progress : bool
         Progress bar on stderr.
     callback : callable, optional
@@ -243,6 +253,20 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     -------
     NonlinearI2CResult
     """
+    restarts = integer_option(restarts, "restarts")
+    if restarts > 1:
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+            raise ParameterError(f"i2c_solve: restarts > 1 derives its starts from an int seed, got {seed!r}")
+        kw = dict(iterations=iterations, alpha=alpha, delta_alpha=delta_alpha, sigma_u0=sigma_u0,
+                  sigma_eta=sigma_eta, sigma_x0=sigma_x0, x0=x0, jacobians=jacobians, terminal=terminal, tol=tol,
+                  patience=patience, init_noise=init_noise, progress=progress, callback=callback, about=about,
+                  method=method, inference=inference, relinearizations=relinearizations, settle=settle, Qf=Qf, Q=Q,
+                  u_init=u_init)
+        runs = [i2c_solve(env, seed=int(seed) if k == 0 else [int(seed), k], **kw) for k in range(restarts)]
+        costs = np.array([r.final_cost for r in runs])
+        best = runs[int(np.argmin(costs))]
+        spi = sum(r.seconds_per_iteration * r.n_iter for r in runs) / sum(r.n_iter for r in runs)
+        return dataclasses.replace(best, restart_costs=frozen(costs), seconds_per_iteration=spi)
     if not isinstance(env, Env):
         raise ParameterError(f"i2c_solve: env must be an environment of i2c.envs (i2c.make(name)), "
                              f"got {type(env).__name__}")

@@ -104,3 +104,27 @@ def test_a_running_weight_that_is_not_psd_or_of_another_shape_is_refused():
                     Q=-np.eye(3))
     with pytest.raises(fg.ParameterError, match="Q must have the shape"):
         i2c_solve(env, iterations=1, progress=False, Q=np.eye(2))
+
+
+def test_restarts_keep_the_cheapest_of_the_seeded_starts_and_one_start_is_the_plain_plan():
+    env = envs.make("pendulum")
+    kw = dict(iterations=5, init_noise=0.3, progress=False, patience=10**9)
+    plain = i2c_solve(env, seed=4, **kw)
+    one = i2c_solve(env, seed=4, restarts=1, **kw)
+    np.testing.assert_array_equal(np.array(one.u_mean), np.array(plain.u_mean))
+    assert one.restart_costs is None
+    starts = [plain] + [i2c_solve(env, seed=[4, k], **kw) for k in (1, 2)]
+    three = i2c_solve(env, seed=4, restarts=3, **kw)
+    np.testing.assert_array_equal(three.restart_costs, [r.final_cost for r in starts])
+    best = starts[int(np.argmin(three.restart_costs))]
+    np.testing.assert_array_equal(np.array(three.u_mean), np.array(best.u_mean))
+    assert three.final_cost == min(r.final_cost for r in starts)
+    assert len(set(three.restart_costs)) == 3  # three different starts
+
+
+def test_restarts_need_an_int_seed_and_a_positive_count():
+    env = envs.make("pendulum")
+    with pytest.raises(fg.ParameterError, match="int seed"):
+        i2c_solve(env, iterations=1, progress=False, restarts=2, seed=np.random.default_rng(0))
+    with pytest.raises(fg.ParameterError, match="restarts"):
+        i2c_solve(env, iterations=1, progress=False, restarts=0)
