@@ -1,4 +1,5 @@
-"""The planner's terminal weight ``Qf``: what it changes (the plan) and what it does not (the task's cost)."""
+"""The planner's weights ``Qf`` and ``Q`` and its restarts: what they change (the plan) and what they do not (the task's
+cost)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import fgraph as fg
 from i2c import envs
 from i2c.envs.settings import I2CSettings
 from i2c.nonlinear import i2c_solve
+from i2c.table2 import swung_up
 
 
 def _cost_by_hand(env, xs, us):
@@ -34,13 +36,27 @@ def test_the_predicted_cost_is_the_tasks_cost_whatever_terminal_weight_the_plann
 def test_a_seed_that_left_the_cart_away_swings_up_with_the_tasks_terminal_weight():
     """Cartpole seed 1: with the paper's terminal weight the plan leaves the cart over 3 m from its goal."""
     env = envs.make("cartpole")
-    paper = i2c_solve(env, init_noise=1e-2, seed=1, progress=False, patience=10**9, Qf=env.Q, about="posterior")
+    paper = i2c_solve(env, init_noise=1e-2, seed=1, progress=False, patience=10**9, Qf=env.Q, Q=env.Q,
+                      about="posterior")
     ours = i2c_solve(env, init_noise=1e-2, seed=1, progress=False, patience=10**9)
     last = env.horizon - env.horizon // 10
     xs_paper, xs = np.array(paper.x_mean)[last:], np.array(ours.x_mean)[last:]
     assert np.abs(xs_paper[:, 0]).min() > 2.0
     assert np.abs(xs[:, 0]).max() < 0.5  # the cart home
     assert np.all(np.cos(xs[:, 1]) > np.cos(0.3))  # the pole within 0.3 rad of upright
+
+
+@pytest.mark.slow
+def test_a_held_out_seed_that_dropped_the_pole_swings_up_with_the_carts_running_weight():
+    """Cartpole seed 14: with the cart weighed 1 at every step the plan drops the pole in the judged tenth."""
+    env = envs.make("cartpole")
+    assert env.i2c.Q[0, 0] == 10.0 and np.array_equal(np.delete(np.diag(env.i2c.Q), 0), np.delete(np.diag(env.Q), 0))
+    loose = i2c_solve(env, init_noise=1e-2, seed=14, progress=False, patience=10**9, Q=env.Q)
+    ours = i2c_solve(env, init_noise=1e-2, seed=14, progress=False, patience=10**9)
+    assert not swung_up(env, np.array(loose.x_mean))
+    assert swung_up(env, np.array(ours.x_mean))
+    ro = env.rollout(ours.K, ours.k, trials=10, seed=14, noise=True)
+    assert np.all(swung_up(env, ro.xs))
 
 
 def test_a_constant_initial_input_breaks_the_symmetry_and_its_negative_finds_the_mirror_image():
