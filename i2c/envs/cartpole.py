@@ -15,8 +15,10 @@ with ``u`` clipped, integrated by explicit Euler with ``dt = 1/500`` (positions 
 Cost observation ``z = [x_c, sin theta, cos theta, x_c_dot, theta_dot, u]``, ``z_g = [0, 0, 1, 0, 0, 0]``,
 ``Theta = diag(1, 1, 100, 1, 1, 1)``: 400 per step at the start. ``Sigma_eta = diag(1e-12, 1e-12, 1e-6, 1e-6)``,
 ``Sigma_x0 = 1e-6 I``. I2C: ``alpha = 1/67``, ``tau = 0.993``, ``Sigma_u0 = 0.25``, 200 iterations; our default
-plans with a terminal weight on the cart (``Qf``: ``x_c`` 1e4, ``x_c_dot`` 1e3) and linearises about the
-controller's rollout, which swing up from 9/10 planning seeds (see ``make_cartpole``). iLQR: 200
+plans with a running weight 10 on the cart's position (``I2CSettings.Q``; the paper's 1 stays in the reported
+cost), a terminal weight on the cart (``Qf``: ``x_c`` 1e4, ``x_c_dot`` 1e3) and linearises about the
+controller's rollout, which swing up from 10/10 tuned seeds (0-9) and 9/10 held-out seeds (20-29; see
+``make_cartpole`` and README "Table 2 over planning seeds"). iLQR: 200
 iterations, steps ``10**linspace(0, -8, 50)``, ``m = 1.001``, tolerances ``1e-16``, limit 5, cost scale
 ``1e-3``. GPS: KL bound 1.0, ``Sigma = 1.25``, init noise 0.1, 200 iterations.
 
@@ -126,9 +128,13 @@ def make_cartpole(variant: str = "paper", **changes) -> Cartpole:
         # most planning seeds the cheapest swing-ups (1.2-1.35e5) leave the cart about 3 m from its goal, still
         # moving, and fail the swing-up criterion (1/10 seeds). The planner's terminal weight on the cart's
         # position and velocity (1e4, 1e3: the cart 0.5 m from its goal at the end costs 2.5e3, six steps of
-        # the hanging pole) asks for the cart home; linearised about the noiseless closed-loop rollout of the
-        # last controller (iLQR-like), so that the controller's rollouts follow the plan. 9/10 seeds swing up;
-        # seed 0 predicts 1.63e5 (Table 2: 1.73e5). The costs reported are the paper's (terminal weight Q)
+        # the hanging pole) asks for the cart home at the end only: from 2 of 10 held-out seeds (14, 19) the
+        # plan was up at iteration 50 and by 200 had found a cheaper one that runs the cart 1.6 m out and drops
+        # the pole in the last tenth to bring it back. The planner's running weight 10 on the cart's position
+        # asks for the cart near its goal all along: the plans stay up from iteration about 50 on. Linearised
+        # about the noiseless closed-loop rollout of the last controller (iLQR-like), so that the controller's
+        # rollouts follow the plan. Seeds 0-9: 10/10, held-out 10-19 (where the weight 10 was chosen): 10/10,
+        # untouched 20-29: 9/10. The costs reported are the paper's (running weight 1, terminal weight Q)
         "i2c": I2CSettings(
             alpha=1.0 / 67.0, alpha_update_tol=0.993, sigma_u0=[[0.25]], iterations=200, sigma_x0=sigma_x0,
             about="rollout", Qf=np.diag([1e4, 1.0, 100.0, 1e3, 1.0]), Q=np.diag([10.0, 1.0, 100.0, 1.0, 1.0]),

@@ -22,9 +22,11 @@ Cost observation ``z = [q, sin th1, cos th1, sin th2, cos th2, q_dot, th1_dot, t
 ``z_g = [0, 0, 1, 0, 1, 0, 0, 0, 0]``, ``Q = diag(1, 1, 100, 1, 100, 1, 1, 1)``, ``R = 0.1``: 800 per step at
 the start. ``R = 0.1`` is the authors' code (Table 3 of the paper prints 1; the start cost is 800 either way).
 ``Sigma_eta = diag(1e-12 x3, 1e-6 x3)``, ``Sigma_x0 = 1e-6 I``. I2C (Table 4): ``alpha = 1/90``, ``tau = 0.9995``,
-``Sigma_u0 = 0.04``, 200 iterations; our default plans with ``tau = 0.99``, 350 iterations and a terminal weight
-on the cart (``Qf``: ``q`` 1e4, ``q_dot`` 1e3), which swing up from 9/10 planning seeds (see ``make_double_cartpole``). iLQR: 200 iterations, steps ``10**linspace(0, -8, 50)``, ``m = 1.001``,
-tolerances ``1e-7``, limit ``1e9`` (none beyond the dynamics' clip at 10), cost scale ``1e-3``. GPS: KL bound
+``Sigma_u0 = 0.04``, 200 iterations; our default plans with ``tau = 0.99``, 600 iterations and a terminal weight
+on the cart (``Qf``: ``q`` 1e4, ``q_dot`` 1e3), which swing up from 9/10 tuned seeds (0-9) and 8/10 held-out
+seeds (20-29); the failures are a worse basin of the paper's cost (3.2-3.3e5 against 2.5e5; see
+``make_double_cartpole`` and ``i2c_solve(restarts=...)``). iLQR: 200 iterations, steps ``10**linspace(0, -8, 50)``,
+``m = 1.001``, tolerances ``1e-7``, limit ``1e9`` (none beyond the dynamics' clip at 10), cost scale ``1e-3``. GPS: KL bound
 0.75, ``Sigma = 5``, init noise 0.1, 200 iterations.
 
 Variants
@@ -176,9 +178,12 @@ def make_double_cartpole(variant: str = "paper", **changes) -> DoubleCartpole:
         # Table 2: 3.12e5) leave the cart 1-2 m from its goal and the cost is still falling at iteration 200
         # with alpha held by tau = 0.9995 (alpha_c 90 -> 81.5): 2/10 seeds swing up. The planner's terminal
         # weight on the cart (1e4, 1e3, as the cartpole's) asks for the cart home, tau = 0.99 (the pendulum's
-        # and the cartpole's bound) lets alpha follow the cost, and 350 iterations let the poles arrive:
-        # 9/10 seeds swing up (median 2.65e5); seed 0 predicts 3.28e5 (Table 2: 3.12e5). The costs reported
-        # are the paper's (terminal weight Q)
+        # and the cartpole's bound) lets alpha follow the cost, and 600 iterations let the poles arrive: at
+        # 350 four of the held-out seeds 10-19 were still falling by 0.27 % per 10 iterations with the poles
+        # 0.30-0.32 rad from upright in the judged tenth. Seeds 0-9: 9/10 (median 2.53e5), 10-19: 8/10,
+        # 20-29: 8/10; every failure is the worse basin (poles swung up opposite ways, 3.2-3.3e5, one pole
+        # ending 0.3-0.4 rad off), among them seed 0 (3.21e5; Table 2: 3.12e5). The costs reported are the
+        # paper's (terminal weight Q)
         "i2c": I2CSettings(
             alpha=1.0 / 90.0, alpha_update_tol=0.99, sigma_u0=[[0.04]], iterations=600, sigma_x0=sigma_x0,
             about="posterior", Qf=np.diag([1e4, 1.0, 100.0, 1.0, 100.0, 1e3, 1.0, 1.0]),

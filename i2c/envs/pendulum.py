@@ -11,7 +11,8 @@ integrated by semi-implicit Euler with ``dt = 0.05`` (``theta_dot' = theta_dot +
 Cost observation ``z = [sin theta, cos theta, theta_dot, u]``, ``z_g = [0, 1, 0, 0]``,
 ``Theta = diag(1, 100, 1, 1)``: 400 per step at the start. ``Sigma_eta = diag(1e-12, 1e-3)``,
 ``Sigma_x0 = 1e-20 I``. I2C: ``alpha = 1/100`` (code ``alpha_c = 100``), ``tau = 0.99``, ``Sigma_u0 = 0.2``,
-100 iterations. iLQR: 100 iterations, steps ``10**linspace(0, -10, 50)``, ``m = 1.002``, tolerances ``1e-14``,
+100 iterations (our default too; plans up from seeds 0-9: 10/10, 10-19: 10/10, 20-29: 8/10, with rollouts
+90, 80 and 60 %: see README "Table 2 over planning seeds"). iLQR: 100 iterations, steps ``10**linspace(0, -10, 50)``, ``m = 1.002``, tolerances ``1e-14``,
 limit 2, cost scale ``1e-4``. GPS: KL bound 0.07, ``Sigma = 2``, init noise ``1e-2``, 100 iterations.
 
 Variants
