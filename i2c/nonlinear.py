@@ -27,6 +27,7 @@ differences or autograd (``"fd"``, ``"autograd"``).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -71,6 +72,9 @@ class NonlinearI2CResult(PolicyGains):
         Whether the convergence test ended the loop before the iteration limit.
     inference : str
         The inference method of the E-steps (:mod:`i2c.approximate`).
+    restart_costs : ndarray, shape (restarts,), optional
+        With ``restarts > 1`` (:func:`i2c_solve`): the final predicted cost of every start, the kept plan's the
+        least; ``None`` for a single start.
     """
 
     task: str
@@ -88,6 +92,7 @@ class NonlinearI2CResult(PolicyGains):
     converged: bool
     estep: EStep = field(repr=False, default=None)
     inference: str = "linearization"
+    restart_costs: np.ndarray | None = None
 
     @property
     def final_cost(self) -> float:
@@ -172,7 +177,8 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
               sigma_u0=None, sigma_eta=None, sigma_x0=None, x0=None, jacobians: str = "env", terminal: bool = True,
               tol: float = 1e-5, patience: int = 5, init_noise: float = 0.0, seed=0, progress: bool = True,
               callback=None, about: str | None = None, method: str = "auto", inference="linearization",
-              relinearizations: int | None = None, settle: bool = True, Qf=None, u_init=None) -> NonlinearI2CResult:
+              relinearizations: int | None = None, settle: bool = True, Qf=None, Q=None,
+              u_init=None, restarts: int = 1) -> NonlinearI2CResult:
     """Nonlinear I2C (Watson et al. 2019, Algorithm 1) on an environment of :mod:`i2c.envs`.
 
     Parameters
@@ -193,8 +199,12 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
         Include the terminal cost (weight ``Qf``).
     Qf : array_like, shape (d_phi, d_phi), optional
         The planner's terminal weight on ``phi(x_H)`` (default: the task's, ``env.i2c.Qf``; ``None`` there is
-        ``Q``, the paper's). The predicted cost is always the task's cost (:meth:`Env.trajectory_cost`,
-        terminal weight ``Q``), so plans with another ``Qf`` are costed like any other.
+        the planner's running weight, as in the paper). The predicted cost is always the task's cost
+        (:meth:`Env.trajectory_cost`, terminal weight ``Q``), so plans with another ``Qf`` are costed like any
+        other.
+    Q : array_like, shape (d_phi, d_phi), optional
+        The planner's running weight on ``phi(x_t)`` (default: the task's, ``env.i2c.Q``; ``None`` there is
+        ``env.Q``, the paper's). As with ``Qf``, the predicted cost stays the task's.
     tol, patience : float, int
         Stop early when the predicted cost changes by less than ``tol`` (relative) for ``patience``
         consecutive iterations.
@@ -207,6 +217,11 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
         change sign) has the same cost, so
         the sign only chooses which of two mirrored plans is found (``-u_init`` finds the mirror image).
     seed : int
+    restarts : int
+        Deterministic multi-start (default 1: one plan). With ``K > 1`` the planner runs ``K`` times from the
+        initial input means of the seeds ``seed, [seed, 1], ..., [seed, K - 1]`` (numpy seed sequences; start 0
+        is the single plan of ``seed``) and keeps the plan with the least predicted task cost (the returned
+        ``restart_costs`` lists them all). It costs ``K`` plans' time; ``seed`` must be an int.
     progress : bool
         Progress bar on stderr.
     callback : callable, optional
@@ -238,6 +253,20 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     -------
     NonlinearI2CResult
     """
+    restarts = integer_option(restarts, "restarts")
+    if restarts > 1:
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+            raise ParameterError(f"i2c_solve: restarts > 1 derives its starts from an int seed, got {seed!r}")
+        kw = dict(iterations=iterations, alpha=alpha, delta_alpha=delta_alpha, sigma_u0=sigma_u0,
+                  sigma_eta=sigma_eta, sigma_x0=sigma_x0, x0=x0, jacobians=jacobians, terminal=terminal, tol=tol,
+                  patience=patience, init_noise=init_noise, progress=progress, callback=callback, about=about,
+                  method=method, inference=inference, relinearizations=relinearizations, settle=settle, Qf=Qf, Q=Q,
+                  u_init=u_init)
+        runs = [i2c_solve(env, seed=int(seed) if k == 0 else [int(seed), k], **kw) for k in range(restarts)]
+        costs = np.array([r.final_cost for r in runs])
+        best = runs[int(np.argmin(costs))]
+        spi = sum(r.seconds_per_iteration * r.n_iter for r in runs) / sum(r.n_iter for r in runs)
+        return dataclasses.replace(best, restart_costs=frozen(costs), seconds_per_iteration=spi)
     if not isinstance(env, Env):
         raise ParameterError(f"i2c_solve: env must be an environment of i2c.envs (i2c.make(name)), "
                              f"got {type(env).__name__}")
@@ -264,6 +293,12 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     Qf = s.Qf if Qf is None else check_psd(Qf, "i2c_solve: Qf")
     if Qf is not None and Qf.shape != env.Q.shape:
         raise ParameterError(f"i2c_solve: Qf must have the shape of Q, {env.Q.shape}, got {Qf.shape}")
+    Qrun = s.Q if Q is None else check_psd(Q, "i2c_solve: Q")
+    if Qrun is not None and Qrun.shape != env.Q.shape:
+        raise ParameterError(f"i2c_solve: Q must have the shape of the task's Q, {env.Q.shape}, got {Qrun.shape}")
+    # the planner's cost (running weight Qrun): its chains are built on a copy of the task with that weight,
+    # the predicted cost stays the task's (mean_cost=env.trajectory_cost)
+    plan_env = env if Qrun is None else env.replace(Q=np.asarray(Qrun, float))
     try:
         rng = np.random.default_rng(seed)
     except (TypeError, ValueError):
@@ -291,7 +326,7 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     t0 = time.perf_counter()
     with Progress(iterations, f"I2C {env.name}", unit="EM iterations", enabled=progress) as bar:
         for it in range(iterations):
-            ic = env_chain(env, priors, alpha, Seta, inference=inf, terminal=terminal, Qf=Qf)
+            ic = env_chain(plan_env, priors, alpha, Seta, inference=inf, terminal=terminal, Qf=Qf)
             step = estep_env(ic, inf, about_next, at=at, method=method, mean_cost=env.trajectory_cost)
             pc = step.mean_cost
             if not np.isfinite(pc):
@@ -320,7 +355,7 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
         # (the averaged dynamics are not the system's about the posterior): relinearise the last E-step about
         # its own posterior before reading p(u | x)
         ic = step.graph
-        step = estep_env(env_chain(env, ic.priors, ic.alpha, Seta, inference=inf, terminal=terminal, Qf=Qf), inf,
+        step = estep_env(env_chain(plan_env, ic.priors, ic.alpha, Seta, inference=inf, terminal=terminal, Qf=Qf), inf,
                          step.posterior, at="posterior", method=method, mean_cost=env.trajectory_cost)
     pol = controller(step.graph, step.posterior)
     return NonlinearI2CResult(

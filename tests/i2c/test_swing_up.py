@@ -1,6 +1,9 @@
-"""The planner's terminal weight ``Qf``: what it changes (the plan) and what it does not (the task's cost)."""
+"""The planner's weights ``Qf`` and ``Q`` and its restarts: what they change (the plan) and what they do not (the task's
+cost)."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -9,6 +12,7 @@ import fgraph as fg
 from i2c import envs
 from i2c.envs.settings import I2CSettings
 from i2c.nonlinear import i2c_solve
+from i2c.table2 import swung_up
 
 
 def _cost_by_hand(env, xs, us):
@@ -32,13 +36,27 @@ def test_the_predicted_cost_is_the_tasks_cost_whatever_terminal_weight_the_plann
 def test_a_seed_that_left_the_cart_away_swings_up_with_the_tasks_terminal_weight():
     """Cartpole seed 1: with the paper's terminal weight the plan leaves the cart over 3 m from its goal."""
     env = envs.make("cartpole")
-    paper = i2c_solve(env, init_noise=1e-2, seed=1, progress=False, patience=10**9, Qf=env.Q, about="posterior")
+    paper = i2c_solve(env, init_noise=1e-2, seed=1, progress=False, patience=10**9, Qf=env.Q, Q=env.Q,
+                      about="posterior")
     ours = i2c_solve(env, init_noise=1e-2, seed=1, progress=False, patience=10**9)
     last = env.horizon - env.horizon // 10
     xs_paper, xs = np.array(paper.x_mean)[last:], np.array(ours.x_mean)[last:]
     assert np.abs(xs_paper[:, 0]).min() > 2.0
     assert np.abs(xs[:, 0]).max() < 0.5  # the cart home
     assert np.all(np.cos(xs[:, 1]) > np.cos(0.3))  # the pole within 0.3 rad of upright
+
+
+@pytest.mark.slow
+def test_a_held_out_seed_that_dropped_the_pole_swings_up_with_the_carts_running_weight():
+    """Cartpole seed 14: with the cart weighed 1 at every step the plan drops the pole in the judged tenth."""
+    env = envs.make("cartpole")
+    assert env.i2c.Q[0, 0] == 10.0 and np.array_equal(np.delete(np.diag(env.i2c.Q), 0), np.delete(np.diag(env.Q), 0))
+    loose = i2c_solve(env, init_noise=1e-2, seed=14, progress=False, patience=10**9, Q=env.Q)
+    ours = i2c_solve(env, init_noise=1e-2, seed=14, progress=False, patience=10**9)
+    assert not swung_up(env, np.array(loose.x_mean))
+    assert swung_up(env, np.array(ours.x_mean))
+    ro = env.rollout(ours.K, ours.k, trials=10, seed=14, noise=True)
+    assert np.all(swung_up(env, ro.xs))
 
 
 def test_a_constant_initial_input_breaks_the_symmetry_and_its_negative_finds_the_mirror_image():
@@ -79,3 +97,50 @@ def test_mpc_on_the_cartpole_keeps_a_linearisation_its_replans_take():
     planner = I2CPlanner(envs.make("cartpole"))
     assert envs.make("cartpole").i2c.about not in ABOUT
     assert planner.about == "posterior"
+
+
+def test_the_planners_running_weight_changes_the_plan_not_the_cost_it_reports():
+    env = envs.make("cartpole", horizon=100)
+    Q = env.Q.copy()
+    Q[0, 0] = 10.0  # the cart
+    ours = i2c_solve(env, iterations=3, init_noise=1e-2, seed=0, progress=False, Q=Q)
+    xs, us = np.array(ours.x_mean), np.array(ours.u_mean)
+    assert ours.final_cost == pytest.approx(_cost_by_hand(env, xs, us), rel=1e-10)  # the task's cost, weight 1
+    paper = i2c_solve(env, iterations=3, init_noise=1e-2, seed=0, progress=False, Q=env.Q)
+    assert not np.allclose(np.array(paper.u_mean), us)  # another plan
+    by_settings = i2c_solve(env.replace(i2c=dataclasses.replace(env.i2c, Q=Q)), iterations=3, init_noise=1e-2,
+                            seed=0, progress=False)
+    np.testing.assert_array_equal(np.array(by_settings.u_mean), us)  # I2CSettings.Q is the default
+
+
+def test_a_running_weight_that_is_not_psd_or_of_another_shape_is_refused():
+    env = envs.make("pendulum")
+    with pytest.raises(fg.ParameterError, match="I2CSettings.Q"):
+        I2CSettings(alpha=0.01, alpha_update_tol=0.99, sigma_u0=[[0.2]], iterations=1, sigma_x0=1e-6 * np.eye(2),
+                    Q=-np.eye(3))
+    with pytest.raises(fg.ParameterError, match="Q must have the shape"):
+        i2c_solve(env, iterations=1, progress=False, Q=np.eye(2))
+
+
+def test_restarts_keep_the_cheapest_of_the_seeded_starts_and_one_start_is_the_plain_plan():
+    env = envs.make("pendulum")
+    kw = dict(iterations=5, init_noise=0.3, progress=False, patience=10**9)
+    plain = i2c_solve(env, seed=4, **kw)
+    one = i2c_solve(env, seed=4, restarts=1, **kw)
+    np.testing.assert_array_equal(np.array(one.u_mean), np.array(plain.u_mean))
+    assert one.restart_costs is None
+    starts = [plain] + [i2c_solve(env, seed=[4, k], **kw) for k in (1, 2)]
+    three = i2c_solve(env, seed=4, restarts=3, **kw)
+    np.testing.assert_array_equal(three.restart_costs, [r.final_cost for r in starts])
+    best = starts[int(np.argmin(three.restart_costs))]
+    np.testing.assert_array_equal(np.array(three.u_mean), np.array(best.u_mean))
+    assert three.final_cost == min(r.final_cost for r in starts)
+    assert len(set(three.restart_costs)) == 3  # three different starts
+
+
+def test_restarts_need_an_int_seed_and_a_positive_count():
+    env = envs.make("pendulum")
+    with pytest.raises(fg.ParameterError, match="int seed"):
+        i2c_solve(env, iterations=1, progress=False, restarts=2, seed=np.random.default_rng(0))
+    with pytest.raises(fg.ParameterError, match="restarts"):
+        i2c_solve(env, iterations=1, progress=False, restarts=0)
