@@ -10,7 +10,7 @@ import numpy as np
 from fgraph.exceptions import DimensionError, GraphError
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.graph import Graph
-from fgraph.model.nodes import Equality
+from fgraph.model.nodes import Equality, shallow_copy
 
 
 class Chain:
@@ -175,23 +175,21 @@ class Chain:
         cin, cout = self.carry
         g = Graph(self.name)
 
-        def copy_graph(src, rename, suffix, t=None):
-            for e in src.edges.values():
-                g.variable(rename.get(e.name, e.name + suffix), e.dim)
-            for n, node in src.nodes.items():
-                clone = node.at(t) if t is not None else _clone(node)
-                if clone is node:
-                    clone = _clone(node)
+        def clones(src, t=None):
+            out = []
+            for node in src.nodes.values():
+                clone = node.at(t) if t is not None else node
+                clone = _clone(node) if clone is node else clone
                 clone.name = None
-                wiring = {i: rename.get(e, e + suffix) for i, e in src.conn[n].items()}
-                g.add(clone, name=n + suffix, **wiring)
+                out.append(clone)
+            return out
 
         if self.head is not None:
-            copy_graph(self.head, {cin: f"{cin}[0]"}, "")
-        for t in range(self.length):
-            copy_graph(self.section, {cin: f"{cin}[{t}]", cout: f"{cin}[{t + 1}]"}, f"[{t + first}]", t)
+            g.add_copies(self.head, [({cin: f"{cin}[0]"}, "", clones(self.head))])
+        g.add_copies(self.section, [({cin: f"{cin}[{t}]", cout: f"{cin}[{t + 1}]"}, f"[{t + first}]",
+                                     clones(self.section, t)) for t in range(self.length)])
         if self.tail is not None:
-            copy_graph(self.tail, {cout: f"{cin}[{self.length}]"}, "")
+            g.add_copies(self.tail, [({cout: f"{cin}[{self.length}]"}, "", clones(self.tail))])
         return g
 
     def __repr__(self) -> str:
@@ -270,7 +268,7 @@ def _insert_axes(value, k):
 
 
 def _clone(node):
-    new = copy.copy(node)
+    new = shallow_copy(node)
     new.name = None
     return new
 

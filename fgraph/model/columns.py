@@ -50,6 +50,38 @@ def _parts(value) -> tuple:
     return ("a", arr.shape), (arr,)
 
 
+def _stacked(values: list):
+    """``(kind, arrays stacked on a leading axis)`` of values all of one kind (as :func:`_parts` tells it),
+    or None."""
+    first = values[0]
+    kind, parts = _parts(first)
+    if kind is None:
+        return None
+    k = len(values)
+    if all(v is first for v in values):
+        return kind, tuple(np.broadcast_to(p, (k,) + np.shape(p)) for p in parts)
+    if kind[0] == "a":
+        try:
+            arr = np.array(values, dtype=float)
+        except (TypeError, ValueError):
+            return None
+        return (kind, (arr,)) if arr.shape == (k,) + kind[1] else None
+    if any(type(v) is not Gaussian or v.form != kind[1] or (v.log_scale is None) != (kind[4] is None)
+           for v in values):
+        return None
+    natives = [v.native() for v in values]
+    arrays = [[a for a, _ in natives], [B for _, B in natives]]
+    if kind[4] is not None:
+        arrays.append([v.log_scale for v in values])
+    try:
+        stacked = tuple(np.array(a, dtype=float) for a in arrays)
+    except (TypeError, ValueError):
+        return None
+    if any(s.shape != (k,) + shape for s, shape in zip(stacked, kind[2:])):
+        return None
+    return kind, stacked
+
+
 class _Buffer:
     """Arrays of one kind of value, stacked on a leading axis with room to grow."""
 
@@ -73,6 +105,23 @@ class _Buffer:
             arr[n] = p
         self.n = n + 1
         return n
+
+    def push_many(self, parts: tuple) -> range:
+        """Add the rows of ``parts`` (each stacked on a leading axis); returns their positions."""
+        n, k = self.n, len(parts[0])
+        arrays = self.arrays
+        if n + k > len(arrays[0]):
+            size = max(2 * len(arrays[0]), n + k)
+            grown = []
+            for arr in arrays:
+                new = np.empty((size,) + arr.shape[1:])
+                new[:n] = arr[:n]
+                grown.append(new)
+            arrays = self.arrays = grown
+        for arr, p in zip(arrays, parts):
+            arr[n:n + k] = p
+        self.n = n + k
+        return range(n, n + k)
 
     def copy(self) -> "_Buffer":
         new = _Buffer.__new__(_Buffer)
@@ -114,6 +163,24 @@ class Column:
             self.bufs.append(_Buffer(kind, parts))
         self.kind.append(k)
         self.pos.append(self.bufs[k].push(parts))
+
+    def extend(self, values: list) -> None:
+        """Add a row for each of ``values``: one stacked copy where they are all of one kind (one object
+        repeated, or arrays, or Gaussians of one form and shapes), else row by row."""
+        stacked = _stacked(values)
+        if stacked is None:
+            for v in values:
+                self.append(v)
+            return
+        kind, parts = stacked
+        k = self.kinds.get(kind)
+        if k is None:
+            k = self.kinds[kind] = len(self.bufs)
+            self.bufs.append(_Buffer(kind, tuple(p[0] for p in parts)))
+        pos = self.bufs[k].push_many(parts)
+        self.refs.extend(values)
+        self.kind.extend([k] * len(values))
+        self.pos.extend(pos)
 
     def keep(self, rows: list) -> None:
         """Keep only ``rows`` (the live rows of a compacted table)."""

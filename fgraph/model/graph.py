@@ -36,6 +36,7 @@ from fgraph.exceptions import CycleError, DimensionError, GraphError
 from fgraph.model import display
 from fgraph.model.builders import GraphBuilders, _checked_dim
 from fgraph.model.composites import Composite
+from fgraph.model.copies import add_copies
 from fgraph.model.nodes import Equality, Node
 from fgraph.model.wiring import Wiring
 
@@ -295,6 +296,26 @@ class Graph(GraphBuilders):
         self._propagate_dims(fresh)
         self.version += 1
         return name
+
+    def add_copies(self, src: "Graph", copies) -> int:
+        """Add copies of the graph ``src``, as :meth:`add` for each of its nodes would, but in bulk.
+
+        Parameters
+        ----------
+        src : Graph
+            The graph to copy (unchanged).
+        copies : sequence of (dict, str, list)
+            Per copy ``(rename, suffix, nodes)``: edge ``e`` of ``src`` becomes ``rename.get(e, e + suffix)``
+            (an edge this graph has joins it), node ``n`` becomes ``n + suffix`` and holds ``nodes[k]``, a new
+            node object for the ``k``-th node of ``src``.
+
+        Returns
+        -------
+        int
+            How many copies went in bulk; a copy that needs the builder's work (an equality node to insert,
+            a dimension to spread, a name taken) is added node by node (:mod:`fgraph.model.copies`).
+        """
+        return add_copies(self, src, copies)
 
     def _propagate_dims(self, fresh: list) -> None:
         """Spread newly known edge dimensions through nodes that imply them (equality, sums)."""

@@ -146,6 +146,28 @@ def matrix_status(A: np.ndarray) -> dict:
     }
 
 
+def shallow_copy(node: "Node") -> "Node":
+    """A new node object sharing ``node``'s attribute values (as ``copy.copy``; the plain attribute
+    dictionary copied directly where the type has no copy protocol or slots of its own, which is several
+    times faster for the thousands of clones of an unrolled chain)."""
+    cls = type(node)
+    plain = _PLAIN.get(cls)
+    if plain is None:
+        plain = _PLAIN[cls] = (getattr(cls, "__copy__", None) is None and getattr(cls, "__reduce_ex__", None)
+                               is object.__reduce_ex__ and getattr(cls, "__reduce__", None) is object.__reduce__
+                               and not any("__slots__" in k.__dict__ for k in cls.__mro__))
+    if not plain:
+        import copy
+
+        return copy.copy(node)
+    new = cls.__new__(cls)
+    new.__dict__.update(node.__dict__)
+    return new
+
+
+_PLAIN: dict = {}
+
+
 class Node:
     """Base class of factor nodes.
 
@@ -185,7 +207,7 @@ class Node:
 
     def __setattr__(self, attr, value):
         # a per-section value of a declared parameter marks it, so a node type needs no marking code of its own
-        if isinstance(value, PerStep) and any(attr == a for a, _ in type(self).params):
+        if attr != "name" and isinstance(value, PerStep) and any(attr == a for a, _ in type(self).params):
             object.__setattr__(self, "per_step", self.per_step | {attr})
         object.__setattr__(self, attr, value)
 
@@ -220,11 +242,14 @@ class Node:
         ``t`` at those sections (still per section)."""
         if not self.per_step:
             return self
-        import copy
-
-        new = copy.copy(self)
-        for attr in self.per_step:
-            setattr(new, attr, getattr(self, attr)[t])
+        new = shallow_copy(self)
+        if type(new).__setattr__ is not Node.__setattr__:  # (a node type that checks its assignments)
+            for attr in self.per_step:
+                setattr(new, attr, getattr(self, attr)[t])
+        else:  # (the slices are of declared parameters: nothing for __setattr__ to mark)
+            own = new.__dict__
+            for attr in self.per_step:
+                own[attr] = getattr(self, attr)[t]
         if not isinstance(t, slice):
             new.per_step = frozenset()
         return new

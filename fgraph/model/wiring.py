@@ -88,6 +88,19 @@ class Table:
             col.append(getattr(node, attr, None))
         return len(self.names) - 1
 
+    def extend(self, names: list, nodes: list, wires: list) -> range:
+        """Add rows for ``nodes`` (of this table's type, in no other table), ``wires`` their edge numbers;
+        returns the rows' numbers."""
+        start = len(self.names)
+        for w in wires:
+            self.wires.extend(w)
+        self.names.extend(names)
+        self.nodes.extend(nodes)
+        self.alive.extend(b"\x01" * len(names))
+        for attr, col in self.columns.items():
+            col.extend([getattr(node, attr, None) for node in nodes])
+        return range(start, len(self.names))
+
     def read(self) -> tuple:
         """``(names, nodes, wires (k, q))`` of the rows (the table's own lists: not to be changed)."""
         return self.names, self.nodes, np.frombuffer(self.wires, dtype=np.int64).reshape(-1, len(self.interfaces))
@@ -165,6 +178,18 @@ class Wiring:
             table = self.tables[key] = Table(type(node), ifaces)
         index = self.index
         self.where[name] = (table, table.append(name, node, [index[wiring[i]] for i in ifaces]))
+
+    def put_many(self, rows: list) -> None:
+        """Rows ``(name, node, edge numbers)`` for new nodes of one type and interfaces, none per-step."""
+        node = rows[0][1]
+        key = (type(node), node.interfaces)
+        table = self.tables.get(key)
+        if table is None:
+            table = self.tables[key] = Table(type(node), node.interfaces)
+        names = [r[0] for r in rows]
+        where = self.where
+        for name, r in zip(names, table.extend(names, [r[1] for r in rows], [r[2] for r in rows])):
+            where[name] = (table, r)
 
     def touch(self, name: str, node, wiring: dict) -> None:
         """Give node ``name`` a row with the edges ``wiring[interface]`` when the tables are next read: for
