@@ -67,6 +67,7 @@ def add_copies(g, src, copies) -> int:
     for rename, suffix, nodes in copies:
         names = [rename.get(e, e + suffix) for e in sec.edges]
         if not _fits(g, sec, names, suffix, nodes):
+            _flush(wiring, rows)  # (the builder may rewire the earlier copies' rows)
             _one_by_one(g, src, rename, suffix, nodes)
             continue
         bulk += 1
@@ -109,10 +110,16 @@ def add_copies(g, src, copies) -> int:
                 if k in fresh:
                     tails[k] = e.tail
         g.version += len(sec.nodes)
-    for k, got in enumerate(rows):
+    _flush(wiring, rows)
+    return bulk
+
+
+def _flush(wiring, rows: list) -> None:
+    """The wiring rows of the copies added in bulk so far, one bulk append per section node."""
+    for got in rows:
         if got:
             wiring.put_many(got)
-    return bulk
+            got.clear()
 
 
 def _fits(g, sec, names: list, suffix: str, nodes: list) -> bool:
