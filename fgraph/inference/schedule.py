@@ -35,6 +35,8 @@ Examples
 
 from __future__ import annotations
 
+import dataclasses
+
 
 from fgraph import rules as _rules
 from fgraph.exceptions import DimensionError, FGraphError, GraphError, RuleNotFoundError, ScheduleError
@@ -66,6 +68,29 @@ def _worse(structural: str, numeric: str) -> str:
     if "dual" in (structural, numeric):
         return structural
     return structural if _DEGENERACY[structural] >= _DEGENERACY[numeric] else numeric
+
+
+#: (form, status, dual_ok) -> (its one Inbound, a small int standing for it in the rule choice's key)
+_INTERNED: dict = {}
+
+
+def _interned(form: str, status: str, dual_ok: bool) -> tuple:
+    key = (form, status, dual_ok)
+    got = _INTERNED.get(key)
+    if got is None:
+        got = _INTERNED[key] = (Inbound(form, status, dual_ok), len(_INTERNED))
+    return got
+
+
+_ENTRY_FIELDS = tuple(f.name for f in dataclasses.fields(ScheduleEntry))
+
+
+def _entry(*values) -> ScheduleEntry:
+    """A ScheduleEntry of ``values`` in field order, made without the frozen dataclass's per-field
+    ``object.__setattr__`` (its ``__init__`` checks nothing: the same object)."""
+    entry = object.__new__(ScheduleEntry)
+    entry.__dict__.update(zip(_ENTRY_FIELDS, values))
+    return entry
 
 
 def _inbound_of_message(msg) -> Inbound:
@@ -105,7 +130,6 @@ class _Planner:
                 self._along.add(ends[edge.tail])
         self._deps: dict = {}
         self._signature: dict = {}
-        self._inbound: dict = {}  # (form, status, dual_ok) -> the one Inbound of it
 
     # dependencies ------------------------------------------------------------
     def deps(self, msg, extras: bool):
@@ -141,24 +165,27 @@ class _Planner:
     def closure_sizes(self, roots) -> dict:
         """For each message, ``(messages it needs, backward messages among them from inner nodes)`` by
         sum-product dependencies (the second count is zero for the filter's forward messages)."""
-        size: dict = {}
-        g = self.g
+        total: dict = {}
+        inner: dict = {}
+        nodes, along, deps = self.g.nodes, self._along, self.deps
         for root in roots:
-            if root in size:
+            if root in total:
                 continue
-            stack = [(root, iter(self.deps(root, False)))]
+            stack = [(root, iter(deps(root, False)))]
             while stack:
                 msg, it = stack[-1]
                 for d in it:
-                    if d not in size:
-                        stack.append((d, iter(self.deps(d, False))))
+                    if d not in total:
+                        stack.append((d, iter(deps(d, False))))
                         break
                 else:
                     stack.pop()
-                    ds = self.deps(msg, False)
-                    inner = msg not in self._along and len(g.nodes[msg[0]].interfaces) > 1
-                    size[msg] = (1 + sum(size[d][0] for d in ds), int(inner) + sum(size[d][1] for d in ds))
-        return size
+                    a, b = 1, int(msg not in along and len(nodes[msg[0]].interfaces) > 1)
+                    for d in deps(msg, False):
+                        a += total[d]
+                        b += inner[d]
+                    total[msg], inner[msg] = a, b
+        return {m: (a, inner[m]) for m, a in total.items()}
 
     def has_dual(self, node, iface) -> bool:
         """Whether a dual-form rule exists for this message (then it reads forward messages too)."""
@@ -175,16 +202,17 @@ class _Planner:
         return self.backward == "dual" and parent_extras and msg not in self._along
 
     def visit(self, root, forbidden=frozenset()):
-        if root in self.done:
+        done = self.done
+        if root in done:
             return
-        ex = self._extras(root, True)
-        stack = [(root, iter(self.deps(root, ex)), ex)]
+        deps, extras, finalize = self.deps, self._extras, self.finalize
+        ex = extras(root, True)
+        stack = [(root, iter(deps(root, ex)), ex)]
         onpath = {root}
         while stack:
             msg, it, ex = stack[-1]
-            pushed = False
             for d in it:
-                if d in self.done:
+                if d in done:
                     continue
                 if d in onpath:
                     raise ScheduleError(f"messages depend on each other in a cycle at {d[0]}.{d[1]}")
@@ -193,15 +221,14 @@ class _Planner:
                         f"the partial schedule computes {d[0]}.{d[1]} after a message that needs it "
                         f"({msg[0]}.{msg[1]})"
                     )
-                dex = self._extras(d, ex)
-                stack.append((d, iter(self.deps(d, dex)), dex))
+                dex = extras(d, ex)
+                stack.append((d, iter(deps(d, dex)), dex))
                 onpath.add(d)
-                pushed = True
                 break
-            if not pushed:
+            else:
                 stack.pop()
                 onpath.discard(msg)
-                self.finalize(msg)
+                finalize(msg)
 
     # rule choice ---------------------------------------------------------------
     def inbound(self, n, k) -> Inbound | None:
@@ -221,26 +248,37 @@ class _Planner:
         return self._info(e.form, e.status, dual_ok)
 
     def _info(self, form: str, status: str, dual_ok: bool) -> Inbound:
-        key = (form, status, dual_ok)
-        got = self._inbound.get(key)
-        if got is None:
-            got = self._inbound[key] = Inbound(form, status, dual_ok)
-        return got
+        return _interned(form, status, dual_ok)[0]
 
     def finalize(self, msg):
         n, i = msg
         g = self.g
         node = g.nodes[n]
+        done, entries, other = self.done, self.entries, self._other
         avail = {}
-        for k in node.interfaces:
-            info = self.inbound(n, k)
-            if info is not None:
-                avail[k] = info
+        codes = []  # the inbound messages' interned codes: the rule choice's key (as avail, cheaper to hash)
+        for k in node.interfaces:  # (self.inbound, inlined: this runs for every message of the schedule)
+            ref = done.get((n, k))  # the forward message a dual form on this edge is expressed against
+            dual_ok = ref is not None and (entries[ref].form == "moments" or entries[ref].status == "definite")
+            src = other.get((n, k))
+            if src is None:
+                b = self.boundary.get(g.conn[n][k])
+                info, code = (_interned("canonical", "zero", dual_ok) if b is None else
+                              _interned(b.form, b.status, dual_ok))
+            else:
+                pos = done.get(src)
+                if pos is None:
+                    continue
+                e = entries[pos]
+                info, code = _interned(e.form, e.status, dual_ok)
+            avail[k] = info
+            codes.append(k)
+            codes.append(code)
         backward = msg not in self._along
         sig = self._signature.get(n)
         if sig is None:
             sig = self._signature[n] = node.signature()
-        key = (type(node), node.kind, sig, i, tuple(sorted(avail.items())), backward)
+        key = (type(node), node.kind, sig, i, tuple(codes), backward)
         choice = self.memo.get(key)
         if choice is None:
             try:
@@ -249,13 +287,10 @@ class _Planner:
             except RuleNotFoundError as exc:
                 choice = self.choose_numeric(node, i, avail, backward, exc)
         rule, inputs, conversions, status, form = choice
-        entry = ScheduleEntry(
-            index=len(self.entries) + 1, node=n, interface=i, edge=g.conn[n][i], kind=node.kind,
-            direction="backward" if backward else "forward", rule=rule.name, inputs=inputs,
-            conversions=conversions, form=form, status=status,
-        )
-        self.done[msg] = len(self.entries)
-        self.entries.append(entry)
+        entry = _entry(len(entries) + 1, n, i, g.conn[n][i], node.kind, "backward" if backward else "forward",
+                       rule.name, inputs, conversions, form, status)
+        done[msg] = len(entries)
+        entries.append(entry)
         self.rules.append(rule)
 
     def value(self, msg):
