@@ -438,7 +438,8 @@ def shapes_of(node) -> tuple:
         if isinstance(v, np.ndarray):
             out.append((attr, v.shape))
         elif isinstance(v, Gaussian):
-            out.append((attr, v.form, v.native()[0].shape, v.native()[1].shape, v.log_scale is None))
+            a, B = v.native()
+            out.append((attr, v.form, a.shape, B.shape, v.log_scale is None))
     return tuple(out)
 
 

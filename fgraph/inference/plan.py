@@ -188,6 +188,7 @@ class _Compiled:
         duals: list = []  # position -> whether it involves dual messages
         rules = schedule.rules
         other = ends_of(g)
+        flags: dict = {}  # (inputs, conversions, form) -> (dual messages, conversions to dual)
         any_dual = False
         for k, e in enumerate(entries):
             n = e.node
@@ -207,9 +208,15 @@ class _Compiled:
                         lv = level[s] + 1
                     opened.append(False)
                 ins.append(s)
-            dual = e.form == "dual" or any(f == "dual" for _, f in e.inputs)
-            any_dual = any_dual or dual or any(to == "dual" for *_, to in e.conversions)
-            for iface, _, to in e.conversions:
+            # (the choices' tuples are shared by the entries that made the same choice: looked at once)
+            flag = flags.get((id(e.inputs), id(e.conversions), e.form))
+            if flag is None:
+                flag = flags[(id(e.inputs), id(e.conversions), e.form)] = (
+                    e.form == "dual" or any(f == "dual" for _, f in e.inputs),
+                    any(to == "dual" for *_, to in e.conversions))
+            dual = flag[0]
+            any_dual = any_dual or dual or flag[1]
+            for iface, _, to in (e.conversions if flag[1] else ()):
                 if to == "dual":  # reads the forward message on the edge, if the schedule has computed it
                     ref = self.slot_of.get((n, iface))
                     if ref is not None and ref < k:
@@ -237,6 +244,8 @@ class _Compiled:
                     if slots:
                         self.units.append(_PathUnit(unit_levels[2 * u + (not forward)], path, forward,
                                                     sorted(slots)))
+        numbers: dict = {}  # for _number
+        fids: dict = {}  # what decides a node's stacking (type, signature, shapes, dimensions) -> its number
         member = np.zeros(len(entries), dtype=bool)
         for unit in self.units:
             member[unit.members] = True
@@ -246,9 +255,15 @@ class _Compiled:
             f = facts.get(n)
             if f is None:
                 node = g.nodes[n]
-                f = facts[n] = ((type(node), node.kind, node.signature(), shapes_of(node),
-                                 tuple(g.edges[g.conn[n][i]].dim for i in node.interfaces)), type(node), node.kind)
-            skey = (id(rules[k]), f[0], e.interface, e.inputs, e.conversions, e.form, opens[k])
+                conn = g.conn[n]
+                fkey = (type(node), node.kind, node.signature(), shapes_of(node),
+                        tuple(g.edges[conn[i]].dim for i in node.interfaces))
+                fid = fids.get(fkey)
+                if fid is None:
+                    fid = fids[fkey] = len(fids)
+                f = facts[n] = (fid, type(node), node.kind)
+            skey = (id(rules[k]), f[0], e.interface, _number(e.inputs, numbers), _number(e.conversions, numbers),
+                    e.form, opens[k])
             sid = static.get(skey)
             if sid is None:
                 sid = static[skey] = len(static)
@@ -286,6 +301,16 @@ class _Compiled:
                                      reason=grp.reason) for grp in self.groups)
             self._plan = (reasons, groups)
         return SchedulePlan("batched", reason, self._plan[1], self.levels, len(self.entries))
+
+
+def _number(value: tuple, numbers: dict) -> int:
+    """A small int for a tuple of an entry's choice, equal for equal tuples: looked up by the object's id
+    first (the entries that made one choice share its tuples; the entries hold them, so ids stay theirs
+    while a plan compiles), by value the first time an object is seen."""
+    got = numbers.get(id(value))
+    if got is None:
+        got = numbers[id(value)] = numbers.setdefault(value, len(numbers))
+    return got
 
 
 class _PathUnit:
