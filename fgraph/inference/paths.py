@@ -101,56 +101,77 @@ def find_paths(g: Graph, entries, slot_of: dict, min_len: int | None = None, oth
     """
     other = ends_of(g) if other is None else other
     min_len = MIN_PATH if min_len is None else min_len
-    nbrs = {n: [(i, other[(n, i)][0]) for i in node.interfaces if (n, i) in other] for n, node in g.nodes.items()}
-    order, parent = [], {}
-    for root in g.nodes:
-        if root in parent:
+    # nodes by number; per node its neighbours in interface order as (interface, neighbour, the
+    # neighbour's interface back)
+    names = list(g.nodes)
+    num = {n: k for k, n in enumerate(names)}
+    edges, conns = g.edges, g.conn
+    nbrs = []
+    for n, node in g.nodes.items():
+        conn = conns[n]
+        row = []
+        for i in node.interfaces:
+            ends = edges[conn[i]].ends
+            if len(ends) == 2:
+                a, b = ends
+                m = b if a[0] == n and a[1] == i else a
+                row.append((i, num[m[0]], m[1]))
+        nbrs.append(row)
+    count = len(names)
+    # a traversal from each root in node order (a node's parent set when it is first reached), then each
+    # node's subtree size and heavy child; up[v] is v's interface towards its parent, down[v] the parent's
+    # towards v
+    parent, up, down = [-2] * count, [None] * count, [None] * count
+    order = []
+    for root in range(count):
+        if parent[root] != -2:
             continue
-        parent[root] = None
+        parent[root] = -1
         stack = [root]
         while stack:
             n = stack.pop()
             order.append(n)
-            for _, m in nbrs[n]:
-                if m not in parent:
-                    parent[m] = n
+            for i, m, back in nbrs[n]:
+                if parent[m] == -2:
+                    parent[m], up[m], down[m] = n, back, i
                     stack.append(m)
-    size = dict.fromkeys(order, 1)
-    heavy: dict = {}
+    size = [1] * count
+    heavy = [-1] * count
     for n in reversed(order):
         p = parent[n]
-        if p is not None:
+        if p >= 0:
             size[p] += size[n]
-            h = heavy.get(p)
-            if h is None or size[n] > size[h]:
+            h = heavy[p]
+            if h < 0 or size[n] > size[h]:
                 heavy[p] = n
-    toward = {(n, m): i for n, ns in nbrs.items() for i, m in ns}  # (node, neighbour) -> its interface
     found = []
     for top in order:
-        if parent[top] is not None and heavy.get(parent[top]) == top:
+        if parent[top] >= 0 and heavy[parent[top]] == top:
             continue  # inside the heavy path of its parent
         chain = [top]
-        while chain[-1] in heavy:
+        while heavy[chain[-1]] >= 0:
             chain.append(heavy[chain[-1]])
         if len(chain) >= min_len + 2:
-            found += _runs(g, chain, toward, other, slot_of, entries, min_len)
+            found += _runs(g, [names[k] for k in chain], [up[k] for k in chain], [down[k] for k in chain],
+                           other, slot_of, entries, min_len)
     return found
 
 
-def _runs(g, chain, toward, other, slot_of, entries, min_len) -> list:
-    """The paths among the interior nodes of one heavy path ``chain``."""
+def _runs(g, chain, up, down, other, slot_of, entries, min_len) -> list:
+    """The paths among the interior nodes of one heavy path ``chain`` (node names, top first; ``up[k]`` the
+    interface of ``chain[k]`` towards ``chain[k - 1]``, ``down[k]`` that of ``chain[k - 1]`` towards
+    ``chain[k]``)."""
     out, run = [], []
 
     def close():
         if len(run) >= min_len:
-            path = _path(g, chain, run, toward, other, slot_of)
+            path = _path(g, chain, run, up, down, other, slot_of)
             if path.forward or path.backward:
                 out.append(path)
         run.clear()
 
     for k in range(1, len(chain) - 1):
-        ok = _element_node(g, chain[k], toward[(chain[k], chain[k - 1])], toward[(chain[k], chain[k + 1])],
-                           other, slot_of, entries)
+        ok = _element_node(g, chain[k], up[k], down[k + 1], other, slot_of, entries)
         if ok is None or (run and ok != run[-1][1]):
             close()
         if ok is not None:
@@ -185,15 +206,15 @@ def _element_node(g, n, i, o, other, slot_of, entries):
     return d, fs is not None, bs is not None
 
 
-def _path(g, chain, run, toward, other, slot_of) -> Path:
+def _path(g, chain, run, up, down, other, slot_of) -> Path:
     ks = [k for k, _ in run]
     d, has_f, has_b = run[0][1]
     nodes = tuple(chain[k] for k in ks)
-    ins = tuple(toward[(chain[k], chain[k - 1])] for k in ks)
-    outs = tuple(toward[(chain[k], chain[k + 1])] for k in ks)
+    ins = tuple(up[k] for k in ks)
+    outs = tuple(down[k + 1] for k in ks)
     a, b = ks[0], ks[-1]
-    head = slot_of.get((chain[a - 1], toward[(chain[a - 1], chain[a])]), -1) if has_f else -1
-    tail = slot_of.get((chain[b + 1], toward[(chain[b + 1], chain[b])]), -1) if has_b else -1
+    head = slot_of.get((chain[a - 1], down[a]), -1) if has_f else -1
+    tail = slot_of.get((chain[b + 1], up[b + 1]), -1) if has_b else -1
     sides = tuple(tuple((s, slot_of[other[(n, s)]]) for s in g.nodes[n].interfaces if s not in (i, o))
                   for n, i, o in zip(nodes, ins, outs))
     forward = tuple(slot_of[(n, o)] for n, o in zip(nodes, outs)) if has_f and head >= 0 else ()

@@ -174,8 +174,8 @@ class _Compiled:
     def __init__(self, schedule):
         g = self.g = schedule.graph
         entries = self.entries = schedule.entries  # (not the schedule: the cache must not keep it alive)
-        self.key_of = [e.message for e in entries]
-        self.slot_of = {m: k for k, m in enumerate(self.key_of)}
+        self.key_of = [(e.node, e.interface) for e in entries]
+        slot_of = self.slot_of = {m: k for k, m in enumerate(self.key_of)}
         dims = [g.edges[e.edge].dim for e in entries]
         self.open_slot: dict = {}  # open edge -> its slot (boundary or vague message)
         level: list = []
@@ -190,24 +190,34 @@ class _Compiled:
         other = ends_of(g)
         flags: dict = {}  # (inputs, conversions, form) -> (dual messages, conversions to dual)
         any_dual = False
+        open_slot = self.open_slot
+        closed = {1: (False,), 2: (False, False), 3: (False, False, False)}
+        known = schedule.reads  # (the scheduler's record of what each entry reads, where it has one)
         for k, e in enumerate(entries):
             n = e.node
-            ins, opened, lv = [], [], 0
-            for iface, _ in e.inputs:
-                src = other.get((n, iface))
-                if src is None:
-                    edge = g.conn[n][iface]
-                    s = self.open_slot.get(edge)
-                    if s is None:
-                        s = self.open_slot[edge] = len(dims)
-                        dims.append(g.edges[edge].dim)
-                    opened.append(True)
+            ins, opened, lv = [], None, 0
+            row = known[k] if known is not None else None
+            for j, (iface, _) in enumerate(e.inputs):
+                if row is not None:
+                    s = row[j]
                 else:
-                    s = self.slot_of[src]
+                    src = other.get((n, iface))
+                    s = -1 if src is None else slot_of[src]
+                if s < 0:
+                    edge = g.conn[n][iface]
+                    s = open_slot.get(edge)
+                    if s is None:
+                        s = open_slot[edge] = len(dims)
+                        dims.append(g.edges[edge].dim)
+                    if opened is None:
+                        opened = [False] * len(e.inputs)
+                    opened[j] = True
+                else:
                     if level[s] >= lv:
                         lv = level[s] + 1
-                    opened.append(False)
                 ins.append(s)
+            q = len(ins)
+            opened = tuple(opened) if opened is not None else closed.get(q) or (False,) * q
             # (the choices' tuples are shared by the entries that made the same choice: looked at once)
             flag = flags.get((id(e.inputs), id(e.conversions), e.form))
             if flag is None:
@@ -218,7 +228,7 @@ class _Compiled:
             any_dual = any_dual or dual or flag[1]
             for iface, _, to in (e.conversions if flag[1] else ()):
                 if to == "dual":  # reads the forward message on the edge, if the schedule has computed it
-                    ref = self.slot_of.get((n, iface))
+                    ref = slot_of.get((n, iface))
                     if ref is not None and ref < k:
                         lv = max(lv, level[ref] + 1)
                     elif ref is not None:  # it must not be computed before this entry either
@@ -227,7 +237,7 @@ class _Compiled:
                 lv = max(lv, unread[k] + 1)
             level.append(lv)
             reads.append(ins)
-            opens.append(tuple(opened))
+            opens.append(opened)
             duals.append(dual)
         self.dims = dims
         self.units = []

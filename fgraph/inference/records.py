@@ -88,6 +88,9 @@ class Schedule:
         ``"canonical"`` or ``"dual"``: the preferred form of backward messages.
     boundary : dict of str to Inbound
         Forms of messages given on the open side of half edges.
+    reads : tuple of tuple of int, optional
+        Per entry, the positions of the entries its rule reads, in the order of its ``inputs`` (-1 for an
+        input through an open edge), as the scheduler recorded them; None for a schedule made otherwise.
     """
 
     graph: Graph
@@ -99,6 +102,7 @@ class Schedule:
     rules: tuple = field(default=(), repr=False)
     source: object = field(default=None, repr=False, compare=False)
     source_version: int = 0
+    reads: tuple = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.entries)
@@ -122,6 +126,8 @@ class Schedule:
 
     def consumes(self, k: int) -> list:
         """Positions of the scheduled messages that entry ``k`` (0-based) reads."""
+        if self.reads is not None:
+            return [j for j in self.reads[k] if j >= 0]
         e = self.entries[k]
         g = self.graph
         pos = {m.message: j for j, m in enumerate(self.entries)}

@@ -112,6 +112,7 @@ class _Planner:
         self.done: dict = {}  # message -> entry position
         self.entries: list = []
         self.rules: list = []
+        self.reads: list = []  # per entry, the positions of the entries its inputs read (-1: an open edge)
         self.memo = {} if memo is None else memo
         self._dual_cache: dict = {}
         self.values: dict = {}
@@ -256,6 +257,7 @@ class _Planner:
         node = g.nodes[n]
         done, entries, other = self.done, self.entries, self._other
         avail = {}
+        read = {}  # interface -> the position of the entry read there (-1: through an open edge)
         codes = []  # the inbound messages' interned codes: the rule choice's key (as avail, cheaper to hash)
         for k in node.interfaces:  # (self.inbound, inlined: this runs for every message of the schedule)
             ref = done.get((n, k))  # the forward message a dual form on this edge is expressed against
@@ -265,12 +267,14 @@ class _Planner:
                 b = self.boundary.get(g.conn[n][k])
                 info, code = (_interned("canonical", "zero", dual_ok) if b is None else
                               _interned(b.form, b.status, dual_ok))
+                read[k] = -1
             else:
                 pos = done.get(src)
                 if pos is None:
                     continue
                 e = entries[pos]
                 info, code = _interned(e.form, e.status, dual_ok)
+                read[k] = pos
             avail[k] = info
             codes.append(k)
             codes.append(code)
@@ -292,6 +296,7 @@ class _Planner:
         done[msg] = len(entries)
         entries.append(entry)
         self.rules.append(rule)
+        self.reads.append(tuple([read[iface] for iface, _ in inputs]))
 
     def value(self, msg):
         """The numeric value of a scheduled message (computing the schedule's prefix once, on demand)."""
@@ -499,7 +504,7 @@ def schedule(graph: Graph, targets=None, *, messages=None, partial=None, prefer:
     for m in wanted:
         planner.visit(m)
     return Schedule(graph=graph, entries=tuple(planner.entries), targets=tuple(targets), backward=backward,
-                    boundary=binfo, version=graph.version, rules=tuple(planner.rules),
+                    boundary=binfo, version=graph.version, rules=tuple(planner.rules), reads=tuple(planner.reads),
                     source=source, source_version=source.version)
 
 
