@@ -292,7 +292,7 @@ class Graph(GraphBuilders):
         self._parent[name] = name
         for iface in ifaces:
             self._attach(name, iface, wiring[iface])
-        self._wiring.put(name, node, self.conn[name])
+        self._wiring.touch(name, node, self.conn[name])
         self._propagate_dims(fresh)
         self.version += 1
         return name
@@ -367,7 +367,7 @@ class Graph(GraphBuilders):
             self.edges[new] = Edge(new, edge.dim)
             self._wiring.new_edge(new)
             self._connect(eq, f"x{k}", new)
-            self._wiring.grow(eq, self.nodes[eq], self.conn[eq])
+            self._wiring.touch(eq, self.nodes[eq], self.conn[eq])
             self._connect(node, iface, new)
             return
         self._connect(node, iface, edge_name)
@@ -414,7 +414,7 @@ class Graph(GraphBuilders):
         self.conn[eq_name]["x2"] = second
         self.conn[b][ib] = second
         self._wiring.rewire(b, ib, second)
-        self._wiring.put(eq_name, eq, self.conn[eq_name])
+        self._wiring.touch(eq_name, eq, self.conn[eq_name])
         self._set_tail(self.edges[second])
 
     # ------------------------------------------------------------------ queries

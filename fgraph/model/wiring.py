@@ -6,13 +6,13 @@ its interfaces, holding the integer number of the edge on it (edges are numbered
 created, the order of ``graph.edges``). Algorithms that read every node (the exact method's terms,
 :mod:`fgraph.inference.terms`) read a table as one array instead of walking the dictionaries node by node.
 
-Rows are appended as nodes are added, with the nodes' declared parameters stacked in columns
-(:mod:`fgraph.model.columns`); an equality node, which gains an interface on every connection to its
-variable, gets a new row per growth while it is small and its old row is marked dead, and once it has more
-than :data:`GROW_NOW` interfaces gets its row when the tables are next read (a row per growth would cost
-the square of its degree); dead rows (also those of replacements in a copy) are dropped when the tables are
-next read; a node moved to another edge (the second end of an edge that an
-equality node splits) has its row rewritten in place. :meth:`Wiring.valid` checks the tables against the
+A node gets its row when the tables are next read (:meth:`Wiring.touch`; a graph that is built and run
+by message passing never reads them, and an equality node, which gains an interface on every connection to
+its variable, gets one row, not one per growth), with the nodes' declared parameters stacked in columns
+(:mod:`fgraph.model.columns`); the copies :meth:`fgraph.Graph.add_copies` adds get theirs at once, in bulk.
+Dead rows (of replacements in a copy) are dropped when the tables are next read; a node moved to another
+edge (the second end of an edge that an equality node splits) has its row rewritten in place where it has
+one. :meth:`Wiring.valid` checks the tables against the
 graph's: made for its ``nodes`` dictionary (not one a copy of the graph put in its place) and with as many
 nodes and edges; :meth:`fgraph.Graph.wiring` rebuilds them from the dictionaries where they are not.
 Node objects swapped in place in ``graph.nodes``, by-passing the builder, are not seen: give replacements
@@ -38,7 +38,7 @@ import numpy as np
 
 from fgraph.model.columns import Column
 
-__all__ = ["Wiring", "Table", "GROW_NOW"]
+__all__ = ["Wiring", "Table"]
 
 class Table:
     """The nodes of one type and one interface tuple: their names, objects and edge numbers.
@@ -122,11 +122,6 @@ class Table:
             where[n] = (self, r)
 
 
-#: An equality node gets a new row as it grows while it has at most this many interfaces (see
-#: :meth:`Wiring.grow`).
-GROW_NOW = 8
-
-
 class Wiring:
     """Edge numbers and the node tables of one graph (see the module docstring).
 
@@ -169,6 +164,7 @@ class Wiring:
 
     def put(self, name: str, node, wiring: dict) -> None:
         """Give node ``name`` a row with the edges ``wiring[interface]`` (its old row, if any, dies)."""
+        self.stale.pop(name, None)
         if name in self.where:
             self.drop(name)
         ifaces = node.interfaces
@@ -192,26 +188,17 @@ class Wiring:
             where[name] = (table, r)
 
     def touch(self, name: str, node, wiring: dict) -> None:
-        """Give node ``name`` a row with the edges ``wiring[interface]`` when the tables are next read: for
-        a node that is still growing (an equality node gains an interface on every connection to its
-        variable, so a row per growth would cost the square of its degree). ``wiring`` is read then."""
+        """Give node ``name`` a row with the edges ``wiring[interface]`` when the tables are next read
+        (``wiring`` is read then: a node that still grows or moves to other edges gets one row)."""
         self.stale[name] = (node, wiring)
-
-    def grow(self, name: str, node, wiring: dict) -> None:
-        """Node ``name`` gained an interface: a new row now while it has at most :data:`GROW_NOW`
-        interfaces, else when the tables are next read (:meth:`touch`), so that a node that keeps growing
-        costs a row per growth only while rows are short."""
-        if len(wiring) <= GROW_NOW:
-            self.put(name, node, wiring)
-        else:
-            self.touch(name, node, wiring)
 
     def flush(self) -> None:
         """Rows for the nodes :meth:`touch` left waiting."""
         if self.stale:
-            for name, (node, wiring) in self.stale.items():
-                self.put(name, node, wiring)
+            waiting = list(self.stale.items())
             self.stale.clear()
+            for name, (node, wiring) in waiting:
+                self.put(name, node, wiring)
 
     def drop(self, name: str) -> None:
         """Mark the row of node ``name`` dead (nothing for a node without one)."""

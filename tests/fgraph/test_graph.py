@@ -8,7 +8,6 @@ import pytest
 
 import fgraph as fg
 from fgraph.messages.gaussian import Gaussian
-from fgraph.model.wiring import GROW_NOW
 from tests.dense import DenseModel
 
 
@@ -138,10 +137,12 @@ def test_wiring_tables_follow_equality_nodes_and_copies():
         g.observe("y", [float(k)], [[1.0]], name=f"oy{k}")
     g.addition("z", "x", "y", name="sum")
     g.source("w", [0.0], [[1.0]], name="pw")
-    for k in range(12):  # an equality node that outgrows GROW_NOW
+    for k in range(12):  # an equality node that grows to 13 interfaces
         g.observe("w", [float(k)], [[1.0]], name=f"ow{k}")
-    assert g.nodes["w.="].degree == 13 > GROW_NOW
+    assert g.nodes["w.="].degree == 13
     assert g.nodes["x.="].interfaces == ("x1", "x2", "x3", "x4", "x5", "x6") == tuple(g.conn["x.="])
+    _assert_groups_match(g)
+    g.observe("w", [12.0], [[1.0]], name="ow12")  # (after the tables were read: the grown node's row again)
     _assert_groups_match(g)
     h = g.copy(nodes={"A": fg.MatMul([[3.0]]), "ox1": fg.Observation([5.0], [[2.0]])})
     _assert_groups_match(h)
