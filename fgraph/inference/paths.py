@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 from fgraph.model.graph import Graph
 
+from .trees import rooted
+
 __all__ = ["Path", "ends_of", "find_paths", "MIN_PATH"]
 
 #: Paths of fewer nodes run in the levels. A unit's fixed cost (its groups' element and check calls, the
@@ -101,40 +103,12 @@ def find_paths(g: Graph, entries, slot_of: dict, min_len: int | None = None, oth
     """
     other = ends_of(g) if other is None else other
     min_len = MIN_PATH if min_len is None else min_len
-    # nodes by number; per node its neighbours in interface order as (interface, neighbour, the
-    # neighbour's interface back)
-    names = list(g.nodes)
-    num = {n: k for k, n in enumerate(names)}
-    edges, conns = g.edges, g.conn
-    nbrs = []
-    for n, node in g.nodes.items():
-        conn = conns[n]
-        row = []
-        for i in node.interfaces:
-            ends = edges[conn[i]].ends
-            if len(ends) == 2:
-                a, b = ends
-                m = b if a[0] == n and a[1] == i else a
-                row.append((i, num[m[0]], m[1]))
-        nbrs.append(row)
-    count = len(names)
-    # a traversal from each root in node order (a node's parent set when it is first reached), then each
+    # the tree's nodes by number, rooted (a node's parent the node it was first reached from), then each
     # node's subtree size and heavy child; up[v] is v's interface towards its parent, down[v] the parent's
     # towards v
-    parent, up, down = [-2] * count, [None] * count, [None] * count
-    order = []
-    for root in range(count):
-        if parent[root] != -2:
-            continue
-        parent[root] = -1
-        stack = [root]
-        while stack:
-            n = stack.pop()
-            order.append(n)
-            for i, m, back in nbrs[n]:
-                if parent[m] == -2:
-                    parent[m], up[m], down[m] = n, back, i
-                    stack.append(m)
+    tree = rooted(g)
+    names, parent, up, down, order = tree.names, tree.parent, tree.up, tree.down, tree.order
+    count = len(names)
     size = [1] * count
     heavy = [-1] * count
     for n in reversed(order):

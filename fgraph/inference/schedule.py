@@ -47,6 +47,7 @@ from fgraph.model.graph import Graph
 from fgraph.model.nodes import covariance_status
 from fgraph.validate import edge_list
 
+from . import trees as _trees
 from .records import Inbound, Schedule, ScheduleEntry
 
 __all__ = ["Schedule", "ScheduleEntry", "Inbound", "schedule"]
@@ -164,29 +165,10 @@ class _Planner:
         return out
 
     def closure_sizes(self, roots) -> dict:
-        """For each message, ``(messages it needs, backward messages among them from inner nodes)`` by
-        sum-product dependencies (the second count is zero for the filter's forward messages)."""
-        total: dict = {}
-        inner: dict = {}
-        nodes, along, deps = self.g.nodes, self._along, self.deps
-        for root in roots:
-            if root in total:
-                continue
-            stack = [(root, iter(deps(root, False)))]
-            while stack:
-                msg, it = stack[-1]
-                for d in it:
-                    if d not in total:
-                        stack.append((d, iter(deps(d, False))))
-                        break
-                else:
-                    stack.pop()
-                    a, b = 1, int(msg not in along and len(nodes[msg[0]].interfaces) > 1)
-                    for d in deps(msg, False):
-                        a += total[d]
-                        b += inner[d]
-                    total[msg], inner[msg] = a, b
-        return {m: (a, inner[m]) for m, a in total.items()}
+        """For each message of ``roots``, ``(messages it needs, backward messages among them from inner
+        nodes)`` by sum-product dependencies (the second count is zero for the filter's forward messages),
+        from the graph's rooted trees (:func:`fgraph.inference.trees.closure_sizes`)."""
+        return _trees.closure_sizes(self.g, _trees.rooted(self.g), self._along, roots)
 
     def has_dual(self, node, iface) -> bool:
         """Whether a dual-form rule exists for this message (then it reads forward messages too)."""
