@@ -20,7 +20,7 @@ MAX_LINES = 600
 
 #: fgraph's layers, lowest first: a module's layer is that of the longest prefix listed
 LAYERS = (
-    ("fgraph.exceptions", "fgraph.linalg", "fgraph.validate", "fgraph.jacobians"),
+    ("fgraph.exceptions", "fgraph.linalg", "fgraph.validate", "fgraph.jacobians", "fgraph.bulk"),
     ("fgraph.messages",),
     ("fgraph.scan",),
     ("fgraph.model",),

@@ -7,10 +7,12 @@ import copy
 
 import numpy as np
 
+from fgraph.bulk import paused_collector
 from fgraph.exceptions import DimensionError, GraphError
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.graph import Graph
-from fgraph.model.nodes import Equality, shallow_copy
+from fgraph.model.copies import shallow_copy
+from fgraph.model.nodes import Equality
 
 
 class Chain:
@@ -159,6 +161,7 @@ class Chain:
         """Dimension of the carry edge."""
         return self.section.edges[self.carry[0]].dim
 
+    @paused_collector
     def unroll(self, first: int = 0) -> Graph:
         """The equivalent ordinary graph (nodes ``node[t]``, edges ``edge[t]``, carry edges ``x[0..T]``).
 

@@ -36,6 +36,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
+from fgraph.bulk import paused_collector
 from fgraph.validate import edge_list
 from fgraph.exceptions import DimensionError, NumericalError, ScheduleError
 from fgraph.inference import factorize
@@ -218,6 +219,7 @@ class ExactPosterior:
         return vals.reshape(self.batch_shape) if self.batch_shape else float(vals[0])
 
 
+@paused_collector
 def infer_exact(graph: Graph, targets=None) -> ExactPosterior:
     """Exact posterior of a linear-Gaussian graph, loopy or not (see the module docstring).
 

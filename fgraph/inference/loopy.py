@@ -74,6 +74,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fgraph.bulk import paused_collector
 from fgraph.exceptions import FGraphError, GraphError, NumericalError, RuleNotFoundError, ScheduleError
 from fgraph.inference.batched import LevelPlan
 from fgraph.inference.store import FORMS, StoreView
@@ -265,6 +266,7 @@ def _damper(store, d: float):
     return mix
 
 
+@paused_collector
 def loopy_bp(graph: Graph, *, schedule="colours", max_iter: int = 200, tol: float = 1e-10,
              damping: float = 0.0) -> LoopyResult:
     """Loopy Gaussian belief propagation.

@@ -24,11 +24,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from fgraph.model.graph import Graph
 
 from .trees import rooted
 
-__all__ = ["Path", "ends_of", "find_paths", "MIN_PATH"]
+__all__ = ["Path", "ends_of", "find_paths", "unit_levels", "MIN_PATH"]
 
 #: Paths of fewer nodes run in the levels. A unit's fixed cost (its groups' element and check calls, the
 #: scan's levels) is about that of 150-200 levels of one message: on a random tree of 4,000 variables, whose
@@ -194,3 +196,41 @@ def _path(g, chain, run, up, down, other, slot_of) -> Path:
     forward = tuple(slot_of[(n, o)] for n, o in zip(nodes, outs)) if has_f and head >= 0 else ()
     backward = tuple(slot_of[(n, i)] for n, i in zip(nodes, ins)) if has_b and tail >= 0 else ()
     return Path(nodes, ins, outs, d, head, tail, forward, backward, sides)
+
+
+def unit_levels(n: int, reads: list, paths: list):
+    """Levels when each direction of each path is one unit: ``(entry levels, unit levels)``, or None where
+    the units would read each other in a cycle (then the paths run in the levels).
+
+    Unit ``n + 2 u`` holds path ``u``'s forward messages, ``n + 2 u + 1`` its backward ones; every other entry
+    is a unit of its own. A unit's level is one above the highest level among the units it reads (found
+    level by level: the units whose readings are all placed)."""
+    units = n + 2 * len(paths)
+    unit = np.arange(units)
+    for u, path in enumerate(paths):
+        unit[list(path.forward)] = n + 2 * u
+        unit[list(path.backward)] = n + 2 * u + 1
+    dst = np.repeat(np.arange(n), [len(ins) for ins in reads])
+    src = np.fromiter((s for ins in reads for s in ins), dtype=np.intp, count=dst.size)
+    keep = src < n  # (open edges' slots come after the entries')
+    src, dst = unit[src[keep]], unit[dst[keep]]
+    keep = src != dst
+    pairs = np.unique(np.stack([src[keep], dst[keep]], axis=1), axis=0)
+    src, dst = pairs[:, 0], pairs[:, 1]
+    waiting = np.bincount(dst, minlength=units)
+    alive = np.zeros(units, dtype=bool)
+    alive[unit] = True  # the units that exist (an entry inside a path is no unit of its own)
+    lv = np.zeros(units, dtype=np.intp)
+    front = alive & (waiting == 0)
+    placed, level = 0, 0
+    while front.any():
+        lv[front] = level
+        placed += int(front.sum())
+        reach = dst[front[src]]
+        np.subtract.at(waiting, reach, 1)
+        front = np.zeros(units, dtype=bool)
+        front[reach[waiting[reach] == 0]] = True
+        level += 1
+    if placed != int(alive.sum()):
+        return None
+    return lv[unit[:n]].tolist(), lv[n:].tolist()

@@ -42,12 +42,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fgraph.bulk import paused_collector
 from fgraph.exceptions import ScheduleError
 from fgraph.inference.batched import shapes_of, stacked_node
 from fgraph.inference.compute import compute_entry, vague_for
 from fgraph.inference.path_runs import run_unit
 from fgraph.inference import paths as _paths
-from fgraph.inference.paths import Path, ends_of, find_paths
+from fgraph.inference.paths import Path, ends_of, find_paths, unit_levels
 from fgraph.inference.store import FORMS, MessageStore
 from fgraph.messages.gaussian import Gaussian
 from fgraph.model.composites import Composite
@@ -246,13 +247,13 @@ class _Compiled:
         # (dual messages carry a reference to the forward message on their edge: left to the levels)
         deep = level and max(level) >= _paths.MIN_PATH and not any_dual
         paths = find_paths(g, entries, self.slot_of, other=other) if deep else []
-        scanned = _unit_levels(len(entries), reads, paths) if paths else None
+        scanned = unit_levels(len(entries), reads, paths) if paths else None
         if scanned is not None:
-            level, unit_levels = scanned
+            level, at = scanned
             for u, path in enumerate(paths):
                 for forward, slots in ((True, path.forward), (False, path.backward)):
                     if slots:
-                        self.units.append(_PathUnit(unit_levels[2 * u + (not forward)], path, forward,
+                        self.units.append(_PathUnit(at[2 * u + (not forward)], path, forward,
                                                     sorted(slots)))
         numbers: dict = {}  # for _number
         fids: dict = {}  # what decides a node's stacking (type, signature, shapes, dimensions) -> its number
@@ -340,44 +341,6 @@ class _PathUnit:
                          reason=self.reason or self.note)
 
 
-def _unit_levels(n: int, reads: list, paths: list):
-    """Levels when each direction of each path is one unit: ``(entry levels, unit levels)``, or None where
-    the units would read each other in a cycle (then the paths run in the levels).
-
-    Unit ``n + 2 u`` holds path ``u``'s forward messages, ``n + 2 u + 1`` its backward ones; every other entry
-    is a unit of its own. A unit's level is one above the highest level among the units it reads (found
-    level by level: the units whose readings are all placed)."""
-    units = n + 2 * len(paths)
-    unit = np.arange(units)
-    for u, path in enumerate(paths):
-        unit[list(path.forward)] = n + 2 * u
-        unit[list(path.backward)] = n + 2 * u + 1
-    dst = np.repeat(np.arange(n), [len(ins) for ins in reads])
-    src = np.fromiter((s for ins in reads for s in ins), dtype=np.intp, count=dst.size)
-    keep = src < n  # (open edges' slots come after the entries')
-    src, dst = unit[src[keep]], unit[dst[keep]]
-    keep = src != dst
-    pairs = np.unique(np.stack([src[keep], dst[keep]], axis=1), axis=0)
-    src, dst = pairs[:, 0], pairs[:, 1]
-    waiting = np.bincount(dst, minlength=units)
-    alive = np.zeros(units, dtype=bool)
-    alive[unit] = True  # the units that exist (an entry inside a path is no unit of its own)
-    lv = np.zeros(units, dtype=np.intp)
-    front = alive & (waiting == 0)
-    placed, level = 0, 0
-    while front.any():
-        lv[front] = level
-        placed += int(front.sum())
-        reach = dst[front[src]]
-        np.subtract.at(waiting, reach, 1)
-        front = np.zeros(units, dtype=bool)
-        front[reach[waiting[reach] == 0]] = True
-        level += 1
-    if placed != int(alive.sum()):
-        return None
-    return lv[unit[:n]].tolist(), lv[n:].tolist()
-
-
 class _Group:
     """A group while it runs: its members (schedule positions), and as arrays for a stacked call their
     slots ``out (k,)`` and inbound slots ``ins (k, len(inputs))``."""
@@ -401,6 +364,7 @@ class _Group:
 _COMPILED: dict = {}
 
 
+@paused_collector
 def _compiled(schedule) -> _Compiled:
     key = id(schedule)
     got = _COMPILED.get(key)
@@ -468,6 +432,7 @@ class _Messages(Mapping):
         return key in self._computed.slot_of
 
 
+@paused_collector
 def run_plan(schedule, boundary: dict, reason: str) -> tuple:
     """Run a schedule by its batched plan: ``(messages, plan)``.
 

@@ -39,6 +39,7 @@ import dataclasses
 
 
 from fgraph import rules as _rules
+from fgraph.bulk import paused_collector
 from fgraph.exceptions import DimensionError, FGraphError, GraphError, RuleNotFoundError, ScheduleError
 from fgraph.inference.compute import compute_entry, vague_for
 from fgraph.messages.gaussian import Gaussian
@@ -397,6 +398,7 @@ class _Planner:
         return cost, tuple(pairs), tuple(conversions), status, form
 
 
+@paused_collector
 def schedule(graph: Graph, targets=None, *, messages=None, partial=None, prefer: str | None = None,
              backward: str = "canonical", expand: bool = False, boundary=None) -> Schedule:
     """Derive the message schedule of a cycle-free graph.

@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["add_copies"]
+from fgraph.bulk import paused_collector
+
+__all__ = ["add_copies", "shallow_copy"]
 
 
 class _Section:
@@ -39,7 +41,8 @@ class _Section:
         self.roots = [src._find(n) for n in self.nodes]
 
 
-def add_copies(g, src, copies) -> int:
+@paused_collector
+def add_copies(g, src, copies, edge_type) -> int:
     """Add copies of ``src`` to ``g``; returns how many went in bulk (the rest node by node).
 
     Parameters
@@ -52,8 +55,10 @@ def add_copies(g, src, copies) -> int:
         Per copy ``(rename, suffix, nodes)``: edge ``e`` of ``src`` becomes ``rename.get(e, e + suffix)``,
         node ``n`` becomes ``n + suffix`` and holds ``nodes[k]`` for the ``k``-th node of ``src`` (in the
         order of ``src.nodes``; new objects, not in any graph).
+    edge_type : type
+        The graph's edge record (:class:`fgraph.model.graph.Edge`, which imports this module).
     """
-    from fgraph.model.graph import Edge
+    Edge = edge_type
 
     if src._cycle_edge is not None:
         for rename, suffix, nodes in copies:
@@ -142,3 +147,25 @@ def _one_by_one(g, src, rename: dict, suffix: str, nodes: list) -> None:
         g.variable(rename.get(e.name, e.name + suffix), e.dim)
     for node, n in zip(nodes, src.nodes):
         g.add(node, name=n + suffix, **{i: rename.get(e, e + suffix) for i, e in src.conn[n].items()})
+
+
+def shallow_copy(node):
+    """A new node object sharing ``node``'s attribute values (as ``copy.copy``; the plain attribute
+    dictionary copied directly where the type has no copy protocol or slots of its own, which is several
+    times faster for the thousands of clones of an unrolled chain)."""
+    cls = type(node)
+    plain = _PLAIN.get(cls)
+    if plain is None:
+        plain = _PLAIN[cls] = (getattr(cls, "__copy__", None) is None and getattr(cls, "__reduce_ex__", None)
+                               is object.__reduce_ex__ and getattr(cls, "__reduce__", None) is object.__reduce__
+                               and not any("__slots__" in k.__dict__ for k in cls.__mro__))
+    if not plain:
+        import copy
+
+        return copy.copy(node)
+    new = cls.__new__(cls)
+    new.__dict__.update(node.__dict__)
+    return new
+
+
+_PLAIN: dict = {}

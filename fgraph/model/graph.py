@@ -315,7 +315,7 @@ class Graph(GraphBuilders):
             How many copies went in bulk; a copy that needs the builder's work (an equality node to insert,
             a dimension to spread, a name taken) is added node by node (:mod:`fgraph.model.copies`).
         """
-        return add_copies(self, src, copies)
+        return add_copies(self, src, copies, Edge)
 
     def _propagate_dims(self, fresh: list) -> None:
         """Spread newly known edge dimensions through nodes that imply them (equality, sums)."""

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from fgraph import linalg as la
+from fgraph.model.copies import shallow_copy
 from fgraph.validate import _eigen_checked, check_batch, check_matrix, check_vector, definite_factor, real_array, symmetric
 from fgraph.exceptions import DimensionError, GraphError, ParameterError
 from fgraph.messages.gaussian import Gaussian
@@ -144,28 +145,6 @@ def matrix_status(A: np.ndarray) -> dict:
         "invertible": m == n and low == n,
         "zero": zero,
     }
-
-
-def shallow_copy(node: "Node") -> "Node":
-    """A new node object sharing ``node``'s attribute values (as ``copy.copy``; the plain attribute
-    dictionary copied directly where the type has no copy protocol or slots of its own, which is several
-    times faster for the thousands of clones of an unrolled chain)."""
-    cls = type(node)
-    plain = _PLAIN.get(cls)
-    if plain is None:
-        plain = _PLAIN[cls] = (getattr(cls, "__copy__", None) is None and getattr(cls, "__reduce_ex__", None)
-                               is object.__reduce_ex__ and getattr(cls, "__reduce__", None) is object.__reduce__
-                               and not any("__slots__" in k.__dict__ for k in cls.__mro__))
-    if not plain:
-        import copy
-
-        return copy.copy(node)
-    new = cls.__new__(cls)
-    new.__dict__.update(node.__dict__)
-    return new
-
-
-_PLAIN: dict = {}
 
 
 class Node:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import fgraph as fg
-from fgraph.model.nodes import shallow_copy
+from fgraph.model.copies import shallow_copy
 
 
 def one_by_one(g, src, copies):
