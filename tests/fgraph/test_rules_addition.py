@@ -152,3 +152,21 @@ def test_sum_canonical_of_two_vague_messages_raises():
     """Both inputs vague: the sum has infinite mass; the canonical identity refuses it clearly."""
     with pytest.raises(fg.NumericalError, match="sum of the two precisions"):
         add.sum_canonical(fg.Gaussian.vague(2), fg.Gaussian.vague(2))
+
+
+def test_a_sum_of_two_vague_canonical_messages_is_refused_naming_the_sum_of_their_precisions():
+    vague = fg.Gaussian("canonical", np.zeros(2), np.zeros((2, 2)), np.array(0.0))
+    with pytest.raises(fg.NumericalError,
+                       match=r"^the sum of the two precisions \(sum of canonical messages\) is not positive"):
+        add.sum_canonical(vague, vague)
+
+
+@pytest.mark.parametrize("n, match", [
+    (2, r"^cannot solve with the matrix I \+ W V \(sum of a moment-form and a canonical message\): it is singular"),
+    (1, r"^the matrix I \+ W V \(sum of a moment-form and a canonical message\) has a non-positive determinant")])
+def test_a_mixed_sum_of_messages_that_are_no_density_names_the_matrix(n, match):
+    # (no valid messages: a precision -V^-1 makes I + W V = 0, and -2 V^-1 makes its determinant -1 in 1-D)
+    a = fg.Gaussian.moments(np.zeros(n), np.eye(n))
+    b = fg.Gaussian("canonical", np.zeros(n), -np.eye(n) * (1.0 if n == 2 else 2.0), np.array(0.0))
+    with pytest.raises(fg.NumericalError, match=match):
+        add.sum_mixed(a, b)

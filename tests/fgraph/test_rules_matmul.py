@@ -309,3 +309,34 @@ def test_matrix_status_agrees_with_matrix_rank(case):
     low = int(np.min(np.linalg.matrix_rank(A))) if A.size else 0
     assert matrix_status(A) == {"full_row_rank": low == m, "full_col_rank": low == n,
                                 "invertible": m == n and low == n, "zero": not A.any()}
+
+
+@pytest.mark.parametrize("rows, cols", [(3, 3), (2, 4), (1, 3)])
+@pytest.mark.parametrize("scaled", [True, False])
+def test_pushing_a_canonical_message_through_a_full_row_rank_matrix_gives_the_density_of_A_x(rows, cols, scaled):
+    """``pushforward_canonical`` (the wide rule's and the measurement block's algebra) against the density
+    of ``y = A x`` for ``x`` distributed as the message: with ``mu(x) = exp(ls - x'Wx/2 + xi'x) = Z N(x; m,
+    S)``, ``S = W^-1``, ``m = S xi``, the pushed message is ``Z N(y; A m, A S A')`` (scipy's density)."""
+    from scipy.stats import multivariate_normal
+
+    rng = np.random.default_rng(rows * 10 + cols)
+    A = rng.standard_normal((rows, cols))
+    W = spd(rng, cols)
+    xi = rng.standard_normal(cols)
+    ls = 0.7 if scaled else None
+    msg = fg.Gaussian("canonical", xi, W, None if ls is None else np.array(ls))
+    out = mm.pushforward_canonical(A, msg)
+    S = np.linalg.inv(W)
+    m = S @ xi
+    ref = multivariate_normal(A @ m, A @ S @ A.T)
+    Wy, xiy = out.native()[1], out.native()[0]
+    assert out.form == "canonical" and Wy.shape == (rows, rows)
+    np.testing.assert_allclose(Wy, np.linalg.inv(A @ S @ A.T), rtol=1e-10)
+    np.testing.assert_allclose(np.linalg.solve(Wy, xiy), A @ m, rtol=1e-10, atol=1e-12)
+    if not scaled:
+        assert out.log_scale is None
+        return
+    logZ = ls + 0.5 * xi @ m + 0.5 * cols * np.log(2 * np.pi) + 0.5 * np.linalg.slogdet(S)[1]
+    for y in rng.standard_normal((3, rows)):
+        got = out.log_scale - 0.5 * y @ Wy @ y + xiy @ y
+        assert got == pytest.approx(logZ + ref.logpdf(y), rel=1e-10, abs=1e-10)
