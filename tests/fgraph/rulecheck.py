@@ -274,6 +274,7 @@ def assert_status(msg: fg.Gaussian, predicted: str, scale: float = 1.0):
     relative to the larger of the matrix's own size and ``scale`` (the size of the inputs).
     """
     predicted = predicted.lstrip("?")
+    assert predicted in ("zero", "singular", "definite", "dual"), f"predicted an unknown status {predicted!r}"
     if predicted == "dual":
         assert msg.form == "dual", f"predicted a dual message, got {msg.form}"
         return
