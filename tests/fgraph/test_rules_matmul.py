@@ -152,7 +152,8 @@ def test_canonical_with_no_information_on_null_space_is_refused_numerically():
     _, pred = predict(rule, g.nodes["n"], "out", {"in": g.nodes["src_in"].message})
     assert pred == "?singular"
     assert not DenseModel(g).representable("out")
-    with pytest.raises(fg.NumericalError, match="null space"):
+    with pytest.raises(fg.NumericalError, match=r"^the information along the null space of the matrix \(pushing a "
+                                                 r"canonical message forward\) is not positive definite"):
         rule(g.nodes["n"], g.nodes["src_in"].message)
 
 
