@@ -30,6 +30,7 @@ import numpy as np
 
 from fgraph import cli
 from fgraph.exceptions import ParameterError
+from i2c.checks import integer_option
 from i2c.graph import I2CPriors, LinearGaussianDynamics
 from i2c.equivalence import (FILTERED_VS_POSTERIOR, EquivalenceWarning, check_conditions, figure_gap_sweep,
                              gap_sweep)
@@ -194,7 +195,7 @@ def _add_lqr_equivalence(sub) -> None:
 
 # --------------------------------------------------------------------------- Table 2
 #: Columns of ``table2.csv`` (and keys of the JSON rows).
-TABLE2_COLUMNS = ("task", "algorithm", "predicted_cost", "evaluated_mean", "evaluated_std", "ratio",
+TABLE2_COLUMNS = ("task", "algorithm", "restarts", "predicted_cost", "evaluated_mean", "evaluated_std", "ratio",
                   "seconds_per_iteration")
 PAPER_TABLE2 = {  # Watson et al. 2019, Table 2: predicted cost, evaluated mean (100 trials)
     ("pendulum", "i2c"): (1.35e4, 1.37e4), ("pendulum", "ilqr"): (1.66e4, 1.11e5), ("pendulum", "gps"): (2.00e4, 7.01e4),
@@ -259,7 +260,7 @@ def _statecheck_names(env) -> list:
 
 def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int = 100, iterations=None,
            variant: str = "paper", seed: int = 0, init_noise: float = 1e-2, progress: bool = True,
-           about: str | None = None, u_init: float | None = None) -> list:
+           about: str | None = None, u_init: float | None = None, restarts: int = 1) -> list:
     """Table 2 of Watson et al. (2019): optimise each algorithm on each swing-up, evaluate its deterministic controller.
 
     Every controller ``u_t = K_t x_t + k_t`` runs ``trials`` seeded times on the stochastic simulator
@@ -286,6 +287,9 @@ def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int 
     u_init : float, optional
         A constant initial input prior mean of I2C, added to the seeded one (with ``init_noise=0``: the
         symmetric start broken deterministically, :func:`i2c.nonlinear.i2c_solve`).
+    restarts : int
+        Starts of every I2C plan, the cheapest kept (:func:`i2c.nonlinear.i2c_solve`); default 1. Recorded
+        in the rows and the table's caption.
 
     Returns
     -------
@@ -295,6 +299,7 @@ def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int 
     from i2c import envs
 
     tasks, algorithms = check_names(tasks, TASKS, "task"), check_names(algorithms, PLANNERS, "algorithm")
+    restarts = integer_option(restarts, "table2: restarts")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -305,10 +310,13 @@ def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int 
             if progress:
                 print(f"[table2] {task}: optimising with {alg} ...", file=sys.stderr, flush=True)
             extra = {"u_init": u_init} if u_init is not None and alg.startswith("i2c") else {}
+            if restarts > 1 and alg.startswith("i2c"):
+                extra["restarts"] = restarts
             run = optimise(env, alg, iterations, seed, init_noise, progress, about, **extra)
             ro = env.rollout(run["K"], run["k"], trials=trials, seed=seed, noise=True)
             mean, std = float(np.mean(ro.costs)), float(np.std(ro.costs))
-            rows.append(dict(task=task, algorithm=alg, predicted_cost=run["predicted"], evaluated_mean=mean,
+            rows.append(dict(task=task, algorithm=alg, restarts=extra.get("restarts", 1),
+                             predicted_cost=run["predicted"], evaluated_mean=mean,
                              evaluated_std=std, ratio=mean / run["predicted"],
                              seconds_per_iteration=run["seconds"]))
             runs[alg] = run
@@ -320,11 +328,11 @@ def table2(out="out/table2", *, tasks=TASKS, algorithms=ALGORITHMS, trials: int 
             _figure_trajectories(out / f"trajectories_{task}.png", env, runs)
         except ImportError:  # matplotlib is an optional extra
             pass
-    _write_table2(out, rows, variant)
+    _write_table2(out, rows, variant, restarts)
     return rows
 
 
-def _write_table2(out: Path, rows: list, variant: str) -> None:
+def _write_table2(out: Path, rows: list, variant: str, restarts: int = 1) -> None:
     import csv
 
     with open(out / "table2.csv", "w", newline="") as f:
@@ -332,7 +340,8 @@ def _write_table2(out: Path, rows: list, variant: str) -> None:
         w.writeheader()
         for r in rows:
             w.writerow({k: r[k] for k in TABLE2_COLUMNS})
-    lines = [f"# Table 2 ({variant} variant)", "",
+    starts = "" if restarts == 1 else f", I2C the cheapest of {restarts} starts"
+    lines = [f"# Table 2 ({variant} variant{starts})", "",
              "| task | algorithm | predicted cost | evaluated cost (mean ± std) | ratio | s/iteration | paper predicted | paper evaluated |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -355,7 +364,8 @@ def _run_table2(args) -> int:
         res = table2_seeds(args.out, tasks=args.tasks, algorithms=args.algorithms, seeds=args.seeds,
                            first_seed=args.seed, trials=args.trials, iterations=args.iterations,
                            variant=args.variant, init_noise=args.init_noise, about=args.about,
-                           u_init=args.u_init, workers=args.workers, scheduler=args.scheduler)
+                           u_init=args.u_init, restarts=args.restarts, workers=args.workers,
+                           scheduler=args.scheduler)
         print((Path(args.out) / "table2_seeds.md").read_text())
         print(json.dumps(res["rows"]))
         return 0
@@ -364,7 +374,7 @@ def _run_table2(args) -> int:
                              "the single-seed table runs here")
     rows = table2(args.out, tasks=args.tasks, algorithms=args.algorithms,
                   trials=args.trials, iterations=args.iterations, variant=args.variant, seed=args.seed,
-                  init_noise=args.init_noise, about=args.about, u_init=args.u_init)
+                  init_noise=args.init_noise, about=args.about, u_init=args.u_init, restarts=args.restarts)
     _print_table2(rows)
     print(json.dumps(rows))
     return 0
@@ -394,7 +404,11 @@ def _add_table2(sub) -> None:
                    help="a constant added to I2C's initial input prior mean (with --init-noise 0: the symmetric "
                         "start broken deterministically; its sign picks one of two mirrored plans)")
     p.add_argument("--about", choices=("filtered", "posterior", "rollout"), default=None,
-                   help="where I2C linearises (default: each task's; pendulum filtered, the cartpoles posterior)")
+                   help="where I2C linearises (default: each task's; pendulum filtered, cartpole rollout, double "
+                        "cartpole posterior)")
+    p.add_argument("--restarts", type=cli.positive_int, default=1,
+                   help="starts of every I2C plan, from the seeds s, [s, 1], ..., [s, K - 1]; the plan of least "
+                        "predicted cost is kept, at K times the time (default %(default)s; iLQR and GPS plan once)")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--workers", type=cli.positive_int, default=None,
                        help="with --seeds: run the jobs on a local Dask cluster of N processes (default: serially)")

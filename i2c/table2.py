@@ -27,6 +27,8 @@ import numpy as np
 
 from fgraph.exceptions import ParameterError
 
+from i2c.checks import integer_option
+
 __all__ = ["TASKS", "ALGORITHMS", "I2C_VARIANTS", "PLANNERS", "POLES", "SwingUp", "swung_up", "optimise", "check_names", "table2_seeds",
            "SEED_COLUMNS", "PlanRecord", "plan_job", "check_plan_job"]
 
@@ -41,7 +43,7 @@ PLANNERS = ALGORITHMS + I2C_VARIANTS
 POLES = {"pendulum": ((0,), None), "cartpole": ((1,), 0), "double_cartpole": ((1, 2), 0)}
 
 #: Columns of ``table2_seeds.csv``.
-SEED_COLUMNS = ("task", "algorithm", "seeds", "predicted_median", "predicted_iqr", "evaluated_median",
+SEED_COLUMNS = ("task", "algorithm", "seeds", "restarts", "predicted_median", "predicted_iqr", "evaluated_median",
                 "evaluated_iqr", "ratio_median", "plan_success", "rollout_success", "seconds_per_iteration")
 
 
@@ -236,8 +238,8 @@ def _iqr(v) -> float:
 
 def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 5, first_seed: int = 0,
                  trials: int = 30, iterations=None, variant: str = "paper", init_noise: float = 1e-2,
-                 about: str | None = None, u_init: float | None = None, criterion: SwingUp = SwingUp(),
-                 progress: bool = True,
+                 about: str | None = None, u_init: float | None = None, restarts: int = 1,
+                 criterion: SwingUp = SwingUp(), progress: bool = True,
                  workers: int | None = None, scheduler: str | None = None) -> dict:
     """Table 2 over planning seeds (see the module docstring), one sweep job per (task, algorithm, seed).
 
@@ -261,6 +263,10 @@ def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 
         Where I2C linearises (default: each task's).
     u_init : float, optional
         A constant added to I2C's initial input prior mean (:func:`i2c.nonlinear.i2c_solve`).
+    restarts : int
+        Starts of every I2C plan (:func:`i2c.nonlinear.i2c_solve`: the cheapest of the seeds ``s, [s, 1],
+        ..., [s, restarts - 1]`` is kept); default 1, one start. iLQR and GPS plan once. Recorded in the
+        rows (I2C's; 1 for the others) and in the table's caption.
     criterion : SwingUp
     progress : bool
         A progress bar of finished jobs on stderr.
@@ -281,10 +287,12 @@ def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 
     algorithms = check_names(ALGORITHMS if algorithms is None else algorithms, PLANNERS, "algorithm")
     if isinstance(seeds, bool) or not isinstance(seeds, (int, np.integer)) or seeds < 1:
         raise ParameterError(f"seeds must be a positive integer, got {seeds!r}")
+    restarts = integer_option(restarts, "table2: restarts")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     options = dict(trials=trials, variant=variant, iterations=iterations, criterion=criterion)
-    i2c_settings = dict(init_noise=init_noise, about=about, **({} if u_init is None else {"u_init": float(u_init)}))
+    i2c_settings = dict(init_noise=init_noise, about=about, **({} if u_init is None else {"u_init": float(u_init)}),
+                        **({} if restarts == 1 else {"restarts": restarts}))
     jobs = [Job("plan", task, alg, s, settings=dict(i2c_settings) if alg.startswith("i2c") else {}, options=options)
             for task in tasks for alg in algorithms for s in range(first_seed, first_seed + seeds)]
     sweep = run_sweep(jobs, workers=workers, scheduler=scheduler, progress=progress)
@@ -297,13 +305,14 @@ def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 
             mine = [r for r in runs if r["task"] == task and r["algorithm"] == alg]
             pred = np.array([r["predicted"] for r in mine])
             ev = np.array([r["evaluated"] for r in mine])
-            rows.append(dict(task=task, algorithm=alg, seeds=seeds, predicted_median=float(np.median(pred)),
+            rows.append(dict(task=task, algorithm=alg, seeds=seeds, restarts=restarts if alg.startswith("i2c") else 1,
+                             predicted_median=float(np.median(pred)),
                              predicted_iqr=_iqr(pred), evaluated_median=float(np.median(ev)), evaluated_iqr=_iqr(ev),
                              ratio_median=float(np.median(ev / pred)),
                              plan_success=float(np.mean([r["plan_up"] for r in mine])),
                              rollout_success=float(np.mean([r["rollouts_up"] for r in mine])),
                              seconds_per_iteration=float(np.median([r["seconds"] for r in mine]))))
-    _write(out, rows, runs, variant, criterion, init_noise, u_init)
+    _write(out, rows, runs, variant, criterion, init_noise, u_init, restarts)
     try:
         _figure(out / "costs_over_seeds.png", runs, tasks, algorithms)
     except ImportError:  # matplotlib is an optional extra
@@ -311,7 +320,7 @@ def table2_seeds(out="out/table2", *, tasks=None, algorithms=None, seeds: int = 
     return {"rows": rows, "runs": runs}
 
 
-def _write(out: Path, rows, runs, variant, criterion, init_noise, u_init=None) -> None:
+def _write(out: Path, rows, runs, variant, criterion, init_noise, u_init=None, restarts: int = 1) -> None:
     with open(out / "table2_seeds.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=SEED_COLUMNS)
         w.writeheader()
@@ -320,6 +329,8 @@ def _write(out: Path, rows, runs, variant, criterion, init_noise, u_init=None) -
     (out / "table2_seeds.json").write_text(json.dumps({"rows": rows, "runs": runs}, indent=1))
     seeds = rows[0]["seeds"] if rows else 0
     start = f"initial input scale {init_noise:g}" + ("" if u_init is None else f", constant initial input {u_init:g}")
+    if restarts > 1:
+        start += f", I2C the cheapest of {restarts} starts per seed"
     lines = [f"# Table 2 over {seeds} planning seeds ({variant} variant, {start})", "",
              f"Swing-up: every pole within {criterion.angle_tol:g} rad of upright and the cart within "
              f"{criterion.cart_tol:g} m of its goal over the last {criterion.fraction:.0%} of the horizon.", "",

@@ -52,6 +52,8 @@ def _fails(main, argv, capsys) -> str:
          "argument --algorithms: unknown algorithm 'foo'; expected a comma-separated list among i2c, ilqr, gps, "
          "i2c-cubature, i2c-gauss-hermite, i2c-unscented, i2c-posterior-linearization"),
         (["table2", "--trials", "0"], "argument --trials: expected a positive integer, got '0'"),
+        (["table2", "--restarts", "0"], "argument --restarts: expected a positive integer, got '0'"),
+        (["table2", "--restarts", "1.5"], "argument --restarts: expected a positive integer, got '1.5'"),
         ([], "the following arguments are required: command"),
     ],
     ids=lambda v: " ".join(v) if isinstance(v, list) else None,
@@ -125,3 +127,24 @@ def test_demo_help_lists_every_file_it_writes_and_says_what_the_seed_seeds(capsy
     assert "``" not in text
     seed = " ".join(text.split("\n  --seed SEED", 1)[1].split("\n  --out OUT", 1)[0].split())
     assert "initial input prior means" in seed and "iLQR's initial inputs" in seed and "rollouts" in seed
+
+
+def test_table2_passes_restarts_on_to_the_seeds_table_and_to_the_single_seed_table(monkeypatch, tmp_path, capsys):
+    seen = []
+
+    def seeds_table(out, **kwargs):
+        seen.append(("seeds", kwargs["restarts"]))
+        (Path(out) / "table2_seeds.md").write_text("")
+        return {"rows": []}
+
+    def single_table(out, **kwargs):
+        """Stands in for the single-seed table (the parser reads its docstring)."""
+        seen.append(("single", kwargs["restarts"]))
+        return []
+
+    monkeypatch.setattr(experiments, "table2_seeds", seeds_table)
+    monkeypatch.setattr(experiments, "table2", single_table)
+    assert i2c_main(["table2", "--restarts", "3", "--out", str(tmp_path)]) == 0
+    assert i2c_main(["table2", "--seeds", "1", "--restarts", "2", "--out", str(tmp_path)]) == 0
+    assert i2c_main(["table2", "--out", str(tmp_path)]) == 0
+    assert seen == [("seeds", 3), ("single", 2), ("seeds", 1)]  # default: one start

@@ -86,7 +86,8 @@ def test_table2_command_writes_csv_and_json(tmp_path):
     assert [r["algorithm"] for r in rows] == ["i2c", "ilqr"]
     with open(out / "table2.csv") as f:
         table = list(csv.DictReader(f))
-    assert list(table[0]) == ["task", "algorithm", "predicted_cost", "evaluated_mean", "evaluated_std", "ratio",
+    assert list(table[0]) == ["task", "algorithm", "restarts", "predicted_cost", "evaluated_mean", "evaluated_std",
+                              "ratio",
                               "seconds_per_iteration"]
     assert (out / "table2.md").exists() and (out / "costs_pendulum.png").exists()
     assert (out / "trajectories_pendulum.png").exists()

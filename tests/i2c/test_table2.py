@@ -87,3 +87,37 @@ def test_an_i2c_variant_is_i2c_with_that_inference_method(tmp_path):
     assert [r["algorithm"] for r in res["rows"]] == ["i2c", "i2c-gauss-hermite"]
     with pytest.raises(fg.ParameterError, match="unknown algorithm"):
         table2_seeds(tmp_path, tasks=("pendulum",), algorithms=("i2c-magic",), seeds=1, progress=False)
+
+
+def test_restarts_plan_every_i2c_seed_from_that_many_starts_and_are_recorded(tmp_path):
+    from i2c.envs import make
+    from i2c.nonlinear import i2c_solve
+
+    res = table2_seeds(tmp_path, tasks=("pendulum",), algorithms=("i2c", "ilqr"), seeds=2, first_seed=4, trials=2,
+                       iterations=3, restarts=2, progress=False)
+    env = make("pendulum")
+    for run in (r for r in res["runs"] if r["algorithm"] == "i2c"):
+        starts = [i2c_solve(env, iterations=3, seed=s, init_noise=1e-2, patience=10**9, progress=False).final_cost
+                  for s in (run["seed"], [run["seed"], 1])]
+        assert run["predicted"] == min(starts)  # the cheaper of the two starts, not the first
+    assert [r["restarts"] for r in res["rows"]] == [2, 1]  # iLQR plans once
+    assert "I2C the cheapest of 2 starts per seed" in (tmp_path / "table2_seeds.md").read_text()
+    assert (tmp_path / "table2_seeds.csv").read_text().splitlines()[1].startswith("pendulum,i2c,2,2,")
+    assert json.loads((tmp_path / "table2_seeds.json").read_text())["rows"][0]["restarts"] == 2
+    with pytest.raises(fg.ParameterError, match="restarts must be an integer >= 1, got 0"):
+        table2_seeds(tmp_path, tasks=("pendulum",), algorithms=("i2c",), seeds=1, restarts=0, progress=False)
+
+
+def test_the_single_seed_table_takes_restarts_too(tmp_path):
+    from i2c.experiments import table2
+    from i2c.envs import make
+    from i2c.nonlinear import i2c_solve
+
+    (row,) = table2(tmp_path, tasks=("pendulum",), algorithms=("i2c",), trials=2, iterations=3, seed=4, restarts=2,
+                    progress=False)
+    ref = i2c_solve(make("pendulum"), iterations=3, seed=4, init_noise=1e-2, restarts=2, patience=10**9,
+                    progress=False)
+    assert row["restarts"] == 2 and row["predicted_cost"] == ref.final_cost
+    assert "I2C the cheapest of 2 starts" in (tmp_path / "table2.md").read_text().splitlines()[0]
+    with pytest.raises(fg.ParameterError, match="restarts"):
+        table2(tmp_path, tasks=("pendulum",), algorithms=("i2c",), restarts=True, progress=False)
