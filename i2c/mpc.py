@@ -45,7 +45,7 @@ from i2c.checks import check_weight, frozen, integer_option, number_option
 from i2c.envs.base import Env
 from i2c.graph import I2CPriors
 from i2c.inference import EStep, estep_chain, update_alpha, update_priors
-from i2c.nonlinear import i2c_solve, linearised_models
+from i2c.nonlinear import i2c_solve, linearised_models, planning_noise
 from i2c.policy import LinearGaussianPolicy, PolicyGains, controller
 from i2c.progress import Progress
 
@@ -309,7 +309,7 @@ class I2CPlanner:
             if it:
                 priors, alpha = update_priors(step), update_alpha(step, alpha, delta_alpha=self.delta_alpha)
                 x_lin, u_lin, x_obs = self._points(step, priors.x0_mean)
-            dyn, cost = linearised_models(env, x_lin, u_lin, env.sigma_eta, x_obs=x_obs)
+            dyn, cost = linearised_models(env, x_lin, u_lin, planning_noise(env), x_obs=x_obs)
             step = estep_chain(dyn, cost, priors, alpha, method=self.method)
         pol = controller(step.graph, step.posterior)
         pc = float(env.trajectory_cost(step.x_mean, step.u_mean))

@@ -115,7 +115,7 @@ def mpc_experiment(task: str = "pendulum", out="out/mpc", *, episodes: int = 100
     """
     from i2c import envs
     from i2c.inference import estep_chain
-    from i2c.nonlinear import linearised_models
+    from i2c.nonlinear import linearised_models, planning_noise
 
     (task,) = check_names(task, MPC_TASKS, "task")
     if apply not in APPLY:
@@ -152,7 +152,7 @@ def mpc_experiment(task: str = "pendulum", out="out/mpc", *, episodes: int = 100
     # one E-step and one replan alone, side by side, on the warm start of the first replan of episode 0
     x1 = mpc.xs[0, every]
     warm = plan0.shifted(every, x1)
-    models = linearised_models(penv, warm.x_lin, warm.u_lin, penv.sigma_eta, x_obs=warm.x_obs)
+    models = linearised_models(penv, warm.x_lin, warm.u_lin, planning_noise(penv), x_obs=warm.x_obs)
     estep_ms = _best_ms(lambda: estep_chain(*models, warm.priors, warm.alpha, method=i2c.method), repeats)
     replan_ms = _best_ms(lambda: i2c.replan(plan0, x1, every), repeats)
 

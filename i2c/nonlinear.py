@@ -45,7 +45,7 @@ from i2c.envs.base import Env
 from i2c.policy import LinearGaussianPolicy, PolicyGains, controller
 from i2c.progress import Progress
 
-__all__ = ["NonlinearI2CResult", "i2c_solve", "linearised_models"]
+__all__ = ["NonlinearI2CResult", "i2c_solve", "linearised_models", "planning_noise"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,6 +98,45 @@ class NonlinearI2CResult(PolicyGains):
     def final_cost(self) -> float:
         """The predicted cost of the last iteration."""
         return float(self.predicted_cost[-1])
+
+
+def planning_noise(env, sigma_eta=None) -> np.ndarray:
+    """The process-noise covariance I2C plans with on ``env``.
+
+    Parameters
+    ----------
+    env : i2c.envs.Env
+    sigma_eta : array_like, shape (dx, dx), or "simulator", optional
+        Default: the task's setting (``env.i2c.sigma_eta``), and where it has none ``env.sigma_eta`` (the
+        paper's reading). ``"simulator"``: :attr:`~i2c.envs.Env.simulator_cov`, the covariance of the
+        noise :meth:`~i2c.envs.Env.rollout` adds.
+
+    Returns
+    -------
+    ndarray, shape (dx, dx)
+
+    Raises
+    ------
+    ParameterError, DimensionError
+        For a covariance that is not positive semidefinite or not ``(dx, dx)``.
+
+    Notes
+    -----
+    The E-step's posterior is also one over the process noise ``w_t``: its mean moves the planned state
+    at the price ``w' Sigma_eta^-1 w``, an actuator the simulator does not provide. Where the planned
+    input is beyond the limit (``B = 0``) it is the plan's only one. On the paper's pendulum the
+    planners read ``sigma_eta = diag(1e-12, 1e-3)`` as a covariance while the simulator draws noise of
+    covariance ``diag(1e-24, 1e-6)``; planning with the latter keeps the plans' controllers on their
+    plans (README, "Table 2 over planning seeds").
+    """
+    s = env.i2c.sigma_eta if sigma_eta is None and env.i2c is not None else sigma_eta
+    if s is None:
+        return np.asarray(env.sigma_eta, float)
+    if isinstance(s, str):
+        if s != "simulator":
+            raise ParameterError(f"sigma_eta must be a covariance or 'simulator', got {s!r}")
+        return np.asarray(env.simulator_cov, float)
+    return check_psd(s, f"I2C on {env.name!r}: sigma_eta", env.dim_x)
 
 
 def _jacobian_model(env, method: str):
@@ -190,9 +229,11 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
         Initial ``alpha`` (paper convention; default ``env.i2c.alpha``).
     delta_alpha : float, optional
         Bound on the ``alpha`` update ratio (default ``1 / env.i2c.alpha_update_tol``, the authors' ``tau``).
-    sigma_u0, sigma_eta, sigma_x0, x0 : array_like, optional
-        Initial input prior covariance, planning process noise, initial state covariance and mean (defaults
-        from the environment).
+    sigma_u0, sigma_x0, x0 : array_like, optional
+        Initial input prior covariance, initial state covariance and mean (defaults from the environment).
+    sigma_eta : array_like, shape (dx, dx), or "simulator", optional
+        The planning process-noise covariance (default: the task's, :func:`planning_noise`; the pendulum
+        plans with the simulator's noise, the cartpoles with ``env.sigma_eta``).
     jacobians : {"env", "complex", "fd", "autograd"}
         How ``f`` and ``phi`` are differentiated.
     terminal : bool
@@ -287,7 +328,7 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     Su0 = np.asarray(s.sigma_u0 if sigma_u0 is None else sigma_u0, float)
     if Su0.ndim == 0:
         Su0 = Su0 * np.eye(du)
-    Seta = np.asarray(env.sigma_eta if sigma_eta is None else sigma_eta, float)
+    Seta = planning_noise(env, sigma_eta)
     Sx0 = np.asarray(s.sigma_x0 if sigma_x0 is None else sigma_x0, float)
     x0 = np.asarray(env.x0 if x0 is None else x0, float)
     Qf = s.Qf if Qf is None else check_psd(Qf, "i2c_solve: Qf")

@@ -222,6 +222,18 @@ class Env:
         return self.dim_phi + self.dim_u
 
     @property
+    def simulator_cov(self) -> np.ndarray:
+        """Covariance of the process noise the simulator adds (:meth:`rollout`), shape (dx, dx).
+
+        ``sigma_eta @ sigma_eta'`` under the ``"std_matrix"`` law (the authors' code: on the paper's pendulum
+        ``diag(1e-24, 1e-6)``, where the planners read ``sigma_eta = diag(1e-12, 1e-3)``), ``sigma_eta``
+        itself under ``"covariance"``.
+        """
+        if self.simulator_noise == "covariance":
+            return self.sigma_eta
+        return frozen(self.sigma_eta @ self.sigma_eta.T)
+
+    @property
     def H(self) -> int:
         """The horizon (alias of :attr:`horizon`)."""
         return self.horizon

@@ -11,8 +11,15 @@ integrated by semi-implicit Euler with ``dt = 0.05`` (``theta_dot' = theta_dot +
 Cost observation ``z = [sin theta, cos theta, theta_dot, u]``, ``z_g = [0, 1, 0, 0]``,
 ``Theta = diag(1, 100, 1, 1)``: 400 per step at the start. ``Sigma_eta = diag(1e-12, 1e-3)``,
 ``Sigma_x0 = 1e-20 I``. I2C: ``alpha = 1/100`` (code ``alpha_c = 100``), ``tau = 0.99``, ``Sigma_u0 = 0.2``,
-100 iterations (our default too; plans up from seeds 0-9: 10/10, 10-19: 10/10, 20-29: 8/10, with rollouts
-90, 80 and 60 %: see README "Table 2 over planning seeds"). iLQR: 100 iterations, steps ``10**linspace(0, -10, 50)``, ``m = 1.002``, tolerances ``1e-14``,
+100 iterations (our default too). I2C plans with the process noise the simulator adds
+(``I2CSettings.sigma_eta = "simulator"``: ``diag(1e-24, 1e-6)`` in the paper variant, where the authors' code
+plans with ``sigma_eta`` read as a covariance, velocity variance ``1e-3``). The E-step's posterior is one over
+the noise too, and its mean is an actuator the simulator lacks: with variance ``1e-3`` the plans lean on it,
+most where the torque is beyond the limit and has no effect (``B = 0``), their mean trajectories are not
+trajectories of the dynamics (velocity defects of 0.4-5.8 rad/s summed over the horizon, against at most
+0.07 with the simulator's noise) and the controllers of 5 of 30 plans that are up (seeds 5, 14, 19, 20, 29)
+do not follow them (plans up 28/30, rollouts 77 %). With the simulator's noise: plans and rollouts up from 30/30 seeds (0-29), median predicted
+cost 1.35e4 (README "Table 2 over planning seeds"). iLQR: 100 iterations, steps ``10**linspace(0, -10, 50)``, ``m = 1.002``, tolerances ``1e-14``,
 limit 2, cost scale ``1e-4``. GPS: KL bound 0.07, ``Sigma = 2``, init noise ``1e-2``, 100 iterations.
 
 Variants
@@ -110,8 +117,14 @@ def make_pendulum(variant: str = "paper", **changes) -> Pendulum:
         "u_high": np.array([2.0]),
         "Q": np.diag([1.0, 100.0, 1.0]),
         "R": np.array([[1.0]]),
+        # I2C plans with the process noise the simulator adds (diag(1e-24, 1e-6) in the paper variant, where
+        # Table 4's sigma_eta = diag(1e-12, 1e-3) is read as a standard-deviation matrix): with the 1000 times
+        # larger planning noise the posterior moves the pendulum by the noise's mean, most of all at the
+        # saturated steps where the torque has no effect (B = 0), and 4 of 30 plans' controllers fall off
+        # their plans (module docstring)
         "i2c": I2CSettings(
-            alpha=1.0 / 100.0, alpha_update_tol=0.99, sigma_u0=[[0.2]], iterations=100, sigma_x0=sigma_x0
+            alpha=1.0 / 100.0, alpha_update_tol=0.99, sigma_u0=[[0.2]], iterations=100, sigma_x0=sigma_x0,
+            sigma_eta="simulator",
         ),
         "ilqr": ILQRSettings(
             iterations=100,

@@ -44,6 +44,11 @@ class I2CSettings:
         The planner's running weight on ``phi(x_t)`` (default ``None``: the task's ``Env.Q``, the paper's). Like
         ``Qf`` it changes what the planner minimises, not the cost it reports: the predicted and evaluated costs
         are always the task's (:meth:`Env.trajectory_cost`).
+    sigma_eta : ndarray, shape (dx, dx), or "simulator", optional
+        The planner's process-noise covariance (default ``None``: the task's ``Env.sigma_eta``, as in the
+        paper's runs). ``"simulator"``: the covariance of the noise the simulator adds
+        (:attr:`Env.simulator_cov`), which differs from ``Env.sigma_eta`` under the paper variants'
+        ``"std_matrix"`` law. It changes the plan, not the simulator or the reported costs.
     """
 
     alpha: float
@@ -54,6 +59,7 @@ class I2CSettings:
     about: str = "filtered"
     Qf: np.ndarray | None = None
     Q: np.ndarray | None = None
+    sigma_eta: np.ndarray | str | None = None
 
     def __post_init__(self):
         if self.about not in ("filtered", "posterior", "rollout"):
@@ -65,6 +71,12 @@ class I2CSettings:
             object.__setattr__(self, "Qf", frozen(check_psd(self.Qf, "I2CSettings.Qf")))
         if self.Q is not None:
             object.__setattr__(self, "Q", frozen(check_psd(self.Q, "I2CSettings.Q")))
+        if isinstance(self.sigma_eta, str):
+            if self.sigma_eta != "simulator":
+                raise ParameterError(f"I2CSettings.sigma_eta must be None, 'simulator' or a covariance, "
+                                     f"got {self.sigma_eta!r}")
+        elif self.sigma_eta is not None:
+            object.__setattr__(self, "sigma_eta", frozen(check_psd(self.sigma_eta, "I2CSettings.sigma_eta")))
 
     @property
     def alpha_code(self) -> float:

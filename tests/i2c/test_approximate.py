@@ -17,7 +17,7 @@ from i2c.envs.base import Env
 from i2c.envs.settings import I2CSettings
 from i2c.graph import I2CPriors
 from i2c.inference import estep_chain, update_alpha, update_priors
-from i2c.nonlinear import i2c_solve, linearised_models
+from i2c.nonlinear import i2c_solve, linearised_models, planning_noise
 from i2c.table2 import swung_up
 
 A_LIN = np.array([[1.0, 0.1], [-0.2, 0.95]])
@@ -140,7 +140,7 @@ def test_posterior_linearisation_relinearises_inside_each_e_step():
                    progress=False)
     # the relinearised E-step is linearised about its own posterior: relinearising once more moves nothing
     ic = pl.estep.graph
-    again = fg.run(fg.chain.linearize_chain(env_chain(env, ic.priors, ic.alpha, env.sigma_eta,
+    again = fg.run(fg.chain.linearize_chain(env_chain(env, ic.priors, ic.alpha, planning_noise(env),
                                                       inference=inference_method("cubature")).chain,
                                             about=pl.estep.posterior))
     assert np.abs(again.marginal("x").mean - pl.x_mean).max() < 1e-3 * np.abs(pl.x_mean - one.x_mean).max()

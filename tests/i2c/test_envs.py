@@ -337,6 +337,7 @@ def test_simulator_noise_follows_the_variants_law(name, variant, law):
     expected = sig**2 if env.simulator_noise == "std_matrix" else sig
     np.testing.assert_allclose(var, expected, rtol=0.05)  # 40000 samples: 5 % is about 7 standard errors
     np.testing.assert_allclose(w.reshape(-1, env.dim_x).mean(0) / np.sqrt(expected), 0.0, atol=0.05)
+    np.testing.assert_allclose(np.diag(env.simulator_cov), var, rtol=0.05)  # the property says what is drawn
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -11,7 +11,7 @@ import pytest
 import i2c.envs as envs
 from i2c.graph import I2CPriors
 from i2c.inference import run_em
-from i2c.nonlinear import i2c_solve, linearised_models
+from i2c.nonlinear import i2c_solve, linearised_models, planning_noise
 
 
 def test_linearisation_is_exact_at_the_point():
@@ -67,7 +67,7 @@ def test_first_iteration_is_linear_i2c_on_the_linearisation():
     x = np.zeros((H + 1, 2))
     x[:, 0] = np.pi
     u = np.zeros((H, 1))
-    dyn, cost = linearised_models(env, x, u, env.sigma_eta)
+    dyn, cost = linearised_models(env, x, u, planning_noise(env))  # the noise I2C plans with
     pri = I2CPriors(x0_mean=env.x0, x0_cov=env.i2c.sigma_x0, u_mean=u, u_cov=np.broadcast_to(env.i2c.sigma_u0, (H, 1, 1)),
                     horizon=H)
     lin = run_em((dyn, cost), pri, env.i2c.alpha, max_iter=1, progress=False)

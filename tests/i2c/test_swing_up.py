@@ -1,5 +1,5 @@
-"""The planner's weights ``Qf`` and ``Q`` and its restarts: what they change (the plan) and what they do not (the task's
-cost)."""
+"""The planner's weights ``Qf`` and ``Q``, its process noise and its restarts: what they change (the plan) and what they
+do not (the task's cost)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 import fgraph as fg
 from i2c import envs
 from i2c.envs.settings import I2CSettings
-from i2c.nonlinear import i2c_solve
+from i2c.nonlinear import i2c_solve, planning_noise
 from i2c.table2 import swung_up
 
 
@@ -61,7 +61,7 @@ def test_a_held_out_seed_that_dropped_the_pole_swings_up_with_the_carts_running_
 
 def test_a_constant_initial_input_breaks_the_symmetry_and_its_negative_finds_the_mirror_image():
     env = envs.make("pendulum")
-    runs = [i2c_solve(env, iterations=40, init_noise=0.0, progress=False, patience=10**9, u_init=s * 1e-2)
+    runs = [i2c_solve(env, iterations=50, init_noise=0.0, progress=False, patience=10**9, u_init=s * 1e-2)
             for s in (1.0, -1.0)]
     xp, xm = (np.array(r.x_mean) for r in runs)
     assert np.abs(xp[-1, 0] - np.pi) > 1.0  # left the hanging state
@@ -144,3 +144,54 @@ def test_restarts_need_an_int_seed_and_a_positive_count():
         i2c_solve(env, iterations=1, progress=False, restarts=2, seed=np.random.default_rng(0))
     with pytest.raises(fg.ParameterError, match="restarts"):
         i2c_solve(env, iterations=1, progress=False, restarts=0)
+
+
+def test_the_paper_pendulum_plans_with_the_noise_its_simulator_adds_and_the_cartpoles_with_sigma_eta():
+    pend = envs.make("pendulum")
+    np.testing.assert_array_equal(planning_noise(pend), pend.sigma_eta @ pend.sigma_eta.T)  # diag(1e-24, 1e-6)
+    for env in (envs.make("pendulum", variant="corrected"), envs.make("cartpole"), envs.make("double_cartpole")):
+        np.testing.assert_array_equal(planning_noise(env), env.sigma_eta)  # the simulator's already, or the paper's
+    kw = dict(iterations=3, init_noise=1e-2, progress=False, patience=10**9)
+    default = i2c_solve(pend, **kw)
+    given = i2c_solve(pend, sigma_eta=np.diag([1e-24, 1e-6]), **kw)
+    np.testing.assert_array_equal(np.array(default.u_mean), np.array(given.u_mean))
+    papers = i2c_solve(pend, sigma_eta=pend.sigma_eta, **kw)
+    assert np.abs(np.array(papers.u_mean) - np.array(default.u_mean)).max() > 1e-5  # the noise changes the plan
+    assert default.final_cost == pytest.approx(float(pend.trajectory_cost(default.x_mean, default.u_mean)))
+
+
+def test_a_planning_noise_that_is_not_a_covariance_is_refused():
+    env = envs.make("pendulum")
+    with pytest.raises(fg.ParameterError, match="sigma_eta must be None, 'simulator' or a covariance"):
+        dataclasses.replace(env.i2c, sigma_eta="simulated")
+    with pytest.raises(fg.ParameterError, match="sigma_eta must be a covariance or 'simulator'"):
+        i2c_solve(env, iterations=1, progress=False, sigma_eta="simulated")
+    with pytest.raises(fg.ParameterError, match="sigma_eta"):
+        i2c_solve(env, iterations=1, progress=False, sigma_eta=-np.eye(2))
+    with pytest.raises(fg.DimensionError, match="sigma_eta"):
+        i2c_solve(env, iterations=1, progress=False, sigma_eta=np.eye(3))
+
+
+def _velocity_defect(env, res) -> float:
+    """How far the plan's mean trajectory is from one of the dynamics: sum over steps of
+    ``|f(x_t, u_t) - x_{t+1}|`` in the velocity."""
+    x, u = np.array(res.x_mean), np.array(res.u_mean)
+    return float(np.abs(env.dynamics(x[:-1], u) - x[1:])[:, 1].sum())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [14, 20])
+def test_pendulum_plans_with_the_simulators_noise_are_trajectories_their_controllers_follow(seed):
+    """Held-out seeds 14 and 20: planned with the paper's reading of sigma_eta (velocity variance 1e-3, 1000 times
+    the simulator's) the plan is up but moves the pendulum by the noise's posterior mean (a velocity defect of
+    2.7 and 5.8 rad/s over the horizon) and none of its controller's rollouts swings up; with the simulator's
+    noise the plan is a trajectory of the dynamics and every rollout swings up."""
+    env = envs.make("pendulum")
+    kw = dict(seed=seed, init_noise=1e-2, progress=False, patience=10**9)
+    papers = i2c_solve(env, sigma_eta=env.sigma_eta, **kw)
+    ours = i2c_solve(env, **kw)
+    for res in (papers, ours):
+        assert swung_up(env, res.x_mean)
+    assert _velocity_defect(env, papers) > 1.0 and _velocity_defect(env, ours) < 0.1
+    assert not np.any(swung_up(env, env.rollout(papers.K, papers.k, trials=30, seed=seed).xs))
+    assert np.all(swung_up(env, env.rollout(ours.K, ours.k, trials=30, seed=seed).xs))
