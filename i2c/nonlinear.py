@@ -270,7 +270,8 @@ def i2c_solve(env, *, iterations: int | None = None, alpha: float | None = None,
     about : {"filtered", "posterior", "rollout"}, optional
         The linearisation points of the next E-step (default: the task's, ``env.i2c.about``): the filtered
         (dynamics) and predicted (cost) means of the last E-step, as the authors' forward pass (it explores
-        best: pendulum 13.3e3 against 19.5e3 for "posterior", cartpole 1.07e5 against 1.65e5); the posterior
+        best: pendulum 13.5e3 against 19.7e3 for "posterior", medians of seeds 20-29 planned with the
+        simulator's noise; cartpole 1.07e5 against 1.65e5); the posterior
         means (iterated smoothing, Gauss-Newton: the most consistent plan at its fixed point, the double
         cartpole's default, which reproduces Table 2 with it); or the noiseless rollout of the posterior's
         controller (iLQR-like: the cartpole's default, whose controller's rollouts then follow the plan).
