@@ -11,7 +11,7 @@ import pytest
 import i2c.envs as envs
 from i2c.graph import I2CPriors
 from i2c.inference import run_em
-from i2c.nonlinear import i2c_solve, linearised_models
+from i2c.nonlinear import i2c_solve, linearised_models, planning_noise
 
 
 def test_linearisation_is_exact_at_the_point():
@@ -67,7 +67,7 @@ def test_first_iteration_is_linear_i2c_on_the_linearisation():
     x = np.zeros((H + 1, 2))
     x[:, 0] = np.pi
     u = np.zeros((H, 1))
-    dyn, cost = linearised_models(env, x, u, env.sigma_eta)
+    dyn, cost = linearised_models(env, x, u, planning_noise(env))  # the noise I2C plans with
     pri = I2CPriors(x0_mean=env.x0, x0_cov=env.i2c.sigma_x0, u_mean=u, u_cov=np.broadcast_to(env.i2c.sigma_u0, (H, 1, 1)),
                     horizon=H)
     lin = run_em((dyn, cost), pri, env.i2c.alpha, max_iter=1, progress=False)
@@ -86,7 +86,8 @@ def test_table2_command_writes_csv_and_json(tmp_path):
     assert [r["algorithm"] for r in rows] == ["i2c", "ilqr"]
     with open(out / "table2.csv") as f:
         table = list(csv.DictReader(f))
-    assert list(table[0]) == ["task", "algorithm", "predicted_cost", "evaluated_mean", "evaluated_std", "ratio",
+    assert list(table[0]) == ["task", "algorithm", "restarts", "predicted_cost", "evaluated_mean", "evaluated_std",
+                              "ratio",
                               "seconds_per_iteration"]
     assert (out / "table2.md").exists() and (out / "costs_pendulum.png").exists()
     assert (out / "trajectories_pendulum.png").exists()
