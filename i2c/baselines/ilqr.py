@@ -204,8 +204,13 @@ def ilqr(
                 costs.append(J / s), lmbdas.append(lmbda), accepted.append(0.0)
                 break
             X, U = _line_search(env, xs, us, K, kff, alphas, st.u_limit)
-            with np.errstate(over="ignore", invalid="ignore"):
-                Jn = scaled_cost(env, X, U, s)
+            # a step whose rollout leaves the finite numbers is refused like one that raises the cost (the
+            # task refuses to evaluate a state of NaN or inf)
+            finite = np.isfinite(X).all(axis=(1, 2))
+            Jn = np.full(alphas.shape, np.inf)
+            if finite.any():
+                with np.errstate(over="ignore", invalid="ignore"):
+                    Jn[finite] = scaled_cost(env, X[finite], U[finite], s)
             dcost = J - Jn
             expected = -alphas * (dV[0] + alphas * dV[1])
             with np.errstate(divide="ignore", invalid="ignore"):

@@ -220,3 +220,26 @@ def test_bad_arguments_raise_clear_errors(pendulum):
         ilqr(dataclasses.replace(pendulum, ilqr=None))
     with pytest.raises(ParameterError, match="alphas"):
         ilqr(pendulum, 1, settings=dataclasses.replace(pendulum.ilqr, alphas=()))
+
+
+def test_an_ilqr_step_whose_rollout_diverges_is_refused_like_a_costlier_one(pendulum, monkeypatch):
+    """The corrected double cartpole's iLQR from seed 2 tried a full step whose rollout overflowed to NaN,
+    and the task refused to cost it ("xs contains NaN or inf"), ending a 45-job table2 run. A diverging
+    candidate must lose the line search, not raise: here the full step is made to diverge on every
+    iteration, and iLQR takes the next step size instead, with the same monotone descent."""
+    import importlib
+
+    mod = importlib.import_module("i2c.baselines.ilqr")  # (the package's name ilqr is the function)
+    real = mod._line_search
+
+    def diverging(env, xs, us, K, kff, alphas, u_limit):
+        X, U = real(env, xs, us, K, kff, alphas, u_limit)
+        X[0, len(xs) // 2:] = np.nan  # the largest step leaves the finite numbers halfway
+        return X, U
+
+    monkeypatch.setattr(mod, "_line_search", diverging)
+    res = ilqr(pendulum, 8, seed=1, progress=False)
+    alphas = np.asarray(pendulum.ilqr.alphas, dtype=float)
+    taken = res.info["alpha"][res.info["alpha"] > 0]
+    assert taken.size and np.all(taken < alphas.max())
+    assert np.all(np.isfinite(res.costs)) and np.all(np.diff(res.costs) <= 0.0)
