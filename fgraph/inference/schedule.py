@@ -215,25 +215,6 @@ class _Planner:
                 finalize(msg)
 
     # rule choice ---------------------------------------------------------------
-    def inbound(self, n, k) -> Inbound | None:
-        src = self._other.get((n, k))
-        ref = self.done.get((n, k))  # the forward message a dual form on this edge is expressed against
-        dual_ok = ref is not None and (self.entries[ref].form == "moments" or self.entries[ref].status == "definite")
-        if src is None:
-            edge = self.g.conn[n][k]
-            b = self.boundary.get(edge)
-            if b is None:
-                return self._info("canonical", "zero", dual_ok)
-            return self._info(b.form, b.status, dual_ok)
-        pos = self.done.get(src)
-        if pos is None:
-            return None
-        e = self.entries[pos]
-        return self._info(e.form, e.status, dual_ok)
-
-    def _info(self, form: str, status: str, dual_ok: bool) -> Inbound:
-        return _interned(form, status, dual_ok)[0]
-
     def finalize(self, msg):
         n, i = msg
         g = self.g
@@ -242,7 +223,7 @@ class _Planner:
         avail = {}
         read = {}  # interface -> the position of the entry read there (-1: through an open edge)
         codes = []  # the inbound messages' interned codes: the rule choice's key (as avail, cheaper to hash)
-        for k in node.interfaces:  # (self.inbound, inlined: this runs for every message of the schedule)
+        for k in node.interfaces:  # what is known of each inbound message (this runs for every message)
             ref = done.get((n, k))  # the forward message a dual form on this edge is expressed against
             dual_ok = ref is not None and (entries[ref].form == "moments" or entries[ref].status == "definite")
             src = other.get((n, k))
