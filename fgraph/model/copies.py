@@ -15,7 +15,6 @@ section's dimension), no name taken, no cycle in the section. Any other copy is 
 
 from __future__ import annotations
 
-import numpy as np
 
 from fgraph.bulk import paused_collector
 
@@ -34,7 +33,7 @@ class _Section:
         pos = {e: k for k, e in enumerate(self.edges)}
         # per node, (interface, edge number) in interface order: the order Graph.add attaches them
         self.wires = [[(i, pos[src.conn[n][i]]) for i in src.nodes[n].interfaces] for n in self.nodes]
-        self.ends = np.zeros(len(self.edges), dtype=np.intp)
+        self.ends = [0] * len(self.edges)
         for wires in self.wires:
             for _, e in wires:
                 self.ends[e] += 1
@@ -135,7 +134,7 @@ def _fits(g, sec, names: list, suffix: str, nodes: list) -> bool:
     for n in sec.nodes:
         if n + suffix in nodes:
             return False
-    for name, dim, ends in zip(names, sec.dims, sec.ends.tolist()):
+    for name, dim, ends in zip(names, sec.dims, sec.ends):
         e = g.edges.get(name)
         if e is not None and (len(e.ends) + ends > 2 or e.dim != dim):
             return False
